@@ -1,0 +1,1 @@
+"""Cross-instance alignment of a video's surface to its reference (RANSAC + refinement)."""

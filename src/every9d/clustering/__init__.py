@@ -1,0 +1,1 @@
+"""Clustering videos by embedding (spherical k-means) and choosing medoid references."""

@@ -1,0 +1,36 @@
+"""Pure geometry: rotations, named transforms, cameras, 9D poses, boxes and their IoU.
+
+Knows nothing of datasets, features or the pipeline.
+"""
+
+from every9d.geometry.rotations import (
+    geodesic_angle,
+    is_rotation,
+    check_rotation,
+    project_to_rotation,
+    random_rotations,
+    rotation_from_6d,
+    rotation_to_6d,
+    axis_angle_to_matrix,
+)
+from every9d.geometry.transforms import Similarity, umeyama
+from every9d.geometry.camera import Camera
+from every9d.geometry.pose import Pose9D
+from every9d.geometry.box import Box3D, fit_box
+
+__all__ = [
+    "geodesic_angle",
+    "is_rotation",
+    "check_rotation",
+    "project_to_rotation",
+    "random_rotations",
+    "rotation_from_6d",
+    "rotation_to_6d",
+    "axis_angle_to_matrix",
+    "Similarity",
+    "umeyama",
+    "Camera",
+    "Pose9D",
+    "Box3D",
+    "fit_box",
+]

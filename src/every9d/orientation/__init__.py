@@ -1,0 +1,1 @@
+"""Cross-category orientation rules (paper supplementary "Orientations") and their symmetry groups."""

@@ -1,0 +1,1 @@
+"""The canonicalization loop: workspace, stages, executors, simulated annotator/verifier."""

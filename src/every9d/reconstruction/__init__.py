@@ -1,0 +1,1 @@
+"""Stage 1, per video: cameras, masked object point cloud, coarse surface (alpha shape)."""
