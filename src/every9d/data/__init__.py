@@ -1,5 +1,5 @@
 """Object-centric videos: the in-memory `Sequence` type, loaders and the synthetic world."""
 
-from every9d.data.sequence import FrameSource, GroundTruth, Sequence, uniform_indices
+from every9d.data.sequence import FrameSource, GroundTruth, LoadFailure, Sequence, uniform_indices
 
-__all__ = ["FrameSource", "GroundTruth", "Sequence", "uniform_indices"]
+__all__ = ["FrameSource", "GroundTruth", "LoadFailure", "Sequence", "uniform_indices"]

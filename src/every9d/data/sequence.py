@@ -59,6 +59,18 @@ class SubsetSource:
 
 
 @dataclass(frozen=True)
+class LoadFailure:
+    """A sequence that could not be loaded: which one, which file, and why. Loading goes on."""
+
+    video_id: str
+    path: str
+    message: str
+
+    def __str__(self) -> str:
+        return f"sequence {self.video_id}: {self.path}: {self.message}"
+
+
+@dataclass(frozen=True)
 class GroundTruth:
     """Known canonical pose of the video's object: `world_from_obj` (rigid) and box extent (3,)."""
 

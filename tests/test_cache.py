@@ -1,0 +1,32 @@
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from every9d.cache import cached, config_key
+
+
+@dataclass
+class Cfg:
+    a: int = 1
+    device: str = field(default="cpu", metadata={"cache": False})
+
+
+def test_cache_hits_and_recomputes_on_config_change(tmp_path):
+    calls = []
+
+    def compute(v):
+        def f():
+            calls.append(v)
+            return np.arange(v)
+        return f
+
+    save = lambda x, p: np.save(p, x)
+    load = lambda p: np.load(p)
+    x, hit = cached(tmp_path, "s", Cfg(3), compute(3), save, load, ext="npy")
+    assert not hit and x.tolist() == [0, 1, 2]
+    x, hit = cached(tmp_path, "s", Cfg(3, device="cuda"), compute(3), save, load, ext="npy")
+    assert hit and calls == [3]  # the device does not change the key
+    x, hit = cached(tmp_path, "s", Cfg(4), compute(4), save, load, ext="npy")
+    assert not hit and len(x) == 4 and calls == [3, 4]
+    assert config_key(Cfg(3)) != config_key(Cfg(4))
+    assert not list(tmp_path.glob(".*tmp*"))
