@@ -1,1 +1,26 @@
 """Clustering videos by embedding (spherical k-means) and choosing medoid references."""
+
+from every9d.clustering.kmeans import KMeansConfig, KMeansResult, assign, k_for_budget, normalize_rows, spherical_kmeans
+from every9d.clustering.references import (
+    REFERENCE_METHODS,
+    group_labels,
+    mean_cosine_distance,
+    medoids,
+    random_references,
+    select_references,
+)
+
+__all__ = [
+    "KMeansConfig",
+    "KMeansResult",
+    "assign",
+    "k_for_budget",
+    "normalize_rows",
+    "spherical_kmeans",
+    "REFERENCE_METHODS",
+    "group_labels",
+    "mean_cosine_distance",
+    "medoids",
+    "random_references",
+    "select_references",
+]

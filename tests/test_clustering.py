@@ -1,0 +1,133 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from every9d.clustering import (
+    KMeansConfig,
+    group_labels,
+    k_for_budget,
+    medoids,
+    random_references,
+    select_references,
+    spherical_kmeans,
+)
+from every9d.errors import InputError
+
+
+def separated(n_clusters=6, per=20, d=32, noise=0.05, seed=0):
+    rng = np.random.default_rng(seed)
+    centres = np.linalg.qr(rng.normal(size=(d, d)))[0][:n_clusters]  # orthonormal: well separated
+    truth = np.repeat(np.arange(n_clusters), per)
+    X = centres[truth] + noise * rng.normal(size=(len(truth), d))
+    perm = rng.permutation(len(truth))
+    return X[perm], truth[perm]
+
+
+def numpy_spherical_lloyd(X, k, iters=50):
+    """Independent reference: farthest-point init, then Lloyd with renormalised means."""
+    X = X / np.linalg.norm(X, axis=1, keepdims=True)
+    C = [X[0]]
+    for _ in range(1, k):
+        C.append(X[np.argmin(np.max(X @ np.array(C).T, axis=1))])
+    C = np.array(C)
+    for _ in range(iters):
+        lab = np.argmax(X @ C.T, axis=1)
+        C = np.array([X[lab == j].sum(0) for j in range(k)])
+        C /= np.linalg.norm(C, axis=1, keepdims=True)
+    return np.argmax(X @ C.T, axis=1)
+
+
+def same_partition(a, b):
+    pairs = set(zip(a.tolist(), b.tolist()))
+    return len(pairs) == len(set(a.tolist())) == len(set(b.tolist()))
+
+
+def test_faiss_partition_matches_numpy_lloyd_and_truth():
+    X, truth = separated()
+    res = spherical_kmeans(X, 6, KMeansConfig(seed=3))
+    assert res.k == 6
+    assert same_partition(res.labels, truth)
+    assert same_partition(res.labels, numpy_spherical_lloyd(X, 6))
+    # similarity is the cosine to the (unit) centroid of the own cluster
+    Xn = X / np.linalg.norm(X, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.linalg.norm(res.centroids, axis=1), 1, atol=1e-5)
+    np.testing.assert_allclose(res.similarity, np.sum(Xn * res.centroids[res.labels], axis=1), atol=1e-5)
+    assert np.all(res.similarity > 0.9)
+
+
+def test_scale_of_embeddings_does_not_matter():
+    X, truth = separated(seed=1)
+    scaled = X * np.random.default_rng(0).uniform(0.1, 10, size=(len(X), 1))
+    assert same_partition(spherical_kmeans(scaled, 6).labels, truth)
+
+
+def test_k_edge_cases_and_errors():
+    X, _ = separated(n_clusters=3, per=4)
+    assert sorted(spherical_kmeans(X, len(X)).labels.tolist()) == list(range(len(X)))
+    assert set(spherical_kmeans(X, 1).labels.tolist()) == {0}
+    with pytest.raises(InputError, match="k must be"):
+        spherical_kmeans(X, len(X) + 1)
+    bad = X.copy()
+    bad[5] = 0
+    with pytest.raises(InputError, match="row 5"):
+        spherical_kmeans(bad, 2)
+    bad[5] = np.nan
+    with pytest.raises(InputError, match="row 5"):
+        spherical_kmeans(bad, 2)
+    assert k_for_budget(10, 4) == 4 and k_for_budget(3, 40) == 3
+    with pytest.raises(InputError, match="budget"):
+        k_for_budget(0, 4)
+
+
+def test_labels_are_contiguous_even_with_duplicate_points():
+    # 10 copies of 2 distinct points cannot fill 5 clusters: empty ones are dropped
+    X = np.repeat(np.eye(4)[:2], 10, axis=0)
+    res = spherical_kmeans(X, 5)
+    assert set(res.labels.tolist()) == set(range(res.k))
+    assert same_partition(res.labels, np.repeat([0, 1], 10))
+
+
+def brute_force_medoid(X, labels, c):
+    Xn = X / np.linalg.norm(X, axis=1, keepdims=True)
+    idx = np.flatnonzero(labels == c)
+    D = 1 - Xn[idx] @ Xn[idx].T
+    return int(idx[np.argmin(D.mean(axis=1))])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 5), st.integers(5, 40))
+def test_medoid_matches_brute_force(seed, k, n):
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, 8)) + rng.normal(size=8)  # not centred: distances differ
+    labels = rng.integers(0, k, size=n)
+    got = medoids(X, labels)
+    assert set(got) == set(labels.tolist())
+    for c, i in got.items():
+        assert labels[i] == c
+        want = brute_force_medoid(X, labels, c)
+        Xn = X / np.linalg.norm(X, axis=1, keepdims=True)
+        idx = np.flatnonzero(labels == c)
+        # equal up to float ties: the mean distances agree
+        assert np.isclose((1 - Xn[idx] @ Xn[i]).mean(), (1 - Xn[idx] @ Xn[want]).mean(), atol=1e-12)
+
+
+def test_medoid_is_the_central_member_not_the_first():
+    a = np.radians([40.0, 0.0, 10.0, -20.0])  # mean cosine distance is smallest at 10 degrees
+    X = np.stack([np.cos(a), np.sin(a)], axis=1) * [[1.0], [3.0], [0.5], [2.0]]
+    assert medoids(X, np.zeros(4, int)) == {0: 2}
+
+
+def test_random_references_are_members_and_depend_on_seed():
+    labels = np.repeat(np.arange(4), 25)
+    picks = [random_references(labels, seed=s) for s in range(5)]
+    for p in picks:
+        assert all(labels[i] == c for c, i in p.items())
+    assert len({tuple(sorted(p.items())) for p in picks}) > 1
+    X = np.random.default_rng(0).normal(size=(100, 5))
+    assert select_references(X, labels, "random", seed=2) == random_references(labels, 2)
+    with pytest.raises(InputError, match="--reference"):
+        select_references(X, labels, "centroid")
+
+
+def test_group_labels():
+    assert group_labels(["mug", "chair", "mug", "bowl"]).tolist() == [2, 1, 2, 0]
