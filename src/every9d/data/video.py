@@ -1,0 +1,102 @@
+"""Plain videos: a video file (mp4, mov, mkv, ...) or a folder of images, without cameras.
+
+`root` is either one video file / image folder, or a folder holding several (each video file and
+each sub-folder with images is one sequence). The video id is the file stem or the folder name;
+frame numbers are the decoded frame indices (positions in filename order for image folders).
+The category comes from the `category` argument, else from a sidecar JSON next to the video
+(`<name>.json` with {"category": ...}), else "" (unknown).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from every9d.data.frames import IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, ImageFileSource, VideoSource, image_size_hw, list_image_files
+from every9d.data.loaders import resolve_category
+from every9d.data.sequence import Sequence
+from every9d.errors import InputError
+
+
+def _is_video(p: Path) -> bool:
+    return p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS
+
+
+def _is_image_folder(p: Path) -> bool:
+    return p.is_dir() and any(c.is_file() and c.suffix.lower() in IMAGE_EXTENSIONS for c in p.iterdir())
+
+
+def _entries(root: Path) -> dict[str, list[Path]]:
+    """video id -> candidate paths under `root` (more than one means an ambiguous id)."""
+    root = Path(root)
+    if not root.exists():
+        raise InputError(f"{root}: no such video file or folder")
+    if root.is_file():
+        if not _is_video(root):
+            raise InputError(f"{root}: not a video file (expected one of {', '.join(VIDEO_EXTENSIONS)})")
+        return {root.stem: [root]}
+    out: dict[str, list[Path]] = {}
+    for p in sorted(root.iterdir()):
+        if _is_video(p):
+            out.setdefault(p.stem, []).append(p)
+        elif _is_image_folder(p):
+            out.setdefault(p.name, []).append(p)
+    if not out and _is_image_folder(root):
+        out[root.name] = [root]
+    return out
+
+
+def list_sequences(root: Path) -> list[str]:
+    """Video ids under `root` (see the module docstring)."""
+    return sorted(_entries(Path(root)))
+
+
+def _sidecar_category(path: Path) -> tuple[str | None, Path]:
+    side = path.parent / f"{path.stem if path.is_file() else path.name}.json"
+    if not side.is_file():
+        return None, side
+    try:
+        data = json.loads(side.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{side}: cannot read sidecar JSON ({exc})") from exc
+    if not isinstance(data, dict) or ("category" in data and not isinstance(data["category"], str)):
+        raise InputError(f"{side}: sidecar must be a JSON object with a string 'category'")
+    return data.get("category"), side
+
+
+def load_sequence(root: Path, video_id: str, category: str | None = None) -> Sequence:
+    """Load a plain video or image folder as a Sequence with cameras=None."""
+    root = Path(root)
+    candidates = _entries(root).get(video_id)
+    if not candidates:
+        raise InputError(f"sequence {video_id}: {root}: no video file or image folder named {video_id!r}")
+    if len(candidates) > 1:
+        raise InputError(f"sequence {video_id}: ambiguous, several files match: {', '.join(map(str, candidates))}")
+    path = candidates[0]
+    meta: dict = {"format": "video", "path": str(path)}
+    if category is None:
+        category, side = _sidecar_category(path)
+        if category is not None:
+            meta["sidecar"] = str(side)
+    if category:
+        name, source = resolve_category(category)
+        meta["category_raw"] = category
+        meta["category_source"] = source
+    else:
+        name = ""
+        meta["category_source"] = "none"
+    describe = f"sequence {video_id}"
+    if path.is_file():
+        try:
+            images = VideoSource(path, kind="rgb", describe=f"{describe} frames")
+        except InputError as exc:
+            raise InputError(f"{describe}: {exc}") from exc
+        meta["fps"] = (1.0 / float(np.median(np.diff(images.index.seconds)))) if len(images.index) > 1 else None
+    else:
+        files = list_image_files(path)
+        # every frame of one video has the first frame's size (checked as frames are read)
+        images = ImageFileSource(files, "rgb", expected_hw=image_size_hw(files[0]), describe=f"{describe} frames")
+        meta["image_paths"] = [str(p) for p in files]
+    return Sequence(video_id=video_id, category=name, frame_numbers=np.arange(len(images)), images=images, cameras=None, meta=meta)
