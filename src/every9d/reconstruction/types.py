@@ -75,7 +75,10 @@ class ObjectReconstruction:
 
 @dataclass
 class SurfaceMesh:
-    """A triangle mesh: vertices (V, 3) float64 in the world frame, faces (F, 3) int64."""
+    """A triangle mesh: vertices (V, 3) float64 in the world frame, faces (F, 3) int64.
+
+    `meta` holds how it was built (e.g. the alpha of the alpha shape, whether it is watertight)."""
 
     vertices: np.ndarray
     faces: np.ndarray
+    meta: dict = field(default_factory=dict)

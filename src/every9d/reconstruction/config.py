@@ -1,0 +1,130 @@
+"""Configuration of per-video reconstruction (stage 1). Every field has a working default.
+
+The config is hashed by `every9d.cache.config_key` to key cached reconstructions; fields that do not
+change results (the torch device, thread counts) carry `metadata={"cache": False}`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from every9d.errors import InputError
+
+
+@dataclass
+class ColmapConfig:
+    """Options of the `colmap` backend (pycolmap: SIFT, matching, incremental mapping).
+
+    Attributes:
+        camera_model: COLMAP camera model when intrinsics are estimated; a pinhole model keeps the
+            result representable by `every9d.geometry.Camera` (which has no distortion).
+        use_known_intrinsics: when the sequence carries cameras, give COLMAP their K and keep it fixed.
+        max_image_size: longest side SIFT sees (COLMAP rescales keypoints back to full resolution).
+        max_num_features: SIFT features per image.
+        exhaustive_max_frames: at most this many frames are matched exhaustively (all pairs);
+            more are matched by the explicit pair list (sequential overlap + loop pairs).
+        overlap: each frame is matched with the next `overlap` frames.
+        loop_frames: the last `loop_frames` frames are matched with the first `loop_frames` (closes
+            the orbit of an object-centric video; COLMAP's vocabulary-tree loop detection needs a
+            vocabulary file, which we cannot ship).
+        min_registered_fraction: fail with a clear error if fewer frames register.
+        min_registered_frames: ... or fewer than this many.
+        num_threads: -1 = all cores (does not change results beyond RANSAC randomness).
+    """
+
+    camera_model: str = "SIMPLE_PINHOLE"
+    use_known_intrinsics: bool = False
+    max_image_size: int = 1600
+    max_num_features: int = 4096
+    exhaustive_max_frames: int = 40
+    overlap: int = 5
+    loop_frames: int = 4
+    min_registered_fraction: float = 0.5
+    min_registered_frames: int = 3
+    num_threads: int = field(default=-1, metadata={"cache": False})
+
+
+@dataclass
+class TextMaskConfig:
+    """Text-prompted segmentation (Grounding DINO boxes -> SAM masks, SAM2 video propagation).
+
+    Model fields are local paths or Hugging Face ids resolved in the local cache only (no download).
+    `prompt=None` uses the sequence's category.
+    """
+
+    prompt: str | None = None
+    detector: str = "IDEA-Research/grounding-dino-tiny"
+    segmenter: str = "facebook/sam-vit-base"
+    video_segmenter: str | None = "facebook/sam2.1-hiera-tiny"
+    box_threshold: float = 0.3
+    text_threshold: float = 0.25
+    redetect_every: int = 0
+
+
+@dataclass
+class ReconstructionConfig:
+    """What `reconstruct(seq, config)` does.
+
+    Attributes:
+        backend: registered backend name ("dataset", "colmap", "vggsfm", "vggt").
+        n_frames: frames sampled uniformly over the video (None = all).
+        mask_source: "dataset" (the sequence's masks) or "text" (Grounding DINO + SAM).
+        mask_threshold: a pixel is object where mask > threshold.
+        mask_fraction: multi-view masking keeps a point inside the mask in at least this fraction
+            of the frames it projects into (UOP3D uses 0.6).
+        min_views: a point must project into at least this many frames to be kept.
+        outlier_k, outlier_std: statistical outlier removal (k-NN mean distance > mean + std * sd).
+        densify_with_depth: add depth-unprojected object points to a sparse (SfM) cloud.
+        depth_stride: unproject every `depth_stride`-th pixel in x and y.
+        voxel_size: voxel for downsampling (world units); None = `voxel_fraction` of the object's
+            robust bounding-box diagonal.
+        voxel_fraction: see voxel_size.
+        max_points: cap on the object cloud (random subset, seeded).
+        mono_depth: predict monocular depth (Depth Anything) where the sequence has none and align it
+            to the SfM points.
+        mono_depth_model: local path or HF id (local cache only).
+        colmap: options of the colmap backend.
+        text_masks: options of mask_source="text".
+        learned_model: local path or id for the vggsfm / vggt backends.
+        seed: random seed of subsampling.
+        device: torch device of the neural models (not part of the cache key).
+    """
+
+    backend: str = "dataset"
+    n_frames: int | None = 32
+    mask_source: str = "dataset"
+    mask_threshold: float = 0.5
+    mask_fraction: float = 0.6
+    min_views: int = 2
+    outlier_k: int = 16
+    outlier_std: float = 2.0
+    densify_with_depth: bool = True
+    depth_stride: int = 4
+    voxel_size: float | None = None
+    voxel_fraction: float = 0.004
+    max_points: int = 20000
+    mono_depth: bool = False
+    mono_depth_model: str = "depth-anything/Depth-Anything-V2-Small-hf"
+    colmap: ColmapConfig = field(default_factory=ColmapConfig)
+    text_masks: TextMaskConfig = field(default_factory=TextMaskConfig)
+    learned_model: str | None = None
+    seed: int = 0
+    device: str = field(default="cpu", metadata={"cache": False})
+
+    def __post_init__(self):
+        if self.mask_source not in ("dataset", "text"):
+            raise InputError(f"ReconstructionConfig.mask_source: expected 'dataset' or 'text', got {self.mask_source!r}")
+        if not 0.0 < self.mask_fraction <= 1.0:
+            raise InputError(f"ReconstructionConfig.mask_fraction: expected a value in (0, 1], got {self.mask_fraction}")
+        if not 0.0 <= self.mask_threshold < 1.0:
+            raise InputError(f"ReconstructionConfig.mask_threshold: expected a value in [0, 1), got {self.mask_threshold}")
+        if self.n_frames is not None and self.n_frames < 2:
+            raise InputError(f"ReconstructionConfig.n_frames: need at least 2 frames, got {self.n_frames}")
+        if self.depth_stride < 1:
+            raise InputError(f"ReconstructionConfig.depth_stride: expected >= 1, got {self.depth_stride}")
+        if self.outlier_k < 1 or self.outlier_std <= 0:
+            raise InputError("ReconstructionConfig.outlier_k must be >= 1 and outlier_std > 0")
+        if self.max_points < 4:
+            raise InputError(f"ReconstructionConfig.max_points: expected >= 4, got {self.max_points}")
+        if self.voxel_size is not None and self.voxel_size <= 0:
+            raise InputError(f"ReconstructionConfig.voxel_size: expected a positive size or None, got {self.voxel_size}")

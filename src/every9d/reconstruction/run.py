@@ -1,0 +1,111 @@
+"""`reconstruct(seq, config)`: cameras + multi-view-masked object cloud of one video.
+
+Steps: sample `n_frames` frames uniformly -> object masks (dataset or text-prompted) -> backend
+(cameras, scene points, object candidates) -> multi-view masking -> voxel downsampling ->
+statistical outlier removal -> cap at `max_points`. Seconds per step go to `stats["seconds"]`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from every9d.data.sequence import Sequence
+from every9d.geometry import umeyama
+from every9d.reconstruction.backends import ReconstructionFailed, get_backend
+from every9d.reconstruction.config import ReconstructionConfig
+from every9d.reconstruction.masking import (
+    multiview_mask,
+    robust_diagonal,
+    statistical_outlier_mask,
+    subsample,
+    voxel_downsample,
+)
+from every9d.reconstruction.masks import get_masks
+from every9d.reconstruction.types import ObjectReconstruction
+
+
+def _dataset_from_recon(seq: Sequence, positions: np.ndarray, cameras) -> dict | None:
+    """Similarity (as a dict) mapping the reconstruction's world onto the dataset's, by Umeyama on
+    camera centres, when the sequence has its own cameras (for evaluation / ground truth)."""
+    if seq.cameras is None or len(positions) < 3:
+        return None
+    src = np.stack([c.center for c in cameras])
+    dst = np.stack([seq.cameras[int(p)].center for p in positions])
+    if np.linalg.matrix_rank(src - src.mean(0), tol=1e-9) < 2:
+        return None
+    R, t, s = umeyama(src, dst)
+    return {"R": R.tolist(), "t": t.tolist(), "scale": float(s)}
+
+
+def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> ObjectReconstruction:
+    """Reconstruct one video (see module docstring).
+
+    Returns an ObjectReconstruction whose `frame_numbers`/`cameras` are the sampled frames that got
+    a camera, `points` the scene, `object_points` (M, 3) the masked cloud in the backend's world frame.
+    Raises ReconstructionFailed (one line) when the video cannot be reconstructed.
+    """
+    cfg = config or ReconstructionConfig()
+    seconds: dict[str, float] = {}
+    t = time.perf_counter()
+    sampled = seq.sample(cfg.n_frames)
+    masks = get_masks(sampled, cfg)
+    seconds["masks"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    result = get_backend(cfg.backend)(sampled, masks, cfg)
+    seconds["backend"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    used_masks = [masks[int(p)] for p in result.positions]
+    cand = np.asarray(result.candidates, dtype=np.float64)
+    colors = result.candidate_colors
+    keep = multiview_mask(cand, result.cameras, used_masks, cfg.mask_fraction, cfg.mask_threshold, cfg.min_views)
+    obj = cand[keep]
+    obj_colors = None if colors is None else np.asarray(colors)[keep]
+    n_masked = len(obj)
+    seconds["multiview_mask"] = time.perf_counter() - t
+    if n_masked < 4:
+        raise ReconstructionFailed(
+            f"sequence {seq.video_id}: only {n_masked} of {len(cand)} points survive multi-view masking "
+            f"(fraction {cfg.mask_fraction}); the masks and cameras disagree"
+        )
+
+    t = time.perf_counter()
+    voxel = cfg.voxel_size or cfg.voxel_fraction * robust_diagonal(obj)
+    if voxel > 0:
+        obj, obj_colors = voxel_downsample(obj, voxel, obj_colors)
+    inl = statistical_outlier_mask(obj, cfg.outlier_k, cfg.outlier_std)
+    obj = obj[inl]
+    obj_colors = None if obj_colors is None else obj_colors[inl]
+    idx = subsample(len(obj), cfg.max_points, cfg.seed)
+    obj = obj[idx]
+    obj_colors = None if obj_colors is None else obj_colors[idx]
+    seconds["filter"] = time.perf_counter() - t
+
+    stats = dict(result.stats)
+    stats.update(
+        {
+            "sampled_frames": len(sampled),
+            "registered_frames": len(result.positions),
+            "candidates": len(cand),
+            "after_multiview_mask": n_masked,
+            "voxel_size": float(voxel),
+            "object_points": len(obj),
+            "seconds": {k: round(v, 4) for k, v in seconds.items()},
+        }
+    )
+    sim = _dataset_from_recon(sampled, result.positions, result.cameras) if cfg.backend != "dataset" else None
+    if sim is not None:
+        stats["dataset_from_recon"] = sim
+    return ObjectReconstruction(
+        video_id=seq.video_id,
+        frame_numbers=sampled.frame_numbers[np.asarray(result.positions, dtype=np.int64)],
+        cameras=list(result.cameras),
+        points=np.asarray(result.points, dtype=np.float64),
+        object_points=obj,
+        object_colors=obj_colors,
+        backend=cfg.backend,
+        stats=stats,
+    )

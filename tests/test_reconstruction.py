@@ -1,0 +1,280 @@
+"""Per-video reconstruction: multi-view masking, filters, the dataset backend and `reconstruct`,
+on analytic scenes (a box on a ground plane, rendered exactly by ray casting)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from every9d.cache import config_key
+from every9d.data.sequence import CallableSource, GroundTruth, Sequence
+from every9d.errors import InputError
+from every9d.geometry import Camera, Similarity
+from every9d.reconstruction import (
+    ReconstructionConfig,
+    ReconstructionFailed,
+    available_backends,
+    get_backend,
+    reconstruct,
+)
+from every9d.reconstruction.masking import (
+    multiview_mask,
+    multiview_votes,
+    sample_mask,
+    statistical_outlier_mask,
+    unproject_depth,
+    voxel_downsample,
+)
+
+# ---------------------------------------------------------------- analytic scene
+
+BOX_EXTENT = np.array([0.4, 0.3, 0.2])
+GROUND_Z = -BOX_EXTENT[2] / 2
+
+
+def orbit_cameras(n: int, radius=1.2, height=0.6, width=160, height_px=120, f=150.0, jitter=0.0, seed=0):
+    """n cameras on a circle around the origin, looking at it (world +z up)."""
+    rng = np.random.default_rng(seed)
+    K = np.array([[f, 0, width / 2], [0, f, height_px / 2], [0, 0, 1.0]])
+    cams = []
+    for a in np.linspace(0, 2 * np.pi, n, endpoint=False):
+        eye = np.array([radius * np.cos(a), radius * np.sin(a), height]) + jitter * rng.normal(size=3)
+        cams.append(Camera.look_at(eye, [0, 0, 0], [0, 0, 1], K, width, height_px))
+    return cams
+
+
+def pixel_rays(cam: Camera):
+    """Ray origins (3,) and unit directions (H*W, 3) through pixel centres, row-major."""
+    xs, ys = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
+    uv = np.stack([xs.ravel(), ys.ravel()], 1)
+    d = np.concatenate([uv, np.ones((len(uv), 1))], 1) @ np.linalg.inv(cam.K).T @ cam.R  # world dirs
+    return cam.center, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def render_box_scene(cam: Camera, extent=BOX_EXTENT, ground=True):
+    """Exact z-depth (H, W) and object mask (H, W) of an axis-aligned box at the origin on a ground plane."""
+    o, d = pixel_rays(cam)
+    half = extent / 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (-half - o) / d
+        t2 = (half - o) / d
+    tmin = np.nanmax(np.minimum(t1, t2), axis=1)
+    tmax = np.nanmin(np.maximum(t1, t2), axis=1)
+    hit_box = (tmax >= tmin) & (tmax > 0)
+    t_box = np.where(hit_box, tmin, np.inf)
+    t_ground = np.full(len(d), np.inf)
+    if ground:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tg = (GROUND_Z - o[2]) / d[:, 2]
+        pg = o + tg[:, None] * d
+        ok = (tg > 0) & (np.abs(pg[:, 0]) < 2) & (np.abs(pg[:, 1]) < 2)
+        t_ground = np.where(ok, tg, np.inf)
+    t = np.minimum(t_box, t_ground)
+    obj = hit_box & (t_box <= t_ground)
+    zdir = d @ cam.R[2]  # z-depth = ray length * cos(angle to the optical axis)
+    depth = np.where(np.isfinite(t), t * zdir, 0.0)
+    return depth.reshape(cam.height, cam.width).astype(np.float32), obj.reshape(cam.height, cam.width).astype(np.float32)
+
+
+def dilate(mask: np.ndarray, r: int) -> np.ndarray:
+    out = mask.copy()
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            out = np.maximum(out, np.roll(np.roll(mask, dy, 0), dx, 1))
+    return out
+
+
+def box_scene_sequence(n=12, with_depth=True, with_points=False, mask_dilation=0, seed=0) -> Sequence:
+    cams = orbit_cameras(n, seed=seed)
+    rendered = [render_box_scene(c) for c in cams]
+    depths = [r[0] for r in rendered]
+    masks = [dilate(r[1], mask_dilation) if mask_dilation else r[1] for r in rendered]
+    images = [np.dstack([(m * 200 + 30).astype(np.uint8)] * 3) for m in masks]
+    pts = None
+    if with_points:  # a scene cloud: the box surface plus ground points
+        rng = np.random.default_rng(seed)
+        box = rng.uniform(-0.5, 0.5, size=(4000, 3)) * BOX_EXTENT
+        ax = rng.integers(0, 3, 4000)
+        box[np.arange(4000), ax] = np.sign(box[np.arange(4000), ax]) * BOX_EXTENT[ax] / 2
+        ground = np.c_[rng.uniform(-1, 1, (3000, 2)), np.full(3000, GROUND_Z)]
+        pts = np.concatenate([box, ground])
+    return Sequence(
+        video_id="analytic/box",
+        category="box",
+        frame_numbers=np.arange(n) * 3,
+        images=CallableSource(n, lambda i: images[i]),
+        cameras=cams,
+        masks=CallableSource(n, lambda i: masks[i]),
+        depths=CallableSource(n, lambda i: depths[i]) if with_depth else None,
+        points=pts,
+        gt=GroundTruth(Similarity(), BOX_EXTENT),
+    )
+
+
+def distance_to_box_surface(points, extent=BOX_EXTENT):
+    """Unsigned distance of points (N, 3) to the surface of the axis-aligned box at the origin."""
+    q = np.abs(points) - extent / 2
+    outside = np.linalg.norm(np.maximum(q, 0), axis=1)
+    inside = np.minimum(q.max(axis=1), 0)
+    return np.abs(outside + inside)
+
+
+# ---------------------------------------------------------------- multi-view masking
+
+
+def test_votes_on_box_scene_separate_object_and_ground():
+    seq = box_scene_sequence(8)
+    masks = [seq.mask(i) for i in range(8)]
+    rng = np.random.default_rng(1)
+    inside_pts = rng.uniform(-0.45, 0.45, (500, 3)) * BOX_EXTENT  # strictly inside the box
+    ground_pts = np.c_[rng.uniform(0.6, 1.0, (500, 2)) * rng.choice([-1, 1], (500, 2)), np.full(500, GROUND_Z)]
+    ins, vis = multiview_votes(inside_pts, seq.cameras, masks)
+    assert np.all(vis == 8) and np.all(ins == vis)  # a point inside the box is inside every silhouette
+    ins_g, vis_g = multiview_votes(ground_pts, seq.cameras, masks)
+    assert np.all(ins_g <= vis_g)
+    assert (ins_g / np.maximum(vis_g, 1)).mean() < 0.2
+    keep = multiview_mask(np.concatenate([inside_pts, ground_pts]), seq.cameras, masks, fraction=0.6)
+    assert keep[:500].all() and keep[500:].mean() < 0.05
+
+
+@settings(max_examples=30, deadline=None)
+@given(k=st.integers(0, 6), fraction=st.floats(0.05, 1.0))
+def test_fraction_rule_matches_counting(k, fraction):
+    """With masks all-ones in k of 6 views and all-zeros in the others, a visible point is kept iff k/6 >= fraction."""
+    cams = orbit_cameras(6)
+    masks = [np.full((120, 160), 1.0 if i < k else 0.0, np.float32) for i in range(6)]
+    keep = multiview_mask(np.zeros((1, 3)), cams, masks, fraction=fraction)
+    assert bool(keep[0]) == (k / 6 >= fraction - 1e-12)
+
+
+def test_points_behind_or_outside_are_not_votes():
+    cam = orbit_cameras(1)[0]
+    behind = cam.center + 0.5 * (cam.center - np.zeros(3))  # behind the camera
+    far_side = cam.unproject(np.array([[-50.0, 60.0]]), np.array([1.0]))[0]  # left of the image
+    ins, vis = multiview_votes(np.stack([behind, far_side, np.zeros(3)]), [cam], [np.ones((120, 160))])
+    assert vis.tolist() == [0, 0, 1] and ins.tolist() == [0, 0, 1]
+
+
+def test_sample_mask_scales_to_mask_resolution():
+    cam = orbit_cameras(1)[0]  # 160 x 120 image
+    small = np.zeros((60, 80), np.float32)
+    small[10, 20] = 1.0  # covers image pixels [40, 42) x [20, 22)
+    vals = sample_mask(small, cam, np.array([[40.5, 20.5], [41.9, 21.9], [42.1, 20.5], [39.9, 20.5]]))
+    assert vals.tolist() == [1.0, 1.0, 0.0, 0.0]
+
+
+def test_statistical_outliers_match_bruteforce_reference():
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([rng.normal(size=(300, 3)) * 0.1, rng.uniform(2, 3, size=(8, 3))])
+    keep = statistical_outlier_mask(pts, k=8, std_ratio=2.0)
+    D = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+    mean_d = np.sort(D, axis=1)[:, 1:9].mean(axis=1)
+    ref = mean_d <= mean_d.mean() + 2.0 * mean_d.std()
+    assert np.array_equal(keep, ref)
+    assert not keep[300:].any() and keep[:300].mean() > 0.95
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 1000), voxel=st.floats(0.05, 0.5))
+def test_voxel_downsample_matches_dictionary_reference(seed, voxel):
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-1, 1, (200, 3))
+    cols = rng.integers(0, 256, (200, 3)).astype(np.uint8)
+    out, oc = voxel_downsample(pts, voxel, cols)
+    groups: dict = {}
+    lo = pts.min(0)
+    for p, c in zip(pts, cols):
+        groups.setdefault(tuple(np.floor((p - lo) / voxel).astype(int)), []).append((p, c))
+    ref = {tuple(np.round(np.mean([g[0] for g in v], 0), 9)) for v in groups.values()}
+    assert len(out) == len(groups)
+    assert {tuple(np.round(p, 9)) for p in out} == ref
+    assert oc.dtype == np.uint8 and oc.shape == out.shape
+
+
+def test_unproject_depth_roundtrips_through_projection():
+    cam = orbit_cameras(4)[1]
+    depth, mask = render_box_scene(cam)
+    pts, _ = unproject_depth(depth, cam, stride=3, mask=mask)
+    assert len(pts) > 50
+    assert distance_to_box_surface(pts).max() < 1e-6  # exact depth: points on the box surface
+    uv, z = cam.project(pts)
+    assert np.all(z > 0) and np.all(mask[np.floor(uv[:, 1]).astype(int), np.floor(uv[:, 0]).astype(int)] > 0.5)
+
+
+# ---------------------------------------------------------------- reconstruct, dataset backend
+
+
+def test_registry_knows_the_builtin_backends():
+    assert {"dataset", "colmap", "vggsfm", "vggt"} <= set(available_backends())
+    with pytest.raises(InputError, match="unknown backend 'nope'"):
+        get_backend("nope")
+
+
+def test_dataset_backend_object_cloud_lies_on_the_box():
+    seq = box_scene_sequence(12)
+    rec = reconstruct(seq, ReconstructionConfig(n_frames=8, depth_stride=2))
+    assert rec.backend == "dataset" and len(rec.cameras) == 8
+    assert rec.frame_numbers.tolist() == seq.frame_numbers[[0, 2, 3, 5, 6, 8, 9, 11]].tolist()
+    d = distance_to_box_surface(rec.object_points)
+    assert len(rec.object_points) > 500
+    assert np.quantile(d, 0.99) < 0.01  # voxel centroids on flat faces stay on them
+    lo, hi = rec.object_points.min(0), rec.object_points.max(0)
+    np.testing.assert_allclose(hi - lo, BOX_EXTENT, atol=0.03)  # the whole box is covered
+    assert len(rec.points) > len(rec.object_points)  # the scene includes the ground
+    assert rec.stats["seconds"]["backend"] >= 0
+
+
+def test_multiview_masking_removes_background_leaking_through_dilated_masks():
+    seq = box_scene_sequence(12, mask_dilation=4)
+    loose = reconstruct(seq, ReconstructionConfig(n_frames=12, mask_fraction=1e-6, min_views=1, outlier_std=50))
+    strict = reconstruct(seq, ReconstructionConfig(n_frames=12))
+    # A 4-pixel dilation is ~3.5 cm at the box (f = 150 px, ~1.3 m away): ground points closer than
+    # that to the box's base fall inside the dilated silhouette from most views, farther ones do not.
+    bad_loose = (distance_to_box_surface(loose.object_points) > 0.06).mean()
+    bad_strict = (distance_to_box_surface(strict.object_points) > 0.06).mean()
+    assert bad_loose > 0.1  # the dilated masks let ground points in
+    assert bad_strict < 0.01
+
+
+def test_dataset_backend_without_depth_uses_the_sequence_cloud():
+    seq = box_scene_sequence(10, with_depth=False, with_points=True)
+    rec = reconstruct(seq, ReconstructionConfig(n_frames=10))
+    assert rec.stats["points_from"] == "sequence point cloud"
+    assert len(rec.points) == 7000
+    # ground points far from the box are removed; box points are kept
+    assert (distance_to_box_surface(rec.object_points) < 0.02).mean() > 0.95
+    assert len(rec.object_points) > 2000
+
+
+def test_clear_errors():
+    seq = box_scene_sequence(4)
+    seq.cameras = None
+    with pytest.raises(ReconstructionFailed, match="needs cameras"):
+        reconstruct(seq)
+    seq = box_scene_sequence(4, with_depth=False)
+    with pytest.raises(ReconstructionFailed, match="depth maps or a point cloud"):
+        reconstruct(seq)
+    seq = box_scene_sequence(4)
+    seq.masks = None
+    with pytest.raises(InputError, match="has no masks"):
+        reconstruct(seq)
+    with pytest.raises(InputError, match="mask_fraction"):
+        ReconstructionConfig(mask_fraction=0)
+
+
+def test_config_key_ignores_device_but_not_fraction():
+    a = ReconstructionConfig()
+    assert config_key(a) == config_key(ReconstructionConfig(device="cuda"))
+    assert config_key(a) != config_key(ReconstructionConfig(mask_fraction=0.7))
+
+
+def test_reconstruction_roundtrips_through_save(tmp_path):
+    rec = reconstruct(box_scene_sequence(6), ReconstructionConfig(n_frames=6))
+    rec.save(tmp_path / "r.npz")
+    from every9d.reconstruction import ObjectReconstruction
+
+    back = ObjectReconstruction.load(tmp_path / "r.npz")
+    np.testing.assert_allclose(back.object_points, rec.object_points)
+    assert back.stats["object_points"] == len(rec.object_points)
