@@ -285,3 +285,17 @@ def test_sym_iou_c2_turn_is_same_solid(box_iou_pairs):
     assert g.iou(*args)[0] == pytest.approx(1 / 3, abs=1e-6)
     assert SymmetryGroup("Cinf", 2).iou(*args)[0] == pytest.approx(1, abs=1e-6)
     assert SymmetryGroup("identity").iou(*args)[0] == pytest.approx(1 / 3, abs=1e-6)
+
+
+def test_sym_iou_chunking_does_not_change_results(box_iou_pairs, monkeypatch):
+    import every9d.orientation.symmetry as sym
+
+    rng = np.random.default_rng(0)
+    n = 5
+    args = (random_rotations(n, 1), rng.normal(size=(n, 3)) * 0.3, rng.uniform(0.5, 2, (n, 3)),
+            random_rotations(n, 2), rng.normal(size=(n, 3)) * 0.3, rng.uniform(0.5, 2, (n, 3)))
+    g = SymmetryGroup("Cinf+flip", 0)
+    whole = g.iou(*args, n_continuous=8)
+    monkeypatch.setattr(sym, "_MAX_PAIRS_PER_CALL", 30)  # 20 candidates per pair -> one pair per call
+    assert np.array_equal(g.iou(*args, n_continuous=8), whole)
+    assert np.all(whole > 0) and np.all(whole <= 1)

@@ -33,6 +33,7 @@ from every9d.geometry.rotations import geodesic_angle, quaternion_to_matrix, rot
 from every9d.orientation.rules import AXES, Rule, rule_for
 
 DEFAULT_N_CONTINUOUS = 100
+_MAX_PAIRS_PER_CALL = 200_000
 GROUP_KINDS = ("identity", "C2", "D2", "Cinf", "Cinf+flip", "SO3")
 _AXIAL = ("C2", "Cinf", "Cinf+flip")  # kinds that name an object axis
 
@@ -216,14 +217,21 @@ class SymmetryGroup:
         R_gt = _as_batch(R_gt, "R_gt").reshape(-1, 3, 3)
         R_pred = _as_batch(R_pred, "R_pred").reshape(-1, 3, 3)
         t_gt, e_gt, t_pred, e_pred = (np.asarray(x, dtype=np.float64).reshape(-1, 3) for x in (t_gt, e_gt, t_pred, e_pred))
-        S = self.iou_candidates(R_gt, R_pred, n_continuous)  # (N, K, 3, 3)
-        n, k = S.shape[:2]
+        n = len(R_gt)
+        out = np.zeros(n)
         if n == 0:
-            return np.zeros(0)
-        R_eq = (R_gt[:, None] @ S).reshape(n * k, 3, 3)
-        rep = lambda x: np.repeat(x, k, axis=0)  # noqa: E731 - pair every candidate with its prediction
-        ious = box_iou_pairs(R_eq, rep(t_gt), rep(e_gt), rep(R_pred), rep(t_pred), rep(e_pred))
-        return np.asarray(ious, dtype=np.float64).reshape(n, k).max(axis=1)
+            return out
+        k = self.iou_candidates(R_gt[:1], R_pred[:1], n_continuous).shape[1]
+        step = max(1, _MAX_PAIRS_PER_CALL // k)  # bounds memory: N * K pairs at once could be gigabytes
+        for lo in range(0, n, step):
+            sl = slice(lo, min(n, lo + step))
+            S = self.iou_candidates(R_gt[sl], R_pred[sl], n_continuous)  # (n_chunk, K, 3, 3)
+            m = len(S)
+            R_eq = (R_gt[sl, None] @ S).reshape(m * k, 3, 3)
+            rep = lambda x: np.repeat(x[sl], k, axis=0)  # noqa: E731 - pair every candidate with its prediction
+            ious = box_iou_pairs(R_eq, rep(t_gt), rep(e_gt), rep(R_pred), rep(t_pred), rep(e_pred))
+            out[sl] = np.asarray(ious, dtype=np.float64).reshape(m, k).max(axis=1)
+        return out
 
 
 def group_from_rule(rule: Rule) -> SymmetryGroup:
