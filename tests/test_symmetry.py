@@ -265,7 +265,13 @@ def test_sym_iou_at_least_plain_and_one_for_equivalent(g, box_iou_pairs):
     if g.continuous:
         assert np.any(sym > plain + 1e-3)  # random rotations: some symmetric copy overlaps better
     else:
-        assert np.allclose(sym, plain)  # 180-degree turns map a box onto itself
+        assert np.allclose(sym, plain)  # 180-degree turns map a box onto itself ...
+        S = g.iou_candidates(R_gt, R_pred)  # ... so the max over all candidates is the plain IoU
+        k = S.shape[1]
+        rep = lambda x: np.repeat(x, k, axis=0)  # noqa: E731
+        brute = box_iou_pairs((R_gt[:, None] @ S).reshape(-1, 3, 3), rep(t_gt), rep(e_gt), rep(R_pred),
+                              rep(t_pred), rep(e_pred)).reshape(n, k)
+        assert k == len(g.elements()) and np.allclose(brute, plain[:, None])
     # a symmetric equivalent of the ground truth (an element off the sampling grid for continuous groups)
     S = g.closest(np.eye(3)[None].repeat(n, 0), random_rotations(n, 6))
     eq = g.iou(R_gt, t_gt, e_gt, R_gt @ S, t_gt, e_gt, n_continuous=16)

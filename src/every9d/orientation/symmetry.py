@@ -221,6 +221,10 @@ class SymmetryGroup:
         out = np.zeros(n)
         if n == 0:
             return out
+        if not self.continuous:
+            # Every element is a 180-degree turn about a box axis, which maps the box onto itself:
+            # all candidates are the same solid as the identity (tests check this on the candidates).
+            return np.asarray(box_iou_pairs(R_gt, t_gt, e_gt, R_pred, t_pred, e_pred), dtype=np.float64)
         k = self.iou_candidates(R_gt[:1], R_pred[:1], n_continuous).shape[1]
         step = max(1, _MAX_PAIRS_PER_CALL // k)  # bounds memory: N * K pairs at once could be gigabytes
         for lo in range(0, n, step):
