@@ -171,6 +171,13 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_vertices: int) -> t
     return np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
 
 
+def drop_duplicate_faces(faces: np.ndarray) -> np.ndarray:
+    """Faces (F, 3) without any face whose vertex set occurs more than once (all copies removed)."""
+    key = np.sort(faces, axis=1)
+    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    return faces[counts[inv.reshape(-1)] == 1]
+
+
 def _outward(mesh):
     if mesh.volume < 0:
         mesh.invert()
@@ -228,9 +235,17 @@ def build_surface(object_points: np.ndarray, config: SurfaceConfig | None = None
         meta["fallback"] = True
     found.remove_unreferenced_vertices()
     meta["vertices_before_decimation"] = len(found.vertices)
-    v, f = decimate(np.asarray(found.vertices), np.asarray(found.faces), cfg.target_vertices)
-    mesh = trimesh.Trimesh(v, f, process=True)
-    mesh.remove_unreferenced_vertices()
+    mesh = None
+    # Edge collapse now and then leaves a two-face flap; drop it, and if the result is still not a
+    # closed manifold, retry with a slightly different target.
+    for target in cfg.target_vertices * np.array([1.0, 1.02, 0.98, 1.04, 0.96]):
+        v, f = decimate(np.asarray(found.vertices), np.asarray(found.faces), int(round(target)))
+        candidate = trimesh.Trimesh(v, drop_duplicate_faces(f), process=True)
+        candidate.remove_unreferenced_vertices()
+        if mesh is None or is_closed_manifold(candidate):
+            mesh = candidate
+        if is_closed_manifold(candidate):
+            break
     if not mesh.is_winding_consistent:
         trimesh.repair.fix_winding(mesh)
     mesh = _outward(mesh)
