@@ -300,3 +300,12 @@ def test_cli_help():
     for cmd in (["rules", "--help"], ["eval", "--help"]):
         p = run_cli(*cmd)
         assert p.returncode == 0 and "Usage" in p.stdout
+
+
+def test_category_mismatch_uses_ground_truth_category():
+    # GT says bottle (Cinf(top)); the prediction calls it a mug (identity): the bottle's symmetry applies.
+    rep = evaluate([rec("a", "bottle", I3)], [rec("a", "mug", axis_rotation(2, deg(120)))])
+    assert list(rep.per_category) == ["bottle"]
+    assert rep.overall["acc30_sym"] == 1.0 and rep.overall["acc30"] == 0.0
+    assert rep.to_dict()["category_mismatches"] == {"count": 1, "image_ids": ["a"]}
+    assert "1 predictions name another category" in rep.table()
