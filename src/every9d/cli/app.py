@@ -40,6 +40,7 @@ COMMAND_MODULES = [
     "every9d.cli.rules",
     "every9d.cli.evaluate",
     "every9d.cli.data",
+    "every9d.cli.pipeline",
     "every9d.cli.demo",
 ]
 
