@@ -1,0 +1,217 @@
+"""`every9d init | reconstruct | cluster | annotate | align | verify | iterate | status | references | export`:
+the canonicalization loop on a workspace directory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from every9d.errors import InputError
+
+WS_ARG = typer.Argument(..., help="Workspace directory (created by `every9d init`).")
+
+
+def _executor(executor: str, workers: Optional[int], address: Optional[str]):
+    from every9d.pipeline.executors import make_executor
+
+    if executor != "ray" and address:
+        raise InputError("--address is only used with --executor ray")
+    return make_executor(executor, workers, address)
+
+
+def _open(ws: Path):
+    from every9d.pipeline.workspace import Workspace
+
+    return Workspace.open(ws)
+
+
+def _print_notes(notes):
+    for n in notes:
+        print(f"  {n}")
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("init")
+    def init_cmd(
+        ws: Path = WS_ARG,
+        data: Path = typer.Option(..., "--data", help="Dataset root directory."),
+        fmt: str = typer.Option("synth", "--format", help="Dataset format: synth, co3d, uco3d or video."),
+        config: Optional[Path] = typer.Option(
+            None, "--config", help="JSON file of config overrides per section: reconstruction, surface, features, alignment, kmeans."
+        ),
+        artifacts: Optional[Path] = typer.Option(
+            None, "--artifacts", help="Share per-video artifacts with other workspaces in this directory (default WS/videos)."
+        ),
+    ):
+        """Create a workspace for a dataset and register its videos (rerun to add new ones)."""
+        from every9d.pipeline.stages import init_workspace, load_config_file
+
+        w, added, failures = init_workspace(ws, data, fmt, load_config_file(config), artifacts, progress=True)
+        print(f"workspace {ws}: {len(w.videos())} videos ({added} new); {len(failures)} could not be loaded")
+        _print_notes(failures[:20])
+
+    @app.command("reconstruct")
+    def reconstruct_cmd(
+        ws: Path = WS_ARG,
+        workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes (default: all cores; 1 = in this process)."),
+        executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
+        address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (e.g. auto, ray://host:10001)."),
+        retry_failed: bool = typer.Option(False, "--retry-failed", help="Also rerun videos that failed before."),
+    ):
+        """Stage 1: cameras, masked object cloud, featured surface and embedding of every video."""
+        from every9d.pipeline.stages import run_reconstruct
+
+        w = _open(ws)
+        ex = _executor(executor, workers, address)
+        try:
+            print(run_reconstruct(w, ex, retry_failed=retry_failed, progress=True).summary())
+        finally:
+            ex.close()
+
+    @app.command("cluster")
+    def cluster_cmd(
+        ws: Path = WS_ARG,
+        k: Optional[int] = typer.Option(None, "--k", help="Number of clusters."),
+        budget: Optional[int] = typer.Option(None, "--budget", help="References to annotate this iteration (k = budget)."),
+        grouping: str = typer.Option("kmeans", "--grouping", help="kmeans (embeddings) or category (ground-truth labels)."),
+        reference: str = typer.Option("medoid", "--reference", help="medoid or random."),
+        seed: int = typer.Option(0, "--seed", help="Seed of k-means and of random references."),
+        redo: bool = typer.Option(False, "--redo", help="Recluster an iteration nothing was annotated in yet."),
+    ):
+        """Stages 2-3: cluster the current iteration's videos and choose one reference per cluster."""
+        from every9d.pipeline.stages import run_cluster
+
+        print(run_cluster(_open(ws), k=k, budget=budget, grouping=grouping, reference=reference, seed=seed, redo=redo).summary())
+
+    @app.command("references")
+    def references_cmd(
+        ws: Path = WS_ARG,
+        as_json: bool = typer.Option(False, "--json", help="Print a JSON list of {video_id, cluster, category}."),
+    ):
+        """List the references of the current iteration that await annotation."""
+        import json
+
+        from every9d.pipeline.stages import pending_references
+
+        refs = pending_references(_open(ws))
+        if as_json:
+            print(json.dumps(refs))
+        else:
+            for r in refs:
+                print(f"{r['cluster']:5d}  {r['category']:24s}  {r['video_id']}")
+            print(f"{len(refs)} references await annotation")
+
+    @app.command("annotate")
+    def annotate_cmd(
+        ws: Path = WS_ARG,
+        from_file: Optional[Path] = typer.Option(
+            None, "--from-file", help='JSONL: {"video_id", "R" (world_from_obj 3x3), "t" (3), "extent" (3)} per line.'
+        ),
+        simulate: bool = typer.Option(False, "--simulate", help="Simulated annotator: ground-truth poses (synthetic data)."),
+        who: str = typer.Option("annotator", "--who", help="Name recorded with file annotations."),
+    ):
+        """Stage 3: record the references' 9D annotations (each reference is accepted with it)."""
+        w = _open(ws)
+        if (from_file is None) == (not simulate):
+            raise InputError("annotate: give exactly one of --from-file F or --simulate")
+        if simulate:
+            from every9d.pipeline.simulation import simulate_annotations
+
+            print(simulate_annotations(w, progress=True).summary("annotation"))
+        else:
+            from every9d.pipeline.stages import import_annotations
+
+            n, notes = import_annotations(w, from_file, who)
+            print(f"annotated {n} references from {from_file}")
+            _print_notes(notes)
+
+    @app.command("align")
+    def align_cmd(
+        ws: Path = WS_ARG,
+        workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes (default: all cores; 1 = in this process)."),
+        executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
+        address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address."),
+        retry_failed: bool = typer.Option(False, "--retry-failed", help="Also rerun alignments that failed before."),
+    ):
+        """Stage 4: align every video to its cluster's annotated reference and propagate the pose."""
+        from every9d.pipeline.stages import run_align
+
+        w = _open(ws)
+        ex = _executor(executor, workers, address)
+        try:
+            print(run_align(w, ex, progress=True, retry_failed=retry_failed).summary())
+        finally:
+            ex.close()
+
+    @app.command("verify")
+    def verify_cmd(
+        ws: Path = WS_ARG,
+        from_file: Optional[Path] = typer.Option(
+            None, "--from-file", help='JSONL: {"video_id", "decision": accept|skip|filter, "reason"?} per line.'
+        ),
+        simulate: bool = typer.Option(False, "--simulate", help="Simulated verifier: 30 deg of ground truth (synthetic data)."),
+        who: str = typer.Option("verifier", "--who", help="Name recorded with file decisions."),
+    ):
+        """Stage 5: accept, skip (next iteration) or filter (for good) every aligned video."""
+        w = _open(ws)
+        if (from_file is None) == (not simulate):
+            raise InputError("verify: give exactly one of --from-file F or --simulate")
+        if simulate:
+            from every9d.pipeline.simulation import simulate_verification
+
+            print(simulate_verification(w, progress=True).summary("verification"))
+        else:
+            from every9d.pipeline.stages import import_decisions
+
+            n, notes = import_decisions(w, from_file, who)
+            print(f"recorded {n} decisions from {from_file}")
+            _print_notes(notes)
+
+    @app.command("iterate")
+    def iterate_cmd(
+        ws: Path = WS_ARG,
+        k: Optional[int] = typer.Option(None, "--k", help="Clusters of the new iteration."),
+        budget: Optional[int] = typer.Option(None, "--budget", help="References to annotate in the new iteration."),
+        grouping: str = typer.Option("kmeans", "--grouping", help="kmeans or category."),
+        reference: str = typer.Option("medoid", "--reference", help="medoid or random."),
+        seed: int = typer.Option(0, "--seed", help="Seed of k-means and of random references."),
+        force: bool = typer.Option(False, "--force", help="Skip videos that have no decision yet into the new iteration."),
+    ):
+        """Close the iteration: filtered videos leave, skipped ones are re-clustered with new references."""
+        from every9d.pipeline.iterate import next_iteration
+        from every9d.pipeline.stages import run_cluster
+
+        w = _open(ws)
+        if grouping == "kmeans" and (k is None) == (budget is None):
+            raise InputError("iterate: give exactly one of --k N or --budget N for the new iteration")
+        new, notes = next_iteration(w, force=force)
+        _print_notes(notes)
+        if new is not None:
+            print(run_cluster(w, k=k, budget=budget, grouping=grouping, reference=reference, seed=seed).summary())
+
+    @app.command("status")
+    def status_cmd(
+        ws: Path = WS_ARG,
+        plot: Optional[Path] = typer.Option(None, "--plot", help="Where to write the PNG (default WS/status.png)."),
+    ):
+        """Counts per stage and iteration, and a PNG plot of the decisions per iteration."""
+        from every9d.pipeline.status import status_plot, status_table, verification_table
+
+        w = _open(ws)
+        print(status_table(w))
+        if w.iterations():
+            print("\nverification statistics:")
+            print(verification_table(w))
+        print(f"\nplot: {status_plot(w, plot)}")
+
+    @app.command("export")
+    def export_cmd(
+        ws: Path = WS_ARG,
+        out: Path = typer.Option(..., "--out", help="Output directory (poses.jsonl, videos.jsonl)."),
+    ):
+        """Write every accepted video's per-frame 9D poses in the evaluator's JSONL format."""
+        from every9d.pipeline.export import export
+
+        print(export(_open(ws), out).summary())

@@ -1,0 +1,193 @@
+"""Where per-video and per-pair work runs: in-process, a local process pool, or Ray tasks.
+
+Every executor has `run(fn, tasks) -> iterator of Outcome`, yielding each task's outcome as soon
+as it completes (in completion order, not submission order) and keeping at most `max_in_flight`
+tasks submitted, so that the driver can record each result in the workspace as it arrives: a crash
+of the driver loses only the tasks in flight. `fn` must be a module-level function (it is pickled
+by reference) taking one picklable task; an exception inside it becomes a failed Outcome carrying
+the message, and the run goes on with the other tasks.
+"""
+
+from __future__ import annotations
+
+import os
+import traceback
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Iterator
+
+from every9d.errors import Every9DError, InputError, require
+
+EXECUTORS = ("local", "ray")
+_THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+@dataclass
+class Outcome:
+    """The result of one task: `value` if ok, else `error` (one line)."""
+
+    task: Any
+    ok: bool
+    value: Any = None
+    error: str | None = None
+
+
+def describe_error(exc: BaseException) -> str:
+    """One line: a user error's own message, else the type, message and the innermost frame."""
+    if isinstance(exc, Every9DError):
+        return str(exc)
+    tb = traceback.extract_tb(exc.__traceback__)
+    where = f" (at {os.path.basename(tb[-1].filename)}:{tb[-1].lineno})" if tb else ""
+    return f"{type(exc).__name__}: {exc}{where}".replace("\n", " ")
+
+
+def safe_call(fn: Callable[[Any], Any], task: Any) -> tuple[bool, Any, str | None]:
+    """Run fn(task) and return (ok, value, error) instead of raising."""
+    try:
+        return True, fn(task), None
+    except Exception as exc:  # one item's failure must not stop the stage
+        return False, None, describe_error(exc)
+
+
+def _limit_threads(threads: int) -> None:
+    # Runs in each pool worker before any numeric library is imported there: N workers x all cores
+    # of BLAS/torch threads each would oversubscribe the machine.
+    for var in _THREAD_VARS:
+        os.environ.setdefault(var, str(threads))
+
+
+class SerialExecutor:
+    """Runs tasks one after the other in this process (workers=1; easiest to debug)."""
+
+    name = "serial"
+    workers = 1
+
+    def run(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[Outcome]:
+        for task in tasks:
+            ok, value, error = safe_call(fn, task)
+            yield Outcome(task, ok, value, error)
+
+    def close(self) -> None:
+        pass
+
+
+class ProcessExecutor:
+    """A local pool of `workers` processes (spawned: no state inherited from the driver)."""
+
+    name = "local"
+
+    def __init__(self, workers: int, threads_per_worker: int = 1, max_in_flight: int | None = None):
+        if workers < 1:
+            raise InputError(f"--workers: expected a positive number, got {workers}")
+        self.workers = workers
+        self.threads_per_worker = threads_per_worker
+        self.max_in_flight = max_in_flight or 2 * workers
+        self._pool = None
+
+    def _new_pool(self):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        return ProcessPoolExecutor(
+            max_workers=self.workers, mp_context=mp.get_context("spawn"),
+            initializer=_limit_threads, initargs=(self.threads_per_worker,),
+        )
+
+    def run(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[Outcome]:
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        if self._pool is None:
+            self._pool = self._new_pool()
+        it = iter(tasks)
+        pending: dict = {}
+        exhausted = False
+        while True:
+            while not exhausted and len(pending) < self.max_in_flight:
+                try:
+                    task = next(it)
+                except StopIteration:
+                    exhausted = True
+                    break
+                pending[self._pool.submit(safe_call, fn, task)] = task
+            if not pending:
+                return
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            broken = False
+            for fut in done:
+                task = pending.pop(fut)
+                try:
+                    ok, value, error = fut.result()
+                except BrokenProcessPool:
+                    broken = True
+                    ok, value, error = False, None, "worker process died (killed or out of memory)"
+                yield Outcome(task, ok, value, error)
+            if broken:  # every other in-flight task died with the pool: report them, start a fresh pool
+                for fut, task in list(pending.items()):
+                    yield Outcome(task, False, None, "worker process died (killed or out of memory)")
+                pending.clear()
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = self._new_pool()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+class RayExecutor:
+    """Tasks on a Ray cluster: `address` None starts (or joins, via RAY_ADDRESS) a local Ray,
+    "auto" or "ray://host:port" joins an existing one. Workers must have every9d importable."""
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, cpus_per_task: float = 1.0, max_in_flight: int | None = None, init_kwargs: dict | None = None):
+        self.ray = require("ray", "ray", "the Ray executor")
+        if not self.ray.is_initialized():
+            kwargs = {"include_dashboard": False, "log_to_driver": False, **(init_kwargs or {})}
+            try:
+                self.ray.init(address=address, **kwargs)
+            except ConnectionError as exc:
+                raise InputError(f"--address {address}: cannot connect to a Ray cluster ({exc})") from exc
+        self.cpus_per_task = cpus_per_task
+        total = float(self.ray.cluster_resources().get("CPU", 1.0))
+        self.workers = max(1, int(total // cpus_per_task))
+        self.max_in_flight = max_in_flight or 2 * self.workers
+        self._remote = self.ray.remote(num_cpus=cpus_per_task, max_retries=0)(safe_call)
+
+    def run(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[Outcome]:
+        ray = self.ray
+        it = iter(tasks)
+        pending: dict = {}
+        exhausted = False
+        while True:
+            while not exhausted and len(pending) < self.max_in_flight:
+                try:
+                    task = next(it)
+                except StopIteration:
+                    exhausted = True
+                    break
+                pending[self._remote.remote(fn, task)] = task
+            if not pending:
+                return
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                task = pending.pop(ref)
+                try:
+                    ok, value, error = ray.get(ref)
+                except Exception as exc:  # the worker itself died (ray.exceptions.WorkerCrashedError, ...)
+                    ok, value, error = False, None, f"Ray task failed: {describe_error(exc)}"
+                yield Outcome(task, ok, value, error)
+
+    def close(self) -> None:
+        pass  # the Ray runtime belongs to the caller (or to this process' lifetime)
+
+
+def make_executor(kind: str = "local", workers: int | None = None, address: str | None = None):
+    """`kind` "local": serial if workers == 1 else a process pool (default: all cores);
+    "ray": Ray tasks on the cluster at `address`."""
+    if kind == "local":
+        n = workers if workers is not None else (os.cpu_count() or 1)
+        return SerialExecutor() if n == 1 else ProcessExecutor(n)
+    if kind == "ray":
+        return RayExecutor(address=address)
+    raise InputError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {kind!r}")
