@@ -19,6 +19,9 @@ from every9d.reconstruction import (
     get_backend,
     reconstruct,
 )
+from every9d.reconstruction import ColmapConfig
+from every9d.reconstruction.colmap_backend import pair_list
+from every9d.reconstruction.mono_depth import fit_scale
 from every9d.reconstruction.masking import (
     multiview_mask,
     multiview_votes,
@@ -76,6 +79,44 @@ def render_box_scene(cam: Camera, extent=BOX_EXTENT, ground=True):
     zdir = d @ cam.R[2]  # z-depth = ray length * cos(angle to the optical axis)
     depth = np.where(np.isfinite(t), t * zdir, 0.0)
     return depth.reshape(cam.height, cam.width).astype(np.float32), obj.reshape(cam.height, cam.width).astype(np.float32)
+
+
+_WAVES = np.random.default_rng(123).normal(size=(40, 3)) * 25.0  # spatial frequencies (rad/m)
+_PHASES = np.random.default_rng(124).uniform(0, 2 * np.pi, (40, 3))
+
+
+def texture(points: np.ndarray) -> np.ndarray:
+    """A fixed random 3D colour field (N, 3) uint8: sums of plane waves, blobby enough for SIFT."""
+    arg = points @ _WAVES.T  # (N, 40)
+    rgb = np.stack([np.sin(arg + _PHASES[:, c]).sum(1) for c in range(3)], 1) / np.sqrt(20)
+    return np.clip(128 + 90 * np.tanh(rgb), 0, 255).astype(np.uint8)
+
+
+def render_textured(cam: Camera, extent=BOX_EXTENT):
+    """Image (H, W, 3) uint8, depth (H, W) and mask (H, W) of the textured box-on-ground scene."""
+    depth, mask = render_box_scene(cam, extent)
+    o, d = pixel_rays(cam)
+    z = depth.ravel()
+    t = z / (d @ cam.R[2])
+    pts = o + t[:, None] * d
+    img = texture(pts)
+    img[z <= 0] = 40  # sky
+    return img.reshape(cam.height, cam.width, 3), depth, mask
+
+
+def textured_sequence(n=24, width=320, height=240, f=280.0, seed=0) -> Sequence:
+    cams = orbit_cameras(n, radius=1.0, height=0.55, width=width, height_px=height, f=f, jitter=0.02, seed=seed)
+    frames = [render_textured(c) for c in cams]
+    return Sequence(
+        video_id="analytic/textured_box",
+        category="box",
+        frame_numbers=np.arange(n),
+        images=CallableSource(n, lambda i: frames[i][0]),
+        cameras=cams,
+        masks=CallableSource(n, lambda i: frames[i][2]),
+        depths=CallableSource(n, lambda i: frames[i][1]),
+        gt=GroundTruth(Similarity(), BOX_EXTENT),
+    )
 
 
 def dilate(mask: np.ndarray, r: int) -> np.ndarray:
@@ -278,3 +319,62 @@ def test_reconstruction_roundtrips_through_save(tmp_path):
     back = ObjectReconstruction.load(tmp_path / "r.npz")
     np.testing.assert_allclose(back.object_points, rec.object_points)
     assert back.stats["object_points"] == len(rec.object_points)
+
+
+# ---------------------------------------------------------------- colmap backend
+
+
+def test_pair_list_has_sequential_overlap_and_loop_pairs():
+    pairs = pair_list(10, overlap=2, loop_frames=2)
+    assert (0, 1) in pairs and (0, 2) in pairs and (0, 3) not in pairs
+    assert {(0, 8), (0, 9), (1, 8), (1, 9)} <= set(pairs)  # last frames with the first ones
+    assert all(i < j for i, j in pairs) and len(set(pairs)) == len(pairs)
+
+
+def test_robust_scale_fit_ignores_outliers():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0.5, 3, 300)
+    y = 2.5 * x * np.exp(rng.normal(scale=0.01, size=300))
+    y[:60] = rng.uniform(0.1, 20, 60)  # 20% wrong (occluded / mismatched) points
+    assert fit_scale(x, y) == pytest.approx(2.5, rel=0.01)
+    assert np.median(y / x) != pytest.approx(2.5, rel=0.001)  # the plain median is biased
+
+
+def rotation_errors_after_similarity(rec, seq):
+    """Per-camera rotation error (degrees) after aligning camera centres to the truth (Umeyama)."""
+    from every9d.geometry import umeyama
+    from every9d.geometry.rotations import geodesic_angle
+
+    pos = [int(np.nonzero(seq.frame_numbers == f)[0][0]) for f in rec.frame_numbers]
+    src = np.stack([c.center for c in rec.cameras])
+    dst = np.stack([seq.cameras[p].center for p in pos])
+    R, t, s = umeyama(src, dst)
+    # world_rec = R^T (x_gt - t) / s  =>  R_cam_gt = R_cam_rec @ R^T
+    errs = np.degrees([geodesic_angle(c.R @ R.T, seq.cameras[p].R) for c, p in zip(rec.cameras, pos)])
+    return errs, (R, t, s)
+
+
+@pytest.mark.slow
+def test_colmap_recovers_cameras_and_object_of_a_textured_orbit():
+    seq = textured_sequence(24)
+    rec = reconstruct(seq, ReconstructionConfig(backend="colmap", n_frames=24, colmap=ColmapConfig(num_threads=2)))
+    assert rec.backend == "colmap" and rec.stats["registered"] == 24
+    errs, (R, t, s) = rotation_errors_after_similarity(rec, seq)
+    assert errs.max() < 2.0
+    # shared intrinsics estimated: focal close to the truth (280 px)
+    assert {round(c.K[0, 0], 6) for c in rec.cameras} == {round(rec.cameras[0].K[0, 0], 6)}
+    assert rec.cameras[0].K[0, 0] == pytest.approx(280.0, rel=0.02)
+    # the depth scale fit undoes the similarity: SfM units = sensor units * scale
+    assert rec.stats["depth_scale"] == pytest.approx(1.0 / s, rel=0.02)
+    obj = s * rec.object_points @ R.T + t
+    assert (distance_to_box_surface(obj) < 0.01).mean() >= 0.95
+    assert rec.stats["dataset_from_recon"]["scale"] == pytest.approx(s, rel=1e-6)
+
+
+def test_colmap_too_few_registered_frames_is_a_clear_error():
+    rng = np.random.default_rng(0)
+    noise = [rng.integers(0, 255, (96, 128, 3), dtype=np.uint8) for _ in range(4)]  # nothing to match
+    seq = Sequence("noise/x", "", np.arange(4), CallableSource(4, lambda i: noise[i]),
+                   masks=CallableSource(4, lambda i: np.ones((96, 128), np.float32)))
+    with pytest.raises(ReconstructionFailed, match="COLMAP registered"):
+        reconstruct(seq, ReconstructionConfig(backend="colmap", n_frames=4, colmap=ColmapConfig(num_threads=2)))

@@ -30,6 +30,7 @@ class ColmapConfig:
         min_registered_fraction: fail with a clear error if fewer frames register.
         min_registered_frames: ... or fewer than this many.
         num_threads: -1 = all cores (does not change results beyond RANSAC randomness).
+        verbose: let COLMAP log at INFO level (else warnings and errors only).
     """
 
     camera_model: str = "SIMPLE_PINHOLE"
@@ -42,6 +43,7 @@ class ColmapConfig:
     min_registered_fraction: float = 0.5
     min_registered_frames: int = 3
     num_threads: int = field(default=-1, metadata={"cache": False})
+    verbose: bool = field(default=False, metadata={"cache": False})
 
 
 @dataclass

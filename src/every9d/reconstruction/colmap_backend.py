@@ -1,0 +1,223 @@
+"""The `colmap` backend: SIFT + matching + incremental mapping with pycolmap, densified with depth.
+
+Frames are written to a temporary folder in video order; features are matched exhaustively for
+short videos, otherwise along an explicit pair list (each frame with the next `overlap` frames, and
+the last `loop_frames` with the first ones to close the orbit). The largest model is converted to
+every9d cameras: COLMAP's `cam_from_world` is already the OpenCV convention (x right, y down, z
+forward; X_cam = R X_world + t) and its pixel origin is the top-left corner of the top-left pixel,
+as ours. Object candidates are the triangulated points plus, when `densify_with_depth`, depth maps
+(the sequence's, scaled to the SfM frame by a robust fit, or monocular depth aligned per frame)
+unprojected inside the masks.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from every9d.data.sequence import Sequence
+from every9d.errors import require
+from every9d.geometry import Camera
+from every9d.reconstruction.backends import BackendResult, ReconstructionFailed, register_backend
+from every9d.reconstruction.config import ColmapConfig, ReconstructionConfig
+from every9d.reconstruction.masking import unproject_depth
+
+
+def pair_list(n: int, overlap: int, loop_frames: int) -> list[tuple[int, int]]:
+    """Frame pairs (i < j): sequential neighbours within `overlap` plus last-vs-first loop pairs."""
+    pairs = {(i, j) for i in range(n) for j in range(i + 1, min(n, i + overlap + 1))}
+    L = min(loop_frames, n // 2)
+    pairs |= {(j, i) if j < i else (i, j) for i in range(n - L, n) for j in range(L) if i != j}
+    return sorted(pairs)
+
+
+def _shared_intrinsics(seq: Sequence) -> bool:
+    if seq.cameras is None:
+        return True  # one video, one camera
+    K0 = seq.cameras[0].K
+    return all(np.allclose(c.K, K0) and (c.width, c.height) == (seq.cameras[0].width, seq.cameras[0].height) for c in seq.cameras)
+
+
+def run_colmap(seq: Sequence, cfg: ColmapConfig, seed: int = 0):
+    """pycolmap SfM on the frames of `seq`; returns (largest pycolmap.Reconstruction, image names)."""
+    pycolmap = require("pycolmap", "sfm", "the colmap reconstruction backend")
+    level = pycolmap.logging.minloglevel
+    if not cfg.verbose:
+        pycolmap.logging.minloglevel = 1  # glog WARNING
+    try:
+        return _run_colmap(pycolmap, seq, cfg, seed)
+    finally:
+        pycolmap.logging.minloglevel = level
+
+
+def _run_colmap(pycolmap, seq: Sequence, cfg: ColmapConfig, seed: int):
+    from PIL import Image
+
+    with tempfile.TemporaryDirectory(prefix="every9d_colmap_") as tmp:
+        tmp = Path(tmp)
+        img_dir = tmp / "images"
+        img_dir.mkdir()
+        names = [f"{i:06d}.png" for i in range(len(seq))]
+        for i, name in enumerate(names):
+            Image.fromarray(np.asarray(seq.image(i))[..., :3]).save(img_dir / name)
+        db = tmp / "database.db"
+
+        reader = pycolmap.ImageReaderOptions()
+        shared = _shared_intrinsics(seq)
+        known = cfg.use_known_intrinsics and seq.cameras is not None
+        if known:
+            K = seq.cameras[0].K
+            reader.camera_model = "PINHOLE"
+            reader.camera_params = f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"
+        else:
+            reader.camera_model = cfg.camera_model
+        extraction = pycolmap.FeatureExtractionOptions()
+        extraction.max_image_size = cfg.max_image_size
+        extraction.num_threads = cfg.num_threads
+        extraction.use_gpu = False
+        extraction.sift.max_num_features = cfg.max_num_features
+        mode = pycolmap.CameraMode.SINGLE if shared else pycolmap.CameraMode.PER_IMAGE
+        pycolmap.extract_features(
+            db, img_dir, image_names=names, camera_mode=mode, reader_options=reader,
+            extraction_options=extraction, device=pycolmap.Device.cpu,
+        )
+
+        matching = pycolmap.FeatureMatchingOptions()
+        matching.num_threads = cfg.num_threads
+        matching.use_gpu = False
+        if len(seq) <= cfg.exhaustive_max_frames:
+            pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
+        else:
+            pairs_file = tmp / "pairs.txt"
+            pairs_file.write_text("".join(f"{names[i]} {names[j]}\n" for i, j in pair_list(len(seq), cfg.overlap, cfg.loop_frames)))
+            pairing = pycolmap.ImportedPairingOptions()
+            pairing.match_list_path = str(pairs_file)
+            pycolmap.match_image_pairs(db, matching_options=matching, pairing_options=pairing, device=pycolmap.Device.cpu)
+
+        opts = pycolmap.IncrementalPipelineOptions()
+        opts.num_threads = cfg.num_threads
+        opts.random_seed = seed
+        if known:
+            opts.ba_refine_focal_length = False
+            opts.ba_refine_principal_point = False
+            opts.ba_refine_extra_params = False
+        out_dir = tmp / "sparse"
+        out_dir.mkdir()
+        models = pycolmap.incremental_mapping(db, img_dir, out_dir, options=opts)
+    if not models:
+        raise ReconstructionFailed(f"sequence {seq.video_id}: COLMAP registered no images (too few matches)")
+    best = max(models.values(), key=lambda r: r.num_reg_images())
+    return best, names
+
+
+def convert(rec, names: list[str]) -> tuple[np.ndarray, list[Camera], np.ndarray, np.ndarray, dict]:
+    """COLMAP model -> (positions (F',), cameras, points (N, 3), colours (N, 3) uint8, observations).
+
+    observations maps a position to (uv (k, 2), point xyz (k, 3)) of its triangulated keypoints.
+    """
+    pos_of = {n: i for i, n in enumerate(names)}
+    items = []
+    for image in rec.images.values():
+        if not image.has_pose:
+            continue
+        cfw = image.cam_from_world()
+        cam = rec.cameras[image.camera_id]
+        K = np.asarray(cam.calibration_matrix(), dtype=np.float64)
+        camera = Camera.from_Rt(K, np.asarray(cfw.rotation.matrix()), np.asarray(cfw.translation), cam.width, cam.height)
+        uv, xyz = [], []
+        for p2 in image.points2D:
+            if p2.has_point3D():
+                uv.append(p2.xy)
+                xyz.append(rec.points3D[p2.point3D_id].xyz)
+        obs = (np.asarray(uv, dtype=np.float64).reshape(-1, 2), np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
+        items.append((pos_of[image.name], camera, obs))
+    items.sort(key=lambda x: x[0])
+    positions = np.array([p for p, _, _ in items], dtype=np.int64)
+    cameras = [c for _, c, _ in items]
+    observations = {p: o for p, _, o in items}
+    pts = rec.points3D
+    xyz = np.array([p.xyz for p in pts.values()], dtype=np.float64).reshape(-1, 3)
+    col = np.array([p.color for p in pts.values()], dtype=np.uint8).reshape(-1, 3)
+    return positions, cameras, xyz, col, observations
+
+
+def densify(
+    seq: Sequence,
+    positions: np.ndarray,
+    cameras: list[Camera],
+    masks: list[np.ndarray],
+    observations: dict,
+    config: ReconstructionConfig,
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Depth-unprojected object candidates in the SfM frame (see module docstring)."""
+    stats: dict = {}
+    pts, cols = [], []
+    if seq.depths is not None:
+        # one global scale: sensor depth is metric and consistent across the frames of a video
+        x, y = [], []
+        for p, cam in zip(positions, cameras):
+            uv, xyz = observations[int(p)]
+            if len(uv) == 0:
+                continue
+            d = np.asarray(seq.depth(int(p)), dtype=np.float64)
+            h, w = d.shape
+            ix = np.clip((uv[:, 0] * w / cam.width).astype(int), 0, w - 1)
+            iy = np.clip((uv[:, 1] * h / cam.height).astype(int), 0, h - 1)
+            x.append(d[iy, ix])
+            y.append(cam.cam_from_world.apply(xyz)[:, 2])
+        from every9d.reconstruction.mono_depth import fit_scale
+
+        scale = fit_scale(np.concatenate(x), np.concatenate(y))
+        stats["depth_scale"] = scale
+        stats["densified_from"] = "sequence depth"
+        for p, cam in zip(positions, cameras):
+            q, c = unproject_depth(seq.depth(int(p)), cam, config.depth_stride, masks[int(p)], config.mask_threshold,
+                                   image=seq.image(int(p)), scale=scale)
+            pts.append(q)
+            cols.append(c)
+    elif config.mono_depth:
+        from every9d.reconstruction.mono_depth import MonoDepth, align_depth
+
+        model = MonoDepth.from_pretrained(config.mono_depth_model, device=config.device)
+        stats["densified_from"] = f"monocular depth ({model.kind})"
+        for p, cam in zip(positions, cameras):
+            uv, xyz = observations[int(p)]
+            if len(uv) < 10:
+                continue
+            image = seq.image(int(p))
+            depth = align_depth(model.predict(image), uv, cam.cam_from_world.apply(xyz)[:, 2], kind=model.kind, seed=config.seed)
+            q, c = unproject_depth(depth, cam, config.depth_stride, masks[int(p)], config.mask_threshold, image=image)
+            pts.append(q)
+            cols.append(c)
+    if not pts:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.uint8), stats
+    return np.concatenate(pts), np.concatenate(cols), stats
+
+
+@register_backend("colmap")
+def colmap_backend(seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig) -> BackendResult:
+    """SfM cameras and points with pycolmap; see the module docstring."""
+    cfg = config.colmap
+    rec, names = run_colmap(seq, cfg, seed=config.seed)
+    positions, cameras, xyz, col, observations = convert(rec, names)
+    need = max(cfg.min_registered_frames, int(np.ceil(cfg.min_registered_fraction * len(seq))))
+    if len(positions) < need:
+        raise ReconstructionFailed(
+            f"sequence {seq.video_id}: COLMAP registered {len(positions)} of {len(seq)} frames, "
+            f"fewer than the {need} required (ColmapConfig.min_registered_fraction/min_registered_frames)"
+        )
+    stats = {
+        "registered": int(len(positions)),
+        "sfm_points": int(len(xyz)),
+        "mean_reprojection_error": float(rec.compute_mean_reprojection_error()),
+    }
+    cand, cand_col = xyz, col
+    if config.densify_with_depth:
+        dense, dense_col, dstats = densify(seq, positions, cameras, masks, observations, config)
+        stats.update(dstats)
+        stats["densified_points"] = int(len(dense))
+        cand = np.concatenate([xyz, dense])
+        cand_col = np.concatenate([col, dense_col])
+    return BackendResult(positions=positions, cameras=cameras, points=xyz, candidates=cand, candidate_colors=cand_col, stats=stats)
