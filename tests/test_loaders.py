@@ -452,7 +452,7 @@ def test_plain_video_file_and_folder(tmp_path, long_video):
 def test_plain_video_truncated_fails_alone(tmp_path, long_video):
     import shutil
 
-    root = tmp_path / "videos"
+    root = tmp_path / "my videos"  # a space in the path: LoadFailure.path must still be the whole path
     root.mkdir()
     shutil.copy(long_video, root / "good.mp4")
     shutil.copy(long_video, root / "bad.mp4")

@@ -64,13 +64,13 @@ def iter_sequences(
 
 
 def _path_in(message: str, root: Path) -> str:
-    """The file an error message names (the first path under `root` it mentions), else `root`."""
+    """The file an error message names: the first path under `root` it mentions (messages put ": "
+    after a path, so paths with spaces survive), else `root` itself."""
     root_s = str(root)
-    for token in re.split(r"[\s'\"(),]+", message):
-        token = token.rstrip(":;")
-        if token.startswith(root_s):
-            return token
-    return root_s
+    m = re.search(re.escape(root_s) + r"[^:\n]*", message)
+    if not m:
+        return root_s
+    return m.group(0).rstrip(" .,;)'\"")
 
 
 # ----------------------------------------------------------------------------------------------
