@@ -1,0 +1,159 @@
+"""Image feature backends, looked up by name.
+
+Every backend maps a batch of RGB images `(B, H, W, 3) uint8` to
+- `dense(images) -> (B, D, h, w) float32`: a feature map; cell (r, c) describes the input pixels
+  [c*sx, (c+1)*sx) x [r*sy, (r+1)*sy) of the image, where (sx, sy) = (W/w, H/h), i.e. the map covers
+  the whole image (inputs are resized to a multiple of the backend's stride first);
+- `global_features(images) -> (B, Dg) float32`: one descriptor per image;
+- `extract(images) -> (dense, global)`: both from one forward pass.
+
+Inputs are resized so that their longer side is about `image_size` (rounded to a multiple of
+`size_multiple`), scaled to [0, 1] and normalised with the ImageNet mean/std, and processed in batches
+of `batch_size` under `torch.no_grad` on `device`. Extractors are cached per (name, options) within a
+process, so asking for the same backend twice does not load the weights twice.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+import numpy as np
+
+from every9d.errors import InputError, require
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+# name -> "module:factory"; modules are imported on first use (they import torch/transformers).
+_REGISTRY: dict[str, str] = {
+    "efficientnet-lite0": "every9d.features.efficientnet:EfficientNetLite0",
+    "dinov2": "every9d.features.dino:Dinov2Extractor",
+    "dinov3": "every9d.features.dino:Dinov3Extractor",
+    "rgb": "every9d.features.rgb:RGBExtractor",
+}
+_INSTANCES: dict[tuple, "Extractor"] = {}
+
+
+def available() -> list[str]:
+    """Names accepted by `get_extractor` (and by the CLI's `--feature-backend`)."""
+    return sorted(_REGISTRY)
+
+
+def register(name: str, target: str) -> None:
+    """Add a backend: `target` is "module:callable" returning an `Extractor`."""
+    _REGISTRY[name] = target
+
+
+def get_extractor(name: str, **options: Any) -> "Extractor":
+    """The backend `name` built with `options` (cached per process; see the module docstring)."""
+    if name not in _REGISTRY:
+        raise InputError(f"feature backend {name!r} is unknown; expected one of {', '.join(available())}")
+    key = (name, repr(sorted(options.items())))
+    if key not in _INSTANCES:
+        module, attr = _REGISTRY[name].split(":")
+        factory = getattr(importlib.import_module(module), attr)
+        try:
+            _INSTANCES[key] = factory(**options)
+        except TypeError as exc:
+            raise InputError(f"feature backend {name!r}: bad options {sorted(options)} ({exc})") from exc
+    return _INSTANCES[key]
+
+
+def _torch():
+    return require("torch", "neural", "image feature extraction")
+
+
+def check_images(images: np.ndarray) -> np.ndarray:
+    images = np.asarray(images)
+    if images.ndim != 4 or images.shape[-1] != 3 or images.dtype != np.uint8:
+        raise InputError(f"feature extraction: images must be (B, H, W, 3) uint8, got {images.shape} {images.dtype}")
+    return images
+
+
+class Extractor:
+    """Base class: preprocessing and batching; subclasses implement `_forward(x, want_dense, want_global)`.
+
+    Attributes (set by subclasses):
+        name: registry name.
+        dim: D of the dense map; global_dim: Dg of the global descriptor.
+        stride: input pixels per dense-map cell (at the network's input resolution).
+        size_multiple: inputs are resized to a multiple of this.
+    """
+
+    name = "base"
+    dim = 0
+    global_dim = 0
+    stride = 1
+    size_multiple = 1
+    normalize_input = True
+
+    def __init__(self, image_size: int = 224, device: str = "cpu", batch_size: int = 16):
+        if int(image_size) < self.size_multiple:
+            raise InputError(f"feature backend {self.name}: image_size must be >= {self.size_multiple}, got {image_size}")
+        self.image_size = int(image_size)
+        self.batch_size = max(1, int(batch_size))
+        torch = _torch()
+        try:
+            self.device = torch.device(device)
+        except (RuntimeError, TypeError) as exc:
+            raise InputError(f"feature backend {self.name}: bad torch device {device!r} ({exc})") from exc
+
+    # ---- preprocessing -------------------------------------------------------------------------
+    def input_size(self, height: int, width: int) -> tuple[int, int]:
+        """(H', W') the network sees for an (height, width) image."""
+        m = self.size_multiple
+        s = self.image_size / max(height, width)
+        return max(m, int(round(height * s / m)) * m), max(m, int(round(width * s / m)) * m)
+
+    def preprocess(self, images: np.ndarray):
+        """(B, H, W, 3) uint8 -> (B, 3, H', W') float32 tensor on the device, normalised."""
+        torch = _torch()
+        import torch.nn.functional as F
+
+        x = torch.from_numpy(np.ascontiguousarray(images)).to(self.device).permute(0, 3, 1, 2).float().div_(255.0)
+        size = self.input_size(*images.shape[1:3])
+        if tuple(x.shape[-2:]) != size:
+            x = F.interpolate(x, size=size, mode="bilinear", align_corners=False, antialias=True).clamp_(0.0, 1.0)
+        if self.normalize_input:
+            mean = torch.tensor(IMAGENET_MEAN, device=self.device).view(1, 3, 1, 1)
+            std = torch.tensor(IMAGENET_STD, device=self.device).view(1, 3, 1, 1)
+            x = (x - mean) / std
+        return x
+
+    # ---- public API ----------------------------------------------------------------------------
+    def _run(self, images: np.ndarray, want_dense: bool, want_global: bool):
+        torch = _torch()
+        images = check_images(images)
+        dense, glob = [], []
+        with torch.no_grad():
+            for start in range(0, len(images), self.batch_size):
+                x = self.preprocess(images[start : start + self.batch_size])
+                d, g = self._forward(x, want_dense, want_global)
+                if want_dense:
+                    dense.append(d.float().cpu().numpy())
+                if want_global:
+                    glob.append(g.float().cpu().numpy())
+        h, w = (s // self.stride for s in self.input_size(*images.shape[1:3]))
+        d_out = np.concatenate(dense) if dense else np.zeros((0, self.dim, h, w), np.float32)
+        g_out = np.concatenate(glob) if glob else np.zeros((0, self.global_dim), np.float32)
+        return d_out.astype(np.float32, copy=False), g_out.astype(np.float32, copy=False)
+
+    def dense(self, images: np.ndarray) -> np.ndarray:
+        """(B, H, W, 3) uint8 -> (B, D, h, w) float32 feature maps."""
+        return self._run(images, True, False)[0]
+
+    def global_features(self, images: np.ndarray) -> np.ndarray:
+        """(B, H, W, 3) uint8 -> (B, Dg) float32 image descriptors."""
+        return self._run(images, False, True)[1]
+
+    def extract(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Both `dense` and `global_features` from one forward pass."""
+        return self._run(images, True, True)
+
+    def _forward(self, x, want_dense: bool, want_global: bool):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def describe(self) -> dict:
+        """Plain-data description stored in the surface's meta."""
+        return {"backend": self.name, "dim": self.dim, "global_dim": self.global_dim, "stride": self.stride, "image_size": self.image_size}

@@ -1,0 +1,99 @@
+"""Configuration of the feature stage: backend, projection onto the surface, video embedding."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from every9d.errors import InputError
+
+
+@dataclass
+class FeatureConfig:
+    """How image features are extracted, projected onto a video's surface and pooled per video.
+
+    Backend:
+        backend: registry name (`every9d.features.backends.available()`): "efficientnet-lite0"
+            (default, ImageNet weights shipped on PyPI), "dinov2", "dinov3", "rgb" (no network).
+        backend_options: extra keyword options of the backend (e.g. {"dense_stride": 16} for
+            efficientnet-lite0, {"path": "/models/dinov3-vits16"} for the DINO backends).
+        image_size: network input resolution in pixels (longer side; the crops used here are square).
+        device: torch device; not part of the cache key (results do not depend on it).
+        batch_size: frames per forward pass; not part of the cache key.
+
+    Projection (`project_features`):
+        max_frames: at most this many of the reconstruction's frames are used (uniformly spread);
+            None = all of them.
+        crop_margin: each frame is cropped to a square around the mesh's projection, enlarged by
+            this fraction on every side, so that the object fills the network input (the features
+            are sampled from the crop; the cameras stay those of the full frame).
+        zbuffer_size: longer side in pixels of the depth buffer used for the visibility test.
+        depth_eps: a vertex is visible if its depth <= z-buffer + depth_eps * (mesh bounding-box
+            diagonal), i.e. the tolerance is relative to the object's size.
+        mask_threshold: a vertex observation counts only where the object mask (bilinearly sampled
+            at the vertex's projection) is >= this; ignored when the video has no masks.
+        max_views: at most this many observations per vertex, chosen by farthest-point sampling of
+            the viewing directions (so they spread over the views, not clump in a slow part of the
+            video); None = all visible views.
+        normalize: L2-normalise each observation f_i^k (distances then do not depend on the
+            backend's feature scale).
+        pca_dim: reduce the feature dimension to this (None = keep the backend's D).
+        pca_mode: "fixed" = a seeded random orthonormal projection shared by every video (features
+            of different videos stay comparable; distances are preserved approximately,
+            Johnson-Lindenstrauss); "video" = PCA fitted on this video's observations; its mean and
+            basis are stored in `FeaturedSurface.meta["pca_mean"]`, `meta["pca_basis"]` (lists),
+            and features of two videos are only comparable after mapping back with them.
+
+    Video embedding (`video_embedding`):
+        embedding_frames: frames sampled uniformly for the embedding (the paper uses 32; 64 was
+            only 1.5 points better).
+        embedding_crop: crop every frame to its mask's bounding box (enlarged by crop_margin, made
+            square) when the video has masks (default True: the embedding then describes the
+            object, not the background); frames whose mask is empty are used whole.
+    """
+
+    backend: str = "efficientnet-lite0"
+    backend_options: dict = field(default_factory=dict)
+    image_size: int = 224
+    device: str = field(default="cpu", metadata={"cache": False})
+    batch_size: int = field(default=16, metadata={"cache": False})
+
+    max_frames: int | None = None
+    crop_margin: float = 0.1
+    zbuffer_size: int = 192
+    depth_eps: float = 0.02
+    mask_threshold: float = 0.5
+    max_views: int | None = 16
+    normalize: bool = True
+    pca_dim: int | None = None
+    pca_mode: str = "fixed"
+
+    embedding_frames: int = 32
+    embedding_crop: bool = True
+
+    def __post_init__(self):
+        if self.image_size < 16:
+            raise InputError(f"FeatureConfig.image_size: expected >= 16 pixels, got {self.image_size}")
+        if self.batch_size < 1:
+            raise InputError(f"FeatureConfig.batch_size: expected >= 1, got {self.batch_size}")
+        if self.zbuffer_size < 8:
+            raise InputError(f"FeatureConfig.zbuffer_size: expected >= 8 pixels, got {self.zbuffer_size}")
+        if self.max_views is not None and self.max_views < 1:
+            raise InputError(f"FeatureConfig.max_views: expected >= 1 or None, got {self.max_views}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise InputError(f"FeatureConfig.max_frames: expected >= 1 or None, got {self.max_frames}")
+        if self.pca_dim is not None and self.pca_dim < 1:
+            raise InputError(f"FeatureConfig.pca_dim: expected >= 1 or None, got {self.pca_dim}")
+        if self.pca_mode not in ("fixed", "video"):
+            raise InputError(f"FeatureConfig.pca_mode: expected 'fixed' or 'video', got {self.pca_mode!r}")
+        if self.embedding_frames < 1:
+            raise InputError(f"FeatureConfig.embedding_frames: expected >= 1, got {self.embedding_frames}")
+        if not 0.0 <= self.mask_threshold <= 1.0:
+            raise InputError(f"FeatureConfig.mask_threshold: expected a value in [0, 1], got {self.mask_threshold}")
+        if self.crop_margin < 0:
+            raise InputError(f"FeatureConfig.crop_margin: expected >= 0, got {self.crop_margin}")
+        if not isinstance(self.backend_options, dict):
+            raise InputError(f"FeatureConfig.backend_options: expected a dict, got {type(self.backend_options).__name__}")
+
+    def extractor_options(self) -> dict:
+        """Keyword options for `get_extractor(self.backend, **options)`."""
+        return {"image_size": self.image_size, "device": self.device, "batch_size": self.batch_size, **self.backend_options}
