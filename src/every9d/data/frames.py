@@ -171,8 +171,9 @@ class VideoIndex:
 
     @property
     def seconds(self) -> np.ndarray:
-        """(N,) frame times in seconds."""
-        return self.pts * self.time_base
+        """(N,) frame times in seconds from the first frame (as OpenCV's CAP_PROP_POS_MSEC counts,
+        which uCO3D's timestamps were read with)."""
+        return (self.pts - self.pts[0]) * self.time_base
 
 
 def _av():
