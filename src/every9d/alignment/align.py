@@ -1,0 +1,314 @@
+"""Cross-instance alignment: the similarity `ref_from_src` between two videos' featured surfaces.
+
+Pipeline (paper "Alignment to Reference", after UOP3D):
+1. centre each surface on its vertex centroid and scale it to unit diameter (max vertex distance);
+2. features: at most `max_views` views per vertex, L2-normalised, projected on the reference's PCA
+   basis; vertex-to-vertex symmetric set-to-set NN distance (`distances.set_distance`);
+3. feature NN both ways and cycle-consistency weights (`correspondences`);
+4. RANSAC: `n_hypotheses` Umeyama similarities of 4 correspondences sampled by cycle consistency,
+   scored with distance fields (Chamfer by grid lookup), the best `rescore_top` re-scored exactly;
+5. Adam refinement from the `top_k` best hypotheses that differ by >= `distinct_deg`;
+6. confidence from the final score terms, inliers, cycle consistency and the margin to the best
+   different rotation.
+
+Every failure (too few vertices, no observed features, NaN, collinear vertices, no valid
+hypothesis) is an `Alignment` with ok=False and a reason, never an exception that stops a batch.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from every9d.alignment.config import AlignConfig
+from every9d.alignment.confidence import CONFIDENCE_FEATURES, confidence_from_features
+from every9d.alignment.correspondences import correspondences, cycle_weights
+from every9d.alignment.distances import DistanceField, FeatureBasis, Objective, _torch, fit_basis, select_views, set_distance
+from every9d.alignment.ransac import distinct_top, rotation_angles, sample_hypotheses
+from every9d.alignment.refine import refine
+from every9d.features.surface import FeaturedSurface
+from every9d.geometry import Similarity, project_to_rotation
+
+
+class AlignmentFailure(Exception):
+    """Internal: a pair that cannot be aligned; becomes `Alignment(ok=False, reason=...)`."""
+
+
+@dataclass
+class Alignment:
+    """Result of aligning a source surface to a reference surface.
+
+    Attributes:
+        ok: False when the pair could not be aligned (then `reason` says why and the numbers are NaN).
+        reason: "" when ok.
+        src_id, ref_id: the surfaces' video ids.
+        ref_from_src: `Similarity` (dst="ref", src="src") mapping src WORLD coordinates to ref
+            WORLD coordinates; None when not ok.
+        total, geo, app: final objective terms, in units of the reference diameter.
+        inlier_fraction: share of feature correspondences within `inlier_threshold` after alignment.
+        cycle_fraction: share of observed vertices whose feature cycle closes within `cycle_threshold`.
+        mean_cycle_weight: mean cycle-consistency weight of the observed vertices (both surfaces).
+        margin: objective gap to the best hypothesis >= `distinct_deg` away in rotation (clipped).
+        n_hypotheses: valid RANSAC hypotheses (of `n_hypotheses` drawn).
+        confidence: probability-like score in [0, 1] that the alignment is right.
+        timings: seconds per step (prepare, features, ransac, refine, total).
+    """
+
+    ok: bool
+    reason: str = ""
+    src_id: str = ""
+    ref_id: str = ""
+    ref_from_src: Similarity | None = None
+    total: float = math.nan
+    geo: float = math.nan
+    app: float = math.nan
+    inlier_fraction: float = math.nan
+    cycle_fraction: float = math.nan
+    mean_cycle_weight: float = math.nan
+    margin: float = math.nan
+    n_hypotheses: int = 0
+    confidence: float = 0.0
+    timings: dict = field(default_factory=dict)
+
+    def confidence_features(self) -> np.ndarray:
+        """(4,) the features of `CONFIDENCE_FEATURES` (for calibration)."""
+        return np.array([getattr(self, name) for name in CONFIDENCE_FEATURES], dtype=np.float64)
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in ("ok", "reason", "src_id", "ref_id", "total", "geo", "app", "inlier_fraction",
+                                           "cycle_fraction", "mean_cycle_weight", "margin", "n_hypotheses", "confidence")}
+        d["ref_from_src"] = None if self.ref_from_src is None else self.ref_from_src.to_dict()
+        d["timings"] = dict(self.timings)
+        return d
+
+
+@dataclass
+class PreparedSurface:
+    """A surface ready for alignment (torch tensors on the config's device).
+
+    centroid (3,) and diameter (float) map world to normalised coordinates x = (X - centroid) / diameter;
+    points (V, 3) normalised; feats (V, K', d) mapped features; valid (V, K') bool; field: the
+    distance field of `points` for coarse hypothesis scoring.
+    """
+
+    video_id: str
+    centroid: np.ndarray
+    diameter: float
+    points: object
+    feats: object
+    valid: object
+    feature_dim: int
+    n_observed: int
+    field: DistanceField
+
+
+@dataclass
+class PreparedReference:
+    """The reference's precomputation, reused by every source of `align_many`."""
+
+    surface: PreparedSurface
+    basis: FeatureBasis
+
+
+def _check_surface(surface: FeaturedSurface, role: str, config: AlignConfig) -> None:
+    name = f"{role} {surface.video_id!r}"
+    V = np.asarray(surface.vertices, dtype=np.float64)
+    if len(V) < config.min_vertices:
+        raise AlignmentFailure(f"{name}: too few vertices ({len(V)} < min_vertices={config.min_vertices})")
+    if not np.all(np.isfinite(V)):
+        raise AlignmentFailure(f"{name}: vertices contain NaN/inf ({int((~np.isfinite(V).all(1)).sum())} of {len(V)})")
+    valid = np.asarray(surface.valid, dtype=bool)
+    n_obs = int(valid.any(1).sum())
+    if n_obs == 0:
+        raise AlignmentFailure(f"{name}: no observed features (valid is all False)")
+    if n_obs < config.min_vertices:
+        raise AlignmentFailure(f"{name}: too few observed vertices ({n_obs} < min_vertices={config.min_vertices})")
+    feats = np.asarray(surface.features)
+    if not np.all(np.isfinite(feats[valid])):
+        raise AlignmentFailure(f"{name}: features contain NaN/inf")
+    sv = np.linalg.svd(V - V.mean(0), compute_uv=False)
+    if sv[0] <= 1e-12:
+        raise AlignmentFailure(f"{name}: degenerate, all vertices coincide")
+    if sv[1] <= 1e-6 * sv[0]:
+        raise AlignmentFailure(f"{name}: degenerate, all vertices are collinear")
+
+
+def _diameter(points) -> float:
+    torch = _torch()
+    d = torch.cdist(points, points)
+    return float(d.max())
+
+
+def prepare_surface(surface: FeaturedSurface, config: AlignConfig, basis: FeatureBasis, role: str = "surface") -> PreparedSurface:
+    """Validate, normalise and map the features of one surface (raises AlignmentFailure)."""
+    torch = _torch()
+    _check_surface(surface, role, config)
+    if basis.mean is not None and surface.feature_dim != basis.mean.shape[0]:
+        raise AlignmentFailure(
+            f"{role} {surface.video_id!r}: feature dimension {surface.feature_dim} differs from the reference's {basis.mean.shape[0]}"
+        )
+    dev = torch.device(config.device)
+    V = np.asarray(surface.vertices, dtype=np.float64)
+    centroid = V.mean(0)
+    pts = torch.as_tensor((V - centroid), dtype=torch.float32, device=dev)
+    diameter = _diameter(pts)
+    pts = pts / diameter
+    f, keep = select_views(np.asarray(surface.features), np.asarray(surface.valid), config.max_views)
+    f = basis.apply(f)
+    f[~keep] = 0.0
+    return PreparedSurface(
+        video_id=surface.video_id,
+        centroid=centroid,
+        diameter=diameter,
+        points=pts,
+        feats=torch.as_tensor(f, device=dev),
+        valid=torch.as_tensor(keep, device=dev),
+        feature_dim=surface.feature_dim,
+        n_observed=int(keep.any(1).sum()),
+        field=DistanceField(pts, config.field_resolution),
+    )
+
+
+def prepare_reference(ref: FeaturedSurface, config: AlignConfig) -> PreparedReference:
+    """Feature basis (normalisation + PCA of the reference's views) and the prepared reference."""
+    _check_surface(ref, "reference", config)
+    f, keep = select_views(np.asarray(ref.features), np.asarray(ref.valid), config.max_views)
+    basis = fit_basis(f, keep, config.pca_dim, config.normalize_features)
+    return PreparedReference(prepare_surface(ref, config, basis, role="reference"), basis)
+
+
+def _world_similarity(R, t, s, src: PreparedSurface, ref: PreparedSurface) -> Similarity:
+    """Normalised y = s R x + t to world: Y = d_r (s R (X - c_s) / d_s + t) + c_r."""
+    R = project_to_rotation(R.detach().cpu().double().numpy())  # float32 round-off
+    s = float(s)
+    t = t.detach().cpu().double().numpy()
+    scale = ref.diameter * s / src.diameter
+    tw = ref.diameter * t + ref.centroid - scale * (R @ src.centroid)
+    return Similarity(R=R, t=tw, scale=scale, dst="ref", src="src")
+
+
+def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConfig) -> Alignment:
+    """Align a prepared source to a prepared reference (raises AlignmentFailure)."""
+    torch = _torch()
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    dev = torch.device(config.device)
+    gen = torch.Generator(device=dev)
+    gen.manual_seed(int(config.seed))
+
+    with torch.no_grad():
+        dist = set_distance(src.feats, src.valid, ref.feats, ref.valid, config.chunk_rows)
+        corr = correspondences(dist, src.points, ref.points)
+        del dist
+    timings["features"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    obs_s, obs_r = corr.a >= 0, corr.b >= 0
+    if config.use_cycle_weights:
+        ws = cycle_weights(corr.c_src, config.tau)
+        wr = cycle_weights(corr.c_ref, config.tau)
+    else:
+        ws, wr = obs_s.float(), obs_r.float()
+    mean_w = float(torch.cat([ws[obs_s], wr[obs_r]]).mean())
+    # unobserved vertices still count for geometry, with the typical observed weight
+    ws_geo = torch.where(obs_s, ws, float(ws[obs_s].mean()))
+    wr_geo = torch.where(obs_r, wr, float(wr[obs_r].mean()))
+    objective = Objective(src.points, ref.points, corr.a, corr.b, ws_geo, wr_geo, ws, wr, config.alpha, src.field, ref.field)
+
+    with torch.no_grad():
+        hyp = sample_hypotheses(
+            src.points, ref.points, corr, config.sample_tau, config.n_hypotheses, config.sample_size, config.max_scale_ratio, gen
+        )
+        if hyp is None or len(hyp[0]) == 0:
+            raise AlignmentFailure("no valid RANSAC hypothesis (degenerate or inconsistent correspondences)")
+        R, t, s = hyp
+        coarse = objective.evaluate(R, t, s, coarse=True)[0]
+        top = torch.argsort(coarse)[: config.rescore_top]
+        R, t, s = R[top], t[top], s[top]
+        full = objective.evaluate(R, t, s)[0]
+        starts = distinct_top(R, full, config.top_k, config.distinct_deg)
+    timings["ransac"] = time.perf_counter() - t1
+
+    t2 = time.perf_counter()
+    Rr, tr, sr, tot = refine(objective, R[starts], t[starts], s[starts], config.refine_steps, config.lr)
+    timings["refine"] = time.perf_counter() - t2
+
+    with torch.no_grad():
+        i = int(torch.argmin(tot))
+        Rb, tb, sb = Rr[i], tr[i], sr[i]
+        total, geo, app = (float(v[0]) for v in objective.evaluate(Rb[None], tb[None], sb[None]))
+        # margin: best objective among hypotheses (refined or not) of a clearly different rotation
+        cand_R = torch.cat([Rr, R])
+        cand_tot = torch.cat([tot, full])
+        far = rotation_angles(cand_R, Rb[None]) >= math.radians(config.distinct_deg)
+        margin = float(cand_tot[far].min()) - total if bool(far.any()) else config.margin_cap
+        margin = float(np.clip(margin, 0.0, config.margin_cap))
+        res = objective.correspondence_residuals(Rb, tb, sb)
+        inlier_fraction = float((res < config.inlier_threshold).float().mean())
+        c_all = torch.cat([corr.c_src[obs_s], corr.c_ref[obs_r]])
+        cycle_fraction = float((c_all < config.cycle_threshold).float().mean())
+
+    alignment = Alignment(
+        ok=True,
+        src_id=src.video_id,
+        ref_id=ref.video_id,
+        ref_from_src=_world_similarity(Rb, tb, sb, src, ref),
+        total=total,
+        geo=geo,
+        app=app,
+        inlier_fraction=inlier_fraction,
+        cycle_fraction=cycle_fraction,
+        mean_cycle_weight=mean_w,
+        margin=margin,
+        n_hypotheses=int(len(hyp[0])),
+    )
+    alignment.confidence = float(confidence_from_features(alignment.confidence_features(), config.confidence_weights))
+    timings["total"] = time.perf_counter() - t0
+    alignment.timings = timings
+    return alignment
+
+
+def _failed(reason: str, src_id: str, ref_id: str, t0: float) -> Alignment:
+    return Alignment(ok=False, reason=reason, src_id=src_id, ref_id=ref_id, timings={"total": time.perf_counter() - t0})
+
+
+def align(src: FeaturedSurface, ref: FeaturedSurface, config: AlignConfig | None = None) -> Alignment:
+    """Estimate `ref_from_src` (src world -> ref world) between two featured surfaces.
+
+    Returns an `Alignment`; ok=False with a reason for inputs that cannot be aligned.
+    """
+    return align_many([src], ref, config)[0]
+
+
+def align_many(srcs, ref: FeaturedSurface, config: AlignConfig | None = None) -> list[Alignment]:
+    """Align every source surface to one reference, reusing the reference's precomputation
+    (feature basis, normalised vertices and features, diameter). A failing item (bad input or an
+    unexpected error) becomes ok=False with its reason; the batch always completes."""
+    config = config or AlignConfig()
+    srcs = list(srcs)
+    t0 = time.perf_counter()
+    try:
+        prepared_ref = prepare_reference(ref, config)
+    except AlignmentFailure as exc:
+        return [_failed(str(exc), getattr(s, "video_id", ""), ref.video_id, t0) for s in srcs]
+    t_ref = time.perf_counter() - t0
+    out = []
+    for src in srcs:
+        t1 = time.perf_counter()
+        sid = getattr(src, "video_id", "")
+        try:
+            p = prepare_surface(src, config, prepared_ref.basis, role="source")
+            t_prep = time.perf_counter() - t1
+            a = align_prepared(p, prepared_ref.surface, config)
+            a.timings["prepare"] = t_prep
+            a.timings["prepare_reference"] = t_ref
+            a.timings["total"] = time.perf_counter() - t1
+        except AlignmentFailure as exc:
+            a = _failed(str(exc), sid, ref.video_id, t1)
+        except Exception as exc:  # never let one bad item stop a batch; keep the reason
+            a = _failed(f"unexpected {type(exc).__name__}: {exc}", sid, ref.video_id, t1)
+        out.append(a)
+    return out

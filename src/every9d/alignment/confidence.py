@@ -1,0 +1,57 @@
+"""Confidence that an alignment is right: a logistic model over four alignment statistics.
+
+Features (CONFIDENCE_FEATURES, all unit-free):
+  total:           the final objective (1 - alpha) geo + alpha app, in diameters (lower = better fit);
+  inlier_fraction: share of the feature correspondences (both directions) whose two ends lie within
+                   `inlier_threshold` diameters after the alignment;
+  margin:          objective of the best hypothesis at least `distinct_deg` away in rotation minus the
+                   best objective, clipped to [0, margin_cap] (a near-tie between two different
+                   rotations means the pair is ambiguous);
+  cycle_fraction:  share of observed vertices (both surfaces) whose feature cycle closes within
+                   `cycle_threshold` diameters (how well the two feature fields match at all).
+
+confidence = sigmoid(w0 + sum_k w_k * feature_k). The weights are fitted by logistic regression
+(`fit_logistic`) on synthetic pairs labelled correct when the rotation error is below 30 degrees;
+`benchmarks/bench_alignment.py --calibrate` regenerates them (the defaults in `AlignConfig` come
+from that run, see benchmarks/RESULTS.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+CONFIDENCE_FEATURES = ("total", "inlier_fraction", "margin", "cycle_fraction")
+
+
+def confidence_from_features(features: np.ndarray, weights) -> np.ndarray:
+    """sigmoid(w0 + features @ w[1:]) for features (..., 4) -> (...,) in (0, 1)."""
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (len(CONFIDENCE_FEATURES) + 1,):
+        raise ValueError(f"confidence weights: expected {len(CONFIDENCE_FEATURES) + 1} numbers (bias + {CONFIDENCE_FEATURES}), got {w.shape}")
+    z = w[0] + np.asarray(features, dtype=np.float64) @ w[1:]
+    return 1.0 / (1.0 + np.exp(-np.clip(z, -50, 50)))
+
+
+def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-3, iters: int = 100) -> np.ndarray:
+    """L2-regularised logistic regression by Newton's method (IRLS).
+
+    Args:
+        X: (N, F) features; y: (N,) labels in {0, 1}; l2: ridge on the weights (not the bias).
+    Returns:
+        (F + 1,) weights, bias first.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    A = np.concatenate([np.ones((len(X), 1)), X], axis=1)
+    w = np.zeros(A.shape[1])
+    reg = np.full(A.shape[1], l2)
+    reg[0] = 0.0
+    for _ in range(iters):
+        p = 1.0 / (1.0 + np.exp(-np.clip(A @ w, -50, 50)))
+        g = A.T @ (p - y) + reg * w
+        Hm = (A * (p * (1 - p))[:, None]).T @ A + np.diag(reg) + 1e-9 * np.eye(len(w))
+        step = np.linalg.solve(Hm, g)
+        w -= step
+        if np.abs(step).max() < 1e-8:
+            break
+    return w

@@ -1,0 +1,115 @@
+"""Configuration of cross-instance alignment (every constant of the method is a field here)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from every9d.errors import InputError
+
+# Logistic confidence model, fitted by `benchmarks/bench_alignment.py --calibrate` (see
+# `every9d.alignment.confidence`): bias then one weight per entry of CONFIDENCE_FEATURES.
+DEFAULT_CONFIDENCE_WEIGHTS = (-2.0, -40.0, 8.0, 30.0, 2.0)
+
+
+@dataclass
+class AlignConfig:
+    """How `align(src, ref, config)` estimates `ref_from_src`.
+
+    All distances are in units of the surfaces' diameters (each surface is centred and scaled to
+    unit diameter before RANSAC), so the thresholds are unit-free.
+
+    Features:
+        max_views: at most this many views per vertex enter the set-to-set distance (spread evenly
+            over the vertex's valid views); the cost of the distance grows with its square.
+        pca_dim: project features onto the reference's first `pca_dim` principal components
+            (0 = keep the raw dimension).
+        normalize_features: L2-normalise every view feature before PCA (scale-free distances).
+        chunk_rows: source vertices per block of the vertex-to-vertex distance (bounds memory).
+    Correspondences:
+        tau: temperature of the cycle-consistency weight w = exp(-c / tau), c = cycle distance /
+            diameter (UOP3D: 0.9).
+        sample_tau: temperature of the RANSAC sampling probability exp(-c / sample_tau); sharper
+            than `tau` so that cycle-consistent correspondences are drawn far more often.
+        use_cycle_weights: False weights every correspondence 1 (ablation).
+    RANSAC:
+        n_hypotheses: similarity hypotheses drawn (UOP3D: 1000).
+        sample_size: correspondences per hypothesis (4).
+        max_scale_ratio: hypotheses whose (diameter-normalised) scale is outside
+            [1 / max_scale_ratio, max_scale_ratio] are discarded.
+        field_resolution: nodes per axis of the distance fields that score every hypothesis
+            (Chamfer terms by trilinear lookup instead of nearest-neighbour search).
+        rescore_top: best coarse hypotheses re-scored with exact nearest neighbours.
+    Objective:
+        alpha: weight of the appearance term, total = (1 - alpha) * geo + alpha * app (0.2).
+    Refinement:
+        refine_steps: Adam steps on (axis-angle rotation, translation, log-scale) (UOP3D: 20 of SGD).
+        lr: Adam learning rate (diameter units / radians per step).
+        top_k: refinement restarts from the best hypotheses that are pairwise at least
+            `distinct_deg` apart in rotation.
+        distinct_deg: two rotations closer than this are "the same hypothesis" (restarts, margin).
+    Confidence:
+        inlier_threshold: a feature correspondence is an inlier when its two ends are this close
+            after the alignment.
+        cycle_threshold: a vertex is cycle-consistent when its cycle distance is below this.
+        margin_cap: the margin feature is clipped to [0, margin_cap] (also its value when no
+            hypothesis differs by `distinct_deg` from the best).
+        confidence_weights: logistic model (bias, weights) over the confidence features.
+    Validation:
+        min_vertices: fewer vertices (or observed vertices) than this on either side -> ok=False.
+    Execution:
+        device: torch device string ("cpu", "cuda", ...); does not change results, so it is left
+            out of the cache key.
+        seed: seeds the RANSAC draws (results are deterministic for a given seed and device).
+    """
+
+    max_views: int = 8
+    pca_dim: int = 32
+    normalize_features: bool = True
+    chunk_rows: int = 64
+    tau: float = 0.9
+    sample_tau: float = 0.05
+    use_cycle_weights: bool = True
+    n_hypotheses: int = 1000
+    sample_size: int = 4
+    max_scale_ratio: float = 3.0
+    field_resolution: int = 40
+    rescore_top: int = 16
+    alpha: float = 0.2
+    refine_steps: int = 40
+    lr: float = 0.01
+    top_k: int = 3
+    distinct_deg: float = 30.0
+    inlier_threshold: float = 0.05
+    cycle_threshold: float = 0.05
+    margin_cap: float = 0.1
+    confidence_weights: tuple = DEFAULT_CONFIDENCE_WEIGHTS
+    min_vertices: int = 16
+    device: str = field(default="cpu", metadata={"cache": False})
+    seed: int = 0
+
+    def __post_init__(self):
+        checks = [
+            ("max_views", self.max_views >= 1),
+            ("pca_dim", self.pca_dim >= 0),
+            ("chunk_rows", self.chunk_rows >= 1),
+            ("tau", self.tau > 0),
+            ("sample_tau", self.sample_tau > 0),
+            ("n_hypotheses", self.n_hypotheses >= 1),
+            ("sample_size", self.sample_size >= 3),
+            ("max_scale_ratio", self.max_scale_ratio > 1),
+            ("field_resolution", self.field_resolution >= 4),
+            ("rescore_top", self.rescore_top >= 1),
+            ("alpha", 0.0 <= self.alpha <= 1.0),
+            ("refine_steps", self.refine_steps >= 0),
+            ("lr", self.lr > 0),
+            ("top_k", self.top_k >= 1),
+            ("distinct_deg", 0 < self.distinct_deg <= 180),
+            ("inlier_threshold", self.inlier_threshold > 0),
+            ("cycle_threshold", self.cycle_threshold > 0),
+            ("margin_cap", self.margin_cap > 0),
+            ("min_vertices", self.min_vertices >= self.sample_size),
+        ]
+        bad = [name for name, ok in checks if not ok]
+        if bad:
+            raise InputError(f"AlignConfig: invalid value for {', '.join(bad)} ({self})")
+        self.confidence_weights = tuple(float(w) for w in self.confidence_weights)
