@@ -309,7 +309,7 @@ def test_uco3d_malformed_sequences_fail_alone(tmp_path):
     import h5py
 
     root = tmp_path / "uco3d"
-    names = [("apple", "fruit", f"s{i}") for i in range(6)]
+    names = [("apple", "fruit", f"s{i}") for i in range(7)]
     fx.write_uco3d(root, names=names, n_video=8, positions=(0, 2, 4, 7))
     seq_dir = lambda i: root / f"fruit/apple/s{i}"
     # s1: truncated rgb video
@@ -319,6 +319,8 @@ def test_uco3d_malformed_sequences_fail_alone(tmp_path):
     # s3: a depth map missing from the h5
     with h5py.File(seq_dir(3) / "depth_maps.h5", "a") as h5:
         del h5["3"]
+    # s6: a corrupt h5
+    (seq_dir(6) / "depth_maps.h5").write_bytes(b"\x89HDF\r\n\x1a\n" + b"junk" * 50)
     # s4: an annotation timestamp past the end of the video
     con = sqlite3.connect(root / "metadata.sqlite")
     con.execute("UPDATE frame_annots SET frame_timestamp = 5.0 WHERE sequence_name = 's4' AND frame_number = 3")
@@ -328,13 +330,14 @@ def test_uco3d_malformed_sequences_fail_alone(tmp_path):
     con.close()
 
     items = list(iter_sequences(root, "uco3d"))
-    assert len(items) == 6
+    assert len(items) == 7
     fails, ok = _failures(items), _loaded(items)
     assert set(ok) == {"apple/s0"}
     assert fails["apple/s1"].path == str(seq_dir(1) / "rgb_video.mp4")
     assert fails["apple/s2"].path == str(seq_dir(2) / "mask_video.mkv") and "5 frames" in fails["apple/s2"].message
     assert fails["apple/s3"].path == str(seq_dir(3) / "depth_maps.h5") and "'3'" in fails["apple/s3"].message
     assert fails["apple/s4"].path == str(seq_dir(4) / "rgb_video.mp4") and "timestamp 5.0" in fails["apple/s4"].message
+    assert fails["apple/s6"].path == str(seq_dir(6) / "depth_maps.h5") and "HDF5" in fails["apple/s6"].message
     assert fails["/s5"].path == str(root / "metadata.sqlite") and "category" in fails["/s5"].message
     for vid, f in fails.items():
         assert f"sequence {vid}" in f.message
