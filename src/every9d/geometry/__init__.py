@@ -17,6 +17,7 @@ from every9d.geometry.transforms import Similarity, umeyama
 from every9d.geometry.camera import Camera
 from every9d.geometry.pose import Pose9D
 from every9d.geometry.box import Box3D, fit_box
+from every9d.geometry.iou import box_iou_pairs
 
 __all__ = [
     "geodesic_angle",
@@ -33,4 +34,5 @@ __all__ = [
     "Pose9D",
     "Box3D",
     "fit_box",
+    "box_iou_pairs",
 ]
