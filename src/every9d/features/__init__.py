@@ -1,5 +1,25 @@
-"""Image features: backends by name, multi-view projection onto the surface, video embeddings."""
+"""Image features: backends by name, multi-view projection onto the surface, video embeddings.
 
+Heavy dependencies (torch, transformers) are imported only when a backend is built.
+"""
+
+from every9d.features.backends import Extractor, available, get_extractor, register
+from every9d.features.config import FeatureConfig
+from every9d.features.embedding import featurize_video, video_embedding
+from every9d.features.projection import project_features
 from every9d.features.surface import FeaturedSurface
+from every9d.features.visibility import render_depth, visible_vertices
 
-__all__ = ["FeaturedSurface"]
+__all__ = [
+    "Extractor",
+    "FeatureConfig",
+    "FeaturedSurface",
+    "available",
+    "featurize_video",
+    "get_extractor",
+    "project_features",
+    "register",
+    "render_depth",
+    "video_embedding",
+    "visible_vertices",
+]

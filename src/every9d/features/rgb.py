@@ -39,7 +39,7 @@ class RGBExtractor(Extractor):
             g1 = F.conv2d(F.pad(lum, (1, 1, 1, 1), mode="replicate"), kern)
             l3 = F.avg_pool2d(lum, 3, stride=1, padding=1, count_include_pad=False)
             g3 = F.conv2d(F.pad(l3, (1, 1, 1, 1), mode="replicate"), kern)
-            dense = torch.cat([c, c3, c7, 4.0 * g1, 4.0 * g3], dim=1)
+            dense = torch.cat([c, c3, c7, 2.0 * g1, 2.0 * g3], dim=1)  # colour dominates; gradients disambiguate
         if want_global:
             B = x.shape[0]
             q = (x.clamp(0, 1 - 1e-6) * 4).long()  # 4 bins per channel

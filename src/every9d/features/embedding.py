@@ -1,0 +1,134 @@
+"""One embedding per video for clustering (paper, "Clustering Videos"): the mean of the
+L2-normalised global features of `embedding_frames` uniformly sampled frames, renormalised."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from every9d.errors import InputError
+from every9d.features.backends import Extractor, get_extractor
+from every9d.features.config import FeatureConfig
+from every9d.features.projection import crop_resize, square_box
+from every9d.features.surface import FeaturedSurface
+
+
+def mask_crop(image: np.ndarray, mask: np.ndarray | None, margin: float, size: int, threshold: float = 0.5) -> np.ndarray:
+    """The image cropped to the square around its mask's bounding box (enlarged by `margin`) and
+    resized to (size, size, 3); the whole image (padded to a square) if the mask is absent or empty."""
+    H, W = image.shape[:2]
+    on = None if mask is None else np.asarray(mask) >= threshold
+    if on is not None and on.shape != (H, W):
+        raise InputError(f"embedding: mask shape {on.shape} does not match the image {(H, W)}")
+    if on is None or not on.any():
+        box = square_box(0, 0, W, H, 0.0)
+    else:
+        ys, xs = np.nonzero(on)
+        box = square_box(xs.min(), ys.min(), xs.max() + 1, ys.max() + 1, margin)
+    return crop_resize(image, box, size)
+
+
+def embedding_frames(seq, config: FeatureConfig, size: int) -> np.ndarray:
+    """(N, size, size, 3) uint8: the sampled frames as the embedding sees them."""
+    sub = seq.sample(config.embedding_frames)
+    crop = config.embedding_crop and sub.masks is not None
+    out = []
+    for i in range(len(sub)):
+        out.append(mask_crop(sub.image(i), sub.mask(i) if crop else None, config.crop_margin, size))
+    return np.stack(out)
+
+
+def pool_embedding(global_features: np.ndarray) -> np.ndarray:
+    """(N, D) per-frame descriptors -> (D,) mean of the normalised rows, renormalised."""
+    g = np.asarray(global_features, dtype=np.float64)
+    g = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+    m = g.mean(axis=0)
+    return (m / max(np.linalg.norm(m), 1e-12)).astype(np.float32)
+
+
+def video_embedding(seq, config: FeatureConfig | None = None, extractor: Extractor | None = None) -> np.ndarray:
+    """(D,) float32 unit-norm embedding of a video (see the module docstring).
+
+    Frames are cropped to their mask's bounding box when the video has masks and
+    config.embedding_crop is set (the default), else used whole (padded to a square).
+    """
+    config = config or FeatureConfig()
+    if len(seq) == 0:
+        raise InputError(f"sequence {seq.video_id}: no frames to embed")
+    ext = extractor or get_extractor(config.backend, **config.extractor_options())
+    S = ext.input_size(config.image_size, config.image_size)[0]
+    return pool_embedding(ext.global_features(embedding_frames(seq, config, S)))
+
+
+# ---- cached per-video features --------------------------------------------------------------------
+def _digest(*arrays) -> str:
+    import hashlib
+
+    h = hashlib.sha1()
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(str((a.dtype.str, a.shape)).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
+def surface_inputs_key(seq, recon, mesh) -> dict:
+    """What the featured surface depends on besides the config (so an upstream change recomputes)."""
+    cams = [np.concatenate([c.K.ravel(), c.R.ravel(), c.t.ravel(), [c.width, c.height]]) for c in recon.cameras]
+    return {
+        "video_id": seq.video_id,
+        "frames": _digest(seq.frame_numbers),
+        "cameras": _digest(np.asarray(recon.frame_numbers), np.asarray(cams, dtype=np.float64).reshape(-1)),
+        "mesh": _digest(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)),
+        "object_points": _digest(np.asarray(recon.object_points, np.float32)),
+    }
+
+
+def embedding_key(seq, config: FeatureConfig) -> dict:
+    """The embedding depends on the backend, input size, frames and crop only (not on projection settings)."""
+    return {
+        "video_id": seq.video_id,
+        "frames": _digest(seq.frame_numbers),
+        "backend": config.backend,
+        "backend_options": config.backend_options,
+        "image_size": config.image_size,
+        "embedding_frames": config.embedding_frames,
+        "embedding_crop": config.embedding_crop and seq.masks is not None,
+        "crop_margin": config.crop_margin,
+    }
+
+
+def _safe(video_id: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in video_id)
+
+
+def featurize_video(seq, recon, mesh, config: FeatureConfig | None, cache_dir, return_hits: bool = False):
+    """The video's FeaturedSurface and embedding, from `cache_dir` when already computed.
+
+    Artifacts: `<cache_dir>/features_<video>-<key>.npz` and `<cache_dir>/embedding_<video>-<key>.npy`,
+    keyed by the config and by digests of the inputs (cameras, mesh, frames), so a config or an
+    upstream change recomputes and a rerun loads. `cache_dir` may be shared by many videos.
+
+    Returns:
+        (surface, embedding (D,)), or (surface, embedding, hits) with return_hits, where
+        hits = {"surface": bool, "embedding": bool} says which came from the cache.
+    """
+    from pathlib import Path
+
+    from every9d.cache import cached
+    from every9d.features.projection import project_features
+
+    config = config or FeatureConfig()
+    cache_dir = Path(cache_dir)
+    name = _safe(seq.video_id)
+    surface, hit_s = cached(
+        cache_dir, f"features_{name}", {"config": config, "inputs": surface_inputs_key(seq, recon, mesh)},
+        lambda: project_features(seq, recon, mesh, config),
+        save=lambda s, p: s.save(p), load=FeaturedSurface.load, ext="npz",
+    )
+    emb, hit_e = cached(
+        cache_dir, f"embedding_{name}", embedding_key(seq, config),
+        lambda: video_embedding(seq, config),
+        save=lambda e, p: np.save(p, e), load=lambda p: np.load(p), ext="npy",
+    )
+    hits = {"surface": hit_s, "embedding": hit_e}
+    return (surface, emb, hits) if return_hits else (surface, emb)

@@ -1,0 +1,247 @@
+"""Multi-view projection onto the surface, video embedding, caching (on a self-rendered textured scene)."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from every9d.data.sequence import CallableSource, Sequence
+from every9d.errors import InputError
+from every9d.features import FeatureConfig, FeaturedSurface, featurize_video, get_extractor, project_features, video_embedding
+from every9d.features.embedding import mask_crop, pool_embedding
+from every9d.features.projection import fixed_projection, select_views
+from every9d.features.visibility import visible_vertices
+from every9d.geometry import Camera
+from every9d.reconstruction.types import ObjectReconstruction, SurfaceMesh
+
+trimesh = pytest.importorskip("trimesh")
+pytest.importorskip("torch")
+
+SIZE = 128
+RGB = dict(backend="rgb", image_size=SIZE, backend_options={"stride": 4})
+
+
+def texture(p):
+    """A smooth but varied colour field on 3D points (N, 3) -> (N, 3) in [0, 1]."""
+    A = np.array([[3.1, -1.7, 2.3], [-2.2, 2.9, 1.4], [1.3, 2.1, -3.3]])
+    return 0.5 + 0.45 * np.sin(p @ A.T + np.array([0.3, 1.9, 4.1]))
+
+
+def render_scene(n_views=10, seed=0):
+    """A textured sphere seen along an orbit, ray-cast with trimesh; background is grey noise.
+    Returns (images, masks, cameras, render mesh)."""
+    mesh = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    rng = np.random.default_rng(seed)
+    K = np.array([[1.1 * SIZE, 0, SIZE / 2], [0, 1.1 * SIZE, SIZE / 2], [0, 0, 1]])
+    ys, xs = np.mgrid[0:SIZE, 0:SIZE]
+    pix = np.stack([xs.ravel() + 0.5, ys.ravel() + 0.5, np.ones(SIZE * SIZE)], 1)
+    images, masks, cams = [], [], []
+    for i in range(n_views):
+        az, el = 2 * np.pi * i / n_views, 0.35 * np.sin(2 * np.pi * i / n_views)
+        eye = 3.5 * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        cam = Camera.look_at(eye, (0, 0, 0), (0, 0, 1), K, SIZE, SIZE)
+        dirs = (pix @ np.linalg.inv(K).T) @ cam.R
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        loc, idx, _ = mesh.ray.intersects_location(np.repeat(cam.center[None], len(dirs), 0), dirs, multiple_hits=False)
+        img = rng.uniform(0.3, 0.6, (SIZE * SIZE, 3))
+        hit = np.zeros(SIZE * SIZE, bool)
+        img[idx], hit[idx] = texture(loc), True
+        images.append((img.reshape(SIZE, SIZE, 3) * 255).astype(np.uint8))
+        masks.append(hit.reshape(SIZE, SIZE).astype(np.float32))
+        cams.append(cam)
+    return images, masks, cams, mesh
+
+
+@pytest.fixture(scope="module")
+def scene():
+    images, masks, cams, _ = render_scene()
+    n = len(images)
+    frame_numbers = np.arange(n) * 10  # dataset frame numbers differ from positions
+    seq = Sequence(video_id="cat/sphere 1", category="ball", frame_numbers=frame_numbers,
+                   images=CallableSource(n, lambda i: images[i]), masks=CallableSource(n, lambda i: masks[i]))
+    coarse = trimesh.creation.icosphere(subdivisions=2, radius=1.0)  # its vertices lie on the rendered sphere
+    mesh = SurfaceMesh(np.asarray(coarse.vertices), np.asarray(coarse.faces))
+    used = np.arange(n)[::-1]  # the reconstruction lists its frames in another order
+    recon = ObjectReconstruction(video_id=seq.video_id, frame_numbers=frame_numbers[used], cameras=[cams[i] for i in used],
+                                 points=mesh.vertices, object_points=mesh.vertices * 0.99)
+    return seq, recon, mesh, cams
+
+
+def expected_counts(seq, recon, mesh, cfg):
+    """Per vertex, the number of views whose z-buffer test passes and whose mask (bilinear, scipy) is on."""
+    from scipy.ndimage import map_coordinates
+
+    eps = cfg.depth_eps * np.linalg.norm(np.ptp(mesh.vertices, axis=0))
+    expected = np.zeros(len(mesh.vertices), int)
+    pos = {int(f): i for i, f in enumerate(seq.frame_numbers)}
+    for fn, cam in zip(recon.frame_numbers, recon.cameras):
+        vis, uv, _ = visible_vertices(cam, mesh.vertices, mesh.faces, cfg.zbuffer_size, eps)
+        m = map_coordinates(seq.mask(pos[int(fn)]), [uv[:, 1] - 0.5, uv[:, 0] - 0.5], order=1, mode="constant")
+        expected += vis & (m >= cfg.mask_threshold - 1e-6)
+    return expected
+
+
+def test_projection_keeps_per_view_sets_with_visibility_and_mask(scene):
+    seq, recon, mesh, cams = scene
+    cfg = FeatureConfig(**RGB, max_views=None)
+    surf = project_features(seq, recon, mesh, cfg)
+    V = len(mesh.vertices)
+    assert isinstance(surf, FeaturedSurface) and surf.features.shape[0] == V and surf.feature_dim == 13
+    assert surf.meta["frames"] == [int(f) for f in recon.frame_numbers]
+    # each vertex has exactly one observation per view that sees it (z-buffer AND mask)
+    expected = expected_counts(seq, recon, mesh, cfg)
+    assert np.abs(surf.valid.sum(axis=1) - expected).max() == 0
+    assert 0.3 < expected.mean() / len(cams) < 0.55  # a convex object: a bit under half is seen per view
+    np.testing.assert_allclose(np.linalg.norm(surf.features[surf.valid], axis=1), 1.0, atol=1e-5)
+    assert not surf.features[~surf.valid].any()
+
+
+def same_and_different(surf, vertices, seed=0):
+    """Feature distances between two views of one vertex (all pairs) and between far-apart vertices."""
+    same = []
+    for v in range(len(surf.valid)):
+        f = surf.features[v, surf.valid[v]]
+        iu = np.triu_indices(len(f), 1)
+        same.extend(np.linalg.norm(f[iu[0]] - f[iu[1]], axis=1))
+    rows, cols = np.nonzero(surf.valid)
+    rng = np.random.default_rng(seed)
+    i, j = rng.integers(0, len(rows), (2, 4000))
+    far = np.linalg.norm(vertices[rows[i]] - vertices[rows[j]], axis=1) > 0.8
+    diff = np.linalg.norm(surf.features[rows[i], cols[i]] - surf.features[rows[j], cols[j]], axis=1)[far]
+    return np.array(same), diff
+
+
+def test_same_point_from_two_views_is_closer_than_different_points(scene):
+    seq, recon, mesh, _ = scene
+    surf = project_features(seq, recon, mesh, FeatureConfig(**RGB))
+    two = np.flatnonzero(surf.valid.sum(axis=1) >= 2)
+    assert len(two) > 100
+    same, diff = same_and_different(surf, mesh.vertices)
+    assert np.median(same) < 0.55 * np.median(diff), (np.median(same), np.median(diff))  # ~0.45; uv errors give >0.6
+    # matching a vertex's second view to all first views (its farthest-apart views: FPS) by nearest feature
+    # lands nearer than chance
+    f0, f1 = surf.features[two, 0], surf.features[two, 1]
+    d = np.linalg.norm(f1[:, None] - f0[None], axis=2)
+    err = np.linalg.norm(mesh.vertices[two] - mesh.vertices[two[np.argmin(d, axis=1)]], axis=1)
+    assert np.median(err) < 0.9, np.median(err)  # ~0.6; sphere radius 1, a random match is ~1.3 away
+
+
+def test_projection_respects_the_mask(scene):
+    seq, recon, mesh, _ = scene
+    half = [np.where(np.arange(SIZE)[None, :] < SIZE // 2, 0.0, seq.mask(i)).astype(np.float32) for i in range(len(seq))]
+    seq_half = Sequence(seq.video_id, seq.category, seq.frame_numbers, seq.images, masks=CallableSource(len(seq), lambda i: half[i]))
+    cfg = FeatureConfig(**RGB, max_views=None)
+    full = project_features(seq, recon, mesh, cfg).valid.sum()
+    cut = project_features(seq_half, recon, mesh, cfg)
+    assert 0.3 * full < cut.valid.sum() < 0.7 * full
+    # a vertex has no more observations than views that see it in the right (unmasked) half
+    eps = cfg.depth_eps * np.linalg.norm(np.ptp(mesh.vertices, axis=0))
+    right = np.zeros(len(mesh.vertices), int)
+    for cam in recon.cameras:
+        vis, uv, _ = visible_vertices(cam, mesh.vertices, mesh.faces, cfg.zbuffer_size, eps)
+        right += vis & (uv[:, 0] > SIZE // 2 - 1)
+    assert (cut.valid.sum(axis=1) <= right).all()
+    assert (cut.valid.sum(axis=1) == expected_counts(seq_half, recon, mesh, cfg)).all()
+
+
+def test_max_views_spreads_over_directions(scene):
+    seq, recon, mesh, _ = scene
+    surf = project_features(seq, recon, mesh, FeatureConfig(**RGB, max_views=2))
+    assert surf.features.shape[1] == 2 and surf.valid.sum(axis=1).max() == 2
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(1, 6), st.integers(0, 10_000))
+def test_select_views_is_farthest_point_sampling(k, seed):
+    rng = np.random.default_rng(seed)
+    V, F = 5, 9
+    dirs = rng.normal(size=(V, F, 3))
+    dirs /= np.linalg.norm(dirs, axis=2, keepdims=True)
+    valid = rng.uniform(size=(V, F)) < 0.7
+    sel = select_views(dirs, valid, k)
+    assert not (sel & ~valid).any()
+    assert (sel.sum(1) == np.minimum(valid.sum(1), k)).all()
+    for v in range(V):  # greedy FPS reference, written out plainly
+        cand = list(np.flatnonzero(valid[v]))
+        if len(cand) <= k:
+            continue
+        chosen = [cand[0]]
+        while len(chosen) < k:
+            rest = [c for c in cand if c not in chosen]
+            chosen.append(max(rest, key=lambda c: min(np.linalg.norm(dirs[v, c] - dirs[v, j]) for j in chosen)))
+        assert set(np.flatnonzero(sel[v])) == set(chosen)
+
+
+def test_pca_modes(scene):
+    seq, recon, mesh, _ = scene
+    base = project_features(seq, recon, mesh, FeatureConfig(**RGB))
+    fixed = project_features(seq, recon, mesh, FeatureConfig(**RGB, pca_dim=6, pca_mode="fixed"))
+    assert fixed.feature_dim == 6 and (fixed.valid == base.valid).all()
+    P = fixed_projection(13, 6)
+    np.testing.assert_allclose(P.T @ P, np.eye(6), atol=1e-5)
+    ref = base.features[base.valid] @ P
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    np.testing.assert_allclose(fixed.features[fixed.valid], ref, atol=1e-4)
+    vid = project_features(seq, recon, mesh, FeatureConfig(**RGB, pca_dim=6, pca_mode="video"))
+    mean, basis = np.array(vid.meta["pca_mean"]), np.array(vid.meta["pca_basis"])
+    back = vid.features[vid.valid] @ basis + mean
+    orig = base.features[base.valid]
+    # 6 of 13 components keep most of the variance of these correlated colour descriptors
+    assert np.mean(np.sum((back - orig) ** 2, 1)) < 0.2 * np.mean(np.sum((orig - orig.mean(0)) ** 2, 1))
+
+
+def test_projection_errors_name_the_problem(scene):
+    seq, recon, mesh, _ = scene
+    bad = ObjectReconstruction(recon.video_id, np.array([999]), recon.cameras[:1], recon.points, recon.object_points)
+    with pytest.raises(InputError, match="999"):
+        project_features(seq, bad, mesh, FeatureConfig(**RGB))
+    with pytest.raises(InputError, match="max_views"):
+        FeatureConfig(max_views=0)
+
+
+def test_video_embedding_is_the_renormalised_mean(scene):
+    seq, _, _, _ = scene
+    cfg = FeatureConfig(**RGB, embedding_frames=4, embedding_crop=False)
+    emb = video_embedding(seq, cfg)
+    assert emb.shape == (70,) and abs(np.linalg.norm(emb) - 1) < 1e-5
+    ext = get_extractor("rgb", **cfg.extractor_options())
+    frames = [seq.image(i) for i in (0, 3, 6, 9)]  # 4 uniform of 10
+    g = ext.global_features(np.stack(frames))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    ref = g.mean(0) / np.linalg.norm(g.mean(0))
+    np.testing.assert_allclose(emb, ref, atol=1e-5)
+    assert np.allclose(pool_embedding(np.array([[3.0, 0], [0, 1.0]])), [np.sqrt(0.5), np.sqrt(0.5)])
+
+
+def test_mask_crop_frames_the_object():
+    img = np.zeros((100, 160, 3), np.uint8)
+    img[20:40, 100:130] = (255, 0, 0)
+    mask = np.zeros((100, 160), np.float32)
+    mask[20:40, 100:130] = 1
+    crop = mask_crop(img, mask, margin=0.0, size=32)
+    assert crop.shape == (32, 32, 3)
+    assert (crop[..., 0] > 128).mean() > 0.6  # the 30x20 box fills 2/3 of its 30x30 square
+    whole = mask_crop(img, None, margin=0.0, size=32)
+    assert (whole[..., 0] > 128).mean() < 0.1
+
+
+def test_featurize_video_caches_by_config_and_inputs(scene, tmp_path):
+    seq, recon, mesh, _ = scene
+    cfg = FeatureConfig(**RGB, embedding_frames=4)
+    s1, e1, h1 = featurize_video(seq, recon, mesh, cfg, tmp_path, return_hits=True)
+    assert h1 == {"surface": False, "embedding": False}
+    s2, e2, h2 = featurize_video(seq, recon, mesh, cfg, tmp_path, return_hits=True)
+    assert h2 == {"surface": True, "embedding": True}
+    np.testing.assert_allclose(s2.features, s1.features, atol=2e-3)  # stored as float16
+    assert (s2.valid == s1.valid).all() and np.allclose(e1, e2)
+    # the device is not part of the key; max_views changes the surface, not the embedding
+    _, _, h3 = featurize_video(seq, recon, mesh, FeatureConfig(**RGB, embedding_frames=4, device="cpu", batch_size=3),
+                               tmp_path, return_hits=True)
+    assert h3 == {"surface": True, "embedding": True}
+    s4, _, h4 = featurize_video(seq, recon, mesh, FeatureConfig(**RGB, embedding_frames=4, max_views=3), tmp_path, return_hits=True)
+    assert h4 == {"surface": False, "embedding": True} and s4.features.shape[1] == 3
+    # an upstream change (the mesh) recomputes the surface too
+    moved = SurfaceMesh(mesh.vertices * 1.001, mesh.faces)
+    _, _, h5 = featurize_video(seq, recon, moved, cfg, tmp_path, return_hits=True)
+    assert h5 == {"surface": False, "embedding": True}
+    surf, emb = featurize_video(seq, recon, mesh, cfg, tmp_path)  # default: the contract's 2-tuple
+    assert surf.features.shape == s1.features.shape and emb.shape == e1.shape
