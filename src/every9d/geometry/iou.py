@@ -19,8 +19,9 @@ parallel to an A face f and crosses f (within `ROUNDING_MARGIN` * scale), f is c
 planes only (polygon P0), then once by g (P1 = f's share). g's share, projected onto f, is P0 minus
 P1 when the outward normals agree and P1 itself when they are opposite (the boxes touch), and g is
 not clipped on its own. Both shares thus come from one rounding of the line where the planes cross,
-so coplanar faces with the same normal count once, touching faces give 0 (volumes below the
-rounding floor of the sum are set to 0), and slightly tilted faces stay accurate.
+so coplanar faces with the same normal count once, touching faces give 0 (for touching boxes a
+volume within the rounding noise of the face positions is set to 0), and slightly tilted faces stay
+accurate.
 
 The smaller box is always the reference (ties broken lexicographically), so the result is exactly
 symmetric in its arguments. Intersections are clamped to [0, min(vol A, vol B)], so IoU is in [0, 1].
@@ -287,11 +288,17 @@ def _intersection_kernel(RA, cA, hA, RB, cB, hB):
         contrib[rows] = np.where(cos > 0, a0 * dg + a1 * (df - dg), a1 * (df + dg))
 
     vol = np.bincount(owner, weights=contrib, minlength=n) / 3.0
-    # Below the rounding floor of the sum (e.g. touching faces), the volume is 0.
-    floor = 64 * np.finfo(float).eps * np.bincount(owner, weights=np.abs(contrib), minlength=n)
-    vol[vol <= floor] = 0.0
+    # Touching boxes (a joint pair with opposite normals): a volume within the rounding noise of the
+    # faces' positions (slivers ~eps * scale wide) is 0.
+    touching = (joint & (_SG[None, :, None] * _SG[None, None, :] * M[:, _AX[:, None], _AX[None, :]] < 0)).any(
+        axis=(1, 2)
+    )
+    if touching.any():
+        rect = 4 * half_u * half_w
+        floor = 4 * np.finfo(float).eps * scale * np.bincount(owner, weights=rect, minlength=n)
+        vol[touching & (vol <= floor)] = 0.0
     vmax = np.minimum(np.prod(2 * hA, axis=1), np.prod(2 * hB, axis=1))
-    return np.minimum(vol, vmax)
+    return np.clip(vol, 0.0, vmax)
 
 
 def _volumes_and_union(A, B):
