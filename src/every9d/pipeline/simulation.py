@@ -1,0 +1,186 @@
+"""Simulated annotator and verifier, for synthetic worlds (and any data with ground truth).
+
+They stand in for the two manual steps of the loop and are named as simulation everywhere
+(`who = "simulation"` in the workspace):
+
+- the **annotator** gives a reference exactly its ground-truth pose (`seq.gt`: world_from_obj and
+  extent), carried into the reference's reconstruction world; a deliberately bad video
+  (`seq.meta["bad"]`) offered as a reference is filtered instead (a person would not annotate a
+  broken reconstruction);
+- the **verifier** filters the deliberately bad videos, accepts an alignment whose propagated
+  per-frame rotations are within 30 degrees (median over frames, symmetry-aware for the category)
+  of the ground truth, and skips the rest (to be re-clustered next iteration).
+
+Per-frame rotations (cam_from_obj) do not depend on the world frame, so the verifier compares
+them directly; the annotation, which lives in the world frame, is mapped from the dataset's world
+into the reconstruction's with the similarity that the two camera sets agree on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from every9d.errors import InputError
+from every9d.geometry import Similarity, project_to_rotation
+from every9d.pipeline.stages import StageReport, annotate_reference, decide, load_poses, pending_references, pending_verification
+from every9d.pipeline.workspace import Workspace
+
+WHO = "simulation"
+ACCEPT_DEG = 30.0
+
+
+def load_ground_truth_sequence(ws: Workspace, video_id: str):
+    """The video's Sequence, checked to carry what the simulation needs (gt and cameras)."""
+    from every9d.data.loaders import load_sequence
+
+    seq = load_sequence(ws.data_root, ws.format, video_id)
+    if seq.gt is None or seq.cameras is None:
+        raise InputError(f"simulation needs ground truth: sequence {video_id} has no {'gt' if seq.gt is None else 'cameras'}")
+    return seq
+
+
+def frame_positions(seq, frame_numbers) -> np.ndarray:
+    """Positions in `seq` of the given frame numbers (error naming the first one missing)."""
+    pos_of = {int(f): i for i, f in enumerate(seq.frame_numbers)}
+    missing = [int(f) for f in frame_numbers if int(f) not in pos_of]
+    if missing:
+        raise InputError(f"sequence {seq.video_id}: frame {missing[0]} of the reconstruction is not in the video")
+    return np.array([pos_of[int(f)] for f in frame_numbers], dtype=np.int64)
+
+
+def recon_from_data(seq, frame_numbers, recon_cameras) -> Similarity:
+    """Similarity X_recon = s A X_data + t agreed on by the dataset's and the reconstruction's cameras.
+
+    A camera seen in both worlds satisfies R_recon A = R_data, so A = proj(sum_i R_recon_i^T R_data_i);
+    s and t then fit the camera centres by least squares (s = 1 if the centres do not spread).
+    Identity when the reconstruction kept the dataset's cameras.
+    """
+    pos = frame_positions(seq, frame_numbers)
+    Rd = np.stack([seq.cameras[int(p)].R for p in pos])
+    Rr = np.stack([c.R for c in recon_cameras])
+    A = project_to_rotation(np.einsum("nji,njk->ik", Rr, Rd))
+    cd = np.stack([seq.cameras[int(p)].center for p in pos])
+    cr = np.stack([c.center for c in recon_cameras])
+    xd, xr = cd - cd.mean(0), cr - cr.mean(0)
+    denom = float(np.sum(xd * xd))
+    s = float(np.sum((xd @ A.T) * xr) / denom) if denom > 1e-12 else 1.0
+    if not s > 0:
+        raise InputError(f"sequence {seq.video_id}: the reconstruction's cameras do not match the dataset's")
+    return Similarity(A, cr.mean(0) - s * A @ cd.mean(0), s, dst="world", src="data_world")
+
+
+def simulated_annotation(seq, recon) -> tuple[Similarity, np.ndarray]:
+    """The exact annotation of a reference in its reconstruction world: (world_from_obj rigid, extent (3,))."""
+    T = recon_from_data(seq, recon.frame_numbers, recon.cameras)
+    W = T @ seq.gt.world_from_obj.renamed(dst="data_world", src="obj")
+    return W.rigid(), np.asarray(seq.gt.extent, dtype=np.float64) * W.scale
+
+
+def symmetry_group(category: str):
+    """The category's symmetry group; identity (the strictest) for a category without a rule."""
+    from every9d.orientation.symmetry import SymmetryGroup, group_for
+
+    try:
+        return group_for(category)
+    except InputError:
+        return SymmetryGroup("identity")
+
+
+def gt_rotations(seq, frame_numbers) -> np.ndarray:
+    """(F, 3, 3) ground-truth cam_from_obj rotations of the given frames."""
+    R_obj = seq.gt.world_from_obj.R
+    return np.stack([seq.cameras[int(p)].R @ R_obj for p in frame_positions(seq, frame_numbers)])
+
+
+def rotation_errors_deg(seq, poses: dict) -> np.ndarray:
+    """(F,) symmetry-aware rotation errors (degrees) of a pose file's per-frame rotations."""
+    R_gt = gt_rotations(seq, poses["frame_numbers"])
+    return np.degrees(symmetry_group(seq.category).error(R_gt, poses["R"]))
+
+
+@dataclass
+class SimulationReport:
+    applied: dict = field(default_factory=dict)  # decision/annotation kind -> count
+    notes: list[str] = field(default_factory=list)
+
+    def summary(self, what: str) -> str:
+        counts = ", ".join(f"{v} {k}" for k, v in sorted(self.applied.items())) or "nothing to do"
+        return "\n".join([f"simulated {what}: {counts}"] + [f"  {n}" for n in self.notes])
+
+
+def simulate_annotations(ws: Workspace, progress: bool = False) -> SimulationReport:
+    """Annotate every pending reference of the current iteration from ground truth."""
+    from every9d.pipeline.stages import _load_recon, _progress
+
+    rep = SimulationReport()
+    pending = pending_references(ws)
+    bar = _progress(len(pending), "annotate (simulation)", progress)
+    for r in pending:
+        vid = r["video_id"]
+        seq = load_ground_truth_sequence(ws, vid)
+        it = ws.current_iteration()
+        if seq.meta.get("bad"):
+            with ws.transaction():
+                ws.write_decision(it, vid, "filter", f"bad reference: {seq.meta['bad']}", WHO)
+            rep.applied["filtered (bad reference)"] = rep.applied.get("filtered (bad reference)", 0) + 1
+        else:
+            T, extent = simulated_annotation(seq, _load_recon(ws, vid))
+            annotate_reference(ws, vid, T, extent, WHO, "simulation (ground truth)")
+            rep.applied["annotated"] = rep.applied.get("annotated", 0) + 1
+        bar.update()
+    bar.close()
+    return rep
+
+
+def simulated_decision(ws: Workspace, iteration: int, video_id: str) -> tuple[str, str]:
+    """(decision, reason) the simulated verifier gives one video."""
+    seq = load_ground_truth_sequence(ws, video_id)
+    if seq.meta.get("bad"):
+        return "filter", f"bad video: {seq.meta['bad']}"
+    pose = ws.pose(iteration, video_id)
+    if pose is None:
+        a = ws.alignment(iteration, video_id)
+        why = (a["reason"] if a else None) or ws.stage_rows("align", iteration).get(video_id, ("", "no alignment"))[1]
+        return "skip", f"no propagated pose ({why})"
+    err = float(np.median(rotation_errors_deg(seq, load_poses(ws.video_dir(video_id) / pose["artifact"]))))
+    if err <= ACCEPT_DEG:
+        return "accept", f"median rotation error {err:.1f} deg <= {ACCEPT_DEG:g}"
+    return "skip", f"median rotation error {err:.1f} deg > {ACCEPT_DEG:g}"
+
+
+def simulate_verification(ws: Workspace, progress: bool = False) -> SimulationReport:
+    """Decide every video of the current iteration that has an alignment attempt and no decision."""
+    from every9d.pipeline.stages import _progress
+
+    rep = SimulationReport()
+    it = ws.current_iteration()
+    pending = pending_verification(ws, it)
+    bar = _progress(len(pending), "verify (simulation)", progress)
+    for vid in pending:
+        decision, reason = simulated_decision(ws, it, vid)
+        problem = decide(ws, vid, decision, reason, WHO)
+        if problem:
+            rep.notes.append(problem)
+        else:
+            rep.applied[decision] = rep.applied.get(decision, 0) + 1
+        bar.update()
+    bar.close()
+    return rep
+
+
+def gt_records(ws: Workspace, video_ids, frames: dict[str, np.ndarray] | None = None) -> list[dict]:
+    """Ground-truth records in the evaluator's format for the given videos' reconstructed frames
+    (or the frames given per video), in the dataset's world units."""
+    from every9d.pipeline.stages import _load_recon
+
+    out = []
+    for vid in video_ids:
+        seq = load_ground_truth_sequence(ws, vid)
+        fns = frames[vid] if frames is not None and vid in frames else _load_recon(ws, vid).frame_numbers
+        for f, p in zip(fns, frame_positions(seq, fns)):
+            pose = seq.gt.pose_in(seq.cameras[int(p)])
+            out.append({"image_id": f"{vid}/{int(f)}", "category": seq.category, "R": pose.R.tolist(),
+                        "t": pose.t.tolist(), "extent": pose.extent.tolist()})
+    return out
