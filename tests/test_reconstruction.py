@@ -81,44 +81,6 @@ def render_box_scene(cam: Camera, extent=BOX_EXTENT, ground=True):
     return depth.reshape(cam.height, cam.width).astype(np.float32), obj.reshape(cam.height, cam.width).astype(np.float32)
 
 
-_WAVES = np.random.default_rng(123).normal(size=(40, 3)) * 25.0  # spatial frequencies (rad/m)
-_PHASES = np.random.default_rng(124).uniform(0, 2 * np.pi, (40, 3))
-
-
-def texture(points: np.ndarray) -> np.ndarray:
-    """A fixed random 3D colour field (N, 3) uint8: sums of plane waves, blobby enough for SIFT."""
-    arg = points @ _WAVES.T  # (N, 40)
-    rgb = np.stack([np.sin(arg + _PHASES[:, c]).sum(1) for c in range(3)], 1) / np.sqrt(20)
-    return np.clip(128 + 90 * np.tanh(rgb), 0, 255).astype(np.uint8)
-
-
-def render_textured(cam: Camera, extent=BOX_EXTENT):
-    """Image (H, W, 3) uint8, depth (H, W) and mask (H, W) of the textured box-on-ground scene."""
-    depth, mask = render_box_scene(cam, extent)
-    o, d = pixel_rays(cam)
-    z = depth.ravel()
-    t = z / (d @ cam.R[2])
-    pts = o + t[:, None] * d
-    img = texture(pts)
-    img[z <= 0] = 40  # sky
-    return img.reshape(cam.height, cam.width, 3), depth, mask
-
-
-def textured_sequence(n=24, width=320, height=240, f=280.0, seed=0) -> Sequence:
-    cams = orbit_cameras(n, radius=1.0, height=0.55, width=width, height_px=height, f=f, jitter=0.02, seed=seed)
-    frames = [render_textured(c) for c in cams]
-    return Sequence(
-        video_id="analytic/textured_box",
-        category="box",
-        frame_numbers=np.arange(n),
-        images=CallableSource(n, lambda i: frames[i][0]),
-        cameras=cams,
-        masks=CallableSource(n, lambda i: frames[i][2]),
-        depths=CallableSource(n, lambda i: frames[i][1]),
-        gt=GroundTruth(Similarity(), BOX_EXTENT),
-    )
-
-
 def dilate(mask: np.ndarray, r: int) -> np.ndarray:
     out = mask.copy()
     for dy in range(-r, r + 1):
@@ -354,23 +316,6 @@ def rotation_errors_after_similarity(rec, seq):
     return errs, (R, t, s)
 
 
-@pytest.mark.slow
-def test_colmap_recovers_cameras_and_object_of_a_textured_orbit():
-    seq = textured_sequence(24)
-    rec = reconstruct(seq, ReconstructionConfig(backend="colmap", n_frames=24, colmap=ColmapConfig(num_threads=2)))
-    assert rec.backend == "colmap" and rec.stats["registered"] == 24
-    errs, (R, t, s) = rotation_errors_after_similarity(rec, seq)
-    assert errs.max() < 2.0
-    # shared intrinsics estimated: focal close to the truth (280 px)
-    assert {round(c.K[0, 0], 6) for c in rec.cameras} == {round(rec.cameras[0].K[0, 0], 6)}
-    assert rec.cameras[0].K[0, 0] == pytest.approx(280.0, rel=0.02)
-    # the depth scale fit undoes the similarity: SfM units = sensor units * scale
-    assert rec.stats["depth_scale"] == pytest.approx(1.0 / s, rel=0.02)
-    obj = s * rec.object_points @ R.T + t
-    assert (distance_to_box_surface(obj) < 0.01).mean() >= 0.95
-    assert rec.stats["dataset_from_recon"]["scale"] == pytest.approx(s, rel=1e-6)
-
-
 def test_colmap_too_few_registered_frames_is_a_clear_error():
     rng = np.random.default_rng(0)
     noise = [rng.integers(0, 255, (96, 128, 3), dtype=np.uint8) for _ in range(4)]  # nothing to match
@@ -378,3 +323,48 @@ def test_colmap_too_few_registered_frames_is_a_clear_error():
                    masks=CallableSource(4, lambda i: np.ones((96, 128), np.float32)))
     with pytest.raises(ReconstructionFailed, match="COLMAP registered"):
         reconstruct(seq, ReconstructionConfig(backend="colmap", n_frames=4, colmap=ColmapConfig(num_threads=2)))
+
+
+# ---------------------------------------------------------------- the synthetic world
+
+
+@pytest.fixture(scope="module")
+def synthetic_mug(tmp_path_factory):
+    """One 24-frame synthetic video (textured mug on a table, clutter, hand-held orbit)."""
+    from every9d.data.synthetic import SynthConfig, generate_world, layout
+
+    root = tmp_path_factory.mktemp("synth")
+    generate_world(root, SynthConfig(categories=("mug",), videos_per_category=1, frames=24, n_bad=0, progress=False))
+    return layout.load_sequence(root, layout.list_sequences(root)[0])
+
+
+def precision_against_mesh(seq, points_world, rel_threshold):
+    """Fraction of points within rel_threshold * (mesh diagonal) of the GT mesh placed by gt.world_from_obj."""
+    import trimesh
+
+    mesh = trimesh.load(seq.meta["object_mesh"], force="mesh")
+    local = seq.gt.world_from_obj.inverse().apply(points_world)
+    _, d, _ = trimesh.proximity.closest_point(mesh, local)
+    return float((d < rel_threshold * np.linalg.norm(mesh.extents)).mean())
+
+
+def test_dataset_backend_on_synthetic_video_is_precise(synthetic_mug):
+    rec = reconstruct(synthetic_mug, ReconstructionConfig(n_frames=24))
+    assert len(rec.object_points) > 1000
+    assert precision_against_mesh(synthetic_mug, rec.object_points, 0.01) >= 0.95
+
+
+@pytest.mark.slow
+def test_colmap_on_synthetic_video_recovers_cameras_and_object(synthetic_mug):
+    rec = reconstruct(synthetic_mug, ReconstructionConfig(backend="colmap", n_frames=24, colmap=ColmapConfig(num_threads=2)))
+    assert rec.stats["registered"] >= 22
+    errs, (R, t, s) = rotation_errors_after_similarity(rec, synthetic_mug)
+    assert errs.max() < 2.0
+    # one shared camera, focal close to the truth
+    assert len({round(c.K[0, 0], 6) for c in rec.cameras}) == 1
+    assert rec.cameras[0].K[0, 0] == pytest.approx(synthetic_mug.cameras[0].K[0, 0], rel=0.03)
+    # the sensor-depth scale fit undoes the similarity: SfM units = depth units * scale
+    assert rec.stats["depth_scale"] == pytest.approx(1.0 / s, rel=0.02)
+    assert rec.stats["dataset_from_recon"]["scale"] == pytest.approx(s, rel=1e-6)
+    obj = s * rec.object_points @ R.T + t
+    assert precision_against_mesh(synthetic_mug, obj, 0.02) >= 0.95
