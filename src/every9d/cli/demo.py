@@ -1,0 +1,38 @@
+"""`every9d demo --out DIR`: the whole loop on a generated synthetic world, with the paper's tables."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from every9d.errors import InputError
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("demo")
+    def demo_cmd(
+        out: Path = typer.Option(Path("demo_out"), "--out", help="Output folder (world, workspaces, export); reused when rerun."),
+        categories: int = typer.Option(12, "--categories", help="Categories of the synthetic world."),
+        videos: int = typer.Option(8, "--videos", help="Videos per category."),
+        frames: int = typer.Option(16, "--frames", help="Frames per video."),
+        size: int = typer.Option(112, "--size", help="Image size in pixels."),
+        bad: int = typer.Option(4, "--bad", help="Deliberately bad videos."),
+        budgets: str = typer.Option("12,6", "--budgets", help="References annotated per iteration, comma-separated."),
+        workers: int = typer.Option(2, "--workers", help="Worker processes."),
+        seed: int = typer.Option(0, "--seed", help="World and clustering seed."),
+        progress: bool = typer.Option(False, "--progress", help="Show per-stage progress bars."),
+    ):
+        """Generate a synthetic world, run 2 iterations of the loop with the simulated annotator and
+        verifier, and print verification statistics, accuracy and the design-validation table."""
+        from every9d.pipeline.demo import DemoConfig, run_demo
+
+        try:
+            b = tuple(int(x) for x in budgets.split(",") if x.strip())
+        except ValueError:
+            raise InputError(f"--budgets: expected comma-separated integers, got {budgets!r}") from None
+        if not b or min(b) < 1:
+            raise InputError(f"--budgets: expected positive integers, got {budgets!r}")
+        cfg = DemoConfig(categories=categories, videos_per_category=videos, frames=frames, size=size, n_bad=bad,
+                         budgets=b, workers=workers, seed=seed)
+        run_demo(out, cfg, log=lambda s: print(s, flush=True), progress=progress)

@@ -1,0 +1,221 @@
+"""The end-to-end demo: a synthetic world through the whole loop, with the paper's tables.
+
+1. generate a synthetic world (>= 12 categories x >= 8 videos, a few deliberately bad ones);
+2. reconstruct every video (cameras, masked cloud, featured surface, embedding);
+3. run the loop for 2 iterations with the simulated annotator and verifier (iteration 2
+   re-clusters the skipped videos with new references);
+4. print (a) the verification statistics per iteration (accept / skip / filter %), (b) references
+   annotated per accepted video, (c) symmetry-aware Acc@30 of the accepted per-frame poses against
+   ground truth (export -> `every9d.evaluation.evaluate`), and (d) a design-validation table like
+   the paper's Table 2 on the same world: ground-truth category grouping vs clustering, random vs
+   medoid reference, 1 vs 2 iterations (Acc@30 over all non-bad videos).
+
+The variants of (d) are workspaces of their own that share the per-video artifacts (and any
+alignment of the same pair with the same reference annotation), so only alignment reruns. The
+demo resumes: rerunning it on the same folder reuses the world, the workspaces and the artifacts.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+DEMO_PIPELINE_CONFIG = {
+    "reconstruction": {"n_frames": 12, "max_points": 4000},
+    "surface": {"target_vertices": 250},
+    "features": {"backend": "efficientnet-lite0", "image_size": 160, "embedding_frames": 8, "max_frames": 8, "max_views": 6},
+    "alignment": {"n_hypotheses": 256, "refine_steps": 10, "max_views": 4, "pca_dim": 16},
+}
+
+
+@dataclass
+class DemoConfig:
+    """Size of the demo world and of each iteration's annotation budget.
+
+    budgets: references annotated per iteration of the main run (the first is also the budget of the
+    one-iteration rows of the design table; its two-iteration row spends half of it per iteration).
+    """
+
+    categories: int = 12
+    videos_per_category: int = 8
+    frames: int = 16
+    size: int = 112
+    n_bad: int = 4
+    budgets: tuple[int, ...] = (12, 6)
+    workers: int = 2
+    seed: int = 0
+    pipeline: dict = field(default_factory=lambda: json.loads(json.dumps(DEMO_PIPELINE_CONFIG)))
+
+
+def _world(out: Path, cfg: DemoConfig, log) -> list[str]:
+    from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
+    from every9d.errors import InputError
+
+    if cfg.categories > len(CATEGORIES):
+        raise InputError(f"demo: at most {len(CATEGORIES)} categories exist, asked for {cfg.categories}")
+    sc = SynthConfig(categories=CATEGORIES[: cfg.categories], videos_per_category=cfg.videos_per_category, frames=cfg.frames,
+                     size=cfg.size, n_bad=cfg.n_bad, seed=cfg.seed, workers=cfg.workers, overwrite=True, progress=False)
+    meta = out / "world.json"
+    if meta.is_file():
+        try:
+            existing = json.loads(meta.read_text())
+        except json.JSONDecodeError:
+            existing = {}
+        if existing.get("config") == json.loads(json.dumps(sc.to_dict())):
+            from every9d.data.loaders import list_sequences
+
+            log(f"world: reusing {out}")
+            return list_sequences(out, "synth")
+    t = time.perf_counter()
+    ids = generate_world(out, sc)
+    log(f"world: {len(ids)} videos of {cfg.categories} categories ({cfg.frames} frames, {cfg.size} px, {cfg.n_bad} bad) "
+        f"generated in {time.perf_counter() - t:.0f} s")
+    return ids
+
+
+def _workspace(path: Path, world: Path, cfg: DemoConfig, artifacts: Path):
+    from every9d.pipeline.stages import init_workspace
+
+    ws, _, failures = init_workspace(path, world, "synth", cfg.pipeline, artifacts=artifacts)
+    return ws, failures
+
+
+def _final_poses(ws) -> dict[str, int]:
+    """video -> the iteration whose pose counts: where it was accepted, else its latest pose
+    (an accepted video enters no later iteration, so that is also its latest)."""
+    out = {}
+    for it in ws.iterations():
+        for vid in ws.assignments(it):
+            if ws.pose(it, vid) is not None:
+                out[vid] = it
+    return out
+
+
+def accuracy_over(ws, video_ids: list[str]) -> tuple[dict, int]:
+    """Evaluator report (overall dict) of the videos' final poses against ground truth, every frame
+    of their reconstruction; a video without a pose counts as wrong. Returns (overall, videos with a pose)."""
+    from every9d.evaluation import evaluate
+    from every9d.pipeline.export import pose_records
+    from every9d.pipeline.simulation import gt_records
+
+    chosen = _final_poses(ws)
+    preds = [r for vid in video_ids if vid in chosen for r in pose_records(ws, vid, chosen[vid])]
+    report = evaluate(gt_records(ws, video_ids), preds)
+    return report.overall, sum(1 for v in video_ids if v in chosen)
+
+
+def _pct(x) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}%"
+
+
+def run_demo(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str], None] = print, progress: bool = False) -> dict:
+    """Run the demo into `out` and print its tables through `log`; returns the numbers."""
+    from every9d.data.loaders import load_sequence
+    from every9d.pipeline.executors import make_executor
+    from every9d.pipeline.export import export
+    from every9d.pipeline.iterate import run_simulated_loop
+    from every9d.pipeline.stages import run_reconstruct
+    from every9d.pipeline.status import _table, verification_table
+
+    cfg = cfg or DemoConfig()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    world = out / "world"
+    ids = _world(world, cfg, log)
+    artifacts = out / "artifacts"
+    executor = make_executor("local", cfg.workers)
+    quiet = lambda s: None  # noqa: E731
+    results: dict = {}
+    try:
+        # ---- main run -------------------------------------------------------------------------
+        ws, failures = _workspace(out / "ws", world, cfg, artifacts)
+        for f in failures:
+            log(f"  could not load: {f}")
+        t = time.perf_counter()
+        rep = run_reconstruct(ws, executor, progress=progress)
+        log(f"reconstruct: {rep.done + rep.already} videos ready, {rep.failed} failed ({time.perf_counter() - t:.0f} s)")
+        for vid, err in rep.failures:
+            log(f"  failed {vid}: {err}")
+        t = time.perf_counter()
+        n_it = run_simulated_loop(ws, list(cfg.budgets), executor, seed=cfg.seed, progress=progress, log=quiet)
+        log(f"loop: {n_it} iterations, budgets {' + '.join(map(str, cfg.budgets[:n_it]))} references ({time.perf_counter() - t:.0f} s)")
+
+        bad = {v for v in ids if load_sequence(world, "synth", v).meta.get("bad")}
+        good = [v for v in ids if v not in bad and v in set(ws.done_videos("reconstruct"))]
+        log("\n(a) verification statistics (simulated verifier; the paper's supplementary table):")
+        log(verification_table(ws))
+
+        final = ws.final_decisions()
+        accepted = sorted(v for v, (_, d) in final.items() if d == "accept")
+        n_refs = ws.db.execute("SELECT COUNT(*) FROM reference_annotations").fetchone()[0]
+        log(f"\n(b) references annotated: {n_refs} for {len(accepted)} accepted videos = "
+            f"{n_refs / max(len(accepted), 1):.3f} references per accepted video "
+            f"({len(ids)} videos, {len(bad)} deliberately bad: "
+            f"{sum(1 for v in bad if final.get(v, (0, ''))[1] == 'filter')} of them filtered)")
+
+        ex = export(ws, out / "export")
+        from every9d.evaluation import evaluate, load_records
+        from every9d.pipeline.simulation import gt_records
+
+        acc_report = evaluate(gt_records(ws, accepted), load_records(ex.poses_path))
+        o = acc_report.overall
+        log(f"\n(c) accepted poses vs ground truth ({ex.n_frames} frames of {ex.n_videos} videos, exported to {ex.poses_path}):")
+        log(f"    Acc@30 sym {_pct(o['acc30_sym'])}  Acc@30 {_pct(o['acc30'])}  3D IoU sym {_pct(o['iou3d_sym'])}  "
+            f"median sym error {o['median_err_sym_deg']:.1f} deg (mean over {o['n_categories']} categories)")
+        results.update(verification=verification_table(ws), references=n_refs, accepted=len(accepted), accepted_overall=o)
+
+        # ---- design validation ------------------------------------------------------------------
+        b = cfg.budgets[0]
+        half = max(1, b // 2)
+        variants = [
+            ("GT category", "random", [b], "category"),
+            ("clustering", "random", [b], "kmeans"),
+            ("clustering", "medoid", [b], "kmeans"),
+            ("clustering", "medoid", [half, b - half], "kmeans"),
+        ]
+        rows, table = [], []
+        log(f"\n(d) design validation (the paper's Table 2) on the same world: Acc@30 over the {len(good)} non-bad videos")
+        for i, (grouping, reference, budgets, kind) in enumerate(variants, 1):
+            t = time.perf_counter()
+            name = f"{kind}-{reference}-{'-'.join(map(str, budgets))}"
+            if (kind, reference, budgets) == ("kmeans", "medoid", [b]) and list(cfg.budgets[:1]) == [b]:
+                vws = ws  # the main run's first iteration is this variant
+                its = 1
+            else:
+                vws, _ = _workspace(out / "variants" / name, world, cfg, artifacts)
+                run_reconstruct(vws, executor)  # artifacts are shared: all cache hits
+                its = len(budgets)
+                run_simulated_loop(vws, budgets, executor, grouping=kind, reference=reference, seed=cfg.seed, log=quiet)
+            overall, with_pose = (accuracy_over(vws, good) if its == len(budgets) else _first_iteration_accuracy(vws, good))
+            n_refs_v = sum(len(vws.references(it)) for it in vws.iterations()[: len(budgets)])
+            gt_iter = " + ".join(f"{len(vws.references(it))}" for it in vws.iterations()[: len(budgets)])
+            rows.append([str(i), "Ours" if kind == "kmeans" else "GT category", "yes" if kind == "kmeans" else "no", reference.capitalize(),
+                         str(len(budgets)) if len(budgets) > 1 else "-", f"{gt_iter} ({100 * n_refs_v / len(ids) / len(budgets):.1f}%/iter)",
+                         _pct(overall["acc30_sym"]), _pct(overall["acc30"]), f"{with_pose}/{len(good)}"])
+            table.append({"grouping": kind, "reference": reference, "budgets": budgets, "acc30_sym": overall["acc30_sym"],
+                          "acc30": overall["acc30"], "videos_with_pose": with_pose, "seconds": round(time.perf_counter() - t, 1)})
+        log(_table(["#", "Method", "Cat.-agn.", "Ref.", "Iter.", "GT / iter.", "Acc@30 sym", "Acc@30", "with pose"], rows))
+        results["design"] = table
+    finally:
+        executor.close()
+    results["seconds"] = round(time.perf_counter() - t_start, 1)
+    log(f"\ndemo finished in {results['seconds']:.0f} s; workspaces in {out} (`every9d status {out / 'ws'}`)")
+    (out / "demo_results.json").write_text(json.dumps(results, indent=1, default=str))
+    return results
+
+
+def _first_iteration_accuracy(ws, good: list[str]) -> tuple[dict, int]:
+    """Accuracy of the first iteration's poses only (the one-iteration row of a two-iteration run)."""
+    from every9d.evaluation import evaluate
+    from every9d.pipeline.export import pose_records
+    from every9d.pipeline.simulation import gt_records
+
+    preds = [r for vid in good if ws.pose(1, vid) is not None for r in pose_records(ws, vid, 1)]
+    return evaluate(gt_records(ws, good), preds).overall, sum(1 for v in good if ws.pose(1, v) is not None)

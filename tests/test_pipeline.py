@@ -1,0 +1,346 @@
+"""The canonicalization loop on a tiny synthetic world (3 categories x 3 videos, 12 frames, 96 px),
+with the rgb feature backend and a handful of RANSAC hypotheses: the mechanics are checked, not the
+alignment accuracy (the demo measures that)."""
+
+import json
+import math
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from every9d.errors import InputError
+from every9d.geometry import Camera, Pose9D, Similarity, axis_angle_to_matrix, random_rotations
+from every9d.data.sequence import CallableSource, GroundTruth, Sequence
+from every9d.pipeline.executors import ProcessExecutor, SerialExecutor, make_executor
+from every9d.pipeline.simulation import recon_from_data, rotation_errors_deg, simulated_annotation
+from every9d.pipeline.stages import stage_configs
+
+TINY_CONFIG = {
+    "reconstruction": {"n_frames": 8, "max_points": 2000},
+    "surface": {"target_vertices": 120},
+    "features": {"backend": "rgb", "embedding_frames": 4, "max_views": 4, "zbuffer_size": 48, "image_size": 32},
+    "alignment": {"n_hypotheses": 24, "refine_steps": 2, "max_views": 2, "pca_dim": 8, "rescore_top": 4, "top_k": 1},
+}
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
+
+    root = tmp_path_factory.mktemp("world")
+    ids = generate_world(root, SynthConfig(categories=CATEGORIES[:3], videos_per_category=3, frames=12, size=96, n_bad=1,
+                                           clutter=False, shadows=False, overwrite=True, progress=False))
+    return root, ids
+
+
+@pytest.fixture(scope="module")
+def loop(world, tmp_path_factory):
+    """A workspace after one full simulated iteration."""
+    from every9d.pipeline.simulation import simulate_annotations, simulate_verification
+    from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct
+
+    root, ids = world
+    ws, added, failures = init_workspace(tmp_path_factory.mktemp("ws") / "ws", root, "synth", TINY_CONFIG)
+    assert added == len(ids) and not failures
+    reports = {"reconstruct": run_reconstruct(ws, SerialExecutor())}
+    reports["cluster"] = run_cluster(ws, budget=3)
+    reports["annotate"] = simulate_annotations(ws)
+    reports["align"] = run_align(ws, SerialExecutor())
+    reports["verify"] = simulate_verification(ws)
+    return ws, reports
+# ---------------------------------------------------------------------------------------------
+# units that need no world
+
+
+def test_process_pool_outcomes_failures_and_a_dying_worker():
+    ex = ProcessExecutor(2)
+    try:
+        outs = list(ex.run(math.sqrt, [4.0, -1.0, 9.0]))
+        by = {o.task: o for o in outs}
+        assert by[4.0].ok and by[4.0].value == 2.0 and by[9.0].value == 3.0
+        assert not by[-1.0].ok and "math domain error" in by[-1.0].error
+        # a task that kills its worker process fails; the pool is replaced and later tasks run
+        outs = list(ex.run(os._exit, [3]))
+        assert not outs[0].ok and "worker process died" in outs[0].error
+        assert [o.value for o in ex.run(math.sqrt, [16.0])] == [4.0]
+    finally:
+        ex.close()
+    assert isinstance(make_executor("local", 1), SerialExecutor)
+    with pytest.raises(InputError, match="--executor"):
+        make_executor("slurm")
+
+
+def test_build_config_nested_and_errors():
+    configs = stage_configs({"reconstruction": {"n_frames": 8, "colmap": {}}, "alignment": {"n_hypotheses": 16}})
+    assert configs["reconstruction"].n_frames == 8 and configs["alignment"].n_hypotheses == 16
+    with pytest.raises(InputError, match="unknown AlignConfig field"):
+        stage_configs({"alignment": {"n_hypothesis": 3}})
+    with pytest.raises(InputError, match="unknown section"):
+        stage_configs({"aligment": {}})
+
+
+def _cameras(n=6, seed=0):
+    rng = np.random.default_rng(seed)
+    K = np.array([[100.0, 0, 48], [0, 100.0, 48], [0, 0, 1]])
+    cams = []
+    for a in np.linspace(0, 2 * np.pi, n, endpoint=False):
+        eye = np.array([2 * np.cos(a), 2 * np.sin(a), 0.5 + 0.2 * rng.normal()])
+        cams.append(Camera.look_at(eye, [0, 0, 0], [0, 0, 1], K, 96, 96))
+    return cams
+
+
+def _sequence(cams, gt=None, category="mug"):
+    images = CallableSource(len(cams), lambda i: np.zeros((96, 96, 3), np.uint8))
+    return Sequence("v", category, np.arange(10, 10 + len(cams)), images, cameras=cams, gt=gt)
+
+
+def test_simulated_annotation_in_a_rescaled_reconstruction_world():
+    cams = _cameras()
+    gt = GroundTruth(Similarity(random_rotations(1, 3)[0], [0.1, -0.2, 0.05], 1.0, dst="world", src="obj"), np.array([0.3, 0.2, 0.5]))
+    seq = _sequence(cams, gt)
+    A, s, t = random_rotations(1, 4)[0], 2.5, np.array([1.0, -3.0, 0.5])
+    recon_cams = []
+    for c in cams:  # the same physical cameras in X_r = s A X_d + t
+        R_r = c.R @ A.T
+        recon_cams.append(Camera.from_Rt(c.K, R_r, s * c.t - R_r @ t, 96, 96))
+    T = recon_from_data(seq, seq.frame_numbers, recon_cams)
+    np.testing.assert_allclose(T.R, A, atol=1e-9)
+    np.testing.assert_allclose([T.scale], [s], rtol=1e-9)
+    np.testing.assert_allclose(T.t, t, atol=1e-9)
+
+    class Recon:
+        frame_numbers = seq.frame_numbers
+        cameras = recon_cams
+
+    W, extent = simulated_annotation(seq, Recon)
+    np.testing.assert_allclose(extent, s * gt.extent)
+    for c_d, c_r in zip(cams, recon_cams):
+        pose_gt = gt.pose_in(c_d)
+        pose_r = Pose9D.from_transforms(c_r.cam_from_world, W, extent)
+        np.testing.assert_allclose(pose_r.R, pose_gt.R, atol=1e-9)
+        np.testing.assert_allclose(pose_r.t, s * pose_gt.t, atol=1e-9)
+
+
+def test_rotation_errors_are_symmetry_aware():
+    cams = _cameras()
+    R = random_rotations(1, 5)[0]
+    gt = GroundTruth(Similarity(R, [0, 0, 0], 1.0), np.ones(3))
+    turn = axis_angle_to_matrix(np.array([0, 0, np.pi / 2]))  # 90 deg about TOP
+    for category, want in (("bottle", 0.0), ("chair", 90.0)):  # bottle: symmetric about TOP; chair: none
+        seq = _sequence(cams, gt, category)
+        poses = {"frame_numbers": seq.frame_numbers, "R": np.stack([c.R @ R @ turn for c in cams])}
+        np.testing.assert_allclose(rotation_errors_deg(seq, poses), want, atol=1e-6)
+
+
+def test_annotation_and_decision_files_are_validated_with_file_and_line(tmp_path):
+    from every9d.pipeline.stages import parse_annotation, _jsonl
+
+    f = tmp_path / "a.jsonl"
+    f.write_text('{"video_id": "x", "R": [[1,0,0],[0,1,0],[0,0,1]], "t": [0,0,0], "extent": [1,1,1]}\n\n{"video_id": "y"\n')
+    with pytest.raises(InputError, match=r"a.jsonl:3: not valid JSON"):
+        _jsonl(f)
+    with pytest.raises(InputError, match=r"f:7: missing key 't'"):
+        parse_annotation({"video_id": "x", "R": np.eye(3).tolist(), "extent": [1, 1, 1]}, "f:7")
+    with pytest.raises(InputError, match=r"f:2: R: not a rotation"):
+        parse_annotation({"video_id": "x", "R": (2 * np.eye(3)).tolist(), "t": [0, 0, 0], "extent": [1, 1, 1]}, "f:2")
+    with pytest.raises(InputError, match=r"f:2: extent must be positive"):
+        parse_annotation({"video_id": "x", "R": np.eye(3).tolist(), "t": [0, 0, 0], "extent": [1, 0, 1]}, "f:2")
+    vid, T, e = parse_annotation({"video_id": "x", "R": np.eye(3).tolist(), "t": [1, 2, 3], "extent": [1, 2, 3]}, "f:1")
+    assert vid == "x" and T.t.tolist() == [1, 2, 3] and e.tolist() == [1, 2, 3]
+
+
+# ---------------------------------------------------------------------------------------------
+# the loop
+
+
+def _bad(world):
+    from every9d.data.loaders import load_sequence
+
+    root, ids = world
+    return {v for v in ids if load_sequence(root, "synth", v).meta.get("bad")}
+
+
+def test_reconstruct_is_done_once(loop):
+    from every9d.pipeline.stages import run_reconstruct
+
+    ws, reports = loop
+    assert reports["reconstruct"].done == 9 and reports["reconstruct"].failed == 0
+    for v in ws.videos():
+        art = ws.artifacts("reconstruct", v.video_id)
+        for name in ("recon", "surface", "embedding"):
+            assert (ws.video_dir(v.video_id) / art[name]).is_file()
+    again = run_reconstruct(ws, SerialExecutor())
+    assert (again.done, again.already) == (0, 9)
+
+
+def test_clusters_and_medoid_references(loop):
+    from every9d.clustering import medoids
+    from every9d.pipeline.stages import load_embeddings
+
+    ws, _ = loop
+    assign = ws.assignments(1)
+    assert len(assign) == 9 and len(ws.clusters(1)) == 3
+    vids = sorted(assign)
+    labels = np.array([assign[v] for v in vids])
+    want = {c: vids[i] for c, i in medoids(load_embeddings(ws, vids), labels).items()}
+    assert {c.cluster: c.reference_video for c in ws.clusters(1)} == want
+    assert sum(c.size for c in ws.clusters(1)) == 9
+
+
+def test_references_get_their_exact_ground_truth_and_are_accepted(loop, world):
+    from every9d.data.loaders import load_sequence
+    from every9d.pipeline.stages import load_poses
+
+    ws, _ = loop
+    bad = _bad(world)
+    decisions = ws.decisions(1)
+    for ref in ws.references(1):
+        if ref in bad:
+            assert decisions[ref][0] == "filter" and ws.annotation(ref) is None
+            continue
+        assert decisions[ref] == ("accept", "reference (annotated)", "simulation")
+        seq = load_sequence(world[0], "synth", ref)
+        d = load_poses(ws.video_dir(ref) / ws.pose(1, ref)["artifact"])
+        assert len(d["frame_numbers"]) >= 2
+        for f, R, t in zip(d["frame_numbers"], d["R"], d["t"]):
+            gt = seq.gt_pose(int(np.flatnonzero(seq.frame_numbers == f)[0]))
+            np.testing.assert_allclose(R, gt.R, atol=1e-6)
+            np.testing.assert_allclose(t, gt.t, atol=1e-6)
+        np.testing.assert_allclose(d["extent"], seq.gt.extent, rtol=1e-6)
+
+
+def test_simulated_verifier_follows_its_rules(loop, world):
+    from every9d.data.loaders import load_sequence
+    from every9d.orientation.symmetry import group_for
+    from every9d.pipeline.stages import load_poses
+
+    ws, reports = loop
+    bad = _bad(world)
+    decisions = ws.decisions(1)
+    assert set(decisions) == set(ws.assignments(1))  # everything decided
+    refs = ws.references(1)
+    for vid, (decision, reason, who) in decisions.items():
+        assert who in ("simulation", "pipeline")
+        if vid in bad:
+            assert decision == "filter"
+            continue
+        if vid in refs:
+            continue
+        pose = ws.pose(1, vid)
+        if pose is None:
+            assert decision == "skip"
+            continue
+        seq = load_sequence(world[0], "synth", vid)
+        d = load_poses(ws.video_dir(vid) / pose["artifact"])
+        pos = [int(np.flatnonzero(seq.frame_numbers == f)[0]) for f in d["frame_numbers"]]
+        R_gt = np.stack([seq.gt_pose(p).R for p in pos])
+        err = np.degrees(np.median(group_for(seq.category).error(R_gt, d["R"])))
+        assert decision == ("accept" if err <= 30 else "skip"), (vid, err, decision, reason)
+        assert f"{err:.1f}" in reason
+
+
+def test_export_matches_accepted_poses_and_evaluates(loop, world, tmp_path):
+    from every9d.evaluation import evaluate, load_records
+    from every9d.pipeline.export import export
+    from every9d.pipeline.simulation import gt_records
+
+    ws, _ = loop
+    rep = export(ws, tmp_path / "out")
+    accepted = sorted(v for v, (d, _, _) in ws.decisions(1).items() if d == "accept")
+    assert rep.n_videos == len(accepted) >= 2
+    recs = [json.loads(l) for l in (tmp_path / "out" / "poses.jsonl").read_text().splitlines()]
+    assert len(recs) == rep.n_frames == sum(ws.pose(1, v)["n_frames"] for v in accepted)
+    assert {r["image_id"].rsplit("/", 1)[0] for r in recs} == set(accepted)
+    assert all(r["image_id"].rsplit("/", 1)[1].isdigit() for r in recs)
+    videos = [json.loads(l) for l in (tmp_path / "out" / "videos.jsonl").read_text().splitlines()]
+    assert sorted(v["video_id"] for v in videos) == accepted
+    report = evaluate(gt_records(ws, accepted), load_records(tmp_path / "out" / "poses.jsonl"))
+    # the simulated verifier only accepts poses within 30 deg (rigidly propagated: every frame alike)
+    assert report.overall["acc30_sym"] == 1.0 and report.overall["n_missing"] == 0
+
+
+def test_import_files_report_and_skip_or_fail_with_file_line(loop, tmp_path):
+    from every9d.pipeline.stages import import_annotations, import_decisions
+
+    ws, _ = loop
+    f = tmp_path / "d.jsonl"
+    f.write_text(json.dumps({"video_id": "nope", "decision": "accept"}) + "\n")
+    n, notes = import_decisions(ws, f)
+    assert n == 0 and "d.jsonl:1" in notes[0] and "not part of the current iteration" in notes[0]
+    f.write_text(json.dumps({"video_id": "x", "decision": "maybe"}) + "\n")
+    with pytest.raises(InputError, match=r"d.jsonl:1: decision must be one of"):
+        import_decisions(ws, f)
+    a = tmp_path / "a.jsonl"
+    ref = sorted(r for r in ws.references(1) if ws.annotation(r) is not None)[0]
+    a.write_text(json.dumps({"video_id": ref, "R": np.eye(3).tolist(), "t": [0, 0, 0], "extent": [1, 1, 1]}) + "\n")
+    n, notes = import_annotations(ws, a)
+    assert n == 0 and "already annotated" in notes[0]
+    np.testing.assert_allclose(ws.annotation(ref).extent, ws.pose(1, ref)["extent"])  # unchanged
+
+
+def test_iterate_reclusters_only_the_skipped_with_new_references(loop, world, tmp_path):
+    from every9d.pipeline.iterate import next_iteration
+    from every9d.pipeline.stages import decide, import_decisions, pending_references, run_cluster
+    from every9d.pipeline.status import status_plot, status_table, verification_table
+
+    ws, _ = loop
+    d1 = ws.decisions(1)
+    skipped = sorted(v for v, (d, _, _) in d1.items() if d == "skip")
+    assert skipped, "the tiny config is expected to leave some videos skipped"
+    new, notes = next_iteration(ws)
+    assert new == 2 and ws.iteration_info(1)["status"] == "closed"
+    rep = run_cluster(ws, budget=2)
+    assert sorted(ws.assignments(2)) == skipped
+    assert ws.references(2).isdisjoint(ws.references(1))
+    assert {r["video_id"] for r in pending_references(ws)} == ws.references(2)
+    # no alignment yet in iteration 2: a decision is reported and skipped, not fatal
+    assert "no alignment yet" in decide(ws, skipped[0], "accept", None, "me")
+    f = tmp_path / "d.jsonl"
+    f.write_text(json.dumps({"video_id": skipped[0], "decision": "filter"}) + "\n")
+    assert import_decisions(ws, f)[0] == 0
+    with pytest.raises(InputError, match="no decision yet"):
+        next_iteration(ws)
+    table = status_table(ws)
+    assert "iteration" in table and "refs todo" in table
+    vt = verification_table(ws).splitlines()
+    assert vt[2].startswith("1st") and vt[3].startswith("2nd") and vt[-1].startswith("Total")
+    acc = sum(1 for d, _, _ in d1.values() if d == "accept")
+    assert f"{100 * acc / 9:.1f}%" in vt[2]
+    png = status_plot(ws)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_one_broken_video_fails_alone(world, tmp_path):
+    from every9d.pipeline.stages import init_workspace, run_reconstruct
+
+    root, ids = world
+    copy = tmp_path / "world"
+    shutil.copytree(root, copy)
+    broken = ids[4]
+    images = sorted((copy / broken / "images").iterdir())
+    for p in images[1:-1]:
+        p.write_bytes(b"not an image")
+    ws, _, _ = init_workspace(tmp_path / "ws", copy, "synth", TINY_CONFIG)
+    rep = run_reconstruct(ws, SerialExecutor(), video_ids=[ids[0], broken])
+    assert (rep.done, rep.failed) == (1, 1)
+    status, error, _ = ws.stage_rows("reconstruct")[broken]
+    assert status == "failed" and error
+    assert ws.stage_rows("reconstruct")[ids[0]][0] == "done"
+
+
+def test_cli_commands(loop, tmp_path):
+    from typer.testing import CliRunner
+
+    from every9d.cli.app import app
+
+    ws, _ = loop
+    r = CliRunner().invoke(app, ["references", str(ws.path), "--json"])
+    assert r.exit_code == 0
+    refs = json.loads(r.stdout)
+    assert all(set(x) == {"video_id", "cluster", "category"} for x in refs)
+    r = CliRunner().invoke(app, ["status", str(ws.path), "--plot", str(tmp_path / "s.png")])
+    assert r.exit_code == 0 and "verification statistics" in r.stdout and (tmp_path / "s.png").exists()
+    for cmd in ("init", "reconstruct", "cluster", "annotate", "align", "verify", "iterate", "status", "references", "export", "demo"):
+        assert CliRunner().invoke(app, [cmd, "--help"]).exit_code == 0, cmd
