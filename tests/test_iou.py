@@ -172,8 +172,10 @@ def test_nearly_coplanar_faces_are_smooth_in_the_tilt(kind):
         RB2 = Rt @ RB
         cB2 = np.einsum("nij,j->ni", Rt, cB - pivot) + pivot
         base = box_iou_pairs(RA, cA, eA, RB, cB, eB)[0]
-        slope = (box_iou_pairs(RA, cA, eA, RB2, cB2, eB) - base) / thetas
-        assert np.ptp(slope) <= 1e-4 * max(1.0, np.abs(slope).max()), slope
+        got = box_iou_pairs(RA, cA, eA, RB2, cB2, eB)
+        slope = (got - base) / thetas
+        linear = base + slope[-2] * thetas
+        assert np.all(np.abs(got - linear) <= 1e-13 + 1e-4 * np.abs(slope[-2]) * thetas), (got - linear, slope)
         # ... and agrees with the reference at a tilt Qhull resolves well.
         th = 1e-4
         Rt = rotation_about(axis, th)

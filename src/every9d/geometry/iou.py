@@ -154,7 +154,8 @@ def _clip(V, alpha, beta, gamma, width: int):
     """Sutherland-Hodgman: clip polygons V (k, W) by alpha*u + beta*w <= gamma, each (k,).
 
     Vertices are complex numbers u + i*w. Polygons are padded with copies of their last vertex
-    (so a roll closes them); an empty polygon is all zeros. Returns (k, max(width, needed)).
+    (so a roll closes them); an empty polygon is all zeros. Returns the clipped polygons
+    (k, max(width, needed)) and their vertex counts (k,).
     """
     k, W = V.shape
     s = alpha[:, None] * V.real + beta[:, None] * V.imag - gamma[:, None]
@@ -169,7 +170,7 @@ def _clip(V, alpha, beta, gamma, width: int):
     with np.errstate(divide="ignore", invalid="ignore"):
         cand[..., 1] = V + (s / (s - sn)) * (Vn - V)
     keep = np.empty((k, W, 2), dtype=bool)
-    keep[..., 0] = inside
+    keep[..., 0] = inside & (V != Vn)  # a repeated vertex (padding) is kept once
     keep[..., 1] = cross
     keep = keep.reshape(k, 2 * W)
     # Compact the kept candidates to the front (order preserved; the rest go to a dump slot), then
@@ -183,13 +184,18 @@ def _clip(V, alpha, beta, gamma, width: int):
     buf[dest.ravel()] = cand.ravel()
     out_w = max(width, need)
     idx = np.minimum(np.arange(out_w)[None, :], np.maximum(count - 1, 0)[:, None]) + base
-    return buf[idx]
+    return buf[idx], count
 
 
 def _polygon_area(V):
     """Signed (counter-clockwise positive) areas of padded complex polygons V (k, W)."""
     r = V - V[:, :1]
-    return 0.5 * np.sum((np.conj(r) * np.roll(r, -1, axis=1)).imag, axis=1)
+    terms = (np.conj(r) * np.roll(r, -1, axis=1)).imag
+    # Left to right, so that the padding (exact zero terms) cannot change the rounding.
+    area = np.zeros(len(V))
+    for j in range(terms.shape[1]):
+        area += terms[:, j]
+    return 0.5 * area
 
 
 def _canonical_order(RA, cA, hA, RB, cB, hB):
@@ -262,11 +268,14 @@ def _intersection_kernel(RA, cA, hA, RB, cB, hB):
     half_w = np.concatenate([hA[:, _W][liveA], hB[:, _W][liveB]])
 
     V = _RECT_U[None, :] * half_u[:, None] + 1j * (_RECT_W[None, :] * half_w[:, None])
-    for p in range(6):
-        sel = np.nonzero(cut[:, p])[0]
-        if sel.size == 0:
-            continue
-        out = _clip(V[sel], alpha[sel, p], beta[sel, p], gamma[sel, p], V.shape[1])
+    count = np.full(len(V), 4)
+    # Step r clips every polygon by its r-th cutting plane, so that step works on polygons of at
+    # most 4 + r vertices (each polygon is trimmed to the widest in its step).
+    rank = np.cumsum(cut, axis=1) * cut
+    for r in range(1, int(rank.max(initial=0)) + 1):
+        sel, p = np.nonzero(rank == r)
+        w = max(int(count[sel].max()), 1)
+        out, count[sel] = _clip(V[sel, :w], alpha[sel, p], beta[sel, p], gamma[sel, p], V.shape[1])
         if out.shape[1] > V.shape[1]:
             V = np.concatenate([V, np.repeat(V[:, -1:], out.shape[1] - V.shape[1], axis=1)], axis=1)
         V[sel] = out
@@ -280,7 +289,7 @@ def _intersection_kernel(RA, cA, hA, RB, cB, hB):
         rows = np.nonzero(has_partner[liveA])[0]  # the same faces, as rows of the flat arrays
         g = partner[pf, pp]
         a0 = area[rows]
-        P1 = _clip(V[rows], aA[pf, pp, g], bA[pf, pp, g], gA[pf, pp, g], V.shape[1])
+        P1, _ = _clip(V[rows], aA[pf, pp, g], bA[pf, pp, g], gA[pf, pp, g], V.shape[1])
         a1 = _polygon_area(P1)
         cos = _SG[pp] * _SG[g] * M[pf, _AX[pp], _AX[g]]
         dg = dB[pf, g] / np.abs(cos)
