@@ -369,6 +369,7 @@ def knife(rng):
     hb = _u(rng, 0.018, 0.045)
     tb = _u(rng, 0.0015, 0.0025)
     hx, hy = _u(rng, 0.014, 0.022), _u(rng, 0.018, 0.028)
+    hb = max(hb, hy + _u(rng, 0.004, 0.012))  # the edge reaches below the handle, as on kitchen knives
     y_sp = hy / 2  # spine (+y, away from the object) aligned with the handle's back
     u = np.linspace(0, 1, 14)
     tip_shape = _u(rng, 2.0, 5.0)

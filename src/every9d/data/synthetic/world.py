@@ -185,6 +185,26 @@ def _depth_scale(cameras: list[Camera], scene: Scene) -> float:
     return float(10.0 ** np.floor(np.log10(65535.0 / far)))
 
 
+def write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray, face_material: np.ndarray | None = None) -> None:
+    """Binary little-endian PLY with float64 vertices (exact ground truth, unlike float32 exporters)
+    and, optionally, an int32 `material` per face."""
+    V = np.ascontiguousarray(vertices, dtype="<f8")
+    F = np.asarray(faces, dtype=np.int64)
+    header = ["ply", "format binary_little_endian 1.0", "comment every9d synthetic object, canonical frame (+x LEFT, +y BACK, +z TOP), metres",
+              f"element vertex {len(V)}", "property double x", "property double y", "property double z",
+              f"element face {len(F)}", "property list uchar int vertex_indices"]
+    fields = [("n", "u1"), ("idx", "<i4", (3,))]
+    if face_material is not None:
+        header.append("property int material")
+        fields.append(("material", "<i4"))
+    header.append("end_header")
+    rec = np.zeros(len(F), dtype=fields)
+    rec["n"], rec["idx"] = 3, F
+    if face_material is not None:
+        rec["material"] = face_material
+    path.write_bytes(("\n".join(header) + "\n").encode() + V.tobytes() + rec.tobytes())
+
+
 def _rigid(T: np.ndarray, dst="world", src="obj") -> Similarity:
     return Similarity(R=T[:3, :3], t=T[:3, 3], dst=dst, src=src)
 
@@ -282,7 +302,7 @@ def generate_video(out: Path, spec: VideoSpec, config: SynthConfig) -> tuple[dic
     obj_json.update(extra)
     (vdir / "cameras.json").write_text(json.dumps(cameras, indent=1))
     (vdir / "object.json").write_text(json.dumps(obj_json, indent=1))
-    obj.mesh.export(vdir / "object.ply", file_type="ply", encoding="binary")
+    write_ply(vdir / "object.ply", obj.mesh.vertices, obj.mesh.faces, obj.face_material)
     entry = {"video_id": spec.video_id, "category": spec.category, "n_frames": n}
     if spec.bad is not None:
         entry["bad"] = spec.bad
