@@ -62,6 +62,27 @@ def test_efficientnet_loads_the_shipped_imagenet_weights(effnet):
     assert not torch.allclose(state["_bn1.running_var"], torch.ones_like(state["_bn1.running_var"]))  # trained
 
 
+def test_folded_network_matches_the_library_forward(effnet):
+    """BatchNorm folding and static padding are exact rewrites of the library's modules."""
+    m = effnet.model
+    x = effnet.preprocess(np.stack([pattern(160, 224), pattern(160, 224, seed=2)]))
+    with torch.no_grad():
+        h = m._swish(m._bn0(m._conv_stem(x)))
+        taps = {}
+        for i, block in enumerate(m._blocks):
+            h = block(h)
+            taps[i] = h
+        head = m._swish(m._bn1(m._conv_head(h)))
+        ours, our_head = effnet.folded.run(x, len(m._blocks) - 1, (4, 10), True)
+        logits = m(x)
+    for i in (4, 10):
+        torch.testing.assert_close(ours[i], taps[i], atol=1e-3, rtol=1e-3)  # float32 reassociation
+    torch.testing.assert_close(our_head, head, atol=1e-3, rtol=1e-3)
+    # the global descriptor is the classifier's input: the library's fc on it gives its logits
+    g = torch.from_numpy(effnet.global_features(np.stack([pattern(160, 224), pattern(160, 224, seed=2)])))
+    torch.testing.assert_close(m._fc(g), logits, atol=1e-3, rtol=1e-3)
+
+
 def test_efficientnet_shapes_and_strides(effnet):
     imgs = np.stack([pattern(), pattern(seed=1)])
     d, g = effnet.extract(imgs)

@@ -9,7 +9,9 @@ Lite0's stages (input 224 px): stem /2, blocks 0 /2 (16 ch), 1-2 /4 (24), 3-4 /8
   bilinearly (112 ch) -> 152 ch (finer localisation, twice the cells per side).
 - global: the head's 1280-d activation average-pooled over the image (the classifier's input).
 The model is built with dynamic "same" padding (image_size=None) so any input size that is a
-multiple of 32 works.
+multiple of 32 works. For inference the BatchNorms are folded into the convolutions and "same"
+padding is passed to the convolution where it is symmetric (stride 1), which is the same arithmetic
+with fewer passes over memory (checked against the library's own forward in the tests).
 """
 
 from __future__ import annotations
@@ -41,6 +43,76 @@ def build_model(weights: str | None = None):
     return model.eval()
 
 
+def _fold(conv, bn):
+    """(weight, bias) of conv followed by eval-mode BatchNorm."""
+    import torch
+
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    w = conv.weight * scale.view(-1, 1, 1, 1)
+    b = bn.bias - bn.running_mean * scale
+    if conv.bias is not None:
+        b = b + conv.bias * scale
+    return w.detach().contiguous(), b.detach().contiguous()
+
+
+def _same_conv(x, w, b, stride: int, groups: int = 1):
+    """TensorFlow-style "same" convolution (as the library's Conv2dDynamicSamePadding)."""
+    import torch.nn.functional as F
+
+    k = w.shape[-1]
+    if stride == 1:
+        return F.conv2d(x, w, b, 1, k // 2, 1, groups)
+    ih, iw = x.shape[-2:]
+    ph = max((-(-ih // stride) - 1) * stride + k - ih, 0)
+    pw = max((-(-iw // stride) - 1) * stride + k - iw, 0)
+    x = F.pad(x, [pw // 2, pw - pw // 2, ph // 2, ph - ph // 2])
+    return F.conv2d(x, w, b, stride, 0, 1, groups)
+
+
+class _FoldedLite0:
+    """Inference-only Lite0 with BatchNorm folded into the convolutions (no SE blocks in Lite)."""
+
+    def __init__(self, model):
+        import torch
+
+        with torch.no_grad():
+            self.stem = _fold(model._conv_stem, model._bn0)
+            self.blocks = []
+            for blk in model._blocks:
+                if blk.has_se:  # pragma: no cover - Lite models have none
+                    raise ValueError("efficientnet-lite0: unexpected squeeze-excitation block")
+                a = blk._block_args
+                stride = a.stride[0] if isinstance(a.stride, (list, tuple)) else a.stride
+                expand = _fold(blk._expand_conv, blk._bn0) if a.expand_ratio != 1 else None
+                dw = _fold(blk._depthwise_conv, blk._bn1)
+                proj = _fold(blk._project_conv, blk._bn2)
+                skip = blk.id_skip and stride == 1 and a.input_filters == a.output_filters
+                self.blocks.append((expand, dw, int(stride), proj, skip))
+            self.head = _fold(model._conv_head, model._bn1)
+
+    def to(self, device):
+        mv = lambda wb: None if wb is None else (wb[0].to(device), wb[1].to(device))
+        self.stem, self.head = mv(self.stem), mv(self.head)
+        self.blocks = [(mv(e), mv(d), s, mv(p), k) for e, d, s, p, k in self.blocks]
+        return self
+
+    def run(self, x, last_block: int, taps: tuple[int, ...], head: bool):
+        """Run the stem and blocks 0..last_block; returns ({tap: activation}, head activation or None)."""
+        import torch.nn.functional as F
+
+        relu6 = lambda t: F.hardtanh_(t, 0.0, 6.0)
+        h = relu6(_same_conv(x, *self.stem, stride=2))
+        out = {}
+        for i, (expand, dw, stride, proj, skip) in enumerate(self.blocks[: last_block + 1]):
+            y = relu6(F.conv2d(h, *expand)) if expand is not None else h
+            y = relu6(_same_conv(y, *dw, stride=stride, groups=dw[0].shape[0]))
+            y = F.conv2d(y, *proj)
+            h = y + h if skip else y
+            if i in taps:
+                out[i] = h
+        return out, (relu6(F.conv2d(h, *self.head)) if head else None)
+
+
 class EfficientNetLite0(Extractor):
     name = "efficientnet-lite0"
     size_multiple = 32
@@ -54,30 +126,24 @@ class EfficientNetLite0(Extractor):
         self.stride = int(dense_stride)
         self.dim = 152 if self.stride == 8 else 112
         self.model = (model if model is not None else build_model(weights)).to(self.device).eval()
+        self.folded = _FoldedLite0(self.model).to(self.device)
 
     def _forward(self, x, want_dense: bool, want_global: bool):
         import torch
         import torch.nn.functional as F
 
-        m = self.model
-        h = m._swish(m._bn0(m._conv_stem(x)))
-        last = len(m._blocks) - 1 if want_global else _STRIDE16_BLOCK
-        s8 = s16 = None
-        for i, block in enumerate(m._blocks[: last + 1]):
-            h = block(h)  # eval mode: drop-connect is off
-            if i == _STRIDE8_BLOCK:
-                s8 = h
-            elif i == _STRIDE16_BLOCK:
-                s16 = h
+        last = len(self.folded.blocks) - 1 if want_global else _STRIDE16_BLOCK
+        taps, head = self.folded.run(x, last, (_STRIDE8_BLOCK, _STRIDE16_BLOCK), want_global)
         dense = glob = None
         if want_dense:
+            s8, s16 = taps[_STRIDE8_BLOCK], taps[_STRIDE16_BLOCK]
             if self.stride == 16:
                 dense = s16
             else:
                 up = F.interpolate(s16, size=s8.shape[-2:], mode="bilinear", align_corners=False)
                 dense = torch.cat([s8, up], dim=1)
         if want_global:
-            glob = m._swish(m._bn1(m._conv_head(h))).mean(dim=(2, 3))
+            glob = head.mean(dim=(2, 3))
         return dense, glob
 
     def classify(self, images):
