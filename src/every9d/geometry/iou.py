@@ -267,13 +267,22 @@ def _intersection_kernel(RA, cA, hA, RB, cB, hB):
     half_u = np.concatenate([hA[:, _U][liveA], hB[:, _U][liveB]])
     half_w = np.concatenate([hA[:, _W][liveA], hB[:, _W][liveB]])
 
-    V = _RECT_U[None, :] * half_u[:, None] + 1j * (_RECT_W[None, :] * half_w[:, None])
+    # Room for 4 + 6 vertices (a convex quad cut 6 times); _clip widens it if rounding needs more.
+    V = np.empty((len(owner), 10), dtype=complex)
+    V[:, :4] = _RECT_U[None, :] * half_u[:, None] + 1j * (_RECT_W[None, :] * half_w[:, None])
+    V[:, 4:] = V[:, 3:4]
     count = np.full(len(V), 4)
     # Step r clips every polygon by its r-th cutting plane, so that step works on polygons of at
     # most 4 + r vertices (each polygon is trimmed to the widest in its step).
-    rank = np.cumsum(cut, axis=1) * cut
-    for r in range(1, int(rank.max(initial=0)) + 1):
-        sel, p = np.nonzero(rank == r)
+    rows, planes = np.nonzero(cut)
+    rank = (np.cumsum(cut, axis=1) * cut)[rows, planes]
+    order = np.argsort(rank, kind="stable")
+    bounds = np.searchsorted(rank[order], np.arange(1, 8))
+    for r in range(6):
+        step = order[bounds[r] : bounds[r + 1]]
+        if step.size == 0:
+            break
+        sel, p = rows[step], planes[step]
         w = max(int(count[sel].max()), 1)
         out, count[sel] = _clip(V[sel, :w], alpha[sel, p], beta[sel, p], gamma[sel, p], V.shape[1])
         if out.shape[1] > V.shape[1]:
