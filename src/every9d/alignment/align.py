@@ -5,7 +5,8 @@ Pipeline (paper "Alignment to Reference", after UOP3D):
 2. features: at most `max_views` views per vertex, L2-normalised, projected on the reference's PCA
    basis; vertex-to-vertex symmetric set-to-set NN distance (`distances.set_distance`);
 3. feature NN both ways and cycle-consistency weights (`correspondences`);
-4. RANSAC: `n_hypotheses` Umeyama similarities of 4 correspondences sampled by cycle consistency,
+4. RANSAC: `n_hypotheses` Umeyama similarities of 4 correspondences sampled by cycle consistency
+   (plus the 24 principal-axes alignments, so geometric alternatives are always considered),
    scored with distance fields (Chamfer by grid lookup), the best `rescore_top` re-scored exactly;
 5. Adam refinement from the `top_k` best hypotheses that differ by >= `distinct_deg`;
 6. confidence from the final score terms, inliers, cycle consistency and the margin to the best
@@ -27,7 +28,7 @@ from every9d.alignment.config import AlignConfig
 from every9d.alignment.confidence import CONFIDENCE_FEATURES, confidence_from_features
 from every9d.alignment.correspondences import correspondences, cycle_weights
 from every9d.alignment.distances import DistanceField, FeatureBasis, Objective, _torch, fit_basis, select_views, set_distance
-from every9d.alignment.ransac import distinct_top, rotation_angles, sample_hypotheses
+from every9d.alignment.ransac import axis_hypotheses, distinct_top, rotation_angles, sample_hypotheses
 from every9d.alignment.refine import refine
 from every9d.features.surface import FeaturedSurface
 from every9d.geometry import Similarity, project_to_rotation
@@ -225,6 +226,9 @@ def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
         if hyp is None or len(hyp[0]) == 0:
             raise AlignmentFailure("no valid RANSAC hypothesis (degenerate or inconsistent correspondences)")
         R, t, s = hyp
+        if config.axis_hypotheses:
+            Ra, ta, sa = axis_hypotheses(src.points, ref.points)
+            R, t, s = torch.cat([R, Ra]), torch.cat([t, ta]), torch.cat([s, sa])
         coarse = objective.evaluate(R, t, s, coarse=True)[0]
         top = torch.argsort(coarse)[: config.rescore_top]
         R, t, s = R[top], t[top], s[top]

@@ -36,6 +36,8 @@ class AlignConfig:
         sample_size: correspondences per hypothesis (4).
         max_scale_ratio: hypotheses whose (diameter-normalised) scale is outside
             [1 / max_scale_ratio, max_scale_ratio] are discarded.
+        axis_hypotheses: also score the 24 rotations mapping the principal axes of src onto
+            those of ref (geometric alternatives that feature correspondences may never propose).
         field_resolution: nodes per axis of the distance fields that score every hypothesis
             (Chamfer terms by trilinear lookup instead of nearest-neighbour search).
         rescore_top: best coarse hypotheses re-scored with exact nearest neighbours.
@@ -72,6 +74,7 @@ class AlignConfig:
     n_hypotheses: int = 1000
     sample_size: int = 4
     max_scale_ratio: float = 3.0
+    axis_hypotheses: bool = True
     field_resolution: int = 40
     rescore_top: int = 16
     alpha: float = 0.2

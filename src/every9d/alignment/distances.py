@@ -152,7 +152,9 @@ def set_distance(fa, va, fb, vb, chunk_rows: int = 64):
 class DistanceField:
     """Distance to the nearest of a point set, sampled on a G^3 grid over [-L, L]^3 and
     trilinearly interpolated (exact at the nodes; the distance is 1-Lipschitz, so the error is
-    below the node spacing 2L / (G - 1)). Queries outside the grid add their distance to it.
+    at most sqrt(3) node spacings, 2L / (G - 1), and typically a small fraction of one). Queries
+    outside the grid get the value at the nearest grid point plus their distance to the grid (an
+    upper bound, which is all a far-off hypothesis needs).
 
     Built once per surface (normalised coordinates) and reused for every hypothesis and, for the
     reference, every source of a batch.

@@ -76,6 +76,49 @@ def sample_hypotheses(xs, yr, corr, sample_tau: float, n_hypotheses: int, sample
     return R[ok], t[ok], s[ok]
 
 
+def _proper_signed_permutations():
+    """The 24 rotation matrices that map coordinate axes onto coordinate axes, (24, 3, 3)."""
+    import itertools
+
+    import numpy as np
+
+    mats = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1, -1), repeat=3):
+            M = np.zeros((3, 3))
+            M[range(3), perm] = signs
+            if np.linalg.det(M) > 0:
+                mats.append(M)
+    return np.stack(mats)
+
+
+def axis_hypotheses(xs, yr):
+    """24 hypotheses that map the principal axes of xs onto those of yr in every proper way.
+
+    Feature correspondences alone can miss a geometrically good but far-away rotation (and miss
+    everything when the features are poor); these make the geometric alternatives available to
+    the scoring. Both point sets are centred at their centroid; scale = ratio of RMS radii.
+    Returns R (24, 3, 3), t (24, 3), s (24,).
+    """
+    torch = _torch()
+
+    def frame(P):
+        C = (P - P.mean(0)).T @ (P - P.mean(0)) / len(P)
+        _, E = torch.linalg.eigh(C)
+        E = E.flip(-1)  # major axis first
+        if torch.linalg.det(E) < 0:
+            E = E * torch.tensor([1.0, 1.0, -1.0], device=P.device)
+        return E, C.trace()
+
+    Es, vs = frame(xs)
+    Er, vr = frame(yr)
+    M = torch.as_tensor(_proper_signed_permutations(), dtype=xs.dtype, device=xs.device)
+    R = Er[None] @ M @ Es.T[None]
+    s = torch.full((len(M),), float(torch.sqrt(vr / vs.clamp_min(1e-12))), dtype=xs.dtype, device=xs.device)
+    t = yr.mean(0)[None] - s[:, None] * (R @ xs.mean(0)[:, None])[..., 0]
+    return R, t, s
+
+
 def rotation_angles(Ra, Rb):
     """Geodesic angles (radians) between rotations Ra (..., 3, 3) and Rb (broadcastable)."""
     torch = _torch()

@@ -1,0 +1,328 @@
+"""Cross-instance alignment: math pieces against independent references, end-to-end recovery of
+known similarities on synthetic featured surfaces, ablations that must fail, failure modes."""
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings, strategies as st
+
+from every9d.alignment import AlignConfig, align, align_many
+from every9d.alignment.confidence import fit_logistic, confidence_from_features
+from every9d.alignment.correspondences import correspondences, cycle_weights
+from every9d.alignment.distances import DistanceField, Objective, fit_basis, select_views, set_distance
+from every9d.alignment.ransac import axis_hypotheses, distinct_top, umeyama_batch
+from every9d.alignment.refine import refine
+from every9d.alignment.synthetic import make_instance, true_ref_from_src
+from every9d.errors import InputError
+from every9d.features.surface import FeaturedSurface
+from every9d.geometry import Similarity, geodesic_angle, random_rotations, umeyama
+
+seeds = st.integers(0, 2**31 - 1)
+FAST = dict(n_hypotheses=300)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    # the test machine is shared: intra-op threads only add contention for these small problems
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def rot_err_deg(a, gt):
+    return float(np.degrees(geodesic_angle(a.ref_from_src.R, gt.R)))
+
+
+# ---------------------------------------------------------------- math pieces
+
+
+@settings(max_examples=25, deadline=None)
+@given(seeds)
+def test_umeyama_batch_matches_numpy_reference(seed):
+    rng = np.random.default_rng(seed)
+    H, n = 4, 6
+    src = rng.normal(size=(H, n, 3))
+    dst = rng.normal(size=(H, n, 3))
+    w = rng.uniform(0.1, 1.0, size=(H, n))
+    R, t, s, ok = umeyama_batch(torch.tensor(src), torch.tensor(dst), torch.tensor(w))
+    assert ok.all()
+    for h in range(H):
+        R0, t0, s0 = umeyama(src[h], dst[h], w[h])
+        np.testing.assert_allclose(R[h].numpy(), R0, atol=1e-8)
+        np.testing.assert_allclose(t[h].numpy(), t0, atol=1e-8)
+        assert abs(float(s[h]) - s0) < 1e-8
+
+
+def test_umeyama_batch_flags_collinear_samples():
+    line = torch.tensor([[[0.0, 0, 0], [1, 1, 1], [2, 2, 2], [3, 3, 3]]], dtype=torch.float64)
+    _, _, _, ok = umeyama_batch(line, line + 1)
+    assert not ok.any()
+
+
+def test_select_views_spreads_evenly_and_keeps_validity():
+    V, K, D = 3, 10, 2
+    f = np.arange(V * K * D, dtype=np.float32).reshape(V, K, D)
+    valid = np.zeros((V, K), bool)
+    valid[0, :] = True  # 10 valid -> 4 kept at ranks 0, 2, 5, 7
+    valid[1, [1, 4]] = True  # 2 valid -> both kept
+    out, keep = select_views(f, valid, 4)
+    assert out.shape == (V, 4, D)
+    np.testing.assert_array_equal(out[0, :, 0], f[0, [0, 2, 5, 7], 0])
+    np.testing.assert_array_equal(keep[1], [True, True, False, False])
+    np.testing.assert_array_equal(out[1, :2, 0], f[1, [1, 4], 0])
+    assert not keep[2].any() and np.all(out[2] == 0)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seeds)
+def test_set_distance_matches_bruteforce_formula(seed):
+    rng = np.random.default_rng(seed)
+    Va, Vb, K, D = 5, 4, 3, 6
+    fa, fb = rng.normal(size=(Va, K, D)), rng.normal(size=(Vb, K, D))
+    va, vb = rng.random((Va, K)) < 0.7, rng.random((Vb, K)) < 0.7
+    va[0] = False  # an unobserved vertex
+    got = set_distance(torch.tensor(fa, dtype=torch.float32), torch.tensor(va), torch.tensor(fb, dtype=torch.float32), torch.tensor(vb), chunk_rows=2).numpy()
+    for i in range(Va):
+        for j in range(Vb):
+            A, B = fa[i][va[i]], fb[j][vb[j]]
+            if len(A) == 0 or len(B) == 0:
+                assert np.isinf(got[i, j])
+                continue
+            d = np.linalg.norm(A[:, None] - B[None], axis=-1)
+            want = (d.min(1).sum() + d.min(0).sum()) / (len(A) + len(B))
+            assert abs(got[i, j] - want) < 1e-4 * max(1, want)
+
+
+def test_pca_basis_keeps_distances_within_the_spanned_subspace():
+    rng = np.random.default_rng(0)
+    low = rng.normal(size=(200, 5)) @ rng.normal(size=(5, 40))  # rank 5 in 40 dims
+    f = low[:, None, :].astype(np.float32)
+    basis = fit_basis(f, np.ones((200, 1), bool), pca_dim=5, normalize=False)
+    y = basis.apply(low)
+    d_in = np.linalg.norm(low[:20, None] - low[None, :20], axis=-1)
+    d_out = np.linalg.norm(y[:20, None] - y[None, :20], axis=-1)
+    np.testing.assert_allclose(d_out, d_in, rtol=1e-3, atol=1e-3)
+    assert fit_basis(f, np.ones((200, 1), bool), pca_dim=0).components is None
+
+
+def test_distance_field_is_within_node_spacing_of_exact():
+    rng = np.random.default_rng(1)
+    P = torch.tensor(rng.uniform(-0.5, 0.5, size=(300, 3)), dtype=torch.float32)
+    field = DistanceField(P, resolution=32)
+    q = torch.tensor(rng.uniform(-1.2, 1.2, size=(1, 500, 3)), dtype=torch.float32)
+    exact = torch.cdist(q[0], P).min(1).values
+    approx = field(q)[0]
+    spacing = 2 * field.L / 31
+    inside = (q[0].abs() <= field.L).all(1)
+    err = (approx - exact).abs()
+    # trilinear interpolation of a 1-Lipschitz function: error <= distance to the cell's farthest node
+    assert float(err[inside].max()) <= np.sqrt(3) * spacing
+    assert float(err[inside].mean()) < 0.25 * spacing
+    # outside: distance to the grid plus the field there, an upper bound of the exact distance
+    out = ~inside
+    outside = (q[0] - q[0].clamp(-field.L, field.L)).norm(dim=1)
+    assert out.sum() > 50
+    assert bool((approx[out] >= exact[out] - np.sqrt(3) * spacing).all())
+    assert bool((approx[out] <= exact[out] + 2 * outside[out] + np.sqrt(3) * spacing).all())
+
+
+def _toy_objective(rng, n=80, noise=0.0):
+    x = torch.tensor(rng.uniform(-0.4, 0.4, size=(n, 3)), dtype=torch.float32)
+    R = torch.tensor(random_rotations(1, rng)[0], dtype=torch.float32)
+    y = 1.3 * x @ R.T + torch.tensor([0.1, -0.2, 0.05]) + noise * torch.randn(n, 3, generator=torch.Generator().manual_seed(0))
+    idx = torch.arange(n)
+    w = torch.ones(n)
+    obj = Objective(x, y, idx, idx, w, w, w, w, 0.2, DistanceField(x), DistanceField(y))
+    return obj, R, torch.tensor([0.1, -0.2, 0.05]), torch.tensor(1.3)
+
+
+def test_objective_is_zero_at_the_truth_and_coarse_agrees_with_exact():
+    obj, R, t, s = _toy_objective(np.random.default_rng(2))
+    tot, geo, app = obj.evaluate(R[None], t[None], s[None])
+    assert float(tot) < 1e-4 and float(app) < 1e-4
+    Rs = torch.tensor(random_rotations(20, 3), dtype=torch.float32)
+    ts, ss = torch.zeros(20, 3), torch.ones(20)
+    exact = obj.evaluate(Rs, ts, ss)[0]
+    coarse = obj.evaluate(Rs, ts, ss, coarse=True)[0]
+    assert float((exact - coarse).abs().max()) < 0.05
+    assert float(exact.min()) > 0.05  # random rotations are far from the truth
+
+
+def test_refinement_recovers_from_a_perturbed_start_and_never_worsens():
+    obj, R, t, s = _toy_objective(np.random.default_rng(4))
+    # a 10-degree perturbation about a random axis
+    ax = torch.tensor([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    from every9d.alignment.refine import skew
+
+    R0 = torch.linalg.matrix_exp(skew(ax * np.radians(10.0))) @ R
+    start = obj.evaluate(R0[None], (t + 0.03)[None], (s * 1.05)[None])[0]
+    Rr, tr, sr, tot = refine(obj, R0[None], (t + 0.03)[None], (s * 1.05)[None], steps=150, lr=0.01)
+    assert float(tot[0]) <= float(start[0])
+    assert np.degrees(geodesic_angle(Rr[0].double().numpy(), R.double().numpy())) < 1.0
+    assert abs(float(sr[0]) / 1.3 - 1) < 0.01
+
+
+def test_axis_hypotheses_contain_the_true_rotation_for_a_generic_cloud():
+    rng = np.random.default_rng(6)
+    x = torch.tensor(rng.normal(size=(400, 3)) * [3.0, 2.0, 1.0], dtype=torch.float64)
+    Rt = torch.tensor(random_rotations(1, rng)[0])
+    y = 0.5 * x @ Rt.T + 1.0
+    R, t, s = axis_hypotheses(x, y)
+    errs = [np.degrees(geodesic_angle(R[i].numpy(), Rt.numpy())) for i in range(24)]
+    assert min(errs) < 1.0 and abs(float(s[0]) - 0.5) < 1e-6
+
+
+def test_distinct_top_skips_near_duplicates():
+    R = torch.tensor(np.stack([np.eye(3), np.eye(3), random_rotations(1, 7)[0]]), dtype=torch.float32)
+    chosen = distinct_top(R, torch.tensor([0.1, 0.2, 0.3]), k=3, min_angle_deg=30)
+    assert chosen == [0, 2]
+
+
+def test_fit_logistic_recovers_known_coefficients():
+    rng = np.random.default_rng(8)
+    X = rng.normal(size=(4000, 2))
+    w = np.array([0.5, 2.0, -1.0])
+    y = rng.random(4000) < 1 / (1 + np.exp(-(w[0] + X @ w[1:])))
+    got = fit_logistic(X, y, l2=0.0)
+    np.testing.assert_allclose(got, w, atol=0.25)
+    p = confidence_from_features(np.zeros(4), (0.0, 1, 1, 1, 1))
+    assert abs(float(p) - 0.5) < 1e-12
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(InputError, match="alpha"):
+        AlignConfig(alpha=1.5)
+    with pytest.raises(InputError, match="n_hypotheses"):
+        AlignConfig(n_hypotheses=0)
+
+
+# ---------------------------------------------------------------- cycle weights
+
+
+def test_cycle_weights_downweight_wrong_correspondences():
+    ref = make_instance("lshape", 11, random_pose=False)
+    src = make_instance("lshape", 12, random_pose=False, unobserved_fraction=0.0)
+    # corrupt a third of the source's features: those vertices get arbitrary feature NNs
+    rng = np.random.default_rng(0)
+    bad = rng.random(src.surface.n_vertices) < 0.33
+    src.surface.features[bad] = rng.normal(size=src.surface.features[bad].shape) * 0.7
+    cfg = AlignConfig()
+    from every9d.alignment.align import prepare_reference, prepare_surface
+
+    pr = prepare_reference(ref.surface, cfg)
+    ps = prepare_surface(src.surface, cfg, pr.basis)
+    dist = set_distance(ps.feats, ps.valid, pr.surface.feats, pr.surface.valid)
+    corr = correspondences(dist, ps.points, pr.surface.points)
+    w = cycle_weights(corr.c_src, cfg.tau).numpy()
+    # a correspondence is wrong if a(i) is far from i's true counterpart (same canonical frame here)
+    X = src.surface.vertices.astype(np.float64)
+    Y = ref.surface.vertices.astype(np.float64)
+    wrong = np.linalg.norm(X - Y[corr.a.numpy()], axis=1) > 0.2 * np.linalg.norm(ref.extent)
+    assert wrong[bad].mean() > 0.5 and (~wrong[~bad]).mean() > 0.6
+    assert w[wrong].mean() < w[~wrong].mean() - 0.05
+    # the sharper sampling weights separate them much more
+    ws = np.exp(-corr.c_src.numpy() / cfg.sample_tau)
+    assert ws[wrong].mean() < 0.5 * ws[~wrong].mean()
+
+
+# ---------------------------------------------------------------- end to end
+
+
+@pytest.mark.parametrize("family,seed", [("mug", 0), ("lshape", 1), ("chair", 2)])
+def test_align_recovers_a_random_similarity_on_a_partial_noisy_instance(family, seed):
+    ref = make_instance(family, 100 + seed)
+    src = make_instance(family, 200 + seed, drop_side=(2, -1, 0.12), unit_range=(0.5, 2.0))
+    gt = true_ref_from_src(src, ref)
+    a = align(src.surface, ref.surface, AlignConfig(**FAST))
+    assert a.ok, a.reason
+    assert a.ref_from_src.dst == "ref" and a.ref_from_src.src == "src"
+    assert rot_err_deg(a, gt) < 4.0
+    assert abs(a.ref_from_src.scale / gt.scale - 1) < 0.04
+    # the mapped source box centre lands on the reference's box centre (within 5% of its size)
+    c_src = src.world_from_obj.t
+    assert np.linalg.norm(a.ref_from_src.apply(c_src) - ref.world_from_obj.t) < 0.05 * np.linalg.norm(ref.extent)
+    assert 0 <= a.confidence <= 1 and a.timings["total"] > 0
+
+
+def test_appearance_disambiguates_what_geometry_gets_wrong():
+    """A box whose source proportions make a 90-degree turn the best geometric fit: geometry only
+    (alpha=0) takes the turn, the default objective keeps the appearance-consistent alignment."""
+    ref = make_instance("box", 10, proportions=np.array([1.0, 1.0, 1.0]))
+    src = make_instance("box", 20, proportions=np.array([0.8, 1.25, 1.0]), drop_side=(2, -1, 0.1))
+    gt = true_ref_from_src(src, ref)
+    geo_only = align(src.surface, ref.surface, AlignConfig(alpha=0.0, **FAST))
+    default = align(src.surface, ref.surface, AlignConfig(**FAST))
+    assert rot_err_deg(geo_only, gt) > 60.0
+    assert rot_err_deg(default, gt) < 5.0
+    assert geo_only.geo < default.geo  # geometry alone really prefers the wrong answer
+
+
+def test_align_many_reuses_the_reference_and_matches_align():
+    ref = make_instance("lshape", 31)
+    srcs = [make_instance("lshape", 32 + i).surface for i in range(2)]
+    cfg = AlignConfig(**FAST)
+    many = align_many(srcs, ref.surface, cfg)
+    single = align(srcs[1], ref.surface, cfg)
+    np.testing.assert_allclose(many[1].ref_from_src.matrix, single.ref_from_src.matrix, atol=1e-5)
+    assert many[0].src_id == srcs[0].video_id
+
+
+def _surface(vertices, features=None, valid=None, vid="s"):
+    V = len(vertices)
+    f = np.ones((V, 2, 4), np.float32) if features is None else features
+    v = np.ones((V, 2), bool) if valid is None else valid
+    return FeaturedSurface(vid, np.asarray(vertices, np.float32), np.zeros((0, 3), np.int64), f, v, np.zeros((0, 3), np.float32))
+
+
+def test_failure_modes_are_reported_not_raised():
+    ref = make_instance("lshape", 41).surface
+    good = make_instance("lshape", 42).surface
+    rng = np.random.default_rng(0)
+    nan_v = make_instance("lshape", 43).surface
+    nan_v.vertices[3] = np.nan
+    nan_f = make_instance("lshape", 44).surface
+    i, k = np.argwhere(nan_f.valid)[0]
+    nan_f.features[i, k, 0] = np.nan
+    t = np.linspace(0, 1, 100)[:, None]
+    collinear = _surface(t * np.array([[1.0, 2.0, 3.0]]), vid="line")
+    few = _surface(rng.normal(size=(5, 3)), vid="few")
+    unobserved = _surface(rng.normal(size=(100, 3)), valid=np.zeros((100, 2), bool), vid="dark")
+    wrong_dim = _surface(rng.normal(size=(100, 3)), features=np.ones((100, 2, 7), np.float32), vid="dim")
+    out = align_many([good, nan_v, nan_f, collinear, few, unobserved, wrong_dim], ref, AlignConfig(**FAST))
+    assert out[0].ok
+    expect = ["NaN", "NaN", "collinear", "too few vertices", "no observed features", "feature dimension"]
+    for a, word in zip(out[1:], expect):
+        assert not a.ok and word in a.reason, (a.reason, word)
+        assert a.ref_from_src is None and a.confidence == 0.0
+    bad_ref = align(good, collinear, AlignConfig(**FAST))
+    assert not bad_ref.ok and "reference" in bad_ref.reason
+
+
+def test_confidence_is_higher_for_correct_than_for_wrong_alignments():
+    cfg = AlignConfig(**FAST)
+    right, wrong = [], []
+    for k in range(3):
+        ref = make_instance("chair", 300 + k)
+        src = make_instance("chair", 400 + k, drop_side=(2, -1, 0.1))
+        a = align(src.surface, ref.surface, cfg)
+        assert rot_err_deg(a, true_ref_from_src(src, ref)) < 10
+        right.append(a.confidence)
+        # a box with proportions that favour a turn and a feature field unrelated to the reference's
+        refb = make_instance("box", 500 + k, proportions=np.array([1.0, 1.0, 1.0]))
+        srcb = make_instance("box", 600 + k, proportions=np.array([0.8, 1.25, 1.0]), feature_seed=99)
+        b = align(srcb.surface, refb.surface, cfg)
+        assert rot_err_deg(b, true_ref_from_src(srcb, refb)) > 30
+        wrong.append(b.confidence)
+    assert np.mean(right) > np.mean(wrong) + 0.2
+    assert min(right) > max(wrong)
+
+
+def test_alignment_is_deterministic_for_a_seed():
+    ref = make_instance("mug", 51)
+    src = make_instance("mug", 52)
+    a1 = align(src.surface, ref.surface, AlignConfig(seed=3, **FAST))
+    a2 = align(src.surface, ref.surface, AlignConfig(seed=3, **FAST))
+    np.testing.assert_array_equal(a1.ref_from_src.matrix, a2.ref_from_src.matrix)
+    d = a1.to_dict()
+    assert d["ok"] and Similarity.from_dict(d["ref_from_src"]).dst == "ref"
