@@ -25,8 +25,9 @@ accurate.
 
 The smaller box is always the reference (ties broken lexicographically), so the result is exactly
 symmetric in its arguments. Intersections are clamped to [0, min(vol A, vol B)], so IoU is in [0, 1].
-Accuracy: ~1e-15 relative for generic, coplanar, touching, nested and far-from-origin pairs; for
-faces tilted against each other by 1e-12 .. 1e-6 rad about 1e-12 (see tests/test_iou.py).
+Accuracy (tests/test_iou.py): within 1e-14 of a Qhull reference for generic, coplanar, touching,
+nested, identical and far-from-origin (1e6) pairs; faces tilted against each other by 1e-11 .. 1e-6
+rad give IoUs that follow the exact, linear dependence on the tilt within 1e-13.
 
 `intersection_volume_qhull` is an independent, slow reference (scipy Qhull) for tests and benchmarks.
 """
@@ -243,6 +244,8 @@ def _intersection_kernel(RA, cA, hA, RB, cB, hB):
     )
     has_partner = joint.any(axis=2)  # (n, 6) A faces
     partner = np.argmax(joint, axis=2)
+    # Cosine between the outward normals of A face f and B face g.
+    cosine = _SG[None, :, None] * _SG[None, None, :] * M[:, _AX[:, None], _AX[None, :]]
 
     # Per face: a half-space that excludes the whole rectangle kills it; one that contains it is inert.
     cutA = (rA - gA > 0) & ~joint
@@ -295,22 +298,22 @@ def _intersection_kernel(RA, cA, hA, RB, cB, hB):
     # g's share, projected onto f, is the rest of P0 (same normals) or the same region (opposite).
     pf, pp = np.nonzero(has_partner & liveA)
     if pf.size:
-        rows = np.nonzero(has_partner[liveA])[0]  # the same faces, as rows of the flat arrays
+        jrows = np.nonzero(has_partner[liveA])[0]  # the same faces, as rows of the flat arrays
         g = partner[pf, pp]
-        a0 = area[rows]
-        P1, _ = _clip(V[rows], aA[pf, pp, g], bA[pf, pp, g], gA[pf, pp, g], V.shape[1])
+        a0 = area[jrows]
+        P1, _ = _clip(V[jrows], aA[pf, pp, g], bA[pf, pp, g], gA[pf, pp, g], V.shape[1])
         a1 = _polygon_area(P1)
-        cos = _SG[pp] * _SG[g] * M[pf, _AX[pp], _AX[g]]
-        dg = dB[pf, g] / np.abs(cos)
+        cos = cosine[pf, pp, g]
+        dg = dB[pf, g] / np.abs(cos)  # g's share has area (projected area) / |cos|
         df = dA[pf, pp]
-        contrib[rows] = np.where(cos > 0, a0 * dg + a1 * (df - dg), a1 * (df + dg))
+        # Written so that the split of P0 (uncertain when the planes coincide) is multiplied by a
+        # small number: df - dg and df + dg are ~0 for coplanar and touching faces.
+        contrib[jrows] = np.where(cos > 0, a0 * dg + a1 * (df - dg), a1 * (df + dg))
 
     vol = np.bincount(owner, weights=contrib, minlength=n) / 3.0
     # Touching boxes (a joint pair with opposite normals): a volume within the rounding noise of the
     # faces' positions (slivers ~eps * scale wide) is 0.
-    touching = (joint & (_SG[None, :, None] * _SG[None, None, :] * M[:, _AX[:, None], _AX[None, :]] < 0)).any(
-        axis=(1, 2)
-    )
+    touching = (joint & (cosine < 0)).any(axis=(1, 2))
     if touching.any():
         rect = 4 * half_u * half_w
         floor = 4 * np.finfo(float).eps * scale * np.bincount(owner, weights=rect, minlength=n)
