@@ -105,7 +105,7 @@ def make_ground(rng, size: float, half: float) -> Instance:
 def make_clutter(rng, k: int, size: float, height_cap: float, keep_out: float, others: list) -> Instance | None:
     """A small primitive on the ground at distance > keep_out from the origin, clear of `others`
     ((x, y, r) discs), or None if no free spot was found."""
-    s = size * _u(rng, 0.15, 0.35)
+    s = size * _u(rng, 0.12, 0.3)
     h = min(s * _u(rng, 0.6, 2.0), height_cap)
     kind = str(rng.choice(["box", "cylinder", "sphere"]))
     if kind == "box":
@@ -210,7 +210,7 @@ def make_scene(rng, objects: list[Instance], size: float, height: float, keep_ou
     others: list = []
     clutter = []
     for k in range(int(rng.integers(2, 5))):
-        inst = make_clutter(rng, k, size, height_cap=max(0.7 * height, 0.25 * size), keep_out=keep_out, others=others)
+        inst = make_clutter(rng, k, size, height_cap=max(0.55 * height, 0.2 * size), keep_out=keep_out, others=others)
         if inst is not None:
             clutter.append(inst)
     el, az = np.radians(_u(rng, 35, 75)), rng.uniform(0, 2 * np.pi)
