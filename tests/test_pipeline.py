@@ -344,3 +344,36 @@ def test_cli_commands(loop, tmp_path):
     assert r.exit_code == 0 and "verification statistics" in r.stdout and (tmp_path / "s.png").exists()
     for cmd in ("init", "reconstruct", "cluster", "annotate", "align", "verify", "iterate", "status", "references", "export", "demo"):
         assert CliRunner().invoke(app, [cmd, "--help"]).exit_code == 0, cmd
+
+
+def test_pool_workers_exit_when_the_driver_is_killed(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "driver.py"
+    script.write_text(
+        "import os, time\n"
+        "from every9d.pipeline.executors import ProcessExecutor\n"
+        "ex = ProcessExecutor(2)\n"
+        "out = ex.run(time.sleep, [30, 30])\n"
+        "import threading\n"
+        "def report():\n"
+        "    time.sleep(4)\n"
+        "    print(' '.join(str(p) for p in ex._pool._processes), flush=True)\n"
+        "    os.kill(os.getpid(), 9)\n"
+        "threading.Thread(target=report).start()\n"
+        "list(out)\n"
+    )
+    t = time.time()
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == -9 and time.time() - t < 30  # the orphans released the pipes
+    pids = [int(p) for p in r.stdout.split()]
+    assert len(pids) == 2
+    time.sleep(1.5)
+    for pid in pids:  # gone, or a zombie waiting for whoever adopted it to reap it
+        try:
+            state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+        except FileNotFoundError:
+            continue
+        assert state in ("Z", "X"), f"worker {pid} still running (state {state})"

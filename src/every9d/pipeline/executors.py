@@ -48,11 +48,27 @@ def safe_call(fn: Callable[[Any], Any], task: Any) -> tuple[bool, Any, str | Non
         return False, None, describe_error(exc)
 
 
-def _limit_threads(threads: int) -> None:
-    # Runs in each pool worker before any numeric library is imported there: N workers x all cores
-    # of BLAS/torch threads each would oversubscribe the machine.
+def _worker_init(threads: int, parent: int) -> None:
+    """Runs in each pool worker before any task.
+
+    Thread limits are set before any numeric library is imported there (N workers x all cores of
+    BLAS/torch threads would oversubscribe the machine). A watchdog thread ends the worker when the
+    driver is gone: a driver killed with SIGKILL cannot shut its pool down, and orphaned workers
+    would keep computing (and keep the driver's stdout open).
+    """
+    import threading
+    import time
+
     for var in _THREAD_VARS:
         os.environ.setdefault(var, str(threads))
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(0.5)
+
+    threading.Thread(target=watch, name="every9d-parent-watchdog", daemon=True).start()
 
 
 class SerialExecutor:
@@ -89,7 +105,7 @@ class ProcessExecutor:
 
         return ProcessPoolExecutor(
             max_workers=self.workers, mp_context=mp.get_context("spawn"),
-            initializer=_limit_threads, initargs=(self.threads_per_worker,),
+            initializer=_worker_init, initargs=(self.threads_per_worker, os.getpid()),
         )
 
     def run(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[Outcome]:
