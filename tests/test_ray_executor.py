@@ -2,6 +2,8 @@
 
 import math
 
+import numpy as np
+
 import pytest
 
 ray = pytest.importorskip("ray")
@@ -40,3 +42,42 @@ def test_ray_outcomes_in_completion_order_with_failures(ray_runtime):
             assert not o.ok and "ValueError" in o.error and "math domain error" in o.error
         else:
             assert o.ok and o.value == math.sqrt(x)
+
+
+def test_pipeline_stages_on_ray_match_a_serial_run(ray_runtime, tmp_path):
+    """Per-video (reconstruct) and per-pair (align) work as Ray tasks; results recorded by the driver."""
+    import json
+
+    from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
+    from every9d.pipeline.executors import SerialExecutor
+    from every9d.pipeline.simulation import simulate_annotations
+    from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct
+
+    config = {
+        "reconstruction": {"n_frames": 6, "max_points": 1500},
+        "surface": {"target_vertices": 100},
+        "features": {"backend": "rgb", "embedding_frames": 3, "max_views": 3, "zbuffer_size": 48, "image_size": 32},
+        "alignment": {"n_hypotheses": 16, "refine_steps": 2, "max_views": 2, "pca_dim": 8, "rescore_top": 4, "top_k": 1},
+    }
+    world = tmp_path / "world"
+    generate_world(world, SynthConfig(categories=CATEGORIES[:2], videos_per_category=2, frames=8, size=80, n_bad=0,
+                                      clutter=False, shadows=False, progress=False))
+    dumps = []
+    for name, ex in (("ray", RayExecutor()), ("serial", SerialExecutor())):
+        ws, _, _ = init_workspace(tmp_path / name, world, "synth", config)
+        rep = run_reconstruct(ws, ex)
+        assert (rep.done, rep.failed) == (4, 0)
+        run_cluster(ws, budget=2)
+        simulate_annotations(ws)
+        rep = run_align(ws, ex)
+        assert rep.done == 2 and rep.failed == 0
+        dumps.append(ws.dump())
+    ray_dump, serial_dump = dumps
+    for table in ("stage_status", "assignments", "clusters", "alignments", "poses"):
+        assert len(ray_dump[table]) == len(serial_dump[table]) > 0, table
+    assert ray_dump["stage_status"] == serial_dump["stage_status"]
+    ra = {r[1]: json.loads(r[5]) for r in ray_dump["alignments"]}
+    sa = {r[1]: json.loads(r[5]) for r in serial_dump["alignments"]}
+    assert ra.keys() == sa.keys()
+    for k in ra:
+        np.testing.assert_allclose(np.asarray(ra[k], float), np.asarray(sa[k], float), atol=1e-6)
