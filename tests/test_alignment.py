@@ -326,3 +326,24 @@ def test_alignment_is_deterministic_for_a_seed():
     np.testing.assert_array_equal(a1.ref_from_src.matrix, a2.ref_from_src.matrix)
     d = a1.to_dict()
     assert d["ok"] and Similarity.from_dict(d["ref_from_src"]).dst == "ref"
+
+
+def test_surfaces_reduced_by_a_per_video_pca_are_mapped_back_before_aligning():
+    ref = make_instance("lshape", 61)
+    src = make_instance("lshape", 62)
+    gt = true_ref_from_src(src, ref)
+    s = src.surface
+    obs = s.features[s.valid]
+    mean = obs.mean(0)
+    basis = np.linalg.svd(obs - mean, full_matrices=False)[2][:24]  # (d, D), as features.projection stores it
+    reduced = np.zeros(s.features.shape[:2] + (24,), np.float32)
+    reduced[s.valid] = (obs - mean) @ basis.T
+    video_pca = FeaturedSurface(s.video_id, s.vertices, s.faces, reduced, s.valid, s.object_points,
+                                {"pca_mode": "video", "pca_mean": mean.tolist(), "pca_basis": basis.tolist()})
+    a = align(video_pca, ref.surface, AlignConfig(**FAST))
+    assert a.ok, a.reason
+    assert rot_err_deg(a, gt) < 5
+    # without the basis the 24-dim features cannot be compared with the reference's 64
+    bare = FeaturedSurface(s.video_id, s.vertices, s.faces, reduced, s.valid, s.object_points, {})
+    b = align(bare, ref.surface, AlignConfig(**FAST))
+    assert not b.ok and "feature dimension" in b.reason

@@ -27,7 +27,16 @@ import numpy as np
 from every9d.alignment.config import AlignConfig
 from every9d.alignment.confidence import CONFIDENCE_FEATURES, confidence_from_features
 from every9d.alignment.correspondences import correspondences, cycle_weights
-from every9d.alignment.distances import DistanceField, FeatureBasis, Objective, _torch, fit_basis, select_views, set_distance
+from every9d.alignment.distances import (
+    DistanceField,
+    FeatureBasis,
+    Objective,
+    _torch,
+    comparable_features,
+    fit_basis,
+    select_views,
+    set_distance,
+)
 from every9d.alignment.ransac import axis_hypotheses, distinct_top, rotation_angles, sample_hypotheses
 from every9d.alignment.refine import refine
 from every9d.features.surface import FeaturedSurface
@@ -127,7 +136,10 @@ def _check_surface(surface: FeaturedSurface, role: str, config: AlignConfig) -> 
         raise AlignmentFailure(f"{name}: no observed features (valid is all False)")
     if n_obs < config.min_vertices:
         raise AlignmentFailure(f"{name}: too few observed vertices ({n_obs} < min_vertices={config.min_vertices})")
-    feats = np.asarray(surface.features)
+    try:
+        feats = comparable_features(surface)
+    except ValueError as exc:
+        raise AlignmentFailure(str(exc)) from exc
     if not np.all(np.isfinite(feats[valid])):
         raise AlignmentFailure(f"{name}: features contain NaN/inf")
     sv = np.linalg.svd(V - V.mean(0), compute_uv=False)
@@ -147,17 +159,16 @@ def prepare_surface(surface: FeaturedSurface, config: AlignConfig, basis: Featur
     """Validate, normalise and map the features of one surface (raises AlignmentFailure)."""
     torch = _torch()
     _check_surface(surface, role, config)
-    if basis.mean is not None and surface.feature_dim != basis.mean.shape[0]:
-        raise AlignmentFailure(
-            f"{role} {surface.video_id!r}: feature dimension {surface.feature_dim} differs from the reference's {basis.mean.shape[0]}"
-        )
+    raw = comparable_features(surface)
+    if raw.shape[2] != basis.in_dim:
+        raise AlignmentFailure(f"{role} {surface.video_id!r}: feature dimension {raw.shape[2]} differs from the reference's {basis.in_dim}")
     dev = torch.device(config.device)
     V = np.asarray(surface.vertices, dtype=np.float64)
     centroid = V.mean(0)
     pts = torch.as_tensor((V - centroid), dtype=torch.float32, device=dev)
     diameter = _diameter(pts)
     pts = pts / diameter
-    f, keep = select_views(np.asarray(surface.features), np.asarray(surface.valid), config.max_views)
+    f, keep = select_views(raw, np.asarray(surface.valid), config.max_views)
     f = basis.apply(f)
     f[~keep] = 0.0
     return PreparedSurface(
@@ -167,7 +178,7 @@ def prepare_surface(surface: FeaturedSurface, config: AlignConfig, basis: Featur
         points=pts,
         feats=torch.as_tensor(f, device=dev),
         valid=torch.as_tensor(keep, device=dev),
-        feature_dim=surface.feature_dim,
+        feature_dim=raw.shape[2],
         n_observed=int(keep.any(1).sum()),
         field=DistanceField(pts, config.field_resolution),
     )
@@ -176,7 +187,7 @@ def prepare_surface(surface: FeaturedSurface, config: AlignConfig, basis: Featur
 def prepare_reference(ref: FeaturedSurface, config: AlignConfig) -> PreparedReference:
     """Feature basis (normalisation + PCA of the reference's views) and the prepared reference."""
     _check_surface(ref, "reference", config)
-    f, keep = select_views(np.asarray(ref.features), np.asarray(ref.valid), config.max_views)
+    f, keep = select_views(comparable_features(ref), np.asarray(ref.valid), config.max_views)
     basis = fit_basis(f, keep, config.pca_dim, config.normalize_features)
     return PreparedReference(prepare_surface(ref, config, basis, role="reference"), basis)
 

@@ -6,9 +6,9 @@ from dataclasses import dataclass, field
 
 from every9d.errors import InputError
 
-# Logistic confidence model, fitted by `benchmarks/bench_alignment.py --calibrate` (see
+# Logistic confidence model, fitted by `benchmarks/bench_alignment.py calibrate --pairs 8` (see
 # `every9d.alignment.confidence`): bias then one weight per entry of CONFIDENCE_FEATURES.
-DEFAULT_CONFIDENCE_WEIGHTS = (-2.0, -40.0, 8.0, 30.0, 2.0)
+DEFAULT_CONFIDENCE_WEIGHTS = (-0.334, -10.956, 10.472, 12.033, 3.795)
 
 
 @dataclass

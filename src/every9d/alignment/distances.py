@@ -28,6 +28,24 @@ def _torch():
 # Feature preprocessing
 
 
+def comparable_features(surface) -> np.ndarray:
+    """(V, K, D) features of a `FeaturedSurface` in a space shared by all videos.
+
+    Surfaces reduced by a per-video PCA (`meta["pca_mode"] == "video"`, with `pca_mean` (D,) and
+    `pca_basis` (d, D)) are mapped back to the backend's space, f @ basis + mean; others (raw or a
+    fixed projection shared by every video) are comparable as they are.
+    """
+    f = np.asarray(surface.features, dtype=np.float32)
+    meta = surface.meta or {}
+    if meta.get("pca_mode") == "video" and "pca_basis" in meta and "pca_mean" in meta:
+        basis = np.asarray(meta["pca_basis"], dtype=np.float32)
+        mean = np.asarray(meta["pca_mean"], dtype=np.float32)
+        if basis.ndim != 2 or basis.shape[0] != f.shape[2] or mean.shape != (basis.shape[1],):
+            raise ValueError(f"surface {surface.video_id}: pca_basis {basis.shape} / pca_mean {mean.shape} do not match features {f.shape}")
+        f = f @ basis + mean
+    return f
+
+
 def select_views(features: np.ndarray, valid: np.ndarray, max_views: int) -> tuple[np.ndarray, np.ndarray]:
     """Keep at most `max_views` valid views per vertex, spread evenly over its valid views.
 
@@ -56,9 +74,11 @@ def select_views(features: np.ndarray, valid: np.ndarray, max_views: int) -> tup
 
 @dataclass(frozen=True)
 class FeatureBasis:
-    """An affine feature map x -> normalise(x) @ ... : mean (D,), components (D, d) (None = identity)."""
+    """Feature map x (..., in_dim) -> (normalise(x) - mean) @ components, components (D, d);
+    None = no projection (only the optional L2 normalisation)."""
 
     normalize: bool
+    in_dim: int
     mean: np.ndarray | None = None
     components: np.ndarray | None = None
 
@@ -85,7 +105,7 @@ def fit_basis(features: np.ndarray, valid: np.ndarray, pca_dim: int, normalize: 
     X = np.asarray(features, dtype=np.float32)[np.asarray(valid, dtype=bool)]
     D = X.shape[1]
     if pca_dim <= 0 or pca_dim >= D or len(X) <= pca_dim:
-        return FeatureBasis(normalize=normalize)
+        return FeatureBasis(normalize=normalize, in_dim=D)
     if len(X) > max_rows:
         X = X[np.linspace(0, len(X) - 1, max_rows).astype(int)]
     if normalize:
@@ -101,7 +121,7 @@ def fit_basis(features: np.ndarray, valid: np.ndarray, pca_dim: int, normalize: 
     else:
         evals, evecs = np.linalg.eigh(Xc.T @ Xc)
         comps = evecs[:, np.argsort(evals)[::-1][:pca_dim]]
-    return FeatureBasis(normalize=normalize, mean=mean.astype(np.float32), components=comps.astype(np.float32))
+    return FeatureBasis(normalize=normalize, in_dim=D, mean=mean.astype(np.float32), components=comps.astype(np.float32))
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,346 @@
+"""Cross-instance alignment: accuracy on the synthetic world against baselines, confidence
+calibration, and speed / memory per pair.
+
+    # accuracy (generates the world and its featured surfaces once, cached under --work)
+    .venv/bin/python benchmarks/bench_alignment.py accuracy --work /tmp/e9d_align_bench
+    # refit the logistic confidence model on synthetic pairs (prints the weights for AlignConfig)
+    .venv/bin/python benchmarks/bench_alignment.py calibrate
+    # speed and memory per pair at 500 vertices
+    .venv/bin/python benchmarks/bench_alignment.py speed
+
+Accuracy: every video of a category is aligned to the category's first video (the reference,
+annotated with its ground truth), the reference's frame is propagated, and the rotation error is
+the symmetry-aware error of `every9d.orientation.symmetry.group_for(category)`. Acc@30 per
+category, then the mean over categories. Baselines, in the same run on the same surfaces:
+  pca        uCO3D-style normalisation: up = the mean of the cameras' up vectors (-y of OpenCV),
+             yaw = the principal axis of the object cloud projected onto the plane normal to up
+             (sign: positive third moment), frame columns (a, up x a, up); ref_from_src rotation
+             = F_ref F_src^T;
+  geo-only   alpha = 0; app-only alpha = 1; no-cycle: all correspondence weights 1; no-refine:
+             refine_steps = 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ---------------------------------------------------------------------------------------------
+# The synthetic world and its featured surfaces
+
+
+def build_world(work: Path, videos_per_category: int, frames: int, size: int, seed: int):
+    from every9d.data.synthetic import SynthConfig, generate_world
+
+    world = work / "world"
+    if not (world / "world.json").exists():
+        t = time.perf_counter()
+        generate_world(world, SynthConfig(videos_per_category=videos_per_category, frames=frames, size=size, seed=seed,
+                                          n_bad=0, progress=False, workers=1))
+        print(f"world: generated in {time.perf_counter() - t:.0f} s", flush=True)
+    return world
+
+
+def surfaces(work: Path, world: Path):
+    """{video_id: (category, FeaturedSurface, cameras, gt)}; each surface cached on disk."""
+    from every9d.cache import cached
+    from every9d.data.synthetic.layout import list_sequences, load_sequence
+    from every9d.features.config import FeatureConfig
+    from every9d.features.projection import project_features
+    from every9d.features.surface import FeaturedSurface
+    from every9d.reconstruction.config import ReconstructionConfig
+    from every9d.reconstruction.run import reconstruct
+    from every9d.reconstruction.surface import SurfaceConfig, build_surface
+    from every9d.reconstruction.types import ObjectReconstruction
+
+    rc, sc, fc = ReconstructionConfig(), SurfaceConfig(), FeatureConfig()
+    out = {}
+    t0 = time.perf_counter()
+    extractor = None
+    for vid in list_sequences(world):
+        seq = load_sequence(world, vid)
+        vdir = work / "artifacts" / vid
+        recon, _ = cached(vdir, "recon", rc, lambda: reconstruct(seq, rc), lambda r, p: r.save(p), ObjectReconstruction.load)
+
+        def featurize():
+            nonlocal extractor
+            if extractor is None:
+                from every9d.features.backends import get_extractor
+
+                extractor = get_extractor(fc.backend, **fc.extractor_options())
+            return project_features(seq, recon, build_surface(recon.object_points, sc), fc, extractor=extractor)
+
+        surf, _ = cached(vdir, "surface", {"r": rc, "s": sc, "f": fc}, featurize, lambda s, p: s.save(p), FeaturedSurface.load)
+        out[vid] = (seq.category, surf, recon.cameras, seq.gt)
+    print(f"surfaces: {len(out)} videos ready in {time.perf_counter() - t0:.0f} s", flush=True)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Baseline: gravity + PCA yaw
+
+
+def pca_frame(points: np.ndarray, cameras) -> np.ndarray:
+    """(3, 3) frame columns (a, up x a, up) of the uCO3D-style normalisation (see module doc)."""
+    up = np.mean([-c.R[1] for c in cameras], axis=0)  # OpenCV +y is down: camera up = -row 1 of R
+    up /= np.linalg.norm(up)
+    P = points - points.mean(0)
+    flat = P - np.outer(P @ up, up)
+    w, E = np.linalg.eigh(flat.T @ flat)
+    a = E[:, np.argmax(w)]
+    a -= (a @ up) * up
+    a /= np.linalg.norm(a)
+    if np.mean((P @ a) ** 3) < 0:
+        a = -a
+    return np.stack([a, np.cross(up, a), up], axis=1)
+
+
+# ---------------------------------------------------------------------------------------------
+# Accuracy
+
+
+METHODS = {
+    "every9d (default)": {},
+    "geometry only (alpha=0)": {"alpha": 0.0},
+    "appearance only (alpha=1)": {"alpha": 1.0},
+    "no cycle weights": {"use_cycle_weights": False},
+    "no refinement": {"refine_steps": 0},
+}
+
+
+def accuracy(args):
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from every9d.alignment import AlignConfig, align_many, propagate
+    from every9d.geometry import Similarity
+    from every9d.orientation.symmetry import group_for
+
+    work = Path(args.work)
+    world = build_world(work, args.videos, args.frames, args.size, args.seed)
+    data = surfaces(work, world)
+    cats: dict[str, list[str]] = {}
+    for vid, (cat, *_rest) in data.items():
+        cats.setdefault(cat, []).append(vid)
+    errors = {m: {} for m in list(METHODS) + ["pca axes (gravity + PCA yaw)"]}
+    confs, correct = [], []
+    times = []
+    for cat, vids in sorted(cats.items()):
+        vids = sorted(vids)
+        ref_id, src_ids = vids[0], vids[1:]
+        _, ref, ref_cams, ref_gt = data[ref_id]
+        group = group_for(cat)
+        for name, over in METHODS.items():
+            cfg = replace(AlignConfig(), **over)
+            res = align_many([data[s][1] for s in src_ids], ref, cfg)
+            errs = []
+            for sid, a in zip(src_ids, res):
+                _, src, cams, gt = data[sid]
+                if not a.ok:
+                    errs.append(180.0)
+                    continue
+                prop = propagate(src, cams, a, ref_gt.world_from_obj)
+                e = float(np.degrees(group.error(gt.world_from_obj.R, prop.world_from_obj.R)))
+                errs.append(e)
+                if name == "every9d (default)":
+                    confs.append(a.confidence)
+                    correct.append(e < 30)
+                    times.append(a.timings["total"])
+            errors[name][cat] = errs
+        F_ref = pca_frame(np.asarray(ref.object_points, float), ref_cams)
+        errs = []
+        for sid in src_ids:
+            _, src, cams, gt = data[sid]
+            R = F_ref @ pca_frame(np.asarray(src.object_points, float), cams).T  # ref_from_src rotation
+            R_src = R.T @ ref_gt.world_from_obj.R
+            errs.append(float(np.degrees(group.error(gt.world_from_obj.R, R_src))))
+        errors["pca axes (gravity + PCA yaw)"][cat] = errs
+        print(f"{cat:16s} {group.name:14s} default errs {np.round(errors['every9d (default)'][cat], 1).tolist()}", flush=True)
+
+    cat_names = sorted(cats)
+    print("\n| method | mean Acc@30 over categories | median error (deg) |")
+    print("|---|---|---|")
+    summary = {}
+    for name, per in errors.items():
+        acc = [np.mean(np.asarray(per[c]) < 30) for c in cat_names]
+        med = float(np.median(np.concatenate([per[c] for c in cat_names])))
+        summary[name] = (float(np.mean(acc)), med)
+        print(f"| {name} | {100 * np.mean(acc):.1f}% | {med:.1f} |")
+    print("\nper category Acc@30 (%):")
+    short = list(errors)
+    print("| category | symmetry | n | " + " | ".join(short) + " |")
+    print("|---|---|---|" + "---|" * len(short))
+    for c in cat_names:
+        row = [f"{100 * np.mean(np.asarray(errors[m][c]) < 30):.0f}" for m in short]
+        print(f"| {c} | {group_for(c).name} | {len(errors[short[0]][c])} | " + " | ".join(row) + " |")
+    confs, correct = np.asarray(confs), np.asarray(correct)
+    if correct.any() and (~correct).any():
+        auc = np.mean([(ci > cj) + 0.5 * (ci == cj) for ci in confs[correct] for cj in confs[~correct]])
+        print(f"\nconfidence: mean {confs[correct].mean():.3f} when right (n={correct.sum()}), "
+              f"{confs[~correct].mean():.3f} when wrong (n={(~correct).sum()}), AUROC {auc:.3f}")
+    else:
+        print(f"\nconfidence: mean {confs.mean():.3f}; all {len(confs)} default alignments {'right' if correct.all() else 'wrong'}")
+    print(f"default: median {np.median(times):.3f} s per pair over {len(times)} pairs ({args.threads} torch threads)")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"summary": summary, "errors": errors}, indent=1))
+
+
+# ---------------------------------------------------------------------------------------------
+# Confidence calibration on synthetic featured surfaces
+
+
+def calibration_pairs(n_per_setting: int, seed: int = 0):
+    """(src, ref, gt) triples over a range of difficulties, so that some alignments fail."""
+    from every9d.alignment.synthetic import FAMILIES, make_instance, true_ref_from_src
+
+    rng = np.random.default_rng(seed)
+    settings = [
+        dict(),  # easy
+        dict(view_noise=1.0, drop_side=(2, -1, 0.2)),
+        dict(view_noise=2.0, unobserved_fraction=0.4),
+        dict(view_noise=4.0, unobserved_fraction=0.5),  # features nearly pure noise
+        dict(feature_seed=7),  # appearance unrelated to the reference's
+        dict(feature_seed=7, drop_side=(1, 1, 0.3)),
+        dict(drop_side=(2, -1, 0.35), view_noise=1.0),
+        dict(proportion_jitter=0.35, view_noise=1.5),
+        "other family",  # a source of another family (a mis-clustered video)
+    ]
+    out = []
+    for k, over in enumerate(settings):
+        for i in range(n_per_setting):
+            fam = FAMILIES[int(rng.integers(len(FAMILIES)))]
+            ref = make_instance(fam, rng.integers(2**31))
+            if over == "other family":
+                other = [f for f in FAMILIES if f != fam][int(rng.integers(len(FAMILIES) - 1))]
+                src = make_instance(other, rng.integers(2**31), view_noise=1.0)
+            else:
+                src = make_instance(fam, rng.integers(2**31), **over)
+            out.append((src, ref, true_ref_from_src(src, ref), k))
+    return out
+
+
+def calibrate(args):
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from every9d.alignment import AlignConfig, align
+    from every9d.alignment.confidence import CONFIDENCE_FEATURES, confidence_from_features, fit_logistic
+    from every9d.geometry import geodesic_angle
+
+    cfg = AlignConfig()
+    X, y, groups = [], [], []
+    for src, ref, gt, k in calibration_pairs(args.pairs, args.seed):
+        a = align(src.surface, ref.surface, cfg)
+        if not a.ok:
+            continue
+        X.append(a.confidence_features())
+        y.append(np.degrees(geodesic_angle(a.ref_from_src.R, gt.R)) < 30)
+        groups.append(k)
+    X, y = np.asarray(X), np.asarray(y)
+    w = fit_logistic(X, y, l2=args.l2)
+    p = confidence_from_features(X, w)
+    auc = np.mean([(pi > pj) + 0.5 * (pi == pj) for pi in p[y] for pj in p[~y]]) if y.any() and (~y).any() else float("nan")
+    print(f"pairs {len(y)}, right {int(y.sum())}, wrong {int((~y).sum())}; in-sample AUROC {auc:.3f}")
+    for k in sorted(set(groups)):
+        m = np.asarray(groups) == k
+        print(f"  setting {k}: right {int(y[m].sum())}/{int(m.sum())}, mean confidence {p[m].mean():.3f}")
+    print("feature means (right / wrong):")
+    for j, name in enumerate(CONFIDENCE_FEATURES):
+        print(f"  {name:16s} {X[y, j].mean():.4f} / {X[~y, j].mean() if (~y).any() else float('nan'):.4f}")
+    print("confidence_weights = (" + ", ".join(f"{v:.3f}" for v in w) + ")")
+
+
+# ---------------------------------------------------------------------------------------------
+# Speed and memory
+
+
+def _one_pair_memory(threads: int, feature_dim: int, pca_dim: int) -> dict:
+    """Run in a fresh process: peak RSS growth of one alignment over the warmed-up baseline."""
+    code = f"""
+import resource, time, json, torch
+torch.set_num_threads({threads})
+from every9d.alignment import AlignConfig, align
+from every9d.alignment.synthetic import make_instance
+ref = make_instance('chair', 1, feature_dim={feature_dim}, n_views=16)
+src = make_instance('chair', 2, feature_dim={feature_dim}, n_views=16)
+small_r = make_instance('lshape', 3, n_vertices=60, feature_dim={feature_dim})
+small_s = make_instance('lshape', 4, n_vertices=60, feature_dim={feature_dim})
+cfg = AlignConfig(pca_dim={pca_dim})
+align(small_s.surface, small_r.surface, cfg)  # warm up torch kernels and allocator
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+align(src.surface, ref.surface, cfg)
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({{"baseline_mb": base / 1024, "peak_mb": peak / 1024}}))
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def speed(args):
+    import torch
+
+    from every9d.alignment import AlignConfig, align, align_many
+    from every9d.alignment.synthetic import make_instance
+
+    D = args.feature_dim
+    ref = make_instance("chair", 1, feature_dim=D, n_views=16)
+    srcs = [make_instance("chair", 10 + i, feature_dim=D, n_views=16, drop_side=(2, -1, 0.1)) for i in range(args.pairs)]
+    print(f"surfaces: ref {ref.surface.n_vertices} vertices, sources {[s.surface.n_vertices for s in srcs][:3]}..., "
+          f"{D}-dim features, 16 views per vertex")
+    rows = []
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        for label, cfg in [
+            (f"default (max_views 8, pca_dim 32)", AlignConfig()),
+            ("UOP3D-like (all 16 views, no PCA, 20 steps, 1 restart)", AlignConfig(max_views=16, pca_dim=0, refine_steps=20, top_k=1)),
+        ]:
+            align(srcs[0].surface, ref.surface, cfg)  # warm-up
+            res = align_many([s.surface for s in srcs], ref.surface, cfg)
+            t = np.array([a.timings["total"] for a in res])
+            steps = {k: np.median([a.timings[k] for a in res]) for k in ("features", "ransac", "refine")}
+            rows.append((threads, label, float(np.median(t)), steps))
+            print(f"threads {threads} | {label}: median {np.median(t):.3f} s/pair ({3600 / np.median(t):.0f} pairs/h), "
+                  + ", ".join(f"{k} {v:.3f}" for k, v in steps.items()), flush=True)
+    for threads in (1, 2):
+        m = _one_pair_memory(threads, D, 32)
+        print(f"memory, {threads} thread(s): baseline {m['baseline_mb']:.0f} MB, peak {m['peak_mb']:.0f} MB, "
+              f"growth for one 500-vertex pair {m['peak_mb'] - m['baseline_mb']:.0f} MB")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    a = sub.add_parser("accuracy")
+    a.add_argument("--work", default="/tmp/e9d_align_bench")
+    a.add_argument("--videos", type=int, default=4, help="videos per category")
+    a.add_argument("--frames", type=int, default=24)
+    a.add_argument("--size", type=int, default=160)
+    a.add_argument("--seed", type=int, default=0)
+    a.add_argument("--threads", type=int, default=1)
+    a.add_argument("--json", default="")
+    c = sub.add_parser("calibrate")
+    c.add_argument("--pairs", type=int, default=12, help="pairs per difficulty setting")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--l2", type=float, default=1e-2)
+    c.add_argument("--threads", type=int, default=1)
+    s = sub.add_parser("speed")
+    s.add_argument("--pairs", type=int, default=8)
+    s.add_argument("--feature-dim", type=int, default=152, help="feature dimension of the synthetic surfaces")
+    args = ap.parse_args()
+    {"accuracy": accuracy, "calibrate": calibrate, "speed": speed}[args.cmd](args)
+
+
+if __name__ == "__main__":
+    main()
