@@ -245,3 +245,20 @@ def test_featurize_video_caches_by_config_and_inputs(scene, tmp_path):
     assert h5 == {"surface": False, "embedding": True}
     surf, emb = featurize_video(seq, recon, mesh, cfg, tmp_path)  # default: the contract's 2-tuple
     assert surf.features.shape == s1.features.shape and emb.shape == e1.shape
+
+
+def test_embedding_from_the_projection_pass(scene, tmp_path):
+    seq, recon, mesh, _ = scene
+    cfg = FeatureConfig(**RGB, embedding_source="projection", embedding_frames=32)
+    surf, glob = project_features(seq, recon, mesh, cfg, with_global=True)
+    assert glob.shape == (len(recon.cameras), 70)
+    s1, e1, h1 = featurize_video(seq, recon, mesh, cfg, tmp_path, return_hits=True)
+    assert h1 == {"surface": False, "embedding": False}
+    np.testing.assert_allclose(e1, pool_embedding(glob), atol=1e-6)
+    np.testing.assert_allclose(s1.features, surf.features, atol=1e-6)
+    # close to the independent per-frame embedding (same frames, similar object crops)
+    own = video_embedding(seq, FeatureConfig(**RGB, embedding_frames=32))
+    assert float(own @ e1) > 0.9
+    (tmp_path / next(p.name for p in tmp_path.iterdir() if p.name.startswith("embedding_"))).unlink()
+    _, e2, h2 = featurize_video(seq, recon, mesh, cfg, tmp_path, return_hits=True)  # surface hit, embedding recomputed
+    assert h2 == {"surface": True, "embedding": False} and np.allclose(e2, e1, atol=1e-6)

@@ -49,6 +49,11 @@ class FeatureConfig:
         embedding_crop: crop every frame to its mask's bounding box (enlarged by crop_margin, made
             square) when the video has masks (default True: the embedding then describes the
             object, not the background); frames whose mask is empty are used whole.
+        embedding_source: "frames" (default): `video_embedding`'s own pass over the sampled frames;
+            "projection": in `featurize_video`, pool the global descriptors of the projection's
+            crops (the reconstruction's uniformly sampled frames, cropped to the object) from the
+            same forward pass as the dense maps: one network pass per video instead of two, and
+            the embedding then depends on the reconstruction.
     """
 
     backend: str = "efficientnet-lite0"
@@ -69,6 +74,7 @@ class FeatureConfig:
 
     embedding_frames: int = 32
     embedding_crop: bool = True
+    embedding_source: str = "frames"
 
     def __post_init__(self):
         if self.image_size < 16:
@@ -91,6 +97,8 @@ class FeatureConfig:
             raise InputError(f"FeatureConfig.mask_threshold: expected a value in [0, 1], got {self.mask_threshold}")
         if self.crop_margin < 0:
             raise InputError(f"FeatureConfig.crop_margin: expected >= 0, got {self.crop_margin}")
+        if self.embedding_source not in ("frames", "projection"):
+            raise InputError(f"FeatureConfig.embedding_source: expected 'frames' or 'projection', got {self.embedding_source!r}")
         if not isinstance(self.backend_options, dict):
             raise InputError(f"FeatureConfig.backend_options: expected a dict, got {type(self.backend_options).__name__}")
 

@@ -120,15 +120,38 @@ def featurize_video(seq, recon, mesh, config: FeatureConfig | None, cache_dir, r
     config = config or FeatureConfig()
     cache_dir = Path(cache_dir)
     name = _safe(seq.video_id)
+    inputs = surface_inputs_key(seq, recon, mesh)
+    shared = config.embedding_source == "projection"
+    pooled: list[np.ndarray] = []
+
+    def compute_surface():
+        if not shared:
+            return project_features(seq, recon, mesh, config)
+        surf, glob = project_features(seq, recon, mesh, config, with_global=True)
+        pooled.append(pool_from_projection(glob, config))
+        return surf
+
     surface, hit_s = cached(
-        cache_dir, f"features_{name}", {"config": config, "inputs": surface_inputs_key(seq, recon, mesh)},
-        lambda: project_features(seq, recon, mesh, config),
+        cache_dir, f"features_{name}", {"config": config, "inputs": inputs}, compute_surface,
         save=lambda s, p: s.save(p), load=FeaturedSurface.load, ext="npz",
     )
+    if shared:
+        emb_key, emb_fn = {"config": config, "inputs": inputs}, (
+            lambda: pooled[0] if pooled else pool_from_projection(project_features(seq, recon, mesh, config, with_global=True)[1], config))
+    else:
+        emb_key, emb_fn = embedding_key(seq, config), lambda: video_embedding(seq, config)
     emb, hit_e = cached(
-        cache_dir, f"embedding_{name}", embedding_key(seq, config),
-        lambda: video_embedding(seq, config),
+        cache_dir, f"embedding_{name}", emb_key, emb_fn,
         save=lambda e, p: np.save(p, e), load=lambda p: np.load(p), ext="npy",
     )
     hits = {"surface": hit_s, "embedding": hit_e}
     return (surface, emb, hits) if return_hits else (surface, emb)
+
+
+def pool_from_projection(globals_: np.ndarray, config: FeatureConfig) -> np.ndarray:
+    """Embedding from the projection crops' global descriptors (`embedding_frames` of them, uniformly)."""
+    from every9d.data.sequence import uniform_indices
+
+    if len(globals_) == 0:
+        raise InputError("embedding: no projection crops to pool (no vertex was visible in any frame)")
+    return pool_embedding(globals_[uniform_indices(len(globals_), config.embedding_frames)])

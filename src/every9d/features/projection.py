@@ -142,7 +142,7 @@ def _frame_positions(seq, recon) -> list[tuple[int, object]]:
 
 
 def project_features(seq, recon, mesh, config: FeatureConfig | None = None,
-                     extractor: Extractor | None = None) -> FeaturedSurface:
+                     extractor: Extractor | None = None, with_global: bool = False):
     """Per-vertex, per-view features of the video's surface.
 
     Args:
@@ -150,9 +150,12 @@ def project_features(seq, recon, mesh, config: FeatureConfig | None = None,
         recon: its `ObjectReconstruction` (cameras for `recon.frame_numbers`, object points).
         mesh: the `SurfaceMesh` (vertices (V, 3) in the reconstruction's world frame, faces (F, 3)).
         config: `FeatureConfig`; extractor: an already built backend (default: `config.backend`).
+        with_global: also return the global descriptors (n, Dg) of the n crops the dense maps came
+            from (same forward pass), e.g. for `embedding_source="projection"`.
     Returns:
         FeaturedSurface with features (V, K, D) float32 and valid (V, K), K = the most views any
         vertex kept (<= max_views); meta has the backend description, frames used, config key.
+        With with_global: (surface, globals).
     """
     from every9d.data.sequence import uniform_indices
 
@@ -171,6 +174,7 @@ def project_features(seq, recon, mesh, config: FeatureConfig | None = None,
     obs = np.zeros((n, V, ext.dim), np.float32)
     valid = np.zeros((n, V), bool)
     dirs = np.zeros((V, n, 3))
+    globs = []
     for start in range(0, n, ext.batch_size):
         crops, uvs, rows = [], [], []
         for j in range(start, min(n, start + ext.batch_size)):
@@ -200,7 +204,11 @@ def project_features(seq, recon, mesh, config: FeatureConfig | None = None,
             valid[j] = vis
             rows.append(j)
         if rows:
-            maps = ext.dense(np.stack(crops))
+            if with_global:
+                maps, g = ext.extract(np.stack(crops))
+                globs.append(g)
+            else:
+                maps = ext.dense(np.stack(crops))
             obs[rows] = sample_bilinear(maps, np.stack(uvs), S, S)
 
     sel = select_views(dirs, valid.T, config.max_views)  # (V, n)
@@ -224,6 +232,9 @@ def project_features(seq, recon, mesh, config: FeatureConfig | None = None,
             "n_views_mean": float(vmask.sum(axis=1).mean()), "observed_fraction": float(vmask.any(axis=1).mean()),
             **meta_extra}
     obj = recon.object_points if recon.object_points is not None else np.zeros((0, 3))
-    return FeaturedSurface(video_id=seq.video_id, vertices=verts.astype(np.float32), faces=faces,
-                           features=feats.astype(np.float32), valid=vmask,
-                           object_points=np.asarray(obj, dtype=np.float32), meta=meta)
+    surface = FeaturedSurface(video_id=seq.video_id, vertices=verts.astype(np.float32), faces=faces,
+                              features=feats.astype(np.float32), valid=vmask,
+                              object_points=np.asarray(obj, dtype=np.float32), meta=meta)
+    if with_global:
+        return surface, (np.concatenate(globs) if globs else np.zeros((0, ext.global_dim), np.float32))
+    return surface
