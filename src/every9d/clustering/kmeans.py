@@ -21,7 +21,9 @@ class KMeansConfig:
     `init` "kmeans++" seeds the centroids by D^2 sampling (cosine distance) on a random subsample of
     at most `seed_points_per_centroid * k` points, which avoids the local minima of faiss' default
     "random" seeding (k distinct random points). `max_points_per_centroid` caps the training sample
-    (faiss subsamples to k * that many points); `threads` None leaves faiss' OpenMP default.
+    (faiss subsamples to k * that many points; 64 per centroid keeps 109K x 1000 clusters under a
+    minute on 2 cores, and every point is still assigned to its nearest final centroid);
+    `threads` None leaves faiss' OpenMP default.
     """
 
     niter: int = 25
@@ -29,7 +31,7 @@ class KMeansConfig:
     seed: int = 0
     init: str = "kmeans++"
     seed_points_per_centroid: int = 8
-    max_points_per_centroid: int = 256
+    max_points_per_centroid: int = 64
     threads: int | None = None
 
 

@@ -1,1 +1,34 @@
-"""The canonicalization loop: workspace, stages, executors, simulated annotator/verifier."""
+"""The canonicalization loop: workspace, stages, executors, simulated annotator/verifier.
+
+    from every9d.pipeline import Workspace, init_workspace, run_reconstruct, run_cluster, run_align
+    ws, _, _ = init_workspace("ws", "world", "synth")
+    run_reconstruct(ws); run_cluster(ws, budget=12)
+    simulate_annotations(ws); run_align(ws); simulate_verification(ws); next_iteration(ws)
+
+Heavy modules (reconstruction, features, alignment) are imported inside the work functions.
+"""
+
+from every9d.pipeline.executors import ProcessExecutor, RayExecutor, SerialExecutor, make_executor
+from every9d.pipeline.export import export
+from every9d.pipeline.iterate import next_iteration, run_simulated_loop
+from every9d.pipeline.simulation import simulate_annotations, simulate_verification
+from every9d.pipeline.stages import (
+    annotate_reference,
+    decide,
+    import_annotations,
+    import_decisions,
+    init_workspace,
+    pending_references,
+    pending_verification,
+    run_align,
+    run_cluster,
+    run_reconstruct,
+)
+from every9d.pipeline.workspace import Workspace
+
+__all__ = [
+    "ProcessExecutor", "RayExecutor", "SerialExecutor", "make_executor", "export", "next_iteration",
+    "run_simulated_loop", "simulate_annotations", "simulate_verification", "annotate_reference", "decide",
+    "import_annotations", "import_decisions", "init_workspace", "pending_references", "pending_verification",
+    "run_align", "run_cluster", "run_reconstruct", "Workspace",
+]

@@ -155,8 +155,9 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str]
         final = ws.final_decisions()
         accepted = sorted(v for v, (_, d) in final.items() if d == "accept")
         n_refs = ws.db.execute("SELECT COUNT(*) FROM reference_annotations").fetchone()[0]
-        log(f"\n(b) references annotated: {n_refs} for {len(accepted)} accepted videos = "
-            f"{n_refs / max(len(accepted), 1):.3f} references per accepted video "
+        n_chosen = sum(len(ws.references(it)) for it in ws.iterations())
+        log(f"\n(b) references annotated: {n_refs} ({n_chosen - n_refs} more chosen but filtered as bad) for "
+            f"{len(accepted)} accepted videos = {n_refs / max(len(accepted), 1):.3f} references per accepted video "
             f"({len(ids)} videos, {len(bad)} deliberately bad: "
             f"{sum(1 for v in bad if final.get(v, (0, ''))[1] == 'filter')} of them filtered)")
 
