@@ -404,11 +404,13 @@ def pending_references(ws: Workspace, iteration: int | None = None) -> list[dict
     if iteration is None:
         return []
     decided = ws.decisions(iteration)
-    return [
-        {"video_id": c.reference_video, "cluster": c.cluster, "category": c.category}
-        for c in ws.clusters(iteration)
-        if ws.annotation(c.reference_video) is None and c.reference_video not in decided
-    ]
+    out = []
+    for c in ws.clusters(iteration):
+        ann = ws.annotation(c.reference_video)
+        # an annotation from an earlier iteration (a reference skipped by its verifier) does not count
+        if (ann is None or ann.iteration != iteration) and c.reference_video not in decided:
+            out.append({"video_id": c.reference_video, "cluster": c.cluster, "category": c.category})
+    return out
 
 
 def _load_recon(ws: Workspace, video_id: str):
@@ -598,7 +600,7 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
             continue
         ref = ws.reference_of(iteration, vid)
         ann = ws.annotation(ref)
-        if ann is None:
+        if ann is None or ann.iteration != iteration:
             if decided.get(ref, ("",))[0] in ("filter", "skip"):
                 orphans.append((vid, ref, decided[ref][0]))
             else:
