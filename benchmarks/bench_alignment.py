@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import time
@@ -266,23 +265,29 @@ def calibrate(args):
 # Speed and memory
 
 
-def _one_pair_memory(threads: int, feature_dim: int, pca_dim: int) -> dict:
-    """Run in a fresh process: peak RSS growth of one alignment over the warmed-up baseline."""
+def _one_pair_memory(threads: int, pair_dir: Path, pca_dim: int) -> dict:
+    """Fresh process: peak RSS growth of one alignment over the warmed-up baseline (surfaces
+    loaded from disk, so their construction does not set the high-water mark)."""
     code = f"""
-import resource, time, json, torch
+import json, torch
 torch.set_num_threads({threads})
 from every9d.alignment import AlignConfig, align
-from every9d.alignment.synthetic import make_instance
-ref = make_instance('chair', 1, feature_dim={feature_dim}, n_views=16)
-src = make_instance('chair', 2, feature_dim={feature_dim}, n_views=16)
-small_r = make_instance('lshape', 3, n_vertices=60, feature_dim={feature_dim})
-small_s = make_instance('lshape', 4, n_vertices=60, feature_dim={feature_dim})
+from every9d.features.surface import FeaturedSurface
+d = '{pair_dir}'
+ref, src = FeaturedSurface.load(d + '/ref.npz'), FeaturedSurface.load(d + '/src.npz')
+small_r, small_s = FeaturedSurface.load(d + '/small_ref.npz'), FeaturedSurface.load(d + '/small_src.npz')
+import os
 cfg = AlignConfig(pca_dim={pca_dim})
-align(small_s.surface, small_r.surface, cfg)  # warm up torch kernels and allocator
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-align(src.surface, ref.surface, cfg)
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({{"baseline_mb": base / 1024, "peak_mb": peak / 1024}}))
+page = os.sysconf("SC_PAGE_SIZE") / 2**20
+rss = lambda: int(open("/proc/self/statm").read().split()[1]) * page
+imported = rss()  # torch + every9d imported, surfaces loaded
+align(small_s, small_r, cfg)  # warm up: torch's lazily loaded kernels and thread pools
+warm = rss()
+for _ in range(3):
+    a = align(src, ref, cfg)
+# VmHWM: this process image's own high-water mark (ru_maxrss would carry the forking parent's over exec)
+peak = [int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM")][0] / 1024
+print(json.dumps({{"imported_mb": imported, "warm_mb": warm, "peak_mb": peak, "ok": a.ok}}))
 """
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -313,10 +318,18 @@ def speed(args):
             rows.append((threads, label, float(np.median(t)), steps))
             print(f"threads {threads} | {label}: median {np.median(t):.3f} s/pair ({3600 / np.median(t):.0f} pairs/h), "
                   + ", ".join(f"{k} {v:.3f}" for k, v in steps.items()), flush=True)
+    import tempfile
+
+    pair_dir = Path(tempfile.mkdtemp(prefix="e9d_align_mem"))
+    ref.surface.save(pair_dir / "ref.npz")
+    srcs[0].surface.save(pair_dir / "src.npz")
+    make_instance("lshape", 3, n_vertices=40, feature_dim=D).surface.save(pair_dir / "small_ref.npz")
+    make_instance("lshape", 4, n_vertices=40, feature_dim=D).surface.save(pair_dir / "small_src.npz")
     for threads in (1, 2):
-        m = _one_pair_memory(threads, D, 32)
-        print(f"memory, {threads} thread(s): baseline {m['baseline_mb']:.0f} MB, peak {m['peak_mb']:.0f} MB, "
-              f"growth for one 500-vertex pair {m['peak_mb'] - m['baseline_mb']:.0f} MB")
+        m = _one_pair_memory(threads, pair_dir, 32)
+        print(f"memory, {threads} thread(s): RSS after imports {m['imported_mb']:.0f} MB, after a 40-vertex warm-up pair "
+              f"{m['warm_mb']:.0f} MB, peak over three 500-vertex pairs {m['peak_mb']:.0f} MB: "
+              f"per-pair working memory {m['peak_mb'] - m['warm_mb']:.0f} MB")
 
 
 def main():
@@ -337,7 +350,7 @@ def main():
     c.add_argument("--threads", type=int, default=1)
     s = sub.add_parser("speed")
     s.add_argument("--pairs", type=int, default=8)
-    s.add_argument("--feature-dim", type=int, default=152, help="feature dimension of the synthetic surfaces")
+    s.add_argument("--feature-dim", type=int, default=112, help="feature dimension of the synthetic surfaces")
     args = ap.parse_args()
     {"accuracy": accuracy, "calibrate": calibrate, "speed": speed}[args.cmd](args)
 

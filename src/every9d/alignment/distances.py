@@ -252,7 +252,8 @@ class Objective:
         """
         torch = _torch()
         if chunk is None:
-            chunk = 1024 if coarse else max(1, int(8e6 // max(1, len(self.xs) * len(self.yr))))
+            # exact: about 2M distances (8 MB) per block
+            chunk = 1024 if coarse else max(1, int(2e6 // max(1, len(self.xs) * len(self.yr))))
         totals, geos, apps = [], [], []
         for h0 in range(0, R.shape[0], chunk):
             sl = slice(h0, h0 + chunk)
@@ -310,7 +311,10 @@ class Objective:
 
 
 def _sqdist(p, q):
-    """Squared distances (H, N, M) between batched point sets p (H, N, 3) and q (H, M, 3)."""
-    p2 = (p * p).sum(-1, keepdim=True)
-    q2 = (q * q).sum(-1)[:, None, :]
-    return (p2 + q2 - 2.0 * (p @ q.transpose(1, 2))).clamp_min(0.0)
+    """Squared distances (H, N, M) between batched point sets p (H, N, 3) and q (H, M, 3).
+
+    In place on one (H, N, M) buffer (callers never differentiate through it), so the peak
+    memory is one distance block."""
+    d = p @ q.transpose(1, 2)
+    d.mul_(-2.0).add_((p * p).sum(-1, keepdim=True)).add_((q * q).sum(-1)[:, None, :])
+    return d.clamp_min_(0.0)
