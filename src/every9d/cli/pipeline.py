@@ -44,11 +44,37 @@ def register(app: typer.Typer) -> None:
         artifacts: Optional[Path] = typer.Option(
             None, "--artifacts", help="Share per-video artifacts with other workspaces in this directory (default WS/videos)."
         ),
+        recon_backend: Optional[str] = typer.Option(
+            None, "--recon-backend", help="Reconstruction backend: dataset (the data's cameras/depth), colmap, vggsfm, vggt."
+        ),
+        mask_source: Optional[str] = typer.Option(None, "--mask-source", help="dataset (the data's masks) or text (Grounding DINO + SAM)."),
+        feature_backend: Optional[str] = typer.Option(
+            None, "--feature-backend", help="Feature backend: efficientnet-lite0 (offline default), dinov2, dinov3, rgb."
+        ),
+        weights: Optional[str] = typer.Option(
+            None, "--weights", help="Local folder or hub id of the feature backend's weights (dinov2/dinov3)."
+        ),
+        device: Optional[str] = typer.Option(None, "--device", help="Torch device of the neural stages and alignment, e.g. cuda."),
+        settings: list[str] = typer.Option(
+            [], "--set", help="Any config field: SECTION.FIELD=VALUE (repeatable), e.g. --set alignment.n_hypotheses=500."
+        ),
     ):
         """Create a workspace for a dataset and register its videos (rerun to add new ones)."""
-        from every9d.pipeline.stages import init_workspace, load_config_file
+        from every9d.pipeline.stages import init_workspace, load_config_file, parse_overrides
 
-        w, added, failures = init_workspace(ws, data, fmt, load_config_file(config), artifacts, progress=True)
+        shortcuts = [f"{k}={v}" for k, v in (
+            ("reconstruction.backend", recon_backend),
+            ("reconstruction.mask_source", mask_source),
+            ("features.backend", feature_backend),
+            ("reconstruction.device", device),
+            ("features.device", device),
+            ("alignment.device", device),
+        ) if v is not None]
+        if weights is not None:
+            key = "path" if Path(weights).exists() else "model_id"
+            shortcuts.append(f"features.backend_options.{key}={weights}")
+        config_dict = parse_overrides(shortcuts + list(settings), load_config_file(config))
+        w, added, failures = init_workspace(ws, data, fmt, config_dict, artifacts, progress=True)
         print(f"workspace {ws}: {len(w.videos())} videos ({added} new); {len(failures)} could not be loaded")
         _print_notes(failures[:20])
 

@@ -102,6 +102,29 @@ def load_config_file(path: str | Path | None) -> dict:
     return config
 
 
+def parse_overrides(settings: list[str], base: dict | None = None) -> dict:
+    """Merge `SECTION.FIELD[.SUBFIELD]=VALUE` settings into a config dict (values parsed as JSON
+    where they parse, e.g. `32`, `true`, `null`, `{"path": "/models/dinov3"}`, else strings)."""
+    config = json.loads(json.dumps(base or {}))
+    for item in settings:
+        key, sep, raw = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or len(parts) < 2 or not all(parts):
+            raise InputError(f"--set {item!r}: expected SECTION.FIELD=VALUE, e.g. reconstruction.backend=colmap")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        node = config
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise InputError(f"--set {item!r}: {part} is not a section")
+        node[parts[-1]] = value
+    stage_configs(config)  # validate now, not in the middle of a stage
+    return config
+
+
 def artifact_name(stage: str, config: Any, ext: str) -> str:
     """The file name `every9d.cache.cached` uses for (stage, config)."""
     return f"{stage}-{config_key(config, ARTIFACT_VERSION)}.{ext}"

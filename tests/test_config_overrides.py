@@ -1,0 +1,53 @@
+"""Backends and any config field selected from the CLI (`every9d init --recon-backend/--set ...`)."""
+
+import subprocess
+import sys
+
+import pytest
+
+from every9d.errors import InputError
+from every9d.pipeline.stages import parse_overrides, stage_configs
+
+
+def test_parse_overrides_builds_nested_sections():
+    cfg = parse_overrides(
+        ["reconstruction.backend=colmap", "alignment.n_hypotheses=50", "features.backend_options.path=/models/dino"],
+        base={"alignment": {"alpha": 0.3}},
+    )
+    assert cfg == {
+        "reconstruction": {"backend": "colmap"},
+        "alignment": {"alpha": 0.3, "n_hypotheses": 50},
+        "features": {"backend_options": {"path": "/models/dino"}},
+    }
+    configs = stage_configs(cfg)
+    assert configs["reconstruction"].backend == "colmap"
+    assert configs["alignment"].n_hypotheses == 50 and configs["alignment"].alpha == 0.3
+    assert configs["features"].backend_options == {"path": "/models/dino"}
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [("alignment.n_hypotheses", "SECTION.FIELD=VALUE"), ("nosuch.x=1", "unknown section"), ("alignment.nosuch=1", "nosuch")],
+)
+def test_parse_overrides_errors(bad, match):
+    with pytest.raises(InputError, match=match):
+        parse_overrides([bad])
+
+
+def test_init_records_cli_backends(tmp_path):
+    from every9d.data.synthetic import SynthConfig, generate_world
+    from every9d.pipeline.workspace import Workspace
+
+    world = tmp_path / "world"
+    generate_world(world, SynthConfig(categories=("bowl",), videos_per_category=1, frames=4, size=48, n_bad=0, progress=False))
+    ws = tmp_path / "ws"
+    cmd = [sys.executable, "-m", "every9d.cli.app", "init", str(ws), "--data", str(world), "--format", "synth",
+           "--recon-backend", "colmap", "--feature-backend", "rgb", "--set", "alignment.n_hypotheses=64"]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    configs = stage_configs(Workspace.open(ws).config)
+    assert configs["reconstruction"].backend == "colmap"
+    assert configs["features"].backend == "rgb"
+    assert configs["alignment"].n_hypotheses == 64
+    res = subprocess.run(cmd[:-2] + ["--set", "alignment.bogus=1"], capture_output=True, text=True)
+    assert res.returncode == 2 and "bogus" in res.stderr
