@@ -342,7 +342,7 @@ def test_cli_commands(loop, tmp_path):
     assert all(set(x) == {"video_id", "cluster", "category"} for x in refs)
     r = CliRunner().invoke(app, ["status", str(ws.path), "--plot", str(tmp_path / "s.png")])
     assert r.exit_code == 0 and "verification statistics" in r.stdout and (tmp_path / "s.png").exists()
-    for cmd in ("init", "reconstruct", "cluster", "annotate", "align", "verify", "iterate", "status", "references", "export", "demo"):
+    for cmd in ("init", "reconstruct", "cluster", "annotate", "align", "queue", "verify", "iterate", "status", "references", "export", "demo"):
         assert CliRunner().invoke(app, [cmd, "--help"]).exit_code == 0, cmd
 
 
@@ -377,3 +377,33 @@ def test_pool_workers_exit_when_the_driver_is_killed(tmp_path):
         except FileNotFoundError:
             continue
         assert state in ("Z", "X"), f"worker {pid} still running (state {state})"
+
+
+def test_verification_queue_is_ordered_by_confidence(loop, world, tmp_path):
+    """Before verification, the queue holds every aligned non-reference video, most confident
+    first, failed alignments last; `every9d queue --json` prints the same."""
+    from typer.testing import CliRunner
+
+    from every9d.cli.app import app
+    from every9d.pipeline.simulation import simulate_annotations
+    from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct, verification_queue
+
+    done_ws, _ = loop
+    root, ids = world
+    ws, _, _ = init_workspace(tmp_path / "ws", root, "synth", TINY_CONFIG, artifacts=done_ws.path / "videos")
+    run_reconstruct(ws, SerialExecutor())  # shared artifacts: loaded, not recomputed
+    run_cluster(ws, budget=3)
+    simulate_annotations(ws)
+    run_align(ws, SerialExecutor())
+    queue = verification_queue(ws)
+    refs = set(ws.references(1))
+    assert {r["video_id"] for r in queue} == set(ws.assignments(1)) - refs - set(ws.decisions(1))
+    assert len(queue) >= 4
+    ok = [r for r in queue if r["ok"]]
+    assert queue[: len(ok)] == ok  # failed ones last
+    conf = [r["confidence"] for r in ok]
+    assert conf == sorted(conf, reverse=True) and len(set(conf)) > 1
+    for r in ok:
+        assert r["confidence"] == pytest.approx(ws.alignment(1, r["video_id"])["confidence"])
+    out = CliRunner().invoke(app, ["queue", str(ws.path), "--json"])
+    assert out.exit_code == 0 and [r["video_id"] for r in json.loads(out.stdout)] == [r["video_id"] for r in queue]

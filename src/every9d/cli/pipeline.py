@@ -171,6 +171,25 @@ def register(app: typer.Typer) -> None:
         finally:
             ex.close()
 
+    @app.command("queue")
+    def queue_cmd(
+        ws: Path = WS_ARG,
+        as_json: bool = typer.Option(False, "--json", help="Print a JSON list of {video_id, reference, ok, confidence, reason}."),
+    ):
+        """List the videos awaiting verification, most confident alignment first (failed ones last)."""
+        import json
+
+        from every9d.pipeline.stages import verification_queue
+
+        rows = verification_queue(_open(ws))
+        if as_json:
+            print(json.dumps(rows))
+            return
+        for r in rows:
+            conf = "   -" if r["confidence"] is None else f"{r['confidence']:.2f}"
+            print(f"{conf}  {'ok    ' if r['ok'] else 'FAILED'}  {r['video_id']:32s}  ref {r['reference']}" + ("" if r["ok"] else f"  ({r['reason']})"))
+        print(f"{len(rows)} videos await verification")
+
     @app.command("verify")
     def verify_cmd(
         ws: Path = WS_ARG,

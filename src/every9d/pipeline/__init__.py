@@ -20,6 +20,7 @@ from every9d.pipeline.stages import (
     init_workspace,
     pending_references,
     pending_verification,
+    verification_queue,
     run_align,
     run_cluster,
     run_reconstruct,
@@ -29,6 +30,6 @@ from every9d.pipeline.workspace import Workspace
 __all__ = [
     "ProcessExecutor", "RayExecutor", "SerialExecutor", "make_executor", "export", "next_iteration",
     "run_simulated_loop", "simulate_annotations", "simulate_verification", "annotate_reference", "decide",
-    "import_annotations", "import_decisions", "init_workspace", "pending_references", "pending_verification",
+    "import_annotations", "import_decisions", "init_workspace", "pending_references", "pending_verification", "verification_queue",
     "run_align", "run_cluster", "run_reconstruct", "Workspace",
 ]

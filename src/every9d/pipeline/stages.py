@@ -667,13 +667,31 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
 
 
 def pending_verification(ws: Workspace, iteration: int | None = None) -> list[str]:
-    """Videos of the iteration with an alignment attempt (done or failed) and no decision yet."""
+    """Videos of the iteration with an alignment attempt (done or failed) and no decision yet, in
+    verification order: most confident alignment first (a verifier accepts long runs of those at a
+    glance), failed alignments last; ties by video id."""
+    return [row["video_id"] for row in verification_queue(ws, iteration)]
+
+
+def verification_queue(ws: Workspace, iteration: int | None = None) -> list[dict]:
+    """`pending_verification` with each video's alignment: {"video_id", "reference", "ok",
+    "confidence", "reason"}."""
     iteration = iteration or ws.current_iteration()
     if iteration is None:
         return []
     decided = ws.decisions(iteration)
     rows = ws.stage_rows("align", iteration)
-    return sorted(v for v in ws.assignments(iteration) if v not in decided and rows.get(v, ("pending",))[0] in ("done", "failed"))
+    queue = []
+    for v in ws.assignments(iteration):
+        if v in decided or rows.get(v, ("pending",))[0] not in ("done", "failed"):
+            continue
+        a = ws.alignment(iteration, v) or {}
+        ok = bool(a.get("ok", False)) and ws.pose(iteration, v) is not None
+        conf = a.get("confidence")
+        queue.append({"video_id": v, "reference": a.get("reference"), "ok": ok,
+                      "confidence": None if conf is None else float(conf), "reason": a.get("reason")})
+    queue.sort(key=lambda r: (not r["ok"], -(r["confidence"] if r["confidence"] is not None else -1.0), r["video_id"]))
+    return queue
 
 
 def decide(ws: Workspace, video_id: str, decision: str, reason: str | None, who: str) -> str | None:
