@@ -1,0 +1,44 @@
+"""Each module imports only downward: geometry knows nothing of the pipeline (docs/architecture.md)."""
+
+import ast
+from pathlib import Path
+
+import every9d
+
+# Bottom to top; a module may import from its own layer and the ones before it.
+LAYERS = ["errors", "cache", "geometry", "orientation", "formats", "evaluation", "data",
+          "reconstruction", "features", "alignment", "clustering", "pipeline", "cli"]
+
+
+def upward_imports(root: Path) -> list[str]:
+    rank = {name: i for i, name in enumerate(LAYERS)}
+    found = []
+    for path in sorted(root.rglob("*.py")):
+        layer = path.relative_to(root).parts[0].removesuffix(".py")
+        if layer not in rank:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            for name in names:
+                parts = name.split(".")
+                if parts[0] == "every9d" and len(parts) > 1 and rank.get(parts[1], -1) > rank[layer]:
+                    found.append(f"{path.relative_to(root)}:{node.lineno}: {layer} imports {name}")
+    return found
+
+
+def test_every_layer_is_known_and_imports_only_downward():
+    root = Path(every9d.__file__).parent
+    tops = {p.name.removesuffix(".py") for p in root.iterdir() if p.suffix == ".py" or (p.is_dir() and (p / "__init__.py").exists())}
+    assert tops - {"__init__"} <= set(LAYERS), f"add new top-level modules to LAYERS: {sorted(tops - set(LAYERS))}"
+    assert upward_imports(root) == []
+
+
+def test_checker_sees_an_upward_import(tmp_path):
+    (tmp_path / "geometry").mkdir()
+    (tmp_path / "geometry" / "x.py").write_text("from every9d.pipeline.stages import run_align\n")
+    assert upward_imports(tmp_path) == ["geometry/x.py:1: geometry imports every9d.pipeline.stages"]
