@@ -71,6 +71,17 @@ def _worker_init(threads: int, parent: int) -> None:
     threading.Thread(target=watch, name="every9d-parent-watchdog", daemon=True).start()
 
 
+def _submit_up_to(limit: int, pending: dict, tasks: Iterator[Any], submit: Callable[[Any], Any]) -> bool:
+    """Submit tasks until `limit` are in flight (`pending`: handle -> task); False once `tasks` is used up."""
+    while len(pending) < limit:
+        try:
+            task = next(tasks)
+        except StopIteration:
+            return False
+        pending[submit(task)] = task
+    return True
+
+
 class SerialExecutor:
     """Runs tasks one after the other in this process (workers=1; easiest to debug)."""
 
@@ -116,15 +127,10 @@ class ProcessExecutor:
             self._pool = self._new_pool()
         it = iter(tasks)
         pending: dict = {}
-        exhausted = False
+        more = True
         while True:
-            while not exhausted and len(pending) < self.max_in_flight:
-                try:
-                    task = next(it)
-                except StopIteration:
-                    exhausted = True
-                    break
-                pending[self._pool.submit(safe_call, fn, task)] = task
+            if more:
+                more = _submit_up_to(self.max_in_flight, pending, it, lambda task: self._pool.submit(safe_call, fn, task))
             if not pending:
                 return
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -174,15 +180,10 @@ class RayExecutor:
         ray = self.ray
         it = iter(tasks)
         pending: dict = {}
-        exhausted = False
+        more = True
         while True:
-            while not exhausted and len(pending) < self.max_in_flight:
-                try:
-                    task = next(it)
-                except StopIteration:
-                    exhausted = True
-                    break
-                pending[self._remote.remote(fn, task)] = task
+            if more:
+                more = _submit_up_to(self.max_in_flight, pending, it, lambda task: self._remote.remote(fn, task))
             if not pending:
                 return
             done, _ = ray.wait(list(pending), num_returns=1)
