@@ -4,8 +4,6 @@ import json
 import math
 import subprocess
 import sys
-import types
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,27 +12,7 @@ from every9d.errors import InputError
 from every9d.evaluation import evaluate, load_records
 from every9d.orientation.symmetry import axis_rotation
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_symmetry import reference_box_iou_pairs  # noqa: E402  an independent exact IoU
-
 EVERY9D = [sys.executable, "-m", "every9d.cli.app"]
-
-
-def have_kernel() -> bool:
-    try:
-        from every9d.geometry.iou import box_iou_pairs  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-@pytest.fixture
-def iou_kernel(monkeypatch):
-    """Use the project's exact kernel when present, else install the scipy reference in its place."""
-    if not have_kernel():
-        mod = types.ModuleType("every9d.geometry.iou")
-        mod.box_iou_pairs = reference_box_iou_pairs
-        monkeypatch.setitem(sys.modules, "every9d.geometry.iou", mod)
 
 
 def deg(a):
@@ -106,7 +84,7 @@ def run_cli(*args):
 
 
 # --- Python API ---------------------------------------------------------------------------------------
-def test_evaluate_hand_computed(iou_kernel):
+def test_evaluate_hand_computed():
     report = evaluate(GT, PRED, thresholds=[15])
     d = report.to_dict()
     check_report(d)
@@ -172,6 +150,10 @@ def test_cli_eval_rotation_only_end_to_end(tmp_path):
     p = run_cli("eval", "--gt", str(gt), "--pred", str(pred), "--out", str(out), "--thresholds", "10,45",
                 "--thresholds", "60")
     assert p.returncode == 0, p.stderr
+    spaced = tmp_path / "spaced.json"  # the documented form: several values after one --thresholds
+    p2 = run_cli("eval", "--gt", str(gt), "--pred", str(pred), "--thresholds", "10", "45", "60", "--out", str(spaced))
+    assert p2.returncode == 0, p2.stderr
+    assert json.loads(spaced.read_text())["per_category"] == json.loads(out.read_text())["per_category"]
     d = json.loads(out.read_text())
     b, s = d["per_category"]["bottle"], d["per_category"]["spatula"]
     assert (b["acc30"], b["acc30_sym"], s["acc30"], s["acc30_sym"]) == (0.5, 1.0, 0.0, 0.5)
@@ -186,7 +168,6 @@ def test_cli_eval_rotation_only_end_to_end(tmp_path):
     assert "1 predictions for image ids not in" in p.stderr and "(e)" in p.stderr
 
 
-@pytest.mark.skipif(not have_kernel(), reason="every9d.geometry.iou not in this checkout yet")
 def test_cli_eval_boxes_end_to_end(tmp_path):
     gt = write_jsonl(tmp_path / "gt.jsonl", GT)
     pred = write_jsonl(tmp_path / "pred.jsonl", PRED)
@@ -309,3 +290,13 @@ def test_category_mismatch_uses_ground_truth_category():
     assert rep.overall["acc30_sym"] == 1.0 and rep.overall["acc30"] == 0.0
     assert rep.to_dict()["category_mismatches"] == {"count": 1, "image_ids": ["a"]}
     assert "1 predictions name another category" in rep.table()
+
+
+def test_multi_value_options_are_expanded_before_parsing():
+    from every9d.cli.app import expand_multi_value_options as expand
+
+    assert expand(["eval", "--thresholds", "10", "45", "--out", "r.json"]) == [
+        "eval", "--thresholds", "10", "--thresholds", "45", "--out", "r.json"]
+    assert expand(["eval", "--thresholds", "10,45", "--gt", "g"]) == ["eval", "--thresholds", "10,45", "--gt", "g"]
+    assert expand(["rules", "mug"]) == ["rules", "mug"]
+    assert expand(["eval", "--thresholds", "abc", "x"]) == ["eval", "--thresholds", "abc", "x"]

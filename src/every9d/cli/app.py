@@ -54,8 +54,45 @@ for _name in COMMAND_MODULES:
     _module.register(app)
 
 
+# Options that take several space-separated values (`--thresholds 15 30 45`); click options take a
+# fixed number of values, so these are rewritten to repeated options before parsing.
+MULTI_VALUE_OPTIONS = ("--thresholds",)
+
+
+def expand_multi_value_options(argv: list[str]) -> list[str]:
+    """`--thresholds 15 30 45` -> `--thresholds 15 --thresholds 30 --thresholds 45`: the values are
+    the following tokens that do not start with "-" (a negative number is not a threshold)."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        out.append(token)
+        i += 1
+        if token in MULTI_VALUE_OPTIONS:
+            first = True
+            while i < len(argv) and not argv[i].startswith("-"):
+                if not first:
+                    out.append(token)
+                out.append(argv[i])
+                first = False
+                i += 1
+                if not _looks_numeric(argv[i - 1]):
+                    break  # a positional argument after one non-numeric value stays positional
+    return out
+
+
+def _looks_numeric(token: str) -> bool:
+    try:
+        for part in token.split(","):
+            float(part)
+        return True
+    except ValueError:
+        return False
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: user errors (Every9DError) become one line on stderr and exit code 2."""
+    argv = expand_multi_value_options(list(sys.argv[1:] if argv is None else argv))
     try:
         app(args=argv)
     except Every9DError as exc:
