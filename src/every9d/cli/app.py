@@ -42,6 +42,7 @@ COMMAND_MODULES = [
     "every9d.cli.data",
     "every9d.cli.pipeline",
     "every9d.cli.demo",
+    "every9d.cli.views",
 ]
 
 for _name in COMMAND_MODULES:
