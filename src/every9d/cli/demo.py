@@ -36,3 +36,10 @@ def register(app: typer.Typer) -> None:
         cfg = DemoConfig(categories=categories, videos_per_category=videos, frames=frames, size=size, n_bad=bad,
                          budgets=b, workers=workers, seed=seed)
         run_demo(out, cfg, log=lambda s: print(s, flush=True), progress=progress)
+        from every9d.pipeline.workspace import Workspace
+        from every9d.tools.views import gallery, showcase_videos
+
+        ws = Workspace.open(out / "ws")
+        shown = showcase_videos(ws, 12)  # accepted, one per category first
+        if shown:
+            print(f"front/top/right views of {len(shown)} accepted videos: {gallery(ws, shown, out / 'gallery.png', columns=2)}")
