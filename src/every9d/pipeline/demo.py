@@ -186,15 +186,15 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str]
         for i, (grouping, reference, budgets, kind) in enumerate(variants, 1):
             t = time.perf_counter()
             name = f"{kind}-{reference}-{'-'.join(map(str, budgets))}"
-            if (kind, reference, budgets) == ("kmeans", "medoid", [b]) and list(cfg.budgets[:1]) == [b]:
-                vws = ws  # the main run's first iteration is this variant
-                its = 1
+            reuse_main = (kind, reference, budgets) == ("kmeans", "medoid", [b]) and list(cfg.budgets[:1]) == [b]
+            if reuse_main:
+                vws = ws  # the main run's first iteration is this variant: count only its poses
             else:
                 vws, _ = _workspace(out / "variants" / name, world, cfg, artifacts)
                 run_reconstruct(vws, executor)  # artifacts are shared: all cache hits
-                its = len(budgets)
                 run_simulated_loop(vws, budgets, executor, grouping=kind, reference=reference, seed=cfg.seed, log=quiet)
-            overall, with_pose = (accuracy_over(vws, good) if its == len(budgets) else _first_iteration_accuracy(vws, good))
+            # The main run has more iterations than this row: its later poses must not count here.
+            overall, with_pose = _first_iteration_accuracy(vws, good) if reuse_main else accuracy_over(vws, good)
             n_refs_v = sum(len(vws.references(it)) for it in vws.iterations()[: len(budgets)])
             gt_iter = " + ".join(f"{len(vws.references(it))}" for it in vws.iterations()[: len(budgets)])
             rows.append([str(i), "Ours" if kind == "kmeans" else "GT category", "yes" if kind == "kmeans" else "no", reference.capitalize(),
