@@ -32,6 +32,26 @@ def _print_notes(notes):
         print(f"  {n}")
 
 
+def _record_human_stage(ws: Path, stage: str, from_file: Optional[Path], simulate: bool, who: str) -> None:
+    """The two stages a person does (annotate references, verify alignments): from a JSONL file, or
+    by the simulated annotator/verifier on synthetic ground truth."""
+    from every9d.pipeline import simulation, stages
+
+    w = _open(ws)
+    if (from_file is None) == (not simulate):
+        raise InputError(f"{stage}: give exactly one of --from-file F or --simulate")
+    simulate_fn, import_fn, noun, verb = {
+        "annotate": (simulation.simulate_annotations, stages.import_annotations, "annotation", "annotated {n} references"),
+        "verify": (simulation.simulate_verification, stages.import_decisions, "verification", "recorded {n} decisions"),
+    }[stage]
+    if simulate:
+        print(simulate_fn(w, progress=True).summary(noun))
+        return
+    n, notes = import_fn(w, from_file, who)
+    print(verb.format(n=n) + f" from {from_file}")
+    _print_notes(notes)
+
+
 def register(app: typer.Typer) -> None:
     @app.command("init")
     def init_cmd(
@@ -139,19 +159,7 @@ def register(app: typer.Typer) -> None:
         who: str = typer.Option("annotator", "--who", help="Name recorded with file annotations."),
     ):
         """Stage 3: record the references' 9D annotations (each reference is accepted with it)."""
-        w = _open(ws)
-        if (from_file is None) == (not simulate):
-            raise InputError("annotate: give exactly one of --from-file F or --simulate")
-        if simulate:
-            from every9d.pipeline.simulation import simulate_annotations
-
-            print(simulate_annotations(w, progress=True).summary("annotation"))
-        else:
-            from every9d.pipeline.stages import import_annotations
-
-            n, notes = import_annotations(w, from_file, who)
-            print(f"annotated {n} references from {from_file}")
-            _print_notes(notes)
+        _record_human_stage(ws, "annotate", from_file, simulate, who)
 
     @app.command("align")
     def align_cmd(
@@ -200,19 +208,7 @@ def register(app: typer.Typer) -> None:
         who: str = typer.Option("verifier", "--who", help="Name recorded with file decisions."),
     ):
         """Stage 5: accept, skip (next iteration) or filter (for good) every aligned video."""
-        w = _open(ws)
-        if (from_file is None) == (not simulate):
-            raise InputError("verify: give exactly one of --from-file F or --simulate")
-        if simulate:
-            from every9d.pipeline.simulation import simulate_verification
-
-            print(simulate_verification(w, progress=True).summary("verification"))
-        else:
-            from every9d.pipeline.stages import import_decisions
-
-            n, notes = import_decisions(w, from_file, who)
-            print(f"recorded {n} decisions from {from_file}")
-            _print_notes(notes)
+        _record_human_stage(ws, "verify", from_file, simulate, who)
 
     @app.command("iterate")
     def iterate_cmd(
