@@ -15,8 +15,8 @@ from every9d.errors import MissingDependencyError  # noqa: E402
 from every9d.reconstruction import ReconstructionConfig, TextMaskConfig, get_backend  # noqa: E402
 from every9d.reconstruction.masks import TextSegmenter, box_from_mask, get_masks  # noqa: E402
 from every9d.reconstruction.mono_depth import MonoDepth, align_depth, fit_scale_shift  # noqa: E402
+from tiny_models import save_tiny_grounding_dino, save_tiny_sam  # noqa: E402
 
-WORDS = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", ".", "box", "a", "mug", "cat"] + [f"w{i}" for i in range(54)]
 
 
 @pytest.fixture(scope="module")
@@ -24,31 +24,8 @@ def tiny_models(tmp_path_factory):
     """Tiny Grounding DINO / SAM / Depth Anything saved to disk, as a user's local weights would be."""
     root = tmp_path_factory.mktemp("models")
     torch.manual_seed(0)
-    swin = tr.SwinConfig(image_size=64, patch_size=4, embed_dim=8, depths=[1, 1, 1, 1], num_heads=[1, 1, 1, 1],
-                         window_size=4, out_features=["stage2", "stage3", "stage4"])
-    bert = tr.BertConfig(vocab_size=len(WORDS), hidden_size=32, num_hidden_layers=1, num_attention_heads=2,
-                         intermediate_size=32, max_position_embeddings=64)
-    gd_cfg = tr.GroundingDinoConfig(backbone_config=swin, text_config=bert, d_model=32, encoder_layers=1, decoder_layers=2,
-                                    encoder_attention_heads=2, decoder_attention_heads=2, encoder_ffn_dim=32,
-                                    decoder_ffn_dim=32, num_queries=8, num_feature_levels=3, encoder_n_points=2,
-                                    decoder_n_points=2, max_text_len=32, use_timm_backbone=False)
-    vocab = root / "vocab.txt"
-    vocab.write_text("\n".join(WORDS))
-    gd_proc = tr.GroundingDinoProcessor(
-        image_processor=tr.GroundingDinoImageProcessor(size={"shortest_edge": 64, "longest_edge": 96}),
-        tokenizer=tr.BertTokenizer(str(vocab)),
-    )
-    tr.GroundingDinoForObjectDetection(gd_cfg).save_pretrained(root / "gd")
-    gd_proc.save_pretrained(root / "gd")
-
-    sam_cfg = tr.SamConfig(
-        vision_config=dict(hidden_size=16, num_hidden_layers=1, num_attention_heads=2, intermediate_size=16, image_size=64,
-                           patch_size=8, output_channels=8, global_attn_indexes=[0], mlp_dim=16, window_size=0, num_pos_feats=4),
-        prompt_encoder_config=dict(hidden_size=8, image_size=64, patch_size=8, mask_input_channels=4, image_embedding_size=8),
-        mask_decoder_config=dict(hidden_size=8, num_hidden_layers=1, num_attention_heads=1, mlp_dim=16, iou_head_hidden_dim=8),
-    )
-    tr.SamModel(sam_cfg).save_pretrained(root / "sam")
-    tr.SamProcessor(image_processor=tr.SamImageProcessor(size={"longest_edge": 64}, pad_size={"height": 64, "width": 64})).save_pretrained(root / "sam")
+    save_tiny_grounding_dino(root / "gd", n_extra_words=54)
+    save_tiny_sam(root / "sam")
 
     da_cfg = tr.DepthAnythingConfig(
         backbone_config=tr.Dinov2Config(image_size=28, patch_size=14, hidden_size=16, num_hidden_layers=2, num_attention_heads=2,

@@ -19,10 +19,10 @@ from transformers.models.sam2_video.video_processing_sam2_video import Sam2Video
 from every9d.errors import InputError, MissingDependencyError  # noqa: E402
 from every9d.reconstruction import TextMaskConfig  # noqa: E402
 from every9d.reconstruction.masks import Sam2VideoInputs, TextSegmenter  # noqa: E402
+from tiny_models import save_tiny_grounding_dino, save_tiny_sam  # noqa: E402
 
 S = 64  # the tiny SAM2's square input size
 H, W = 48, 72  # clip frames: not square, not S, so resizing and coordinate scaling matter
-WORDS = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", ".", "box", "a", "mug", "cat"] + [f"w{i}" for i in range(22)]
 
 
 def tiny_sam2_config():
@@ -51,29 +51,8 @@ def models(tmp_path_factory):
     """Tiny Grounding DINO, SAM and SAM2-video folders, as a user's local weights would be."""
     root = tmp_path_factory.mktemp("models")
     torch.manual_seed(0)
-    swin = tr.SwinConfig(image_size=64, patch_size=4, embed_dim=8, depths=[1, 1, 1, 1], num_heads=[1, 1, 1, 1],
-                         window_size=4, out_features=["stage2", "stage3", "stage4"])
-    bert = tr.BertConfig(vocab_size=len(WORDS), hidden_size=32, num_hidden_layers=1, num_attention_heads=2,
-                         intermediate_size=32, max_position_embeddings=64)
-    gd_cfg = tr.GroundingDinoConfig(backbone_config=swin, text_config=bert, d_model=32, encoder_layers=1,
-                                    decoder_layers=2, encoder_attention_heads=2, decoder_attention_heads=2,
-                                    encoder_ffn_dim=32, decoder_ffn_dim=32, num_queries=8, num_feature_levels=3,
-                                    encoder_n_points=2, decoder_n_points=2, max_text_len=32, use_timm_backbone=False)
-    (root / "vocab.txt").write_text("\n".join(WORDS))
-    tr.GroundingDinoForObjectDetection(gd_cfg).save_pretrained(root / "gd")
-    tr.GroundingDinoProcessor(
-        image_processor=tr.GroundingDinoImageProcessor(size={"shortest_edge": 64, "longest_edge": 96}),
-        tokenizer=tr.BertTokenizer(str(root / "vocab.txt")),
-    ).save_pretrained(root / "gd")
-    sam_cfg = tr.SamConfig(
-        vision_config=dict(hidden_size=16, num_hidden_layers=1, num_attention_heads=2, intermediate_size=16, image_size=64,
-                           patch_size=8, output_channels=8, global_attn_indexes=[0], mlp_dim=16, window_size=0, num_pos_feats=4),
-        prompt_encoder_config=dict(hidden_size=8, image_size=64, patch_size=8, mask_input_channels=4, image_embedding_size=8),
-        mask_decoder_config=dict(hidden_size=8, num_hidden_layers=1, num_attention_heads=1, mlp_dim=16, iou_head_hidden_dim=8),
-    )
-    tr.SamModel(sam_cfg).save_pretrained(root / "sam")
-    tr.SamProcessor(image_processor=tr.SamImageProcessor(size={"longest_edge": 64},
-                                                         pad_size={"height": 64, "width": 64})).save_pretrained(root / "sam")
+    save_tiny_grounding_dino(root / "gd", n_extra_words=22)
+    save_tiny_sam(root / "sam")
     sam2 = tr.Sam2VideoModel(tiny_sam2_config())
     with torch.no_grad():  # random weights judge the object absent about half the time: masks would be all 0
         sam2.mask_decoder.pred_obj_score_head.proj_out.bias.fill_(5.0)
