@@ -7,7 +7,7 @@ import every9d
 
 # Bottom to top; a module may import from its own layer and the ones before it.
 LAYERS = ["errors", "cache", "geometry", "orientation", "formats", "evaluation", "data",
-          "reconstruction", "features", "alignment", "clustering", "pipeline", "tools", "cli"]
+          "reconstruction", "features", "alignment", "clustering", "pipeline", "tools", "export", "model", "cli"]
 
 
 def upward_imports(root: Path) -> list[str]:
