@@ -236,7 +236,7 @@ def test_align_recovers_a_random_similarity_on_a_partial_noisy_instance(family, 
     gt = true_ref_from_src(src, ref)
     a = align(src.surface, ref.surface, AlignConfig(**FAST))
     assert a.ok, a.reason
-    assert a.ref_from_src.dst == "ref" and a.ref_from_src.src == "src"
+    assert a.ref_from_src.name == f"world:{ref.surface.video_id}_from_world:{src.surface.video_id}" == gt.name
     assert rot_err_deg(a, gt) < 4.0
     assert abs(a.ref_from_src.scale / gt.scale - 1) < 0.04
     # the mapped source box centre lands on the reference's box centre (within 5% of its size)
@@ -325,7 +325,7 @@ def test_alignment_is_deterministic_for_a_seed():
     a2 = align(src.surface, ref.surface, AlignConfig(seed=3, **FAST))
     np.testing.assert_array_equal(a1.ref_from_src.matrix, a2.ref_from_src.matrix)
     d = a1.to_dict()
-    assert d["ok"] and Similarity.from_dict(d["ref_from_src"]).dst == "ref"
+    assert d["ok"] and Similarity.from_dict(d["ref_from_src"]).name == a1.ref_from_src.name == f"world:{ref.surface.video_id}_from_world:{src.surface.video_id}"
 
 
 def test_surfaces_reduced_by_a_per_video_pca_are_mapped_back_before_aligning():

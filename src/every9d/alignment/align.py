@@ -40,7 +40,7 @@ from every9d.alignment.distances import (
 from every9d.alignment.ransac import axis_hypotheses, distinct_top, rotation_angles, sample_hypotheses
 from every9d.alignment.refine import refine
 from every9d.features.surface import FeaturedSurface
-from every9d.geometry import Similarity, project_to_rotation
+from every9d.geometry import Similarity, project_to_rotation, world_frame
 
 
 class AlignmentFailure(Exception):
@@ -55,8 +55,8 @@ class Alignment:
         ok: False when the pair could not be aligned (then `reason` says why and the numbers are NaN).
         reason: "" when ok.
         src_id, ref_id: the surfaces' video ids.
-        ref_from_src: `Similarity` (dst="ref", src="src") mapping src WORLD coordinates to ref
-            WORLD coordinates; None when not ok.
+        ref_from_src: `Similarity` world:<ref>_from_world:<src> (`every9d.geometry.frames`) mapping
+            the source's world coordinates to the reference's; None when not ok.
         total, geo, app: final objective terms, in units of the reference diameter.
         inlier_fraction: share of feature correspondences within `inlier_threshold` after alignment.
         cycle_fraction: share of observed vertices whose feature cycle closes within `cycle_threshold`.
@@ -86,6 +86,11 @@ class Alignment:
     def confidence_features(self) -> np.ndarray:
         """(4,) the features of `CONFIDENCE_FEATURES` (for calibration)."""
         return np.array([getattr(self, name) for name in CONFIDENCE_FEATURES], dtype=np.float64)
+
+    def scores(self) -> dict:
+        """The finite score terms by name (what the workspace records next to the confidence)."""
+        keys = ("total", "geo", "app", "inlier_fraction", "cycle_fraction", "mean_cycle_weight", "margin", "n_hypotheses")
+        return {k: float(getattr(self, k)) for k in keys if np.isfinite(getattr(self, k))}
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("ok", "reason", "src_id", "ref_id", "total", "geo", "app", "inlier_fraction",
@@ -199,7 +204,7 @@ def _world_similarity(R, t, s, src: PreparedSurface, ref: PreparedSurface) -> Si
     t = t.detach().cpu().double().numpy()
     scale = ref.diameter * s / src.diameter
     tw = ref.diameter * t + ref.centroid - scale * (R @ src.centroid)
-    return Similarity(R=R, t=tw, scale=scale, dst="ref", src="src")
+    return Similarity(R=R, t=tw, scale=scale, dst=world_frame(ref.video_id), src=world_frame(src.video_id))
 
 
 def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConfig) -> Alignment:

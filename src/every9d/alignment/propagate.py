@@ -1,10 +1,14 @@
 """Pose propagation: a reference annotation carried to a source video through `ref_from_src`.
 
-The source's canonical frame is the reference's: its rotation in the source world is
-R_src_world_from_obj = R(ref_from_src)^T @ R(ref_world_from_obj). Translation and extent do not
-come from the reference (another instance has another size and the similarity's scale is only
-approximate); the box is refit on the source's own masked cloud, axis-aligned in that frame
-(`every9d.geometry.fit_box`: robust [quantile, 1 - quantile] extents, centred on their middle).
+The source's canonical frame is the reference's, by composition of named transforms
+(`every9d.geometry.frames`):
+
+    world:<src>_from_obj = (world:<ref>_from_world:<src>).inverse() @ world:<ref>_from_obj
+
+Only its rotation is kept. Translation and extent do not come from the reference (another instance has
+another size and the similarity's scale is only approximate): the box is refit on the source's own
+masked cloud, axis-aligned in that frame (`every9d.geometry.fit_box`: robust [quantile, 1 - quantile]
+extents, centred on their middle).
 """
 
 from __future__ import annotations
@@ -23,8 +27,8 @@ class Propagation:
     """The source video's 9D annotation.
 
     Attributes:
-        world_from_obj: rigid `Similarity` (dst="world" = the source's world, src="obj"), columns
-            of R = LEFT/BACK/TOP in the source world, t = box centre.
+        world_from_obj: rigid `Similarity` world:<src>_from_obj, columns of R = LEFT/BACK/TOP in the
+            source world, t = box centre.
         extent: (3,) full box side lengths (s_left, s_back, s_top) in source world units.
         poses: one `Pose9D` (cam_from_obj + extent) per source camera, in the cameras' order.
     """
@@ -45,25 +49,27 @@ def propagate(
 
     Args:
         src: the source surface; its `object_points` (M, 3) (or, if empty, its vertices) are refit.
-        src_cameras: the source video's cameras (OpenCV cam_from_world, source world).
-        alignment: an ok `Alignment` (or any object with `ref_from_src: Similarity`).
-        ref_world_from_obj: the reference annotation, rigid (ref world <- obj).
+        src_cameras: the source video's cameras (OpenCV cam_from_world, world:<src>).
+        alignment: an ok `Alignment` (or any object with `ref_from_src: Similarity`,
+            world:<ref>_from_world:<src>).
+        ref_world_from_obj: the reference annotation, rigid world:<ref>_from_obj.
         quantile: robust extent quantile of `fit_box`.
     Raises:
         InputError: alignment not ok, non-rigid annotation, too few points.
+        FrameMismatchError: the alignment's reference is not the annotation's video.
     """
     if getattr(alignment, "ok", True) is False or getattr(alignment, "ref_from_src", None) is None:
         raise InputError(f"propagate {src.video_id!r}: alignment is not usable ({getattr(alignment, 'reason', '')})")
     ref_from_src: Similarity = alignment.ref_from_src
     if abs(ref_world_from_obj.scale - 1.0) > 1e-6:
         raise InputError(f"propagate {src.video_id!r}: ref_world_from_obj must be rigid (scale 1), got scale {ref_world_from_obj.scale}")
-    R = ref_from_src.R.T @ ref_world_from_obj.R
+    carried = ref_from_src.inverse() @ ref_world_from_obj  # world:<src> <- obj, with the alignment's scale
     points = np.asarray(src.object_points, dtype=np.float64).reshape(-1, 3)
     if len(points) < 4:
         points = np.asarray(src.vertices, dtype=np.float64)
-    # obj-axes frame of the source world (rotation only; fit_box centres the box itself)
-    frame_from_world = Similarity(R=R.T, t=np.zeros(3), dst="frame", src="world")
-    box = fit_box(points, frame_from_world, quantile=quantile, frame="world")
-    world_from_obj = Similarity(R=box.R, t=box.center, scale=1.0, dst="world", src="obj")
+    # obj axes in the source world (rotation only; fit_box centres the box itself)
+    axes_from_world = Similarity(R=carried.R.T, dst="axes", src=carried.dst)
+    box = fit_box(points, axes_from_world, quantile=quantile, frame=carried.dst)
+    world_from_obj = box.frame_from_box
     poses = [Pose9D.from_transforms(cam.cam_from_world, world_from_obj, box.extent) for cam in src_cameras]
     return Propagation(world_from_obj=world_from_obj, extent=box.extent, poses=poses)

@@ -18,7 +18,7 @@ import numpy as np
 
 from every9d.errors import InputError, require
 from every9d.features.surface import FeaturedSurface
-from every9d.geometry import Similarity, random_rotations
+from every9d.geometry import OBJ, Similarity, random_rotations, world_frame
 
 FAMILIES = ("mug", "chair", "lshape", "box")
 
@@ -161,9 +161,10 @@ def make_instance(
         units = float(np.exp(rng.uniform(np.log(unit_range[0]), np.log(unit_range[1]))))
     else:
         R, t, units = np.eye(3), np.zeros(3), 1.0
-    world_from_canonical = Similarity(R=R, t=t, scale=units, dst="world", src="canonical")
+    video_id = video_id or f"{family}/{seed}"
+    world_from_canonical = Similarity(R=R, t=t, scale=units, dst=world_frame(video_id), src="canonical")
     surface = FeaturedSurface(
-        video_id=video_id or f"{family}/{seed}",
+        video_id=video_id,
         vertices=world_from_canonical.apply(verts).astype(np.float32),
         faces=np.zeros((0, 3), np.int64),
         features=feats.astype(np.float32),
@@ -173,7 +174,7 @@ def make_instance(
     )
     return SyntheticInstance(
         surface=surface,
-        world_from_obj=Similarity(R=R, t=t, scale=1.0, dst="world", src="obj"),
+        world_from_obj=Similarity(R=R, t=t, scale=1.0, dst=world_frame(video_id), src=OBJ),
         extent=extent * units,
         world_from_canonical=world_from_canonical,
         family=family,
@@ -186,5 +187,5 @@ def true_ref_from_src(src: SyntheticInstance, ref: SyntheticInstance) -> Similar
     and box centres matched in the canonical frames, scale = geometric mean of the extent ratios."""
     ratio = float(np.exp(np.mean(np.log((ref.extent / ref.world_from_canonical.scale) / (src.extent / src.world_from_canonical.scale)))))
     canon = Similarity(scale=ratio, dst="canonical", src="canonical")
-    T = ref.world_from_canonical @ canon @ src.world_from_canonical.inverse()
-    return T.renamed(dst="ref", src="src")
+    # the two instances' canonical frames are the same frame (that is what alignment recovers)
+    return ref.world_from_canonical @ canon @ src.world_from_canonical.inverse()

@@ -13,7 +13,8 @@ from every9d.geometry.rotations import (
     rotation_to_6d,
     axis_angle_to_matrix,
 )
-from every9d.geometry.transforms import Similarity, umeyama
+from every9d.geometry.transforms import FrameMismatchError, Similarity, umeyama
+from every9d.geometry.frames import CAM, OBJ, dataset_frame, world_frame
 from every9d.geometry.camera import Camera
 from every9d.geometry.pose import Pose9D
 from every9d.geometry.box import Box3D, fit_box
@@ -29,6 +30,11 @@ __all__ = [
     "rotation_to_6d",
     "axis_angle_to_matrix",
     "Similarity",
+    "FrameMismatchError",
+    "CAM",
+    "OBJ",
+    "dataset_frame",
+    "world_frame",
     "umeyama",
     "Camera",
     "Pose9D",

@@ -23,7 +23,9 @@ class Camera:
 
     Attributes:
         K: (3, 3) intrinsics in pixels, [[fx, s, cx], [0, fy, cy], [0, 0, 1]].
-        cam_from_world: rigid `Similarity` (scale 1) from world to OpenCV camera coordinates.
+        cam_from_world: rigid `Similarity` (scale 1) from world to OpenCV camera coordinates; its
+            `src` names the world frame (e.g. "world:<video>", see `every9d.geometry.frames`;
+            "world" when the creator did not name it) and its `dst` is always "cam".
         width, height: image size in pixels.
     """
 
@@ -45,11 +47,20 @@ class Camera:
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
-        object.__setattr__(self, "cam_from_world", self.cam_from_world.renamed(dst="cam", src="world"))
+        object.__setattr__(self, "cam_from_world", self.cam_from_world.renamed(dst="cam", src=self.cam_from_world.src or "world"))
 
     @classmethod
-    def from_Rt(cls, K, R, t, width: int, height: int) -> "Camera":
-        return cls(K=K, cam_from_world=Similarity(R=R, t=t, dst="cam", src="world"), width=width, height=height)
+    def from_Rt(cls, K, R, t, width: int, height: int, world: str = "world") -> "Camera":
+        return cls(K=K, cam_from_world=Similarity(R=R, t=t, dst="cam", src=world), width=width, height=height)
+
+    @property
+    def world(self) -> str:
+        """The name of the world frame this camera is posed in."""
+        return self.cam_from_world.src
+
+    def in_world(self, world: str) -> "Camera":
+        """The same camera with its world frame named `world` (a statement about the data, not a transform)."""
+        return Camera(self.K, self.cam_from_world.renamed(src=world), self.width, self.height)
 
     @classmethod
     def look_at(cls, eye, target, up, K, width: int, height: int) -> "Camera":
@@ -109,8 +120,10 @@ class Camera:
         return Camera(S @ self.K, self.cam_from_world, round(self.width * factor), round(self.height * factor))
 
     def to_dict(self) -> dict:
-        return {"K": self.K.tolist(), "R": self.R.tolist(), "t": self.t.tolist(), "width": self.width, "height": self.height}
+        return {"K": self.K.tolist(), "R": self.R.tolist(), "t": self.t.tolist(), "width": self.width, "height": self.height,
+                "world": self.world}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Camera":
-        return cls.from_Rt(np.asarray(d["K"]), np.asarray(d["R"]), np.asarray(d["t"]), int(d["width"]), int(d["height"]))
+        return cls.from_Rt(np.asarray(d["K"]), np.asarray(d["R"]), np.asarray(d["t"]), int(d["width"]), int(d["height"]),
+                           world=str(d.get("world", "world")))
