@@ -6,6 +6,7 @@ from hypothesis import given, settings, strategies as st
 
 from every9d.data.sequence import CallableSource, Sequence
 from every9d.errors import InputError
+from every9d.reconstruction.surface import SurfaceConfig
 from every9d.features import FeatureConfig, FeaturedSurface, featurize_video, get_extractor, project_features, video_embedding
 from every9d.features.embedding import mask_crop, pool_embedding
 from every9d.features.projection import fixed_projection, select_views
@@ -227,24 +228,29 @@ def test_mask_crop_frames_the_object():
 def test_featurize_video_caches_by_config_and_inputs(scene, tmp_path):
     seq, recon, mesh, _ = scene
     cfg = FeatureConfig(**RGB, embedding_frames=4)
-    s1, e1, h1 = featurize_video(seq, recon, mesh, cfg, tmp_path, return_hits=True)
-    assert h1 == {"surface": False, "embedding": False}
-    s2, e2, h2 = featurize_video(seq, recon, mesh, cfg, tmp_path, return_hits=True)
-    assert h2 == {"surface": True, "embedding": True}
-    np.testing.assert_allclose(s2.features, s1.features, atol=2e-3)  # stored as float16
-    assert (s2.valid == s1.valid).all() and np.allclose(e1, e2)
+    f1 = featurize_video(seq, recon, cfg, tmp_path, mesh=mesh)
+    assert f1.hits == {"surface": False, "embedding": False}
+    assert f1.surface_file.is_file() and f1.embedding_file.is_file()
+    f2 = featurize_video(seq, recon, cfg, tmp_path, mesh=mesh)
+    assert f2.hits == {"surface": True, "embedding": True} and f2.surface_file == f1.surface_file
+    np.testing.assert_allclose(f2.surface.features, f1.surface.features, atol=2e-3)  # stored as float16
+    assert (f2.surface.valid == f1.surface.valid).all() and np.allclose(f1.embedding, f2.embedding)
     # the device is not part of the key; max_views changes the surface, not the embedding
-    _, _, h3 = featurize_video(seq, recon, mesh, FeatureConfig(**RGB, embedding_frames=4, device="cpu", batch_size=3),
-                               tmp_path, return_hits=True)
-    assert h3 == {"surface": True, "embedding": True}
-    s4, _, h4 = featurize_video(seq, recon, mesh, FeatureConfig(**RGB, embedding_frames=4, max_views=3), tmp_path, return_hits=True)
-    assert h4 == {"surface": False, "embedding": True} and s4.features.shape[1] == 3
+    f3 = featurize_video(seq, recon, FeatureConfig(**RGB, embedding_frames=4, device="cpu", batch_size=3), tmp_path, mesh=mesh)
+    assert f3.hits == {"surface": True, "embedding": True}
+    f4 = featurize_video(seq, recon, FeatureConfig(**RGB, embedding_frames=4, max_views=3), tmp_path, mesh=mesh)
+    assert f4.hits == {"surface": False, "embedding": True} and f4.surface.features.shape[1] == 3
     # an upstream change (the mesh) recomputes the surface too
     moved = SurfaceMesh(mesh.vertices * 1.001, mesh.faces)
-    _, _, h5 = featurize_video(seq, recon, moved, cfg, tmp_path, return_hits=True)
-    assert h5 == {"surface": False, "embedding": True}
-    surf, emb = featurize_video(seq, recon, mesh, cfg, tmp_path)  # default: the contract's 2-tuple
-    assert surf.features.shape == s1.features.shape and emb.shape == e1.shape
+    assert featurize_video(seq, recon, cfg, tmp_path, mesh=moved).hits == {"surface": False, "embedding": True}
+    # without a mesh, the surface is built from the masked cloud (keyed by the surface config)
+    built = featurize_video(seq, recon, cfg, tmp_path, surface=SurfaceConfig(target_vertices=60))
+    assert built.hits == {"surface": False, "embedding": True} and built.surface.n_vertices <= 60
+    again = featurize_video(seq, recon, cfg, tmp_path, surface=SurfaceConfig(target_vertices=60))
+    assert again.hits == {"surface": True, "embedding": True}
+    # no cache folder: computed, nothing written
+    free = featurize_video(seq, recon, cfg, mesh=mesh)
+    assert free.surface_file is None and np.allclose(free.embedding, f1.embedding, atol=1e-6)
 
 
 def test_embedding_from_the_projection_pass(scene, tmp_path):
@@ -252,13 +258,14 @@ def test_embedding_from_the_projection_pass(scene, tmp_path):
     cfg = FeatureConfig(**RGB, embedding_source="projection", embedding_frames=32)
     surf, glob = project_features(seq, recon, mesh, cfg, with_global=True)
     assert glob.shape == (len(recon.cameras), 70)
-    s1, e1, h1 = featurize_video(seq, recon, mesh, cfg, tmp_path, return_hits=True)
-    assert h1 == {"surface": False, "embedding": False}
+    f1 = featurize_video(seq, recon, cfg, tmp_path, mesh=mesh)
+    s1, e1 = f1.surface, f1.embedding
+    assert f1.hits == {"surface": False, "embedding": False}
     np.testing.assert_allclose(e1, pool_embedding(glob), atol=1e-6)
     np.testing.assert_allclose(s1.features, surf.features, atol=1e-6)
     # close to the independent per-frame embedding (same frames, similar object crops)
     own = video_embedding(seq, FeatureConfig(**RGB, embedding_frames=32))
     assert float(own @ e1) > 0.9
     (tmp_path / next(p.name for p in tmp_path.iterdir() if p.name.startswith("embedding_"))).unlink()
-    _, e2, h2 = featurize_video(seq, recon, mesh, cfg, tmp_path, return_hits=True)  # surface hit, embedding recomputed
-    assert h2 == {"surface": True, "embedding": False} and np.allclose(e2, e1, atol=1e-6)
+    f2 = featurize_video(seq, recon, cfg, tmp_path, mesh=mesh)  # surface hit, embedding recomputed
+    assert f2.hits == {"surface": True, "embedding": False} and np.allclose(f2.embedding, e1, atol=1e-6)

@@ -6,7 +6,7 @@ from pathlib import Path
 import every9d
 
 # Bottom to top; a module may import from its own layer and the ones before it.
-LAYERS = ["errors", "cache", "geometry", "orientation", "formats", "evaluation", "data",
+LAYERS = ["errors", "choices", "cache", "geometry", "orientation", "formats", "evaluation", "data",
           "reconstruction", "features", "alignment", "clustering", "pipeline", "tools", "export", "model", "cli"]
 
 

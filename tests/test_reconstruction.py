@@ -211,7 +211,7 @@ def test_unproject_depth_roundtrips_through_projection():
 
 def test_registry_knows_the_builtin_backends():
     assert {"dataset", "colmap", "vggsfm", "vggt"} <= set(available_backends())
-    with pytest.raises(InputError, match="unknown backend 'nope'"):
+    with pytest.raises(InputError, match="unknown reconstruction backend 'nope'"):
         get_backend("nope")
 
 

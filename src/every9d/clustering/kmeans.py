@@ -8,9 +8,11 @@ assigned by largest inner product) minimises the mean cosine distance.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
+from every9d.choices import check_literals
 from every9d.errors import InputError, require
 
 
@@ -29,10 +31,13 @@ class KMeansConfig:
     niter: int = 25
     nredo: int = 1
     seed: int = 0
-    init: str = "kmeans++"
+    init: Literal["kmeans++", "random"] = "kmeans++"
     seed_points_per_centroid: int = 8
     max_points_per_centroid: int = 64
     threads: int | None = None
+
+    def __post_init__(self):
+        check_literals(self)
 
 
 @dataclass

@@ -169,3 +169,17 @@ class Sequence:
         if self.gt is None or self.cameras is None:
             return None
         return self.gt.pose_in(self.cameras[i])
+
+
+def sequence_fingerprint(seq: Sequence) -> str:
+    """A digest of what identifies a video's content cheaply: id, frame numbers, first and last frame and
+    their cameras. Part of every per-video artifact key, so regenerated data never reuses stale artifacts."""
+    import hashlib
+
+    h = hashlib.sha1(seq.video_id.encode())
+    h.update(np.asarray(seq.frame_numbers, np.int64).tobytes())
+    for i in sorted({0, len(seq) - 1}):
+        h.update(np.ascontiguousarray(seq.image(i)).tobytes())
+        if seq.cameras is not None:
+            h.update(np.round(seq.cameras[i].cam_from_world.matrix, 9).tobytes())
+    return h.hexdigest()[:16]

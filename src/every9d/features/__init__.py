@@ -3,7 +3,7 @@
 Heavy dependencies (torch, transformers) are imported only when a backend is built.
 """
 
-from every9d.features.backends import Extractor, available, get_extractor, register
+from every9d.features.backends import BACKENDS, Extractor, available, get_extractor
 from every9d.features.config import FeatureConfig
 from every9d.features.embedding import featurize_video, video_embedding
 from every9d.features.projection import project_features
@@ -11,6 +11,7 @@ from every9d.features.surface import FeaturedSurface
 from every9d.features.visibility import render_depth, visible_vertices
 
 __all__ = [
+    "BACKENDS",
     "Extractor",
     "FeatureConfig",
     "FeaturedSurface",
@@ -18,7 +19,6 @@ __all__ = [
     "featurize_video",
     "get_extractor",
     "project_features",
-    "register",
     "render_depth",
     "video_embedding",
     "visible_vertices",

@@ -9,55 +9,48 @@ Every backend maps a batch of RGB images `(B, H, W, 3) uint8` to
 
 Inputs are resized so that their longer side is about `image_size` (rounded to a multiple of
 `size_multiple`), scaled to [0, 1] and normalised with the ImageNet mean/std, and processed in batches
-of `batch_size` under `torch.no_grad` on `device`. Extractors are cached per (name, options) within a
-process, so asking for the same backend twice does not load the weights twice.
+of `batch_size` under `torch.no_grad` on `device`. Extractors are built once per process and options
+(`every9d.cache.shared_model`), so asking for the same backend twice does not load the weights twice.
 """
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
 import numpy as np
 
+from every9d.cache import shared_model
+from every9d.choices import Registry
 from every9d.errors import InputError, require
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
-# name -> "module:factory"; modules are imported on first use (they import torch/transformers).
-_REGISTRY: dict[str, str] = {
-    "efficientnet-lite0": "every9d.features.efficientnet:EfficientNetLite0",
-    "dinov2": "every9d.features.dino:Dinov2Extractor",
-    "dinov3": "every9d.features.dino:Dinov3Extractor",
-    "rgb": "every9d.features.rgb:RGBExtractor",
-}
-_INSTANCES: dict[tuple, "Extractor"] = {}
+BACKENDS = Registry("feature backend", "FeatureConfig.backend")
+BACKENDS.add("efficientnet-lite0", "every9d.features.efficientnet:EfficientNetLite0",
+             "ImageNet EfficientNet-lite0, weights shipped on PyPI (offline default)")
+# Tested only with tiny random transformers configs: real DINO weights were never available here.
+BACKENDS.add("dinov2", "every9d.features.dino:Dinov2Extractor", "DINOv2 via transformers (local weights)", experimental=True)
+BACKENDS.add("dinov3", "every9d.features.dino:Dinov3Extractor", "DINOv3 via transformers (local weights)", experimental=True)
+BACKENDS.add("rgb", "every9d.features.rgb:RGBExtractor", "pixel colours, no network")
 
 
-def available() -> list[str]:
+def available(experimental: bool = True) -> list[str]:
     """Names accepted by `get_extractor` (and by the CLI's `--feature-backend`)."""
-    return sorted(_REGISTRY)
-
-
-def register(name: str, target: str) -> None:
-    """Add a backend: `target` is "module:callable" returning an `Extractor`."""
-    _REGISTRY[name] = target
+    return BACKENDS.names(experimental)
 
 
 def get_extractor(name: str, **options: Any) -> "Extractor":
-    """The backend `name` built with `options` (cached per process; see the module docstring)."""
-    if name not in _REGISTRY:
-        raise InputError(f"feature backend {name!r} is unknown; expected one of {', '.join(available())}")
-    key = (name, repr(sorted(options.items())))
-    if key not in _INSTANCES:
-        module, attr = _REGISTRY[name].split(":")
-        factory = getattr(importlib.import_module(module), attr)
+    """The backend `name` built with `options`, once per process (`every9d.cache.shared_model`)."""
+    factory = BACKENDS.get(name)
+
+    def build() -> "Extractor":
         try:
-            _INSTANCES[key] = factory(**options)
+            return factory(**options)
         except TypeError as exc:
             raise InputError(f"feature backend {name!r}: bad options {sorted(options)} ({exc})") from exc
-    return _INSTANCES[key]
+
+    return shared_model("extractor", {"name": name, "options": options}, build)
 
 
 def _torch():

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
+from every9d.choices import check_literals
 from every9d.errors import InputError
 
 
@@ -12,8 +14,10 @@ class FeatureConfig:
     """How image features are extracted, projected onto a video's surface and pooled per video.
 
     Backend:
-        backend: registry name (`every9d.features.backends.available()`): "efficientnet-lite0"
-            (default, ImageNet weights shipped on PyPI), "dinov2", "dinov3", "rgb" (no network).
+        backend: a name of `every9d.features.backends.BACKENDS`: "efficientnet-lite0" (default,
+            ImageNet weights shipped on PyPI), "rgb" (no network); "dinov2", "dinov3" (transformers,
+            local weights; experimental: run here only with tiny random configs). DINO is the paper's
+            choice and the documented one wherever real weights are present.
         backend_options: extra keyword options of the backend (e.g. {"dense_stride": 16} for
             efficientnet-lite0, {"path": "/models/dinov3-vits16"} for the DINO backends).
         image_size: network input resolution in pixels (longer side; the crops used here are square).
@@ -50,7 +54,7 @@ class FeatureConfig:
             square) when the video has masks (default True: the embedding then describes the
             object, not the background); frames whose mask is empty are used whole.
         embedding_source: "frames" (default): `video_embedding`'s own pass over the sampled frames;
-            "projection": in `featurize_video`, pool the global descriptors of the projection's
+            "projection": `featurize_video` pools the global descriptors of the projection's
             crops (the reconstruction's uniformly sampled frames, cropped to the object) from the
             same forward pass as the dense maps: one network pass per video instead of two, and
             the embedding then depends on the reconstruction.
@@ -70,11 +74,11 @@ class FeatureConfig:
     max_views: int | None = 16
     normalize: bool = True
     pca_dim: int | None = None
-    pca_mode: str = "fixed"
+    pca_mode: Literal["fixed", "video"] = "fixed"
 
     embedding_frames: int = 32
     embedding_crop: bool = True
-    embedding_source: str = "frames"
+    embedding_source: Literal["frames", "projection"] = "frames"
 
     def __post_init__(self):
         if self.image_size < 16:
@@ -89,16 +93,16 @@ class FeatureConfig:
             raise InputError(f"FeatureConfig.max_frames: expected >= 1 or None, got {self.max_frames}")
         if self.pca_dim is not None and self.pca_dim < 1:
             raise InputError(f"FeatureConfig.pca_dim: expected >= 1 or None, got {self.pca_dim}")
-        if self.pca_mode not in ("fixed", "video"):
-            raise InputError(f"FeatureConfig.pca_mode: expected 'fixed' or 'video', got {self.pca_mode!r}")
         if self.embedding_frames < 1:
             raise InputError(f"FeatureConfig.embedding_frames: expected >= 1, got {self.embedding_frames}")
         if not 0.0 <= self.mask_threshold <= 1.0:
             raise InputError(f"FeatureConfig.mask_threshold: expected a value in [0, 1], got {self.mask_threshold}")
         if self.crop_margin < 0:
             raise InputError(f"FeatureConfig.crop_margin: expected >= 0, got {self.crop_margin}")
-        if self.embedding_source not in ("frames", "projection"):
-            raise InputError(f"FeatureConfig.embedding_source: expected 'frames' or 'projection', got {self.embedding_source!r}")
+        check_literals(self)
+        from every9d.features.backends import BACKENDS
+
+        BACKENDS.entry(self.backend)  # an unknown backend fails here, naming the known ones
         if not isinstance(self.backend_options, dict):
             raise InputError(f"FeatureConfig.backend_options: expected a dict, got {type(self.backend_options).__name__}")
 

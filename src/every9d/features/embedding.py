@@ -3,6 +3,9 @@ L2-normalised global features of `embedding_frames` uniformly sampled frames, re
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from pathlib import Path
+
 import numpy as np
 
 from every9d.errors import InputError
@@ -10,6 +13,7 @@ from every9d.features.backends import Extractor, get_extractor
 from every9d.features.config import FeatureConfig
 from every9d.features.projection import crop_resize, square_box
 from every9d.features.surface import FeaturedSurface
+from every9d.reconstruction.surface import SurfaceConfig
 
 
 def mask_crop(image: np.ndarray, mask: np.ndarray | None, margin: float, size: int, threshold: float = 0.5) -> np.ndarray:
@@ -59,7 +63,7 @@ def video_embedding(seq, config: FeatureConfig | None = None, extractor: Extract
     return pool_embedding(ext.global_features(embedding_frames(seq, config, S)))
 
 
-# ---- cached per-video features --------------------------------------------------------------------
+# ---- the one featurization path -----------------------------------------------------------------
 def _digest(*arrays) -> str:
     import hashlib
 
@@ -71,22 +75,28 @@ def _digest(*arrays) -> str:
     return h.hexdigest()[:16]
 
 
-def surface_inputs_key(seq, recon, mesh) -> dict:
-    """What the featured surface depends on besides the config (so an upstream change recomputes)."""
+def recon_inputs_key(seq, recon) -> dict:
+    """What a video's features depend on besides the configs: its frames' content and its reconstruction
+    (cameras and masked cloud), so that an upstream change recomputes."""
+    from every9d.data.sequence import sequence_fingerprint
+
     cams = [np.concatenate([c.K.ravel(), c.R.ravel(), c.t.ravel(), [c.width, c.height]]) for c in recon.cameras]
     return {
         "video_id": seq.video_id,
-        "frames": _digest(seq.frame_numbers),
+        "data": sequence_fingerprint(seq),
         "cameras": _digest(np.asarray(recon.frame_numbers), np.asarray(cams, dtype=np.float64).reshape(-1)),
-        "mesh": _digest(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)),
         "object_points": _digest(np.asarray(recon.object_points, np.float32)),
     }
 
 
 def embedding_key(seq, config: FeatureConfig) -> dict:
-    """The embedding depends on the backend, input size, frames and crop only (not on projection settings)."""
+    """A "frames" embedding depends on the frames, backend, input size and crop only (not on the
+    reconstruction or projection settings): changing those reuses it."""
+    from every9d.data.sequence import sequence_fingerprint
+
     return {
         "video_id": seq.video_id,
+        "data": sequence_fingerprint(seq),
         "frames": _digest(seq.frame_numbers),
         "backend": config.backend,
         "backend_options": config.backend_options,
@@ -97,55 +107,99 @@ def embedding_key(seq, config: FeatureConfig) -> dict:
     }
 
 
-def _safe(video_id: str) -> str:
-    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in video_id)
+@dataclass(frozen=True)
+class VideoFeatures:
+    """A video's featured surface and its embedding (D,), with the artifact files they were read from or
+    written to (None without a cache folder) and whether each came from the cache."""
+
+    surface: FeaturedSurface
+    embedding: np.ndarray
+    surface_file: Path | None = None
+    embedding_file: Path | None = None
+    hits: dict = field(default_factory=dict)
 
 
-def featurize_video(seq, recon, mesh, config: FeatureConfig | None, cache_dir, return_hits: bool = False):
-    """The video's FeaturedSurface and embedding, from `cache_dir` when already computed.
+def featurize_video(seq, recon, config: FeatureConfig | None = None, cache_dir: str | Path | None = None, *,
+                    surface: SurfaceConfig | None = None, mesh=None, extractor: Extractor | None = None) -> VideoFeatures:
+    """The one featurization path (the pipeline, the benchmarks and the API all call this):
+    reconstruction -> coarse surface (`build_surface` of the masked cloud with `surface`, unless `mesh`
+    is given) -> multi-view features on its vertices (`project_features`) and the video embedding
+    (`video_embedding`, or pooled from the projection's own forward pass when
+    `config.embedding_source == "projection"`: one network pass per video instead of two).
 
-    Artifacts: `<cache_dir>/features_<video>-<key>.npz` and `<cache_dir>/embedding_<video>-<key>.npy`,
-    keyed by the config and by digests of the inputs (cameras, mesh, frames), so a config or an
-    upstream change recomputes and a rerun loads. `cache_dir` may be shared by many videos.
-
-    Returns:
-        (surface, embedding (D,)), or (surface, embedding, hits) with return_hits, where
-        hits = {"surface": bool, "embedding": bool} says which came from the cache.
+    With `cache_dir`, both are artifacts there (`features_<video>-<key>.npz`, `embedding_<video>-<key>.npy`)
+    keyed by the configs and digests of the inputs (frames, cameras, masked cloud, mesh), so a config or
+    an upstream change recomputes and a rerun loads; on a hit nothing is built (not even the mesh).
+    The network is `extractor`, else the process' shared one for `config` (`get_extractor`).
     """
-    from pathlib import Path
-
-    from every9d.cache import cached
+    from every9d.cache import cached, config_key
     from every9d.features.projection import project_features
+    from every9d.reconstruction.surface import build_surface
 
     config = config or FeatureConfig()
-    cache_dir = Path(cache_dir)
-    name = _safe(seq.video_id)
-    inputs = surface_inputs_key(seq, recon, mesh)
+    surface_config = surface or SurfaceConfig()
+    ext = (lambda: extractor) if extractor is not None else (lambda: get_extractor(config.backend, **config.extractor_options()))
+    inputs = recon_inputs_key(seq, recon)
+    inputs["mesh"] = _digest(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)) if mesh is not None \
+        else {"surface": config_key(surface_config)}
     shared = config.embedding_source == "projection"
     pooled: list[np.ndarray] = []
 
-    def compute_surface():
+    def compute_surface() -> FeaturedSurface:
+        m = mesh if mesh is not None else build_surface(recon.object_points, surface_config)
         if not shared:
-            return project_features(seq, recon, mesh, config)
-        surf, glob = project_features(seq, recon, mesh, config, with_global=True)
+            return project_features(seq, recon, m, config, extractor=ext())
+        surf, glob = project_features(seq, recon, m, config, extractor=ext(), with_global=True)
         pooled.append(pool_from_projection(glob, config))
         return surf
 
-    surface, hit_s = cached(
-        cache_dir, f"features_{name}", {"config": config, "inputs": inputs}, compute_surface,
-        save=lambda s, p: s.save(p), load=FeaturedSurface.load, ext="npz",
+    def compute_embedding() -> np.ndarray:
+        if not shared:
+            return video_embedding(seq, config, extractor=ext())
+        if not pooled:  # surface came from the cache: one projection pass for the descriptors
+            m = mesh if mesh is not None else build_surface(recon.object_points, surface_config)
+            pooled.append(pool_from_projection(project_features(seq, recon, m, config, extractor=ext(), with_global=True)[1], config))
+        return pooled[0]
+
+    name = _safe(seq.video_id)
+    surface_key = {"config": config, "inputs": inputs}
+    emb_key = surface_key if shared else embedding_key(seq, config)
+    if cache_dir is None:
+        surf, emb = compute_surface(), compute_embedding()
+        return VideoFeatures(surf, np.asarray(emb, np.float32), hits={"surface": False, "embedding": False})
+    cache_dir = Path(cache_dir)
+    surf, hit_s = cached(cache_dir, f"features_{name}", surface_key, compute_surface,
+                         save=lambda x, p: x.save(p), load=FeaturedSurface.load, ext="npz", version=FEATURES_VERSION)
+    emb, hit_e = cached(cache_dir, f"embedding_{name}", emb_key, lambda: np.asarray(compute_embedding(), np.float32),
+                        save=lambda e, p: np.save(p, e), load=_load_embedding, ext="npy", version=FEATURES_VERSION)
+    return VideoFeatures(
+        surf, emb,
+        surface_file=cache_dir / f"features_{name}-{config_key(surface_key, FEATURES_VERSION)}.npz",
+        embedding_file=cache_dir / f"embedding_{name}-{config_key(emb_key, FEATURES_VERSION)}.npy",
+        hits={"surface": hit_s, "embedding": hit_e},
     )
-    if shared:
-        emb_key, emb_fn = {"config": config, "inputs": inputs}, (
-            lambda: pooled[0] if pooled else pool_from_projection(project_features(seq, recon, mesh, config, with_global=True)[1], config))
-    else:
-        emb_key, emb_fn = embedding_key(seq, config), lambda: video_embedding(seq, config)
-    emb, hit_e = cached(
-        cache_dir, f"embedding_{name}", emb_key, emb_fn,
-        save=lambda e, p: np.save(p, e), load=lambda p: np.load(p), ext="npy",
-    )
-    hits = {"surface": hit_s, "embedding": hit_e}
-    return (surface, emb, hits) if return_hits else (surface, emb)
+
+
+# Part of every feature artifact's key: bump when what featurize_video computes changes.
+FEATURES_VERSION = "2"
+
+
+def _load_embedding(path: Path) -> np.ndarray:
+    from every9d.cache import ArtifactError
+
+    try:
+        return np.load(path, allow_pickle=False).astype(np.float32).reshape(-1)
+    except (OSError, ValueError) as exc:
+        raise ArtifactError(f"{path}: not a readable embedding ({exc})") from exc
+
+
+def load_embedding(path: Path) -> np.ndarray:
+    """A video embedding artifact (D,) float32."""
+    return _load_embedding(Path(path))
+
+
+def _safe(video_id: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in video_id)
 
 
 def pool_from_projection(globals_: np.ndarray, config: FeatureConfig) -> np.ndarray:

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
+from every9d.cache import load_arrays, save_arrays
 from every9d.errors import InputError
+from every9d.geometry import world_frame
 
 
 @dataclass
@@ -21,8 +24,15 @@ class FeaturedSurface:
         features: (V, K, D) float32 feature observations (rows beyond a vertex's views are zero).
         valid: (V, K) bool, True where `features[i, k]` is a real observation.
         object_points: (M, 3) float32 masked object cloud (world frame), used to refit the box.
-        meta: backend names, config hash, ...
+        meta: JSON-serialisable description (backend, projection settings, per-video PCA basis...).
+
+    File format (`save`/`load`, owned here): `every9d.cache.save_arrays` with schema
+    "every9d.featured-surface" version 1: arrays vertices (V, 3) float32, faces (F, 3) int64,
+    features (V, K, D) float16, valid (V, K) bool, object_points (M, 3) float32; metadata video_id, meta.
     """
+
+    SCHEMA: ClassVar[str] = "every9d.featured-surface"
+    VERSION: ClassVar[int] = 1
 
     video_id: str
     vertices: np.ndarray
@@ -54,32 +64,29 @@ class FeaturedSurface:
         """(V,) bool: vertices with at least one feature observation."""
         return self.valid.any(axis=1)
 
+    @property
+    def world(self) -> str:
+        """The name of the frame `vertices` and `object_points` are in: the video's reconstruction world."""
+        return world_frame(self.video_id)
+
     def save(self, path: str | Path) -> None:
-        np.savez_compressed(
-            path,
-            video_id=self.video_id,
-            vertices=self.vertices.astype(np.float32),
-            faces=self.faces.astype(np.int64),
-            features=self.features.astype(np.float16),
-            valid=self.valid,
-            object_points=self.object_points.astype(np.float32),
-            meta=np.array(repr(self.meta)),
-        )
+        save_arrays(path, self.SCHEMA, self.VERSION, {
+            "vertices": self.vertices.astype(np.float32),
+            "faces": self.faces.astype(np.int64),
+            "features": self.features.astype(np.float16),
+            "valid": self.valid,
+            "object_points": self.object_points.astype(np.float32),
+        }, {"video_id": self.video_id, "meta": self.meta})
 
     @classmethod
     def load(cls, path: str | Path) -> "FeaturedSurface":
-        import ast
-
-        try:
-            d = np.load(path, allow_pickle=False)
-            return cls(
-                video_id=str(d["video_id"]),
-                vertices=d["vertices"],
-                faces=d["faces"],
-                features=d["features"].astype(np.float32),
-                valid=d["valid"],
-                object_points=d["object_points"],
-                meta=ast.literal_eval(str(d["meta"])),
-            )
-        except (OSError, KeyError, ValueError) as exc:
-            raise InputError(f"{path}: not a readable featured-surface file ({exc})") from exc
+        d, meta = load_arrays(path, cls.SCHEMA, (cls.VERSION,))
+        return cls(
+            video_id=str(meta["video_id"]),
+            vertices=d["vertices"],
+            faces=d["faces"],
+            features=d["features"].astype(np.float32),
+            valid=d["valid"],
+            object_points=d["object_points"],
+            meta=dict(meta.get("meta", {})),
+        )

@@ -9,7 +9,7 @@ from every9d.reconstruction.backends import (
     ReconstructionFailed,
     available_backends,
     get_backend,
-    register_backend,
+    BACKENDS,
 )
 from every9d.reconstruction.config import ColmapConfig, ReconstructionConfig, TextMaskConfig
 from every9d.reconstruction.run import reconstruct
@@ -30,5 +30,5 @@ __all__ = [
     "build_surface",
     "get_backend",
     "reconstruct",
-    "register_backend",
+    "BACKENDS",
 ]

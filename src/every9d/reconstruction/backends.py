@@ -5,19 +5,20 @@ A backend turns the sampled frames of a video (and their object masks) into came
     backend(seq: Sequence, masks: list[(H, W) float32], config: ReconstructionConfig) -> BackendResult
 
 `reconstruct` then applies multi-view masking and outlier removal to `BackendResult.candidates`.
-Backends register themselves with `@register_backend("name")`; the built-in ones live in
-`dataset_backend`, `colmap_backend` and `learned_backends` and are imported lazily on first lookup.
+Backends are entries of `BACKENDS` (an `every9d.choices.Registry`): the built-in ones live in
+`dataset_backend`, `colmap_backend` and `learned_backends` and are imported on first lookup; add your
+own with `BACKENDS.add(name, "module:function", summary)`.
 """
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
-from every9d.errors import Every9DError, InputError
+from every9d.choices import Registry
+from every9d.errors import Every9DError
 from every9d.geometry import Camera
 
 
@@ -35,7 +36,7 @@ class BackendResult:
         points: (N, 3) all reconstructed scene points.
         candidates: (M, 3) points that may belong to the object (multi-view masking decides).
         candidate_colors: (M, 3) uint8 or None.
-        stats: plain numbers/strings/lists only (saved with repr / read back with literal_eval).
+        stats: JSON-serialisable numbers/strings/lists only (saved in the reconstruction's metadata).
     """
 
     positions: np.ndarray
@@ -47,34 +48,22 @@ class BackendResult:
 
 
 BackendFn = Callable[..., BackendResult]
-_REGISTRY: dict[str, BackendFn] = {}
-_BUILTIN_MODULES = {
-    "dataset": "every9d.reconstruction.dataset_backend",
-    "colmap": "every9d.reconstruction.colmap_backend",
-    "vggsfm": "every9d.reconstruction.learned_backends",
-    "vggt": "every9d.reconstruction.learned_backends",
-}
 
-
-def register_backend(name: str) -> Callable[[BackendFn], BackendFn]:
-    """Decorator: make `fn` available as `get_backend(name)`."""
-
-    def deco(fn: BackendFn) -> BackendFn:
-        _REGISTRY[name] = fn
-        return fn
-
-    return deco
+BACKENDS = Registry("reconstruction backend", "ReconstructionConfig.backend")
+BACKENDS.add("dataset", "every9d.reconstruction.dataset_backend:dataset_backend",
+             "the dataset's own cameras and depth / point cloud")
+BACKENDS.add("colmap", "every9d.reconstruction.colmap_backend:colmap_backend",
+             "pycolmap SIFT + incremental mapping (the `sfm` extra)")
+# Written against the packages' documented APIs, but neither package nor weights were ever available here.
+BACKENDS.add("vggsfm", "every9d.reconstruction.learned_backends:vggsfm_backend", "VGGSfM (local weights)", experimental=True)
+BACKENDS.add("vggt", "every9d.reconstruction.learned_backends:vggt_backend", "VGGT (local weights)", experimental=True)
 
 
 def get_backend(name: str) -> BackendFn:
-    """The backend registered under `name` (importing the built-in module that defines it)."""
-    if name not in _REGISTRY and name in _BUILTIN_MODULES:
-        importlib.import_module(_BUILTIN_MODULES[name])
-    if name not in _REGISTRY:
-        raise InputError(f"ReconstructionConfig.backend: unknown backend {name!r}; expected one of {available_backends()}")
-    return _REGISTRY[name]
+    """The backend registered under `name` (importing the module that defines it)."""
+    return BACKENDS.get(name)
 
 
-def available_backends() -> list[str]:
-    """Names of all known backends (registered or built in)."""
-    return sorted(set(_REGISTRY) | set(_BUILTIN_MODULES))
+def available_backends(experimental: bool = True) -> list[str]:
+    """Names of the known backends (`experimental=False`: only those that have run end to end)."""
+    return BACKENDS.names(experimental)

@@ -20,7 +20,7 @@ import numpy as np
 from every9d.data.sequence import Sequence
 from every9d.errors import require
 from every9d.geometry import Camera
-from every9d.reconstruction.backends import BackendResult, ReconstructionFailed, register_backend
+from every9d.reconstruction.backends import BackendResult, ReconstructionFailed
 from every9d.reconstruction.config import ColmapConfig, ReconstructionConfig
 from every9d.reconstruction.masking import unproject_depth
 
@@ -196,7 +196,6 @@ def densify(
     return np.concatenate(pts), np.concatenate(cols), stats
 
 
-@register_backend("colmap")
 def colmap_backend(seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig) -> BackendResult:
     """SfM cameras and points with pycolmap; see the module docstring."""
     cfg = config.colmap

@@ -7,7 +7,9 @@ change results (the torch device, thread counts) carry `metadata={"cache": False
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
+from every9d.choices import check_literals
 from every9d.errors import InputError
 
 
@@ -68,7 +70,8 @@ class ReconstructionConfig:
     """What `reconstruct(seq, config)` does.
 
     Attributes:
-        backend: registered backend name ("dataset", "colmap", "vggsfm", "vggt").
+        backend: a name of `every9d.reconstruction.backends.BACKENDS`: "dataset", "colmap";
+            "vggsfm", "vggt" are experimental (written against their APIs, never run here).
         n_frames: frames sampled uniformly over the video (None = all).
         mask_source: "dataset" (the sequence's masks) or "text" (Grounding DINO + SAM).
         mask_threshold: a pixel is object where mask > threshold.
@@ -94,7 +97,7 @@ class ReconstructionConfig:
 
     backend: str = "dataset"
     n_frames: int | None = 32
-    mask_source: str = "dataset"
+    mask_source: Literal["dataset", "text"] = "dataset"
     mask_threshold: float = 0.5
     mask_fraction: float = 0.6
     min_views: int = 2
@@ -114,8 +117,10 @@ class ReconstructionConfig:
     device: str = field(default="cpu", metadata={"cache": False})
 
     def __post_init__(self):
-        if self.mask_source not in ("dataset", "text"):
-            raise InputError(f"ReconstructionConfig.mask_source: expected 'dataset' or 'text', got {self.mask_source!r}")
+        check_literals(self)
+        from every9d.reconstruction.backends import BACKENDS
+
+        BACKENDS.entry(self.backend)  # an unknown backend fails here, naming the known ones
         if not 0.0 < self.mask_fraction <= 1.0:
             raise InputError(f"ReconstructionConfig.mask_fraction: expected a value in (0, 1], got {self.mask_fraction}")
         if not 0.0 <= self.mask_threshold < 1.0:

@@ -10,12 +10,11 @@ from __future__ import annotations
 import numpy as np
 
 from every9d.data.sequence import Sequence
-from every9d.reconstruction.backends import BackendResult, ReconstructionFailed, register_backend
+from every9d.reconstruction.backends import BackendResult, ReconstructionFailed
 from every9d.reconstruction.config import ReconstructionConfig
 from every9d.reconstruction.masking import unproject_depth
 
 
-@register_backend("dataset")
 def dataset_backend(seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig) -> BackendResult:
     """Cameras from `seq.cameras`; points from `seq.depths` (or `seq.points`). See module docstring."""
     if seq.cameras is None:

@@ -23,7 +23,7 @@ import numpy as np
 from every9d.data.sequence import Sequence
 from every9d.errors import MissingDependencyError
 from every9d.geometry import Camera
-from every9d.reconstruction.backends import BackendResult, register_backend
+from every9d.reconstruction.backends import BackendResult
 from every9d.reconstruction.config import ReconstructionConfig
 from every9d.reconstruction.masking import unproject_depth
 
@@ -39,6 +39,12 @@ def _need(package: str, backend: str, how: str) -> None:
 
 
 def _vggt_model(name: str, device: str):
+    from every9d.cache import shared_model
+
+    return shared_model("vggt", {"name": name, "device": device}, lambda: _load_vggt(name, device))
+
+
+def _load_vggt(name: str, device: str):
     from vggt.models.vggt import VGGT  # type: ignore[import-not-found]
 
     local = Path(name)
@@ -52,7 +58,6 @@ def _vggt_model(name: str, device: str):
     return model.to(device).eval()
 
 
-@register_backend("vggt")
 def vggt_backend(seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig) -> BackendResult:
     """Feed-forward cameras and depth with VGGT (see module docstring)."""
     _need("vggt", "vggt", "pip install git+https://github.com/facebookresearch/vggt")
@@ -92,7 +97,6 @@ def vggt_backend(seq: Sequence, masks: list[np.ndarray], config: ReconstructionC
     )
 
 
-@register_backend("vggsfm")
 def vggsfm_backend(seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig) -> BackendResult:
     """VGGSfM's runner on the sampled frames (see module docstring)."""
     _need("vggsfm", "vggsfm", "install it from https://github.com/facebookresearch/vggsfm (with its weights)")

@@ -54,9 +54,14 @@ def get_masks(seq: Sequence, config: ReconstructionConfig) -> list[np.ndarray]:
 
 
 def load_pretrained(cls: Any, name_or_path: str, what: str, **kwargs):
-    """`cls.from_pretrained(name_or_path, local_files_only=True)` or one sentence saying what is missing."""
+    """`cls.from_pretrained(name_or_path, local_files_only=True)` or one sentence saying what is missing.
+    Loaded once per process (`every9d.cache.shared_model`): every model of the reconstruction stage
+    (Grounding DINO, SAM, SAM2, Depth Anything) comes through here."""
+    from every9d.cache import shared_model
+
+    key = {"class": f"{cls.__module__}.{cls.__qualname__}", "name": str(name_or_path), "kwargs": kwargs}
     try:
-        return cls.from_pretrained(name_or_path, local_files_only=True, **kwargs)
+        return shared_model("transformers", key, lambda: cls.from_pretrained(name_or_path, local_files_only=True, **kwargs))
     except (OSError, ValueError) as exc:
         raise MissingDependencyError(
             f"{what}: weights '{name_or_path}' are not available locally (give a local folder or put them in "

@@ -13,9 +13,11 @@ does with 500 vertices. Faces are wound counter-clockwise seen from outside (nor
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
+from every9d.choices import check_literals
 from every9d.errors import InputError, require
 from every9d.reconstruction.types import SurfaceMesh
 
@@ -39,7 +41,7 @@ class SurfaceConfig:
     """
 
     target_vertices: int = 500
-    alpha_policy: str = "spacing"
+    alpha_policy: Literal["spacing", "fixed"] = "spacing"
     alpha: float | None = None
     alpha_factor: float = 2.5
     spacing_k: int = 8
@@ -47,18 +49,15 @@ class SurfaceConfig:
     max_attempts: int = 14
     max_points: int = 20000
     speck_fraction: float = 0.05
-    fallback: str = "convex_hull"
+    fallback: Literal["convex_hull", "error"] = "convex_hull"
     seed: int = 0
 
     def __post_init__(self):
-        if self.alpha_policy not in ("spacing", "fixed"):
-            raise InputError(f"SurfaceConfig.alpha_policy: expected 'spacing' or 'fixed', got {self.alpha_policy!r}")
+        check_literals(self)
         if self.alpha_policy == "fixed" and not (self.alpha and self.alpha > 0):
             raise InputError("SurfaceConfig.alpha: the 'fixed' policy needs a positive alpha")
         if self.target_vertices < 4:
             raise InputError(f"SurfaceConfig.target_vertices: expected >= 4, got {self.target_vertices}")
-        if self.fallback not in ("convex_hull", "error"):
-            raise InputError(f"SurfaceConfig.fallback: expected 'convex_hull' or 'error', got {self.fallback!r}")
 
 
 def circumradii(tets: np.ndarray) -> np.ndarray:
