@@ -32,13 +32,13 @@ def main() -> None:
     ws = Workspace.open(args.workspace)
     conf, right = [], []
     for it in ws.iterations():
-        refs = set(ws.references(it))
-        for vid, (decision, *_rest) in ws.decisions(it).items():
-            a = ws.alignment(it, vid)
-            if vid in refs or decision == "filter" or a is None or a["confidence"] is None:
+        alignments = ws.alignments(it)  # references have none
+        for vid, d in ws.decisions(it).items():
+            a = alignments.get(vid)
+            if d.decision == "filter" or a is None or a.confidence is None:
                 continue
-            conf.append(a["confidence"])
-            right.append(decision == "accept")
+            conf.append(a.confidence)
+            right.append(d.decision == "accept")
     c, y = np.array(conf, float), np.array(right, bool)
     if not y.any() or y.all():
         raise SystemExit("need both accepted and skipped alignments")

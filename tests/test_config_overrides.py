@@ -6,7 +6,7 @@ import sys
 import pytest
 
 from every9d.errors import InputError
-from every9d.pipeline.stages import parse_overrides, stage_configs
+from every9d.pipeline.config import PipelineConfig, parse_overrides
 
 
 def test_parse_overrides_builds_nested_sections():
@@ -19,15 +19,19 @@ def test_parse_overrides_builds_nested_sections():
         "alignment": {"alpha": 0.3, "n_hypotheses": 50},
         "features": {"backend_options": {"path": "/models/dino"}},
     }
-    configs = stage_configs(cfg)
-    assert configs["reconstruction"].backend == "colmap"
-    assert configs["alignment"].n_hypotheses == 50 and configs["alignment"].alpha == 0.3
-    assert configs["features"].backend_options == {"path": "/models/dino"}
+    configs = PipelineConfig.from_dict(cfg)
+    assert configs.reconstruction.backend == "colmap"
+    assert configs.alignment.n_hypotheses == 50 and configs.alignment.alpha == 0.3
+    assert configs.features.backend_options == {"path": "/models/dino"}
+    assert configs.surface.target_vertices == 500  # an untouched section keeps its defaults
 
 
 @pytest.mark.parametrize(
     "bad, match",
-    [("alignment.n_hypotheses", "SECTION.FIELD=VALUE"), ("nosuch.x=1", "unknown section"), ("alignment.nosuch=1", "nosuch")],
+    [("alignment.n_hypotheses", "SECTION.FIELD=VALUE"), ("nosuch.x=1", "unknown section"), ("alignment.nosuch=1", "nosuch"),
+     ("features.backend=nosuch", "unknown feature backend 'nosuch'.*efficientnet-lite0"),
+     ("features.pca_mode=sideways", "FeatureConfig.pca_mode: expected one of 'fixed', 'video'"),
+     ("reconstruction.backend=sfm9000", "unknown reconstruction backend.*experimental, never run end to end: vggsfm, vggt")],
 )
 def test_parse_overrides_errors(bad, match):
     with pytest.raises(InputError, match=match):
@@ -45,9 +49,9 @@ def test_init_records_cli_backends(tmp_path):
            "--recon-backend", "colmap", "--feature-backend", "rgb", "--set", "alignment.n_hypotheses=64"]
     res = subprocess.run(cmd, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
-    configs = stage_configs(Workspace.open(ws).config)
-    assert configs["reconstruction"].backend == "colmap"
-    assert configs["features"].backend == "rgb"
-    assert configs["alignment"].n_hypotheses == 64
+    configs = PipelineConfig.from_dict(Workspace.open(ws).config)
+    assert configs.reconstruction.backend == "colmap"
+    assert configs.features.backend == "rgb"
+    assert configs.alignment.n_hypotheses == 64
     res = subprocess.run(cmd[:-2] + ["--set", "alignment.bogus=1"], capture_output=True, text=True)
     assert res.returncode == 2 and "bogus" in res.stderr

@@ -128,7 +128,7 @@ def test_sigkill_at_several_points_then_resume_equals_uninterrupted(world, tmp_p
     r = cli(["align", ws_path, "--workers", "1"], crash="align:2:after-commit")
     assert r.returncode == -signal.SIGKILL
     ws = Workspace.open(ws_path)
-    assert len(ws.done_videos("align", 1)) == 2 + 2  # two references + two aligned videos
+    assert len(ws.done_videos("align", 1)) == 2  # two aligned videos (references are annotated, not aligned)
     finish(ws)  # rerun everything: only what is missing is done
 
     assert_same(_numbers(ws.dump()), _numbers(ref_ws.dump()), "db")
@@ -142,6 +142,6 @@ def test_sigkill_at_several_points_then_resume_equals_uninterrupted(world, tmp_p
         pa, pb = ws.pose(1, vid), ref_ws.pose(1, vid)
         assert (pa is None) == (pb is None)
         if pa is not None:
-            da = np.load(ws.video_dir(vid) / pa["artifact"])
-            db = np.load(ref_ws.video_dir(vid) / pb["artifact"])
-            np.testing.assert_allclose(da["R"], db["R"], atol=1e-6)
+            from every9d.pipeline.poses import frame_poses
+
+            np.testing.assert_allclose(frame_poses(ws, pa).R, frame_poses(ref_ws, pb).R, atol=1e-6)

@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from every9d.errors import InputError
-from every9d.geometry import Camera, Pose9D, Similarity, axis_angle_to_matrix, random_rotations
+from every9d.geometry import Camera, Pose9D, Similarity, axis_angle_to_matrix, random_rotations, world_frame
 from every9d.data.sequence import CallableSource, GroundTruth, Sequence
 from every9d.pipeline.executors import ProcessExecutor, SerialExecutor, make_executor
 from every9d.pipeline.simulation import recon_from_data, rotation_errors_deg, simulated_annotation
-from every9d.pipeline.stages import stage_configs
+from every9d.pipeline.artifacts import FramePoses
+from every9d.pipeline.config import PipelineConfig
 
 TINY_CONFIG = {
     "reconstruction": {"n_frames": 8, "max_points": 2000},
@@ -73,12 +74,12 @@ def test_process_pool_outcomes_failures_and_a_dying_worker():
 
 
 def test_build_config_nested_and_errors():
-    configs = stage_configs({"reconstruction": {"n_frames": 8, "colmap": {}}, "alignment": {"n_hypotheses": 16}})
-    assert configs["reconstruction"].n_frames == 8 and configs["alignment"].n_hypotheses == 16
+    configs = PipelineConfig.from_dict({"reconstruction": {"n_frames": 8, "colmap": {}}, "alignment": {"n_hypotheses": 16}})
+    assert configs.reconstruction.n_frames == 8 and configs.alignment.n_hypotheses == 16
     with pytest.raises(InputError, match="unknown AlignConfig field"):
-        stage_configs({"alignment": {"n_hypothesis": 3}})
+        PipelineConfig.from_dict({"alignment": {"n_hypothesis": 3}})
     with pytest.raises(InputError, match="unknown section"):
-        stage_configs({"aligment": {}})
+        PipelineConfig.from_dict({"aligment": {}})
 
 
 def _cameras(n=6, seed=0):
@@ -104,17 +105,15 @@ def test_simulated_annotation_in_a_rescaled_reconstruction_world():
     recon_cams = []
     for c in cams:  # the same physical cameras in X_r = s A X_d + t
         R_r = c.R @ A.T
-        recon_cams.append(Camera.from_Rt(c.K, R_r, s * c.t - R_r @ t, 96, 96))
+        recon_cams.append(Camera.from_Rt(c.K, R_r, s * c.t - R_r @ t, 96, 96, world=world_frame("v")))
     T = recon_from_data(seq, seq.frame_numbers, recon_cams)
     np.testing.assert_allclose(T.R, A, atol=1e-9)
     np.testing.assert_allclose([T.scale], [s], rtol=1e-9)
     np.testing.assert_allclose(T.t, t, atol=1e-9)
+    assert T.name == "world:v_from_dataset:v"
 
-    class Recon:
-        frame_numbers = seq.frame_numbers
-        cameras = recon_cams
-
-    W, extent = simulated_annotation(seq, Recon)
+    W, extent = simulated_annotation(seq, seq.frame_numbers, recon_cams)
+    assert W.name == "world:v_from_obj"
     np.testing.assert_allclose(extent, s * gt.extent)
     for c_d, c_r in zip(cams, recon_cams):
         pose_gt = gt.pose_in(c_d)
@@ -130,25 +129,29 @@ def test_rotation_errors_are_symmetry_aware():
     turn = axis_angle_to_matrix(np.array([0, 0, np.pi / 2]))  # 90 deg about TOP
     for category, want in (("bottle", 0.0), ("chair", 90.0)):  # bottle: symmetric about TOP; chair: none
         seq = _sequence(cams, gt, category)
-        poses = {"frame_numbers": seq.frame_numbers, "R": np.stack([c.R @ R @ turn for c in cams])}
+        n = len(cams)
+        poses = FramePoses("v", seq.frame_numbers, np.stack([c.R @ R @ turn for c in cams]), np.zeros((n, 3)), np.ones(3))
         np.testing.assert_allclose(rotation_errors_deg(seq, poses), want, atol=1e-6)
 
 
 def test_annotation_and_decision_files_are_validated_with_file_and_line(tmp_path):
-    from every9d.pipeline.stages import parse_annotation, _jsonl
+    from every9d.pipeline.imports import parse_annotation, parse_decision, read_jsonl
 
     f = tmp_path / "a.jsonl"
     f.write_text('{"video_id": "x", "R": [[1,0,0],[0,1,0],[0,0,1]], "t": [0,0,0], "extent": [1,1,1]}\n\n{"video_id": "y"\n')
     with pytest.raises(InputError, match=r"a.jsonl:3: not valid JSON"):
-        _jsonl(f)
+        read_jsonl(f)
+    with pytest.raises(InputError, match=r"f:4: decision must be one of accept, skip, filter"):
+        parse_decision({"video_id": "x", "decision": "maybe"}, "f:4")
     with pytest.raises(InputError, match=r"f:7: missing key 't'"):
         parse_annotation({"video_id": "x", "R": np.eye(3).tolist(), "extent": [1, 1, 1]}, "f:7")
     with pytest.raises(InputError, match=r"f:2: R: not a rotation"):
         parse_annotation({"video_id": "x", "R": (2 * np.eye(3)).tolist(), "t": [0, 0, 0], "extent": [1, 1, 1]}, "f:2")
     with pytest.raises(InputError, match=r"f:2: extent must be positive"):
         parse_annotation({"video_id": "x", "R": np.eye(3).tolist(), "t": [0, 0, 0], "extent": [1, 0, 1]}, "f:2")
-    vid, T, e = parse_annotation({"video_id": "x", "R": np.eye(3).tolist(), "t": [1, 2, 3], "extent": [1, 2, 3]}, "f:1")
-    assert vid == "x" and T.t.tolist() == [1, 2, 3] and e.tolist() == [1, 2, 3]
+    line = parse_annotation({"video_id": "x", "R": np.eye(3).tolist(), "t": [1, 2, 3], "extent": [1, 2, 3]}, "f:1")
+    assert line.video_id == "x" and line.world_from_obj.t.tolist() == [1, 2, 3] and line.extent.tolist() == [1, 2, 3]
+    assert line.world_from_obj.name == "world:x_from_obj"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -191,37 +194,40 @@ def test_clusters_and_medoid_references(loop):
 
 def test_references_get_their_exact_ground_truth_and_are_accepted(loop, world):
     from every9d.data.loaders import load_sequence
-    from every9d.pipeline.stages import load_poses
+    from every9d.pipeline.poses import video_frame_poses
 
     ws, _ = loop
     bad = _bad(world)
     decisions = ws.decisions(1)
     for ref in ws.references(1):
         if ref in bad:
-            assert decisions[ref][0] == "filter" and ws.annotation(ref) is None
+            assert decisions[ref].decision == "filter" and ws.annotation(ref) is None
             continue
-        assert decisions[ref] == ("accept", "reference (annotated)", "simulation")
+        d = decisions[ref]
+        assert (d.decision, d.reason, d.who) == ("accept", "reference (annotated)", "simulation")
+        assert ws.pose(1, ref).kind == "reference" and ws.alignment(1, ref) is None
         seq = load_sequence(world[0], "synth", ref)
-        d = load_poses(ws.video_dir(ref) / ws.pose(1, ref)["artifact"])
-        assert len(d["frame_numbers"]) >= 2
-        for f, R, t in zip(d["frame_numbers"], d["R"], d["t"]):
+        fp = video_frame_poses(ws, ref, 1)
+        assert len(fp) >= 2
+        for f, R, t in zip(fp.frame_numbers, fp.R, fp.t):
             gt = seq.gt_pose(int(np.flatnonzero(seq.frame_numbers == f)[0]))
             np.testing.assert_allclose(R, gt.R, atol=1e-6)
             np.testing.assert_allclose(t, gt.t, atol=1e-6)
-        np.testing.assert_allclose(d["extent"], seq.gt.extent, rtol=1e-6)
+        np.testing.assert_allclose(fp.extent, seq.gt.extent, rtol=1e-6)
 
 
 def test_simulated_verifier_follows_its_rules(loop, world):
     from every9d.data.loaders import load_sequence
     from every9d.orientation.symmetry import group_for
-    from every9d.pipeline.stages import load_poses
+    from every9d.pipeline.poses import video_frame_poses
 
     ws, reports = loop
     bad = _bad(world)
     decisions = ws.decisions(1)
     assert set(decisions) == set(ws.assignments(1))  # everything decided
     refs = ws.references(1)
-    for vid, (decision, reason, who) in decisions.items():
+    for vid, d in decisions.items():
+        decision, reason, who = d.decision, d.reason, d.who
         assert who in ("simulation", "pipeline")
         if vid in bad:
             assert decision == "filter"
@@ -232,11 +238,12 @@ def test_simulated_verifier_follows_its_rules(loop, world):
         if pose is None:
             assert decision == "skip"
             continue
+        assert pose.kind == "aligned" and ws.alignment(1, vid).ok
         seq = load_sequence(world[0], "synth", vid)
-        d = load_poses(ws.video_dir(vid) / pose["artifact"])
-        pos = [int(np.flatnonzero(seq.frame_numbers == f)[0]) for f in d["frame_numbers"]]
+        fp = video_frame_poses(ws, vid, 1)
+        pos = [int(np.flatnonzero(seq.frame_numbers == f)[0]) for f in fp.frame_numbers]
         R_gt = np.stack([seq.gt_pose(p).R for p in pos])
-        err = np.degrees(np.median(group_for(seq.category).error(R_gt, d["R"])))
+        err = np.degrees(np.median(group_for(seq.category).error(R_gt, fp.R)))
         assert decision == ("accept" if err <= 30 else "skip"), (vid, err, decision, reason)
         assert f"{err:.1f}" in reason
 
@@ -248,14 +255,16 @@ def test_export_matches_accepted_poses_and_evaluates(loop, world, tmp_path):
 
     ws, _ = loop
     rep = export(ws, tmp_path / "out")
-    accepted = sorted(v for v, (d, _, _) in ws.decisions(1).items() if d == "accept")
+    accepted = sorted(v for v, d in ws.decisions(1).items() if d.decision == "accept")
     assert rep.n_videos == len(accepted) >= 2
     recs = [json.loads(l) for l in (tmp_path / "out" / "poses.jsonl").read_text().splitlines()]
-    assert len(recs) == rep.n_frames == sum(ws.pose(1, v)["n_frames"] for v in accepted)
+    assert len(recs) == rep.n_frames == sum(ws.pose(1, v).n_frames for v in accepted)
     assert {r["image_id"].rsplit("/", 1)[0] for r in recs} == set(accepted)
     assert all(r["image_id"].rsplit("/", 1)[1].isdigit() for r in recs)
     videos = [json.loads(l) for l in (tmp_path / "out" / "videos.jsonl").read_text().splitlines()]
     assert sorted(v["video_id"] for v in videos) == accepted
+    for v in videos:  # a reference is its own reference; an aligned video names its cluster's
+        assert v["reference"] == (v["video_id"] if v["kind"] == "reference" else ws.reference_of(1, v["video_id"]))
     report = evaluate(gt_records(ws, accepted), load_records(tmp_path / "out" / "poses.jsonl"))
     # the simulated verifier only accepts poses within 30 deg (rigidly propagated: every frame alike)
     assert report.overall["acc30_sym"] == 1.0 and report.overall["n_missing"] == 0
@@ -277,7 +286,7 @@ def test_import_files_report_and_skip_or_fail_with_file_line(loop, tmp_path):
     a.write_text(json.dumps({"video_id": ref, "R": np.eye(3).tolist(), "t": [0, 0, 0], "extent": [1, 1, 1]}) + "\n")
     n, notes = import_annotations(ws, a)
     assert n == 0 and "already annotated" in notes[0]
-    np.testing.assert_allclose(ws.annotation(ref).extent, ws.pose(1, ref)["extent"])  # unchanged
+    np.testing.assert_allclose(ws.annotation(ref).extent, ws.pose(1, ref).extent)  # unchanged
 
 
 def test_iterate_reclusters_only_the_skipped_with_new_references(loop, world, tmp_path):
@@ -287,14 +296,14 @@ def test_iterate_reclusters_only_the_skipped_with_new_references(loop, world, tm
 
     ws, _ = loop
     d1 = ws.decisions(1)
-    skipped = sorted(v for v, (d, _, _) in d1.items() if d == "skip")
+    skipped = sorted(v for v, d in d1.items() if d.decision == "skip")
     assert skipped, "the tiny config is expected to leave some videos skipped"
     new, notes = next_iteration(ws)
-    assert new == 2 and ws.iteration_info(1)["status"] == "closed"
+    assert new == 2 and ws.iteration_info(1).status == "closed"
     rep = run_cluster(ws, budget=2)
     assert sorted(ws.assignments(2)) == skipped
     assert ws.references(2).isdisjoint(ws.references(1))
-    assert {r["video_id"] for r in pending_references(ws)} == ws.references(2)
+    assert {r.video_id for r in pending_references(ws)} == ws.references(2)
     # no alignment yet in iteration 2: a decision is reported and skipped, not fatal
     assert "no alignment yet" in decide(ws, skipped[0], "accept", None, "me")
     f = tmp_path / "d.jsonl"
@@ -306,7 +315,7 @@ def test_iterate_reclusters_only_the_skipped_with_new_references(loop, world, tm
     assert "iteration" in table and "refs todo" in table
     vt = verification_table(ws).splitlines()
     assert vt[2].startswith("1st") and vt[3].startswith("2nd") and vt[-1].startswith("Total")
-    acc = sum(1 for d, _, _ in d1.values() if d == "accept")
+    acc = sum(1 for d in d1.values() if d.decision == "accept")
     assert f"{100 * acc / 9:.1f}%" in vt[2]
     png = status_plot(ws)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -325,9 +334,9 @@ def test_one_broken_video_fails_alone(world, tmp_path):
     ws, _, _ = init_workspace(tmp_path / "ws", copy, "synth", TINY_CONFIG)
     rep = run_reconstruct(ws, SerialExecutor(), video_ids=[ids[0], broken])
     assert (rep.done, rep.failed) == (1, 1)
-    status, error, _ = ws.stage_rows("reconstruct")[broken]
-    assert status == "failed" and error
-    assert ws.stage_rows("reconstruct")[ids[0]][0] == "done"
+    row = ws.stage_rows("reconstruct")[broken]
+    assert row.status == "failed" and row.error
+    assert ws.stage_rows("reconstruct")[ids[0]].status == "done"
 
 
 def test_cli_commands(loop, tmp_path):
@@ -397,13 +406,14 @@ def test_verification_queue_is_ordered_by_confidence(loop, world, tmp_path):
     run_align(ws, SerialExecutor())
     queue = verification_queue(ws)
     refs = set(ws.references(1))
-    assert {r["video_id"] for r in queue} == set(ws.assignments(1)) - refs - set(ws.decisions(1))
+    assert {r.video_id for r in queue} == set(ws.assignments(1)) - refs - set(ws.decisions(1))
     assert len(queue) >= 4
-    ok = [r for r in queue if r["ok"]]
+    ok = [r for r in queue if r.ok]
     assert queue[: len(ok)] == ok  # failed ones last
-    conf = [r["confidence"] for r in ok]
+    conf = [r.confidence for r in ok]
     assert conf == sorted(conf, reverse=True) and len(set(conf)) > 1
     for r in ok:
-        assert r["confidence"] == pytest.approx(ws.alignment(1, r["video_id"])["confidence"])
+        assert r.confidence == pytest.approx(ws.alignment(1, r.video_id).confidence)
+        assert r.reference == ws.reference_of(1, r.video_id)
     out = CliRunner().invoke(app, ["queue", str(ws.path), "--json"])
-    assert out.exit_code == 0 and [r["video_id"] for r in json.loads(out.stdout)] == [r["video_id"] for r in queue]
+    assert out.exit_code == 0 and [r["video_id"] for r in json.loads(out.stdout)] == [r.video_id for r in queue]

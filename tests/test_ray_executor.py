@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 
+from every9d.geometry import Similarity
+
 import pytest
 
 ray = pytest.importorskip("ray")
@@ -80,4 +82,6 @@ def test_pipeline_stages_on_ray_match_a_serial_run(ray_runtime, tmp_path):
     sa = {r[1]: json.loads(r[5]) for r in serial_dump["alignments"]}
     assert ra.keys() == sa.keys()
     for k in ra:
-        np.testing.assert_allclose(np.asarray(ra[k], float), np.asarray(sa[k], float), atol=1e-6)
+        a, b = Similarity.from_dict(ra[k]), Similarity.from_dict(sa[k])
+        assert a.name == b.name
+        np.testing.assert_allclose(a.matrix, b.matrix, atol=1e-6)

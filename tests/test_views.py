@@ -210,7 +210,7 @@ def loop(tmp_path_factory):
     run_cluster(ws, budget=2)
     simulate_annotations(ws)
     run_align(ws, SerialExecutor())
-    queue = [r["video_id"] for r in verification_queue(ws) if r["ok"]]
+    queue = [r.video_id for r in verification_queue(ws) if r.ok]
     before = default_videos(ws)
     simulate_verification(ws)
     return ws, queue, before
@@ -225,12 +225,12 @@ def test_video_views_show_the_recorded_pose(loop):
     for vid in (ref, queue[0]):
         info, img = video_views_info(ws, vid, size=96)
         pose = ws.pose(1, vid)
-        np.testing.assert_allclose(info.world_from_obj.matrix, pose["world_from_obj"].matrix)
+        np.testing.assert_allclose(info.world_from_obj.matrix, pose.world_from_obj.matrix)
         recon = ObjectReconstruction.load(ws.video_dir(vid) / ws.artifacts("reconstruct", vid)["recon"])
-        want = render_canonical_views(recon.object_points, recon.object_colors, pose["world_from_obj"], pose["extent"], size=96)
+        want = render_canonical_views(recon.object_points, recon.object_colors, pose.world_from_obj, pose.extent, size=96)
         np.testing.assert_array_equal(img, want)
         assert np.mean(np.any(img != np.array(BACKGROUND), axis=-1)) > 0.05  # the object is drawn
-        assert info.decision == ws.decisions(1)[vid][0] and info.iteration == 1
+        assert info.decision == ws.decisions(1)[vid].decision and info.iteration == 1
         assert (vid in info.caption) and (info.decision in info.caption)
     assert view_info(ws, ref).reference and not view_info(ws, queue[0]).reference
     assert video_views(ws, queue[0], iteration=1, size=64).shape == (64, 192, 3)
@@ -245,7 +245,7 @@ def test_default_selection_is_the_queue_then_the_accepted(loop):
 
     ws, queue, before = loop
     assert before == (queue, "awaiting verification") and len(queue) >= 2
-    accepted = sorted(v for v, (_, d) in ws.final_decisions().items() if d == "accept")
+    accepted = sorted(v for v, d in ws.final_decisions().items() if d.decision == "accept")
     assert default_videos(ws) == (accepted, "accepted")
     show = showcase_videos(ws, 12)
     assert sorted(show) == accepted  # fewer accepted than asked: all of them
@@ -262,7 +262,7 @@ def test_cli_writes_one_png_per_video_and_a_gallery(loop, tmp_path):
     from every9d.pipeline.workspace import safe_id
 
     ws, queue, _ = loop
-    accepted = sorted(v for v, (_, d) in ws.final_decisions().items() if d == "accept")
+    accepted = sorted(v for v, d in ws.final_decisions().items() if d.decision == "accept")
     r = CliRunner().invoke(app, ["views", str(ws.path), "--out", str(tmp_path / "v"), "--size", "64", "--columns", "1"])
     assert r.exit_code == 0, r.output
     assert sorted(p.name for p in (tmp_path / "v").iterdir()) == sorted([f"{safe_id(v)}.png" for v in accepted] + ["gallery.png"])

@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from every9d.errors import InputError
-from every9d.geometry import Similarity, random_rotations
-from every9d.pipeline.workspace import DB_NAME, SCHEMA_V1, SCHEMA_VERSION, Workspace, safe_id
+from every9d.geometry import FrameMismatchError, Similarity, random_rotations, world_frame
+from every9d.pipeline.records import AlignmentRecord, Decision, PoseRecord
+from every9d.pipeline.workspace import DB_NAME, SCHEMA_V1, SCHEMA_VERSION, Workspace, WorkspaceError, safe_id
 
 
 def make_ws(tmp_path, **kw):
@@ -17,7 +18,7 @@ def make_ws(tmp_path, **kw):
 
 def test_create_uses_wal_and_current_schema(tmp_path):
     ws = make_ws(tmp_path, config={"alignment": {"n_hypotheses": 8}})
-    assert ws.schema_version() == SCHEMA_VERSION == 3
+    assert ws.schema_version() == SCHEMA_VERSION == 4
     assert ws.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     tables = {r[0] for r in ws.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert {"videos", "stage_status", "iterations", "clusters", "assignments", "reference_annotations",
@@ -67,12 +68,13 @@ def test_migration_from_v1_keeps_rows_and_fills_new_columns(tmp_path):
     ws = Workspace.open(path)
     assert ws.schema_version() == SCHEMA_VERSION
     a = ws.alignment(1, "mug/2")
-    assert a["confidence"] == 0.75 and a["scores"]["geo"] == 0.1 and a["reference"] == "mug/1"
-    assert ws.decisions(1) == {"mug/2": ("accept", "fine", "unknown")}
+    assert a.confidence == 0.75 and a.scores["geo"] == 0.1 and a.reference == "mug/1"
+    d = ws.decisions(1)["mug/2"]
+    assert (d.decision, d.reason, d.who) == ("accept", "fine", "unknown")
     assert [c.reference_video for c in ws.clusters(1)] == ["mug/1"]
-    # the v3 table exists and works
-    ws.write_pose(1, "mug/2", Similarity(t=[1, 2, 3]), [1, 1, 1], 12, "a.npz")
-    assert ws.pose(1, "mug/2")["n_frames"] == 12
+    # the v3 table (as v4) exists and works
+    ws.write_pose(PoseRecord("mug/2", 1, "aligned", Similarity(t=[1, 2, 3], dst=world_frame("mug/2"), src="obj"), [1, 1, 1], 12))
+    assert ws.pose(1, "mug/2").n_frames == 12
     ws.close()
     assert Workspace.open(path).schema_version() == SCHEMA_VERSION  # idempotent
 
@@ -89,21 +91,147 @@ def test_clustering_annotation_alignment_roundtrip(tmp_path):
     cl = ws.clusters(1)
     assert [(c.cluster, c.reference_video, c.size) for c in cl] == [(0, vids[2], 3), (1, vids[5], 3)]
     assert ws.reference_of(1, vids[4]) == vids[2]
+    assert ws.references_by_video(1) == {v: (vids[2] if labels[i] == 0 else vids[5]) for i, v in enumerate(vids)}
     assert ws.references(1) == {vids[2], vids[5]}
-    assert ws.iteration_info(1)["k"] == 2
+    assert ws.iteration_info(1).k == 2
     R = random_rotations(1, 0)[0]
-    T = Similarity(R, [0.1, 0.2, 0.3], 1.0)
+    T = Similarity(R, [0.1, 0.2, 0.3], 1.0, dst=world_frame(vids[2]), src="obj")
+    ref_from_src = Similarity(R, [1, 0, 0], 2.0, dst=world_frame(vids[2]), src=world_frame(vids[0]))
     with ws.transaction():
-        ws.write_annotation(1, vids[2], T, [1, 2, 3], "alice", "file")
-        ws.write_alignment(1, vids[0], vids[2], True, None, Similarity(R, [1, 0, 0], 2.0), {"geo": 0.2}, 0.9, "x.npz")
-        ws.write_alignment(1, vids[0], vids[2], True, None, Similarity(R, [1, 0, 0], 2.0), {"geo": 0.3}, 0.8, "x.npz")
+        ws.write_annotation(1, vids[2], T, [1, 2, 3], "alice", "file", seconds=12.5)
+        ws.write_alignment(AlignmentRecord(vids[0], 1, vids[2], True, None, ref_from_src, {"geo": 0.2}, 0.9))
+        ws.write_alignment(AlignmentRecord(vids[0], 1, vids[2], True, None, ref_from_src, {"geo": 0.3}, 0.8))
     ann = ws.annotation(vids[2])
-    np.testing.assert_allclose(ann.world_from_obj.R, R, atol=1e-10)
+    np.testing.assert_allclose(ann.world_from_obj.R, R, atol=1e-15)
     np.testing.assert_allclose(ann.extent, [1, 2, 3])
+    assert (ann.who, ann.seconds, ann.world_from_obj.name) == ("alice", 12.5, f"world:{vids[2]}_from_obj")
     a = ws.alignment(1, vids[0])
-    assert a["confidence"] == 0.8 and a["scores"] == {"geo": 0.3}
-    assert abs(a["ref_from_src"].scale - 2.0) < 1e-9
-    assert ws.db.execute("SELECT COUNT(*) FROM alignments").fetchone()[0] == 1
+    assert a.confidence == 0.8 and a.scores == {"geo": 0.3}
+    assert abs(a.ref_from_src.scale - 2.0) < 1e-12 and a.ref_from_src.name == f"world:{vids[2]}_from_world:{vids[0]}"
+    assert list(ws.alignments(1)) == [vids[0]]
+    # stored transforms compose across the two videos: the source's pose is the annotation carried over
+    src_from_obj = a.ref_from_src.inverse() @ ann.world_from_obj
+    assert src_from_obj.name == f"world:{vids[0]}_from_obj"
+    np.testing.assert_allclose(ref_from_src.apply(src_from_obj.apply(np.eye(3))), T.apply(np.eye(3)), atol=1e-12)
+    with pytest.raises(FrameMismatchError):
+        ann.world_from_obj.inverse() @ a.ref_from_src.inverse()
+
+
+def test_frames_are_checked_on_write(tmp_path):
+    ws = make_ws(tmp_path)
+    with ws.transaction():
+        ws.add_video("a", "mug", "s", 1)
+        ws.add_video("b", "mug", "s", 1)
+    with pytest.raises(InputError, match="world:a_from_obj"):
+        with ws.transaction():
+            ws.write_annotation(1, "a", Similarity(dst=world_frame("b"), src="obj"), [1, 1, 1], "x", "y")
+    with pytest.raises(InputError, match="world:b_from_world:a"):
+        with ws.transaction():
+            ws.write_alignment(AlignmentRecord("a", 1, "b", True, None, Similarity(dst="world", src="world"), {}, 0.5))
+    with pytest.raises(InputError, match="rigid"):
+        with ws.transaction():
+            ws.write_pose(PoseRecord("a", 1, "aligned", Similarity(scale=2, dst=world_frame("a"), src="obj"), [1, 1, 1], 3))
+    assert ws.annotations() == {} and ws.alignments(1) == {} and ws.poses() == {}
+
+
+def test_migration_from_v3_names_frames_and_replaces_the_reference_sentinel(tmp_path):
+    """A v3 workspace recorded a reference as an identity alignment with reason 'reference' and stored
+    bare 4x4 matrices; v4 gives the pose kind 'reference' and names every transform's frames."""
+    path = tmp_path / "v3"
+    path.mkdir()
+    db = sqlite3.connect(path / DB_NAME)
+    db.executescript(SCHEMA_V1)
+    db.execute("INSERT INTO schema_version VALUES (1)")
+    from every9d.pipeline.workspace import MIGRATIONS
+
+    MIGRATIONS[1](db)
+    MIGRATIONS[2](db)
+    db.execute("UPDATE schema_version SET version = 3")
+    R = random_rotations(1, 3)[0]
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = R, [1, 2, 3]
+    S = np.eye(4)
+    S[:3, :3], S[:3, 3] = 2 * R.T, [0, 1, 0]
+    rows = f"""
+        INSERT INTO meta VALUES ('data_root', '/data'), ('format', 'synth'), ('config', '{{}}');
+        INSERT INTO videos VALUES ('ref', 'mug', 's', 'synth', 4, 't'), ('src', 'mug', 's', 'synth', 5, 't');
+        INSERT INTO iterations VALUES (1, 'open', 1, 1, 'kmeans', 'medoid', 0, 't', NULL);
+        INSERT INTO clusters VALUES (1, 0, 'ref', 2);
+        INSERT INTO assignments VALUES (1, 'ref', 0, 1.0), (1, 'src', 0, 0.9);
+        INSERT INTO reference_annotations VALUES ('ref', 1, '{json.dumps(M.tolist())}', '[1, 2, 3]', 'file', 't', 'alice');
+        INSERT INTO alignments VALUES (1, 'ref', 'ref', 1, 'reference', '{json.dumps(np.eye(4).tolist())}', '{{}}', 'p.npz', 't', 1.0);
+        INSERT INTO alignments VALUES (1, 'src', 'ref', 1, NULL, '{json.dumps(S.tolist())}', '{{}}', 'q.npz', 't', 0.7);
+        INSERT INTO poses VALUES (1, 'ref', '{json.dumps(M.tolist())}', '[1, 2, 3]', 4, 'p.npz');
+        INSERT INTO poses VALUES (1, 'src', '{json.dumps(M.tolist())}', '[2, 2, 2]', 5, 'q.npz');
+        INSERT INTO stage_status VALUES ('align', 1, 'ref', 'done', NULL, '{{"poses": "p.npz"}}', 't');
+        INSERT INTO stage_status VALUES ('align', 1, 'src', 'done', NULL, '{{"poses": "q.npz"}}', 't');
+        INSERT INTO decisions VALUES (1, 'ref', 'accept', 'reference (annotated)', 't', 'alice');
+    """
+    for stmt in rows.split(";"):
+        if stmt.strip():
+            db.execute(stmt)
+    db.commit()
+    db.close()
+    ws = Workspace.open(path)
+    assert ws.schema_version() == 4
+    assert ws.pose(1, "ref").kind == "reference" and ws.pose(1, "src").kind == "aligned"
+    assert list(ws.alignments(1)) == ["src"]  # the fake identity alignment is gone
+    assert set(ws.stage_rows("align", 1)) == {"src"}
+    a = ws.alignment(1, "src")
+    assert a.ref_from_src.name == "world:ref_from_world:src" and abs(a.ref_from_src.scale - 2) < 1e-12
+    ann = ws.annotation("ref")
+    assert ann.world_from_obj.name == "world:ref_from_obj" and ann.seconds is None
+    np.testing.assert_allclose(ann.world_from_obj.matrix, M, atol=1e-15)
+    assert ws.pose(1, "src").world_from_obj.name == "world:src_from_obj"
+
+
+def test_corrupt_foreign_and_readonly_databases_are_one_line_errors(tmp_path):
+    bad = tmp_path / "corrupt"
+    bad.mkdir()
+    (bad / DB_NAME).write_bytes(b"this is not an sqlite file at all" * 100)
+    with pytest.raises(WorkspaceError, match="workspace.sqlite: .*not a database"):
+        Workspace.open(bad)
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    db = sqlite3.connect(foreign / DB_NAME)
+    db.execute("CREATE TABLE t (x)")
+    db.commit()
+    db.close()
+    with pytest.raises(WorkspaceError, match="not an every9d workspace"):
+        Workspace.open(foreign)
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(InputError, match="not a directory"):
+        Workspace.create(tmp_path / "afile", tmp_path, "synth")
+
+
+def test_readonly_folder_and_full_disk_roll_back_and_keep_what_was_committed(tmp_path):
+    import os
+
+    ws = make_ws(tmp_path)
+    with ws.transaction():
+        ws.add_video("a", "mug", "s", 1)
+    # a full disk: SQLite cannot grow the file past max_page_count (SQLITE_FULL, as on a full disk)
+    pages = ws.db.execute("PRAGMA page_count").fetchone()[0]
+    ws.db.execute(f"PRAGMA max_page_count = {pages}")
+    with pytest.raises(WorkspaceError, match="rolled back.*full"):
+        with ws.transaction():
+            for i in range(2000):
+                ws.add_video(f"v{i:05d}-" + "x" * 200, "mug", "s", 1)
+    ws.db.execute("PRAGMA max_page_count = 1073741823")
+    assert [v.video_id for v in ws.videos()] == ["a"]
+    ws.close()
+    # a read-only database: file permissions where they bind (not for root), else SQLite's query_only
+    ro = Workspace.open(tmp_path / "ws")
+    if os.geteuid() != 0:
+        (tmp_path / "ws" / DB_NAME).chmod(0o444)
+        ro.close()
+        ro = Workspace.open(tmp_path / "ws")
+    else:
+        ro.db.execute("PRAGMA query_only = ON")
+    with pytest.raises(WorkspaceError, match="readonly|read-only|cannot write"):
+        with ro.transaction():
+            ro.add_video("b", "mug", "s", 1)
+    assert [v.video_id for v in ro.videos()] == ["a"]
 
 
 def test_decisions_latest_wins_and_validation(tmp_path):
@@ -114,7 +242,12 @@ def test_decisions_latest_wins_and_validation(tmp_path):
         ws.write_decision(1, "a", "skip", "far", "sim")
         ws.write_decision(2, "a", "accept", None, "sim")
         ws.write_decision(1, "b", "filter", "bad", "sim")
-    assert ws.final_decisions() == {"a": (2, "accept"), "b": (1, "filter")}
+    final = {v: (d.iteration, d.decision) for v, d in ws.final_decisions().items()}
+    assert final == {"a": (2, "accept"), "b": (1, "filter")}
+    assert isinstance(ws.decision(1, "a"), Decision) and ws.decision(1, "a").reason == "far"
+    with ws.transaction():
+        assert ws.delete_decision(2, "a") and not ws.delete_decision(2, "a")
+    assert ws.final_decisions()["a"].decision == "skip"
     with pytest.raises(InputError, match="expected one of"):
         ws.write_decision(1, "a", "maybe", None, "sim")
 

@@ -9,6 +9,8 @@ from typing import Optional
 import typer
 
 from every9d.errors import InputError
+from every9d.features.backends import BACKENDS as FEATURE_BACKENDS
+from every9d.reconstruction.backends import BACKENDS as RECON_BACKENDS
 
 WS_ARG = typer.Argument(..., help="Workspace directory (created by `every9d init`).")
 
@@ -37,9 +39,9 @@ def _record_human_stage(ws: Path, stage: str, from_file: Optional[Path], simulat
     by the simulated annotator/verifier on synthetic ground truth."""
     from every9d.pipeline import simulation, stages
 
-    w = _open(ws)
     if (from_file is None) == (not simulate):
         raise InputError(f"{stage}: give exactly one of --from-file F or --simulate")
+    w = _open(ws)
     simulate_fn, import_fn, noun, verb = {
         "annotate": (simulation.simulate_annotations, stages.import_annotations, "annotation", "annotated {n} references"),
         "verify": (simulation.simulate_verification, stages.import_decisions, "verification", "recorded {n} decisions"),
@@ -48,6 +50,9 @@ def _record_human_stage(ws: Path, stage: str, from_file: Optional[Path], simulat
         print(simulate_fn(w, progress=True).summary(noun))
         return
     n, notes = import_fn(w, from_file, who)
+    if n == 0:
+        why = f" ({notes[0]}{f'; and {len(notes) - 1} more' if len(notes) > 1 else ''})" if notes else " (the file has no lines)"
+        raise InputError(f"{from_file}: nothing applied{why}")
     print(verb.format(n=n) + f" from {from_file}")
     _print_notes(notes)
 
@@ -65,11 +70,11 @@ def register(app: typer.Typer) -> None:
             None, "--artifacts", help="Share per-video artifacts with other workspaces in this directory (default WS/videos)."
         ),
         recon_backend: Optional[str] = typer.Option(
-            None, "--recon-backend", help="Reconstruction backend: dataset (the data's cameras/depth), colmap, vggsfm, vggt."
+            None, "--recon-backend", help=f"Reconstruction backend: {RECON_BACKENDS.describe()}."
         ),
         mask_source: Optional[str] = typer.Option(None, "--mask-source", help="dataset (the data's masks) or text (Grounding DINO + SAM)."),
         feature_backend: Optional[str] = typer.Option(
-            None, "--feature-backend", help="Feature backend: efficientnet-lite0 (offline default), dinov2, dinov3, rgb."
+            None, "--feature-backend", help=f"Feature backend: {FEATURE_BACKENDS.describe()}."
         ),
         weights: Optional[str] = typer.Option(
             None, "--weights", help="Local folder or hub id of the feature backend's weights (dinov2/dinov3)."
@@ -80,7 +85,8 @@ def register(app: typer.Typer) -> None:
         ),
     ):
         """Create a workspace for a dataset and register its videos (rerun to add new ones)."""
-        from every9d.pipeline.stages import init_workspace, load_config_file, parse_overrides
+        from every9d.pipeline.config import load_config_file, parse_overrides
+        from every9d.pipeline.stages import init_workspace
 
         shortcuts = [f"{k}={v}" for k, v in (
             ("reconstruction.backend", recon_backend),
@@ -105,6 +111,9 @@ def register(app: typer.Typer) -> None:
         executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
         address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (e.g. auto, ray://host:10001)."),
         retry_failed: bool = typer.Option(False, "--retry-failed", help="Also rerun videos that failed before."),
+        rebuild: bool = typer.Option(
+            False, "--rebuild", help="Redo every video, done ones too (e.g. after an upgrade changed the artifact format)."
+        ),
     ):
         """Stage 1: cameras, masked object cloud, featured surface and embedding of every video."""
         from every9d.pipeline.stages import run_reconstruct
@@ -112,7 +121,7 @@ def register(app: typer.Typer) -> None:
         w = _open(ws)
         ex = _executor(executor, workers, address)
         try:
-            print(run_reconstruct(w, ex, retry_failed=retry_failed, progress=True).summary())
+            print(run_reconstruct(w, ex, retry_failed=retry_failed, rebuild=rebuild, progress=True).summary())
         finally:
             ex.close()
 
@@ -137,16 +146,17 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print a JSON list of {video_id, cluster, category}."),
     ):
         """List the references of the current iteration that await annotation."""
+        import dataclasses
         import json
 
         from every9d.pipeline.stages import pending_references
 
         refs = pending_references(_open(ws))
         if as_json:
-            print(json.dumps(refs))
+            print(json.dumps([dataclasses.asdict(r) for r in refs]))
         else:
             for r in refs:
-                print(f"{r['cluster']:5d}  {r['category']:24s}  {r['video_id']}")
+                print(f"{r.cluster:5d}  {r.category:24s}  {r.video_id}")
             print(f"{len(refs)} references await annotation")
 
     @app.command("annotate")
@@ -185,17 +195,18 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print a JSON list of {video_id, reference, ok, confidence, reason}."),
     ):
         """List the videos awaiting verification, most confident alignment first (failed ones last)."""
+        import dataclasses
         import json
 
         from every9d.pipeline.stages import verification_queue
 
         rows = verification_queue(_open(ws))
         if as_json:
-            print(json.dumps(rows))
+            print(json.dumps([dataclasses.asdict(r) for r in rows]))
             return
         for r in rows:
-            conf = "   -" if r["confidence"] is None else f"{r['confidence']:.2f}"
-            print(f"{conf}  {'ok    ' if r['ok'] else 'FAILED'}  {r['video_id']:32s}  ref {r['reference']}" + ("" if r["ok"] else f"  ({r['reason']})"))
+            conf = "   -" if r.confidence is None else f"{r.confidence:.2f}"
+            print(f"{conf}  {'ok    ' if r.ok else 'FAILED'}  {r.video_id:32s}  ref {r.reference}" + ("" if r.ok else f"  ({r.reason})"))
         print(f"{len(rows)} videos await verification")
 
     @app.command("verify")

@@ -5,9 +5,14 @@
     run_reconstruct(ws); run_cluster(ws, budget=12)
     simulate_annotations(ws); run_align(ws); simulate_verification(ws); next_iteration(ws)
 
-Heavy modules (reconstruction, features, alignment) are imported inside the work functions.
+Modules: `config` (PipelineConfig), `records` (what the workspace returns), `workspace` (the only SQL),
+`artifacts` (file formats of the pipeline's own artifacts), `tasks` (frozen task/result types and the
+worker functions), `driver` (running a stage), `imports` (JSONL parsers), `stages` (one module per
+stage), `poses`, `iterate`, `export`, `status`, `simulation`, `demo`. Heavy modules (reconstruction,
+features, alignment) are imported inside the work functions.
 """
 
+from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.executors import ProcessExecutor, RayExecutor, SerialExecutor, make_executor
 from every9d.pipeline.export import export
 from every9d.pipeline.iterate import next_iteration, run_simulated_loop
@@ -20,16 +25,16 @@ from every9d.pipeline.stages import (
     init_workspace,
     pending_references,
     pending_verification,
-    verification_queue,
     run_align,
     run_cluster,
     run_reconstruct,
+    verification_queue,
 )
-from every9d.pipeline.workspace import Workspace
+from every9d.pipeline.workspace import Workspace, WorkspaceError
 
 __all__ = [
-    "ProcessExecutor", "RayExecutor", "SerialExecutor", "make_executor", "export", "next_iteration",
+    "PipelineConfig", "ProcessExecutor", "RayExecutor", "SerialExecutor", "make_executor", "export", "next_iteration",
     "run_simulated_loop", "simulate_annotations", "simulate_verification", "annotate_reference", "decide",
-    "import_annotations", "import_decisions", "init_workspace", "pending_references", "pending_verification", "verification_queue",
-    "run_align", "run_cluster", "run_reconstruct", "Workspace",
+    "import_annotations", "import_decisions", "init_workspace", "pending_references", "pending_verification",
+    "verification_queue", "run_align", "run_cluster", "run_reconstruct", "Workspace", "WorkspaceError",
 ]

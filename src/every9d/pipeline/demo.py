@@ -101,7 +101,7 @@ def accuracy_over(ws, video_ids: list[str]) -> tuple[dict, int]:
     """Evaluator report (overall dict) of the videos' final poses against ground truth, every frame
     of their reconstruction; a video without a pose counts as wrong. Returns (overall, videos with a pose)."""
     from every9d.evaluation import evaluate
-    from every9d.pipeline.export import pose_records
+    from every9d.pipeline.poses import pose_records
     from every9d.pipeline.simulation import gt_records
 
     chosen = _final_poses(ws)
@@ -153,13 +153,13 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str]
         log(verification_table(ws))
 
         final = ws.final_decisions()
-        accepted = sorted(v for v, (_, d) in final.items() if d == "accept")
-        n_refs = ws.db.execute("SELECT COUNT(*) FROM reference_annotations").fetchone()[0]
+        accepted = sorted(v for v, d in final.items() if d.decision == "accept")
+        n_refs = len(ws.annotations())
         n_chosen = sum(len(ws.references(it)) for it in ws.iterations())
         log(f"\n(b) references annotated: {n_refs} ({n_chosen - n_refs} more chosen but filtered as bad) for "
             f"{len(accepted)} accepted videos = {n_refs / max(len(accepted), 1):.3f} references per accepted video "
             f"({len(ids)} videos, {len(bad)} deliberately bad: "
-            f"{sum(1 for v in bad if final.get(v, (0, ''))[1] == 'filter')} of them filtered)")
+            f"{sum(1 for v in bad if v in final and final[v].decision == 'filter')} of them filtered)")
 
         ex = export(ws, out / "export")
         from every9d.evaluation import evaluate, load_records
@@ -215,7 +215,7 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str]
 def _first_iteration_accuracy(ws, good: list[str]) -> tuple[dict, int]:
     """Accuracy of the first iteration's poses only (the one-iteration row of a two-iteration run)."""
     from every9d.evaluation import evaluate
-    from every9d.pipeline.export import pose_records
+    from every9d.pipeline.poses import pose_records
     from every9d.pipeline.simulation import gt_records
 
     preds = [r for vid in good if ws.pose(1, vid) is not None for r in pose_records(ws, vid, 1)]

@@ -4,7 +4,7 @@
     {"image_id": "<video_id>/<frame_number>", "category", "R" (cam_from_obj 3x3), "t" (3), "extent" (3)}
 (`every9d.evaluation` reads it). `DIR/videos.jsonl`: one line per accepted video with its
 world_from_obj (4x4, the video's reconstruction world), extent, iteration, reference, who accepted
-it and the alignment confidence. Both files are written atomically.
+it and the alignment confidence. Both files are written atomically, streaming one video at a time.
 """
 
 from __future__ import annotations
@@ -14,10 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-import numpy as np
-
 from every9d.cache import atomic_write
-from every9d.pipeline.stages import load_poses
+from every9d.errors import InputError
+from every9d.pipeline.poses import frame_poses
+from every9d.pipeline.records import Decision, PoseRecord
 from every9d.pipeline.workspace import Workspace
 
 
@@ -32,45 +32,71 @@ class ExportReport:
         return f"exported {self.n_frames} frames of {self.n_videos} accepted videos to {self.poses_path} (per video: {self.videos_path})"
 
 
-def accepted(ws: Workspace) -> list[tuple[str, int]]:
-    """(video_id, iteration) of every video whose latest decision is accept."""
-    return sorted((v, it) for v, (it, d) in ws.final_decisions().items() if d == "accept")
+@dataclass(frozen=True)
+class AcceptedVideo:
+    video_id: str
+    category: str
+    decision: Decision
+    pose: PoseRecord
 
 
-def pose_records(ws: Workspace, video_id: str, iteration: int) -> Iterator[dict]:
-    """The per-frame records of one accepted video."""
-    pose = ws.pose(iteration, video_id)
-    if pose is None:
-        return
-    category = ws.video(video_id).category
-    d = load_poses(ws.video_dir(video_id) / pose["artifact"])
-    extent = np.asarray(d["extent"], float).tolist()
-    for f, R, t in zip(d["frame_numbers"], d["R"], d["t"]):
-        yield {"image_id": f"{video_id}/{int(f)}", "category": category, "R": np.asarray(R).tolist(),
-               "t": np.asarray(t).tolist(), "extent": extent}
-
-
-def all_pose_records(ws: Workspace) -> list[dict]:
-    return [r for vid, it in accepted(ws) for r in pose_records(ws, vid, it)]
+def accepted_videos(ws: Workspace) -> Iterator[AcceptedVideo]:
+    """Every video whose latest decision is accept, with its pose of that iteration (whole-workspace
+    reads happen once), in video-id order."""
+    final = ws.final_decisions()
+    poses = ws.poses()
+    categories = ws.categories()
+    for vid in sorted(final):
+        d = final[vid]
+        if d.decision != "accept":
+            continue
+        pose = poses.get((d.iteration, vid))
+        if pose is None:
+            raise InputError(f"video '{vid}' was accepted in iteration {d.iteration} but has no pose there; "
+                             "the workspace is inconsistent (rerun `every9d align`)")
+        yield AcceptedVideo(vid, categories[vid], d, pose)
 
 
 def export(ws: Workspace, out_dir: str | Path) -> ExportReport:
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    lines, videos = [], []
-    for vid, it in accepted(ws):
-        recs = list(pose_records(ws, vid, it))
-        lines += [json.dumps(r) for r in recs]
-        pose = ws.pose(it, vid)
-        align = ws.alignment(it, vid) or {}
-        decision = ws.decisions(it)[vid]
-        videos.append(json.dumps({
-            "video_id": vid, "category": ws.video(vid).category, "iteration": it,
-            "reference": align.get("reference"), "world_from_obj": pose["world_from_obj"].matrix.tolist(),
-            "extent": pose["extent"].tolist(), "n_frames": len(recs), "confidence": align.get("confidence"),
-            "accepted_by": decision[2], "reason": decision[1],
-        }))
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot create the directory ({exc.strerror or exc})") from exc
     poses_path, videos_path = out / "poses.jsonl", out / "videos.jsonl"
-    atomic_write(poses_path, lambda tmp: tmp.write_text("".join(l + "\n" for l in lines)))
-    atomic_write(videos_path, lambda tmp: tmp.write_text("".join(l + "\n" for l in videos)))
-    return ExportReport(len(videos), len(lines), poses_path, videos_path)
+    alignments: dict[int, dict] = {}
+    recon_rows = ws.stage_rows("reconstruct")
+    counts = {"videos": 0, "frames": 0}
+
+    def write(poses_tmp: Path) -> None:
+        def write_videos(videos_tmp: Path) -> None:
+            with open(poses_tmp, "w") as pf, open(videos_tmp, "w") as vf:
+                for v in accepted_videos(ws):
+                    fp = frame_poses(ws, v.pose, recon_rows[v.video_id].artifacts)
+                    for rec in fp.records(v.category):
+                        pf.write(json.dumps(rec) + "\n")
+                    if v.pose.kind == "aligned" and v.decision.iteration not in alignments:
+                        alignments[v.decision.iteration] = ws.alignments(v.decision.iteration)
+                    a = alignments.get(v.decision.iteration, {}).get(v.video_id)
+                    vf.write(json.dumps({
+                        "video_id": v.video_id, "category": v.category, "iteration": v.decision.iteration,
+                        "kind": v.pose.kind, "reference": v.video_id if v.pose.kind == "reference" else (a.reference if a else None),
+                        "world_from_obj": v.pose.world_from_obj.matrix.tolist(), "extent": v.pose.extent.tolist(),
+                        "n_frames": len(fp), "confidence": a.confidence if a else None,
+                        "accepted_by": v.decision.who, "reason": v.decision.reason,
+                    }) + "\n")
+                    counts["videos"] += 1
+                    counts["frames"] += len(fp)
+        _atomic(videos_path, write_videos)
+
+    _atomic(poses_path, write)
+    return ExportReport(counts["videos"], counts["frames"], poses_path, videos_path)
+
+
+def _atomic(path: Path, write) -> None:
+    try:
+        atomic_write(path, write)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from exc

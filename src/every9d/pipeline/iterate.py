@@ -23,7 +23,7 @@ def next_iteration(ws: Workspace, force: bool = False) -> tuple[int | None, list
     iteration = ws.current_iteration()
     if iteration is None or not ws.clusters(iteration):
         raise InputError("iterate: the current iteration is not clustered yet (run `every9d cluster`)")
-    if ws.iteration_info(iteration)["status"] == "closed":
+    if ws.iteration_info(iteration).status == "closed":
         return None, [f"iteration {iteration} is closed and nothing was left to iterate on"]
     decided = ws.decisions(iteration)
     undecided = [v for v in ws.assignments(iteration) if v not in decided]
@@ -77,7 +77,7 @@ def run_simulated_loop(
         elif current > i:
             done += 1
             continue
-        elif ws.clusters(i) and ws.iteration_info(i)["status"] == "closed":
+        elif ws.clusters(i) and ws.iteration_info(i).status == "closed":
             break  # an earlier run found nothing left to iterate on
         log(run_cluster(ws, budget=budget, grouping=grouping, reference=reference, seed=seed + i - 1).summary())
         log(simulate_annotations(ws, progress).summary("annotation"))

@@ -23,8 +23,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from every9d.errors import InputError
-from every9d.geometry import Similarity, project_to_rotation
-from every9d.pipeline.stages import StageReport, annotate_reference, decide, load_poses, pending_references, pending_verification
+from every9d.geometry import OBJ, Similarity, dataset_frame, project_to_rotation, world_frame
+from every9d.pipeline.artifacts import FramePoses
+from every9d.pipeline.driver import progress_bar
+from every9d.pipeline.poses import frame_poses, recon_cameras
+from every9d.pipeline.stages import annotate_reference, decide, pending_references, pending_verification
 from every9d.pipeline.workspace import Workspace
 
 WHO = "simulation"
@@ -68,13 +71,14 @@ def recon_from_data(seq, frame_numbers, recon_cameras) -> Similarity:
     s = float(np.sum((xd @ A.T) * xr) / denom) if denom > 1e-12 else 1.0
     if not s > 0:
         raise InputError(f"sequence {seq.video_id}: the reconstruction's cameras do not match the dataset's")
-    return Similarity(A, cr.mean(0) - s * A @ cd.mean(0), s, dst="world", src="data_world")
+    return Similarity(A, cr.mean(0) - s * A @ cd.mean(0), s, dst=world_frame(seq.video_id), src=dataset_frame(seq.video_id))
 
 
-def simulated_annotation(seq, recon) -> tuple[Similarity, np.ndarray]:
-    """The exact annotation of a reference in its reconstruction world: (world_from_obj rigid, extent (3,))."""
-    T = recon_from_data(seq, recon.frame_numbers, recon.cameras)
-    W = T @ seq.gt.world_from_obj.renamed(dst="data_world", src="obj")
+def simulated_annotation(seq, frame_numbers, recon_cameras) -> tuple[Similarity, np.ndarray]:
+    """The exact annotation of a reference in its reconstruction world: (world:<video>_from_obj rigid, extent (3,))."""
+    T = recon_from_data(seq, frame_numbers, recon_cameras)
+    # the loader gives the ground truth in the dataset's world: name it so (a statement, not a transform)
+    W = T @ seq.gt.world_from_obj.renamed(dst=dataset_frame(seq.video_id), src=OBJ)
     return W.rigid(), np.asarray(seq.gt.extent, dtype=np.float64) * W.scale
 
 
@@ -94,10 +98,10 @@ def gt_rotations(seq, frame_numbers) -> np.ndarray:
     return np.stack([seq.cameras[int(p)].R @ R_obj for p in frame_positions(seq, frame_numbers)])
 
 
-def rotation_errors_deg(seq, poses: dict) -> np.ndarray:
-    """(F,) symmetry-aware rotation errors (degrees) of a pose file's per-frame rotations."""
-    R_gt = gt_rotations(seq, poses["frame_numbers"])
-    return np.degrees(symmetry_group(seq.category).error(R_gt, poses["R"]))
+def rotation_errors_deg(seq, poses: FramePoses) -> np.ndarray:
+    """(F,) symmetry-aware rotation errors (degrees) of a video's per-frame rotations."""
+    R_gt = gt_rotations(seq, poses.frame_numbers)
+    return np.degrees(symmetry_group(seq.category).error(R_gt, poses.R))
 
 
 @dataclass
@@ -112,13 +116,11 @@ class SimulationReport:
 
 def simulate_annotations(ws: Workspace, progress: bool = False) -> SimulationReport:
     """Annotate every pending reference of the current iteration from ground truth."""
-    from every9d.pipeline.stages import _load_recon, _progress
-
     rep = SimulationReport()
     pending = pending_references(ws)
-    bar = _progress(len(pending), "annotate (simulation)", progress)
+    bar = progress_bar(len(pending), "annotate (simulation)", progress)
     for r in pending:
-        vid = r["video_id"]
+        vid = r.video_id
         seq = load_ground_truth_sequence(ws, vid)
         it = ws.current_iteration()
         if seq.meta.get("bad"):
@@ -126,8 +128,9 @@ def simulate_annotations(ws: Workspace, progress: bool = False) -> SimulationRep
                 ws.write_decision(it, vid, "filter", f"bad reference: {seq.meta['bad']}", WHO)
             rep.applied["filtered (bad reference)"] = rep.applied.get("filtered (bad reference)", 0) + 1
         else:
-            T, extent = simulated_annotation(seq, _load_recon(ws, vid))
-            annotate_reference(ws, vid, T, extent, WHO, "simulation (ground truth)")
+            frames, cameras = recon_cameras(ws, vid)
+            T, extent = simulated_annotation(seq, frames, cameras)
+            annotate_reference(ws, vid, T, extent, WHO, "simulation (ground truth)", n_frames=len(frames))
             rep.applied["annotated"] = rep.applied.get("annotated", 0) + 1
         bar.update()
     bar.close()
@@ -142,9 +145,10 @@ def simulated_decision(ws: Workspace, iteration: int, video_id: str) -> tuple[st
     pose = ws.pose(iteration, video_id)
     if pose is None:
         a = ws.alignment(iteration, video_id)
-        why = (a["reason"] if a else None) or ws.stage_rows("align", iteration).get(video_id, ("", "no alignment"))[1]
+        row = ws.stage_row("align", video_id, iteration)
+        why = (a.reason if a else None) or (row.error if row else None) or "no alignment"
         return "skip", f"no propagated pose ({why})"
-    err = float(np.median(rotation_errors_deg(seq, load_poses(ws.video_dir(video_id) / pose["artifact"]))))
+    err = float(np.median(rotation_errors_deg(seq, frame_poses(ws, pose))))
     if err <= ACCEPT_DEG:
         return "accept", f"median rotation error {err:.1f} deg <= {ACCEPT_DEG:g}"
     return "skip", f"median rotation error {err:.1f} deg > {ACCEPT_DEG:g}"
@@ -152,12 +156,10 @@ def simulated_decision(ws: Workspace, iteration: int, video_id: str) -> tuple[st
 
 def simulate_verification(ws: Workspace, progress: bool = False) -> SimulationReport:
     """Decide every video of the current iteration that has an alignment attempt and no decision."""
-    from every9d.pipeline.stages import _progress
-
     rep = SimulationReport()
     it = ws.current_iteration()
     pending = pending_verification(ws, it)
-    bar = _progress(len(pending), "verify (simulation)", progress)
+    bar = progress_bar(len(pending), "verify (simulation)", progress)
     for vid in pending:
         decision, reason = simulated_decision(ws, it, vid)
         problem = decide(ws, vid, decision, reason, WHO)
@@ -173,12 +175,10 @@ def simulate_verification(ws: Workspace, progress: bool = False) -> SimulationRe
 def gt_records(ws: Workspace, video_ids, frames: dict[str, np.ndarray] | None = None) -> list[dict]:
     """Ground-truth records in the evaluator's format for the given videos' reconstructed frames
     (or the frames given per video), in the dataset's world units."""
-    from every9d.pipeline.stages import _load_recon
-
     out = []
     for vid in video_ids:
         seq = load_ground_truth_sequence(ws, vid)
-        fns = frames[vid] if frames is not None and vid in frames else _load_recon(ws, vid).frame_numbers
+        fns = frames[vid] if frames is not None and vid in frames else recon_cameras(ws, vid)[0]
         for f, p in zip(fns, frame_positions(seq, fns)):
             pose = seq.gt.pose_in(seq.cameras[int(p)])
             out.append({"image_id": f"{vid}/{int(f)}", "category": seq.category, "R": pose.R.tolist(),

@@ -30,10 +30,7 @@ class IterationCounts:
 
 
 def reconstruct_counts(ws: Workspace) -> dict[str, int]:
-    rows = ws.stage_rows("reconstruct")
-    counts = {"videos": len(ws.videos()), "done": 0, "failed": 0}
-    for status, _, _ in rows.values():
-        counts[status] = counts.get(status, 0) + 1
+    counts = {"videos": len(ws.videos()), "done": 0, "failed": 0, **ws.stage_counts("reconstruct")}
     counts["pending"] = counts["videos"] - counts["done"] - counts["failed"]
     return counts
 
@@ -45,14 +42,13 @@ def iteration_counts(ws: Workspace) -> list[IterationCounts]:
         assigned = ws.assignments(it)
         refs = ws.references(it)
         decided = ws.decisions(it)
-        align = ws.stage_rows("align", it)
-        dec = [d for v, (d, _, _) in decided.items() if v in assigned]
+        align = ws.stage_counts("align", it)
+        dec = [d.decision for v, d in decided.items() if v in assigned]
         out.append(IterationCounts(
-            iteration=it, status=info["status"], videos=len(assigned), clusters=len(ws.clusters(it)),
-            references_annotated=sum(1 for r in refs if (a := ws.annotation(r)) is not None and a.iteration == it),
+            iteration=it, status=info.status, videos=len(assigned), clusters=len(refs),
+            references_annotated=len(ws.annotations(it)),
             references_pending=len(pending_references(ws, it)),
-            aligned=sum(1 for v, (s, _, _) in align.items() if s == "done" and v not in refs),
-            align_failed=sum(1 for s, _, _ in align.values() if s == "failed"),
+            aligned=align.get("done", 0), align_failed=align.get("failed", 0),
             accept=dec.count("accept"), skip=dec.count("skip"), filter=dec.count("filter"),
             undecided=len(assigned) - len(dec),
         ))
@@ -96,7 +92,7 @@ def verification_table(ws: Workspace) -> str:
     final = ws.final_decisions()
     entered = set(ws.assignments(1)) if its else set()
     n = max(len(entered), 1)
-    count = lambda d: sum(1 for v in entered if final.get(v, (0, "undecided"))[1] == d)  # noqa: E731
+    count = lambda d: sum(1 for v in entered if v in final and final[v].decision == d)  # noqa: E731
     rows.append(["Total", f"{100 * count('accept') / n:.1f}%", f"{100 * count('skip') / n:.1f}%", f"{100 * count('filter') / n:.1f}%",
                  str(len(entered))])
     return _table(["Iter.", "Accept", "Skipped", "Filtered", "videos"], rows)

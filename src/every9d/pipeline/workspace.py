@@ -16,7 +16,11 @@ Only the driver process writes the database, one transaction per finished item, 
 artifacts are on disk: a process killed at any point leaves either the item fully recorded or not
 at all, and a rerun picks up exactly the items that are not `done`.
 
-Transforms are stored as 4x4 JSON matrices (`Similarity.matrix`), extents as JSON lists.
+`Workspace` is the only code that speaks SQL; it returns the typed records of
+`every9d.pipeline.records`. Transforms are stored as JSON objects with their frames named
+({"dst": "world:<video>", "src": "obj", "R", "t", "scale"}) and checked on write, extents as JSON
+lists. Any SQLite error (a corrupt or foreign file, a read-only folder, a full disk) becomes one
+`WorkspaceError` line naming the database file; a failed write rolls back and loses nothing committed.
 """
 
 from __future__ import annotations
@@ -26,21 +30,36 @@ import json
 import re
 import sqlite3
 from contextlib import contextmanager
-from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
 from every9d.errors import InputError
-from every9d.geometry import Similarity
+from every9d.geometry import OBJ, Similarity, world_frame
+from every9d.pipeline.records import (
+    DECISIONS,
+    POSE_KINDS,
+    STATUSES,
+    AlignmentRecord,
+    Annotation,
+    Cluster,
+    Decision,
+    IterationInfo,
+    PoseRecord,
+    QueueRow,
+    StageRow,
+    Video,
+    transform_from_json,
+    transform_json,
+)
 
 DB_NAME = "workspace.sqlite"
-STATUSES = ("pending", "done", "failed")
-DECISIONS = ("accept", "skip", "filter")
-PER_VIDEO_STAGES = ("reconstruct",)
-ITERATION_STAGES = ("align",)
+
+
+class WorkspaceError(InputError):
+    """The workspace database cannot be read or written (corrupt, foreign, read-only, disk full)."""
 
 # Version 1: the first released layout. Kept verbatim so that the migration path is tested.
 SCHEMA_V1 = """
@@ -111,8 +130,45 @@ def _migrate_2_to_3(db: sqlite3.Connection) -> None:
     )
 
 
-MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3}
-SCHEMA_VERSION = 3
+def _migrate_3_to_4(db: sqlite3.Connection) -> None:
+    # v4: transforms stored with their frames named; a pose says whether it is a reference annotation
+    # (before: a fake identity alignment with reason "reference"); poses have no artifact file (per-frame
+    # poses are the reconstruction's cameras composed with world_from_obj); annotations record seconds.
+    def named(text: str, dst: str, src: str) -> str:
+        T = Similarity.from_matrix(np.asarray(json.loads(text), dtype=np.float64), dst=dst, src=src)
+        return transform_json(T)
+
+    refs = {(it, v) for it, v in db.execute("SELECT iteration, video_id FROM alignments WHERE reason = 'reference'")}
+    db.execute("DELETE FROM alignments WHERE reason = 'reference'")
+    for it, v in refs:
+        db.execute("DELETE FROM stage_status WHERE stage = 'align' AND iteration = ? AND video_id = ?", (it, v))
+    for it, v, ref, T in db.execute("SELECT iteration, video_id, reference_video, ref_from_src FROM alignments").fetchall():
+        if T is not None:
+            db.execute("UPDATE alignments SET ref_from_src = ?, artifact = NULL WHERE iteration = ? AND video_id = ?",
+                       (named(T, world_frame(ref), world_frame(v)), it, v))
+    db.execute("ALTER TABLE reference_annotations ADD COLUMN seconds REAL")
+    for v, T in db.execute("SELECT video_id, world_from_obj FROM reference_annotations").fetchall():
+        db.execute("UPDATE reference_annotations SET world_from_obj = ? WHERE video_id = ?", (named(T, world_frame(v), OBJ), v))
+    _exec_script(db, """
+        CREATE TABLE poses_v4 (
+            iteration INTEGER NOT NULL, video_id TEXT NOT NULL REFERENCES videos(video_id),
+            kind TEXT NOT NULL CHECK (kind IN ('reference', 'aligned')),
+            world_from_obj TEXT NOT NULL, extent TEXT NOT NULL, n_frames INTEGER NOT NULL,
+            PRIMARY KEY (iteration, video_id))
+        """)
+    for it, v, T, ext, n in db.execute("SELECT iteration, video_id, world_from_obj, extent, n_frames FROM poses").fetchall():
+        kind = "reference" if (it, v) in refs else "aligned"
+        db.execute("INSERT INTO poses_v4 VALUES (?, ?, ?, ?, ?, ?)", (it, v, kind, named(T, world_frame(v), OBJ), ext, n))
+    _exec_script(db, """
+        DROP TABLE poses;
+        ALTER TABLE poses_v4 RENAME TO poses;
+        CREATE INDEX stage_status_by_stage ON stage_status(stage, iteration, status);
+        CREATE INDEX decisions_by_iteration ON decisions(iteration, decision)
+        """)
+
+
+MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4}
+SCHEMA_VERSION = 4
 
 
 def now() -> str:
@@ -125,42 +181,16 @@ def safe_id(video_id: str) -> str:
     return f"{readable}-{hashlib.sha1(video_id.encode()).hexdigest()[:8]}"
 
 
-def matrix_json(T: Similarity) -> str:
-    return json.dumps(np.round(T.matrix, 12).tolist())
+def _extent_json(extent: Any) -> str:
+    e = np.asarray(extent, dtype=np.float64).reshape(-1)
+    if e.shape != (3,) or not np.all(np.isfinite(e)):
+        raise InputError(f"extent: expected 3 finite numbers, got {e.tolist()}")
+    return json.dumps(e.tolist())
 
 
-def similarity_from_json(text: str, dst: str = "", src: str = "") -> Similarity:
-    return Similarity.from_matrix(np.asarray(json.loads(text), dtype=np.float64), dst=dst, src=src)
-
-
-@dataclass(frozen=True)
-class Video:
-    video_id: str
-    category: str
-    source: str
-    format: str
-    n_frames: int | None
-
-
-@dataclass(frozen=True)
-class Cluster:
-    iteration: int
-    cluster: int
-    reference_video: str
-    size: int
-    category: str = ""
-
-
-@dataclass(frozen=True)
-class Annotation:
-    """A reference annotation: `world_from_obj` (rigid, in the reference's reconstruction world) and extent (3,)."""
-
-    video_id: str
-    iteration: int
-    world_from_obj: Similarity
-    extent: np.ndarray
-    who: str
-    source: str
+def _check_frames(T: Similarity, dst: str, src: str, what: str) -> None:
+    if T.dst != dst or T.src != src:
+        raise InputError(f"{what}: expected a transform {dst}_from_{src}, got {T.name}")
 
 
 class Workspace:
@@ -171,13 +201,20 @@ class Workspace:
         self.path = Path(path)
         self.db = db
 
+    @property
+    def db_path(self) -> Path:
+        return self.path / DB_NAME
+
     # ---- opening ---------------------------------------------------------------------------
     @staticmethod
     def _connect(db_path: Path) -> sqlite3.Connection:
-        db = sqlite3.connect(str(db_path), timeout=30.0, isolation_level=None)  # explicit transactions
-        db.execute("PRAGMA journal_mode=WAL")
-        db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable against process kills
-        db.execute("PRAGMA foreign_keys=ON")
+        try:
+            db = sqlite3.connect(str(db_path), timeout=30.0, isolation_level=None)  # explicit transactions
+            db.execute("PRAGMA journal_mode=WAL")
+            db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable against process kills
+            db.execute("PRAGMA foreign_keys=ON")
+        except sqlite3.Error as exc:
+            raise WorkspaceError(f"{db_path}: cannot open the workspace database ({exc})") from exc
         return db
 
     @classmethod
@@ -203,7 +240,12 @@ class Workspace:
             if config is not None and config != ws.config:
                 raise InputError(f"{db_path}: workspace already exists with a different --config; use a new workspace")
             return ws
-        path.mkdir(parents=True, exist_ok=True)
+        if path.exists() and not path.is_dir():
+            raise InputError(f"{path}: exists and is not a directory (a workspace is a directory)")
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise WorkspaceError(f"{path}: cannot create the workspace directory ({exc.strerror or exc})") from exc
         db = cls._connect(db_path)
         ws = cls(path, db)
         with ws.transaction():
@@ -219,17 +261,22 @@ class Workspace:
 
     @classmethod
     def open(cls, path: str | Path) -> "Workspace":
-        db_path = Path(path) / DB_NAME
-        if not db_path.exists():
+        path = Path(path)
+        db_path = path / DB_NAME
+        if not db_path.is_file():
             raise InputError(f"{path}: not an every9d workspace (no {DB_NAME}); create one with `every9d init`")
         db = cls._connect(db_path)
-        ws = cls(Path(path), db)
+        ws = cls(path, db)
         try:
+            tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            if "schema_version" not in tables or "meta" not in tables:
+                raise WorkspaceError(f"{db_path}: an SQLite file, but not an every9d workspace (no schema_version table)")
             version = ws.schema_version()
         except sqlite3.DatabaseError as exc:
-            raise InputError(f"{db_path}: not a readable workspace database ({exc})") from exc
+            db.close()
+            raise WorkspaceError(f"{db_path}: not a readable workspace database ({exc})") from exc
         if version > SCHEMA_VERSION:
-            raise InputError(f"{db_path}: schema version {version} is newer than this every9d ({SCHEMA_VERSION}); upgrade every9d")
+            raise WorkspaceError(f"{db_path}: schema version {version} is newer than this every9d ({SCHEMA_VERSION}); upgrade every9d")
         if version < SCHEMA_VERSION:
             with ws.transaction():
                 ws._migrate()
@@ -245,7 +292,7 @@ class Workspace:
         self.close()
 
     def schema_version(self) -> int:
-        return int(self.db.execute("SELECT version FROM schema_version").fetchone()[0])
+        return int(self._one("SELECT version FROM schema_version")[0])
 
     def _migrate(self) -> None:
         v = self.schema_version()
@@ -256,37 +303,59 @@ class Workspace:
 
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
-        """BEGIN IMMEDIATE ... COMMIT (ROLLBACK on error); nested uses join the outer transaction."""
+        """BEGIN IMMEDIATE ... COMMIT (ROLLBACK on error); nested uses join the outer transaction.
+        An SQLite failure (disk full, read-only file, I/O error) rolls back and is a WorkspaceError."""
         if self.db.in_transaction:
             yield self.db
             return
-        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            self.db.execute("BEGIN IMMEDIATE")
+        except sqlite3.Error as exc:
+            raise WorkspaceError(f"{self.db_path}: cannot write the workspace database ({exc})") from exc
         try:
             yield self.db
-        except BaseException:
-            self.db.execute("ROLLBACK")
+            self.db.execute("COMMIT")
+        except BaseException as exc:
+            if self.db.in_transaction:
+                self.db.execute("ROLLBACK")
+            if isinstance(exc, sqlite3.Error):
+                raise WorkspaceError(f"{self.db_path}: write failed and was rolled back ({exc})") from exc
             raise
-        self.db.execute("COMMIT")
+
+    def _rows(self, sql: str, params: tuple = ()) -> list[tuple]:
+        try:
+            return self.db.execute(sql, params).fetchall()
+        except sqlite3.DatabaseError as exc:
+            raise WorkspaceError(f"{self.db_path}: cannot read the workspace database ({exc})") from exc
+
+    def _one(self, sql: str, params: tuple = ()) -> tuple | None:
+        rows = self._rows(sql, params)
+        return rows[0] if rows else None
+
+    def _write(self, sql: str, params: tuple = ()) -> sqlite3.Cursor:
+        """One statement inside `transaction()` (its errors become a WorkspaceError there)."""
+        return self.db.execute(sql, params)
 
     # ---- meta / paths ------------------------------------------------------------------------
     def meta(self, key: str, default: str | None = None) -> str | None:
-        row = self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
+        row = self._one("SELECT value FROM meta WHERE key = ?", (key,))
         return default if row is None else row[0]
 
     def _set_meta(self, key: str, value: str) -> None:
-        self.db.execute("INSERT INTO meta(key, value) VALUES (?, ?) ON CONFLICT(key) DO UPDATE SET value = excluded.value", (key, value))
+        self._write("INSERT INTO meta(key, value) VALUES (?, ?) ON CONFLICT(key) DO UPDATE SET value = excluded.value", (key, value))
 
     @property
     def data_root(self) -> Path:
-        return Path(self.meta("data_root"))
+        return Path(self.meta("data_root") or "")
 
     @property
     def format(self) -> str:
-        return self.meta("format")
+        return self.meta("format") or ""
 
     @property
     def config(self) -> dict:
-        return json.loads(self.meta("config", "{}"))
+        """The config overrides given at `init` ({section: {field: value}})."""
+        return json.loads(self.meta("config", "{}") or "{}")
 
     @property
     def artifact_root(self) -> Path:
@@ -299,24 +368,27 @@ class Workspace:
     # ---- videos ------------------------------------------------------------------------------
     def add_video(self, video_id: str, category: str, source: str, n_frames: int | None) -> bool:
         """Register a video; returns False if it was already there (init is rerunnable)."""
-        cur = self.db.execute(
+        cur = self._write(
             "INSERT OR IGNORE INTO videos(video_id, category, source, format, n_frames, added_at) VALUES (?, ?, ?, ?, ?, ?)",
             (video_id, category, source, self.format, n_frames, now()),
         )
         return cur.rowcount == 1
 
     def videos(self) -> list[Video]:
-        rows = self.db.execute("SELECT video_id, category, source, format, n_frames FROM videos ORDER BY video_id")
-        return [Video(*r) for r in rows]
+        return [Video(*r) for r in self._rows("SELECT video_id, category, source, format, n_frames FROM videos ORDER BY video_id")]
 
     def video(self, video_id: str) -> Video:
-        r = self.db.execute("SELECT video_id, category, source, format, n_frames FROM videos WHERE video_id = ?", (video_id,)).fetchone()
+        r = self._one("SELECT video_id, category, source, format, n_frames FROM videos WHERE video_id = ?", (video_id,))
         if r is None:
             raise InputError(f"video '{video_id}' is not in workspace {self.path}")
         return Video(*r)
 
     def has_video(self, video_id: str) -> bool:
-        return self.db.execute("SELECT 1 FROM videos WHERE video_id = ?", (video_id,)).fetchone() is not None
+        return self._one("SELECT 1 FROM videos WHERE video_id = ?", (video_id,)) is not None
+
+    def categories(self) -> dict[str, str]:
+        """video_id -> category of every video."""
+        return dict(self._rows("SELECT video_id, category FROM videos"))
 
     # ---- stage status ------------------------------------------------------------------------
     def set_status(
@@ -324,57 +396,66 @@ class Workspace:
     ) -> None:
         if status not in STATUSES:
             raise ValueError(f"status must be one of {STATUSES}, got {status!r}")
-        self.db.execute(
+        self._write(
             "INSERT INTO stage_status(stage, iteration, video_id, status, error, artifacts, updated_at) VALUES (?, ?, ?, ?, ?, ?, ?) "
             "ON CONFLICT(stage, iteration, video_id) DO UPDATE SET status = excluded.status, error = excluded.error, "
             "artifacts = excluded.artifacts, updated_at = excluded.updated_at",
             (stage, iteration, video_id, status, error, json.dumps(artifacts) if artifacts is not None else None, now()),
         )
 
-    def stage_rows(self, stage: str, iteration: int = 0) -> dict[str, tuple[str, str | None, dict | None]]:
-        """video_id -> (status, error, artifacts) for one stage (and iteration)."""
-        rows = self.db.execute(
-            "SELECT video_id, status, error, artifacts FROM stage_status WHERE stage = ? AND iteration = ?", (stage, iteration)
-        )
-        return {v: (s, e, json.loads(a) if a else None) for v, s, e, a in rows}
+    def stage_rows(self, stage: str, iteration: int = 0) -> dict[str, StageRow]:
+        """video_id -> StageRow for one stage (and iteration)."""
+        rows = self._rows("SELECT video_id, status, error, artifacts FROM stage_status WHERE stage = ? AND iteration = ?", (stage, iteration))
+        return {v: StageRow(v, s, e, json.loads(a) if a else {}) for v, s, e, a in rows}
+
+    def stage_row(self, stage: str, video_id: str, iteration: int = 0) -> StageRow | None:
+        r = self._one("SELECT status, error, artifacts FROM stage_status WHERE stage = ? AND iteration = ? AND video_id = ?",
+                      (stage, iteration, video_id))
+        return None if r is None else StageRow(video_id, r[0], r[1], json.loads(r[2]) if r[2] else {})
+
+    def stage_counts(self, stage: str, iteration: int = 0) -> dict[str, int]:
+        """status -> number of videos, for one stage (and iteration)."""
+        return dict(self._rows("SELECT status, COUNT(*) FROM stage_status WHERE stage = ? AND iteration = ? GROUP BY status",
+                               (stage, iteration)))
 
     def done_videos(self, stage: str, iteration: int = 0) -> list[str]:
-        rows = self.db.execute(
-            "SELECT video_id FROM stage_status WHERE stage = ? AND iteration = ? AND status = 'done' ORDER BY video_id", (stage, iteration)
-        )
+        rows = self._rows("SELECT video_id FROM stage_status WHERE stage = ? AND iteration = ? AND status = 'done' ORDER BY video_id",
+                          (stage, iteration))
         return [r[0] for r in rows]
 
     def artifacts(self, stage: str, video_id: str, iteration: int = 0) -> dict:
-        row = self.db.execute(
-            "SELECT status, artifacts FROM stage_status WHERE stage = ? AND iteration = ? AND video_id = ?", (stage, iteration, video_id)
-        ).fetchone()
-        if row is None or row[0] != "done":
+        row = self.stage_row(stage, video_id, iteration)
+        if row is None or not row.done:
             raise InputError(f"video '{video_id}': stage {stage} is not done in workspace {self.path}")
-        return json.loads(row[1]) if row[1] else {}
+        return row.artifacts
 
     # ---- iterations and clusters -------------------------------------------------------------
     def current_iteration(self) -> int | None:
-        row = self.db.execute("SELECT MAX(iteration) FROM iterations").fetchone()
-        return None if row[0] is None else int(row[0])
+        row = self._one("SELECT MAX(iteration) FROM iterations")
+        return None if row is None or row[0] is None else int(row[0])
 
-    def iteration_info(self, iteration: int) -> dict:
-        row = self.db.execute(
+    def iteration_info(self, iteration: int) -> IterationInfo:
+        row = self._one(
             "SELECT iteration, status, k, budget, grouping, reference_method, seed, started_at, closed_at FROM iterations WHERE iteration = ?",
             (iteration,),
-        ).fetchone()
+        )
         if row is None:
             raise InputError(f"workspace {self.path} has no iteration {iteration}")
-        keys = ("iteration", "status", "k", "budget", "grouping", "reference_method", "seed", "started_at", "closed_at")
-        return dict(zip(keys, row))
+        return IterationInfo(*row)
 
     def iterations(self) -> list[int]:
-        return [r[0] for r in self.db.execute("SELECT iteration FROM iterations ORDER BY iteration")]
+        return [r[0] for r in self._rows("SELECT iteration FROM iterations ORDER BY iteration")]
 
     def open_iteration(self, iteration: int) -> None:
-        self.db.execute("INSERT OR IGNORE INTO iterations(iteration, status, started_at) VALUES (?, 'open', ?)", (iteration, now()))
+        self._write("INSERT OR IGNORE INTO iterations(iteration, status, started_at) VALUES (?, 'open', ?)", (iteration, now()))
 
     def close_iteration(self, iteration: int) -> None:
-        self.db.execute("UPDATE iterations SET status = 'closed', closed_at = ? WHERE iteration = ?", (now(), iteration))
+        self._write("UPDATE iterations SET status = 'closed', closed_at = ? WHERE iteration = ?", (now(), iteration))
+
+    def iteration_started(self, iteration: int) -> bool:
+        """Whether anything was annotated, aligned or decided in the iteration (it can no longer be reclustered)."""
+        return any(self._one(f"SELECT 1 FROM {t} WHERE iteration = ? LIMIT 1", (iteration,)) is not None
+                   for t in ("reference_annotations", "alignments", "decisions"))
 
     def write_clustering(
         self,
@@ -389,12 +470,12 @@ class Workspace:
         labels = np.asarray(labels)
         with self.transaction():
             self.open_iteration(iteration)
-            self.db.execute(
+            self._write(
                 "UPDATE iterations SET k = ?, budget = ?, grouping = ?, reference_method = ?, seed = ? WHERE iteration = ?",
                 (params.get("k"), params.get("budget"), params.get("grouping"), params.get("reference_method"), params.get("seed"), iteration),
             )
-            self.db.execute("DELETE FROM assignments WHERE iteration = ?", (iteration,))
-            self.db.execute("DELETE FROM clusters WHERE iteration = ?", (iteration,))
+            self._write("DELETE FROM assignments WHERE iteration = ?", (iteration,))
+            self._write("DELETE FROM clusters WHERE iteration = ?", (iteration,))
             self.db.executemany(
                 "INSERT INTO assignments(iteration, video_id, cluster, similarity) VALUES (?, ?, ?, ?)",
                 [(iteration, v, int(c), float(s)) for v, c, s in zip(video_ids, labels, similarity)],
@@ -406,7 +487,7 @@ class Workspace:
             )
 
     def clusters(self, iteration: int) -> list[Cluster]:
-        rows = self.db.execute(
+        rows = self._rows(
             "SELECT c.iteration, c.cluster, c.reference_video, c.size, v.category FROM clusters c "
             "JOIN videos v ON v.video_id = c.reference_video WHERE c.iteration = ? ORDER BY c.cluster",
             (iteration,),
@@ -414,129 +495,172 @@ class Workspace:
         return [Cluster(*r) for r in rows]
 
     def assignments(self, iteration: int) -> dict[str, int]:
-        rows = self.db.execute("SELECT video_id, cluster FROM assignments WHERE iteration = ? ORDER BY video_id", (iteration,))
-        return {v: c for v, c in rows}
+        """video_id -> cluster, in video-id order."""
+        return dict(self._rows("SELECT video_id, cluster FROM assignments WHERE iteration = ? ORDER BY video_id", (iteration,)))
+
+    def references_by_video(self, iteration: int) -> dict[str, str]:
+        """video_id -> its cluster's reference video, for every video of the iteration (one query)."""
+        return dict(self._rows(
+            "SELECT a.video_id, c.reference_video FROM assignments a JOIN clusters c ON c.iteration = a.iteration AND c.cluster = a.cluster "
+            "WHERE a.iteration = ?", (iteration,)))
 
     def reference_of(self, iteration: int, video_id: str) -> str | None:
-        row = self.db.execute(
+        row = self._one(
             "SELECT c.reference_video FROM assignments a JOIN clusters c ON c.iteration = a.iteration AND c.cluster = a.cluster "
             "WHERE a.iteration = ? AND a.video_id = ?",
             (iteration, video_id),
-        ).fetchone()
+        )
         return None if row is None else row[0]
 
     def references(self, iteration: int) -> set[str]:
-        return {r[0] for r in self.db.execute("SELECT reference_video FROM clusters WHERE iteration = ?", (iteration,))}
+        return {r[0] for r in self._rows("SELECT reference_video FROM clusters WHERE iteration = ?", (iteration,))}
 
     # ---- annotations -------------------------------------------------------------------------
-    def annotation(self, video_id: str) -> Annotation | None:
-        row = self.db.execute(
-            "SELECT video_id, iteration, world_from_obj, extent, who, source FROM reference_annotations WHERE video_id = ?", (video_id,)
-        ).fetchone()
-        if row is None:
-            return None
-        vid, it, T, ext, who, source = row
-        return Annotation(vid, it, similarity_from_json(T, dst="world", src="obj"), np.asarray(json.loads(ext)), who, source)
+    _ANN_COLS = "video_id, iteration, world_from_obj, extent, who, source, seconds, annotated_at"
 
-    def write_annotation(self, iteration: int, video_id: str, world_from_obj: Similarity, extent, who: str, source: str) -> None:
-        self.db.execute(
-            "INSERT INTO reference_annotations(video_id, iteration, world_from_obj, extent, source, annotated_at, who) "
-            "VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT(video_id) DO UPDATE SET iteration = excluded.iteration, "
+    @staticmethod
+    def _annotation(row: tuple) -> Annotation:
+        vid, it, T, ext, who, source, seconds, at = row
+        return Annotation(vid, it, transform_from_json(T), np.asarray(json.loads(ext), dtype=np.float64), who, source, seconds, at)
+
+    def annotation(self, video_id: str) -> Annotation | None:
+        row = self._one(f"SELECT {self._ANN_COLS} FROM reference_annotations WHERE video_id = ?", (video_id,))
+        return None if row is None else self._annotation(row)
+
+    def annotations(self, iteration: int | None = None) -> dict[str, Annotation]:
+        """video_id -> its annotation (of one iteration, or all)."""
+        where, params = ("WHERE iteration = ?", (iteration,)) if iteration is not None else ("", ())
+        return {r[0]: self._annotation(r) for r in self._rows(f"SELECT {self._ANN_COLS} FROM reference_annotations {where}", params)}
+
+    def write_annotation(self, iteration: int, video_id: str, world_from_obj: Similarity, extent, who: str, source: str,
+                         seconds: float | None = None) -> None:
+        _check_frames(world_from_obj, world_frame(video_id), OBJ, f"annotation of '{video_id}'")
+        self._write(
+            "INSERT INTO reference_annotations(video_id, iteration, world_from_obj, extent, source, annotated_at, who, seconds) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT(video_id) DO UPDATE SET iteration = excluded.iteration, "
             "world_from_obj = excluded.world_from_obj, extent = excluded.extent, source = excluded.source, "
-            "annotated_at = excluded.annotated_at, who = excluded.who",
-            (video_id, iteration, matrix_json(world_from_obj), json.dumps(np.asarray(extent, float).tolist()), source, now(), who),
+            "annotated_at = excluded.annotated_at, who = excluded.who, seconds = excluded.seconds",
+            (video_id, iteration, transform_json(world_from_obj), _extent_json(extent), source, now(), who, seconds),
         )
 
     # ---- alignments and poses ----------------------------------------------------------------
-    def write_alignment(
-        self,
-        iteration: int,
-        video_id: str,
-        reference: str,
-        ok: bool,
-        reason: str | None,
-        ref_from_src: Similarity | None,
-        scores: dict,
-        confidence: float | None,
-        artifact: str | None,
-    ) -> None:
-        self.db.execute(
+    _ALIGN_COLS = "video_id, iteration, reference_video, ok, reason, ref_from_src, scores, confidence"
+
+    @staticmethod
+    def _alignment(row: tuple) -> AlignmentRecord:
+        vid, it, ref, ok, reason, T, scores, conf = row
+        return AlignmentRecord(vid, it, ref, bool(ok), reason, None if T is None else transform_from_json(T),
+                               json.loads(scores) if scores else {}, conf)
+
+    def write_alignment(self, rec: AlignmentRecord) -> None:
+        if rec.ref_from_src is not None:
+            _check_frames(rec.ref_from_src, world_frame(rec.reference), world_frame(rec.video_id), f"alignment of '{rec.video_id}'")
+        if rec.ok != (rec.ref_from_src is not None):
+            raise InputError(f"alignment of '{rec.video_id}': ok={rec.ok} but ref_from_src is {rec.ref_from_src}")
+        self._write(
             "INSERT INTO alignments(iteration, video_id, reference_video, ok, reason, ref_from_src, scores, artifact, created_at, confidence) "
-            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT(iteration, video_id) DO UPDATE SET reference_video = excluded.reference_video, "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, NULL, ?, ?) ON CONFLICT(iteration, video_id) DO UPDATE SET reference_video = excluded.reference_video, "
             "ok = excluded.ok, reason = excluded.reason, ref_from_src = excluded.ref_from_src, scores = excluded.scores, "
-            "artifact = excluded.artifact, created_at = excluded.created_at, confidence = excluded.confidence",
-            (
-                iteration, video_id, reference, int(bool(ok)), reason,
-                None if ref_from_src is None else matrix_json(ref_from_src),
-                json.dumps(scores, sort_keys=True), artifact, now(), confidence,
-            ),
+            "created_at = excluded.created_at, confidence = excluded.confidence",
+            (rec.iteration, rec.video_id, rec.reference, int(rec.ok), rec.reason or None,
+             None if rec.ref_from_src is None else transform_json(rec.ref_from_src),
+             json.dumps(rec.scores, sort_keys=True), now(), rec.confidence),
         )
 
-    def alignment(self, iteration: int, video_id: str) -> dict | None:
-        row = self.db.execute(
-            "SELECT reference_video, ok, reason, ref_from_src, scores, confidence, artifact FROM alignments WHERE iteration = ? AND video_id = ?",
-            (iteration, video_id),
-        ).fetchone()
-        if row is None:
-            return None
-        ref, ok, reason, T, scores, conf, artifact = row
-        return {
-            "reference": ref, "ok": bool(ok), "reason": reason,
-            "ref_from_src": None if T is None else similarity_from_json(T, dst="ref_world", src="world"),
-            "scores": json.loads(scores) if scores else {}, "confidence": conf, "artifact": artifact,
-        }
+    def alignment(self, iteration: int, video_id: str) -> AlignmentRecord | None:
+        row = self._one(f"SELECT {self._ALIGN_COLS} FROM alignments WHERE iteration = ? AND video_id = ?", (iteration, video_id))
+        return None if row is None else self._alignment(row)
 
-    def write_pose(self, iteration: int, video_id: str, world_from_obj: Similarity, extent, n_frames: int, artifact: str) -> None:
-        self.db.execute(
-            "INSERT INTO poses(iteration, video_id, world_from_obj, extent, n_frames, artifact) VALUES (?, ?, ?, ?, ?, ?) "
-            "ON CONFLICT(iteration, video_id) DO UPDATE SET world_from_obj = excluded.world_from_obj, extent = excluded.extent, "
-            "n_frames = excluded.n_frames, artifact = excluded.artifact",
-            (iteration, video_id, matrix_json(world_from_obj), json.dumps(np.asarray(extent, float).tolist()), int(n_frames), artifact),
+    def alignments(self, iteration: int) -> dict[str, AlignmentRecord]:
+        return {r[0]: self._alignment(r) for r in self._rows(f"SELECT {self._ALIGN_COLS} FROM alignments WHERE iteration = ?", (iteration,))}
+
+    _POSE_COLS = "video_id, iteration, kind, world_from_obj, extent, n_frames"
+
+    @staticmethod
+    def _pose(row: tuple) -> PoseRecord:
+        vid, it, kind, T, ext, n = row
+        return PoseRecord(vid, it, kind, transform_from_json(T), np.asarray(json.loads(ext), dtype=np.float64), n)
+
+    def write_pose(self, rec: PoseRecord) -> None:
+        _check_frames(rec.world_from_obj, world_frame(rec.video_id), OBJ, f"pose of '{rec.video_id}'")
+        if rec.kind not in POSE_KINDS:
+            raise InputError(f"pose of '{rec.video_id}': kind must be one of {POSE_KINDS}, got {rec.kind!r}")
+        if abs(rec.world_from_obj.scale - 1.0) > 1e-9:
+            raise InputError(f"pose of '{rec.video_id}': world_from_obj must be rigid, got scale {rec.world_from_obj.scale}")
+        self._write(
+            "INSERT INTO poses(iteration, video_id, kind, world_from_obj, extent, n_frames) VALUES (?, ?, ?, ?, ?, ?) "
+            "ON CONFLICT(iteration, video_id) DO UPDATE SET kind = excluded.kind, world_from_obj = excluded.world_from_obj, "
+            "extent = excluded.extent, n_frames = excluded.n_frames",
+            (rec.iteration, rec.video_id, rec.kind, transform_json(rec.world_from_obj), _extent_json(rec.extent), int(rec.n_frames)),
         )
 
-    def pose(self, iteration: int, video_id: str) -> dict | None:
-        row = self.db.execute(
-            "SELECT world_from_obj, extent, n_frames, artifact FROM poses WHERE iteration = ? AND video_id = ?", (iteration, video_id)
-        ).fetchone()
-        if row is None:
-            return None
-        T, ext, n, artifact = row
-        return {"world_from_obj": similarity_from_json(T, dst="world", src="obj"), "extent": np.asarray(json.loads(ext)), "n_frames": n, "artifact": artifact}
+    def pose(self, iteration: int, video_id: str) -> PoseRecord | None:
+        row = self._one(f"SELECT {self._POSE_COLS} FROM poses WHERE iteration = ? AND video_id = ?", (iteration, video_id))
+        return None if row is None else self._pose(row)
+
+    def poses(self, iteration: int | None = None) -> dict[tuple[int, str], PoseRecord]:
+        """(iteration, video_id) -> pose, for one iteration or all."""
+        where, params = ("WHERE iteration = ?", (iteration,)) if iteration is not None else ("", ())
+        return {(r[1], r[0]): self._pose(r) for r in self._rows(f"SELECT {self._POSE_COLS} FROM poses {where}", params)}
 
     # ---- decisions ---------------------------------------------------------------------------
     def write_decision(self, iteration: int, video_id: str, decision: str, reason: str | None, who: str) -> None:
         if decision not in DECISIONS:
             raise InputError(f"decision for '{video_id}': expected one of {', '.join(DECISIONS)}, got {decision!r}")
-        self.db.execute(
+        self._write(
             "INSERT INTO decisions(iteration, video_id, decision, reason, decided_at, who) VALUES (?, ?, ?, ?, ?, ?) "
             "ON CONFLICT(iteration, video_id) DO UPDATE SET decision = excluded.decision, reason = excluded.reason, "
             "decided_at = excluded.decided_at, who = excluded.who",
             (iteration, video_id, decision, reason, now(), who),
         )
 
-    def decisions(self, iteration: int) -> dict[str, tuple[str, str | None, str]]:
-        rows = self.db.execute("SELECT video_id, decision, reason, who FROM decisions WHERE iteration = ?", (iteration,))
-        return {v: (d, r, w) for v, d, r, w in rows}
+    def delete_decision(self, iteration: int, video_id: str) -> bool:
+        """Take a decision back (undo); returns whether there was one."""
+        return self._write("DELETE FROM decisions WHERE iteration = ? AND video_id = ?", (iteration, video_id)).rowcount == 1
 
-    def final_decisions(self) -> dict[str, tuple[int, str]]:
-        """video_id -> (iteration, decision) of each video's latest decision."""
-        rows = self.db.execute(
-            "SELECT video_id, iteration, decision FROM decisions d WHERE iteration = "
+    def decision(self, iteration: int, video_id: str) -> Decision | None:
+        row = self._one("SELECT video_id, iteration, decision, reason, who, decided_at FROM decisions WHERE iteration = ? AND video_id = ?",
+                        (iteration, video_id))
+        return None if row is None else Decision(*row)
+
+    def decisions(self, iteration: int) -> dict[str, Decision]:
+        rows = self._rows("SELECT video_id, iteration, decision, reason, who, decided_at FROM decisions WHERE iteration = ?", (iteration,))
+        return {r[0]: Decision(*r) for r in rows}
+
+    def final_decisions(self) -> dict[str, Decision]:
+        """video_id -> each video's latest decision (over all iterations)."""
+        rows = self._rows(
+            "SELECT video_id, iteration, decision, reason, who, decided_at FROM decisions d WHERE iteration = "
             "(SELECT MAX(iteration) FROM decisions d2 WHERE d2.video_id = d.video_id)"
         )
-        return {v: (it, d) for v, it, d in rows}
+        return {r[0]: Decision(*r) for r in rows}
+
+    def queue_rows(self, iteration: int) -> list[QueueRow]:
+        """Videos of the iteration with an alignment attempt (done or failed) and no decision, with only the
+        columns the verification queue needs (no transform is parsed)."""
+        rows = self._rows(
+            "SELECT s.video_id, a.reference_video, COALESCE(a.ok, 0) AND p.video_id IS NOT NULL, a.confidence, "
+            "COALESCE(a.reason, s.error) FROM stage_status s "
+            "JOIN assignments asg ON asg.iteration = s.iteration AND asg.video_id = s.video_id "
+            "LEFT JOIN alignments a ON a.iteration = s.iteration AND a.video_id = s.video_id "
+            "LEFT JOIN poses p ON p.iteration = s.iteration AND p.video_id = s.video_id "
+            "LEFT JOIN decisions d ON d.iteration = s.iteration AND d.video_id = s.video_id "
+            "WHERE s.stage = 'align' AND s.iteration = ? AND s.status IN ('done', 'failed') AND d.video_id IS NULL",
+            (iteration,),
+        )
+        return [QueueRow(v, ref, bool(ok), conf, reason) for v, ref, ok, conf, reason in rows]
 
     # ---- dumps for comparisons ---------------------------------------------------------------
     def dump(self, exclude_columns: Iterable[str] = ("added_at", "updated_at", "started_at", "closed_at", "annotated_at", "created_at", "decided_at")) -> dict[str, list[tuple]]:
         """All tables as sorted row lists, without time stamps (for comparing two runs)."""
         exclude = set(exclude_columns)
         out = {}
-        tables = [r[0] for r in self.db.execute("SELECT name FROM sqlite_master WHERE type = 'table' ORDER BY name")]
+        tables = [r[0] for r in self._rows("SELECT name FROM sqlite_master WHERE type = 'table' ORDER BY name")]
         for t in tables:
-            cols = [c[1] for c in self.db.execute(f"PRAGMA table_info({t})") if c[1] not in exclude]
+            cols = [c[1] for c in self._rows(f"PRAGMA table_info({t})") if c[1] not in exclude]
             if t == "meta":
-                rows = self.db.execute("SELECT key, value FROM meta WHERE key NOT IN ('created_at', 'data_root', 'artifacts')").fetchall()
+                rows = self._rows("SELECT key, value FROM meta WHERE key NOT IN ('created_at', 'data_root', 'artifacts')")
             else:
-                rows = self.db.execute(f"SELECT {', '.join(cols)} FROM {t}").fetchall()
+                rows = self._rows(f"SELECT {', '.join(cols)} FROM {t}")
             out[t] = sorted(rows, key=repr)
         return out

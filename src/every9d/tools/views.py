@@ -265,7 +265,7 @@ def view_info(ws, video_id: str, iteration: int | None = None) -> ViewInfo:
             break
     ann = ws.annotation(video_id)
     if pose is not None:
-        T, extent, source = pose["world_from_obj"], pose["extent"], "pose"
+        T, extent, source = pose.world_from_obj, pose.extent, "pose"
     elif ann is not None and (iteration is None or ann.iteration == iteration):
         T, extent, source, it = ann.world_from_obj, ann.extent, "annotation", ann.iteration
     else:
@@ -273,18 +273,20 @@ def view_info(ws, video_id: str, iteration: int | None = None) -> ViewInfo:
         raise InputError(f"video '{video_id}': no propagated pose or annotation {where} of workspace {ws.path}")
     decision = reason = confidence = None
     if it is not None:
-        decision, reason = ws.decisions(it).get(video_id, (None, None, None))[:2]
+        d = ws.decision(it, video_id)
+        decision, reason = (d.decision, d.reason) if d is not None else (None, None)
         a = ws.alignment(it, video_id)
-        confidence = None if a is None or a["confidence"] is None else float(a["confidence"])
-    reference = ann is not None and it is not None and ann.iteration == it
+        confidence = None if a is None or a.confidence is None else float(a.confidence)
+    reference = (pose is not None and pose.kind == "reference") or (pose is None and ann is not None)
     return ViewInfo(video_id, video.category, it, source, T, np.asarray(extent, np.float64), decision, reason, confidence, reference)
 
 
 def object_cloud(ws, video_id: str) -> tuple[np.ndarray, np.ndarray | None]:
     """(points (M, 3) world, colours (M, 3) uint8 or None) of a video's reconstruction artifact."""
+    from every9d.pipeline.artifacts import VideoArtifacts
     from every9d.reconstruction.types import ObjectReconstruction
 
-    path = ws.video_dir(video_id) / ws.artifacts("reconstruct", video_id)["recon"]
+    path = ws.video_dir(video_id) / VideoArtifacts.from_dict(ws.artifacts("reconstruct", video_id), video_id).recon
     recon = ObjectReconstruction.load(path)
     if len(recon.object_points) == 0:
         raise InputError(f"video '{video_id}': {path} has no object points to show")
@@ -352,15 +354,19 @@ def showcase_videos(ws, n: int = 12) -> list[str]:
     """Up to n accepted videos, one per category first (round-robin over categories), within a
     category propagated poses before references, most confident first."""
     final = ws.final_decisions()
+    poses = ws.poses()
+    categories = ws.categories()
+    alignments: dict[int, dict] = {}
     by_cat: dict[str, list[tuple]] = {}
-    for vid, (it, decision) in final.items():
-        if decision != "accept" or ws.pose(it, vid) is None:
+    for vid, d in final.items():
+        pose = poses.get((d.iteration, vid))
+        if d.decision != "accept" or pose is None:
             continue
-        ann = ws.annotation(vid)
-        is_ref = ann is not None and ann.iteration == it
-        a = ws.alignment(it, vid) or {}
-        conf = a.get("confidence")
-        by_cat.setdefault(ws.video(vid).category, []).append((is_ref, -(conf if conf is not None else -1.0), vid))
+        if d.iteration not in alignments:
+            alignments[d.iteration] = ws.alignments(d.iteration)
+        a = alignments[d.iteration].get(vid)
+        conf = a.confidence if a is not None else None
+        by_cat.setdefault(categories[vid], []).append((pose.kind == "reference", -(conf if conf is not None else -1.0), vid))
     queues = [sorted(v) for _, v in sorted(by_cat.items())]
     out: list[str] = []
     depth = 0
@@ -378,8 +384,8 @@ def default_videos(ws, limit: int = 24) -> tuple[list[str], str]:
     (video ids, a phrase saying which)."""
     from every9d.pipeline.stages import verification_queue
 
-    queue = [r["video_id"] for r in verification_queue(ws) if r["ok"]]
+    queue = [r.video_id for r in verification_queue(ws) if r.ok]
     if queue:
         return queue[:limit], "awaiting verification"
-    accepted = sorted(v for v, (_, d) in ws.final_decisions().items() if d == "accept")
+    accepted = sorted(v for v, d in ws.final_decisions().items() if d.decision == "accept")
     return accepted[:limit], "accepted"

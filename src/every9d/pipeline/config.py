@@ -1,0 +1,110 @@
+"""The pipeline's configuration: one typed `PipelineConfig` with a section per stage.
+
+A workspace stores only the overrides a user gave (`every9d init --set SECTION.FIELD=VALUE`, `--config
+FILE`), as JSON; `PipelineConfig.from_dict` turns them into the dataclasses, so a default changed in a
+later every9d applies to fields nobody set. Unknown sections or fields, and invalid values, are errors
+naming the field (before anything runs).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from every9d.alignment.config import AlignConfig
+from every9d.clustering.kmeans import KMeansConfig
+from every9d.errors import InputError
+from every9d.features.config import FeatureConfig
+from every9d.reconstruction.config import ReconstructionConfig
+from every9d.reconstruction.surface import SurfaceConfig
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Every stage's settings. Sections: reconstruction, surface, features, alignment, kmeans."""
+
+    reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)
+    surface: SurfaceConfig = field(default_factory=SurfaceConfig)
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    alignment: AlignConfig = field(default_factory=AlignConfig)
+    kmeans: KMeansConfig = field(default_factory=KMeansConfig)
+
+    @classmethod
+    def sections(cls) -> list[str]:
+        return [f.name for f in dataclasses.fields(cls)]
+
+    @classmethod
+    def from_dict(cls, overrides: dict | None, where: str = "--config") -> "PipelineConfig":
+        """The defaults with `overrides` ({section: {field: value}}; nested dicts build nested dataclasses)."""
+        overrides = overrides or {}
+        if not isinstance(overrides, dict):
+            raise InputError(f"{where}: expected a JSON object of sections, got {type(overrides).__name__}")
+        unknown = sorted(set(overrides) - set(cls.sections()))
+        if unknown:
+            raise InputError(f"{where}: unknown section(s) {', '.join(unknown)}; expected {', '.join(cls.sections())}")
+        types = {f.name: f.default_factory for f in dataclasses.fields(cls)}  # type: ignore[misc]
+        built = {name: build_config(type(types[name]()), overrides.get(name, {}), f"{where} {name}") for name in types}
+        return cls(**built)
+
+
+def build_config(cls: type, overrides: dict, where: str) -> Any:
+    """An instance of dataclass `cls` with `overrides` (nested dicts build nested dataclasses); an unknown
+    field is an error naming `where`."""
+    if not isinstance(overrides, dict):
+        raise InputError(f"{where}: expected a JSON object of {cls.__name__} fields, got {type(overrides).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(overrides) - set(fields))
+    if unknown:
+        raise InputError(f"{where}: unknown {cls.__name__} field(s) {', '.join(unknown)}; known: {', '.join(fields)}")
+    kwargs = {}
+    for name, value in overrides.items():
+        f = fields[name]
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default  # type: ignore[misc]
+        if dataclasses.is_dataclass(default) and isinstance(value, dict):
+            value = build_config(type(default), value, f"{where}.{name}")
+        kwargs[name] = value
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise InputError(f"{where}: {exc}") from exc
+
+
+def load_config_file(path: str | Path | None) -> dict:
+    """The overrides in a `--config` JSON file (validated now, not in the middle of a stage)."""
+    if path is None:
+        return {}
+    p = Path(path)
+    try:
+        config = json.loads(p.read_text())
+    except OSError as exc:
+        raise InputError(f"--config {p}: cannot read ({exc})") from exc
+    except json.JSONDecodeError as exc:
+        raise InputError(f"--config {p}: line {exc.lineno}: not valid JSON ({exc.msg})") from exc
+    PipelineConfig.from_dict(config, f"--config {p}")
+    return config
+
+
+def parse_overrides(settings: list[str], base: dict | None = None) -> dict:
+    """Merge `SECTION.FIELD[.SUBFIELD]=VALUE` settings into an overrides dict (values parsed as JSON where
+    they parse, e.g. `32`, `true`, `null`, `{"path": "/models/dinov3"}`, else strings)."""
+    config = json.loads(json.dumps(base or {}))
+    for item in settings:
+        key, sep, raw = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or len(parts) < 2 or not all(parts):
+            raise InputError(f"--set {item!r}: expected SECTION.FIELD=VALUE, e.g. reconstruction.backend=colmap")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        node = config
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise InputError(f"--set {item!r}: {part} is not a section")
+        node[parts[-1]] = value
+    PipelineConfig.from_dict(config, "--set")
+    return config

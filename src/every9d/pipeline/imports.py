@@ -1,0 +1,105 @@
+"""Parsers of the two human-stage files: reference annotations and verification decisions (JSONL).
+
+Every line is validated before anything is written; a malformed line is one error naming `file:line`
+and what was expected.
+
+    annotations: {"video_id", "R" (3x3 world_from_obj, columns LEFT/BACK/TOP, in the video's
+                  reconstruction world), "t" (3, the box centre), "extent" (3, positive)}
+    decisions:   {"video_id", "decision": "accept" | "skip" | "filter", "reason"?: str}
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from every9d.errors import InputError
+from every9d.geometry import OBJ, Similarity, check_rotation, world_frame
+from every9d.pipeline.records import DECISIONS, DecisionKind
+
+
+@dataclass(frozen=True)
+class AnnotationLine:
+    where: str  # "file:line"
+    video_id: str
+    world_from_obj: Similarity  # world:<video>_from_obj
+    extent: np.ndarray
+
+
+@dataclass(frozen=True)
+class DecisionLine:
+    where: str
+    video_id: str
+    decision: DecisionKind
+    reason: str | None
+
+
+def read_jsonl(path: str | Path) -> list[tuple[int, dict]]:
+    """(line number, object) for every non-empty line; a malformed line is an error naming file:line."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not a UTF-8 text file ({exc.reason})") from exc
+    out = []
+    for i, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            obj = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{path}:{i}: not valid JSON ({exc.msg})") from exc
+        if not isinstance(obj, dict):
+            raise InputError(f"{path}:{i}: expected a JSON object, got {type(obj).__name__}")
+        out.append((i, obj))
+    return out
+
+
+def _array(value, shape, what: str) -> np.ndarray:
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{what}: expected numbers of shape {shape}, got {value!r}") from None
+    if a.shape != shape or not np.all(np.isfinite(a)):
+        raise InputError(f"{what}: expected finite numbers of shape {shape}, got shape {a.shape}")
+    return a
+
+
+def parse_annotation(obj: dict, where: str) -> AnnotationLine:
+    for key in ("video_id", "R", "t", "extent"):
+        if key not in obj:
+            raise InputError(f"{where}: missing key {key!r} (expected video_id, R, t, extent)")
+    vid = obj["video_id"]
+    if not isinstance(vid, str) or not vid:
+        raise InputError(f"{where}: video_id must be a non-empty string, got {vid!r}")
+    R = check_rotation(_array(obj["R"], (3, 3), f"{where}: R"), what=f"{where}: R")
+    t = _array(obj["t"], (3,), f"{where}: t")
+    extent = _array(obj["extent"], (3,), f"{where}: extent")
+    if np.any(extent <= 0):
+        raise InputError(f"{where}: extent must be positive, got {extent.tolist()}")
+    return AnnotationLine(where, vid, Similarity(R, t, 1.0, dst=world_frame(vid), src=OBJ), extent)
+
+
+def parse_decision(obj: dict, where: str) -> DecisionLine:
+    for key in ("video_id", "decision"):
+        if key not in obj:
+            raise InputError(f"{where}: missing key {key!r} (expected video_id, decision, reason?)")
+    if obj["decision"] not in DECISIONS:
+        raise InputError(f"{where}: decision must be one of {', '.join(DECISIONS)}, got {obj['decision']!r}")
+    reason = obj.get("reason")
+    if reason is not None and not isinstance(reason, str):
+        raise InputError(f"{where}: reason must be a string, got {reason!r}")
+    return DecisionLine(where, str(obj["video_id"]), obj["decision"], reason)
+
+
+def read_annotations(path: str | Path) -> list[AnnotationLine]:
+    return [parse_annotation(obj, f"{path}:{i}") for i, obj in read_jsonl(path)]
+
+
+def read_decisions(path: str | Path) -> list[DecisionLine]:
+    return [parse_decision(obj, f"{path}:{i}") for i, obj in read_jsonl(path)]

@@ -1,0 +1,142 @@
+"""What the workspace stores, as typed records (frozen dataclasses). `Workspace` returns these and only
+these; transforms come back as `Similarity` with their frames named (`every9d.geometry.frames`)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from every9d.cache import json_default
+from every9d.errors import InputError
+from every9d.geometry import Similarity
+
+Status = Literal["pending", "done", "failed"]
+DecisionKind = Literal["accept", "skip", "filter"]
+PoseKind = Literal["reference", "aligned"]
+STATUSES: tuple[Status, ...] = ("pending", "done", "failed")
+DECISIONS: tuple[DecisionKind, ...] = ("accept", "skip", "filter")
+POSE_KINDS: tuple[PoseKind, ...] = ("reference", "aligned")
+
+
+def transform_json(T: Similarity) -> str:
+    """A named transform as stored: {"dst", "src", "R", "t", "scale"} (exact floats)."""
+    if not T.dst or not T.src:
+        raise InputError(f"cannot store the unnamed transform {T.name}: name its frames (every9d.geometry.frames)")
+    return json.dumps(T.to_dict(), default=json_default)
+
+
+def transform_from_json(text: str) -> Similarity:
+    return Similarity.from_dict(json.loads(text))
+
+
+@dataclass(frozen=True)
+class Video:
+    video_id: str
+    category: str
+    source: str
+    format: str
+    n_frames: int | None
+
+
+@dataclass(frozen=True)
+class StageRow:
+    """One video's state in one stage (and iteration); `artifacts` names its files (stage-specific keys)."""
+
+    video_id: str
+    status: Status
+    error: str | None = None
+    artifacts: dict = field(default_factory=dict)
+
+    @property
+    def done(self) -> bool:
+        return self.status == "done"
+
+
+@dataclass(frozen=True)
+class IterationInfo:
+    iteration: int
+    status: Literal["open", "closed"]
+    k: int | None
+    budget: int | None
+    grouping: str | None
+    reference_method: str | None
+    seed: int | None
+    started_at: str
+    closed_at: str | None
+
+
+@dataclass(frozen=True)
+class Cluster:
+    iteration: int
+    cluster: int
+    reference_video: str
+    size: int
+    category: str = ""
+
+
+@dataclass(frozen=True)
+class Annotation:
+    """A reference annotation: rigid `world_from_obj` (world:<video>_from_obj, columns of R = LEFT/BACK/TOP,
+    t = box centre) and extent (3,), who gave it, from where, and the seconds it took (None if unknown)."""
+
+    video_id: str
+    iteration: int
+    world_from_obj: Similarity
+    extent: np.ndarray
+    who: str
+    source: str
+    seconds: float | None = None
+    annotated_at: str = ""
+
+
+@dataclass(frozen=True)
+class AlignmentRecord:
+    """A video's alignment to its reference in one iteration: `ref_from_src` (world:<ref>_from_world:<video>)
+    when ok, else `reason` says why not."""
+
+    video_id: str
+    iteration: int
+    reference: str
+    ok: bool
+    reason: str | None
+    ref_from_src: Similarity | None
+    scores: dict
+    confidence: float | None
+
+
+@dataclass(frozen=True)
+class PoseRecord:
+    """A video's 9D annotation in one iteration: rigid world:<video>_from_obj and extent; `kind` says
+    whether a person annotated it ("reference") or alignment propagated it ("aligned")."""
+
+    video_id: str
+    iteration: int
+    kind: PoseKind
+    world_from_obj: Similarity
+    extent: np.ndarray
+    n_frames: int
+
+
+@dataclass(frozen=True)
+class Decision:
+    video_id: str
+    iteration: int
+    decision: DecisionKind
+    reason: str | None
+    who: str
+    decided_at: str = ""
+
+
+@dataclass(frozen=True)
+class QueueRow:
+    """A video awaiting verification: its alignment's reference, whether it has a pose to accept, its
+    confidence and, when it failed, why (read with one query, without parsing any transform)."""
+
+    video_id: str
+    reference: str | None
+    ok: bool
+    confidence: float | None
+    reason: str | None

@@ -1,0 +1,86 @@
+"""Stage 3: a person (or the simulation) annotates each reference's 9D pose; the reference is accepted
+with it. World frame of an annotation: the reference's reconstruction (world:<reference>)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from every9d.errors import InputError
+from every9d.geometry import OBJ, Similarity, world_frame
+from every9d.pipeline.imports import read_annotations
+from every9d.pipeline.poses import recon_cameras
+from every9d.pipeline.records import PoseRecord
+from every9d.pipeline.workspace import Workspace
+
+
+@dataclass(frozen=True)
+class PendingReference:
+    video_id: str
+    cluster: int
+    category: str
+
+
+def pending_references(ws: Workspace, iteration: int | None = None) -> list[PendingReference]:
+    """References of the iteration that have neither an annotation of that iteration nor a decision
+    (what `every9d references --json` prints). An annotation from an earlier iteration (a reference
+    whose verifier skipped it) does not count for a re-chosen reference."""
+    iteration = iteration or ws.current_iteration()
+    if iteration is None:
+        return []
+    decided = ws.decisions(iteration)
+    annotated = ws.annotations(iteration)
+    return [PendingReference(c.reference_video, c.cluster, c.category) for c in ws.clusters(iteration)
+            if c.reference_video not in annotated and c.reference_video not in decided]
+
+
+def check_annotation(video_id: str, world_from_obj: Similarity, extent) -> tuple[Similarity, np.ndarray]:
+    """The annotation as stored (world:<video>_from_obj, rigid; extent 3 positive numbers) or an error."""
+    where = f"annotation of '{video_id}'"
+    if world_from_obj.src not in ("", OBJ) or world_from_obj.dst not in ("", world_frame(video_id)):
+        raise InputError(f"{where}: expected world:{video_id}_from_obj, got {world_from_obj.name}")
+    if abs(world_from_obj.scale - 1) > 1e-6:
+        raise InputError(f"{where}: world_from_obj must be rigid (scale 1), got scale {world_from_obj.scale:.4g}")
+    extent = np.asarray(extent, dtype=np.float64).reshape(-1)
+    if extent.shape != (3,) or not np.all(np.isfinite(extent)) or np.any(extent <= 0):
+        raise InputError(f"{where}: extent must be 3 positive numbers, got {extent.tolist()}")
+    return world_from_obj.renamed(dst=world_frame(video_id), src=OBJ).rigid(), extent
+
+
+def annotate_reference(ws: Workspace, video_id: str, world_from_obj: Similarity, extent, who: str, source: str,
+                       seconds: float | None = None, n_frames: int | None = None) -> None:
+    """Record a reference's annotation and accept the reference with it (its pose in every frame is the
+    annotation), in one transaction. `n_frames` saves reading the reconstruction when the caller knows it."""
+    iteration = ws.current_iteration()
+    if iteration is None or ws.reference_of(iteration, video_id) != video_id:
+        raise InputError(f"video '{video_id}' is not a reference of the current iteration ({iteration})")
+    decided = ws.decision(iteration, video_id)
+    if decided is not None and decided.decision in ("filter", "skip"):
+        raise InputError(f"reference '{video_id}' was already {decided.decision}ed in iteration {iteration}")
+    T, extent = check_annotation(video_id, world_from_obj, extent)
+    if n_frames is None:
+        n_frames = len(recon_cameras(ws, video_id)[0])
+    with ws.transaction():
+        ws.write_annotation(iteration, video_id, T, extent, who, source, seconds)
+        ws.write_pose(PoseRecord(video_id, iteration, "reference", T, extent, n_frames))
+        ws.write_decision(iteration, video_id, "accept", "reference (annotated)", who)
+
+
+def import_annotations(ws: Workspace, path: str | Path, who: str = "annotator") -> tuple[int, list[str]]:
+    """Apply an annotations JSONL file (every line is validated before anything is written).
+    Returns (number applied, notes about lines that were skipped)."""
+    path = Path(path)
+    lines = read_annotations(path)
+    pending = {r.video_id for r in pending_references(ws)}
+    applied, notes = 0, []
+    for line in lines:
+        if line.video_id not in pending:
+            why = "already annotated" if ws.annotation(line.video_id) is not None else "not a reference awaiting annotation"
+            notes.append(f"{line.where}: skipped '{line.video_id}' ({why})")
+            continue
+        annotate_reference(ws, line.video_id, line.world_from_obj, line.extent, who, f"file:{path.name}")
+        pending.discard(line.video_id)
+        applied += 1
+    return applied, notes

@@ -1,0 +1,98 @@
+"""Stages 2-3 per iteration: cluster the iteration's videos by their embeddings (or group them by their
+true categories, the baseline) and choose one reference per cluster (medoid or random)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import numpy as np
+
+from every9d.errors import InputError
+from every9d.pipeline.artifacts import VideoArtifacts
+from every9d.pipeline.config import PipelineConfig
+from every9d.pipeline.driver import StageReport
+from every9d.pipeline.workspace import Workspace
+
+Grouping = Literal["kmeans", "category"]
+GROUPINGS: tuple[Grouping, ...] = ("kmeans", "category")
+
+
+def iteration_pool(ws: Workspace, iteration: int) -> list[str]:
+    """Videos to cluster in `iteration`: all reconstructed ones in the first, the skipped ones after."""
+    if iteration == 1:
+        return ws.done_videos("reconstruct")
+    prev = ws.decisions(iteration - 1)
+    return sorted(v for v in ws.assignments(iteration - 1) if v in prev and prev[v].decision == "skip")
+
+
+def load_embeddings(ws: Workspace, video_ids: list[str]) -> np.ndarray:
+    """(N, D) float32 embeddings of reconstructed videos, in the given order."""
+    from every9d.features.embedding import load_embedding
+
+    rows = ws.stage_rows("reconstruct")
+    out = []
+    for vid in video_ids:
+        row = rows.get(vid)
+        if row is None or not row.done:
+            raise InputError(f"video '{vid}' is not reconstructed (run `every9d reconstruct`)")
+        out.append(load_embedding(ws.video_dir(vid) / VideoArtifacts.from_dict(row.artifacts, vid).embedding))
+    dims = {len(e) for e in out}
+    if len(dims) > 1:
+        raise InputError(f"embeddings have different dimensions {sorted(dims)}; were they made with different feature configs?")
+    return np.stack(out)
+
+
+def run_cluster(ws: Workspace, k: int | None = None, budget: int | None = None, grouping: str = "kmeans",
+                reference: str = "medoid", seed: int = 0, redo: bool = False) -> StageReport:
+    """Cluster the current iteration's pool and choose references (one transaction).
+
+    `k` clusters directly, or `budget` references (k = min(budget, pool size)); grouping "category"
+    groups by the videos' categories instead (the ground-truth baseline) and ignores k/budget.
+    """
+    from every9d.clustering import group_labels, k_for_budget, select_references, spherical_kmeans
+
+    if grouping not in GROUPINGS:
+        raise InputError(f"--grouping: expected one of {', '.join(GROUPINGS)}, got {grouping!r}")
+    if reference not in ("medoid", "random"):
+        raise InputError(f"--reference: expected medoid or random, got {reference!r}")
+    iteration = ws.current_iteration() or 1
+    report = StageReport("cluster", iteration)
+    if ws.current_iteration() and ws.iteration_info(iteration).status == "closed":
+        raise InputError(f"iteration {iteration} is closed and nothing was left to iterate on")
+    clusters = ws.clusters(iteration)
+    if clusters:
+        if not redo:
+            report.already = len(ws.assignments(iteration))
+            report.notes.append(f"iteration {iteration} is already clustered ({len(clusters)} clusters); --redo reclusters it")
+            return report
+        if ws.iteration_started(iteration):
+            raise InputError(f"iteration {iteration} already has annotations, alignments or decisions; it cannot be reclustered")
+    pool = iteration_pool(ws, iteration)
+    if not pool:
+        raise InputError(f"iteration {iteration}: no videos to cluster (run `every9d reconstruct` first, or nothing was skipped)")
+    if grouping == "kmeans":
+        if (k is None) == (budget is None):
+            raise InputError("cluster: give exactly one of --k N or --budget N")
+        k = int(k) if k is not None else k_for_budget(int(budget), len(pool))  # type: ignore[arg-type]
+        if not 1 <= k <= len(pool):
+            raise InputError(f"--k {k}: expected 1..{len(pool)} (the iteration has {len(pool)} videos)")
+    E = load_embeddings(ws, pool)
+    if grouping == "category":
+        categories = ws.categories()
+        labels = group_labels([categories[v] for v in pool])
+        E_n = E / np.linalg.norm(E, axis=1, keepdims=True)
+        cent = np.stack([E_n[labels == c].sum(0) for c in range(labels.max() + 1)])
+        sim = np.sum(E_n * (cent / np.linalg.norm(cent, axis=1, keepdims=True))[labels], axis=1)
+    else:
+        kc = PipelineConfig.from_dict(ws.config).kmeans
+        res = spherical_kmeans(E, k, dataclasses.replace(kc, seed=kc.seed + seed))
+        labels, sim = res.labels, res.similarity
+    refs = select_references(E, labels, reference, seed=seed)
+    ws.write_clustering(
+        iteration, pool, labels, sim, {c: pool[i] for c, i in refs.items()},
+        {"k": int(labels.max() + 1), "budget": budget, "grouping": grouping, "reference_method": reference, "seed": seed},
+    )
+    report.done = len(pool)
+    report.notes.append(f"{len(refs)} clusters over {len(pool)} videos; {len(refs)} references to annotate")
+    return report

@@ -1,0 +1,83 @@
+"""Stage 1: register a dataset's videos (`init_workspace`) and reconstruct + featurize each one."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Iterable
+
+from every9d.errors import InputError
+from every9d.pipeline.config import PipelineConfig
+from every9d.pipeline.driver import StageReport, drive, progress_bar
+from every9d.pipeline.executors import Outcome
+from every9d.pipeline.tasks import ReconstructResult, ReconstructTask, reconstruct_video
+from every9d.pipeline.workspace import Workspace
+
+
+def init_workspace(path, data_root, fmt: str, config: dict | None = None, artifacts=None,
+                   progress: bool = False) -> tuple[Workspace, int, list[str]]:
+    """Create/reopen a workspace and register the dataset's videos (rerunnable: adds new ones only).
+
+    Returns (workspace, number of newly added videos, load failures as messages); a video that cannot be
+    loaded is registered with its reconstruct stage failed (the loader's message).
+    """
+    from every9d.data.loaders import format_module, iter_sequences
+    from every9d.data.sequence import LoadFailure
+
+    format_module(fmt)  # unknown format: error before creating anything
+    data_root = Path(data_root)
+    if not data_root.is_dir():
+        raise InputError(f"--data {data_root}: no such directory")
+    PipelineConfig.from_dict(config)
+    ws = Workspace.create(path, data_root, fmt, config=config, artifacts=artifacts)
+    known = {v.video_id for v in ws.videos()}
+    added, failures = 0, []
+    bar = progress_bar(0, "init", progress)
+    for item in iter_sequences(data_root, fmt):
+        if isinstance(item, LoadFailure):
+            if item.video_id == "*":
+                raise InputError(str(item))
+            failures.append(str(item))
+            if item.video_id not in known:
+                with ws.transaction():
+                    ws.add_video(item.video_id, "", item.path, None)
+                    ws.set_status("reconstruct", 0, item.video_id, "failed", f"cannot load: {item.message}")
+                added += 1
+        elif item.video_id not in known:
+            with ws.transaction():
+                ws.add_video(item.video_id, item.category, str(item.meta.get("source", data_root)), len(item))
+            added += 1
+        bar.update()
+    bar.close()
+    return ws, added, failures
+
+
+def run_reconstruct(ws: Workspace, executor=None, video_ids: Iterable[str] | None = None, retry_failed: bool = False,
+                    rebuild: bool = False, progress: bool = False) -> StageReport:
+    """Stage 1 for every registered video that is not done yet (failed ones only with `retry_failed`;
+    `rebuild` redoes done ones too, e.g. after an upgrade changed the artifact format)."""
+    config = PipelineConfig.from_dict(ws.config)
+    rows = ws.stage_rows("reconstruct")
+    wanted = [v.video_id for v in ws.videos()] if video_ids is None else list(video_ids)
+    report = StageReport("reconstruct")
+    tasks = []
+    for vid in wanted:
+        row = rows.get(vid)
+        status = row.status if row else "pending"
+        if not rebuild and (status == "done" or (status == "failed" and not retry_failed)):
+            report.already += status == "done"
+            continue
+        tasks.append(ReconstructTask(vid, str(ws.data_root), ws.format, str(ws.video_dir(vid)), config))
+    n_failed_before = sum(1 for r in rows.values() if r.status == "failed")
+    if n_failed_before and not (retry_failed or rebuild):
+        report.notes.append(f"{n_failed_before} videos failed earlier and were left alone (--retry-failed reruns them)")
+
+    def record(out: Outcome) -> None:
+        vid = out.task.video_id
+        if out.ok:
+            result: ReconstructResult = out.value
+            ws.set_status("reconstruct", 0, vid, "done", None, result.artifacts.to_dict())
+        else:
+            ws.set_status("reconstruct", 0, vid, "failed", out.error)
+
+    drive(ws, "reconstruct", reconstruct_video, tasks, record, executor, progress, report)
+    return report

@@ -1,0 +1,101 @@
+"""Stage 5: a person (or the simulation) accepts, skips (re-clustered next iteration) or filters (leaves
+for good) every aligned video, in the order of the verification queue."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from every9d.errors import InputError
+from every9d.pipeline.imports import read_decisions
+from every9d.pipeline.records import DECISIONS, QueueRow
+from every9d.pipeline.workspace import Workspace
+
+IMPORT_BATCH = 500  # decisions per transaction of an import: bounded, and a crash keeps what was committed
+
+
+def verification_queue(ws: Workspace, iteration: int | None = None) -> list[QueueRow]:
+    """Videos of the iteration with an alignment attempt (done or failed) and no decision yet, in
+    verification order: most confident alignment first (a verifier accepts long runs of those at a
+    glance), failed alignments last; ties by video id."""
+    iteration = iteration or ws.current_iteration()
+    if iteration is None:
+        return []
+    rows = ws.queue_rows(iteration)
+    rows.sort(key=lambda r: (not r.ok, -(r.confidence if r.confidence is not None else -1.0), r.video_id))
+    return rows
+
+
+def pending_verification(ws: Workspace, iteration: int | None = None) -> list[str]:
+    """The video ids of `verification_queue`, in its order."""
+    return [r.video_id for r in verification_queue(ws, iteration)]
+
+
+@dataclass
+class _Iteration:
+    """What a decision is checked against: read once per import, not once per decision."""
+
+    iteration: int | None
+    assigned: set[str]
+    align_status: dict[str, str]
+    align_error: dict[str, str | None]
+    has_pose: set[str]
+    reasons: dict[str, str | None]
+
+    @classmethod
+    def read(cls, ws: Workspace) -> "_Iteration":
+        it = ws.current_iteration()
+        if it is None:
+            return cls(None, set(), {}, {}, set(), {})
+        rows = ws.stage_rows("align", it)
+        return cls(it, set(ws.assignments(it)), {v: r.status for v, r in rows.items()}, {v: r.error for v, r in rows.items()},
+                   {v for _, v in ws.poses(it)}, {v: a.reason for v, a in ws.alignments(it).items()})
+
+    def problem(self, video_id: str, decision: str) -> str | None:
+        if video_id not in self.assigned:
+            return f"'{video_id}' is not part of the current iteration ({self.iteration})"
+        if video_id not in self.has_pose and self.align_status.get(video_id, "pending") == "pending":
+            return f"'{video_id}' has no alignment yet"
+        if decision == "accept" and video_id not in self.has_pose:
+            why = self.reasons.get(video_id) or self.align_error.get(video_id) or "not ok"
+            return f"'{video_id}' has no propagated pose to accept (alignment failed: {why})"
+        return None
+
+
+def decide(ws: Workspace, video_id: str, decision: str, reason: str | None, who: str) -> str | None:
+    """Record one verification decision (committed at once); returns None, or why it was not applicable."""
+    if decision not in DECISIONS:
+        raise InputError(f"decision for '{video_id}': expected one of {', '.join(DECISIONS)}, got {decision!r}")
+    it = ws.current_iteration()
+    if it is None or ws.reference_of(it, video_id) is None:
+        return f"'{video_id}' is not part of the current iteration ({it})"
+    row = ws.stage_row("align", video_id, it)
+    pose = ws.pose(it, video_id)
+    if pose is None and (row is None or row.status == "pending"):
+        return f"'{video_id}' has no alignment yet"
+    if decision == "accept" and pose is None:
+        a = ws.alignment(it, video_id)
+        why = (a.reason if a else None) or (row.error if row else None) or "not ok"
+        return f"'{video_id}' has no propagated pose to accept (alignment failed: {why})"
+    with ws.transaction():
+        ws.write_decision(it, video_id, decision, reason, who)
+    return None
+
+
+def import_decisions(ws: Workspace, path: str | Path, who: str = "verifier") -> tuple[int, list[str]]:
+    """Apply a decisions JSONL file {"video_id", "decision", "reason"?} (validated first), in
+    transactions of at most IMPORT_BATCH decisions. Returns (number applied, notes about skipped lines)."""
+    lines = read_decisions(path)
+    state = _Iteration.read(ws)
+    applied, notes = 0, []
+    for start in range(0, len(lines), IMPORT_BATCH):
+        with ws.transaction():
+            for line in lines[start:start + IMPORT_BATCH]:
+                problem = state.problem(line.video_id, line.decision)
+                if problem:
+                    notes.append(f"{line.where}: skipped: {problem}")
+                    continue
+                assert state.iteration is not None
+                ws.write_decision(state.iteration, line.video_id, line.decision, line.reason, who)
+                applied += 1
+    return applied, notes
