@@ -13,6 +13,9 @@ class MissingDependencyError(Every9DError, ImportError):
     """An optional dependency is missing; the message says what to install."""
 
 
+BASE = "base"  # `require(..., extra=BASE)`: a dependency of every install, missing only from a broken one
+
+
 def require(module: str, extra: str, purpose: str):
     """Import an optional module or fail with one sentence saying what to install."""
     import importlib
@@ -20,7 +23,7 @@ def require(module: str, extra: str, purpose: str):
     try:
         return importlib.import_module(module)
     except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise MissingDependencyError(
-            f"{purpose} needs the Python package '{module.split('.')[0]}': "
-            f"install it with `pip install 'every9d[{extra}]'` ({exc})."
-        ) from exc
+        package = module.split(".")[0]
+        how = ("reinstall every9d (`pip install every9d`), it is a base dependency" if extra == BASE
+               else f"install it with `pip install 'every9d[{extra}]'`")
+        raise MissingDependencyError(f"{purpose} needs the Python package '{package}': {how} ({exc}).") from exc

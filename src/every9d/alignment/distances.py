@@ -17,11 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from every9d.errors import require
+from every9d.errors import BASE, require
 
 
 def _torch():
-    return require("torch", "neural", "cross-instance alignment")
+    return require("torch", BASE, "cross-instance alignment")
 
 
 # --------------------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ from typing import Literal
 import numpy as np
 
 from every9d.choices import check_literals
-from every9d.errors import InputError, require
+from every9d.errors import BASE, InputError, require
 
 
 @dataclass
@@ -77,7 +77,7 @@ def k_for_budget(budget: int, n: int) -> int:
 
 def assign(X: np.ndarray, centroids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Nearest centroid by inner product: labels (N,), similarity (N,). X, centroids unit rows."""
-    faiss = require("faiss", "cluster", "clustering")
+    faiss = require("faiss", BASE, "clustering")
     index = faiss.IndexFlatIP(centroids.shape[1])
     index.add(np.ascontiguousarray(centroids, dtype=np.float32))
     sim, idx = index.search(np.ascontiguousarray(X, dtype=np.float32), 1)
@@ -104,7 +104,7 @@ def spherical_kmeans(X: np.ndarray, k: int, config: KMeansConfig | None = None) 
     n, d = X.shape
     if not 1 <= k <= n:
         raise InputError(f"k-means: k must be in [1, {n}] for {n} videos, got {k}")
-    faiss = require("faiss", "cluster", "clustering")
+    faiss = require("faiss", BASE, "clustering")
     if config.threads:
         faiss.omp_set_num_threads(int(config.threads))
     if k == n:  # every video its own cluster; faiss refuses k == n training sets

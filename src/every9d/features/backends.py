@@ -21,7 +21,7 @@ import numpy as np
 
 from every9d.cache import shared_model
 from every9d.choices import Registry
-from every9d.errors import InputError, require
+from every9d.errors import BASE, InputError, require
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -54,7 +54,7 @@ def get_extractor(name: str, **options: Any) -> "Extractor":
 
 
 def _torch():
-    return require("torch", "neural", "image feature extraction")
+    return require("torch", BASE, "image feature extraction")
 
 
 def check_images(images: np.ndarray) -> np.ndarray:

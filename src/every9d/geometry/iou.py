@@ -391,8 +391,8 @@ def intersection_volume_qhull(R1, c1, e1, R2, c2, e2) -> float:
     Coordinates are taken relative to the midpoint of the two centres. An intersection whose
     inscribed ball has radius <= 1e-12 * scale (touching, disjoint) has volume 0.
     """
-    spatial = require("scipy.spatial", "all", "The Qhull reference box intersection")
-    optimize = require("scipy.optimize", "all", "The Qhull reference box intersection")
+    import scipy.optimize as optimize
+    import scipy.spatial as spatial
     R1, c1, e1, R2, c2, e2 = (np.asarray(x, dtype=np.float64) for x in (R1, c1, e1, R2, c2, e2))
     origin = (c1 + c2) / 2
     normals, offsets = [], []

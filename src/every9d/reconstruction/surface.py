@@ -18,7 +18,7 @@ from typing import Literal
 import numpy as np
 
 from every9d.choices import check_literals
-from every9d.errors import InputError, require
+from every9d.errors import BASE, InputError, require
 from every9d.reconstruction.types import SurfaceMesh
 
 
@@ -142,7 +142,7 @@ def median_spacing(points: np.ndarray, k: int = 8) -> float:
 
 def _main_component(vertices: np.ndarray, faces: np.ndarray, speck_fraction: float):
     """The mesh without specks: (trimesh.Trimesh, number of remaining big components)."""
-    trimesh = require("trimesh", "render", "alpha-shape surface checks")
+    trimesh = require("trimesh", BASE, "alpha-shape surface checks")
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     parts = mesh.split(only_watertight=False)
     if len(parts) == 0:
@@ -162,7 +162,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_vertices: int) -> t
     """Quadric decimation to about `target_vertices` vertices (no-op if already at or below)."""
     if len(vertices) <= target_vertices:
         return vertices, faces
-    fs = require("fast_simplification", "render", "surface decimation")
+    fs = require("fast_simplification", BASE, "surface decimation")
     # A closed genus-0 triangle mesh has F = 2V - 4 faces.
     target_faces = max(2 * target_vertices - 4, 4)
     reduction = float(np.clip(1.0 - target_faces / len(faces), 0.0, 0.999))
@@ -197,7 +197,7 @@ def build_surface(object_points: np.ndarray, config: SurfaceConfig | None = None
     from scipy.spatial import ConvexHull, Delaunay, QhullError
 
     cfg = config or SurfaceConfig()
-    trimesh = require("trimesh", "render", "alpha-shape surface")
+    trimesh = require("trimesh", BASE, "alpha-shape surface")
     P = np.asarray(object_points, dtype=np.float64)
     if P.ndim != 2 or P.shape[1] != 3:
         raise InputError(f"build_surface: expected (N, 3) points, got shape {P.shape}")
