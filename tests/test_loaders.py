@@ -22,6 +22,7 @@ from every9d.data.frames import (
     read_ply_points,
 )
 from every9d.data.loaders import FORMATS, iter_sequences, list_sequences, load_sequence
+from every9d.data.options import LoaderOptions
 from every9d.errors import InputError
 from every9d.geometry import Similarity
 
@@ -126,7 +127,8 @@ def test_co3d_depth_masks_applied_on_request(co3d_root):
     from every9d.data.co3d import CO3DConfig
 
     root, spec = co3d_root
-    seq = load_sequence(root, "co3d", "hydrant/101_1_1", config=CO3DConfig(apply_depth_masks=True, load_points=False))
+    seq = load_sequence(root, "co3d", "hydrant/101_1_1", options=LoaderOptions(point_cloud="none"),
+                        config=CO3DConfig(apply_depth_masks=True))
     d = seq.depth(2)
     assert np.all(d[1, :] == 0) and np.all(d[2:, :] == spec["hydrant/101_1_1"].depths[2][2:, :])
     assert seq.points is None
@@ -279,7 +281,8 @@ def test_uco3d_without_alignment_keeps_the_original_frame(uco3d_root):
 
     root, spec = uco3d_root
     fs = spec["teddy_bear/1-234-567"]
-    seq = load_sequence(root, "uco3d", "teddy_bear/1-234-567", config=UCO3DConfig(apply_alignment=False, point_cloud="segmented"))
+    seq = load_sequence(root, "uco3d", "teddy_bear/1-234-567", options=LoaderOptions(point_cloud="segmented"),
+                        config=UCO3DConfig(apply_alignment=False))
     assert seq.category == "teddy bear"
     for i in range(len(seq)):
         uv, z = seq.cameras[i].project(fx.DOT_WORLD[None])

@@ -22,6 +22,11 @@ Conversion to every9d conventions happens here (`every9d.formats.pytorch3d.camer
 OpenCV cameras in pixels, depth = png-as-float16 * scale_adjustment. The video id is
 "<category>/<sequence_name>"; the category is mapped to the orientation rules' LVIS spelling with
 `CO3D_TO_LVIS` (`meta["category_source"]`: "map", "rules", or "unknown" when no rule covers it).
+
+Tolerance (`every9d.data.options.LoaderOptions`): sequences named in the annotations whose folder was
+never downloaded are not listed (`not_downloaded` names them, for one summary line); frames without a
+viewpoint are skipped and counted; depth maps and the point cloud are used where present ("auto")
+and a note says what was absent. CO3Dv2 images are already undistorted (`undistort` changes nothing).
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ import numpy as np
 
 from every9d.data.frames import ImageFileSource, image_size_hw, read_ply_points
 from every9d.data.loaders import resolve_category
+from every9d.data.options import LoaderOptions, Note, add_note, resolve_options
 from every9d.data.sequence import Sequence
 from every9d.errors import InputError
 
@@ -66,19 +72,15 @@ CO3D_TO_LVIS = {
 
 @dataclass(frozen=True)
 class CO3DConfig:
-    """What to load besides images and cameras.
+    """CO3Dv2-only choices (depths and the point cloud are `every9d.data.options.LoaderOptions`).
 
     Attributes:
         load_masks: foreground masks (masks/*.png).
-        load_depths: depth maps (depths/*.png).
         apply_depth_masks: zero the depth outside CO3D's depth masks (the depths consistent across views).
-        load_points: the sequence's pointcloud.ply into `Sequence.points`.
     """
 
     load_masks: bool = True
-    load_depths: bool = True
     apply_depth_masks: bool = False
-    load_points: bool = True
 
 
 # ----------------------------------------------------------------------------------------------
@@ -151,21 +153,30 @@ def _categories(root: Path) -> list[Path]:
     return sorted(p for p in root.iterdir() if p.is_dir() and (p / FRAME_ANNOTATIONS).exists())
 
 
-def list_sequences(root: Path) -> list[str]:
-    """"<category>/<sequence_name>" for every sequence folder under a category that has frame
-    annotations, plus any sequence named in a readable sequence_annotations.jgz (a listed sequence
-    whose files are broken fails at `load_sequence`, not here)."""
+def _folders(cat_dir: Path) -> set[str]:
+    return {d.name for d in cat_dir.iterdir() if d.is_dir() and d.name not in NOT_SEQUENCE_DIRS}
+
+
+def list_sequences(root: Path, options: LoaderOptions | None = None) -> list[str]:
+    """"<category>/<sequence_name>" for every sequence folder on disk under a category that has frame
+    annotations (a folder whose files are broken fails at `load_sequence`, not here). Sequences the
+    annotations name without a folder were not downloaded: see `not_downloaded`."""
     root = Path(root)
-    ids = set()
+    return sorted(f"{cat_dir.name}/{name}" for cat_dir in _categories(root) for name in _folders(cat_dir))
+
+
+def not_downloaded(root: Path) -> list[str]:
+    """Sequences named in a category's sequence_annotations.jgz that have no folder on disk."""
+    root = Path(root)
+    out = []
     for cat_dir in _categories(root):
-        for d in cat_dir.iterdir():
-            if d.is_dir() and d.name not in NOT_SEQUENCE_DIRS:
-                ids.add(f"{cat_dir.name}/{d.name}")
         try:
-            ids.update(f"{cat_dir.name}/{name}" for name in sequence_annotations(cat_dir / SEQUENCE_ANNOTATIONS))
+            names = sequence_annotations(cat_dir / SEQUENCE_ANNOTATIONS)
         except InputError:
-            pass  # reported by load_sequence for each sequence of the category
-    return sorted(ids)
+            continue  # an unreadable file is reported by load_sequence / check_dataset
+        present = _folders(cat_dir)
+        out.extend(f"{cat_dir.name}/{n}" for n in sorted(names) if n not in present)
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -225,9 +236,15 @@ def _all_or_none(entries: list, what: str, path: Path, video_id: str) -> bool:
     return all(present) and len(present) > 0
 
 
-def load_sequence(root: Path, video_id: str, config: CO3DConfig | None = None) -> Sequence:
-    """Load a CO3Dv2 sequence; raises InputError naming the sequence and the file at fault."""
+def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = None, config: CO3DConfig | None = None) -> Sequence:
+    """Load a CO3Dv2 sequence; raises InputError naming the sequence and the file at fault.
+
+    `options`: see `every9d.data.options.LoaderOptions` (depths, point_cloud); `config`: CO3Dv2-only
+    choices (masks, depth masks)."""
+    options = resolve_options(options)
     config = config or CO3DConfig()
+    if options.point_cloud in ("segmented", "sparse"):
+        raise InputError(f"sequence {video_id}: data.point_cloud: CO3Dv2 has one point cloud per sequence ('dense', pointcloud.ply), not {options.point_cloud!r}")
     root = Path(root)
     category, name = _split_id(video_id)
     cat_dir = root / category
@@ -254,6 +271,14 @@ def load_sequence(root: Path, video_id: str, config: CO3DConfig | None = None) -
             )
 
     where = lambda fa: f"sequence {video_id}: {fa_path}: frame {fa.get('frame_number', '?')}"
+    meta: dict = {}
+    # as uCO3D does: frames without a viewpoint are skipped (all without: a sequence without cameras)
+    with_camera = [fa for fa in frames if fa.get("viewpoint") is not None]
+    skipped = 0
+    if with_camera and len(with_camera) < len(frames):
+        skipped = len(frames) - len(with_camera)
+        frames = with_camera
+        add_note(meta, Note("frames without camera", "skipped", "fewer views", count=skipped))
     try:
         numbers = np.array([int(_field(fa, "frame_number", where(fa))) for fa in frames], dtype=np.int64)
     except (TypeError, ValueError) as exc:
@@ -294,32 +319,48 @@ def load_sequence(root: Path, video_id: str, config: CO3DConfig | None = None) -
         _check_files(masks, video_id)
 
     depths = None
-    if config.load_depths and _all_or_none([fa.get("depth") for fa in frames], "depth", fa_path, video_id):
-        depths = _depth_source(root, frames, video_id, where, sizes[0] if same_size else None, config.apply_depth_masks)
+    depth_absent = ""  # why there are no depth maps under "auto" (noted with its cost below)
+    if options.depths != "off":
+        annotated = [fa.get("depth") is not None for fa in frames]
+        if options.depths == "on" or all(annotated):
+            if not all(annotated):
+                j = annotated.index(False)
+                raise InputError(f"sequence {video_id}: {fa_path}: depth annotation missing for {len(annotated) - sum(annotated)} "
+                                 f"of {len(annotated)} frames (e.g. position {j}); data.depths is 'on'")
+            depths = _depth_source(root, frames, video_id, where, sizes[0] if same_size else None, config.apply_depth_masks,
+                                   required=options.depths == "on")
+            if depths is None:
+                depth_absent = "some files missing, depths not used"
+        else:
+            depth_absent = "not annotated"
 
     points = colors = None
     pcl_path = None
-    if config.load_points:
+    if options.point_cloud != "none":
         pc = (seq_ann or {}).get("point_cloud") or {}
         pcl_path = root / pc["path"] if pc.get("path") else cat_dir / name / "pointcloud.ply"
-        if pcl_path.exists():
+        if pcl_path.exists() or options.point_cloud == "dense":
             try:
                 points, colors = read_ply_points(pcl_path)
             except InputError as exc:
                 raise InputError(f"sequence {video_id}: {exc}") from exc
-        elif pc.get("path"):
-            raise InputError(f"sequence {video_id}: {pcl_path}: point cloud named in {sa_path} not found")
+        else:
+            add_note(meta, Note("pointcloud.ply", "absent", "surfaces from the depth maps only" if depths is not None else ""))
+    if depth_absent:
+        add_note(meta, Note("depths/*.png", depth_absent, "surfaces from the point cloud only" if points is not None
+                            else "no depth and no point cloud: use reconstruction.backend=colmap"))
 
     cat_name, source = resolve_category(category, CO3D_TO_LVIS)
-    meta = {
+    meta.update({
         "format": "co3d",
+        "frames_without_camera": skipped,
         "root": str(root),
         "category_raw": category,
         "category_source": source,
         "frame_timestamps": np.array([float(fa.get("frame_timestamp") or 0.0) for fa in frames]),
         "image_paths": [str(p) for p in image_paths],
         "intrinsics_format": sorted({(fa.get("viewpoint") or {}).get("intrinsics_format") or "ndc_norm_image_bounds" for fa in frames}),
-    }
+    })
     if pcl_path is not None and points is not None:
         meta["point_cloud_path"] = str(pcl_path)
     if seq_ann is not None:
@@ -351,7 +392,8 @@ class _MaskedDepth:
         return self.depth.read(i) * self.mask.read(i)
 
 
-def _depth_source(root, frames, video_id, where, expected_hw, apply_masks):
+def _depth_source(root, frames, video_id, where, expected_hw, apply_masks, required: bool = True):
+    """The depth frames, or None when some files are missing and they are not `required`."""
     paths, scales, mask_paths = [], [], []
     for fa in frames:
         paths.append(root / str(_field(fa, "depth.path", where(fa))))
@@ -361,6 +403,8 @@ def _depth_source(root, frames, video_id, where, expected_hw, apply_masks):
         scales.append(float(s))
         mask_paths.append(fa["depth"].get("mask_path"))
     depth = ImageFileSource(paths, "depth_f16png", np.array(scales), expected_hw, describe=f"sequence {video_id} depths")
+    if not required and depth.missing():
+        return None
     _check_files(depth, video_id)
     if not apply_masks:
         return depth
@@ -369,4 +413,3 @@ def _depth_source(root, frames, video_id, where, expected_hw, apply_masks):
     mask = ImageFileSource([root / m for m in mask_paths], "binary", expected_hw=expected_hw, describe=f"sequence {video_id} depth_masks")
     _check_files(mask, video_id)
     return _MaskedDepth(depth, mask)
-

@@ -149,14 +149,21 @@ def list_image_files(folder: Path) -> list[Path]:
 
 @dataclass(frozen=True)
 class VideoIndex:
-    """What a video file holds, from its packets (nothing decoded).
+    """What a video file holds, from its headers and packets (nothing decoded).
 
     Attributes:
         pts: (N,) presentation timestamps of the frames, sorted, in `time_base` units.
         keyframe_pts: sorted pts of the keyframes (where decoding can start).
         time_base: seconds per pts unit.
-        width, height: frame size in pixels.
+        width, height: size of the frames as `VideoSource` returns them (after `rotation`).
         stream_index: index of the video stream in the container.
+        rotation: counter-clockwise degrees (0, 90, 180, 270) the frames are rotated by for display,
+            from the container's display matrix, as OpenCV applies it (`every9d.data.capture`).
+        fps: the frame rate OpenCV reports and seeks with (the stream's average rate).
+        total_frames: the frame count OpenCV reports (the container's, else duration * fps).
+        start_pts: the stream's start time in `time_base` units (OpenCV counts seconds from it).
+        keyframe_seek_ts: (len(keyframe_pts),) the time the demuxer seeks on for each keyframe
+            (decode timestamps shifted to the first frame's pts in MP4/MOV, else the pts).
     """
 
     pts: np.ndarray
@@ -165,15 +172,24 @@ class VideoIndex:
     width: int
     height: int
     stream_index: int
+    rotation: int = 0
+    fps: float = 0.0
+    total_frames: int = 0
+    start_pts: int = 0
+    keyframe_seek_ts: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.pts)
 
     @property
     def seconds(self) -> np.ndarray:
-        """(N,) frame times in seconds from the first frame (as OpenCV's CAP_PROP_POS_MSEC counts,
-        which uCO3D's timestamps were read with)."""
+        """(N,) frame times in seconds from the first frame."""
         return (self.pts - self.pts[0]) * self.time_base
+
+    @property
+    def coded_hw(self) -> tuple[int, int]:
+        """(H, W) of the frames as stored, before rotation."""
+        return (self.width, self.height) if self.rotation in (90, 270) else (self.height, self.width)
 
 
 def _av():
@@ -196,20 +212,27 @@ def _open_video(path: Path):
 
 
 def index_video(path: Path) -> VideoIndex:
-    """Read the packet table of a video (demux only, no decoding) and check it is not truncated."""
+    """Read the headers and packet table of a video (demux only, no decoding) and check it is not
+    truncated."""
+    from every9d.data.capture import display_rotation
+
     av = _av()
     path = Path(path)
     container = _open_video(path)
     try:
         stream = container.streams.video[0]
-        pts, keys, ends = [], [], []
+        pts, keys, key_dts, ends = [], [], [], []
+        first_pkt: tuple | None = None  # (pts, dts) of the first packet in decode order
         try:
             for packet in container.demux(stream):
                 if packet.pts is None or packet.size == 0:
                     continue  # the flush packet at the end
+                if first_pkt is None:
+                    first_pkt = (int(packet.pts), None if packet.dts is None else int(packet.dts))
                 pts.append(int(packet.pts))
                 if packet.is_keyframe:
                     keys.append(int(packet.pts))
+                    key_dts.append(None if packet.dts is None else int(packet.dts))
                 if packet.pos is not None and packet.pos >= 0:
                     ends.append(packet.pos + packet.size)
         except (av.FFmpegError, OSError) as exc:
@@ -223,14 +246,39 @@ def index_video(path: Path) -> VideoIndex:
         pts_arr = np.array(sorted(pts), dtype=np.int64)
         if len(np.unique(pts_arr)) != len(pts_arr):
             raise InputError(f"{path}: video has duplicate frame timestamps")
-        key_arr = np.array(sorted(keys) if keys else [pts_arr[0]], dtype=np.int64)
+        if not keys:
+            keys, key_dts = [int(pts_arr[0])], [None]
+        # where av_seek_frame lands: MP4/MOV seek on decode times shifted to the first pts (see capture)
+        if first_pkt[1] is not None and all(d is not None for d in key_dts):
+            shift = first_pkt[0] - first_pkt[1]
+            seek_ts = [d + shift for d in key_dts]
+        else:
+            seek_ts = list(keys)
+        order = np.argsort(keys, kind="stable")
+        key_arr = np.array(keys, dtype=np.int64)[order]
+        seek_arr = np.array(seek_ts, dtype=np.int64)[order]
+        tb = float(stream.time_base)
+        fps = float(stream.average_rate or 0) or float(stream.guessed_rate or 0) or 1.0 / tb  # OpenCV's get_fps
+        total = int(stream.frames or 0)
+        if total == 0:  # OpenCV: duration * fps when the container has no frame count
+            dur = container.duration / 1e6 if container.duration else (stream.duration or 0) * tb
+            total = int(np.floor(dur * fps + 0.5))
+        rotation = display_rotation(path)
+        w, h = int(stream.codec_context.width), int(stream.codec_context.height)
+        if rotation in (90, 270):
+            w, h = h, w
         return VideoIndex(
             pts=pts_arr,
             keyframe_pts=key_arr,
-            time_base=float(stream.time_base),
-            width=int(stream.codec_context.width),
-            height=int(stream.codec_context.height),
+            time_base=tb,
+            width=w,
+            height=h,
             stream_index=int(stream.index),
+            rotation=rotation,
+            fps=fps,
+            total_frames=total,
+            start_pts=int(stream.start_time if stream.start_time is not None else pts_arr[0]),
+            keyframe_seek_ts=seek_arr,
         )
     finally:
         container.close()
@@ -374,21 +422,29 @@ class VideoSource:
         raise InputError(f"{self.describe}: {self.path}: decoding did not reach frame pts {target} (truncated or corrupt video)")
 
     def _convert(self, frame) -> np.ndarray:
-        rgb = frame.to_ndarray(format="rgb24")
-        if self.kind == "rgb":
-            return rgb
-        return rgb[..., 0].astype(np.float32) / np.float32(255.0)
+        return _frame_array(frame, self.kind, self.index.rotation)
+
+
+def _frame_array(frame, kind: str, rotation: int) -> np.ndarray:
+    """A decoded frame as `read` returns it: rotated as OpenCV does, RGB uint8 or mask float32."""
+    from every9d.data.capture import rotate_frame
+
+    rgb = rotate_frame(frame.to_ndarray(format="rgb24"), rotation)
+    if kind == "rgb":
+        return rgb
+    return rgb[..., 0].astype(np.float32) / np.float32(255.0)
 
 
 def decode_all_frames(path: Path | str, kind: str = "rgb") -> list[np.ndarray]:
-    """Every frame of a video decoded in one pass (the baseline lazy decoding is checked against)."""
-    container = _open_video(Path(path))
+    """Every frame of a video decoded in one pass, rotated like `VideoSource` frames (the baseline
+    lazy decoding is checked against)."""
+    from every9d.data.capture import display_rotation
+
+    path = Path(path)
+    rotation = display_rotation(path)
+    container = _open_video(path)
     try:
-        out = []
-        for frame in container.decode(container.streams.video[0]):
-            rgb = frame.to_ndarray(format="rgb24")
-            out.append(rgb if kind == "rgb" else rgb[..., 0].astype(np.float32) / np.float32(255.0))
-        return out
+        return [_frame_array(frame, kind, rotation) for frame in container.decode(container.streams.video[0])]
     finally:
         container.close()
 

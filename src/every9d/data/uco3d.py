@@ -20,9 +20,19 @@ _sparse_point_cloud_path and the alignment _alignment_R, _alignment_T, _alignmen
 (older exports: alignment_rotation, alignment_translation, alignment_scale), in PyTorch3D row
 form `X_aligned = s * (X @ R_a + T_a)`.
 
-Conversion here: cameras to OpenCV (`every9d.formats.pytorch3d`), and, by default, everything is
-moved into the aligned frame as uCO3D's own loader does (cameras, points, and depth scaled by s).
-Frames are not undistorted: `meta["distortion_coeffs"]` keeps COLMAP's 12 OpenCV coefficients.
+What is loaded follows uCO3D's own loader (`UCO3DFrameDataBuilder`):
+- frames: the RGB and mask video frames that OpenCV returns for `frame_timestamp` (rotation tag
+  applied, `CAP_PROP_POS_MSEC` seeking; `every9d.data.capture`), not the nearest timestamp;
+- cameras: always isotropic NDC (uCO3D's `Cameras` ignore `_viewpoint_intrinsics_format`), converted
+  to OpenCV (`every9d.formats.pytorch3d`); a frame whose viewpoint columns are NULL has no camera
+  and is skipped (counted in `meta["frames_without_camera"]` and a note);
+- undistortion (on by default, `LoaderOptions.undistort`): images and masks undistorted and K
+  replaced as uCO3D's getOptimalNewCameraMatrix path does (`every9d.data.undistort`); depth maps
+  are left as stored, as uCO3D leaves them; `meta["distortion_coeffs"]` keeps COLMAP's coefficients;
+- alignment (default): everything moved into the aligned frame (cameras, points, depth scaled by s).
+
+A default download (no depth_maps.h5, maybe no dense cloud) loads: `LoaderOptions` "auto" uses the
+depth maps and the densest point cloud present and leaves a note for what is absent.
 """
 
 from __future__ import annotations
@@ -34,30 +44,32 @@ from pathlib import Path
 
 import numpy as np
 
+from every9d.data.capture import opencv_seek_positions
 from every9d.data.frames import H5DepthSource, VideoSource, frames_at_timestamps, index_video, read_ply_points
 from every9d.data.loaders import resolve_category
+from every9d.data.options import LoaderOptions, Note, add_note, resolve_options
 from every9d.data.sequence import Sequence
 from every9d.errors import InputError
 from every9d.geometry import Camera, Similarity
 
 METADATA = "metadata.sqlite"
 POINT_CLOUDS = {"dense": "point_cloud", "segmented": "segmented_point_cloud", "sparse": "sparse_point_cloud"}
+DEPTH_FILE = "depth_maps.h5"
+VIEWPOINT_COLUMNS = ("_viewpoint_R", "_viewpoint_T", "_viewpoint_focal_length", "_viewpoint_principal_point")
+# what going without a point cloud kind costs (when it is the one used)
+CLOUD_COST = {"segmented": "object points only, no scene points", "sparse": "sparse SfM points only"}
 
 
 @dataclass(frozen=True)
 class UCO3DConfig:
-    """What to load and how.
+    """uCO3D-only choices (what every format shares is in `every9d.data.options.LoaderOptions`).
 
     Attributes:
         load_masks: foreground masks from mask_video.mkv.
-        load_depths: depth maps from depth_maps.h5.
-        point_cloud: which cloud goes to `Sequence.points`: "dense", "segmented", "sparse" or None.
         apply_alignment: express everything in the sequence's aligned frame (uCO3D's default).
     """
 
     load_masks: bool = True
-    load_depths: bool = True
-    point_cloud: str | None = "dense"
     apply_alignment: bool = True
 
 
@@ -107,22 +119,30 @@ def _split_id(video_id: str) -> tuple[str, str]:
     return category, name
 
 
-def list_sequences(root: Path) -> list[str]:
-    """"<category>/<sequence_name>" of every sequence in metadata.sqlite whose folder is on disk
-    (a partial download lists only what was downloaded)."""
-    root = Path(root)
-    path = root / METADATA
+def _sequence_rows(root: Path) -> list[sqlite3.Row]:
     con = connect(root)
     try:
-        rows = _query(con, path, "SELECT sequence_name, category, _video_path FROM sequence_annots ORDER BY category, sequence_name")
+        return _query(con, root / METADATA, "SELECT * FROM sequence_annots ORDER BY category, sequence_name")
     finally:
         con.close()
-    ids = []
-    for r in rows:
-        video = r["_video_path"]
-        if video is None or (root / video).parent.is_dir():
-            ids.append(f"{r['category'] or ''}/{r['sequence_name']}")
-    return ids
+
+
+def _downloaded(root: Path, row: sqlite3.Row) -> bool:
+    video = row["_video_path"]
+    return video is None or (root / video).parent.is_dir()
+
+
+def list_sequences(root: Path, options: LoaderOptions | None = None) -> list[str]:
+    """"<category>/<sequence_name>" of every sequence in metadata.sqlite whose folder is on disk
+    (metadata.sqlite lists the whole dataset; a partial download lists only what was downloaded)."""
+    root = Path(root)
+    return [f"{r['category'] or ''}/{r['sequence_name']}" for r in _sequence_rows(root) if _downloaded(root, r)]
+
+
+def not_downloaded(root: Path) -> list[str]:
+    """Sequences metadata.sqlite lists whose folder is not on disk."""
+    root = Path(root)
+    return [f"{r['category'] or ''}/{r['sequence_name']}" for r in _sequence_rows(root) if not _downloaded(root, r)]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -154,7 +174,14 @@ def _alignment(seq: sqlite3.Row, where: str) -> Similarity | None:
         raise InputError(f"{where}: alignment: {exc}") from exc
 
 
+def has_camera(fr: sqlite3.Row) -> bool:
+    """Whether a frame_annots row has a viewpoint (uCO3D's ORM gives `viewpoint = None` otherwise)."""
+    return all(fr[c] is not None for c in VIEWPOINT_COLUMNS)
+
+
 def _camera(fr: sqlite3.Row, size_hw, where: str) -> Camera:
+    """The frame's camera; intrinsics are read as isotropic NDC whatever `_viewpoint_intrinsics_format`
+    says, as uCO3D's `Cameras` do."""
     from every9d.formats.pytorch3d import camera_from_pytorch3d
 
     R = unpack_tuple(fr["_viewpoint_R"], 9, "f", "_viewpoint_R", where)
@@ -164,18 +191,19 @@ def _camera(fr: sqlite3.Row, size_hw, where: str) -> Camera:
     if R is None or T is None or f is None or p is None:
         raise InputError(f"{where}: viewpoint columns are NULL")
     U, _, Vt = np.linalg.svd(R.reshape(3, 3))  # float32 storage, see _alignment
-    fmt = _column(fr, "_viewpoint_intrinsics_format") or "ndc_isotropic"
     try:
-        return camera_from_pytorch3d(U @ Vt, T, f, p, size_hw, intrinsics_format=fmt)
+        return camera_from_pytorch3d(U @ Vt, T, f, p, size_hw, intrinsics_format="ndc_isotropic")
     except InputError as exc:
         raise InputError(f"{where}: viewpoint: {exc}") from exc
 
 
-def load_sequence(root: Path, video_id: str, config: UCO3DConfig | None = None) -> Sequence:
-    """Load a uCO3D sequence; raises InputError naming the sequence and the file at fault."""
+def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = None, config: UCO3DConfig | None = None) -> Sequence:
+    """Load a uCO3D sequence; raises InputError naming the sequence and the file at fault.
+
+    `options`: see `every9d.data.options.LoaderOptions` (depths, point_cloud, undistort);
+    `config`: uCO3D-only choices (masks, alignment)."""
+    options = resolve_options(options)
     config = config or UCO3DConfig()
-    if config.point_cloud is not None and config.point_cloud not in POINT_CLOUDS:
-        raise InputError(f"UCO3DConfig.point_cloud must be one of {list(POINT_CLOUDS)} or None, got {config.point_cloud!r}")
     root = Path(root)
     db = root / METADATA
     category, name = _split_id(video_id)
@@ -185,7 +213,7 @@ def load_sequence(root: Path, video_id: str, config: UCO3DConfig | None = None) 
         raise InputError(f"sequence {video_id}: {exc}") from exc
     try:
         seqs = _query(con, db, "SELECT * FROM sequence_annots WHERE sequence_name = ?", (name,))
-        rows = _query(con, db, "SELECT * FROM frame_annots WHERE sequence_name = ? ORDER BY frame_number", (name,))
+        all_rows = _query(con, db, "SELECT * FROM frame_annots WHERE sequence_name = ? ORDER BY frame_number", (name,))
     finally:
         con.close()
     prefix = f"sequence {video_id}: {db}"
@@ -196,16 +224,27 @@ def load_sequence(root: Path, video_id: str, config: UCO3DConfig | None = None) 
         raise InputError(f"{prefix}: sequence_annots.category is empty (unknown category)")
     if seq["category"] != category:
         raise InputError(f"{prefix}: sequence_annots.category is {seq['category']!r}, the video id says {category!r}")
-    if not rows:
+    if not all_rows:
         raise InputError(f"{prefix}: no rows in frame_annots")
+    meta: dict = {}
 
-    numbers = np.array([int(r["frame_number"]) for r in rows], dtype=np.int64)
+    numbers = np.array([int(r["frame_number"]) for r in all_rows], dtype=np.int64)
     if len(np.unique(numbers)) != len(numbers):
         raise InputError(f"{prefix}: frame_annots has duplicate frame numbers")
+    # uCO3D skips frames without a viewpoint; so do we, and count them
+    rows = [r for r in all_rows if has_camera(r)]
+    skipped = len(all_rows) - len(rows)
+    if not rows:
+        raise InputError(f"{prefix}: none of the {len(all_rows)} frames in frame_annots has a camera (viewpoint columns NULL)")
+    if skipped:
+        add_note(meta, Note("frames without camera", "skipped", "fewer views", count=skipped))
+    numbers = np.array([int(r["frame_number"]) for r in rows], dtype=np.int64)
     where = lambda r: f"{prefix}: frame_annots frame {r['frame_number']}"
     if any(r["frame_timestamp"] is None for r in rows):
         raise InputError(f"{where(next(r for r in rows if r['frame_timestamp'] is None))}: frame_timestamp is NULL")
     timestamps = np.array([float(r["frame_timestamp"]) for r in rows])
+    if np.any(timestamps < 0):
+        raise InputError(f"{where(rows[int(np.argmax(timestamps < 0))])}: frame_timestamp is negative")
     sizes = []
     for r in rows:
         hw = unpack_tuple(r["_image_size"], 2, "i", "_image_size", where(r))
@@ -216,20 +255,30 @@ def load_sequence(root: Path, video_id: str, config: UCO3DConfig | None = None) 
         raise InputError(f"{prefix}: frames have different _image_size values {sorted(set(sizes))} in one video")
     size_hw = sizes[0]
 
-    seq_dir = root / str(seq["_video_path"]).rsplit("/", 1)[0] if seq["_video_path"] else None
-    video_path = root / seq["_video_path"] if seq["_video_path"] else None
-    if video_path is None:
+    if not seq["_video_path"]:
         raise InputError(f"{prefix}: sequence_annots._video_path is NULL")
+    video_path = root / seq["_video_path"]
+    seq_dir = video_path.parent
     describe = f"sequence {video_id}"
 
     def open_video(path: Path, kind: str) -> VideoSource:
         try:
             index = index_video(path)
             if (index.height, index.width) != size_hw:
-                raise InputError(f"{path}: frames are {index.width}x{index.height} (WxH), {db} says {size_hw[1]}x{size_hw[0]}")
-            positions = frames_at_timestamps(index, timestamps, path)
+                rot = f" after its {index.rotation} degree rotation tag" if index.rotation else ""
+                raise InputError(f"{path}: frames are {index.width}x{index.height} (WxH){rot}, {db} says {size_hw[1]}x{size_hw[0]}")
+            positions = opencv_seek_positions(index, timestamps)
+            if np.any(positions < 0):
+                j = int(np.argmax(positions < 0))
+                raise InputError(
+                    f"{path}: no video frame at timestamp {timestamps[j]:.4f} s (OpenCV's seek there reads past the end; "
+                    f"video has {len(index)} frames over {index.seconds[-1]:.3f} s at {index.fps:.3f} fps)"
+                )
         except InputError as exc:
             raise InputError(f"{describe}: {exc}") from exc
+        if kind == "rgb":
+            nearest = frames_at_timestamps(index, timestamps) if len(index) > 1 else positions
+            meta["frames_off_nearest_timestamp"] = int(np.sum(nearest != positions))
         return VideoSource(path, positions, kind=kind, index=index, describe=f"{describe} {kind}")
 
     images = open_video(video_path, "rgb")
@@ -248,36 +297,68 @@ def load_sequence(root: Path, video_id: str, config: UCO3DConfig | None = None) 
     s = align.scale if align is not None else 1.0
 
     cameras = [_camera(r, size_hw, where(r)) for r in rows]
-    if align is not None:
-        orig_from_aligned = align.inverse()
-        cameras = [_aligned_camera(c, orig_from_aligned, s) for c in cameras]
-
-    depths = None
-    if config.load_depths:
-        depth_rel = seq["_depth_video_path"] or (f"{seq['_video_path'].rsplit('/', 1)[0]}/depth_maps.h5")
-        adj = np.array([1.0 if r["_depth_scale_adjustment"] is None else float(r["_depth_scale_adjustment"]) for r in rows])
-        depths = H5DepthSource(root / depth_rel, [str(n + 1) for n in numbers], adj * s, describe=f"{describe} depths")
-        depths.check()
-
-    points = colors = None
-    pcl_path = None
-    if config.point_cloud is not None:
-        col = f"_{POINT_CLOUDS[config.point_cloud]}_path"
-        rel = _column(seq, col)
-        pcl_path = root / rel if rel else (seq_dir / f"{POINT_CLOUDS[config.point_cloud]}.ply")
-        try:
-            points, colors = read_ply_points(pcl_path)
-        except InputError as exc:
-            raise InputError(f"{describe}: {exc}") from exc
-        if align is not None:
-            points = align.apply(points)
+    formats = sorted({str(_column(r, "_viewpoint_intrinsics_format")) for r in rows} - {"None", "ndc_isotropic"})
+    if formats:
+        add_note(meta, Note("_viewpoint_intrinsics_format", f"says {', '.join(formats)}", "read as ndc_isotropic, as uCO3D does"))
 
     distortion = []
     for r in rows:
         d = unpack_tuple(_column(r, "_viewpoint_colmap_distortion_coeffs"), 12, "f", "_viewpoint_colmap_distortion_coeffs", where(r))
         distortion.append(np.zeros(12) if d is None else d)
+    distorted = any(np.any(d != 0) for d in distortion)
+    undistort = options.undistort_for(True) and distorted
+    if undistort:
+        from every9d.data.undistort import UndistortedSource, undistortion_maps
+
+        maps, which = undistortion_maps([c.K for c in cameras], distortion, (size_hw[1], size_hw[0]))
+        images = UndistortedSource(images, maps, which)
+        if masks is not None:
+            masks = UndistortedSource(masks, maps, which)
+        cameras = [Camera.from_Rt(maps[int(k)].new_K, c.R, c.t, c.width, c.height) for c, k in zip(cameras, which)]
+    elif distorted:
+        add_note(meta, Note("lens distortion", "kept (data.undistort is false)", "pinhole cameras are off towards the image borders"))
+
+    if align is not None:
+        orig_from_aligned = align.inverse()
+        cameras = [_aligned_camera(c, orig_from_aligned, s) for c in cameras]
+
+    depths = None
+    depth_rel = seq["_depth_video_path"] or f"{seq['_video_path'].rsplit('/', 1)[0]}/{DEPTH_FILE}"
+    depth_path = root / depth_rel
+    if options.depths != "off":
+        if depth_path.is_file() or options.depths == "on":
+            adj = np.array([1.0 if r["_depth_scale_adjustment"] is None else float(r["_depth_scale_adjustment"]) for r in rows])
+            depths = H5DepthSource(depth_path, [str(n + 1) for n in numbers], adj * s, describe=f"{describe} depths")
+            depths.check()  # a missing file ("on") or a broken one fails here, naming the file
+
+    points = colors = None
+    pcl_path = None
+    if options.point_cloud != "none":
+        kinds = ["dense", "segmented", "sparse"] if options.point_cloud == "auto" else [options.point_cloud]
+        for kind in kinds:
+            rel = _column(seq, f"_{POINT_CLOUDS[kind]}_path")
+            candidate = root / rel if rel else seq_dir / f"{POINT_CLOUDS[kind]}.ply"
+            if candidate.is_file() or options.point_cloud != "auto":
+                pcl_path = candidate
+                try:
+                    points, colors = read_ply_points(pcl_path)
+                except InputError as exc:
+                    raise InputError(f"{describe}: {exc}") from exc
+                if align is not None:
+                    points = align.apply(points)
+                if kind != "dense":
+                    add_note(meta, Note("point_cloud.ply", f"absent, {pcl_path.name} used", CLOUD_COST[kind]))
+                break
+        else:
+            add_note(meta, Note("point clouds", "none of point_cloud.ply, segmented_point_cloud.ply, sparse_point_cloud.ply",
+                                "surfaces from the depth maps only" if depths is not None else ""))
+    if depths is None and options.depths == "auto":
+        cost = ("surfaces from the point cloud only" if points is not None
+                else "no depth and no point cloud: use reconstruction.backend=colmap")
+        add_note(meta, Note(DEPTH_FILE, "absent", cost))
+
     cat_name, source = resolve_category(seq["category"])
-    meta = {
+    meta.update({
         "format": "uco3d",
         "root": str(root),
         "category_raw": seq["category"],
@@ -285,9 +366,12 @@ def load_sequence(root: Path, video_id: str, config: UCO3DConfig | None = None) 
         "super_category": seq["super_category"],
         "frame_timestamps": timestamps,
         "video_path": str(video_path),
+        "video_rotation": images.index.rotation if isinstance(images, VideoSource) else images.base.index.rotation,
         "distortion_coeffs": np.array(distortion),
+        "undistorted": bool(undistort),
+        "frames_without_camera": skipped,
         "aligned_from_orig": align,
-    }
+    })
     if pcl_path is not None:
         meta["point_cloud_path"] = str(pcl_path)
     return Sequence(

@@ -5,6 +5,11 @@ each sub-folder with images is one sequence). The video id is the file stem or t
 frame numbers are the decoded frame indices (positions in filename order for image folders).
 The category comes from the `category` argument, else from a sidecar JSON next to the video
 (`<name>.json` with {"category": ...}), else "" (unknown).
+
+Frames are chosen by index (every decoded frame, in presentation order) and turned upright by the
+container's rotation tag, as OpenCV returns them (phones record portrait video as landscape frames
+with a 90 degree tag). There are no cameras, depths or point clouds: `LoaderOptions.depths = "on"`
+or a named point cloud makes every sequence fail, and `undistort` changes nothing.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import numpy as np
 
 from every9d.data.frames import IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, ImageFileSource, VideoSource, image_size_hw, list_image_files
 from every9d.data.loaders import resolve_category
+from every9d.data.options import LoaderOptions, Note, add_note
 from every9d.data.sequence import Sequence
 from every9d.errors import InputError
 
@@ -48,7 +54,7 @@ def _entries(root: Path) -> dict[str, list[Path]]:
     return out
 
 
-def list_sequences(root: Path) -> list[str]:
+def list_sequences(root: Path, options: LoaderOptions | None = None) -> list[str]:
     """Video ids under `root` (see the module docstring)."""
     return sorted(_entries(Path(root)))
 
@@ -66,8 +72,9 @@ def _sidecar_category(path: Path) -> tuple[str | None, Path]:
     return data.get("category"), side
 
 
-def load_sequence(root: Path, video_id: str, category: str | None = None) -> Sequence:
-    """Load a plain video or image folder as a Sequence with cameras=None."""
+def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = None, category: str | None = None) -> Sequence:
+    """Load a plain video or image folder as a Sequence with cameras=None (`options`: see the module
+    docstring; the frame choice is applied by `every9d.data.loaders`)."""
     root = Path(root)
     candidates = _entries(root).get(video_id)
     if not candidates:
@@ -87,16 +94,19 @@ def load_sequence(root: Path, video_id: str, category: str | None = None) -> Seq
     else:
         name = ""
         meta["category_source"] = "none"
+        add_note(meta, Note("category", "unknown (no sidecar <name>.json)", "no orientation rule applies"))
     describe = f"sequence {video_id}"
     if path.is_file():
         try:
             images = VideoSource(path, kind="rgb", describe=f"{describe} frames")
         except InputError as exc:
             raise InputError(f"{describe}: {exc}") from exc
-        meta["fps"] = (1.0 / float(np.median(np.diff(images.index.seconds)))) if len(images.index) > 1 else None
+        meta["fps"] = images.index.fps
+        meta["video_rotation"] = images.index.rotation
     else:
         files = list_image_files(path)
         # every frame of one video has the first frame's size (checked as frames are read)
         images = ImageFileSource(files, "rgb", expected_hw=image_size_hw(files[0]), describe=f"{describe} frames")
         meta["image_paths"] = [str(p) for p in files]
+    add_note(meta, Note("cameras", "none in plain videos", "cameras from structure from motion (reconstruction.backend=colmap)"))
     return Sequence(video_id=video_id, category=name, frame_numbers=np.arange(len(images)), images=images, cameras=None, meta=meta)

@@ -36,8 +36,8 @@ def _world(root: Path) -> dict:
     return world
 
 
-def list_sequences(root: Path) -> list[str]:
-    """Video ids of the world at `root`, in generation order."""
+def list_sequences(root: Path, options=None) -> list[str]:
+    """Video ids of the world at `root`, in generation order (`options`: see load_sequence)."""
     world = _world(root)
     try:
         return [str(v["video_id"]) for v in world["videos"]]
@@ -81,8 +81,11 @@ def _reader(video_id: str, path: Path, kind: str, depth_scale: float = 1.0):
     return read
 
 
-def load_sequence(root: Path, video_id: str) -> Sequence:
+def load_sequence(root: Path, video_id: str, options=None) -> Sequence:
     """The video `video_id` of the world at `root` as a lazy `Sequence` with ground truth.
+
+    `options` (`every9d.data.options.LoaderOptions`): a synthetic world has every file, so only
+    the choices that `every9d.data.loaders` applies to every format (frames, depths "off") matter.
 
     meta: "object_mesh" (path of the canonical mesh, metres), "bad" (only for deliberately bad
     videos), "params" (the object's shape parameters), "world_from_obj_per_frame" (moving objects).
