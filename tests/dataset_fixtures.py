@@ -120,8 +120,15 @@ def write_ply(path: Path, points: np.ndarray, colors: np.ndarray, binary: bool =
                 f.write(("%.7g %.7g %.7g %d %d %d\n" % (*p, *c)).encode("ascii"))
 
 
-def write_video(path: Path, frames: list[np.ndarray], fps: int = 10, codec: str = "libx264", lossless: bool = False, gop: int = 4) -> None:
-    """Encode RGB frames with PyAV; lossless=True uses FFV1 with an RGB pixel format (for masks)."""
+def write_video(path: Path, frames: list[np.ndarray], fps=10, codec: str = "libx264", lossless: bool = False, gop: int = 4,
+                pts=None, time_base=None, rotation: int | None = None, bframes: int | None = None) -> None:
+    """Encode RGB frames with PyAV; lossless=True uses FFV1 with an RGB pixel format (for masks).
+
+    `pts` (with `time_base`, a Fraction) gives each frame its own timestamp (variable frame rate);
+    `rotation` writes a display-matrix rotation tag (counter-clockwise degrees, as phones do);
+    `bframes` sets x264's B-frame count (None: x264's default)."""
+    import fractions
+
     import av
 
     h, w = frames[0].shape[:2]
@@ -130,16 +137,39 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int = 10, codec: str 
         stream = container.add_stream("ffv1", rate=fps)
         stream.pix_fmt = "bgr0"
     else:
-        stream = container.add_stream(codec, rate=fps, options={"crf": "12"} if codec == "libx264" else {})
+        options = {"crf": "12"} if codec == "libx264" else {}
+        if bframes is not None and codec == "libx264":
+            options["bf"] = str(bframes)
+        stream = container.add_stream(codec, rate=fps, options=options)
         stream.pix_fmt = "yuv420p"
     stream.width, stream.height = w, h
     stream.codec_context.gop_size = gop
-    for img in frames:
-        for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")):
+    if pts is not None:
+        tb = time_base or fractions.Fraction(1, 90000)
+        stream.codec_context.time_base = tb
+        stream.time_base = tb
+    if rotation is not None:
+        stream.set_display_rotation(rotation)
+    for k, img in enumerate(frames):
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
+        if pts is not None:
+            frame.pts = int(pts[k])
+            frame.time_base = tb
+        for packet in stream.encode(frame):
             container.mux(packet)
     for packet in stream.encode():
         container.mux(packet)
     container.close()
+
+
+def pattern_frame(k: int, width: int = W, height: int = H) -> np.ndarray:
+    """A textured frame unlike its neighbours: noise seeded by k plus a bar whose position encodes k
+    (frames one apart differ by far more than codec noise)."""
+    rng = np.random.default_rng(1000 + k)
+    img = (rng.integers(0, 80, (height, width, 3)) + np.array([(37 * k) % 120, 60, 90])).astype(np.uint8)
+    c = (5 * k) % (width - 6)
+    img[4 : height - 4, c : c + 6] = 250
+    return img
 
 
 def _jgz(path: Path, obj) -> None:
@@ -242,6 +272,18 @@ SEQUENCE_COLUMNS = [
 ]
 
 
+def distort_pixel(uv: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Where a pinhole pixel `uv` of K lands with OpenCV's radial/tangential/thin-prism model
+    (written out here, independent of every9d.data.undistort)."""
+    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = dist
+    x, y = (uv[0] - K[0, 2]) / K[0, 0], (uv[1] - K[1, 2]) / K[1, 1]
+    r2 = x * x + y * y
+    radial = (1 + k1 * r2 + k2 * r2**2 + k3 * r2**3) / (1 + k4 * r2 + k5 * r2**2 + k6 * r2**3)
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) + s1 * r2 + s2 * r2**2
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y + s3 * r2 + s4 * r2**2
+    return np.array([K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]])
+
+
 def pack(values, code="f") -> bytes:
     """TupleTypeFactory's storage: the flattened values packed as float32 ('f') / int32 ('i')."""
     flat = np.asarray(values).reshape(-1)
@@ -266,9 +308,13 @@ class UCO3DFixture(FixtureSequence):
 
 
 def write_uco3d(root: Path, names=(("teddy_bear", "toy", "1-234-567"), ("car_(automobile)", "vehicle", "9-876-543")),
-                n_video: int = 12, positions=(0, 3, 6, 8, 11), fps: int = 10) -> dict[str, UCO3DFixture]:
+                n_video: int = 12, positions=(0, 3, 6, 8, 11), fps: int = 10, distortion=None,
+                size: tuple[int, int] = (W, H), K=None) -> dict[str, UCO3DFixture]:
     """A uCO3D tree: metadata.sqlite, per-sequence rgb_video.mp4 / mask_video.mkv / depth_maps.h5 / plys.
-    Only the video frames at `positions` are annotated; the others show a dot elsewhere."""
+    Only the video frames at `positions` are annotated; the others show a dot elsewhere.
+
+    `distortion` (12 OpenCV coefficients) is stored as COLMAP's and applied to the dot: it is drawn
+    where the distorted camera sees DOT_WORLD (OpenCV's model on K's numbers, as uCO3D treats them)."""
     import h5py
 
     root.mkdir(parents=True, exist_ok=True)
@@ -285,17 +331,20 @@ def write_uco3d(root: Path, names=(("teddy_bear", "toy", "1-234-567"), ("car_(au
         fs.align_R = rotation_xyz(0.3, -0.2, 0.9 + si)
         fs.align_T = np.array([0.5, -0.25, 1.0])
         fs.align_s = 2.0
-        video = [draw_frame(np.array([5.5, 5.5]), shade=90) for _ in range(n_video)]  # unannotated: dot in a corner
-        masks_video = [np.zeros((H, W, 3), np.uint8) for _ in range(n_video)]
+        w_img, h_img = size
+        K_img = K_CV if K is None else np.asarray(K, float)
+        dist = np.zeros(12) if distortion is None else np.asarray(distortion, float)
+        video = [draw_frame(np.array([5.5, 5.5]), shade=90, width=w_img, height=h_img) for _ in range(n_video)]
+        masks_video = [np.zeros((h_img, w_img, 3), np.uint8) for _ in range(n_video)]
         with h5py.File(sdir / "depth_maps.h5", "w") as h5:
             for k, (pos, (R, t)) in enumerate(zip(positions, cams)):
-                p3d = to_pytorch3d(R, t, K_CV, W, H, "ndc_isotropic")
-                uv, z = project_pytorch3d(p3d, DOT_WORLD, W, H)
-                video[pos] = draw_frame(uv, shade=20 + 8 * k)
-                m = mask_image(k)
+                p3d = to_pytorch3d(R, t, K_img, w_img, h_img, "ndc_isotropic")
+                uv, z = project_pytorch3d(p3d, DOT_WORLD, w_img, h_img)
+                video[pos] = draw_frame(distort_pixel(uv, K_img, dist), shade=20 + 8 * k, width=w_img, height=h_img)
+                m = mask_image(k, w_img, h_img)
                 masks_video[pos] = np.stack([m, 255 - m, np.full_like(m, 7)], axis=-1)  # the mask is channel 0
                 adj = 0.5 + 0.1 * k
-                d = depth_image(z, uv, seed=50 * si + k)
+                d = depth_image(z, uv, seed=50 * si + k, width=w_img, height=h_img)
                 h5.create_dataset(str(k + 1), data=(d / adj).astype(np.float32))
                 fs.p3d.append(p3d)
                 fs.dot_uv.append(uv)
@@ -305,10 +354,10 @@ def write_uco3d(root: Path, names=(("teddy_bear", "toy", "1-234-567"), ("car_(au
                 fs.frame_numbers.append(k)
                 con.execute(
                     f"INSERT INTO frame_annots VALUES ({', '.join('?' * len(FRAME_COLUMNS))})",
-                    (name, k, pos / fps, f"{rel}/frames/frame{k + 1:06d}.jpg", pack([H, W], "i"),
+                    (name, k, pos / fps, f"{rel}/frames/frame{k + 1:06d}.jpg", pack([h_img, w_img], "i"),
                      f"{rel}/depths/frame{k + 1:06d}.png", adj, None, f"{rel}/masks/frame{k + 1:06d}.png", float(m.sum()) / 255,
                      pack([10, 10, 20, 20]), pack(p3d["R"]), pack(p3d["T"]), pack(p3d["focal_length"]),
-                     pack(p3d["principal_point"]), pack(np.zeros(12)), "ndc_isotropic"),
+                     pack(p3d["principal_point"]), pack(dist), "ndc_isotropic"),
                 )
         fs.video_frames = video
         fs.annotated_positions = list(positions)

@@ -284,6 +284,41 @@ def index_video(path: Path) -> VideoIndex:
         container.close()
 
 
+@dataclass(frozen=True)
+class VideoHeader:
+    """What a video's headers say (no packet scan, no decoding): frame size after `rotation`
+    (counter-clockwise degrees, as OpenCV applies it), OpenCV's fps and frame count."""
+
+    width: int
+    height: int
+    rotation: int
+    fps: float
+    total_frames: int
+
+
+def probe_video(path: Path) -> VideoHeader:
+    """Open a video's container headers only (for dataset checks). Raises InputError naming the file."""
+    from every9d.data.capture import display_rotation
+
+    path = Path(path)
+    container = _open_video(path)
+    try:
+        stream = container.streams.video[0]
+        tb = float(stream.time_base) if stream.time_base else 0.0
+        fps = float(stream.average_rate or 0) or float(stream.guessed_rate or 0) or (1.0 / tb if tb else 0.0)
+        total = int(stream.frames or 0)
+        if total == 0:
+            dur = container.duration / 1e6 if container.duration else (stream.duration or 0) * tb
+            total = int(np.floor(dur * fps + 0.5))
+        w, h = int(stream.codec_context.width), int(stream.codec_context.height)
+    finally:
+        container.close()
+    rotation = display_rotation(path)
+    if rotation in (90, 270):
+        w, h = h, w
+    return VideoHeader(w, h, rotation, fps, total)
+
+
 def frames_at_timestamps(index: VideoIndex, timestamps: Seq[float], path: Path | str = "") -> np.ndarray:
     """Positions (into `index.pts`) of the frames nearest to `timestamps` (seconds); a timestamp farther
     than half a frame interval from every frame raises InputError (annotations and video disagree)."""
@@ -597,3 +632,45 @@ def read_ply_points(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
             colors = colors * 255.0
         colors = np.clip(np.round(colors), 0, 255).astype(np.uint8)
     return points, colors
+
+
+def ply_header_check(path: Path) -> int:
+    """The vertex count of a PLY file from its header alone (no vertex data read); for binary files
+    the file must be long enough for the declared vertices. Raises InputError naming the file."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(1 << 16)
+    except FileNotFoundError as exc:
+        raise InputError(f"{path}: point cloud file not found") from exc
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        raise InputError(f"{path}: not a PLY file (no 'ply' magic / 'end_header')")
+    body = head.index(b"\n", end) + 1 if b"\n" in head[end:] else len(head)
+    fmt, elements = None, []
+    for line in head[:end].decode("ascii", errors="replace").splitlines()[1:]:
+        tok = line.split()
+        if not tok:
+            continue
+        if tok[0] == "format":
+            fmt = tok[1] if len(tok) > 1 else None
+        elif tok[0] == "element" and len(tok) > 2:
+            elements.append([tok[1], int(tok[2]) if tok[2].isdigit() else -1, 0, False])
+        elif tok[0] == "property" and elements:
+            if tok[1] == "list":
+                elements[-1][3] = True
+            elif tok[1] in _PLY_TYPES:
+                elements[-1][2] += np.dtype(_PLY_TYPES[tok[1]]).itemsize
+            else:
+                raise InputError(f"{path}: unknown PLY property type {tok[1]!r}")
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise InputError(f"{path}: unsupported PLY format {fmt!r}")
+    vertex = next((e for e in elements if e[0] == "vertex"), None)
+    if vertex is None or vertex[1] < 0:
+        raise InputError(f"{path}: PLY has no vertex element with a count")
+    if fmt != "ascii" and not any(e[3] for e in elements):
+        need = body + sum(e[1] * e[2] for e in elements)
+        size = path.stat().st_size
+        if size < need:
+            raise InputError(f"{path}: PLY is truncated ({vertex[1]} vertices declared, file has {size} of {need} bytes)")
+    return int(vertex[1])

@@ -179,7 +179,7 @@ class PassSummary:
         """One line per distinct note (how many sequences it concerns), then failures and the
         not-downloaded sequences, each summed up once."""
         total = self.loaded
-        out = [f"{self.loaded} sequences loaded, {len(self.failed)} failed"]
+        out = [f"{plural(self.loaded, 'sequence')} loaded, {len(self.failed)} failed"]
         for (kind, what, cost), (n_seq, count) in sorted(self.notes.items(), key=lambda kv: (-kv[1][0], kv[0])):
             counted = f" ({count} in all)" if count != n_seq else ""
             out.append(f"{kind}: {what} in {n_seq} of {total} sequences{counted}" + (f" -> {cost}" if cost else ""))
@@ -192,7 +192,11 @@ class PassSummary:
         return out
 
 
-def not_downloaded_line(ids: list[str]) -> str:
+def not_downloaded_line(ids: list[str], index: str = "the annotations") -> str:
     """The one line that reports sequences listed in a dataset's index but absent from disk."""
     eg = ", ".join(ids[:3]) + (", ..." if len(ids) > 3 else "")
-    return f"not downloaded: {len(ids)} sequences listed in the annotations have no files on disk (e.g. {eg})"
+    return f"not downloaded: {plural(len(ids), 'sequence')} listed in {index} {'has' if len(ids) == 1 else 'have'} no files on disk (e.g. {eg})"
+
+
+def plural(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")

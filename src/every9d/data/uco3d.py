@@ -174,6 +174,46 @@ def _alignment(seq: sqlite3.Row, where: str) -> Similarity | None:
         raise InputError(f"{where}: alignment: {exc}") from exc
 
 
+def depth_path(root: Path, seq: sqlite3.Row) -> Path:
+    """The sequence's depth_maps.h5 (named by `_depth_video_path`, else beside the video)."""
+    rel = seq["_depth_video_path"] or f"{str(seq['_video_path']).rsplit('/', 1)[0]}/{DEPTH_FILE}"
+    return Path(root) / rel
+
+
+def cloud_paths(root: Path, seq: sqlite3.Row) -> dict[str, Path]:
+    """kind ("dense", "segmented", "sparse") -> the sequence's PLY file of that kind."""
+    seq_dir = (Path(root) / str(seq["_video_path"])).parent
+    out = {}
+    for kind, stem in POINT_CLOUDS.items():
+        rel = _column(seq, f"_{stem}_path")
+        out[kind] = Path(root) / rel if rel else seq_dir / f"{stem}.ply"
+    return out
+
+
+def choose_cloud(paths: dict[str, Path], options: LoaderOptions) -> str | None:
+    """Which cloud the options load: "auto" = the densest present (None if none), a named kind
+    whether present or not (absent fails the sequence), "none" = None."""
+    if options.point_cloud == "none":
+        return None
+    if options.point_cloud != "auto":
+        return options.point_cloud
+    return next((k for k in POINT_CLOUDS if paths[k].is_file()), None)
+
+
+def cloud_notes(kind: str | None, options: LoaderOptions, have_depths: bool) -> list[Note]:
+    """What the cloud choice and the absence of depth maps cost (the notes load_sequence leaves)."""
+    notes = []
+    if options.point_cloud == "auto" and kind != "dense":
+        if kind is None:
+            notes.append(Note("point clouds", "none present", "surfaces from the depth maps only" if have_depths else ""))
+        else:
+            notes.append(Note("point_cloud.ply", "absent", f"{POINT_CLOUDS[kind]}.ply used: {CLOUD_COST[kind]}"))
+    if not have_depths and options.depths == "auto":
+        cost = "surfaces from the point cloud only" if kind is not None else "no depth and no point cloud: use reconstruction.backend=colmap"
+        notes.append(Note(DEPTH_FILE, "absent", cost))
+    return notes
+
+
 def has_camera(fr: sqlite3.Row) -> bool:
     """Whether a frame_annots row has a viewpoint (uCO3D's ORM gives `viewpoint = None` otherwise)."""
     return all(fr[c] is not None for c in VIEWPOINT_COLUMNS)
@@ -258,7 +298,6 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
     if not seq["_video_path"]:
         raise InputError(f"{prefix}: sequence_annots._video_path is NULL")
     video_path = root / seq["_video_path"]
-    seq_dir = video_path.parent
     describe = f"sequence {video_id}"
 
     def open_video(path: Path, kind: str) -> VideoSource:
@@ -323,39 +362,27 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
         cameras = [_aligned_camera(c, orig_from_aligned, s) for c in cameras]
 
     depths = None
-    depth_rel = seq["_depth_video_path"] or f"{seq['_video_path'].rsplit('/', 1)[0]}/{DEPTH_FILE}"
-    depth_path = root / depth_rel
     if options.depths != "off":
-        if depth_path.is_file() or options.depths == "on":
+        dpath = depth_path(root, seq)
+        if dpath.is_file() or options.depths == "on":
             adj = np.array([1.0 if r["_depth_scale_adjustment"] is None else float(r["_depth_scale_adjustment"]) for r in rows])
-            depths = H5DepthSource(depth_path, [str(n + 1) for n in numbers], adj * s, describe=f"{describe} depths")
+            depths = H5DepthSource(dpath, [str(n + 1) for n in numbers], adj * s, describe=f"{describe} depths")
             depths.check()  # a missing file ("on") or a broken one fails here, naming the file
 
     points = colors = None
     pcl_path = None
-    if options.point_cloud != "none":
-        kinds = ["dense", "segmented", "sparse"] if options.point_cloud == "auto" else [options.point_cloud]
-        for kind in kinds:
-            rel = _column(seq, f"_{POINT_CLOUDS[kind]}_path")
-            candidate = root / rel if rel else seq_dir / f"{POINT_CLOUDS[kind]}.ply"
-            if candidate.is_file() or options.point_cloud != "auto":
-                pcl_path = candidate
-                try:
-                    points, colors = read_ply_points(pcl_path)
-                except InputError as exc:
-                    raise InputError(f"{describe}: {exc}") from exc
-                if align is not None:
-                    points = align.apply(points)
-                if kind != "dense":
-                    add_note(meta, Note("point_cloud.ply", f"absent, {pcl_path.name} used", CLOUD_COST[kind]))
-                break
-        else:
-            add_note(meta, Note("point clouds", "none of point_cloud.ply, segmented_point_cloud.ply, sparse_point_cloud.ply",
-                                "surfaces from the depth maps only" if depths is not None else ""))
-    if depths is None and options.depths == "auto":
-        cost = ("surfaces from the point cloud only" if points is not None
-                else "no depth and no point cloud: use reconstruction.backend=colmap")
-        add_note(meta, Note(DEPTH_FILE, "absent", cost))
+    paths = cloud_paths(root, seq)
+    kind = choose_cloud(paths, options)
+    if kind is not None:
+        pcl_path = paths[kind]
+        try:
+            points, colors = read_ply_points(pcl_path)
+        except InputError as exc:
+            raise InputError(f"{describe}: {exc}") from exc
+        if align is not None:
+            points = align.apply(points)
+    for note in cloud_notes(kind, options, depths is not None):
+        add_note(meta, note)
 
     cat_name, source = resolve_category(seq["category"])
     meta.update({
