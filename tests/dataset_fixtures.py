@@ -309,7 +309,7 @@ class UCO3DFixture(FixtureSequence):
 
 def write_uco3d(root: Path, names=(("teddy_bear", "toy", "1-234-567"), ("car_(automobile)", "vehicle", "9-876-543")),
                 n_video: int = 12, positions=(0, 3, 6, 8, 11), fps: int = 10, distortion=None,
-                size: tuple[int, int] = (W, H), K=None) -> dict[str, UCO3DFixture]:
+                size: tuple[int, int] = (W, H), K=None, dot=DOT_WORLD) -> dict[str, UCO3DFixture]:
     """A uCO3D tree: metadata.sqlite, per-sequence rgb_video.mp4 / mask_video.mkv / depth_maps.h5 / plys.
     Only the video frames at `positions` are annotated; the others show a dot elsewhere.
 
@@ -339,7 +339,7 @@ def write_uco3d(root: Path, names=(("teddy_bear", "toy", "1-234-567"), ("car_(au
         with h5py.File(sdir / "depth_maps.h5", "w") as h5:
             for k, (pos, (R, t)) in enumerate(zip(positions, cams)):
                 p3d = to_pytorch3d(R, t, K_img, w_img, h_img, "ndc_isotropic")
-                uv, z = project_pytorch3d(p3d, DOT_WORLD, w_img, h_img)
+                uv, z = project_pytorch3d(p3d, np.asarray(dot, float), w_img, h_img)
                 video[pos] = draw_frame(distort_pixel(uv, K_img, dist), shade=20 + 8 * k, width=w_img, height=h_img)
                 m = mask_image(k, w_img, h_img)
                 masks_video[pos] = np.stack([m, 255 - m, np.full_like(m, 7)], axis=-1)  # the mask is channel 0
