@@ -6,7 +6,9 @@ mode in its own subprocess so that peak memory is per mode:
 - full:        decode every frame into a list (the baseline: what a loader without lazy frames does);
 - sequential:  VideoSource.read(k) for k = 0..N-1 (one frame held at a time);
 - random:      VideoSource.read at R random positions;
-- uniform:     VideoSource.read at Sequence.sample-style uniform positions (n frames).
+- uniform:     VideoSource.read at Sequence.sample-style uniform positions (n frames);
+- undistorted: sequential reads through `every9d.data.undistort.UndistortedSource` (uCO3D's default:
+               numpy remap of every frame with a k1/k2 lens model; the map is built once per video).
 
 Reports frames/s and peak memory: the process's peak RSS (VmHWM) minus its RSS just before decoding
 (after imports and opening the file), i.e. what decoding added, decoder buffers included.
@@ -74,14 +76,22 @@ def run_mode(mode: str, path: Path, n_random: int, n_uniform: int) -> dict:
         extra = {}
     else:
         src = VideoSource(path)
-        if mode == "sequential":
+        reader = src
+        if mode == "undistorted":
+            from every9d.data.undistort import UndistortedSource, undistortion_maps
+
+            h, w = src.index.height, src.index.width
+            K = np.array([[0.9 * w, 0, w / 2], [0, 0.9 * w, h / 2], [0, 0, 1.0]])
+            maps, which = undistortion_maps([K], [[-0.08, 0.02] + [0] * 10], (w, h))
+            reader = UndistortedSource(src, maps, np.zeros(len(src), np.int64))
+        if mode in ("sequential", "undistorted"):
             order = np.arange(len(src))
         elif mode == "random":
             order = np.random.default_rng(1).integers(0, len(src), n_random)
         else:
             order = uniform_indices(len(src), n_uniform)
         for k in order:
-            checksum += int(src.read(int(k))[0, 0, 0])
+            checksum += int(reader.read(int(k))[0, 0, 0])
         n = len(order)
         extra = {"decoded_frames": src.decoded_frames, "seeks": src.seeks}
     dt = time.perf_counter() - t0
@@ -109,7 +119,7 @@ def main() -> None:
         make_video(path, args.frames, args.width, args.height, args.gop)
         print(f"video: {args.frames} frames {args.width}x{args.height} H.264, keyframe every {args.gop}, {path.stat().st_size / 1e6:.2f} MB")
         results = {}
-        for mode in ("full", "sequential", "random", "uniform"):
+        for mode in ("full", "sequential", "random", "uniform", "undistorted"):
             out = subprocess.run(
                 [sys.executable, __file__, "--random", str(args.random), "--uniform", str(args.uniform), "--_child", mode, str(path)],
                 check=True, capture_output=True, text=True,

@@ -290,7 +290,7 @@ def _check_uco3d(root: Path, check: DatasetCheck, progress: bool) -> None:
             if k != o.point_cloud:
                 fc.cost = f"not used (data.point_cloud is {o.point_cloud!r})"
     if frames_nocam:
-        check.facts.append(f"frames without camera: {frames_nocam} of {frames_total} frames in {seq_nocam} sequences -> skipped")
+        check.facts.append(f"frames without camera: {frames_nocam} of {frames_total} frames in {plural(seq_nocam, 'sequence')} -> skipped")
     if other_formats:
         check.facts.append(f"_viewpoint_intrinsics_format: {', '.join(sorted(other_formats))} -> read as ndc_isotropic, as uCO3D does")
     if distorted:
@@ -417,7 +417,7 @@ def _check_co3d(root: Path, check: DatasetCheck, progress: bool) -> None:
     pcl.cost = "not used (data.point_cloud is 'none')" if o.point_cloud == "none" else (
         "surfaces from the depth maps only" if have_depth else "no depth and no point cloud: use reconstruction.backend=colmap")
     if frames_nocam:
-        check.facts.append(f"frames without camera: {frames_nocam} of {frames_total} frames in {seq_nocam} sequences -> skipped")
+        check.facts.append(f"frames without camera: {frames_nocam} of {frames_total} frames in {plural(seq_nocam, 'sequence')} -> skipped")
 
 
 def _names(folder: Path) -> set[str]:

@@ -26,7 +26,7 @@ Tests compare every step with OpenCV (tests/test_undistort.py).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -125,6 +125,7 @@ class UndistortMap:
     fx: np.ndarray
     fy: np.ndarray
     new_K: np.ndarray
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -157,29 +158,45 @@ def undistort_map(K: np.ndarray, dist, new_K: np.ndarray, size_wh: tuple[int, in
     )
 
 
+def _taps(m: UndistortMap, h_in: int, w_in: int) -> tuple[np.ndarray, np.ndarray]:
+    """(4, H*W) flat input indices of each output pixel's 2x2 neighbourhood (h_in * w_in, a zero
+    pixel, where a neighbour is outside: the constant border) and their (4, H*W) bilinear weights.
+    Computed once per map and input size."""
+    key = (h_in, w_in)
+    cached = m._cache.get(key)
+    if cached is not None:
+        return cached
+    idx, wts = [], []
+    for dy in (0, 1):
+        yy = m.y0.ravel().astype(np.int64) + dy
+        wy = m.fy.ravel() if dy else 1 - m.fy.ravel()
+        for dx in (0, 1):
+            xx = m.x0.ravel().astype(np.int64) + dx
+            wx = m.fx.ravel() if dx else 1 - m.fx.ravel()
+            ok = (yy >= 0) & (yy < h_in) & (xx >= 0) & (xx < w_in)
+            idx.append(np.where(ok, yy * w_in + xx, h_in * w_in))
+            wts.append((wx * wy).astype(np.float32))
+    m._cache[key] = (np.stack(idx).astype(np.intp), np.stack(wts))
+    return m._cache[key]
+
+
 def remap_bilinear(image: np.ndarray, m: UndistortMap) -> np.ndarray:
     """`cv2.remap(image, map1, map2, cv2.INTER_LINEAR)` with a constant 0 border: (H, W) or (H, W, C)
     float -> float32; uint8 images are sampled as floats (as uCO3D samples its [0, 1] images) and
     rounded back to uint8."""
     img = np.asarray(image)
     h_in, w_in = img.shape[:2]
-    src = img.astype(np.float32)
-    if src.ndim == 2:
-        src = src[..., None]
-    out = np.zeros(m.shape + (src.shape[2],), dtype=np.float32)
-    wx = (m.fx[..., None], 1 - m.fx[..., None])
-    wy = (m.fy[..., None], 1 - m.fy[..., None])
-    for dy in (0, 1):
-        yy = m.y0 + dy
-        vy = (yy >= 0) & (yy < h_in)
-        for dx in (0, 1):
-            xx = m.x0 + dx
-            ok = vy & (xx >= 0) & (xx < w_in)
-            weight = (wx[0] if dx else wx[1]) * (wy[0] if dy else wy[1])
-            vals = src[np.clip(yy, 0, h_in - 1), np.clip(xx, 0, w_in - 1)]
-            out += np.where(ok[..., None], vals, 0.0) * weight
-    if img.ndim == 2:
-        out = out[..., 0]
+    idx, wts = _taps(m, h_in, w_in)
+    planes = [img] if img.ndim == 2 else [img[..., c] for c in range(img.shape[2])]
+    out = []
+    for plane in planes:  # one channel at a time: 1-D gathers are twice as fast as gathering rows
+        flat = np.zeros(h_in * w_in + 1, dtype=np.float32)
+        flat[:-1] = plane.ravel()
+        acc = np.take(flat, idx[0]) * wts[0]
+        for k in (1, 2, 3):
+            acc += np.take(flat, idx[k]) * wts[k]
+        out.append(acc.reshape(m.shape))
+    out = out[0] if img.ndim == 2 else np.stack(out, axis=-1)
     if img.dtype == np.uint8:
         return np.clip(np.rint(out), 0, 255).astype(np.uint8)
     return out
