@@ -29,7 +29,13 @@ TEDDY, CAR = "teddy_bear/1-234-567", "car_(automobile)/9-876-543"
 
 def test_options_defaults_roundtrip_and_frozen():
     o = LoaderOptions()
-    assert o.to_dict() == {"depths": "auto", "point_cloud": "auto", "undistort": None, "frame_stride": 1, "max_frames": None}
+    assert o.to_dict() == {
+        "depths": "auto",
+        "point_cloud": "auto",
+        "undistort": None,
+        "frame_stride": 1,
+        "max_frames": None,
+    }
     o2 = LoaderOptions.from_dict(json.loads(json.dumps({"depths": "off", "undistort": False, "max_frames": 30})))
     assert o2 == LoaderOptions(depths="off", undistort=False, max_frames=30)
     assert LoaderOptions.from_dict(o2.to_dict()) == o2
@@ -38,11 +44,19 @@ def test_options_defaults_roundtrip_and_frozen():
     assert o.undistort_for(True) is True and LoaderOptions(undistort=False).undistort_for(True) is False
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    ({"depths": "yes"}, "data.depths"), ({"point_cloud": "full"}, "data.point_cloud"), ({"undistort": "auto"}, "data.undistort"),
-    ({"frame_stride": 0}, "data.frame_stride"), ({"frame_stride": 1.5}, "data.frame_stride"), ({"frame_stride": True}, "data.frame_stride"),
-    ({"max_frames": 0}, "data.max_frames"), ({"max_frames": "all"}, "data.max_frames"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"depths": "yes"}, "data.depths"),
+        ({"point_cloud": "full"}, "data.point_cloud"),
+        ({"undistort": "auto"}, "data.undistort"),
+        ({"frame_stride": 0}, "data.frame_stride"),
+        ({"frame_stride": 1.5}, "data.frame_stride"),
+        ({"frame_stride": True}, "data.frame_stride"),
+        ({"max_frames": 0}, "data.max_frames"),
+        ({"max_frames": "all"}, "data.max_frames"),
+    ],
+)
 def test_bad_options_name_the_field(kwargs, field):
     with pytest.raises(InputError, match=field.replace(".", r"\.")):
         LoaderOptions(**kwargs)
@@ -136,8 +150,11 @@ def _sql(root, *statements):
 def test_uco3d_frames_without_camera_are_skipped_and_counted(tmp_path):
     root = tmp_path / "uco3d"
     spec = fx.write_uco3d(root)
-    _sql(root, "UPDATE frame_annots SET _viewpoint_R = NULL, _viewpoint_T = NULL, _viewpoint_focal_length = NULL, "
-               "_viewpoint_principal_point = NULL WHERE sequence_name = '1-234-567' AND frame_number IN (1, 3)")
+    _sql(
+        root,
+        "UPDATE frame_annots SET _viewpoint_R = NULL, _viewpoint_T = NULL, _viewpoint_focal_length = NULL, "
+        "_viewpoint_principal_point = NULL WHERE sequence_name = '1-234-567' AND frame_number IN (1, 3)",
+    )
     seq = load_sequence(root, "uco3d", TEDDY)
     fs = spec[TEDDY]
     assert seq.frame_numbers.tolist() == [0, 2, 4] and seq.meta["frames_without_camera"] == 2
@@ -171,9 +188,14 @@ def test_uco3d_variable_rate_rotated_video_gives_opencvs_frames(tmp_path):
     n = 12
     pts = np.concatenate([[0], np.cumsum(np.random.default_rng(5).choice([2000, 3000, 4500, 6000], n - 1))])
     frames = [fx.pattern_frame(k, fx.H, fx.W) for k in range(n)]  # coded portrait-as-landscape: W and H swapped
-    fx.write_video(sdir / "rgb_video.mp4", frames, fps=30, gop=4, pts=pts, time_base=fractions.Fraction(1, 90000), rotation=90)
+    fx.write_video(
+        sdir / "rgb_video.mp4", frames, fps=30, gop=4, pts=pts, time_base=fractions.Fraction(1, 90000), rotation=90
+    )
     times = [float(p) / 90000 for p in pts[[0, 3, 6, 8, 11]]]
-    _sql(root, *[("UPDATE frame_annots SET frame_timestamp = ? WHERE frame_number = ?", (t, k)) for k, t in enumerate(times)])
+    _sql(
+        root,
+        *[("UPDATE frame_annots SET frame_timestamp = ? WHERE frame_number = ?", (t, k)) for k, t in enumerate(times)],
+    )
     seq = load_sequence(root, "uco3d", "apple/s0", options=LoaderOptions(undistort=False))
     assert seq.meta["video_rotation"] == 90 and seq.image(0).shape == (fx.H, fx.W, 3)
     cap = cv2.VideoCapture(str(sdir / "rgb_video.mp4"))
@@ -207,8 +229,10 @@ def test_co3d_sequences_without_folders_are_one_summary_line(tmp_path):
     items = list(iter_sequences(root, "co3d", summary=summary))
     assert [type(x) for x in items] == [Sequence]
     nd = [line for line in summary.lines() if line.startswith("not downloaded")]
-    assert nd == ["not downloaded: 3 sequences listed in the annotations have no files on disk "
-                  "(e.g. hydrant/2_2_2, hydrant/3_3_3, hydrant/4_4_4)"]
+    assert nd == [
+        "not downloaded: 3 sequences listed in the annotations have no files on disk "
+        "(e.g. hydrant/2_2_2, hydrant/3_3_3, hydrant/4_4_4)"
+    ]
 
 
 def test_co3d_partial_viewpoints_and_missing_depth_files(tmp_path):
@@ -236,17 +260,22 @@ def test_co3d_partial_viewpoints_and_missing_depth_files(tmp_path):
 
 def test_check_default_uco3d_download(default_download):
     root, _ = default_download
-    _sql(root, "INSERT INTO sequence_annots (sequence_name, category, super_category, _video_path) "
-               "VALUES ('5-555-555', 'apple', 'fruit', 'fruit/apple/5-555-555/rgb_video.mp4')")
+    _sql(
+        root,
+        "INSERT INTO sequence_annots (sequence_name, category, super_category, _video_path) "
+        "VALUES ('5-555-555', 'apple', 'fruit', 'fruit/apple/5-555-555/rgb_video.mp4')",
+    )
     check = check_dataset(root, "uco3d")
     lines = check.lines()
     assert check.ok and check.sequences == 2
     assert lines[0].startswith(f"uCO3D at {root}: 2 sequences on disk (depths=auto, point_cloud=auto")
     assert "rgb_video.mp4: 2 of 2 sequences present" in lines
     assert "depth_maps.h5: 0 of 2 sequences present -> surfaces from the point cloud only" in lines
-    assert ("point_cloud.ply: 0 of 2 sequences present -> segmented_point_cloud.ply used: object points only, no scene points"
-            in lines)
-    assert ("not downloaded: 1 sequence listed in metadata.sqlite has no files on disk (e.g. apple/5-555-555)" in lines)
+    assert (
+        "point_cloud.ply: 0 of 2 sequences present -> segmented_point_cloud.ply used: object points only, no scene points"
+        in lines
+    )
+    assert "not downloaded: 1 sequence listed in metadata.sqlite has no files on disk (e.g. apple/5-555-555)" in lines
     assert lines[-1] == "ok: all 2 sequences load"
     strict = check_dataset(root, "uco3d", LoaderOptions(depths="on"))
     assert not strict.ok and set(strict.failing) == {TEDDY, CAR}
@@ -265,14 +294,18 @@ def test_check_finds_malformed_files_without_loading(tmp_path):
     lines = check.lines()
     # the mask video: unreadable in one sequence, too short for the bad timestamp in the other
     assert check.files["point_cloud.ply"].malformed == 1 and check.files["mask_video.mkv"].malformed == 2
-    assert any(line.startswith("rgb_video.mp4: 2 of 2 sequences present, 1 malformed (e.g.") and "past its 12 frames" in line
-               for line in lines)
+    assert any(
+        line.startswith("rgb_video.mp4: 2 of 2 sequences present, 1 malformed (e.g.") and "past its 12 frames" in line
+        for line in lines
+    )
     assert set(check.failing) == {TEDDY, CAR}
     # the loader agrees with the check: both sequences fail
     assert all(isinstance(x, LoadFailure) for x in iter_sequences(root, "uco3d"))
 
 
-def test_check_co3d_and_videos(tmp_path, ):
+def test_check_co3d_and_videos(
+    tmp_path,
+):
     root = tmp_path / "co3d"
     fx.write_co3d(root, n_frames=3)
     shutil.rmtree(root / "hydrant/102_2_2")

@@ -36,7 +36,9 @@ DISTORTIONS = {
 def test_new_camera_matrix_and_map_equal_opencv(name):
     dist = np.array(DISTORTIONS[name], float)
     ref_K, _ = cv2.getOptimalNewCameraMatrix(K.astype(np.float32), dist.astype(np.float32), SIZE, 0.0, SIZE)
-    ours = optimal_new_camera_matrix(K.astype(np.float32).astype(float), distortion_coeffs(dist.astype(np.float32)), SIZE)
+    ours = optimal_new_camera_matrix(
+        K.astype(np.float32).astype(float), distortion_coeffs(dist.astype(np.float32)), SIZE
+    )
     np.testing.assert_allclose(ours, ref_K, atol=2e-4)  # OpenCV returns float32
     assert np.abs(ours - K).max() > 0.5  # the adjustment is not a no-op
     m1, m2 = cv2.initUndistortRectifyMap(K, dist, None, ref_K.astype(float), SIZE, cv2.CV_16SC2)
@@ -57,8 +59,12 @@ def test_remap_equals_opencv_on_images_and_masks():
     mask = rng.random((SIZE[1], SIZE[0])).astype(np.float32)
     # the same samples and weights; float32 sums in another order differ in the last bit only
     np.testing.assert_allclose(remap_bilinear(mask, m), cv2.remap(mask, m1, m2, cv2.INTER_LINEAR), rtol=0, atol=1e-6)
-    np.testing.assert_allclose(remap_bilinear(img.astype(np.float32), m), cv2.remap(img.astype(np.float32), m1, m2, cv2.INTER_LINEAR),
-                               rtol=0, atol=1e-4)
+    np.testing.assert_allclose(
+        remap_bilinear(img.astype(np.float32), m),
+        cv2.remap(img.astype(np.float32), m1, m2, cv2.INTER_LINEAR),
+        rtol=0,
+        atol=1e-4,
+    )
     # uint8: sampled as uCO3D does ([0, 1] floats), rounded back: within one grey level of OpenCV
     ref = np.rint(cv2.remap(img.astype(np.float32) / 255, m1, m2, cv2.INTER_LINEAR) * 255)
     out = remap_bilinear(img, m)
@@ -81,8 +87,9 @@ def test_bad_coefficient_count_is_named():
 def distorted_uco3d(tmp_path):
     root = tmp_path / "uco3d"
     dist = np.array(DISTORTIONS["k1"])
-    spec = fx.write_uco3d(root, names=[("apple", "fruit", "s0")], n_video=6, positions=(0, 2, 5),
-                          distortion=dist, size=SIZE, K=K, dot=DOT)
+    spec = fx.write_uco3d(
+        root, names=[("apple", "fruit", "s0")], n_video=6, positions=(0, 2, 5), distortion=dist, size=SIZE, K=K, dot=DOT
+    )
     return root, spec["apple/s0"], dist
 
 
@@ -106,7 +113,9 @@ def test_uco3d_undistorts_by_default_and_the_dot_lands_on_the_projection(distort
         # ... while on the distorted frame the pinhole projection misses it by pixels (k1 = -0.15)
         assert np.linalg.norm(fx.dot_centre(raw.image(i)) - uv_raw) > 2.0
         # the mask went through the same remap as OpenCV's
-        m1, m2 = cv2.initUndistortRectifyMap(cam_raw.K, dist.astype(np.float32).astype(float), None, cam.K, SIZE, cv2.CV_16SC2)
+        m1, m2 = cv2.initUndistortRectifyMap(
+            cam_raw.K, dist.astype(np.float32).astype(float), None, cam.K, SIZE, cv2.CV_16SC2
+        )
         np.testing.assert_allclose(seq.mask(i), cv2.remap(raw.mask(i), m1, m2, cv2.INTER_LINEAR), atol=1e-6)
         # depth maps are left as stored, as uCO3D's loader leaves them
         np.testing.assert_array_equal(seq.depth(i), raw.depth(i))
@@ -118,3 +127,15 @@ def test_zero_distortion_is_left_alone(tmp_path):
     seq = load_sequence(root, "uco3d", "apple/s0")
     assert not seq.meta["undistorted"]
     np.testing.assert_allclose(seq.cameras[0].K, fx.K_CV, atol=1e-4)
+
+
+def test_undistorted_source_pickles_without_its_cache(distorted_uco3d):
+    import pickle
+
+    root, _, _ = distorted_uco3d
+    seq = load_sequence(root, "uco3d", "apple/s0")
+    first = seq.image(1)
+    assert seq.images.maps[0]._cache  # taps built by the read
+    clone = pickle.loads(pickle.dumps(seq.images))
+    assert not clone.maps[0]._cache
+    np.testing.assert_array_equal(clone.read(1), first)

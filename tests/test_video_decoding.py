@@ -103,7 +103,9 @@ def test_constant_and_odd_rate_seek_returns_the_frame_at_the_timestamp(videos):
         index = index_video(videos[name])
         np.testing.assert_array_equal(opencv_seek_positions(index, index.seconds), np.arange(len(index)))
         # timestamps computed as index / fps (what failed before) are fine too
-        np.testing.assert_array_equal(opencv_seek_positions(index, np.arange(len(index)) / index.fps), np.arange(len(index)))
+        np.testing.assert_array_equal(
+            opencv_seek_positions(index, np.arange(len(index)) / index.fps), np.arange(len(index))
+        )
 
 
 @pytest.fixture(scope="module")

@@ -135,7 +135,9 @@ def display_matrix(path: Path | str) -> np.ndarray | None:
                     if k2 == b"mvhd":
                         movie = _mvhd_matrix(f, s2, e2)
                     elif k2 == b"trak" and _is_video_trak(f, s2, e2):
-                        track = next((_tkhd_matrix(f, s3, e3) for k3, s3, e3 in _boxes(f, s2, e2) if k3 == b"tkhd"), None)
+                        track = next(
+                            (_tkhd_matrix(f, s3, e3) for k3, s3, e3 in _boxes(f, s2, e2) if k3 == b"tkhd"), None
+                        )
                         if track is None:
                             return None
                         return track @ movie if movie is not None else track

@@ -113,10 +113,14 @@ class DatasetCheck:
     def lines(self) -> list[str]:
         """The report `every9d init --check` prints."""
         o = self.options
-        opts = (f"depths={o.depths}, point_cloud={o.point_cloud}, "
-                f"undistort={'default' if o.undistort is None else str(o.undistort).lower()}, "
-                f"frame_stride={o.frame_stride}, max_frames={o.max_frames if o.max_frames is not None else 'all'}")
-        out = [f"{FORMAT_NAMES.get(self.fmt, self.fmt)} at {self.root}: {plural(self.sequences, 'sequence')} on disk ({opts})"]
+        opts = (
+            f"depths={o.depths}, point_cloud={o.point_cloud}, "
+            f"undistort={'default' if o.undistort is None else str(o.undistort).lower()}, "
+            f"frame_stride={o.frame_stride}, max_frames={o.max_frames if o.max_frames is not None else 'all'}"
+        )
+        out = [
+            f"{FORMAT_NAMES.get(self.fmt, self.fmt)} at {self.root}: {plural(self.sequences, 'sequence')} on disk ({opts})"
+        ]
         out += [f"BLOCKING: {b}" for b in self.blocking]
         out += [fc.line() for fc in self.files.values()]
         out += self.facts
@@ -129,7 +133,9 @@ class DatasetCheck:
             if len(items) > 5:
                 out.append(f"  ... and {len(items) - 5} more")
         if self.ok:
-            out.append(f"ok: {'the' if self.sequences == 1 else 'all'} {plural(self.sequences, 'sequence')} load{'s' if self.sequences == 1 else ''}")
+            out.append(
+                f"ok: {'the' if self.sequences == 1 else 'all'} {plural(self.sequences, 'sequence')} load{'s' if self.sequences == 1 else ''}"
+            )
         elif not self.blocking and self.sequences == 0:
             out.append("NOT OK: no sequences on disk")
         else:
@@ -137,7 +143,9 @@ class DatasetCheck:
         return out
 
 
-def check_dataset(root: Path | str, fmt: str, options: LoaderOptions | dict | None = None, progress: bool = False) -> DatasetCheck:
+def check_dataset(
+    root: Path | str, fmt: str, options: LoaderOptions | dict | None = None, progress: bool = False
+) -> DatasetCheck:
     """Check every file of the dataset at `root` in format `fmt` under `options` (see the module
     docstring). Linear in the number of sequences and frames; reads headers only."""
     from every9d.data.loaders import format_module
@@ -195,7 +203,9 @@ def _check_uco3d(root: Path, check: DatasetCheck, progress: bool) -> None:
     db = root / uco3d.METADATA
     rows = uco3d._sequence_rows(root)  # InputError (missing / corrupt database) -> blocking
     on_disk = [r for r in rows if uco3d._downloaded(root, r)]
-    check.not_downloaded = [f"{r['category'] or ''}/{r['sequence_name']}" for r in rows if not uco3d._downloaded(root, r)]
+    check.not_downloaded = [
+        f"{r['category'] or ''}/{r['sequence_name']}" for r in rows if not uco3d._downloaded(root, r)
+    ]
     check.sequences = len(on_disk)
     frames_total = frames_nocam = seq_nocam = distorted = rotated = unknown_cat = 0
     other_formats: set[str] = set()
@@ -208,7 +218,9 @@ def _check_uco3d(root: Path, check: DatasetCheck, progress: bool) -> None:
     try:
         for seq in _bar(on_disk, "check uco3d", progress):
             vid = f"{seq['category'] or ''}/{seq['sequence_name']}"
-            frames = uco3d._query(con, db, "SELECT * FROM frame_annots WHERE sequence_name = ?", (seq["sequence_name"],))
+            frames = uco3d._query(
+                con, db, "SELECT * FROM frame_annots WHERE sequence_name = ?", (seq["sequence_name"],)
+            )
             if not seq["category"]:
                 check.fail(vid, f"{db}: sequence_annots.category is empty")
             elif resolve_category(seq["category"])[1] == "unknown":
@@ -225,16 +237,28 @@ def _check_uco3d(root: Path, check: DatasetCheck, progress: bool) -> None:
             try:
                 hw = uco3d.unpack_tuple(with_cam[0]["_image_size"], 2, "i", "_image_size", f"{db}: {vid}")
                 size_hw = None if hw is None else (int(hw[0]), int(hw[1]))
-                dists = [uco3d.unpack_tuple(uco3d._column(f, "_viewpoint_colmap_distortion_coeffs"), 12, "f",
-                                            "_viewpoint_colmap_distortion_coeffs", f"{db}: {vid}") for f in with_cam]
+                dists = [
+                    uco3d.unpack_tuple(
+                        uco3d._column(f, "_viewpoint_colmap_distortion_coeffs"),
+                        12,
+                        "f",
+                        "_viewpoint_colmap_distortion_coeffs",
+                        f"{db}: {vid}",
+                    )
+                    for f in with_cam
+                ]
             except InputError as exc:
                 check.fail(vid, str(exc))
                 dists = []
             if any(d is not None and np.any(d != 0) for d in dists):
                 distorted += 1
-            other_formats |= {str(uco3d._column(f, "_viewpoint_intrinsics_format"))
-                              for f in with_cam} - {"None", "ndc_isotropic"}
-            t_max = max((float(f["frame_timestamp"]) for f in with_cam if f["frame_timestamp"] is not None), default=0.0)
+            other_formats |= {str(uco3d._column(f, "_viewpoint_intrinsics_format")) for f in with_cam} - {
+                "None",
+                "ndc_isotropic",
+            }
+            t_max = max(
+                (float(f["frame_timestamp"]) for f in with_cam if f["frame_timestamp"] is not None), default=0.0
+            )
             for fc, rel in ((rgb, seq["_video_path"]), (mask, seq["_mask_video_path"])):
                 path = root / rel if rel else None
                 head, reason = _probe(path) if path is not None else (None, "")
@@ -290,9 +314,13 @@ def _check_uco3d(root: Path, check: DatasetCheck, progress: bool) -> None:
             if k != o.point_cloud:
                 fc.cost = f"not used (data.point_cloud is {o.point_cloud!r})"
     if frames_nocam:
-        check.facts.append(f"frames without camera: {frames_nocam} of {frames_total} frames in {plural(seq_nocam, 'sequence')} -> skipped")
+        check.facts.append(
+            f"frames without camera: {frames_nocam} of {frames_total} frames in {plural(seq_nocam, 'sequence')} -> skipped"
+        )
     if other_formats:
-        check.facts.append(f"_viewpoint_intrinsics_format: {', '.join(sorted(other_formats))} -> read as ndc_isotropic, as uCO3D does")
+        check.facts.append(
+            f"_viewpoint_intrinsics_format: {', '.join(sorted(other_formats))} -> read as ndc_isotropic, as uCO3D does"
+        )
     if distorted:
         what = "images and masks undistorted, K adjusted" if undistort else "kept distorted (data.undistort is false)"
         check.facts.append(f"lens distortion: {distorted} of {check.sequences} sequences -> {what}")
@@ -380,7 +408,9 @@ def _check_co3d(root: Path, check: DatasetCheck, progress: bool) -> None:
                 seq_nocam += 1
             listing: dict[str, set[str]] = {}
             for what, fc in kinds.items():
-                entries = [fa.get("depth" if what == "depths" else "mask" if what == "masks" else "image") for fa in frames]
+                entries = [
+                    fa.get("depth" if what == "depths" else "mask" if what == "masks" else "image") for fa in frames
+                ]
                 paths = [e.get("path") for e in entries if isinstance(e, dict) and e.get("path")]
                 n_missing_ann = len(frames) - len(paths)
                 found = 0
@@ -412,12 +442,24 @@ def _check_co3d(root: Path, check: DatasetCheck, progress: bool) -> None:
             if (ok is False and o.point_cloud != "none") or (ok is None and o.point_cloud == "dense"):
                 check.fail(vid, f"{ppath}: {reason or 'missing'}")
     have_depth = kinds["depths"].present > 0 and o.depths != "off"
-    kinds["depths"].cost = ("not used (data.depths is 'off')" if o.depths == "off"
-                            else "surfaces from the point cloud only (for those sequences)")
-    pcl.cost = "not used (data.point_cloud is 'none')" if o.point_cloud == "none" else (
-        "surfaces from the depth maps only" if have_depth else "no depth and no point cloud: use reconstruction.backend=colmap")
+    kinds["depths"].cost = (
+        "not used (data.depths is 'off')"
+        if o.depths == "off"
+        else "surfaces from the point cloud only (for those sequences)"
+    )
+    pcl.cost = (
+        "not used (data.point_cloud is 'none')"
+        if o.point_cloud == "none"
+        else (
+            "surfaces from the depth maps only"
+            if have_depth
+            else "no depth and no point cloud: use reconstruction.backend=colmap"
+        )
+    )
     if frames_nocam:
-        check.facts.append(f"frames without camera: {frames_nocam} of {frames_total} frames in {plural(seq_nocam, 'sequence')} -> skipped")
+        check.facts.append(
+            f"frames without camera: {frames_nocam} of {frames_total} frames in {plural(seq_nocam, 'sequence')} -> skipped"
+        )
 
 
 def _names(folder: Path) -> set[str]:
@@ -485,7 +527,9 @@ def _check_video(root: Path, check: DatasetCheck, progress: bool) -> None:
         check.facts.append(f"frame rate: {min(fps):.2f}-{max(fps):.2f} fps; frames taken by index")
     check.facts.append("cameras, depth maps, point clouds: none in plain videos -> reconstruction.backend=colmap")
     if o.depths == "on" or o.point_cloud in ("dense", "segmented", "sparse"):
-        check.blocking.append(f"data.depths={o.depths!r} / data.point_cloud={o.point_cloud!r} ask for files plain videos do not have")
+        check.blocking.append(
+            f"data.depths={o.depths!r} / data.point_cloud={o.point_cloud!r} ask for files plain videos do not have"
+        )
 
 
 def _check_synth(root: Path, check: DatasetCheck, progress: bool) -> None:

@@ -54,7 +54,9 @@ class LoaderOptions:
             if value not in choices:
                 raise InputError(f"data.{name}: expected one of {', '.join(choices)}, got {value!r}")
         if self.undistort is not None and not isinstance(self.undistort, bool):
-            raise InputError(f"data.undistort: expected true, false or null (the format's default), got {self.undistort!r}")
+            raise InputError(
+                f"data.undistort: expected true, false or null (the format's default), got {self.undistort!r}"
+            )
         if isinstance(self.frame_stride, bool) or not isinstance(self.frame_stride, int) or self.frame_stride < 1:
             raise InputError(f"data.frame_stride: expected an integer >= 1, got {self.frame_stride!r}")
         if self.max_frames is not None and (

@@ -63,7 +63,9 @@ def distort_normalized(x: np.ndarray, y: np.ndarray, dist) -> tuple[np.ndarray, 
     return xd, yd
 
 
-def undistort_points(uv: np.ndarray, K: np.ndarray, dist, new_K: np.ndarray | None = None, iterations: int = 5) -> np.ndarray:
+def undistort_points(
+    uv: np.ndarray, K: np.ndarray, dist, new_K: np.ndarray | None = None, iterations: int = 5
+) -> np.ndarray:
     """`cv2.undistortPoints(uv, K, dist, P=new_K)` with OpenCV's default criteria (5 fixed-point
     iterations): (N, 2) distorted pixels -> undistorted pixels of `new_K` (normalized coordinates
     if new_K is None)."""
@@ -130,6 +132,12 @@ class UndistortMap:
     @property
     def shape(self) -> tuple[int, int]:
         return self.x0.shape
+
+    def __getstate__(self):
+        # sources travel to worker processes: the per-size taps are rebuilt there, not shipped
+        state = self.__dict__.copy()
+        state["_cache"] = {}
+        return state
 
 
 def undistort_map(K: np.ndarray, dist, new_K: np.ndarray, size_wh: tuple[int, int]) -> UndistortMap:
@@ -223,7 +231,9 @@ class UndistortedSource:
         return remap_bilinear(self.base.read(i), self.maps[int(self.map_of_frame[i])])
 
 
-def undistortion_maps(Ks: list[np.ndarray], dists: list[np.ndarray], size_wh: tuple[int, int]) -> tuple[list[UndistortMap], np.ndarray]:
+def undistortion_maps(
+    Ks: list[np.ndarray], dists: list[np.ndarray], size_wh: tuple[int, int]
+) -> tuple[list[UndistortMap], np.ndarray]:
     """One map per distinct (K, distortion) pair over the frames of a video, and each frame's map."""
     maps: list[UndistortMap] = []
     keys: dict[bytes, int] = {}
