@@ -55,3 +55,26 @@ def test_init_records_cli_backends(tmp_path):
     assert configs.alignment.n_hypotheses == 64
     res = subprocess.run(cmd[:-2] + ["--set", "alignment.bogus=1"], capture_output=True, text=True)
     assert res.returncode == 2 and "bogus" in res.stderr
+
+
+def test_init_data_options_and_check(tmp_path):
+    from typer.testing import CliRunner
+
+    from every9d.cli.app import app
+    from every9d.data.synthetic import SynthConfig, generate_world
+    from every9d.pipeline.workspace import Workspace
+
+    world = tmp_path / "world"
+    generate_world(world, SynthConfig(categories=("bowl",), videos_per_category=2, frames=6, size=40, n_bad=0, progress=False))
+    r = CliRunner().invoke(app, ["init", str(tmp_path / "unused"), "--data", str(world), "--check"])
+    assert r.exit_code == 0, r.output
+    assert "2 sequences on disk" in r.output and r.output.strip().endswith("ok: all 2 sequences load")
+    assert not (tmp_path / "unused").exists()  # --check creates nothing
+    r = CliRunner().invoke(app, ["init", str(tmp_path / "ws"), "--data", str(world), "--depths", "off", "--frame-stride", "2",
+                                 "--max-frames", "2", "--no-undistort"])
+    assert r.exit_code == 0, r.output
+    cfg = PipelineConfig.from_dict(Workspace.open(tmp_path / "ws").config).data
+    assert (cfg.depths, cfg.frame_stride, cfg.max_frames, cfg.undistort) == ("off", 2, 2, False)
+    assert {v.n_frames for v in Workspace.open(tmp_path / "ws").videos()} == {2}  # the loader applied them
+    r = CliRunner().invoke(app, ["init", str(tmp_path / "ws2"), "--data", str(world), "--depths", "sometimes"])
+    assert isinstance(r.exception, InputError) and "data.depths: expected one of auto, on, off" in str(r.exception)

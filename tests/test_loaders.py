@@ -478,13 +478,11 @@ def test_plain_video_truncated_fails_alone(tmp_path, long_video):
 
 
 def test_formats_registry_and_unknown_format(tmp_path):
-    assert FORMATS == {
-        "synth": "every9d.data.synthetic.layout",
-        "co3d": "every9d.data.co3d",
-        "uco3d": "every9d.data.uco3d",
-        "video": "every9d.data.video",
-    }
-    with pytest.raises(InputError, match="unknown dataset format 'kitti'"):
+    assert FORMATS.names() == ["synth", "co3d", "uco3d", "video"]
+    from every9d.data import co3d
+
+    assert FORMATS.get("co3d") is co3d
+    with pytest.raises(InputError, match="unknown dataset format 'kitti'; expected synth, co3d, uco3d or video"):
         list_sequences(tmp_path, "kitti")
 
 

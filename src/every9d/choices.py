@@ -22,7 +22,7 @@ from every9d.errors import InputError
 @dataclass(frozen=True)
 class Entry:
     name: str
-    target: str  # "module:attribute"
+    target: str  # "module:attribute", or "module" for the module itself
     summary: str
     experimental: bool = False
 
@@ -51,8 +51,9 @@ class Registry:
 
     def get(self, name: str) -> Any:
         """The implementation registered under `name` (imports its module)."""
-        module, attr = self.entry(name).target.split(":")
-        return getattr(importlib.import_module(module), attr)
+        module, _, attr = self.entry(name).target.partition(":")
+        loaded = importlib.import_module(module)
+        return getattr(loaded, attr) if attr else loaded
 
     def describe(self) -> str:
         """"a, b or c (experimental, never run end to end: d, e)" for help texts and errors."""

@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from every9d.errors import InputError
+from every9d.data.loaders import FORMATS
 from every9d.features.backends import BACKENDS as FEATURE_BACKENDS
 from every9d.reconstruction.backends import BACKENDS as RECON_BACKENDS
 
@@ -62,7 +63,7 @@ def register(app: typer.Typer) -> None:
     def init_cmd(
         ws: Path = WS_ARG,
         data: Path = typer.Option(..., "--data", help="Dataset root directory."),
-        fmt: str = typer.Option("synth", "--format", help="Dataset format: synth, co3d, uco3d or video."),
+        fmt: str = typer.Option("synth", "--format", help=f"Dataset format: {FORMATS.describe()}."),
         config: Optional[Path] = typer.Option(
             None, "--config", help="JSON file of config overrides per section: reconstruction, surface, features, alignment, kmeans."
         ),
@@ -80,13 +81,27 @@ def register(app: typer.Typer) -> None:
             None, "--weights", help="Local folder or hub id of the feature backend's weights (dinov2/dinov3)."
         ),
         device: Optional[str] = typer.Option(None, "--device", help="Torch device of the neural stages and alignment, e.g. cuda."),
+        depths: Optional[str] = typer.Option(
+            None, "--depths", help="Depth maps: auto (where present; default), on (required) or off (data.depths)."
+        ),
+        point_cloud: Optional[str] = typer.Option(
+            None, "--point-cloud", help="Point cloud: auto (densest present; default), dense, segmented, sparse or none."
+        ),
+        undistort: Optional[bool] = typer.Option(
+            None, "--undistort/--no-undistort", help="Undistort frames and masks, adjusting K (default: the format's; on for uCO3D)."
+        ),
+        frame_stride: Optional[int] = typer.Option(None, "--frame-stride", help="Keep every N-th annotated frame."),
+        max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Then keep at most N frames per video."),
         settings: list[str] = typer.Option(
             [], "--set", help="Any config field: SECTION.FIELD=VALUE (repeatable), e.g. --set alignment.n_hypotheses=500."
         ),
+        check: bool = typer.Option(
+            False, "--check", help="Only report which files are present, missing or malformed over the whole dataset; create nothing."
+        ),
     ):
         """Create a workspace for a dataset and register its videos (rerun to add new ones)."""
-        from every9d.pipeline.config import load_config_file, parse_overrides
-        from every9d.pipeline.stages import init_workspace
+        from every9d.pipeline.config import PipelineConfig, load_config_file, parse_overrides
+        from every9d.pipeline.stages.reconstruct import register_videos
 
         shortcuts = [f"{k}={v}" for k, v in (
             ("reconstruction.backend", recon_backend),
@@ -95,14 +110,28 @@ def register(app: typer.Typer) -> None:
             ("reconstruction.device", device),
             ("features.device", device),
             ("alignment.device", device),
+            ("data.depths", depths),
+            ("data.point_cloud", point_cloud),
+            ("data.undistort", None if undistort is None else str(undistort).lower()),
+            ("data.frame_stride", frame_stride),
+            ("data.max_frames", max_frames),
         ) if v is not None]
         if weights is not None:
             key = "path" if Path(weights).exists() else "model_id"
             shortcuts.append(f"features.backend_options.{key}={weights}")
         config_dict = parse_overrides(shortcuts + list(settings), load_config_file(config))
-        w, added, failures = init_workspace(ws, data, fmt, config_dict, artifacts, progress=True)
-        print(f"workspace {ws}: {len(w.videos())} videos ({added} new); {len(failures)} could not be loaded")
-        _print_notes(failures[:20])
+        if check:
+            from every9d.data.check import check_dataset
+
+            report = check_dataset(data, fmt, PipelineConfig.from_dict(config_dict).data, progress=True)
+            for line in report.lines():
+                print(line)
+            if not report.ok:
+                raise typer.Exit(1)
+            return
+        w, rep = register_videos(ws, data, fmt, config_dict, artifacts, progress=True)
+        print(f"workspace {ws}: {len(w.videos())} videos ({rep.added} new); {len(rep.failures)} could not be loaded")
+        _print_notes(rep.notes + rep.failures[:20])
 
     @app.command("reconstruct")
     def reconstruct_cmd(

@@ -15,29 +15,26 @@ every format. What a loader went without is in each sequence's `meta["notes"]`; 
 
 from __future__ import annotations
 
-import importlib
 import re
 from pathlib import Path
 from types import ModuleType
 from typing import Iterable, Iterator
 
+from every9d.choices import Registry
 from every9d.data.options import LoaderOptions, PassSummary, resolve_options, select_frames
 from every9d.data.sequence import LoadFailure, Sequence
 from every9d.errors import Every9DError, InputError
 
-FORMATS = {
-    "synth": "every9d.data.synthetic.layout",
-    "co3d": "every9d.data.co3d",
-    "uco3d": "every9d.data.uco3d",
-    "video": "every9d.data.video",
-}
+FORMATS = Registry("dataset format", "--format")
+FORMATS.add("synth", "every9d.data.synthetic.layout", "the built-in synthetic world (`every9d synth`)")
+FORMATS.add("co3d", "every9d.data.co3d", "CO3Dv2 (category/sequence folders, *.jgz annotations)")
+FORMATS.add("uco3d", "every9d.data.uco3d", "uCO3D (metadata.sqlite, per-sequence videos)")
+FORMATS.add("video", "every9d.data.video", "a folder of plain videos or image folders")
 
 
 def format_module(fmt: str) -> ModuleType:
-    """The module implementing dataset format `fmt` (one of FORMATS)."""
-    if fmt not in FORMATS:
-        raise InputError(f"unknown dataset format {fmt!r}; expected one of {', '.join(FORMATS)}")
-    return importlib.import_module(FORMATS[fmt])
+    """The module implementing dataset format `fmt` (a name of FORMATS)."""
+    return FORMATS.get(fmt)
 
 
 def list_sequences(root: Path | str, fmt: str, options: LoaderOptions | dict | None = None) -> list[str]:

@@ -16,6 +16,7 @@ from typing import Any
 
 from every9d.alignment.config import AlignConfig
 from every9d.clustering.kmeans import KMeansConfig
+from every9d.data.options import LoaderOptions
 from every9d.errors import InputError
 from every9d.features.config import FeatureConfig
 from every9d.reconstruction.config import ReconstructionConfig
@@ -24,8 +25,10 @@ from every9d.reconstruction.surface import SurfaceConfig
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    """Every stage's settings. Sections: reconstruction, surface, features, alignment, kmeans."""
+    """Every stage's settings. Sections: data (what the loaders read), reconstruction, surface, features,
+    alignment, kmeans."""
 
+    data: LoaderOptions = field(default_factory=LoaderOptions)
     reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)
     surface: SurfaceConfig = field(default_factory=SurfaceConfig)
     features: FeatureConfig = field(default_factory=FeatureConfig)

@@ -38,7 +38,9 @@ def load_ground_truth_sequence(ws: Workspace, video_id: str):
     """The video's Sequence, checked to carry what the simulation needs (gt and cameras)."""
     from every9d.data.loaders import load_sequence
 
-    seq = load_sequence(ws.data_root, ws.format, video_id)
+    from every9d.pipeline.config import PipelineConfig
+
+    seq = load_sequence(ws.data_root, ws.format, video_id, PipelineConfig.from_dict(ws.config).data)
     if seq.gt is None or seq.cameras is None:
         raise InputError(f"simulation needs ground truth: sequence {video_id} has no {'gt' if seq.gt is None else 'cameras'}")
     return seq

@@ -51,8 +51,8 @@ def reconstruct_video(task: ReconstructTask) -> ReconstructResult:
 
     cfg = task.config
     vdir = Path(task.video_dir)
-    seq = load_sequence(task.data_root, task.format, task.video_id)
-    recon_key = {"reconstruction": cfg.reconstruction, "data": sequence_fingerprint(seq)}
+    seq = load_sequence(task.data_root, task.format, task.video_id, cfg.data)
+    recon_key = {"reconstruction": cfg.reconstruction, "loader": cfg.data, "data": sequence_fingerprint(seq)}
     recon, hit_r = cached(vdir, "recon", recon_key, lambda: reconstruct(seq, cfg.reconstruction),
                           lambda r, p: r.save(p), ObjectReconstruction.load, version=ARTIFACT_VERSION)
     feats = featurize_video(seq, recon, cfg.features, vdir, surface=cfg.surface)

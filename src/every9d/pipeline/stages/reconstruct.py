@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
 
@@ -13,26 +14,47 @@ from every9d.pipeline.tasks import ReconstructResult, ReconstructTask, reconstru
 from every9d.pipeline.workspace import Workspace
 
 
+@dataclass
+class InitReport:
+    """What `init_workspace` did: videos added, load failures (messages) and what the dataset lacked,
+    said once per pass (e.g. "depth_maps.h5: absent in 12 of 12 sequences -> ...")."""
+
+    added: int = 0
+    failures: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
 def init_workspace(path, data_root, fmt: str, config: dict | None = None, artifacts=None,
                    progress: bool = False) -> tuple[Workspace, int, list[str]]:
     """Create/reopen a workspace and register the dataset's videos (rerunnable: adds new ones only).
 
     Returns (workspace, number of newly added videos, load failures as messages); a video that cannot be
-    loaded is registered with its reconstruct stage failed (the loader's message).
+    loaded is registered with its reconstruct stage failed (the loader's message). `register_videos`
+    gives the notes about missing files too.
     """
+    ws, report = register_videos(path, data_root, fmt, config, artifacts, progress)
+    return ws, report.added, report.failures
+
+
+def register_videos(path, data_root, fmt: str, config: dict | None = None, artifacts=None,
+                    progress: bool = False) -> tuple[Workspace, InitReport]:
+    """`init_workspace` with its full report."""
     from every9d.data.loaders import format_module, iter_sequences
+    from every9d.data.options import PassSummary
     from every9d.data.sequence import LoadFailure
 
     format_module(fmt)  # unknown format: error before creating anything
     data_root = Path(data_root)
     if not data_root.is_dir():
         raise InputError(f"--data {data_root}: no such directory")
-    PipelineConfig.from_dict(config)
+    options = PipelineConfig.from_dict(config).data
     ws = Workspace.create(path, data_root, fmt, config=config, artifacts=artifacts)
     known = {v.video_id for v in ws.videos()}
-    added, failures = 0, []
+    report = InitReport()
+    failures = report.failures
+    summary = PassSummary()
     bar = progress_bar(0, "init", progress)
-    for item in iter_sequences(data_root, fmt):
+    for item in iter_sequences(data_root, fmt, options=options, summary=summary):
         if isinstance(item, LoadFailure):
             if item.video_id == "*":
                 raise InputError(str(item))
@@ -41,14 +63,15 @@ def init_workspace(path, data_root, fmt: str, config: dict | None = None, artifa
                 with ws.transaction():
                     ws.add_video(item.video_id, "", item.path, None)
                     ws.set_status("reconstruct", 0, item.video_id, "failed", f"cannot load: {item.message}")
-                added += 1
+                report.added += 1
         elif item.video_id not in known:
             with ws.transaction():
                 ws.add_video(item.video_id, item.category, str(item.meta.get("source", data_root)), len(item))
-            added += 1
+            report.added += 1
         bar.update()
     bar.close()
-    return ws, added, failures
+    report.notes = [line for line in summary.lines()[1:] if not line.startswith("failed")]
+    return ws, report
 
 
 def run_reconstruct(ws: Workspace, executor=None, video_ids: Iterable[str] | None = None, retry_failed: bool = False,
