@@ -347,3 +347,18 @@ def test_surfaces_reduced_by_a_per_video_pca_are_mapped_back_before_aligning():
     bare = FeaturedSurface(s.video_id, s.vertices, s.faces, reduced, s.valid, s.object_points, {})
     b = align(bare, ref.surface, AlignConfig(**FAST))
     assert not b.ok and "feature dimension" in b.reason
+
+
+def test_the_mug_of_the_alignment_surfaces_is_the_synthetic_worlds_mug():
+    """One name, one meaning: both synthetic mugs put the handle at +BACK (the rule's grab side)."""
+    from every9d.alignment.synthetic import family_mesh
+    from every9d.data.synthetic import make_object
+
+    def handle_side(mesh):
+        # the box reaches further out on the handle's side than the body's mass does: the box centre
+        # sits between the body and the handle
+        c = (mesh.bounds[0] + mesh.bounds[1]) / 2 - np.asarray(mesh.center_mass)
+        return int(np.argmax(np.abs(c))), float(np.sign(c[np.argmax(np.abs(c))]))
+
+    assert handle_side(family_mesh("mug")) == (1, 1.0)
+    assert handle_side(make_object("mug", np.random.default_rng(0)).mesh) == (1, 1.0)

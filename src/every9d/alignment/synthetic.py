@@ -2,7 +2,9 @@
 calibration of the confidence model.
 
 A *family* is an asymmetric shape made of primitives in the canonical object frame (+x LEFT,
-+y BACK, +z TOP, box centre at the origin): "mug" (cylinder + handle on the left), "chair"
++y BACK, +z TOP, box centre at the origin): "mug" (cylinder + handle at the back, where the
+orientation rules and the synthetic world's mug put it: BACK = "along stand grab one hand grab away
+from function"), "chair"
 (seat + backrest at the back + legs), "lshape" (two boxes), "box" (a box whose proportions only
 appearance disambiguates). An *instance* varies the family's proportions. Features are a smooth
 random function (random Fourier features, shared by the family) of the vertex's canonical
@@ -39,8 +41,8 @@ def family_mesh(family: str, proportions: np.ndarray | None = None):
         r, h = 0.4 * p[0], 1.0 * p[2]
         parts.append(tm.creation.cylinder(radius=r, height=h, sections=48))
         handle = tm.creation.torus(major_radius=0.25 * h, minor_radius=0.05, major_sections=32, minor_sections=12)
-        handle.apply_transform(tm.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))  # ring in the xz plane
-        handle.apply_translation([r + 0.1 * p[1], 0, 0])
+        handle.apply_transform(tm.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))  # ring in the yz plane
+        handle.apply_translation([0, r + 0.1 * p[1], 0])
         parts.append(handle)
     elif family == "chair":
         w, d, hs, hb = 0.9 * p[0], 0.8 * p[1], 0.5 * p[2], 0.7 * p[2]
