@@ -9,7 +9,7 @@ from hypothesis import given, settings, strategies as st
 from every9d.alignment import AlignConfig, align, align_many
 from every9d.alignment.confidence import fit_logistic, confidence_from_features
 from every9d.alignment.correspondences import correspondences, cycle_weights
-from every9d.alignment.distances import DistanceField, Objective, fit_basis, select_views, set_distance
+from every9d.alignment.distances import DistanceField, Objective, fit_basis, subsample_views, set_distance
 from every9d.alignment.ransac import axis_hypotheses, distinct_top, umeyama_batch
 from every9d.alignment.refine import refine
 from every9d.alignment.synthetic import make_instance, true_ref_from_src
@@ -66,7 +66,7 @@ def test_select_views_spreads_evenly_and_keeps_validity():
     valid = np.zeros((V, K), bool)
     valid[0, :] = True  # 10 valid -> 4 kept at ranks 0, 2, 5, 7
     valid[1, [1, 4]] = True  # 2 valid -> both kept
-    out, keep = select_views(f, valid, 4)
+    out, keep = subsample_views(f, valid, 4)
     assert out.shape == (V, 4, D)
     np.testing.assert_array_equal(out[0, :, 0], f[0, [0, 2, 5, 7], 0])
     np.testing.assert_array_equal(keep[1], [True, True, False, False])

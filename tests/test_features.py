@@ -9,7 +9,7 @@ from every9d.errors import InputError
 from every9d.reconstruction.surface import SurfaceConfig
 from every9d.features import FeatureConfig, FeaturedSurface, featurize_video, get_extractor, project_features, video_embedding
 from every9d.features.embedding import mask_crop, pool_embedding
-from every9d.features.projection import fixed_projection, select_views
+from every9d.features.projection import fixed_projection, spread_views
 from every9d.features.visibility import visible_vertices
 from every9d.geometry import Camera
 from every9d.reconstruction.types import ObjectReconstruction, SurfaceMesh
@@ -158,7 +158,7 @@ def test_select_views_is_farthest_point_sampling(k, seed):
     dirs = rng.normal(size=(V, F, 3))
     dirs /= np.linalg.norm(dirs, axis=2, keepdims=True)
     valid = rng.uniform(size=(V, F)) < 0.7
-    sel = select_views(dirs, valid, k)
+    sel = spread_views(dirs, valid, k)
     assert not (sel & ~valid).any()
     assert (sel.sum(1) == np.minimum(valid.sum(1), k)).all()
     for v in range(V):  # greedy FPS reference, written out plainly

@@ -34,7 +34,7 @@ from every9d.alignment.distances import (
     _torch,
     comparable_features,
     fit_basis,
-    select_views,
+    subsample_views,
     set_distance,
 )
 from every9d.alignment.ransac import axis_hypotheses, distinct_top, rotation_angles, sample_hypotheses
@@ -173,7 +173,7 @@ def prepare_surface(surface: FeaturedSurface, config: AlignConfig, basis: Featur
     pts = torch.as_tensor((V - centroid), dtype=torch.float32, device=dev)
     diameter = _diameter(pts)
     pts = pts / diameter
-    f, keep = select_views(raw, np.asarray(surface.valid), config.max_views)
+    f, keep = subsample_views(raw, np.asarray(surface.valid), config.max_views)
     f = basis.apply(f)
     f[~keep] = 0.0
     return PreparedSurface(
@@ -192,7 +192,7 @@ def prepare_surface(surface: FeaturedSurface, config: AlignConfig, basis: Featur
 def prepare_reference(ref: FeaturedSurface, config: AlignConfig) -> PreparedReference:
     """Feature basis (normalisation + PCA of the reference's views) and the prepared reference."""
     _check_surface(ref, "reference", config)
-    f, keep = select_views(comparable_features(ref), np.asarray(ref.valid), config.max_views)
+    f, keep = subsample_views(comparable_features(ref), np.asarray(ref.valid), config.max_views)
     basis = fit_basis(f, keep, config.pca_dim, config.normalize_features)
     return PreparedReference(prepare_surface(ref, config, basis, role="reference"), basis)
 

@@ -46,7 +46,7 @@ def comparable_features(surface) -> np.ndarray:
     return f
 
 
-def select_views(features: np.ndarray, valid: np.ndarray, max_views: int) -> tuple[np.ndarray, np.ndarray]:
+def subsample_views(features: np.ndarray, valid: np.ndarray, max_views: int) -> tuple[np.ndarray, np.ndarray]:
     """Keep at most `max_views` valid views per vertex, spread evenly over its valid views.
 
     Args:

@@ -75,7 +75,7 @@ def sample_mask(mask: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
 
 # ---- view selection and reduction ------------------------------------------------------------------
-def select_views(directions: np.ndarray, valid: np.ndarray, k: int | None) -> np.ndarray:
+def spread_views(directions: np.ndarray, valid: np.ndarray, k: int | None) -> np.ndarray:
     """Keep at most k views per vertex by farthest-point sampling of their viewing directions.
 
     Args:
@@ -211,7 +211,7 @@ def project_features(seq, recon, mesh, config: FeatureConfig | None = None,
                 maps = ext.dense(np.stack(crops))
             obs[rows] = sample_bilinear(maps, np.stack(uvs), S, S)
 
-    sel = select_views(dirs, valid.T, config.max_views)  # (V, n)
+    sel = spread_views(dirs, valid.T, config.max_views)  # (V, n)
     K = max(1, int(sel.sum(axis=1).max(initial=0)))
     order = np.argsort(~sel, axis=1, kind="stable")[:, :K]  # kept views first, in frame order
     vmask = np.take_along_axis(sel, order, axis=1)
