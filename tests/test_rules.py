@@ -11,7 +11,9 @@ import pytest
 from every9d.errors import InputError
 from every9d.orientation import rules as R
 
-PAPER = Path("/work/shared/seed/000_b14fee034fb07af7.txt")
+# The paper's supplementary section "Orientations" (verbatim from shared/seed/000_b14fee034fb07af7.txt,
+# from \section{Orientations} to the next \section), so the test runs on any machine.
+PAPER = Path(__file__).parent / "fixtures" / "orientations_section.tex"
 
 
 def test_direction_counts_per_group():
@@ -108,8 +110,6 @@ def test_unknown_category_suggests_closest():
 def test_package_data_is_self_contained_and_matches_paper():
     raw = json.loads(resources.files("every9d.orientation").joinpath("rules.json").read_text())
     assert len(raw["directions"]) == 43 and len(raw["rules"]) == 95
-    if not PAPER.exists():
-        pytest.skip("paper text not available")
     text = PAPER.read_text()
     # Independent count from the raw rule lines.
     lines = re.findall(r"^\\noindent LEFT .*?: (.*)$", text, flags=re.M)
