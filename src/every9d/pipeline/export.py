@@ -89,14 +89,7 @@ def export(ws: Workspace, out_dir: str | Path) -> ExportReport:
                     }) + "\n")
                     counts["videos"] += 1
                     counts["frames"] += len(fp)
-        _atomic(videos_path, write_videos)
+        atomic_write(videos_path, write_videos)
 
-    _atomic(poses_path, write)
+    atomic_write(poses_path, write)
     return ExportReport(counts["videos"], counts["frames"], poses_path, videos_path)
-
-
-def _atomic(path: Path, write) -> None:
-    try:
-        atomic_write(path, write)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from exc
