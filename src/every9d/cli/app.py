@@ -43,6 +43,7 @@ COMMAND_MODULES = [
     "every9d.cli.pipeline",
     "every9d.cli.demo",
     "every9d.cli.views",
+    "every9d.cli.stats",
 ]
 
 for _name in COMMAND_MODULES:

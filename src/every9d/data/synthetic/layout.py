@@ -84,8 +84,9 @@ def _reader(video_id: str, path: Path, kind: str, depth_scale: float = 1.0):
 def load_sequence(root: Path, video_id: str) -> Sequence:
     """The video `video_id` of the world at `root` as a lazy `Sequence` with ground truth.
 
-    meta: "object_mesh" (path of the canonical mesh, metres), "bad" (only for deliberately bad
-    videos), "params" (the object's shape parameters), "world_from_obj_per_frame" (moving objects).
+    meta: "object_mesh" (path of the canonical mesh, metres), "image_paths" (the frames' image files),
+    "bad" (only for deliberately bad videos), "params" (the object's shape parameters),
+    "world_from_obj_per_frame" (moving objects).
     """
     root = Path(root)
     world = _world(root)
@@ -142,7 +143,8 @@ def load_sequence(root: Path, video_id: str) -> Sequence:
 
     n = len(frames)
     src = {kind: CallableSource(n, (lambda i, ps=ps, kind=kind: _reader(video_id, ps[i], kind, depth_scale)()), describe=f"{video_id} {kind}s") for kind, ps in files.items()}
-    meta = {"object_mesh": str(vdir / str(obj.get("mesh", "object.ply"))), "params": obj.get("params", {}), "root": str(root)}
+    meta = {"object_mesh": str(vdir / str(obj.get("mesh", "object.ply"))), "params": obj.get("params", {}), "root": str(root),
+            "image_paths": [str(p) for p in files["image"]]}
     if not Path(meta["object_mesh"]).is_file():
         raise InputError(f"sequence {video_id}: {meta['object_mesh']}: object mesh not found")
     if obj.get("bad"):
