@@ -41,7 +41,8 @@ def world_from_data(video_id: str) -> Similarity:
 
 
 def gt_input(root: Path, video_ids=None, reconstruction_world: bool = True):
-    return ground_truth_input(root, video_ids=video_ids, world_from_data=world_from_data if reconstruction_world else None)
+    return ground_truth_input(root, video_ids=video_ids,
+                              world_from_data=world_from_data if reconstruction_world else None)
 
 
 def world_gt(root: Path) -> dict[str, dict]:

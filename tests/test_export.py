@@ -65,7 +65,8 @@ def test_export_writes_every_file_and_counts(exported):
     index = json.loads((out / "shards/index.json").read_text())["shards"]
     assert sum(s["n"] for s in index["train"]) == report.n_train_samples
     assert [s["n"] for s in index["train"]][:-1] == [fx.OPTIONS.shard_size] * (len(index["train"]) - 1)
-    assert sorted(os.listdir(out / "shards")) == sorted([s["file"] for s in index["train"] + index["test"]] + ["index.json"])
+    files = [s["file"] for s in index["train"] + index["test"]]
+    assert sorted(os.listdir(out / "shards")) == sorted(files + ["index.json"])
     assert not [p for p in out.parent.iterdir() if ".partial-" in p.name]
 
 
@@ -304,7 +305,8 @@ def test_sidecar_gives_the_dataset_pose_of_sequences_loaded_with_our_loaders(wor
     seq = load_sequence(root, "synth", ids[0])
     with pytest.raises(InputError, match="version"):
         apply_sidecar(seq, sc, version="2")
-    moved = replace(seq, cameras=[replace(c, cam_from_world=Similarity(t=[0.05, 0, 0]) @ c.cam_from_world) for c in seq.cameras])
+    nudge = Similarity(t=[0.05, 0, 0])
+    moved = replace(seq, cameras=[replace(c, cam_from_world=nudge @ c.cam_from_world) for c in seq.cameras])
     with pytest.raises(InputError, match="another release"):
         apply_sidecar(moved, sc)
     with pytest.raises(InputError, match="no sequence"):
@@ -458,3 +460,30 @@ def test_export_video_accepts_the_pipeline_pose(world):
     p = seq.gt_pose(2)
     np.testing.assert_allclose(R, p.R, atol=1e-12)
     np.testing.assert_allclose(t, p.t, atol=1e-12)
+
+
+def test_world_alignment_recovers_the_reconstruction_world(world):
+    from every9d.export.synthetic import ground_truth_video
+    from every9d.export.worlds import world_alignment
+
+    root, ids = world
+    seq = load_sequence(root, "synth", ids[0])
+    W = fx.world_from_data(ids[0])
+    video = ground_truth_video(seq, W)
+    D = world_alignment(video.cameras, seq.cameras)
+    assert D is not None and D.scale == pytest.approx(1 / fx.RECON_SCALE)
+    np.testing.assert_allclose(D.matrix, W.inverse().matrix, atol=1e-9)
+    np.testing.assert_allclose(D.matrix, video.data_world_from_world.matrix, atol=1e-9)
+    # one camera badly off (a failed SfM registration): no alignment rather than a wrong one
+    bad = list(video.cameras)
+    bad[3] = replace(bad[3], cam_from_world=Similarity(t=[0.3, 0, 0]) @ bad[3].cam_from_world)
+    assert world_alignment(bad, seq.cameras) is None
+    assert world_alignment(video.cameras[:2], seq.cameras[:2]) is None
+
+
+def test_the_documented_schema_is_the_written_one():
+    from every9d.export.table import COLUMNS
+
+    doc = (Path(__file__).parents[1] / "docs" / "export-format.md").read_text()
+    for name, (_, _, description) in COLUMNS.items():
+        assert f"| `{name}` |" in doc and description in doc, name

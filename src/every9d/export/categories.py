@@ -12,7 +12,8 @@ that says how the object is normally held or placed, with related directions mer
 | user-facing objects       | user upward, user upward and downward                                    |
 | containers and supports   | contain or support upward, contain or support upward and downward       |
 | vehicles and animals      | move upward                                                              |
-| hand tools                | along grab one hand [toward function], along grab two fingers toward function, along grab two hands away from function, hand fingers |
+| hand tools                | along grab one hand [toward function], along grab two fingers toward function,  |
+|                           | along grab two hands away from function, hand fingers                    |
 | plants and produce        | stem upward, sprout upward, sprout upward and downward                   |
 | hanging and mounted       | toward mount upward, toward and away from mount backward                 |
 | covers and caps           | cover upward, object upward                                              |

@@ -71,15 +71,18 @@ class ExportReport:
         lines = [
             f"exported {self.n_frames} frames of {self.n_videos} accepted videos to {self.out_dir} "
             f"({self.seconds:.1f} s)",
-            f"  train: {self.n_train_videos} videos, {self.n_train_samples} samples; test: {self.n_test_videos} videos, "
-            f"{self.n_test_samples} frames in {len(self.evaluated_categories)} evaluated categories",
+            f"  train: {self.n_train_videos} videos, {self.n_train_samples} samples; "
+            f"test: {self.n_test_videos} videos, {self.n_test_samples} frames in "
+            f"{len(self.evaluated_categories)} evaluated categories",
         ]
         h = self.split_history
         if h.get("kept") or h.get("moved_from_train") or h.get("released_to_train"):
-            lines.append(f"  split: kept {len(h.get('kept', []))} test videos of {SPLIT_FILE}, drew {len(h.get('drawn', []))} new, "
-                         f"moved {len(h.get('moved_from_train', []))} from train, released {len(h.get('released_to_train', []))} to train")
+            n = {k: len(h.get(k, [])) for k in ("kept", "drawn", "moved_from_train", "released_to_train")}
+            lines.append(f"  split: kept {n['kept']} test videos of {SPLIT_FILE}, drew {n['drawn']} new, moved "
+                         f"{n['moved_from_train']} from train, released {n['released_to_train']} to train")
         if self.n_frames_without_mask:
-            lines.append(f"  {self.n_frames_without_mask} frames have an empty mask: in frames.parquet, not in the shards")
+            lines.append(f"  {self.n_frames_without_mask} frames have an empty mask: in frames.parquet, "
+                         "not in the shards")
         if self.not_evaluable_categories:
             lines.append(f"  {len(self.not_evaluable_categories)} categories have no orientation rule: they train, "
                          "but are not in gt/*.jsonl")
@@ -287,7 +290,8 @@ def _export_video(video: ExportVideo, inp: ExportInput, plan: SplitPlan, options
             depth = seq.depth(p) if with_depth else None
             for name, arr in (("mask", mask), ("depth", depth)):
                 if arr is not None and arr.shape[:2] != (h, w):
-                    raise InputError(f"sequence {vid} frame {f}: {name} is {arr.shape[1]}x{arr.shape[0]}, image {w}x{h}")
+                    raise InputError(f"sequence {vid} frame {f}: {name} is {arr.shape[1]}x{arr.shape[0]}, "
+                                     f"image {w}x{h}")
             box = crops.square_box(bboxes[k], options.crop_margin)
             side = crops.stored_side(box[2] - box[0], options.max_side)
             K_crop = crops.crop_intrinsics(K, box, side)
@@ -304,7 +308,8 @@ def _export_video(video: ExportVideo, inp: ExportInput, plan: SplitPlan, options
                 "crop_box": list(box), "image_size": [w, h], "depth_scale": depth_scale, "has_depth": depth is not None,
                 "split": split, "schema_version": SAMPLE_SCHEMA_VERSION,
             }
-            samples.append(encode_sample(key, rgb_c, mask_c, values, pose, options.jpeg_quality, options.png_compression))
+            samples.append(encode_sample(key, rgb_c, mask_c, values, pose, options.jpeg_quality,
+                                         options.png_compression))
             sample_rows.append(len(rows))
             row.update(crop_box=list(box), crop_K=K_crop, crop_side=side, sample_key=key, has_depth=depth is not None)
         rows.append(row)
@@ -344,7 +349,8 @@ class _Outputs:
                       for name in ("poses.jsonl", "videos.jsonl", "gt/train.jsonl", "gt/test.jsonl")}
         self.table = FrameTableWriter(tmp / "frames.parquet", options.row_group_rows)
         self.sinks = {s: ShardSink(tmp / "shards", s, options.shard_size) for s in ("train", "test")}
-        self.sidecar = SidecarWriter(tmp / "sidecar" / f"{inp.dataset.name}.json", inp.dataset, inp.format, inp.load_options)
+        self.sidecar = SidecarWriter(tmp / "sidecar" / f"{inp.dataset.name}.json", inp.dataset, inp.format,
+                                     inp.load_options)
         self.shards: dict[str, list[tuple[str, int]]] = {}
 
     def commit(self, out: _VideoOutput, split: str) -> None:
@@ -414,7 +420,8 @@ def export_dataset(inp: ExportInput, out_dir: str | Path, options: ExportOptions
                 raise InputError(f"export input: video {vid!r} yielded twice by ExportInput.videos")
             seen.add(vid)
             if video.category != catalog[vid]:
-                report.failures.append((vid, f"category {video.category!r}, ExportInput.accepted says {catalog[vid]!r}"))
+                report.failures.append(
+                    (vid, f"category {video.category!r}, ExportInput.accepted says {catalog[vid]!r}"))
                 continue
             try:
                 result = _export_video(video, inp, plan, options, cat_cache)

@@ -74,7 +74,8 @@ class ExportVideo:
         if not isinstance(self.world_from_obj, Similarity):
             raise InputError(f"{who}: world_from_obj must be an every9d.geometry.Similarity")
         if abs(self.world_from_obj.scale - 1.0) > 1e-6:
-            raise InputError(f"{who}: world_from_obj must be rigid (scale 1), got scale {self.world_from_obj.scale:.6g}")
+            raise InputError(f"{who}: world_from_obj must be rigid (scale 1), "
+                             f"got scale {self.world_from_obj.scale:.6g}")
         extent = np.asarray(self.extent, dtype=np.float64).reshape(-1)
         if extent.shape != (3,) or not np.all(np.isfinite(extent)) or np.any(extent <= 0):
             raise InputError(f"{who}: extent must be 3 positive finite numbers, got {np.asarray(self.extent).tolist()}")
@@ -133,7 +134,8 @@ class DatasetInfo:
         import re
 
         if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", str(self.name)):
-            raise InputError(f"dataset name {self.name!r}: expected letters, digits, '.', '-' or '_' (it names sidecar/<name>.json)")
+            raise InputError(f"dataset name {self.name!r}: expected letters, digits, '.', '-' or '_' "
+                             "(it names sidecar/<name>.json)")
         if not str(self.version):
             raise InputError(f"dataset {self.name!r}: version must not be empty (CO3Dv1 and v2 frames differ)")
         if self.up is not None:
@@ -200,18 +202,23 @@ class ExportInput:
             except (TypeError, ValueError):
                 raise InputError(f"export input: accepted[{k}]: expected (video_id, category), got {entry!r}") from None
             if not isinstance(vid, str) or not vid or not isinstance(cat, str) or not cat:
-                raise InputError(f"export input: accepted[{k}]: video id and category must be non-empty strings, got {entry!r}")
+                raise InputError(f"export input: accepted[{k}]: video id and category must be non-empty strings, "
+                                 f"got {entry!r}")
             if vid in catalog:
                 raise InputError(f"export input: accepted[{k}]: video {vid!r} listed twice")
             catalog[vid] = cat
         if not catalog:
             raise InputError("export input: no accepted videos to export")
         for it, counts in self.verification.items():
-            if not isinstance(counts, Mapping) or not all(isinstance(v, (int, np.integer)) and v >= 0 for v in counts.values()):
-                raise InputError(f"export input: verification[{it}]: expected decision -> count (non-negative integers)")
+            ok = isinstance(counts, Mapping) and all(
+                isinstance(v, (int, np.integer)) and v >= 0 for v in counts.values())
+            if not ok:
+                raise InputError(f"export input: verification[{it}]: expected decision -> count "
+                                 "(non-negative integers)")
         for vid, n in self.references_per_video.items():
             if not isinstance(n, (int, np.integer)) or n < 0:
-                raise InputError(f"export input: references_per_video[{vid!r}]: expected a non-negative integer, got {n!r}")
+                raise InputError(f"export input: references_per_video[{vid!r}]: expected a non-negative integer, "
+                                 f"got {n!r}")
         return catalog
 
 
@@ -239,7 +246,7 @@ class ExportOptions:
     test_frames: int = 16
     seed: int = 0
     resplit: bool = False
-    shard_size: int = 1000
+    shard_size: int = 256
     crop_margin: float = 0.1
     max_side: int | None = 512
     jpeg_quality: int = 90

@@ -192,7 +192,8 @@ def read_index(shard_dir: Path, split: str) -> list[tuple[Path, int]]:
         raise InputError(f"{path}: no split {split!r} (has {have})")
     out = []
     for k, item in enumerate(shards[split]):
-        if not isinstance(item, dict) or not isinstance(item.get("file"), str) or not isinstance(item.get("n"), int) or item["n"] < 0:
+        ok = isinstance(item, dict) and isinstance(item.get("file"), str) and isinstance(item.get("n"), int)
+        if not ok or item["n"] < 0:
             raise InputError(f"{path}: shards.{split}[{k}]: expected {{'file': name, 'n': count}}")
         p = shard_dir / item["file"]
         if not p.is_file():
@@ -212,4 +213,5 @@ def iter_raw_samples(path: Path) -> Iterator[dict]:
         except Exception as exc:  # webdataset re-raises tarfile/grouping errors with the url appended
             if isinstance(exc, InputError):
                 raise
-            raise InputError(f"{path}: unreadable shard ({type(exc).__name__}: {exc.args[0] if exc.args else exc})") from None
+            what = exc.args[0] if exc.args else exc
+            raise InputError(f"{path}: unreadable shard ({type(exc).__name__}: {what})") from None

@@ -154,7 +154,8 @@ def load_sidecar(path: str | Path) -> Sidecar:
     if not isinstance(doc, dict) or doc.get("format") != SIDECAR_FORMAT:
         raise InputError(f"{path}: not an every9d sidecar (expected format {SIDECAR_FORMAT!r})")
     if doc.get("schema_version") != SIDECAR_SCHEMA_VERSION:
-        raise InputError(f"{path}: schema_version {doc.get('schema_version')!r}, this every9d reads {SIDECAR_SCHEMA_VERSION}")
+        raise InputError(f"{path}: schema_version {doc.get('schema_version')!r}, "
+                         f"this every9d reads {SIDECAR_SCHEMA_VERSION}")
     for key in ("dataset", "conventions", "sequences"):
         if not isinstance(doc.get(key), dict):
             raise InputError(f"{path}: field {key!r} must be an object")
@@ -177,9 +178,11 @@ def apply_sidecar(seq: Sequence, sidecar: Sidecar | str | Path, version: str | N
         raise InputError(f"{sc.path}: made for {ds.get('name')} version {ds.get('version')!r}, not {version!r}")
     e = sc.entry(seq.video_id)
     if e.get("status") != "accepted":
-        raise InputError(f"{sc.path}: sequence {seq.video_id} has no pose (status {e.get('status')!r}: {e.get('reason')})")
+        raise InputError(f"{sc.path}: sequence {seq.video_id} has no pose "
+                         f"(status {e.get('status')!r}: {e.get('reason')})")
     if e.get("world_from_obj") is None:
-        raise InputError(f"{sc.path}: sequence {seq.video_id} was accepted but its pose in the dataset's world is unknown")
+        raise InputError(f"{sc.path}: sequence {seq.video_id} was accepted but its pose in the dataset's world "
+                         "is unknown")
     try:
         world_from_obj = Similarity(R=np.asarray(e["world_from_obj"]["R"]), t=np.asarray(e["world_from_obj"]["t"]),
                                     dst="world", src="obj")

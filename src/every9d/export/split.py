@@ -80,8 +80,8 @@ def draw_split(
     """
     if previous is not None and int(previous["seed"]) != int(seed):
         raise InputError(
-            f"{SPLIT_FILE}: the existing split was drawn with seed {previous['seed']}, this export asks for seed {seed}: "
-            f"use seed {previous['seed']} to keep its test videos, or ask for a new split (--resplit)")
+            f"{SPLIT_FILE}: the existing split was drawn with seed {previous['seed']}, this export asks for "
+            f"seed {seed}: use seed {previous['seed']} to keep its test videos, or ask for a new split (--resplit)")
     by_cat: dict[str, list[str]] = {}
     for vid, cat in catalog.items():
         by_cat.setdefault(cat, []).append(vid)

@@ -93,7 +93,8 @@ def _column(pa, kind: str, values: list, nullable: bool):
             rows = pa.FixedSizeListArray.from_arrays(leaf, 3)
             return pa.FixedSizeListArray.from_arrays(rows, 3, mask=mask)
         return pa.FixedSizeListArray.from_arrays(leaf, shape[0], mask=mask)
-    types = {"string": pa.string(), "int32": pa.int32(), "int64": pa.int64(), "float64": pa.float64(), "bool": pa.bool_()}
+    types = {"string": pa.string(), "int32": pa.int32(), "int64": pa.int64(), "float64": pa.float64(),
+             "bool": pa.bool_()}
     return pa.array(values, type=types[kind])
 
 
@@ -125,7 +126,8 @@ class FrameTableWriter:
         for name, (kind, nullable, _) in COLUMNS.items():
             values = [r[name] for r in self._rows]
             if not nullable and any(v is None for v in values):
-                raise InputError(f"frames.parquet: column {name!r} got a null value (video {self._rows[0]['video_id']!r})")
+                raise InputError(f"frames.parquet: column {name!r} got a null value "
+                                 f"(video {self._rows[0]['video_id']!r})")
             arrays.append(_column(pa, kind, values, nullable))
         self._writer.write_table(pa.Table.from_arrays(arrays, schema=self._schema), row_group_size=len(self._rows))
         self.n_rows += len(self._rows)
