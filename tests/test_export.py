@@ -487,3 +487,39 @@ def test_the_documented_schema_is_the_written_one():
     doc = (Path(__file__).parents[1] / "docs" / "export-format.md").read_text()
     for name, (_, _, description) in COLUMNS.items():
         assert f"| `{name}` |" in doc and description in doc, name
+
+
+def test_empty_masks_and_unknown_worlds_are_exported_honestly(world, tmp_path):
+    """A frame whose mask is empty has a row (no mask box, no sample); a video whose reconstruction world is
+    unknown keeps reconstruction units, gets no depth and no sidecar pose."""
+    import shutil
+
+    from PIL import Image
+
+    root, ids = world
+    copy = tmp_path / "world"
+    shutil.copytree(root, copy)
+    mask_file = copy / ids[0] / "masks" / "000003.png"
+    Image.fromarray(np.zeros(np.asarray(Image.open(mask_file)).shape, np.uint8)).save(mask_file)
+    inp = fx.gt_input(copy, ids[:2])
+    videos = list(inp.videos)
+    inp.videos = iter([videos[0], replace(videos[1], data_world_from_world=None)])
+    report = export_dataset(inp, tmp_path / "DIR", replace(fx.OPTIONS, min_videos=10))
+    assert report.failures == [] and report.n_frames_without_mask == 1 and report.n_train_samples == 15
+    rows = {(r["video_id"], r["frame_number"]): r for r in _frames(tmp_path / "DIR")}
+    empty = rows[ids[0], 3]
+    assert empty["mask_bbox"] is None and empty["shard"] is None and empty["crop_K"] is None
+    assert all(r["units"] == "reconstruction" and not r["has_depth"] for (v, _), r in rows.items() if v == ids[1])
+    gt = fx.world_gt(root)
+    r = rows[ids[1], 0]
+    np.testing.assert_allclose(np.asarray(r["t"]) / fx.RECON_SCALE, gt[f"{ids[1]}/0"]["t"], atol=1e-6)
+    sc = load_sidecar(tmp_path / "DIR/sidecar/synth.json")
+    assert sc.entry(ids[1])["world_from_obj"] is None
+    with pytest.raises(InputError, match="unknown"):
+        apply_sidecar(load_sequence(copy, "synth", ids[1]), sc)
+    from every9d.export.loader import ShardDataset
+
+    samples = {s["key"]: s for s in ShardDataset(tmp_path / "DIR", "train", shuffle=False)}
+    assert sample_key(ids[0], 3) not in samples and len(samples) == 15
+    no_depth = samples[sample_key(ids[1], 0)]
+    assert no_depth["has_depth"] is False and no_depth["depth_scale"] is None and not no_depth["depth"].any()

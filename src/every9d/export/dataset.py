@@ -249,49 +249,53 @@ def _export_video(video: ExportVideo, inp: ExportInput, plan: SplitPlan, options
     with_depth = seq.depths is not None and s is not None
     extent_out = video.extent * scale
 
-    # pass 1 (masks only): boxes of every frame; the test frames are sampled among the non-empty ones
-    bboxes = [crops.mask_bbox(seq.mask(p)) for p in positions]
-    valid = [k for k, b in enumerate(bboxes) if b is not None]
+    # test videos: a first pass over the masks finds the frames with a non-empty mask to sample from;
+    # training videos read each mask once, in the main loop
+    bboxes: list = [None] * len(positions)
+    chosen = None
     if split == "test":
+        bboxes = [crops.mask_bbox(seq.mask(p)) for p in positions]
+        valid = [k for k, b in enumerate(bboxes) if b is not None]
         if not valid:
             raise InputError(f"sequence {vid}: test video without any frame with a non-empty mask")
         chosen = {valid[j] for j in uniform_indices(len(valid), options.test_frames)}
-    else:
-        chosen = set(valid)
+    # the size of the frames as decoded (the cameras may come from a reconstruction on resized frames)
+    h, w = seq.image(positions[0]).shape[:2]
 
     rows, samples, sample_rows, pose_lines, gt_lines = [], [], [], [], []
     for k, (f, p) in enumerate(zip(video.frame_numbers, positions)):
         f = int(f)
-        cam = video.cameras[k]
         R, t_recon = video.cam_from_obj(k)
         t = t_recon * scale
-        image = seq.image(p) if k in chosen else None
-        if image is not None:
-            h, w = image.shape[:2]
-        else:
-            h, w = cam.height, cam.width
-        K = _image_intrinsics(cam, w, h, vid, f)
+        K = _image_intrinsics(video.cameras[k], w, h, vid, f)
+        mask = None
+        if chosen is None:
+            mask = seq.mask(p)
+            bboxes[k] = crops.mask_bbox(mask)
+        elif k in chosen:
+            mask = seq.mask(p)
+        in_split = chosen is None or k in chosen
         row = {
             "video_id": vid, "frame_number": f, "image_path": locations[p][0], "image_frame_index": locations[p][1],
             "image_width": w, "image_height": h, "K": K, "R": R, "t": t, "extent": extent_out, "units": units,
             "category": video.category, "super_category": super_cat, "rule": info.rule, "rule_index": info.rule_index,
             "symmetry": info.symmetry, "mask_bbox": bboxes[k], "crop_box": None, "crop_K": None, "crop_side": None,
-            "split": split, "eval_frame": split == "test" and k in chosen, "shard": None, "sample_key": None,
+            "split": split, "eval_frame": chosen is not None and k in chosen, "shard": None, "sample_key": None,
             "has_depth": False, "iteration": video.iteration, "reference": video.reference,
             "confidence": video.confidence, "accepted_by": video.accepted_by,
         }
         pose_lines.append(json.dumps({"image_id": f"{vid}/{f}", "category": video.category, "R": R.tolist(),
                                       "t": t_recon.tolist(), "extent": video.extent.tolist()}))
-        if info.rule is not None and (split == "train" or k in chosen):
+        if info.rule is not None and in_split:
             gt_lines.append(json.dumps({"image_id": f"{vid}/{f}", "category": video.category, "R": R.tolist(),
                                         "t": t.tolist(), "extent": extent_out.tolist()}))
-        if image is not None:
-            mask = seq.mask(p)
+        if in_split and bboxes[k] is not None:
+            image = seq.image(p)
             depth = seq.depth(p) if with_depth else None
-            for name, arr in (("mask", mask), ("depth", depth)):
+            for name, arr in (("image", image), ("mask", mask), ("depth", depth)):
                 if arr is not None and arr.shape[:2] != (h, w):
                     raise InputError(f"sequence {vid} frame {f}: {name} is {arr.shape[1]}x{arr.shape[0]}, "
-                                     f"image {w}x{h}")
+                                     f"frame {int(video.frame_numbers[0])} {w}x{h}")
             box = crops.square_box(bboxes[k], options.crop_margin)
             side = crops.stored_side(box[2] - box[0], options.max_side)
             K_crop = crops.crop_intrinsics(K, box, side)

@@ -70,6 +70,21 @@ def conventions(dataset, fmt: str) -> dict:
     }
 
 
+def _jsonable(value):
+    """A loader option as JSON: config dataclasses as their fields, anything else JSON can hold as is."""
+    import dataclasses
+
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {"type": type(value).__name__, **{k: _jsonable(v) for k, v in dataclasses.asdict(value).items()}}
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    raise InputError(f"sidecar: loader option of type {type(value).__name__} cannot be recorded as JSON")
+
+
 class SidecarWriter:
     """Streams `{"format", "schema_version", "dataset", "conventions", "sequences": {id: entry, ...}}`."""
 
@@ -79,7 +94,8 @@ class SidecarWriter:
         head = {
             "format": SIDECAR_FORMAT, "schema_version": SIDECAR_SCHEMA_VERSION,
             "dataset": {"name": dataset.name, "version": dataset.version, "format": fmt, "units": dataset.units,
-                        "up": None if dataset.up is None else list(dataset.up), "load_options": dict(load_options)},
+                        "up": None if dataset.up is None else list(dataset.up),
+                        "load_options": {k: _jsonable(v) for k, v in dict(load_options).items()}},
             "conventions": conventions(dataset, fmt),
         }
         self._f = open(self.path, "w", encoding="utf-8")
