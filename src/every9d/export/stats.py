@@ -230,8 +230,8 @@ def figure_viewpoints_per_category(data: StatsData, path: Path, max_categories: 
         mesh = _mollweide(ax, h, vmax, labels=False)
         ax.set_title(f"{c} ({h.total})", fontsize=9)
     shown = f"{len(cats)} most frequent of {len(data.per_category_views)} categories"
-    fig.suptitle(f"{data.title}: camera directions per category ({shown})\ncentre = front, right half = the object's left side, "
-                 "top = top view", fontsize=10)
+    fig.suptitle(f"{data.title}: camera directions per category ({shown})\n"
+                 "centre = front, right half = the object's left side, top = top view", fontsize=10)
     if mesh is not None:
         fig.colorbar(mesh, ax=fig.axes, orientation="horizontal", fraction=0.05, aspect=40, label="density / uniform")
     fig.savefig(path)
