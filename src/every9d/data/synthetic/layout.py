@@ -87,8 +87,9 @@ def load_sequence(root: Path, video_id: str, options=None) -> Sequence:
     `options` (`every9d.data.options.LoaderOptions`): a synthetic world has every file, so only
     the choices that `every9d.data.loaders` applies to every format (frames, depths "off") matter.
 
-    meta: "object_mesh" (path of the canonical mesh, metres), "bad" (only for deliberately bad
-    videos), "params" (the object's shape parameters), "world_from_obj_per_frame" (moving objects).
+    meta: "object_mesh" (path of the canonical mesh, metres), "image_paths" (the frames' image files),
+    "bad" (only for deliberately bad videos), "params" (the object's shape parameters),
+    "world_from_obj_per_frame" (moving objects).
     """
     root = Path(root)
     world = _world(root)
@@ -145,7 +146,8 @@ def load_sequence(root: Path, video_id: str, options=None) -> Sequence:
 
     n = len(frames)
     src = {kind: CallableSource(n, (lambda i, ps=ps, kind=kind: _reader(video_id, ps[i], kind, depth_scale)()), describe=f"{video_id} {kind}s") for kind, ps in files.items()}
-    meta = {"object_mesh": str(vdir / str(obj.get("mesh", "object.ply"))), "params": obj.get("params", {}), "root": str(root)}
+    meta = {"object_mesh": str(vdir / str(obj.get("mesh", "object.ply"))), "params": obj.get("params", {}), "root": str(root),
+            "image_paths": [str(p) for p in files["image"]]}
     if not Path(meta["object_mesh"]).is_file():
         raise InputError(f"sequence {video_id}: {meta['object_mesh']}: object mesh not found")
     if obj.get("bad"):
