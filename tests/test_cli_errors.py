@@ -70,7 +70,7 @@ def test_corrupt_and_foreign_databases(tmp_path):
 def test_output_paths_that_are_files_or_unwritable(done, tmp_path):
     f = tmp_path / "a_file"
     f.write_text("keep me")
-    assert_one_line_error(*cli("export", done.path, "--out", f)[::2], str(f), "not a directory")
+    assert_one_line_error(*cli("export", done.path, "--out", f)[::2], str(f), "not a folder")
     assert f.read_text() == "keep me"
     # a folder nobody may create files in (as root permissions do not bind: /proc refuses everyone)
     assert_one_line_error(*cli("export", done.path, "--out", "/proc/every9d-export")[::2], "/proc/every9d-export")

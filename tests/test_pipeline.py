@@ -249,25 +249,42 @@ def test_simulated_verifier_follows_its_rules(loop, world):
 
 
 def test_export_matches_accepted_poses_and_evaluates(loop, world, tmp_path):
+    """`every9d export WS` (the dataset product) from a real workspace: every frame of every accepted
+    video, the evaluator's files, the split, the shards; the poses are those the pipeline recorded."""
     from every9d.evaluation import evaluate, load_records
-    from every9d.pipeline.export import export
+    from every9d.export.loader import ShardDataset
+    from every9d.export.records import ExportOptions
+    from every9d.export.workspace import export_workspace
+    from every9d.pipeline.poses import video_frame_poses
     from every9d.pipeline.simulation import gt_records
 
     ws, _ = loop
-    rep = export(ws, tmp_path / "out")
+    out = tmp_path / "out"
+    rep = export_workspace(ws, out, ExportOptions(min_videos=2, test_videos=1, test_frames=3, shard_size=8, progress=False))
     accepted = sorted(v for v, d in ws.decisions(1).items() if d.decision == "accept")
-    assert rep.n_videos == len(accepted) >= 2
-    recs = [json.loads(l) for l in (tmp_path / "out" / "poses.jsonl").read_text().splitlines()]
-    assert len(recs) == rep.n_frames == sum(ws.pose(1, v).n_frames for v in accepted)
-    assert {r["image_id"].rsplit("/", 1)[0] for r in recs} == set(accepted)
-    assert all(r["image_id"].rsplit("/", 1)[1].isdigit() for r in recs)
-    videos = [json.loads(l) for l in (tmp_path / "out" / "videos.jsonl").read_text().splitlines()]
+    assert rep.n_videos == len(accepted) >= 2 and not rep.failures
+    recs = [json.loads(l) for l in (out / "poses.jsonl").read_text().splitlines()]
+    # the dataset's own cameras: every frame of the video is posed, not only the reconstruction's 8
+    assert len(recs) == rep.n_frames == 12 * len(accepted)
+    by_id = {r["image_id"]: r for r in recs}
+    for vid in accepted:  # the exported frames that the pipeline also posed carry exactly its poses
+        fp = video_frame_poses(ws, vid, 1)
+        for f, R, t in zip(fp.frame_numbers, fp.R, fp.t):
+            np.testing.assert_allclose(by_id[f"{vid}/{int(f)}"]["R"], R, atol=1e-9)
+            np.testing.assert_allclose(by_id[f"{vid}/{int(f)}"]["t"], t, atol=1e-9)
+    videos = [json.loads(l) for l in (out / "videos.jsonl").read_text().splitlines()]
     assert sorted(v["video_id"] for v in videos) == accepted
     for v in videos:  # a reference is its own reference; an aligned video names its cluster's
-        assert v["reference"] == (v["video_id"] if v["kind"] == "reference" else ws.reference_of(1, v["video_id"]))
-    report = evaluate(gt_records(ws, accepted), load_records(tmp_path / "out" / "poses.jsonl"))
+        assert v["reference"] == ws.reference_of(1, v["video_id"])
+    frames = {vid: [int(r["image_id"].rsplit("/", 1)[1]) for r in recs if r["image_id"].startswith(vid + "/")] for vid in accepted}
+    report = evaluate(gt_records(ws, accepted, frames), load_records(out / "poses.jsonl"))
     # the simulated verifier only accepts poses within 30 deg (rigidly propagated: every frame alike)
     assert report.overall["acc30_sym"] == 1.0 and report.overall["n_missing"] == 0
+    split = json.loads((out / "split.json").read_text())
+    assert sorted(split["train"] + split["test"]) == accepted and not set(split["train"]) & set(split["test"])
+    n_test = sum(1 for _ in ShardDataset(out, "test", shuffle=False))
+    assert n_test == rep.n_test_samples == 3 * len(split["test"]) > 0
+    assert len((out / "gt" / "test.jsonl").read_text().splitlines()) == n_test
 
 
 def test_import_files_report_and_skip_or_fail_with_file_line(loop, tmp_path):

@@ -290,9 +290,25 @@ def register(app: typer.Typer) -> None:
     @app.command("export")
     def export_cmd(
         ws: Path = WS_ARG,
-        out: Path = typer.Option(..., "--out", help="Output directory (poses.jsonl, videos.jsonl)."),
+        out: Path = typer.Option(..., "--out", help="Output directory (replaced atomically; an earlier export keeps its test split)."),
+        min_videos: int = typer.Option(10, "--min-videos", help="Categories with at least this many accepted videos are evaluated."),
+        test_videos: int = typer.Option(5, "--test-videos", help="Test videos per evaluated category."),
+        test_frames: int = typer.Option(16, "--test-frames", help="Frames per test video (uniformly sampled, cropped to the mask)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the split."),
+        resplit: bool = typer.Option(False, "--resplit", help="Draw a new split instead of keeping DIR/split.json's test videos."),
+        shard_size: int = typer.Option(256, "--shard-size", help="Samples per WebDataset shard."),
+        max_side: Optional[int] = typer.Option(512, "--max-side", help="Resize stored crops larger than this (pixels)."),
+        dataset_name: Optional[str] = typer.Option(None, "--dataset-name", help="Name of the sidecar (default: the format's)."),
+        dataset_version: Optional[str] = typer.Option(None, "--dataset-version", help="Dataset release the sidecar applies to."),
     ):
-        """Write every accepted video's per-frame 9D poses in the evaluator's JSONL format."""
-        from every9d.pipeline.export import export
+        """Write the dataset of every accepted video: poses.jsonl, videos.jsonl, frames.parquet, gt/{train,test}.jsonl,
+        split.json, WebDataset shards, a sidecar and stats (docs/export-format.md)."""
+        import sys
 
-        print(export(_open(ws), out).summary())
+        from every9d.export.records import ExportOptions
+        from every9d.export.workspace import dataset_info, export_workspace
+
+        w = _open(ws)
+        options = ExportOptions(min_videos=min_videos, test_videos=test_videos, test_frames=test_frames, seed=seed,
+                                resplit=resplit, shard_size=shard_size, max_side=max_side, progress=sys.stderr.isatty())
+        print(export_workspace(w, out, options, dataset_info(w, dataset_name, dataset_version)).summary())

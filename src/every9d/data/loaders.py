@@ -1,6 +1,6 @@
 """One entry point for every dataset format: list, load, and iterate sequences.
 
-Each format module (`FORMATS[name]`) has `list_sequences(root, options=None) -> list[str]` (the
+Each format module (`FORMATS.get(name)`) has `list_sequences(root, options=None) -> list[str]` (the
 sequences on disk) and `load_sequence(root, video_id, options=None, **extra) -> Sequence`;
 `load_sequence` raises `InputError` naming the sequence and the file at fault. A module whose
 index can list sequences that were never downloaded also has `not_downloaded(root) -> list[str]`.

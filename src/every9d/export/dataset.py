@@ -36,7 +36,7 @@ from every9d.data.loaders import load_sequence
 from every9d.data.sequence import Sequence, uniform_indices
 from every9d.errors import Every9DError, InputError
 from every9d.export import categories, crops
-from every9d.export.records import SCHEMA_VERSION, ExportInput, ExportOptions, ExportVideo
+from every9d.export.records import SCHEMA_VERSION, ExportFailure, ExportInput, ExportOptions, ExportVideo
 from every9d.export.shards import SAMPLE_SCHEMA_VERSION, ShardSink, encode_sample, sample_key, write_index
 from every9d.export.sidecar import SidecarWriter, accepted_entry, decided_entry
 from every9d.export.split import SPLIT_FILE, SplitPlan, draw_split, read_split, split_document
@@ -404,7 +404,10 @@ def export_dataset(inp: ExportInput, out_dir: str | Path, options: ExportOptions
     report = ExportReport(out_dir=out, evaluated_categories=list(plan.evaluated_categories))
     report.not_evaluable_categories = sorted({c for c in catalog.values() if not evaluable(c)})
 
-    tmp = _temp_dir(out)
+    try:
+        tmp = _temp_dir(out)
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot create the export beside it ({exc.strerror or exc})") from exc
     outputs = None
     try:
         outputs = _Outputs(tmp, inp, options)
@@ -414,6 +417,10 @@ def export_dataset(inp: ExportInput, out_dir: str | Path, options: ExportOptions
         bar = tqdm(total=len(catalog), desc="export", unit="video", disable=not options.progress)
         for video in inp.videos:
             bar.update(1)
+            if isinstance(video, ExportFailure):  # the feeder could not build this video's record
+                report.failures.append((video.video_id, video.reason))
+                seen.add(video.video_id)
+                continue
             if not isinstance(video, ExportVideo):
                 raise InputError(f"export input: videos must yield ExportVideo records, got {type(video).__name__}")
             vid = video.video_id
@@ -477,10 +484,13 @@ def export_dataset(inp: ExportInput, out_dir: str | Path, options: ExportOptions
         }
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
         _swap_in(tmp, out)
-    except BaseException:
+    except BaseException as exc:
         if outputs is not None:
             outputs.abort()
         shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError):  # disk full, read-only folder...: nothing half-written is left
+            raise InputError(f"--out {out}: cannot write the export ({exc.strerror or exc}); "
+                             "nothing was changed") from exc
         raise
     return report
 

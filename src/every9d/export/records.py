@@ -38,7 +38,8 @@ class ExportVideo:
         confidence: the alignment's confidence, or None (annotated references, imported poses).
         accepted_by: who accepted it (an annotator's name, "simulation", ...).
         world_from_obj: rigid `Similarity`, the canonical object frame (LEFT/BACK/TOP, box centre) in the
-            video's reconstruction world ("world"), in reconstruction units.
+            video's reconstruction world (named like the cameras' world, e.g. "world:<video>"), in
+            reconstruction units.
         extent: (3,) full box side lengths (LEFT, BACK, TOP) in reconstruction units.
         frame_numbers: (F,) the dataset frame numbers that have cameras (and hence poses).
         cameras: F OpenCV cameras (`cam_from_world`) in the reconstruction world, one per frame number.
@@ -91,14 +92,20 @@ class ExportVideo:
             raise InputError(f"{who}: {len(cameras)} cameras for {len(numbers)} frame numbers")
         if not all(isinstance(c, Camera) for c in cameras):
             raise InputError(f"{who}: cameras must be every9d.geometry.Camera objects")
+        worlds = {c.world for c in cameras}
+        if worlds != {self.world_from_obj.dst}:
+            raise InputError(f"{who}: cameras are posed in {sorted(worlds)} but world_from_obj is {self.world_from_obj.name} "
+                             "(both must be in the video's reconstruction world)")
         if self.data_world_from_world is not None and not isinstance(self.data_world_from_world, Similarity):
             raise InputError(f"{who}: data_world_from_world must be a Similarity or None")
+        if self.data_world_from_world is not None and self.data_world_from_world.src not in ("", self.world_from_obj.dst):
+            raise InputError(f"{who}: data_world_from_world is {self.data_world_from_world.name}, expected a "
+                             f"transform from {self.world_from_obj.dst}")
         if self.confidence is not None and not np.isfinite(float(self.confidence)):
             raise InputError(f"{who}: confidence must be finite or None, got {self.confidence!r}")
         object.__setattr__(self, "extent", extent)
         object.__setattr__(self, "frame_numbers", numbers.astype(np.int64))
         object.__setattr__(self, "cameras", tuple(cameras))
-        object.__setattr__(self, "world_from_obj", self.world_from_obj.renamed(dst="world", src="obj"))
         object.__setattr__(self, "iteration", int(self.iteration))
         object.__setattr__(self, "confidence", None if self.confidence is None else float(self.confidence))
 
@@ -111,6 +118,15 @@ class ExportVideo:
         """(R, t) of frame position `i` in reconstruction units: cam_from_world @ world_from_obj."""
         T = self.cameras[i].cam_from_world @ self.world_from_obj
         return T.R, T.t
+
+
+@dataclass(frozen=True)
+class ExportFailure:
+    """What `ExportInput.videos` yields for an accepted video whose record could not be built (its data
+    is gone, its reconstruction unreadable...): the export reports it and goes on with the others."""
+
+    video_id: str
+    reason: str
 
 
 @dataclass(frozen=True)
@@ -166,7 +182,7 @@ class ExportInput:
         format: its format (a key of `every9d.data.loaders.FORMATS`).
         dataset: name, version, units and up direction of the dataset (for the sidecar).
         accepted: (video_id, category) of every accepted video; the split is drawn from it first.
-        videos: one `ExportVideo` per entry of `accepted`, in any order, iterated once.
+        videos: one `ExportVideo` (or `ExportFailure`) per entry of `accepted`, in any order, iterated once.
         decisions: the decided but not accepted videos (skip, filter, ...), for the sidecar.
         verification: iteration -> decision -> number of videos (the verification statistics figure).
         references_per_video: accepted video id -> how many references it was aligned to, over all
@@ -178,7 +194,7 @@ class ExportInput:
     format: str
     dataset: DatasetInfo
     accepted: Sequence[tuple[str, str]]
-    videos: Iterable[ExportVideo]
+    videos: Iterable[ExportVideo | ExportFailure]
     decisions: Sequence[VideoDecision] = ()
     verification: Mapping[int, Mapping[str, int]] = field(default_factory=dict)
     references_per_video: Mapping[str, int] = field(default_factory=dict)
@@ -192,7 +208,7 @@ class ExportInput:
         if not root.is_dir():
             raise InputError(f"export input: data_root {root}: not a folder")
         if self.format not in FORMATS:
-            raise InputError(f"export input: format {self.format!r}: expected one of {', '.join(FORMATS)}")
+            raise InputError(f"export input: format {self.format!r}: expected {FORMATS.describe()}")
         if not isinstance(self.dataset, DatasetInfo):
             raise InputError("export input: dataset must be a DatasetInfo(name, version, ...)")
         catalog: dict[str, str] = {}

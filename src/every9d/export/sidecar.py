@@ -124,7 +124,7 @@ def accepted_entry(video, group: str | None, rule: str | None, super_category: s
     D = video.data_world_from_world
     if D is None:
         return entry
-    T = D.renamed(dst="data", src="world") @ video.world_from_obj  # data_from_obj, scale s
+    T = D @ video.world_from_obj  # data_from_obj, scale s
     entry["world_from_obj"] = {"R": T.R.tolist(), "t": T.t.tolist()}
     entry["extent"] = (video.extent * T.scale).tolist()
     entry["scale"] = float(D.scale)

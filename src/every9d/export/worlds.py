@@ -17,10 +17,11 @@ from every9d.geometry import Camera, Similarity, geodesic_angle, umeyama
 
 
 def world_alignment(world_cameras: Sequence[Camera], data_cameras: Sequence[Camera], max_distance: float = 0.01,
-                    max_angle_deg: float = 1.0) -> Similarity | None:
+                    max_angle_deg: float = 1.0, data_frame: str = "data") -> Similarity | None:
     """data_from_world mapping `world_cameras` onto `data_cameras` (the same frames, in order), or None when
     fewer than 3 cameras, the centres are degenerate, or after alignment a centre is off by more than
-    `max_distance` times the spread of the dataset centres or an orientation by more than `max_angle_deg`."""
+    `max_distance` times the spread of the dataset centres or an orientation by more than `max_angle_deg`.
+    Named `data_frame`_from_<the world cameras' world>."""
     if len(world_cameras) != len(data_cameras) or len(world_cameras) < 3:
         return None
     src = np.stack([c.center for c in world_cameras])
@@ -31,7 +32,7 @@ def world_alignment(world_cameras: Sequence[Camera], data_cameras: Sequence[Came
     R, t, s = umeyama(src, dst)
     if not s > 0:
         return None
-    T = Similarity(R, t, s, dst="data", src="world")
+    T = Similarity(R, t, s, dst=data_frame, src=world_cameras[0].world)
     err = np.linalg.norm(T.apply(src) - dst, axis=1).max() / spread
     # a camera's orientation in the data world: R_data = R_world @ R^T
     angles = [float(geodesic_angle(cw.R @ R.T, cd.R)) for cw, cd in zip(world_cameras, data_cameras)]

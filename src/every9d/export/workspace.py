@@ -1,0 +1,104 @@
+"""Feeding an export from a workspace: its accepted videos, their poses and where they came from, read
+with whole-workspace queries once (not once per video) and streamed one video at a time.
+
+    from every9d.export.workspace import export_workspace
+    report = export_workspace(ws, "out/", ExportOptions(seed=0))
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import Iterator
+
+from every9d.data.loaders import load_sequence
+from every9d.errors import Every9DError, InputError
+from every9d.export.dataset import ExportReport, export_dataset
+from every9d.export.records import DatasetInfo, ExportFailure, ExportInput, ExportOptions, ExportVideo, VideoDecision
+from every9d.export.worlds import world_alignment
+from every9d.geometry import Similarity, dataset_frame, world_frame
+from every9d.pipeline.config import PipelineConfig
+from every9d.pipeline.export import accepted_videos
+from every9d.pipeline.poses import recon_cameras
+from every9d.pipeline.workspace import Workspace
+
+# What each format's world frame is, for the sidecar (a user can name another release with --dataset-*).
+DATASETS = {
+    "synth": DatasetInfo("synth", "1", units="metres", up=(0.0, 0.0, 1.0)),
+    "co3d": DatasetInfo("co3d", "v2", units="per-sequence SfM scale"),
+    "uco3d": DatasetInfo("uco3d", "v1", units="per-sequence scale (uCO3D's aligned, gravity-up world)", up=(0.0, 0.0, 1.0)),
+    "video": DatasetInfo("video", "1", units="per-video reconstruction scale"),
+}
+
+
+def dataset_info(ws: Workspace, name: str | None = None, version: str | None = None) -> DatasetInfo:
+    base = DATASETS.get(ws.format, DatasetInfo(ws.format, "1"))
+    return DatasetInfo(name or base.name, version or base.version, base.units, base.up)
+
+
+def export_input(ws: Workspace, dataset: DatasetInfo | None = None) -> ExportInput:
+    """The `ExportInput` of a workspace's accepted videos (their latest decision is accept)."""
+    options = PipelineConfig.from_dict(ws.config)
+    recon_rows = ws.stage_rows("reconstruct")
+    final = ws.final_decisions()
+    categories = ws.categories()
+    accepted = [(v.video_id, v.category) for v in accepted_videos(ws)]
+    alignments: dict[int, dict] = {}
+
+    def alignment(it: int, vid: str):
+        if it not in alignments:
+            alignments[it] = ws.alignments(it)
+        return alignments[it].get(vid)
+
+    def videos() -> Iterator[ExportVideo | ExportFailure]:
+        for v in accepted_videos(ws):
+            try:
+                yield video(v)
+            except Every9DError as exc:  # one video's data gone or unreadable: the others are exported
+                yield ExportFailure(v.video_id, str(exc))
+
+    def video(v) -> ExportVideo:
+        vid, it = v.video_id, v.decision.iteration
+        seq = load_sequence(ws.data_root, ws.format, vid, options.data)
+        world = world_frame(vid)
+        if options.reconstruction.backend == "dataset" and seq.cameras is not None:
+            # the reconstruction world is the dataset's: every frame of the video has a camera and a
+            # pose, not only the reconstruction's subset
+            numbers, cameras = seq.frame_numbers, [c.in_world(world) for c in seq.cameras]
+            data_from_world: Similarity | None = Similarity.identity(dataset_frame(vid), world)
+        else:
+            numbers, cameras = recon_cameras(ws, vid, recon_rows[vid].artifacts)
+            data_from_world = None
+            if seq.cameras is not None:
+                pos = {int(f): i for i, f in enumerate(seq.frame_numbers)}
+                if all(int(f) in pos for f in numbers):
+                    data_from_world = world_alignment(cameras, [seq.cameras[pos[int(f)]] for f in numbers],
+                                                      data_frame=dataset_frame(vid))
+        a = alignment(it, vid) if v.pose.kind == "aligned" else None
+        return ExportVideo(
+            video_id=vid, category=v.category, iteration=it,
+            reference=vid if v.pose.kind == "reference" else (a.reference if a else None),
+            confidence=a.confidence if a else None, accepted_by=v.decision.who, reason=v.decision.reason,
+            world_from_obj=v.pose.world_from_obj, extent=v.pose.extent, frame_numbers=numbers, cameras=cameras,
+            data_world_from_world=data_from_world, super_category=seq.meta.get("super_category"),
+        )
+
+    decisions = [VideoDecision(vid, categories[vid], d.iteration, d.decision, d.reason, d.who)
+                 for vid, d in sorted(final.items()) if d.decision != "accept"]
+    verification = {it: dict(Counter(d.decision for d in ws.decisions(it).values())) for it in ws.iterations()}
+    tried: Counter = Counter()
+    for it in ws.iterations():
+        for vid in ws.alignments(it):
+            tried[vid] += 1
+    references = {vid: max(1, tried[vid]) for vid, _ in accepted}
+    return ExportInput(Path(ws.data_root), ws.format, dataset or dataset_info(ws), accepted, videos(), decisions,
+                       verification, references)
+
+
+def export_workspace(ws: Workspace, out_dir: str | Path, options: ExportOptions = ExportOptions(),
+                     dataset: DatasetInfo | None = None) -> ExportReport:
+    """Export every accepted video of the workspace (see `every9d.export.dataset`)."""
+    inp = export_input(ws, dataset)
+    if not inp.accepted:
+        raise InputError(f"workspace {ws.path}: no accepted video to export yet (run `every9d verify`)")
+    return export_dataset(inp, out_dir, options)
