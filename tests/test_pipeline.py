@@ -434,3 +434,23 @@ def test_verification_queue_is_ordered_by_confidence(loop, world, tmp_path):
         assert r.reference == ws.reference_of(1, r.video_id)
     out = CliRunner().invoke(app, ["queue", str(ws.path), "--json"])
     assert out.exit_code == 0 and [r["video_id"] for r in json.loads(out.stdout)] == [r.video_id for r in queue]
+
+
+def test_stats_of_a_workspace_agree_with_those_of_its_export(loop, tmp_path):
+    from typer.testing import CliRunner
+
+    from every9d.cli.app import app
+    from every9d.export.records import ExportOptions
+    from every9d.export.stats import stats_from_export
+    from every9d.export.workspace import export_workspace, stats_from_workspace
+
+    ws, _ = loop
+    export_workspace(ws, tmp_path / "out", ExportOptions(min_videos=2, test_videos=1, test_frames=2, progress=False))
+    a, b = stats_from_workspace(ws), stats_from_export(tmp_path / "out")
+    assert {c: v["videos"] for c, v in a.categories.items()} == {c: v["videos"] for c, v in b.categories.items()}
+    assert a.verification == b.verification and a.references == b.references
+    accepted = [v for v, d in ws.final_decisions().items() if d.decision == "accept"]
+    assert a.views.total == sum(ws.pose(1, v).n_frames for v in accepted)  # the reconstructed frames
+    r = CliRunner().invoke(app, ["stats", str(ws.path), "--out", str(tmp_path / "fig")])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "fig" / "report.md").is_file() and (tmp_path / "fig" / "viewpoints.png").read_bytes()[:4] == b"\x89PNG"

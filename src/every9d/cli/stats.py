@@ -1,4 +1,5 @@
-"""`every9d stats DIR --out FIG`: the dataset's figures (viewpoints, categories, verification) and a report."""
+"""`every9d stats WS|DIR --out FIG`: the dataset's figures (viewpoints, categories, verification) and a report,
+from a workspace or from an export."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import typer
 def register(app: typer.Typer) -> None:
     @app.command("stats")
     def stats_command(
-        source: Path = typer.Argument(..., help="An export folder (written by `every9d export WS --out DIR`)."),
+        source: Path = typer.Argument(..., help="A workspace (every9d init) or an export folder (every9d export WS --out DIR)."),
         out: Path = typer.Option(..., "--out", help="Folder for the PNGs and report.md."),
         max_categories: int = typer.Option(12, "--max-categories", min=1,
                                            help="Categories shown in the per-category viewpoint figure."),
@@ -19,7 +20,14 @@ def register(app: typer.Typer) -> None:
         the category and super-category distribution, verification per iteration and references per video."""
         from every9d.export.stats import stats_from_export, write_report
 
-        pngs = write_report(stats_from_export(source), out, max_categories)
+        if (source / "workspace.sqlite").is_file():
+            from every9d.export.workspace import stats_from_workspace
+            from every9d.pipeline.workspace import Workspace
+
+            data = stats_from_workspace(Workspace.open(source))
+        else:
+            data = stats_from_export(source)
+        pngs = write_report(data, out, max_categories)
         for p in pngs:
             print(f"wrote {p}")
         print(f"wrote {out / 'report.md'}")

@@ -102,3 +102,33 @@ def export_workspace(ws: Workspace, out_dir: str | Path, options: ExportOptions 
     if not inp.accepted:
         raise InputError(f"workspace {ws.path}: no accepted video to export yet (run `every9d verify`)")
     return export_dataset(inp, out_dir, options)
+
+
+def stats_from_workspace(ws: Workspace) -> "StatsData":
+    """The figures' data straight from a workspace (no export needed): the accepted videos' reconstructed
+    frames' viewpoints, their categories, the verification per iteration and references per video."""
+    from every9d.export.categories import DERIVED_SOURCE, super_category
+    from every9d.export.stats import StatsData, ViewHistogram, directions_in_object
+    from every9d.pipeline.poses import frame_poses
+
+    recon_rows = ws.stage_rows("reconstruct")
+    views, per_cat, categories = ViewHistogram(), {}, {}
+    for v in accepted_videos(ws):
+        try:
+            fp = frame_poses(ws, v.pose, recon_rows[v.video_id].artifacts)
+        except Every9DError:
+            continue  # a video whose reconstruction is gone shows in the counts only
+        dirs = directions_in_object(fp.R, fp.t)
+        views.add(dirs)
+        per_cat.setdefault(v.category, ViewHistogram()).add(dirs)
+        c = categories.setdefault(v.category, {"videos": 0, "frames": 0, "super_category": super_category(v.category)})
+        c["videos"] += 1
+        c["frames"] += len(fp)
+    verification = {it: dict(Counter(d.decision for d in ws.decisions(it).values())) for it in ws.iterations()}
+    tried: Counter = Counter()
+    for it in ws.iterations():
+        for vid in ws.alignments(it):
+            tried[vid] += 1
+    references = Counter(max(1, tried[v.video_id]) for v in accepted_videos(ws))
+    return StatsData(f"workspace {ws.path.name}", views, per_cat, categories, [DERIVED_SOURCE], verification,
+                     dict(references))
