@@ -54,6 +54,26 @@ def test_segmenter_loads_from_local_folders_and_runs_end_to_end(tiny_models):
     assert np.all((masks >= 0) & (masks <= 1))
 
 
+def test_models_are_loaded_once_per_process(tiny_models):
+    """Segmenting two videos loads Grounding DINO and SAM once: the process' model cache serves the second."""
+    from every9d.cache import clear_models, loaded_models
+
+    clear_models()
+    cfg = TextMaskConfig(detector=str(tiny_models / "gd"), segmenter=str(tiny_models / "sam"), video_segmenter=None)
+    a = TextSegmenter.from_pretrained(cfg)
+    n = len(loaded_models())
+    b = TextSegmenter.from_pretrained(cfg)
+    assert n >= 3 and len(loaded_models()) == n  # detector, its processor, SAM, its processor: no new loads
+    assert a.detector is b.detector and a.segmenter is b.segmenter
+    MonoDepth.from_pretrained(str(tiny_models / "da"))
+    MonoDepth.from_pretrained(str(tiny_models / "da"))
+    assert len(loaded_models()) == n + 2  # Depth Anything and its processor, once
+    from every9d.features.backends import get_extractor
+
+    assert get_extractor("rgb", image_size=32) is get_extractor("rgb", image_size=32)
+    assert get_extractor("rgb", image_size=32) is not get_extractor("rgb", image_size=48)
+
+
 def test_box_prompt_reaches_sam_in_its_resized_frame(tiny_models, monkeypatch):
     seg = TextSegmenter.from_pretrained(TextMaskConfig(detector=str(tiny_models / "gd"), segmenter=str(tiny_models / "sam"),
                                                        video_segmenter=None))
