@@ -454,3 +454,28 @@ def test_stats_of_a_workspace_agree_with_those_of_its_export(loop, tmp_path):
     r = CliRunner().invoke(app, ["stats", str(ws.path), "--out", str(tmp_path / "fig")])
     assert r.exit_code == 0, r.output
     assert (tmp_path / "fig" / "report.md").is_file() and (tmp_path / "fig" / "viewpoints.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_pipeline_featurizes_through_featurize_video(world, tmp_path):
+    """FeatureConfig.embedding_source reaches the pipeline: "projection" embeddings are the projection
+    pass's pooled global descriptors (one network pass), not the frames' own pass."""
+    from every9d.data.loaders import load_sequence
+    from every9d.features import featurize_video
+    from every9d.features.embedding import load_embedding
+    from every9d.pipeline.stages import init_workspace, run_reconstruct
+    from every9d.reconstruction.types import ObjectReconstruction
+
+    root, ids = world
+    embs = {}
+    for source in ("frames", "projection"):
+        cfg = json.loads(json.dumps(TINY_CONFIG))
+        cfg["features"]["embedding_source"] = source
+        ws, _, _ = init_workspace(tmp_path / source, root, "synth", cfg)
+        run_reconstruct(ws, SerialExecutor(), video_ids=[ids[0]])
+        art = ws.artifacts("reconstruct", ids[0])
+        embs[source] = load_embedding(ws.video_dir(ids[0]) / art["embedding"])
+        recon = ObjectReconstruction.load(ws.video_dir(ids[0]) / art["recon"])
+        conf = PipelineConfig.from_dict(cfg)
+        direct = featurize_video(load_sequence(root, "synth", ids[0]), recon, conf.features, surface=conf.surface)
+        np.testing.assert_allclose(embs[source], direct.embedding, atol=1e-6)
+    assert float(embs["frames"] @ embs["projection"]) < 0.9999  # really a different embedding
