@@ -18,7 +18,7 @@ def make_ws(tmp_path, **kw):
 
 def test_create_uses_wal_and_current_schema(tmp_path):
     ws = make_ws(tmp_path, config={"alignment": {"n_hypotheses": 8}})
-    assert ws.schema_version() == SCHEMA_VERSION == 4
+    assert ws.schema_version() == SCHEMA_VERSION == 5
     assert ws.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     tables = {r[0] for r in ws.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert {"videos", "stage_status", "iterations", "clusters", "assignments", "reference_annotations",
@@ -173,7 +173,7 @@ def test_migration_from_v3_names_frames_and_replaces_the_reference_sentinel(tmp_
     db.commit()
     db.close()
     ws = Workspace.open(path)
-    assert ws.schema_version() == 4
+    assert ws.schema_version() == SCHEMA_VERSION
     assert ws.pose(1, "ref").kind == "reference" and ws.pose(1, "src").kind == "aligned"
     assert list(ws.alignments(1)) == ["src"]  # the fake identity alignment is gone
     assert set(ws.stage_rows("align", 1)) == {"src"}

@@ -140,3 +140,39 @@ class QueueRow:
     ok: bool
     confidence: float | None
     reason: str | None
+
+
+LeaseTool = Literal["annotate", "review", "verify"]
+LEASE_TOOLS: tuple[LeaseTool, ...] = ("annotate", "review", "verify")
+ReviewVerdict = Literal["confirm", "correct"]
+REVIEW_VERDICTS: tuple[ReviewVerdict, ...] = ("confirm", "correct")
+
+
+@dataclass(frozen=True)
+class Lease:
+    """An item of a tool's queue shown to one page (`holder`, one browser tab or viewer client) of
+    person `who` until `expires_at` (unix seconds); nobody else is shown it meanwhile."""
+
+    tool: LeaseTool
+    iteration: int
+    video_id: str
+    holder: str
+    who: str
+    expires_at: float
+
+
+@dataclass(frozen=True)
+class Review:
+    """A second person's review of a reference annotation: `verdict` "confirm" (the reviewer's record
+    equals the original) or "correct" (the reviewer's record replaced the annotation). Both records are
+    kept: `original` as it was when reviewed, and the reviewer's `world_from_obj`/`extent`."""
+
+    video_id: str
+    iteration: int
+    verdict: ReviewVerdict
+    original: Annotation
+    world_from_obj: Similarity
+    extent: np.ndarray
+    who: str
+    seconds: float | None = None
+    reviewed_at: str = ""

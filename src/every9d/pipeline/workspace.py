@@ -3,7 +3,8 @@
 Layout of a workspace directory WS:
 
     WS/workspace.sqlite        videos, per-stage status, iterations, clusters, annotations,
-                               alignments, propagated-pose summaries, verification decisions
+                               alignments, propagated-pose summaries, verification decisions,
+                               the browser tools' leases and the reviews of annotations
     WS/videos/<safe id>/       large arrays, one folder per video, written atomically and keyed by
                                the producing stage's config (see `every9d.cache`):
                                recon-<key>.npz, surface-<key>.npz, embedding-<key>.npy,
@@ -29,6 +30,7 @@ import hashlib
 import json
 import re
 import sqlite3
+import time
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
@@ -40,15 +42,19 @@ from every9d.errors import InputError
 from every9d.geometry import OBJ, Similarity, world_frame
 from every9d.pipeline.records import (
     DECISIONS,
+    LEASE_TOOLS,
     POSE_KINDS,
+    REVIEW_VERDICTS,
     STATUSES,
     AlignmentRecord,
     Annotation,
     Cluster,
     Decision,
     IterationInfo,
+    Lease,
     PoseRecord,
     QueueRow,
+    Review,
     StageRow,
     Video,
     transform_from_json,
@@ -167,8 +173,29 @@ def _migrate_3_to_4(db: sqlite3.Connection) -> None:
         """)
 
 
-MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4}
-SCHEMA_VERSION = 4
+def _migrate_4_to_5(db: sqlite3.Connection) -> None:
+    # v5: what the browser tools need: leases of queue items (an item is shown to one page at a time
+    # and comes back when that page's browser goes away), reviews of reference annotations (the
+    # original and the reviewer's record, both kept), and the setting that alignment waits for a review.
+    _exec_script(db, """
+        CREATE TABLE leases (
+            tool TEXT NOT NULL CHECK (tool IN ('annotate', 'review', 'verify')), iteration INTEGER NOT NULL,
+            video_id TEXT NOT NULL REFERENCES videos(video_id), holder TEXT NOT NULL, who TEXT NOT NULL,
+            expires_at REAL NOT NULL, PRIMARY KEY (tool, iteration, video_id));
+        CREATE INDEX leases_by_holder ON leases(holder);
+        CREATE TABLE annotation_reviews (
+            video_id TEXT NOT NULL REFERENCES videos(video_id), iteration INTEGER NOT NULL,
+            verdict TEXT NOT NULL CHECK (verdict IN ('confirm', 'correct')),
+            original_world_from_obj TEXT NOT NULL, original_extent TEXT NOT NULL, original_who TEXT NOT NULL,
+            original_source TEXT NOT NULL, original_seconds REAL, original_annotated_at TEXT NOT NULL,
+            world_from_obj TEXT NOT NULL, extent TEXT NOT NULL, who TEXT NOT NULL, seconds REAL,
+            reviewed_at TEXT NOT NULL, PRIMARY KEY (video_id, iteration));
+        INSERT OR IGNORE INTO meta(key, value) VALUES ('review_required', '0')
+        """)
+
+
+MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4, 4: _migrate_4_to_5}
+SCHEMA_VERSION = 5
 
 
 def now() -> str:
@@ -650,8 +677,174 @@ class Workspace:
         )
         return [QueueRow(v, ref, bool(ok), conf, reason) for v, ref, ok, conf, reason in rows]
 
+    # ---- leases (the browser tools: one page per item) ---------------------------------------
+    # what makes an item of a tool's queue done (it is then neither leased nor kept leased)
+    _LEASE_DONE = {
+        "verify": "SELECT 1 FROM decisions WHERE iteration = ?1 AND video_id = ?2",
+        "annotate": "SELECT 1 FROM reference_annotations WHERE iteration = ?1 AND video_id = ?2 "
+                    "UNION ALL SELECT 1 FROM decisions WHERE iteration = ?1 AND video_id = ?2",
+        "review": "SELECT 1 FROM annotation_reviews WHERE iteration = ?1 AND video_id = ?2",
+    }
+
+    @staticmethod
+    def _check_tool(tool: str) -> None:
+        if tool not in LEASE_TOOLS:
+            raise InputError(f"lease: tool must be one of {', '.join(LEASE_TOOLS)}, got {tool!r}")
+
+    def _lease_done(self, tool: str, iteration: int, video_id: str) -> bool:
+        return self._one(self._LEASE_DONE[tool], (iteration, video_id)) is not None
+
+    def acquire_leases(self, tool: str, iteration: int, candidates: Iterable[str], holder: str, who: str, want: int,
+                       ttl_s: float, at: float | None = None) -> list[str]:
+        """Lease items of a tool's queue to one page, in one transaction: expired leases end, the page's
+        own leases are renewed (those whose item is done meanwhile end), and free items that are not done
+        are added from `candidates` (in its order) until the page holds `want`. Returns the page's leased
+        video ids in the order of `candidates` (an own lease on an item no longer a candidate ends)."""
+        self._check_tool(tool)
+        t = time.time() if at is None else float(at)
+        order = {v: i for i, v in enumerate(candidates)}
+        with self.transaction():
+            self._write("DELETE FROM leases WHERE expires_at <= ?", (t,))
+            held = [r[0] for r in self._rows("SELECT video_id FROM leases WHERE tool = ? AND iteration = ? AND holder = ?",
+                                             (tool, iteration, holder))]
+            keep = [v for v in held if v in order and not self._lease_done(tool, iteration, v)]
+            for v in set(held) - set(keep):
+                self._write("DELETE FROM leases WHERE tool = ? AND iteration = ? AND video_id = ?", (tool, iteration, v))
+            self._write("UPDATE leases SET expires_at = ?, who = ? WHERE tool = ? AND iteration = ? AND holder = ?",
+                        (t + ttl_s, who, tool, iteration, holder))
+            taken = {r[0] for r in self._rows("SELECT video_id FROM leases WHERE tool = ? AND iteration = ?", (tool, iteration))}
+            for v in order:
+                if len(keep) >= want:
+                    break
+                if v in taken or self._lease_done(tool, iteration, v):
+                    continue
+                self._write("INSERT INTO leases(tool, iteration, video_id, holder, who, expires_at) VALUES (?, ?, ?, ?, ?, ?)",
+                            (tool, iteration, v, holder, who, t + ttl_s))
+                keep.append(v)
+        return sorted(keep, key=order.__getitem__)
+
+    def take_lease(self, tool: str, iteration: int, video_id: str, holder: str, who: str, ttl_s: float,
+                   at: float | None = None) -> Lease | None:
+        """Lease one given item to a page if nobody else holds it (the page's own lease is renewed);
+        returns the lease, or the other page's lease that prevents it (check `.holder`)."""
+        self._check_tool(tool)
+        t = time.time() if at is None else float(at)
+        with self.transaction():
+            self._write("DELETE FROM leases WHERE expires_at <= ?", (t,))
+            other = self.lease_of(tool, iteration, video_id, at=t)
+            if other is not None and other.holder != holder:
+                return other
+            self._write("INSERT INTO leases(tool, iteration, video_id, holder, who, expires_at) VALUES (?, ?, ?, ?, ?, ?) "
+                        "ON CONFLICT(tool, iteration, video_id) DO UPDATE SET expires_at = excluded.expires_at, who = excluded.who",
+                        (tool, iteration, video_id, holder, who, t + ttl_s))
+        return Lease(tool, iteration, video_id, holder, who, t + ttl_s)  # type: ignore[arg-type]
+
+    def renew_leases(self, holder: str, ttl_s: float, at: float | None = None) -> int:
+        """Extend every lease of a page (its heartbeat); returns how many it holds."""
+        t = time.time() if at is None else float(at)
+        with self.transaction():
+            return self._write("UPDATE leases SET expires_at = ? WHERE holder = ? AND expires_at > ?", (t + ttl_s, holder, t)).rowcount
+
+    def release_leases(self, holder: str, tool: str | None = None, video_id: str | None = None) -> int:
+        """End a page's leases (all, one tool's, or one item's); returns how many ended."""
+        sql, params = "DELETE FROM leases WHERE holder = ?", [holder]
+        if tool is not None:
+            sql, params = sql + " AND tool = ?", params + [tool]
+        if video_id is not None:
+            sql, params = sql + " AND video_id = ?", params + [video_id]
+        with self.transaction():
+            return self._write(sql, tuple(params)).rowcount
+
+    def lease_of(self, tool: str, iteration: int, video_id: str, at: float | None = None) -> Lease | None:
+        """The active lease of an item, or None."""
+        t = time.time() if at is None else float(at)
+        r = self._one("SELECT tool, iteration, video_id, holder, who, expires_at FROM leases "
+                      "WHERE tool = ? AND iteration = ? AND video_id = ? AND expires_at > ?", (tool, iteration, video_id, t))
+        return None if r is None else Lease(*r)
+
+    def leases(self, tool: str | None = None, at: float | None = None) -> list[Lease]:
+        """Active leases (of one tool, or all), by tool, iteration and video id."""
+        t = time.time() if at is None else float(at)
+        where, params = ("AND tool = ?", (t, tool)) if tool is not None else ("", (t,))
+        rows = self._rows(f"SELECT tool, iteration, video_id, holder, who, expires_at FROM leases WHERE expires_at > ? {where} "
+                          "ORDER BY tool, iteration, video_id", params)
+        return [Lease(*r) for r in rows]
+
+    # ---- reviews of reference annotations ----------------------------------------------------
+    def review_required(self) -> bool:
+        """Whether alignment waits until a second person reviewed each reference annotation."""
+        return self.meta("review_required", "0") == "1"
+
+    def set_review_required(self, required: bool) -> None:
+        with self.transaction():
+            self._set_meta("review_required", "1" if required else "0")
+
+    _REVIEW_COLS = ("video_id, iteration, verdict, original_world_from_obj, original_extent, original_who, original_source, "
+                    "original_seconds, original_annotated_at, world_from_obj, extent, who, seconds, reviewed_at")
+
+    @staticmethod
+    def _review(row: tuple) -> Review:
+        vid, it, verdict, oT, oe, owho, osrc, osec, oat, T, e, who, sec, at = row
+        original = Annotation(vid, it, transform_from_json(oT), np.asarray(json.loads(oe), dtype=np.float64), owho, osrc, osec, oat)
+        return Review(vid, it, verdict, original, transform_from_json(T), np.asarray(json.loads(e), dtype=np.float64), who, sec, at)
+
+    def write_review(self, video_id: str, verdict: str, world_from_obj: Similarity, extent, who: str,
+                     seconds: float | None = None) -> Review:
+        """Record a review of a video's current annotation in one transaction, keeping the original. A
+        "correct" verdict also replaces the annotation and the reference pose with the reviewer's record
+        (refused once a video was aligned to the old one: its propagated poses would disagree)."""
+        if verdict not in REVIEW_VERDICTS:
+            raise InputError(f"review of '{video_id}': verdict must be one of {', '.join(REVIEW_VERDICTS)}, got {verdict!r}")
+        _check_frames(world_from_obj, world_frame(video_id), OBJ, f"review of '{video_id}'")
+        if abs(world_from_obj.scale - 1.0) > 1e-9:
+            raise InputError(f"review of '{video_id}': world_from_obj must be rigid, got scale {world_from_obj.scale}")
+        extent_json = _extent_json(extent)
+        with self.transaction():
+            row = self._one("SELECT world_from_obj, extent, who, source, seconds, annotated_at, iteration "
+                            "FROM reference_annotations WHERE video_id = ?", (video_id,))
+            if row is None:
+                raise InputError(f"review of '{video_id}': it has no annotation to review")
+            oT, oe, owho, osrc, osec, oat, it = row
+            if verdict == "confirm":
+                O = transform_from_json(oT)
+                same = (np.allclose(O.R, world_from_obj.R, atol=1e-9) and np.allclose(O.t, world_from_obj.t, atol=1e-9)
+                        and np.allclose(json.loads(oe), json.loads(extent_json), atol=1e-9))
+                if not same:
+                    raise InputError(f"review of '{video_id}': a confirmation must repeat the annotation; a changed one is a correction")
+            if self._one("SELECT 1 FROM annotation_reviews WHERE video_id = ? AND iteration = ?", (video_id, it)) is not None:
+                raise InputError(f"review of '{video_id}': its annotation of iteration {it} is already reviewed")
+            if verdict == "correct":
+                used = self._one("SELECT COUNT(*) FROM alignments WHERE iteration = ? AND reference_video = ?", (it, video_id))[0]
+                if used:
+                    raise InputError(f"review of '{video_id}': {used} videos were already aligned to its annotation; "
+                                     "a correction must come before `every9d align`")
+                self.write_annotation(it, video_id, world_from_obj, extent, who, f"review correction of {owho}", seconds)
+                self._write("UPDATE poses SET world_from_obj = ?, extent = ? WHERE iteration = ? AND video_id = ? AND kind = 'reference'",
+                            (transform_json(world_from_obj), extent_json, it, video_id))
+            self._write(
+                f"INSERT INTO annotation_reviews({self._REVIEW_COLS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (video_id, it, verdict, oT, oe, owho, osrc, osec, oat, transform_json(world_from_obj), extent_json, who, seconds, now()),
+            )
+        rev = self.review(video_id, it)
+        assert rev is not None
+        return rev
+
+    def review(self, video_id: str, iteration: int) -> Review | None:
+        row = self._one(f"SELECT {self._REVIEW_COLS} FROM annotation_reviews WHERE video_id = ? AND iteration = ?", (video_id, iteration))
+        return None if row is None else self._review(row)
+
+    def reviews(self, iteration: int) -> dict[str, Review]:
+        return {r[0]: self._review(r) for r in self._rows(f"SELECT {self._REVIEW_COLS} FROM annotation_reviews WHERE iteration = ?", (iteration,))}
+
+    def unreviewed_annotations(self, iteration: int) -> list[str]:
+        """Video ids of the iteration's annotations that no review covers yet, sorted."""
+        rows = self._rows("SELECT a.video_id FROM reference_annotations a LEFT JOIN annotation_reviews r "
+                          "ON r.video_id = a.video_id AND r.iteration = a.iteration WHERE a.iteration = ? AND r.video_id IS NULL "
+                          "ORDER BY a.video_id", (iteration,))
+        return [r[0] for r in rows]
+
     # ---- dumps for comparisons ---------------------------------------------------------------
-    def dump(self, exclude_columns: Iterable[str] = ("added_at", "updated_at", "started_at", "closed_at", "annotated_at", "created_at", "decided_at")) -> dict[str, list[tuple]]:
+    def dump(self, exclude_columns: Iterable[str] = ("added_at", "updated_at", "started_at", "closed_at", "annotated_at", "created_at", "decided_at", "reviewed_at", "original_annotated_at", "expires_at")) -> dict[str, list[tuple]]:
         """All tables as sorted row lists, without time stamps (for comparing two runs)."""
         exclude = set(exclude_columns)
         out = {}

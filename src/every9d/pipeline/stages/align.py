@@ -24,8 +24,9 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     decided = ws.decisions(iteration)
     ref_of = ws.references_by_video(iteration)
     annotations = ws.annotations(iteration)
+    unreviewed = set(ws.unreviewed_annotations(iteration)) if ws.review_required() else set()
     recon_rows = ws.stage_rows("reconstruct")
-    waiting, tasks, orphans = 0, [], []
+    waiting, tasks, orphans, for_review = 0, [], [], 0
     for vid in ws.assignments(iteration):
         ref = ref_of[vid]
         if vid == ref or vid in decided:
@@ -42,6 +43,9 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
             else:
                 waiting += 1
             continue
+        if ref in unreviewed:  # the workspace requires a second person's review before alignment
+            for_review += 1
+            continue
         src_art = VideoArtifacts.from_dict(recon_rows[vid].artifacts, vid)
         ref_art = VideoArtifacts.from_dict(recon_rows[ref].artifacts, ref)
         src_dir, ref_dir = ws.video_dir(vid), ws.video_dir(ref)
@@ -55,6 +59,9 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         report.notes.append(f"{len(orphans)} videos skipped: their reference was filtered or skipped")
     if waiting:
         report.notes.append(f"{waiting} videos wait for their reference's annotation (`every9d references`)")
+    if for_review:
+        report.notes.append(f"refused to align {for_review} videos: the workspace requires a review of their reference's "
+                            f"annotation ({len(unreviewed)} unreviewed; `every9d annotate {ws.path} --review`)")
 
     def record(out: Outcome) -> None:
         vid = out.task.video_id
