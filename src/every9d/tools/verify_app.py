@@ -1,0 +1,463 @@
+"""`every9d verify WS`: the verification tool, a small HTTP server (standard library) and one page.
+
+The page shows the verification queue (most confident alignment first) one item at a time: the
+front/top/right views of `every9d.tools.views`, the category and its rule. Keys: A accept, S skip,
+F filter (then 1 bad reconstruction, 2 several objects, 3 other), U undo the last decision, G grid
+mode (12 items a page: click or press a tile's key to mark it wrong, Enter accepts the rest).
+
+Speed: the page holds leases on the current item and the next few, and the server renders their
+views as soon as they are leased; the page decodes them ahead, so a key press shows the next item
+from memory while its decision goes to the server (< 100 ms; `benchmarks/bench_tools.py`).
+
+Several verifiers: every page (a browser tab; its id lives in the tab's sessionStorage and so
+survives a reload) leases the items it shows, so no item is shown to two pages; a page's leases are
+renewed by its heartbeat and expire `lease_s` after its browser goes away. Every decision (or grid
+page) is one transaction, committed before the server answers; undo deletes the page's last
+decision (or grid page) and leases it back. A malformed or out-of-turn request (unknown video, an
+item leased to another page, an unknown decision) is answered 4xx with one line and writes nothing.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import sys
+import threading
+import time
+import traceback
+from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib import resources
+from pathlib import Path
+from urllib.parse import parse_qs, quote, urlsplit
+
+from every9d.errors import InputError
+from every9d.tools.server import DEFAULT_HOST, DEFAULT_VERIFY_PORT, Access, WorkspaceThread, check_access, check_port, tool_url
+
+FILTER_REASONS = ("bad reconstruction", "several objects", "other")
+SKIP_REASON = "pose wrong (verification tool)"
+NO_POSE_REASON = "no propagated pose (verification tool)"
+MAX_BODY = 1 << 20
+_SESSION_RE = re.compile(r"^[A-Za-z0-9_-]{8,64}$")
+IDLE_CAP_S = 120.0  # a pause longer than this is not counted as time spent on a decision
+
+
+@dataclass
+class VerifyConfig:
+    """Options of the verification tool (the CLI's --host/--port/--token/--user)."""
+
+    host: str = DEFAULT_HOST
+    port: int = DEFAULT_VERIFY_PORT
+    token: str | None = None
+    user: str = "verifier"
+    lease_s: float = 30.0  # a page's leases end this long after its last heartbeat
+    prefetch: int = 4  # items leased and rendered ahead of the current one
+    grid: int = 12  # items per grid page
+    size: int = 256  # pixels of each view
+    render_workers: int = 2
+
+
+class ToolError(Exception):
+    """A request the tool refuses: HTTP `status` and one line saying why (nothing was written)."""
+
+    def __init__(self, status: int, message: str):
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass
+class _Session:
+    """One page's counters and undo stack (kept in the server: they survive a reload of the page)."""
+
+    who: str
+    decided: int = 0
+    seconds: float = 0.0
+    last_event: float = field(default_factory=time.monotonic)
+    undo: list[list[tuple[int, str, str, str | None]]] = field(default_factory=list)
+
+    def record(self, n: int) -> None:
+        t = time.monotonic()
+        self.seconds += min(t - self.last_event, IDLE_CAP_S)
+        self.decided += n
+        self.last_event = t
+
+    def stats(self) -> dict:
+        per = self.seconds / self.decided if self.decided else None
+        return {"decided": self.decided, "seconds": round(self.seconds, 3), "seconds_per_decision": per}
+
+
+def _placeholder_png(text: str, size: int) -> bytes:
+    """A gray panel saying why there are no views (an alignment that failed has no pose to show)."""
+    from PIL import Image, ImageDraw
+
+    im = Image.new("RGB", (3 * size, size), (36, 36, 40))
+    ImageDraw.Draw(im).multiline_text((12, size // 2 - 20), "no pose to show\n" + text[:120], fill=(230, 180, 80))
+    buf = io.BytesIO()
+    im.save(buf, format="PNG", compress_level=1)
+    return buf.getvalue()
+
+
+class Renderer:
+    """Renders the canonical views of items as PNG bytes on worker threads (each with its own
+    workspace connection), ahead of time; keeps the latest `capacity` renders."""
+
+    def __init__(self, ws_path: Path, size: int, workers: int, capacity: int = 256):
+        self.ws_path, self.size, self.capacity = Path(ws_path), size, capacity
+        self._local = threading.local()
+        self._pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="every9d-render")
+        self._cache: OrderedDict[tuple[int, str], Future] = OrderedDict()
+        self._lock = threading.Lock()
+        self._open: list = []
+
+    def _ws(self):
+        if not hasattr(self._local, "ws"):
+            from every9d.pipeline.workspace import Workspace
+
+            self._local.ws = Workspace.open(self.ws_path)
+            with self._lock:
+                self._open.append(self._local.ws)
+        return self._local.ws
+
+    def _render(self, iteration: int, video_id: str, ok: bool, why: str) -> bytes:
+        from PIL import Image
+
+        from every9d.tools.views import video_views
+
+        if not ok:
+            return _placeholder_png(why, self.size)
+        img = video_views(self._ws(), video_id, iteration, self.size)
+        buf = io.BytesIO()
+        Image.fromarray(img).save(buf, format="PNG", compress_level=1)
+        return buf.getvalue()
+
+    def prefetch(self, iteration: int, video_id: str, ok: bool = True, why: str = "") -> Future:
+        key = (iteration, video_id)
+        with self._lock:
+            fut = self._cache.get(key)
+            if fut is None:
+                fut = self._pool.submit(self._render, iteration, video_id, ok, why)
+                self._cache[key] = fut
+            self._cache.move_to_end(key)
+            while len(self._cache) > self.capacity:
+                self._cache.popitem(last=False)
+        return fut
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        for ws in self._open:
+            try:
+                ws.close()
+            except Exception:
+                pass
+
+
+class VerifyApp:
+    """The verification tool's logic, independent of HTTP: every method takes a page's session id and
+    user, runs its workspace work on the workspace thread, and raises ToolError for what it refuses."""
+
+    def __init__(self, ws_path: str | Path, config: VerifyConfig):
+        self.config = config
+        self.ws = WorkspaceThread(ws_path)
+        self.renderer = Renderer(Path(ws_path), config.size, config.render_workers)
+        self.access = Access(config.host, config.token)
+        self._sessions: dict[str, _Session] = {}
+        self._lock = threading.Lock()
+        self.page = resources.files("every9d.tools").joinpath("verify_page.html").read_text(encoding="utf-8")
+
+    # ---- sessions ------------------------------------------------------------------------
+    def session(self, session: object, user: object) -> tuple[str, _Session]:
+        if not isinstance(session, str) or not _SESSION_RE.match(session):
+            raise ToolError(400, "session: expected the page's id (8 to 64 letters, digits, '-' or '_')")
+        who = self.config.user if user in (None, "") else user
+        if not isinstance(who, str) or len(who) > 64 or not who.isprintable():
+            raise ToolError(400, "user: expected a name of at most 64 printable characters")
+        with self._lock:
+            s = self._sessions.get(session)
+            if s is None:
+                s = self._sessions[session] = _Session(who)
+            s.who = who
+        return session, s
+
+    # ---- queue -----------------------------------------------------------------------------
+    def items(self, session: str, s: _Session, want: object) -> dict:
+        if not isinstance(want, int) or isinstance(want, bool) or not 1 <= want <= 4 * max(self.config.grid, 1 + self.config.prefetch):
+            raise ToolError(400, f"want: expected a whole number of items 1..{4 * max(self.config.grid, 1 + self.config.prefetch)}")
+        lease_s = self.config.lease_s
+
+        def work(ws):
+            from every9d.pipeline.stages import verification_queue
+            from every9d.tools.frames import rule_summary
+
+            it = ws.current_iteration()
+            if it is None:
+                return None, [], 0
+            rows = verification_queue(ws, it)
+            ids = ws.acquire_leases("verify", it, [r.video_id for r in rows], session, s.who, want, lease_s)
+            by_id = {r.video_id: r for r in rows}
+            out = []
+            for vid in ids:
+                r = by_id[vid]
+                cat = ws.video(vid).category
+                rule = rule_summary(cat)
+                out.append({"video_id": vid, "iteration": it, "category": cat, "rule": rule.text, "free": rule.free,
+                            "definitions": list(rule.definitions), "confidence": r.confidence, "ok": r.ok,
+                            "reason": r.reason, "reference": r.reference})
+            return it, out, len(rows)
+
+        it, out, remaining = self.ws.call(work)
+        for item in out:
+            self.renderer.prefetch(it, item["video_id"], item["ok"], item["reason"] or "")
+            item["views"] = f"/api/views?session={session}&video={quote(item['video_id'], safe='')}&iteration={it}"
+        return {"iteration": it, "items": out, "remaining": remaining, "stats": s.stats(), "user": s.who}
+
+    def views(self, session: str, video_id: object, iteration: object) -> bytes:
+        if not isinstance(video_id, str) or not video_id:
+            raise ToolError(400, "video: expected a video id")
+        try:
+            it = int(iteration)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise ToolError(400, f"iteration: expected a number, got {iteration!r}") from None
+
+        def work(ws):
+            if not ws.has_video(video_id):
+                raise ToolError(404, f"unknown video {video_id!r}")
+            lease = ws.lease_of("verify", it, video_id)
+            if lease is None or lease.holder != session:
+                raise ToolError(409, f"'{video_id}' is not leased to this page (ask for items first)")
+            if ws.pose(it, video_id) is not None:
+                return True, ""
+            a, row = ws.alignment(it, video_id), ws.stage_row("align", video_id, it)
+            return False, (a.reason if a else None) or (row.error if row else None) or "no alignment"
+
+        ok, why = self.ws.call(work)
+        try:
+            return self.renderer.prefetch(it, video_id, ok, why).result()
+        except InputError as exc:
+            raise ToolError(409, f"cannot render '{video_id}': {exc}") from exc
+
+    # ---- decisions -------------------------------------------------------------------------
+    def _entries(self, decisions: object) -> list[tuple[str, str, str | None]]:
+        if not isinstance(decisions, list) or not decisions or len(decisions) > 4 * self.config.grid:
+            raise ToolError(400, f"decisions: expected a list of 1..{4 * self.config.grid} decisions")
+        out, seen = [], set()
+        for d in decisions:
+            if not isinstance(d, dict):
+                raise ToolError(400, "decisions: each must be an object {video_id, decision, reason?}")
+            vid, decision, reason = d.get("video_id"), d.get("decision"), d.get("reason")
+            if not isinstance(vid, str) or not vid:
+                raise ToolError(400, "video_id: expected a video id")
+            if vid in seen:
+                raise ToolError(400, f"'{vid}' appears twice")
+            seen.add(vid)
+            if decision not in ("accept", "skip", "filter"):
+                raise ToolError(400, f"decision for '{vid}': expected accept, skip or filter, got {decision!r}")
+            if decision == "filter" and reason not in FILTER_REASONS:
+                raise ToolError(400, f"filter '{vid}': the reason must be one of {', '.join(FILTER_REASONS)}")
+            if decision == "skip" and reason not in (None, SKIP_REASON, NO_POSE_REASON):
+                raise ToolError(400, f"skip '{vid}': unexpected reason {reason!r}")
+            if decision == "accept" and reason is not None:
+                raise ToolError(400, f"accept '{vid}': an acceptance has no reason")
+            out.append((vid, decision, reason if decision != "skip" else (reason or SKIP_REASON)))
+        return out
+
+    def decide(self, session: str, s: _Session, decisions: object) -> dict:
+        """Record one decision or a grid page's decisions in one transaction (all or nothing)."""
+        entries = self._entries(decisions)
+        who = s.who
+
+        def work(ws):
+            from every9d.pipeline.stages import decide
+
+            it = ws.current_iteration()
+            with ws.transaction():
+                for vid, decision, reason in entries:
+                    if not ws.has_video(vid):
+                        raise ToolError(404, f"unknown video {vid!r}; nothing was decided")
+                    lease = ws.lease_of("verify", it, vid)
+                    if lease is not None and lease.holder != session:
+                        raise ToolError(409, f"'{vid}' is shown to another page ({lease.who}); nothing was decided")
+                    if it is not None and ws.decision(it, vid) is not None:
+                        raise ToolError(409, f"'{vid}' is already decided ({ws.decision(it, vid).decision}); nothing was decided")
+                    problem = decide(ws, vid, decision, reason, who)
+                    if problem:
+                        raise ToolError(409, f"{problem}; nothing was decided")
+                    ws.release_leases(session, "verify", vid)
+            return it
+
+        it = self.ws.call(work)
+        with self._lock:
+            s.undo.append([(it, vid, d, r) for vid, d, r in entries])
+            del s.undo[:-100]
+            s.record(len(entries))
+        return {"decided": [e[0] for e in entries], "stats": s.stats()}
+
+    def undo(self, session: str, s: _Session) -> dict:
+        """Take back the page's last decision (or grid page) and lease its items back to the page."""
+        with self._lock:
+            if not s.undo:
+                raise ToolError(409, "nothing to undo on this page")
+            batch = s.undo[-1]
+        who, lease_s = s.who, self.config.lease_s
+
+        def work(ws):
+            with ws.transaction():
+                for it, vid, decision, _ in batch:
+                    d = ws.decision(it, vid)
+                    if d is None or d.decision != decision or d.who != who:
+                        raise ToolError(409, f"'{vid}' was changed since this page decided it; nothing was undone")
+                for it, vid, _, _ in batch:
+                    lease = ws.take_lease("verify", it, vid, session, who, lease_s)
+                    if lease is not None and lease.holder != session:
+                        raise ToolError(409, f"'{vid}' is shown to another page; nothing was undone")
+                    ws.delete_decision(it, vid)
+
+        self.ws.call(work)
+        with self._lock:
+            if s.undo and s.undo[-1] is batch:
+                s.undo.pop()
+            s.decided -= len(batch)
+        return {"undone": [b[1] for b in batch], "stats": s.stats()}
+
+    def heartbeat(self, session: str) -> dict:
+        n = self.ws.call(lambda ws: ws.renew_leases(session, self.config.lease_s))
+        return {"leases": n}
+
+    def close(self) -> None:
+        self.renderer.close()
+        self.ws.close()
+
+    # ---- the page --------------------------------------------------------------------------
+    def page_html(self) -> bytes:
+        cfg = {"user": self.config.user, "prefetch": self.config.prefetch, "grid": self.config.grid,
+               "heartbeat_ms": int(1000 * self.config.lease_s / 3), "filter_reasons": list(FILTER_REASONS),
+               "skip_reason": SKIP_REASON, "no_pose_reason": NO_POSE_REASON, "workspace": self.ws.path.name}
+        return self.page.replace("/*CONFIG*/{}", json.dumps(cfg).replace("</", "<\\/")).encode()
+
+
+class _Handler(BaseHTTPRequestHandler):
+    protocol_version = "HTTP/1.1"
+    server_version = "every9d-verify"
+    sys_version = ""
+
+    def log_message(self, format, *args):  # noqa: A002 - quiet: the tool prints its URL, not every request
+        pass
+
+    def _send(self, status: int, body: bytes, content_type: str, extra: dict | None = None) -> None:
+        self.send_response(status)
+        self.send_header("Content-Type", content_type)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store" if content_type != "image/png" else "private, max-age=3600")
+        self.send_header("X-Content-Type-Options", "nosniff")
+        for k, v in (extra or {}).items():
+            self.send_header(k, v)
+        self.end_headers()
+        if self.command != "HEAD":
+            self.wfile.write(body)
+
+    def _json(self, status: int, obj: dict) -> None:
+        self._send(status, json.dumps(obj).encode(), "application/json")
+
+    def _body(self) -> dict:
+        try:
+            n = int(self.headers.get("Content-Length", ""))
+        except ValueError:
+            raise ToolError(411, "a request body needs a Content-Length") from None
+        if not 0 < n <= MAX_BODY:
+            raise ToolError(413 if n > MAX_BODY else 400, f"request body: expected 1..{MAX_BODY} bytes of JSON")
+        try:
+            body = json.loads(self.rfile.read(n))
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ToolError(400, f"request body: not JSON ({exc})") from None
+        if not isinstance(body, dict):
+            raise ToolError(400, "request body: expected a JSON object")
+        return body
+
+    def _handle(self) -> None:
+        app: VerifyApp = self.server.app  # type: ignore[attr-defined]
+        verdict = app.access.check(self.path, dict(self.headers.items()))
+        if verdict.status is not None:
+            self._json(verdict.status, {"error": verdict.message})
+            return
+        url = urlsplit(self.path)
+        q = {k: v[0] for k, v in parse_qs(url.query).items()}
+        try:
+            if self.command in ("GET", "HEAD") and url.path in ("/", "/index.html"):
+                extra = {"Set-Cookie": app.access.cookie_header()} if verdict.set_cookie else None
+                self._send(200, app.page_html(), "text/html; charset=utf-8", extra)
+            elif self.command == "GET" and url.path == "/favicon.ico":
+                self._send(204, b"", "image/x-icon")
+            elif self.command == "GET" and url.path == "/api/views":
+                session, _ = app.session(q.get("session"), None)
+                self._send(200, app.views(session, q.get("video"), q.get("iteration")), "image/png")
+            elif self.command == "POST" and url.path.startswith("/api/"):
+                body = self._body()
+                session, s = app.session(body.get("session"), body.get("user"))
+                action = url.path[len("/api/"):]
+                if action == "items":
+                    self._json(200, app.items(session, s, body.get("want")))
+                elif action == "decide":
+                    self._json(200, app.decide(session, s, body.get("decisions")))
+                elif action == "undo":
+                    self._json(200, app.undo(session, s))
+                elif action == "heartbeat":
+                    self._json(200, app.heartbeat(session))
+                else:
+                    raise ToolError(404, f"no such action {action!r}")
+            elif url.path.startswith("/api/") or url.path in ("/", "/index.html"):
+                raise ToolError(405, f"{self.command} is not allowed on {url.path}")
+            else:
+                raise ToolError(404, f"no such page {url.path!r} (this tool serves only its page and its API)")
+        except ToolError as exc:
+            self._json(exc.status, {"error": str(exc)})
+        except InputError as exc:
+            self._json(409, {"error": str(exc)})
+        except Exception as exc:  # a bug: say so in one line, keep serving
+            traceback.print_exc(file=sys.stderr)
+            self._json(500, {"error": f"internal error ({type(exc).__name__}: {exc})"})
+
+    do_GET = do_POST = do_HEAD = do_PUT = do_DELETE = do_PATCH = _handle
+
+
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+    allow_reuse_address = True
+
+    def handle_error(self, request, client_address):  # a client that went away mid-answer is not news
+        exc = sys.exc_info()[1]
+        if not isinstance(exc, (ConnectionError, TimeoutError)):
+            super().handle_error(request, client_address)
+
+
+class VerifyServer:
+    """The running tool: `url`, `port`, `stop()`. Use `start_verify` to make one."""
+
+    def __init__(self, ws_path: str | Path, config: VerifyConfig):
+        self.app = VerifyApp(ws_path, config)
+        try:
+            self.httpd = _Server((config.host.strip("[]"), config.port), _Handler)
+        except OSError as exc:
+            self.app.close()
+            raise InputError(f"--port {config.port}: cannot listen on {config.host}:{config.port} ({exc.strerror or exc})") from exc
+        self.httpd.app = self.app  # type: ignore[attr-defined]
+        self.port = self.httpd.server_address[1]
+        self.url = tool_url(config.host, self.port, config.token)
+        self._thread = threading.Thread(target=self.httpd.serve_forever, name="every9d-verify", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+        self._thread.join(timeout=5)
+        self.app.close()
+
+
+def start_verify(ws_path: str | Path, config: VerifyConfig | None = None) -> VerifyServer:
+    """Start the verification tool on a workspace (checks host/token/port first); returns at once."""
+    config = config or VerifyConfig()
+    check_access(config.host, config.token)
+    if config.port != 0:  # 0: any free port (tests)
+        check_port(config.host, config.port)
+    return VerifyServer(ws_path, config)

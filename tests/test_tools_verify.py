@@ -1,0 +1,275 @@
+"""The verification tool in a real browser (headless Chromium) on a small synthetic workspace: keys
+land in SQLite as decisions, undo takes them back, two pages never get the same item, a reload loses
+nothing, a page's leases expire when it goes away; and the HTTP API refuses what it must."""
+
+import json
+import time
+import urllib.error
+import urllib.request
+
+import pytest
+
+from every9d.pipeline.stages import verification_queue
+from every9d.tools.verify_app import FILTER_REASONS, SKIP_REASON, VerifyConfig, VerifyServer
+
+from tools_browser import browser, save_screenshot  # noqa: F401 - fixture
+from tools_fixtures import aligned_workspace
+
+
+@pytest.fixture
+def tool(tmp_path):
+    """(workspace, start(config) -> server); servers are stopped at the end."""
+    ws = aligned_workspace(tmp_path / "ws")
+    servers = []
+
+    def start(**kw):
+        srv = VerifyServer(ws.path, VerifyConfig(port=0, **kw))
+        servers.append(srv)
+        return srv
+
+    yield ws, start
+    for s in servers:
+        s.stop()
+    ws.close()
+
+
+def _open(browser, url, user=None):
+    page = browser.new_page(viewport={"width": 1250, "height": 620})
+    page.goto(url + (("&" if "?" in url else "?") + f"user={user}" if user else ""))
+    page.evaluate("() => window.every9d.ready")
+    return page
+
+
+def _settle(page):
+    page.evaluate("() => window.every9d.settled()")
+
+
+def _mine(ws, who):
+    return {v: d for v, d in ws.decisions(1).items() if d.who == who}
+
+
+def test_keys_accept_skip_filter_undo_in_queue_order(browser, tool, tmp_path):
+    ws, start = tool
+    queue = [r.video_id for r in verification_queue(ws)]
+    assert len(queue) == 9
+    srv = start(user="ann")
+    page = _open(browser, srv.url)
+    assert page.evaluate("() => window.every9d.shown()") == [queue[0]]  # most confident first
+    assert page.locator("#caption").get_attribute("data-video-id") == queue[0]
+    assert "every axis" in page.locator("#caption").inner_text() or "TOP" in page.locator("#caption").inner_text()
+    save_screenshot(page, tmp_path, "verify_tool.png", docs=True)
+    page.keyboard.press("a")
+    page.keyboard.press("s")
+    page.keyboard.press("f")
+    page.keyboard.press("2")
+    _settle(page)
+    got = _mine(ws, "ann")
+    assert {v: (d.decision, d.reason) for v, d in got.items()} == {
+        queue[0]: ("accept", None), queue[1]: ("skip", SKIP_REASON), queue[2]: ("filter", FILTER_REASONS[1])}
+    assert page.evaluate("() => window.every9d.shown()") == [queue[3]]
+    assert "3 decided this session" in page.locator("#stats").inner_text()
+    # undo takes back the last decision and shows that item again
+    page.keyboard.press("u")
+    _settle(page)
+    assert set(_mine(ws, "ann")) == {queue[0], queue[1]}
+    assert page.evaluate("() => window.every9d.shown()") == [queue[2]]
+    page.keyboard.press("u")
+    _settle(page)
+    assert set(_mine(ws, "ann")) == {queue[0]}
+    # F then Esc cancels; nothing is written
+    page.keyboard.press("f")
+    page.keyboard.press("Escape")
+    page.keyboard.press("1")
+    _settle(page)
+    assert set(_mine(ws, "ann")) == {queue[0]}
+    lat = page.evaluate("() => window.every9d.latencies")
+    assert len(lat) == 3 and all(ms > 0 for ms in lat)
+    page.close()
+
+
+def test_two_pages_never_get_the_same_item(browser, tool):
+    ws, start = tool
+    srv = start()
+    a = _open(browser, srv.url, "ann")
+    b = _open(browser, srv.url, "bob")
+    items_a, items_b = a.evaluate("() => window.every9d.items()"), b.evaluate("() => window.every9d.items()")
+    assert len(items_a) == 5 and len(items_b) == 4 and not set(items_a) & set(items_b)
+    # both decide as fast as they can until the queue is empty: every item is decided exactly once
+    for _ in range(6):
+        a.keyboard.press("a")
+        b.keyboard.press("s")
+        _settle(a)
+        _settle(b)
+        assert not set(a.evaluate("() => window.every9d.shown()")) & set(b.evaluate("() => window.every9d.shown()"))
+    mine_a, mine_b = _mine(ws, "ann"), _mine(ws, "bob")
+    assert not set(mine_a) & set(mine_b)
+    assert set(mine_a) | set(mine_b) == {v for v in ws.assignments(1) if v not in ws.references(1)}
+    assert verification_queue(ws) == []
+    a.close()
+    b.close()
+
+
+def test_reload_in_the_middle_of_the_queue_loses_nothing(browser, tool):
+    ws, start = tool
+    queue = [r.video_id for r in verification_queue(ws)]
+    srv = start(user="ann")
+    page = _open(browser, srv.url)
+    for k in "asa":
+        page.keyboard.press(k)
+    _settle(page)
+    page.reload()
+    page.evaluate("() => window.every9d.ready")
+    assert set(_mine(ws, "ann")) == set(queue[:3])
+    assert page.evaluate("() => window.every9d.shown()") == [queue[3]]  # the same tab keeps its place
+    assert "3 decided this session" in page.locator("#stats").inner_text()
+    page.keyboard.press("u")  # the undo stack survives the reload too
+    _settle(page)
+    assert set(_mine(ws, "ann")) == set(queue[:2])
+    for _ in range(7):
+        page.keyboard.press("a")
+        _settle(page)
+    assert set(_mine(ws, "ann")) == set(queue)
+    page.close()
+
+
+def test_leases_expire_when_the_page_goes_away(browser, tool):
+    ws, start = tool
+    srv = start(lease_s=1.5)
+    a = _open(browser, srv.url, "ann")
+    held = a.evaluate("() => window.every9d.items()")
+    a.close()  # its heartbeat stops
+    fresh = _post(srv, "items", {"session": "other-page-1", "want": 9})
+    assert not set(held) & {i["video_id"] for i in fresh["items"]}
+    time.sleep(1.7)
+    again = _post(srv, "items", {"session": "other-page-1", "want": 9})
+    assert set(held) <= {i["video_id"] for i in again["items"]}
+
+
+def test_grid_marks_the_wrong_ones_and_accepts_the_rest(browser, tool, tmp_path):
+    ws, start = tool
+    queue = [r.video_id for r in verification_queue(ws)]
+    srv = start(user="gia", grid=6)
+    page = _open(browser, srv.url)
+    page.keyboard.press("g")
+    _settle(page)
+    tiles = page.locator(".tile")
+    assert tiles.count() == 6
+    tiles.nth(1).click()  # skip
+    page.keyboard.press("3")
+    page.keyboard.press("3")  # skip, then filter: bad reconstruction
+    save_screenshot(page, tmp_path, "verify_grid.png", docs=True)
+    page.keyboard.press("Enter")
+    _settle(page)
+    got = {v: (d.decision, d.reason) for v, d in _mine(ws, "gia").items()}
+    assert got == {queue[0]: ("accept", None), queue[1]: ("skip", SKIP_REASON), queue[2]: ("filter", FILTER_REASONS[0]),
+                   queue[3]: ("accept", None), queue[4]: ("accept", None), queue[5]: ("accept", None)}
+    assert page.locator(".tile").count() == 3  # the rest of the queue
+    page.keyboard.press("u")  # undo the whole page
+    _settle(page)
+    assert _mine(ws, "gia") == {} and page.locator(".tile").count() == 6
+    page.close()
+
+
+# ---- the HTTP API -------------------------------------------------------------------------------
+
+def _request(srv, path, body=None, headers=None, method=None):
+    data = None if body is None else (body if isinstance(body, bytes) else json.dumps(body).encode())
+    req = urllib.request.Request(f"http://127.0.0.1:{srv.port}{path}", data=data, method=method, headers=headers or {})
+    if data is not None:
+        req.add_header("Content-Type", "application/json")
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.status, r.read(), dict(r.headers)
+    except urllib.error.HTTPError as e:
+        return e.code, e.read(), dict(e.headers)
+
+
+def _post(srv, action, body, headers=None):
+    status, raw, _ = _request(srv, f"/api/{action}", body, headers)
+    assert status == 200, raw
+    return json.loads(raw)
+
+
+def _error(srv, path, body=None, headers=None, method=None):
+    status, raw, _ = _request(srv, path, body, headers, method)
+    msg = json.loads(raw)["error"]
+    assert isinstance(msg, str) and msg and "\n" not in msg
+    return status, msg
+
+
+def _state(ws):
+    d = ws.dump()
+    return {k: v for k, v in d.items() if k != "leases"}
+
+
+def test_malformed_and_out_of_turn_requests_get_an_error_and_write_nothing(tool):
+    ws, start = tool
+    srv = start()
+    before = _state(ws)
+    mine = _post(srv, "items", {"session": "page-aaaa-1", "want": 2})["items"]
+    theirs = _post(srv, "items", {"session": "page-bbbb-2", "want": 2})["items"]
+    victim = theirs[0]["video_id"]
+    cases = [
+        ("/api/decide", {"session": "page-aaaa-1", "decisions": [{"video_id": "no/such/video", "decision": "accept"}]}, 404, "unknown video"),
+        ("/api/decide", {"session": "page-aaaa-1", "decisions": [{"video_id": victim, "decision": "accept"}]}, 409, "another page"),
+        # all or nothing: a good decision next to a bad one is not written either
+        ("/api/decide", {"session": "page-aaaa-1", "decisions": [{"video_id": mine[0]["video_id"], "decision": "accept"},
+                                                                 {"video_id": victim, "decision": "skip"}]}, 409, "another page"),
+        ("/api/decide", {"session": "page-aaaa-1", "decisions": [{"video_id": mine[0]["video_id"], "decision": "maybe"}]}, 400, "expected accept"),
+        ("/api/decide", {"session": "page-aaaa-1", "decisions": [{"video_id": mine[0]["video_id"], "decision": "filter"}]}, 400, "reason"),
+        ("/api/decide", {"session": "page-aaaa-1", "decisions": "accept"}, 400, "list"),
+        ("/api/decide", {"session": "x", "decisions": []}, 400, "session"),
+        ("/api/items", {"session": "page-aaaa-1", "want": 10 ** 9}, 400, "want"),
+        ("/api/items", {"session": "page-aaaa-1", "want": "3"}, 400, "want"),
+        ("/api/undo", {"session": "page-aaaa-1"}, 409, "nothing to undo"),
+        ("/api/explode", {"session": "page-aaaa-1"}, 404, "no such action"),
+        ("/api/decide", b"{not json", 400, "not JSON"),
+        ("/api/decide", b"[1, 2]", 400, "JSON object"),
+        (f"/api/views?session=page-aaaa-1&video={victim}&iteration=1", None, 409, "not leased to this page"),
+        ("/api/views?session=page-aaaa-1&video=..%2F..%2Fworkspace.sqlite&iteration=1", None, 404, "unknown video"),
+        ("/api/views?session=page-aaaa-1&video=x&iteration=one", None, 400, "iteration"),
+        ("/../../../etc/passwd", None, 404, "no such page"),
+        ("/videos/../workspace.sqlite", None, 404, "no such page"),
+    ]
+    for path, body, status, words in cases:
+        got_status, msg = _error(srv, path, body)
+        assert (got_status, words in msg) == (status, True), (path, body, got_status, msg)
+    assert _error(srv, "/api/items", method="PUT", body={"session": "page-aaaa-1"})[0] == 405
+    assert _state(ws) == before
+    # the page's own item is still decidable afterwards (nothing got stuck)
+    _post(srv, "decide", {"session": "page-aaaa-1", "decisions": [{"video_id": mine[0]["video_id"], "decision": "accept"}]})
+    assert ws.decision(1, mine[0]["video_id"]).decision == "accept"
+    # another page's views are not shown; this page's are a PNG
+    status, png, headers = _request(srv, mine[1]["views"])
+    assert status == 200 and png[:8] == b"\x89PNG\r\n\x1a\n" and headers["Content-Type"] == "image/png"
+
+
+def test_token_origin_and_host_are_checked(browser, tool, tmp_path):
+    ws, start = tool
+    srv = start(token="s3cret-token")
+    assert srv.url.endswith("?token=s3cret-token")
+    assert _error(srv, "/")[0] == 401
+    assert _error(srv, "/?token=wrong-token")[0] == 403
+    assert _error(srv, "/api/items", {"session": "page-aaaa-1", "want": 1})[0] == 401
+    assert _error(srv, "/api/views?session=page-aaaa-1&video=x&iteration=1")[0] == 401
+    ok, _, headers = _request(srv, "/?token=s3cret-token")
+    assert ok == 200 and "HttpOnly" in headers["Set-Cookie"] and "SameSite=Strict" in headers["Set-Cookie"]
+    assert _request(srv, "/api/items", {"session": "page-aaaa-1", "want": 1},
+                    {"Authorization": "Bearer s3cret-token"})[0] == 200
+    assert _request(srv, "/api/items", {"session": "page-aaaa-1", "want": 1}, {"Cookie": "every9d_token=s3cret-token"})[0] == 200
+    # another site's page may not drive the tool, even with the cookie; nor a rebound host name
+    status, msg = _error(srv, "/api/items", {"session": "page-aaaa-1", "want": 1},
+                         {"Cookie": "every9d_token=s3cret-token", "Origin": "http://evil.example"})
+    assert status == 403 and "evil.example" in msg
+    assert _error(srv, "/", headers={"Host": "evil.example", "Cookie": "every9d_token=s3cret-token"})[0] == 403
+    # the browser with the printed URL works (the cookie carries the token to the API and the images)
+    page = _open(browser, srv.url, "ann")
+    page.keyboard.press("a")
+    _settle(page)
+    assert len(_mine(ws, "ann")) == 1
+    # and without it gets the refusal
+    page2 = browser.new_page()
+    resp = page2.goto(srv.url.split("?")[0])
+    assert resp.status == 401 and "needs its token" in page2.content()
+    page.close()
+    page2.close()
