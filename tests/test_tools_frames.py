@@ -164,3 +164,14 @@ def test_rule_summary_says_which_axes_are_free():
     assert F.rule_summary("ball").needed == ()
     unknown = F.rule_summary("not a category")
     assert "no orientation rule" in unknown.text and unknown.needed == (0, 1, 2)
+
+
+def test_start_frame_puts_top_on_the_mean_up_from_the_nearest_axis_aligned_frame():
+    frames = F.axis_aligned_frames(_rot(3))
+    up = np.array([0.1, 0.2, 1.0])
+    k, R = F.start_frame(frames, up)
+    np.testing.assert_allclose(R[:, 2], up / np.linalg.norm(up), atol=1e-12)
+    dots = frames[:, :, 2] @ (up / np.linalg.norm(up))
+    assert dots[k] == pytest.approx(dots.max()) and k == int(np.flatnonzero(np.isclose(dots, dots.max()))[0])
+    # only a small turn from that frame (the other axes stay near principal axes)
+    assert F.angle_deg(frames[k], R) == pytest.approx(np.degrees(np.arccos(dots[k])), abs=1e-6)

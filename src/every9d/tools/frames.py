@@ -232,3 +232,12 @@ def rule_summary(category: str) -> RuleSummary:
     free, needed = free_axes(group_from_rule(rule))
     defs = tuple(f"{AXIS_NAMES[k]}: {a.name} ({a.kind}) - {a.definition}" for k, a in enumerate(rule.axes) if a.defined)
     return RuleSummary(rule.text(), defs, free, needed)
+
+
+def start_frame(frames: np.ndarray, up) -> tuple[int, np.ndarray]:
+    """Where a fresh reference starts: the first of the axis-aligned `frames` whose TOP is nearest to
+    `up` (the cameras' mean up: object-centric videos are filmed around an upright object), with TOP
+    then turned exactly onto `up`. Returns (that frame's index, the start rotation)."""
+    u = _unit(up, "up")
+    k = int(np.argmax(np.round(frames[:, :, 2] @ u, 9)))
+    return k, align_axis(frames[k], 2, u)

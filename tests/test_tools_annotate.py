@@ -1,0 +1,239 @@
+"""The annotation tool (viser) in a real browser (headless Chromium, swiftshader WebGL) on a small
+synthetic workspace: scripted keys reach the intended frame and Save writes it; two tabs never get the
+same reference; typed input that is not a rotation is refused and writes nothing; review mode keeps the
+original and the reviewer's record; the token is required when set."""
+
+import json
+import socket
+import time
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+
+from every9d.pipeline.poses import recon_cameras
+from every9d.tools.annotate_app import SOURCE, AnnotateApp, AnnotateConfig
+from every9d.tools.views import object_cloud
+
+from tools_browser import browser, save_screenshot  # noqa: F401 - fixture
+from tools_fixtures import clustered_workspace
+
+
+def _rot(axis, deg):
+    """Independent reference: rotation about the unit coordinate axis `axis` by `deg` (Rodrigues)."""
+    k = np.eye(3)[axis]
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    a = np.radians(deg)
+    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+
+
+def _angle(A, B):
+    return float(np.degrees(np.arccos(np.clip((np.trace(A.T @ B) - 1) / 2, -1, 1))))
+
+
+def _wait(cond, what, timeout=30.0):
+    t = time.time()
+    while time.time() - t < timeout:
+        v = cond()
+        if v:
+            return v
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.fixture
+def app_factory(tmp_path):
+    apps = []
+
+    def make(ws, **kw):
+        app = AnnotateApp(ws.path, AnnotateConfig(port=0, **kw))
+        apps.append(app)
+        return app
+
+    yield make
+    for a in apps:
+        a.stop()
+
+
+def _tab(browser, app, known=()):
+    """Open a tab; returns (page, its UI in the server)."""
+    page = browser.new_page(viewport={"width": 1400, "height": 900})
+    page.goto(app.url)
+    ui = _wait(lambda: next((u for cid, u in app.clients.items() if cid not in known and u.state is not None), None), "the tab's UI")
+    page.get_by_text("Save annotation (Enter)" if not app.config.review else "Confirm / save correction (Enter)").wait_for()
+    return page, ui
+
+
+def _press(page, ui, keys):
+    for k in keys:
+        before = ui.state.actions
+        page.keyboard.press(k)
+        _wait(lambda: ui.state is not None and ui.state.actions > before, f"key {k}")
+
+
+def test_scripted_keys_reach_the_intended_frame_and_save_writes_it(browser, app_factory, tmp_path):
+    ws = clustered_workspace(tmp_path / "ws")
+    app = app_factory(ws, user="ann")
+    page, ui = _tab(browser, app)
+    s = ui.state
+    vid = s.ref.video_id
+    points, _ = object_cloud(ws, vid)
+    # a fresh reference starts with TOP on the cameras' mean up (OpenCV: up = -second row of cam_from_world)
+    _, cams = recon_cameras(ws, vid)
+    up = -np.mean([c.R[1] for c in cams], axis=0)
+    np.testing.assert_allclose(s.R[:, 2], up / np.linalg.norm(up), atol=1e-9)
+    # C: an axis-aligned frame of the principal axes (every column is +- an eigenvector of the covariance)
+    _press(page, ui, ["c", "c"])
+    X = points - points.mean(0)
+    evecs = np.linalg.eigh(X.T @ X)[1]
+    assert np.allclose(np.sort(np.abs(evecs.T @ ui.state.R), axis=0)[-1], 1.0, atol=1e-9)
+    R1 = ui.state.R.copy()
+    # then: active BACK, +90 about it, +7 x 1 deg about TOP, +15 about LEFT, -2 x 1 deg about LEFT, undo, redo
+    _press(page, ui, ["2", "t"] + ["o"] * 7 + ["Shift+U", "j", "j", "z"])
+    R_undone = ui.state.R.copy()
+    _press(page, ui, ["Shift+Z"])
+    intended = R1 @ _rot(1, 90) @ _rot(2, 7) @ _rot(0, 15) @ _rot(0, -2)
+    assert _angle(R_undone, intended) == pytest.approx(1.0, abs=1e-6)  # the undone step was 1 degree
+    save_screenshot(page, tmp_path, "annotate_tool.png", docs=True)
+    seconds_before = ui.state.seconds
+    page.keyboard.press("Enter")
+    ann = _wait(lambda: ws.annotation(vid), "the saved annotation")
+    assert _angle(ann.world_from_obj.R, intended) < 1.0
+    assert _angle(ann.world_from_obj.R, intended) < 1e-3  # exactly the composed turns
+    assert ann.world_from_obj.name == f"world:{vid}_from_obj" and (ann.who, ann.source) == ("ann", SOURCE)
+    assert ann.seconds >= seconds_before > 0
+    # the extent and centre are the robust box in that frame (independent: quantiles of the cloud's coordinates)
+    local = points @ intended
+    lo, hi = np.quantile(local, 0.02, axis=0), np.quantile(local, 0.98, axis=0)
+    np.testing.assert_allclose(ann.extent, hi - lo, rtol=1e-9)
+    np.testing.assert_allclose(ann.world_from_obj.t, intended @ ((lo + hi) / 2), atol=1e-9)
+    # saved as the iteration's reference pose and accepted; the tab moved on to the next reference
+    assert ws.pose(1, vid).kind == "reference" and ws.decision(1, vid).decision == "accept"
+    _wait(lambda: ui.state is not None and ui.state.ref.video_id != vid, "the next reference")
+    page.close()
+
+
+def test_two_tabs_never_get_the_same_reference_and_bad_input_writes_nothing(browser, app_factory, tmp_path):
+    ws = clustered_workspace(tmp_path / "ws")
+    app = app_factory(ws)
+    page_a, ui_a = _tab(browser, app)
+    page_b, ui_b = _tab(browser, app, known={k for k, u in app.clients.items() if u is ui_a})
+    va, vb = ui_a.state.ref.video_id, ui_b.state.ref.video_id
+    assert va != vb
+    leases = {l.video_id: l.holder for l in ws.leases("annotate")}
+    assert leases == {va: ui_a.holder, vb: ui_b.holder}
+    before = ws.dump()
+    # a typed matrix that is not a rotation: refused with a message, the frame and the workspace unchanged
+    R_before = ui_b.state.R.copy()
+    page_b.get_by_text("Exact values").click()
+    box = page_b.locator(".mantine-Flex-root", has_text="R (9 numbers").locator("input").first
+    box.fill("1 0 0  0 1 0  0 0 2")
+    box.press("Tab")
+    _wait(lambda: ui_b.matrix.value.strip() == "1 0 0  0 1 0  0 0 2", "the typed text")
+    page_b.get_by_role("button", name="Apply R").click()
+    _wait(lambda: "not a rotation" in ui_b.message, "the refusal")
+    page_b.get_by_text("not a rotation").first.wait_for()
+    np.testing.assert_array_equal(ui_b.state.R, R_before)
+    # another tab's reference, an unknown video: refused, nothing changes
+    ui_b.open(va)
+    assert "open in another tab" in ui_b.message and ui_b.state.ref.video_id == vb
+    ui_b.open("../../etc/passwd")
+    assert "unknown video" in ui_b.message and ui_b.state.ref.video_id == vb
+    strip_dump = lambda d: {k: v for k, v in d.items() if k != "leases"}  # noqa: E731
+    assert strip_dump(ws.dump()) == strip_dump(before)
+    # a valid typed matrix is applied
+    R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    box.fill(json.dumps(R.tolist()))
+    box.press("Tab")
+    _wait(lambda: ui_b.matrix.value.startswith("[["), "the typed text")
+    page_b.get_by_role("button", name="Apply R").click()
+    _wait(lambda: np.allclose(ui_b.state.R, R), "the typed rotation")
+    # tab A goes away: its lease ends, and B may open its reference
+    page_a.close()
+    _wait(lambda: all(l.holder != ui_a.holder for l in ws.leases("annotate")), "tab A's lease to end")
+    ui_b.open(va)
+    assert ui_b.state.ref.video_id == va
+    page_b.close()
+
+
+def test_two_point_axis_from_clicks(browser, app_factory, tmp_path):
+    ws = clustered_workspace(tmp_path / "ws")
+    app = app_factory(ws)
+    page, ui = _tab(browser, app)
+    _press(page, ui, ["4"])  # front view: the camera looks along BACK at the box centre (the middle of the canvas)
+    _press(page, ui, ["1", "p"])  # LEFT from two points
+    time.sleep(1.0)  # the browser moves its camera to the front view
+
+    def click_point(x, y, n):
+        for dx in (0, 8, -8, 16, -16):  # a click between two sparse points picks nothing: try beside it
+            page.mouse.click(x + dx, y)
+            try:
+                return _wait(lambda: len(ui.state.picked) == n or ui.state.last_pair is not None, "a pick", 3.0)
+            except AssertionError:
+                continue
+        raise AssertionError(f"no point picked near ({x}, {y}): {ui.message}")
+
+    click_point(700, 450, 1)
+    click_point(770, 450, 2)
+    pair = _wait(lambda: ui.state.last_pair, "the second picked point")
+    d = pair[1] - pair[0]
+    np.testing.assert_allclose(ui.state.R[:, 0], d / np.linalg.norm(d), atol=1e-9)
+    page.close()
+
+
+def test_review_confirms_or_corrects_and_keeps_both_records(browser, app_factory, tmp_path):
+    from every9d.pipeline.simulation import simulate_annotations
+
+    ws = clustered_workspace(tmp_path / "ws")
+    simulate_annotations(ws)
+    originals = {v: a for v, a in ws.annotations(1).items()}
+    app = app_factory(ws, user="rev", review=True)
+    page, ui = _tab(browser, app)
+    first = ui.state.ref.video_id
+    np.testing.assert_allclose(ui.state.R, originals[first].world_from_obj.R)  # opens the annotation under review
+    page.keyboard.press("Enter")  # untouched: a confirmation
+    _wait(lambda: ws.review(first, 1), "the confirmation")
+    second = _wait(lambda: ui.state is not None and ui.state.ref.video_id != first and ui.state.ref.video_id, "the next")
+    _press(page, ui, ["o", "o", "o"])  # 3 degrees about TOP
+    page.keyboard.press("Enter")
+    rev = _wait(lambda: ws.review(second, 1), "the correction")
+    c = ws.review(first, 1)
+    assert c.verdict == "confirm" and c.who == "rev" and c.original.who == "simulation"
+    np.testing.assert_allclose(c.world_from_obj.R, originals[first].world_from_obj.R)
+    assert rev.verdict == "correct" and rev.original.who == "simulation"
+    np.testing.assert_allclose(rev.original.world_from_obj.R, originals[second].world_from_obj.R)
+    assert _angle(rev.world_from_obj.R, originals[second].world_from_obj.R @ _rot(2, 3)) < 1e-3
+    now = ws.annotation(second)
+    np.testing.assert_allclose(now.world_from_obj.R, rev.world_from_obj.R)
+    assert now.who == "rev" and ws.unreviewed_annotations(1) == sorted(set(originals) - {first, second})
+    page.close()
+
+
+def _raw(port, request: bytes) -> bytes:
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+        s.sendall(request)
+        return s.recv(4096)
+
+
+def test_annotate_token_origin_and_websocket_refusals(browser, app_factory, tmp_path):
+    ws = clustered_workspace(tmp_path / "ws")
+    app = app_factory(ws, token="another-s3cret")
+    port = app.port
+    get = lambda path, headers="": _raw(port, f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n{headers}\r\n".encode())  # noqa: E731
+    assert get("/").startswith(b"HTTP/1.1 401")
+    assert get("/?token=wrong-token-x").startswith(b"HTTP/1.1 403")
+    ok = get("/?token=another-s3cret")
+    assert ok.startswith(b"HTTP/1.1 303") and b"Set-Cookie: every9d_token=another-s3cret; HttpOnly; SameSite=Strict" in ok
+    upgrade = "Upgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+    assert get("/", upgrade).startswith(b"HTTP/1.1 401")  # no websocket without the token
+    assert get("/", "Cookie: every9d_token=another-s3cret\r\nOrigin: http://evil.example\r\n" + upgrade).startswith(b"HTTP/1.1 403")
+    assert _raw(port, b"NONSENSE\r\n\r\n").startswith(b"HTTP/1.1 400")
+    assert get("/", "Cookie: every9d_token=another-s3cret\r\n").startswith(b"HTTP/1.1 200")
+    # the printed URL works in a browser: the tool opens and its keys reach the server
+    page, ui = _tab(browser, app)
+    _press(page, ui, ["o"])
+    page.close()
+    page2 = browser.new_page()
+    assert page2.goto(app.url.split("?")[0]).status == 401
+    page2.close()
