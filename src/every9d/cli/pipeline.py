@@ -11,8 +11,11 @@ import typer
 from every9d.errors import InputError
 from every9d.features.backends import BACKENDS as FEATURE_BACKENDS
 from every9d.reconstruction.backends import BACKENDS as RECON_BACKENDS
+from every9d.tools.server import DEFAULT_ANNOTATE_PORT, DEFAULT_HOST, DEFAULT_VERIFY_PORT
 
 WS_ARG = typer.Argument(..., help="Workspace directory (created by `every9d init`).")
+HOST_HELP = "Address the tool listens on (default loopback); any other address needs --token."
+TOKEN_HELP = "Secret that every request must carry (the printed URL has it); required for a non-loopback --host."
 
 
 def _executor(executor: str, workers: Optional[int], address: Optional[str]):
@@ -55,6 +58,31 @@ def _record_human_stage(ws: Path, stage: str, from_file: Optional[Path], simulat
         raise InputError(f"{from_file}: nothing applied{why}")
     print(verb.format(n=n) + f" from {from_file}")
     _print_notes(notes)
+
+
+def _serve(start, what: str, ws: Path, config) -> None:
+    """Start a browser tool, print its URL, serve until Ctrl-C (or SIGTERM)."""
+    import signal
+    import threading
+
+    server = start(ws, config)
+    print(f"every9d {what} on {ws}: open {server.url}  (Ctrl-C stops it)", flush=True)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        while not stop.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+        print(f"every9d {what} stopped", flush=True)
+
+
+def _tool_options_unused(stage: str, **given) -> None:
+    used = [name for name, value in given.items() if value]
+    if used:
+        raise InputError(f"{stage}: {', '.join(used)} apply to the browser tool, not to --from-file / --simulate")
 
 
 def register(app: typer.Typer) -> None:
@@ -167,9 +195,33 @@ def register(app: typer.Typer) -> None:
         ),
         simulate: bool = typer.Option(False, "--simulate", help="Simulated annotator: ground-truth poses (synthetic data)."),
         who: str = typer.Option("annotator", "--who", help="Name recorded with file annotations."),
+        host: str = typer.Option(DEFAULT_HOST, "--host", help=HOST_HELP),
+        port: int = typer.Option(DEFAULT_ANNOTATE_PORT, "--port", help="Port of the annotation tool; a port in use is an error."),
+        token: Optional[str] = typer.Option(None, "--token", help=TOKEN_HELP),
+        user: Optional[str] = typer.Option(None, "--user", help="Your name, recorded with what you save (default: --who)."),
+        review: bool = typer.Option(False, "--review", help="Review mode: confirm or correct the current iteration's annotations."),
+        require_review: Optional[bool] = typer.Option(
+            None, "--require-review/--no-require-review",
+            help="Record whether `every9d align` waits for a review of each annotation, then exit.",
+        ),
     ):
-        """Stage 3: record the references' 9D annotations (each reference is accepted with it)."""
-        _record_human_stage(ws, "annotate", from_file, simulate, who)
+        """Stage 3: annotate the references' 9D poses in the browser tool (each reference is accepted with
+        its annotation), or record them from a file or the simulation."""
+        if require_review is not None:
+            w = _open(ws)
+            w.set_review_required(require_review)
+            print(f"workspace {ws}: `every9d align` " + ("now waits for a review of each annotation"
+                                                          if require_review else "no longer waits for reviews"))
+            return
+        if from_file is not None or simulate:
+            _tool_options_unused("annotate", **{"--review": review, "--token": token, "--user": user})
+            _record_human_stage(ws, "annotate", from_file, simulate, who)
+            return
+        from every9d.tools.annotate_app import AnnotateConfig, start_annotate
+
+        _open(ws).close()  # a missing or broken workspace is an error before anything listens
+        config = AnnotateConfig(host=host, port=port, token=token, user=user or who, review=review)
+        _serve(start_annotate, "review" if review else "annotate", ws, config)
 
     @app.command("align")
     def align_cmd(
@@ -217,9 +269,22 @@ def register(app: typer.Typer) -> None:
         ),
         simulate: bool = typer.Option(False, "--simulate", help="Simulated verifier: 30 deg of ground truth (synthetic data)."),
         who: str = typer.Option("verifier", "--who", help="Name recorded with file decisions."),
+        host: str = typer.Option(DEFAULT_HOST, "--host", help=HOST_HELP),
+        port: int = typer.Option(DEFAULT_VERIFY_PORT, "--port", help="Port of the verification tool; a port in use is an error."),
+        token: Optional[str] = typer.Option(None, "--token", help=TOKEN_HELP),
+        user: Optional[str] = typer.Option(None, "--user", help="Your name, recorded with your decisions (default: --who; "
+                                                                 "a tab can add ?user=NAME to its URL)."),
     ):
-        """Stage 5: accept, skip (next iteration) or filter (for good) every aligned video."""
-        _record_human_stage(ws, "verify", from_file, simulate, who)
+        """Stage 5: accept, skip (next iteration) or filter (for good) every aligned video in the browser
+        tool, or from a file or the simulation."""
+        if from_file is not None or simulate:
+            _tool_options_unused("verify", **{"--token": token, "--user": user})
+            _record_human_stage(ws, "verify", from_file, simulate, who)
+            return
+        from every9d.tools.verify_app import VerifyConfig, start_verify
+
+        _open(ws).close()
+        _serve(start_verify, "verify", ws, VerifyConfig(host=host, port=port, token=token, user=user or who))
 
     @app.command("iterate")
     def iterate_cmd(
