@@ -83,6 +83,7 @@ def test_scripted_keys_reach_the_intended_frame_and_save_writes_it(browser, app_
     _, cams = recon_cameras(ws, vid)
     up = -np.mean([c.R[1] for c in cams], axis=0)
     np.testing.assert_allclose(s.R[:, 2], up / np.linalg.norm(up), atol=1e-9)
+    save_screenshot(page, tmp_path, "annotate_tool.png", docs=True)
     # C: an axis-aligned frame of the principal axes (every column is +- an eigenvector of the covariance)
     _press(page, ui, ["c", "c"])
     X = points - points.mean(0)
@@ -95,7 +96,7 @@ def test_scripted_keys_reach_the_intended_frame_and_save_writes_it(browser, app_
     _press(page, ui, ["Shift+Z"])
     intended = R1 @ _rot(1, 90) @ _rot(2, 7) @ _rot(0, 15) @ _rot(0, -2)
     assert _angle(R_undone, intended) == pytest.approx(1.0, abs=1e-6)  # the undone step was 1 degree
-    save_screenshot(page, tmp_path, "annotate_tool.png", docs=True)
+    save_screenshot(page, tmp_path, "annotate_keys.png")
     seconds_before = ui.state.seconds
     page.keyboard.press("Enter")
     ann = _wait(lambda: ws.annotation(vid), "the saved annotation")

@@ -47,6 +47,12 @@ def browser():
 def save_screenshot(page, tmp_path: Path, name: str, docs: bool = False) -> Path:
     """Screenshot under the test's tmp dir; with docs=True (and EVERY9D_DOCS_SCREENSHOTS=1) also to docs/."""
     out = tmp_path / name
+    for close in page.locator(".mantine-Notification-closeButton").all():  # e.g. viser's "software WebGL" notice
+        try:
+            close.click(timeout=1000)
+        except Exception:
+            pass
+    page.wait_for_timeout(300)
     page.screenshot(path=str(out))
     if docs and os.environ.get("EVERY9D_DOCS_SCREENSHOTS") == "1":
         shutil.copy(out, DOCS / name)

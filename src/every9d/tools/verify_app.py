@@ -57,6 +57,7 @@ class VerifyConfig:
     prefetch: int = 4  # items leased and rendered ahead of the current one
     grid: int = 12  # items per grid page
     size: int = 256  # pixels of each view
+    grid_size: int = 128  # pixels of each view in a grid tile
     render_workers: int = 2
 
 
@@ -108,7 +109,7 @@ class Renderer:
         self.ws_path, self.size, self.capacity = Path(ws_path), size, capacity
         self._local = threading.local()
         self._pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="every9d-render")
-        self._cache: OrderedDict[tuple[int, str], Future] = OrderedDict()
+        self._cache: OrderedDict[tuple[int, str, int], Future] = OrderedDict()
         self._lock = threading.Lock()
         self._open: list = []
 
@@ -121,24 +122,25 @@ class Renderer:
                 self._open.append(self._local.ws)
         return self._local.ws
 
-    def _render(self, iteration: int, video_id: str, ok: bool, why: str) -> bytes:
+    def _render(self, iteration: int, video_id: str, ok: bool, why: str, size: int) -> bytes:
         from PIL import Image
 
         from every9d.tools.views import video_views
 
         if not ok:
-            return _placeholder_png(why, self.size)
-        img = video_views(self._ws(), video_id, iteration, self.size)
+            return _placeholder_png(why, size)
+        img = video_views(self._ws(), video_id, iteration, size)
         buf = io.BytesIO()
         Image.fromarray(img).save(buf, format="PNG", compress_level=1)
         return buf.getvalue()
 
-    def prefetch(self, iteration: int, video_id: str, ok: bool = True, why: str = "") -> Future:
-        key = (iteration, video_id)
+    def prefetch(self, iteration: int, video_id: str, ok: bool = True, why: str = "", size: int | None = None) -> Future:
+        size = self.size if size is None else size
+        key = (iteration, video_id, size)
         with self._lock:
             fut = self._cache.get(key)
             if fut is None:
-                fut = self._pool.submit(self._render, iteration, video_id, ok, why)
+                fut = self._pool.submit(self._render, iteration, video_id, ok, why, size)
                 self._cache[key] = fut
             self._cache.move_to_end(key)
             while len(self._cache) > self.capacity:
@@ -182,9 +184,11 @@ class VerifyApp:
         return session, s
 
     # ---- queue -----------------------------------------------------------------------------
-    def items(self, session: str, s: _Session, want: object) -> dict:
+    def items(self, session: str, s: _Session, want: object, grid: object = False) -> dict:
         if not isinstance(want, int) or isinstance(want, bool) or not 1 <= want <= 4 * max(self.config.grid, 1 + self.config.prefetch):
             raise ToolError(400, f"want: expected a whole number of items 1..{4 * max(self.config.grid, 1 + self.config.prefetch)}")
+        if not isinstance(grid, bool):
+            raise ToolError(400, "grid: expected true or false")
         lease_s = self.config.lease_s
 
         def work(ws):
@@ -208,14 +212,19 @@ class VerifyApp:
             return it, out, len(rows)
 
         it, out, remaining = self.ws.call(work)
+        size = self.config.grid_size if grid else self.config.size  # grid tiles: smaller renders
         for item in out:
-            self.renderer.prefetch(it, item["video_id"], item["ok"], item["reason"] or "")
-            item["views"] = f"/api/views?session={session}&video={quote(item['video_id'], safe='')}&iteration={it}"
+            self.renderer.prefetch(it, item["video_id"], item["ok"], item["reason"] or "", size)
+            item["views"] = f"/api/views?session={session}&video={quote(item['video_id'], safe='')}&iteration={it}&size={size}"
         return {"iteration": it, "items": out, "remaining": remaining, "stats": s.stats(), "user": s.who}
 
-    def views(self, session: str, video_id: object, iteration: object) -> bytes:
+    def views(self, session: str, video_id: object, iteration: object, size: object = None) -> bytes:
         if not isinstance(video_id, str) or not video_id:
             raise ToolError(400, "video: expected a video id")
+        sizes = (self.config.size, self.config.grid_size)
+        px = self.config.size if size is None else (int(size) if isinstance(size, str) and size.isdigit() else -1)
+        if px not in sizes:
+            raise ToolError(400, f"size: expected one of {', '.join(map(str, sizes))}")
         try:
             it = int(iteration)  # type: ignore[arg-type]
         except (TypeError, ValueError):
@@ -234,7 +243,7 @@ class VerifyApp:
 
         ok, why = self.ws.call(work)
         try:
-            return self.renderer.prefetch(it, video_id, ok, why).result()
+            return self.renderer.prefetch(it, video_id, ok, why, px).result()
         except InputError as exc:
             raise ToolError(409, f"cannot render '{video_id}': {exc}") from exc
 
@@ -391,13 +400,13 @@ class _Handler(BaseHTTPRequestHandler):
                 self._send(204, b"", "image/x-icon")
             elif self.command == "GET" and url.path == "/api/views":
                 session, _ = app.session(q.get("session"), None)
-                self._send(200, app.views(session, q.get("video"), q.get("iteration")), "image/png")
+                self._send(200, app.views(session, q.get("video"), q.get("iteration"), q.get("size")), "image/png")
             elif self.command == "POST" and url.path.startswith("/api/"):
                 body = self._body()
                 session, s = app.session(body.get("session"), body.get("user"))
                 action = url.path[len("/api/"):]
                 if action == "items":
-                    self._json(200, app.items(session, s, body.get("want")))
+                    self._json(200, app.items(session, s, body.get("want"), body.get("grid", False)))
                 elif action == "decide":
                     self._json(200, app.decide(session, s, body.get("decisions")))
                 elif action == "undo":
@@ -410,6 +419,8 @@ class _Handler(BaseHTTPRequestHandler):
                 raise ToolError(405, f"{self.command} is not allowed on {url.path}")
             else:
                 raise ToolError(404, f"no such page {url.path!r} (this tool serves only its page and its API)")
+        except (ConnectionError, TimeoutError):  # the page went away mid-answer
+            return
         except ToolError as exc:
             self._json(exc.status, {"error": str(exc)})
         except InputError as exc:
