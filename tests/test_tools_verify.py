@@ -228,6 +228,8 @@ def test_malformed_and_out_of_turn_requests_get_an_error_and_write_nothing(tool)
         (f"/api/views?session=page-aaaa-1&video={victim}&iteration=1", None, 409, "not leased to this page"),
         ("/api/views?session=page-aaaa-1&video=..%2F..%2Fworkspace.sqlite&iteration=1", None, 404, "unknown video"),
         ("/api/views?session=page-aaaa-1&video=x&iteration=one", None, 400, "iteration"),
+        (f"/api/views?session=page-aaaa-1&video={mine[0]['video_id']}&iteration=1&size=4096", None, 400, "size"),
+        ("/api/items", {"session": "page-aaaa-1", "want": 2, "grid": "yes"}, 400, "grid"),
         ("/../../../etc/passwd", None, 404, "no such page"),
         ("/videos/../workspace.sqlite", None, 404, "no such page"),
     ]
