@@ -30,8 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-ARGS = ["--no-sandbox", "--use-gl=swiftshader", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
+ARGS = [
+    "--no-sandbox",
+    "--use-gl=swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
 CONFIG = {
     "reconstruction": {"n_frames": 10, "max_points": 20000},
     "surface": {"target_vertices": 200},
@@ -50,8 +56,20 @@ def build(root: Path, categories, per_category: int) -> tuple[Path, Path]:
     from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct
     from every9d.pipeline.workspace import Workspace
 
-    generate_world(root / "world", SynthConfig(categories=tuple(categories), videos_per_category=per_category, frames=16,
-                                               size=128, n_bad=0, clutter=False, shadows=False, overwrite=True, progress=True))
+    generate_world(
+        root / "world",
+        SynthConfig(
+            categories=tuple(categories),
+            videos_per_category=per_category,
+            frames=16,
+            size=128,
+            n_bad=0,
+            clutter=False,
+            shadows=False,
+            overwrite=True,
+            progress=True,
+        ),
+    )
     ws, _, _ = init_workspace(root / "clustered", root / "world", "synth", CONFIG)
     ex = ProcessExecutor(2)
     try:
@@ -160,8 +178,14 @@ def verify_bench(browser, ws_dir: Path, tmp: Path) -> dict:
                 wall -= PACE_S * n
             assert len(decided) == n, (mode, len(decided), n)
             wrong = sum(decided[v] != truth[v][0] for v in truth)
-            res[mode] = {"n": n, "seconds_per_decision": wall / n, "actions_per_decision": actions / n, "latency_ms": lat,
-                         "wrong": wrong, "stats": page.evaluate("() => window.every9d.stats()")}
+            res[mode] = {
+                "n": n,
+                "seconds_per_decision": wall / n,
+                "actions_per_decision": actions / n,
+                "latency_ms": lat,
+                "wrong": wrong,
+                "stats": page.evaluate("() => window.every9d.stats()"),
+            }
         page.close()
         srv.stop()
         ws.close()
@@ -170,9 +194,20 @@ def verify_bench(browser, ws_dir: Path, tmp: Path) -> dict:
 
 # ---- annotation --------------------------------------------------------------------------------
 
-FINE = [("u", 0, 1.0), ("j", 0, -1.0), ("i", 1, 1.0), ("k", 1, -1.0), ("o", 2, 1.0), ("l", 2, -1.0),
-        ("Shift+U", 0, 15.0), ("Shift+J", 0, -15.0), ("Shift+I", 1, 15.0), ("Shift+K", 1, -15.0),
-        ("Shift+O", 2, 15.0), ("Shift+L", 2, -15.0)]
+FINE = [
+    ("u", 0, 1.0),
+    ("j", 0, -1.0),
+    ("i", 1, 1.0),
+    ("k", 1, -1.0),
+    ("o", 2, 1.0),
+    ("l", 2, -1.0),
+    ("Shift+U", 0, 15.0),
+    ("Shift+J", 0, -15.0),
+    ("Shift+I", 1, 15.0),
+    ("Shift+K", 1, -15.0),
+    ("Shift+O", 2, 15.0),
+    ("Shift+L", 2, -15.0),
+]
 
 
 def annotate_bench(browser, ws_dir: Path, tmp: Path, target_deg: float = 5.0) -> list[dict]:
@@ -250,8 +285,18 @@ def annotate_bench(browser, ws_dir: Path, tmp: Path, target_deg: float = 5.0) ->
             page.keyboard.press("Enter")
             wait(lambda: ws.annotation(vid) is not None)
             saved = err(ws.annotation(vid).world_from_obj.R)
-            out.append({"video": vid, "category": cat, "group": group.name, "start_deg": start_err, "presses": presses,
-                        "seconds": seconds, "final_deg": final, "saved_deg": saved})
+            out.append(
+                {
+                    "video": vid,
+                    "category": cat,
+                    "group": group.name,
+                    "start_deg": start_err,
+                    "presses": presses,
+                    "seconds": seconds,
+                    "final_deg": final,
+                    "saved_deg": saved,
+                }
+            )
             done.add(vid)
             wait(lambda: ui.state is None or ui.state.ref.video_id != vid)
         page.screenshot(path=str(tmp / "annotate_done.png"))
@@ -266,7 +311,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--categories", type=int, default=len(CATEGORIES), help="how many of the bench's categories")
     ap.add_argument("--per-category", type=int, default=8, help="videos per category")
-    ap.add_argument("--workdir", type=Path, default=None, help="keep the world and workspaces here (default: a temp dir)")
+    ap.add_argument(
+        "--workdir", type=Path, default=None, help="keep the world and workspaces here (default: a temp dir)"
+    )
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
 
@@ -289,8 +336,12 @@ def main() -> None:
             browser.close()
     print("\n## verification: next item after a key press (ms, in the browser)")
     print(f"{'':28s} {'n':>4s} {'p50':>7s} {'p95':>7s} {'max':>7s}")
-    for name, key in (("one at a time (prefetch)", "single"), (f"one at a time, {PACE_S:g} s pace", "paced"),
-                      ("grid page (prefetch)", "grid"), ("no prefetch (baseline)", "noprefetch")):
+    for name, key in (
+        ("one at a time (prefetch)", "single"),
+        (f"one at a time, {PACE_S:g} s pace", "paced"),
+        ("grid page (prefetch)", "grid"),
+        ("no prefetch (baseline)", "noprefetch"),
+    ):
         lat = v[key]["latency_ms"]
         if not lat:
             print(f"{name:28s}    0 (no measurement)")
@@ -303,20 +354,30 @@ def main() -> None:
         r = v[key]
         if not r["n"]:
             continue
-        print(f"{name:14s} {r['n']} decisions: {r['seconds_per_decision']:.3f} s per decision, "
-              f"{r['actions_per_decision']:.2f} key presses/clicks per decision, {r['wrong']} differ from the intended")
-    print(f"grid vs one at a time: {v['single']['seconds_per_decision'] / v['grid']['seconds_per_decision']:.2f}x the decisions per "
-          f"second, {v['single']['actions_per_decision'] / v['grid']['actions_per_decision']:.1f}x fewer actions per decision "
-          "(paper: about 2 s per verification by a person)")
+        print(
+            f"{name:14s} {r['n']} decisions: {r['seconds_per_decision']:.3f} s per decision, "
+            f"{r['actions_per_decision']:.2f} key presses/clicks per decision, {r['wrong']} differ from the intended"
+        )
+    speed = v["single"]["seconds_per_decision"] / v["grid"]["seconds_per_decision"]
+    fewer = v["single"]["actions_per_decision"] / v["grid"]["actions_per_decision"]
+    print(
+        f"grid vs one at a time: {speed:.2f}x the decisions per second, {fewer:.1f}x fewer actions per decision "
+        "(paper: about 2 s per verification by a person)"
+    )
     print("\n## annotation: scripted annotator, fresh reference -> within 5 deg (symmetry-aware) of ground truth")
     print(f"{'category':16s} {'group':14s} {'start':>6s} {'keys':>5s} {'seconds':>8s} {'final':>6s} {'saved':>6s}")
     for r in a:
-        print(f"{r['category']:16s} {r['group']:14s} {r['start_deg']:6.1f} {r['presses']:5d} {r['seconds']:8.2f} "
-              f"{r['final_deg']:6.2f} {r['saved_deg']:6.2f}")
+        print(
+            f"{r['category']:16s} {r['group']:14s} {r['start_deg']:6.1f} {r['presses']:5d} {r['seconds']:8.2f} "
+            f"{r['final_deg']:6.2f} {r['saved_deg']:6.2f}"
+        )
     keys = statistics.mean(r["presses"] for r in a)
     secs = statistics.mean(r["seconds"] for r in a)
-    print(f"mean over {len(a)} categories: {keys:.1f} key presses, {secs:.2f} s of tool time per reference "
-          f"(paper: about 240 s per annotation by a person); all saved within 5 deg: {all(r['saved_deg'] <= 5 for r in a)}")
+    all_within = all(r["saved_deg"] <= 5 for r in a)
+    print(
+        f"mean over {len(a)} categories: {keys:.1f} key presses, {secs:.2f} s of tool time per reference "
+        f"(paper: about 240 s per annotation by a person); all saved within 5 deg: {all_within}"
+    )
     if args.workdir is None:
         shutil.rmtree(tmp, ignore_errors=True)
 

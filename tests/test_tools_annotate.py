@@ -60,8 +60,13 @@ def _tab(browser, app, known=()):
     """Open a tab; returns (page, its UI in the server)."""
     page = browser.new_page(viewport={"width": 1400, "height": 900})
     page.goto(app.url)
-    ui = _wait(lambda: next((u for cid, u in app.clients.items() if cid not in known and u.state is not None), None), "the tab's UI")
-    page.get_by_text("Save annotation (Enter)" if not app.config.review else "Confirm / save correction (Enter)").wait_for()
+    ui = _wait(
+        lambda: next((u for cid, u in app.clients.items() if cid not in known and u.state is not None), None),
+        "the tab's UI",
+    )
+    page.get_by_text(
+        "Save annotation (Enter)" if not app.config.review else "Confirm / save correction (Enter)"
+    ).wait_for()
     return page, ui
 
 
@@ -195,7 +200,9 @@ def test_review_confirms_or_corrects_and_keeps_both_records(browser, app_factory
     np.testing.assert_allclose(ui.state.R, originals[first].world_from_obj.R)  # opens the annotation under review
     page.keyboard.press("Enter")  # untouched: a confirmation
     _wait(lambda: ws.review(first, 1), "the confirmation")
-    second = _wait(lambda: ui.state is not None and ui.state.ref.video_id != first and ui.state.ref.video_id, "the next")
+    second = _wait(
+        lambda: ui.state is not None and ui.state.ref.video_id != first and ui.state.ref.video_id, "the next"
+    )
     _press(page, ui, ["o", "o", "o"])  # 3 degrees about TOP
     page.keyboard.press("Enter")
     rev = _wait(lambda: ws.review(second, 1), "the correction")
@@ -221,16 +228,27 @@ def test_annotate_token_origin_and_websocket_refusals(browser, app_factory, tmp_
     ws = clustered_workspace(tmp_path / "ws")
     app = app_factory(ws, token="another-s3cret")
     port = app.port
-    get = lambda path, headers="": _raw(port, f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n{headers}\r\n".encode())  # noqa: E731
+    get = lambda path, headers="": _raw(
+        port, f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n{headers}\r\n".encode()
+    )  # noqa: E731
     assert get("/").startswith(b"HTTP/1.1 401")
     assert get("/?token=wrong-token-x").startswith(b"HTTP/1.1 403")
     ok = get("/?token=another-s3cret")
-    assert ok.startswith(b"HTTP/1.1 303") and b"Set-Cookie: every9d_token=another-s3cret; HttpOnly; SameSite=Strict" in ok
-    upgrade = "Upgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+    assert (
+        ok.startswith(b"HTTP/1.1 303") and b"Set-Cookie: every9d_token=another-s3cret; HttpOnly; SameSite=Strict" in ok
+    )
+    upgrade = (
+        "Upgrade: websocket\r\nConnection: Upgrade\r\n"
+        "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+    )
     assert get("/", upgrade).startswith(b"HTTP/1.1 401")  # no websocket without the token
-    assert get("/", "Cookie: every9d_token=another-s3cret\r\nOrigin: http://evil.example\r\n" + upgrade).startswith(b"HTTP/1.1 403")
+    assert get("/", "Cookie: every9d_token=another-s3cret\r\nOrigin: http://evil.example\r\n" + upgrade).startswith(
+        b"HTTP/1.1 403"
+    )
     assert _raw(port, b"NONSENSE\r\n\r\n").startswith(b"HTTP/1.1 400")
     assert get("/", "Cookie: every9d_token=another-s3cret\r\n").startswith(b"HTTP/1.1 200")
+    for path in ("/../workspace.sqlite", "/%2e%2e/%2e%2e/etc/passwd", "/videos/"):  # nothing outside viser's client
+        assert get(path, "Cookie: every9d_token=another-s3cret\r\n").startswith(b"HTTP/1.1 404"), path
     # the printed URL works in a browser: the tool opens and its keys reach the server
     page, ui = _tab(browser, app)
     _press(page, ui, ["o"])

@@ -24,8 +24,13 @@ def _env():
 
 
 def _every9d(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "every9d.cli.app", *map(str, args)], capture_output=True, text=True,
-                          env=_env(), timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "every9d.cli.app", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=timeout,
+    )
 
 
 def _free_port():
@@ -63,8 +68,13 @@ def test_non_loopback_host_needs_a_token_and_a_port_in_use_is_an_error(ws_path):
 @pytest.mark.parametrize("tool", ["verify", "annotate"])
 def test_the_command_starts_the_tool_prints_its_url_and_stops_on_ctrl_c(ws_path, tool):
     port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "every9d.cli.app", tool, str(ws_path), "--port", str(port), "--token",
-                             "cli-token-123"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "every9d.cli.app", tool, str(ws_path), "--port", str(port), "--token", "cli-token-123"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+    )
     try:
         line = proc.stdout.readline()
         url = f"http://127.0.0.1:{port}/?token=cli-token-123"

@@ -65,7 +65,10 @@ def test_keys_accept_skip_filter_undo_in_queue_order(browser, tool, tmp_path):
     _settle(page)
     got = _mine(ws, "ann")
     assert {v: (d.decision, d.reason) for v, d in got.items()} == {
-        queue[0]: ("accept", None), queue[1]: ("skip", SKIP_REASON), queue[2]: ("filter", FILTER_REASONS[1])}
+        queue[0]: ("accept", None),
+        queue[1]: ("skip", SKIP_REASON),
+        queue[2]: ("filter", FILTER_REASONS[1]),
+    }
     assert page.evaluate("() => window.every9d.shown()") == [queue[3]]
     assert "3 decided this session" in page.locator("#stats").inner_text()
     # undo takes back the last decision and shows that item again
@@ -161,8 +164,14 @@ def test_grid_marks_the_wrong_ones_and_accepts_the_rest(browser, tool, tmp_path)
     page.keyboard.press("Enter")
     _settle(page)
     got = {v: (d.decision, d.reason) for v, d in _mine(ws, "gia").items()}
-    assert got == {queue[0]: ("accept", None), queue[1]: ("skip", SKIP_REASON), queue[2]: ("filter", FILTER_REASONS[0]),
-                   queue[3]: ("accept", None), queue[4]: ("accept", None), queue[5]: ("accept", None)}
+    assert got == {
+        queue[0]: ("accept", None),
+        queue[1]: ("skip", SKIP_REASON),
+        queue[2]: ("filter", FILTER_REASONS[0]),
+        queue[3]: ("accept", None),
+        queue[4]: ("accept", None),
+        queue[5]: ("accept", None),
+    }
     assert page.locator(".tile").count() == 3  # the rest of the queue
     page.keyboard.press("u")  # undo the whole page
     _settle(page)
@@ -171,6 +180,7 @@ def test_grid_marks_the_wrong_ones_and_accepts_the_rest(browser, tool, tmp_path)
 
 
 # ---- the HTTP API -------------------------------------------------------------------------------
+
 
 def _request(srv, path, body=None, headers=None, method=None):
     data = None if body is None else (body if isinstance(body, bytes) else json.dumps(body).encode())
@@ -210,16 +220,46 @@ def test_malformed_and_out_of_turn_requests_get_an_error_and_write_nothing(tool)
     theirs = _post(srv, "items", {"session": "page-bbbb-2", "want": 2})["items"]
     victim = theirs[0]["video_id"]
     cases = [
-        ("/api/decide", {"session": "page-aaaa-1", "decisions": [{"video_id": "no/such/video", "decision": "accept"}]}, 404, "unknown video"),
-        ("/api/decide", {"session": "page-aaaa-1", "decisions": [{"video_id": victim, "decision": "accept"}]}, 409, "another page"),
+        (
+            "/api/decide",
+            {"session": "page-aaaa-1", "decisions": [{"video_id": "no/such/video", "decision": "accept"}]},
+            404,
+            "unknown video",
+        ),
+        (
+            "/api/decide",
+            {"session": "page-aaaa-1", "decisions": [{"video_id": victim, "decision": "accept"}]},
+            409,
+            "another page",
+        ),
         # all or nothing: a good decision next to a bad one is not written either
-        ("/api/decide", {"session": "page-aaaa-1", "decisions": [{"video_id": mine[0]["video_id"], "decision": "accept"},
-                                                                 {"video_id": victim, "decision": "skip"}]}, 409, "another page"),
-        ("/api/decide", {"session": "page-aaaa-1", "decisions": [{"video_id": mine[0]["video_id"], "decision": "maybe"}]}, 400, "expected accept"),
-        ("/api/decide", {"session": "page-aaaa-1", "decisions": [{"video_id": mine[0]["video_id"], "decision": "filter"}]}, 400, "reason"),
+        (
+            "/api/decide",
+            {
+                "session": "page-aaaa-1",
+                "decisions": [
+                    {"video_id": mine[0]["video_id"], "decision": "accept"},
+                    {"video_id": victim, "decision": "skip"},
+                ],
+            },
+            409,
+            "another page",
+        ),
+        (
+            "/api/decide",
+            {"session": "page-aaaa-1", "decisions": [{"video_id": mine[0]["video_id"], "decision": "maybe"}]},
+            400,
+            "expected accept",
+        ),
+        (
+            "/api/decide",
+            {"session": "page-aaaa-1", "decisions": [{"video_id": mine[0]["video_id"], "decision": "filter"}]},
+            400,
+            "reason",
+        ),
         ("/api/decide", {"session": "page-aaaa-1", "decisions": "accept"}, 400, "list"),
         ("/api/decide", {"session": "x", "decisions": []}, 400, "session"),
-        ("/api/items", {"session": "page-aaaa-1", "want": 10 ** 9}, 400, "want"),
+        ("/api/items", {"session": "page-aaaa-1", "want": 10**9}, 400, "want"),
         ("/api/items", {"session": "page-aaaa-1", "want": "3"}, 400, "want"),
         ("/api/undo", {"session": "page-aaaa-1"}, 409, "nothing to undo"),
         ("/api/explode", {"session": "page-aaaa-1"}, 404, "no such action"),
@@ -239,7 +279,11 @@ def test_malformed_and_out_of_turn_requests_get_an_error_and_write_nothing(tool)
     assert _error(srv, "/api/items", method="PUT", body={"session": "page-aaaa-1"})[0] == 405
     assert _state(ws) == before
     # the page's own item is still decidable afterwards (nothing got stuck)
-    _post(srv, "decide", {"session": "page-aaaa-1", "decisions": [{"video_id": mine[0]["video_id"], "decision": "accept"}]})
+    _post(
+        srv,
+        "decide",
+        {"session": "page-aaaa-1", "decisions": [{"video_id": mine[0]["video_id"], "decision": "accept"}]},
+    )
     assert ws.decision(1, mine[0]["video_id"]).decision == "accept"
     # another page's views are not shown; this page's are a PNG
     status, png, headers = _request(srv, mine[1]["views"])
@@ -256,12 +300,21 @@ def test_token_origin_and_host_are_checked(browser, tool, tmp_path):
     assert _error(srv, "/api/views?session=page-aaaa-1&video=x&iteration=1")[0] == 401
     ok, _, headers = _request(srv, "/?token=s3cret-token")
     assert ok == 200 and "HttpOnly" in headers["Set-Cookie"] and "SameSite=Strict" in headers["Set-Cookie"]
-    assert _request(srv, "/api/items", {"session": "page-aaaa-1", "want": 1},
-                    {"Authorization": "Bearer s3cret-token"})[0] == 200
-    assert _request(srv, "/api/items", {"session": "page-aaaa-1", "want": 1}, {"Cookie": "every9d_token=s3cret-token"})[0] == 200
+    assert (
+        _request(srv, "/api/items", {"session": "page-aaaa-1", "want": 1}, {"Authorization": "Bearer s3cret-token"})[0]
+        == 200
+    )
+    assert (
+        _request(srv, "/api/items", {"session": "page-aaaa-1", "want": 1}, {"Cookie": "every9d_token=s3cret-token"})[0]
+        == 200
+    )
     # another site's page may not drive the tool, even with the cookie; nor a rebound host name
-    status, msg = _error(srv, "/api/items", {"session": "page-aaaa-1", "want": 1},
-                         {"Cookie": "every9d_token=s3cret-token", "Origin": "http://evil.example"})
+    status, msg = _error(
+        srv,
+        "/api/items",
+        {"session": "page-aaaa-1", "want": 1},
+        {"Cookie": "every9d_token=s3cret-token", "Origin": "http://evil.example"},
+    )
     assert status == 403 and "evil.example" in msg
     assert _error(srv, "/", headers={"Host": "evil.example", "Cookie": "every9d_token=s3cret-token"})[0] == 403
     # the browser with the printed URL works (the cookie carries the token to the API and the images)

@@ -76,7 +76,13 @@ def test_leases_are_exclusive_renewed_and_expire(tmp_path):
     ws.write_decision(1, "v0", "accept", None, "ann")
     assert ws.acquire_leases("verify", 1, queue, "pageA", "ann", 2, ttl_s=10, at=106.0) == ["v1", "v5"]
     # pageB's browser went away: after its leases expire, its items go to pageA
-    assert ws.acquire_leases("verify", 1, queue, "pageA", "ann", 5, ttl_s=10, at=112.0) == ["v1", "v2", "v3", "v4", "v5"]
+    assert ws.acquire_leases("verify", 1, queue, "pageA", "ann", 5, ttl_s=10, at=112.0) == [
+        "v1",
+        "v2",
+        "v3",
+        "v4",
+        "v5",
+    ]
     # one item: held by someone else -> their lease comes back, nothing changes
     other = ws.take_lease("verify", 1, "v2", "pageB", "bob", 10, at=113.0)
     assert other.holder == "pageA"
@@ -110,7 +116,9 @@ def test_review_confirm_keeps_the_annotation_and_both_records(tmp_path):
     with pytest.raises(InputError, match="must repeat"):
         ws.write_review("v0", "confirm", T @ Similarity(t=[0, 0, 0.01], dst="obj", src="obj"), [1, 2, 3], "bob")
     rev = ws.write_review("v0", "confirm", T, [1, 2, 3], "bob", 4.0)
-    assert rev.verdict == "confirm" and rev.who == "bob" and rev.original.who == "alice" and rev.original.seconds == 30.0
+    assert (
+        rev.verdict == "confirm" and rev.who == "bob" and rev.original.who == "alice" and rev.original.seconds == 30.0
+    )
     assert ws.unreviewed_annotations(1) == []
     with pytest.raises(InputError, match="already reviewed"):
         ws.write_review("v0", "confirm", T, [1, 2, 3], "carol")

@@ -11,8 +11,14 @@ from pathlib import Path
 import pytest
 
 CHROMIUM = os.environ.get("EVERY9D_CHROMIUM", "/usr/bin/chromium")
-ARGS = ["--no-sandbox", "--use-gl=swiftshader", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
+ARGS = [
+    "--no-sandbox",
+    "--use-gl=swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 

@@ -37,8 +37,20 @@ def _clustered_template() -> Path:
         from every9d.pipeline.stages import init_workspace, run_cluster, run_reconstruct
 
         world = _root() / "world"
-        generate_world(world, SynthConfig(categories=TOOLS_CATEGORIES, videos_per_category=4, frames=12, size=96, n_bad=0,
-                                          clutter=False, shadows=False, overwrite=True, progress=False))
+        generate_world(
+            world,
+            SynthConfig(
+                categories=TOOLS_CATEGORIES,
+                videos_per_category=4,
+                frames=12,
+                size=96,
+                n_bad=0,
+                clutter=False,
+                shadows=False,
+                overwrite=True,
+                progress=False,
+            ),
+        )
         ws, _, failures = init_workspace(_root() / "clustered", world, "synth", TINY_CONFIG)
         assert not failures
         run_reconstruct(ws, SerialExecutor())

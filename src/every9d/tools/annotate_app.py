@@ -145,9 +145,16 @@ def load_reference(ws, video_id: str, config: AnnotateConfig, review: bool) -> R
     frame_numbers, cameras = recon_cameras(ws, video_id)
     keep = _strided(len(points), config.fit_points)
     strip = frame_strip(ws, video_id, frame_numbers, config.strip_frames, config.strip_height)
-    return Reference(video_id, ws.video(video_id).category, it, np.asarray(points, np.float64)[keep],
-                     None if colors is None else np.asarray(colors, np.uint8)[keep],
-                     np.stack([c.R for c in cameras]), strip, original)
+    return Reference(
+        video_id,
+        ws.video(video_id).category,
+        it,
+        np.asarray(points, np.float64)[keep],
+        None if colors is None else np.asarray(colors, np.uint8)[keep],
+        np.stack([c.R for c in cameras]),
+        strip,
+        original,
+    )
 
 
 class AnnotationState:
@@ -288,6 +295,7 @@ class _ClientUI:
         self.view = "free"
         self.message = ""
         self.saved = 0
+        self.waiting = 0
         self.cloud = self.frame = None
         self._build()
         self.next_reference()
@@ -298,7 +306,9 @@ class _ClientUI:
         mode = "review" if cfg.review else "annotate"
         self.md_title = gui.add_markdown(f"**every9d {mode}** &middot; {cfg.user}")
         self.md_rule = gui.add_markdown("")
-        self.strip = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="frames of the video", format="jpeg", visible=False)
+        self.strip = gui.add_image(
+            np.zeros((8, 8, 3), np.uint8), label="frames of the video", format="jpeg", visible=False
+        )
         self.md_state = gui.add_markdown("")
         with gui.add_folder("Coarse placement"):
             self._button("Next axis-aligned frame (C)", lambda s: s.cycle(1))
@@ -353,13 +363,27 @@ class _ClientUI:
             ("Next reference", "N", None, lambda: self.next_reference(skip_current=True)),
         ]
         for k in range(3):
-            keys.append((f"Active axis {F.AXIS_NAMES[k]}", str(k + 1), None, lambda k=k: self._act(lambda s: s.select(k))))
+            keys.append(
+                (f"Active axis {F.AXIS_NAMES[k]}", str(k + 1), None, lambda k=k: self._act(lambda s: s.select(k)))
+            )
         for k, (plus, minus) in enumerate(FINE_KEYS):
             for key, sign in ((plus, 1.0), (minus, -1.0)):
-                keys.append((f"{F.AXIS_NAMES[k]} {sign * F.FINE_DEG:+g} deg", key, None,
-                             lambda k=k, d=sign * F.FINE_DEG: self._act(lambda s: s.turn(k, d))))
-                keys.append((f"{F.AXIS_NAMES[k]} {sign * F.COARSE_DEG:+g} deg", key, "shift",
-                             lambda k=k, d=sign * F.COARSE_DEG: self._act(lambda s: s.turn(k, d))))
+                keys.append(
+                    (
+                        f"{F.AXIS_NAMES[k]} {sign * F.FINE_DEG:+g} deg",
+                        key,
+                        None,
+                        lambda k=k, d=sign * F.FINE_DEG: self._act(lambda s: s.turn(k, d)),
+                    )
+                )
+                keys.append(
+                    (
+                        f"{F.AXIS_NAMES[k]} {sign * F.COARSE_DEG:+g} deg",
+                        key,
+                        "shift",
+                        lambda k=k, d=sign * F.COARSE_DEG: self._act(lambda s: s.turn(k, d)),
+                    )
+                )
         for i, name in enumerate(VIEW_NAMES):
             keys.append((f"{name} view", str(4 + i), None, lambda name=name: self._set_view(name)))
         for label, key, modifier, fn in keys:
@@ -388,7 +412,9 @@ class _ClientUI:
 
     def _start_pick(self, s: AnnotationState) -> None:
         s.start_pick()
-        self.message = f"click two points of the cloud: {F.AXIS_NAMES[s.active]} will point from the first to the second"
+        self.message = (
+            f"click two points of the cloud: {F.AXIS_NAMES[s.active]} will point from the first to the second"
+        )
 
         @self.client.scene.on_click()
         def _(event) -> None:
@@ -403,7 +429,9 @@ class _ClientUI:
                     self._notify("No point there", "click on the object's cloud", "orange")
                     return
                 p = st.ref.points[idx]
-                self.client.scene.add_icosphere(f"/picked/{len(st.picked)}", radius=0.015 * scale, color=(255, 220, 0), position=p)
+                self.client.scene.add_icosphere(
+                    f"/picked/{len(st.picked)}", radius=0.015 * scale, color=(255, 220, 0), position=p
+                )
                 try:
                     done = st.pick(p)
                 except InputError as exc:
@@ -451,7 +479,9 @@ class _ClientUI:
         pts = ref.points[keep].astype(np.float32)
         cols = ref.colors[keep] if ref.colors is not None else np.full((len(keep), 3), 200, np.uint8)
         size = float(np.linalg.norm(s.extent)) / 70.0
-        self.cloud = self.client.scene.add_point_cloud("/cloud", pts, cols, point_size=size, precision="float32", point_shape="circle")
+        self.cloud = self.client.scene.add_point_cloud(
+            "/cloud", pts, cols, point_size=size, precision="float32", point_shape="circle"
+        )
         self.client.scene.set_up_direction(tuple(float(x) for x in s.up))
         if ref.strip is not None:
             self.strip.image = ref.strip
@@ -465,12 +495,16 @@ class _ClientUI:
             return
         scale = float(np.max(s.extent))
         with self.client.atomic():
-            self.frame = self.client.scene.add_frame("/obj", axes_length=0.6 * scale, axes_radius=0.012 * scale, wxyz=_wxyz(s.R),
-                                        position=s.center)
+            self.frame = self.client.scene.add_frame(
+                "/obj", axes_length=0.6 * scale, axes_radius=0.012 * scale, wxyz=_wxyz(s.R), position=s.center
+            )
             corners = box_corners(np.eye(3), np.zeros(3), s.extent)
-            edges = np.array([(corners[i], corners[i | (1 << b)]) for i in range(8) for b in range(3) if not i & (1 << b)])
-            self.client.scene.add_line_segments("/obj/box", edges.astype(np.float32), colors=(235, 235, 235),
-                                                thickness=1.5, thickness_units="screen")
+            edges = np.array(
+                [(corners[i], corners[i | (1 << b)]) for i in range(8) for b in range(3) if not i & (1 << b)]
+            )
+            self.client.scene.add_line_segments(
+                "/obj/box", edges.astype(np.float32), colors=(235, 235, 235), thickness=1.5, thickness_units="screen"
+            )
             for k, name in enumerate(F.AXIS_NAMES):
                 tip = np.zeros(3)
                 tip[k] = 0.62 * scale
@@ -482,19 +516,24 @@ class _ClientUI:
         self.md_rule.content = (
             f"**{s.ref.category}** &middot; `{s.ref.video_id}`\n\n**Rule:** {rule.text}\n\n"
             + "".join(f"- {d}\n" for d in rule.definitions)
-            + f"\n**Free:** {free}" + (f" (no time on {', '.join(unneeded)})" if unneeded else "")
+            + f"\n**Free:** {free}"
+            + (f" (no time on {', '.join(unneeded)})" if unneeded else "")
         )
         lines = [
             f"active axis **{F.AXIS_NAMES[s.active]}** &middot; view **{self.view}** &middot; "
             f"frame {s.frame_index + 1}/24",
             f"x-y-z angles {angles[0]:.1f}, {angles[1]:.1f}, {angles[2]:.1f} deg &middot; "
             f"extent {s.extent[0]:.3g} x {s.extent[1]:.3g} x {s.extent[2]:.3g}",
-            f"{s.actions} actions, {s.seconds:.0f} s on this reference &middot; {self.saved} saved in this tab",
+            f"{s.actions} actions, {s.seconds:.0f} s on this reference &middot; {self.saved} saved in this tab "
+            "&middot; "
+            f"{self.waiting} await {'review' if self.app.config.review else 'annotation'}",
         ]
         if self.app.config.review and s.ref.original is not None:
             o = s.ref.original
-            lines.append(f"reviewing the annotation by **{o.who}**: " + ("unchanged (Enter confirms)" if s.unchanged
-                                                                          else "changed (Enter saves a correction)"))
+            lines.append(
+                f"reviewing the annotation by **{o.who}**: "
+                + ("unchanged (Enter confirms)" if s.unchanged else "changed (Enter saves a correction)")
+            )
         if self.message:
             lines.append(f"_{self.message}_")
         self.md_state.content = "\n\n".join(lines)
@@ -522,19 +561,21 @@ class _ClientUI:
                 cands = self._candidates(ws)
                 if skip_current and current in cands:  # rotate: the one left for later goes last
                     i = cands.index(current)
-                    cands = cands[i + 1:] + cands[:i + 1]
+                    cands = cands[i + 1 :] + cands[: i + 1]
                 ws.release_leases(self.holder, tool)
-                got = ws.acquire_leases(tool, it, cands, self.holder, cfg.user, 1, cfg.lease_s) if it is not None else []
+                got = (
+                    ws.acquire_leases(tool, it, cands, self.holder, cfg.user, 1, cfg.lease_s) if it is not None else []
+                )
                 vid = got[0] if got else None
                 ref = load_reference(ws, vid, cfg, cfg.review) if vid else None
-                return ref, self._free_choices(ws, cands)
+                return ref, self._free_choices(ws, cands), len(cands)
 
             try:
-                ref, choices = self.app.ws.call(work)
+                ref, choices, waiting = self.app.ws.call(work)
             except InputError as exc:
                 self._notify("Cannot open the next reference", str(exc))
                 return
-            self._show(ref, choices)
+            self._show(ref, choices, waiting)
 
     @property
     def _tool(self) -> str:
@@ -568,17 +609,18 @@ class _ClientUI:
                 ref = load_reference(ws, video_id, cfg, cfg.review)
                 for v in [r.video_id for r in ws.leases(tool) if r.holder == self.holder and r.video_id != video_id]:
                     ws.release_leases(self.holder, tool, v)
-                return ref, self._free_choices(ws, cands)
+                return ref, self._free_choices(ws, cands), len(cands)
 
             try:
-                ref, choices = self.app.ws.call(work)
+                ref, choices, waiting = self.app.ws.call(work)
             except InputError as exc:
                 self._notify("Cannot open", str(exc))
                 self._redraw()
                 return
-            self._show(ref, choices)
+            self._show(ref, choices, waiting)
 
-    def _show(self, ref: Reference | None, choices: list[str]) -> None:
+    def _show(self, ref: Reference | None, choices: list[str], waiting: int) -> None:
+        self.waiting = waiting
         self.client.scene.remove_click_callback("all")
         self.choice.options = tuple(choices) if choices else ("-",)
         if ref is None:
@@ -622,7 +664,9 @@ class _ClientUI:
                     if cfg.review:
                         ws.write_review(vid, "confirm" if unchanged else "correct", T, extent, cfg.user, seconds)
                     else:
-                        annotate_reference(ws, vid, T, extent, cfg.user, SOURCE, seconds=seconds, n_frames=len(s.ref.cameras_R))
+                        annotate_reference(
+                            ws, vid, T, extent, cfg.user, SOURCE, seconds=seconds, n_frames=len(s.ref.cameras_R)
+                        )
                     ws.release_leases(self.holder, tool, vid)
 
             try:

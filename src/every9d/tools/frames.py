@@ -168,7 +168,7 @@ class History:
 
     def push(self, R: np.ndarray) -> None:
         """Record a new current frame; anything undone before is dropped (no redo after a new move)."""
-        del self.states[self.position + 1:]
+        del self.states[self.position + 1 :]
         self.states.append(np.array(R, dtype=np.float64))
         self.position = len(self.states) - 1
 
@@ -228,7 +228,9 @@ def rule_summary(category: str) -> RuleSummary:
     try:
         rule = rule_for(category)
     except InputError:
-        return RuleSummary(f"no orientation rule for category {category!r}", (), "every axis matters (no rule)", (0, 1, 2))
+        return RuleSummary(
+            f"no orientation rule for category {category!r}", (), "every axis matters (no rule)", (0, 1, 2)
+        )
     free, needed = free_axes(group_from_rule(rule))
     defs = tuple(f"{AXIS_NAMES[k]}: {a.name} ({a.kind}) - {a.definition}" for k, a in enumerate(rule.axes) if a.defined)
     return RuleSummary(rule.text(), defs, free, needed)

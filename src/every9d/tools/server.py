@@ -63,7 +63,9 @@ def check_listen(host: str, port: int, token: str | None) -> None:
 def check_access(host: str, token: str | None) -> None:
     """Any host but loopback needs a token; a token must be usable in a URL and a cookie."""
     if not is_loopback(host) and not token:
-        raise InputError(f"--host {host} is reachable from other machines: give --token SECRET (every request must then carry it)")
+        raise InputError(
+            f"--host {host} is reachable from other machines: give --token SECRET (every request must then carry it)"
+        )
     if token is not None and (len(token) < 8 or not token.isprintable() or any(c in token for c in " ;,\"'&?#%")):
         raise InputError("--token: expected at least 8 printable characters without spaces, quotes or ; , & ? # %")
 
@@ -72,8 +74,10 @@ def check_port(host: str, port: int) -> None:
     if not 1 <= int(port) <= 65535:
         raise InputError(f"--port {port}: expected 1..65535")
     if not port_is_free(host, port):
-        raise InputError(f"--port {port}: port {port} on {host} is in use (another every9d tool or program?); "
-                         "stop it or choose another --port")
+        raise InputError(
+            f"--port {port}: port {port} on {host} is in use (another every9d tool or program?); "
+            "stop it or choose another --port"
+        )
 
 
 def port_is_free(host: str, port: int) -> bool:
@@ -139,18 +143,27 @@ class Access:
             return Verdict(401, "refused: this tool needs its token (open the URL it printed, with ?token=...)")
         if not any(hmac.compare_digest(g.encode(), self.token.encode()) for g in given):
             return Verdict(403, "refused: wrong token")
-        return Verdict(None, set_cookie=given_cookie is None or not hmac.compare_digest(given_cookie.encode(), self.token.encode()))
+        return Verdict(
+            None, set_cookie=given_cookie is None or not hmac.compare_digest(given_cookie.encode(), self.token.encode())
+        )
 
     def cookie_header(self) -> str:
         return f"{COOKIE}={self.token}; HttpOnly; SameSite=Strict; Path=/"
 
 
-def http_response(status: int, body: bytes, content_type: str = "application/json", extra: Mapping[str, str] | None = None) -> bytes:
+def http_response(
+    status: int, body: bytes, content_type: str = "application/json", extra: Mapping[str, str] | None = None
+) -> bytes:
     """A complete HTTP/1.1 response that closes the connection (for the proxy's refusals)."""
     from http import HTTPStatus
 
-    lines = [f"HTTP/1.1 {status} {HTTPStatus(status).phrase}", f"Content-Type: {content_type}",
-             f"Content-Length: {len(body)}", "Connection: close", "Cache-Control: no-store"]
+    lines = [
+        f"HTTP/1.1 {status} {HTTPStatus(status).phrase}",
+        f"Content-Type: {content_type}",
+        f"Content-Length: {len(body)}",
+        "Connection: close",
+        "Cache-Control: no-store",
+    ]
     lines += [f"{k}: {v}" for k, v in (extra or {}).items()]
     return ("\r\n".join(lines) + "\r\n\r\n").encode() + body
 
@@ -258,7 +271,11 @@ class TokenProxy:
                 parts = urlsplit(path)
                 query = "&".join(p for p in parts.query.split("&") if p and not p.startswith("token="))
                 location = parts.path + (f"?{query}" if query else "")
-                conn.sendall(http_response(303, b"", "text/plain", {"Location": location, "Set-Cookie": self.access.cookie_header()}))
+                conn.sendall(
+                    http_response(
+                        303, b"", "text/plain", {"Location": location, "Set-Cookie": self.access.cookie_header()}
+                    )
+                )
                 return
             upstream = socket.create_connection(("127.0.0.1", self.inner_port), timeout=30)
             conn.settimeout(None)

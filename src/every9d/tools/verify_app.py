@@ -35,7 +35,15 @@ from pathlib import Path
 from urllib.parse import parse_qs, quote, urlsplit
 
 from every9d.errors import InputError
-from every9d.tools.server import DEFAULT_HOST, DEFAULT_VERIFY_PORT, Access, WorkspaceThread, check_access, check_port, tool_url
+from every9d.tools.server import (
+    DEFAULT_HOST,
+    DEFAULT_VERIFY_PORT,
+    Access,
+    WorkspaceThread,
+    check_access,
+    check_port,
+    tool_url,
+)
 
 FILTER_REASONS = ("bad reconstruction", "several objects", "other")
 SKIP_REASON = "pose wrong (verification tool)"
@@ -134,7 +142,9 @@ class Renderer:
         Image.fromarray(img).save(buf, format="PNG", compress_level=1)
         return buf.getvalue()
 
-    def prefetch(self, iteration: int, video_id: str, ok: bool = True, why: str = "", size: int | None = None) -> Future:
+    def prefetch(
+        self, iteration: int, video_id: str, ok: bool = True, why: str = "", size: int | None = None
+    ) -> Future:
         size = self.size if size is None else size
         key = (iteration, video_id, size)
         with self._lock:
@@ -185,8 +195,14 @@ class VerifyApp:
 
     # ---- queue -----------------------------------------------------------------------------
     def items(self, session: str, s: _Session, want: object, grid: object = False) -> dict:
-        if not isinstance(want, int) or isinstance(want, bool) or not 1 <= want <= 4 * max(self.config.grid, 1 + self.config.prefetch):
-            raise ToolError(400, f"want: expected a whole number of items 1..{4 * max(self.config.grid, 1 + self.config.prefetch)}")
+        if (
+            not isinstance(want, int)
+            or isinstance(want, bool)
+            or not 1 <= want <= 4 * max(self.config.grid, 1 + self.config.prefetch)
+        ):
+            raise ToolError(
+                400, f"want: expected a whole number of items 1..{4 * max(self.config.grid, 1 + self.config.prefetch)}"
+            )
         if not isinstance(grid, bool):
             raise ToolError(400, "grid: expected true or false")
         lease_s = self.config.lease_s
@@ -206,16 +222,29 @@ class VerifyApp:
                 r = by_id[vid]
                 cat = ws.video(vid).category
                 rule = rule_summary(cat)
-                out.append({"video_id": vid, "iteration": it, "category": cat, "rule": rule.text, "free": rule.free,
-                            "definitions": list(rule.definitions), "confidence": r.confidence, "ok": r.ok,
-                            "reason": r.reason, "reference": r.reference})
+                out.append(
+                    {
+                        "video_id": vid,
+                        "iteration": it,
+                        "category": cat,
+                        "rule": rule.text,
+                        "free": rule.free,
+                        "definitions": list(rule.definitions),
+                        "confidence": r.confidence,
+                        "ok": r.ok,
+                        "reason": r.reason,
+                        "reference": r.reference,
+                    }
+                )
             return it, out, len(rows)
 
         it, out, remaining = self.ws.call(work)
         size = self.config.grid_size if grid else self.config.size  # grid tiles: smaller renders
         for item in out:
             self.renderer.prefetch(it, item["video_id"], item["ok"], item["reason"] or "", size)
-            item["views"] = f"/api/views?session={session}&video={quote(item['video_id'], safe='')}&iteration={it}&size={size}"
+            item["views"] = (
+                f"/api/views?session={session}&video={quote(item['video_id'], safe='')}&iteration={it}&size={size}"
+            )
         return {"iteration": it, "items": out, "remaining": remaining, "stats": s.stats(), "user": s.who}
 
     def views(self, session: str, video_id: object, iteration: object, size: object = None) -> bytes:
@@ -289,7 +318,9 @@ class VerifyApp:
                     if lease is not None and lease.holder != session:
                         raise ToolError(409, f"'{vid}' is shown to another page ({lease.who}); nothing was decided")
                     if it is not None and ws.decision(it, vid) is not None:
-                        raise ToolError(409, f"'{vid}' is already decided ({ws.decision(it, vid).decision}); nothing was decided")
+                        raise ToolError(
+                            409, f"'{vid}' is already decided ({ws.decision(it, vid).decision}); nothing was decided"
+                        )
                     problem = decide(ws, vid, decision, reason, who)
                     if problem:
                         raise ToolError(409, f"{problem}; nothing was decided")
@@ -340,9 +371,16 @@ class VerifyApp:
 
     # ---- the page --------------------------------------------------------------------------
     def page_html(self) -> bytes:
-        cfg = {"user": self.config.user, "prefetch": self.config.prefetch, "grid": self.config.grid,
-               "heartbeat_ms": int(1000 * self.config.lease_s / 3), "filter_reasons": list(FILTER_REASONS),
-               "skip_reason": SKIP_REASON, "no_pose_reason": NO_POSE_REASON, "workspace": self.ws.path.name}
+        cfg = {
+            "user": self.config.user,
+            "prefetch": self.config.prefetch,
+            "grid": self.config.grid,
+            "heartbeat_ms": int(1000 * self.config.lease_s / 3),
+            "filter_reasons": list(FILTER_REASONS),
+            "skip_reason": SKIP_REASON,
+            "no_pose_reason": NO_POSE_REASON,
+            "workspace": self.ws.path.name,
+        }
         return self.page.replace("/*CONFIG*/{}", json.dumps(cfg).replace("</", "<\\/")).encode()
 
 
@@ -404,7 +442,7 @@ class _Handler(BaseHTTPRequestHandler):
             elif self.command == "POST" and url.path.startswith("/api/"):
                 body = self._body()
                 session, s = app.session(body.get("session"), body.get("user"))
-                action = url.path[len("/api/"):]
+                action = url.path[len("/api/") :]
                 if action == "items":
                     self._json(200, app.items(session, s, body.get("want"), body.get("grid", False)))
                 elif action == "decide":
@@ -451,7 +489,9 @@ class VerifyServer:
             self.httpd = _Server((config.host.strip("[]"), config.port), _Handler)
         except OSError as exc:
             self.app.close()
-            raise InputError(f"--port {config.port}: cannot listen on {config.host}:{config.port} ({exc.strerror or exc})") from exc
+            raise InputError(
+                f"--port {config.port}: cannot listen on {config.host}:{config.port} ({exc.strerror or exc})"
+            ) from exc
         self.httpd.app = self.app  # type: ignore[attr-defined]
         self.port = self.httpd.server_address[1]
         self.url = tool_url(config.host, self.port, config.token)
