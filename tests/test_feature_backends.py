@@ -83,6 +83,20 @@ def test_folded_network_matches_the_library_forward(effnet):
     torch.testing.assert_close(m._fc(g), logits, atol=1e-3, rtol=1e-3)
 
 
+def test_module_forward_matches_the_folded_dense_map(effnet):
+    """`dense_features` (the library's modules, differentiable; used by the pose model) = the folded map."""
+    from every9d.features.efficientnet import dense_features
+
+    imgs = np.stack([pattern(96, 128), pattern(96, 128, seed=4)])
+    with torch.no_grad():
+        for stride in (16, 8):
+            ext = get_extractor("efficientnet-lite0", image_size=128, dense_stride=stride)
+            ours = dense_features(effnet.model, ext.preprocess(imgs), stride)
+            ref = ext.dense(imgs)
+            assert ours.shape == ref.shape
+            torch.testing.assert_close(ours, torch.from_numpy(ref), atol=1e-3, rtol=1e-3)
+
+
 def test_efficientnet_shapes_and_strides(effnet):
     imgs = np.stack([pattern(), pattern(seed=1)])
     d, g = effnet.extract(imgs)

@@ -15,6 +15,7 @@ from every9d.orientation.symmetry import (
     axis_rotation,
     cube_rotations,
     group_for,
+    group_from_name,
     group_from_rule,
 )
 
@@ -105,6 +106,14 @@ def test_group_from_rule_kinds(kinds, name):
 )
 def test_group_names_for_known_categories(category, name):
     assert group_for(category).name == name
+
+
+def test_group_names_parse_back():
+    for g in ALL_GROUPS:
+        assert group_from_name(g.name) == g
+    for bad in ("C2", "Cinf(up)", "C3(top)", "identity(top)", ""):
+        with pytest.raises(Exception, match="symmetry group"):
+            group_from_name(bad)
 
 
 def test_group_census_over_all_rules():

@@ -19,8 +19,9 @@ from __future__ import annotations
 from every9d.errors import InputError, MissingDependencyError, require
 from every9d.features.backends import Extractor
 
-_STRIDE8_BLOCK = 4
-_STRIDE16_BLOCK = 10
+STRIDE8_BLOCK = 4
+STRIDE16_BLOCK = 10
+DENSE_DIMS = {8: 152, 16: 112}
 
 
 def weights_path() -> str:
@@ -41,6 +42,28 @@ def build_model(weights: str | None = None):
         raise MissingDependencyError(f"efficientnet-lite0: cannot read the weights file {path} ({exc}).") from exc
     model.load_state_dict(state, strict=True)
     return model.eval()
+
+
+def dense_features(model, x, dense_stride: int = 16):
+    """The dense map of the module docstring computed by the library's own modules (differentiable, so a
+    model can fine-tune Lite0): x (B, 3, H, W) ImageNet-normalised -> (B, 112 or 152, H/s, W/s).
+
+    `EfficientNetLite0` computes the same numbers with BatchNorm folded (inference only).
+    """
+    import torch
+    import torch.nn.functional as F
+
+    if dense_stride not in DENSE_DIMS:
+        raise InputError(f"efficientnet-lite0: dense_stride must be 8 or 16, got {dense_stride}")
+    h = model._swish(model._bn0(model._conv_stem(x)))
+    s8 = None
+    for i, block in enumerate(model._blocks[: STRIDE16_BLOCK + 1]):
+        h = block(h)
+        if i == STRIDE8_BLOCK:
+            s8 = h
+    if dense_stride == 16:
+        return h
+    return torch.cat([s8, F.interpolate(h, size=s8.shape[-2:], mode="bilinear", align_corners=False)], dim=1)
 
 
 def _fold(conv, bn):
@@ -124,7 +147,7 @@ class EfficientNetLite0(Extractor):
         if dense_stride not in (8, 16):
             raise InputError(f"efficientnet-lite0: dense_stride must be 8 or 16, got {dense_stride}")
         self.stride = int(dense_stride)
-        self.dim = 152 if self.stride == 8 else 112
+        self.dim = DENSE_DIMS[self.stride]
         self.model = (model if model is not None else build_model(weights)).to(self.device).eval()
         self.folded = _FoldedLite0(self.model).to(self.device)
 
@@ -132,11 +155,11 @@ class EfficientNetLite0(Extractor):
         import torch
         import torch.nn.functional as F
 
-        last = len(self.folded.blocks) - 1 if want_global else _STRIDE16_BLOCK
-        taps, head = self.folded.run(x, last, (_STRIDE8_BLOCK, _STRIDE16_BLOCK), want_global)
+        last = len(self.folded.blocks) - 1 if want_global else STRIDE16_BLOCK
+        taps, head = self.folded.run(x, last, (STRIDE8_BLOCK, STRIDE16_BLOCK), want_global)
         dense = glob = None
         if want_dense:
-            s8, s16 = taps[_STRIDE8_BLOCK], taps[_STRIDE16_BLOCK]
+            s8, s16 = taps[STRIDE8_BLOCK], taps[STRIDE16_BLOCK]
             if self.stride == 16:
                 dense = s16
             else:

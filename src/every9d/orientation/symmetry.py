@@ -256,3 +256,17 @@ def group_from_rule(rule: Rule) -> SymmetryGroup:
 def group_for(category: str) -> SymmetryGroup:
     """The symmetry group of an LVIS category (InputError with suggestions if unknown)."""
     return group_from_rule(rule_for(category))
+
+
+def group_from_name(name: str) -> SymmetryGroup:
+    """Inverse of `SymmetryGroup.name`: "identity", "C2(top)", "D2", "Cinf(back)", "Cinf+flip(left)", "SO3"."""
+    text = str(name).strip()
+    kind, axis = text, None
+    if text.endswith(")") and "(" in text:
+        kind, _, rest = text[:-1].partition("(")
+        if rest not in AXES:
+            raise InputError(f"symmetry group {name!r}: axis {rest!r} is not one of {AXES}")
+        axis = AXES.index(rest)
+    if kind not in GROUP_KINDS:
+        raise InputError(f"symmetry group {name!r}: expected one of {GROUP_KINDS}, with '(left|back|top)' for {_AXIAL}")
+    return SymmetryGroup(kind, axis)
