@@ -66,6 +66,17 @@ def dense_features(model, x, dense_stride: int = 16):
     return torch.cat([s8, F.interpolate(h, size=s8.shape[-2:], mode="bilinear", align_corners=False)], dim=1)
 
 
+def dense_from_taps(taps: dict, dense_stride: int):
+    """The dense map from the block-4 and block-10 activations of `FoldedLite0.run`."""
+    import torch
+    import torch.nn.functional as F
+
+    s8, s16 = taps[STRIDE8_BLOCK], taps[STRIDE16_BLOCK]
+    if dense_stride == 16:
+        return s16
+    return torch.cat([s8, F.interpolate(s16, size=s8.shape[-2:], mode="bilinear", align_corners=False)], dim=1)
+
+
 def _fold(conv, bn):
     """(weight, bias) of conv followed by eval-mode BatchNorm."""
     import torch
@@ -92,7 +103,7 @@ def _same_conv(x, w, b, stride: int, groups: int = 1):
     return F.conv2d(x, w, b, stride, 0, 1, groups)
 
 
-class _FoldedLite0:
+class FoldedLite0:
     """Inference-only Lite0 with BatchNorm folded into the convolutions (no SE blocks in Lite)."""
 
     def __init__(self, model):
@@ -149,24 +160,13 @@ class EfficientNetLite0(Extractor):
         self.stride = int(dense_stride)
         self.dim = DENSE_DIMS[self.stride]
         self.model = (model if model is not None else build_model(weights)).to(self.device).eval()
-        self.folded = _FoldedLite0(self.model).to(self.device)
+        self.folded = FoldedLite0(self.model).to(self.device)
 
     def _forward(self, x, want_dense: bool, want_global: bool):
-        import torch
-        import torch.nn.functional as F
-
         last = len(self.folded.blocks) - 1 if want_global else STRIDE16_BLOCK
         taps, head = self.folded.run(x, last, (STRIDE8_BLOCK, STRIDE16_BLOCK), want_global)
-        dense = glob = None
-        if want_dense:
-            s8, s16 = taps[STRIDE8_BLOCK], taps[STRIDE16_BLOCK]
-            if self.stride == 16:
-                dense = s16
-            else:
-                up = F.interpolate(s16, size=s8.shape[-2:], mode="bilinear", align_corners=False)
-                dense = torch.cat([s8, up], dim=1)
-        if want_global:
-            glob = head.mean(dim=(2, 3))
+        dense = dense_from_taps(taps, self.stride) if want_dense else None
+        glob = head.mean(dim=(2, 3)) if want_global else None
         return dense, glob
 
     def classify(self, images):
