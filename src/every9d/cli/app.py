@@ -43,6 +43,8 @@ COMMAND_MODULES = [
     "every9d.cli.pipeline",
     "every9d.cli.demo",
     "every9d.cli.views",
+    "every9d.cli.model",
+    "every9d.cli.convert",
 ]
 
 for _name in COMMAND_MODULES:

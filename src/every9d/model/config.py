@@ -131,6 +131,7 @@ class TrainConfig:
     interval; 1000 steps makes 100K iterations end at 0.98^100 = 0.13 of the initial rate.
     checkpoint_every: steps between resumable checkpoints (one is always written at the end).
     second_orientation_only: samples of the second (mixed-in) dataset get only the rotation loss.
+    crop_size: side the exported crops are collated to (used by the CLI's data loading and `predict`).
     """
 
     steps: int = 1000
@@ -144,6 +145,7 @@ class TrainConfig:
     device: Device = "auto"
     loss: LossConfig = field(default_factory=LossConfig)
     second_orientation_only: bool = True
+    crop_size: int = 224
     progress: bool = True
 
     def validate(self) -> None:

@@ -35,6 +35,19 @@ from every9d.model.runs import CHECKPOINT_FILE, read_checkpoint, read_config, re
 torch = require("torch", "neural", "training the pose model")
 
 DataSource = Callable[[int, int, int], Iterable[dict]]
+RESUMABLE_CHANGES = ("steps", "progress", "device", "checkpoint_every")
+
+
+def _diff(a, b) -> str:
+    """Names of the fields where two configs differ (nested as a.b)."""
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+        return out
+
+    fa, fb = flat(to_dict(a)), flat(to_dict(b))
+    return "differs in " + ", ".join(sorted(k for k in fa if fa[k] != fb.get(k)))
 
 
 @dataclass
@@ -141,14 +154,20 @@ def train(data, out: str | Path, model_cfg: ModelConfig | None = None, train_cfg
 
 def _train(source, out, model_cfg, train_cfg, second, encoder_model, resume, rank, world, local_rank) -> TrainResult:
     has_ckpt = resume and (out / CHECKPOINT_FILE).exists()
-    train_cfg = train_cfg or TrainConfig()
     if has_ckpt:
         stored_model, stored_train, _ = read_config(out)
         if model_cfg is not None and to_dict(model_cfg) != to_dict(stored_model):
-            raise InputError(f"{out}: the run was started with another model config; resume with the same one "
-                             "or use a new --out folder")
-        model_cfg = stored_model
-        train_cfg = replace(stored_train, steps=train_cfg.steps, progress=train_cfg.progress, device=train_cfg.device)
+            raise InputError(f"{out}: the run was started with another model config ({_diff(model_cfg, stored_model)}); "
+                             "resume with the same one or use a new --out folder")
+        if train_cfg is not None:
+            given = replace(train_cfg, **{k: getattr(stored_train, k) for k in RESUMABLE_CHANGES})
+            if to_dict(given) != to_dict(stored_train):
+                raise InputError(f"{out}: the run was started with another training config "
+                                 f"({_diff(given, stored_train)}); only {', '.join(RESUMABLE_CHANGES)} may change "
+                                 "on resume")
+            stored_train = replace(stored_train, **{k: getattr(train_cfg, k) for k in RESUMABLE_CHANGES})
+        model_cfg, train_cfg = stored_model, stored_train
+    train_cfg = train_cfg or TrainConfig()
     model_cfg = model_cfg or ModelConfig()
     model_cfg.validate()
     train_cfg.validate()
