@@ -298,6 +298,23 @@ def test_bad_batch_says_what_is_expected(batches):
         PoseNet(tiny_model_config())(b)
 
 
+def test_frozen_encoder_cache_reuses_a_keys_dense_map(batches):
+    from every9d.model.encoders import ImageEncoder
+
+    cfg = tiny_model_config().encoder
+    plain = ImageEncoder(cfg)
+    cfg.cache_size = 6
+    cached = ImageEncoder(cfg, model=plain.net)
+    b = batches[0]
+    ref = plain(b["rgb"])
+    torch.testing.assert_close(cached(b["rgb"], b["key"]), ref, atol=1e-5, rtol=1e-4)
+    assert len(cached._cache) == 6  # bounded: the 8 maps of the batch, least recent dropped
+    noise = torch.rand_like(b["rgb"])
+    again = cached(noise, b["key"])  # known keys: the cached maps, not the new pixels
+    torch.testing.assert_close(again[2:], ref[2:], atol=1e-5, rtol=1e-4)
+    assert not torch.allclose(again[:2], ref[:2], atol=1e-3)  # the two dropped keys were encoded again
+
+
 def test_dino_encoder_from_a_local_folder(tmp_path, batches):
     from transformers import Dinov2Config, Dinov2Model
 

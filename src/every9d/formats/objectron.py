@@ -8,6 +8,8 @@ y_o = TOP, z_o = front = -BACK and, right-handed, x_o = y_o x z_o = LEFT.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from every9d.geometry.box import CORNER_SIGNS
@@ -110,9 +112,13 @@ def detect_orientation(points_3d: np.ndarray, points_2d: np.ndarray) -> str:
     return "portrait" if portrait >= landscape else "landscape"
 
 
+@lru_cache(maxsize=1)
 def _schema():
     """Message classes for the parts of Objectron's annotation_data.proto / object.proto /
     a_r_capture_metadata.proto that the conversion reads (field numbers as in those files)."""
+    from every9d.errors import require
+
+    require("google.protobuf", "io", "reading Objectron annotation files")
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
     F = descriptor_pb2.FieldDescriptorProto

@@ -31,6 +31,8 @@ class EncoderConfig:
     dense_stride: efficientnet-lite0 only, 16 (112 channels) or 8 (152-channel hypercolumn).
     path / model_id: DINO weights folder (`save_pretrained`) or hub id looked up in the local cache.
     weights: efficientnet-lite0 checkpoint file instead of the shipped one.
+    cache_size: a frozen encoder keeps the dense maps of this many samples (by sample key) and reuses
+        them in later epochs (0: off). Valid because crops are not augmented: a key's pixels never change.
     """
 
     backend: EncoderBackend = "efficientnet-lite0"
@@ -40,6 +42,7 @@ class EncoderConfig:
     path: str | None = None
     model_id: str | None = None
     weights: str | None = None
+    cache_size: int = 0
 
 
 @dataclass
@@ -92,20 +95,22 @@ class PointConfig:
 @dataclass
 class ModelConfig:
     """The whole network. `clamp`: normalised points farther than this from the median are pulled onto
-    the sphere of that radius (the paper clamps "beyond a predefined maximum distance"); `head_hidden`:
-    width of the two-layer MLP head."""
+    the sphere of that radius (the paper clamps "beyond a predefined maximum distance"); `fusion_dim`:
+    width of the shared per-point layer applied to the concatenated features before pooling (0: none;
+    our addition, see `network`); `head_hidden`: width of the two-layer MLP head."""
 
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     points: PointConfig = field(default_factory=PointConfig)
     clamp: float = 4.0
+    fusion_dim: int = 256
     head_hidden: int = 512
 
     def validate(self) -> None:
         if self.encoder.backend not in ENCODER_BACKENDS:
             raise InputError(f"EncoderConfig.backend: expected one of {ENCODER_BACKENDS}, got {self.encoder.backend!r}")
         self.points.validate()
-        if self.clamp <= 0 or self.head_hidden < 1:
-            raise InputError("ModelConfig: clamp > 0 and head_hidden >= 1 expected")
+        if self.clamp <= 0 or self.head_hidden < 1 or self.fusion_dim < 0:
+            raise InputError("ModelConfig: clamp > 0, fusion_dim >= 0 and head_hidden >= 1 expected")
 
 
 @dataclass
@@ -132,6 +137,7 @@ class TrainConfig:
     checkpoint_every: steps between resumable checkpoints (one is always written at the end).
     second_orientation_only: samples of the second (mixed-in) dataset get only the rotation loss.
     crop_size: side the exported crops are collated to (used by the CLI's data loading and `predict`).
+    grad_clip: clip the gradient norm to this (0: off; the paper does not mention clipping).
     """
 
     steps: int = 1000
@@ -146,6 +152,7 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     second_orientation_only: bool = True
     crop_size: int = 224
+    grad_clip: float = 0.0
     progress: bool = True
 
     def validate(self) -> None:
@@ -198,5 +205,5 @@ def tiny_model_config(**encoder) -> ModelConfig:
         points=PointConfig(n_points=256, grid_size=0.2, channels=(24, 48, 96), depths=(1, 1, 1),
                            conv=(True, True, False), attention=(False, False, True), heads=(1, 2, 4),
                            decoder_channels=(32, 48), patch_size=128, image_feature_dim=32),
-        head_hidden=128,
+        fusion_dim=128, head_hidden=128,
     )

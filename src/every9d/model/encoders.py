@@ -9,6 +9,7 @@ their loading are the backends' own (`features.efficientnet.build_model` / `dens
 from __future__ import annotations
 
 import hashlib
+from collections import OrderedDict
 
 from every9d.errors import InputError, require
 from every9d.features.backends import IMAGENET_MEAN, IMAGENET_STD
@@ -55,6 +56,7 @@ class ImageEncoder(nn.Module):
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
         self.frozen = bool(cfg.freeze)
         self._folded = None
+        self._cache: "OrderedDict[str, object]" = OrderedDict()
         if self.frozen:
             self.net.requires_grad_(False)
             self.net.eval()
@@ -82,8 +84,26 @@ class ImageEncoder(nn.Module):
         h = x.shape[-2] // self.stride
         return patch_grid(tokens, self._n_prefix, h, x.shape[-1] // self.stride, self.backend)
 
-    def forward(self, rgb):
-        """rgb (B, 3, S, S) float in [0, 1] -> (B, D, h, w) with h = w = input_size / stride."""
+    def forward(self, rgb, keys=None):
+        """rgb (B, 3, S, S) float in [0, 1] -> (B, D, h, w) with h = w = input_size / stride.
+
+        With `keys` (one per crop) and a frozen encoder with cache_size > 0, maps of crops seen before
+        come from the cache (least recently used entries are dropped beyond cache_size)."""
+        if keys is None or not self.frozen or self.cfg.cache_size <= 0:
+            return self._encode(rgb)
+        missing = [i for i, k in enumerate(keys) if k not in self._cache]
+        if missing:
+            fresh = self._encode(rgb[missing])
+            for j, i in enumerate(missing):
+                self._cache[keys[i]] = fresh[j]
+        out = torch.stack([self._cache[k] for k in keys])
+        for k in keys:
+            self._cache.move_to_end(k)
+        while len(self._cache) > self.cfg.cache_size:
+            self._cache.popitem(last=False)
+        return out
+
+    def _encode(self, rgb):
         x = rgb
         if x.shape[-1] != self.input_size or x.shape[-2] != self.input_size:
             x = F.interpolate(x, size=(self.input_size, self.input_size), mode="bilinear", align_corners=False,

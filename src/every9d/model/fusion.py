@@ -89,6 +89,13 @@ def gather_cells(dense, index, size: int):
     return torch.gather(dense.reshape(B, D, h * w), 2, cell[:, None, :].expand(B, D, -1)).transpose(1, 2)
 
 
+def pixel_position(index, size: int):
+    """(B, n, 2) pixel centres of flat indices in [-1, 1] crop coordinates (x right, y down)."""
+    u = (index % size).float() + 0.5
+    v = torch.div(index, size, rounding_mode="floor").float() + 0.5
+    return torch.stack([u, v], dim=-1) * (2.0 / size) - 1.0
+
+
 def rgb_at(rgb, index):
     """Colour (B, n, 3) of each sampled pixel."""
     B = rgb.shape[0]

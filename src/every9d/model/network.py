@@ -57,11 +57,15 @@ class PoseNet(nn.Module):
         self.encoder = ImageEncoder(cfg.encoder, model=encoder_model)
         p = cfg.points
         self.image_proj = nn.Sequential(nn.Linear(self.encoder.dim, p.image_feature_dim), nn.LayerNorm(p.image_feature_dim))
-        fused = p.image_feature_dim
+        fused = p.image_feature_dim + 2  # + the pixel's position in the crop (pooling alone would lose it)
         self.points = None
         if p.enabled:
             self.points = PointBackbone(3 + 3 + p.image_feature_dim, p, cfg.clamp)
-            fused += self.points.out_channels
+            fused += self.points.out_channels + 3  # + the normalised point
+        self.fuse = None
+        if cfg.fusion_dim:
+            self.fuse = nn.Sequential(nn.Linear(fused, cfg.fusion_dim), nn.LayerNorm(cfg.fusion_dim), nn.GELU())
+            fused = cfg.fusion_dim
         self.head = nn.Sequential(nn.Linear(2 * fused, cfg.head_hidden), nn.GELU(), nn.Linear(cfg.head_hidden, 12))
 
     def forward(self, batch: dict, seed: int = 0, step: int = -1) -> dict:
@@ -73,16 +77,18 @@ class PoseNet(nn.Module):
         check_batch(batch)
         rgb, depth, mask, K = batch["rgb"], batch["depth"], batch["mask"], batch["K"]
         S = rgb.shape[-1]
-        dense = self.encoder(rgb)
+        dense = self.encoder(rgb, batch["key"])
         index, geometry = fusion.sample_pixels(mask, depth, batch["has_depth"], batch["key"],
                                                self.cfg.points.n_points, seed, step)
         pts = fusion.backproject(index, depth, K, geometry)
         xyz, center, scale = fusion.normalize_points(pts, self.cfg.clamp)
         img = self.image_proj(fusion.gather_cells(dense, index, S))
-        feats = [img]
+        feats = [img, fusion.pixel_position(index, S).to(img.dtype)]
         if self.points is not None:
-            feats.append(self.points(xyz, torch.cat([xyz, fusion.rgb_at(rgb, index), img], dim=-1)))
+            feats += [self.points(xyz, torch.cat([xyz, fusion.rgb_at(rgb, index), img], dim=-1)), xyz]
         per_point = torch.cat(feats, dim=-1)
+        if self.fuse is not None:
+            per_point = self.fuse(per_point)
         pooled = torch.cat([per_point.mean(dim=1), per_point.max(dim=1).values], dim=-1)
         out = self.head(pooled)
         t_n, e_n = out[:, :3], F.softplus(out[:, 3:6])

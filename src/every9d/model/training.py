@@ -213,6 +213,8 @@ def _train(source, out, model_cfg, train_cfg, second, encoder_model, resume, ran
             loss, terms = pose_loss(pred, batch, train_cfg.loss)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            if train_cfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, train_cfg.grad_clip)
             optimizer.step()
             lr = optimizer.param_groups[0]["lr"]
             scheduler.step()

@@ -1,0 +1,176 @@
+"""The pose model on CPU against the trivial baseline, in one run: symmetry-aware Acc@30 and 3D IoU.
+
+    nice -n 10 .venv/bin/python benchmarks/bench_model.py [--data EXPORT_DIR] [--steps 600] [--work DIR]
+
+Without --data it renders a small synthetic world (cached in --work), makes the export's per-frame
+crops from it (tests/synthetic_samples.py: the last video of each category is the test split) and
+trains, for the same number of steps each:
+  image+points, symmetry-aware loss | image+points, plain loss | image-only, symmetry-aware loss
+(the tiny network of the tests: frozen EfficientNet-Lite0 with its shipped weights, a three-stage
+LitePT-style backbone). The trivial baseline is the per-category mean cam_from_obj pose of the train
+split (`every9d.model.baseline`). Everything is scored by `every9d.evaluation.evaluate` on the test split;
+the per-group table shows the symmetric categories apart.
+With --data it reads an export (shards/ and gt/{train,test}.jsonl) through `every9d.model.data`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+DEFAULT_CATEGORIES = ("mug", "chair", "shoe", "laptop computer", "car automobile", "knife",
+                      "bottle", "bowl", "spatula", "suitcase", "chopping board", "dumbbell")
+
+
+class ShuffledBatches:
+    """A data source over one collated batch of all training samples: a new permutation every epoch."""
+
+    def __init__(self, full: dict, batch_size: int, seed: int = 0):
+        self.full, self.batch_size, self.seed = full, batch_size, seed
+        self.n = len(full["key"])
+
+    def __call__(self, epoch: int, rank: int = 0, world_size: int = 1):
+        import torch
+
+        perm = np.random.default_rng([self.seed, epoch]).permutation(self.n)
+        for i in range(0, self.n - self.batch_size + 1, self.batch_size):
+            idx = perm[i:i + self.batch_size]
+            t = torch.from_numpy(idx)
+            yield {k: (v[t] if hasattr(v, "shape") else [v[j] for j in idx]) for k, v in self.full.items()}
+
+
+def synthetic_data(args):
+    import synthetic_samples as ss
+    from every9d.data.synthetic import SynthConfig, generate_world
+
+    world = args.work / f"world_{len(args.categories)}c_{args.videos}v_{args.frames}f_{args.render}px"
+    if not (world / "world.json").exists():
+        t0 = time.perf_counter()
+        generate_world(world, SynthConfig(categories=tuple(args.categories), videos_per_category=args.videos,
+                                          frames=args.frames, size=args.render, n_bad=0, seed=args.seed, workers=1))
+        print(f"rendered {len(args.categories) * args.videos} videos in {time.perf_counter() - t0:.0f} s")
+    samples = ss.world_samples(world, test_videos=1, max_size=args.crop)
+    train = [s for s in samples if s["split"] == "train"]
+    test = [s for s in samples if s["split"] == "test"]
+    full = ss.collate(train, args.crop)
+    full["image_id"] = [f"{s['video_id']}/{s['frame']}" for s in train]
+    source = ShuffledBatches(full, args.batch_size, args.seed)
+    test_batches = ss.make_batches(test, 32, args.crop)
+    print(f"world {world.name}: {len(train)} train crops, {len(test)} test crops "
+          f"({len({s['video_id'] for s in test})} unseen test videos)")
+    return source, lambda: test_batches, ss.gt_records(train), ss.gt_records(test)
+
+
+def export_data(args):
+    from every9d.evaluation import load_records
+    from every9d.model.data import ExportData, export_batches
+
+    source = ExportData(str(args.data), "train", args.batch_size, args.crop, args.seed)
+    test = lambda: export_batches(args.data, "test", 32, args.crop)  # noqa: E731
+    return source, test, load_records(args.data / "gt" / "train.jsonl"), load_records(args.data / "gt" / "test.jsonl")
+
+
+def summarize(name: str, report, seconds: float | None) -> dict:
+    from every9d.orientation.symmetry import group_for
+
+    o = report.overall
+    sym = [m for c, m in report.per_category.items() if group_for(c).kind != "identity"]
+    ident = [m for c, m in report.per_category.items() if group_for(c).kind == "identity"]
+    mean = lambda ms, k: float(np.mean([m[k] for m in ms])) if ms else float("nan")  # noqa: E731
+    return {"variant": name, "acc30": o["acc30"], "acc30_sym": o["acc30_sym"], "iou3d_sym": o["iou3d_sym"],
+            "median_sym_deg": o["median_err_sym_deg"], "acc30_sym_symmetric": mean(sym, "acc30_sym"),
+            "acc30_sym_identity": mean(ident, "acc30_sym"), "acc30_plain_symmetric": mean(sym, "acc30"),
+            "seconds": seconds}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, help="an export directory (shards/, gt/) instead of the synthetic world")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/every9d_bench_model"), help="cache of the rendered world and runs")
+    ap.add_argument("--categories", nargs="+", default=list(DEFAULT_CATEGORIES))
+    ap.add_argument("--videos", type=int, default=6, help="videos per category (the last one is the test split)")
+    ap.add_argument("--frames", type=int, default=16)
+    ap.add_argument("--render", type=int, default=128, help="rendered image size")
+    ap.add_argument("--crop", type=int, default=96, help="crop side (collate size and encoder input)")
+    ap.add_argument("--steps", type=int, default=600)
+    ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--lr", type=float, default=3e-3, help="higher than the paper's 1e-4 for a minutes-long run")
+    ap.add_argument("--grad-clip", type=float, default=1.0, help="gradient-norm clipping (0: off)")
+    ap.add_argument("--decay-every", type=int, default=100, help="steps per 0.98 decay of the learning rate")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--variants", nargs="*", default=["points-sym", "points-plain", "image-sym"],
+                    choices=["points-sym", "points-plain", "image-sym", "image-plain"])
+    ap.add_argument("--out", type=Path, help="write the table as JSON here")
+    args = ap.parse_args()
+
+    import torch
+
+    from every9d.evaluation import evaluate
+    from every9d.model.baseline import MeanPoseBaseline
+    from every9d.model.config import LossConfig, TrainConfig, tiny_model_config
+    from every9d.model.inference import predict
+    from every9d.model.network import count_parameters, format_parameters
+    from every9d.model.training import train
+
+    torch.set_num_threads(args.threads)
+    args.work.mkdir(parents=True, exist_ok=True)
+    source, test_batches, gt_train, gt_test = export_data(args) if args.data else synthetic_data(args)
+
+    rows = []
+    t0 = time.perf_counter()
+    base = MeanPoseBaseline.fit(gt_train)
+    rows.append(summarize("mean pose of the train split (trivial baseline)", evaluate(gt_test, base.predict(gt_test)),
+                          time.perf_counter() - t0))
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for variant in args.variants:
+        points, loss = variant.split("-")
+        mcfg = tiny_model_config(image_size=args.crop)
+        mcfg.points.enabled = points == "points"
+        mcfg.encoder.cache_size = 1_000_000  # frozen encoder, crops not augmented: encode each crop once
+        tcfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, decay_every=args.decay_every,
+                           checkpoint_every=args.steps, seed=args.seed, device="cpu", crop_size=args.crop,
+                           grad_clip=args.grad_clip,
+                           loss=LossConfig(symmetry_aware=loss == "sym"), progress=True)
+        run = args.work / f"run-{stamp}-{variant}"
+        t0 = time.perf_counter()
+        res = train(source, run, mcfg, tcfg)
+        seconds = time.perf_counter() - t0
+        from every9d.model.runs import load_model
+
+        report = evaluate(gt_test, predict(load_model(run), test_batches()))
+        label = {"points": "image+points", "image": "image only"}[points] + f", {'symmetry-aware' if loss == 'sym' else 'plain'} loss"
+        rows.append(summarize(label, report, seconds))
+        print(f"{label}: {format_parameters(count_parameters(load_model(run)))}; final train loss {res.last['loss']:.3f}")
+        (run / "report.json").write_text(json.dumps(report.to_dict(), indent=1))
+        print(report.table())
+
+    base_row = rows[0]
+    print(f"\n{args.steps} steps x batch {args.batch_size}, crops {args.crop} px, lr {args.lr:g} (x0.98 every "
+          f"{args.decay_every}), gradient clip {args.grad_clip:g}, {args.threads} thread(s); test = unseen videos; "
+          "accuracies and IoU in %")
+    head = f"{'variant':50s} {'Acc30':>6s} {'Acc30s':>6s} {'IoUs':>6s} {'med s':>6s} {'sym:Acc30s':>10s} " \
+           f"{'sym:Acc30':>9s} {'id:Acc30s':>9s} {'train s':>8s}"
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        print(f"{r['variant']:50s} {100 * r['acc30']:6.1f} {100 * r['acc30_sym']:6.1f} {100 * r['iou3d_sym']:6.1f} "
+              f"{r['median_sym_deg']:6.1f} {100 * r['acc30_sym_symmetric']:10.1f} {100 * r['acc30_plain_symmetric']:9.1f} "
+              f"{100 * r['acc30_sym_identity']:9.1f} {r['seconds']:8.0f}")
+    for r in rows[1:]:
+        print(f"{r['variant']}: Acc@30 sym {100 * (r['acc30_sym'] - base_row['acc30_sym']):+.1f} points, "
+              f"3D IoU sym {100 * (r['iou3d_sym'] - base_row['iou3d_sym']):+.1f} points vs the trivial baseline")
+    if args.out:
+        args.out.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
