@@ -51,13 +51,14 @@ def synthetic_data(args):
     import synthetic_samples as ss
     from every9d.data.synthetic import SynthConfig, generate_world
 
-    world = args.work / f"world_{len(args.categories)}c_{args.videos}v_{args.frames}f_{args.render}px"
+    world = args.work / f"world_{len(args.categories)}c_{args.videos}v_{args.frames}f_{args.render}px_s{args.world_seed}"
     if not (world / "world.json").exists():
         t0 = time.perf_counter()
         generate_world(world, SynthConfig(categories=tuple(args.categories), videos_per_category=args.videos,
-                                          frames=args.frames, size=args.render, n_bad=0, seed=args.seed, workers=1))
+                                          frames=args.frames, size=args.render, n_bad=0, seed=args.world_seed,
+                                          workers=1))
         print(f"rendered {len(args.categories) * args.videos} videos in {time.perf_counter() - t0:.0f} s")
-    samples = ss.world_samples(world, test_videos=1, max_size=args.crop)
+    samples = ss.world_samples(world, test_videos=args.test_videos, max_size=args.crop)
     train = [s for s in samples if s["split"] == "train"]
     test = [s for s in samples if s["split"] == "test"]
     full = ss.collate(train, args.crop)
@@ -82,13 +83,13 @@ def summarize(name: str, report, seconds: float | None) -> dict:
     from every9d.orientation.symmetry import group_for
 
     o = report.overall
-    sym = [m for c, m in report.per_category.items() if group_for(c).kind != "identity"]
-    ident = [m for c, m in report.per_category.items() if group_for(c).kind == "identity"]
-    mean = lambda ms, k: float(np.mean([m[k] for m in ms])) if ms else float("nan")  # noqa: E731
-    return {"variant": name, "acc30": o["acc30"], "acc30_sym": o["acc30_sym"], "iou3d_sym": o["iou3d_sym"],
-            "median_sym_deg": o["median_err_sym_deg"], "acc30_sym_symmetric": mean(sym, "acc30_sym"),
-            "acc30_sym_identity": mean(ident, "acc30_sym"), "acc30_plain_symmetric": mean(sym, "acc30"),
-            "seconds": seconds}
+    kinds = {"identity": ("identity",), "discrete": ("C2", "D2"), "continuous": ("Cinf", "Cinf+flip", "SO3")}
+    row = {"variant": name, "acc30": o["acc30"], "acc30_sym": o["acc30_sym"], "iou3d_sym": o["iou3d_sym"],
+           "median_sym_deg": o["median_err_sym_deg"], "seconds": seconds}
+    for label, ks in kinds.items():
+        ms = [m for c, m in report.per_category.items() if group_for(c).kind in ks]
+        row[f"acc30_sym_{label}"] = float(np.mean([m["acc30_sym"] for m in ms])) if ms else float("nan")
+    return row
 
 
 def main() -> None:
@@ -96,7 +97,9 @@ def main() -> None:
     ap.add_argument("--data", type=Path, help="an export directory (shards/, gt/) instead of the synthetic world")
     ap.add_argument("--work", type=Path, default=Path("/tmp/every9d_bench_model"), help="cache of the rendered world and runs")
     ap.add_argument("--categories", nargs="+", default=list(DEFAULT_CATEGORIES))
-    ap.add_argument("--videos", type=int, default=6, help="videos per category (the last one is the test split)")
+    ap.add_argument("--videos", type=int, default=8, help="videos per category")
+    ap.add_argument("--test-videos", type=int, default=2, help="the last videos of each category form the test split")
+    ap.add_argument("--world-seed", type=int, default=0, help="seed of the rendered world")
     ap.add_argument("--frames", type=int, default=16)
     ap.add_argument("--render", type=int, default=128, help="rendered image size")
     ap.add_argument("--crop", type=int, default=96, help="crop side (collate size and encoder input)")
@@ -106,7 +109,7 @@ def main() -> None:
     ap.add_argument("--grad-clip", type=float, default=1.0, help="gradient-norm clipping (0: off)")
     ap.add_argument("--decay-every", type=int, default=100, help="steps per 0.98 decay of the learning rate")
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="seed of initialisation, batch order and point sampling")
     ap.add_argument("--variants", nargs="*", default=["points-sym", "points-plain", "image-sym"],
                     choices=["points-sym", "points-plain", "image-sym", "image-plain"])
     ap.add_argument("--out", type=Path, help="write the table as JSON here")
@@ -157,14 +160,16 @@ def main() -> None:
     print(f"\n{args.steps} steps x batch {args.batch_size}, crops {args.crop} px, lr {args.lr:g} (x0.98 every "
           f"{args.decay_every}), gradient clip {args.grad_clip:g}, {args.threads} thread(s); test = unseen videos; "
           "accuracies and IoU in %")
-    head = f"{'variant':50s} {'Acc30':>6s} {'Acc30s':>6s} {'IoUs':>6s} {'med s':>6s} {'sym:Acc30s':>10s} " \
-           f"{'sym:Acc30':>9s} {'id:Acc30s':>9s} {'train s':>8s}"
+    head = f"{'variant':50s} {'Acc30':>6s} {'Acc30s':>6s} {'IoUs':>6s} {'med s':>6s} {'id':>6s} {'C2/D2':>6s} " \
+           f"{'cont.':>6s} {'train s':>8s}"
     print(head)
     print("-" * len(head))
     for r in rows:
         print(f"{r['variant']:50s} {100 * r['acc30']:6.1f} {100 * r['acc30_sym']:6.1f} {100 * r['iou3d_sym']:6.1f} "
-              f"{r['median_sym_deg']:6.1f} {100 * r['acc30_sym_symmetric']:10.1f} {100 * r['acc30_plain_symmetric']:9.1f} "
-              f"{100 * r['acc30_sym_identity']:9.1f} {r['seconds']:8.0f}")
+              f"{r['median_sym_deg']:6.1f} {100 * r['acc30_sym_identity']:6.1f} {100 * r['acc30_sym_discrete']:6.1f} "
+              f"{100 * r['acc30_sym_continuous']:6.1f} {r['seconds']:8.0f}")
+    print("Acc30 = plain Acc@30, Acc30s / IoUs / med s = symmetry-aware Acc@30, 3D IoU and median error (deg), means "
+          "over categories; id, C2/D2, cont. = Acc30s over the categories of the identity, discrete and continuous groups")
     for r in rows[1:]:
         print(f"{r['variant']}: Acc@30 sym {100 * (r['acc30_sym'] - base_row['acc30_sym']):+.1f} points, "
               f"3D IoU sym {100 * (r['iou3d_sym'] - base_row['iou3d_sym']):+.1f} points vs the trivial baseline")
