@@ -47,7 +47,27 @@ class ShuffledBatches:
             yield {k: (v[t] if hasattr(v, "shape") else [v[j] for j in idx]) for k, v in self.full.items()}
 
 
+def ambiguous_labels(samples: list[dict], seed: int) -> list[dict]:
+    """Each video's labels turned by one random element of its category's symmetry group, the same for all
+    its frames: what annotators of real videos give when a rule leaves an axis free (a bottle's front is
+    wherever they put it). The synthetic world's own labels are consistent across instances instead."""
+    from every9d.geometry.rotations import random_rotations
+    from every9d.orientation.symmetry import group_from_name
+
+    rng = np.random.default_rng([seed, 77])
+    turn: dict[str, np.ndarray] = {}
+    out = []
+    for s in samples:
+        if s["video_id"] not in turn:
+            g = group_from_name(s["symmetry"])
+            E = None if g.kind == "SO3" else (g.elements(360) if g.continuous else g.cube_elements())
+            turn[s["video_id"]] = random_rotations(1, rng)[0] if E is None else E[rng.integers(len(E))]
+        out.append({**s, "R": (np.asarray(s["R"]) @ turn[s["video_id"]]).tolist()})
+    return out
+
+
 def synthetic_data(args):
+    """{"consistent": (source, gt_train), "ambiguous": (...)}, test batches, gt_test."""
     import synthetic_samples as ss
     from every9d.data.synthetic import SynthConfig, generate_world
 
@@ -61,13 +81,15 @@ def synthetic_data(args):
     samples = ss.world_samples(world, test_videos=args.test_videos, max_size=args.crop)
     train = [s for s in samples if s["split"] == "train"]
     test = [s for s in samples if s["split"] == "test"]
-    full = ss.collate(train, args.crop)
-    full["image_id"] = [f"{s['video_id']}/{s['frame']}" for s in train]
-    source = ShuffledBatches(full, args.batch_size, args.seed)
+    regimes = {}
+    for regime, labelled in (("consistent", train), ("ambiguous", ambiguous_labels(train, args.world_seed))):
+        full = ss.collate(labelled, args.crop)
+        full["image_id"] = [f"{s['video_id']}/{s['frame']}" for s in labelled]
+        regimes[regime] = (ShuffledBatches(full, args.batch_size, args.seed), ss.gt_records(labelled))
     test_batches = ss.make_batches(test, 32, args.crop)
     print(f"world {world.name}: {len(train)} train crops, {len(test)} test crops "
           f"({len({s['video_id'] for s in test})} unseen test videos)")
-    return source, lambda: test_batches, ss.gt_records(train), ss.gt_records(test)
+    return regimes, lambda: test_batches, ss.gt_records(test)
 
 
 def export_data(args):
@@ -76,7 +98,8 @@ def export_data(args):
 
     source = ExportData(str(args.data), "train", args.batch_size, args.crop, args.seed)
     test = lambda: export_batches(args.data, "test", 32, args.crop)  # noqa: E731
-    return source, test, load_records(args.data / "gt" / "train.jsonl"), load_records(args.data / "gt" / "test.jsonl")
+    regimes = {"as exported": (source, load_records(args.data / "gt" / "train.jsonl"))}
+    return regimes, test, load_records(args.data / "gt" / "test.jsonl")
 
 
 def summarize(name: str, report, seconds: float | None) -> dict:
@@ -112,6 +135,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="seed of initialisation, batch order and point sampling")
     ap.add_argument("--variants", nargs="*", default=["points-sym", "points-plain", "image-sym"],
                     choices=["points-sym", "points-plain", "image-sym", "image-plain"])
+    ap.add_argument("--ambiguous-variants", nargs="*", default=["points-sym", "points-plain"],
+                    choices=["points-sym", "points-plain", "image-sym", "image-plain"],
+                    help="variants also trained on labels turned per video by a random symmetry (synthetic only)")
     ap.add_argument("--out", type=Path, help="write the table as JSON here")
     args = ap.parse_args()
 
@@ -122,57 +148,66 @@ def main() -> None:
     from every9d.model.config import LossConfig, TrainConfig, tiny_model_config
     from every9d.model.inference import predict
     from every9d.model.network import count_parameters, format_parameters
+    from every9d.model.runs import load_model
     from every9d.model.training import train
 
     torch.set_num_threads(args.threads)
     args.work.mkdir(parents=True, exist_ok=True)
-    source, test_batches, gt_train, gt_test = export_data(args) if args.data else synthetic_data(args)
+    regimes, test_batches, gt_test = export_data(args) if args.data else synthetic_data(args)
+    plan = [(r, args.variants if r != "ambiguous" else args.ambiguous_variants) for r in regimes]
 
     rows = []
-    t0 = time.perf_counter()
-    base = MeanPoseBaseline.fit(gt_train)
-    rows.append(summarize("mean pose of the train split (trivial baseline)", evaluate(gt_test, base.predict(gt_test)),
-                          time.perf_counter() - t0))
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    for variant in args.variants:
-        points, loss = variant.split("-")
-        mcfg = tiny_model_config(image_size=args.crop)
-        mcfg.points.enabled = points == "points"
-        mcfg.encoder.cache_size = 1_000_000  # frozen encoder, crops not augmented: encode each crop once
-        tcfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, decay_every=args.decay_every,
-                           checkpoint_every=args.steps, seed=args.seed, device="cpu", crop_size=args.crop,
-                           grad_clip=args.grad_clip,
-                           loss=LossConfig(symmetry_aware=loss == "sym"), progress=True)
-        run = args.work / f"run-{stamp}-{variant}"
+    for regime, variants in plan:
+        if not variants and regime == "ambiguous":
+            continue
+        source, gt_train = regimes[regime]
         t0 = time.perf_counter()
-        res = train(source, run, mcfg, tcfg)
-        seconds = time.perf_counter() - t0
-        from every9d.model.runs import load_model
+        base = MeanPoseBaseline.fit(gt_train)
+        rows.append(summarize(f"[{regime}] mean pose of the train split (trivial)",
+                              evaluate(gt_test, base.predict(gt_test)), time.perf_counter() - t0))
+        for variant in variants:
+            points, loss = variant.split("-")
+            mcfg = tiny_model_config(image_size=args.crop)
+            mcfg.points.enabled = points == "points"
+            mcfg.encoder.cache_size = 1_000_000  # frozen encoder, crops not augmented: encode each crop once
+            tcfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, decay_every=args.decay_every,
+                               checkpoint_every=args.steps, seed=args.seed, device="cpu", crop_size=args.crop,
+                               grad_clip=args.grad_clip, loss=LossConfig(symmetry_aware=loss == "sym"), progress=True)
+            run = args.work / f"run-{stamp}-{regime.replace(' ', '_')}-{variant}"
+            t0 = time.perf_counter()
+            res = train(source, run, mcfg, tcfg)
+            seconds = time.perf_counter() - t0
+            report = evaluate(gt_test, predict(load_model(run), test_batches()))
+            label = f"[{regime}] " + {"points": "image+points", "image": "image only"}[points] + \
+                f", {'symmetry-aware' if loss == 'sym' else 'plain'} loss"
+            rows.append(summarize(label, report, seconds))
+            print(f"{label}: {format_parameters(count_parameters(load_model(run)))}; final train loss {res.last['loss']:.3f}")
+            (run / "report.json").write_text(json.dumps(report.to_dict(), indent=1))
+            print(report.table())
 
-        report = evaluate(gt_test, predict(load_model(run), test_batches()))
-        label = {"points": "image+points", "image": "image only"}[points] + f", {'symmetry-aware' if loss == 'sym' else 'plain'} loss"
-        rows.append(summarize(label, report, seconds))
-        print(f"{label}: {format_parameters(count_parameters(load_model(run)))}; final train loss {res.last['loss']:.3f}")
-        (run / "report.json").write_text(json.dumps(report.to_dict(), indent=1))
-        print(report.table())
-
-    base_row = rows[0]
     print(f"\n{args.steps} steps x batch {args.batch_size}, crops {args.crop} px, lr {args.lr:g} (x0.98 every "
           f"{args.decay_every}), gradient clip {args.grad_clip:g}, {args.threads} thread(s); test = unseen videos; "
           "accuracies and IoU in %")
-    head = f"{'variant':50s} {'Acc30':>6s} {'Acc30s':>6s} {'IoUs':>6s} {'med s':>6s} {'id':>6s} {'C2/D2':>6s} " \
+    head = f"{'variant':60s} {'Acc30':>6s} {'Acc30s':>6s} {'IoUs':>6s} {'med s':>6s} {'id':>6s} {'C2/D2':>6s} " \
            f"{'cont.':>6s} {'train s':>8s}"
     print(head)
     print("-" * len(head))
     for r in rows:
-        print(f"{r['variant']:50s} {100 * r['acc30']:6.1f} {100 * r['acc30_sym']:6.1f} {100 * r['iou3d_sym']:6.1f} "
+        print(f"{r['variant']:60s} {100 * r['acc30']:6.1f} {100 * r['acc30_sym']:6.1f} {100 * r['iou3d_sym']:6.1f} "
               f"{r['median_sym_deg']:6.1f} {100 * r['acc30_sym_identity']:6.1f} {100 * r['acc30_sym_discrete']:6.1f} "
               f"{100 * r['acc30_sym_continuous']:6.1f} {r['seconds']:8.0f}")
     print("Acc30 = plain Acc@30, Acc30s / IoUs / med s = symmetry-aware Acc@30, 3D IoU and median error (deg), means "
           "over categories; id, C2/D2, cont. = Acc30s over the categories of the identity, discrete and continuous groups")
-    for r in rows[1:]:
-        print(f"{r['variant']}: Acc@30 sym {100 * (r['acc30_sym'] - base_row['acc30_sym']):+.1f} points, "
-              f"3D IoU sym {100 * (r['iou3d_sym'] - base_row['iou3d_sym']):+.1f} points vs the trivial baseline")
+    base = {}
+    for r in rows:
+        regime = r["variant"].split("]")[0] + "]"
+        if "trivial" in r["variant"]:
+            base[regime] = r
+            continue
+        b = base[regime]
+        print(f"{r['variant']}: Acc@30 sym {100 * (r['acc30_sym'] - b['acc30_sym']):+.1f} points, "
+              f"3D IoU sym {100 * (r['iou3d_sym'] - b['iou3d_sym']):+.1f} points vs the trivial baseline")
     if args.out:
         args.out.write_text(json.dumps(rows, indent=1))
 

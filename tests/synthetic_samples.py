@@ -95,9 +95,9 @@ def collate(samples: list[dict], size: int) -> dict:
     rgbs, depths, masks, Ks = [], [], [], []
     for s in samples:
         side = s["rgb"].shape[0]
-        rgb = torch.from_numpy(np.ascontiguousarray(s["rgb"])).permute(2, 0, 1).float()[None] / 255.0
-        depth = torch.from_numpy(np.ascontiguousarray(s["depth"]))[None, None]
-        mask = torch.from_numpy(np.ascontiguousarray(s["mask"])).float()[None, None]
+        rgb = torch.from_numpy(np.array(s["rgb"])).permute(2, 0, 1).float()[None] / 255.0  # copies: PIL arrays are read-only
+        depth = torch.from_numpy(np.array(s["depth"]))[None, None]
+        mask = torch.from_numpy(np.array(s["mask"])).float()[None, None]
         if side != size:
             rgb = F.interpolate(rgb, size=(size, size), mode="bilinear", align_corners=False, antialias=side > size)
             depth = F.interpolate(depth, size=(size, size), mode="nearest")
