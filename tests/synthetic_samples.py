@@ -33,12 +33,13 @@ def crop(a: np.ndarray, box) -> np.ndarray:
     out = np.zeros((y1 - y0, x1 - x0) + a.shape[2:], dtype=a.dtype)
     sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
     if sx1 > sx0 and sy1 > sy0:
-        out[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = a[sy0:sy1, sx0:sx1]
+        out[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = a[sy0:sy1, sx0:sx1]
     return out
 
 
-def world_samples(root: Path, test_videos: int = 1, frames: int | None = None, max_size: int | None = 96,
-                  margin: float = 0.15) -> list[dict]:
+def world_samples(
+    root: Path, test_videos: int = 1, frames: int | None = None, max_size: int | None = 96, margin: float = 0.15
+) -> list[dict]:
     """Per-frame sample dicts (SAMPLES.md loader output) of every good video of a synthetic world.
 
     The last `test_videos` videos of each category are the test split; `frames` spreads that many
@@ -54,7 +55,7 @@ def world_samples(root: Path, test_videos: int = 1, frames: int | None = None, m
     by_cat: dict[str, list] = {}
     for s in seqs:
         by_cat.setdefault(s.category, []).append(s.video_id)
-    test = {v for vids in by_cat.values() for v in vids[len(vids) - test_videos:]}
+    test = {v for vids in by_cat.values() for v in vids[len(vids) - test_videos :]}
     out = []
     for seq in seqs:
         sub = seq.sample(frames)
@@ -76,14 +77,29 @@ def world_samples(root: Path, test_videos: int = 1, frames: int | None = None, m
                 c_mask = np.asarray(Image.fromarray(c_mask).resize((max_size, max_size), Image.NEAREST))
                 K[:2] *= f
             frame = int(sub.frame_numbers[i])
-            out.append({
-                "key": f"{seq.video_id}/{frame:06d}", "rgb": c_rgb, "depth": c_depth.astype(np.float32),
-                "mask": c_mask.astype(bool), "video_id": seq.video_id, "frame": frame, "category": seq.category,
-                "rule": rule_for(seq.category).text, "symmetry": group_for(seq.category).name, "K": K.tolist(),
-                "R": pose.R.tolist(), "t": pose.t.tolist(), "extent": pose.extent.tolist(), "crop_box": list(box),
-                "image_size": [cam.width, cam.height], "depth_scale": 1.0, "has_depth": True,
-                "split": "test" if seq.video_id in test else "train", "schema_version": 1,
-            })
+            out.append(
+                {
+                    "key": f"{seq.video_id}/{frame:06d}",
+                    "rgb": c_rgb,
+                    "depth": c_depth.astype(np.float32),
+                    "mask": c_mask.astype(bool),
+                    "video_id": seq.video_id,
+                    "frame": frame,
+                    "category": seq.category,
+                    "rule": rule_for(seq.category).text,
+                    "symmetry": group_for(seq.category).name,
+                    "K": K.tolist(),
+                    "R": pose.R.tolist(),
+                    "t": pose.t.tolist(),
+                    "extent": pose.extent.tolist(),
+                    "crop_box": list(box),
+                    "image_size": [cam.width, cam.height],
+                    "depth_scale": 1.0,
+                    "has_depth": True,
+                    "split": "test" if seq.video_id in test else "train",
+                    "schema_version": 1,
+                }
+            )
     return out
 
 
@@ -95,7 +111,9 @@ def collate(samples: list[dict], size: int) -> dict:
     rgbs, depths, masks, Ks = [], [], [], []
     for s in samples:
         side = s["rgb"].shape[0]
-        rgb = torch.from_numpy(np.array(s["rgb"])).permute(2, 0, 1).float()[None] / 255.0  # copies: PIL arrays are read-only
+        rgb = (
+            torch.from_numpy(np.array(s["rgb"])).permute(2, 0, 1).float()[None] / 255.0
+        )  # copies: PIL arrays are read-only
         depth = torch.from_numpy(np.array(s["depth"]))[None, None]
         mask = torch.from_numpy(np.array(s["mask"])).float()[None, None]
         if side != size:
@@ -110,11 +128,17 @@ def collate(samples: list[dict], size: int) -> dict:
         Ks.append(torch.from_numpy(K).float())
     f32 = lambda key: torch.tensor(np.array([s[key] for s in samples]), dtype=torch.float32)  # noqa: E731
     return {
-        "rgb": torch.cat(rgbs), "depth": torch.cat(depths), "mask": torch.cat(masks), "K": torch.stack(Ks),
-        "R": f32("R"), "t": f32("t"), "extent": f32("extent"),
+        "rgb": torch.cat(rgbs),
+        "depth": torch.cat(depths),
+        "mask": torch.cat(masks),
+        "K": torch.stack(Ks),
+        "R": f32("R"),
+        "t": f32("t"),
+        "extent": f32("extent"),
         "has_depth": torch.tensor([bool(s["has_depth"]) for s in samples]),
         "has_translation": torch.ones(len(samples), dtype=torch.bool),
-        "category": [s["category"] for s in samples], "symmetry": [s["symmetry"] for s in samples],
+        "category": [s["category"] for s in samples],
+        "symmetry": [s["symmetry"] for s in samples],
         "key": [s["key"] for s in samples],
     }
 
@@ -126,7 +150,7 @@ def make_batches(samples: list[dict], batch_size: int, size: int, seed: int | No
         order = np.random.default_rng(seed).permutation(len(samples))
     out = []
     for i in range(0, len(order), batch_size):
-        chunk = [samples[j] for j in order[i:i + batch_size]]
+        chunk = [samples[j] for j in order[i : i + batch_size]]
         b = collate(chunk, size)
         b["image_id"] = [f"{s['video_id']}/{s['frame']}" for s in chunk]
         out.append(b)
@@ -135,14 +159,33 @@ def make_batches(samples: list[dict], batch_size: int, size: int, seed: int | No
 
 def gt_records(samples: list[dict]) -> list[dict]:
     """Evaluator ground truth of the samples (as the export's gt/*.jsonl)."""
-    return [{"image_id": f"{s['video_id']}/{s['frame']}", "category": s["category"], "R": s["R"], "t": s["t"],
-             "extent": s["extent"]} for s in samples]
+    return [
+        {
+            "image_id": f"{s['video_id']}/{s['frame']}",
+            "category": s["category"],
+            "R": s["R"],
+            "t": s["t"],
+            "extent": s["extent"],
+        }
+        for s in samples
+    ]
 
 
 def tiny_world(root: Path, categories=("mug", "bottle"), videos: int = 2, frames: int = 6, size: int = 64) -> Path:
     from every9d.data.synthetic import SynthConfig, generate_world
 
     if not (root / "world.json").exists():
-        generate_world(root, SynthConfig(categories=tuple(categories), videos_per_category=videos, frames=frames,
-                                         size=size, n_bad=0, clutter=False, shadows=False, progress=False))
+        generate_world(
+            root,
+            SynthConfig(
+                categories=tuple(categories),
+                videos_per_category=videos,
+                frames=frames,
+                size=size,
+                n_bad=0,
+                clutter=False,
+                shadows=False,
+                progress=False,
+            ),
+        )
     return root

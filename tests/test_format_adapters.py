@@ -60,8 +60,17 @@ def test_imagenet3d_annotations_round_trip(tmp_path):
     objs = []
     for R in Rs:
         az, el, th = imagenet3d.viewpoint_from_cam_from_obj(R)
-        objs.append({"azimuth": float(az), "elevation": float(el), "theta": float(th), "distance": 5.0,
-                     "object_status": "status_good", "bbox": np.array([1, 2, 30, 40]), "cad_index": 1})
+        objs.append(
+            {
+                "azimuth": float(az),
+                "elevation": float(el),
+                "theta": float(th),
+                "distance": 5.0,
+                "object_status": "status_good",
+                "bbox": np.array([1, 2, 30, 40]),
+                "cad_index": 1,
+            }
+        )
     objs.append({"azimuth": 0.1, "elevation": 0.2, "theta": 0.0, "distance": 0.0, "object_status": "status_good"})
     objs.append({"azimuth": 0.1, "elevation": 0.2, "theta": 0.0, "distance": 3.0, "object_status": "status_bad"})
     write_imagenet3d(tmp_path, "chair", "n03001627_17", objs)
@@ -90,8 +99,22 @@ def test_pascal3d_mat_annotations_round_trip(tmp_path):
     az, el, th = (np.degrees(v) for v in imagenet3d.viewpoint_from_cam_from_obj(R))
     dt = [("class", "O"), ("viewpoint", "O"), ("bbox", "O"), ("truncated", "O")]
     objects = np.zeros((1, 3), dtype=dt)
-    objects[0, 0] = ("car", {"azimuth": az, "elevation": el, "theta": th, "distance": 6.5, "focal": 1.0,
-                             "px": 250.0, "py": 180.0, "viewport": 3000.0, "azimuth_coarse": 0.0}, [1, 2, 3, 4], 0)
+    objects[0, 0] = (
+        "car",
+        {
+            "azimuth": az,
+            "elevation": el,
+            "theta": th,
+            "distance": 6.5,
+            "focal": 1.0,
+            "px": 250.0,
+            "py": 180.0,
+            "viewport": 3000.0,
+            "azimuth_coarse": 0.0,
+        },
+        [1, 2, 3, 4],
+        0,
+    )
     objects[0, 1] = ("car", {"azimuth_coarse": 90.0, "elevation_coarse": 0.0, "distance": 0.0}, [1, 2, 3, 4], 0)
     objects[0, 2] = ("person", np.zeros((0, 0)), [1, 2, 3, 4], 0)
     folder = tmp_path / "Annotations" / "car_pascal"
@@ -110,18 +133,28 @@ def write_bop_scene(root: Path, R_m2c, t_m2c_mm, info: dict, K) -> None:
     (root / "models" / "models_info.json").write_text(json.dumps({"3": info}))
     scene = root / "test" / "000301"
     scene.mkdir(parents=True, exist_ok=True)
-    (scene / "scene_gt.json").write_text(json.dumps({"0": [{"cam_R_m2c": np.asarray(R_m2c).reshape(-1).tolist(),
-                                                           "cam_t_m2c": list(t_m2c_mm), "obj_id": 3}]}))
-    (scene / "scene_camera.json").write_text(json.dumps({"0": {"cam_K": np.asarray(K).reshape(-1).tolist(),
-                                                               "depth_scale": 1.0}}))
+    (scene / "scene_gt.json").write_text(
+        json.dumps(
+            {"0": [{"cam_R_m2c": np.asarray(R_m2c).reshape(-1).tolist(), "cam_t_m2c": list(t_m2c_mm), "obj_id": 3}]}
+        )
+    )
+    (scene / "scene_camera.json").write_text(
+        json.dumps({"0": {"cam_K": np.asarray(K).reshape(-1).tolist(), "depth_scale": 1.0}})
+    )
 
 
 def test_bop_ground_truth_gives_the_model_box_in_every9d_axes(tmp_path):
-    rng = np.random.default_rng(0)
     R_m2c = random_rotations(1, 11)[0]
     t_m2c = np.array([12.0, -30.0, 480.0])
-    info = {"diameter": 220.0, "min_x": -40.0, "min_y": -100.0, "min_z": -12.0, "size_x": 90.0, "size_y": 210.0,
-            "size_z": 30.0}
+    info = {
+        "diameter": 220.0,
+        "min_x": -40.0,
+        "min_y": -100.0,
+        "min_z": -12.0,
+        "size_x": 90.0,
+        "size_y": 210.0,
+        "size_z": 30.0,
+    }
     A = np.array([[0.0, 1, 0], [-1, 0, 0], [0, 0, 1]])  # LEFT = model +y, BACK = -x, TOP = +z
     root = tmp_path / "handal_dataset_spatulas"
     write_bop_scene(root, R_m2c, t_m2c, info, np.diag([600.0, 600.0, 1.0]))
@@ -193,9 +226,15 @@ def write_pbdata(path: Path, frames: list[tuple[int, np.ndarray, np.ndarray]], c
     obj = _i32(1, 0) + _str(2, category) + _i32(3, 1)
     body = _msg(1, obj)
     for fid, kp3, kp2 in frames:
-        kps = b"".join(_msg(2, _i32(1, i) + _msg(2, _f32(1, p[0]) + _f32(2, p[1]) + _f32(3, p[2]))
-                            + _msg(3, _f32(1, q[0]) + _f32(2, q[1]) + _f32(3, 1.0)))
-                       for i, (p, q) in enumerate(zip(kp3, kp2)))
+        kps = b"".join(
+            _msg(
+                2,
+                _i32(1, i)
+                + _msg(2, _f32(1, p[0]) + _f32(2, p[1]) + _f32(3, p[2]))
+                + _msg(3, _f32(1, q[0]) + _f32(2, q[1]) + _f32(3, 1.0)),
+            )
+            for i, (p, q) in enumerate(zip(kp3, kp2))
+        )
         ann = _i32(1, 0) + kps + _f32(3, visibility)
         cam = _field(3, 2, _varint(64) + struct.pack("<16f", *np.eye(4).reshape(-1)))  # packed transform
         body += _msg(2, _i32(1, fid) + _msg(2, ann) + _msg(3, cam) + _field(4, 1, struct.pack("<d", 0.5 * fid)))
@@ -261,13 +300,23 @@ def test_orient_anything_round_trip_and_files(tmp_path):
     az, po, ro = orient_anything.angles_from_cam_from_obj(Rs)
     assert az.min() >= 0 and az.max() < 360 and np.abs(po).max() <= 90
     np.testing.assert_allclose(orient_anything.cam_from_obj(az, po, ro), Rs, atol=1e-9)
-    rows = [{"image_id": f"img{i}", "category": "mug", "azimuth": float(a), "polar": float(p), "rotation": float(r),
-             "confidence": 0.9} for i, (a, p, r) in enumerate(zip(az[:3], po[:3], ro[:3]))]
+    rows = [
+        {
+            "image_id": f"img{i}",
+            "category": "mug",
+            "azimuth": float(a),
+            "polar": float(p),
+            "rotation": float(r),
+            "confidence": 0.9,
+        }
+        for i, (a, p, r) in enumerate(zip(az[:3], po[:3], ro[:3]))
+    ]
     (tmp_path / "oa.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     conv = orient_anything.read_predictions(tmp_path / "oa.jsonl")
     np.testing.assert_allclose([r["R"] for r in conv.records], Rs[:3], atol=1e-9)
-    lines = ["image_id,azimuth,elevation,rotation"] + [f"{r['image_id']},{r['azimuth']!r},{r['polar']!r},{r['rotation']!r}"
-                                                       for r in rows]
+    lines = ["image_id,azimuth,elevation,rotation"] + [
+        f"{r['image_id']},{r['azimuth']!r},{r['polar']!r},{r['rotation']!r}" for r in rows
+    ]
     (tmp_path / "oa.csv").write_text("\n".join(lines) + "\n")
     csv_conv = orient_anything.read_predictions(tmp_path / "oa.csv", category="mug")
     np.testing.assert_allclose([r["R"] for r in csv_conv.records], Rs[:3], atol=1e-9)
@@ -280,8 +329,13 @@ def test_convert_cli_output_is_read_by_every9d_eval(tmp_path, capsys):
     from every9d.cli.app import main
 
     root = tmp_path / "handal_dataset_mugs"
-    write_bop_scene(root, random_rotations(1, 2)[0], [0.0, 0.0, 400.0], {"min_x": -40.0, "min_y": -50.0, "min_z": -45.0,
-                    "size_x": 80.0, "size_y": 120.0, "size_z": 90.0}, np.eye(3))
+    write_bop_scene(
+        root,
+        random_rotations(1, 2)[0],
+        [0.0, 0.0, 400.0],
+        {"min_x": -40.0, "min_y": -50.0, "min_z": -45.0, "size_x": 80.0, "size_y": 120.0, "size_z": 90.0},
+        np.eye(3),
+    )
 
     def run(*args):
         try:
@@ -292,7 +346,9 @@ def test_convert_cli_output_is_read_by_every9d_eval(tmp_path, capsys):
 
     assert run("convert", "handal", root, "--out", tmp_path / "gt.jsonl") == 0
     assert "1 records" in capsys.readouterr().out
-    assert run("eval", "--gt", tmp_path / "gt.jsonl", "--pred", tmp_path / "gt.jsonl", "--out", tmp_path / "r.json") == 0
+    assert (
+        run("eval", "--gt", tmp_path / "gt.jsonl", "--pred", tmp_path / "gt.jsonl", "--out", tmp_path / "r.json") == 0
+    )
     overall = json.loads((tmp_path / "r.json").read_text())["overall"]
     assert overall["acc30_sym"] == 1.0 and overall["iou3d_sym"] == pytest.approx(1.0)
     assert run("convert", "handal", tmp_path / "nowhere", "--out", tmp_path / "x.jsonl", "--category", "mugs") == 2

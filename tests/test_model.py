@@ -19,7 +19,7 @@ from every9d.errors import InputError  # noqa: E402
 from every9d.geometry.rotations import random_rotations, rotation_about  # noqa: E402
 from every9d.model import fusion, points  # noqa: E402
 from every9d.model.config import LossConfig, ModelConfig, TrainConfig, tiny_model_config  # noqa: E402
-from every9d.model.losses import geodesic, pose_loss, rotation_angles  # noqa: E402
+from every9d.model.losses import pose_loss, rotation_angles  # noqa: E402
 from every9d.model.network import PoseNet, count_parameters, format_parameters, rotation_from_6d  # noqa: E402
 from every9d.orientation.symmetry import SymmetryGroup  # noqa: E402
 
@@ -57,10 +57,16 @@ def test_point_normalisation_round_trip_and_clamp():
     np.testing.assert_allclose(scale.numpy(), (q[1] - q[0]).mean(-1), rtol=1e-12)
     assert float(p.norm(dim=-1).max()) <= 3.0 + 1e-9 and abs(float(p[0, 0].norm()) - 3.0) < 1e-9
     inside = (P - center[:, None]).norm(dim=-1) / scale[:, None] <= 3.0
-    back, _ = fusion.denormalize(p.reshape(-1, 3), torch.ones(len(p.reshape(-1, 3)), 3, dtype=torch.float64),
-                                 center.repeat_interleave(501, 0), scale.repeat_interleave(501))
+    back, _ = fusion.denormalize(
+        p.reshape(-1, 3),
+        torch.ones(len(p.reshape(-1, 3)), 3, dtype=torch.float64),
+        center.repeat_interleave(501, 0),
+        scale.repeat_interleave(501),
+    )
     np.testing.assert_allclose(back.reshape(P.shape)[inside].numpy(), P[inside].numpy(), atol=1e-12)
-    _, e = fusion.denormalize(torch.zeros(3, 3, dtype=torch.float64), torch.ones(3, 3, dtype=torch.float64), center, scale)
+    _, e = fusion.denormalize(
+        torch.zeros(3, 3, dtype=torch.float64), torch.ones(3, 3, dtype=torch.float64), center, scale
+    )
     np.testing.assert_allclose(e.numpy(), scale[:, None].expand(3, 3).numpy())
 
 
@@ -100,7 +106,10 @@ def test_submanifold_conv_equals_dense_conv3d_at_occupied_voxels():
 
 def test_point_rope_scores_depend_only_on_relative_position():
     g = torch.Generator().manual_seed(1)
-    q, k = torch.randn(2, 10, 12, generator=g, dtype=torch.float64), torch.randn(2, 10, 12, generator=g, dtype=torch.float64)
+    q, k = (
+        torch.randn(2, 10, 12, generator=g, dtype=torch.float64),
+        torch.randn(2, 10, 12, generator=g, dtype=torch.float64),
+    )
     pos = torch.randint(0, 50, (10, 3), generator=g)
     shift = torch.tensor([7, -3, 11])
     s1 = points.point_rope(q, pos, 100.0) @ points.point_rope(k, pos, 100.0).transpose(-1, -2)
@@ -152,19 +161,34 @@ def test_symmetric_rotation_loss_is_the_evaluators_error(group):
     np.testing.assert_allclose(plain, SymmetryGroup("identity").error(R_gt, R_pr), atol=2e-3)
 
 
-@pytest.mark.parametrize("group,S", [
-    ("Cinf(top)", rotation_about([0, 0, 1], 1.1)), ("C2(top)", rotation_about([0, 0, 1], np.pi)),
-    ("D2", rotation_about([1, 0, 0], np.pi)), ("Cinf+flip(left)", rotation_about([0, 1, 0], np.pi) @ rotation_about([1, 0, 0], 0.7)),
-])
+@pytest.mark.parametrize(
+    "group,S",
+    [
+        ("Cinf(top)", rotation_about([0, 0, 1], 1.1)),
+        ("C2(top)", rotation_about([0, 0, 1], np.pi)),
+        ("D2", rotation_about([1, 0, 0], np.pi)),
+        ("Cinf+flip(left)", rotation_about([0, 1, 0], np.pi) @ rotation_about([1, 0, 0], 0.7)),
+    ],
+)
 def test_symmetric_equivalent_has_zero_symmetric_loss_but_not_plain_loss(group, S):
     R_gt = torch.from_numpy(random_rotations(4, 3))
     R_eq = R_gt @ torch.from_numpy(S)
     R_eq.requires_grad_(True)
-    batch = {"R": R_gt, "t": torch.zeros(4, 3, dtype=torch.float64), "extent": torch.ones(4, 3, dtype=torch.float64),
-             "has_translation": torch.zeros(4, dtype=torch.bool), "symmetry": [group] * 4}
-    pred = {"R": R_eq, "t_n": torch.zeros(4, 3, dtype=torch.float64, requires_grad=True),
-            "e_n": torch.ones(4, 3, dtype=torch.float64), "center": torch.zeros(4, 3, dtype=torch.float64),
-            "scale": torch.ones(4, dtype=torch.float64), "geometry": torch.ones(4, dtype=torch.bool)}
+    batch = {
+        "R": R_gt,
+        "t": torch.zeros(4, 3, dtype=torch.float64),
+        "extent": torch.ones(4, 3, dtype=torch.float64),
+        "has_translation": torch.zeros(4, dtype=torch.bool),
+        "symmetry": [group] * 4,
+    }
+    pred = {
+        "R": R_eq,
+        "t_n": torch.zeros(4, 3, dtype=torch.float64, requires_grad=True),
+        "e_n": torch.ones(4, 3, dtype=torch.float64),
+        "center": torch.zeros(4, 3, dtype=torch.float64),
+        "scale": torch.ones(4, dtype=torch.float64),
+        "geometry": torch.ones(4, dtype=torch.bool),
+    }
     sym, terms = pose_loss(pred, batch, LossConfig(symmetry_aware=True))
     plain, _ = pose_loss(pred, batch, LossConfig(symmetry_aware=False))
     assert float(terms["rotation_deg"]) < 0.2
@@ -175,11 +199,21 @@ def test_symmetric_equivalent_has_zero_symmetric_loss_but_not_plain_loss(group, 
 
 def test_translation_and_size_losses_skip_orientation_only_samples():
     B = 4
-    batch = {"R": torch.eye(3).repeat(B, 1, 1), "t": torch.tensor([[0.0, 0, 1]] * 2 + [[99.0, 99, 99]] * 2),
-             "extent": torch.tensor([[1.0, 1, 1]] * 2 + [[50.0, 50, 50]] * 2),
-             "has_translation": torch.tensor([True, True, False, False]), "symmetry": ["identity"] * B}
-    pred = {"R": torch.eye(3).repeat(B, 1, 1), "t_n": torch.zeros(B, 3), "e_n": torch.ones(B, 3),
-            "center": torch.zeros(B, 3), "scale": torch.ones(B), "geometry": torch.ones(B, dtype=torch.bool)}
+    batch = {
+        "R": torch.eye(3).repeat(B, 1, 1),
+        "t": torch.tensor([[0.0, 0, 1]] * 2 + [[99.0, 99, 99]] * 2),
+        "extent": torch.tensor([[1.0, 1, 1]] * 2 + [[50.0, 50, 50]] * 2),
+        "has_translation": torch.tensor([True, True, False, False]),
+        "symmetry": ["identity"] * B,
+    }
+    pred = {
+        "R": torch.eye(3).repeat(B, 1, 1),
+        "t_n": torch.zeros(B, 3),
+        "e_n": torch.ones(B, 3),
+        "center": torch.zeros(B, 3),
+        "scale": torch.ones(B),
+        "geometry": torch.ones(B, dtype=torch.bool),
+    }
     _, terms = pose_loss(pred, batch, LossConfig())
     assert float(terms["translation"]) == pytest.approx(1 / 3) and float(terms["size"]) == pytest.approx(0.0)
 
@@ -200,8 +234,9 @@ def test_parameter_counts():
 
 # ---- training, checkpoints, prediction --------------------------------------------------------------
 def fast_cfg(**loss) -> tuple[ModelConfig, TrainConfig]:
-    return tiny_model_config(), TrainConfig(steps=2, batch_size=8, lr=2e-3, checkpoint_every=1000, progress=False,
-                                            loss=LossConfig(**loss), device="cpu")
+    return tiny_model_config(), TrainConfig(
+        steps=2, batch_size=8, lr=2e-3, checkpoint_every=1000, progress=False, loss=LossConfig(**loss), device="cpu"
+    )
 
 
 def test_training_lowers_the_loss_and_a_checkpoint_reloads_to_identical_predictions(tmp_path, batches):
@@ -319,8 +354,16 @@ def test_dino_encoder_from_a_local_folder(tmp_path, batches):
     from transformers import Dinov2Config, Dinov2Model
 
     torch.manual_seed(0)
-    Dinov2Model(Dinov2Config(hidden_size=24, num_hidden_layers=1, num_attention_heads=2, intermediate_size=32,
-                             patch_size=8, image_size=32)).save_pretrained(tmp_path / "dino")
+    Dinov2Model(
+        Dinov2Config(
+            hidden_size=24,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            intermediate_size=32,
+            patch_size=8,
+            image_size=32,
+        )
+    ).save_pretrained(tmp_path / "dino")
     cfg = tiny_model_config(backend="dinov2", path=str(tmp_path / "dino"), image_size=32)
     model = PoseNet(cfg)
     assert model.encoder.dim == 24 and model.encoder.stride == 8

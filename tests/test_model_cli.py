@@ -56,8 +56,25 @@ def export_dir(tmp_path, monkeypatch):
 
 def test_train_predict_eval(tmp_path, export_dir, capsys):
     run_dir = tmp_path / "run"
-    common = ["train", "--data", export_dir, "--out", run_dir, "--batch-size", 4, "--size", 64, "--device", "cpu",
-              "--tiny", "--image-size", 64, "--no-progress", "--lr", "1e-3"]
+    common = [
+        "train",
+        "--data",
+        export_dir,
+        "--out",
+        run_dir,
+        "--batch-size",
+        4,
+        "--size",
+        64,
+        "--device",
+        "cpu",
+        "--tiny",
+        "--image-size",
+        64,
+        "--no-progress",
+        "--lr",
+        "1e-3",
+    ]
     assert run(*common, "--steps", 3) == 0
     assert "parameters:" in capsys.readouterr().out
     assert run(*common, "--steps", 5) == 0  # resumes to 5 steps
@@ -68,8 +85,10 @@ def test_train_predict_eval(tmp_path, export_dir, capsys):
     assert "another training config (differs in loss.symmetry_aware)" in capsys.readouterr().err
 
     pred = tmp_path / "pred.jsonl"
-    assert run("predict", "--model", run_dir, "--data", export_dir, "--split", "test", "--out", pred,
-               "--device", "cpu") == 0
+    assert (
+        run("predict", "--model", run_dir, "--data", export_dir, "--split", "test", "--out", pred, "--device", "cpu")
+        == 0
+    )
     assert "every9d eval" in capsys.readouterr().out
     n_test = len((export_dir / "gt" / "test.jsonl").read_text().splitlines())
     assert len(pred.read_text().splitlines()) == n_test
@@ -79,15 +98,48 @@ def test_train_predict_eval(tmp_path, export_dir, capsys):
 
 
 def test_mixed_batches_from_the_cli(tmp_path, export_dir):
-    assert run("train", "--data", export_dir, "--second-data", export_dir, "--out", tmp_path / "mixed", "--steps", 1,
-               "--batch-size", 4, "--size", 64, "--device", "cpu", "--tiny", "--image-size", 64, "--no-progress") == 0
+    assert (
+        run(
+            "train",
+            "--data",
+            export_dir,
+            "--second-data",
+            export_dir,
+            "--out",
+            tmp_path / "mixed",
+            "--steps",
+            1,
+            "--batch-size",
+            4,
+            "--size",
+            64,
+            "--device",
+            "cpu",
+            "--tiny",
+            "--image-size",
+            64,
+            "--no-progress",
+        )
+        == 0
+    )
 
 
 def test_missing_loader_is_one_clear_error(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "every9d.export", None)  # as if the export package were absent
     (tmp_path / "e" / "shards").mkdir(parents=True)
-    code = run("train", "--data", tmp_path / "e", "--out", tmp_path / "r", "--steps", 1, "--tiny", "--device", "cpu",
-               "--no-progress")
+    code = run(
+        "train",
+        "--data",
+        tmp_path / "e",
+        "--out",
+        tmp_path / "r",
+        "--steps",
+        1,
+        "--tiny",
+        "--device",
+        "cpu",
+        "--no-progress",
+    )
     err = capsys.readouterr().err
     assert code == 2 and "every9d.export.loader" in err and "Traceback" not in err
 

@@ -10,12 +10,18 @@ import typer
 
 from every9d.errors import InputError
 
-convert_app = typer.Typer(help="Convert benchmark annotations (ImageNet3D, PASCAL3D+, HANDAL/BOP, Objectron) and "
-                          "Orient Anything outputs to the evaluator's JSONL.", no_args_is_help=True)
+convert_app = typer.Typer(
+    help="Convert benchmark annotations (ImageNet3D, PASCAL3D+, HANDAL/BOP, Objectron) and "
+    "Orient Anything outputs to the evaluator's JSONL.",
+    no_args_is_help=True,
+)
 
 OUT = typer.Option(..., "--out", help="Evaluator .jsonl to write (image_id, category, R cam_from_obj[, t, extent]).")
-CATEGORY_MAP = typer.Option(None, "--category-map", help="JSON {benchmark category: rule category} for names the "
-                            "built-in tables and the rules do not know.")
+CATEGORY_MAP = typer.Option(
+    None,
+    "--category-map",
+    help="JSON {benchmark category: rule category} for names the built-in tables and the rules do not know.",
+)
 
 
 def _finish(conv, out: Path) -> None:
@@ -30,10 +36,15 @@ def _map(path):
 
 
 @convert_app.command("imagenet3d")
-def imagenet3d_cmd(root: Path = typer.Argument(..., help="ImageNet3D root (annotations/, lists/)."), out: Path = OUT,
-                   split: Optional[str] = typer.Option(None, "--split", help="train or val: images of lists/<c>_imagenet_<split>.txt."),
-                   category: Optional[List[str]] = typer.Option(None, "--category", help="Only these categories (repeat)."),
-                   category_map: Optional[Path] = CATEGORY_MAP) -> None:
+def imagenet3d_cmd(
+    root: Path = typer.Argument(..., help="ImageNet3D root (annotations/, lists/)."),
+    out: Path = OUT,
+    split: Optional[str] = typer.Option(
+        None, "--split", help="train or val: images of lists/<c>_imagenet_<split>.txt."
+    ),
+    category: Optional[List[str]] = typer.Option(None, "--category", help="Only these categories (repeat)."),
+    category_map: Optional[Path] = CATEGORY_MAP,
+) -> None:
     """ImageNet3D azimuth/elevation/theta -> rotation-only ground truth (the CAD frame as LEFT/BACK/TOP)."""
     from every9d.formats.imagenet3d import read_imagenet3d
 
@@ -41,10 +52,12 @@ def imagenet3d_cmd(root: Path = typer.Argument(..., help="ImageNet3D root (annot
 
 
 @convert_app.command("pascal3d")
-def pascal3d_cmd(root: Path = typer.Argument(..., help="PASCAL3D+ root (Annotations/<class>_<subset>/*.mat)."),
-                 out: Path = OUT,
-                 subset: Optional[List[str]] = typer.Option(None, "--subset", help="pascal and/or imagenet (default both)."),
-                 category_map: Optional[Path] = CATEGORY_MAP) -> None:
+def pascal3d_cmd(
+    root: Path = typer.Argument(..., help="PASCAL3D+ root (Annotations/<class>_<subset>/*.mat)."),
+    out: Path = OUT,
+    subset: Optional[List[str]] = typer.Option(None, "--subset", help="pascal and/or imagenet (default both)."),
+    category_map: Optional[Path] = CATEGORY_MAP,
+) -> None:
     """PASCAL3D+ viewpoints (degrees) -> rotation-only ground truth."""
     from every9d.formats.imagenet3d import read_pascal3d
 
@@ -52,13 +65,21 @@ def pascal3d_cmd(root: Path = typer.Argument(..., help="PASCAL3D+ root (Annotati
 
 
 @convert_app.command("handal")
-def handal_cmd(root: Path = typer.Argument(..., help="A BOP dataset folder, e.g. handal_dataset_mugs (models/, test/)."),
-               out: Path = OUT, split: str = typer.Option("test", "--split", help="Split folder."),
-               category: Optional[str] = typer.Option(None, "--category", help="Category of the objects (default: "
-                                                      "from the handal_dataset_<category> folder name)."),
-               axes: Optional[Path] = typer.Option(None, "--axes", help="JSON {category: 3x3 obj_from_model} signed "
-                                                   "permutation giving LEFT/BACK/TOP in model axes (default identity)."),
-               category_map: Optional[Path] = CATEGORY_MAP) -> None:
+def handal_cmd(
+    root: Path = typer.Argument(..., help="A BOP dataset folder, e.g. handal_dataset_mugs (models/, test/)."),
+    out: Path = OUT,
+    split: str = typer.Option("test", "--split", help="Split folder."),
+    category: Optional[str] = typer.Option(
+        None, "--category", help="Category of the objects (default: from the handal_dataset_<category> folder name)."
+    ),
+    axes: Optional[Path] = typer.Option(
+        None,
+        "--axes",
+        help="JSON {category: 3x3 obj_from_model} signed "
+        "permutation giving LEFT/BACK/TOP in model axes (default identity).",
+    ),
+    category_map: Optional[Path] = CATEGORY_MAP,
+) -> None:
     """HANDAL / BOP scene_gt + models_info -> ground truth with boxes (metres)."""
     from every9d.formats.bop import read_bop
 
@@ -74,12 +95,17 @@ def handal_cmd(root: Path = typer.Argument(..., help="A BOP dataset folder, e.g.
 
 
 @convert_app.command("objectron")
-def objectron_cmd(paths: List[Path] = typer.Argument(..., help="Objectron annotation .pbdata files or folders."),
-                  out: Path = OUT,
-                  orientation: str = typer.Option("auto", "--orientation", help="Camera of the portrait frames, "
-                                                  "the landscape sensor, or auto (from the 2D keypoints)."),
-                  root: Optional[Path] = typer.Option(None, "--root", help="Folder the video ids are relative to."),
-                  category_map: Optional[Path] = CATEGORY_MAP) -> None:
+def objectron_cmd(
+    paths: List[Path] = typer.Argument(..., help="Objectron annotation .pbdata files or folders."),
+    out: Path = OUT,
+    orientation: str = typer.Option(
+        "auto",
+        "--orientation",
+        help="Camera of the portrait frames, the landscape sensor, or auto (from the 2D keypoints).",
+    ),
+    root: Optional[Path] = typer.Option(None, "--root", help="Folder the video ids are relative to."),
+    category_map: Optional[Path] = CATEGORY_MAP,
+) -> None:
     """Objectron per-frame 9-keypoint boxes -> ground truth with boxes (metres)."""
     from every9d.formats.objectron import read_objectron
 
@@ -87,10 +113,12 @@ def objectron_cmd(paths: List[Path] = typer.Argument(..., help="Objectron annota
 
 
 @convert_app.command("orient-anything")
-def orient_anything_cmd(pred: Path = typer.Argument(..., help="Orient Anything v1/v2 outputs (.jsonl, .json or .csv)."),
-                        out: Path = OUT,
-                        category: Optional[str] = typer.Option(None, "--category", help="Category of rows without one."),
-                        category_map: Optional[Path] = CATEGORY_MAP) -> None:
+def orient_anything_cmd(
+    pred: Path = typer.Argument(..., help="Orient Anything v1/v2 outputs (.jsonl, .json or .csv)."),
+    out: Path = OUT,
+    category: Optional[str] = typer.Option(None, "--category", help="Category of rows without one."),
+    category_map: Optional[Path] = CATEGORY_MAP,
+) -> None:
     """Orient Anything azimuth/polar/rotation (degrees) -> rotation-only predictions."""
     from every9d.formats.orient_anything import read_predictions
 

@@ -25,7 +25,9 @@ def _train_worker(data_dir: str, second_dir: Optional[str], out: str, model_cfg,
     if share < 1:
         raise InputError(f"--batch-size {train_cfg.batch_size}: too small for {world} ranks with mixed batches")
     data = ExportData(data_dir, "train", share, train_cfg.crop_size, train_cfg.seed)
-    second = ExportData(second_dir, "train", per_rank - share, train_cfg.crop_size, train_cfg.seed) if second_dir else None
+    second = (
+        ExportData(second_dir, "train", per_rank - share, train_cfg.crop_size, train_cfg.seed) if second_dir else None
+    )
     train(data, out, model_cfg, train_cfg, second_data=second)
 
 
@@ -33,32 +35,49 @@ def register(app: typer.Typer) -> None:
     @app.command("train")
     def train_command(
         data: Path = typer.Option(..., "--data", help="Export directory (with shards/ from `every9d export`)."),
-        out: Path = typer.Option(..., "--out", help="Run folder: config.json, checkpoint.pt, losses.jsonl/.png. "
-                                 "An existing run is resumed."),
+        out: Path = typer.Option(
+            ..., "--out", help="Run folder: config.json, checkpoint.pt, losses.jsonl/.png. An existing run is resumed."
+        ),
         steps: int = typer.Option(1000, "--steps", help="Total optimiser steps (a resumed run continues to this)."),
-        batch_size: int = typer.Option(32, "--batch-size", help="Global batch size (split over DDP ranks; the "
-                                       "paper: 128)."),
+        batch_size: int = typer.Option(
+            32, "--batch-size", help="Global batch size (split over DDP ranks; the paper: 128)."
+        ),
         device: str = typer.Option("auto", "--device", help="auto, cpu, cuda or cuda:N."),
         size: int = typer.Option(224, "--size", help="Side the crops are collated to."),
         second_data: Optional[Path] = typer.Option(
-            None, "--second-data", help="Mixed batches: half of every batch from this export, with the rotation "
-            "loss only (the paper's ImageNet3D setting)."),
+            None,
+            "--second-data",
+            help="Mixed batches: half of every batch from this export, with the rotation "
+            "loss only (the paper's ImageNet3D setting).",
+        ),
         encoder: str = typer.Option("efficientnet-lite0", "--encoder", help=f"Image encoder: {', '.join(ENCODERS)}."),
         encoder_path: Optional[str] = typer.Option(
-            None, "--encoder-path", help="DINO weights folder (save_pretrained) or, for efficientnet-lite0, a "
-            "checkpoint file; nothing is downloaded."),
+            None,
+            "--encoder-path",
+            help="DINO weights folder (save_pretrained) or, for efficientnet-lite0, a "
+            "checkpoint file; nothing is downloaded.",
+        ),
         image_size: int = typer.Option(224, "--image-size", help="Side the encoder sees."),
-        finetune_encoder: bool = typer.Option(False, "--finetune-encoder", help="Train the encoder too (default: frozen)."),
+        finetune_encoder: bool = typer.Option(
+            False, "--finetune-encoder", help="Train the encoder too (default: frozen)."
+        ),
         image_only: bool = typer.Option(False, "--image-only", help="No point backbone (the ablation)."),
-        symmetric_loss: bool = typer.Option(True, "--symmetric-loss/--plain-loss",
-                                            help="Rotation loss to the nearest symmetric equivalent, or the paper's plain loss."),
+        symmetric_loss: bool = typer.Option(
+            True,
+            "--symmetric-loss/--plain-loss",
+            help="Rotation loss to the nearest symmetric equivalent, or the paper's plain loss.",
+        ),
         tiny: bool = typer.Option(False, "--tiny", help="The small network of the tests and CPU benchmarks."),
         lr: float = typer.Option(1e-4, "--lr", help="AdamW learning rate (decayed by 0.98 every --decay-every steps)."),
         decay_every: int = typer.Option(1000, "--decay-every", help="Steps between learning-rate decays."),
         checkpoint_every: int = typer.Option(500, "--checkpoint-every", help="Steps between checkpoints."),
         seed: int = typer.Option(0, "--seed", help="Seed of initialisation, data order and point sampling."),
-        ddp: bool = typer.Option(True, "--ddp/--no-ddp", help="With several visible GPUs, train on all of them "
-                                 "(DDP); under torchrun the launcher's processes are used."),
+        ddp: bool = typer.Option(
+            True,
+            "--ddp/--no-ddp",
+            help="With several visible GPUs, train on all of them "
+            "(DDP); under torchrun the launcher's processes are used.",
+        ),
         threads: Optional[int] = typer.Option(None, "--threads", help="CPU threads of torch."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ) -> None:
@@ -78,9 +97,18 @@ def register(app: typer.Typer) -> None:
             enc["weights" if encoder == "efficientnet-lite0" else "path"] = encoder_path
         model_cfg = tiny_model_config(**enc) if tiny else ModelConfig(encoder=EncoderConfig(**enc))
         model_cfg.points.enabled = not image_only
-        train_cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, decay_every=decay_every,
-                                checkpoint_every=checkpoint_every, seed=seed, device=device, crop_size=size,
-                                loss=LossConfig(symmetry_aware=symmetric_loss), progress=progress)
+        train_cfg = TrainConfig(
+            steps=steps,
+            batch_size=batch_size,
+            lr=lr,
+            decay_every=decay_every,
+            checkpoint_every=checkpoint_every,
+            seed=seed,
+            device=device,
+            crop_size=size,
+            loss=LossConfig(symmetry_aware=symmetric_loss),
+            progress=progress,
+        )
         train_cfg.validate()
         model_cfg.validate()
         args = (str(data), str(second_data) if second_data else None, str(out), model_cfg, train_cfg)
@@ -118,5 +146,7 @@ def register(app: typer.Typer) -> None:
         batches = export_batches(data, split, batch_size, size or train_cfg.crop_size)
         records = write_records(predict(net, batches, dev, progress=True), out)
         n = sum(1 for line in records.read_text().splitlines() if line.strip())
-        print(f"wrote {n} predictions to {out}; score them with "
-              f"`every9d eval --gt {data / 'gt' / (split + '.jsonl')} --pred {out}`")
+        print(
+            f"wrote {n} predictions to {out}; score them with "
+            f"`every9d eval --gt {data / 'gt' / (split + '.jsonl')} --pred {out}`"
+        )

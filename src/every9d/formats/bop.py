@@ -32,10 +32,22 @@ MM = 1e-3
 # HANDAL's 17 category folders in the rules' spelling (chosen here: ratchets are socket wrenches, a whisk
 # and the "utensils" are cooking utensils, "pots_pans" are pans for cooking).
 HANDAL_CATEGORIES = {
-    "hammers": "hammer", "fixed_joint_pliers": "pliers", "slip_joint_pliers": "pliers", "locking_pliers": "pliers",
-    "power_drills": "drill", "ratchets": "wrench", "screwdrivers": "screwdriver", "adjustable_wrenches": "wrench",
-    "combinational_wrenches": "wrench", "ladles": "ladle", "measuring_cups": "measuring cup", "mugs": "mug",
-    "pots_pans": "pan (for cooking)", "spatulas": "spatula", "strainers": "strainer", "utensils": "cooking utensil",
+    "hammers": "hammer",
+    "fixed_joint_pliers": "pliers",
+    "slip_joint_pliers": "pliers",
+    "locking_pliers": "pliers",
+    "power_drills": "drill",
+    "ratchets": "wrench",
+    "screwdrivers": "screwdriver",
+    "adjustable_wrenches": "wrench",
+    "combinational_wrenches": "wrench",
+    "ladles": "ladle",
+    "measuring_cups": "measuring cup",
+    "mugs": "mug",
+    "pots_pans": "pan (for cooking)",
+    "spatulas": "spatula",
+    "strainers": "strainer",
+    "utensils": "cooking utensil",
     "whisks": "cooking utensil",
 }
 
@@ -44,8 +56,9 @@ def _json(path: Path):
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
-        raise InputError(f"{path}: not found (expected a BOP dataset: models/models_info.json, <split>/<scene>/"
-                         "scene_gt.json)") from None
+        raise InputError(
+            f"{path}: not found (expected a BOP dataset: models/models_info.json, <split>/<scene>/scene_gt.json)"
+        ) from None
     except (OSError, json.JSONDecodeError) as exc:
         raise InputError(f"{path}: cannot read JSON ({exc})") from None
 
@@ -63,8 +76,12 @@ def _matrix(values, shape, what: str) -> np.ndarray:
 def check_axes(A, what: str) -> np.ndarray:
     """A signed permutation with det +1 (the object axes are model axes, possibly negated)."""
     A = _matrix(A, (3, 3), what)
-    if not (np.all(np.isin(A, (-1.0, 0.0, 1.0))) and np.all(np.abs(A).sum(0) == 1) and np.all(np.abs(A).sum(1) == 1)
-            and np.linalg.det(A) > 0):
+    if not (
+        np.all(np.isin(A, (-1.0, 0.0, 1.0)))
+        and np.all(np.abs(A).sum(0) == 1)
+        and np.all(np.abs(A).sum(1) == 1)
+        and np.linalg.det(A) > 0
+    ):
         raise InputError(f"{what}: obj_from_model must be a signed permutation with determinant +1, got {A.tolist()}")
     return A
 
@@ -80,8 +97,14 @@ def pose_from_bop(R_m2c, t_m2c_mm, info: dict, obj_from_model=np.eye(3)) -> tupl
     return R, t, np.abs(A) @ size * MM
 
 
-def read_bop(root, split: str = "test", category: str | None = None, axes: dict | None = None,
-             category_map: dict | None = None, scenes=None) -> Conversion:
+def read_bop(
+    root,
+    split: str = "test",
+    category: str | None = None,
+    axes: dict | None = None,
+    category_map: dict | None = None,
+    scenes=None,
+) -> Conversion:
     """A BOP dataset's ground truth of one split -> evaluator records with boxes (metres).
 
     `category` names the objects' category (default: from a `handal_dataset_<category>` folder name);
@@ -90,7 +113,7 @@ def read_bop(root, split: str = "test", category: str | None = None, axes: dict 
     several objects).
     """
     root = Path(root)
-    name = category or (root.name[len("handal_dataset_"):] if root.name.startswith("handal_dataset_") else None)
+    name = category or (root.name[len("handal_dataset_") :] if root.name.startswith("handal_dataset_") else None)
     if name is None:
         raise InputError(f"{root}: give the category of its objects (the folder is not handal_dataset_<category>)")
     info_path = root / "models" / "models_info.json"
@@ -128,12 +151,21 @@ def read_bop(root, split: str = "test", category: str | None = None, axes: dict 
                 t_m2c = _matrix(e.get("cam_t_m2c"), (3,), f"{where}: cam_t_m2c")
                 R, t, extent = pose_from_bop(R_m2c, t_m2c, info, A)
                 suffix = f"_{k}" if len(entries) > 1 else ""
-                conv.records.append({"image_id": f"{root.name}/{split}/{scene.name}/{int(im_id):06d}{suffix}",
-                                     "category": cat, "R": R.tolist(), "t": t.tolist(), "extent": extent.tolist()})
+                conv.records.append(
+                    {
+                        "image_id": f"{root.name}/{split}/{scene.name}/{int(im_id):06d}{suffix}",
+                        "category": cat,
+                        "R": R.tolist(),
+                        "t": t.tolist(),
+                        "extent": extent.tolist(),
+                    }
+                )
     return conv
 
 
 def read_cameras(scene: str | Path) -> dict[int, np.ndarray]:
     """{im_id: K (3, 3)} of a BOP scene (scene_camera.json's row-major cam_K)."""
     data = _json(Path(scene) / "scene_camera.json")
-    return {int(k): _matrix(v.get("cam_K"), (3, 3), f"{scene}/scene_camera.json: image {k}: cam_K") for k, v in data.items()}
+    return {
+        int(k): _matrix(v.get("cam_K"), (3, 3), f"{scene}/scene_camera.json: image {k}: cam_K") for k, v in data.items()
+    }

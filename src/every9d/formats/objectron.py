@@ -137,8 +137,10 @@ def _schema():
 
     message("Point3D", ("x", 1, "f", 0), ("y", 2, "f", 0), ("z", 3, "f", 0))
     message("NormalizedPoint2D", ("x", 1, "f", 0), ("y", 2, "f", 0), ("depth", 3, "f", 0))
-    message("AnnotatedKeyPoint", ("id", 1, "i", 0), ("point_3d", 2, "Point3D", 0), ("point_2d", 3, "NormalizedPoint2D", 0))
-    message("ObjectAnnotation", ("object_id", 1, "i", 0), ("keypoints", 2, "AnnotatedKeyPoint", 1), ("visibility", 3, "f", 0))
+    message("AnnotatedKeyPoint", ("id", 1, "i", 0), ("point_3d", 2, "Point3D", 0),
+            ("point_2d", 3, "NormalizedPoint2D", 0))
+    message("ObjectAnnotation", ("object_id", 1, "i", 0), ("keypoints", 2, "AnnotatedKeyPoint", 1),
+            ("visibility", 3, "f", 0))
     message("ARCamera", ("transform", 3, "f", 1), ("image_resolution_width", 5, "i", 0),
             ("image_resolution_height", 6, "i", 0), ("intrinsics", 7, "f", 1), ("projection_matrix", 8, "f", 1),
             ("view_matrix", 9, "f", 1))
@@ -218,7 +220,8 @@ def read_objectron(paths, root=None, orientation: str = "auto", category_map: di
         for fid, a in frames:
             name = cats.get(a.object_id)
             if name is None:
-                raise InputError(f"{path}: frame {fid}: annotation of object {a.object_id}, not among the sequence's objects")
+                raise InputError(f"{path}: frame {fid}: annotation of object {a.object_id}, "
+                                 "not among the sequence's objects")
             category = rule_category(name, category_map or {}, OBJECTRON_CATEGORIES)
             if category is None:
                 conv.unmapped[name] += 1

@@ -100,7 +100,9 @@ def read_predictions(path, category: str | None = None, category_map: dict | Non
         try:
             az, po, ro = float(row["azimuth"]), float(row[polar_key]), float(row["rotation"])
         except (KeyError, TypeError, ValueError):
-            raise InputError(f"{where}: azimuth, polar (or elevation) and rotation must be numbers in degrees") from None
+            raise InputError(
+                f"{where}: azimuth, polar (or elevation) and rotation must be numbers in degrees"
+            ) from None
         cat = rule_category(str(name), category_map or {}, {})
         if cat is None:
             conv.unmapped[str(name)] += 1

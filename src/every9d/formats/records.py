@@ -33,8 +33,10 @@ class Conversion:
             parts.append(f"{n} skipped ({reason})")
         if self.unmapped:
             cats = ", ".join(f"{c} ({n})" for c, n in self.unmapped.most_common(10))
-            parts.append(f"{sum(self.unmapped.values())} skipped: no orientation rule for {cats}"
-                         f"{' ...' if len(self.unmapped) > 10 else ''} (give --category-map)")
+            parts.append(
+                f"{sum(self.unmapped.values())} skipped: no orientation rule for {cats}"
+                f"{' ...' if len(self.unmapped) > 10 else ''} (give --category-map)"
+            )
         return "; ".join(parts)
 
     def write(self, path: str | Path) -> Path:
@@ -58,7 +60,7 @@ def load_category_map(path: str | Path | None) -> dict[str, str]:
     except (OSError, json.JSONDecodeError) as exc:
         raise InputError(f"--category-map {path}: cannot read a JSON object ({exc})") from None
     if not isinstance(data, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
-        raise InputError(f"--category-map {path}: expected {{\"benchmark name\": \"rule category\", ...}}")
+        raise InputError(f'--category-map {path}: expected {{"benchmark name": "rule category", ...}}')
     return data
 
 

@@ -86,8 +86,10 @@ class PointConfig:
             raise InputError(f"PointConfig.decoder_channels: expected {n - 1} entries, got {self.decoder_channels}")
         for s in range(n):
             if self.attention[s] and (self.channels[s] % self.heads[s] or (self.channels[s] // self.heads[s]) % 6):
-                raise InputError(f"PointConfig stage {s}: channels/heads = {self.channels[s]}/{self.heads[s]} must be "
-                                 "an integer multiple of 6 (PointROPE splits each head into x, y, z rotary pairs)")
+                raise InputError(
+                    f"PointConfig stage {s}: channels/heads = {self.channels[s]}/{self.heads[s]} must be "
+                    "an integer multiple of 6 (PointROPE splits each head into x, y, z rotary pairs)"
+                )
         if self.n_points < 8 or self.grid_size <= 0 or self.patch_size < 1:
             raise InputError("PointConfig: n_points >= 8, grid_size > 0 and patch_size >= 1 expected")
 
@@ -202,8 +204,18 @@ def tiny_model_config(**encoder) -> ModelConfig:
     """A small network for tests and CPU benchmarks: three stages (conv, conv, attention), 32-96 channels."""
     return ModelConfig(
         encoder=EncoderConfig(image_size=encoder.pop("image_size", 64), **encoder),
-        points=PointConfig(n_points=256, grid_size=0.2, channels=(24, 48, 96), depths=(1, 1, 1),
-                           conv=(True, True, False), attention=(False, False, True), heads=(1, 2, 4),
-                           decoder_channels=(32, 48), patch_size=128, image_feature_dim=32),
-        fusion_dim=128, head_hidden=128,
+        points=PointConfig(
+            n_points=256,
+            grid_size=0.2,
+            channels=(24, 48, 96),
+            depths=(1, 1, 1),
+            conv=(True, True, False),
+            attention=(False, False, True),
+            heads=(1, 2, 4),
+            decoder_channels=(32, 48),
+            patch_size=128,
+            image_feature_dim=32,
+        ),
+        fusion_dim=128,
+        head_hidden=128,
     )

@@ -29,7 +29,8 @@ def _loader():
             raise
         raise ExportLoaderMissing(
             "reading exported shards needs every9d.export.loader (the dataset export), which is not in this "
-            "checkout; train from Python with your own batches (every9d.model.training.train) meanwhile") from None
+            "checkout; train from Python with your own batches (every9d.model.training.train) meanwhile"
+        ) from None
 
 
 def image_id(sample: dict) -> str:
@@ -37,22 +38,36 @@ def image_id(sample: dict) -> str:
     try:
         return f"{sample['video_id']}/{int(sample['frame'])}"
     except (KeyError, TypeError, ValueError):
-        raise InputError(f"sample {sample.get('key', '?')}: pose.json needs 'video_id' and an integer 'frame'") from None
+        raise InputError(
+            f"sample {sample.get('key', '?')}: pose.json needs 'video_id' and an integer 'frame'"
+        ) from None
 
 
-def export_samples(root: str | Path, split: str, shuffle: bool, seed: int, epoch: int, rank: int,
-                   world_size: int) -> Iterator[dict]:
+def export_samples(
+    root: str | Path, split: str, shuffle: bool, seed: int, epoch: int, rank: int, world_size: int
+) -> Iterator[dict]:
     """The loader's per-sample dicts (SAMPLES.md) of `split`, this rank's share, in this epoch's order."""
     loader = _loader()
     root = Path(root)
     if not (root / "shards").is_dir():
         raise InputError(f"{root}: no shards/ folder (expected an `every9d export` output directory)")
-    return iter(loader.iter_samples(root, split, shuffle=shuffle, seed=seed, epoch=epoch, rank=rank,
-                                    world_size=world_size))
+    return iter(
+        loader.iter_samples(root, split, shuffle=shuffle, seed=seed, epoch=epoch, rank=rank, world_size=world_size)
+    )
 
 
-def export_batches(root: str | Path, split: str, batch_size: int, size: int, shuffle: bool = False, seed: int = 0,
-                   epoch: int = 0, rank: int = 0, world_size: int = 1, drop_last: bool = False) -> Iterator[dict]:
+def export_batches(
+    root: str | Path,
+    split: str,
+    batch_size: int,
+    size: int,
+    shuffle: bool = False,
+    seed: int = 0,
+    epoch: int = 0,
+    rank: int = 0,
+    world_size: int = 1,
+    drop_last: bool = False,
+) -> Iterator[dict]:
     """Batch dicts of `loader.collate(samples, size)` plus "image_id"; `drop_last` for training."""
     loader = _loader()
     chunk: list[dict] = []
@@ -82,5 +97,15 @@ class ExportData:
     seed: int = 0
 
     def __call__(self, epoch: int, rank: int = 0, world_size: int = 1) -> Iterator[dict]:
-        return export_batches(self.root, self.split, self.batch_size, self.size, shuffle=True, seed=self.seed,
-                              epoch=epoch, rank=rank, world_size=world_size, drop_last=True)
+        return export_batches(
+            self.root,
+            self.split,
+            self.batch_size,
+            self.size,
+            shuffle=True,
+            seed=self.seed,
+            epoch=epoch,
+            rank=rank,
+            world_size=world_size,
+            drop_last=True,
+        )

@@ -45,8 +45,15 @@ def free_port() -> int:
 
 
 def _worker(local_rank: int, world_size: int, port: int, backend: str, fn, args) -> None:
-    os.environ.update({"RANK": str(local_rank), "WORLD_SIZE": str(world_size), "LOCAL_RANK": str(local_rank),
-                       "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})
+    os.environ.update(
+        {
+            "RANK": str(local_rank),
+            "WORLD_SIZE": str(world_size),
+            "LOCAL_RANK": str(local_rank),
+            "MASTER_ADDR": "127.0.0.1",
+            "MASTER_PORT": str(port),
+        }
+    )
     dist.init_process_group(backend=backend, rank=local_rank, world_size=world_size)
     try:
         fn(*args)
@@ -60,8 +67,9 @@ def launch(fn, world_size: int, args: tuple = (), backend: str | None = None) ->
     `fn` and `args` must be picklable (a module-level function and plain data or picklable objects)."""
     if backend is None:
         backend = "nccl" if torch.cuda.is_available() else "gloo"
-    torch.multiprocessing.start_processes(_worker, args=(world_size, free_port(), backend, fn, args),
-                                          nprocs=world_size, start_method="spawn", join=True)
+    torch.multiprocessing.start_processes(
+        _worker, args=(world_size, free_port(), backend, fn, args), nprocs=world_size, start_method="spawn", join=True
+    )
 
 
 def mean_over_ranks(values: dict) -> dict:

@@ -19,8 +19,10 @@ torch = require("torch", "neural", "the pose model")
 nn = torch.nn
 F = torch.nn.functional
 
-_VIT_CLASSES = {"dinov2": ("Dinov2Model", "facebook/dinov2-small"),
-                "dinov3": ("DINOv3ViTModel", "facebook/dinov3-vits16-pretrain-lvd1689m")}
+_VIT_CLASSES = {
+    "dinov2": ("Dinov2Model", "facebook/dinov2-small"),
+    "dinov3": ("DINOv3ViTModel", "facebook/dinov3-vits16-pretrain-lvd1689m"),
+}
 
 
 class ImageEncoder(nn.Module):
@@ -46,7 +48,9 @@ class ImageEncoder(nn.Module):
             from every9d.features import dino
 
             cls, default_id = _VIT_CLASSES[cfg.backend]
-            self.net = model if model is not None else dino.load_vit(cls, cfg.backend, cfg.path, cfg.model_id or default_id)
+            self.net = (
+                model if model is not None else dino.load_vit(cls, cfg.backend, cfg.path, cfg.model_id or default_id)
+            )
             self.stride, self.dim, self._n_prefix = dino.vit_layout(self.net)
             multiple = self.stride
         else:
@@ -106,8 +110,13 @@ class ImageEncoder(nn.Module):
     def _encode(self, rgb):
         x = rgb
         if x.shape[-1] != self.input_size or x.shape[-2] != self.input_size:
-            x = F.interpolate(x, size=(self.input_size, self.input_size), mode="bilinear", align_corners=False,
-                              antialias=x.shape[-1] > self.input_size).clamp(0.0, 1.0)
+            x = F.interpolate(
+                x,
+                size=(self.input_size, self.input_size),
+                mode="bilinear",
+                align_corners=False,
+                antialias=x.shape[-1] > self.input_size,
+            ).clamp(0.0, 1.0)
         x = (x - self.mean) / self.std
         if self.frozen:
             with torch.no_grad():

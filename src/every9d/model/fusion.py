@@ -26,7 +26,7 @@ MIN_POINTS = 16  # fewer valid depth pixels than this: the crop is treated as ha
 
 def _generator(key: str, seed: int, step: int):
     g = torch.Generator()
-    g.manual_seed((zlib.crc32(key.encode()) * 1_000_003 + seed * 7919 + step * 104_729) % (2 ** 63 - 1))
+    g.manual_seed((zlib.crc32(key.encode()) * 1_000_003 + seed * 7919 + step * 104_729) % (2**63 - 1))
     return g
 
 
@@ -40,7 +40,7 @@ def sample_pixels(mask, depth, has_depth, keys, n: int, seed: int = 0, step: int
     step -1.
     """
     B = mask.shape[0]
-    m = (mask.reshape(B, -1) > 0.5)
+    m = mask.reshape(B, -1) > 0.5
     d = depth.reshape(B, -1) > 0
     with_depth = m & d
     counts = with_depth.sum(1)

@@ -66,6 +66,10 @@ def pose_loss(pred: dict, batch: dict, cfg: LossConfig) -> tuple:
     else:
         l_t = l_s = pred["t_n"].sum() * 0.0
     total = cfg.w_translation * l_t + cfg.w_rotation * l_rot + cfg.w_size * l_s
-    terms = {"rotation": l_rot.detach(), "translation": l_t.detach(), "size": l_s.detach(),
-             "rotation_deg": torch.rad2deg(angle.detach()).mean()}
+    terms = {
+        "rotation": l_rot.detach(),
+        "translation": l_t.detach(),
+        "size": l_s.detach(),
+        "rotation_deg": torch.rad2deg(angle.detach()).mean(),
+    }
     return total, terms

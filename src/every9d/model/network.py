@@ -56,7 +56,9 @@ class PoseNet(nn.Module):
         self.cfg = cfg
         self.encoder = ImageEncoder(cfg.encoder, model=encoder_model)
         p = cfg.points
-        self.image_proj = nn.Sequential(nn.Linear(self.encoder.dim, p.image_feature_dim), nn.LayerNorm(p.image_feature_dim))
+        self.image_proj = nn.Sequential(
+            nn.Linear(self.encoder.dim, p.image_feature_dim), nn.LayerNorm(p.image_feature_dim)
+        )
         fused = p.image_feature_dim + 2  # + the pixel's position in the crop (pooling alone would lose it)
         self.points = None
         if p.enabled:
@@ -78,8 +80,9 @@ class PoseNet(nn.Module):
         rgb, depth, mask, K = batch["rgb"], batch["depth"], batch["mask"], batch["K"]
         S = rgb.shape[-1]
         dense = self.encoder(rgb, batch["key"])
-        index, geometry = fusion.sample_pixels(mask, depth, batch["has_depth"], batch["key"],
-                                               self.cfg.points.n_points, seed, step)
+        index, geometry = fusion.sample_pixels(
+            mask, depth, batch["has_depth"], batch["key"], self.cfg.points.n_points, seed, step
+        )
         pts = fusion.backproject(index, depth, K, geometry)
         xyz, center, scale = fusion.normalize_points(pts, self.cfg.clamp)
         img = self.image_proj(fusion.gather_cells(dense, index, S))
@@ -94,8 +97,16 @@ class PoseNet(nn.Module):
         t_n, e_n = out[:, :3], F.softplus(out[:, 3:6])
         R = rotation_from_6d(out[:, 6:])
         t, extent = fusion.denormalize(t_n, e_n, center, scale)
-        return {"t": t, "extent": extent, "R": R, "t_n": t_n, "e_n": e_n, "center": center, "scale": scale,
-                "geometry": geometry}
+        return {
+            "t": t,
+            "extent": extent,
+            "R": R,
+            "t_n": t_n,
+            "e_n": e_n,
+            "center": center,
+            "scale": scale,
+            "geometry": geometry,
+        }
 
     def train(self, mode: bool = True):
         super().train(mode)
@@ -113,12 +124,15 @@ class PoseNet(nn.Module):
         missing, unexpected = self.load_state_dict(state, strict=False)
         missing = [k for k in missing if not (self.encoder.frozen and k.startswith("encoder."))]
         if missing or unexpected:
-            raise InputError(f"{where}: weights do not match the model config (missing {missing[:5]}, "
-                             f"unexpected {list(unexpected)[:5]})")
+            raise InputError(
+                f"{where}: weights do not match the model config (missing {missing[:5]}, "
+                f"unexpected {list(unexpected)[:5]})"
+            )
 
 
 def count_parameters(model) -> dict:
     """{"total", "trainable", "frozen", "parts": {name: {"total", "trainable"}}} for the top-level parts."""
+
     def counts(module):
         ps = list(module.parameters())
         return {"total": sum(p.numel() for p in ps), "trainable": sum(p.numel() for p in ps if p.requires_grad)}

@@ -42,7 +42,7 @@ _OFFSETS = torch.tensor([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) 
 def voxel_keys(batch, grid):
     """One int64 key per (batch, x, y, z); grid coordinates in [-1, 2^12 - 1) (the -1 of a neighbour offset)."""
     g = grid + 1
-    return ((batch << (3 * _BITS)) | (g[:, 0] << (2 * _BITS)) | (g[:, 1] << _BITS) | g[:, 2])
+    return (batch << (3 * _BITS)) | (g[:, 0] << (2 * _BITS)) | (g[:, 1] << _BITS) | g[:, 2]
 
 
 def neighbour_index(batch, grid):
@@ -94,7 +94,7 @@ class SubmanifoldConv(nn.Module):
     def __init__(self, c_in: int, c_out: int, bias: bool = True):
         super().__init__()
         self.weight = nn.Parameter(torch.empty(27 * c_in, c_out))
-        nn.init.kaiming_uniform_(self.weight.T, a=5 ** 0.5)  # as nn.Linear with fan_in = 27 * c_in
+        nn.init.kaiming_uniform_(self.weight.T, a=5**0.5)  # as nn.Linear with fan_in = 27 * c_in
         self.bias = nn.Parameter(torch.zeros(c_out)) if bias else None
 
     def forward(self, vox: Voxels):
@@ -178,8 +178,17 @@ class PointROPEAttention(nn.Module):
 class Block(nn.Module):
     """LitePT block: [conv residual: x + LN(Linear(subm_conv(x)))] then [pre-norm attention + MLP]."""
 
-    def __init__(self, channels: int, heads: int, conv: bool, attention: bool, patch_size: int, rope_base: float,
-                 mlp_ratio: float, axes):
+    def __init__(
+        self,
+        channels: int,
+        heads: int,
+        conv: bool,
+        attention: bool,
+        patch_size: int,
+        rope_base: float,
+        mlp_ratio: float,
+        axes,
+    ):
         super().__init__()
         self.conv = SubmanifoldConv(channels, channels) if conv else None
         self.conv_out = nn.Sequential(nn.Linear(channels, channels), nn.LayerNorm(channels)) if conv else None
@@ -217,7 +226,8 @@ class GridPooling(nn.Module):
         first.scatter_reduce_(0, inverse, torch.arange(len(keys), device=keys.device), reduce="amin")
         x = self.proj(vox.feat)
         pooled = x.new_zeros(len(uniq), x.shape[1]).scatter_reduce(
-            0, inverse[:, None].expand_as(x), x, reduce="amax", include_self=False)
+            0, inverse[:, None].expand_as(x), x, reduce="amax", include_self=False
+        )
         out = Voxels(coarse[first], vox.batch[first], F.gelu(self.norm(pooled)))
         return out, inverse
 
@@ -245,7 +255,7 @@ class PointBackbone(nn.Module):
     def __init__(self, c_in: int, cfg: PointConfig, clamp: float):
         super().__init__()
         cfg.validate()
-        if 2 * clamp / cfg.grid_size + 2 >= 2 ** _BITS:
+        if 2 * clamp / cfg.grid_size + 2 >= 2**_BITS:
             raise ValueError(f"points: grid too fine ({2 * clamp / cfg.grid_size:.0f} cells per axis)")
         self.cfg, self.clamp = cfg, float(clamp)
         ch = cfg.channels
@@ -254,10 +264,23 @@ class PointBackbone(nn.Module):
         self.down = nn.ModuleList([GridPooling(ch[s - 1], ch[s]) for s in range(1, len(ch))])
         self.stages = nn.ModuleList()
         for s in range(len(ch)):
-            self.stages.append(nn.ModuleList([
-                Block(ch[s], cfg.heads[s], cfg.conv[s], cfg.attention[s], cfg.patch_size, cfg.rope_base,
-                      cfg.mlp_ratio, axes=(0, 1, 2) if i % 2 == 0 else (1, 0, 2))
-                for i in range(cfg.depths[s])]))
+            self.stages.append(
+                nn.ModuleList(
+                    [
+                        Block(
+                            ch[s],
+                            cfg.heads[s],
+                            cfg.conv[s],
+                            cfg.attention[s],
+                            cfg.patch_size,
+                            cfg.rope_base,
+                            cfg.mlp_ratio,
+                            axes=(0, 1, 2) if i % 2 == 0 else (1, 0, 2),
+                        )
+                        for i in range(cfg.depths[s])
+                    ]
+                )
+            )
         dec = list(cfg.decoder_channels) + [ch[-1]]
         self.up = nn.ModuleList([GridUnpooling(dec[s + 1], ch[s], dec[s]) for s in range(len(ch) - 1)])
         self.out_channels = dec[0]

@@ -31,8 +31,13 @@ CONFIG_FILE, CHECKPOINT_FILE = "config.json", "checkpoint.pt"
 
 def write_config(run: Path, model_cfg: ModelConfig, train_cfg: TrainConfig, parameters: dict) -> None:
     run.mkdir(parents=True, exist_ok=True)
-    data = {"schema": SCHEMA, "version": VERSION, "model": to_dict(model_cfg), "train": to_dict(train_cfg),
-            "parameters": parameters}
+    data = {
+        "schema": SCHEMA,
+        "version": VERSION,
+        "model": to_dict(model_cfg),
+        "train": to_dict(train_cfg),
+        "parameters": parameters,
+    }
     tmp = run / (CONFIG_FILE + ".tmp")
     tmp.write_text(json.dumps(data, indent=1) + "\n")
     os.replace(tmp, run / CONFIG_FILE)
@@ -48,14 +53,22 @@ def read_config(run: Path) -> tuple[ModelConfig, TrainConfig, dict]:
         raise InputError(f"{path}: cannot read the run config ({exc})") from None
     if not isinstance(data, dict) or data.get("schema") != SCHEMA or data.get("version") != VERSION:
         raise InputError(f"{path}: expected schema {SCHEMA!r} version {VERSION}")
-    return (model_config_from_dict(data.get("model", {}), f"{path}: model"),
-            train_config_from_dict(data.get("train", {}), f"{path}: train"), data.get("parameters", {}))
+    return (
+        model_config_from_dict(data.get("model", {}), f"{path}: model"),
+        train_config_from_dict(data.get("train", {}), f"{path}: train"),
+        data.get("parameters", {}),
+    )
 
 
 def _rng_state() -> dict:
     np_state = np.random.get_state()
-    state = {"torch": torch.get_rng_state(), "python": list(random.getstate()[1]), "python_pos": random.getstate()[2],
-             "numpy_keys": torch.from_numpy(np_state[1].astype(np.int64)), "numpy_pos": int(np_state[2])}
+    state = {
+        "torch": torch.get_rng_state(),
+        "python": list(random.getstate()[1]),
+        "python_pos": random.getstate()[2],
+        "numpy_keys": torch.from_numpy(np_state[1].astype(np.int64)),
+        "numpy_pos": int(np_state[2]),
+    }
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
@@ -69,13 +82,29 @@ def _set_rng_state(state: dict) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def save_checkpoint(run: Path, model, optimizer, scheduler, step: int, epoch: int, batch_in_epoch: int,
-                    second_position: tuple[int, int] | None = None) -> Path:
+def save_checkpoint(
+    run: Path,
+    model,
+    optimizer,
+    scheduler,
+    step: int,
+    epoch: int,
+    batch_in_epoch: int,
+    second_position: tuple[int, int] | None = None,
+) -> Path:
     path = Path(run) / CHECKPOINT_FILE
-    state = {"schema": SCHEMA, "version": VERSION, "step": int(step), "epoch": int(epoch),
-             "batch_in_epoch": int(batch_in_epoch), "model": model.trainable_state_dict(),
-             "encoder_digest": model.encoder.digest() if model.encoder.frozen else "",
-             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": _rng_state()}
+    state = {
+        "schema": SCHEMA,
+        "version": VERSION,
+        "step": int(step),
+        "epoch": int(epoch),
+        "batch_in_epoch": int(batch_in_epoch),
+        "model": model.trainable_state_dict(),
+        "encoder_digest": model.encoder.digest() if model.encoder.frozen else "",
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "rng": _rng_state(),
+    }
     if second_position is not None:
         state["second_epoch"], state["second_batch"] = (int(x) for x in second_position)
     tmp = path.with_suffix(".pt.tmp")
@@ -101,8 +130,10 @@ def restore(model, state: dict, where: str, optimizer=None, scheduler=None) -> N
     """Load a checkpoint's weights (and optimiser, scheduler and RNG states when given)."""
     model.load_trainable_state_dict(state["model"], where)
     if state.get("encoder_digest") and model.encoder.frozen and model.encoder.digest() != state["encoder_digest"]:
-        raise InputError(f"{where}: the image encoder weights ({model.encoder.cfg.backend}) differ from those the "
-                         "model was trained with; point the encoder config at the same weights")
+        raise InputError(
+            f"{where}: the image encoder weights ({model.encoder.cfg.backend}) differ from those the "
+            "model was trained with; point the encoder config at the same weights"
+        )
     if optimizer is not None:
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])

@@ -40,6 +40,7 @@ RESUMABLE_CHANGES = ("steps", "progress", "device", "checkpoint_every")
 
 def _diff(a, b) -> str:
     """Names of the fields where two configs differ (nested as a.b)."""
+
     def flat(d, prefix=""):
         out = {}
         for k, v in d.items():
@@ -81,15 +82,18 @@ def resolve_device(device: str, local_rank: int = 0) -> str:
 
 
 def to_device(batch: dict, device) -> dict:
-    return {k: (v.to(device, non_blocking=True) if hasattr(v, "to") and k in BATCH_TENSORS else v)
-            for k, v in batch.items()}
+    return {
+        k: (v.to(device, non_blocking=True) if hasattr(v, "to") and k in BATCH_TENSORS else v) for k, v in batch.items()
+    }
 
 
 def concat_batches(a: dict, b: dict, orientation_only_b: bool) -> dict:
     """One batch of a's samples then b's; b's has_translation forced False when orientation-only."""
     if a["rgb"].shape[-1] != b["rgb"].shape[-1]:
-        raise InputError(f"mixed batches: crop sizes differ ({a['rgb'].shape[-1]} vs {b['rgb'].shape[-1]}); "
-                         "collate both datasets to the same size")
+        raise InputError(
+            f"mixed batches: crop sizes differ ({a['rgb'].shape[-1]} vs {b['rgb'].shape[-1]}); "
+            "collate both datasets to the same size"
+        )
     b = dict(b)
     if orientation_only_b:
         b["has_translation"] = torch.zeros_like(b["has_translation"], dtype=torch.bool)
@@ -106,7 +110,9 @@ def concat_batches(a: dict, b: dict, orientation_only_b: bool) -> dict:
 class _Stream:
     """Batches of a data source across epochs, with the position needed to resume."""
 
-    def __init__(self, source: DataSource, rank: int, world: int, epoch: int = 0, position: int = 0, name: str = "data"):
+    def __init__(
+        self, source: DataSource, rank: int, world: int, epoch: int = 0, position: int = 0, name: str = "data"
+    ):
         self.source, self.rank, self.world, self.name = source, rank, world, name
         self.epoch, self.position = epoch, 0
         self._it = iter(self.source(self.epoch, rank, world))
@@ -118,14 +124,17 @@ class _Stream:
             batch = next(self._it)
         except StopIteration:
             if self.position == 0:
-                raise InputError(f"{self.name}: epoch {self.epoch} gave no batch for rank {self.rank} of {self.world}") from None
+                raise InputError(
+                    f"{self.name}: epoch {self.epoch} gave no batch for rank {self.rank} of {self.world}"
+                ) from None
             self.epoch, self.position = self.epoch + 1, 0
             self._it = iter(self.source(self.epoch, self.rank, self.world))
             try:
                 batch = next(self._it)
             except StopIteration:
-                raise InputError(f"{self.name}: epoch {self.epoch} gave no batch for rank {self.rank} "
-                                 f"of {self.world}") from None
+                raise InputError(
+                    f"{self.name}: epoch {self.epoch} gave no batch for rank {self.rank} of {self.world}"
+                ) from None
         self.position += 1
         return batch
 
@@ -138,15 +147,32 @@ class TrainResult:
     parameters: dict
 
 
-def train(data, out: str | Path, model_cfg: ModelConfig | None = None, train_cfg: TrainConfig | None = None,
-          second_data=None, encoder_model=None, resume: bool = True) -> TrainResult:
+def train(
+    data,
+    out: str | Path,
+    model_cfg: ModelConfig | None = None,
+    train_cfg: TrainConfig | None = None,
+    second_data=None,
+    encoder_model=None,
+    resume: bool = True,
+) -> TrainResult:
     """Train (or resume) the pose model into the run folder `out`; see the module docstring."""
     out = Path(out)
     created_group = distributed.init_from_env()
     rank, world, local_rank = distributed.current()
     try:
-        return _train(as_source(data), out, model_cfg, train_cfg, None if second_data is None else as_source(second_data),
-                      encoder_model, resume, rank, world, local_rank)
+        return _train(
+            as_source(data),
+            out,
+            model_cfg,
+            train_cfg,
+            None if second_data is None else as_source(second_data),
+            encoder_model,
+            resume,
+            rank,
+            world,
+            local_rank,
+        )
     finally:
         if created_group:
             torch.distributed.destroy_process_group()
@@ -157,14 +183,18 @@ def _train(source, out, model_cfg, train_cfg, second, encoder_model, resume, ran
     if has_ckpt:
         stored_model, stored_train, _ = read_config(out)
         if model_cfg is not None and to_dict(model_cfg) != to_dict(stored_model):
-            raise InputError(f"{out}: the run was started with another model config ({_diff(model_cfg, stored_model)}); "
-                             "resume with the same one or use a new --out folder")
+            raise InputError(
+                f"{out}: the run was started with another model config ({_diff(model_cfg, stored_model)}); "
+                "resume with the same one or use a new --out folder"
+            )
         if train_cfg is not None:
             given = replace(train_cfg, **{k: getattr(stored_train, k) for k in RESUMABLE_CHANGES})
             if to_dict(given) != to_dict(stored_train):
-                raise InputError(f"{out}: the run was started with another training config "
-                                 f"({_diff(given, stored_train)}); only {', '.join(RESUMABLE_CHANGES)} may change "
-                                 "on resume")
+                raise InputError(
+                    f"{out}: the run was started with another training config "
+                    f"({_diff(given, stored_train)}); only {', '.join(RESUMABLE_CHANGES)} may change "
+                    "on resume"
+                )
             stored_train = replace(stored_train, **{k: getattr(train_cfg, k) for k in RESUMABLE_CHANGES})
         model_cfg, train_cfg = stored_model, stored_train
     train_cfg = train_cfg or TrainConfig()
@@ -191,14 +221,22 @@ def _train(source, out, model_cfg, train_cfg, second, encoder_model, resume, ran
         print(format_parameters(counts), flush=True)
     net = model
     if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if device.startswith("cuda") else None)
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[local_rank] if device.startswith("cuda") else None
+        )
     stream = _Stream(source, rank, world, epoch, position)
     second_stream = None if second is None else _Stream(second, rank, world, *second_pos, name="second dataset")
     log = LossLog(out / "losses.jsonl", resume_step=step) if rank == 0 else None
     from tqdm import tqdm
 
-    bar = tqdm(total=train_cfg.steps, initial=min(step, train_cfg.steps), desc="train", unit="step",
-               disable=not train_cfg.progress or rank != 0, dynamic_ncols=True)
+    bar = tqdm(
+        total=train_cfg.steps,
+        initial=min(step, train_cfg.steps),
+        desc="train",
+        unit="step",
+        disable=not train_cfg.progress or rank != 0,
+        dynamic_ncols=True,
+    )
     last: dict = {}
     net.train()
     try:
@@ -219,8 +257,13 @@ def _train(source, out, model_cfg, train_cfg, second, encoder_model, resume, ran
             lr = optimizer.param_groups[0]["lr"]
             scheduler.step()
             terms = distributed.mean_over_ranks({"loss": loss.detach(), **terms})
-            last = {"step": step, "epoch": stream.epoch, **{k: float(v) for k, v in terms.items()}, "lr": lr,
-                    "seconds": round(time.perf_counter() - t0, 4)}
+            last = {
+                "step": step,
+                "epoch": stream.epoch,
+                **{k: float(v) for k, v in terms.items()},
+                "lr": lr,
+                "seconds": round(time.perf_counter() - t0, 4),
+            }
             if log is not None:
                 log.write(last)
             bar.update(1)
