@@ -1,14 +1,10 @@
-"""`every9d train` / `every9d predict` end to end, then `every9d eval` on the predictions.
-
-The shard loader (`every9d.export.loader`) is built in another branch; until it is merged these tests
-put a stand-in with the SAMPLES.md interface in its place (samples from the synthetic world), so they
-exercise the CLI, `every9d.model.data` and the run folder, not the shard format."""
+"""`every9d train` / `every9d predict` end to end on a real export (WebDataset shards read by
+`every9d.export.loader`), then `every9d eval` of the predictions against the export's gt/test.jsonl."""
 
 from __future__ import annotations
 
 import json
 import sys
-import types
 from pathlib import Path
 
 import pytest
@@ -30,27 +26,17 @@ def run(*args) -> int:
     return 0
 
 
-@pytest.fixture
-def export_dir(tmp_path, monkeypatch):
-    root = ss.tiny_world(tmp_path / "world")
-    samples = ss.world_samples(root, max_size=64)
-    loader = types.ModuleType("every9d.export.loader")
+@pytest.fixture(scope="module")
+def export_dir(tmp_path_factory):
+    from every9d.export.dataset import export_dataset
+    from every9d.export.records import ExportOptions
+    from every9d.export.synthetic import ground_truth_input
 
-    def iter_samples(root, split, shuffle, seed, epoch, rank, world_size):
-        chosen = [s for s in samples if s["split"] == split]
-        return iter(chosen[rank::world_size])
-
-    loader.iter_samples = iter_samples
-    loader.collate = ss.collate
-    package = types.ModuleType("every9d.export")
-    package.loader = loader
-    monkeypatch.setitem(sys.modules, "every9d.export", package)
-    monkeypatch.setitem(sys.modules, "every9d.export.loader", loader)
-    out = tmp_path / "export"
-    (out / "shards").mkdir(parents=True)
-    (out / "gt").mkdir()
-    test = [s for s in samples if s["split"] == "test"]
-    (out / "gt" / "test.jsonl").write_text("".join(json.dumps(r) + "\n" for r in ss.gt_records(test)))
+    tmp = tmp_path_factory.mktemp("model_cli")
+    root = ss.tiny_world(tmp / "world", videos=3)
+    out = tmp / "export"
+    export_dataset(ground_truth_input(root), out, ExportOptions(min_videos=3, test_videos=1, test_frames=2, max_side=64,
+                                                              shard_size=8, progress=False))
     return out
 
 
@@ -124,24 +110,12 @@ def test_mixed_batches_from_the_cli(tmp_path, export_dir):
     )
 
 
-def test_missing_loader_is_one_clear_error(tmp_path, monkeypatch, capsys):
-    monkeypatch.setitem(sys.modules, "every9d.export", None)  # as if the export package were absent
+def test_a_folder_that_is_not_an_export_is_one_clear_error(tmp_path, capsys):
     (tmp_path / "e" / "shards").mkdir(parents=True)
-    code = run(
-        "train",
-        "--data",
-        tmp_path / "e",
-        "--out",
-        tmp_path / "r",
-        "--steps",
-        1,
-        "--tiny",
-        "--device",
-        "cpu",
-        "--no-progress",
-    )
+    code = run("train", "--data", tmp_path / "e", "--out", tmp_path / "r", "--steps", 1, "--tiny", "--device", "cpu",
+               "--no-progress")
     err = capsys.readouterr().err
-    assert code == 2 and "every9d.export.loader" in err and "Traceback" not in err
+    assert code == 2 and "shards/index.json" in err and "Traceback" not in err
 
 
 def test_help_of_the_model_commands():

@@ -1,9 +1,8 @@
-"""Batches from the exported dataset's WebDataset shards (`every9d.export`, issue 12).
+"""Batches from the exported dataset's WebDataset shards (`every9d export`).
 
-The export owns the shard format and its loader (`every9d.export.loader`, imported lazily here);
-this module only groups its samples into batches for the model and adds each sample's evaluator id
-`image_id = "<video_id>/<frame>"` (the ids of `gt/*.jsonl`). `export_samples` is the one place that
-calls the loader.
+The export owns the shard format and its loader (`every9d.export.loader`); this module only asks it for
+this rank's batches and adds each sample's evaluator id `image_id = "<video_id>/<frame>"` (the ids of
+`gt/*.jsonl`). `_dataset` is the one place that builds the loader.
 """
 
 from __future__ import annotations
@@ -12,25 +11,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-from every9d.errors import Every9DError, InputError
-
-
-class ExportLoaderMissing(Every9DError):
-    """The shard loader (`every9d.export.loader`) is not part of this installation."""
+from every9d.errors import InputError
 
 
 def _loader():
-    import importlib
+    from every9d.export import loader
 
-    try:
-        return importlib.import_module("every9d.export.loader")
-    except ModuleNotFoundError as exc:
-        if exc.name not in ("every9d.export", "every9d.export.loader"):
-            raise
-        raise ExportLoaderMissing(
-            "reading exported shards needs every9d.export.loader (the dataset export), which is not in this "
-            "checkout; train from Python with your own batches (every9d.model.training.train) meanwhile"
-        ) from None
+    return loader
 
 
 def image_id(sample: dict) -> str:
@@ -43,17 +30,23 @@ def image_id(sample: dict) -> str:
         ) from None
 
 
-def export_samples(
-    root: str | Path, split: str, shuffle: bool, seed: int, epoch: int, rank: int, world_size: int
-) -> Iterator[dict]:
-    """The loader's per-sample dicts (SAMPLES.md) of `split`, this rank's share, in this epoch's order."""
+def _dataset(root: str | Path, split: str, shuffle: bool, seed: int, epoch: int, rank: int, world_size: int,
+             batch_size: int | None = None):
     loader = _loader()
     root = Path(root)
     if not (root / "shards").is_dir():
         raise InputError(f"{root}: no shards/ folder (expected an `every9d export` output directory)")
-    return iter(
-        loader.iter_samples(root, split, shuffle=shuffle, seed=seed, epoch=epoch, rank=rank, world_size=world_size)
-    )
+    ds = loader.ShardDataset(root, split, seed=seed, shuffle=shuffle, batch_size=batch_size, rank=rank,
+                             world_size=world_size)
+    ds.set_epoch(epoch)
+    return ds
+
+
+def export_samples(
+    root: str | Path, split: str, shuffle: bool, seed: int, epoch: int, rank: int, world_size: int
+) -> Iterator[dict]:
+    """The loader's per-sample dicts (SAMPLES.md) of `split`, this rank's share, in this epoch's order."""
+    return iter(_dataset(root, split, shuffle, seed, epoch, rank, world_size))
 
 
 def export_batches(
@@ -68,15 +61,13 @@ def export_batches(
     world_size: int = 1,
     drop_last: bool = False,
 ) -> Iterator[dict]:
-    """Batch dicts of `loader.collate(samples, size)` plus "image_id"; `drop_last` for training."""
+    """Batch dicts of `loader.collate(samples, size)` plus "image_id". Every rank gets the same number of
+    batches (the loader's plan: full batches first, the last few of an epoch smaller); `drop_last` leaves
+    out those smaller ones (training keeps equal batch sizes)."""
     loader = _loader()
-    chunk: list[dict] = []
-    for sample in export_samples(root, split, shuffle, seed, epoch, rank, world_size):
-        chunk.append(sample)
-        if len(chunk) == batch_size:
-            yield _collate(loader, chunk, size)
-            chunk = []
-    if chunk and not drop_last:
+    for chunk in _dataset(root, split, shuffle, seed, epoch, rank, world_size, batch_size=batch_size):
+        if drop_last and len(chunk) < batch_size:
+            continue
         yield _collate(loader, chunk, size)
 
 
@@ -107,5 +98,6 @@ class ExportData:
             epoch=epoch,
             rank=rank,
             world_size=world_size,
-            drop_last=True,
+            # keep the smaller last batches: dropping them on one rank only would desynchronise DDP
+            drop_last=False,
         )
