@@ -130,7 +130,8 @@ def load_records(path: str | Path, project_rotations: bool = False) -> list[Reco
 
 
 def _as_records(records: Iterable, label: str, project_rotations: bool) -> list[Record]:
-    out, seen = [], {}
+    out: list[Record] = []
+    seen: dict[str, str] = {}
     for i, r in enumerate(records):
         if not isinstance(r, Record):
             r = parse_record(r, f"{label}[{i}]", project_rotations)

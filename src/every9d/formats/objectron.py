@@ -9,6 +9,7 @@ y_o = TOP, z_o = front = -BACK and, right-handed, x_o = y_o x z_o = LEFT.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -156,7 +157,7 @@ def _schema():
     return message_factory.GetMessageClass(pool.FindMessageTypeByName("every9d.objectron.Sequence"))
 
 
-def read_sequence(path) -> "object":
+def read_sequence(path) -> Any:
     """Parse one Objectron annotation file (`annotations/<class>/<batch>/<n>.pbdata`, a `Sequence`)."""
     from pathlib import Path
 

@@ -106,21 +106,28 @@ class SymmetryGroup:
     def continuous(self) -> bool:
         return self.kind in ("Cinf", "Cinf+flip", "SO3")
 
+    @property
+    def _axis(self) -> int:
+        """`axis` of an axial group (C2, Cinf, Cinf+flip); calling it on another kind is a bug."""
+        if self.axis is None:
+            raise ValueError(f"symmetry group {self.kind!r} has no axis")
+        return self.axis
+
     def _flip(self) -> np.ndarray:
         """A 180° turn about the axis after `self.axis` (perpendicular to it)."""
-        return axis_rotation((self.axis + 1) % 3, np.pi)
+        return axis_rotation((self._axis + 1) % 3, np.pi)
 
     def cube_elements(self) -> np.ndarray:
         """The group's elements that map the coordinate axes onto themselves: (K, 3, 3), K in {1,2,4,8,24}."""
         if self.kind == "identity":
             return np.eye(3)[None]
         if self.kind == "C2":
-            return np.stack([np.eye(3), axis_rotation(self.axis, np.pi)])
+            return np.stack([np.eye(3), axis_rotation(self._axis, np.pi)])
         if self.kind == "D2":
             return np.stack([np.eye(3)] + [axis_rotation(k, np.pi) for k in range(3)])
         if self.kind == "SO3":
             return cube_rotations().copy()
-        quarter = axis_rotation(self.axis, np.arange(4) * np.pi / 2)
+        quarter = axis_rotation(self._axis, np.arange(4) * np.pi / 2)
         if self.kind == "Cinf":
             return quarter
         return np.concatenate([quarter, self._flip() @ quarter])
@@ -138,7 +145,7 @@ class SymmetryGroup:
             raise InputError(f"n_continuous must be >= 1, got {n_continuous}")
         if self.kind == "SO3":
             return np.concatenate([cube_rotations(), super_fibonacci_rotations(n_continuous)])
-        ring = axis_rotation(self.axis, 2 * np.pi * np.arange(n_continuous) / n_continuous)
+        ring = axis_rotation(self._axis, 2 * np.pi * np.arange(n_continuous) / n_continuous)
         if self.kind == "Cinf":
             return ring
         return np.concatenate([ring, self._flip() @ ring])
@@ -158,11 +165,11 @@ class SymmetryGroup:
             E = self.cube_elements()
             err = geodesic_angle(E[None], M[:, None])  # (N, K)
             return E[np.argmin(err, axis=1)]
-        S = axis_rotation(self.axis, _best_angle_about(M, self.axis))
+        S = axis_rotation(self._axis, _best_angle_about(M, self._axis))
         if self.kind == "Cinf":
             return S.reshape(n, 3, 3)
         F = self._flip()
-        S_flip = F @ axis_rotation(self.axis, _best_angle_about(F.T @ M, self.axis))
+        S_flip = F @ axis_rotation(self._axis, _best_angle_about(F.T @ M, self._axis))
         better = geodesic_angle(S_flip, M) < geodesic_angle(S, M)
         return np.where(better[:, None, None], S_flip, S).reshape(n, 3, 3)
 
