@@ -484,6 +484,28 @@ def test_loader_errors_name_sequence_and_file(world, tmp_path, case):
     assert vid in str(exc.value) and expect in str(exc.value)
 
 
+def test_world_index_is_parsed_once_per_file_version(world, tmp_path, monkeypatch):
+    """Loading N videos must not parse world.json N times (O(N^2) over a dataset pass), and a rewritten
+    world.json is seen at once."""
+    from every9d.data.synthetic import layout
+
+    vid = _good_ids(world)[0]
+    root = _copy_video(world, tmp_path / "w", vid)
+    parses = []
+    parse = layout._parse_world
+    monkeypatch.setattr(layout, "_parse_world", lambda path: parses.append(path) or parse(path))
+    layout._world_cached.cache_clear()
+    for _ in range(5):
+        assert load_sequence(root, vid).video_id == vid
+    assert vid in list_sequences(root) and len(parses) == 1
+    doc = json.loads((root / "world.json").read_text())
+    doc["videos"] = [v for v in doc["videos"] if v["video_id"] != vid]
+    (root / "world.json").write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="not listed"):
+        load_sequence(root, vid)
+    assert len(parses) == 2
+
+
 def test_list_sequences_errors(tmp_path):
     with pytest.raises(InputError, match="world.json"):
         list_sequences(tmp_path)

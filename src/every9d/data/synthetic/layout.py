@@ -8,6 +8,7 @@ truth. Any malformed input raises `InputError` naming the sequence and the file.
 from __future__ import annotations
 
 import json
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -30,10 +31,38 @@ def _read_json(path: Path, video_id: str | None = None):
 
 
 def _world(root: Path) -> dict:
-    world = _read_json(Path(root) / "world.json")
+    return _indexed_world(root)[0]
+
+
+def _parse_world(path: Path) -> dict:
+    world = _read_json(path)
     if not isinstance(world, dict) or world.get("format") != FORMAT_NAME or not isinstance(world.get("videos"), list):
-        raise InputError(f"synthetic world: {Path(root) / 'world.json'}: expected an object with format '{FORMAT_NAME}' and a 'videos' list")
+        raise InputError(f"synthetic world: {path}: expected an object with format '{FORMAT_NAME}' and a 'videos' list")
     return world
+
+
+def _indexed_world(root: Path) -> tuple[dict, dict[str, dict]]:
+    """world.json and its entries by video id, parsed once per file version: loading one video must not
+    re-read an index of every video (that made a pass over a dataset O(N^2))."""
+    path = Path(root) / "world.json"
+    try:
+        st = path.stat()
+    except OSError:
+        return _index(_parse_world(path))  # the parse names the missing file
+    return _world_cached((str(path), st.st_mtime_ns, st.st_size))
+
+
+@lru_cache(maxsize=4)
+def _world_cached(key: tuple) -> tuple[dict, dict[str, dict]]:
+    return _index(_parse_world(Path(key[0])))
+
+
+def _index(world: dict) -> tuple[dict, dict[str, dict]]:
+    by_id: dict[str, dict] = {}
+    for v in world["videos"]:
+        if isinstance(v, dict) and "video_id" in v:
+            by_id.setdefault(str(v["video_id"]), v)
+    return world, by_id
 
 
 def list_sequences(root: Path, options=None) -> list[str]:
@@ -92,8 +121,7 @@ def load_sequence(root: Path, video_id: str, options=None) -> Sequence:
     "world_from_obj_per_frame" (moving objects).
     """
     root = Path(root)
-    world = _world(root)
-    entry = next((v for v in world["videos"] if isinstance(v, dict) and v.get("video_id") == video_id), None)
+    entry = _indexed_world(root)[1].get(video_id)
     if entry is None:
         raise InputError(f"sequence {video_id}: not listed in {root / 'world.json'}")
     vdir = root / video_id
