@@ -283,3 +283,90 @@ def test_dump_ignores_timestamps(tmp_path):
     assert d["videos"] == [("a", "mug", "s", "synth", 1)]
     assert ("format", "synth") in d["meta"] and all(k != "created_at" for k, _ in d["meta"])
     json.dumps(d)  # plain data
+
+
+def _bookkeeping_ws(tmp_path, n=9):
+    """Two iterations over n videos: iteration 1 clusters all (3 clusters), annotates two references,
+    aligns the rest, decides most; iteration 2 re-clusters what was skipped."""
+    ws = make_ws(tmp_path)
+    vids = [f"v{i}" for i in range(n)]
+    R = random_rotations(n, 1)
+    with ws.transaction():
+        for v in vids:
+            ws.add_video(v, "mug" if v < "v5" else "cup", "s", 4)
+            ws.set_status("reconstruct", 0, v, "done", None, {"recon": f"r-{v}.npz", "surface": "s", "embedding": "e"})
+    labels = np.array([i % 3 for i in range(n)])
+    ws.write_clustering(1, vids, labels, np.ones(n), {0: "v0", 1: "v1", 2: "v2"}, {"k": 3})
+    with ws.transaction():
+        for ref in ("v0", "v1"):
+            T = Similarity(R[0], np.zeros(3), dst=world_frame(ref), src="obj")
+            ws.write_annotation(1, ref, T, [1, 1, 1], "ann", "file")
+            ws.write_pose(PoseRecord(ref, 1, "reference", T, np.ones(3), 4))
+            ws.write_decision(1, ref, "accept", "reference (annotated)", "ann")
+        for i, v in enumerate(vids[3:], 3):
+            ref = f"v{i % 3}"
+            if ref == "v2":
+                continue  # its reference is not annotated
+            ok = i != 4
+            T = Similarity(R[i], np.ones(3), dst=world_frame(ref), src=world_frame(v)) if ok else None
+            ws.write_alignment(AlignmentRecord(v, 1, ref, ok, None if ok else "no overlap", T, {"x": 1.0}, 0.1 * i))
+            ws.set_status("align", 1, v, "done", None, {})
+            if ok:
+                ws.write_pose(PoseRecord(v, 1, "aligned", Similarity(R[i], np.zeros(3), dst=world_frame(v), src="obj"),
+                                         np.ones(3), 4))
+        ws.write_decision(1, "v3", "accept", None, "ver")
+        ws.write_decision(1, "v4", "skip", "failed", "ver")
+        ws.write_decision(1, "v6", "filter", "bad", "ver")
+        ws.write_decision(1, "v7", "skip", "far", "ver")
+    return ws, vids
+
+
+def test_column_only_and_aggregate_queries_agree_with_the_full_reads(tmp_path):
+    ws, vids = _bookkeeping_ws(tmp_path)
+    assert ws.video_count() == len(vids) and ws.assignment_count(1) == len(vids) and ws.cluster_count(1) == 3
+    assert ws.annotation_count(1) == 2
+    assert [(c.reference_video, c.cluster, c.category) for c in ws.pending_reference_rows(1)] == [("v2", 2, "mug")]
+    rows = ws.stage_rows("align", 1)
+    assert ws.stage_statuses("align", 1) == {v: (r.status, r.error) for v, r in rows.items()}
+    assert ws.posed_videos(1) == {v for _, v in ws.poses(1)}
+    assert ws.alignment_reasons(1) == {v: a.reason for v, a in ws.alignments(1).items()}
+    assert ws.alignment_reasons(1)["v4"] == "no overlap"
+    full = ws.decisions(1)
+    assert ws.decision_counts(1) == {"accept": 3, "skip": 2, "filter": 1}
+    assert ws.decision_counts(1) == {d: sum(x.decision == d for x in full.values()) for d in ("accept", "skip", "filter")}
+    # a decision of a video not assigned in the iteration counts only without assigned_only
+    with ws.transaction():
+        ws.add_video("stray", "mug", "s", 4)
+        ws.write_decision(1, "stray", "filter", None, "ver")
+    assert ws.decision_counts(1)["filter"] == 2 and ws.decision_counts(1, assigned_only=True)["filter"] == 1
+    assert ws.alignment_counts() == {v: 1 for v in ws.alignments(1)}
+
+
+def test_accepted_videos_stream_in_pages_with_pose_alignment_and_artifacts(tmp_path):
+    ws, vids = _bookkeeping_ws(tmp_path)
+    # iteration 2: the skipped v7 is accepted again (its latest decision wins), v4 stays skipped
+    ws.write_clustering(2, ["v4", "v7"], np.array([0, 0]), np.ones(2), {0: "v7"}, {"k": 1})
+    T = Similarity(random_rotations(1, 5)[0], np.zeros(3), dst=world_frame("v7"), src="obj")
+    with ws.transaction():
+        ws.write_annotation(2, "v7", T, [1, 2, 3], "ann", "file")
+        ws.write_pose(PoseRecord("v7", 2, "reference", T, np.array([1.0, 2, 3]), 4))
+        ws.write_decision(2, "v7", "accept", "reference (annotated)", "ann")
+    final = ws.final_decisions()
+    expected = sorted(v for v, d in final.items() if d.decision == "accept")
+    for batch in (1, 2, 1000):  # pages of any size give the same stream
+        got = list(ws.accepted_videos(batch=batch))
+        assert [a.video_id for a in got] == expected == ["v0", "v1", "v3", "v7"]
+    by = {a.video_id: a for a in got}
+    assert [vid for vid, _ in ws.accepted_categories()] == expected
+    assert dict(ws.accepted_categories())["v7"] == "cup"
+    assert by["v7"].decision == final["v7"] and by["v7"].pose.iteration == 2 and by["v7"].pose.kind == "reference"
+    np.testing.assert_allclose(by["v7"].pose.extent, [1, 2, 3])
+    assert by["v3"].reference == "v0" and by["v3"].confidence == pytest.approx(0.3) and by["v3"].pose.kind == "aligned"
+    assert by["v0"].reference is None and by["v3"].recon_artifacts["recon"] == "r-v3.npz"
+    assert ws.accepted_without_pose() is None
+    assert [(v, d.decision) for v, _, d in ws.final_decisions_except("accept")] == [("v4", "skip"), ("v6", "filter")]
+    assert ws.final_decision_counts(1) == {"accept": 4, "skip": 1, "filter": 1}
+    with ws.transaction():
+        ws.write_decision(1, "v5", "accept", None, "ver")  # accepted without a pose: the export refuses it
+    assert ws.accepted_without_pose() == ("v5", 1)
+    assert next(a for a in ws.accepted_videos() if a.video_id == "v5").pose is None

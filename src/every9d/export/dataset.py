@@ -230,7 +230,8 @@ class _VideoOutput:
 def _export_video(video: ExportVideo, inp: ExportInput, plan: SplitPlan, options: ExportOptions,
                   cat_cache: dict) -> _VideoOutput:
     vid = video.video_id
-    seq = load_sequence(inp.data_root, inp.format, vid, **dict(inp.load_options))
+    seq = video.sequence if video.sequence is not None else load_sequence(inp.data_root, inp.format, vid,
+                                                                           **dict(inp.load_options))
     if seq.masks is None:
         raise InputError(f"sequence {vid}: has no masks (the crops and mask boxes need them)")
     pos_of = {int(f): i for i, f in enumerate(seq.frame_numbers)}

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Literal, Mapping, Sequence
+from typing import Any, Iterable, Literal, Mapping, Sequence
 
 import numpy as np
 
@@ -50,6 +50,8 @@ class ExportVideo:
         reason: the decision's free-text reason, or None.
         super_category: the dataset's own super-category (uCO3D's `sequence_annots.super_category`), or
             None to use the grouping derived from the orientation rules (`categories.super_category`).
+        sequence: the video's `every9d.data.sequence.Sequence` if the feeder has already loaded it (its
+            frames are read lazily), so that the export does not load it a second time; None: loaded here.
     """
 
     video_id: str
@@ -65,6 +67,7 @@ class ExportVideo:
     data_world_from_world: Similarity | None = None
     reason: str | None = None
     super_category: str | None = None
+    sequence: Any = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         who = f"export video {self.video_id!r}"

@@ -1,5 +1,6 @@
-"""Feeding an export from a workspace: its accepted videos, their poses and where they came from, read
-with whole-workspace queries once (not once per video) and streamed one video at a time.
+"""Feeding an export from a workspace: its accepted videos, their poses and where they came from, streamed
+from the workspace in pages of indexed queries (never one whole-workspace read per video, never every
+video's poses in memory at once), one video at a time.
 
     from every9d.export.workspace import export_workspace
     report = export_workspace(ws, "out/", ExportOptions(seed=0))
@@ -7,7 +8,6 @@ with whole-workspace queries once (not once per video) and streamed one video at
 
 from __future__ import annotations
 
-from collections import Counter
 from pathlib import Path
 from typing import Iterator
 
@@ -20,6 +20,7 @@ from every9d.geometry import Similarity, dataset_frame, world_frame
 from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.export import accepted_videos
 from every9d.pipeline.poses import recon_cameras
+from every9d.pipeline.records import AcceptedVideo
 from every9d.pipeline.workspace import Workspace
 
 # What each format's world frame is, for the sidecar (a user can name another release with --dataset-*).
@@ -37,18 +38,17 @@ def dataset_info(ws: Workspace, name: str | None = None, version: str | None = N
 
 
 def export_input(ws: Workspace, dataset: DatasetInfo | None = None) -> ExportInput:
-    """The `ExportInput` of a workspace's accepted videos (their latest decision is accept)."""
-    options = PipelineConfig.from_dict(ws.config)
-    recon_rows = ws.stage_rows("reconstruct")
-    final = ws.final_decisions()
-    categories = ws.categories()
-    accepted = [(v.video_id, v.category) for v in accepted_videos(ws)]
-    alignments: dict[int, dict] = {}
+    """The `ExportInput` of a workspace's accepted videos (their latest decision is accept).
 
-    def alignment(it: int, vid: str):
-        if it not in alignments:
-            alignments[it] = ws.alignments(it)
-        return alignments[it].get(vid)
+    What is held for the whole export is one short row per video (ids and categories for the split,
+    the not-accepted decisions for the sidecar, counts); the accepted videos' poses, alignments and
+    artifacts are streamed from the workspace page by page while the export writes."""
+    options = PipelineConfig.from_dict(ws.config)
+    accepted = ws.accepted_categories()
+    missing = ws.accepted_without_pose()
+    if missing is not None:
+        raise InputError(f"video '{missing[0]}' was accepted in iteration {missing[1]} but has no pose there; "
+                         "the workspace is inconsistent (rerun `every9d align`)")
 
     def videos() -> Iterator[ExportVideo | ExportFailure]:
         for v in accepted_videos(ws):
@@ -57,8 +57,9 @@ def export_input(ws: Workspace, dataset: DatasetInfo | None = None) -> ExportInp
             except Every9DError as exc:  # one video's data gone or unreadable: the others are exported
                 yield ExportFailure(v.video_id, str(exc))
 
-    def video(v) -> ExportVideo:
+    def video(v: AcceptedVideo) -> ExportVideo:
         vid, it = v.video_id, v.decision.iteration
+        assert v.pose is not None
         seq = load_sequence(ws.data_root, ws.format, vid, options.data)
         world = world_frame(vid)
         if options.reconstruction.backend == "dataset" and seq.cameras is not None:
@@ -67,30 +68,28 @@ def export_input(ws: Workspace, dataset: DatasetInfo | None = None) -> ExportInp
             numbers, cameras = seq.frame_numbers, [c.in_world(world) for c in seq.cameras]
             data_from_world: Similarity | None = Similarity.identity(dataset_frame(vid), world)
         else:
-            numbers, cameras = recon_cameras(ws, vid, recon_rows[vid].artifacts)
+            numbers, cameras = recon_cameras(ws, vid, v.recon_artifacts)
             data_from_world = None
             if seq.cameras is not None:
                 pos = {int(f): i for i, f in enumerate(seq.frame_numbers)}
                 if all(int(f) in pos for f in numbers):
                     data_from_world = world_alignment(cameras, [seq.cameras[pos[int(f)]] for f in numbers],
                                                       data_frame=dataset_frame(vid))
-        a = alignment(it, vid) if v.pose.kind == "aligned" else None
+        aligned = v.pose.kind == "aligned"
         return ExportVideo(
             video_id=vid, category=v.category, iteration=it,
-            reference=vid if v.pose.kind == "reference" else (a.reference if a else None),
-            confidence=a.confidence if a else None, accepted_by=v.decision.who, reason=v.decision.reason,
+            reference=v.reference if aligned else vid, confidence=v.confidence if aligned else None,
+            accepted_by=v.decision.who, reason=v.decision.reason,
             world_from_obj=v.pose.world_from_obj, extent=v.pose.extent, frame_numbers=numbers, cameras=cameras,
-            data_world_from_world=data_from_world, super_category=seq.meta.get("super_category"),
+            data_world_from_world=data_from_world, super_category=seq.meta.get("super_category"), sequence=seq,
         )
 
-    decisions = [VideoDecision(vid, categories[vid], d.iteration, d.decision, d.reason, d.who)
-                 for vid, d in sorted(final.items()) if d.decision != "accept"]
-    verification = {it: dict(Counter(d.decision for d in ws.decisions(it).values())) for it in ws.iterations()}
-    tried: Counter = Counter()
-    for it in ws.iterations():
-        for vid in ws.alignments(it):
-            tried[vid] += 1
-    references = {vid: max(1, tried[vid]) for vid, _ in accepted}
+    decisions = [VideoDecision(vid, cat, d.iteration, d.decision, d.reason, d.who)
+                 for vid, cat, d in ws.final_decisions_except("accept")]
+    verification = {it: ws.decision_counts(it) for it in ws.iterations()}
+    tried = ws.alignment_counts()
+    references = {vid: max(1, tried.get(vid, 0)) for vid, _ in accepted}
+    del tried
     return ExportInput(Path(ws.data_root), ws.format, dataset or dataset_info(ws), accepted, videos(), decisions,
                        verification, references)
 

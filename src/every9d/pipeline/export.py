@@ -17,7 +17,7 @@ from typing import Iterator
 from every9d.cache import atomic_write
 from every9d.errors import InputError
 from every9d.pipeline.poses import frame_poses
-from every9d.pipeline.records import Decision, PoseRecord
+from every9d.pipeline.records import AcceptedVideo
 from every9d.pipeline.workspace import Workspace
 
 
@@ -32,29 +32,20 @@ class ExportReport:
         return f"exported {self.n_frames} frames of {self.n_videos} accepted videos to {self.poses_path} (per video: {self.videos_path})"
 
 
-@dataclass(frozen=True)
-class AcceptedVideo:
-    video_id: str
-    category: str
-    decision: Decision
-    pose: PoseRecord
-
-
 def accepted_videos(ws: Workspace) -> Iterator[AcceptedVideo]:
-    """Every video whose latest decision is accept, with its pose of that iteration (whole-workspace
-    reads happen once), in video-id order."""
-    final = ws.final_decisions()
-    poses = ws.poses()
-    categories = ws.categories()
-    for vid in sorted(final):
-        d = final[vid]
-        if d.decision != "accept":
-            continue
-        pose = poses.get((d.iteration, vid))
-        if pose is None:
-            raise InputError(f"video '{vid}' was accepted in iteration {d.iteration} but has no pose there; "
-                             "the workspace is inconsistent (rerun `every9d align`)")
-        yield AcceptedVideo(vid, categories[vid], d, pose)
+    """Every video whose latest decision is accept, with its pose of that iteration, in video-id order,
+    streamed from the workspace in pages (memory bounded whatever the number of videos). A workspace that
+    accepted a video without a pose is an error, raised before anything is yielded."""
+    missing = ws.accepted_without_pose()
+    if missing is not None:
+        vid, it = missing
+        raise InputError(f"video '{vid}' was accepted in iteration {it} but has no pose there; "
+                         "the workspace is inconsistent (rerun `every9d align`)")
+    for v in ws.accepted_videos():
+        if v.pose is None:  # written between the check and this page
+            raise InputError(f"video '{v.video_id}' was accepted in iteration {v.decision.iteration} but has no pose "
+                             "there; the workspace is inconsistent (rerun `every9d align`)")
+        yield v
 
 
 def export(ws: Workspace, out_dir: str | Path) -> ExportReport:
@@ -66,25 +57,22 @@ def export(ws: Workspace, out_dir: str | Path) -> ExportReport:
     except OSError as exc:
         raise InputError(f"--out {out}: cannot create the directory ({exc.strerror or exc})") from exc
     poses_path, videos_path = out / "poses.jsonl", out / "videos.jsonl"
-    alignments: dict[int, dict] = {}
-    recon_rows = ws.stage_rows("reconstruct")
     counts = {"videos": 0, "frames": 0}
 
     def write(poses_tmp: Path) -> None:
         def write_videos(videos_tmp: Path) -> None:
             with open(poses_tmp, "w") as pf, open(videos_tmp, "w") as vf:
                 for v in accepted_videos(ws):
-                    fp = frame_poses(ws, v.pose, recon_rows[v.video_id].artifacts)
+                    assert v.pose is not None
+                    fp = frame_poses(ws, v.pose, v.recon_artifacts)
                     for rec in fp.records(v.category):
                         pf.write(json.dumps(rec) + "\n")
-                    if v.pose.kind == "aligned" and v.decision.iteration not in alignments:
-                        alignments[v.decision.iteration] = ws.alignments(v.decision.iteration)
-                    a = alignments.get(v.decision.iteration, {}).get(v.video_id)
+                    aligned = v.pose.kind == "aligned"
                     vf.write(json.dumps({
                         "video_id": v.video_id, "category": v.category, "iteration": v.decision.iteration,
-                        "kind": v.pose.kind, "reference": v.video_id if v.pose.kind == "reference" else (a.reference if a else None),
+                        "kind": v.pose.kind, "reference": v.reference if aligned else v.video_id,
                         "world_from_obj": v.pose.world_from_obj.matrix.tolist(), "extent": v.pose.extent.tolist(),
-                        "n_frames": len(fp), "confidence": a.confidence if a else None,
+                        "n_frames": len(fp), "confidence": v.confidence if aligned else None,
                         "accepted_by": v.decision.who, "reason": v.decision.reason,
                     }) + "\n")
                     counts["videos"] += 1

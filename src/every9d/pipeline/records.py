@@ -140,3 +140,18 @@ class QueueRow:
     ok: bool
     confidence: float | None
     reason: str | None
+
+
+@dataclass(frozen=True)
+class AcceptedVideo:
+    """A video whose latest decision is accept, with what an export needs of it (read in one query):
+    its pose of that iteration (None if the workspace lacks it), the reference and confidence of its
+    alignment there (None for an annotated reference) and its reconstruct stage's artifacts."""
+
+    video_id: str
+    category: str
+    decision: Decision
+    pose: PoseRecord | None
+    reference: str | None = None
+    confidence: float | None = None
+    recon_artifacts: dict = field(default_factory=dict)

@@ -30,27 +30,25 @@ class IterationCounts:
 
 
 def reconstruct_counts(ws: Workspace) -> dict[str, int]:
-    counts = {"videos": len(ws.videos()), "done": 0, "failed": 0, **ws.stage_counts("reconstruct")}
+    counts = {"videos": ws.video_count(), "done": 0, "failed": 0, **ws.stage_counts("reconstruct")}
     counts["pending"] = counts["videos"] - counts["done"] - counts["failed"]
     return counts
 
 
 def iteration_counts(ws: Workspace) -> list[IterationCounts]:
+    """Counts per iteration, by aggregate queries (no row of a video is read into Python)."""
     out = []
     for it in ws.iterations():
-        info = ws.iteration_info(it)
-        assigned = ws.assignments(it)
-        refs = ws.references(it)
-        decided = ws.decisions(it)
+        videos = ws.assignment_count(it)
         align = ws.stage_counts("align", it)
-        dec = [d.decision for v, d in decided.items() if v in assigned]
+        dec = ws.decision_counts(it, assigned_only=True)
         out.append(IterationCounts(
-            iteration=it, status=info.status, videos=len(assigned), clusters=len(refs),
-            references_annotated=len(ws.annotations(it)),
-            references_pending=len(pending_references(ws, it)),
+            iteration=it, status=ws.iteration_info(it).status, videos=videos, clusters=ws.cluster_count(it),
+            references_annotated=ws.annotation_count(it),
+            references_pending=len(ws.pending_reference_rows(it)),
             aligned=align.get("done", 0), align_failed=align.get("failed", 0),
-            accept=dec.count("accept"), skip=dec.count("skip"), filter=dec.count("filter"),
-            undecided=len(assigned) - len(dec),
+            accept=dec.get("accept", 0), skip=dec.get("skip", 0), filter=dec.get("filter", 0),
+            undecided=videos - sum(dec.values()),
         ))
     return out
 
@@ -89,12 +87,11 @@ def verification_table(ws: Workspace) -> str:
         f = c.fractions()
         rows.append([_ordinal(c.iteration), f"{100 * f['accept']:.1f}%", f"{100 * f['skip']:.1f}%", f"{100 * f['filter']:.1f}%",
                      str(c.videos)])
-    final = ws.final_decisions()
-    entered = set(ws.assignments(1)) if its else set()
-    n = max(len(entered), 1)
-    count = lambda d: sum(1 for v in entered if v in final and final[v].decision == d)  # noqa: E731
-    rows.append(["Total", f"{100 * count('accept') / n:.1f}%", f"{100 * count('skip') / n:.1f}%", f"{100 * count('filter') / n:.1f}%",
-                 str(len(entered))])
+    final = ws.final_decision_counts(1) if its else {}
+    n_entered = ws.assignment_count(1) if its else 0
+    n = max(n_entered, 1)
+    rows.append(["Total", f"{100 * final.get('accept', 0) / n:.1f}%", f"{100 * final.get('skip', 0) / n:.1f}%",
+                 f"{100 * final.get('filter', 0) / n:.1f}%", str(n_entered)])
     return _table(["Iter.", "Accept", "Skipped", "Filtered", "videos"], rows)
 
 

@@ -42,6 +42,7 @@ from every9d.pipeline.records import (
     DECISIONS,
     POSE_KINDS,
     STATUSES,
+    AcceptedVideo,
     AlignmentRecord,
     Annotation,
     Cluster,
@@ -200,6 +201,7 @@ class Workspace:
     def __init__(self, path: Path, db: sqlite3.Connection):
         self.path = Path(path)
         self.db = db
+        self._artifact_root: Path | None = None  # set once at creation; read for every artifact path
 
     @property
     def db_path(self) -> Path:
@@ -359,8 +361,10 @@ class Workspace:
 
     @property
     def artifact_root(self) -> Path:
-        shared = self.meta("artifacts") or ""
-        return Path(shared) if shared else self.path / "videos"
+        if self._artifact_root is None:
+            shared = self.meta("artifacts") or ""
+            self._artifact_root = Path(shared) if shared else self.path / "videos"
+        return self._artifact_root
 
     def video_dir(self, video_id: str) -> Path:
         return self.artifact_root / safe_id(video_id)
@@ -376,6 +380,9 @@ class Workspace:
 
     def videos(self) -> list[Video]:
         return [Video(*r) for r in self._rows("SELECT video_id, category, source, format, n_frames FROM videos ORDER BY video_id")]
+
+    def video_count(self) -> int:
+        return int(self._one("SELECT COUNT(*) FROM videos")[0])
 
     def video(self, video_id: str) -> Video:
         r = self._one("SELECT video_id, category, source, format, n_frames FROM videos WHERE video_id = ?", (video_id,))
@@ -407,6 +414,11 @@ class Workspace:
         """video_id -> StageRow for one stage (and iteration)."""
         rows = self._rows("SELECT video_id, status, error, artifacts FROM stage_status WHERE stage = ? AND iteration = ?", (stage, iteration))
         return {v: StageRow(v, s, e, json.loads(a) if a else {}) for v, s, e, a in rows}
+
+    def stage_statuses(self, stage: str, iteration: int = 0) -> dict[str, tuple[str, str | None]]:
+        """video_id -> (status, error) for one stage (and iteration), without parsing the artifacts."""
+        rows = self._rows("SELECT video_id, status, error FROM stage_status WHERE stage = ? AND iteration = ?", (stage, iteration))
+        return {v: (s, e) for v, s, e in rows}
 
     def stage_row(self, stage: str, video_id: str, iteration: int = 0) -> StageRow | None:
         r = self._one("SELECT status, error, artifacts FROM stage_status WHERE stage = ? AND iteration = ? AND video_id = ?",
@@ -498,6 +510,12 @@ class Workspace:
         """video_id -> cluster, in video-id order."""
         return dict(self._rows("SELECT video_id, cluster FROM assignments WHERE iteration = ? ORDER BY video_id", (iteration,)))
 
+    def assignment_count(self, iteration: int) -> int:
+        return int(self._one("SELECT COUNT(*) FROM assignments WHERE iteration = ?", (iteration,))[0])
+
+    def cluster_count(self, iteration: int) -> int:
+        return int(self._one("SELECT COUNT(*) FROM clusters WHERE iteration = ?", (iteration,))[0])
+
     def references_by_video(self, iteration: int) -> dict[str, str]:
         """video_id -> its cluster's reference video, for every video of the iteration (one query)."""
         return dict(self._rows(
@@ -522,6 +540,22 @@ class Workspace:
     def _annotation(row: tuple) -> Annotation:
         vid, it, T, ext, who, source, seconds, at = row
         return Annotation(vid, it, transform_from_json(T), np.asarray(json.loads(ext), dtype=np.float64), who, source, seconds, at)
+
+    def annotation_count(self, iteration: int) -> int:
+        return int(self._one("SELECT COUNT(*) FROM reference_annotations WHERE iteration = ?", (iteration,))[0])
+
+    def pending_reference_rows(self, iteration: int) -> list[Cluster]:
+        """Clusters of the iteration whose reference has neither an annotation of that iteration nor a
+        decision there, in cluster order (one query)."""
+        rows = self._rows(
+            "SELECT c.iteration, c.cluster, c.reference_video, c.size, v.category FROM clusters c "
+            "JOIN videos v ON v.video_id = c.reference_video "
+            "LEFT JOIN reference_annotations r ON r.video_id = c.reference_video AND r.iteration = c.iteration "
+            "LEFT JOIN decisions d ON d.iteration = c.iteration AND d.video_id = c.reference_video "
+            "WHERE c.iteration = ? AND r.video_id IS NULL AND d.video_id IS NULL ORDER BY c.cluster",
+            (iteration,),
+        )
+        return [Cluster(*r) for r in rows]
 
     def annotation(self, video_id: str) -> Annotation | None:
         row = self._one(f"SELECT {self._ANN_COLS} FROM reference_annotations WHERE video_id = ?", (video_id,))
@@ -567,6 +601,14 @@ class Workspace:
              json.dumps(rec.scores, sort_keys=True), now(), rec.confidence),
         )
 
+    def alignment_reasons(self, iteration: int) -> dict[str, str | None]:
+        """video_id -> why its alignment failed (None when ok), without parsing transforms or scores."""
+        return dict(self._rows("SELECT video_id, reason FROM alignments WHERE iteration = ?", (iteration,)))
+
+    def alignment_counts(self) -> dict[str, int]:
+        """video_id -> the number of iterations it was aligned in (to as many references)."""
+        return dict(self._rows("SELECT video_id, COUNT(*) FROM alignments GROUP BY video_id"))
+
     def alignment(self, iteration: int, video_id: str) -> AlignmentRecord | None:
         row = self._one(f"SELECT {self._ALIGN_COLS} FROM alignments WHERE iteration = ? AND video_id = ?", (iteration, video_id))
         return None if row is None else self._alignment(row)
@@ -598,6 +640,10 @@ class Workspace:
         row = self._one(f"SELECT {self._POSE_COLS} FROM poses WHERE iteration = ? AND video_id = ?", (iteration, video_id))
         return None if row is None else self._pose(row)
 
+    def posed_videos(self, iteration: int) -> set[str]:
+        """The videos that have a pose in the iteration (without parsing it)."""
+        return {r[0] for r in self._rows("SELECT video_id FROM poses WHERE iteration = ?", (iteration,))}
+
     def poses(self, iteration: int | None = None) -> dict[tuple[int, str], PoseRecord]:
         """(iteration, video_id) -> pose, for one iteration or all."""
         where, params = ("WHERE iteration = ?", (iteration,)) if iteration is not None else ("", ())
@@ -627,13 +673,66 @@ class Workspace:
         rows = self._rows("SELECT video_id, iteration, decision, reason, who, decided_at FROM decisions WHERE iteration = ?", (iteration,))
         return {r[0]: Decision(*r) for r in rows}
 
+    # the latest decision of each video (decisions_by_video makes it an index lookup per row)
+    _LATEST = "d.iteration = (SELECT MAX(iteration) FROM decisions d2 WHERE d2.video_id = d.video_id)"
+
     def final_decisions(self) -> dict[str, Decision]:
         """video_id -> each video's latest decision (over all iterations)."""
-        rows = self._rows(
-            "SELECT video_id, iteration, decision, reason, who, decided_at FROM decisions d WHERE iteration = "
-            "(SELECT MAX(iteration) FROM decisions d2 WHERE d2.video_id = d.video_id)"
-        )
+        rows = self._rows(f"SELECT video_id, iteration, decision, reason, who, decided_at FROM decisions d WHERE {self._LATEST}")
         return {r[0]: Decision(*r) for r in rows}
+
+    def decision_counts(self, iteration: int, assigned_only: bool = False) -> dict[str, int]:
+        """decision -> number of videos decided in the iteration (`assigned_only`: of its assigned videos)."""
+        join = "JOIN assignments a ON a.iteration = d.iteration AND a.video_id = d.video_id " if assigned_only else ""
+        return dict(self._rows(f"SELECT d.decision, COUNT(*) FROM decisions d {join}WHERE d.iteration = ? GROUP BY d.decision",
+                               (iteration,)))
+
+    def final_decision_counts(self, among_iteration: int) -> dict[str, int]:
+        """decision -> number of videos whose latest decision it is, among the videos assigned in `among_iteration`."""
+        return dict(self._rows(
+            "SELECT d.decision, COUNT(*) FROM assignments a JOIN decisions d ON d.video_id = a.video_id "
+            f"WHERE a.iteration = ? AND {self._LATEST} GROUP BY d.decision", (among_iteration,)))
+
+    def final_decisions_except(self, decision: str) -> list[tuple[str, str, Decision]]:
+        """(video_id, category, latest decision) of the videos whose latest decision is not `decision`,
+        in video-id order."""
+        rows = self._rows(
+            "SELECT d.video_id, d.iteration, d.decision, d.reason, d.who, d.decided_at, v.category FROM decisions d "
+            f"JOIN videos v ON v.video_id = d.video_id WHERE d.decision != ? AND {self._LATEST} ORDER BY d.video_id", (decision,))
+        return [(r[0], r[6], Decision(*r[:6])) for r in rows]
+
+    def accepted_categories(self) -> list[tuple[str, str]]:
+        """(video_id, category) of every video whose latest decision is accept, in video-id order."""
+        return self._rows("SELECT d.video_id, v.category FROM decisions d JOIN videos v ON v.video_id = d.video_id "
+                          f"WHERE d.decision = 'accept' AND {self._LATEST} ORDER BY d.video_id")
+
+    def accepted_without_pose(self) -> tuple[str, int] | None:
+        """(video_id, iteration) of an accepted video that has no pose in its accepting iteration, or None."""
+        return self._one(f"SELECT d.video_id, d.iteration FROM decisions d WHERE d.decision = 'accept' AND {self._LATEST} "
+                         "AND NOT EXISTS (SELECT 1 FROM poses p WHERE p.iteration = d.iteration AND p.video_id = d.video_id) "
+                         "ORDER BY d.video_id LIMIT 1")
+
+    def accepted_videos(self, batch: int = 2000) -> Iterator[AcceptedVideo]:
+        """Every video whose latest decision is accept, in video-id order, with its pose, alignment and
+        reconstruct artifacts: pages of `batch` videos, one indexed query each, so that memory stays
+        bounded whatever the number of videos (and no cursor stays open between pages)."""
+        sql = ("SELECT d.video_id, d.iteration, d.decision, d.reason, d.who, d.decided_at, v.category, "
+               "p.kind, p.world_from_obj, p.extent, p.n_frames, a.reference_video, a.confidence, s.artifacts "
+               "FROM decisions d JOIN videos v ON v.video_id = d.video_id "
+               "LEFT JOIN poses p ON p.iteration = d.iteration AND p.video_id = d.video_id "
+               "LEFT JOIN alignments a ON a.iteration = d.iteration AND a.video_id = d.video_id "
+               "LEFT JOIN stage_status s ON s.stage = 'reconstruct' AND s.iteration = 0 AND s.video_id = d.video_id "
+               f"WHERE d.decision = 'accept' AND {self._LATEST} AND d.video_id > ? ORDER BY d.video_id LIMIT ?")
+        after = ""
+        while True:
+            rows = self._rows(sql, (after, batch))
+            for vid, it, dec, reason, who, at, cat, kind, T, ext, n, ref, conf, art in rows:
+                pose = None if kind is None else self._pose((vid, it, kind, T, ext, n))
+                yield AcceptedVideo(vid, cat, Decision(vid, it, dec, reason, who, at), pose, ref, conf,
+                                    json.loads(art) if art else {})
+            if len(rows) < batch:
+                return
+            after = rows[-1][0]
 
     def queue_rows(self, iteration: int) -> list[QueueRow]:
         """Videos of the iteration with an alignment attempt (done or failed) and no decision, with only the

@@ -10,7 +10,7 @@ import numpy as np
 
 from every9d.errors import InputError
 from every9d.geometry import OBJ, Similarity, world_frame
-from every9d.pipeline.imports import read_annotations
+from every9d.pipeline.imports import IMPORT_BATCH, read_annotations
 from every9d.pipeline.poses import recon_cameras
 from every9d.pipeline.records import PoseRecord
 from every9d.pipeline.workspace import Workspace
@@ -30,10 +30,7 @@ def pending_references(ws: Workspace, iteration: int | None = None) -> list[Pend
     iteration = iteration or ws.current_iteration()
     if iteration is None:
         return []
-    decided = ws.decisions(iteration)
-    annotated = ws.annotations(iteration)
-    return [PendingReference(c.reference_video, c.cluster, c.category) for c in ws.clusters(iteration)
-            if c.reference_video not in annotated and c.reference_video not in decided]
+    return [PendingReference(c.reference_video, c.cluster, c.category) for c in ws.pending_reference_rows(iteration)]
 
 
 def check_annotation(video_id: str, world_from_obj: Similarity, extent) -> tuple[Similarity, np.ndarray]:
@@ -69,18 +66,20 @@ def annotate_reference(ws: Workspace, video_id: str, world_from_obj: Similarity,
 
 
 def import_annotations(ws: Workspace, path: str | Path, who: str = "annotator") -> tuple[int, list[str]]:
-    """Apply an annotations JSONL file (every line is validated before anything is written).
-    Returns (number applied, notes about lines that were skipped)."""
+    """Apply an annotations JSONL file (every line is validated before anything is written), in
+    transactions of at most IMPORT_BATCH lines. Returns (number applied, notes about lines that were skipped)."""
     path = Path(path)
     lines = read_annotations(path)
     pending = {r.video_id for r in pending_references(ws)}
     applied, notes = 0, []
-    for line in lines:
-        if line.video_id not in pending:
-            why = "already annotated" if ws.annotation(line.video_id) is not None else "not a reference awaiting annotation"
-            notes.append(f"{line.where}: skipped '{line.video_id}' ({why})")
-            continue
-        annotate_reference(ws, line.video_id, line.world_from_obj, line.extent, who, f"file:{path.name}")
-        pending.discard(line.video_id)
-        applied += 1
+    for start in range(0, len(lines), IMPORT_BATCH):
+        with ws.transaction():  # each annotate_reference joins it
+            for line in lines[start:start + IMPORT_BATCH]:
+                if line.video_id not in pending:
+                    why = "already annotated" if ws.annotation(line.video_id) is not None else "not a reference awaiting annotation"
+                    notes.append(f"{line.where}: skipped '{line.video_id}' ({why})")
+                    continue
+                annotate_reference(ws, line.video_id, line.world_from_obj, line.extent, who, f"file:{path.name}")
+                pending.discard(line.video_id)
+                applied += 1
     return applied, notes

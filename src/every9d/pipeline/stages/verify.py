@@ -7,11 +7,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from every9d.errors import InputError
-from every9d.pipeline.imports import read_decisions
+from every9d.pipeline.imports import IMPORT_BATCH, read_decisions
 from every9d.pipeline.records import DECISIONS, QueueRow
 from every9d.pipeline.workspace import Workspace
-
-IMPORT_BATCH = 500  # decisions per transaction of an import: bounded, and a crash keeps what was committed
 
 
 def verification_queue(ws: Workspace, iteration: int | None = None) -> list[QueueRow]:
@@ -44,12 +42,13 @@ class _Iteration:
 
     @classmethod
     def read(cls, ws: Workspace) -> "_Iteration":
+        """Only the columns the checks need: no transform, score or artifact is parsed."""
         it = ws.current_iteration()
         if it is None:
             return cls(None, set(), {}, {}, set(), {})
-        rows = ws.stage_rows("align", it)
-        return cls(it, set(ws.assignments(it)), {v: r.status for v, r in rows.items()}, {v: r.error for v, r in rows.items()},
-                   {v for _, v in ws.poses(it)}, {v: a.reason for v, a in ws.alignments(it).items()})
+        rows = ws.stage_statuses("align", it)
+        return cls(it, set(ws.assignments(it)), {v: s for v, (s, _) in rows.items()}, {v: e for v, (_, e) in rows.items()},
+                   ws.posed_videos(it), ws.alignment_reasons(it))
 
     def problem(self, video_id: str, decision: str) -> str | None:
         if video_id not in self.assigned:
