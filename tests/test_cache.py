@@ -30,3 +30,18 @@ def test_cache_hits_and_recomputes_on_config_change(tmp_path):
     assert not hit and len(x) == 4 and calls == [3, 4]
     assert config_key(Cfg(3)) != config_key(Cfg(4))
     assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_key_form_computed_once_gives_the_same_key():
+    from every9d.alignment.config import AlignConfig
+    from every9d.cache import key_form
+    from every9d.geometry import Similarity
+    from every9d.pipeline.tasks import align_artifact
+
+    assert key_form(Cfg(3, device="cuda")) == {"a": 3}  # the device is not part of the key
+    assert config_key({"x": Cfg(3), "y": [1, 2]}) == config_key({"x": key_form(Cfg(3)), "y": [1, 2]})
+    assert config_key({"x": Cfg(3)}) != config_key({"x": key_form(Cfg(4))})
+    ac, T = AlignConfig(), Similarity(dst="world:r", src="obj")
+    args = ("surface-1.npz", "r", "surface-2.npz", T, np.ones(3))
+    assert align_artifact(ac, *args) == align_artifact(key_form(ac), *args)
+    assert align_artifact(ac, *args) != align_artifact(AlignConfig(n_hypotheses=ac.n_hypotheses + 1), *args)

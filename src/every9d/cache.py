@@ -49,6 +49,13 @@ def _jsonable(obj: Any) -> Any:
     return repr(obj)
 
 
+def key_form(config: Any) -> Any:
+    """`config` as `config_key` hashes it (plain JSON values; fields with metadata cache=False left out).
+    Keys that embed one config in many items can compute this once: `config_key` of a structure holding
+    `key_form(c)` equals that of the structure holding `c`."""
+    return _jsonable(config)
+
+
 def config_key(config: Any, version: str = "1") -> str:
     """A short stable hash of a config dataclass (fields with metadata cache=False are left out,
     e.g. the torch device, which does not change results)."""

@@ -110,9 +110,11 @@ def align_video(task: AlignTask) -> AlignResult:
     return result
 
 
-def align_artifact(config: AlignConfig, src_surface: str, reference: str, ref_surface: str, annotation: Similarity,
+def align_artifact(config: AlignConfig | dict, src_surface: str, reference: str, ref_surface: str, annotation: Similarity,
                    extent: np.ndarray) -> str:
-    """The cache file name of one alignment: every input that changes its result is in the key."""
+    """The cache file name of one alignment: every input that changes its result is in the key. `config`
+    may be given as `every9d.cache.key_form(config)` (the same name; a stage naming many pairs computes
+    that once)."""
     key = {"alignment": config, "src": src_surface, "ref": reference, "ref_surface": ref_surface,
            "annotation": annotation.to_dict(), "extent": np.asarray(extent, float).tolist()}
     return artifact_name("align", key, "json")

@@ -3,6 +3,7 @@ reference's pose (`world:<video>_from_obj = ref_from_src.inverse() @ world:<ref>
 
 from __future__ import annotations
 
+from every9d.cache import key_form
 from every9d.errors import InputError
 from every9d.pipeline.artifacts import AlignResult, VideoArtifacts
 from every9d.pipeline.config import PipelineConfig
@@ -20,6 +21,7 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         raise InputError("align: nothing is clustered yet (run `every9d cluster`)")
     report = StageReport("align", iteration)
     ac = PipelineConfig.from_dict(ws.config).alignment
+    ac_key = key_form(ac)  # once, not once per video
     rows = ws.stage_rows("align", iteration)
     decided = ws.decisions(iteration)
     ref_of = ws.references_by_video(iteration)
@@ -45,7 +47,7 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         src_art = VideoArtifacts.from_dict(recon_rows[vid].artifacts, vid)
         ref_art = VideoArtifacts.from_dict(recon_rows[ref].artifacts, ref)
         src_dir, ref_dir = ws.video_dir(vid), ws.video_dir(ref)
-        name = align_artifact(ac, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent)
+        name = align_artifact(ac_key, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent)
         tasks.append(AlignTask(vid, ref, str(src_dir / name), str(src_dir / src_art.surface), str(src_dir / src_art.recon),
                                str(ref_dir / ref_art.surface), ann.world_from_obj, ac))
     if orphans:
