@@ -131,3 +131,53 @@ def test_random_references_are_members_and_depend_on_seed():
 
 def test_group_labels():
     assert group_labels(["mug", "chair", "mug", "bowl"]).tolist() == [2, 1, 2, 0]
+
+
+def _potential(X, seeds):
+    return float(np.mean(1.0 - np.max(X @ seeds.T, axis=1)))
+
+
+def test_batched_seeding_is_deterministic_and_as_good_as_one_centroid_per_step():
+    from every9d.clustering.kmeans import batched_kmeans_plus_plus, kmeans_plus_plus, normalize_rows
+
+    X, truth = separated(n_clusters=30, per=40, d=48, noise=0.08, seed=4)
+    X = normalize_rows(X)
+    a = batched_kmeans_plus_plus(X, 30, np.random.default_rng(7))
+    b = batched_kmeans_plus_plus(X, 30, np.random.default_rng(7))
+    assert a.shape == (30, 48) and np.array_equal(a, b)  # same generator state, same seeds
+    assert not np.array_equal(a, batched_kmeans_plus_plus(X, 30, np.random.default_rng(8)))
+    assert len(np.unique(a, axis=0)) == 30
+    rows = [int(np.argmax(np.all(np.isclose(X, s), axis=1))) for s in a]  # seeds are data points
+
+    batched = [_potential(X, batched_kmeans_plus_plus(X, 30, np.random.default_rng(s))) for s in range(6)]
+    sequential = [_potential(X, kmeans_plus_plus(X, 30, np.random.default_rng(s))) for s in range(6)]
+    uniform = [_potential(X, X[np.random.default_rng(s).choice(len(X), 30, replace=False)]) for s in range(6)]
+    assert np.mean(batched) <= 1.1 * np.mean(sequential)
+    assert np.mean(batched) < 0.7 * np.mean(uniform)  # D^2 sampling, not a uniform draw (0.25 vs 0.42)
+    assert len(set(truth[rows])) >= 27  # nearly every true cluster gets a seed
+
+
+def test_batched_seeding_degenerate_inputs():
+    from every9d.clustering.kmeans import batched_kmeans_plus_plus
+
+    rng = np.random.default_rng(0)
+    base = np.linalg.qr(rng.normal(size=(8, 8)))[0][:5]
+    X = np.repeat(base, 4, axis=0)  # 5 distinct points, each 4 times
+    seeds = batched_kmeans_plus_plus(X, 8, np.random.default_rng(1))
+    assert seeds.shape == (8, 8)
+    assert len(np.unique(np.round(seeds, 9), axis=0)) == 5  # every distinct point is a seed, then duplicates
+    full = batched_kmeans_plus_plus(X[::4], 5, np.random.default_rng(2), rounds=100, trials=1)
+    assert sorted(map(tuple, np.round(full, 9))) == sorted(map(tuple, np.round(X[::4], 9)))
+    one = batched_kmeans_plus_plus(X, 1, np.random.default_rng(3))
+    assert one.shape == (1, 8)
+    with pytest.raises(InputError):
+        batched_kmeans_plus_plus(X, 21, np.random.default_rng(3))
+
+
+def test_kmeans_init_choices_give_the_same_partition_on_separated_data():
+    X, truth = separated()
+    for init in ("kmeans++", "sequential", "random"):
+        res = spherical_kmeans(X, 6, KMeansConfig(init=init, seed=1))
+        assert same_partition(res.labels, truth), init
+    with pytest.raises(InputError):
+        KMeansConfig(seed_rounds=0)

@@ -20,24 +20,31 @@ from every9d.errors import BASE, InputError, require
 class KMeansConfig:
     """faiss k-means settings.
 
-    `init` "kmeans++" seeds the centroids by D^2 sampling (cosine distance) on a random subsample of
-    at most `seed_points_per_centroid * k` points, which avoids the local minima of faiss' default
-    "random" seeding (k distinct random points). `max_points_per_centroid` caps the training sample
-    (faiss subsamples to k * that many points; 64 per centroid keeps 109K x 1000 clusters under a
-    minute on 2 cores, and every point is still assigned to its nearest final centroid);
-    `threads` None leaves faiss' OpenMP default.
+    `init` "kmeans++" seeds the centroids by greedy D^2 sampling (cosine distance) in `seed_rounds`
+    batches (`batched_kmeans_plus_plus`: no step per centroid, so it stays cheap when k grows with the
+    number of videos), on a random subsample of at most `seed_points_per_centroid * k` points, which
+    avoids the local minima of faiss' default "random" seeding (k distinct random points);
+    "sequential" is the classic one-centroid-per-step k-means++ (the reference: a Python step per
+    centroid). `seed_trials` candidates compete for each seed (None: 2 + ln k, scikit-learn's greedy
+    k-means++). `max_points_per_centroid` caps the training sample (faiss subsamples to k * that many
+    points; every point is still assigned to its nearest final centroid); `threads` None leaves faiss'
+    OpenMP default.
     """
 
     niter: int = 25
     nredo: int = 1
     seed: int = 0
-    init: Literal["kmeans++", "random"] = "kmeans++"
+    init: Literal["kmeans++", "sequential", "random"] = "kmeans++"
     seed_points_per_centroid: int = 8
+    seed_rounds: int = 16
+    seed_trials: int | None = None
     max_points_per_centroid: int = 64
     threads: int | None = None
 
     def __post_init__(self):
         check_literals(self)
+        if self.seed_rounds < 1 or (self.seed_trials is not None and self.seed_trials < 1):
+            raise InputError(f"k-means: seed_rounds and seed_trials must be positive, got {self.seed_rounds}, {self.seed_trials}")
 
 
 @dataclass
@@ -85,7 +92,8 @@ def assign(X: np.ndarray, centroids: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 
 def kmeans_plus_plus(X: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
-    """k seeds (k, D) from unit rows X (N, D) by D^2 sampling; |x - c|^2 = 2 (1 - cos) for unit vectors."""
+    """k seeds (k, D) from unit rows X (N, D) by D^2 sampling, one centroid per step (the classic
+    k-means++; k Python steps of an (N, D) product); |x - c|^2 = 2 (1 - cos) for unit vectors."""
     n = len(X)
     chosen = [int(rng.integers(n))]
     dist = np.maximum(1.0 - X @ X[chosen[0]], 0.0).astype(np.float64)
@@ -94,6 +102,66 @@ def kmeans_plus_plus(X: np.ndarray, k: int, rng: np.random.Generator) -> np.ndar
         i = int(rng.choice(n, p=dist / total)) if total > 0 else int(rng.integers(n))
         chosen.append(i)
         dist = np.minimum(dist, np.maximum(1.0 - X @ X[i], 0.0))
+    return X[chosen].copy()
+
+
+_BLOCK = 1 << 22  # elements of one (points x candidates) distance block (32 MB in float64)
+
+
+def _cosine_distance(X: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """(N, M) 1 - cos between unit rows of X (N, D) and C (M, D), clipped at 0."""
+    return np.maximum(1.0 - X @ C.T, 0.0)
+
+
+def batched_kmeans_plus_plus(X: np.ndarray, k: int, rng: np.random.Generator, rounds: int = 16,
+                             trials: int | None = None) -> np.ndarray:
+    """k seeds (k, D) from unit rows X (N, D) by greedy D^2 sampling in `rounds` batches.
+
+    After a uniformly drawn first seed, each round adds b = (seeds left) / (rounds left) seeds at once:
+    it draws b * L distinct candidates with probability proportional to D^2 (the cosine distance to the
+    nearest seed; one vectorised weighted draw without replacement, Efraimidis-Spirakis), splits them into
+    b groups of L and keeps from each group the candidate that would lower the potential sum(D^2) most
+    (scikit-learn's greedy k-means++ rule, L = `trials`, default 2 + ln k). One (N, b * L) matrix product
+    per round prices every candidate, so the cost is `rounds` BLAS calls instead of k Python steps.
+    rounds = k - 1 and trials = 1 is plain k-means++. Deterministic for a given `rng` state.
+    """
+    n = len(X)
+    k = int(k)
+    if not 1 <= k <= n:
+        raise InputError(f"k-means++: k must be in [1, {n}], got {k}")
+    L = int(trials) if trials else 2 + int(np.log(k))
+    chosen = np.empty(k, dtype=np.int64)
+    chosen[0] = rng.integers(n)
+    d2 = np.maximum(1.0 - X @ X[chosen[0]], 0.0).astype(np.float64)
+    d2[chosen[0]] = 0.0
+    have, rounds_left = 1, max(1, min(int(rounds), k - 1))
+    while have < k:
+        b = -(-(k - have) // rounds_left)
+        rounds_left = max(1, rounds_left - 1)
+        live = np.flatnonzero(d2 > 0)  # a point at distance 0 from a seed is a seed (or its duplicate)
+        if len(live) < b:  # fewer distinct points left than seeds wanted: take them, then any others
+            rest = np.setdiff1d(np.arange(n), np.concatenate([chosen[:have], live]))
+            fill = np.concatenate([live, rng.permutation(rest)])[: k - have]
+            chosen[have:] = fill
+            break
+        m = min(len(live), b * L)
+        keys = rng.exponential(size=len(live)) / d2[live]  # the m smallest: a weighted draw without replacement
+        cand = live[np.argpartition(keys, m - 1)[:m]] if m < len(live) else live
+        cand = cand[rng.permutation(len(cand))]
+        per = max(1, len(cand) // b)
+        cand = cand[: b * per].reshape(b, per)
+        flat = cand.ravel()
+        potential = np.empty(len(flat))
+        step = max(1, _BLOCK // n)  # candidates priced per product: bounded memory whatever k
+        for j in range(0, len(flat), step):
+            potential[j:j + step] = np.minimum(d2[:, None], _cosine_distance(X, X[flat[j:j + step]])).sum(axis=0)
+        best = potential.reshape(b, per).argmin(axis=1)
+        win = cand[np.arange(b), best]
+        chosen[have:have + b] = win
+        for j in range(0, b, step):
+            d2 = np.minimum(d2, _cosine_distance(X, X[win[j:j + step]]).min(axis=1))
+        d2[win] = 0.0
+        have += b
     return X[chosen].copy()
 
 
@@ -118,13 +186,16 @@ def spherical_kmeans(X: np.ndarray, k: int, config: KMeansConfig | None = None) 
             min_points_per_centroid=1, max_points_per_centroid=config.max_points_per_centroid,
         )
         init = None
-        if config.init == "kmeans++":
+        if config.init in ("kmeans++", "sequential"):
             rng = np.random.default_rng(config.seed)
             m = min(n, max(k, config.seed_points_per_centroid * k))
             sample = X if m == n else X[rng.choice(n, m, replace=False)]
-            init = kmeans_plus_plus(sample, int(k), rng)
+            if config.init == "sequential":
+                init = kmeans_plus_plus(sample, int(k), rng)
+            else:
+                init = batched_kmeans_plus_plus(sample, int(k), rng, config.seed_rounds, config.seed_trials)
         elif config.init != "random":
-            raise InputError(f"k-means init: expected 'kmeans++' or 'random', got {config.init!r}")
+            raise InputError(f"k-means init: expected 'kmeans++', 'sequential' or 'random', got {config.init!r}")
         km.train(X, init_centroids=init)
         centroids = np.asarray(km.centroids, dtype=np.float32)
     labels, sim = assign(X, centroids)
