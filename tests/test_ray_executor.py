@@ -85,3 +85,43 @@ def test_pipeline_stages_on_ray_match_a_serial_run(ray_runtime, tmp_path):
         a, b = Similarity.from_dict(ra[k]), Similarity.from_dict(sa[k])
         assert a.name == b.name
         np.testing.assert_allclose(a.matrix, b.matrix, atol=1e-6)
+
+
+def test_a_task_whose_worker_dies_is_retried(ray_runtime, tmp_path):
+    """The worker process is killed during the first attempt (os._exit, as the OOM killer would):
+    Ray runs the task again and its outcome is the retry's; without retries it is a failed item."""
+    import json
+    import os
+
+    marker = str(tmp_path / "attempted")
+
+    def die_once(x):
+        if not os.path.exists(marker + str(x)):
+            open(marker + str(x), "w").close()
+            os._exit(1)
+        return x * 10
+
+    log = tmp_path / "tasks.jsonl"
+    ex = RayExecutor(task_log=str(log))
+    assert ex.max_retries == 3
+    outs = sorted(ex.run(die_once, [1, 2]), key=lambda o: o.task)
+    assert [(o.ok, o.value) for o in outs] == [(True, 10), (True, 20)]
+    assert all(o.where and o.where.startswith("node ") and " pid " in o.where for o in outs)
+    events = [json.loads(line) for line in log.read_text().splitlines()]
+    assert sorted(e["task"] for e in events if e["event"] == "start") == ["1", "1", "2", "2"]  # two attempts each
+    assert sorted(e["task"] for e in events if e["event"] == "done") == ["1", "2"]
+
+    no_retry = RayExecutor(max_retries=0)
+    out = next(iter(no_retry.run(die_once, [3])))
+    assert not out.ok and "Ray task failed" in out.error and out.value is None
+
+
+def test_resources_from_the_environment_are_checked(ray_runtime, monkeypatch):
+    from every9d.errors import InputError
+
+    monkeypatch.setenv("EVERY9D_RAY_RESOURCES", '{"every9d": 1}')
+    assert RayExecutor().resources == {"every9d": 1}
+    for bad in ("every9d", '["every9d"]', '{"every9d": 0}'):
+        monkeypatch.setenv("EVERY9D_RAY_RESOURCES", bad)
+        with pytest.raises(InputError, match="EVERY9D_RAY_RESOURCES"):
+            RayExecutor()

@@ -29,6 +29,7 @@ class Outcome:
     ok: bool
     value: Any = None
     error: str | None = None
+    where: str | None = None  # the Ray executor: node, host and pid of the attempt that produced it
 
 
 def describe_error(exc: BaseException) -> str:
@@ -156,25 +157,76 @@ class ProcessExecutor:
             self._pool = None
 
 
+def _ray_call(fn: Callable[[Any], Any], task: Any, task_log: str | None) -> tuple[bool, Any, str | None, str]:
+    """A Ray task: `safe_call` plus where it ran ("node <id> host <name> pid <pid>"), logged at its start."""
+    import socket
+
+    import ray
+
+    where = f"node {ray.get_runtime_context().get_node_id()[:12]} host {socket.gethostname()} pid {os.getpid()}"
+    _log_task(task_log, "start", task, where)
+    ok, value, error = safe_call(fn, task)
+    return ok, value, error, where
+
+
+def _task_name(task: Any) -> str:
+    return str(getattr(task, "video_id", None) or repr(task))[:200]
+
+
+def _log_task(path: str | None, event: str, task: Any, where: str, ok: bool | None = None) -> None:
+    """One JSON line per event in the task log (O_APPEND: lines from several processes do not interleave)."""
+    if not path:
+        return
+    import json
+    import time
+
+    line = json.dumps({"event": event, "task": _task_name(task), "where": where, "ok": ok, "time": time.time()}) + "\n"
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.write(fd, line.encode())
+    finally:
+        os.close(fd)
+
+
 class RayExecutor:
     """Tasks on a Ray cluster: `address` None starts (or joins, via RAY_ADDRESS) a local Ray,
-    "auto" or "ray://host:port" joins an existing one. Workers must have every9d importable."""
+    "auto", "host:port" or "ray://host:port" joins an existing one. Workers must have every9d importable
+    and see the workspace's artifact folder at the same path (a shared file system).
+
+    A task whose worker or node dies (killed, out of memory, the node lost) is resubmitted by Ray up to
+    `max_retries` times, on any node that has the resources; the workers are idempotent (their artifacts
+    are written atomically and keyed by their inputs, so a retry finds what a dead attempt finished), so a
+    retried run records exactly what an uninterrupted one would. An exception raised by the work itself is
+    not retried: it is the item's failure (safe_call). `resources` (default: $EVERY9D_RAY_RESOURCES, a JSON
+    object) are custom Ray resources each task needs, e.g. {"every9d": 1} to run only on the nodes that
+    declare them. `task_log` (default: $EVERY9D_RAY_TASK_LOG) is a JSON-lines file where each attempt's
+    start and each outcome are appended with the node, host and pid that ran it."""
 
     name = "ray"
 
-    def __init__(self, address: str | None = None, cpus_per_task: float = 1.0, max_in_flight: int | None = None, init_kwargs: dict | None = None):
+    def __init__(self, address: str | None = None, cpus_per_task: float = 1.0, max_in_flight: int | None = None,
+                 init_kwargs: dict | None = None, max_retries: int = 3, resources: dict | None = None,
+                 task_log: str | None = None):
         self.ray = require("ray", "ray", "the Ray executor")
         if not self.ray.is_initialized():
-            kwargs = {"include_dashboard": False, "log_to_driver": False, **(init_kwargs or {})}
+            kwargs = {"log_to_driver": False, **(init_kwargs or {})}
+            if address is None and not os.environ.get("RAY_ADDRESS"):
+                kwargs.setdefault("include_dashboard", False)  # only when this process starts the runtime
             try:
                 self.ray.init(address=address, **kwargs)
             except ConnectionError as exc:
                 raise InputError(f"--address {address}: cannot connect to a Ray cluster ({exc})") from exc
+        if resources is None and os.environ.get("EVERY9D_RAY_RESOURCES"):
+            resources = _json_object(os.environ["EVERY9D_RAY_RESOURCES"], "EVERY9D_RAY_RESOURCES")
+        self.resources = dict(resources or {})
+        self.task_log = task_log if task_log is not None else os.environ.get("EVERY9D_RAY_TASK_LOG") or None
         self.cpus_per_task = cpus_per_task
+        self.max_retries = int(max_retries)
         total = float(self.ray.cluster_resources().get("CPU", 1.0))
         self.workers = max(1, int(total // cpus_per_task))
         self.max_in_flight = max_in_flight or 2 * self.workers
-        self._remote = self.ray.remote(num_cpus=cpus_per_task, max_retries=0)(safe_call)
+        self._remote = self.ray.remote(num_cpus=cpus_per_task, max_retries=self.max_retries, retry_exceptions=False,
+                                       resources=self.resources or None)(_ray_call)
 
     def run(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[Outcome]:
         ray = self.ray
@@ -183,20 +235,34 @@ class RayExecutor:
         more = True
         while True:
             if more:
-                more = _submit_up_to(self.max_in_flight, pending, it, lambda task: self._remote.remote(fn, task))
+                more = _submit_up_to(self.max_in_flight, pending, it, lambda task: self._remote.remote(fn, task, self.task_log))
             if not pending:
                 return
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
                 task = pending.pop(ref)
+                where = None
                 try:
-                    ok, value, error = ray.get(ref)
-                except Exception as exc:  # the worker itself died (ray.exceptions.WorkerCrashedError, ...)
-                    ok, value, error = False, None, f"Ray task failed: {describe_error(exc)}"
-                yield Outcome(task, ok, value, error)
+                    ok, value, error, where = ray.get(ref)
+                except Exception as exc:  # retries used up (ray.exceptions.WorkerCrashedError, NodeDiedError...)
+                    ok, value, error = False, None, f"Ray task failed after {self.max_retries} retries: {describe_error(exc)}"
+                _log_task(self.task_log, "done", task, where or "unknown", ok)
+                yield Outcome(task, ok, value, error, where)
 
     def close(self) -> None:
         pass  # the Ray runtime belongs to the caller (or to this process' lifetime)
+
+
+def _json_object(text: str, what: str) -> dict:
+    import json
+
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{what}: not valid JSON ({exc.msg}); expected an object like {{\"every9d\": 1}}") from None
+    if not isinstance(value, dict) or not all(isinstance(v, (int, float)) and v > 0 for v in value.values()):
+        raise InputError(f"{what}: expected a JSON object of positive amounts, e.g. {{\"every9d\": 1}}, got {text!r}")
+    return value
 
 
 def make_executor(kind: str = "local", workers: int | None = None, address: str | None = None):
