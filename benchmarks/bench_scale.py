@@ -45,7 +45,7 @@ BASE_CONFIG = {
     "features": {"backend": "rgb", "embedding_frames": 3, "max_views": 3, "zbuffer_size": 48, "image_size": 32},
     "alignment": {"n_hypotheses": 16, "refine_steps": 2, "max_views": 2, "pca_dim": 8, "rescore_top": 4, "top_k": 1},
 }
-COMMANDS = ["cluster", "references", "annotate", "align", "queue", "status", "verify", "resume-reconstruct",
+COMMANDS = ["startup", "cluster", "references", "annotate", "align", "queue", "status", "verify", "resume-reconstruct",
             "resume-align", "iterate", "status-2", "export-feed", "export"]
 SKIP_SHARE, FILTER_SHARE = 0.25, 0.03
 
@@ -302,7 +302,9 @@ def main() -> None:
                   flush=True)
         return out
 
-    # the loop, in order: each step needs the one before (steps not asked for still run, untimed)
+    # the loop, in order: each step needs the one before (steps not asked for still run, untimed);
+    # "startup" (`every9d version`) is the fixed cost of a fresh process, the baseline of the growth exponents
+    timed("startup", ["version"])
     timed("cluster", ["cluster", str(ws), "--k", str(k)])
     refs = timed("references", ["references", str(ws), "--json"], capture=True)
     write_annotations(base, refs, root / "annotations.jsonl")

@@ -434,3 +434,37 @@ def test_verification_queue_is_ordered_by_confidence(loop, world, tmp_path):
         assert r.reference == ws.reference_of(1, r.video_id)
     out = CliRunner().invoke(app, ["queue", str(ws.path), "--json"])
     assert out.exit_code == 0 and [r["video_id"] for r in json.loads(out.stdout)] == [r.video_id for r in queue]
+
+
+class _NoTasks:
+    """An executor that must not be given any task (everything is a cache hit)."""
+
+    def run(self, fn, tasks):
+        tasks = list(tasks)
+        assert not tasks, f"{len(tasks)} tasks ran although their results were cached"
+        return iter(())
+
+
+def test_align_records_cached_alignments_without_running_a_task(loop, world, tmp_path):
+    """A workspace sharing the artifacts of one that aligned the same pairs records every alignment from
+    the cache (no task is run, not even shipped to a worker) in batched transactions, equal to the first."""
+    from every9d.pipeline import driver
+    from every9d.pipeline.simulation import simulate_annotations
+    from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct
+
+    done_ws, _ = loop
+    root, _ = world
+    ws, _, _ = init_workspace(tmp_path / "ws", root, "synth", TINY_CONFIG, artifacts=done_ws.path / "videos")
+    run_reconstruct(ws, SerialExecutor())
+    run_cluster(ws, budget=3)
+    simulate_annotations(ws)
+    old = driver.READY_BATCH
+    driver.READY_BATCH = 2  # several transactions even for this small world
+    try:
+        rep = run_align(ws, _NoTasks())
+    finally:
+        driver.READY_BATCH = old
+    assert rep.done == len(done_ws.alignments(1)) > 2 and rep.failed == 0
+    assert ws.dump()["alignments"] == done_ws.dump()["alignments"]
+    assert ws.dump()["poses"] == done_ws.dump()["poses"]
+    assert run_align(ws, _NoTasks()).already == rep.done  # a rerun finds everything done

@@ -36,6 +36,8 @@ class ArtifactError(InputError):
 
 
 def _jsonable(obj: Any) -> Any:
+    if obj is None or type(obj) in _PLAIN:  # the common leaves first (a key walks every field of a config)
+        return obj
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.metadata.get("cache", True)}
     if isinstance(obj, dict):
@@ -44,9 +46,12 @@ def _jsonable(obj: Any) -> Any:
         return [_jsonable(v) for v in obj]
     if isinstance(obj, Path):
         return str(obj)
-    if isinstance(obj, (str, int, float, bool)) or obj is None:
+    if isinstance(obj, (str, int, float, bool)):
         return obj
     return repr(obj)
+
+
+_PLAIN = (str, int, float, bool)
 
 
 def key_form(config: Any) -> Any:

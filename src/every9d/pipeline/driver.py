@@ -57,21 +57,47 @@ def progress_bar(total: int, desc: str, enabled: bool, unit: str = "video"):
     return tqdm(total=total, desc=desc, unit=unit, disable=None if enabled else True, dynamic_ncols=True)
 
 
+READY_BATCH = 500  # outcomes known without running anything, recorded per transaction
+
+
 def drive(ws: Workspace, stage: str, fn: Callable[[Any], Any], tasks: Sequence[Any], record: Callable[[Outcome], None],
-          executor, progress: bool, report: StageReport) -> None:
-    """Run `fn` over `tasks` (each with a `video_id`) and `record` every outcome in its own transaction."""
-    bar = progress_bar(len(tasks), stage, progress)
+          executor, progress: bool, report: StageReport, ready: Sequence[Outcome] = ()) -> None:
+    """Run `fn` over `tasks` (each with a `video_id`) and `record` every outcome in its own transaction.
+
+    `ready` are outcomes known without running anything (cache hits found by the stage): they are
+    recorded first, in transactions of at most READY_BATCH (nothing to lose but the recording, which a
+    rerun redoes), and numbered before the tasks for the crash hook (which fires for the transaction that
+    holds the n-th outcome)."""
+    bar = progress_bar(len(ready) + len(tasks), stage, progress)
+    n = 0
     try:
-        for n, out in enumerate((executor or SerialExecutor()).run(fn, tasks), 1):
+        for start in range(0, len(ready), READY_BATCH):
+            chunk = ready[start:start + READY_BATCH]
+            with ws.transaction():
+                for out in chunk:
+                    record(out)
+                for k in range(n + 1, n + len(chunk) + 1):
+                    crash_hook(stage, k, "before-commit")
+            for k in range(n + 1, n + len(chunk) + 1):
+                crash_hook(stage, k, "after-commit")
+            n += len(chunk)
+            for out in chunk:
+                _count(report, out)
+            bar.update(len(chunk))
+        for n, out in enumerate((executor or SerialExecutor()).run(fn, tasks), n + 1):
             crash_hook(stage, n, "before-commit")
             with ws.transaction():
                 record(out)
             crash_hook(stage, n, "after-commit")
-            if out.ok:
-                report.done += 1
-            else:
-                report.failed += 1
-                report.failures.append((out.task.video_id, out.error or "failed"))
+            _count(report, out)
             bar.update()
     finally:
         bar.close()
+
+
+def _count(report: StageReport, out: Outcome) -> None:
+    if out.ok:
+        report.done += 1
+    else:
+        report.failed += 1
+        report.failures.append((out.task.video_id, out.error or "failed"))

@@ -10,7 +10,7 @@ from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.driver import StageReport, drive
 from every9d.pipeline.executors import Outcome
 from every9d.pipeline.records import AlignmentRecord, PoseRecord
-from every9d.pipeline.tasks import AlignTask, align_artifact, align_video
+from every9d.pipeline.tasks import AlignTask, align_artifact, align_video, cached_alignment
 from every9d.pipeline.workspace import Workspace
 
 
@@ -27,7 +27,7 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     ref_of = ws.references_by_video(iteration)
     annotations = ws.annotations(iteration)
     recon_rows = ws.stage_rows("reconstruct")
-    waiting, tasks, orphans = 0, [], []
+    waiting, tasks, orphans, ready = 0, [], [], []
     for vid in ws.assignments(iteration):
         ref = ref_of[vid]
         if vid == ref or vid in decided:
@@ -48,8 +48,13 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         ref_art = VideoArtifacts.from_dict(recon_rows[ref].artifacts, ref)
         src_dir, ref_dir = ws.video_dir(vid), ws.video_dir(ref)
         name = align_artifact(ac_key, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent)
-        tasks.append(AlignTask(vid, ref, str(src_dir / name), str(src_dir / src_art.surface), str(src_dir / src_art.recon),
-                               str(ref_dir / ref_art.surface), ann.world_from_obj, ac))
+        task = AlignTask(vid, ref, str(src_dir / name), str(src_dir / src_art.surface), str(src_dir / src_art.recon),
+                         str(ref_dir / ref_art.surface), ann.world_from_obj, ac)
+        hit = cached_alignment(task)
+        if hit is not None:  # computed before (a rerun, a crash, a workspace sharing the artifacts): no task to run
+            ready.append(Outcome(task, True, hit))
+        else:
+            tasks.append(task)
     if orphans:
         with ws.transaction():
             for vid, ref, what in orphans:
@@ -70,5 +75,5 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
             ws.write_pose(PoseRecord(vid, iteration, "aligned", r.world_from_obj, r.extent, r.n_frames))
         ws.set_status("align", iteration, vid, "done", None, {"alignment": out.task.artifact.rsplit("/", 1)[-1]})
 
-    drive(ws, "align", align_video, tasks, record, executor, progress, report)
+    drive(ws, "align", align_video, tasks, record, executor, progress, report, ready)
     return report
