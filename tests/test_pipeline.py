@@ -458,12 +458,12 @@ def test_align_records_cached_alignments_without_running_a_task(loop, world, tmp
     run_reconstruct(ws, SerialExecutor())
     run_cluster(ws, budget=3)
     simulate_annotations(ws)
-    old = driver.READY_BATCH
-    driver.READY_BATCH = 2  # several transactions even for this small world
+    old = driver.CACHED_BATCH
+    driver.CACHED_BATCH = 2  # several transactions even for this small world
     try:
         rep = run_align(ws, _NoTasks())
     finally:
-        driver.READY_BATCH = old
+        driver.CACHED_BATCH = old
     assert rep.done == len(done_ws.alignments(1)) > 2 and rep.failed == 0
     assert ws.dump()["alignments"] == done_ws.dump()["alignments"]
     assert ws.dump()["poses"] == done_ws.dump()["poses"]

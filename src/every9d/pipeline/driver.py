@@ -16,7 +16,7 @@ import signal
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
-from every9d.pipeline.executors import Outcome, SerialExecutor
+from every9d.pipeline.executors import Outcome, SerialExecutor, safe_call
 from every9d.pipeline.workspace import Workspace
 
 
@@ -57,22 +57,23 @@ def progress_bar(total: int, desc: str, enabled: bool, unit: str = "video"):
     return tqdm(total=total, desc=desc, unit=unit, disable=None if enabled else True, dynamic_ncols=True)
 
 
-READY_BATCH = 500  # outcomes known without running anything, recorded per transaction
+CACHED_BATCH = 500  # cached items recorded per transaction
 
 
 def drive(ws: Workspace, stage: str, fn: Callable[[Any], Any], tasks: Sequence[Any], record: Callable[[Outcome], None],
-          executor, progress: bool, report: StageReport, ready: Sequence[Outcome] = ()) -> None:
+          executor, progress: bool, report: StageReport, cached: Sequence[Any] = ()) -> None:
     """Run `fn` over `tasks` (each with a `video_id`) and `record` every outcome in its own transaction.
 
-    `ready` are outcomes known without running anything (cache hits found by the stage): they are
-    recorded first, in transactions of at most READY_BATCH (nothing to lose but the recording, which a
-    rerun redoes), and numbered before the tasks for the crash hook (which fires for the transaction that
-    holds the n-th outcome)."""
-    bar = progress_bar(len(ready) + len(tasks), stage, progress)
+    `cached` are tasks whose result an earlier run left on disk (the stage checked that its file exists),
+    so `fn` only loads it: they run first, here, without a worker (no pickling, no task on a cluster), and
+    are recorded in transactions of at most CACHED_BATCH (a crash loses only the recording, which a rerun
+    redoes from the same files; one chunk's results are the most held in memory). They are numbered before
+    the tasks for the crash hook, which fires for the transaction that holds the n-th outcome."""
+    bar = progress_bar(len(cached) + len(tasks), stage, progress)
     n = 0
     try:
-        for start in range(0, len(ready), READY_BATCH):
-            chunk = ready[start:start + READY_BATCH]
+        for start in range(0, len(cached), CACHED_BATCH):
+            chunk = [Outcome(task, *safe_call(fn, task)) for task in cached[start:start + CACHED_BATCH]]
             with ws.transaction():
                 for out in chunk:
                     record(out)

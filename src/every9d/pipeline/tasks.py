@@ -86,18 +86,6 @@ class AlignTask:
     config: AlignConfig
 
 
-def cached_alignment(task: AlignTask) -> AlignResult | None:
-    """The task's result if an earlier run cached it (None if not cached or unreadable: then the task runs,
-    and reports an unreadable file as its error)."""
-    path = Path(task.artifact)
-    if not path.is_file():
-        return None
-    try:
-        return AlignResult.load(path)
-    except InputError:
-        return None
-
-
 def align_video(task: AlignTask) -> AlignResult:
     """Worker: align, propagate, cache the result as JSON next to the source's artifacts."""
     path = Path(task.artifact)

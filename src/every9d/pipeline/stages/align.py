@@ -3,6 +3,8 @@ reference's pose (`world:<video>_from_obj = ref_from_src.inverse() @ world:<ref>
 
 from __future__ import annotations
 
+import os
+
 from every9d.cache import key_form
 from every9d.errors import InputError
 from every9d.pipeline.artifacts import AlignResult, VideoArtifacts
@@ -10,7 +12,7 @@ from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.driver import StageReport, drive
 from every9d.pipeline.executors import Outcome
 from every9d.pipeline.records import AlignmentRecord, PoseRecord
-from every9d.pipeline.tasks import AlignTask, align_artifact, align_video, cached_alignment
+from every9d.pipeline.tasks import AlignTask, align_artifact, align_video
 from every9d.pipeline.workspace import Workspace
 
 
@@ -22,18 +24,17 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     report = StageReport("align", iteration)
     ac = PipelineConfig.from_dict(ws.config).alignment
     ac_key = key_form(ac)  # once, not once per video
-    rows = ws.stage_rows("align", iteration)
+    statuses = ws.stage_statuses("align", iteration)  # no artifact JSON parsed: a rerun reads 100K of these
     decided = ws.decisions(iteration)
     ref_of = ws.references_by_video(iteration)
     annotations = ws.annotations(iteration)
     recon_rows = ws.stage_rows("reconstruct")
-    waiting, tasks, orphans, ready = 0, [], [], []
+    waiting, tasks, orphans, cached = 0, [], [], []
     for vid in ws.assignments(iteration):
         ref = ref_of[vid]
         if vid == ref or vid in decided:
             continue
-        row = rows.get(vid)
-        status = row.status if row else "pending"
+        status = statuses.get(vid, ("pending", None))[0]
         if status == "done" or (status == "failed" and not retry_failed):
             report.already += status == "done"
             continue
@@ -50,11 +51,8 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         name = align_artifact(ac_key, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent)
         task = AlignTask(vid, ref, str(src_dir / name), str(src_dir / src_art.surface), str(src_dir / src_art.recon),
                          str(ref_dir / ref_art.surface), ann.world_from_obj, ac)
-        hit = cached_alignment(task)
-        if hit is not None:  # computed before (a rerun, a crash, a workspace sharing the artifacts): no task to run
-            ready.append(Outcome(task, True, hit))
-        else:
-            tasks.append(task)
+        # computed before (a rerun, a crash, a workspace sharing the artifacts): loaded by the driver
+        (cached if os.path.isfile(task.artifact) else tasks).append(task)
     if orphans:
         with ws.transaction():
             for vid, ref, what in orphans:
@@ -75,5 +73,5 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
             ws.write_pose(PoseRecord(vid, iteration, "aligned", r.world_from_obj, r.extent, r.n_frames))
         ws.set_status("align", iteration, vid, "done", None, {"alignment": out.task.artifact.rsplit("/", 1)[-1]})
 
-    drive(ws, "align", align_video, tasks, record, executor, progress, report, ready)
+    drive(ws, "align", align_video, tasks, record, executor, progress, report, cached)
     return report
