@@ -81,8 +81,8 @@ def main() -> None:
     ap.add_argument("--noise", type=float, default=1.0)
     ap.add_argument("--baseline-iters", type=int, default=2)
     ap.add_argument("--max-points-per-centroid", type=int, default=64)
-    ap.add_argument("--inits", nargs="+", default=["sequential", "kmeans++"], help="seedings to compare (last one timed "
-                    "against the numpy baseline)")
+    ap.add_argument("--inits", nargs="+", default=["sequential", "kmeans++"],
+                    help="seedings to compare (the last one is timed against the numpy baseline)")
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
 
@@ -105,8 +105,9 @@ def main() -> None:
         t_km = time.perf_counter() - t0
         inertia = float(np.mean(1.0 - res.similarity))
         results[init] = (t_km, inertia)
-        print(f"{inits.get(init, init):45s} seeding {t_seed:6.2f} s (potential {potential:.4f})  k-means total {t_km:6.1f} s  "
-              f"inertia {inertia:.4f}  {res.k} clusters  purity {agreement(res.labels, truth):.3f}")
+        print(f"{inits.get(init, init):45s} seeding {t_seed:6.2f} s (potential {potential:.4f})  "
+              f"k-means total {t_km:6.1f} s  inertia {inertia:.4f}  {res.k} clusters  "
+              f"purity {agreement(res.labels, truth):.3f}")
     t0 = time.perf_counter()
     refs = medoids(X, res.labels)
     t_med = time.perf_counter() - t0

@@ -137,8 +137,8 @@ def build_workspace(base: dict, root: Path, n: int, noise: float, batch: int = 5
     data.mkdir(parents=True)
     world = json.loads((Path(base["world"]) / "world.json").read_text())
     copies = copy_ids(base, n)
-    world["videos"] = [{"video_id": c, "category": base["videos"][b]["category"], "n_frames": base["videos"][b]["n_frames"]}
-                       for c, b in copies]
+    world["videos"] = [{"video_id": c, "category": base["videos"][b]["category"],
+                        "n_frames": base["videos"][b]["n_frames"]} for c, b in copies]
     (data / "world.json").write_text(json.dumps(world))
     for c, b in copies:
         os.symlink(Path(base["world"]) / b, data / c)
@@ -277,7 +277,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=4, help="frames per base video (export reads their pixels)")
     ap.add_argument("--size", type=int, default=48, help="frame size of the base world (pixels)")
     ap.add_argument("--noise", type=float, default=0.3, help="embedding noise of the copies (x the embedding's RMS)")
-    ap.add_argument("--per-cluster", type=int, default=109, help="k = N / this (the paper's 109K videos, 1000 clusters)")
+    ap.add_argument("--per-cluster", type=int, default=109,
+                    help="k = N / this (the paper's 109K videos, 1000 clusters)")
     ap.add_argument("--commands", nargs="*", default=None, help=f"time only these (default all): {' '.join(COMMANDS)}")
     ap.add_argument("--until", default=None, help="stop before this command (e.g. to profile it by hand)")
     args = ap.parse_args()
@@ -298,8 +299,8 @@ def main() -> None:
             raise SystemExit(0)
         seconds, rss, out = run_command(cli, capture, code)
         if name in wanted:
-            print(json.dumps({"command": name, "videos": n, "seconds": round(seconds, 3), "peak_rss_mb": round(rss, 1)}),
-                  flush=True)
+            line = {"command": name, "videos": n, "seconds": round(seconds, 3), "peak_rss_mb": round(rss, 1)}
+            print(json.dumps(line), flush=True)
         return out
 
     # the loop, in order: each step needs the one before (steps not asked for still run, untimed);

@@ -333,7 +333,8 @@ def test_column_only_and_aggregate_queries_agree_with_the_full_reads(tmp_path):
     assert ws.alignment_reasons(1)["v4"] == "no overlap"
     full = ws.decisions(1)
     assert ws.decision_counts(1) == {"accept": 3, "skip": 2, "filter": 1}
-    assert ws.decision_counts(1) == {d: sum(x.decision == d for x in full.values()) for d in ("accept", "skip", "filter")}
+    assert ws.decision_counts(1) == {d: sum(x.decision == d for x in full.values())
+                                     for d in ("accept", "skip", "filter")}
     # a decision of a video not assigned in the iteration counts only without assigned_only
     with ws.transaction():
         ws.add_video("stray", "mug", "s", 4)

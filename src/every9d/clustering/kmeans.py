@@ -44,7 +44,8 @@ class KMeansConfig:
     def __post_init__(self):
         check_literals(self)
         if self.seed_rounds < 1 or (self.seed_trials is not None and self.seed_trials < 1):
-            raise InputError(f"k-means: seed_rounds and seed_trials must be positive, got {self.seed_rounds}, {self.seed_trials}")
+            raise InputError(f"k-means: seed_rounds and seed_trials must be positive, "
+                             f"got {self.seed_rounds}, {self.seed_trials}")
 
 
 @dataclass

@@ -235,7 +235,8 @@ class RayExecutor:
         more = True
         while True:
             if more:
-                more = _submit_up_to(self.max_in_flight, pending, it, lambda task: self._remote.remote(fn, task, self.task_log))
+                more = _submit_up_to(self.max_in_flight, pending, it,
+                                     lambda task: self._remote.remote(fn, task, self.task_log))
             if not pending:
                 return
             done, _ = ray.wait(list(pending), num_returns=1)
@@ -245,7 +246,8 @@ class RayExecutor:
                 try:
                     ok, value, error, where = ray.get(ref)
                 except Exception as exc:  # retries used up (ray.exceptions.WorkerCrashedError, NodeDiedError...)
-                    ok, value, error = False, None, f"Ray task failed after {self.max_retries} retries: {describe_error(exc)}"
+                    ok, value = False, None
+                    error = f"Ray task failed after {self.max_retries} retries: {describe_error(exc)}"
                 _log_task(self.task_log, "done", task, where or "unknown", ok)
                 yield Outcome(task, ok, value, error, where)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from every9d.pipeline.stages import pending_references, pending_verification
+from every9d.pipeline.stages import pending_verification
 from every9d.pipeline.workspace import Workspace
 
 

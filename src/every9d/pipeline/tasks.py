@@ -110,8 +110,8 @@ def align_video(task: AlignTask) -> AlignResult:
     return result
 
 
-def align_artifact(config: AlignConfig | dict, src_surface: str, reference: str, ref_surface: str, annotation: Similarity,
-                   extent: np.ndarray) -> str:
+def align_artifact(config: AlignConfig | dict, src_surface: str, reference: str, ref_surface: str,
+                   annotation: Similarity, extent: np.ndarray) -> str:
     """The cache file name of one alignment: every input that changes its result is in the key. `config`
     may be given as `every9d.cache.key_form(config)` (the same name; a stage naming many pairs computes
     that once)."""

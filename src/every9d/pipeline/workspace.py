@@ -417,7 +417,8 @@ class Workspace:
 
     def stage_statuses(self, stage: str, iteration: int = 0) -> dict[str, tuple[str, str | None]]:
         """video_id -> (status, error) for one stage (and iteration), without parsing the artifacts."""
-        rows = self._rows("SELECT video_id, status, error FROM stage_status WHERE stage = ? AND iteration = ?", (stage, iteration))
+        rows = self._rows("SELECT video_id, status, error FROM stage_status WHERE stage = ? AND iteration = ?",
+                          (stage, iteration))
         return {v: (s, e) for v, s, e in rows}
 
     def stage_row(self, stage: str, video_id: str, iteration: int = 0) -> StageRow | None:
@@ -678,14 +679,15 @@ class Workspace:
 
     def final_decisions(self) -> dict[str, Decision]:
         """video_id -> each video's latest decision (over all iterations)."""
-        rows = self._rows(f"SELECT video_id, iteration, decision, reason, who, decided_at FROM decisions d WHERE {self._LATEST}")
+        rows = self._rows(
+            f"SELECT video_id, iteration, decision, reason, who, decided_at FROM decisions d WHERE {self._LATEST}")
         return {r[0]: Decision(*r) for r in rows}
 
     def decision_counts(self, iteration: int, assigned_only: bool = False) -> dict[str, int]:
         """decision -> number of videos decided in the iteration (`assigned_only`: of its assigned videos)."""
         join = "JOIN assignments a ON a.iteration = d.iteration AND a.video_id = d.video_id " if assigned_only else ""
-        return dict(self._rows(f"SELECT d.decision, COUNT(*) FROM decisions d {join}WHERE d.iteration = ? GROUP BY d.decision",
-                               (iteration,)))
+        sql = f"SELECT d.decision, COUNT(*) FROM decisions d {join}WHERE d.iteration = ? GROUP BY d.decision"
+        return dict(self._rows(sql, (iteration,)))
 
     def final_decision_counts(self, among_iteration: int) -> dict[str, int]:
         """decision -> number of videos whose latest decision it is, among the videos assigned in `among_iteration`."""
@@ -698,7 +700,8 @@ class Workspace:
         in video-id order."""
         rows = self._rows(
             "SELECT d.video_id, d.iteration, d.decision, d.reason, d.who, d.decided_at, v.category FROM decisions d "
-            f"JOIN videos v ON v.video_id = d.video_id WHERE d.decision != ? AND {self._LATEST} ORDER BY d.video_id", (decision,))
+            f"JOIN videos v ON v.video_id = d.video_id WHERE d.decision != ? AND {self._LATEST} ORDER BY d.video_id",
+            (decision,))
         return [(r[0], r[6], Decision(*r[:6])) for r in rows]
 
     def accepted_categories(self) -> list[tuple[str, str]]:
@@ -708,9 +711,10 @@ class Workspace:
 
     def accepted_without_pose(self) -> tuple[str, int] | None:
         """(video_id, iteration) of an accepted video that has no pose in its accepting iteration, or None."""
-        return self._one(f"SELECT d.video_id, d.iteration FROM decisions d WHERE d.decision = 'accept' AND {self._LATEST} "
-                         "AND NOT EXISTS (SELECT 1 FROM poses p WHERE p.iteration = d.iteration AND p.video_id = d.video_id) "
-                         "ORDER BY d.video_id LIMIT 1")
+        return self._one(
+            f"SELECT d.video_id, d.iteration FROM decisions d WHERE d.decision = 'accept' AND {self._LATEST} "
+            "AND NOT EXISTS (SELECT 1 FROM poses p WHERE p.iteration = d.iteration AND p.video_id = d.video_id) "
+            "ORDER BY d.video_id LIMIT 1")
 
     def accepted_videos(self, batch: int = 2000) -> Iterator[AcceptedVideo]:
         """Every video whose latest decision is accept, in video-id order, with its pose, alignment and

@@ -76,7 +76,8 @@ def import_annotations(ws: Workspace, path: str | Path, who: str = "annotator") 
         with ws.transaction():  # each annotate_reference joins it
             for line in lines[start:start + IMPORT_BATCH]:
                 if line.video_id not in pending:
-                    why = "already annotated" if ws.annotation(line.video_id) is not None else "not a reference awaiting annotation"
+                    annotated = ws.annotation(line.video_id) is not None
+                    why = "already annotated" if annotated else "not a reference awaiting annotation"
                     notes.append(f"{line.where}: skipped '{line.video_id}' ({why})")
                     continue
                 annotate_reference(ws, line.video_id, line.world_from_obj, line.extent, who, f"file:{path.name}")

@@ -47,8 +47,8 @@ class _Iteration:
         if it is None:
             return cls(None, set(), {}, {}, set(), {})
         rows = ws.stage_statuses("align", it)
-        return cls(it, set(ws.assignments(it)), {v: s for v, (s, _) in rows.items()}, {v: e for v, (_, e) in rows.items()},
-                   ws.posed_videos(it), ws.alignment_reasons(it))
+        return cls(it, set(ws.assignments(it)), {v: s for v, (s, _) in rows.items()},
+                   {v: e for v, (_, e) in rows.items()}, ws.posed_videos(it), ws.alignment_reasons(it))
 
     def problem(self, video_id: str, decision: str) -> str | None:
         if video_id not in self.assigned:
