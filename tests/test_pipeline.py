@@ -479,3 +479,35 @@ def test_the_pipeline_featurizes_through_featurize_video(world, tmp_path):
         direct = featurize_video(load_sequence(root, "synth", ids[0]), recon, conf.features, surface=conf.surface)
         np.testing.assert_allclose(embs[source], direct.embedding, atol=1e-6)
     assert float(embs["frames"] @ embs["projection"]) < 0.9999  # really a different embedding
+class _NoTasks:
+    """An executor that must not be given any task (everything is a cache hit)."""
+
+    def run(self, fn, tasks):
+        tasks = list(tasks)
+        assert not tasks, f"{len(tasks)} tasks ran although their results were cached"
+        return iter(())
+
+
+def test_align_records_cached_alignments_without_running_a_task(loop, world, tmp_path):
+    """A workspace sharing the artifacts of one that aligned the same pairs records every alignment from
+    the cache (no task is run, not even shipped to a worker) in batched transactions, equal to the first."""
+    from every9d.pipeline import driver
+    from every9d.pipeline.simulation import simulate_annotations
+    from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct
+
+    done_ws, _ = loop
+    root, _ = world
+    ws, _, _ = init_workspace(tmp_path / "ws", root, "synth", TINY_CONFIG, artifacts=done_ws.path / "videos")
+    run_reconstruct(ws, SerialExecutor())
+    run_cluster(ws, budget=3)
+    simulate_annotations(ws)
+    old = driver.CACHED_BATCH
+    driver.CACHED_BATCH = 2  # several transactions even for this small world
+    try:
+        rep = run_align(ws, _NoTasks())
+    finally:
+        driver.CACHED_BATCH = old
+    assert rep.done == len(done_ws.alignments(1)) > 2 and rep.failed == 0
+    assert ws.dump()["alignments"] == done_ws.dump()["alignments"]
+    assert ws.dump()["poses"] == done_ws.dump()["poses"]
+    assert run_align(ws, _NoTasks()).already == rep.done  # a rerun finds everything done

@@ -36,6 +36,8 @@ class ArtifactError(InputError):
 
 
 def _jsonable(obj: Any) -> Any:
+    if obj is None or type(obj) in _PLAIN:  # the common leaves first (a key walks every field of a config)
+        return obj
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.metadata.get("cache", True)}
     if isinstance(obj, dict):
@@ -44,9 +46,19 @@ def _jsonable(obj: Any) -> Any:
         return [_jsonable(v) for v in obj]
     if isinstance(obj, Path):
         return str(obj)
-    if isinstance(obj, (str, int, float, bool)) or obj is None:
+    if isinstance(obj, (str, int, float, bool)):
         return obj
     return repr(obj)
+
+
+_PLAIN = (str, int, float, bool)
+
+
+def key_form(config: Any) -> Any:
+    """`config` as `config_key` hashes it (plain JSON values; fields with metadata cache=False left out).
+    Keys that embed one config in many items can compute this once: `config_key` of a structure holding
+    `key_form(c)` equals that of the structure holding `c`."""
+    return _jsonable(config)
 
 
 def config_key(config: Any, version: str = "1") -> str:

@@ -16,7 +16,7 @@ import signal
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
-from every9d.pipeline.executors import Outcome, SerialExecutor
+from every9d.pipeline.executors import Outcome, SerialExecutor, safe_call
 from every9d.pipeline.workspace import Workspace
 
 
@@ -57,21 +57,48 @@ def progress_bar(total: int, desc: str, enabled: bool, unit: str = "video"):
     return tqdm(total=total, desc=desc, unit=unit, disable=None if enabled else True, dynamic_ncols=True)
 
 
+CACHED_BATCH = 500  # cached items recorded per transaction
+
+
 def drive(ws: Workspace, stage: str, fn: Callable[[Any], Any], tasks: Sequence[Any], record: Callable[[Outcome], None],
-          executor, progress: bool, report: StageReport) -> None:
-    """Run `fn` over `tasks` (each with a `video_id`) and `record` every outcome in its own transaction."""
-    bar = progress_bar(len(tasks), stage, progress)
+          executor, progress: bool, report: StageReport, cached: Sequence[Any] = ()) -> None:
+    """Run `fn` over `tasks` (each with a `video_id`) and `record` every outcome in its own transaction.
+
+    `cached` are tasks whose result an earlier run left on disk (the stage checked that its file exists),
+    so `fn` only loads it: they run first, here, without a worker (no pickling, no task on a cluster), and
+    are recorded in transactions of at most CACHED_BATCH (a crash loses only the recording, which a rerun
+    redoes from the same files; one chunk's results are the most held in memory). They are numbered before
+    the tasks for the crash hook, which fires for the transaction that holds the n-th outcome."""
+    bar = progress_bar(len(cached) + len(tasks), stage, progress)
+    n = 0
     try:
-        for n, out in enumerate((executor or SerialExecutor()).run(fn, tasks), 1):
+        for start in range(0, len(cached), CACHED_BATCH):
+            chunk = [Outcome(task, *safe_call(fn, task)) for task in cached[start:start + CACHED_BATCH]]
+            with ws.transaction():
+                for out in chunk:
+                    record(out)
+                for k in range(n + 1, n + len(chunk) + 1):
+                    crash_hook(stage, k, "before-commit")
+            for k in range(n + 1, n + len(chunk) + 1):
+                crash_hook(stage, k, "after-commit")
+            n += len(chunk)
+            for out in chunk:
+                _count(report, out)
+            bar.update(len(chunk))
+        for n, out in enumerate((executor or SerialExecutor()).run(fn, tasks), n + 1):
             crash_hook(stage, n, "before-commit")
             with ws.transaction():
                 record(out)
             crash_hook(stage, n, "after-commit")
-            if out.ok:
-                report.done += 1
-            else:
-                report.failed += 1
-                report.failures.append((out.task.video_id, out.error or "failed"))
+            _count(report, out)
             bar.update()
     finally:
         bar.close()
+
+
+def _count(report: StageReport, out: Outcome) -> None:
+    if out.ok:
+        report.done += 1
+    else:
+        report.failed += 1
+        report.failures.append((out.task.video_id, out.error or "failed"))

@@ -3,6 +3,9 @@ reference's pose (`world:<video>_from_obj = ref_from_src.inverse() @ world:<ref>
 
 from __future__ import annotations
 
+import os
+
+from every9d.cache import key_form
 from every9d.errors import InputError
 from every9d.pipeline.artifacts import AlignResult, VideoArtifacts
 from every9d.pipeline.config import PipelineConfig
@@ -20,19 +23,19 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         raise InputError("align: nothing is clustered yet (run `every9d cluster`)")
     report = StageReport("align", iteration)
     ac = PipelineConfig.from_dict(ws.config).alignment
-    rows = ws.stage_rows("align", iteration)
+    ac_key = key_form(ac)  # once, not once per video
+    statuses = ws.stage_statuses("align", iteration)  # no artifact JSON parsed: a rerun reads 100K of these
     decided = ws.decisions(iteration)
     ref_of = ws.references_by_video(iteration)
     annotations = ws.annotations(iteration)
     unreviewed = set(ws.unreviewed_annotations(iteration)) if ws.review_required() else set()
     recon_rows = ws.stage_rows("reconstruct")
-    waiting, tasks, orphans, for_review = 0, [], [], 0
+    waiting, tasks, orphans, cached, for_review = 0, [], [], [], 0
     for vid in ws.assignments(iteration):
         ref = ref_of[vid]
         if vid == ref or vid in decided:
             continue
-        row = rows.get(vid)
-        status = row.status if row else "pending"
+        status = statuses.get(vid, ("pending", None))[0]
         if status == "done" or (status == "failed" and not retry_failed):
             report.already += status == "done"
             continue
@@ -49,9 +52,11 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         src_art = VideoArtifacts.from_dict(recon_rows[vid].artifacts, vid)
         ref_art = VideoArtifacts.from_dict(recon_rows[ref].artifacts, ref)
         src_dir, ref_dir = ws.video_dir(vid), ws.video_dir(ref)
-        name = align_artifact(ac, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent)
-        tasks.append(AlignTask(vid, ref, str(src_dir / name), str(src_dir / src_art.surface), str(src_dir / src_art.recon),
-                               str(ref_dir / ref_art.surface), ann.world_from_obj, ac))
+        name = align_artifact(ac_key, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent)
+        task = AlignTask(vid, ref, str(src_dir / name), str(src_dir / src_art.surface), str(src_dir / src_art.recon),
+                         str(ref_dir / ref_art.surface), ann.world_from_obj, ac)
+        # computed before (a rerun, a crash, a workspace sharing the artifacts): loaded by the driver
+        (cached if os.path.isfile(task.artifact) else tasks).append(task)
     if orphans:
         with ws.transaction():
             for vid, ref, what in orphans:
@@ -75,5 +80,5 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
             ws.write_pose(PoseRecord(vid, iteration, "aligned", r.world_from_obj, r.extent, r.n_frames))
         ws.set_status("align", iteration, vid, "done", None, {"alignment": out.task.artifact.rsplit("/", 1)[-1]})
 
-    drive(ws, "align", align_video, tasks, record, executor, progress, report)
+    drive(ws, "align", align_video, tasks, record, executor, progress, report, cached)
     return report
