@@ -8,6 +8,7 @@ video's poses in memory at once), one video at a time.
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 from typing import Iterator
 
@@ -110,11 +111,13 @@ def stats_from_workspace(ws: Workspace) -> "StatsData":
     from every9d.export.stats import StatsData, ViewHistogram, directions_in_object
     from every9d.pipeline.poses import frame_poses
 
-    recon_rows = ws.stage_rows("reconstruct")
     views, per_cat, categories = ViewHistogram(), {}, {}
+    tried = ws.alignment_counts()
+    references: Counter = Counter()
     for v in accepted_videos(ws):
+        references[max(1, tried.get(v.video_id, 0))] += 1
         try:
-            fp = frame_poses(ws, v.pose, recon_rows[v.video_id].artifacts)
+            fp = frame_poses(ws, v.pose, v.recon_artifacts)
         except Every9DError:
             continue  # a video whose reconstruction is gone shows in the counts only
         dirs = directions_in_object(fp.R, fp.t)
@@ -123,11 +126,6 @@ def stats_from_workspace(ws: Workspace) -> "StatsData":
         c = categories.setdefault(v.category, {"videos": 0, "frames": 0, "super_category": super_category(v.category)})
         c["videos"] += 1
         c["frames"] += len(fp)
-    verification = {it: dict(Counter(d.decision for d in ws.decisions(it).values())) for it in ws.iterations()}
-    tried: Counter = Counter()
-    for it in ws.iterations():
-        for vid in ws.alignments(it):
-            tried[vid] += 1
-    references = Counter(max(1, tried[v.video_id]) for v in accepted_videos(ws))
+    verification = {it: ws.decision_counts(it) for it in ws.iterations()}
     return StatsData(f"workspace {ws.path.name}", views, per_cat, categories, [DERIVED_SOURCE], verification,
                      dict(references))
