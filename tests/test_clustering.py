@@ -131,3 +131,31 @@ def test_random_references_are_members_and_depend_on_seed():
 
 def test_group_labels():
     assert group_labels(["mug", "chair", "mug", "bowl"]).tolist() == [2, 1, 2, 0]
+
+
+def test_restarts_never_lower_the_objective_and_are_deterministic():
+    # unequal spreads: one seeding often merges two tight groups and splits the loose one
+    rng = np.random.default_rng(4)
+    d = 16
+    centres = np.linalg.qr(rng.normal(size=(d, d)))[0][:5]
+    spread = np.array([0.02, 0.02, 0.6, 0.05, 0.4])
+    truth = np.repeat(np.arange(5), 12)
+    X = centres[truth] + spread[truth, None] * rng.normal(size=(len(truth), d))
+    objective = lambda r: float(np.sum(r.similarity))  # noqa: E731
+    one = [spherical_kmeans(X, 5, KMeansConfig(seed=s, n_init=1)) for s in range(6)]
+    many = [spherical_kmeans(X, 5, KMeansConfig(seed=s, n_init=10)) for s in range(6)]
+    for a, b in zip(one, many):
+        assert objective(b) >= objective(a) - 1e-4  # restart 0 is the single seeding
+    assert min(map(objective, many)) >= max(map(objective, one)) - 1e-3 or max(map(objective, many)) > max(map(objective, one))
+    again = spherical_kmeans(X, 5, KMeansConfig(seed=2, n_init=10))
+    np.testing.assert_array_equal(again.labels, many[2].labels)
+
+
+def test_auto_restarts_shrink_with_the_problem_size():
+    from every9d.clustering.kmeans import restarts
+
+    assert restarts(100, 12, KMeansConfig()) == 10
+    assert restarts(109_000, 1000, KMeansConfig()) == 1
+    assert restarts(109_000, 1000, KMeansConfig(n_init=3)) == 3
+    with pytest.raises(InputError, match="n_init"):
+        restarts(10, 2, KMeansConfig(n_init=0))

@@ -262,3 +262,39 @@ def test_embedding_from_the_projection_pass(scene, tmp_path):
     (tmp_path / next(p.name for p in tmp_path.iterdir() if p.name.startswith("embedding_"))).unlink()
     _, e2, h2 = featurize_video(seq, recon, mesh, cfg, tmp_path, return_hits=True)  # surface hit, embedding recomputed
     assert h2 == {"surface": True, "embedding": False} and np.allclose(e2, e1, atol=1e-6)
+
+
+def test_fill_background_replaces_what_is_outside_the_mask():
+    from every9d.features.projection import FILL_RGB, crop_mask, fill_background
+
+    rng = np.random.default_rng(0)
+    crop = rng.integers(0, 256, (40, 40, 3)).astype(np.uint8)
+    m = np.zeros((40, 40), np.float32)
+    m[10:30, 12:28] = 1.0
+    out = fill_background(crop, m)
+    np.testing.assert_array_equal(out[m == 1], crop[m == 1])
+    assert np.all(out[m == 0] == np.array(FILL_RGB, np.uint8))
+    grown = fill_background(crop, m, dilation=0.05)  # 2 px: the rim is kept
+    np.testing.assert_array_equal(grown[8:32, 10:30], crop[8:32, 10:30])
+    assert np.all(grown[0:5] == np.array(FILL_RGB, np.uint8))
+    half = fill_background(np.full((4, 4, 3), 200, np.uint8), np.full((4, 4), 0.5, np.float32))
+    np.testing.assert_array_equal(half[0, 0], np.rint(0.5 * 200 + 0.5 * np.array(FILL_RGB)).astype(np.uint8))
+    # the mask is cropped like the image
+    full = np.zeros((50, 60), np.float32)
+    full[20:30, 30:40] = 1.0
+    cm = crop_mask(full, (25, 15, 20), 20)
+    assert cm[5:15, 5:15].min() > 0.99 and cm[:4].max() == 0.0
+
+
+def test_background_fill_makes_the_embedding_ignore_the_background(scene):
+    seq, _, _, _ = scene
+    other_bg = Sequence(
+        video_id=seq.video_id, category=seq.category, frame_numbers=seq.frame_numbers, masks=seq.masks,
+        images=CallableSource(len(seq), lambda i: np.where(seq.mask(i)[..., None] >= 0.5, seq.image(i), 255).astype(np.uint8)),
+    )
+    gap = {}
+    for background in ("fill", "keep"):
+        cfg = FeatureConfig(**RGB, embedding_frames=4, background=background, background_dilation=0.0)
+        gap[background] = float(np.linalg.norm(video_embedding(seq, cfg) - video_embedding(other_bg, cfg)))
+    # only the resampled rim pixels still mix in a little of the background
+    assert gap["fill"] < 0.05 * gap["keep"], gap

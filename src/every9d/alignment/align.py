@@ -228,7 +228,8 @@ def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
     # unobserved vertices still count for geometry, with the typical observed weight
     ws_geo = torch.where(obs_s, ws, float(ws[obs_s].mean()))
     wr_geo = torch.where(obs_r, wr, float(wr[obs_r].mean()))
-    objective = Objective(src.points, ref.points, corr.a, corr.b, ws_geo, wr_geo, ws, wr, config.alpha, src.field, ref.field)
+    objective = Objective(src.points, ref.points, corr.a, corr.b, ws_geo, wr_geo, ws, wr, config.alpha, src.field, ref.field,
+                          app_cap=config.app_cap)
 
     with torch.no_grad():
         hyp = sample_hypotheses(

@@ -43,6 +43,7 @@ class AlignConfig:
         rescore_top: best coarse hypotheses re-scored with exact nearest neighbours.
     Objective:
         alpha: weight of the appearance term, total = (1 - alpha) * geo + alpha * app (0.2).
+        app_cap: truncate every appearance distance at this many diameters (None = plain mean).
     Refinement:
         refine_steps: Adam steps on (axis-angle rotation, translation, log-scale) (UOP3D: 20 of SGD).
         lr: Adam learning rate (diameter units / radians per step).
@@ -78,6 +79,7 @@ class AlignConfig:
     field_resolution: int = 40
     rescore_top: int = 16
     alpha: float = 0.2
+    app_cap: float | None = None
     refine_steps: int = 40
     lr: float = 0.01
     top_k: int = 3
@@ -103,6 +105,7 @@ class AlignConfig:
             ("field_resolution", self.field_resolution >= 4),
             ("rescore_top", self.rescore_top >= 1),
             ("alpha", 0.0 <= self.alpha <= 1.0),
+            ("app_cap", self.app_cap is None or self.app_cap > 0),
             ("refine_steps", self.refine_steps >= 0),
             ("lr", self.lr > 0),
             ("top_k", self.top_k >= 1),

@@ -217,7 +217,9 @@ class Objective:
            T(x_i) to the nearest ref vertex and over ref vertices of the distance to the nearest
            T(x_i), weighted by the vertices' geometric weights;
       app: the same two directions but to the FEATURE nearest neighbour: |T(x_i) - y_a(i)| and
-           |y_j - T(x_b(j))|, weighted by the cycle-consistency weights (0 for unobserved vertices).
+           |y_j - T(x_b(j))|, weighted by the cycle-consistency weights (0 for unobserved vertices);
+           with `app_cap` each distance is truncated at app_cap (a robust loss: a wrong
+           correspondence costs a constant instead of pulling the pose towards it).
 
     Attributes (torch tensors on one device):
         xs: (Vs, 3) source vertices; yr: (Vr, 3) reference vertices.
@@ -238,6 +240,7 @@ class Objective:
     alpha: float
     field_src: DistanceField | None = None
     field_ref: DistanceField | None = None
+    app_cap: float | None = None
 
     @staticmethod
     def transform(R, t, s, x):
@@ -293,6 +296,8 @@ class Objective:
         obs_r = self.b >= 0
         app_f = (Tx[:, obs_s] - yr[self.a[obs_s]][None]).norm(dim=-1)  # (H, n_obs_s)
         app_b = (yr[obs_r][None] - Tx[:, self.b[obs_r]]).norm(dim=-1)
+        if self.app_cap is not None:
+            app_f, app_b = app_f.clamp(max=self.app_cap), app_b.clamp(max=self.app_cap)
         wsa, wra = self.ws_app[obs_s], self.wr_app[obs_r]
         app = (app_f @ wsa + app_b @ wra) / (wsa.sum() + wra.sum()).clamp_min(1e-12)
         total = (1.0 - self.alpha) * geo + self.alpha * app

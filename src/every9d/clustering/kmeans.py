@@ -24,10 +24,18 @@ class KMeansConfig:
     (faiss subsamples to k * that many points; 64 per centroid keeps 109K x 1000 clusters under a
     minute on 2 cores, and every point is still assigned to its nearest final centroid);
     `threads` None leaves faiss' OpenMP default.
+
+    `n_init` restarts from independent k-means++ seedings and keeps the partition with the largest
+    total cosine similarity to the centroids (the k-means objective). One seeding often lands in a
+    local optimum that merges two categories and splits a third: on the demo world the true
+    categories score higher than every single-seeding result (benchmarks/RESULTS.md, "Video
+    embeddings"). None = "auto": 10 restarts while n * k <= 1e6 (all small and medium pools),
+    fewer above, down to 1 at n * k >= 1e7 (109K videos x 1000 clusters takes ~40 s per run).
     """
 
     niter: int = 25
     nredo: int = 1
+    n_init: int | None = None
     seed: int = 0
     init: str = "kmeans++"
     seed_points_per_centroid: int = 8
@@ -92,6 +100,15 @@ def kmeans_plus_plus(X: np.ndarray, k: int, rng: np.random.Generator) -> np.ndar
     return X[chosen].copy()
 
 
+def restarts(n: int, k: int, config: KMeansConfig) -> int:
+    """Number of k-means++ restarts for n points and k clusters (see `KMeansConfig.n_init`)."""
+    if config.n_init is not None:
+        if int(config.n_init) < 1:
+            raise InputError(f"KMeansConfig.n_init: expected >= 1 or None, got {config.n_init}")
+        return int(config.n_init)
+    return int(np.clip(np.floor(1e7 / max(n * k, 1)), 1, 10))
+
+
 def spherical_kmeans(X: np.ndarray, k: int, config: KMeansConfig | None = None) -> KMeansResult:
     """Cluster the rows of X (N, D) into at most k clusters by cosine distance."""
     config = config or KMeansConfig()
@@ -108,20 +125,28 @@ def spherical_kmeans(X: np.ndarray, k: int, config: KMeansConfig | None = None) 
         c = X.sum(axis=0, dtype=np.float64)
         centroids = (c / max(np.linalg.norm(c), 1e-12)).astype(np.float32)[None]
     else:
-        km = faiss.Kmeans(
-            d, int(k), niter=config.niter, nredo=config.nredo, spherical=True, seed=config.seed, verbose=False,
-            min_points_per_centroid=1, max_points_per_centroid=config.max_points_per_centroid,
-        )
-        init = None
-        if config.init == "kmeans++":
-            rng = np.random.default_rng(config.seed)
-            m = min(n, max(k, config.seed_points_per_centroid * k))
-            sample = X if m == n else X[rng.choice(n, m, replace=False)]
-            init = kmeans_plus_plus(sample, int(k), rng)
-        elif config.init != "random":
+        if config.init not in ("kmeans++", "random"):
             raise InputError(f"k-means init: expected 'kmeans++' or 'random', got {config.init!r}")
-        km.train(X, init_centroids=init)
-        centroids = np.asarray(km.centroids, dtype=np.float32)
+        best = None
+        for r in range(restarts(n, k, config)):
+            # restart 0 is the single-seeding result; each later one has its own seed sequence
+            rng = np.random.default_rng(config.seed if r == 0 else [config.seed, r])
+            init = None
+            if config.init == "kmeans++":
+                m = min(n, max(k, config.seed_points_per_centroid * k))
+                sample = X if m == n else X[rng.choice(n, m, replace=False)]
+                init = kmeans_plus_plus(sample, int(k), rng)
+            km = faiss.Kmeans(
+                d, int(k), niter=config.niter, nredo=config.nredo, spherical=True, seed=config.seed + r, verbose=False,
+                min_points_per_centroid=1, max_points_per_centroid=config.max_points_per_centroid,
+            )
+            km.train(X, init_centroids=init)
+            cand = np.asarray(km.centroids, dtype=np.float32)
+            objective = float(np.sum(assign(X, cand)[1], dtype=np.float64))
+            # a later restart must win clearly: float noise alone never switches the partition
+            if best is None or objective > best[0] + 1e-6 * n:
+                best = (objective, cand)
+        centroids = best[1]
     labels, sim = assign(X, centroids)
     used = np.unique(labels)  # sorted; a centroid that won no point is dropped
     remap = np.full(len(centroids), -1, dtype=np.int64)

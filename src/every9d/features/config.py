@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 from every9d.errors import InputError
+from every9d.features.shape import ShapeConfig
+
+BACKGROUNDS = ("keep", "fill")
+EMBEDDINGS = ("appearance", "appearance+shape", "shape")
 
 
 @dataclass
@@ -19,6 +24,14 @@ class FeatureConfig:
         image_size: network input resolution in pixels (longer side; the crops used here are square).
         device: torch device; not part of the cache key (results do not depend on it).
         batch_size: frames per forward pass; not part of the cache key.
+
+    What the network sees (projection crops and embedding crops alike):
+        background: "fill" (default): outside the object mask every crop is the ImageNet mean
+            colour (the zero input after normalisation), so that features describe the object and
+            not the ground, table or clutter around it; "keep": the crop as it is. Without masks
+            the crop is always kept. Measured in benchmarks/RESULTS.md ("Video embeddings").
+        background_dilation: the mask is grown by this fraction of the crop side before filling,
+            so a slightly too tight mask keeps the object's rim.
 
     Projection (`project_features`):
         max_frames: at most this many of the reconstruction's frames are used (uniformly spread);
@@ -54,6 +67,14 @@ class FeatureConfig:
             crops (the reconstruction's uniformly sampled frames, cropped to the object) from the
             same forward pass as the dense maps: one network pass per video instead of two, and
             the embedding then depends on the reconstruction.
+        embedding: what `embed_video` puts in the video embedding: "appearance+shape" (default)
+            concatenates the appearance embedding and the rotation-invariant shape descriptor of
+            the reconstructed surface (`every9d.features.shape`), weighted so that the cosine
+            similarity of two videos is (1 - shape_weight) * cos(appearance) + shape_weight *
+            cos(shape); "appearance": the appearance part alone (what `video_embedding` returns;
+            the paper's DINO embedding); "shape": the shape descriptor alone.
+        shape_weight: the shape share of the similarity for "appearance+shape" (in (0, 1)).
+        shape: `ShapeConfig` of the descriptor (points, pairs, bins, seed).
     """
 
     backend: str = "efficientnet-lite0"
@@ -75,6 +96,11 @@ class FeatureConfig:
     embedding_frames: int = 32
     embedding_crop: bool = True
     embedding_source: str = "frames"
+    embedding: Literal["appearance", "appearance+shape", "shape"] = "appearance"
+    shape_weight: float = 0.2
+    shape: ShapeConfig = field(default_factory=ShapeConfig)
+    background: Literal["keep", "fill"] = "fill"
+    background_dilation: float = 0.02
 
     def __post_init__(self):
         if self.image_size < 16:
@@ -99,6 +125,16 @@ class FeatureConfig:
             raise InputError(f"FeatureConfig.crop_margin: expected >= 0, got {self.crop_margin}")
         if self.embedding_source not in ("frames", "projection"):
             raise InputError(f"FeatureConfig.embedding_source: expected 'frames' or 'projection', got {self.embedding_source!r}")
+        if self.embedding not in EMBEDDINGS:
+            raise InputError(f"FeatureConfig.embedding: expected one of {', '.join(EMBEDDINGS)}, got {self.embedding!r}")
+        if not 0.0 < self.shape_weight < 1.0:
+            raise InputError(f"FeatureConfig.shape_weight: expected a value in (0, 1), got {self.shape_weight}")
+        if isinstance(self.shape, dict):
+            self.shape = ShapeConfig(**self.shape)
+        if self.background not in BACKGROUNDS:
+            raise InputError(f"FeatureConfig.background: expected one of {', '.join(BACKGROUNDS)}, got {self.background!r}")
+        if not 0.0 <= self.background_dilation < 0.5:
+            raise InputError(f"FeatureConfig.background_dilation: expected a value in [0, 0.5), got {self.background_dilation}")
         if not isinstance(self.backend_options, dict):
             raise InputError(f"FeatureConfig.backend_options: expected a dict, got {type(self.backend_options).__name__}")
 

@@ -8,13 +8,16 @@ import numpy as np
 from every9d.errors import InputError
 from every9d.features.backends import Extractor, get_extractor
 from every9d.features.config import FeatureConfig
-from every9d.features.projection import crop_resize, square_box
+from every9d.features.projection import crop_mask, crop_resize, fill_background, square_box
 from every9d.features.surface import FeaturedSurface
 
 
-def mask_crop(image: np.ndarray, mask: np.ndarray | None, margin: float, size: int, threshold: float = 0.5) -> np.ndarray:
+def mask_crop(image: np.ndarray, mask: np.ndarray | None, margin: float, size: int, threshold: float = 0.5,
+              background: str = "keep", dilation: float = 0.0) -> np.ndarray:
     """The image cropped to the square around its mask's bounding box (enlarged by `margin`) and
-    resized to (size, size, 3); the whole image (padded to a square) if the mask is absent or empty."""
+    resized to (size, size, 3); the whole image (padded to a square) if the mask is absent or empty.
+    background "fill": outside the mask (grown by `dilation` of the side) the crop is the ImageNet
+    mean colour (`projection.fill_background`)."""
     H, W = image.shape[:2]
     on = None if mask is None else np.asarray(mask) >= threshold
     if on is not None and on.shape != (H, W):
@@ -24,6 +27,8 @@ def mask_crop(image: np.ndarray, mask: np.ndarray | None, margin: float, size: i
     else:
         ys, xs = np.nonzero(on)
         box = square_box(xs.min(), ys.min(), xs.max() + 1, ys.max() + 1, margin)
+        if background == "fill":
+            return fill_background(crop_resize(image, box, size), crop_mask(mask, box, size), dilation)
     return crop_resize(image, box, size)
 
 
@@ -33,7 +38,8 @@ def embedding_frames(seq, config: FeatureConfig, size: int) -> np.ndarray:
     crop = config.embedding_crop and sub.masks is not None
     out = []
     for i in range(len(sub)):
-        out.append(mask_crop(sub.image(i), sub.mask(i) if crop else None, config.crop_margin, size))
+        out.append(mask_crop(sub.image(i), sub.mask(i) if crop else None, config.crop_margin, size,
+                             background=config.background, dilation=config.background_dilation))
     return np.stack(out)
 
 
@@ -57,6 +63,58 @@ def video_embedding(seq, config: FeatureConfig | None = None, extractor: Extract
     ext = extractor or get_extractor(config.backend, **config.extractor_options())
     S = ext.input_size(config.image_size, config.image_size)[0]
     return pool_embedding(ext.global_features(embedding_frames(seq, config, S)))
+
+
+def combine_embeddings(appearance: np.ndarray | None, shape: np.ndarray | None, shape_weight: float) -> np.ndarray:
+    """(Da + Ds,) unit vector [sqrt(1 - w) a / |a|, sqrt(w) s / |s|]: the cosine similarity of two
+    such vectors is (1 - w) cos(a, a') + w cos(s, s'). Either part may be None (then it is the other
+    part alone, normalised)."""
+    parts = []
+    for v, wt in ((appearance, 1.0 - shape_weight), (shape, shape_weight)):
+        if v is None:
+            continue
+        v = np.asarray(v, dtype=np.float64).reshape(-1)
+        n = np.linalg.norm(v)
+        if not np.isfinite(n) or n == 0:
+            raise InputError("embedding: a part of the video embedding is zero or not finite")
+        parts.append((v / n) * (np.sqrt(wt) if appearance is not None and shape is not None else 1.0))
+    if not parts:
+        raise InputError("embedding: nothing to combine (no appearance and no shape part)")
+    out = np.concatenate(parts)
+    return (out / np.linalg.norm(out)).astype(np.float32)
+
+
+def surface_shape_descriptor(mesh, config: FeatureConfig) -> np.ndarray:
+    """The shape part of the embedding: `features.shape.shape_descriptor` of the surface mesh
+    (any object with `vertices` and `faces`, e.g. a SurfaceMesh or a FeaturedSurface)."""
+    from every9d.features.shape import shape_descriptor
+
+    return shape_descriptor(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), config.shape)
+
+
+def embed_video(seq, mesh, config: FeatureConfig | None = None, extractor: Extractor | None = None,
+                appearance: np.ndarray | None = None) -> np.ndarray:
+    """The video embedding that `FeatureConfig.embedding` asks for (the one clustering should use).
+
+    "appearance": `video_embedding(seq)`; "shape": the shape descriptor of `mesh` (the video's
+    reconstructed surface); "appearance+shape": both, combined by `combine_embeddings` with
+    `config.shape_weight`. `appearance` reuses an already computed appearance embedding.
+
+    How the pipeline calls it: wherever it now calls `video_embedding(seq, config)`, call
+    `embed_video(seq, mesh, config)` after the surface is built, and key the cached embedding on the
+    mesh's digest too when `config.embedding != "appearance"` (`surface_inputs_key`).
+    """
+    config = config or FeatureConfig()
+    app = None
+    if config.embedding != "shape":
+        app = appearance if appearance is not None else video_embedding(seq, config, extractor)
+    if config.embedding == "appearance":
+        return np.asarray(app, dtype=np.float32)
+    if mesh is None:
+        raise InputError(f"sequence {seq.video_id}: FeatureConfig.embedding={config.embedding!r} needs the "
+                         "reconstructed surface, none was given")
+    shp = surface_shape_descriptor(mesh, config)
+    return combine_embeddings(app, shp, config.shape_weight)
 
 
 # ---- cached per-video features --------------------------------------------------------------------
@@ -94,6 +152,7 @@ def embedding_key(seq, config: FeatureConfig) -> dict:
         "embedding_frames": config.embedding_frames,
         "embedding_crop": config.embedding_crop and seq.masks is not None,
         "crop_margin": config.crop_margin,
+        "background": [config.background, config.background_dilation] if config.embedding_crop and seq.masks is not None else None,
     }
 
 

@@ -45,6 +45,42 @@ def crop_resize(image: np.ndarray, box: tuple[int, int, int], size: int) -> np.n
     return np.asarray(crop)
 
 
+# ImageNet mean colour: after the backends' normalisation it is the zero input, i.e. "nothing there".
+FILL_RGB = (124, 116, 104)
+
+
+def fill_background(crop: np.ndarray, mask_crop: np.ndarray, dilation: float = 0.0) -> np.ndarray:
+    """The crop with everything outside the object mask replaced by the ImageNet mean colour.
+
+    Args:
+        crop: (S, S, 3) uint8; mask_crop: (S, S) object probability in [0, 1] (soft masks blend).
+        dilation: the mask is first grown by this fraction of the crop side (a max filter), so a
+            slightly too tight mask keeps the object's rim.
+    Without this the features of every vertex near the silhouette, and the global descriptor,
+    describe the ground and the clutter around the object as much as the object itself.
+    """
+    m = np.clip(np.asarray(mask_crop, dtype=np.float32), 0.0, 1.0)
+    r = int(round(dilation * crop.shape[0]))
+    if r > 0:
+        from scipy.ndimage import maximum_filter
+
+        m = maximum_filter(m, size=2 * r + 1, mode="nearest")
+    out = crop.astype(np.float32) * m[..., None] + np.asarray(FILL_RGB, np.float32) * (1.0 - m[..., None])
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def crop_mask(mask: np.ndarray, box: tuple[int, int, int], size: int) -> np.ndarray:
+    """The (H, W) mask cropped like `crop_resize` crops its image -> (size, size) float32 in [0, 1]."""
+    m8 = np.clip(np.rint(np.asarray(mask, dtype=np.float32) * 255.0), 0, 255).astype(np.uint8)
+    from PIL import Image
+
+    x0, y0, side = box
+    c = Image.fromarray(m8).crop((x0, y0, x0 + side, y0 + side))
+    if side != size:
+        c = c.resize((size, size), Image.BILINEAR)
+    return np.asarray(c, dtype=np.float32) / 255.0
+
+
 def sample_bilinear(maps: np.ndarray, uv: np.ndarray, width: float, height: float) -> np.ndarray:
     """Sample (B, D, h, w) maps that cover an image of (width, height) pixels at points uv (B, N, 2)
     in that image's pixel coordinates (cell centres at ((c + 0.5) * width / w, ...)); -> (B, N, D)."""
@@ -199,7 +235,10 @@ def project_features(seq, recon, mesh, config: FeatureConfig | None = None,
             front = (z > 0) & cam.in_image(uv / np.array([sx, sy]))
             lo, hi = uv[front].min(axis=0), uv[front].max(axis=0)
             box = square_box(lo[0], lo[1], hi[0], hi[1], config.crop_margin)
-            crops.append(crop_resize(image, box, S))
+            crop = crop_resize(image, box, S)
+            if config.background == "fill" and mask is not None:
+                crop = fill_background(crop, crop_mask(mask, box, S), config.background_dilation)
+            crops.append(crop)
             uvs.append((uv - np.array(box[:2], float)) * (S / box[2]))
             valid[j] = vis
             rows.append(j)
