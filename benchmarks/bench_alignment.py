@@ -17,7 +17,19 @@ category, then the mean over categories. Baselines, in the same run on the same 
              (sign: positive third moment), frame columns (a, up x a, up); ref_from_src rotation
              = F_ref F_src^T;
   geo-only   alpha = 0; app-only alpha = 1; no-cycle: all correspondence weights 1; no-refine:
-             refine_steps = 0.
+             refine_steps = 0;
+  open3d     a generic geometric registration that knows nothing of this method: Open3D's FPFH
+             features + RANSAC on feature matches + point-to-point ICP, both estimating a scale
+             (`open3d-cpu` on PyPI, the `baselines` extra; it needs the system library libusb-1.0).
+             Each masked object cloud is centred and scaled to unit RMS radius, voxel-downsampled
+             (`--o3d-voxel`, in RMS radii), normals from 30 neighbours within 2 voxels, FPFH within
+             5 voxels; RANSAC: 3-point samples, 100000 iterations, 0.999 confidence, edge-length
+             (0.9) and distance (1.5 voxels) checkers, no mutual filter (it left too few matches
+             across instances); ICP within 1 voxel. The voxel sizes given are all run and each is
+             reported (the best one tuned on these very pairs, which favours the baseline).
+
+    # confidence recalibration on the demo's own pairs (fit on some worlds, AUROC on others)
+    .venv/bin/python benchmarks/bench_alignment.py calibrate-demo --fit OUT0 --test OUT1 OUT2
 """
 
 from __future__ import annotations
@@ -107,6 +119,45 @@ def pca_frame(points: np.ndarray, cameras) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
+# Baseline: Open3D FPFH + RANSAC + ICP with scale
+
+
+def o3d_rotation(src_points: np.ndarray, ref_points: np.ndarray, voxel: float, seed: int = 0) -> np.ndarray:
+    """ref_from_src rotation by Open3D's FPFH + RANSAC + ICP, both with scale (see module doc)."""
+    from every9d.errors import require
+
+    o3d = require("open3d", "baselines", "the Open3D registration baseline")
+    reg = o3d.pipelines.registration
+
+    def prep(P):
+        P = np.asarray(P, np.float64)
+        c = P.mean(0)
+        r = np.sqrt(((P - c) ** 2).sum(1).mean())
+        pc = o3d.geometry.PointCloud()
+        pc.points = o3d.utility.Vector3dVector((P - c) / r)
+        pc = pc.voxel_down_sample(voxel)
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+        f = reg.compute_fpfh_feature(pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100))
+        return pc, f
+
+    o3d.utility.random.seed(seed)
+    a, fa = prep(src_points)
+    b, fb = prep(ref_points)
+    est = reg.TransformationEstimationPointToPoint(with_scaling=True)
+    r = reg.registration_ransac_based_on_feature_matching(
+        a, b, fa, fb, False, 1.5 * voxel, est, 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(1.5 * voxel)],
+        reg.RANSACConvergenceCriteria(100000, 0.999))
+    T = np.asarray(reg.registration_icp(a, b, voxel, r.transformation, est).transformation)
+    M = T[:3, :3]
+    if not np.all(np.isfinite(M)) or abs(np.linalg.det(M)) < 1e-12:  # ICP lost every match: keep RANSAC's
+        M = np.asarray(r.transformation)[:3, :3]
+    from every9d.geometry import project_to_rotation
+
+    return project_to_rotation(M / np.cbrt(np.linalg.det(M))) if np.linalg.det(M) > 0 else np.eye(3)
+
+
+# ---------------------------------------------------------------------------------------------
 # Accuracy
 
 
@@ -138,34 +189,39 @@ def accuracy(args):
     times = []
     for cat, vids in sorted(cats.items()):
         vids = sorted(vids)
-        ref_id, src_ids = vids[0], vids[1:]
-        _, ref, ref_cams, ref_gt = data[ref_id]
         group = group_for(cat)
-        for name, over in METHODS.items():
-            cfg = replace(AlignConfig(), **over)
-            res = align_many([data[s][1] for s in src_ids], ref, cfg)
-            errs = []
-            for sid, a in zip(src_ids, res):
+        for ref_id in (vids if args.all_pairs else vids[:1]):
+            src_ids = [v for v in vids if v != ref_id]
+            _, ref, ref_cams, ref_gt = data[ref_id]
+            for name, over in METHODS.items():
+                cfg = replace(AlignConfig(), **over)
+                res = align_many([data[s][1] for s in src_ids], ref, cfg)
+                errs = errors[name].setdefault(cat, [])
+                for sid, a in zip(src_ids, res):
+                    _, src, cams, gt = data[sid]
+                    if not a.ok:
+                        errs.append(180.0)
+                        continue
+                    prop = propagate(src, cams, a, ref_gt.world_from_obj)
+                    e = float(np.degrees(group.error(gt.world_from_obj.R, prop.world_from_obj.R)))
+                    errs.append(e)
+                    if name == "every9d (default)":
+                        confs.append(a.confidence)
+                        correct.append(e < 30)
+                        times.append(a.timings["total"])
+            F_ref = pca_frame(np.asarray(ref.object_points, float), ref_cams)
+            errs = errors["pca axes (gravity + PCA yaw)"].setdefault(cat, [])
+            for sid in src_ids:
                 _, src, cams, gt = data[sid]
-                if not a.ok:
-                    errs.append(180.0)
-                    continue
-                prop = propagate(src, cams, a, ref_gt.world_from_obj)
-                e = float(np.degrees(group.error(gt.world_from_obj.R, prop.world_from_obj.R)))
-                errs.append(e)
-                if name == "every9d (default)":
-                    confs.append(a.confidence)
-                    correct.append(e < 30)
-                    times.append(a.timings["total"])
-            errors[name][cat] = errs
-        F_ref = pca_frame(np.asarray(ref.object_points, float), ref_cams)
-        errs = []
-        for sid in src_ids:
-            _, src, cams, gt = data[sid]
-            R = F_ref @ pca_frame(np.asarray(src.object_points, float), cams).T  # ref_from_src rotation
-            R_src = R.T @ ref_gt.world_from_obj.R
-            errs.append(float(np.degrees(group.error(gt.world_from_obj.R, R_src))))
-        errors["pca axes (gravity + PCA yaw)"][cat] = errs
+                R = F_ref @ pca_frame(np.asarray(src.object_points, float), cams).T  # ref_from_src rotation
+                R_src = R.T @ ref_gt.world_from_obj.R
+                errs.append(float(np.degrees(group.error(gt.world_from_obj.R, R_src))))
+            for voxel in args.o3d_voxel:
+                errs = errors.setdefault(f"open3d FPFH+RANSAC+ICP (voxel {voxel:g})", {}).setdefault(cat, [])
+                for sid in src_ids:
+                    _, src, cams, gt = data[sid]
+                    R = o3d_rotation(np.asarray(src.object_points, float), np.asarray(ref.object_points, float), voxel)
+                    errs.append(float(np.degrees(group.error(gt.world_from_obj.R, R.T @ ref_gt.world_from_obj.R))))
         print(f"{cat:16s} {group.name:14s} default errs {np.round(errors['every9d (default)'][cat], 1).tolist()}", flush=True)
 
     cat_names = sorted(cats)
@@ -262,6 +318,93 @@ def calibrate(args):
 
 
 # ---------------------------------------------------------------------------------------------
+# Confidence recalibration on the demo's own pairs
+
+
+def auroc(p: np.ndarray, y: np.ndarray) -> float:
+    """P(score of a right pair > score of a wrong one), ties half."""
+    pos, neg = p[y], p[~y]
+    if not len(pos) or not len(neg):
+        return float("nan")
+    d = pos[:, None] - neg[None, :]
+    return float(((d > 0) + 0.5 * (d == 0)).mean())
+
+
+def demo_pairs(out: Path, within: int, cross: int, seed: int = 0):
+    """(features dict, right, kind) for pairs of a finished demo: every non-bad video against
+    `within` other videos of its category and its `cross` nearest videos of other categories (by
+    video embedding: the mis-clustered pairs multi-reference alignment meets), plus every pair the
+    design benchmark already aligned there. Aligned once, cached with bench_design's pairs."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_design import load_world
+
+    world = load_world(out)
+    rng = np.random.default_rng(seed)
+    vids = sorted(v for v in world.videos if not world.videos[v].bad)
+    E = np.stack([world.videos[v].appearance for v in vids])
+    E = E / np.linalg.norm(E, axis=1, keepdims=True)
+    cat = np.array([world.videos[v].category for v in vids])
+    wanted = set()
+    for i, v in enumerate(vids):
+        same = [vids[j] for j in np.flatnonzero(cat == cat[i]) if j != i]
+        wanted.update((v, r) for r in rng.choice(same, min(within, len(same)), replace=False))
+        sim = np.where(cat != cat[i], E @ E[i], -np.inf)
+        wanted.update((v, vids[j]) for j in np.argsort(-sim)[:cross])
+    wanted.update(tuple(k.split("|")) for k in world.pairs)
+    rows = []
+    for n, (src, ref) in enumerate(sorted(wanted)):
+        if world.videos[src].bad or world.videos[ref].bad:
+            continue
+        p = world.align(src, ref)
+        if n % 200 == 0:
+            world.save()
+        if not p["ok"]:
+            continue
+        err = world.error_deg(src, ref, p["R"])
+        rows.append((p["stats"], err <= 30.0, "within" if world.videos[src].category == world.videos[ref].category else "cross"))
+    world.save()
+    return rows
+
+
+def calibrate_demo(args):
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from every9d.alignment.config import DEFAULT_CONFIDENCE_WEIGHTS
+    from every9d.alignment.confidence import CONFIDENCE_FEATURES, confidence_from_features, fit_logistic
+
+    fit = [r for out in args.fit for r in demo_pairs(Path(out), args.within, args.cross)]
+    test = {out: demo_pairs(Path(out), args.within, args.cross) for out in args.test}
+    sets = {"current (" + ", ".join(CONFIDENCE_FEATURES) + ")": list(CONFIDENCE_FEATURES)}
+    for name in args.feature_sets:
+        sets[name] = name.split(",")
+    X = lambda rows, feats: np.array([[r[0][f] for f in feats] for r in rows], dtype=np.float64)  # noqa: E731
+    Y = lambda rows: np.array([r[1] for r in rows], bool)  # noqa: E731
+    yf = Y(fit)
+    print(f"fit pairs: {len(fit)} ({int(yf.sum())} right, {int((~yf).sum())} wrong; "
+          f"{sum(r[2] == 'cross' for r in fit)} across categories)")
+    for out, rows in test.items():
+        y = Y(rows)
+        print(f"test pairs {out}: {len(rows)} ({int(y.sum())} right, {int((~y).sum())} wrong)")
+    shipped = np.asarray(DEFAULT_CONFIDENCE_WEIGHTS)
+    if len(shipped) == len(CONFIDENCE_FEATURES) + 1:
+        line = [f"AUROC fit {auroc(confidence_from_features(X(fit, CONFIDENCE_FEATURES), shipped), yf):.3f}"]
+        for out, rows in test.items():
+            line.append(f"{Path(out).name} {auroc(confidence_from_features(X(rows, CONFIDENCE_FEATURES), shipped), Y(rows)):.3f}")
+        print("shipped weights: " + ", ".join(line))
+    for name, feats in sets.items():
+        w = fit_logistic(X(fit, feats), yf, l2=args.l2)
+        line = [f"in-sample {auroc(confidence_from_features(X(fit, feats), w), yf):.3f}"]
+        for out, rows in test.items():
+            p = confidence_from_features(X(rows, feats), w)
+            y = Y(rows)
+            within = np.array([r[2] == "within" for r in rows])
+            line.append(f"{Path(out).name} {auroc(p, y):.3f} (within-category {auroc(p[within], y[within]):.3f})")
+        print(f"refit on {name}: " + ", ".join(line))
+        print("    weights = (" + ", ".join(f"{v:.3f}" for v in w) + ")")
+
+
+# ---------------------------------------------------------------------------------------------
 # Speed and memory
 
 
@@ -343,16 +486,27 @@ def main():
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--threads", type=int, default=1)
     a.add_argument("--json", default="")
+    a.add_argument("--all-pairs", action="store_true", help="every video of a category is the reference in turn")
+    a.add_argument("--o3d-voxel", type=float, nargs="*", default=[0.05, 0.1, 0.2],
+                   help="voxel sizes (RMS radii) of the Open3D baseline; none to skip it")
     c = sub.add_parser("calibrate")
     c.add_argument("--pairs", type=int, default=12, help="pairs per difficulty setting")
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--l2", type=float, default=1e-2)
     c.add_argument("--threads", type=int, default=1)
+    d = sub.add_parser("calibrate-demo")
+    d.add_argument("--fit", nargs="+", required=True, help="demo output folders to fit on")
+    d.add_argument("--test", nargs="+", required=True, help="demo output folders to test on (other worlds)")
+    d.add_argument("--within", type=int, default=2, help="same-category references per video")
+    d.add_argument("--cross", type=int, default=3, help="nearest other-category references per video")
+    d.add_argument("--feature-sets", nargs="*", default=[], help="comma-separated alignment statistics to refit on")
+    d.add_argument("--l2", type=float, default=1e-2)
+    d.add_argument("--threads", type=int, default=1)
     s = sub.add_parser("speed")
     s.add_argument("--pairs", type=int, default=8)
     s.add_argument("--feature-dim", type=int, default=112, help="feature dimension of the synthetic surfaces")
     args = ap.parse_args()
-    {"accuracy": accuracy, "calibrate": calibrate, "speed": speed}[args.cmd](args)
+    {"accuracy": accuracy, "calibrate": calibrate, "calibrate-demo": calibrate_demo, "speed": speed}[args.cmd](args)
 
 
 if __name__ == "__main__":

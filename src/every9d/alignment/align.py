@@ -62,6 +62,8 @@ class Alignment:
         cycle_fraction: share of observed vertices whose feature cycle closes within `cycle_threshold`.
         mean_cycle_weight: mean cycle-consistency weight of the observed vertices (both surfaces).
         margin: objective gap to the best hypothesis >= `distinct_deg` away in rotation (clipped).
+        shape_similarity: cosine of the two surfaces' shape descriptors (`features.shape`; 1 = the
+            same distributions of distances, angles and extents, i.e. the same kind of shape).
         n_hypotheses: valid RANSAC hypotheses (of `n_hypotheses` drawn).
         confidence: probability-like score in [0, 1] that the alignment is right.
         timings: seconds per step (prepare, features, ransac, refine, total).
@@ -79,17 +81,19 @@ class Alignment:
     cycle_fraction: float = math.nan
     mean_cycle_weight: float = math.nan
     margin: float = math.nan
+    shape_similarity: float = math.nan
     n_hypotheses: int = 0
     confidence: float = 0.0
     timings: dict = field(default_factory=dict)
 
     def confidence_features(self) -> np.ndarray:
-        """(4,) the features of `CONFIDENCE_FEATURES` (for calibration)."""
+        """The features of `CONFIDENCE_FEATURES`, in that order (for calibration)."""
         return np.array([getattr(self, name) for name in CONFIDENCE_FEATURES], dtype=np.float64)
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("ok", "reason", "src_id", "ref_id", "total", "geo", "app", "inlier_fraction",
-                                           "cycle_fraction", "mean_cycle_weight", "margin", "n_hypotheses", "confidence")}
+                                           "cycle_fraction", "mean_cycle_weight", "margin", "shape_similarity", "n_hypotheses",
+                                           "confidence")}
         d["ref_from_src"] = None if self.ref_from_src is None else self.ref_from_src.to_dict()
         d["timings"] = dict(self.timings)
         return d
@@ -101,7 +105,8 @@ class PreparedSurface:
 
     centroid (3,) and diameter (float) map world to normalised coordinates x = (X - centroid) / diameter;
     points (V, 3) normalised; feats (V, K', d) mapped features; valid (V, K') bool; field: the
-    distance field of `points` for coarse hypothesis scoring.
+    distance field of `points` for coarse hypothesis scoring; shape: the surface's rotation-invariant
+    shape descriptor (`features.shape`), for the confidence.
     """
 
     video_id: str
@@ -113,6 +118,7 @@ class PreparedSurface:
     feature_dim: int
     n_observed: int
     field: DistanceField
+    shape: np.ndarray | None = None
 
 
 @dataclass
@@ -181,7 +187,15 @@ def prepare_surface(surface: FeaturedSurface, config: AlignConfig, basis: Featur
         feature_dim=raw.shape[2],
         n_observed=int(keep.any(1).sum()),
         field=DistanceField(pts, config.field_resolution),
+        shape=_shape(surface),
     )
+
+
+def _shape(surface: FeaturedSurface) -> np.ndarray:
+    from every9d.features.shape import shape_descriptor
+
+    faces = np.asarray(surface.faces, dtype=np.int64)
+    return shape_descriptor(np.asarray(surface.vertices, dtype=np.float64), faces if len(faces) else None)
 
 
 def prepare_reference(ref: FeaturedSurface, config: AlignConfig) -> PreparedReference:
@@ -279,6 +293,7 @@ def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
         cycle_fraction=cycle_fraction,
         mean_cycle_weight=mean_w,
         margin=margin,
+        shape_similarity=float(np.dot(src.shape, ref.shape)) if src.shape is not None and ref.shape is not None else math.nan,
         n_hypotheses=int(len(hyp[0])),
     )
     alignment.confidence = float(confidence_from_features(alignment.confidence_features(), config.confidence_weights))

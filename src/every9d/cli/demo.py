@@ -20,12 +20,15 @@ def register(app: typer.Typer) -> None:
         bad: int = typer.Option(4, "--bad", help="Deliberately bad videos."),
         budgets: str = typer.Option("12,6", "--budgets", help="References annotated per iteration, comma-separated."),
         workers: int = typer.Option(2, "--workers", help="Worker processes."),
-        seed: int = typer.Option(0, "--seed", help="World and clustering seed."),
+        seed: int = typer.Option(0, "--seed", help="World and clustering seed (of the first world)."),
+        seeds: int = typer.Option(1, "--seeds", help="Worlds to run (seeds SEED, SEED+1, ...; each in OUT/seed_<s> when > 1); "
+                                  "tables are printed as mean ± spread and OUT/demo_report.json is written."),
         progress: bool = typer.Option(False, "--progress", help="Show per-stage progress bars."),
     ):
         """Generate a synthetic world, run 2 iterations of the loop with the simulated annotator and
-        verifier, and print verification statistics, accuracy and the design-validation table."""
-        from every9d.pipeline.demo import DemoConfig, run_demo
+        verifier, and print verification statistics, accuracy and the design-validation table
+        (with --seeds N: N worlds, mean ± spread, OUT/demo_report.json)."""
+        from every9d.pipeline.demo import DemoConfig, run_demos
 
         try:
             b = tuple(int(x) for x in budgets.split(",") if x.strip())
@@ -33,13 +36,16 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--budgets: expected comma-separated integers, got {budgets!r}") from None
         if not b or min(b) < 1:
             raise InputError(f"--budgets: expected positive integers, got {budgets!r}")
+        if seeds < 1:
+            raise InputError(f"--seeds: expected a positive number of worlds, got {seeds}")
         cfg = DemoConfig(categories=categories, videos_per_category=videos, frames=frames, size=size, n_bad=bad,
-                         budgets=b, workers=workers, seed=seed)
-        run_demo(out, cfg, log=lambda s: print(s, flush=True), progress=progress)
+                         budgets=b, workers=workers, seed=seed, seeds=seeds)
+        run_demos(out, cfg, log=lambda s: print(s, flush=True), progress=progress)
         from every9d.pipeline.workspace import Workspace
         from every9d.tools.views import gallery, showcase_videos
 
-        ws = Workspace.open(out / "ws")
+        ws = Workspace.open(out / "ws" if seeds == 1 else out / f"seed_{seed}" / "ws")
         shown = showcase_videos(ws, 12)  # accepted, one per category first
         if shown:
-            print(f"front/top/right views of {len(shown)} accepted videos: {gallery(ws, shown, out / 'gallery.png', columns=2)}")
+            print(f"front/top/right views of {len(shown)} accepted videos (seed {seed}): "
+                  f"{gallery(ws, shown, out / 'gallery.png', columns=2)}")

@@ -13,6 +13,17 @@
 The variants of (d) are workspaces of their own that share the per-video artifacts (and any
 alignment of the same pair with the same reference annotation), so only alignment reruns. The
 demo resumes: rerunning it on the same folder reuses the world, the workspaces and the artifacts.
+
+`run_demos` runs `DemoConfig.seeds` worlds (seeds seed, seed + 1, ...; each in OUT/seed_<s> when
+there are several), prints every table as mean +- spread over them, and writes
+OUT/demo_report.json (`REPORT_KEYS`, fractions in [0, 1] except references per accepted video):
+
+    {"seeds": [...], "per_seed": [{...}, ...], "mean": {...}, "spread": {...}}
+
+spread is the sample standard deviation over the seeds (0 for one seed). Each world's results
+depend only on its seed: every random draw is seeded, the pool workers run one thread each and
+the k-means is bit-identical for any number of threads (benchmarks/RESULTS.md states the
+tolerance measured across thread counts, the stand-in for other machines).
 """
 
 from __future__ import annotations
@@ -34,12 +45,18 @@ DEMO_PIPELINE_CONFIG = {
 }
 
 
+REPORT_KEYS = ("gt_category_random", "clustering_random", "clustering_medoid", "clustering_medoid_2iter",
+               "accept_rate", "references_per_accepted_video")
+DESIGN_KEYS = REPORT_KEYS[:4]  # the design rows, in the table's order
+
+
 @dataclass
 class DemoConfig:
     """Size of the demo world and of each iteration's annotation budget.
 
     budgets: references annotated per iteration of the main run (the first is also the budget of the
     one-iteration rows of the design table; its two-iteration row spends half of it per iteration).
+    seeds: worlds to run (`run_demos`), seeds seed, seed + 1, ...
     """
 
     categories: int = 12
@@ -50,6 +67,7 @@ class DemoConfig:
     budgets: tuple[int, ...] = (12, 6)
     workers: int = 2
     seed: int = 0
+    seeds: int = 1
     pipeline: dict = field(default_factory=lambda: json.loads(json.dumps(DEMO_PIPELINE_CONFIG)))
 
 
@@ -110,6 +128,16 @@ def accuracy_over(ws, video_ids: list[str]) -> tuple[dict, int]:
     return report.overall, sum(1 for v in video_ids if v in chosen)
 
 
+def clustering_purity(ws, iteration: int):
+    """`clustering.purity.Purity` of an iteration's clusters against the videos' categories."""
+    from every9d.clustering.purity import purity
+
+    assigned = ws.assignments(iteration)
+    vids = sorted(assigned)
+    refs = [vids.index(r) for r in ws.references(iteration) if r in assigned]
+    return purity([ws.video(v).category for v in vids], [assigned[v] for v in vids], refs)
+
+
 def _pct(x) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}%"
 
@@ -121,7 +149,7 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str]
     from every9d.pipeline.export import export
     from every9d.pipeline.iterate import run_simulated_loop
     from every9d.pipeline.stages import run_reconstruct
-    from every9d.pipeline.status import _table, verification_table
+    from every9d.pipeline.status import _table, iteration_counts, verification_table
 
     cfg = cfg or DemoConfig()
     out = Path(out)
@@ -170,7 +198,12 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str]
         log(f"\n(c) accepted poses vs ground truth ({ex.n_frames} frames of {ex.n_videos} videos, exported to {ex.poses_path}):")
         log(f"    Acc@30 sym {_pct(o['acc30_sym'])}  Acc@30 {_pct(o['acc30'])}  3D IoU sym {_pct(o['iou3d_sym'])}  "
             f"median sym error {o['median_err_sym_deg']:.1f} deg (mean over {o['n_categories']} categories)")
-        results.update(verification=verification_table(ws), references=n_refs, accepted=len(accepted), accepted_overall=o)
+        entered = len(ws.assignments(1))
+        results.update(verification=verification_table(ws), references=n_refs, accepted=len(accepted), accepted_overall=o,
+                       seed=cfg.seed, iterations=[c.fractions() for c in iteration_counts(ws)],
+                       accept_rate=len(accepted) / max(entered, 1),
+                       references_per_accepted_video=n_refs / max(len(accepted), 1),
+                       main_purity=[clustering_purity(ws, it).to_dict() for it in ws.iterations()])
 
         # ---- design validation ------------------------------------------------------------------
         b = cfg.budgets[0]
@@ -197,19 +230,112 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str]
             overall, with_pose = _first_iteration_accuracy(vws, good) if reuse_main else accuracy_over(vws, good)
             n_refs_v = sum(len(vws.references(it)) for it in vws.iterations()[: len(budgets)])
             gt_iter = " + ".join(f"{len(vws.references(it))}" for it in vws.iterations()[: len(budgets)])
+            pur = [clustering_purity(vws, it) for it in vws.iterations()[: len(budgets)]]
             rows.append([str(i), "Ours" if kind == "kmeans" else "GT category", "yes" if kind == "kmeans" else "no", reference.capitalize(),
                          str(len(budgets)) if len(budgets) > 1 else "-", f"{gt_iter} ({100 * n_refs_v / len(ids) / len(budgets):.1f}%/iter)",
-                         _pct(overall["acc30_sym"]), _pct(overall["acc30"]), f"{with_pose}/{len(good)}"])
-            table.append({"grouping": kind, "reference": reference, "budgets": budgets, "acc30_sym": overall["acc30_sym"],
-                          "acc30": overall["acc30"], "videos_with_pose": with_pose, "seconds": round(time.perf_counter() - t, 1)})
-        log(_table(["#", "Method", "Cat.-agn.", "Ref.", "Iter.", "GT / iter.", "Acc@30 sym", "Acc@30", "with pose"], rows))
+                         _pct(overall["acc30_sym"]), _pct(overall["acc30"]), f"{with_pose}/{len(good)}",
+                         " / ".join(f"{p.nmi:.2f} {p.ari:.2f} {len(p.without_reference)}" for p in pur)])
+            table.append({"key": DESIGN_KEYS[i - 1], "grouping": kind, "reference": reference, "budgets": budgets,
+                          "acc30_sym": overall["acc30_sym"], "acc30": overall["acc30"], "videos_with_pose": with_pose,
+                          "purity": [p.to_dict() for p in pur], "seconds": round(time.perf_counter() - t, 1)})
+        log(_table(["#", "Method", "Cat.-agn.", "Ref.", "Iter.", "GT / iter.", "Acc@30 sym", "Acc@30", "with pose",
+                    "NMI ARI no-ref per iter."], rows))
+        log("    NMI / ARI: cluster purity against the true categories; no-ref: categories none of whose videos is a reference")
         results["design"] = table
     finally:
         executor.close()
     results["seconds"] = round(time.perf_counter() - t_start, 1)
+    results["report"] = seed_report(results)
     log(f"\ndemo finished in {results['seconds']:.0f} s; workspaces in {out} (`every9d status {out / 'ws'}`)")
     (out / "demo_results.json").write_text(json.dumps(results, indent=1, default=str))
     return results
+
+
+def seed_report(results: dict) -> dict:
+    """One world's entry of demo_report.json: the design rows' Acc@30 sym, accept rate, references
+    per accepted video."""
+    rep = {d["key"]: float(d["acc30_sym"]) for d in results["design"]}
+    rep["accept_rate"] = float(results["accept_rate"])
+    rep["references_per_accepted_video"] = float(results["references_per_accepted_video"])
+    return {k: rep[k] for k in REPORT_KEYS}
+
+
+def summarize(per_seed: list[dict]) -> tuple[dict, dict]:
+    """(mean, spread) over the seeds of every key; spread = sample standard deviation (0 for one)."""
+    mean, spread = {}, {}
+    for k in per_seed[0]:
+        v = np.array([float(r[k]) for r in per_seed], dtype=np.float64)
+        mean[k] = float(v.mean())
+        spread[k] = float(v.std(ddof=1)) if len(v) > 1 else 0.0
+    return mean, spread
+
+
+def _pm(values, scale: float = 100.0, unit: str = "%", digits: int = 1) -> str:
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=np.float64) * scale
+    if not len(v):
+        return "-"
+    sd = v.std(ddof=1) if len(v) > 1 else 0.0
+    return f"{v.mean():.{digits}f} ± {sd:.{digits}f}{unit}"
+
+
+def run_demos(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str], None] = print, progress: bool = False) -> dict:
+    """`cfg.seeds` worlds (see the module docstring): per-world demos, mean ± spread tables,
+    OUT/demo_report.json. One seed runs in OUT itself, several in OUT/seed_<s>."""
+    from dataclasses import replace
+
+    from every9d.cache import atomic_write
+    from every9d.errors import InputError
+    from every9d.pipeline.status import _table
+
+    cfg = cfg or DemoConfig()
+    if cfg.seeds < 1:
+        raise InputError(f"--seeds: expected >= 1, got {cfg.seeds}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = [cfg.seed + i for i in range(cfg.seeds)]
+    runs = []
+    for s in seeds:
+        if len(seeds) == 1:
+            runs.append(run_demo(out, replace(cfg, seed=s, seeds=1), log=log, progress=progress))
+            continue
+        sub = out / f"seed_{s}"
+        sub.mkdir(parents=True, exist_ok=True)
+        lines: list[str] = []
+        r = run_demo(sub, replace(cfg, seed=s, seeds=1), log=lines.append, progress=progress)
+        (sub / "demo.log").write_text("\n".join(lines) + "\n")
+        rep = r["report"]
+        log(f"seed {s}: " + "  ".join(f"{k} {100 * rep[k]:.1f}%" for k in DESIGN_KEYS)
+            + f"  (tables: {sub / 'demo.log'}, {r['seconds']:.0f} s)")
+        runs.append(r)
+    per_seed = [r["report"] for r in runs]
+    mean, spread = summarize(per_seed)
+    report = {"seeds": seeds, "per_seed": per_seed, "mean": mean, "spread": spread}
+    atomic_write(out / "demo_report.json", lambda tmp: tmp.write_text(json.dumps(report, indent=1)))
+    if len(seeds) > 1:
+        log(f"\n== mean ± spread over {len(seeds)} worlds (seeds {', '.join(map(str, seeds))}; spread = sample std) ==")
+        n_it = max(len(r["iterations"]) for r in runs)
+        rows = []
+        for i in range(n_it):
+            fr = [r["iterations"][i] for r in runs if i < len(r["iterations"])]
+            rows.append([str(i + 1)] + [_pm([f[k] for f in fr]) for k in ("accept", "skip", "filter")])
+        log("\n(a) verification statistics per iteration (simulated verifier):")
+        log(_table(["Iter.", "Accept", "Skipped", "Filtered"], rows))
+        log(f"\n(b) references per accepted video: {_pm([p['references_per_accepted_video'] for p in per_seed], 1.0, '', 3)}; "
+            f"accepted: {_pm([p['accept_rate'] for p in per_seed])} of the videos")
+        log(f"\n(c) accepted poses: Acc@30 sym {_pm([r['accepted_overall']['acc30_sym'] for r in runs])}  "
+            f"Acc@30 {_pm([r['accepted_overall']['acc30'] for r in runs])}  3D IoU sym "
+            f"{_pm([r['accepted_overall']['iou3d_sym'] for r in runs])}")
+        rows = []
+        for i, key in enumerate(DESIGN_KEYS):
+            ds = [r["design"][i] for r in runs]
+            pur = [d["purity"][0] for d in ds]
+            rows.append([str(i + 1), key, _pm([d["acc30_sym"] for d in ds]), _pm([d["acc30"] for d in ds]),
+                         _pm([p["nmi"] for p in pur], 1.0, "", 3), _pm([p["ari"] for p in pur], 1.0, "", 3),
+                         _pm([len(p["categories_without_reference"]) for p in pur], 1.0, "", 1)])
+        log("\n(d) design validation (the paper's Table 2): Acc@30 over the non-bad videos; purity of iteration 1")
+        log(_table(["#", "row", "Acc@30 sym", "Acc@30", "NMI", "ARI", "no-ref"], rows))
+    log(f"report: {out / 'demo_report.json'}")
+    return report
 
 
 def _first_iteration_accuracy(ws, good: list[str]) -> tuple[dict, int]:

@@ -1,0 +1,336 @@
+"""The demo's design table (the paper's Table 2) driven through the library, for variants the
+pipeline does not run yet: other video embeddings (appearance + shape), multi-reference
+alignment (m nearest references, most confident kept) and the cluster consistency checks.
+
+It reads a finished demo workspace (`every9d demo --out OUT` -> OUT/ws) for the per-video
+artifacts (featured surface, embedding), the categories and the bad-video flags, and the world's
+ground truth for the simulated annotator and verifier, then reruns the loop of each design row in
+memory with the same rules as `every9d.pipeline.simulation`:
+
+- iteration i clusters its pool (all reconstructed videos, then the skipped ones) with
+  `spherical_kmeans(k = budget, seed = demo seed + i - 1)` or groups it by category, and picks
+  each cluster's medoid or a random member (`select_references`, same seed);
+- a bad reference is filtered; every other reference is annotated with its ground truth;
+- every other video is aligned to its cluster's reference (m = 1) or to its m nearest annotated
+  references, keeping the most confident (`alignment.multi`); a video whose own reference was
+  filtered is skipped (m = 1) or uses its m nearest others;
+- the verifier filters bad videos, accepts errors <= 30 deg (symmetry-aware) and skips the rest.
+Acc@30 is the mean over categories of the share of non-bad videos whose final pose is within 30
+deg (a video without a pose counts as wrong), which is what the demo's evaluator computes when
+every frame of a video has the same error (rigid propagation).
+
+With m = 1 and the appearance embedding it reproduces the demo's rows (checked on every run:
+`--check` compares with OUT/demo_results.json). Alignments are cached per (source, reference,
+AlignConfig) under OUT/bench_design/, so variants rerun only what changed.
+
+    .venv/bin/python benchmarks/bench_design.py OUT --multi 1 2 3 --embedding appearance appearance+shape
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+ACCEPT_DEG = 30.0
+# alignment statistics kept per pair (candidate confidence features, see alignment/confidence.py)
+STATS = ("total", "geo", "app", "inlier_fraction", "cycle_fraction", "mean_cycle_weight", "margin", "shape_similarity")
+CACHE_VERSION = "2"
+
+
+@dataclass
+class Video:
+    vid: str
+    category: str
+    bad: bool
+    surface_path: Path
+    appearance: np.ndarray
+    gt_R: np.ndarray  # world_from_obj rotation in the reconstruction's world
+    surface: object = None
+    shape: np.ndarray | None = None
+
+
+@dataclass
+class World:
+    videos: dict[str, Video]
+    demo_seed: int
+    align_config: object
+    kmeans_config: object
+    feature_config: object
+    cache_dir: Path
+    pairs: dict = field(default_factory=dict)
+    new_pairs: int = 0
+
+    def surface(self, vid):
+        from every9d.features.surface import FeaturedSurface
+
+        v = self.videos[vid]
+        if v.surface is None:
+            v.surface = FeaturedSurface.load(v.surface_path)
+        return v.surface
+
+    def embedding(self, vid, kind: str, shape_weight: float):
+        from every9d.features.embedding import combine_embeddings, surface_shape_descriptor
+
+        v = self.videos[vid]
+        if kind == "appearance":
+            return v.appearance
+        if v.shape is None:
+            v.shape = surface_shape_descriptor(self.surface(vid), self.feature_config)
+        if kind == "shape":
+            return v.shape
+        return combine_embeddings(v.appearance, v.shape, shape_weight)
+
+    def align(self, src: str, ref: str) -> dict:
+        """{"ok", "confidence", "R" (ref_from_src rotation), "features"} of align(src, ref), cached."""
+        key = f"{src}|{ref}"
+        if key not in self.pairs:
+            from every9d.alignment import align
+
+            a = align(self.surface(src), self.surface(ref), self.align_config)
+            d = a.to_dict()
+            self.pairs[key] = {"ok": bool(a.ok), "confidence": float(a.confidence),
+                               "R": a.ref_from_src.R.tolist() if a.ok else None,
+                               "t": a.ref_from_src.t.tolist() if a.ok else None,
+                               "s": float(a.ref_from_src.scale) if a.ok else None,
+                               "stats": {k: d[k] for k in STATS} if a.ok else None}
+            self.new_pairs += 1
+        return self.pairs[key]
+
+    def confidence(self, pair: dict) -> float:
+        """The pair's confidence under the current `AlignConfig.confidence_weights`."""
+        from every9d.alignment.confidence import CONFIDENCE_FEATURES, confidence_from_features
+
+        if not pair["ok"]:
+            return 0.0
+        x = np.array([pair["stats"][f] for f in CONFIDENCE_FEATURES], dtype=np.float64)
+        return float(confidence_from_features(x, self.align_config.confidence_weights))
+
+    def error_deg(self, src: str, ref: str, R_ref_from_src) -> float:
+        from every9d.pipeline.simulation import symmetry_group
+
+        v, r = self.videos[src], self.videos[ref]
+        R_pred = np.asarray(R_ref_from_src).T @ r.gt_R
+        return float(np.degrees(symmetry_group(v.category).error(v.gt_R, R_pred)))
+
+    def save(self):
+        self.cache_dir.mkdir(parents=True, exist_ok=True)
+        (self.cache_dir / "pairs.json").write_text(json.dumps(self.pairs))
+
+
+def load_world(out: Path, overrides: dict | None = None) -> World:
+    from every9d.alignment.config import AlignConfig  # noqa: F401
+    from every9d.cache import config_key
+    from every9d.data.loaders import load_sequence
+    from every9d.pipeline.simulation import simulated_annotation
+    from every9d.pipeline.stages import _load_recon, stage_configs
+    from every9d.pipeline.workspace import Workspace
+
+    ws = Workspace.open(out / "ws")
+    cfgs = stage_configs(ws.config)
+    ac = replace(cfgs["alignment"], **(overrides or {}))
+    # the confidence weights only re-score cached statistics: they are not part of the cache key
+    cache = out / "bench_design" / f"{config_key(replace(ac, confidence_weights=()))}-v{CACHE_VERSION}"
+    videos = {}
+    for vid in ws.done_videos("reconstruct"):
+        art = ws.artifacts("reconstruct", vid)
+        seq = load_sequence(ws.data_root, ws.format, vid)
+        W, _ = simulated_annotation(seq, _load_recon(ws, vid))
+        videos[vid] = Video(vid, seq.category, bool(seq.meta.get("bad")), ws.video_dir(vid) / art["surface"],
+                            np.load(ws.video_dir(vid) / art["embedding"]).astype(np.float32), W.R)
+    results = json.loads((out / "demo_results.json").read_text()) if (out / "demo_results.json").exists() else {}
+    seed = int(results.get("seed", 0))
+    world = World(videos, seed, ac, cfgs["kmeans"], cfgs["features"], cache)
+    if (cache / "pairs.json").exists():
+        world.pairs = json.loads((cache / "pairs.json").read_text())
+    return world
+
+
+@dataclass
+class RowResult:
+    acc: float
+    per_category: dict
+    references: int
+    purity: list
+    winners_other_cluster: int
+    decisions: dict  # video -> (iteration, decision, error, reference, confidence)
+
+
+def run_row(world: World, grouping: str, reference: str, budgets: list[int], m: int, embedding: str,
+            shape_weight: float) -> RowResult:
+    from every9d.clustering import group_labels, select_references, spherical_kmeans
+    from every9d.clustering.purity import purity
+
+    vids = sorted(world.videos)
+    pool = list(vids)
+    final: dict[str, tuple] = {}
+    n_refs, purities, other = 0, [], 0
+    for i, budget in enumerate(budgets, start=1):
+        if not pool:
+            break
+        seed = world.demo_seed + i - 1
+        E = np.stack([world.embedding(v, embedding, shape_weight) for v in pool])
+        if grouping == "category":
+            labels = group_labels([world.videos[v].category for v in pool])
+        else:
+            k = min(budget, len(pool))
+            labels = spherical_kmeans(E, k, replace(world.kmeans_config, seed=world.kmeans_config.seed + seed)).labels
+        refs = {c: pool[j] for c, j in select_references(E, labels, reference, seed=seed).items()}
+        cats = [world.videos[v].category for v in pool]
+        purities.append(purity(cats, labels, [pool.index(r) for r in refs.values()]).to_dict())
+        annotated = {c: r for c, r in refs.items() if not world.videos[r].bad}
+        n_refs += len(annotated)
+        emb = {v: E[j] for j, v in enumerate(pool)}
+        skipped = []
+        for j, v in enumerate(pool):
+            c = int(labels[j])
+            if v == refs[c]:
+                final[v] = (i, "filter" if world.videos[v].bad else "accept", 0.0, v, 1.0)
+                continue
+            own = annotated.get(c)
+            if own is None and m == 1:
+                final[v] = (i, "filter" if world.videos[v].bad else "skip", 180.0, "", 0.0)
+                if not world.videos[v].bad:
+                    skipped.append(v)
+                continue
+            from every9d.alignment.multi import nearest_references
+
+            cand = nearest_references(emb[v], {r: emb[r] for r in annotated.values()}, m, own=own)
+            results = [world.align(v, r) for r in cand]
+            okc = [(world.confidence(res), -n, r, res) for n, (r, res) in enumerate(zip(cand, results)) if res["ok"]]
+            if not okc:
+                err, won, conf = 180.0, "", 0.0
+            else:
+                conf, _, won, res = max(okc)
+                err = world.error_deg(v, won, res["R"])
+                other += won != own
+            if world.videos[v].bad:
+                final[v] = (i, "filter", err, won, conf)
+            elif err <= ACCEPT_DEG:
+                final[v] = (i, "accept", err, won, conf)
+            else:
+                final[v] = (i, "skip", err, won, conf)
+                skipped.append(v)
+        pool = sorted(skipped)
+    per_cat: dict[str, list] = {}
+    for v in vids:
+        if world.videos[v].bad:
+            continue
+        per_cat.setdefault(world.videos[v].category, []).append(final.get(v, (0, "", 180.0))[2] <= ACCEPT_DEG)
+    acc = {c: float(np.mean(x)) for c, x in sorted(per_cat.items())}
+    return RowResult(float(np.mean(list(acc.values()))), acc, n_refs, purities, other, final)
+
+
+ROWS = {
+    "gt_category_random": ("category", "random", "b"),
+    "clustering_random": ("kmeans", "random", "b"),
+    "clustering_medoid": ("kmeans", "medoid", "b"),
+    "clustering_medoid_2iter": ("kmeans", "medoid", "half"),
+}
+
+
+def budgets_for(kind: str, b: int) -> list[int]:
+    return [b] if kind == "b" else [max(1, b // 2), b - max(1, b // 2)]
+
+
+def consistency_report(world: World, row: RowResult, embedding: str, shape_weight: float, n_partners: int) -> dict:
+    """Cycle checks of every first-iteration cluster of a row, against which members were wrong."""
+    from every9d.alignment.consistency import ConsistencyConfig, check_cluster
+    from every9d.geometry import Similarity
+
+    by_ref: dict[str, list[str]] = {}
+    for v, (it, dec, err, ref, conf) in row.decisions.items():
+        if it == 1 and ref and ref != v and dec in ("accept", "skip") and not world.videos[v].bad:
+            by_ref.setdefault(ref, []).append(v)
+    flags, wrong, conf = [], [], []
+    for ref, members in sorted(by_ref.items()):
+        if len(members) < 2:
+            continue
+        ref_from = {}
+        for v in members:
+            p = world.align(v, ref)
+            ref_from[v] = Similarity(np.asarray(p["R"]), np.asarray(p["t"]), p["s"], dst="ref", src="src")
+        cons = check_cluster(ref, {v: world.surface(v) for v in members}, ref_from,
+                             {v: row.decisions[v][4] for v in members}, ConsistencyConfig(n_partners=n_partners),
+                             world.align_config, reference_surface=world.surface(ref))
+        for mc in cons.members:
+            flags.append(mc.flagged)
+            wrong.append(row.decisions[mc.video_id][2] > ACCEPT_DEG)
+            conf.append(row.decisions[mc.video_id][4])
+    f, w = np.array(flags, bool), np.array(wrong, bool)
+    return {"members": int(len(f)), "wrong": int(w.sum()), "flagged": int(f.sum()), "flagged_and_wrong": int((f & w).sum()),
+            "precision": float((f & w).sum() / max(f.sum(), 1)), "recall": float((f & w).sum() / max(w.sum(), 1)),
+            "wrong_share_unflagged": float(w[~f].mean()) if (~f).any() else float("nan")}
+
+
+def parse_sets(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        k, _, v = item.partition("=")
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("out", nargs="+", help="demo output folders (one per world seed)")
+    ap.add_argument("--multi", type=int, nargs="+", default=[1], help="references per video (m)")
+    ap.add_argument("--embedding", nargs="+", default=["appearance"], choices=["appearance", "appearance+shape", "shape"])
+    ap.add_argument("--shape-weight", type=float, default=0.2)
+    ap.add_argument("--budget", type=int, default=12)
+    ap.add_argument("--consistency", type=int, default=0, help="partners per member for the cycle checks (0 = off)")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--align-set", nargs="*", default=[], metavar="FIELD=VALUE",
+                    help="AlignConfig overrides (JSON values), e.g. alpha=0.1")
+    ap.add_argument("--json", default="")
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
+    report = {}
+    for out in args.out:
+        out = Path(out)
+        world = load_world(out, parse_sets(args.align_set))
+        demo = json.loads((out / "demo_results.json").read_text()) if (out / "demo_results.json").exists() else {}
+        print(f"== {out}: {len(world.videos)} videos, demo seed {world.demo_seed}", flush=True)
+        for emb in args.embedding:
+            for m in args.multi:
+                t = time.perf_counter()
+                line = {}
+                for name, (grouping, ref, bk) in ROWS.items():
+                    r = run_row(world, grouping, ref, budgets_for(bk, args.budget), m, emb, args.shape_weight)
+                    line[name] = r
+                world.save()
+                accs = "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in line.items())
+                p = line["clustering_medoid"].purity[0]
+                print(f"{emb:17s} m={m}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
+                      f"no-ref {len(p['categories_without_reference'])}; winners from another cluster "
+                      f"{line['clustering_medoid'].winners_other_cluster}  ({time.perf_counter() - t:.0f} s, "
+                      f"{world.new_pairs} new pairs)", flush=True)
+                if emb == "appearance" and m == 1 and demo.get("design"):
+                    pipe = [100 * d["acc30_sym"] for d in demo["design"]]
+                    mine = [100 * r.acc for r in line.values()]
+                    print(f"   pipeline's demo rows: {' '.join(f'{x:5.1f}%' for x in pipe)}  "
+                          f"(max difference {max(abs(a - b) for a, b in zip(pipe, mine)):.1f} points)")
+                entry = {n: {"acc": r.acc, "per_category": r.per_category, "purity": r.purity, "references": r.references,
+                             "winners_other_cluster": r.winners_other_cluster} for n, r in line.items()}
+                if args.consistency:
+                    entry["consistency"] = consistency_report(world, line["clustering_medoid"], emb, args.shape_weight,
+                                                              args.consistency)
+                    world.save()
+                    print(f"   consistency (medoid row, iteration 1): {entry['consistency']}")
+                report.setdefault(str(out), {}).setdefault(emb, {})[m] = entry
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

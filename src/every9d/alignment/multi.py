@@ -1,0 +1,126 @@
+"""Alignment of one video to several references, keeping the most confident result.
+
+A cluster that mixes categories has one reference, and its members of the other categories rarely
+align to it. Aligning each video to its `m` nearest references (by video embedding) and keeping
+the most confident alignment lets such a member use a reference of its own category from another
+cluster. Its cluster's own reference is always among the candidates, so with m = 1 this is the
+paper's single-reference alignment.
+
+How the pipeline calls it (align stage, per video `v` of an iteration whose references are
+annotated):
+
+    refs = nearest_references(emb[v], {r: emb[r] for r in annotated_refs}, m, own=reference_of(v))
+    multi = align_to_references(surface[v], {r: surface[r] for r in refs}, config)
+    if multi.ok:  # propagate with the WINNER's annotation and record multi.reference_id as the
+                  # video's reference (the verification views and the export then name it)
+        propagate(surface[v], cameras[v], multi.best, annotation[multi.reference_id].world_from_obj)
+
+`AlignConfig` is shared by every candidate; `n_references` (m) is a field of `MultiConfig`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from every9d.alignment.align import Alignment, align_many
+from every9d.alignment.config import AlignConfig
+from every9d.errors import InputError
+
+DEFAULT_REFERENCES = 3  # chosen by measurement, benchmarks/RESULTS.md ("Multi-reference alignment")
+
+
+@dataclass(frozen=True)
+class MultiConfig:
+    """n_references: m, the candidates per video (its cluster's reference + the m - 1 nearest
+    others by cosine similarity of the video embeddings); m = 1 is single-reference alignment."""
+
+    n_references: int = DEFAULT_REFERENCES
+
+    def __post_init__(self):
+        if int(self.n_references) < 1:
+            raise InputError(f"MultiConfig.n_references: expected >= 1, got {self.n_references}")
+
+
+@dataclass(frozen=True)
+class MultiAlignment:
+    """The result of aligning one source to several references.
+
+    Attributes:
+        src_id: the source video.
+        reference_id: the reference whose alignment won ("" when none was ok).
+        best: that alignment (or, when none was ok, the first candidate's failure).
+        candidates: every candidate's alignment, in the order tried (nearest reference first).
+    """
+
+    src_id: str
+    reference_id: str
+    best: Alignment
+    candidates: tuple[Alignment, ...]
+
+    @property
+    def ok(self) -> bool:
+        return self.best.ok
+
+    @property
+    def confidence(self) -> float:
+        return float(self.best.confidence) if self.best.ok else 0.0
+
+    def runner_up(self) -> Alignment | None:
+        """The most confident ok candidate other than the winner (for a verifier: "the second opinion")."""
+        rest = [a for a in self.candidates if a.ok and a.ref_id != self.reference_id]
+        return max(rest, key=lambda a: a.confidence) if rest else None
+
+    def to_dict(self) -> dict:
+        return {"src_id": self.src_id, "reference_id": self.reference_id, "best": self.best.to_dict(),
+                "candidates": [{"ref_id": a.ref_id, "ok": a.ok, "confidence": a.confidence, "reason": a.reason}
+                               for a in self.candidates]}
+
+
+def nearest_references(embedding: np.ndarray, references: Mapping[str, np.ndarray], m: int,
+                       own: str | None = None) -> list[str]:
+    """Up to m reference ids: `own` first (when given), then the most similar others by cosine
+    similarity of the embeddings; ties by id, so the order never depends on dict order."""
+    if m < 1:
+        raise InputError(f"nearest_references: m must be >= 1, got {m}")
+    if own is not None and own not in references:
+        raise InputError(f"nearest_references: the video's own reference {own!r} has no embedding")
+    e = np.asarray(embedding, dtype=np.float64).reshape(-1)
+    e = e / max(float(np.linalg.norm(e)), 1e-12)
+    scored = []
+    for rid in sorted(references):
+        if rid == own:
+            continue
+        r = np.asarray(references[rid], dtype=np.float64).reshape(-1)
+        if r.shape != e.shape:
+            raise InputError(f"nearest_references: reference {rid!r} has a {r.size}-d embedding, the video {e.size}-d")
+        scored.append((-float(e @ r) / max(float(np.linalg.norm(r)), 1e-12), rid))
+    scored.sort()
+    out = [own] if own is not None else []
+    return out + [rid for _, rid in scored[: m - len(out)]]
+
+
+def choose(candidates: Sequence[Alignment]) -> int:
+    """Index of the winner: the ok candidate of highest confidence (the earliest on a tie); the
+    first candidate when none is ok."""
+    best, best_c = 0, -1.0
+    for i, a in enumerate(candidates):
+        if a.ok and a.confidence > best_c:
+            best, best_c = i, float(a.confidence)
+    return best
+
+
+def align_to_references(src, references, config: AlignConfig | None = None) -> MultiAlignment:
+    """Align `src` (FeaturedSurface) to every reference (a sequence of FeaturedSurfaces, or a
+    mapping id -> surface, in the order to try) and keep the most confident alignment."""
+    config = config or AlignConfig()
+    refs = list(references.values()) if isinstance(references, Mapping) else list(references)
+    if not refs:
+        raise InputError(f"align_to_references {getattr(src, 'video_id', '')!r}: no reference given")
+    cands = tuple(align_many([src], ref, config)[0] for ref in refs)
+    i = choose(cands)
+    winner = cands[i]
+    return MultiAlignment(src_id=getattr(src, "video_id", ""), reference_id=winner.ref_id if winner.ok else "",
+                          best=winner, candidates=cands)
