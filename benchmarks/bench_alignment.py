@@ -163,6 +163,7 @@ def o3d_rotation(src_points: np.ndarray, ref_points: np.ndarray, voxel: float, s
 
 METHODS = {
     "every9d (default)": {},
+    "paper's alpha (0.2)": {"alpha": 0.2},
     "geometry only (alpha=0)": {"alpha": 0.0},
     "appearance only (alpha=1)": {"alpha": 1.0},
     "no cycle weights": {"use_cycle_weights": False},
@@ -361,7 +362,10 @@ def demo_pairs(out: Path, within: int, cross: int, seed: int = 0):
         if not p["ok"]:
             continue
         err = world.error_deg(src, ref, p["R"])
-        rows.append((p["stats"], err <= 30.0, "within" if world.videos[src].category == world.videos[ref].category else "cross"))
+        a, b = world.videos[src].appearance, world.videos[ref].appearance
+        stats = dict(p["stats"], embedding_similarity=float(a @ b / np.linalg.norm(a) / np.linalg.norm(b)))
+        stats["logit_confidence"] = float(np.log(max(world.confidence(p), 1e-9) / max(1 - world.confidence(p), 1e-9)))
+        rows.append((stats, err <= 30.0, "within" if world.videos[src].category == world.videos[ref].category else "cross"))
     world.save()
     return rows
 

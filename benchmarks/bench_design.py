@@ -124,6 +124,9 @@ class World:
 
 
 def load_world(out: Path, overrides: dict | None = None) -> World:
+    """A demo output folder (OUT/ws, OUT/demo_results.json) or a workspace folder; ground truth
+    from the sequences (synthetic worlds) or, for a held-out world (benchmarks/heldout.py), from
+    the annotations file beside its data: <data>/../gt/annotations.jsonl."""
     from every9d.alignment.config import AlignConfig  # noqa: F401
     from every9d.cache import config_key
     from every9d.data.loaders import load_sequence
@@ -131,15 +134,25 @@ def load_world(out: Path, overrides: dict | None = None) -> World:
     from every9d.pipeline.stages import _load_recon, stage_configs
     from every9d.pipeline.workspace import Workspace
 
-    ws = Workspace.open(out / "ws")
+    ws = Workspace.open(out / "ws" if (out / "ws").is_dir() else out)
     cfgs = stage_configs(ws.config)
+    gt_file = Path(ws.data_root).parent / "gt" / "annotations.jsonl"
+    external = {}
+    if gt_file.is_file():
+        external = {d["video_id"]: d for d in map(json.loads, gt_file.read_text().splitlines()) if d}
     ac = replace(cfgs["alignment"], **(overrides or {}))
     # the confidence weights only re-score cached statistics: they are not part of the cache key
-    cache = out / "bench_design" / f"{config_key(replace(ac, confidence_weights=()))}-v{CACHE_VERSION}"
+    cache = ws.path.parent / "bench_design" / ws.path.name / f"{config_key(replace(ac, confidence_weights=()))}-v{CACHE_VERSION}"
     videos = {}
     for vid in ws.done_videos("reconstruct"):
         art = ws.artifacts("reconstruct", vid)
         seq = load_sequence(ws.data_root, ws.format, vid)
+        if seq.gt is None and vid in external:
+            from every9d.data.sequence import GroundTruth
+            from every9d.geometry import Similarity
+
+            e = external[vid]
+            seq.gt = GroundTruth(Similarity(np.asarray(e["R"]), np.asarray(e["t"]), 1.0, dst="world", src="obj"), np.asarray(e["extent"]))
         W, _ = simulated_annotation(seq, _load_recon(ws, vid))
         videos[vid] = Video(vid, seq.category, bool(seq.meta.get("bad")), ws.video_dir(vid) / art["surface"],
                             np.load(ws.video_dir(vid) / art["embedding"]).astype(np.float32), W.R)
@@ -162,7 +175,7 @@ class RowResult:
 
 
 def run_row(world: World, grouping: str, reference: str, budgets: list[int], m: int, embedding: str,
-            shape_weight: float) -> RowResult:
+            shape_weight: float, keep_own: float = 1.0, closer: bool = False) -> RowResult:
     from every9d.clustering import group_labels, select_references, spherical_kmeans
     from every9d.clustering.purity import purity
 
@@ -200,9 +213,11 @@ def run_row(world: World, grouping: str, reference: str, budgets: list[int], m: 
                 continue
             from every9d.alignment.multi import nearest_references
 
-            cand = nearest_references(emb[v], {r: emb[r] for r in annotated.values()}, m, own=own)
+            cand = nearest_references(emb[v], {r: emb[r] for r in annotated.values()}, m, own=own, closer_than_own=closer)
             results = [world.align(v, r) for r in cand]
             okc = [(world.confidence(res), -n, r, res) for n, (r, res) in enumerate(zip(cand, results)) if res["ok"]]
+            if own is not None and results[0]["ok"] and world.confidence(results[0]) >= keep_own:
+                okc = [(world.confidence(results[0]), 0, own, results[0])]  # alignment.multi.choose
             if not okc:
                 err, won, conf = 180.0, "", 0.0
             else:
@@ -285,6 +300,9 @@ def main():
     ap.add_argument("--multi", type=int, nargs="+", default=[1], help="references per video (m)")
     ap.add_argument("--embedding", nargs="+", default=["appearance"], choices=["appearance", "appearance+shape", "shape"])
     ap.add_argument("--shape-weight", type=float, default=0.2)
+    ap.add_argument("--closer", type=int, nargs="+", default=[0], help="1: other references only when closer than the own")
+    ap.add_argument("--keep-own", type=float, nargs="+", default=[1.0],
+                    help="MultiConfig.keep_own_above values (the own reference wins at or above this confidence)")
     ap.add_argument("--budget", type=int, default=12)
     ap.add_argument("--consistency", type=int, default=0, help="partners per member for the cycle checks (0 = off)")
     ap.add_argument("--threads", type=int, default=1)
@@ -301,33 +319,34 @@ def main():
         world = load_world(out, parse_sets(args.align_set))
         demo = json.loads((out / "demo_results.json").read_text()) if (out / "demo_results.json").exists() else {}
         print(f"== {out}: {len(world.videos)} videos, demo seed {world.demo_seed}", flush=True)
-        for emb in args.embedding:
-            for m in args.multi:
-                t = time.perf_counter()
-                line = {}
-                for name, (grouping, ref, bk) in ROWS.items():
-                    r = run_row(world, grouping, ref, budgets_for(bk, args.budget), m, emb, args.shape_weight)
-                    line[name] = r
+        variants = [(emb, m, ko, cl) for emb in args.embedding for m in args.multi for ko in (args.keep_own if m > 1 else [1.0])
+                    for cl in (args.closer if m > 1 else [0])]
+        for emb, m, ko, cl in variants:
+            t = time.perf_counter()
+            line = {}
+            for name, (grouping, ref, bk) in ROWS.items():
+                r = run_row(world, grouping, ref, budgets_for(bk, args.budget), m, emb, args.shape_weight, ko, bool(cl))
+                line[name] = r
+            world.save()
+            accs = "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in line.items())
+            p = line["clustering_medoid"].purity[0]
+            print(f"{emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
+                  f"no-ref {len(p['categories_without_reference'])}; winners from another cluster "
+                  f"{line['clustering_medoid'].winners_other_cluster}  ({time.perf_counter() - t:.0f} s, "
+                  f"{world.new_pairs} new pairs)", flush=True)
+            if emb == "appearance" and m == 1 and demo.get("design"):
+                pipe = [100 * d["acc30_sym"] for d in demo["design"]]
+                mine = [100 * r.acc for r in line.values()]
+                print(f"   pipeline's demo rows: {' '.join(f'{x:5.1f}%' for x in pipe)}  "
+                      f"(max difference {max(abs(a - b) for a, b in zip(pipe, mine)):.1f} points)")
+            entry = {n: {"acc": r.acc, "per_category": r.per_category, "purity": r.purity, "references": r.references,
+                         "winners_other_cluster": r.winners_other_cluster} for n, r in line.items()}
+            if args.consistency:
+                entry["consistency"] = consistency_report(world, line["clustering_medoid"], emb, args.shape_weight,
+                                                          args.consistency)
                 world.save()
-                accs = "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in line.items())
-                p = line["clustering_medoid"].purity[0]
-                print(f"{emb:17s} m={m}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
-                      f"no-ref {len(p['categories_without_reference'])}; winners from another cluster "
-                      f"{line['clustering_medoid'].winners_other_cluster}  ({time.perf_counter() - t:.0f} s, "
-                      f"{world.new_pairs} new pairs)", flush=True)
-                if emb == "appearance" and m == 1 and demo.get("design"):
-                    pipe = [100 * d["acc30_sym"] for d in demo["design"]]
-                    mine = [100 * r.acc for r in line.values()]
-                    print(f"   pipeline's demo rows: {' '.join(f'{x:5.1f}%' for x in pipe)}  "
-                          f"(max difference {max(abs(a - b) for a, b in zip(pipe, mine)):.1f} points)")
-                entry = {n: {"acc": r.acc, "per_category": r.per_category, "purity": r.purity, "references": r.references,
-                             "winners_other_cluster": r.winners_other_cluster} for n, r in line.items()}
-                if args.consistency:
-                    entry["consistency"] = consistency_report(world, line["clustering_medoid"], emb, args.shape_weight,
-                                                              args.consistency)
-                    world.save()
-                    print(f"   consistency (medoid row, iteration 1): {entry['consistency']}")
-                report.setdefault(str(out), {}).setdefault(emb, {})[m] = entry
+                print(f"   consistency (medoid row, iteration 1): {entry['consistency']}")
+            report.setdefault(str(out), {}).setdefault(emb, {})[f"m={m},keep_own={ko},closer={cl}"] = entry
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))
 

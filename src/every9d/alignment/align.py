@@ -119,6 +119,7 @@ class PreparedSurface:
     n_observed: int
     field: DistanceField
     shape: np.ndarray | None = None
+    meta: dict | None = None
 
 
 @dataclass
@@ -188,6 +189,7 @@ def prepare_surface(surface: FeaturedSurface, config: AlignConfig, basis: Featur
         n_observed=int(keep.any(1).sum()),
         field=DistanceField(pts, config.field_resolution),
         shape=_shape(surface),
+        meta=surface.meta,
     )
 
 
@@ -242,7 +244,7 @@ def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
     # unobserved vertices still count for geometry, with the typical observed weight
     ws_geo = torch.where(obs_s, ws, float(ws[obs_s].mean()))
     wr_geo = torch.where(obs_r, wr, float(wr[obs_r].mean()))
-    objective = Objective(src.points, ref.points, corr.a, corr.b, ws_geo, wr_geo, ws, wr, config.alpha, src.field, ref.field,
+    objective = Objective(src.points, ref.points, corr.a, corr.b, ws_geo, wr_geo, ws, wr, config.alpha_for(ref.meta), src.field, ref.field,
                           app_cap=config.app_cap)
 
     with torch.no_grad():

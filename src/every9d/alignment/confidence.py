@@ -26,9 +26,11 @@ CONFIDENCE_FEATURES = ("total", "inlier_fraction", "margin", "cycle_fraction")
 def confidence_from_features(features: np.ndarray, weights) -> np.ndarray:
     """sigmoid(w0 + features @ w[1:]) for features (..., 4) -> (...,) in (0, 1)."""
     w = np.asarray(weights, dtype=np.float64)
-    if w.shape != (len(CONFIDENCE_FEATURES) + 1,):
-        raise ValueError(f"confidence weights: expected {len(CONFIDENCE_FEATURES) + 1} numbers (bias + {CONFIDENCE_FEATURES}), got {w.shape}")
-    z = w[0] + np.asarray(features, dtype=np.float64) @ w[1:]
+    x = np.asarray(features, dtype=np.float64)
+    if w.shape != (x.shape[-1] + 1,):
+        raise ValueError(f"confidence weights: expected {x.shape[-1] + 1} numbers (bias + one per feature, "
+                         f"{CONFIDENCE_FEATURES}), got {w.shape}")
+    z = w[0] + x @ w[1:]
     return 1.0 / (1.0 + np.exp(-np.clip(z, -50, 50)))
 
 

@@ -10,6 +10,15 @@ from every9d.errors import InputError
 # `every9d.alignment.confidence`): bias then one weight per entry of CONFIDENCE_FEATURES.
 DEFAULT_CONFIDENCE_WEIGHTS = (-0.334, -10.956, 10.472, 12.033, 3.795)
 
+# alpha when AlignConfig.alpha is None, by the surfaces' feature backend. The paper's 0.2 is for
+# DINO features, whose feature nearest neighbours are mostly right; with the offline
+# efficientnet-lite0 features the appearance distances are ~0.3 diameters even at the right pose,
+# and at 0.2 their sum moves more between hypotheses than the geometric term (the chosen flips
+# of benchmarks/RESULTS.md, "Within-category failures"): 0.1 measured better on the demo world
+# and on the held-out one. Backends not listed get the paper's value.
+PAPER_ALPHA = 0.2
+ALPHA_BY_BACKEND = {"efficientnet-lite0": 0.1}
+
 
 @dataclass
 class AlignConfig:
@@ -42,7 +51,9 @@ class AlignConfig:
             (Chamfer terms by trilinear lookup instead of nearest-neighbour search).
         rescore_top: best coarse hypotheses re-scored with exact nearest neighbours.
     Objective:
-        alpha: weight of the appearance term, total = (1 - alpha) * geo + alpha * app (0.2).
+        alpha: weight of the appearance term, total = (1 - alpha) * geo + alpha * app; None (the
+            default) = by the reference surface's feature backend (`ALPHA_BY_BACKEND`, else the
+            paper's 0.2).
         app_cap: truncate every appearance distance at this many diameters (None = plain mean).
     Refinement:
         refine_steps: Adam steps on (axis-angle rotation, translation, log-scale) (UOP3D: 20 of SGD).
@@ -78,7 +89,7 @@ class AlignConfig:
     axis_hypotheses: bool = True
     field_resolution: int = 40
     rescore_top: int = 16
-    alpha: float = 0.2
+    alpha: float | None = None
     app_cap: float | None = None
     refine_steps: int = 40
     lr: float = 0.01
@@ -104,7 +115,7 @@ class AlignConfig:
             ("max_scale_ratio", self.max_scale_ratio > 1),
             ("field_resolution", self.field_resolution >= 4),
             ("rescore_top", self.rescore_top >= 1),
-            ("alpha", 0.0 <= self.alpha <= 1.0),
+            ("alpha", self.alpha is None or 0.0 <= self.alpha <= 1.0),
             ("app_cap", self.app_cap is None or self.app_cap > 0),
             ("refine_steps", self.refine_steps >= 0),
             ("lr", self.lr > 0),
@@ -119,3 +130,10 @@ class AlignConfig:
         if bad:
             raise InputError(f"AlignConfig: invalid value for {', '.join(bad)} ({self})")
         self.confidence_weights = tuple(float(w) for w in self.confidence_weights)
+
+    def alpha_for(self, meta: dict | None) -> float:
+        """The appearance weight for surfaces whose meta is `meta` (see `alpha`)."""
+        if self.alpha is not None:
+            return float(self.alpha)
+        backend = ((meta or {}).get("feature_backend") or {}).get("backend")
+        return float(ALPHA_BY_BACKEND.get(backend, PAPER_ALPHA))

@@ -9,13 +9,17 @@ paper's single-reference alignment.
 How the pipeline calls it (align stage, per video `v` of an iteration whose references are
 annotated):
 
-    refs = nearest_references(emb[v], {r: emb[r] for r in annotated_refs}, m, own=reference_of(v))
-    multi = align_to_references(surface[v], {r: surface[r] for r in refs}, config)
+    mc = MultiConfig()
+    refs = nearest_references(emb[v], {r: emb[r] for r in annotated_refs}, mc.n_references, own=reference_of(v),
+                              closer_than_own=mc.closer_than_own)
+    multi = align_to_references(surface[v], {r: surface[r] for r in refs}, align_config, mc)
     if multi.ok:  # propagate with the WINNER's annotation and record multi.reference_id as the
                   # video's reference (the verification views and the export then name it)
         propagate(surface[v], cameras[v], multi.best, annotation[multi.reference_id].world_from_obj)
 
-`AlignConfig` is shared by every candidate; `n_references` (m) is a field of `MultiConfig`.
+`AlignConfig` is shared by every candidate; m and the rule that picks the winner are `MultiConfig`.
+A video whose own reference was filtered (a bad video chosen as reference) passes own=None and
+gets the m nearest others.
 """
 
 from __future__ import annotations
@@ -32,16 +36,29 @@ from every9d.errors import InputError
 DEFAULT_REFERENCES = 3  # chosen by measurement, benchmarks/RESULTS.md ("Multi-reference alignment")
 
 
+DEFAULT_KEEP_OWN = 0.5  # likewise
+
+
 @dataclass(frozen=True)
 class MultiConfig:
     """n_references: m, the candidates per video (its cluster's reference + the m - 1 nearest
-    others by cosine similarity of the video embeddings); m = 1 is single-reference alignment."""
+    others by cosine similarity of the video embeddings); m = 1 is single-reference alignment.
+    keep_own_above: the video's own (first) reference wins whenever its alignment is ok with at
+    least this confidence; below it the most confident candidate wins. 1.0 = always the most
+    confident (an alignment to another category's reference can fit as well as the right one and
+    land on another category's canonical frame, benchmarks/RESULTS.md); 0.0 = always the own one.
+    closer_than_own: other references are candidates only when the video's embedding is at least
+    as similar to them as to its own reference (`nearest_references`)."""
 
     n_references: int = DEFAULT_REFERENCES
+    keep_own_above: float = DEFAULT_KEEP_OWN
+    closer_than_own: bool = True
 
     def __post_init__(self):
         if int(self.n_references) < 1:
             raise InputError(f"MultiConfig.n_references: expected >= 1, got {self.n_references}")
+        if not 0.0 <= self.keep_own_above <= 1.0:
+            raise InputError(f"MultiConfig.keep_own_above: expected a value in [0, 1], got {self.keep_own_above}")
 
 
 @dataclass(frozen=True)
@@ -80,9 +97,11 @@ class MultiAlignment:
 
 
 def nearest_references(embedding: np.ndarray, references: Mapping[str, np.ndarray], m: int,
-                       own: str | None = None) -> list[str]:
+                       own: str | None = None, closer_than_own: bool = False) -> list[str]:
     """Up to m reference ids: `own` first (when given), then the most similar others by cosine
-    similarity of the embeddings; ties by id, so the order never depends on dict order."""
+    similarity of the embeddings; ties by id, so the order never depends on dict order.
+    closer_than_own: only others at least as similar to the video as its own reference (a video
+    that k-means put with a reference it does not resemble most)."""
     if m < 1:
         raise InputError(f"nearest_references: m must be >= 1, got {m}")
     if own is not None and own not in references:
@@ -98,13 +117,20 @@ def nearest_references(embedding: np.ndarray, references: Mapping[str, np.ndarra
             raise InputError(f"nearest_references: reference {rid!r} has a {r.size}-d embedding, the video {e.size}-d")
         scored.append((-float(e @ r) / max(float(np.linalg.norm(r)), 1e-12), rid))
     scored.sort()
+    if closer_than_own and own is not None:
+        r = np.asarray(references[own], dtype=np.float64).reshape(-1)
+        own_score = -float(e @ r) / max(float(np.linalg.norm(r)), 1e-12)
+        scored = [x for x in scored if x[0] <= own_score]
     out = [own] if own is not None else []
     return out + [rid for _, rid in scored[: m - len(out)]]
 
 
-def choose(candidates: Sequence[Alignment]) -> int:
-    """Index of the winner: the ok candidate of highest confidence (the earliest on a tie); the
-    first candidate when none is ok."""
+def choose(candidates: Sequence[Alignment], keep_own_above: float = 1.0) -> int:
+    """Index of the winner. candidates[0] is the video's own reference: it wins when ok with a
+    confidence >= keep_own_above; otherwise the ok candidate of highest confidence (the earliest on
+    a tie); the first candidate when none is ok."""
+    if candidates and candidates[0].ok and candidates[0].confidence >= keep_own_above:
+        return 0
     best, best_c = 0, -1.0
     for i, a in enumerate(candidates):
         if a.ok and a.confidence > best_c:
@@ -112,15 +138,18 @@ def choose(candidates: Sequence[Alignment]) -> int:
     return best
 
 
-def align_to_references(src, references, config: AlignConfig | None = None) -> MultiAlignment:
+def align_to_references(src, references, config: AlignConfig | None = None,
+                        multi: MultiConfig | None = None) -> MultiAlignment:
     """Align `src` (FeaturedSurface) to every reference (a sequence of FeaturedSurfaces, or a
-    mapping id -> surface, in the order to try) and keep the most confident alignment."""
+    mapping id -> surface, in the order to try: the video's own reference first, as
+    `nearest_references` orders them) and keep the winner of `choose`."""
     config = config or AlignConfig()
+    multi = multi or MultiConfig()
     refs = list(references.values()) if isinstance(references, Mapping) else list(references)
     if not refs:
         raise InputError(f"align_to_references {getattr(src, 'video_id', '')!r}: no reference given")
     cands = tuple(align_many([src], ref, config)[0] for ref in refs)
-    i = choose(cands)
+    i = choose(cands, multi.keep_own_above)
     winner = cands[i]
     return MultiAlignment(src_id=getattr(src, "video_id", ""), reference_id=winner.ref_id if winner.ok else "",
                           best=winner, candidates=cands)

@@ -37,8 +37,12 @@ from typing import Callable
 
 import numpy as np
 
+# mask_fraction 0.45 (ReconstructionConfig's default is 0.6): with masks that are off by a pixel or
+# two, as real ones are, voting at 0.6 erases thin parts (blades, handles) from the masked cloud;
+# on the held-out world with mask errors within-category alignment goes from 66% to 81% of pairs,
+# unchanged on clean masks (benchmarks/RESULTS.md, "Held-out check").
 DEMO_PIPELINE_CONFIG = {
-    "reconstruction": {"n_frames": 12, "max_points": 4000},
+    "reconstruction": {"n_frames": 12, "max_points": 4000, "mask_fraction": 0.45},
     "surface": {"target_vertices": 250},
     "features": {"backend": "efficientnet-lite0", "image_size": 160, "embedding_frames": 8, "max_frames": 8, "max_views": 6},
     "alignment": {"n_hypotheses": 256, "refine_steps": 10, "max_views": 4, "pca_dim": 16},

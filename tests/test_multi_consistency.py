@@ -1,0 +1,105 @@
+"""Multi-reference alignment and the cluster cycle-consistency checks, on synthetic featured surfaces."""
+
+import numpy as np
+import pytest
+
+from every9d.alignment import AlignConfig, align
+from every9d.alignment.align import Alignment
+from every9d.alignment.consistency import ConsistencyConfig, check_cluster, compare_placements, plan_checks
+from every9d.alignment.multi import MultiConfig, align_to_references, choose, nearest_references
+from every9d.alignment.synthetic import make_instance, true_ref_from_src
+from every9d.errors import InputError
+from every9d.geometry import Similarity, geodesic_angle
+
+pytest.importorskip("torch")
+pytest.importorskip("trimesh")
+
+FAST = dict(n_hypotheses=200, refine_steps=15, rescore_top=8, top_k=2, field_resolution=24)
+
+
+def _a(ref_id, conf, ok=True):
+    return Alignment(ok=ok, ref_id=ref_id, confidence=conf, reason="" if ok else "failed")
+
+
+def test_nearest_references_own_first_then_by_cosine():
+    refs = {"a": np.array([1.0, 0, 0]), "b": np.array([0.0, 1, 0]), "c": np.array([0.7, 0.7, 0]), "d": np.array([0.7, 0.7, 0])}
+    e = np.array([1.0, 0.9, 0.0])
+    assert nearest_references(e, refs, 3) == ["c", "d", "a"]  # c and d tie: by id
+    assert nearest_references(e, refs, 2, own="a") == ["a", "c"]
+    assert nearest_references(e, refs, 1, own="b") == ["b"]
+    assert nearest_references(e, refs, 10) == ["c", "d", "a", "b"]
+    with pytest.raises(InputError, match="own reference"):
+        nearest_references(e, refs, 2, own="zz")
+    with pytest.raises(InputError, match="m must be"):
+        nearest_references(e, refs, 0)
+
+
+def test_choose_keeps_the_own_reference_above_the_threshold():
+    c = [_a("own", 0.6), _a("x", 0.9), _a("y", 0.95, ok=False)]
+    assert choose(c, keep_own_above=1.0) == 1  # the most confident ok candidate (y failed)
+    assert choose(c, keep_own_above=0.5) == 0  # the own one is confident enough
+    assert choose(c, keep_own_above=0.7) == 1
+    assert choose([_a("own", 0.2, ok=False), _a("x", 0.1)], 0.5) == 1
+    assert choose([_a("own", 0.0, ok=False), _a("x", 0.0, ok=False)], 0.5) == 0  # none ok: the first failure
+    assert choose([_a("own", 0.3), _a("x", 0.3)], 1.0) == 0  # a tie goes to the earlier
+
+
+def test_multi_reference_alignment_lets_a_misclustered_video_use_its_own_family():
+    """A chair clustered with an L-shape: its own (cluster) reference is the L-shape; the nearest
+    other reference is a chair. The alignment to the chair is right and more confident, and wins."""
+    chair_ref = make_instance("chair", 1, video_id="chair_ref")
+    l_ref = make_instance("lshape", 2, video_id="l_ref")
+    src = make_instance("chair", 3, video_id="chair_src", drop_side=(2, -1, 0.1))
+    cfg = AlignConfig(**FAST)
+    m = align_to_references(src.surface, {"l_ref": l_ref.surface, "chair_ref": chair_ref.surface}, cfg,
+                            MultiConfig(n_references=2, keep_own_above=1.0))
+    assert [a.ref_id for a in m.candidates] == ["l_ref", "chair_ref"]
+    assert m.ok and m.reference_id == "chair_ref" and m.best is m.candidates[1]
+    gt = true_ref_from_src(src, chair_ref)
+    assert np.degrees(geodesic_angle(m.best.ref_from_src.R, gt.R)) < 10
+    assert m.runner_up() is m.candidates[0]
+    assert m.to_dict()["reference_id"] == "chair_ref"
+    single = align_to_references(src.surface, [l_ref.surface], cfg)
+    assert single.reference_id == "l_ref" and len(single.candidates) == 1
+
+
+def test_plan_checks_is_deterministic_and_covers_every_member():
+    conf = {"a": 0.9, "b": 0.5, "c": 0.7, "d": 0.1}
+    pairs = plan_checks(conf, 2)
+    assert pairs == plan_checks(dict(reversed(list(conf.items()))), 2)
+    assert all(any(v in p for p in pairs) for v in conf)
+    assert ("a", "c") in pairs and ("d", "a") in pairs and ("d", "c") in pairs
+    assert len({frozenset(p) for p in pairs}) == len(pairs)
+
+
+def test_placements_differing_by_a_symmetry_of_the_surface_agree():
+    rng = np.random.default_rng(0)
+    th = rng.uniform(0, 2 * np.pi, 3000)
+    cyl = np.stack([0.2 * np.cos(th), 0.2 * np.sin(th), rng.uniform(-1, 1, 3000)], 1)  # a tube along z
+    ident = Similarity()
+    turn_z = Similarity(R=np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]))  # a symmetry of the tube
+    flip_x = Similarity(R=np.diag([1.0, -1.0, -1.0]))  # also one (the tube is symmetric end to end)
+    tip = Similarity(R=np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]))  # lays the tube down: not one
+    for T, far in ((turn_z, False), (flip_x, False), (tip, True)):
+        angle, dist = compare_placements(ident, T, cyl, diameter=2.0)
+        assert angle == pytest.approx(90.0 if T is not flip_x else 180.0, abs=1e-6)
+        assert (dist > 0.1) == far, (angle, dist)
+
+
+def test_check_cluster_flags_the_member_whose_cycles_do_not_close():
+    ref = make_instance("chair", 10, video_id="ref")
+    members = {f"m{i}": make_instance("chair", 20 + i, video_id=f"m{i}") for i in range(4)}
+    ref_from = {k: true_ref_from_src(m, ref) for k, m in members.items()}
+    half_turn = Similarity(R=np.diag([-1.0, -1.0, 1.0]))  # 180 degrees about the reference's up
+    ref_from["m2"] = Similarity(half_turn.R @ ref_from["m2"].R, half_turn.R @ ref_from["m2"].t, ref_from["m2"].scale)
+    conf = {"m0": 0.9, "m1": 0.8, "m2": 0.7, "m3": 0.6}
+    cons = check_cluster("ref", {k: m.surface for k, m in members.items()}, ref_from, conf,
+                         ConsistencyConfig(n_partners=2), AlignConfig(**FAST), reference_surface=ref.surface)
+    assert cons.flagged() == ["m2"]
+    m2 = cons.member("m2")
+    assert m2.n_checks >= 2 and m2.inconsistent_share == 1.0
+    for c in cons.checks:
+        assert c.ok
+        assert c.consistent == ("m2" not in (c.a, c.b)), c
+    with pytest.raises(InputError, match="no alignment"):
+        check_cluster("ref", {"m0": members["m0"].surface}, {}, {}, ConsistencyConfig())
