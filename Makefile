@@ -4,6 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_OUT ?= demo_out
+DEMO_SEEDS ?= 3
 
 .PHONY: demo test venv clean
 
@@ -18,7 +19,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/every9d demo --out $(DEMO_OUT)
+	$(BIN)/every9d demo --out $(DEMO_OUT) --seeds $(DEMO_SEEDS)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -304,7 +304,8 @@ def main():
     ap.add_argument("--keep-own", type=float, nargs="+", default=[1.0],
                     help="MultiConfig.keep_own_above values (the own reference wins at or above this confidence)")
     ap.add_argument("--budget", type=int, default=12)
-    ap.add_argument("--consistency", type=int, default=0, help="partners per member for the cycle checks (0 = off)")
+    ap.add_argument("--consistency", type=int, default=0,
+                    help="partners per member for the cycle checks (0 = off; run on the first embedding, m = 1)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--align-set", nargs="*", default=[], metavar="FIELD=VALUE",
                     help="AlignConfig overrides (JSON values), e.g. alpha=0.1")
@@ -341,7 +342,7 @@ def main():
                       f"(max difference {max(abs(a - b) for a, b in zip(pipe, mine)):.1f} points)")
             entry = {n: {"acc": r.acc, "per_category": r.per_category, "purity": r.purity, "references": r.references,
                          "winners_other_cluster": r.winners_other_cluster} for n, r in line.items()}
-            if args.consistency:
+            if args.consistency and m == 1 and emb == args.embedding[0]:
                 entry["consistency"] = consistency_report(world, line["clustering_medoid"], emb, args.shape_weight,
                                                           args.consistency)
                 world.save()

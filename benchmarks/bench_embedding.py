@@ -18,6 +18,9 @@ the cosine similarity 0.2, 0.35); and the k-means with one k-means++ seeding ins
 restarts (`KMeansConfig.n_init`). Embeddings are cached under OUT/bench_embedding/.
 
     .venv/bin/python benchmarks/bench_embedding.py OUT [OUT ...]
+    # what the offline default costs against DINO per frame (architectures with random weights:
+    # the real weights cannot be downloaded here, and time does not depend on the weights)
+    .venv/bin/python benchmarks/bench_embedding.py --cost
 """
 
 from __future__ import annotations
@@ -92,12 +95,52 @@ def evaluate(E: np.ndarray, cats: list[str], seeds: int, n_init: int | None) -> 
             "covered": float(np.mean([not p.without_reference for p in ps])), "nn1": float(np.mean(c[S.argmax(1)] == c))}
 
 
+def cost(frames: int = 16, threads: int = 1) -> None:
+    """Seconds per frame of global + dense features: efficientnet-lite0 (the offline default) vs
+    the DINOv2 ViT-S/14 and ViT-L/14 and DINOv3 ViT-S/16 architectures (random weights)."""
+    import torch
+    import transformers
+
+    from every9d.features.backends import get_extractor
+    from every9d.features.dino import Dinov2Extractor, Dinov3Extractor
+
+    torch.set_num_threads(threads)
+    ims = np.random.default_rng(0).integers(0, 256, (frames, 224, 224, 3)).astype(np.uint8)
+    rows = [("efficientnet-lite0 (ImageNet weights)", get_extractor("efficientnet-lite0", image_size=224))]
+    torch.manual_seed(0)
+    v2 = dict(image_size=224, patch_size=14)
+    rows.append(("DINOv2 ViT-S/14 architecture", Dinov2Extractor(image_size=224, model=transformers.Dinov2Model(
+        transformers.Dinov2Config(hidden_size=384, num_hidden_layers=12, num_attention_heads=6, **v2)))))
+    rows.append(("DINOv2 ViT-L/14 architecture (the paper's size)", Dinov2Extractor(image_size=224, model=transformers.Dinov2Model(
+        transformers.Dinov2Config(hidden_size=1024, num_hidden_layers=24, num_attention_heads=16, **v2)))))
+    rows.append(("DINOv3 ViT-S/16 architecture", Dinov3Extractor(image_size=224, model=transformers.DINOv3ViTModel(
+        transformers.DINOv3ViTConfig(hidden_size=384, num_hidden_layers=12, num_attention_heads=6, intermediate_size=1536,
+                                     patch_size=16, num_register_tokens=4)))))
+    base = None
+    print(f"{frames} frames at 224 px, {threads} thread(s): seconds per frame (global + dense), best of 2")
+    for name, ext in rows:
+        ext.extract(ims[:2])  # warm-up
+        best = min(_timed(lambda: ext.extract(ims)) for _ in range(2)) / frames
+        base = base or best
+        print(f"  {name:50s} {best:.4f} s/frame  {best / base:5.1f}x  dense {ext.dim}-d, global {ext.global_dim}-d")
+
+
+def _timed(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("out", nargs="+")
+    ap.add_argument("out", nargs="*")
+    ap.add_argument("--cost", action="store_true", help="time per frame of lite0 vs DINO architectures, then exit")
     ap.add_argument("--seeds", type=int, default=10, help="k-means seeds per variant")
     ap.add_argument("--json", default="")
     args = ap.parse_args()
+    if args.cost:
+        cost()
+        return
     import torch
 
     from every9d.features.embedding import combine_embeddings

@@ -1,30 +1,37 @@
-"""Confidence that an alignment is right: a logistic model over four alignment statistics.
+"""Confidence that an alignment is right: a logistic model over seven alignment statistics.
 
 Features (CONFIDENCE_FEATURES, all unit-free):
-  total:           the final objective (1 - alpha) geo + alpha app, in diameters (lower = better fit);
-  inlier_fraction: share of the feature correspondences (both directions) whose two ends lie within
-                   `inlier_threshold` diameters after the alignment;
-  margin:          objective of the best hypothesis at least `distinct_deg` away in rotation minus the
-                   best objective, clipped to [0, margin_cap] (a near-tie between two different
-                   rotations means the pair is ambiguous);
-  cycle_fraction:  share of observed vertices (both surfaces) whose feature cycle closes within
-                   `cycle_threshold` diameters (how well the two feature fields match at all).
+  geo:               the final geometric (weighted Chamfer) term, in diameters (lower = better fit);
+  app:               the final appearance term (feature-NN correspondences), in diameters;
+  inlier_fraction:   share of the feature correspondences (both directions) whose two ends lie within
+                     `inlier_threshold` diameters after the alignment;
+  margin:            objective of the best hypothesis at least `distinct_deg` away in rotation minus
+                     the best objective, clipped to [0, margin_cap] (a near-tie between two different
+                     rotations means the pair is ambiguous);
+  cycle_fraction:    share of observed vertices (both surfaces) whose feature cycle closes within
+                     `cycle_threshold` diameters (how well the two feature fields match at all);
+  mean_cycle_weight: mean cycle-consistency weight exp(-c / tau) of the observed vertices;
+  shape_similarity:  cosine of the two surfaces' rotation-invariant shape descriptors (an alignment
+                     between objects of different shapes is rarely right even when it fits).
 
 confidence = sigmoid(w0 + sum_k w_k * feature_k). The weights are fitted by logistic regression
-(`fit_logistic`) on synthetic pairs labelled correct when the rotation error is below 30 degrees;
-`benchmarks/bench_alignment.py --calibrate` regenerates them (the defaults in `AlignConfig` come
-from that run, see benchmarks/RESULTS.md).
+(`fit_logistic`) on the demo's own pairs, not on synthetic surfaces: every video of a demo world
+(seed 0) against two others of its category and against its three nearest videos of OTHER
+categories (the mis-clustered pairs a cluster that mixes categories produces), labelled right when
+the propagated rotation is within 30 degrees, symmetry-aware; `benchmarks/bench_alignment.py
+calibrate-demo` regenerates them and reports the AUROC on other worlds (seeds 1 and 2, and the
+held-out world with perturbed frames), see benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-CONFIDENCE_FEATURES = ("total", "inlier_fraction", "margin", "cycle_fraction")
+CONFIDENCE_FEATURES = ("geo", "app", "inlier_fraction", "margin", "cycle_fraction", "mean_cycle_weight", "shape_similarity")
 
 
 def confidence_from_features(features: np.ndarray, weights) -> np.ndarray:
-    """sigmoid(w0 + features @ w[1:]) for features (..., 4) -> (...,) in (0, 1)."""
+    """sigmoid(w0 + features @ w[1:]) for features (..., F) -> (...,) in (0, 1)."""
     w = np.asarray(weights, dtype=np.float64)
     x = np.asarray(features, dtype=np.float64)
     if w.shape != (x.shape[-1] + 1,):

@@ -33,7 +33,13 @@ from every9d.alignment.align import Alignment, align_many
 from every9d.alignment.config import AlignConfig
 from every9d.errors import InputError
 
-DEFAULT_REFERENCES = 3  # chosen by measurement, benchmarks/RESULTS.md ("Multi-reference alignment")
+# Chosen by measurement (benchmarks/RESULTS.md, "Multi-reference alignment"): on the demo worlds and
+# the held-out one no m > 1 setting beat one reference on average. An alignment to another
+# category's reference can fit, and be as confident, as the right one while it carries that
+# category's canonical frame (a spatula aligned to a knife is 90 degrees off about its long axis);
+# a confidence AUROC of ~0.82 cannot tell them apart often enough. With m > 1, keep_own_above=0.5
+# and closer_than_own=True were the settings that cost least where clusters are pure.
+DEFAULT_REFERENCES = 1
 
 
 DEFAULT_KEEP_OWN = 0.5  # likewise
