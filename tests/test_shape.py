@@ -94,3 +94,30 @@ def test_combined_embedding_cosine_is_the_weighted_mix():
     cos = lambda x, y: float(x @ y / np.linalg.norm(x) / np.linalg.norm(y))  # noqa: E731
     assert float(e1 @ e2) == pytest.approx((1 - w) * cos(a1, a2) + w * cos(s1, s2), abs=1e-6)
     np.testing.assert_allclose(combine_embeddings(a1, None, w), a1 / np.linalg.norm(a1), atol=1e-6)
+
+
+def test_embed_video_combines_appearance_and_the_surface_shape():
+    import dataclasses
+
+    from every9d.data.sequence import CallableSource, Sequence
+    from every9d.features import FeatureConfig, embed_video, video_embedding
+    from every9d.features.shape import shape_descriptor
+    from every9d.reconstruction.types import SurfaceMesh
+
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (32, 32, 3)).astype(np.uint8) for _ in range(3)]
+    seq = Sequence("v", "ball", np.arange(3), CallableSource(3, lambda i: frames[i]))
+    m = _mesh("cone")
+    mesh = SurfaceMesh(np.asarray(m.vertices), np.asarray(m.faces))
+    cfg = FeatureConfig(backend="rgb", image_size=32, backend_options={"stride": 4}, embedding_frames=3)
+    app = video_embedding(seq, cfg)
+    np.testing.assert_allclose(embed_video(seq, mesh, cfg), app)
+    both = dataclasses.replace(cfg, embedding="appearance+shape", shape_weight=0.25)
+    e = embed_video(seq, mesh, both)
+    shape = shape_descriptor(mesh.vertices, mesh.faces)
+    np.testing.assert_allclose(e, combine_embeddings(app, shape, 0.25), atol=1e-6)
+    assert embed_video(seq, mesh, dataclasses.replace(cfg, embedding="shape")).shape == shape.shape
+    with pytest.raises(InputError, match="embed_video"):
+        video_embedding(seq, both)  # the appearance part alone is never passed off as the combination
+    with pytest.raises(InputError, match="surface"):
+        embed_video(seq, None, both)

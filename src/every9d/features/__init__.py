@@ -5,7 +5,7 @@ Heavy dependencies (torch, transformers) are imported only when a backend is bui
 
 from every9d.features.backends import Extractor, available, get_extractor, register
 from every9d.features.config import FeatureConfig
-from every9d.features.embedding import featurize_video, video_embedding
+from every9d.features.embedding import embed_video, featurize_video, video_embedding
 from every9d.features.projection import project_features
 from every9d.features.surface import FeaturedSurface
 from every9d.features.visibility import render_depth, visible_vertices
@@ -15,6 +15,7 @@ __all__ = [
     "FeatureConfig",
     "FeaturedSurface",
     "available",
+    "embed_video",
     "featurize_video",
     "get_extractor",
     "project_features",

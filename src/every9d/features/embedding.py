@@ -58,6 +58,10 @@ def video_embedding(seq, config: FeatureConfig | None = None, extractor: Extract
     config.embedding_crop is set (the default), else used whole (padded to a square).
     """
     config = config or FeatureConfig()
+    if config.embedding != "appearance":
+        # never silently the appearance part alone when the config asks for more
+        raise InputError(f"sequence {seq.video_id}: FeatureConfig.embedding={config.embedding!r} needs the reconstructed "
+                         "surface: call features.embed_video(seq, mesh, config) (video_embedding is the appearance part)")
     if len(seq) == 0:
         raise InputError(f"sequence {seq.video_id}: no frames to embed")
     ext = extractor or get_extractor(config.backend, **config.extractor_options())
@@ -104,10 +108,13 @@ def embed_video(seq, mesh, config: FeatureConfig | None = None, extractor: Extra
     `embed_video(seq, mesh, config)` after the surface is built, and key the cached embedding on the
     mesh's digest too when `config.embedding != "appearance"` (`surface_inputs_key`).
     """
+    import dataclasses
+
     config = config or FeatureConfig()
     app = None
     if config.embedding != "shape":
-        app = appearance if appearance is not None else video_embedding(seq, config, extractor)
+        app = appearance if appearance is not None else video_embedding(seq, dataclasses.replace(config, embedding="appearance"),
+                                                                         extractor)
     if config.embedding == "appearance":
         return np.asarray(app, dtype=np.float32)
     if mesh is None:
