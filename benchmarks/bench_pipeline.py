@@ -21,7 +21,7 @@ from pathlib import Path
 
 
 def one_run(world: Path, ws_dir: Path, executor, budget: int) -> dict:
-    from every9d.pipeline.demo import DEMO_PIPELINE_CONFIG
+    from every9d.demo import DEMO_PIPELINE_CONFIG
     from every9d.pipeline.simulation import simulate_annotations, simulate_verification
     from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct
 

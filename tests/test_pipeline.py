@@ -511,3 +511,78 @@ def test_align_records_cached_alignments_without_running_a_task(loop, world, tmp
     assert ws.dump()["alignments"] == done_ws.dump()["alignments"]
     assert ws.dump()["poses"] == done_ws.dump()["poses"]
     assert run_align(ws, _NoTasks()).already == rep.done  # a rerun finds everything done
+
+
+def test_cycle_checks_flag_a_wrong_alignment_and_order_the_queue(loop, world, tmp_path):
+    """After the align stage every cluster with two or more aligned members has its cycle checks recorded;
+    an alignment turned 180 degrees (written as if the aligner had returned it) is flagged on the next run,
+    and the queue puts it after the unflagged ones (a likely skip) with `every9d queue` saying why."""
+    from typer.testing import CliRunner
+
+    from every9d.cli.app import app
+    from every9d.pipeline.records import AlignmentRecord
+    from every9d.pipeline.simulation import simulate_annotations
+    from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct, verification_queue
+
+    done_ws, _ = loop
+    root, _ = world
+    ws, _, _ = init_workspace(tmp_path / "ws", root, "synth", TINY_CONFIG, artifacts=done_ws.path / "videos")
+    run_reconstruct(ws, SerialExecutor())
+    run_cluster(ws, budget=3)
+    simulate_annotations(ws)
+    rep = run_align(ws, SerialExecutor())
+    checked = ws.cycle_checked(1)
+    by_ref: dict = {}
+    for a in ws.alignments(1).values():
+        if a.ok:
+            by_ref.setdefault(a.reference, []).append(a.video_id)
+    expect = {v for vids in by_ref.values() if len(vids) >= 2 for v in vids}
+    assert expect and set(checked) == expect, (checked, by_ref)
+    assert any("cycle checks of" in n for n in rep.notes)
+    # the most confident member of a checked cluster, turned 180 degrees about its vertical: its cycles break
+    members = max((vids for vids in by_ref.values() if len(vids) >= 2), key=len)
+    victim = max(members, key=lambda v: ws.alignment(1, v).confidence)
+    a = ws.alignment(1, victim)
+    turn = Similarity(axis_angle_to_matrix(np.array([0.0, 0.0, math.pi])), np.zeros(3), 1.0,
+                      dst=a.ref_from_src.dst, src=a.ref_from_src.dst)
+    with ws.transaction():
+        ws.write_alignment(AlignmentRecord(victim, 1, a.reference, True, None, turn @ a.ref_from_src, a.scores, 0.99))
+    assert victim not in ws.cycle_checked(1)  # a new alignment is unchecked
+    run_align(ws, SerialExecutor())
+    assert ws.cycle_checked(1)[victim] is True
+    queue = verification_queue(ws)
+    order = [r.video_id for r in queue]
+    ok = [r for r in queue if r.ok]
+    flags = [bool(r.flagged) for r in ok]
+    assert flags == sorted(flags)  # unflagged first, flagged after them, failed last
+    assert order.index(victim) >= sum(1 for f in flags if not f)  # 0.99 confident, yet not first
+    out = CliRunner().invoke(app, ["queue", str(ws.path)])
+    line = next(ln for ln in out.stdout.splitlines() if victim in ln)
+    assert "likely skip" in line
+
+
+def test_multi_reference_alignment_records_the_winning_reference(loop, world, tmp_path):
+    """With multi.n_references = 2 (always the most confident candidate) every alignment tried its own
+    reference and one other annotated reference, and records the more confident one as its reference."""
+    from every9d.pipeline.simulation import simulate_annotations
+    from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct
+
+    done_ws, _ = loop
+    root, _ = world
+    cfg = {**TINY_CONFIG, "multi": {"n_references": 2, "keep_own_above": 1.0, "closer_than_own": False},
+           "consistency": {"n_partners": 0}}
+    ws, _, _ = init_workspace(tmp_path / "ws", root, "synth", cfg, artifacts=done_ws.path / "videos")
+    run_reconstruct(ws, SerialExecutor())
+    run_cluster(ws, budget=3)
+    simulate_annotations(ws)
+    run_align(ws, SerialExecutor())
+    refs = set(ws.references(1))
+    aligned = [a for a in ws.alignments(1).values() if a.ok]
+    assert aligned and not ws.cycle_checked(1)  # checks off
+    for a in aligned:
+        cands = a.scores["candidates"]
+        assert len(cands) == 2 and cands[0]["ref_id"] == ws.reference_of(1, a.video_id)
+        assert {c["ref_id"] for c in cands} <= refs
+        best = max((c for c in cands if c["ok"]), key=lambda c: c["confidence"])
+        assert a.reference == best["ref_id"] and a.confidence == pytest.approx(best["confidence"])
+        assert ws.pose(1, a.video_id) is not None

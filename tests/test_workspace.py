@@ -18,7 +18,7 @@ def make_ws(tmp_path, **kw):
 
 def test_create_uses_wal_and_current_schema(tmp_path):
     ws = make_ws(tmp_path, config={"alignment": {"n_hypotheses": 8}})
-    assert ws.schema_version() == SCHEMA_VERSION == 5
+    assert ws.schema_version() == SCHEMA_VERSION == 6
     assert ws.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     tables = {r[0] for r in ws.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert {"videos", "stage_status", "iterations", "clusters", "assignments", "reference_annotations",

@@ -62,6 +62,8 @@ class Alignment:
         cycle_fraction: share of observed vertices whose feature cycle closes within `cycle_threshold`.
         mean_cycle_weight: mean cycle-consistency weight of the observed vertices (both surfaces).
         margin: objective gap to the best hypothesis >= `distinct_deg` away in rotation (clipped).
+        shape_similarity: cosine of the two surfaces' shape descriptors (`features.shape`; 1 = the
+            same distributions of distances, angles and extents, i.e. the same kind of shape).
         n_hypotheses: valid RANSAC hypotheses (of `n_hypotheses` drawn).
         confidence: probability-like score in [0, 1] that the alignment is right.
         timings: seconds per step (prepare, features, ransac, refine, total).
@@ -79,12 +81,13 @@ class Alignment:
     cycle_fraction: float = math.nan
     mean_cycle_weight: float = math.nan
     margin: float = math.nan
+    shape_similarity: float = math.nan
     n_hypotheses: int = 0
     confidence: float = 0.0
     timings: dict = field(default_factory=dict)
 
     def confidence_features(self) -> np.ndarray:
-        """(4,) the features of `CONFIDENCE_FEATURES` (for calibration)."""
+        """The features of `CONFIDENCE_FEATURES`, in that order (for calibration)."""
         return np.array([getattr(self, name) for name in CONFIDENCE_FEATURES], dtype=np.float64)
 
     def scores(self) -> dict:
@@ -94,7 +97,8 @@ class Alignment:
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("ok", "reason", "src_id", "ref_id", "total", "geo", "app", "inlier_fraction",
-                                           "cycle_fraction", "mean_cycle_weight", "margin", "n_hypotheses", "confidence")}
+                                           "cycle_fraction", "mean_cycle_weight", "margin", "shape_similarity", "n_hypotheses",
+                                           "confidence")}
         d["ref_from_src"] = None if self.ref_from_src is None else self.ref_from_src.to_dict()
         d["timings"] = dict(self.timings)
         return d
@@ -106,7 +110,8 @@ class PreparedSurface:
 
     centroid (3,) and diameter (float) map world to normalised coordinates x = (X - centroid) / diameter;
     points (V, 3) normalised; feats (V, K', d) mapped features; valid (V, K') bool; field: the
-    distance field of `points` for coarse hypothesis scoring.
+    distance field of `points` for coarse hypothesis scoring; shape: the surface's rotation-invariant
+    shape descriptor (`features.shape`), for the confidence.
     """
 
     video_id: str
@@ -118,6 +123,8 @@ class PreparedSurface:
     feature_dim: int
     n_observed: int
     field: DistanceField
+    shape: np.ndarray | None = None
+    meta: dict | None = None
 
 
 @dataclass
@@ -186,7 +193,16 @@ def prepare_surface(surface: FeaturedSurface, config: AlignConfig, basis: Featur
         feature_dim=raw.shape[2],
         n_observed=int(keep.any(1).sum()),
         field=DistanceField(pts, config.field_resolution),
+        shape=_shape(surface),
+        meta=surface.meta,
     )
+
+
+def _shape(surface: FeaturedSurface) -> np.ndarray:
+    from every9d.features.shape import shape_descriptor
+
+    faces = np.asarray(surface.faces, dtype=np.int64)
+    return shape_descriptor(np.asarray(surface.vertices, dtype=np.float64), faces if len(faces) else None)
 
 
 def prepare_reference(ref: FeaturedSurface, config: AlignConfig) -> PreparedReference:
@@ -233,7 +249,8 @@ def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
     # unobserved vertices still count for geometry, with the typical observed weight
     ws_geo = torch.where(obs_s, ws, float(ws[obs_s].mean()))
     wr_geo = torch.where(obs_r, wr, float(wr[obs_r].mean()))
-    objective = Objective(src.points, ref.points, corr.a, corr.b, ws_geo, wr_geo, ws, wr, config.alpha, src.field, ref.field)
+    objective = Objective(src.points, ref.points, corr.a, corr.b, ws_geo, wr_geo, ws, wr, config.alpha_for(ref.meta), src.field, ref.field,
+                          app_cap=config.app_cap)
 
     with torch.no_grad():
         hyp = sample_hypotheses(
@@ -283,6 +300,7 @@ def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
         cycle_fraction=cycle_fraction,
         mean_cycle_weight=mean_w,
         margin=margin,
+        shape_similarity=float(np.dot(src.shape, ref.shape)) if src.shape is not None and ref.shape is not None else math.nan,
         n_hypotheses=int(len(hyp[0])),
     )
     alignment.confidence = float(confidence_from_features(alignment.confidence_features(), config.confidence_weights))

@@ -273,9 +273,9 @@ def register(app: typer.Typer) -> None:
     @app.command("queue")
     def queue_cmd(
         ws: Path = WS_ARG,
-        as_json: bool = typer.Option(False, "--json", help="Print a JSON list of {video_id, reference, ok, confidence, reason}."),
+        as_json: bool = typer.Option(False, "--json", help="Print a JSON list of {video_id, reference, ok, confidence, reason, flagged}."),
     ):
-        """List the videos awaiting verification, most confident alignment first (failed ones last)."""
+        """List the videos awaiting verification: most confident first, then those the cycle checks flagged, failed last."""
         import dataclasses
         import json
 
@@ -287,7 +287,9 @@ def register(app: typer.Typer) -> None:
             return
         for r in rows:
             conf = "   -" if r.confidence is None else f"{r.confidence:.2f}"
-            print(f"{conf}  {'ok    ' if r.ok else 'FAILED'}  {r.video_id:32s}  ref {r.reference}" + ("" if r.ok else f"  ({r.reason})"))
+            state = "FAILED" if not r.ok else ("ok?   " if r.flagged else "ok    ")
+            print(f"{conf}  {state}  {r.video_id:32s}  ref {r.reference}" + ("" if r.ok else f"  ({r.reason})")
+                  + ("  likely skip: cycle checks disagree" if r.ok and r.flagged else ""))
         print(f"{len(rows)} videos await verification")
 
     @app.command("verify")

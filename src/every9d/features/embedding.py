@@ -11,14 +11,17 @@ import numpy as np
 from every9d.errors import InputError
 from every9d.features.backends import Extractor, get_extractor
 from every9d.features.config import FeatureConfig
-from every9d.features.projection import crop_resize, square_box
+from every9d.features.projection import crop_mask, crop_resize, fill_background, square_box
 from every9d.features.surface import FeaturedSurface
 from every9d.reconstruction.surface import SurfaceConfig
 
 
-def mask_crop(image: np.ndarray, mask: np.ndarray | None, margin: float, size: int, threshold: float = 0.5) -> np.ndarray:
+def mask_crop(image: np.ndarray, mask: np.ndarray | None, margin: float, size: int, threshold: float = 0.5,
+              background: str = "keep", dilation: float = 0.0) -> np.ndarray:
     """The image cropped to the square around its mask's bounding box (enlarged by `margin`) and
-    resized to (size, size, 3); the whole image (padded to a square) if the mask is absent or empty."""
+    resized to (size, size, 3); the whole image (padded to a square) if the mask is absent or empty.
+    background "fill": outside the mask (grown by `dilation` of the side) the crop is the ImageNet
+    mean colour (`projection.fill_background`)."""
     H, W = image.shape[:2]
     on = None if mask is None else np.asarray(mask) >= threshold
     if on is not None and on.shape != (H, W):
@@ -28,6 +31,8 @@ def mask_crop(image: np.ndarray, mask: np.ndarray | None, margin: float, size: i
     else:
         ys, xs = np.nonzero(on)
         box = square_box(xs.min(), ys.min(), xs.max() + 1, ys.max() + 1, margin)
+        if background == "fill":
+            return fill_background(crop_resize(image, box, size), crop_mask(mask, box, size), dilation)
     return crop_resize(image, box, size)
 
 
@@ -37,7 +42,8 @@ def embedding_frames(seq, config: FeatureConfig, size: int) -> np.ndarray:
     crop = config.embedding_crop and sub.masks is not None
     out = []
     for i in range(len(sub)):
-        out.append(mask_crop(sub.image(i), sub.mask(i) if crop else None, config.crop_margin, size))
+        out.append(mask_crop(sub.image(i), sub.mask(i) if crop else None, config.crop_margin, size,
+                             background=config.background, dilation=config.background_dilation))
     return np.stack(out)
 
 
@@ -56,6 +62,10 @@ def video_embedding(seq, config: FeatureConfig | None = None, extractor: Extract
     config.embedding_crop is set (the default), else used whole (padded to a square).
     """
     config = config or FeatureConfig()
+    if config.embedding != "appearance":
+        # never silently the appearance part alone when the config asks for more
+        raise InputError(f"sequence {seq.video_id}: FeatureConfig.embedding={config.embedding!r} needs the reconstructed "
+                         "surface: call features.embed_video(seq, mesh, config) (video_embedding is the appearance part)")
     if len(seq) == 0:
         raise InputError(f"sequence {seq.video_id}: no frames to embed")
     ext = extractor or get_extractor(config.backend, **config.extractor_options())
@@ -63,7 +73,61 @@ def video_embedding(seq, config: FeatureConfig | None = None, extractor: Extract
     return pool_embedding(ext.global_features(embedding_frames(seq, config, S)))
 
 
-# ---- the one featurization path -----------------------------------------------------------------
+def combine_embeddings(appearance: np.ndarray | None, shape: np.ndarray | None, shape_weight: float) -> np.ndarray:
+    """(Da + Ds,) unit vector [sqrt(1 - w) a / |a|, sqrt(w) s / |s|]: the cosine similarity of two
+    such vectors is (1 - w) cos(a, a') + w cos(s, s'). Either part may be None (then it is the other
+    part alone, normalised)."""
+    parts = []
+    for v, wt in ((appearance, 1.0 - shape_weight), (shape, shape_weight)):
+        if v is None:
+            continue
+        v = np.asarray(v, dtype=np.float64).reshape(-1)
+        n = np.linalg.norm(v)
+        if not np.isfinite(n) or n == 0:
+            raise InputError("embedding: a part of the video embedding is zero or not finite")
+        parts.append((v / n) * (np.sqrt(wt) if appearance is not None and shape is not None else 1.0))
+    if not parts:
+        raise InputError("embedding: nothing to combine (no appearance and no shape part)")
+    out = np.concatenate(parts)
+    return (out / np.linalg.norm(out)).astype(np.float32)
+
+
+def surface_shape_descriptor(mesh, config: FeatureConfig) -> np.ndarray:
+    """The shape part of the embedding: `features.shape.shape_descriptor` of the surface mesh
+    (any object with `vertices` and `faces`, e.g. a SurfaceMesh or a FeaturedSurface)."""
+    from every9d.features.shape import shape_descriptor
+
+    return shape_descriptor(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), config.shape)
+
+
+def embed_video(seq, mesh, config: FeatureConfig | None = None, extractor: Extractor | None = None,
+                appearance: np.ndarray | None = None) -> np.ndarray:
+    """The video embedding that `FeatureConfig.embedding` asks for (the one clustering should use).
+
+    "appearance": `video_embedding(seq)`; "shape": the shape descriptor of `mesh` (the video's
+    reconstructed surface); "appearance+shape": both, combined by `combine_embeddings` with
+    `config.shape_weight`. `appearance` reuses an already computed appearance embedding.
+
+    `featurize_video` calls it (so the pipeline honours the choice) and keys the cached embedding on the
+    surface too when `config.embedding != "appearance"`.
+    """
+    import dataclasses
+
+    config = config or FeatureConfig()
+    app = None
+    if config.embedding != "shape":
+        app = appearance if appearance is not None else video_embedding(seq, dataclasses.replace(config, embedding="appearance"),
+                                                                         extractor)
+    if config.embedding == "appearance":
+        return np.asarray(app, dtype=np.float32)
+    if mesh is None:
+        raise InputError(f"sequence {seq.video_id}: FeatureConfig.embedding={config.embedding!r} needs the "
+                         "reconstructed surface, none was given")
+    shp = surface_shape_descriptor(mesh, config)
+    return combine_embeddings(app, shp, config.shape_weight)
+
+
+# ---- cached per-video features --------------------------------------------------------------------
 def _digest(*arrays) -> str:
     import hashlib
 
@@ -104,6 +168,7 @@ def embedding_key(seq, config: FeatureConfig) -> dict:
         "embedding_frames": config.embedding_frames,
         "embedding_crop": config.embedding_crop and seq.masks is not None,
         "crop_margin": config.crop_margin,
+        "background": [config.background, config.background_dilation] if config.embedding_crop and seq.masks is not None else None,
     }
 
 
@@ -132,6 +197,8 @@ def featurize_video(seq, recon, config: FeatureConfig | None = None, cache_dir: 
     an upstream change recomputes and a rerun loads; on a hit nothing is built (not even the mesh).
     The network is `extractor`, else the process' shared one for `config` (`get_extractor`).
     """
+    import dataclasses
+
     from every9d.cache import cached, config_key
     from every9d.features.projection import project_features
     from every9d.reconstruction.surface import build_surface
@@ -146,24 +213,43 @@ def featurize_video(seq, recon, config: FeatureConfig | None = None, cache_dir: 
     pooled: list[np.ndarray] = []
 
     def compute_surface() -> FeaturedSurface:
-        m = mesh if mesh is not None else build_surface(recon.object_points, surface_config)
+        m = the_mesh()
         if not shared:
             return project_features(seq, recon, m, config, extractor=ext())
         surf, glob = project_features(seq, recon, m, config, extractor=ext(), with_global=True)
         pooled.append(pool_from_projection(glob, config))
         return surf
 
-    def compute_embedding() -> np.ndarray:
+    meshes: list = []
+
+    def the_mesh():
+        if mesh is not None:
+            return mesh
+        if not meshes:
+            meshes.append(build_surface(recon.object_points, surface_config))
+        return meshes[0]
+
+    def appearance_embedding() -> np.ndarray:
         if not shared:
-            return video_embedding(seq, config, extractor=ext())
+            return video_embedding(seq, dataclasses.replace(config, embedding="appearance"), extractor=ext())
         if not pooled:  # surface came from the cache: one projection pass for the descriptors
-            m = mesh if mesh is not None else build_surface(recon.object_points, surface_config)
-            pooled.append(pool_from_projection(project_features(seq, recon, m, config, extractor=ext(), with_global=True)[1], config))
+            pooled.append(pool_from_projection(
+                project_features(seq, recon, the_mesh(), config, extractor=ext(), with_global=True)[1], config))
         return pooled[0]
+
+    def compute_embedding() -> np.ndarray:
+        # FeatureConfig.embedding: appearance, the surface's shape descriptor, or both (embed_video)
+        app = None if config.embedding == "shape" else appearance_embedding()
+        if config.embedding == "appearance":
+            return app
+        return embed_video(seq, the_mesh(), config, appearance=app)
 
     name = _safe(seq.video_id)
     surface_key = {"config": config, "inputs": inputs}
     emb_key = surface_key if shared else embedding_key(seq, config)
+    if config.embedding != "appearance" and not shared:  # the shape part depends on the surface too
+        emb_key = {**emb_key, "embedding": config.embedding, "shape_weight": config.shape_weight,
+                   "shape": config.shape, "mesh": inputs["mesh"], "inputs": inputs}
     if cache_dir is None:
         surf, emb = compute_surface(), compute_embedding()
         return VideoFeatures(surf, np.asarray(emb, np.float32), hits={"surface": False, "embedding": False})

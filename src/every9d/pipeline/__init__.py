@@ -8,13 +8,14 @@
 Modules: `config` (PipelineConfig), `records` (what the workspace returns), `workspace` (the only SQL),
 `artifacts` (file formats of the pipeline's own artifacts), `tasks` (frozen task/result types and the
 worker functions), `driver` (running a stage), `imports` (JSONL parsers), `stages` (one module per
-stage), `poses`, `iterate`, `export`, `status`, `simulation`, `demo`. Heavy modules (reconstruction,
+stage), `poses`, `iterate`, `export` (the accepted videos, streamed), `status`, `simulation`. The dataset
+export is `every9d.export`, the demo `every9d.demo`. Heavy modules (reconstruction,
 features, alignment) are imported inside the work functions.
 """
 
 from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.executors import ProcessExecutor, RayExecutor, SerialExecutor, make_executor
-from every9d.pipeline.export import export
+from every9d.pipeline.export import accepted_videos
 from every9d.pipeline.iterate import next_iteration, run_simulated_loop
 from every9d.pipeline.simulation import simulate_annotations, simulate_verification
 from every9d.pipeline.stages import (
@@ -33,7 +34,7 @@ from every9d.pipeline.stages import (
 from every9d.pipeline.workspace import Workspace, WorkspaceError
 
 __all__ = [
-    "PipelineConfig", "ProcessExecutor", "RayExecutor", "SerialExecutor", "make_executor", "export", "next_iteration",
+    "PipelineConfig", "ProcessExecutor", "RayExecutor", "SerialExecutor", "make_executor", "accepted_videos", "next_iteration",
     "run_simulated_loop", "simulate_annotations", "simulate_verification", "annotate_reference", "decide",
     "import_annotations", "import_decisions", "init_workspace", "pending_references", "pending_verification",
     "verification_queue", "run_align", "run_cluster", "run_reconstruct", "Workspace", "WorkspaceError",

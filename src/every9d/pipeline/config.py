@@ -15,6 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from every9d.alignment.config import AlignConfig
+from every9d.alignment.consistency import ConsistencyConfig
+from every9d.alignment.multi import MultiConfig
 from every9d.clustering.kmeans import KMeansConfig
 from every9d.data.options import LoaderOptions
 from every9d.errors import InputError
@@ -26,13 +28,15 @@ from every9d.reconstruction.surface import SurfaceConfig
 @dataclass(frozen=True)
 class PipelineConfig:
     """Every stage's settings. Sections: data (what the loaders read), reconstruction, surface, features,
-    alignment, kmeans."""
+    alignment, multi (references tried per video), consistency (the cluster cycle checks), kmeans."""
 
     data: LoaderOptions = field(default_factory=LoaderOptions)
     reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)
     surface: SurfaceConfig = field(default_factory=SurfaceConfig)
     features: FeatureConfig = field(default_factory=FeatureConfig)
     alignment: AlignConfig = field(default_factory=AlignConfig)
+    multi: MultiConfig = field(default_factory=MultiConfig)
+    consistency: ConsistencyConfig = field(default_factory=ConsistencyConfig)
     kmeans: KMeansConfig = field(default_factory=KMeansConfig)
 
     @classmethod

@@ -132,14 +132,16 @@ class Decision:
 
 @dataclass(frozen=True)
 class QueueRow:
-    """A video awaiting verification: its alignment's reference, whether it has a pose to accept, its
-    confidence and, when it failed, why (read with one query, without parsing any transform)."""
+    """A video awaiting verification: its alignment's reference (the one that won, with several candidates),
+    whether it has a pose to accept, its confidence, when it failed, why, and whether the cluster's cycle
+    checks flagged it (read with one query, without parsing any transform)."""
 
     video_id: str
     reference: str | None
     ok: bool
     confidence: float | None
     reason: str | None
+    flagged: bool | None = None  # the cluster cycle checks: True = inconsistent (a likely skip), None = unchecked
 
 
 LeaseTool = Literal["annotate", "review", "verify"]

@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from every9d.alignment.config import AlignConfig
+from every9d.alignment.consistency import ConsistencyConfig
+from every9d.alignment.multi import MultiConfig
 from every9d.errors import InputError
 from every9d.geometry import Similarity
 from every9d.pipeline.artifacts import ARTIFACT_VERSION, AlignResult, VideoArtifacts, artifact_name
@@ -72,9 +74,20 @@ def reconstruct_video(task: ReconstructTask) -> ReconstructResult:
 
 
 @dataclass(frozen=True)
+class OtherReference:
+    """A further candidate reference of a video (multi-reference alignment): its surface and annotation."""
+
+    reference: str
+    ref_surface: str
+    ref_world_from_obj: Similarity
+
+
+@dataclass(frozen=True)
 class AlignTask:
     """Align `video_id` to `reference` and propagate the reference's annotation `ref_world_from_obj`
-    (world:<reference>_from_obj). Paths are absolute; `artifact` is the result's cache file."""
+    (world:<reference>_from_obj). With `others` (multi-reference alignment) the video is aligned to its
+    own reference and to each of them, and `multi` picks the winner, whose annotation is propagated.
+    Paths are absolute; `artifact` is the result's cache file."""
 
     video_id: str
     reference: str
@@ -84,6 +97,8 @@ class AlignTask:
     ref_surface: str
     ref_world_from_obj: Similarity
     config: AlignConfig
+    others: tuple[OtherReference, ...] = ()
+    multi: MultiConfig = MultiConfig()
 
 
 def align_video(task: AlignTask) -> AlignResult:
@@ -98,23 +113,102 @@ def align_video(task: AlignTask) -> AlignResult:
 
     src = FeaturedSurface.load(task.src_surface)
     ref = FeaturedSurface.load(task.ref_surface)
-    a = align(src, ref, task.config)
+    reference, annotation = task.reference, task.ref_world_from_obj
+    if not task.others:
+        a = align(src, ref, task.config)
+        scores = a.scores()
+    else:
+        from every9d.alignment.multi import align_to_references
+
+        refs = [ref] + [FeaturedSurface.load(o.ref_surface) for o in task.others]
+        multi = align_to_references(src, refs, task.config, task.multi)
+        a = multi.best
+        if multi.ok:
+            reference = multi.reference_id
+            annotation = next((o.ref_world_from_obj for o in task.others if o.reference == reference), annotation)
+        scores = {**a.scores(), "candidates": multi.to_dict()["candidates"]}
     if not a.ok or a.ref_from_src is None:
-        result = AlignResult(task.video_id, task.reference, False, a.reason or "not ok", float(a.confidence), a.scores())
+        result = AlignResult(task.video_id, reference, False, a.reason or "not ok", float(a.confidence), scores)
     else:
         _, cameras = ObjectReconstruction.load_cameras(task.src_recon)
-        prop = propagate(src, cameras, a, task.ref_world_from_obj)
-        result = AlignResult(task.video_id, task.reference, True, "", float(a.confidence), a.scores(), a.ref_from_src,
+        prop = propagate(src, cameras, a, annotation)
+        result = AlignResult(task.video_id, reference, True, "", float(a.confidence), scores, a.ref_from_src,
                              prop.world_from_obj, prop.extent, len(cameras))
     result.save(path)
     return result
 
 
 def align_artifact(config: AlignConfig | dict, src_surface: str, reference: str, ref_surface: str,
-                   annotation: Similarity, extent: np.ndarray) -> str:
+                   annotation: Similarity, extent: np.ndarray, others: tuple[OtherReference, ...] = (),
+                   multi: MultiConfig | None = None) -> str:
     """The cache file name of one alignment: every input that changes its result is in the key. `config`
     may be given as `every9d.cache.key_form(config)` (the same name; a stage naming many pairs computes
-    that once)."""
+    that once). Single-reference alignments keep the key they had before multi-reference existed."""
     key = {"alignment": config, "src": src_surface, "ref": reference, "ref_surface": ref_surface,
            "annotation": annotation.to_dict(), "extent": np.asarray(extent, float).tolist()}
+    if others:
+        key["others"] = [[o.reference, Path(o.ref_surface).name, o.ref_world_from_obj.to_dict()] for o in others]
+        key["multi"] = multi or MultiConfig()
     return artifact_name("align", key, "json")
+
+
+@dataclass(frozen=True)
+class ConsistencyTask:
+    """The cycle checks of one cluster (`video_id` is its reference): `members` are the aligned videos
+    with their surface files, `ref_from_src` transforms and confidences; `artifact` caches the result."""
+
+    video_id: str
+    artifact: str
+    members: tuple[str, ...]
+    surfaces: tuple[str, ...]
+    ref_from: tuple[Similarity, ...]
+    confidences: tuple[float, ...]
+    ref_surface: str
+    config: ConsistencyConfig
+    align_config: AlignConfig
+
+
+@dataclass(frozen=True)
+class ConsistencyResult:
+    """(video_id, checks, inconsistent, flagged) per member of the cluster of reference `video_id`."""
+
+    video_id: str
+    members: tuple[tuple[str, int, int, bool], ...]
+
+    SCHEMA = "every9d.cycle_checks"
+    VERSION = 1
+
+    def save(self, path: str | Path) -> None:
+        from every9d.cache import save_json
+
+        save_json(path, self.SCHEMA, self.VERSION, {"reference": self.video_id, "members": [list(m) for m in self.members]})
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ConsistencyResult":
+        from every9d.cache import load_json
+
+        d = load_json(path, cls.SCHEMA, (cls.VERSION,))
+        return cls(d["reference"], tuple((str(v), int(n), int(b), bool(f)) for v, n, b, f in d["members"]))
+
+
+def check_consistency(task: ConsistencyTask) -> ConsistencyResult:
+    """Worker: `alignment.consistency.check_cluster` of one cluster, cached as JSON."""
+    path = Path(task.artifact)
+    if path.exists():
+        return ConsistencyResult.load(path)
+    from every9d.alignment.consistency import check_cluster
+    from every9d.features.surface import FeaturedSurface
+
+    surfaces = {v: FeaturedSurface.load(p) for v, p in zip(task.members, task.surfaces)}
+    cons = check_cluster(task.video_id, surfaces, dict(zip(task.members, task.ref_from)),
+                         dict(zip(task.members, task.confidences)), task.config, task.align_config,
+                         reference_surface=FeaturedSurface.load(task.ref_surface))
+    result = ConsistencyResult(task.video_id, tuple((m.video_id, m.n_checks, m.n_inconsistent, m.flagged)
+                                                    for m in cons.members))
+    result.save(path)
+    return result
+
+
+def consistency_artifact(config: ConsistencyConfig, align_config: AlignConfig | dict, members: list[tuple]) -> str:
+    """Cache file name of a cluster's cycle checks: the configs and, per member, what the checks read."""
+    return artifact_name("cycles", {"consistency": config, "alignment": align_config, "members": members}, "json")

@@ -195,8 +195,16 @@ def _migrate_4_to_5(db: sqlite3.Connection) -> None:
         """)
 
 
-MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4, 4: _migrate_4_to_5}
-SCHEMA_VERSION = 5
+def _migrate_5_to_6(db: sqlite3.Connection) -> None:
+    # v6: the cluster cycle checks of each alignment (NULL: not checked), read by the verification queue
+    # without parsing any JSON.
+    db.execute("ALTER TABLE alignments ADD COLUMN cycle_checks INTEGER")
+    db.execute("ALTER TABLE alignments ADD COLUMN cycle_inconsistent INTEGER")
+    db.execute("ALTER TABLE alignments ADD COLUMN cycle_flagged INTEGER")
+
+
+MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4, 4: _migrate_4_to_5, 5: _migrate_5_to_6}
+SCHEMA_VERSION = 6
 
 
 def now() -> str:
@@ -623,11 +631,23 @@ class Workspace:
             "INSERT INTO alignments(iteration, video_id, reference_video, ok, reason, ref_from_src, scores, artifact, created_at, confidence) "
             "VALUES (?, ?, ?, ?, ?, ?, ?, NULL, ?, ?) ON CONFLICT(iteration, video_id) DO UPDATE SET reference_video = excluded.reference_video, "
             "ok = excluded.ok, reason = excluded.reason, ref_from_src = excluded.ref_from_src, scores = excluded.scores, "
-            "created_at = excluded.created_at, confidence = excluded.confidence",
+            "created_at = excluded.created_at, confidence = excluded.confidence, "
+            "cycle_checks = NULL, cycle_inconsistent = NULL, cycle_flagged = NULL",  # a new alignment is unchecked
             (rec.iteration, rec.video_id, rec.reference, int(rec.ok), rec.reason or None,
              None if rec.ref_from_src is None else transform_json(rec.ref_from_src),
              json.dumps(rec.scores, sort_keys=True), now(), rec.confidence),
         )
+
+    def write_cycle_checks(self, iteration: int, members: Iterable[tuple[str, int, int, bool]]) -> None:
+        """The cluster cycle checks of aligned videos: (video_id, checks, inconsistent, flagged) each."""
+        for vid, n, bad, flagged in members:
+            self._write("UPDATE alignments SET cycle_checks = ?, cycle_inconsistent = ?, cycle_flagged = ? "
+                        "WHERE iteration = ? AND video_id = ?", (int(n), int(bad), int(bool(flagged)), iteration, vid))
+
+    def cycle_checked(self, iteration: int) -> dict[str, bool]:
+        """video_id -> flagged, for the iteration's alignments whose cycle checks are recorded."""
+        return {v: bool(f) for v, f in self._rows(
+            "SELECT video_id, cycle_flagged FROM alignments WHERE iteration = ? AND cycle_checks IS NOT NULL", (iteration,))}
 
     def alignment_reasons(self, iteration: int) -> dict[str, str | None]:
         """video_id -> why its alignment failed (None when ok), without parsing transforms or scores."""
@@ -770,7 +790,7 @@ class Workspace:
         columns the verification queue needs (no transform is parsed)."""
         rows = self._rows(
             "SELECT s.video_id, a.reference_video, COALESCE(a.ok, 0) AND p.video_id IS NOT NULL, a.confidence, "
-            "COALESCE(a.reason, s.error) FROM stage_status s "
+            "COALESCE(a.reason, s.error), a.cycle_flagged FROM stage_status s "
             "JOIN assignments asg ON asg.iteration = s.iteration AND asg.video_id = s.video_id "
             "LEFT JOIN alignments a ON a.iteration = s.iteration AND a.video_id = s.video_id "
             "LEFT JOIN poses p ON p.iteration = s.iteration AND p.video_id = s.video_id "
@@ -778,7 +798,8 @@ class Workspace:
             "WHERE s.stage = 'align' AND s.iteration = ? AND s.status IN ('done', 'failed') AND d.video_id IS NULL",
             (iteration,),
         )
-        return [QueueRow(v, ref, bool(ok), conf, reason) for v, ref, ok, conf, reason in rows]
+        return [QueueRow(v, ref, bool(ok), conf, reason, None if flag is None else bool(flag))
+                for v, ref, ok, conf, reason, flag in rows]
 
     # ---- leases (the browser tools: one page per item) ---------------------------------------
     # what makes an item of a tool's queue done (it is then neither leased nor kept leased)

@@ -232,6 +232,7 @@ class VerifyApp:
                         "definitions": list(rule.definitions),
                         "confidence": r.confidence,
                         "ok": r.ok,
+                        "flagged": bool(r.flagged),
                         "reason": r.reason,
                         "reference": r.reference,
                     }

@@ -1,5 +1,9 @@
 """Stage 4: align every video of the iteration to its cluster's annotated reference and propagate the
-reference's pose (`world:<video>_from_obj = ref_from_src.inverse() @ world:<ref>_from_obj`, box refit)."""
+reference's pose (`world:<video>_from_obj = ref_from_src.inverse() @ world:<ref>_from_obj`, box refit).
+
+With `multi.n_references` > 1 each video is also aligned to the nearest other annotated references (by
+embedding) and the winner is recorded as its alignment's reference. Once every member of a cluster is
+aligned, the cluster's cycle checks (`consistency`) run and flag inconsistent members for the verifier."""
 
 from __future__ import annotations
 
@@ -12,7 +16,16 @@ from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.driver import StageReport, drive
 from every9d.pipeline.executors import Outcome
 from every9d.pipeline.records import AlignmentRecord, PoseRecord
-from every9d.pipeline.tasks import AlignTask, align_artifact, align_video
+from every9d.pipeline.tasks import (
+    AlignTask,
+    ConsistencyResult,
+    ConsistencyTask,
+    OtherReference,
+    align_artifact,
+    align_video,
+    check_consistency,
+    consistency_artifact,
+)
 from every9d.pipeline.workspace import Workspace
 
 
@@ -22,7 +35,8 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     if iteration is None or not ws.clusters(iteration):
         raise InputError("align: nothing is clustered yet (run `every9d cluster`)")
     report = StageReport("align", iteration)
-    ac = PipelineConfig.from_dict(ws.config).alignment
+    pc = PipelineConfig.from_dict(ws.config)
+    ac, mc = pc.alignment, pc.multi
     ac_key = key_form(ac)  # once, not once per video
     statuses = ws.stage_statuses("align", iteration)  # no artifact JSON parsed: a rerun reads 100K of these
     decided = ws.decisions(iteration)
@@ -31,6 +45,7 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     unreviewed = set(ws.unreviewed_annotations(iteration)) if ws.review_required() else set()
     recon_rows = ws.stage_rows("reconstruct")
     waiting, tasks, orphans, cached, for_review = 0, [], [], [], 0
+    embeddings: dict = {}  # video id -> embedding, loaded on first use (multi-reference only)
     for vid in ws.assignments(iteration):
         ref = ref_of[vid]
         if vid == ref or vid in decided:
@@ -52,9 +67,10 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         src_art = VideoArtifacts.from_dict(recon_rows[vid].artifacts, vid)
         ref_art = VideoArtifacts.from_dict(recon_rows[ref].artifacts, ref)
         src_dir, ref_dir = ws.video_dir(vid), ws.video_dir(ref)
-        name = align_artifact(ac_key, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent)
+        others = other_references(ws, vid, ref, annotations, recon_rows, mc, embeddings) if mc.n_references > 1 else ()
+        name = align_artifact(ac_key, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent, others, mc)
         task = AlignTask(vid, ref, str(src_dir / name), str(src_dir / src_art.surface), str(src_dir / src_art.recon),
-                         str(ref_dir / ref_art.surface), ann.world_from_obj, ac)
+                         str(ref_dir / ref_art.surface), ann.world_from_obj, ac, others, mc)
         # computed before (a rerun, a crash, a workspace sharing the artifacts): loaded by the driver
         (cached if os.path.isfile(task.artifact) else tasks).append(task)
     if orphans:
@@ -81,4 +97,76 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         ws.set_status("align", iteration, vid, "done", None, {"alignment": out.task.artifact.rsplit("/", 1)[-1]})
 
     drive(ws, "align", align_video, tasks, record, executor, progress, report, cached)
+    if pc.consistency.n_partners > 0:
+        run_cycle_checks(ws, iteration, pc, executor, progress, report)
     return report
+
+
+def other_references(ws: Workspace, vid: str, own: str, annotations: dict, recon_rows: dict, mc, embeddings: dict
+                     ) -> tuple[OtherReference, ...]:
+    """The annotated references nearest to `vid` by embedding, besides its own (`alignment.multi`)."""
+    from every9d.alignment.multi import nearest_references
+    from every9d.pipeline.stages.cluster import load_embeddings
+
+    want = [v for v in [vid, *sorted(annotations)] if v not in embeddings]
+    if want:
+        embeddings.update(zip(want, load_embeddings(ws, want)))
+    refs = {r: embeddings[r] for r in annotations}
+    chosen = nearest_references(embeddings[vid], refs, mc.n_references, own=own, closer_than_own=mc.closer_than_own)
+    out = []
+    for r in chosen[1:]:
+        art = VideoArtifacts.from_dict(recon_rows[r].artifacts, r)
+        out.append(OtherReference(r, str(ws.video_dir(r) / art.surface), annotations[r].world_from_obj))
+    return tuple(out)
+
+
+def run_cycle_checks(ws: Workspace, iteration: int, pc: PipelineConfig, executor, progress: bool,
+                     report: StageReport) -> None:
+    """The cycle checks of every cluster whose members are all aligned and not yet checked; each
+    member's result is recorded with its alignment (the verification queue reads the flag)."""
+    statuses = ws.stage_statuses("align", iteration)
+    checked = ws.cycle_checked(iteration)
+    decided = ws.decisions(iteration)
+    recon_rows = ws.stage_rows("reconstruct")
+    members: dict[str, list[str]] = {}
+    for vid, ref in ws.references_by_video(iteration).items():
+        if vid != ref and vid not in decided:
+            members.setdefault(ref, []).append(vid)
+    ac_key = key_form(pc.alignment)
+    tasks, cached = [], []
+    for ref, vids in sorted(members.items()):
+        if any(statuses.get(v, ("pending", None))[0] == "pending" for v in vids):
+            continue  # not every member is aligned yet: checked by a later run
+        aligned = [a for a in (ws.alignment(iteration, v) for v in sorted(vids))
+                   if a is not None and a.ok and a.reference == ref and a.ref_from_src is not None]
+        if len(aligned) < 2 or all(a.video_id in checked for a in aligned):
+            continue
+        arts = [VideoArtifacts.from_dict(recon_rows[a.video_id].artifacts, a.video_id) for a in aligned]
+        # keyed by what the checks read of each alignment: a realignment rechecks its cluster
+        alignment_files = [(a.video_id, art.surface, a.ref_from_src.to_dict(), a.confidence)
+                           for a, art in zip(aligned, arts) if a.ref_from_src is not None]
+        ref_art = VideoArtifacts.from_dict(recon_rows[ref].artifacts, ref)
+        name = consistency_artifact(pc.consistency, ac_key, alignment_files)
+        task = ConsistencyTask(ref, str(ws.video_dir(ref) / name), tuple(a.video_id for a in aligned),
+                               tuple(str(ws.video_dir(a.video_id) / art.surface) for a, art in zip(aligned, arts)),
+                               tuple(a.ref_from_src for a in aligned if a.ref_from_src is not None),
+                               tuple(float(a.confidence or 0.0) for a in aligned),
+                               str(ws.video_dir(ref) / ref_art.surface), pc.consistency, pc.alignment)
+        (cached if os.path.isfile(task.artifact) else tasks).append(task)
+    if not tasks and not cached:
+        return
+    flagged = [0, 0]
+
+    def record(out: Outcome) -> None:
+        if not out.ok:
+            report.notes.append(f"cycle checks of the cluster of {out.task.video_id} failed: {out.error}")
+            return
+        r: ConsistencyResult = out.value
+        ws.write_cycle_checks(iteration, r.members)
+        flagged[0] += sum(1 for m in r.members if m[3])
+        flagged[1] += len(r.members)
+
+    sub = StageReport("cycle checks", iteration)
+    drive(ws, "cycle checks", check_consistency, tasks, record, executor, progress, sub, cached)
+    report.notes.append(f"cycle checks of {sub.done} clusters: {flagged[0]} of {flagged[1]} members flagged as likely "
+                        "skips (their alignment disagrees with their cluster's)")

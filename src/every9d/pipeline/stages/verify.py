@@ -15,12 +15,13 @@ from every9d.pipeline.workspace import Workspace
 def verification_queue(ws: Workspace, iteration: int | None = None) -> list[QueueRow]:
     """Videos of the iteration with an alignment attempt (done or failed) and no decision yet, in
     verification order: most confident alignment first (a verifier accepts long runs of those at a
-    glance), failed alignments last; ties by video id."""
+    glance), then the ones the cluster's cycle checks flagged (likely skips, worth a careful look),
+    failed alignments last; ties by video id."""
     iteration = iteration or ws.current_iteration()
     if iteration is None:
         return []
     rows = ws.queue_rows(iteration)
-    rows.sort(key=lambda r: (not r.ok, -(r.confidence if r.confidence is not None else -1.0), r.video_id))
+    rows.sort(key=lambda r: (not r.ok, bool(r.flagged), -(r.confidence if r.confidence is not None else -1.0), r.video_id))
     return rows
 
 

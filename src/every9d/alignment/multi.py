@@ -1,0 +1,154 @@
+"""Alignment of one video to several references, keeping the most confident result.
+
+A cluster that mixes categories has one reference, and its members of the other categories rarely
+align to it. Aligning each video to its `m` nearest references (by video embedding) and keeping
+the most confident alignment lets such a member use a reference of its own category from another
+cluster. Its cluster's own reference is always among the candidates, so with m = 1 this is the
+paper's single-reference alignment.
+
+The pipeline's align stage does this when `PipelineConfig.multi.n_references` > 1: the candidates are
+the iteration's annotated references nearest to the video by embedding (`nearest_references`), the
+winner's annotation is propagated and the winner is recorded as the video's alignment reference.
+
+`AlignConfig` is shared by every candidate; m and the rule that picks the winner are `MultiConfig`.
+A video whose own reference was filtered (a bad video chosen as reference) passes own=None and
+gets the m nearest others.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from every9d.alignment.align import Alignment, align_many
+from every9d.alignment.config import AlignConfig
+from every9d.errors import InputError
+
+# Chosen by measurement (benchmarks/RESULTS.md, "Multi-reference alignment"): on the demo worlds and
+# the held-out one no m > 1 setting beat one reference on average. An alignment to another
+# category's reference can fit, and be as confident, as the right one while it carries that
+# category's canonical frame (a spatula aligned to a knife is 90 degrees off about its long axis);
+# a confidence AUROC of ~0.82 cannot tell them apart often enough. With m > 1, keep_own_above=0.5
+# and closer_than_own=True were the settings that cost least where clusters are pure.
+DEFAULT_REFERENCES = 1
+
+
+DEFAULT_KEEP_OWN = 0.5  # likewise
+
+
+@dataclass(frozen=True)
+class MultiConfig:
+    """n_references: m, the candidates per video (its cluster's reference + the m - 1 nearest
+    others by cosine similarity of the video embeddings); m = 1 is single-reference alignment.
+    keep_own_above: the video's own (first) reference wins whenever its alignment is ok with at
+    least this confidence; below it the most confident candidate wins. 1.0 = always the most
+    confident (an alignment to another category's reference can fit as well as the right one and
+    land on another category's canonical frame, benchmarks/RESULTS.md); 0.0 = always the own one.
+    closer_than_own: other references are candidates only when the video's embedding is at least
+    as similar to them as to its own reference (`nearest_references`)."""
+
+    n_references: int = DEFAULT_REFERENCES
+    keep_own_above: float = DEFAULT_KEEP_OWN
+    closer_than_own: bool = True
+
+    def __post_init__(self):
+        if int(self.n_references) < 1:
+            raise InputError(f"MultiConfig.n_references: expected >= 1, got {self.n_references}")
+        if not 0.0 <= self.keep_own_above <= 1.0:
+            raise InputError(f"MultiConfig.keep_own_above: expected a value in [0, 1], got {self.keep_own_above}")
+
+
+@dataclass(frozen=True)
+class MultiAlignment:
+    """The result of aligning one source to several references.
+
+    Attributes:
+        src_id: the source video.
+        reference_id: the reference whose alignment won ("" when none was ok).
+        best: that alignment (or, when none was ok, the first candidate's failure).
+        candidates: every candidate's alignment, in the order tried (nearest reference first).
+    """
+
+    src_id: str
+    reference_id: str
+    best: Alignment
+    candidates: tuple[Alignment, ...]
+
+    @property
+    def ok(self) -> bool:
+        return self.best.ok
+
+    @property
+    def confidence(self) -> float:
+        return float(self.best.confidence) if self.best.ok else 0.0
+
+    def runner_up(self) -> Alignment | None:
+        """The most confident ok candidate other than the winner (for a verifier: "the second opinion")."""
+        rest = [a for a in self.candidates if a.ok and a.ref_id != self.reference_id]
+        return max(rest, key=lambda a: a.confidence) if rest else None
+
+    def to_dict(self) -> dict:
+        return {"src_id": self.src_id, "reference_id": self.reference_id, "best": self.best.to_dict(),
+                "candidates": [{"ref_id": a.ref_id, "ok": a.ok, "confidence": a.confidence, "reason": a.reason}
+                               for a in self.candidates]}
+
+
+def nearest_references(embedding: np.ndarray, references: Mapping[str, np.ndarray], m: int,
+                       own: str | None = None, closer_than_own: bool = False) -> list[str]:
+    """Up to m reference ids: `own` first (when given), then the most similar others by cosine
+    similarity of the embeddings; ties by id, so the order never depends on dict order.
+    closer_than_own: only others at least as similar to the video as its own reference (a video
+    that k-means put with a reference it does not resemble most)."""
+    if m < 1:
+        raise InputError(f"nearest_references: m must be >= 1, got {m}")
+    if own is not None and own not in references:
+        raise InputError(f"nearest_references: the video's own reference {own!r} has no embedding")
+    e = np.asarray(embedding, dtype=np.float64).reshape(-1)
+    e = e / max(float(np.linalg.norm(e)), 1e-12)
+    scored = []
+    for rid in sorted(references):
+        if rid == own:
+            continue
+        r = np.asarray(references[rid], dtype=np.float64).reshape(-1)
+        if r.shape != e.shape:
+            raise InputError(f"nearest_references: reference {rid!r} has a {r.size}-d embedding, the video {e.size}-d")
+        scored.append((-float(e @ r) / max(float(np.linalg.norm(r)), 1e-12), rid))
+    scored.sort()
+    if closer_than_own and own is not None:
+        r = np.asarray(references[own], dtype=np.float64).reshape(-1)
+        own_score = -float(e @ r) / max(float(np.linalg.norm(r)), 1e-12)
+        scored = [x for x in scored if x[0] <= own_score]
+    out = [own] if own is not None else []
+    return out + [rid for _, rid in scored[: m - len(out)]]
+
+
+def choose(candidates: Sequence[Alignment], keep_own_above: float = 1.0) -> int:
+    """Index of the winner. candidates[0] is the video's own reference: it wins when ok with a
+    confidence >= keep_own_above; otherwise the ok candidate of highest confidence (the earliest on
+    a tie); the first candidate when none is ok."""
+    if candidates and candidates[0].ok and candidates[0].confidence >= keep_own_above:
+        return 0
+    best, best_c = 0, -1.0
+    for i, a in enumerate(candidates):
+        if a.ok and a.confidence > best_c:
+            best, best_c = i, float(a.confidence)
+    return best
+
+
+def align_to_references(src, references, config: AlignConfig | None = None,
+                        multi: MultiConfig | None = None) -> MultiAlignment:
+    """Align `src` (FeaturedSurface) to every reference (a sequence of FeaturedSurfaces, or a
+    mapping id -> surface, in the order to try: the video's own reference first, as
+    `nearest_references` orders them) and keep the winner of `choose`."""
+    config = config or AlignConfig()
+    multi = multi or MultiConfig()
+    refs = list(references.values()) if isinstance(references, Mapping) else list(references)
+    if not refs:
+        raise InputError(f"align_to_references {getattr(src, 'video_id', '')!r}: no reference given")
+    cands = tuple(align_many([src], ref, config)[0] for ref in refs)
+    i = choose(cands, multi.keep_own_above)
+    winner = cands[i]
+    return MultiAlignment(src_id=getattr(src, "video_id", ""), reference_id=winner.ref_id if winner.ok else "",
+                          best=winner, candidates=cands)
