@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DEMO_OUT ?= demo_out
 DEMO_SEEDS ?= 3
 
-.PHONY: demo test venv clean browser
+.PHONY: demo test lint venv clean browser
 
 # The browser tools' tests drive Debian's chromium with Playwright (its own browser download is not used).
 CHROMIUM ?= /usr/bin/chromium
@@ -29,7 +29,14 @@ browser:
 	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
 	  else sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; fi; }
 
-test: $(STAMP) browser
+# Lint (ruff: pyflakes, pycodestyle, import order, pyupgrade; formatting at 120 columns) and types (mypy on the
+# packages listed in pyproject.toml) before the tests.
+lint: $(STAMP)
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/mypy
+
+test: $(STAMP) browser lint
 	$(BIN)/python -m pytest -q
 
 clean:

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
@@ -58,8 +57,18 @@ def build_world(work: Path, videos_per_category: int, frames: int, size: int, se
     world = work / "world"
     if not (world / "world.json").exists():
         t = time.perf_counter()
-        generate_world(world, SynthConfig(videos_per_category=videos_per_category, frames=frames, size=size, seed=seed,
-                                          n_bad=0, progress=False, workers=1))
+        generate_world(
+            world,
+            SynthConfig(
+                videos_per_category=videos_per_category,
+                frames=frames,
+                size=size,
+                seed=seed,
+                n_bad=0,
+                progress=False,
+                workers=1,
+            ),
+        )
         print(f"world: generated in {time.perf_counter() - t:.0f} s", flush=True)
     return world
 
@@ -83,7 +92,9 @@ def surfaces(work: Path, world: Path):
     for vid in list_sequences(world):
         seq = load_sequence(world, vid)
         vdir = work / "artifacts" / vid
-        recon, _ = cached(vdir, "recon", rc, lambda: reconstruct(seq, rc), lambda r, p: r.save(p), ObjectReconstruction.load)
+        recon, _ = cached(
+            vdir, "recon", rc, lambda: reconstruct(seq, rc), lambda r, p: r.save(p), ObjectReconstruction.load
+        )
 
         def featurize():
             nonlocal extractor
@@ -93,7 +104,9 @@ def surfaces(work: Path, world: Path):
                 extractor = get_extractor(fc.backend, **fc.extractor_options())
             return project_features(seq, recon, build_surface(recon.object_points, sc), fc, extractor=extractor)
 
-        surf, _ = cached(vdir, "surface", {"r": rc, "s": sc, "f": fc}, featurize, lambda s, p: s.save(p), FeaturedSurface.load)
+        surf, _ = cached(
+            vdir, "surface", {"r": rc, "s": sc, "f": fc}, featurize, lambda s, p: s.save(p), FeaturedSurface.load
+        )
         out[vid] = (seq.category, surf, recon.cameras, seq.gt)
     print(f"surfaces: {len(out)} videos ready in {time.perf_counter() - t0:.0f} s", flush=True)
     return out
@@ -145,9 +158,17 @@ def o3d_rotation(src_points: np.ndarray, ref_points: np.ndarray, voxel: float, s
     b, fb = prep(ref_points)
     est = reg.TransformationEstimationPointToPoint(with_scaling=True)
     r = reg.registration_ransac_based_on_feature_matching(
-        a, b, fa, fb, False, 1.5 * voxel, est, 3,
+        a,
+        b,
+        fa,
+        fb,
+        False,
+        1.5 * voxel,
+        est,
+        3,
         [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(1.5 * voxel)],
-        reg.RANSACConvergenceCriteria(100000, 0.999))
+        reg.RANSACConvergenceCriteria(100000, 0.999),
+    )
     T = np.asarray(reg.registration_icp(a, b, voxel, r.transformation, est).transformation)
     M = T[:3, :3]
     if not np.all(np.isfinite(M)) or abs(np.linalg.det(M)) < 1e-12:  # ICP lost every match: keep RANSAC's
@@ -176,7 +197,6 @@ def accuracy(args):
 
     torch.set_num_threads(args.threads)
     from every9d.alignment import AlignConfig, align_many, propagate
-    from every9d.geometry import Similarity
     from every9d.orientation.symmetry import group_for
 
     work = Path(args.work)
@@ -191,7 +211,7 @@ def accuracy(args):
     for cat, vids in sorted(cats.items()):
         vids = sorted(vids)
         group = group_for(cat)
-        for ref_id in (vids if args.all_pairs else vids[:1]):
+        for ref_id in vids if args.all_pairs else vids[:1]:
             src_ids = [v for v in vids if v != ref_id]
             _, ref, ref_cams, ref_gt = data[ref_id]
             for name, over in METHODS.items():
@@ -223,7 +243,10 @@ def accuracy(args):
                     _, src, cams, gt = data[sid]
                     R = o3d_rotation(np.asarray(src.object_points, float), np.asarray(ref.object_points, float), voxel)
                     errs.append(float(np.degrees(group.error(gt.world_from_obj.R, R.T @ ref_gt.world_from_obj.R))))
-        print(f"{cat:16s} {group.name:14s} default errs {np.round(errors['every9d (default)'][cat], 1).tolist()}", flush=True)
+        print(
+            f"{cat:16s} {group.name:14s} default errs {np.round(errors['every9d (default)'][cat], 1).tolist()}",
+            flush=True,
+        )
 
     cat_names = sorted(cats)
     print("\n| method | mean Acc@30 over categories | median error (deg) |")
@@ -244,10 +267,14 @@ def accuracy(args):
     confs, correct = np.asarray(confs), np.asarray(correct)
     if correct.any() and (~correct).any():
         auc = np.mean([(ci > cj) + 0.5 * (ci == cj) for ci in confs[correct] for cj in confs[~correct]])
-        print(f"\nconfidence: mean {confs[correct].mean():.3f} when right (n={correct.sum()}), "
-              f"{confs[~correct].mean():.3f} when wrong (n={(~correct).sum()}), AUROC {auc:.3f}")
+        print(
+            f"\nconfidence: mean {confs[correct].mean():.3f} when right (n={correct.sum()}), "
+            f"{confs[~correct].mean():.3f} when wrong (n={(~correct).sum()}), AUROC {auc:.3f}"
+        )
     else:
-        print(f"\nconfidence: mean {confs.mean():.3f}; all {len(confs)} default alignments {'right' if correct.all() else 'wrong'}")
+        print(
+            f"\nconfidence: mean {confs.mean():.3f}; all {len(confs)} default alignments {'right' if correct.all() else 'wrong'}"
+        )
     print(f"default: median {np.median(times):.3f} s per pair over {len(times)} pairs ({args.threads} torch threads)")
     if args.json:
         Path(args.json).write_text(json.dumps({"summary": summary, "errors": errors}, indent=1))
@@ -307,7 +334,11 @@ def calibrate(args):
     X, y = np.asarray(X), np.asarray(y)
     w = fit_logistic(X, y, l2=args.l2)
     p = confidence_from_features(X, w)
-    auc = np.mean([(pi > pj) + 0.5 * (pi == pj) for pi in p[y] for pj in p[~y]]) if y.any() and (~y).any() else float("nan")
+    auc = (
+        np.mean([(pi > pj) + 0.5 * (pi == pj) for pi in p[y] for pj in p[~y]])
+        if y.any() and (~y).any()
+        else float("nan")
+    )
     print(f"pairs {len(y)}, right {int(y.sum())}, wrong {int((~y).sum())}; in-sample AUROC {auc:.3f}")
     for k in sorted(set(groups)):
         m = np.asarray(groups) == k
@@ -365,7 +396,9 @@ def demo_pairs(out: Path, within: int, cross: int, seed: int = 0):
         a, b = world.videos[src].appearance, world.videos[ref].appearance
         stats = dict(p["stats"], embedding_similarity=float(a @ b / np.linalg.norm(a) / np.linalg.norm(b)))
         stats["logit_confidence"] = float(np.log(max(world.confidence(p), 1e-9) / max(1 - world.confidence(p), 1e-9)))
-        rows.append((stats, err <= 30.0, "within" if world.videos[src].category == world.videos[ref].category else "cross"))
+        rows.append(
+            (stats, err <= 30.0, "within" if world.videos[src].category == world.videos[ref].category else "cross")
+        )
     world.save()
     return rows
 
@@ -374,8 +407,8 @@ def calibrate_demo(args):
     import torch
 
     torch.set_num_threads(args.threads)
-    from every9d.alignment.config import DEFAULT_CONFIDENCE_WEIGHTS
     from every9d.alignment.confidence import CONFIDENCE_FEATURES, confidence_from_features, fit_logistic
+    from every9d.alignment.config import DEFAULT_CONFIDENCE_WEIGHTS
 
     fit = [r for out in args.fit for r in demo_pairs(Path(out), args.within, args.cross)]
     test = {out: demo_pairs(Path(out), args.within, args.cross) for out in args.test}
@@ -385,8 +418,10 @@ def calibrate_demo(args):
     X = lambda rows, feats: np.array([[r[0][f] for f in feats] for r in rows], dtype=np.float64)  # noqa: E731
     Y = lambda rows: np.array([r[1] for r in rows], bool)  # noqa: E731
     yf = Y(fit)
-    print(f"fit pairs: {len(fit)} ({int(yf.sum())} right, {int((~yf).sum())} wrong; "
-          f"{sum(r[2] == 'cross' for r in fit)} across categories)")
+    print(
+        f"fit pairs: {len(fit)} ({int(yf.sum())} right, {int((~yf).sum())} wrong; "
+        f"{sum(r[2] == 'cross' for r in fit)} across categories)"
+    )
     for out, rows in test.items():
         y = Y(rows)
         print(f"test pairs {out}: {len(rows)} ({int(y.sum())} right, {int((~y).sum())} wrong)")
@@ -394,7 +429,9 @@ def calibrate_demo(args):
     if len(shipped) == len(CONFIDENCE_FEATURES) + 1:
         line = [f"AUROC fit {auroc(confidence_from_features(X(fit, CONFIDENCE_FEATURES), shipped), yf):.3f}"]
         for out, rows in test.items():
-            line.append(f"{Path(out).name} {auroc(confidence_from_features(X(rows, CONFIDENCE_FEATURES), shipped), Y(rows)):.3f}")
+            line.append(
+                f"{Path(out).name} {auroc(confidence_from_features(X(rows, CONFIDENCE_FEATURES), shipped), Y(rows)):.3f}"
+            )
         print("shipped weights: " + ", ".join(line))
     for name, feats in sets.items():
         w = fit_logistic(X(fit, feats), yf, l2=args.l2)
@@ -448,23 +485,33 @@ def speed(args):
 
     D = args.feature_dim
     ref = make_instance("chair", 1, feature_dim=D, n_views=16)
-    srcs = [make_instance("chair", 10 + i, feature_dim=D, n_views=16, drop_side=(2, -1, 0.1)) for i in range(args.pairs)]
-    print(f"surfaces: ref {ref.surface.n_vertices} vertices, sources {[s.surface.n_vertices for s in srcs][:3]}..., "
-          f"{D}-dim features, 16 views per vertex")
+    srcs = [
+        make_instance("chair", 10 + i, feature_dim=D, n_views=16, drop_side=(2, -1, 0.1)) for i in range(args.pairs)
+    ]
+    print(
+        f"surfaces: ref {ref.surface.n_vertices} vertices, sources {[s.surface.n_vertices for s in srcs][:3]}..., "
+        f"{D}-dim features, 16 views per vertex"
+    )
     rows = []
     for threads in (1, 2):
         torch.set_num_threads(threads)
         for label, cfg in [
-            (f"default (max_views 8, pca_dim 32)", AlignConfig()),
-            ("UOP3D-like (all 16 views, no PCA, 20 steps, 1 restart)", AlignConfig(max_views=16, pca_dim=0, refine_steps=20, top_k=1)),
+            ("default (max_views 8, pca_dim 32)", AlignConfig()),
+            (
+                "UOP3D-like (all 16 views, no PCA, 20 steps, 1 restart)",
+                AlignConfig(max_views=16, pca_dim=0, refine_steps=20, top_k=1),
+            ),
         ]:
             align(srcs[0].surface, ref.surface, cfg)  # warm-up
             res = align_many([s.surface for s in srcs], ref.surface, cfg)
             t = np.array([a.timings["total"] for a in res])
             steps = {k: np.median([a.timings[k] for a in res]) for k in ("features", "ransac", "refine")}
             rows.append((threads, label, float(np.median(t)), steps))
-            print(f"threads {threads} | {label}: median {np.median(t):.3f} s/pair ({3600 / np.median(t):.0f} pairs/h), "
-                  + ", ".join(f"{k} {v:.3f}" for k, v in steps.items()), flush=True)
+            print(
+                f"threads {threads} | {label}: median {np.median(t):.3f} s/pair ({3600 / np.median(t):.0f} pairs/h), "
+                + ", ".join(f"{k} {v:.3f}" for k, v in steps.items()),
+                flush=True,
+            )
     import tempfile
 
     pair_dir = Path(tempfile.mkdtemp(prefix="e9d_align_mem"))
@@ -474,9 +521,11 @@ def speed(args):
     make_instance("lshape", 4, n_vertices=40, feature_dim=D).surface.save(pair_dir / "small_src.npz")
     for threads in (1, 2):
         m = _one_pair_memory(threads, pair_dir, 32)
-        print(f"memory, {threads} thread(s): RSS after imports {m['imported_mb']:.0f} MB, after a 40-vertex warm-up pair "
-              f"{m['warm_mb']:.0f} MB, peak over three 500-vertex pairs {m['peak_mb']:.0f} MB: "
-              f"per-pair working memory {m['peak_mb'] - m['warm_mb']:.0f} MB")
+        print(
+            f"memory, {threads} thread(s): RSS after imports {m['imported_mb']:.0f} MB, after a 40-vertex warm-up pair "
+            f"{m['warm_mb']:.0f} MB, peak over three 500-vertex pairs {m['peak_mb']:.0f} MB: "
+            f"per-pair working memory {m['peak_mb'] - m['warm_mb']:.0f} MB"
+        )
 
 
 def main():
@@ -491,8 +540,13 @@ def main():
     a.add_argument("--threads", type=int, default=1)
     a.add_argument("--json", default="")
     a.add_argument("--all-pairs", action="store_true", help="every video of a category is the reference in turn")
-    a.add_argument("--o3d-voxel", type=float, nargs="*", default=[0.05, 0.1, 0.2],
-                   help="voxel sizes (RMS radii) of the Open3D baseline; none to skip it")
+    a.add_argument(
+        "--o3d-voxel",
+        type=float,
+        nargs="*",
+        default=[0.05, 0.1, 0.2],
+        help="voxel sizes (RMS radii) of the Open3D baseline; none to skip it",
+    )
     c = sub.add_parser("calibrate")
     c.add_argument("--pairs", type=int, default=12, help="pairs per difficulty setting")
     c.add_argument("--seed", type=int, default=0)

@@ -35,7 +35,7 @@ def numpy_lloyd_iteration(X: np.ndarray, C: np.ndarray, block: int = 8192) -> np
     """One spherical Lloyd iteration in numpy: blocked argmax assignment, renormalised sums."""
     labels = np.empty(len(X), dtype=np.int64)
     for s in range(0, len(X), block):
-        labels[s:s + block] = np.argmax(X[s:s + block] @ C.T, axis=1)
+        labels[s : s + block] = np.argmax(X[s : s + block] @ C.T, axis=1)
     S = np.zeros_like(C)
     np.add.at(S, labels, X)
     n = np.linalg.norm(S, axis=1, keepdims=True)
@@ -81,8 +81,12 @@ def main() -> None:
     ap.add_argument("--noise", type=float, default=1.0)
     ap.add_argument("--baseline-iters", type=int, default=2)
     ap.add_argument("--max-points-per-centroid", type=int, default=64)
-    ap.add_argument("--inits", nargs="+", default=["sequential", "kmeans++"],
-                    help="seedings to compare (the last one is timed against the numpy baseline)")
+    ap.add_argument(
+        "--inits",
+        nargs="+",
+        default=["sequential", "kmeans++"],
+        help="seedings to compare (the last one is timed against the numpy baseline)",
+    )
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
 
@@ -97,17 +101,20 @@ def main() -> None:
     inits = {"sequential": "sequential k-means++ (one centroid per step)", "kmeans++": "batched greedy k-means++"}
     results = {}
     for init in args.inits:
-        config = KMeansConfig(niter=args.niter, threads=args.threads, init=init,
-                              max_points_per_centroid=args.max_points_per_centroid)
+        config = KMeansConfig(
+            niter=args.niter, threads=args.threads, init=init, max_points_per_centroid=args.max_points_per_centroid
+        )
         t_seed, potential = seeding_only(X, args.k, config)
         t0 = time.perf_counter()
         res = spherical_kmeans(X, args.k, config)
         t_km = time.perf_counter() - t0
         inertia = float(np.mean(1.0 - res.similarity))
         results[init] = (t_km, inertia)
-        print(f"{inits.get(init, init):45s} seeding {t_seed:6.2f} s (potential {potential:.4f})  "
-              f"k-means total {t_km:6.1f} s  inertia {inertia:.4f}  {res.k} clusters  "
-              f"purity {agreement(res.labels, truth):.3f}")
+        print(
+            f"{inits.get(init, init):45s} seeding {t_seed:6.2f} s (potential {potential:.4f})  "
+            f"k-means total {t_km:6.1f} s  inertia {inertia:.4f}  {res.k} clusters  "
+            f"purity {agreement(res.labels, truth):.3f}"
+        )
     t0 = time.perf_counter()
     refs = medoids(X, res.labels)
     t_med = time.perf_counter() - t0
@@ -124,8 +131,10 @@ def main() -> None:
         C = numpy_lloyd_iteration(X, C)
     per_iter = (time.perf_counter() - t0) / args.baseline_iters
     base = per_iter * (args.niter + 1)  # + the final assignment
-    print(f"baseline numpy Lloyd: {per_iter:.2f} s / iteration -> {base:.1f} s for {args.niter} iterations "
-          f"(extrapolated from {args.baseline_iters})")
+    print(
+        f"baseline numpy Lloyd: {per_iter:.2f} s / iteration -> {base:.1f} s for {args.niter} iterations "
+        f"(extrapolated from {args.baseline_iters})"
+    )
     print(f"speed-up {base / (t_km + t_med):.2f}x; total every9d {t_km + t_med:.1f} s (target < 30 s)")
 
 

@@ -45,13 +45,19 @@ def main() -> None:
     order = np.argsort(-c, kind="stable")
     half = len(y) // 2
     print(f"{len(y)} verified alignments: {y.sum()} right, {(~y).sum()} wrong (share right {y.mean():.2f})")
-    print(f"confidence: mean {c[y].mean():.2f} when right, {c[~y].mean():.2f} when wrong; AUROC {auroc(c[y], c[~y]):.3f}")
-    print(f"queue by confidence: share right {y[order[:half]].mean():.2f} in the first half, {y[order[half:]].mean():.2f} "
-          f"in the second (random order: {y.mean():.2f} in both)")
+    print(
+        f"confidence: mean {c[y].mean():.2f} when right, {c[~y].mean():.2f} when wrong; AUROC {auroc(c[y], c[~y]):.3f}"
+    )
+    print(
+        f"queue by confidence: share right {y[order[:half]].mean():.2f} in the first half, {y[order[half:]].mean():.2f} "
+        f"in the second (random order: {y.mean():.2f} in both)"
+    )
     for t in (0.5, 0.7, 0.9):
         sel = c >= t
-        print(f"confidence >= {t}: {sel.sum():3d} videos, {y[sel].mean():.2f} right; below: {(~sel).sum():3d} videos, "
-              f"{y[~sel].mean() if (~sel).any() else float('nan'):.2f} right")
+        print(
+            f"confidence >= {t}: {sel.sum():3d} videos, {y[sel].mean():.2f} right; below: {(~sel).sum():3d} videos, "
+            f"{y[~sel].mean() if (~sel).any() else float('nan'):.2f} right"
+        )
 
 
 if __name__ == "__main__":

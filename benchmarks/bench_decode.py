@@ -61,10 +61,10 @@ def _status_kb(field: str) -> float:
 
 
 def run_mode(mode: str, path: Path, n_random: int, n_uniform: int) -> dict:
+    import av  # noqa: F401  (imports are not the decoder's memory)
+
     from every9d.data.frames import VideoSource, decode_all_frames
     from every9d.data.sequence import uniform_indices
-
-    import av  # noqa: F401  (imports are not the decoder's memory)
 
     base_kb = _status_kb("VmRSS")
     t0 = time.perf_counter()
@@ -96,8 +96,16 @@ def run_mode(mode: str, path: Path, n_random: int, n_uniform: int) -> dict:
         extra = {"decoded_frames": src.decoded_frames, "seeks": src.seeks}
     dt = time.perf_counter() - t0
     peak_kb = _status_kb("VmHWM")
-    return {"mode": mode, "frames": n, "seconds": dt, "fps": n / dt, "peak_added_mb": (peak_kb - base_kb) / 1024,
-            "peak_rss_mb": peak_kb / 1024, "checksum": checksum, **extra}
+    return {
+        "mode": mode,
+        "frames": n,
+        "seconds": dt,
+        "fps": n / dt,
+        "peak_added_mb": (peak_kb - base_kb) / 1024,
+        "peak_rss_mb": peak_kb / 1024,
+        "checksum": checksum,
+        **extra,
+    }
 
 
 def main() -> None:
@@ -117,20 +125,38 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.mp4"
         make_video(path, args.frames, args.width, args.height, args.gop)
-        print(f"video: {args.frames} frames {args.width}x{args.height} H.264, keyframe every {args.gop}, {path.stat().st_size / 1e6:.2f} MB")
+        print(
+            f"video: {args.frames} frames {args.width}x{args.height} H.264, keyframe every {args.gop}, {path.stat().st_size / 1e6:.2f} MB"
+        )
         results = {}
         for mode in ("full", "sequential", "random", "uniform", "undistorted"):
             out = subprocess.run(
-                [sys.executable, __file__, "--random", str(args.random), "--uniform", str(args.uniform), "--_child", mode, str(path)],
-                check=True, capture_output=True, text=True,
+                [
+                    sys.executable,
+                    __file__,
+                    "--random",
+                    str(args.random),
+                    "--uniform",
+                    str(args.uniform),
+                    "--_child",
+                    mode,
+                    str(path),
+                ],
+                check=True,
+                capture_output=True,
+                text=True,
             )
             results[mode] = json.loads(out.stdout.strip().splitlines()[-1])
     base = results["full"]
-    print(f"{'mode':11s} {'frames':>6s} {'s':>7s} {'frames/s':>9s} {'fps/full':>8s} {'time/full':>9s} {'+peak MB':>9s} {'peak RSS MB':>12s}  decoder")
+    print(
+        f"{'mode':11s} {'frames':>6s} {'s':>7s} {'frames/s':>9s} {'fps/full':>8s} {'time/full':>9s} {'+peak MB':>9s} {'peak RSS MB':>12s}  decoder"
+    )
     for mode, r in results.items():
         dec = f"decoded {r['decoded_frames']}, seeks {r['seeks']}" if "decoded_frames" in r else "decoded all"
-        print(f"{mode:11s} {r['frames']:6d} {r['seconds']:7.3f} {r['fps']:9.1f} {r['fps'] / base['fps']:7.2f}x {r['seconds'] / base['seconds']:8.2f}x "
-              f"{r['peak_added_mb']:9.1f} {r['peak_rss_mb']:12.1f}  {dec}")
+        print(
+            f"{mode:11s} {r['frames']:6d} {r['seconds']:7.3f} {r['fps']:9.1f} {r['fps'] / base['fps']:7.2f}x {r['seconds'] / base['seconds']:8.2f}x "
+            f"{r['peak_added_mb']:9.1f} {r['peak_rss_mb']:12.1f}  {dec}"
+        )
     frame_mb = args.width * args.height * 3 / 2**20
     print(f"(one RGB frame = {frame_mb:.2f} MB; the full decode holds {args.frames} of them)")
 

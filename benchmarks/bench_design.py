@@ -94,11 +94,14 @@ class World:
 
             a = align(self.surface(src), self.surface(ref), self.align_config)
             d = a.to_dict()
-            self.pairs[key] = {"ok": bool(a.ok), "confidence": float(a.confidence),
-                               "R": a.ref_from_src.R.tolist() if a.ok else None,
-                               "t": a.ref_from_src.t.tolist() if a.ok else None,
-                               "s": float(a.ref_from_src.scale) if a.ok else None,
-                               "stats": {k: d[k] for k in STATS} if a.ok else None}
+            self.pairs[key] = {
+                "ok": bool(a.ok),
+                "confidence": float(a.confidence),
+                "R": a.ref_from_src.R.tolist() if a.ok else None,
+                "t": a.ref_from_src.t.tolist() if a.ok else None,
+                "s": float(a.ref_from_src.scale) if a.ok else None,
+                "stats": {k: d[k] for k in STATS} if a.ok else None,
+            }
             self.new_pairs += 1
         return self.pairs[key]
 
@@ -142,7 +145,12 @@ def load_world(out: Path, overrides: dict | None = None) -> World:
         external = {d["video_id"]: d for d in map(json.loads, gt_file.read_text().splitlines()) if d}
     ac = replace(cfgs["alignment"], **(overrides or {}))
     # the confidence weights only re-score cached statistics: they are not part of the cache key
-    cache = ws.path.parent / "bench_design" / ws.path.name / f"{config_key(replace(ac, confidence_weights=()))}-v{CACHE_VERSION}"
+    cache = (
+        ws.path.parent
+        / "bench_design"
+        / ws.path.name
+        / f"{config_key(replace(ac, confidence_weights=()))}-v{CACHE_VERSION}"
+    )
     videos = {}
     for vid in ws.done_videos("reconstruct"):
         art = ws.artifacts("reconstruct", vid)
@@ -152,10 +160,18 @@ def load_world(out: Path, overrides: dict | None = None) -> World:
             from every9d.geometry import Similarity
 
             e = external[vid]
-            seq.gt = GroundTruth(Similarity(np.asarray(e["R"]), np.asarray(e["t"]), 1.0, dst="world", src="obj"), np.asarray(e["extent"]))
+            seq.gt = GroundTruth(
+                Similarity(np.asarray(e["R"]), np.asarray(e["t"]), 1.0, dst="world", src="obj"), np.asarray(e["extent"])
+            )
         W, _ = simulated_annotation(seq, _load_recon(ws, vid))
-        videos[vid] = Video(vid, seq.category, bool(seq.meta.get("bad")), ws.video_dir(vid) / art["surface"],
-                            np.load(ws.video_dir(vid) / art["embedding"]).astype(np.float32), W.R)
+        videos[vid] = Video(
+            vid,
+            seq.category,
+            bool(seq.meta.get("bad")),
+            ws.video_dir(vid) / art["surface"],
+            np.load(ws.video_dir(vid) / art["embedding"]).astype(np.float32),
+            W.R,
+        )
     results = json.loads((out / "demo_results.json").read_text()) if (out / "demo_results.json").exists() else {}
     seed = int(results.get("seed", 0))
     world = World(videos, seed, ac, cfgs["kmeans"], cfgs["features"], cache)
@@ -174,8 +190,17 @@ class RowResult:
     decisions: dict  # video -> (iteration, decision, error, reference, confidence)
 
 
-def run_row(world: World, grouping: str, reference: str, budgets: list[int], m: int, embedding: str,
-            shape_weight: float, keep_own: float = 1.0, closer: bool = False) -> RowResult:
+def run_row(
+    world: World,
+    grouping: str,
+    reference: str,
+    budgets: list[int],
+    m: int,
+    embedding: str,
+    shape_weight: float,
+    keep_own: float = 1.0,
+    closer: bool = False,
+) -> RowResult:
     from every9d.clustering import group_labels, select_references, spherical_kmeans
     from every9d.clustering.purity import purity
 
@@ -213,7 +238,9 @@ def run_row(world: World, grouping: str, reference: str, budgets: list[int], m: 
                 continue
             from every9d.alignment.multi import nearest_references
 
-            cand = nearest_references(emb[v], {r: emb[r] for r in annotated.values()}, m, own=own, closer_than_own=closer)
+            cand = nearest_references(
+                emb[v], {r: emb[r] for r in annotated.values()}, m, own=own, closer_than_own=closer
+            )
             results = [world.align(v, r) for r in cand]
             okc = [(world.confidence(res), -n, r, res) for n, (r, res) in enumerate(zip(cand, results)) if res["ok"]]
             if own is not None and results[0]["ok"] and world.confidence(results[0]) >= keep_own:
@@ -270,17 +297,29 @@ def consistency_report(world: World, row: RowResult, embedding: str, shape_weigh
         for v in members:
             p = world.align(v, ref)
             ref_from[v] = Similarity(np.asarray(p["R"]), np.asarray(p["t"]), p["s"], dst="ref", src="src")
-        cons = check_cluster(ref, {v: world.surface(v) for v in members}, ref_from,
-                             {v: row.decisions[v][4] for v in members}, ConsistencyConfig(n_partners=n_partners),
-                             world.align_config, reference_surface=world.surface(ref))
+        cons = check_cluster(
+            ref,
+            {v: world.surface(v) for v in members},
+            ref_from,
+            {v: row.decisions[v][4] for v in members},
+            ConsistencyConfig(n_partners=n_partners),
+            world.align_config,
+            reference_surface=world.surface(ref),
+        )
         for mc in cons.members:
             flags.append(mc.flagged)
             wrong.append(row.decisions[mc.video_id][2] > ACCEPT_DEG)
             conf.append(row.decisions[mc.video_id][4])
     f, w = np.array(flags, bool), np.array(wrong, bool)
-    return {"members": int(len(f)), "wrong": int(w.sum()), "flagged": int(f.sum()), "flagged_and_wrong": int((f & w).sum()),
-            "precision": float((f & w).sum() / max(f.sum(), 1)), "recall": float((f & w).sum() / max(w.sum(), 1)),
-            "wrong_share_unflagged": float(w[~f].mean()) if (~f).any() else float("nan")}
+    return {
+        "members": int(len(f)),
+        "wrong": int(w.sum()),
+        "flagged": int(f.sum()),
+        "flagged_and_wrong": int((f & w).sum()),
+        "precision": float((f & w).sum() / max(f.sum(), 1)),
+        "recall": float((f & w).sum() / max(w.sum(), 1)),
+        "wrong_share_unflagged": float(w[~f].mean()) if (~f).any() else float("nan"),
+    }
 
 
 def parse_sets(items: list[str]) -> dict:
@@ -298,17 +337,35 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("out", nargs="+", help="demo output folders (one per world seed)")
     ap.add_argument("--multi", type=int, nargs="+", default=[1], help="references per video (m)")
-    ap.add_argument("--embedding", nargs="+", default=["appearance"], choices=["appearance", "appearance+shape", "shape"])
+    ap.add_argument(
+        "--embedding", nargs="+", default=["appearance"], choices=["appearance", "appearance+shape", "shape"]
+    )
     ap.add_argument("--shape-weight", type=float, default=0.2)
-    ap.add_argument("--closer", type=int, nargs="+", default=[0], help="1: other references only when closer than the own")
-    ap.add_argument("--keep-own", type=float, nargs="+", default=[1.0],
-                    help="MultiConfig.keep_own_above values (the own reference wins at or above this confidence)")
+    ap.add_argument(
+        "--closer", type=int, nargs="+", default=[0], help="1: other references only when closer than the own"
+    )
+    ap.add_argument(
+        "--keep-own",
+        type=float,
+        nargs="+",
+        default=[1.0],
+        help="MultiConfig.keep_own_above values (the own reference wins at or above this confidence)",
+    )
     ap.add_argument("--budget", type=int, default=12)
-    ap.add_argument("--consistency", type=int, default=0,
-                    help="partners per member for the cycle checks (0 = off; run on the first embedding, m = 1)")
+    ap.add_argument(
+        "--consistency",
+        type=int,
+        default=0,
+        help="partners per member for the cycle checks (0 = off; run on the first embedding, m = 1)",
+    )
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--align-set", nargs="*", default=[], metavar="FIELD=VALUE",
-                    help="AlignConfig overrides (JSON values), e.g. alpha=0.1")
+    ap.add_argument(
+        "--align-set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="AlignConfig overrides (JSON values), e.g. alpha=0.1",
+    )
     ap.add_argument("--json", default="")
     args = ap.parse_args()
     import torch
@@ -320,8 +377,13 @@ def main():
         world = load_world(out, parse_sets(args.align_set))
         demo = json.loads((out / "demo_results.json").read_text()) if (out / "demo_results.json").exists() else {}
         print(f"== {out}: {len(world.videos)} videos, demo seed {world.demo_seed}", flush=True)
-        variants = [(emb, m, ko, cl) for emb in args.embedding for m in args.multi for ko in (args.keep_own if m > 1 else [1.0])
-                    for cl in (args.closer if m > 1 else [0])]
+        variants = [
+            (emb, m, ko, cl)
+            for emb in args.embedding
+            for m in args.multi
+            for ko in (args.keep_own if m > 1 else [1.0])
+            for cl in (args.closer if m > 1 else [0])
+        ]
         for emb, m, ko, cl in variants:
             t = time.perf_counter()
             line = {}
@@ -331,20 +393,34 @@ def main():
             world.save()
             accs = "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in line.items())
             p = line["clustering_medoid"].purity[0]
-            print(f"{emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
-                  f"no-ref {len(p['categories_without_reference'])}; winners from another cluster "
-                  f"{line['clustering_medoid'].winners_other_cluster}  ({time.perf_counter() - t:.0f} s, "
-                  f"{world.new_pairs} new pairs)", flush=True)
+            print(
+                f"{emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
+                f"no-ref {len(p['categories_without_reference'])}; winners from another cluster "
+                f"{line['clustering_medoid'].winners_other_cluster}  ({time.perf_counter() - t:.0f} s, "
+                f"{world.new_pairs} new pairs)",
+                flush=True,
+            )
             if emb == "appearance" and m == 1 and demo.get("design"):
                 pipe = [100 * d["acc30_sym"] for d in demo["design"]]
                 mine = [100 * r.acc for r in line.values()]
-                print(f"   pipeline's demo rows: {' '.join(f'{x:5.1f}%' for x in pipe)}  "
-                      f"(max difference {max(abs(a - b) for a, b in zip(pipe, mine)):.1f} points)")
-            entry = {n: {"acc": r.acc, "per_category": r.per_category, "purity": r.purity, "references": r.references,
-                         "winners_other_cluster": r.winners_other_cluster} for n, r in line.items()}
+                print(
+                    f"   pipeline's demo rows: {' '.join(f'{x:5.1f}%' for x in pipe)}  "
+                    f"(max difference {max(abs(a - b) for a, b in zip(pipe, mine)):.1f} points)"
+                )
+            entry = {
+                n: {
+                    "acc": r.acc,
+                    "per_category": r.per_category,
+                    "purity": r.purity,
+                    "references": r.references,
+                    "winners_other_cluster": r.winners_other_cluster,
+                }
+                for n, r in line.items()
+            }
             if args.consistency and m == 1 and emb == args.embedding[0]:
-                entry["consistency"] = consistency_report(world, line["clustering_medoid"], emb, args.shape_weight,
-                                                          args.consistency)
+                entry["consistency"] = consistency_report(
+                    world, line["clustering_medoid"], emb, args.shape_weight, args.consistency
+                )
                 world.save()
                 print(f"   consistency (medoid row, iteration 1): {entry['consistency']}")
             report.setdefault(str(out), {}).setdefault(emb, {})[f"m={m},keep_own={ko},closer={cl}"] = entry

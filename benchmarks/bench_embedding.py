@@ -35,7 +35,6 @@ import numpy as np
 
 def videos(out: Path):
     from every9d.data.loaders import load_sequence
-    from every9d.features.surface import FeaturedSurface
     from every9d.pipeline.workspace import Workspace
 
     ws = Workspace.open(out / "ws" if (out / "ws").is_dir() else out)
@@ -90,9 +89,13 @@ def evaluate(E: np.ndarray, cats: list[str], seeds: int, n_init: int | None) -> 
     for s in range(seeds):
         r = spherical_kmeans(En, k, KMeansConfig(seed=s, n_init=n_init))
         ps.append(purity(c, r.labels, list(medoids(En, r.labels).values())))
-    return {"nmi": float(np.mean([p.nmi for p in ps])), "ari": float(np.mean([p.ari for p in ps])),
-            "no_ref": float(np.mean([len(p.without_reference) for p in ps])),
-            "covered": float(np.mean([not p.without_reference for p in ps])), "nn1": float(np.mean(c[S.argmax(1)] == c))}
+    return {
+        "nmi": float(np.mean([p.nmi for p in ps])),
+        "ari": float(np.mean([p.ari for p in ps])),
+        "no_ref": float(np.mean([len(p.without_reference) for p in ps])),
+        "covered": float(np.mean([not p.without_reference for p in ps])),
+        "nn1": float(np.mean(c[S.argmax(1)] == c)),
+    }
 
 
 def cost(frames: int = 16, threads: int = 1) -> None:
@@ -109,13 +112,46 @@ def cost(frames: int = 16, threads: int = 1) -> None:
     rows = [("efficientnet-lite0 (ImageNet weights)", get_extractor("efficientnet-lite0", image_size=224))]
     torch.manual_seed(0)
     v2 = dict(image_size=224, patch_size=14)
-    rows.append(("DINOv2 ViT-S/14 architecture", Dinov2Extractor(image_size=224, model=transformers.Dinov2Model(
-        transformers.Dinov2Config(hidden_size=384, num_hidden_layers=12, num_attention_heads=6, **v2)))))
-    rows.append(("DINOv2 ViT-L/14 architecture (the paper's size)", Dinov2Extractor(image_size=224, model=transformers.Dinov2Model(
-        transformers.Dinov2Config(hidden_size=1024, num_hidden_layers=24, num_attention_heads=16, **v2)))))
-    rows.append(("DINOv3 ViT-S/16 architecture", Dinov3Extractor(image_size=224, model=transformers.DINOv3ViTModel(
-        transformers.DINOv3ViTConfig(hidden_size=384, num_hidden_layers=12, num_attention_heads=6, intermediate_size=1536,
-                                     patch_size=16, num_register_tokens=4)))))
+    rows.append(
+        (
+            "DINOv2 ViT-S/14 architecture",
+            Dinov2Extractor(
+                image_size=224,
+                model=transformers.Dinov2Model(
+                    transformers.Dinov2Config(hidden_size=384, num_hidden_layers=12, num_attention_heads=6, **v2)
+                ),
+            ),
+        )
+    )
+    rows.append(
+        (
+            "DINOv2 ViT-L/14 architecture (the paper's size)",
+            Dinov2Extractor(
+                image_size=224,
+                model=transformers.Dinov2Model(
+                    transformers.Dinov2Config(hidden_size=1024, num_hidden_layers=24, num_attention_heads=16, **v2)
+                ),
+            ),
+        )
+    )
+    rows.append(
+        (
+            "DINOv3 ViT-S/16 architecture",
+            Dinov3Extractor(
+                image_size=224,
+                model=transformers.DINOv3ViTModel(
+                    transformers.DINOv3ViTConfig(
+                        hidden_size=384,
+                        num_hidden_layers=12,
+                        num_attention_heads=6,
+                        intermediate_size=1536,
+                        patch_size=16,
+                        num_register_tokens=4,
+                    )
+                ),
+            ),
+        )
+    )
     base = None
     print(f"{frames} frames at 224 px, {threads} thread(s): seconds per frame (global + dense), best of 2")
     for name, ext in rows:
@@ -170,7 +206,9 @@ def main():
         emb["shape descriptor alone"] = shape
         base = emb["fill 160px 8f head_mean"]
         for w in (0.2, 0.35):
-            emb[f"fill 160px 8f head_mean + shape {w}"] = np.stack([combine_embeddings(a, s, w) for a, s in zip(base, shape)])
+            emb[f"fill 160px 8f head_mean + shape {w}"] = np.stack(
+                [combine_embeddings(a, s, w) for a, s in zip(base, shape)]
+            )
         for name, E in emb.items():
             table.setdefault(name, []).append(evaluate(E, cats, args.seeds, None))
         for name in ("keep 160px 8f head_mean", "fill 160px 8f head_mean", "fill 160px 8f head_mean + shape 0.2"):
@@ -181,7 +219,9 @@ def main():
     print("|---|---|---|---|---|---|")
     for name, rs in table.items():
         m = {k: np.mean([r[k] for r in rs]) for k in rs[0]}
-        print(f"| {name} | {m['nmi']:.3f} | {m['ari']:.3f} | {m['no_ref']:.2f} | {100 * m['covered']:.0f}% | {100 * m['nn1']:.1f}% |")
+        print(
+            f"| {name} | {m['nmi']:.3f} | {m['ari']:.3f} | {m['no_ref']:.2f} | {100 * m['covered']:.0f}% | {100 * m['nn1']:.1f}% |"
+        )
     if args.json:
         Path(args.json).write_text(json.dumps(table, indent=1))
 

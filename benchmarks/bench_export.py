@@ -73,8 +73,18 @@ def main() -> None:
     tmp = tempfile.TemporaryDirectory()
     root = args.world or Path(tmp.name) / "world"
     if not (root / "world.json").is_file():
-        generate_world(root, SynthConfig(categories=CATEGORIES[: args.categories], videos_per_category=args.videos,
-                                         frames=args.frames, size=args.size, n_bad=0, overwrite=True, progress=False))
+        generate_world(
+            root,
+            SynthConfig(
+                categories=CATEGORIES[: args.categories],
+                videos_per_category=args.videos,
+                frames=args.frames,
+                size=args.size,
+                n_bad=0,
+                overwrite=True,
+                progress=False,
+            ),
+        )
     ids = list_sequences(root, "synth")
     read_all(root, ids[:1], crop=True)  # warm-up: imports, file cache
     rows = []
@@ -99,8 +109,10 @@ def main() -> None:
     n, wall, cpu = timed(lambda: sum(len(b["key"]) for b in DataLoader(dsb, batch_size=None, num_workers=args.workers)))
     rows.append((f"loader: 224 px batches, {args.workers} workers", n, wall, float("nan")))
 
-    print(f"{len(ids)} videos x {args.frames} frames of {args.size} px ({len(ids) * args.frames} frames); "
-          f"export {mb:.1f} MB ({rep.n_train_samples} train + {rep.n_test_samples} test samples)")
+    print(
+        f"{len(ids)} videos x {args.frames} frames of {args.size} px ({len(ids) * args.frames} frames); "
+        f"export {mb:.1f} MB ({rep.n_train_samples} train + {rep.n_test_samples} test samples)"
+    )
     print(f"{'what':36s} {'frames':>7s} {'frames/s':>9s} {'x read':>7s} {'cpu ms/frame':>13s}")
     for name, n, wall, cpu in rows:
         print(f"{name:36s} {n:7d} {n / wall:9.1f} {n / wall / base_rate:7.2f} {1000 * cpu / n:13.2f}")

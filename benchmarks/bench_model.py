@@ -81,6 +81,7 @@ def ambiguous_labels(samples: list[dict], seed: int) -> list[dict]:
 def synthetic_data(args):
     """{"consistent": (source, gt_train), "ambiguous": (...)}, test batches, gt_test."""
     import synthetic_samples as ss
+
     from every9d.data.synthetic import SynthConfig, generate_world
 
     world = (

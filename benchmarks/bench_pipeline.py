@@ -54,8 +54,12 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=16)
     ap.add_argument("--size", type=int, default=112)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--cluster-seconds", type=float, default=47.5, help="109K x 1024 -> 1000 clustering time (bench_clustering.py)")
-    ap.add_argument("--ray-workers", type=int, nargs="*", default=[16, 64, 256], help="worker CPUs for the Ray projection")
+    ap.add_argument(
+        "--cluster-seconds", type=float, default=47.5, help="109K x 1024 -> 1000 clustering time (bench_clustering.py)"
+    )
+    ap.add_argument(
+        "--ray-workers", type=int, nargs="*", default=[16, 64, 256], help="worker CPUs for the Ray projection"
+    )
     args = ap.parse_args()
 
     from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
@@ -64,17 +68,32 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         t0 = time.perf_counter()
-        generate_world(tmp / "world", SynthConfig(categories=CATEGORIES[: args.categories], videos_per_category=args.videos,
-                                                  frames=args.frames, size=args.size, n_bad=1, workers=args.workers, progress=False))
+        generate_world(
+            tmp / "world",
+            SynthConfig(
+                categories=CATEGORIES[: args.categories],
+                videos_per_category=args.videos,
+                frames=args.frames,
+                size=args.size,
+                n_bad=1,
+                workers=args.workers,
+                progress=False,
+            ),
+        )
         n = args.categories * args.videos
-        print(f"world: {n} videos, {args.frames} frames, {args.size} px (generated in {time.perf_counter() - t0:.0f} s)")
+        print(
+            f"world: {n} videos, {args.frames} frames, {args.size} px (generated in {time.perf_counter() - t0:.0f} s)"
+        )
         # One thread per process in both runs: torch's default of one thread per core makes its
         # small per-video ops spin against each other (and against the pool) on a busy machine.
         import torch
 
         torch.set_num_threads(1)
         runs = {}
-        for name, ex in (("serial (1 process)", SerialExecutor()), (f"process pool ({args.workers})", ProcessExecutor(args.workers))):
+        for name, ex in (
+            ("serial (1 process)", SerialExecutor()),
+            (f"process pool ({args.workers})", ProcessExecutor(args.workers)),
+        ):
             try:
                 runs[name] = one_run(tmp / "world", tmp / name.split()[0], ex, budget=args.categories)
             finally:
@@ -89,13 +108,19 @@ def main() -> None:
         print(f"speed-up of the pool over the serial baseline: {pool / base:.2f}x")
 
         serial = list(runs.values())[0]
-        cpu_s = (serial["reconstruct"] + serial["align"] + serial["annotate (sim)"] + serial["verify (sim)"]) / serial["videos"]
+        cpu_s = (serial["reconstruct"] + serial["align"] + serial["annotate (sim)"] + serial["verify (sim)"]) / serial[
+            "videos"
+        ]
         print(f"\nper-video work (serial): {cpu_s:.2f} CPU-seconds")
         N = 109_000
         print(f"projection to {N} videos (one iteration; + {args.cluster_seconds:.0f} s clustering):")
         for cpus in dict.fromkeys([args.workers, 16] + list(args.ray_workers)):
             hours = (N * cpu_s / cpus + args.cluster_seconds) / 3600
-            where = "this machine" if cpus == args.workers else ("one 16-core machine" if cpus == 16 else f"{cpus} Ray worker CPUs")
+            where = (
+                "this machine"
+                if cpus == args.workers
+                else ("one 16-core machine" if cpus == 16 else f"{cpus} Ray worker CPUs")
+            )
             print(f"  {where:24s} {hours:8.1f} h")
 
 

@@ -33,17 +33,34 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
-        generate_world(Path(tmp), SynthConfig(categories=(args.category,), videos_per_category=1, frames=args.frames,
-                                              size=args.size, n_bad=0, progress=False))
+        generate_world(
+            Path(tmp),
+            SynthConfig(
+                categories=(args.category,),
+                videos_per_category=1,
+                frames=args.frames,
+                size=args.size,
+                n_bad=0,
+                progress=False,
+            ),
+        )
         seq = layout.load_sequence(Path(tmp), layout.list_sequences(Path(tmp))[0])
-        print(f"synthetic video {seq.video_id}: {len(seq)} frames {args.size}px, generated in {time.perf_counter() - t:.1f} s")
+        print(
+            f"synthetic video {seq.video_id}: {len(seq)} frames {args.size}px, generated in {time.perf_counter() - t:.1f} s"
+        )
         mesh = trimesh.load(seq.meta["object_mesh"], force="mesh")
         diag = float(np.linalg.norm(mesh.extents))
-        print(f"{'backend':8s} {'masks':>7s} {'backend':>8s} {'mvmask':>7s} {'filter':>7s} {'surface':>8s} {'total':>7s}  points  prec@1%  prec@2%  rot_err_max")
+        print(
+            f"{'backend':8s} {'masks':>7s} {'backend':>8s} {'mvmask':>7s} {'filter':>7s} {'surface':>8s} {'total':>7s}  points  prec@1%  prec@2%  rot_err_max"
+        )
         for backend in ("dataset", "colmap"):
             t0 = time.perf_counter()
-            rec = reconstruct(seq, ReconstructionConfig(backend=backend, n_frames=args.frames,
-                                                        colmap=ColmapConfig(num_threads=args.threads)))
+            rec = reconstruct(
+                seq,
+                ReconstructionConfig(
+                    backend=backend, n_frames=args.frames, colmap=ColmapConfig(num_threads=args.threads)
+                ),
+            )
             t1 = time.perf_counter()
             build_surface(rec.object_points, SurfaceConfig())
             t_surf = time.perf_counter() - t1
@@ -56,9 +73,11 @@ def main() -> None:
                 rot = max(np.degrees(geodesic_angle(c.R @ R.T, seq.cameras[p].R)) for c, p in zip(rec.cameras, pos))
             _, d, _ = trimesh.proximity.closest_point(mesh, seq.gt.world_from_obj.inverse().apply(pts))
             sec = rec.stats["seconds"]
-            print(f"{backend:8s} {sec['masks']:7.2f} {sec['backend']:8.2f} {sec['multiview_mask']:7.2f} {sec['filter']:7.2f} "
-                  f"{t_surf:8.2f} {t1 - t0 + t_surf:7.2f}  {len(pts):6d}  {(d < 0.01 * diag).mean():7.3f}  "
-                  f"{(d < 0.02 * diag).mean():7.3f}  {rot:8.2f} deg")
+            print(
+                f"{backend:8s} {sec['masks']:7.2f} {sec['backend']:8.2f} {sec['multiview_mask']:7.2f} {sec['filter']:7.2f} "
+                f"{t_surf:8.2f} {t1 - t0 + t_surf:7.2f}  {len(pts):6d}  {(d < 0.01 * diag).mean():7.3f}  "
+                f"{(d < 0.02 * diag).mean():7.3f}  {rot:8.2f} deg"
+            )
 
 
 if __name__ == "__main__":

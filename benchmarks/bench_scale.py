@@ -45,8 +45,22 @@ BASE_CONFIG = {
     "features": {"backend": "rgb", "embedding_frames": 3, "max_views": 3, "zbuffer_size": 48, "image_size": 32},
     "alignment": {"n_hypotheses": 16, "refine_steps": 2, "max_views": 2, "pca_dim": 8, "rescore_top": 4, "top_k": 1},
 }
-COMMANDS = ["startup", "cluster", "references", "annotate", "align", "queue", "status", "verify", "resume-reconstruct",
-            "resume-align", "iterate", "status-2", "export-feed", "export"]
+COMMANDS = [
+    "startup",
+    "cluster",
+    "references",
+    "annotate",
+    "align",
+    "queue",
+    "status",
+    "verify",
+    "resume-reconstruct",
+    "resume-align",
+    "iterate",
+    "status-2",
+    "export-feed",
+    "export",
+]
 SKIP_SHARE, FILTER_SHARE = 0.25, 0.03
 
 
@@ -78,8 +92,19 @@ def build_base(base: Path, categories: int, videos: int, frames: int, size: int)
     t0 = time.perf_counter()
     world = base / "world"
     cats = [c for c in CATEGORIES if c in ("mug", "chair", "car (automobile)", "shoe", "bowl", "book")][:categories]
-    generate_world(world, SynthConfig(categories=tuple(cats), videos_per_category=videos, frames=frames, size=size,
-                                      n_bad=0, clutter=False, shadows=False, progress=False))
+    generate_world(
+        world,
+        SynthConfig(
+            categories=tuple(cats),
+            videos_per_category=videos,
+            frames=frames,
+            size=size,
+            n_bad=0,
+            clutter=False,
+            shadows=False,
+            progress=False,
+        ),
+    )
     ws, _, _ = init_workspace(base / "ws", world, "synth", BASE_CONFIG)
     rep = run_reconstruct(ws)
     if rep.failed:
@@ -105,13 +130,35 @@ def build_base(base: Path, categories: int, videos: int, frames: int, size: int)
         for ref in vids:
             path = base / "pairs" / f"{src}__{ref}.json"
             d_src, d_ref = ws.video_dir(src), ws.video_dir(ref)
-            align_video(AlignTask(src, ref, str(path), str(d_src / arts[src].surface), str(d_src / arts[src].recon),
-                                  str(d_ref / arts[ref].surface), Similarity.from_dict(ann[ref]["T"]), ac))
+            align_video(
+                AlignTask(
+                    src,
+                    ref,
+                    str(path),
+                    str(d_src / arts[src].surface),
+                    str(d_src / arts[src].recon),
+                    str(d_ref / arts[ref].surface),
+                    Similarity.from_dict(ann[ref]["T"]),
+                    ac,
+                )
+            )
             pairs[f"{src}__{ref}"] = str(path)
-    doc = {"params": params, "world": str(world), "ws": str(base / "ws"),
-           "videos": {v: {"category": ws.video(v).category, "n_frames": ws.video(v).n_frames,
-                          "dir": str(ws.video_dir(v)), "artifacts": arts[v].to_dict()} for v in vids},
-           "annotations": ann, "pairs": pairs}
+    doc = {
+        "params": params,
+        "world": str(world),
+        "ws": str(base / "ws"),
+        "videos": {
+            v: {
+                "category": ws.video(v).category,
+                "n_frames": ws.video(v).n_frames,
+                "dir": str(ws.video_dir(v)),
+                "artifacts": arts[v].to_dict(),
+            }
+            for v in vids
+        },
+        "annotations": ann,
+        "pairs": pairs,
+    }
     index.write_text(json.dumps(doc, indent=1))
     log(f"base: {len(vids)} videos, {len(pairs)} aligned pairs, built in {time.perf_counter() - t0:.0f} s")
     return doc
@@ -137,8 +184,10 @@ def build_workspace(base: dict, root: Path, n: int, noise: float, batch: int = 5
     data.mkdir(parents=True)
     world = json.loads((Path(base["world"]) / "world.json").read_text())
     copies = copy_ids(base, n)
-    world["videos"] = [{"video_id": c, "category": base["videos"][b]["category"],
-                        "n_frames": base["videos"][b]["n_frames"]} for c, b in copies]
+    world["videos"] = [
+        {"video_id": c, "category": base["videos"][b]["category"], "n_frames": base["videos"][b]["n_frames"]}
+        for c, b in copies
+    ]
     (data / "world.json").write_text(json.dumps(world))
     for c, b in copies:
         os.symlink(Path(base["world"]) / b, data / c)
@@ -147,7 +196,7 @@ def build_workspace(base: dict, root: Path, n: int, noise: float, batch: int = 5
     emb = {b: load_embedding(Path(v["dir"]) / v["artifacts"]["embedding"]) for b, v in base["videos"].items()}
     for start in range(0, n, batch):
         with ws.transaction():
-            for c, b in copies[start:start + batch]:
+            for c, b in copies[start : start + batch]:
                 v = base["videos"][b]
                 d = ws.video_dir(c)
                 d.mkdir(parents=True)
@@ -170,8 +219,10 @@ def write_annotations(base: dict, refs_json: str, path: Path) -> int:
         for r in refs:
             a = base["annotations"][base_of(r["video_id"])]
             T = Similarity.from_dict(a["T"])
-            f.write(json.dumps({"video_id": r["video_id"], "R": T.R.tolist(), "t": T.t.tolist(),
-                                "extent": a["extent"]}) + "\n")
+            f.write(
+                json.dumps({"video_id": r["video_id"], "R": T.R.tolist(), "t": T.t.tolist(), "extent": a["extent"]})
+                + "\n"
+            )
     return len(refs)
 
 
@@ -181,11 +232,11 @@ def base_of(copy_id: str) -> str:
 
 def write_align_cache(base: dict, ws_path: Path) -> int:
     """Every pending (copy, reference) pair's alignment cache file, from the base pair's real alignment."""
+    from every9d.geometry import world_frame
     from every9d.pipeline.artifacts import AlignResult
     from every9d.pipeline.config import PipelineConfig
     from every9d.pipeline.tasks import align_artifact
     from every9d.pipeline.workspace import Workspace
-    from every9d.geometry import world_frame
 
     ws = Workspace.open(ws_path)
     it = ws.current_iteration()
@@ -202,10 +253,18 @@ def write_align_cache(base: dict, ws_path: Path) -> int:
         name = align_artifact(ac, surface[base_of(vid)], ref, surface[base_of(ref)], ann.world_from_obj, ann.extent)
         r = pair[f"{base_of(vid)}__{base_of(ref)}"]
         rename = lambda T, dst, src: None if T is None else T.renamed(dst=dst, src=src)  # noqa: E731
-        AlignResult(vid, ref, r.ok, r.reason, r.confidence, r.scores,
-                    rename(r.ref_from_src, world_frame(ref), world_frame(vid)),
-                    rename(r.world_from_obj, world_frame(vid), "obj"), r.extent, r.n_frames,
-                    ).save(ws.video_dir(vid) / name)
+        AlignResult(
+            vid,
+            ref,
+            r.ok,
+            r.reason,
+            r.confidence,
+            r.scores,
+            rename(r.ref_from_src, world_frame(ref), world_frame(vid)),
+            rename(r.world_from_obj, world_frame(vid), "obj"),
+            r.extent,
+            r.n_frames,
+        ).save(ws.video_dir(vid) / name)
         n += 1
     return n
 
@@ -232,14 +291,19 @@ def _peak():
         out.write(next(l.split()[1] for l in f if l.startswith('VmHWM:')))
 atexit.register(_peak)
 """
-CHILD = PEAK + """
+CHILD = (
+    PEAK
+    + """
 from every9d.cli.app import main
 sys.argv[0] = 'every9d'
 main()
 """
+)
 # The export's bookkeeping alone: what the workspace feeds it (accepted videos, their poses, cameras and
 # sequences, the split's catalog, the sidecar's decisions), without decoding or writing any pixel.
-FEED = PEAK + """
+FEED = (
+    PEAK
+    + """
 from every9d.export.records import ExportVideo
 from every9d.export.workspace import export_input
 from every9d.pipeline.workspace import Workspace
@@ -247,6 +311,7 @@ inp = export_input(Workspace.open(sys.argv[1]))
 n = sum(isinstance(v, ExportVideo) and len(v.cameras) > 0 for v in inp.videos)
 print(n, len(inp.accepted), len(inp.decisions))
 """
+)
 
 
 def run_command(args: list[str], capture: bool = False, code: str = CHILD) -> tuple[float, float, str]:
@@ -277,8 +342,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=4, help="frames per base video (export reads their pixels)")
     ap.add_argument("--size", type=int, default=48, help="frame size of the base world (pixels)")
     ap.add_argument("--noise", type=float, default=0.3, help="embedding noise of the copies (x the embedding's RMS)")
-    ap.add_argument("--per-cluster", type=int, default=109,
-                    help="k = N / this (the paper's 109K videos, 1000 clusters)")
+    ap.add_argument(
+        "--per-cluster", type=int, default=109, help="k = N / this (the paper's 109K videos, 1000 clusters)"
+    )
     ap.add_argument("--commands", nargs="*", default=None, help=f"time only these (default all): {' '.join(COMMANDS)}")
     ap.add_argument("--until", default=None, help="stop before this command (e.g. to profile it by hand)")
     args = ap.parse_args()

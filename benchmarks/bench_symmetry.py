@@ -27,7 +27,9 @@ def main() -> None:
     args = ap.parse_args()
     R_gt, R_pred = random_rotations(args.n, 0), random_rotations(args.n, 1)
     print(f"rotation error, {args.n} random pairs: closed form vs min over 100 sampled elements (baseline)")
-    print(f"{'group':16s} {'closed ms':>9s} {'sampled ms':>10s} {'speed-up':>8s} {'mean gap deg':>12s} {'max gap deg':>11s}")
+    print(
+        f"{'group':16s} {'closed ms':>9s} {'sampled ms':>10s} {'speed-up':>8s} {'mean gap deg':>12s} {'max gap deg':>11s}"
+    )
     for g in (SymmetryGroup("Cinf", 2), SymmetryGroup("Cinf+flip", 2)):
         t0 = time.perf_counter()
         exact = g.error(R_gt, R_pred)
@@ -35,8 +37,10 @@ def main() -> None:
         sampled = sampled_error(g, R_gt, R_pred, 100)
         t2 = time.perf_counter()
         gap = np.degrees(sampled - exact)
-        print(f"{g.name:16s} {1e3 * (t1 - t0):9.2f} {1e3 * (t2 - t1):10.1f} {(t2 - t1) / (t1 - t0):8.0f} "
-              f"{gap.mean():12.4f} {gap.max():11.4f}")
+        print(
+            f"{g.name:16s} {1e3 * (t1 - t0):9.2f} {1e3 * (t2 - t1):10.1f} {(t2 - t1) / (t1 - t0):8.0f} "
+            f"{gap.mean():12.4f} {gap.max():11.4f}"
+        )
         assert gap.min() > -1e-9  # the closed form is never above a sampled minimum
 
     try:
@@ -54,8 +58,13 @@ def main() -> None:
     base = time.perf_counter() - t0
     print(f"\n3D IoU, {n} random box pairs; plain IoU (baseline): {1e3 * base:.1f} ms, mean {plain.mean():.3f}")
     print(f"{'group':16s} {'candidates':>10s} {'ms':>8s} {'x plain':>8s} {'mean sym IoU':>12s}")
-    for g in (SymmetryGroup("C2", 2), SymmetryGroup("D2"), SymmetryGroup("Cinf", 2),
-              SymmetryGroup("Cinf+flip", 2), SymmetryGroup("SO3")):
+    for g in (
+        SymmetryGroup("C2", 2),
+        SymmetryGroup("D2"),
+        SymmetryGroup("Cinf", 2),
+        SymmetryGroup("Cinf+flip", 2),
+        SymmetryGroup("SO3"),
+    ):
         k = g.iou_candidates(R1[:1], R2[:1]).shape[1]
         t0 = time.perf_counter()
         sym = g.iou(R1, t1, e1, R2, t2, e2)

@@ -32,7 +32,9 @@ def time_config(cfg: SynthConfig, n_videos: int) -> tuple[float, float, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--videos", type=int, default=len(CATEGORIES), help="videos per setting (one per category by default)")
+    ap.add_argument(
+        "--videos", type=int, default=len(CATEGORIES), help="videos per setting (one per category by default)"
+    )
     ap.add_argument("--frames", type=int, default=SynthConfig().frames)
     args = ap.parse_args()
     base = SynthConfig(videos_per_category=1, n_bad=0, frames=args.frames, progress=False)
@@ -46,7 +48,9 @@ def main() -> None:
         ("192 px, 2x2 anti-aliasing", replace(base, supersample=2)),
         ("192 px, png images", replace(base, image_format="png")),
     ]
-    print(f"{args.videos} videos x {args.frames} frames per setting (one per category: {', '.join(CATEGORIES[:args.videos])})")
+    print(
+        f"{args.videos} videos x {args.frames} frames per setting (one per category: {', '.join(CATEGORIES[: args.videos])})"
+    )
     print(f"{'setting':28s} {'wall s/video':>12s} {'cpu s/video':>12s} {'x default':>10s} {'MB/video':>9s}")
     ref = None
     for name, cfg in rows:
@@ -54,7 +58,9 @@ def main() -> None:
         ref = ref or cpu
         print(f"{name:28s} {wall:12.2f} {cpu:12.2f} {cpu / ref:10.2f} {mb:9.2f}")
     n_demo = 100
-    print(f"\nestimate for a {n_demo}-video world at the default on 2 workers: {n_demo * ref / 2:.0f} s of CPU per core")
+    print(
+        f"\nestimate for a {n_demo}-video world at the default on 2 workers: {n_demo * ref / 2:.0f} s of CPU per core"
+    )
 
 
 if __name__ == "__main__":

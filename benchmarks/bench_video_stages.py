@@ -68,19 +68,32 @@ def worker(root: str, videos: list[str], variant: str, threads: int, image_size:
         # embedding_source="projection": dense maps and embedding from one network pass
         from every9d.features.embedding import pool_from_projection
 
-        timed("shared_pass", lambda: pool_from_projection(
-            project_features(seq, recon, mesh, cfg, extractor=ext, with_global=True)[1], cfg))
+        timed(
+            "shared_pass",
+            lambda: pool_from_projection(
+                project_features(seq, recon, mesh, cfg, extractor=ext, with_global=True)[1], cfg
+            ),
+        )
         # the network alone on the 32 projection crops' size, for the "~1 s per 32 frames" target
         import numpy as np
 
         S = ext.input_size(image_size, image_size)[0]
         x = np.random.default_rng(0).integers(0, 255, (32, S, S, 3), dtype=np.uint8)
         timed("dense_32_frames", lambda: ext.dense(x))
-        row.update(vertices=int(surf.n_vertices), views=int(surf.features.shape[1]), dim=int(surf.feature_dim),
-                   observed=float(surf.meta["observed_fraction"]), cameras=len(recon.cameras))
+        row.update(
+            vertices=int(surf.n_vertices),
+            views=int(surf.features.shape[1]),
+            dim=int(surf.feature_dim),
+            observed=float(surf.meta["observed_fraction"]),
+            cameras=len(recon.cameras),
+        )
         rows.append(row)
-    return {"variant": variant, "load_s": load_s, "rows": rows,
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    return {
+        "variant": variant,
+        "load_s": load_s,
+        "rows": rows,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
 
 
 def main() -> None:
@@ -105,8 +118,10 @@ def main() -> None:
     cats = ("mug", "chair", "car automobile", "shoe", "bottle", "laptop computer")[: max(1, args.videos)]
     t = time.perf_counter()
     if args.world is None:
-        ids = generate_world(root, SynthConfig(categories=cats, videos_per_category=1, frames=32, size=args.size,
-                                               n_bad=0, progress=False))
+        ids = generate_world(
+            root,
+            SynthConfig(categories=cats, videos_per_category=1, frames=32, size=args.size, n_bad=0, progress=False),
+        )
     else:
         from every9d.data.loaders import list_sequences
 
@@ -117,8 +132,18 @@ def main() -> None:
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads), "MKL_NUM_THREADS": str(args.threads)}
     results = []
     for variant in args.variants.split(","):
-        cmd = [sys.executable, __file__, "--threads", str(args.threads), "--image-size", str(args.image_size),
-               "--worker", str(root), ",".join(ids), variant]
+        cmd = [
+            sys.executable,
+            __file__,
+            "--threads",
+            str(args.threads),
+            "--image-size",
+            str(args.image_size),
+            "--worker",
+            str(root),
+            ",".join(ids),
+            variant,
+        ]
         out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
         results.append(json.loads(out.stdout.strip().splitlines()[-1]))
 
@@ -126,21 +151,32 @@ def main() -> None:
     base = results[0]
     mean = lambda res, k: sum(r[k] for r in res["rows"]) / len(res["rows"])
     print(f"\nseconds per video (mean of {len(ids)}), {args.threads} threads, network input {args.image_size} px")
-    print(f"{'variant':12s}" + "".join(f"{s:>17s}" for s in stages) + f"{'feat total':>12s}{'x base':>8s}{'peak RSS MB':>13s}")
+    print(
+        f"{'variant':12s}"
+        + "".join(f"{s:>17s}" for s in stages)
+        + f"{'feat total':>12s}{'x base':>8s}{'peak RSS MB':>13s}"
+    )
     for res in results:
         tot = mean(res, "project_features") + mean(res, "video_embedding")
         btot = mean(base, "project_features") + mean(base, "video_embedding")
-        print(f"{res['variant']:12s}" + "".join(f"{mean(res, s):17.3f}" for s in stages)
-              + f"{tot:12.3f}{tot / btot:8.1f}{res['peak_rss_mb']:13.0f}")
+        print(
+            f"{res['variant']:12s}"
+            + "".join(f"{mean(res, s):17.3f}" for s in stages)
+            + f"{tot:12.3f}{tot / btot:8.1f}{res['peak_rss_mb']:13.0f}"
+        )
     print("\nCPU seconds per video (all threads; robust to other load on the machine):")
     for res in results:
         print(f"{res['variant']:12s}" + "".join(f"{mean(res, s + '_cpu'):17.3f}" for s in stages))
     print("\nPython/numpy peak (tracemalloc, MB, max over videos):")
     for res in results:
-        print(f"{res['variant']:12s}" + "".join(f"{max(r[s + '_py_peak_mb'] for r in res['rows']):17.1f}" for s in stages))
+        print(
+            f"{res['variant']:12s}" + "".join(f"{max(r[s + '_py_peak_mb'] for r in res['rows']):17.1f}" for s in stages)
+        )
     r0 = results[-1]["rows"][0]
-    print(f"\nsurface: {r0['vertices']} vertices, K={r0['views']} views, D={r0['dim']}, "
-          f"{r0['observed']:.0%} observed, {r0['cameras']} cameras; backend load {results[-1]['load_s']:.2f} s")
+    print(
+        f"\nsurface: {r0['vertices']} vertices, K={r0['views']} views, D={r0['dim']}, "
+        f"{r0['observed']:.0%} observed, {r0['cameras']} cameras; backend load {results[-1]['load_s']:.2f} s"
+    )
     if tmp is not None:
         tmp.cleanup()
 

@@ -56,8 +56,14 @@ PERTURBATIONS = ("blur", "exposure", "jpeg", "mask")
 
 def perturb_params(rng: np.random.Generator, kinds=PERTURBATIONS) -> dict:
     """One video's perturbation; draws are made for every kind (so a subset changes nothing else)."""
-    p = {"blur": float(rng.uniform(0.0, 1.2)), "gain": float(rng.uniform(0.7, 1.35)), "gamma": float(rng.uniform(0.8, 1.25)),
-         "jpeg": int(rng.integers(60, 91)), "mask_grow": int(rng.integers(-2, 3)), "mask": "mask" in kinds}
+    p = {
+        "blur": float(rng.uniform(0.0, 1.2)),
+        "gain": float(rng.uniform(0.7, 1.35)),
+        "gamma": float(rng.uniform(0.8, 1.25)),
+        "jpeg": int(rng.integers(60, 91)),
+        "mask_grow": int(rng.integers(-2, 3)),
+        "mask": "mask" in kinds,
+    }
     if "blur" not in kinds:
         p["blur"] = 0.0
     if "exposure" not in kinds:
@@ -118,8 +124,20 @@ def make(args):
             shutil.rmtree(d)
     cats = [c for c in CATEGORIES if c in args.only] if args.only else CATEGORIES[: args.categories]
     if not (src / "world.json").exists():
-        generate_world(src, SynthConfig(categories=cats, videos_per_category=args.videos, frames=args.frames, size=args.size,
-                                        seed=args.seed, n_bad=0, workers=args.workers, progress=False, overwrite=True))
+        generate_world(
+            src,
+            SynthConfig(
+                categories=cats,
+                videos_per_category=args.videos,
+                frames=args.frames,
+                size=args.size,
+                seed=args.seed,
+                n_bad=0,
+                workers=args.workers,
+                progress=False,
+                overwrite=True,
+            ),
+        )
     rng = np.random.default_rng([args.seed, 0x4E1D])
     frame_anns: dict[str, list] = {}
     seq_anns: dict[str, list] = {}
@@ -143,24 +161,62 @@ def make(args):
             cam = seq.cameras[i]
             p3d = camera_to_pytorch3d(cam, "ndc_isotropic")
             H, W = img.shape[:2]
-            frame_anns.setdefault(folder, []).append({
-                "sequence_name": name, "frame_number": fn, "frame_timestamp": i / 10.0,
-                "image": {"path": f"{rel}/images/frame{fn:06d}.jpg", "size": [H, W]},
-                "depth": {"path": f"{rel}/depths/frame{fn:06d}.jpg.geometric.png", "scale_adjustment": 1.0, "mask_path": None},
-                "mask": {"path": f"{rel}/masks/frame{fn:06d}.png", "mass": float(m.sum())},
-                "viewpoint": {"R": p3d["R"].tolist(), "T": p3d["T"].tolist(), "focal_length": p3d["focal_length"].tolist(),
-                              "principal_point": p3d["principal_point"].tolist(), "intrinsics_format": "ndc_isotropic"},
-                "meta": {},
-            })
+            frame_anns.setdefault(folder, []).append(
+                {
+                    "sequence_name": name,
+                    "frame_number": fn,
+                    "frame_timestamp": i / 10.0,
+                    "image": {"path": f"{rel}/images/frame{fn:06d}.jpg", "size": [H, W]},
+                    "depth": {
+                        "path": f"{rel}/depths/frame{fn:06d}.jpg.geometric.png",
+                        "scale_adjustment": 1.0,
+                        "mask_path": None,
+                    },
+                    "mask": {"path": f"{rel}/masks/frame{fn:06d}.png", "mass": float(m.sum())},
+                    "viewpoint": {
+                        "R": p3d["R"].tolist(),
+                        "T": p3d["T"].tolist(),
+                        "focal_length": p3d["focal_length"].tolist(),
+                        "principal_point": p3d["principal_point"].tolist(),
+                        "intrinsics_format": "ndc_isotropic",
+                    },
+                    "meta": {},
+                }
+            )
             pose = seq.gt.pose_in(cam)
-            gt_lines.append(json.dumps({"image_id": f"{rel}/{fn}", "category": seq.category, "R": pose.R.tolist(),
-                                        "t": pose.t.tolist(), "extent": pose.extent.tolist()}))
-        seq_anns.setdefault(folder, []).append({"sequence_name": name, "category": folder,
-                                                "video": {"path": f"{rel}/video.mp4", "length": len(seq) / 10.0},
-                                                "point_cloud": None, "viewpoint_quality_score": 1.0})
+            gt_lines.append(
+                json.dumps(
+                    {
+                        "image_id": f"{rel}/{fn}",
+                        "category": seq.category,
+                        "R": pose.R.tolist(),
+                        "t": pose.t.tolist(),
+                        "extent": pose.extent.tolist(),
+                    }
+                )
+            )
+        seq_anns.setdefault(folder, []).append(
+            {
+                "sequence_name": name,
+                "category": folder,
+                "video": {"path": f"{rel}/video.mp4", "length": len(seq) / 10.0},
+                "point_cloud": None,
+                "viewpoint_quality_score": 1.0,
+            }
+        )
         W_ = seq.gt.world_from_obj
-        ann_lines.append(json.dumps({"video_id": rel, "R": W_.R.tolist(), "t": W_.t.tolist(),
-                                     "extent": np.asarray(seq.gt.extent).tolist(), "category": seq.category, "perturbation": p}))
+        ann_lines.append(
+            json.dumps(
+                {
+                    "video_id": rel,
+                    "R": W_.R.tolist(),
+                    "t": W_.t.tolist(),
+                    "extent": np.asarray(seq.gt.extent).tolist(),
+                    "category": seq.category,
+                    "perturbation": p,
+                }
+            )
+        )
     for folder in frame_anns:
         with gzip.open(data / folder / "frame_annotations.jgz", "wb") as f:
             f.write(json.dumps(frame_anns[folder]).encode())
@@ -171,7 +227,9 @@ def make(args):
     (gt_dir / "annotations.jsonl").write_text("\n".join(ann_lines) + "\n")
     if not args.keep_source:
         shutil.rmtree(src)
-    print(f"held-out world: {len(ann_lines)} videos of {len(frame_anns)} categories in {data} (ground truth in {gt_dir})")
+    print(
+        f"held-out world: {len(ann_lines)} videos of {len(frame_anns)} categories in {data} (ground truth in {gt_dir})"
+    )
 
 
 def every9d(*argv, capture: bool = False) -> str:
@@ -190,22 +248,37 @@ def run_variant(out: Path, name: str, cluster_args: list[str], workers: int, con
     every9d("reconstruct", ws, "--workers", workers)
     every9d("cluster", ws, *cluster_args)
     refs = json.loads(every9d("references", ws, "--json"))
-    gt = {json.loads(l)["video_id"]: json.loads(l) for l in (out / "gt" / "annotations.jsonl").read_text().splitlines() if l}
+    gt = {
+        json.loads(l)["video_id"]: json.loads(l)
+        for l in (out / "gt" / "annotations.jsonl").read_text().splitlines()
+        if l
+    }
     ann = out / "runs" / f"{name}-refs.jsonl"
-    ann.write_text("".join(json.dumps({k: gt[r["video_id"]][k] for k in ("video_id", "R", "t", "extent")}) + "\n" for r in refs))
+    ann.write_text(
+        "".join(json.dumps({k: gt[r["video_id"]][k] for k in ("video_id", "R", "t", "extent")}) + "\n" for r in refs)
+    )
     every9d("annotate", ws, "--from-file", ann)
     every9d("align", ws, "--workers", workers)
     queue = json.loads(every9d("queue", ws, "--json"))
     dec = out / "runs" / f"{name}-decisions.jsonl"
-    dec.write_text("".join(json.dumps({"video_id": q["video_id"], "decision": "accept"}) + "\n" for q in queue if q["ok"]))
+    dec.write_text(
+        "".join(json.dumps({"video_id": q["video_id"], "decision": "accept"}) + "\n" for q in queue if q["ok"])
+    )
     every9d("verify", ws, "--from-file", dec)
     every9d("export", ws, "--out", out / "runs" / f"{name}-export")
     # the poses cover the frames the reconstruction used (n_frames of the config): evaluate those,
     # as the demo does; a video without a pose counts wrong on all of them
     gt_used = out / "runs" / f"{name}-gt.jsonl"
     gt_used.write_text("".join(l + "\n" for l in reconstructed_gt(ws, out / "gt" / "gt.jsonl")))
-    every9d("eval", "--gt", gt_used, "--pred", out / "runs" / f"{name}-export" / "poses.jsonl",
-            "--out", out / "runs" / f"{name}-eval.json")
+    every9d(
+        "eval",
+        "--gt",
+        gt_used,
+        "--pred",
+        out / "runs" / f"{name}-export" / "poses.jsonl",
+        "--out",
+        out / "runs" / f"{name}-eval.json",
+    )
     return json.loads((out / "runs" / f"{name}-eval.json").read_text())
 
 
@@ -230,8 +303,10 @@ def run(args):
     config.write_text(json.dumps(DEMO_PIPELINE_CONFIG, indent=1))
     k = len([d for d in (out / "data").iterdir() if d.is_dir()])
     artifacts = out / "runs" / "artifacts"
-    rows = {"gt_category_random": ["--grouping", "category", "--reference", "random"],
-            "clustering_medoid": ["--k", str(k)]}
+    rows = {
+        "gt_category_random": ["--grouping", "category", "--reference", "random"],
+        "clustering_medoid": ["--k", str(k)],
+    }
     if args.reconstruct_only:
         ws = out / "runs" / "reconstructed"
         every9d("init", ws, "--data", out / "data", "--format", "co3d", "--config", config, "--artifacts", artifacts)
@@ -243,8 +318,11 @@ def run(args):
         r = run_variant(out, name, cargs, args.workers, config, artifacts)
         o = r.get("overall", r)
         report[name] = o
-        print(f"{name:20s} Acc@30 sym {100 * o['acc30_sym']:.1f}%  Acc@30 {100 * o['acc30']:.1f}%  "
-              f"({o['n_images']} frames, {o['n_missing']} without a pose)", flush=True)
+        print(
+            f"{name:20s} Acc@30 sym {100 * o['acc30_sym']:.1f}%  Acc@30 {100 * o['acc30']:.1f}%  "
+            f"({o['n_images']} frames, {o['n_missing']} without a pose)",
+            flush=True,
+        )
     (out / "runs" / "heldout_report.json").write_text(json.dumps(report, indent=1))
 
 
@@ -260,8 +338,13 @@ def main():
     m.add_argument("--size", type=int, default=144)
     m.add_argument("--workers", type=int, default=2)
     m.add_argument("--keep-source", action="store_true", help="keep the synthetic source world (it holds ground truth)")
-    m.add_argument("--perturb", nargs="*", default=list(PERTURBATIONS), choices=PERTURBATIONS,
-                   help="perturbations to apply (default all; none: clean frames in the CO3D layout)")
+    m.add_argument(
+        "--perturb",
+        nargs="*",
+        default=list(PERTURBATIONS),
+        choices=PERTURBATIONS,
+        help="perturbations to apply (default all; none: clean frames in the CO3D layout)",
+    )
     m.add_argument("--only", nargs="*", default=[], help="these categories only (diagnosis)")
     r = sub.add_parser("run")
     r.add_argument("out")

@@ -44,7 +44,9 @@ def look_at(eye, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray
     return R, -R @ eye
 
 
-def orbit_cameras(n: int, radius: float = 1.6, height: float = 0.5, phase: float = 0.0) -> list[tuple[np.ndarray, np.ndarray]]:
+def orbit_cameras(
+    n: int, radius: float = 1.6, height: float = 0.5, phase: float = 0.0
+) -> list[tuple[np.ndarray, np.ndarray]]:
     angles = phase + np.linspace(0, 1.2, n)
     return [look_at((radius * np.cos(a), radius * np.sin(a), height)) for a in angles]
 
@@ -53,7 +55,11 @@ def to_pytorch3d(R_cv, t_cv, K, width, height, intrinsics_format="ndc_isotropic"
     """PyTorch3D R, T, focal_length, principal_point of an OpenCV camera (see the module docstring)."""
     R = R_cv.T @ F
     T = F @ t_cv
-    s = np.full(2, min(width, height) / 2.0) if intrinsics_format == "ndc_isotropic" else np.array([width / 2.0, height / 2.0])
+    s = (
+        np.full(2, min(width, height) / 2.0)
+        if intrinsics_format == "ndc_isotropic"
+        else np.array([width / 2.0, height / 2.0])
+    )
     # u = W/2 - (f_x X_p/Z + p_x) s_x with X_p = -X_cv  =>  f_x = fx_px / s_x, p_x = (W/2 - cx) / s_x
     focal = np.array([K[0, 0], K[1, 1]]) / s
     pp = (np.array([width / 2.0, height / 2.0]) - K[:2, 2]) / s
@@ -120,8 +126,18 @@ def write_ply(path: Path, points: np.ndarray, colors: np.ndarray, binary: bool =
                 f.write(("%.7g %.7g %.7g %d %d %d\n" % (*p, *c)).encode("ascii"))
 
 
-def write_video(path: Path, frames: list[np.ndarray], fps=10, codec: str = "libx264", lossless: bool = False, gop: int = 4,
-                pts=None, time_base=None, rotation: int | None = None, bframes: int | None = None) -> None:
+def write_video(
+    path: Path,
+    frames: list[np.ndarray],
+    fps=10,
+    codec: str = "libx264",
+    lossless: bool = False,
+    gop: int = 4,
+    pts=None,
+    time_base=None,
+    rotation: int | None = None,
+    bframes: int | None = None,
+) -> None:
     """Encode RGB frames with PyAV; lossless=True uses FFV1 with an RGB pixel format (for masks).
 
     `pts` (with `time_base`, a Fraction) gives each frame its own timestamp (variable frame rate);
@@ -226,28 +242,45 @@ def write_co3d(root: Path, n_frames: int = 5, spec=None) -> dict[str, FixtureSeq
                 fs.masks.append(m)
                 fs.depths.append(stored.astype(np.float32) * np.float32(scale_adj))
                 fs.frame_numbers.append(fn)
-                frame_anns.append({
-                    "sequence_name": name,
-                    "frame_number": fn,
-                    "frame_timestamp": k / 10.0,
-                    "image": {"path": f"{rel}/images/frame{fn:06d}.jpg", "size": [H, W]},
-                    "depth": {"path": f"{rel}/depths/frame{fn:06d}.jpg.geometric.png", "scale_adjustment": scale_adj,
-                              "mask_path": f"{rel}/depth_masks/frame{fn:06d}.png"},
-                    "mask": {"path": f"{rel}/masks/frame{fn:06d}.png", "mass": float(m.sum()) / 255.0},
-                    "viewpoint": {"R": p3d["R"].tolist(), "T": p3d["T"].tolist(), "focal_length": p3d["focal_length"].tolist(),
-                                  "principal_point": p3d["principal_point"].tolist(), "intrinsics_format": fmt},
-                    "meta": {},
-                })
+                frame_anns.append(
+                    {
+                        "sequence_name": name,
+                        "frame_number": fn,
+                        "frame_timestamp": k / 10.0,
+                        "image": {"path": f"{rel}/images/frame{fn:06d}.jpg", "size": [H, W]},
+                        "depth": {
+                            "path": f"{rel}/depths/frame{fn:06d}.jpg.geometric.png",
+                            "scale_adjustment": scale_adj,
+                            "mask_path": f"{rel}/depth_masks/frame{fn:06d}.png",
+                        },
+                        "mask": {"path": f"{rel}/masks/frame{fn:06d}.png", "mass": float(m.sum()) / 255.0},
+                        "viewpoint": {
+                            "R": p3d["R"].tolist(),
+                            "T": p3d["T"].tolist(),
+                            "focal_length": p3d["focal_length"].tolist(),
+                            "principal_point": p3d["principal_point"].tolist(),
+                            "intrinsics_format": fmt,
+                        },
+                        "meta": {},
+                    }
+                )
             pts = np.vstack([DOT_WORLD, np.random.default_rng(si).normal(size=(20, 3)) * 0.2]).astype(np.float32)
             cols = np.random.default_rng(si + 7).integers(0, 256, (len(pts), 3))
             write_ply(sdir / "pointcloud.ply", pts, cols, binary=True)
             fs.points = pts.astype(np.float64)
-            seq_anns.append({
-                "sequence_name": name, "category": category,
-                "video": {"path": f"{category}/{name}/video.mp4", "length": 1.0},
-                "point_cloud": {"path": f"{category}/{name}/pointcloud.ply", "quality_score": 1.5, "n_points": len(pts)},
-                "viewpoint_quality_score": 2.5,
-            })
+            seq_anns.append(
+                {
+                    "sequence_name": name,
+                    "category": category,
+                    "video": {"path": f"{category}/{name}/video.mp4", "length": 1.0},
+                    "point_cloud": {
+                        "path": f"{category}/{name}/pointcloud.ply",
+                        "quality_score": 1.5,
+                        "n_points": len(pts),
+                    },
+                    "viewpoint_quality_score": 2.5,
+                }
+            )
             out[fs.video_id] = fs
         _jgz(cat_dir / "frame_annotations.jgz", frame_anns)
         _jgz(cat_dir / "sequence_annotations.jgz", seq_anns)
@@ -258,17 +291,43 @@ def write_co3d(root: Path, n_frames: int = 5, spec=None) -> dict[str, FixtureSeq
 # uCO3D
 
 FRAME_COLUMNS = [
-    "sequence_name TEXT", "frame_number INTEGER", "frame_timestamp FLOAT", "_image_path TEXT", "_image_size BLOB",
-    "_depth_path TEXT", "_depth_scale_adjustment FLOAT", "_depth_mask_path TEXT", "_mask_path TEXT", "_mask_mass FLOAT",
-    "_mask_bounding_box_xywh BLOB", "_viewpoint_R BLOB", "_viewpoint_T BLOB", "_viewpoint_focal_length BLOB",
-    "_viewpoint_principal_point BLOB", "_viewpoint_colmap_distortion_coeffs BLOB", "_viewpoint_intrinsics_format TEXT",
+    "sequence_name TEXT",
+    "frame_number INTEGER",
+    "frame_timestamp FLOAT",
+    "_image_path TEXT",
+    "_image_size BLOB",
+    "_depth_path TEXT",
+    "_depth_scale_adjustment FLOAT",
+    "_depth_mask_path TEXT",
+    "_mask_path TEXT",
+    "_mask_mass FLOAT",
+    "_mask_bounding_box_xywh BLOB",
+    "_viewpoint_R BLOB",
+    "_viewpoint_T BLOB",
+    "_viewpoint_focal_length BLOB",
+    "_viewpoint_principal_point BLOB",
+    "_viewpoint_colmap_distortion_coeffs BLOB",
+    "_viewpoint_intrinsics_format TEXT",
 ]
 SEQUENCE_COLUMNS = [
-    "sequence_name TEXT", "category TEXT", "super_category TEXT", "_video_path TEXT", "_video_length FLOAT",
-    "_mask_video_path TEXT", "_mask_video_length FLOAT", "_depth_video_path TEXT", "_depth_video_length FLOAT",
-    "_sparse_point_cloud_path TEXT", "_sparse_point_cloud_n_points INTEGER", "_point_cloud_path TEXT",
-    "_point_cloud_n_points INTEGER", "_segmented_point_cloud_path TEXT", "_segmented_point_cloud_n_points INTEGER",
-    "_alignment_R BLOB", "_alignment_T BLOB", "_alignment_scale FLOAT",
+    "sequence_name TEXT",
+    "category TEXT",
+    "super_category TEXT",
+    "_video_path TEXT",
+    "_video_length FLOAT",
+    "_mask_video_path TEXT",
+    "_mask_video_length FLOAT",
+    "_depth_video_path TEXT",
+    "_depth_video_length FLOAT",
+    "_sparse_point_cloud_path TEXT",
+    "_sparse_point_cloud_n_points INTEGER",
+    "_point_cloud_path TEXT",
+    "_point_cloud_n_points INTEGER",
+    "_segmented_point_cloud_path TEXT",
+    "_segmented_point_cloud_n_points INTEGER",
+    "_alignment_R BLOB",
+    "_alignment_T BLOB",
+    "_alignment_scale FLOAT",
 ]
 
 
@@ -307,9 +366,17 @@ class UCO3DFixture(FixtureSequence):
     align_s: float = 1.0
 
 
-def write_uco3d(root: Path, names=(("teddy_bear", "toy", "1-234-567"), ("car_(automobile)", "vehicle", "9-876-543")),
-                n_video: int = 12, positions=(0, 3, 6, 8, 11), fps: int = 10, distortion=None,
-                size: tuple[int, int] = (W, H), K=None, dot=DOT_WORLD) -> dict[str, UCO3DFixture]:
+def write_uco3d(
+    root: Path,
+    names=(("teddy_bear", "toy", "1-234-567"), ("car_(automobile)", "vehicle", "9-876-543")),
+    n_video: int = 12,
+    positions=(0, 3, 6, 8, 11),
+    fps: int = 10,
+    distortion=None,
+    size: tuple[int, int] = (W, H),
+    K=None,
+    dot=DOT_WORLD,
+) -> dict[str, UCO3DFixture]:
     """A uCO3D tree: metadata.sqlite, per-sequence rgb_video.mp4 / mask_video.mkv / depth_maps.h5 / plys.
     Only the video frames at `positions` are annotated; the others show a dot elsewhere.
 
@@ -354,10 +421,25 @@ def write_uco3d(root: Path, names=(("teddy_bear", "toy", "1-234-567"), ("car_(au
                 fs.frame_numbers.append(k)
                 con.execute(
                     f"INSERT INTO frame_annots VALUES ({', '.join('?' * len(FRAME_COLUMNS))})",
-                    (name, k, pos / fps, f"{rel}/frames/frame{k + 1:06d}.jpg", pack([h_img, w_img], "i"),
-                     f"{rel}/depths/frame{k + 1:06d}.png", adj, None, f"{rel}/masks/frame{k + 1:06d}.png", float(m.sum()) / 255,
-                     pack([10, 10, 20, 20]), pack(p3d["R"]), pack(p3d["T"]), pack(p3d["focal_length"]),
-                     pack(p3d["principal_point"]), pack(dist), "ndc_isotropic"),
+                    (
+                        name,
+                        k,
+                        pos / fps,
+                        f"{rel}/frames/frame{k + 1:06d}.jpg",
+                        pack([h_img, w_img], "i"),
+                        f"{rel}/depths/frame{k + 1:06d}.png",
+                        adj,
+                        None,
+                        f"{rel}/masks/frame{k + 1:06d}.png",
+                        float(m.sum()) / 255,
+                        pack([10, 10, 20, 20]),
+                        pack(p3d["R"]),
+                        pack(p3d["T"]),
+                        pack(p3d["focal_length"]),
+                        pack(p3d["principal_point"]),
+                        pack(dist),
+                        "ndc_isotropic",
+                    ),
                 )
         fs.video_frames = video
         fs.annotated_positions = list(positions)
@@ -371,9 +453,26 @@ def write_uco3d(root: Path, names=(("teddy_bear", "toy", "1-234-567"), ("car_(au
         fs.points = pts.astype(np.float64)
         con.execute(
             f"INSERT INTO sequence_annots VALUES ({', '.join('?' * len(SEQUENCE_COLUMNS))})",
-            (name, category, super_category, f"{rel}/rgb_video.mp4", n_video / fps, f"{rel}/mask_video.mkv", n_video / fps,
-             f"{rel}/depth_maps.h5", n_video / fps, f"{rel}/sparse_point_cloud.ply", 3, f"{rel}/point_cloud.ply", len(pts),
-             f"{rel}/segmented_point_cloud.ply", 5, pack(fs.align_R), pack(fs.align_T), fs.align_s),
+            (
+                name,
+                category,
+                super_category,
+                f"{rel}/rgb_video.mp4",
+                n_video / fps,
+                f"{rel}/mask_video.mkv",
+                n_video / fps,
+                f"{rel}/depth_maps.h5",
+                n_video / fps,
+                f"{rel}/sparse_point_cloud.ply",
+                3,
+                f"{rel}/point_cloud.ply",
+                len(pts),
+                f"{rel}/segmented_point_cloud.ply",
+                5,
+                pack(fs.align_R),
+                pack(fs.align_T),
+                fs.align_s,
+            ),
         )
         out[fs.video_id] = fs
     con.commit()

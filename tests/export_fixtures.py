@@ -28,9 +28,20 @@ RECON_SCALE = 0.4  # reconstruction units per metre: dataset units per reconstru
 def make_world(root: Path) -> list[str]:
     from every9d.data.synthetic import SynthConfig, generate_world
 
-    return generate_world(root, SynthConfig(categories=CATS, videos_per_category=VIDEOS_PER_CATEGORY, frames=FRAMES,
-                                            size=64, n_bad=0, clutter=False, shadows=False, overwrite=True,
-                                            progress=False))
+    return generate_world(
+        root,
+        SynthConfig(
+            categories=CATS,
+            videos_per_category=VIDEOS_PER_CATEGORY,
+            frames=FRAMES,
+            size=64,
+            n_bad=0,
+            clutter=False,
+            shadows=False,
+            overwrite=True,
+            progress=False,
+        ),
+    )
 
 
 def world_from_data(video_id: str) -> Similarity:
@@ -41,8 +52,9 @@ def world_from_data(video_id: str) -> Similarity:
 
 
 def gt_input(root: Path, video_ids=None, reconstruction_world: bool = True):
-    return ground_truth_input(root, video_ids=video_ids,
-                              world_from_data=world_from_data if reconstruction_world else None)
+    return ground_truth_input(
+        root, video_ids=video_ids, world_from_data=world_from_data if reconstruction_world else None
+    )
 
 
 def world_gt(root: Path) -> dict[str, dict]:

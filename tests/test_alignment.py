@@ -4,12 +4,13 @@ known similarities on synthetic featured surfaces, ablations that must fail, fai
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from every9d.alignment import AlignConfig, align, align_many
-from every9d.alignment.confidence import fit_logistic, confidence_from_features
+from every9d.alignment.confidence import confidence_from_features, fit_logistic
 from every9d.alignment.correspondences import correspondences, cycle_weights
-from every9d.alignment.distances import DistanceField, Objective, fit_basis, subsample_views, set_distance
+from every9d.alignment.distances import DistanceField, Objective, fit_basis, set_distance, subsample_views
 from every9d.alignment.ransac import axis_hypotheses, distinct_top, umeyama_batch
 from every9d.alignment.refine import refine
 from every9d.alignment.synthetic import make_instance, true_ref_from_src
@@ -82,7 +83,13 @@ def test_set_distance_matches_bruteforce_formula(seed):
     fa, fb = rng.normal(size=(Va, K, D)), rng.normal(size=(Vb, K, D))
     va, vb = rng.random((Va, K)) < 0.7, rng.random((Vb, K)) < 0.7
     va[0] = False  # an unobserved vertex
-    got = set_distance(torch.tensor(fa, dtype=torch.float32), torch.tensor(va), torch.tensor(fb, dtype=torch.float32), torch.tensor(vb), chunk_rows=2).numpy()
+    got = set_distance(
+        torch.tensor(fa, dtype=torch.float32),
+        torch.tensor(va),
+        torch.tensor(fb, dtype=torch.float32),
+        torch.tensor(vb),
+        chunk_rows=2,
+    ).numpy()
     for i in range(Va):
         for j in range(Vb):
             A, B = fa[i][va[i]], fb[j][vb[j]]
@@ -130,7 +137,11 @@ def test_distance_field_is_within_node_spacing_of_exact():
 def _toy_objective(rng, n=80, noise=0.0):
     x = torch.tensor(rng.uniform(-0.4, 0.4, size=(n, 3)), dtype=torch.float32)
     R = torch.tensor(random_rotations(1, rng)[0], dtype=torch.float32)
-    y = 1.3 * x @ R.T + torch.tensor([0.1, -0.2, 0.05]) + noise * torch.randn(n, 3, generator=torch.Generator().manual_seed(0))
+    y = (
+        1.3 * x @ R.T
+        + torch.tensor([0.1, -0.2, 0.05])
+        + noise * torch.randn(n, 3, generator=torch.Generator().manual_seed(0))
+    )
     idx = torch.arange(n)
     w = torch.ones(n)
     obj = Objective(x, y, idx, idx, w, w, w, w, 0.2, DistanceField(x), DistanceField(y))
@@ -272,7 +283,9 @@ def _surface(vertices, features=None, valid=None, vid="s"):
     V = len(vertices)
     f = np.ones((V, 2, 4), np.float32) if features is None else features
     v = np.ones((V, 2), bool) if valid is None else valid
-    return FeaturedSurface(vid, np.asarray(vertices, np.float32), np.zeros((0, 3), np.int64), f, v, np.zeros((0, 3), np.float32))
+    return FeaturedSurface(
+        vid, np.asarray(vertices, np.float32), np.zeros((0, 3), np.int64), f, v, np.zeros((0, 3), np.float32)
+    )
 
 
 def test_failure_modes_are_reported_not_raised():
@@ -325,7 +338,12 @@ def test_alignment_is_deterministic_for_a_seed():
     a2 = align(src.surface, ref.surface, AlignConfig(seed=3, **FAST))
     np.testing.assert_array_equal(a1.ref_from_src.matrix, a2.ref_from_src.matrix)
     d = a1.to_dict()
-    assert d["ok"] and Similarity.from_dict(d["ref_from_src"]).name == a1.ref_from_src.name == f"world:{ref.surface.video_id}_from_world:{src.surface.video_id}"
+    assert (
+        d["ok"]
+        and Similarity.from_dict(d["ref_from_src"]).name
+        == a1.ref_from_src.name
+        == f"world:{ref.surface.video_id}_from_world:{src.surface.video_id}"
+    )
 
 
 def test_surfaces_reduced_by_a_per_video_pca_are_mapped_back_before_aligning():
@@ -338,8 +356,15 @@ def test_surfaces_reduced_by_a_per_video_pca_are_mapped_back_before_aligning():
     basis = np.linalg.svd(obs - mean, full_matrices=False)[2][:24]  # (d, D), as features.projection stores it
     reduced = np.zeros(s.features.shape[:2] + (24,), np.float32)
     reduced[s.valid] = (obs - mean) @ basis.T
-    video_pca = FeaturedSurface(s.video_id, s.vertices, s.faces, reduced, s.valid, s.object_points,
-                                {"pca_mode": "video", "pca_mean": mean.tolist(), "pca_basis": basis.tolist()})
+    video_pca = FeaturedSurface(
+        s.video_id,
+        s.vertices,
+        s.faces,
+        reduced,
+        s.valid,
+        s.object_points,
+        {"pca_mode": "video", "pca_mean": mean.tolist(), "pca_basis": basis.tolist()},
+    )
     a = align(video_pca, ref.surface, AlignConfig(**FAST))
     assert a.ok, a.reason
     assert rot_err_deg(a, gt) < 5

@@ -18,6 +18,7 @@ def test_cache_hits_and_recomputes_on_config_change(tmp_path):
         def f():
             calls.append(v)
             return np.arange(v)
+
         return f
 
     save = lambda x, p: np.save(p, x)

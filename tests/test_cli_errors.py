@@ -2,14 +2,11 @@
 already saved is lost. The commands run as a user runs them: `python -m every9d.cli.app ...`."""
 
 import contextlib
-import errno
 import sqlite3
 import subprocess
 import sys
 
 import pytest
-
-from every9d.errors import InputError
 
 TINY = {
     "reconstruction": {"n_frames": 6, "max_points": 1500},
@@ -20,7 +17,9 @@ TINY = {
 
 
 def cli(*args):
-    r = subprocess.run([sys.executable, "-m", "every9d.cli.app", *map(str, args)], capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "every9d.cli.app", *map(str, args)], capture_output=True, text=True, timeout=300
+    )
     return r.returncode, r.stdout, r.stderr
 
 
@@ -37,11 +36,29 @@ def assert_one_line_error(code, err, *needles):
 def done(tmp_path_factory):
     """A workspace after one simulated iteration with accepted videos."""
     from every9d.data.synthetic import SynthConfig, generate_world
-    from every9d.pipeline import init_workspace, run_align, run_cluster, run_reconstruct, simulate_annotations, simulate_verification
+    from every9d.pipeline import (
+        init_workspace,
+        run_align,
+        run_cluster,
+        run_reconstruct,
+        simulate_annotations,
+        simulate_verification,
+    )
 
     root = tmp_path_factory.mktemp("cli")
-    generate_world(root / "world", SynthConfig(categories=("bowl",), videos_per_category=3, frames=6, size=48, n_bad=0,
-                                               clutter=False, shadows=False, progress=False))
+    generate_world(
+        root / "world",
+        SynthConfig(
+            categories=("bowl",),
+            videos_per_category=3,
+            frames=6,
+            size=48,
+            n_bad=0,
+            clutter=False,
+            shadows=False,
+            progress=False,
+        ),
+    )
     ws, _, _ = init_workspace(root / "ws", root / "world", "synth", TINY)
     run_reconstruct(ws)
     run_cluster(ws, budget=1)
@@ -85,8 +102,12 @@ def test_human_stage_files_that_apply_nothing_fail(done, tmp_path):
     ref = sorted(done.references(1))[0]
     again = tmp_path / "again.jsonl"
     again.write_text('{"video_id": "%s", "R": [[1,0,0],[0,1,0],[0,0,1]], "t": [0,0,0], "extent": [1,1,1]}\n' % ref)
-    assert_one_line_error(*cli("annotate", done.path, "--from-file", again)[::2], "nothing applied", "already annotated")
-    assert_one_line_error(*cli("verify", done.path, "--from-file", tmp_path / "missing.jsonl")[::2], "missing.jsonl", "cannot read")
+    assert_one_line_error(
+        *cli("annotate", done.path, "--from-file", again)[::2], "nothing applied", "already annotated"
+    )
+    assert_one_line_error(
+        *cli("verify", done.path, "--from-file", tmp_path / "missing.jsonl")[::2], "missing.jsonl", "cannot read"
+    )
     bad = tmp_path / "bad.jsonl"
     bad.write_bytes(b"\xff\xfe\x00")
     assert_one_line_error(*cli("verify", done.path, "--from-file", bad)[::2], "bad.jsonl", "UTF-8")

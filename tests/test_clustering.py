@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from every9d.clustering import (
     KMeansConfig,
@@ -196,7 +197,9 @@ def test_restarts_never_lower_the_objective_and_are_deterministic():
     many = [spherical_kmeans(X, 5, KMeansConfig(seed=s, n_init=10)) for s in range(6)]
     for a, b in zip(one, many):
         assert objective(b) >= objective(a) - 1e-4  # restart 0 is the single seeding
-    assert min(map(objective, many)) >= max(map(objective, one)) - 1e-3 or max(map(objective, many)) > max(map(objective, one))
+    assert min(map(objective, many)) >= max(map(objective, one)) - 1e-3 or max(map(objective, many)) > max(
+        map(objective, one)
+    )
     again = spherical_kmeans(X, 5, KMeansConfig(seed=2, n_init=10))
     np.testing.assert_array_equal(again.labels, many[2].labels)
 

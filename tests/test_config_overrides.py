@@ -28,10 +28,17 @@ def test_parse_overrides_builds_nested_sections():
 
 @pytest.mark.parametrize(
     "bad, match",
-    [("alignment.n_hypotheses", "SECTION.FIELD=VALUE"), ("nosuch.x=1", "unknown section"), ("alignment.nosuch=1", "nosuch"),
-     ("features.backend=nosuch", "unknown feature backend 'nosuch'.*efficientnet-lite0"),
-     ("features.pca_mode=sideways", "FeatureConfig.pca_mode: expected one of 'fixed', 'video'"),
-     ("reconstruction.backend=sfm9000", "unknown reconstruction backend.*experimental, never run end to end: vggsfm, vggt")],
+    [
+        ("alignment.n_hypotheses", "SECTION.FIELD=VALUE"),
+        ("nosuch.x=1", "unknown section"),
+        ("alignment.nosuch=1", "nosuch"),
+        ("features.backend=nosuch", "unknown feature backend 'nosuch'.*efficientnet-lite0"),
+        ("features.pca_mode=sideways", "FeatureConfig.pca_mode: expected one of 'fixed', 'video'"),
+        (
+            "reconstruction.backend=sfm9000",
+            "unknown reconstruction backend.*experimental, never run end to end: vggsfm, vggt",
+        ),
+    ],
 )
 def test_parse_overrides_errors(bad, match):
     with pytest.raises(InputError, match=match):
@@ -43,10 +50,27 @@ def test_init_records_cli_backends(tmp_path):
     from every9d.pipeline.workspace import Workspace
 
     world = tmp_path / "world"
-    generate_world(world, SynthConfig(categories=("bowl",), videos_per_category=1, frames=4, size=48, n_bad=0, progress=False))
+    generate_world(
+        world, SynthConfig(categories=("bowl",), videos_per_category=1, frames=4, size=48, n_bad=0, progress=False)
+    )
     ws = tmp_path / "ws"
-    cmd = [sys.executable, "-m", "every9d.cli.app", "init", str(ws), "--data", str(world), "--format", "synth",
-           "--recon-backend", "colmap", "--feature-backend", "rgb", "--set", "alignment.n_hypotheses=64"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "every9d.cli.app",
+        "init",
+        str(ws),
+        "--data",
+        str(world),
+        "--format",
+        "synth",
+        "--recon-backend",
+        "colmap",
+        "--feature-backend",
+        "rgb",
+        "--set",
+        "alignment.n_hypotheses=64",
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     configs = PipelineConfig.from_dict(Workspace.open(ws).config)
@@ -65,13 +89,29 @@ def test_init_data_options_and_check(tmp_path):
     from every9d.pipeline.workspace import Workspace
 
     world = tmp_path / "world"
-    generate_world(world, SynthConfig(categories=("bowl",), videos_per_category=2, frames=6, size=40, n_bad=0, progress=False))
+    generate_world(
+        world, SynthConfig(categories=("bowl",), videos_per_category=2, frames=6, size=40, n_bad=0, progress=False)
+    )
     r = CliRunner().invoke(app, ["init", str(tmp_path / "unused"), "--data", str(world), "--check"])
     assert r.exit_code == 0, r.output
     assert "2 sequences on disk" in r.output and r.output.strip().endswith("ok: all 2 sequences load")
     assert not (tmp_path / "unused").exists()  # --check creates nothing
-    r = CliRunner().invoke(app, ["init", str(tmp_path / "ws"), "--data", str(world), "--depths", "off", "--frame-stride", "2",
-                                 "--max-frames", "2", "--no-undistort"])
+    r = CliRunner().invoke(
+        app,
+        [
+            "init",
+            str(tmp_path / "ws"),
+            "--data",
+            str(world),
+            "--depths",
+            "off",
+            "--frame-stride",
+            "2",
+            "--max-frames",
+            "2",
+            "--no-undistort",
+        ],
+    )
     assert r.exit_code == 0, r.output
     cfg = PipelineConfig.from_dict(Workspace.open(tmp_path / "ws").config).data
     assert (cfg.depths, cfg.frame_stride, cfg.max_frames, cfg.undistort) == ("off", 2, 2, False)

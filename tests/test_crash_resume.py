@@ -32,8 +32,20 @@ def world(tmp_path_factory):
     from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
 
     root = tmp_path_factory.mktemp("world")
-    generate_world(root, SynthConfig(categories=CATEGORIES[:2], videos_per_category=3, frames=8, size=80, n_bad=0,
-                                     clutter=False, shadows=False, overwrite=True, progress=False))
+    generate_world(
+        root,
+        SynthConfig(
+            categories=CATEGORIES[:2],
+            videos_per_category=3,
+            frames=8,
+            size=80,
+            n_bad=0,
+            clutter=False,
+            shadows=False,
+            overwrite=True,
+            progress=False,
+        ),
+    )
     return root
 
 
@@ -42,8 +54,13 @@ def cli(args, crash=None, timeout=240):
     env.pop("EVERY9D_CRASH_AFTER", None)
     if crash:
         env["EVERY9D_CRASH_AFTER"] = crash
-    return subprocess.run([sys.executable, "-m", "every9d.cli.app", *map(str, args)], env=env, capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "every9d.cli.app", *map(str, args)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def finish(ws):
@@ -73,7 +90,11 @@ def _numbers(x):
 
 def assert_same(a, b, where=""):
     if isinstance(a, float) or isinstance(b, float):
-        assert isinstance(a, (int, float)) and isinstance(b, (int, float)) and math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-8), (where, a, b)
+        assert (
+            isinstance(a, (int, float))
+            and isinstance(b, (int, float))
+            and math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-8)
+        ), (where, a, b)
     elif isinstance(a, (list, tuple)):
         assert isinstance(b, (list, tuple)) and len(a) == len(b), (where, a, b)
         for i, (x, y) in enumerate(zip(a, b)):

@@ -36,7 +36,12 @@ def test_one_iteration_row_counts_only_the_first_iteration(tiny_demo):
 
 def test_demo_prints_every_table(tiny_demo):
     out, _, results, text = tiny_demo
-    for marker in ("(a) verification statistics", "(b) references annotated", "(c) accepted poses", "(d) design validation"):
+    for marker in (
+        "(a) verification statistics",
+        "(b) references annotated",
+        "(c) accepted poses",
+        "(d) design validation",
+    ):
         assert marker in text
     assert len(results["design"]) == 4 and (out / "export" / "poses.jsonl").is_file()
 
@@ -46,8 +51,9 @@ def test_seeds_write_the_report_with_mean_and_spread(tmp_path):
 
     from every9d.demo import REPORT_KEYS, run_demos
 
-    cfg = DemoConfig(categories=2, videos_per_category=2, frames=6, size=48, n_bad=0, budgets=(2, 1), workers=1,
-                     seed=5, seeds=2)
+    cfg = DemoConfig(
+        categories=2, videos_per_category=2, frames=6, size=48, n_bad=0, budgets=(2, 1), workers=1, seed=5, seeds=2
+    )
     lines = []
     report = run_demos(tmp_path, cfg, log=lines.append)
     on_disk = json.loads((tmp_path / "demo_report.json").read_text())
@@ -60,7 +66,7 @@ def test_seeds_write_the_report_with_mean_and_spread(tmp_path):
         vals = [r[k] for r in report["per_seed"]]
         assert all(0.0 <= v <= 1.0 for v in vals)
         assert report["mean"][k] == pytest.approx(sum(vals) / 2)
-        assert report["spread"][k] == pytest.approx(abs(vals[0] - vals[1]) / 2 ** 0.5)
+        assert report["spread"][k] == pytest.approx(abs(vals[0] - vals[1]) / 2**0.5)
     # each world is a demo folder of its own, whose tables the summary averages
     for s in (5, 6):
         per = json.loads((tmp_path / f"seed_{s}" / "demo_results.json").read_text())

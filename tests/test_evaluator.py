@@ -52,23 +52,69 @@ PRED = [
     rec("zzz", "mug", I3),  # not in GT: reported and ignored
 ]
 EXPECTED_CAT = {
-    "bottle": dict(acc30=1 / 3, acc30_sym=2 / 3, acc15=0, acc15_sym=1 / 3, iou3d=1 / 6, iou3d_sym=1 / 2,
-                   median_err_deg=90, median_err_sym_deg=20, n_images=3, n_missing=1, group="Cinf(top)"),
-    "mug": dict(acc30=1 / 2, acc30_sym=1 / 2, acc15=1 / 2, acc15_sym=1 / 2, iou3d=1 / 3, iou3d_sym=1 / 3,
-                median_err_deg=20, median_err_sym_deg=20, n_images=2, n_missing=0, group="identity"),
-    "ball": dict(acc30=0, acc30_sym=1, acc15=0, acc15_sym=1, iou3d=1 / 3, iou3d_sym=1,
-                 median_err_deg=90, median_err_sym_deg=0, n_images=1, n_missing=0, group="SO3"),
+    "bottle": dict(
+        acc30=1 / 3,
+        acc30_sym=2 / 3,
+        acc15=0,
+        acc15_sym=1 / 3,
+        iou3d=1 / 6,
+        iou3d_sym=1 / 2,
+        median_err_deg=90,
+        median_err_sym_deg=20,
+        n_images=3,
+        n_missing=1,
+        group="Cinf(top)",
+    ),
+    "mug": dict(
+        acc30=1 / 2,
+        acc30_sym=1 / 2,
+        acc15=1 / 2,
+        acc15_sym=1 / 2,
+        iou3d=1 / 3,
+        iou3d_sym=1 / 3,
+        median_err_deg=20,
+        median_err_sym_deg=20,
+        n_images=2,
+        n_missing=0,
+        group="identity",
+    ),
+    "ball": dict(
+        acc30=0,
+        acc30_sym=1,
+        acc15=0,
+        acc15_sym=1,
+        iou3d=1 / 3,
+        iou3d_sym=1,
+        median_err_deg=90,
+        median_err_sym_deg=0,
+        n_images=1,
+        n_missing=0,
+        group="SO3",
+    ),
 }
-EXPECTED_OVERALL = dict(acc30=5 / 18, acc30_sym=13 / 18, acc15=1 / 6, acc15_sym=11 / 18, iou3d=5 / 18,
-                        iou3d_sym=11 / 18, median_err_deg=200 / 3, median_err_sym_deg=40 / 3, n_images=6, n_missing=1)
+EXPECTED_OVERALL = dict(
+    acc30=5 / 18,
+    acc30_sym=13 / 18,
+    acc15=1 / 6,
+    acc15_sym=11 / 18,
+    iou3d=5 / 18,
+    iou3d_sym=11 / 18,
+    median_err_deg=200 / 3,
+    median_err_sym_deg=40 / 3,
+    n_images=6,
+    n_missing=1,
+)
 
 
 def check_report(d):
     for cat, exp in EXPECTED_CAT.items():
         for k, v in exp.items():
             got = d["per_category"][cat][k]
-            assert got == (pytest.approx(v, abs=1e-6) if isinstance(v, float) or isinstance(v, int) and not
-                           k.startswith("n_") else v), (cat, k, got, v)
+            assert got == (
+                pytest.approx(v, abs=1e-6)
+                if isinstance(v, float) or isinstance(v, int) and not k.startswith("n_")
+                else v
+            ), (cat, k, got, v)
     for k, v in EXPECTED_OVERALL.items():
         assert d["overall"][k] == pytest.approx(v, abs=1e-6), (k, d["overall"][k], v)
     assert set(d["per_category"]) == set(EXPECTED_CAT)
@@ -138,17 +184,24 @@ def test_bad_thresholds():
 
 # --- CLI ----------------------------------------------------------------------------------------------
 def test_cli_eval_rotation_only_end_to_end(tmp_path):
-    gt = write_jsonl(tmp_path / "gt.jsonl", [
-        rec("a", "bottle", I3), rec("b", "bottle", I3), rec("c", "spatula", I3), rec("d", "spatula", I3)])
-    pred = write_jsonl(tmp_path / "pred.jsonl", [
-        rec("a", "bottle", axis_rotation(2, deg(170))),     # free spin: 170 / 0
-        rec("b", "bottle", axis_rotation(0, deg(25))),      # tilt: 25 / 25
-        rec("c", "spatula", axis_rotation(2, deg(160))),    # C2(top): 160 / 20
-        rec("d", "spatula", axis_rotation(0, deg(50))),     # 50 / 50
-        rec("e", "spatula", I3)])
+    gt = write_jsonl(
+        tmp_path / "gt.jsonl",
+        [rec("a", "bottle", I3), rec("b", "bottle", I3), rec("c", "spatula", I3), rec("d", "spatula", I3)],
+    )
+    pred = write_jsonl(
+        tmp_path / "pred.jsonl",
+        [
+            rec("a", "bottle", axis_rotation(2, deg(170))),  # free spin: 170 / 0
+            rec("b", "bottle", axis_rotation(0, deg(25))),  # tilt: 25 / 25
+            rec("c", "spatula", axis_rotation(2, deg(160))),  # C2(top): 160 / 20
+            rec("d", "spatula", axis_rotation(0, deg(50))),  # 50 / 50
+            rec("e", "spatula", I3),
+        ],
+    )
     out = tmp_path / "sub" / "report.json"
-    p = run_cli("eval", "--gt", str(gt), "--pred", str(pred), "--out", str(out), "--thresholds", "10,45",
-                "--thresholds", "60")
+    p = run_cli(
+        "eval", "--gt", str(gt), "--pred", str(pred), "--out", str(out), "--thresholds", "10,45", "--thresholds", "60"
+    )
     assert p.returncode == 0, p.stderr
     spaced = tmp_path / "spaced.json"  # the documented form: several values after one --thresholds
     p2 = run_cli("eval", "--gt", str(gt), "--pred", str(pred), "--thresholds", "10", "45", "60", "--out", str(spaced))
@@ -186,20 +239,49 @@ GOOD = json.dumps(rec("a", "mug", I3, [0, 0, 1], [1, 1, 1]))
         ('{"image_id": "x", "category": "mug", "R": [[1,0,0],[0,1,0],[0,0,1]]', "invalid JSON"),
         ('{"image_id": "x", "category": "mug"}', "missing key 'R'"),
         ('{"image_id": "x", "category": "mug", "R": [[1,0,0],[0,1,0]]}', "shape"),
-        ('{"image_id": "x", "category": "mug", "R": [[1,0,0],[0,1,0],[0,0,1]], "t": [0,0], "extent": [1,1,1]}', "t: expected"),
+        (
+            '{"image_id": "x", "category": "mug", "R": [[1,0,0],[0,1,0],[0,0,1]], "t": [0,0], "extent": [1,1,1]}',
+            "t: expected",
+        ),
         ('{"image_id": "x", "category": "mug", "R": [[NaN,0,0],[0,1,0],[0,0,1]]}', "NaN"),
-        ('{"image_id": "x", "category": "mug", "R": [[1,0,0],[0,1,0],[0,0,1]], "t": [0,0,NaN], "extent": [1,1,1]}', "NaN"),
+        (
+            '{"image_id": "x", "category": "mug", "R": [[1,0,0],[0,1,0],[0,0,1]], "t": [0,0,NaN], "extent": [1,1,1]}',
+            "NaN",
+        ),
         ('{"image_id": "x", "category": "mug", "R": [[1,0,0],[0,1,0],[0,0,-1]]}', "not a rotation"),
         ('{"image_id": "x", "category": "mug", "R": [[2,0,0],[0,1,0],[0,0,1]]}', "not a rotation"),
-        ('{"image_id": "a", "category": "mug", "R": [[1,0,0],[0,1,0],[0,0,1]]}', "duplicate image_id 'a' \\(first on line 1\\)"),
-        ('{"image_id": "x", "category": "mugg", "R": [[1,0,0],[0,1,0],[0,0,1]]}', "unknown category 'mugg'.*closest: mug"),
+        (
+            '{"image_id": "a", "category": "mug", "R": [[1,0,0],[0,1,0],[0,0,1]]}',
+            "duplicate image_id 'a' \\(first on line 1\\)",
+        ),
+        (
+            '{"image_id": "x", "category": "mugg", "R": [[1,0,0],[0,1,0],[0,0,1]]}',
+            "unknown category 'mugg'.*closest: mug",
+        ),
         ('{"image_id": "x", "category": "mug", "R": [[1,0,0],[0,1,0],[0,0,1]], "t": [0,0,1]}', "'extent' is missing"),
-        ('{"image_id": "x", "category": "mug", "R": [[1,0,0],[0,1,0],[0,0,1]], "t": [0,0,1], "extent": [1,0,1]}', "> 0"),
-        ('[1, 2, 3]', "expected a JSON object"),
+        (
+            '{"image_id": "x", "category": "mug", "R": [[1,0,0],[0,1,0],[0,0,1]], "t": [0,0,1], "extent": [1,0,1]}',
+            "> 0",
+        ),
+        ("[1, 2, 3]", "expected a JSON object"),
         ('{"image_id": "x", "category": "mug", "R": "identity"}', "R"),
     ],
-    ids=["json", "missing", "shape", "t-shape", "nan", "nan-t", "reflection", "scaled", "duplicate", "category",
-         "half-box", "zero-extent", "not-object", "R-string"],
+    ids=[
+        "json",
+        "missing",
+        "shape",
+        "t-shape",
+        "nan",
+        "nan-t",
+        "reflection",
+        "scaled",
+        "duplicate",
+        "category",
+        "half-box",
+        "zero-extent",
+        "not-object",
+        "R-string",
+    ],
 )
 def test_malformed_input_names_file_and_line(tmp_path, bad_line, message):
     import re
@@ -296,7 +378,14 @@ def test_multi_value_options_are_expanded_before_parsing():
     from every9d.cli.app import expand_multi_value_options as expand
 
     assert expand(["eval", "--thresholds", "10", "45", "--out", "r.json"]) == [
-        "eval", "--thresholds", "10", "--thresholds", "45", "--out", "r.json"]
+        "eval",
+        "--thresholds",
+        "10",
+        "--thresholds",
+        "45",
+        "--out",
+        "r.json",
+    ]
     assert expand(["eval", "--thresholds", "10,45", "--gt", "g"]) == ["eval", "--thresholds", "10,45", "--gt", "g"]
     assert expand(["rules", "mug"]) == ["rules", "mug"]
     assert expand(["eval", "--thresholds", "abc", "x"]) == ["eval", "--thresholds", "abc", "x"]

@@ -8,10 +8,10 @@ import os
 from dataclasses import replace
 from pathlib import Path
 
+import export_fixtures as fx
 import numpy as np
 import pytest
 
-import export_fixtures as fx
 from every9d.data.loaders import load_sequence
 from every9d.errors import InputError
 from every9d.export import crops
@@ -51,10 +51,21 @@ def _frames(out: Path) -> list[dict]:
 
 # --- the round trip ----------------------------------------------------------------------------------
 
+
 def test_export_writes_every_file_and_counts(exported):
     out, report = exported
-    for rel in ("poses.jsonl", "videos.jsonl", "frames.parquet", "gt/train.jsonl", "gt/test.jsonl", "split.json",
-                "shards/index.json", "sidecar/synth.json", "stats.json", "export.json"):
+    for rel in (
+        "poses.jsonl",
+        "videos.jsonl",
+        "frames.parquet",
+        "gt/train.jsonl",
+        "gt/test.jsonl",
+        "split.json",
+        "shards/index.json",
+        "sidecar/synth.json",
+        "stats.json",
+        "export.json",
+    ):
         assert (out / rel).is_file(), rel
     n_videos = len(fx.CATS) * fx.VIDEOS_PER_CATEGORY
     assert report.failures == []
@@ -100,8 +111,18 @@ def test_parquet_and_gt_files_keep_the_dataset_poses(world, exported):
     for rec in _jsonl(out / "poses.jsonl"):
         np.testing.assert_allclose(np.asarray(rec["t"]) / fx.RECON_SCALE, gt[rec["image_id"]]["t"], atol=1e-6)
     videos = _jsonl(out / "videos.jsonl")
-    assert {"video_id", "category", "iteration", "reference", "world_from_obj", "extent", "n_frames", "confidence",
-            "accepted_by", "reason"} <= set(videos[0])
+    assert {
+        "video_id",
+        "category",
+        "iteration",
+        "reference",
+        "world_from_obj",
+        "extent",
+        "n_frames",
+        "confidence",
+        "accepted_by",
+        "reason",
+    } <= set(videos[0])
 
 
 def test_parquet_is_streamed_as_nested_fixed_size_lists(exported):
@@ -164,8 +185,14 @@ def test_shards_through_the_loader_keep_every_pose_and_the_crop_geometry(world, 
             np.testing.assert_allclose(_centroid(weights), expect[:2], atol=0.1)
             for k in ("R", "t", "extent"):
                 np.testing.assert_allclose(b[k][0].numpy(), np.asarray(g[k]), atol=1e-6)
-            inside = _box_fraction(b["depth"][0, 0].numpy(), b["mask"][0, 0].numpy() > 0.5, b["K"][0].double().numpy(),
-                                   s["R"], s["t"], s["extent"])
+            inside = _box_fraction(
+                b["depth"][0, 0].numpy(),
+                b["mask"][0, 0].numpy() > 0.5,
+                b["K"][0].double().numpy(),
+                s["R"],
+                s["t"],
+                s["extent"],
+            )
             assert inside > 0.95, (s["key"], inside)
             seen.add(s["key"])
     assert len(seen) == report.n_train_samples + report.n_test_samples == len(rows)
@@ -209,13 +236,21 @@ def test_export_is_deterministic(world, exported, tmp_path):
     out, _ = exported
     again = tmp_path / "again"
     export_dataset(fx.gt_input(root), again, fx.OPTIONS)
-    for rel in ("poses.jsonl", "gt/train.jsonl", "gt/test.jsonl", "split.json", "shards/train-000000.tar",
-                "shards/test-000001.tar", "sidecar/synth.json"):
+    for rel in (
+        "poses.jsonl",
+        "gt/train.jsonl",
+        "gt/test.jsonl",
+        "split.json",
+        "shards/train-000000.tar",
+        "shards/test-000001.tar",
+        "sidecar/synth.json",
+    ):
         assert (out / rel).read_bytes() == (again / rel).read_bytes(), rel
     assert _frames(out) == _frames(again)
 
 
 # --- the split ---------------------------------------------------------------------------------------
+
 
 def _catalog(counts: dict[str, int], prefix="") -> dict[str, str]:
     return {f"{prefix}{c}_{i:03d}": c for c, n in counts.items() for i in range(n)}
@@ -283,6 +318,7 @@ def test_re_export_after_more_videos_keeps_the_test_videos(world, tmp_path):
 
 # --- sidecar -----------------------------------------------------------------------------------------
 
+
 def test_sidecar_gives_the_dataset_pose_of_sequences_loaded_with_our_loaders(world, exported):
     root, ids = world
     out, _ = exported
@@ -314,6 +350,7 @@ def test_sidecar_gives_the_dataset_pose_of_sequences_loaded_with_our_loaders(wor
 
 
 # --- errors and atomicity ----------------------------------------------------------------------------
+
 
 def test_malformed_inputs_give_one_line_errors(world, tmp_path):
     root, ids = world
@@ -401,6 +438,7 @@ def test_stats_and_export_cli_errors_are_one_line(tmp_path, capsys):
 
 # --- pure pieces -------------------------------------------------------------------------------------
 
+
 def test_keys_escape_dots_reversibly():
     for vid in ("mug_000", "hydrant/106_12648_23157", "a.b/c.d%2E", "100%.mp4"):
         key = sample_key(vid, 42)
@@ -443,9 +481,19 @@ def test_resizing_keeps_the_pixel_centre_convention(out_side):
     f = out_side / side
     small = crops.resize_rgb(img, out_side)[..., 0].astype(float)
     np.testing.assert_allclose(_centroid(small), c * f, atol=0.06)
-    sample = {"rgb": img, "depth": np.zeros((side, side), np.float32), "mask": np.zeros((side, side), bool),
-              "K": np.eye(3), "R": np.eye(3), "t": [0, 0, 1], "extent": [1, 1, 1], "category": "mug",
-              "symmetry": "identity", "key": "k/000000", "has_depth": False}
+    sample = {
+        "rgb": img,
+        "depth": np.zeros((side, side), np.float32),
+        "mask": np.zeros((side, side), bool),
+        "K": np.eye(3),
+        "R": np.eye(3),
+        "t": [0, 0, 1],
+        "extent": [1, 1, 1],
+        "category": "mug",
+        "symmetry": "identity",
+        "key": "k/000000",
+        "has_depth": False,
+    }
     b = collate([sample], out_side)
     np.testing.assert_allclose(_centroid(b["rgb"][0, 0].numpy()), c * f, atol=0.06)
     np.testing.assert_allclose(b["K"][0].numpy(), np.diag([f, f, 1.0]), atol=1e-7)
@@ -454,8 +502,19 @@ def test_resizing_keeps_the_pixel_centre_convention(out_side):
 def test_export_video_accepts_the_pipeline_pose(world):
     root, ids = world
     seq = load_sequence(root, "synth", ids[0])
-    v = ExportVideo(ids[0], seq.category, 1, ids[0], 0.8, "me", seq.gt.world_from_obj, seq.gt.extent,
-                    seq.frame_numbers, seq.cameras, Similarity.identity())
+    v = ExportVideo(
+        ids[0],
+        seq.category,
+        1,
+        ids[0],
+        0.8,
+        "me",
+        seq.gt.world_from_obj,
+        seq.gt.extent,
+        seq.frame_numbers,
+        seq.cameras,
+        Similarity.identity(),
+    )
     R, t = v.cam_from_obj(2)
     p = seq.gt_pose(2)
     np.testing.assert_allclose(R, p.R, atol=1e-12)

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 from collections import Counter
 
+import export_fixtures as fx
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import export_fixtures as fx
 from every9d.errors import InputError
 from every9d.export import sampling
 from every9d.export.dataset import export_dataset
@@ -120,17 +120,26 @@ def test_loader_errors(exported, tmp_path):
 
 # --- the plan ----------------------------------------------------------------------------------------
 
+
 @settings(max_examples=200, deadline=None)
-@given(counts=st.lists(st.integers(0, 9), min_size=1, max_size=9), world=st.integers(1, 4),
-       workers=st.integers(1, 3), batch=st.one_of(st.none(), st.integers(1, 6)), epoch=st.integers(0, 3),
-       shuffle=st.booleans())
+@given(
+    counts=st.lists(st.integers(0, 9), min_size=1, max_size=9),
+    world=st.integers(1, 4),
+    workers=st.integers(1, 3),
+    batch=st.one_of(st.none(), st.integers(1, 6)),
+    epoch=st.integers(0, 3),
+    shuffle=st.booleans(),
+)
 def test_plan_covers_every_sample_exactly_once(counts, world, workers, batch, epoch, shuffle):
     n = sum(counts)
     if n == 0:
         return
     try:
-        plans = {(r, w): sampling.plan(counts, 7, epoch, r, world, w, workers, batch, shuffle)
-                 for r in range(world) for w in range(workers)}
+        plans = {
+            (r, w): sampling.plan(counts, 7, epoch, r, world, w, workers, batch, shuffle)
+            for r in range(world)
+            for w in range(workers)
+        }
     except InputError as exc:
         assert batch is not None and "cannot give" in str(exc)
         assert n // world < sampling.batches_per_rank(n, world, batch)
@@ -140,7 +149,7 @@ def test_plan_covers_every_sample_exactly_once(counts, world, workers, batch, ep
         got = 0
         for run in p.runs:
             order = sampling.within_shard_order(counts[run.shard], 7, epoch, run.shard, shuffle)
-            seen.update((run.shard, int(i)) for i in order[run.lo:run.hi])
+            seen.update((run.shard, int(i)) for i in order[run.lo : run.hi])
             got += run.hi - run.lo
         assert got == p.n_samples
         if batch is not None:

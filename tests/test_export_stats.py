@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import json
 
+import export_fixtures as fx
 import numpy as np
 import pytest
 from PIL import Image
 
-import export_fixtures as fx
 from every9d.data.loaders import load_sequence
 from every9d.export import stats
 from every9d.export.categories import TOP_GROUPS, super_category

@@ -140,8 +140,9 @@ def tiny_dinov2():
     from transformers import Dinov2Config, Dinov2Model
 
     torch.manual_seed(0)
-    cfg = Dinov2Config(hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64,
-                       patch_size=14, image_size=56)
+    cfg = Dinov2Config(
+        hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64, patch_size=14, image_size=56
+    )
     return Dinov2Model(cfg).eval()
 
 
@@ -149,8 +150,15 @@ def tiny_dinov3():
     from transformers import DINOv3ViTConfig, DINOv3ViTModel
 
     torch.manual_seed(0)
-    cfg = DINOv3ViTConfig(hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64,
-                          patch_size=16, num_register_tokens=2, image_size=64)
+    cfg = DINOv3ViTConfig(
+        hidden_size=32,
+        num_hidden_layers=2,
+        num_attention_heads=2,
+        intermediate_size=64,
+        patch_size=16,
+        num_register_tokens=2,
+        image_size=64,
+    )
     return DINOv3ViTModel(cfg).eval()
 
 
@@ -175,7 +183,9 @@ def test_vit_backend_end_to_end_from_a_saved_folder(tmp_path, name, build, patch
     cell, _ = changed_cell(ext, img, (1 * patch, 2 * patch, 6 * patch, 7 * patch))
     assert cell == (1, 6)
     ext_mean = get_extractor(name, image_size=8 * patch, path=str(tmp_path / name), global_pool="mean")
-    np.testing.assert_allclose(ext_mean.global_features(img[None])[0], tokens.reshape(-1, 32).mean(0), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(
+        ext_mean.global_features(img[None])[0], tokens.reshape(-1, 32).mean(0), rtol=1e-4, atol=1e-5
+    )
 
 
 @pytest.mark.parametrize("name", ["dinov2", "dinov3"])

@@ -2,16 +2,24 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from every9d.data.sequence import CallableSource, Sequence
 from every9d.errors import InputError
-from every9d.reconstruction.surface import SurfaceConfig
-from every9d.features import FeatureConfig, FeaturedSurface, featurize_video, get_extractor, project_features, video_embedding
+from every9d.features import (
+    FeatureConfig,
+    FeaturedSurface,
+    featurize_video,
+    get_extractor,
+    project_features,
+    video_embedding,
+)
 from every9d.features.embedding import mask_crop, pool_embedding
 from every9d.features.projection import fixed_projection, spread_views
 from every9d.features.visibility import visible_vertices
 from every9d.geometry import Camera
+from every9d.reconstruction.surface import SurfaceConfig
 from every9d.reconstruction.types import ObjectReconstruction, SurfaceMesh
 
 trimesh = pytest.importorskip("trimesh")
@@ -57,13 +65,23 @@ def scene():
     images, masks, cams, _ = render_scene()
     n = len(images)
     frame_numbers = np.arange(n) * 10  # dataset frame numbers differ from positions
-    seq = Sequence(video_id="cat/sphere 1", category="ball", frame_numbers=frame_numbers,
-                   images=CallableSource(n, lambda i: images[i]), masks=CallableSource(n, lambda i: masks[i]))
+    seq = Sequence(
+        video_id="cat/sphere 1",
+        category="ball",
+        frame_numbers=frame_numbers,
+        images=CallableSource(n, lambda i: images[i]),
+        masks=CallableSource(n, lambda i: masks[i]),
+    )
     coarse = trimesh.creation.icosphere(subdivisions=2, radius=1.0)  # its vertices lie on the rendered sphere
     mesh = SurfaceMesh(np.asarray(coarse.vertices), np.asarray(coarse.faces))
     used = np.arange(n)[::-1]  # the reconstruction lists its frames in another order
-    recon = ObjectReconstruction(video_id=seq.video_id, frame_numbers=frame_numbers[used], cameras=[cams[i] for i in used],
-                                 points=mesh.vertices, object_points=mesh.vertices * 0.99)
+    recon = ObjectReconstruction(
+        video_id=seq.video_id,
+        frame_numbers=frame_numbers[used],
+        cameras=[cams[i] for i in used],
+        points=mesh.vertices,
+        object_points=mesh.vertices * 0.99,
+    )
     return seq, recon, mesh, cams
 
 
@@ -128,8 +146,12 @@ def test_same_point_from_two_views_is_closer_than_different_points(scene):
 
 def test_projection_respects_the_mask(scene):
     seq, recon, mesh, _ = scene
-    half = [np.where(np.arange(SIZE)[None, :] < SIZE // 2, 0.0, seq.mask(i)).astype(np.float32) for i in range(len(seq))]
-    seq_half = Sequence(seq.video_id, seq.category, seq.frame_numbers, seq.images, masks=CallableSource(len(seq), lambda i: half[i]))
+    half = [
+        np.where(np.arange(SIZE)[None, :] < SIZE // 2, 0.0, seq.mask(i)).astype(np.float32) for i in range(len(seq))
+    ]
+    seq_half = Sequence(
+        seq.video_id, seq.category, seq.frame_numbers, seq.images, masks=CallableSource(len(seq), lambda i: half[i])
+    )
     cfg = FeatureConfig(**RGB, max_views=None)
     full = project_features(seq, recon, mesh, cfg).valid.sum()
     cut = project_features(seq_half, recon, mesh, cfg)
@@ -236,7 +258,9 @@ def test_featurize_video_caches_by_config_and_inputs(scene, tmp_path):
     np.testing.assert_allclose(f2.surface.features, f1.surface.features, atol=2e-3)  # stored as float16
     assert (f2.surface.valid == f1.surface.valid).all() and np.allclose(f1.embedding, f2.embedding)
     # the device is not part of the key; max_views changes the surface, not the embedding
-    f3 = featurize_video(seq, recon, FeatureConfig(**RGB, embedding_frames=4, device="cpu", batch_size=3), tmp_path, mesh=mesh)
+    f3 = featurize_video(
+        seq, recon, FeatureConfig(**RGB, embedding_frames=4, device="cpu", batch_size=3), tmp_path, mesh=mesh
+    )
     assert f3.hits == {"surface": True, "embedding": True}
     f4 = featurize_video(seq, recon, FeatureConfig(**RGB, embedding_frames=4, max_views=3), tmp_path, mesh=mesh)
     assert f4.hits == {"surface": False, "embedding": True} and f4.surface.features.shape[1] == 3
@@ -296,8 +320,13 @@ def test_fill_background_replaces_what_is_outside_the_mask():
 def test_background_fill_makes_the_embedding_ignore_the_background(scene):
     seq, _, _, _ = scene
     other_bg = Sequence(
-        video_id=seq.video_id, category=seq.category, frame_numbers=seq.frame_numbers, masks=seq.masks,
-        images=CallableSource(len(seq), lambda i: np.where(seq.mask(i)[..., None] >= 0.5, seq.image(i), 255).astype(np.uint8)),
+        video_id=seq.video_id,
+        category=seq.category,
+        frame_numbers=seq.frame_numbers,
+        masks=seq.masks,
+        images=CallableSource(
+            len(seq), lambda i: np.where(seq.mask(i)[..., None] >= 0.5, seq.image(i), 255).astype(np.uint8)
+        ),
     )
     gap = {}
     for background in ("fill", "keep"):

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from every9d.errors import InputError
+from every9d.formats import bop, imagenet3d, objectron, orient_anything
 from every9d.geometry.box import box_corners
 from every9d.geometry.rotations import random_rotations, rotation_about
-from every9d.formats import bop, imagenet3d, objectron, orient_anything
 
 
 def degrees_between(a, b) -> float:

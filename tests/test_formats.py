@@ -2,11 +2,12 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 
+from every9d.formats import imagenet3d, objectron, pytorch3d
 from every9d.geometry import Camera, random_rotations
 from every9d.geometry.box import box_corners
-from every9d.formats import imagenet3d, objectron, pytorch3d
 
 seeds = st.integers(0, 2**31 - 1)
 
@@ -65,8 +66,12 @@ def test_legacy_and_isotropic_agree_on_the_same_pixel():
     a = pytorch3d.camera_to_pytorch3d(cam_cv, "ndc_isotropic")
     b = pytorch3d.camera_to_pytorch3d(cam_cv, "ndc_norm_image_bounds")
     assert not np.allclose(a["focal_length"], b["focal_length"])
-    ca = pytorch3d.camera_from_pytorch3d(a["R"], a["T"], a["focal_length"], a["principal_point"], (H, W), "ndc_isotropic")
-    cb = pytorch3d.camera_from_pytorch3d(b["R"], b["T"], b["focal_length"], b["principal_point"], (H, W), "ndc_norm_image_bounds")
+    ca = pytorch3d.camera_from_pytorch3d(
+        a["R"], a["T"], a["focal_length"], a["principal_point"], (H, W), "ndc_isotropic"
+    )
+    cb = pytorch3d.camera_from_pytorch3d(
+        b["R"], b["T"], b["focal_length"], b["principal_point"], (H, W), "ndc_norm_image_bounds"
+    )
     np.testing.assert_allclose(ca.project(X)[0], cam_cv.project(X)[0], atol=1e-9)
     np.testing.assert_allclose(cb.project(X)[0], cam_cv.project(X)[0], atol=1e-9)
 

@@ -6,9 +6,26 @@ from pathlib import Path
 import every9d
 
 # Bottom to top; a module may import from its own layer and the ones before it.
-LAYERS = ["errors", "choices", "cache", "geometry", "orientation", "formats", "evaluation", "data",
-          "reconstruction", "features", "alignment", "clustering", "pipeline", "tools", "export", "model",
-          "demo", "cli"]
+LAYERS = [
+    "errors",
+    "choices",
+    "cache",
+    "geometry",
+    "orientation",
+    "formats",
+    "evaluation",
+    "data",
+    "reconstruction",
+    "features",
+    "alignment",
+    "clustering",
+    "pipeline",
+    "tools",
+    "export",
+    "model",
+    "demo",
+    "cli",
+]
 
 
 def upward_imports(root: Path) -> list[str]:
@@ -34,7 +51,11 @@ def upward_imports(root: Path) -> list[str]:
 
 def test_every_layer_is_known_and_imports_only_downward():
     root = Path(every9d.__file__).parent
-    tops = {p.name.removesuffix(".py") for p in root.iterdir() if p.suffix == ".py" or (p.is_dir() and (p / "__init__.py").exists())}
+    tops = {
+        p.name.removesuffix(".py")
+        for p in root.iterdir()
+        if p.suffix == ".py" or (p.is_dir() and (p / "__init__.py").exists())
+    }
     assert tops - {"__init__"} <= set(LAYERS), f"add new top-level modules to LAYERS: {sorted(tops - set(LAYERS))}"
     assert upward_imports(root) == []
 

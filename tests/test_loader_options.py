@@ -10,10 +10,10 @@ import json
 import shutil
 import sqlite3
 
+import dataset_fixtures as fx
 import numpy as np
 import pytest
 
-import dataset_fixtures as fx
 from every9d.data import LoadFailure, Sequence
 from every9d.data.check import check_dataset
 from every9d.data.loaders import iter_sequences, list_sequences, load_sequence, not_downloaded
@@ -128,7 +128,7 @@ def test_nothing_at_all_says_what_to_use_instead(default_download):
 
 def test_frame_stride_and_max_frames_apply_to_every_format(tmp_path):
     root = tmp_path / "uco3d"
-    spec = fx.write_uco3d(root)
+    fx.write_uco3d(root)
     full = load_sequence(root, "uco3d", CAR)
     sub = load_sequence(root, "uco3d", CAR, options=LoaderOptions(frame_stride=2))
     assert sub.frame_numbers.tolist() == [0, 2, 4] and sub.meta["frames_before_selection"] == 5
@@ -170,7 +170,7 @@ def test_uco3d_frames_without_camera_are_skipped_and_counted(tmp_path):
 
 def test_uco3d_intrinsics_are_isotropic_whatever_the_column_says(tmp_path):
     root = tmp_path / "uco3d"
-    spec = fx.write_uco3d(root)
+    fx.write_uco3d(root)
     _sql(root, "UPDATE frame_annots SET _viewpoint_intrinsics_format = 'ndc_norm_image_bounds'")
     seq = load_sequence(root, "uco3d", TEDDY)
     for cam in seq.cameras:

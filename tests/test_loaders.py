@@ -8,11 +8,12 @@ import gzip
 import pickle
 import sqlite3
 
+import dataset_fixtures as fx
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-import dataset_fixtures as fx
 from every9d.data import LoadFailure, Sequence
 from every9d.data.frames import (
     VideoSource,
@@ -127,8 +128,13 @@ def test_co3d_depth_masks_applied_on_request(co3d_root):
     from every9d.data.co3d import CO3DConfig
 
     root, spec = co3d_root
-    seq = load_sequence(root, "co3d", "hydrant/101_1_1", options=LoaderOptions(point_cloud="none"),
-                        config=CO3DConfig(apply_depth_masks=True))
+    seq = load_sequence(
+        root,
+        "co3d",
+        "hydrant/101_1_1",
+        options=LoaderOptions(point_cloud="none"),
+        config=CO3DConfig(apply_depth_masks=True),
+    )
     d = seq.depth(2)
     assert np.all(d[1, :] == 0) and np.all(d[2:, :] == spec["hydrant/101_1_1"].depths[2][2:, :])
     assert seq.points is None
@@ -156,9 +162,16 @@ def _corrupt(path):
 
 def test_co3d_malformed_sequences_fail_alone(tmp_path):
     root = tmp_path / "co3d"
-    spec = {"hydrant": [("1_1_1", "ndc_isotropic"), ("2_2_2", "ndc_isotropic"), ("3_3_3", "ndc_isotropic"), ("4_4_4", "ndc_isotropic")],
-            "teddybear": [("5_5_5", "ndc_isotropic")],
-            "toytruck": [("6_6_6", "ndc_isotropic")]}
+    spec = {
+        "hydrant": [
+            ("1_1_1", "ndc_isotropic"),
+            ("2_2_2", "ndc_isotropic"),
+            ("3_3_3", "ndc_isotropic"),
+            ("4_4_4", "ndc_isotropic"),
+        ],
+        "teddybear": [("5_5_5", "ndc_isotropic")],
+        "toytruck": [("6_6_6", "ndc_isotropic")],
+    }
     fx.write_co3d(root, n_frames=3, spec=spec)
     # 1: a missing frame file
     missing = root / "hydrant/2_2_2/images/frame000002.jpg"
@@ -212,9 +225,15 @@ def test_co3d_missing_viewpoint_field_is_named(tmp_path):
 
 @settings(max_examples=30, deadline=None)
 @given(
-    st.floats(-np.pi, np.pi), st.floats(-1.2, 1.2), st.floats(-np.pi, np.pi),
-    st.floats(20, 200), st.floats(20, 200), st.floats(-15, 15), st.floats(-15, 15),
-    st.sampled_from([(48, 64), (64, 48), (50, 50), (31, 97)]), st.sampled_from(["ndc_isotropic", "ndc_norm_image_bounds"]),
+    st.floats(-np.pi, np.pi),
+    st.floats(-1.2, 1.2),
+    st.floats(-np.pi, np.pi),
+    st.floats(20, 200),
+    st.floats(20, 200),
+    st.floats(-15, 15),
+    st.floats(-15, 15),
+    st.sampled_from([(48, 64), (64, 48), (50, 50), (31, 97)]),
+    st.sampled_from(["ndc_isotropic", "ndc_norm_image_bounds"]),
 )
 def test_viewpoint_conversion_matches_pytorch3d_projection(a, b, c, fxp, fyp, dcx, dcy, hw, fmt):
     from every9d.data.co3d import camera_from_viewpoint
@@ -281,8 +300,13 @@ def test_uco3d_without_alignment_keeps_the_original_frame(uco3d_root):
 
     root, spec = uco3d_root
     fs = spec["teddy_bear/1-234-567"]
-    seq = load_sequence(root, "uco3d", "teddy_bear/1-234-567", options=LoaderOptions(point_cloud="segmented"),
-                        config=UCO3DConfig(apply_alignment=False))
+    seq = load_sequence(
+        root,
+        "uco3d",
+        "teddy_bear/1-234-567",
+        options=LoaderOptions(point_cloud="segmented"),
+        config=UCO3DConfig(apply_alignment=False),
+    )
     assert seq.category == "teddy bear"
     for i in range(len(seq)):
         uv, z = seq.cameras[i].project(fx.DOT_WORLD[None])

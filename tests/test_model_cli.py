@@ -35,8 +35,11 @@ def export_dir(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("model_cli")
     root = ss.tiny_world(tmp / "world", videos=3)
     out = tmp / "export"
-    export_dataset(ground_truth_input(root), out, ExportOptions(min_videos=3, test_videos=1, test_frames=2, max_side=64,
-                                                              shard_size=8, progress=False))
+    export_dataset(
+        ground_truth_input(root),
+        out,
+        ExportOptions(min_videos=3, test_videos=1, test_frames=2, max_side=64, shard_size=8, progress=False),
+    )
     return out
 
 
@@ -112,8 +115,19 @@ def test_mixed_batches_from_the_cli(tmp_path, export_dir):
 
 def test_a_folder_that_is_not_an_export_is_one_clear_error(tmp_path, capsys):
     (tmp_path / "e" / "shards").mkdir(parents=True)
-    code = run("train", "--data", tmp_path / "e", "--out", tmp_path / "r", "--steps", 1, "--tiny", "--device", "cpu",
-               "--no-progress")
+    code = run(
+        "train",
+        "--data",
+        tmp_path / "e",
+        "--out",
+        tmp_path / "r",
+        "--steps",
+        1,
+        "--tiny",
+        "--device",
+        "cpu",
+        "--no-progress",
+    )
     err = capsys.readouterr().err
     assert code == 2 and "shards/index.json" in err and "Traceback" not in err
 

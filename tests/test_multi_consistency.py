@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from every9d.alignment import AlignConfig, align
+from every9d.alignment import AlignConfig
 from every9d.alignment.align import Alignment
 from every9d.alignment.consistency import ConsistencyConfig, check_cluster, compare_placements, plan_checks
 from every9d.alignment.multi import MultiConfig, align_to_references, choose, nearest_references
@@ -22,7 +22,12 @@ def _a(ref_id, conf, ok=True):
 
 
 def test_nearest_references_own_first_then_by_cosine():
-    refs = {"a": np.array([1.0, 0, 0]), "b": np.array([0.0, 1, 0]), "c": np.array([0.7, 0.7, 0]), "d": np.array([0.7, 0.7, 0])}
+    refs = {
+        "a": np.array([1.0, 0, 0]),
+        "b": np.array([0.0, 1, 0]),
+        "c": np.array([0.7, 0.7, 0]),
+        "d": np.array([0.7, 0.7, 0]),
+    }
     e = np.array([1.0, 0.9, 0.0])
     assert nearest_references(e, refs, 3) == ["c", "d", "a"]  # c and d tie: by id
     assert nearest_references(e, refs, 2, own="a") == ["a", "c"]
@@ -51,8 +56,12 @@ def test_multi_reference_alignment_lets_a_misclustered_video_use_its_own_family(
     l_ref = make_instance("lshape", 2, video_id="l_ref")
     src = make_instance("chair", 3, video_id="chair_src", drop_side=(2, -1, 0.1))
     cfg = AlignConfig(**FAST)
-    m = align_to_references(src.surface, {"l_ref": l_ref.surface, "chair_ref": chair_ref.surface}, cfg,
-                            MultiConfig(n_references=2, keep_own_above=1.0))
+    m = align_to_references(
+        src.surface,
+        {"l_ref": l_ref.surface, "chair_ref": chair_ref.surface},
+        cfg,
+        MultiConfig(n_references=2, keep_own_above=1.0),
+    )
     assert [a.ref_id for a in m.candidates] == ["l_ref", "chair_ref"]
     assert m.ok and m.reference_id == "chair_ref" and m.best is m.candidates[1]
     gt = true_ref_from_src(src, chair_ref)
@@ -93,8 +102,15 @@ def test_check_cluster_flags_the_member_whose_cycles_do_not_close():
     half_turn = Similarity(R=np.diag([-1.0, -1.0, 1.0]))  # 180 degrees about the reference's up
     ref_from["m2"] = Similarity(half_turn.R @ ref_from["m2"].R, half_turn.R @ ref_from["m2"].t, ref_from["m2"].scale)
     conf = {"m0": 0.9, "m1": 0.8, "m2": 0.7, "m3": 0.6}
-    cons = check_cluster("ref", {k: m.surface for k, m in members.items()}, ref_from, conf,
-                         ConsistencyConfig(n_partners=2), AlignConfig(**FAST), reference_surface=ref.surface)
+    cons = check_cluster(
+        "ref",
+        {k: m.surface for k, m in members.items()},
+        ref_from,
+        conf,
+        ConsistencyConfig(n_partners=2),
+        AlignConfig(**FAST),
+        reference_surface=ref.surface,
+    )
     assert cons.flagged() == ["m2"]
     m2 = cons.member("m2")
     assert m2.n_checks >= 2 and m2.inconsistent_share == 1.0

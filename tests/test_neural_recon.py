@@ -10,13 +10,13 @@ import pytest
 torch = pytest.importorskip("torch")
 tr = pytest.importorskip("transformers")
 
+from tiny_models import save_tiny_grounding_dino, save_tiny_sam  # noqa: E402
+
 from every9d.data.sequence import CallableSource, Sequence  # noqa: E402
 from every9d.errors import MissingDependencyError  # noqa: E402
 from every9d.reconstruction import ReconstructionConfig, TextMaskConfig, get_backend  # noqa: E402
 from every9d.reconstruction.masks import TextSegmenter, box_from_mask, get_masks  # noqa: E402
 from every9d.reconstruction.mono_depth import MonoDepth, align_depth, fit_scale_shift  # noqa: E402
-from tiny_models import save_tiny_grounding_dino, save_tiny_sam  # noqa: E402
-
 
 
 @pytest.fixture(scope="module")
@@ -28,13 +28,27 @@ def tiny_models(tmp_path_factory):
     save_tiny_sam(root / "sam")
 
     da_cfg = tr.DepthAnythingConfig(
-        backbone_config=tr.Dinov2Config(image_size=28, patch_size=14, hidden_size=16, num_hidden_layers=2, num_attention_heads=2,
-                                        intermediate_size=16, out_features=["stage1", "stage2"], reshape_hidden_states=False),
-        reassemble_hidden_size=16, reassemble_factors=[4, 2], neck_hidden_sizes=[8, 16], fusion_hidden_size=8,
-        head_hidden_size=8, depth_estimation_type="relative",
+        backbone_config=tr.Dinov2Config(
+            image_size=28,
+            patch_size=14,
+            hidden_size=16,
+            num_hidden_layers=2,
+            num_attention_heads=2,
+            intermediate_size=16,
+            out_features=["stage1", "stage2"],
+            reshape_hidden_states=False,
+        ),
+        reassemble_hidden_size=16,
+        reassemble_factors=[4, 2],
+        neck_hidden_sizes=[8, 16],
+        fusion_hidden_size=8,
+        head_hidden_size=8,
+        depth_estimation_type="relative",
     )
     tr.DepthAnythingForDepthEstimation(da_cfg).save_pretrained(root / "da")
-    tr.DPTImageProcessor(size={"height": 28, "width": 28}, keep_aspect_ratio=True, ensure_multiple_of=14).save_pretrained(root / "da")
+    tr.DPTImageProcessor(
+        size={"height": 28, "width": 28}, keep_aspect_ratio=True, ensure_multiple_of=14
+    ).save_pretrained(root / "da")
     return root
 
 
@@ -43,8 +57,15 @@ def image(seed=0, h=60, w=80):
 
 
 def test_segmenter_loads_from_local_folders_and_runs_end_to_end(tiny_models):
-    seg = TextSegmenter.from_pretrained(TextMaskConfig(detector=str(tiny_models / "gd"), segmenter=str(tiny_models / "sam"),
-                                                       video_segmenter=None, box_threshold=0.0, text_threshold=0.0))
+    seg = TextSegmenter.from_pretrained(
+        TextMaskConfig(
+            detector=str(tiny_models / "gd"),
+            segmenter=str(tiny_models / "sam"),
+            video_segmenter=None,
+            box_threshold=0.0,
+            text_threshold=0.0,
+        )
+    )
     boxes, scores = seg.detect(image(), "box")
     assert boxes.shape[1] == 4 and len(boxes) == len(scores) >= 1
     assert np.all(np.diff(scores) <= 0)  # best first
@@ -75,8 +96,9 @@ def test_models_are_loaded_once_per_process(tiny_models):
 
 
 def test_box_prompt_reaches_sam_in_its_resized_frame(tiny_models, monkeypatch):
-    seg = TextSegmenter.from_pretrained(TextMaskConfig(detector=str(tiny_models / "gd"), segmenter=str(tiny_models / "sam"),
-                                                       video_segmenter=None))
+    seg = TextSegmenter.from_pretrained(
+        TextMaskConfig(detector=str(tiny_models / "gd"), segmenter=str(tiny_models / "sam"), video_segmenter=None)
+    )
     seen = {}
     forward = seg.segmenter.forward
 
@@ -93,8 +115,9 @@ def test_box_prompt_reaches_sam_in_its_resized_frame(tiny_models, monkeypatch):
 
 
 def test_tracking_prompts_each_frame_with_the_previous_mask_box(tiny_models, monkeypatch):
-    seg = TextSegmenter.from_pretrained(TextMaskConfig(detector=str(tiny_models / "gd"), segmenter=str(tiny_models / "sam"),
-                                                       video_segmenter=None))
+    seg = TextSegmenter.from_pretrained(
+        TextMaskConfig(detector=str(tiny_models / "gd"), segmenter=str(tiny_models / "sam"), video_segmenter=None)
+    )
     prompts = []
 
     def fake_detect(img, prompt):
@@ -116,9 +139,16 @@ def test_tracking_prompts_each_frame_with_the_previous_mask_box(tiny_models, mon
 
 def test_text_masks_through_reconstruct_config(tiny_models):
     seq = Sequence("t/x", "box", np.arange(2), CallableSource(2, lambda i: image(i)))
-    cfg = ReconstructionConfig(mask_source="text", text_masks=TextMaskConfig(
-        detector=str(tiny_models / "gd"), segmenter=str(tiny_models / "sam"), video_segmenter=None,
-        box_threshold=0.0, text_threshold=0.0))
+    cfg = ReconstructionConfig(
+        mask_source="text",
+        text_masks=TextMaskConfig(
+            detector=str(tiny_models / "gd"),
+            segmenter=str(tiny_models / "sam"),
+            video_segmenter=None,
+            box_threshold=0.0,
+            text_threshold=0.0,
+        ),
+    )
     masks = get_masks(seq, cfg)
     assert len(masks) == 2 and all(m.shape == (60, 80) for m in masks)
 

@@ -10,13 +10,13 @@ import shutil
 import numpy as np
 import pytest
 
+from every9d.data.sequence import CallableSource, GroundTruth, Sequence
 from every9d.errors import InputError
 from every9d.geometry import Camera, Pose9D, Similarity, axis_angle_to_matrix, random_rotations, world_frame
-from every9d.data.sequence import CallableSource, GroundTruth, Sequence
-from every9d.pipeline.executors import ProcessExecutor, SerialExecutor, make_executor
-from every9d.pipeline.simulation import recon_from_data, rotation_errors_deg, simulated_annotation
 from every9d.pipeline.artifacts import FramePoses
 from every9d.pipeline.config import PipelineConfig
+from every9d.pipeline.executors import ProcessExecutor, SerialExecutor, make_executor
+from every9d.pipeline.simulation import recon_from_data, rotation_errors_deg, simulated_annotation
 
 TINY_CONFIG = {
     "reconstruction": {"n_frames": 8, "max_points": 2000},
@@ -31,8 +31,20 @@ def world(tmp_path_factory):
     from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
 
     root = tmp_path_factory.mktemp("world")
-    ids = generate_world(root, SynthConfig(categories=CATEGORIES[:3], videos_per_category=3, frames=12, size=96, n_bad=1,
-                                           clutter=False, shadows=False, overwrite=True, progress=False))
+    ids = generate_world(
+        root,
+        SynthConfig(
+            categories=CATEGORIES[:3],
+            videos_per_category=3,
+            frames=12,
+            size=96,
+            n_bad=1,
+            clutter=False,
+            shadows=False,
+            overwrite=True,
+            progress=False,
+        ),
+    )
     return root, ids
 
 
@@ -51,6 +63,8 @@ def loop(world, tmp_path_factory):
     reports["align"] = run_align(ws, SerialExecutor())
     reports["verify"] = simulate_verification(ws)
     return ws, reports
+
+
 # ---------------------------------------------------------------------------------------------
 # units that need no world
 
@@ -74,7 +88,9 @@ def test_process_pool_outcomes_failures_and_a_dying_worker():
 
 
 def test_build_config_nested_and_errors():
-    configs = PipelineConfig.from_dict({"reconstruction": {"n_frames": 8, "colmap": {}}, "alignment": {"n_hypotheses": 16}})
+    configs = PipelineConfig.from_dict(
+        {"reconstruction": {"n_frames": 8, "colmap": {}}, "alignment": {"n_hypotheses": 16}}
+    )
     assert configs.reconstruction.n_frames == 8 and configs.alignment.n_hypotheses == 16
     with pytest.raises(InputError, match="unknown AlignConfig field"):
         PipelineConfig.from_dict({"alignment": {"n_hypothesis": 3}})
@@ -99,7 +115,9 @@ def _sequence(cams, gt=None, category="mug"):
 
 def test_simulated_annotation_in_a_rescaled_reconstruction_world():
     cams = _cameras()
-    gt = GroundTruth(Similarity(random_rotations(1, 3)[0], [0.1, -0.2, 0.05], 1.0, dst="world", src="obj"), np.array([0.3, 0.2, 0.5]))
+    gt = GroundTruth(
+        Similarity(random_rotations(1, 3)[0], [0.1, -0.2, 0.05], 1.0, dst="world", src="obj"), np.array([0.3, 0.2, 0.5])
+    )
     seq = _sequence(cams, gt)
     A, s, t = random_rotations(1, 4)[0], 2.5, np.array([1.0, -3.0, 0.5])
     recon_cams = []
@@ -130,7 +148,9 @@ def test_rotation_errors_are_symmetry_aware():
     for category, want in (("bottle", 0.0), ("chair", 90.0)):  # bottle: symmetric about TOP; chair: none
         seq = _sequence(cams, gt, category)
         n = len(cams)
-        poses = FramePoses("v", seq.frame_numbers, np.stack([c.R @ R @ turn for c in cams]), np.zeros((n, 3)), np.ones(3))
+        poses = FramePoses(
+            "v", seq.frame_numbers, np.stack([c.R @ R @ turn for c in cams]), np.zeros((n, 3)), np.ones(3)
+        )
         np.testing.assert_allclose(rotation_errors_deg(seq, poses), want, atol=1e-6)
 
 
@@ -138,7 +158,9 @@ def test_annotation_and_decision_files_are_validated_with_file_and_line(tmp_path
     from every9d.pipeline.imports import parse_annotation, parse_decision, read_jsonl
 
     f = tmp_path / "a.jsonl"
-    f.write_text('{"video_id": "x", "R": [[1,0,0],[0,1,0],[0,0,1]], "t": [0,0,0], "extent": [1,1,1]}\n\n{"video_id": "y"\n')
+    f.write_text(
+        '{"video_id": "x", "R": [[1,0,0],[0,1,0],[0,0,1]], "t": [0,0,0], "extent": [1,1,1]}\n\n{"video_id": "y"\n'
+    )
     with pytest.raises(InputError, match=r"a.jsonl:3: not valid JSON"):
         read_jsonl(f)
     with pytest.raises(InputError, match=r"f:4: decision must be one of accept, skip, filter"):
@@ -260,7 +282,9 @@ def test_export_matches_accepted_poses_and_evaluates(loop, world, tmp_path):
 
     ws, _ = loop
     out = tmp_path / "out"
-    rep = export_workspace(ws, out, ExportOptions(min_videos=2, test_videos=1, test_frames=3, shard_size=8, progress=False))
+    rep = export_workspace(
+        ws, out, ExportOptions(min_videos=2, test_videos=1, test_frames=3, shard_size=8, progress=False)
+    )
     accepted = sorted(v for v, d in ws.decisions(1).items() if d.decision == "accept")
     assert rep.n_videos == len(accepted) >= 2 and not rep.failures
     recs = [json.loads(l) for l in (out / "poses.jsonl").read_text().splitlines()]
@@ -276,7 +300,10 @@ def test_export_matches_accepted_poses_and_evaluates(loop, world, tmp_path):
     assert sorted(v["video_id"] for v in videos) == accepted
     for v in videos:  # a reference is its own reference; an aligned video names its cluster's
         assert v["reference"] == ws.reference_of(1, v["video_id"])
-    frames = {vid: [int(r["image_id"].rsplit("/", 1)[1]) for r in recs if r["image_id"].startswith(vid + "/")] for vid in accepted}
+    frames = {
+        vid: [int(r["image_id"].rsplit("/", 1)[1]) for r in recs if r["image_id"].startswith(vid + "/")]
+        for vid in accepted
+    }
     report = evaluate(gt_records(ws, accepted, frames), load_records(out / "poses.jsonl"))
     # the simulated verifier only accepts poses within 30 deg (rigidly propagated: every frame alike)
     assert report.overall["acc30_sym"] == 1.0 and report.overall["n_missing"] == 0
@@ -317,7 +344,7 @@ def test_iterate_reclusters_only_the_skipped_with_new_references(loop, world, tm
     assert skipped, "the tiny config is expected to leave some videos skipped"
     new, notes = next_iteration(ws)
     assert new == 2 and ws.iteration_info(1).status == "closed"
-    rep = run_cluster(ws, budget=2)
+    run_cluster(ws, budget=2)
     assert sorted(ws.assignments(2)) == skipped
     assert ws.references(2).isdisjoint(ws.references(1))
     assert {r.video_id for r in pending_references(ws)} == ws.references(2)
@@ -368,7 +395,20 @@ def test_cli_commands(loop, tmp_path):
     assert all(set(x) == {"video_id", "cluster", "category"} for x in refs)
     r = CliRunner().invoke(app, ["status", str(ws.path), "--plot", str(tmp_path / "s.png")])
     assert r.exit_code == 0 and "verification statistics" in r.stdout and (tmp_path / "s.png").exists()
-    for cmd in ("init", "reconstruct", "cluster", "annotate", "align", "queue", "verify", "iterate", "status", "references", "export", "demo"):
+    for cmd in (
+        "init",
+        "reconstruct",
+        "cluster",
+        "annotate",
+        "align",
+        "queue",
+        "verify",
+        "iterate",
+        "status",
+        "references",
+        "export",
+        "demo",
+    ):
         assert CliRunner().invoke(app, [cmd, "--help"]).exit_code == 0, cmd
 
 
@@ -453,7 +493,9 @@ def test_stats_of_a_workspace_agree_with_those_of_its_export(loop, tmp_path):
     assert a.views.total == sum(ws.pose(1, v).n_frames for v in accepted)  # the reconstructed frames
     r = CliRunner().invoke(app, ["stats", str(ws.path), "--out", str(tmp_path / "fig")])
     assert r.exit_code == 0, r.output
-    assert (tmp_path / "fig" / "report.md").is_file() and (tmp_path / "fig" / "viewpoints.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "fig" / "report.md").is_file() and (tmp_path / "fig" / "viewpoints.png").read_bytes()[
+        :4
+    ] == b"\x89PNG"
 
 
 def test_the_pipeline_featurizes_through_featurize_video(world, tmp_path):
@@ -479,6 +521,8 @@ def test_the_pipeline_featurizes_through_featurize_video(world, tmp_path):
         direct = featurize_video(load_sequence(root, "synth", ids[0]), recon, conf.features, surface=conf.surface)
         np.testing.assert_allclose(embs[source], direct.embedding, atol=1e-6)
     assert float(embs["frames"] @ embs["projection"]) < 0.9999  # really a different embedding
+
+
 class _NoTasks:
     """An executor that must not be given any task (everything is a cache hit)."""
 
@@ -543,8 +587,13 @@ def test_cycle_checks_flag_a_wrong_alignment_and_order_the_queue(loop, world, tm
     members = max((vids for vids in by_ref.values() if len(vids) >= 2), key=len)
     victim = max(members, key=lambda v: ws.alignment(1, v).confidence)
     a = ws.alignment(1, victim)
-    turn = Similarity(axis_angle_to_matrix(np.array([0.0, 0.0, math.pi])), np.zeros(3), 1.0,
-                      dst=a.ref_from_src.dst, src=a.ref_from_src.dst)
+    turn = Similarity(
+        axis_angle_to_matrix(np.array([0.0, 0.0, math.pi])),
+        np.zeros(3),
+        1.0,
+        dst=a.ref_from_src.dst,
+        src=a.ref_from_src.dst,
+    )
     with ws.transaction():
         ws.write_alignment(AlignmentRecord(victim, 1, a.reference, True, None, turn @ a.ref_from_src, a.scores, 0.99))
     assert victim not in ws.cycle_checked(1)  # a new alignment is unchecked
@@ -569,8 +618,11 @@ def test_multi_reference_alignment_records_the_winning_reference(loop, world, tm
 
     done_ws, _ = loop
     root, _ = world
-    cfg = {**TINY_CONFIG, "multi": {"n_references": 2, "keep_own_above": 1.0, "closer_than_own": False},
-           "consistency": {"n_partners": 0}}
+    cfg = {
+        **TINY_CONFIG,
+        "multi": {"n_references": 2, "keep_own_above": 1.0, "closer_than_own": False},
+        "consistency": {"n_partners": 0},
+    }
     ws, _, _ = init_workspace(tmp_path / "ws", root, "synth", cfg, artifacts=done_ws.path / "videos")
     run_reconstruct(ws, SerialExecutor())
     run_cluster(ws, budget=3)

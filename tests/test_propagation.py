@@ -2,7 +2,8 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from every9d.alignment import Alignment, propagate
 from every9d.alignment.synthetic import make_instance, true_ref_from_src
@@ -64,8 +65,14 @@ def test_source_frame_is_the_reference_frame_seen_through_the_rotation(seed):
     pts = (rng.normal(size=(300, 3)) * [3.0, 2.0, 1.0]).astype(np.float32).astype(np.float64)
     from every9d.features.surface import FeaturedSurface
 
-    surf = FeaturedSurface("s", pts.astype(np.float32), np.zeros((0, 3), np.int64), np.zeros((300, 1, 2), np.float32),
-                           np.zeros((300, 1), bool), pts.astype(np.float32))
+    surf = FeaturedSurface(
+        "s",
+        pts.astype(np.float32),
+        np.zeros((0, 3), np.int64),
+        np.zeros((300, 1, 2), np.float32),
+        np.zeros((300, 1), bool),
+        pts.astype(np.float32),
+    )
     R_align, R_ref = random_rotations(2, rng)
     T = Similarity(R_align, rng.normal(size=3), float(rng.uniform(0.5, 2)), dst=world_frame("r"), src=world_frame("s"))
     ref_ann = Similarity(R_ref, rng.normal(size=3), 1.0, dst=world_frame("r"), src="obj")
@@ -76,7 +83,9 @@ def test_source_frame_is_the_reference_frame_seen_through_the_rotation(seed):
     assert prop.world_from_obj.name == "world:s_from_obj"
     # the box is tight: every axis of the fitted frame spans the cloud's robust extent
     local = (pts - prop.world_from_obj.t) @ prop.world_from_obj.R
-    np.testing.assert_allclose(np.quantile(local, 0.98, axis=0) - np.quantile(local, 0.02, axis=0), prop.extent, rtol=1e-9)
+    np.testing.assert_allclose(
+        np.quantile(local, 0.98, axis=0) - np.quantile(local, 0.02, axis=0), prop.extent, rtol=1e-9
+    )
 
 
 def test_a_rotated_reference_annotation_rotates_the_source_pose_alike():

@@ -4,7 +4,8 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from every9d.clustering.purity import ari, categories_without_reference, contingency, nmi, purity
 from every9d.errors import InputError

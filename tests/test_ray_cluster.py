@@ -53,8 +53,14 @@ def free_ports(n: int) -> list[int]:
 
 def node_ports(ports: list[int]) -> list[str]:
     """Every port a node opens, named explicitly (Ray's defaults would collide with another cluster)."""
-    names = ["--node-manager-port", "--object-manager-port", "--dashboard-agent-listen-port",
-             "--dashboard-agent-grpc-port", "--runtime-env-agent-port", "--metrics-export-port"]
+    names = [
+        "--node-manager-port",
+        "--object-manager-port",
+        "--dashboard-agent-listen-port",
+        "--dashboard-agent-grpc-port",
+        "--runtime-env-agent-port",
+        "--metrics-export-port",
+    ]
     args = [x for name, port in zip(names, ports) for x in (name, str(port))]
     lo = ports[len(names)]
     return args + ["--min-worker-port", str(lo), "--max-worker-port", str(lo + 40)]
@@ -84,10 +90,17 @@ def worker_port_block() -> int:
 class Cluster:
     def __init__(self):
         self.tmp = tempfile.mkdtemp(prefix="e9dray")  # short: Ray's unix socket paths must stay < 108 bytes
-        self.env = {**os.environ, "PYTHONPATH": SRC + os.pathsep + os.environ.get("PYTHONPATH", ""),
-                    "RAY_health_check_initial_delay_ms": "500", "RAY_health_check_period_ms": "500",
-                    "RAY_health_check_timeout_ms": "1000", "RAY_health_check_failure_threshold": "3",
-                    "RAY_USAGE_STATS_ENABLED": "0", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        self.env = {
+            **os.environ,
+            "PYTHONPATH": SRC + os.pathsep + os.environ.get("PYTHONPATH", ""),
+            "RAY_health_check_initial_delay_ms": "500",
+            "RAY_health_check_period_ms": "500",
+            "RAY_health_check_timeout_ms": "1000",
+            "RAY_health_check_failure_threshold": "3",
+            "RAY_USAGE_STATS_ENABLED": "0",
+            "OMP_NUM_THREADS": "1",
+            "MKL_NUM_THREADS": "1",
+        }
         self.env.pop("RAY_ADDRESS", None)
         self.groups: list[int] = []
         self.second: subprocess.Popen | None = None
@@ -96,24 +109,57 @@ class Cluster:
 
     def start_head(self) -> None:
         ports = free_ports(9)
-        cmd = [RAY, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(self.port),
-               "--num-cpus", "1", "--resources", json.dumps({"every9d": 1}), "--include-dashboard", "false",
-               "--dashboard-port", str(ports[6]), "--ray-client-server-port", str(ports[7]),
-               "--disable-usage-stats", "--temp-dir", self.tmp, *node_ports(ports[:6] + [worker_port_block()])]
-        p = subprocess.Popen(cmd, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                             start_new_session=True)
+        cmd = [
+            RAY,
+            "start",
+            "--head",
+            "--node-ip-address",
+            "127.0.0.1",
+            "--port",
+            str(self.port),
+            "--num-cpus",
+            "1",
+            "--resources",
+            json.dumps({"every9d": 1}),
+            "--include-dashboard",
+            "false",
+            "--dashboard-port",
+            str(ports[6]),
+            "--ray-client-server-port",
+            str(ports[7]),
+            "--disable-usage-stats",
+            "--temp-dir",
+            self.tmp,
+            *node_ports(ports[:6] + [worker_port_block()]),
+        ]
+        p = subprocess.Popen(
+            cmd, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+        )
         self.groups.append(p.pid)
         out, _ = p.communicate(timeout=120)
         assert p.returncode == 0, out
 
     def start_second(self) -> None:
         ports = free_ports(6)
-        cmd = [RAY, "start", "--address", self.address, "--node-ip-address", "127.0.0.1", "--num-cpus", "2",
-               "--resources", json.dumps({"every9d": 2}), "--disable-usage-stats", "--block",
-               *node_ports(ports + [worker_port_block()])]
+        cmd = [
+            RAY,
+            "start",
+            "--address",
+            self.address,
+            "--node-ip-address",
+            "127.0.0.1",
+            "--num-cpus",
+            "2",
+            "--resources",
+            json.dumps({"every9d": 2}),
+            "--disable-usage-stats",
+            "--block",
+            *node_ports(ports + [worker_port_block()]),
+        ]
         self.log2 = open(Path(self.tmp) / "second-node.log", "w")
-        self.second = subprocess.Popen(cmd, env=self.env, stdout=self.log2, stderr=subprocess.STDOUT,
-                                       start_new_session=True)
+        self.second = subprocess.Popen(
+            cmd, env=self.env, stdout=self.log2, stderr=subprocess.STDOUT, start_new_session=True
+        )
         self.groups.append(self.second.pid)
         deadline = time.time() + 90
         while time.time() < deadline:
@@ -128,9 +174,11 @@ class Cluster:
 
     def nodes(self) -> list[tuple[str, bool, bool]]:
         """(node id prefix as the executor logs it, alive, is the head) of every node."""
-        code = (f"import json, ray; ray.init(address={self.address!r}, log_to_driver=False); "
-                "print(json.dumps([(n['NodeID'][:12], n['Alive'], 'node:__internal_head__' in n['Resources']) "
-                "for n in ray.nodes()]))")
+        code = (
+            f"import json, ray; ray.init(address={self.address!r}, log_to_driver=False); "
+            "print(json.dumps([(n['NodeID'][:12], n['Alive'], 'node:__internal_head__' in n['Resources']) "
+            "for n in ray.nodes()]))"
+        )
         r = subprocess.run([sys.executable, "-c", code], env=self.env, capture_output=True, text=True, timeout=60)
         return [tuple(x) for x in json.loads(r.stdout.strip().splitlines()[-1])] if r.returncode == 0 else []
 
@@ -173,8 +221,13 @@ def cluster():
 
 
 def cli(args, env, timeout=300):
-    return subprocess.run([sys.executable, "-m", "every9d.cli.app", *map(str, args)], env=env, capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "every9d.cli.app", *map(str, args)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def read_log(path: Path) -> list[dict]:
@@ -194,8 +247,19 @@ def test_two_node_cluster_spreads_tasks_and_survives_a_dead_node(cluster, tmp_pa
     from every9d.pipeline.workspace import Workspace
 
     world = tmp_path / "world"
-    generate_world(world, SynthConfig(categories=CATEGORIES[:2], videos_per_category=8, frames=8, size=80, n_bad=0,
-                                      clutter=False, shadows=False, progress=False))
+    generate_world(
+        world,
+        SynthConfig(
+            categories=CATEGORIES[:2],
+            videos_per_category=8,
+            frames=8,
+            size=80,
+            n_bad=0,
+            clutter=False,
+            shadows=False,
+            progress=False,
+        ),
+    )
     serial, _, _ = init_workspace(tmp_path / "serial", world, "synth", TINY_CONFIG)
     assert run_reconstruct(serial, SerialExecutor()).done == 16
     run_cluster(serial, budget=3)
@@ -224,8 +288,13 @@ def test_two_node_cluster_spreads_tasks_and_survives_a_dead_node(cluster, tmp_pa
     n_align = len(ws.assignments(1)) - len(ws.clusters(1))
     ws.close()
     log.unlink()
-    proc = subprocess.Popen([sys.executable, "-m", "every9d.cli.app", "align", str(ws_path), *ray_args], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "every9d.cli.app", "align", str(ws_path), *ray_args],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     in_flight, kill_time = None, None
     deadline = time.time() + 150
     while time.time() < deadline and proc.poll() is None:
@@ -270,6 +339,9 @@ def test_two_node_cluster_spreads_tasks_and_survives_a_dead_node(cluster, tmp_pa
             x, y = Similarity.from_dict(ra[vid][1]), Similarity.from_dict(sa[vid][1])
             assert x.name == y.name
             np.testing.assert_allclose(x.matrix, y.matrix, atol=1e-6)
-    files = lambda w: sorted(p.relative_to(w.artifact_root).as_posix() for p in w.artifact_root.rglob("*")  # noqa: E731
-                             if p.is_file() and ".tmp" not in p.name)
+    files = lambda w: sorted(
+        p.relative_to(w.artifact_root).as_posix()
+        for p in w.artifact_root.rglob("*")  # noqa: E731
+        if p.is_file() and ".tmp" not in p.name
+    )
     assert files(ws) == files(serial)

@@ -3,10 +3,9 @@
 import math
 
 import numpy as np
+import pytest
 
 from every9d.geometry import Similarity
-
-import pytest
 
 ray = pytest.importorskip("ray")
 
@@ -59,11 +58,29 @@ def test_pipeline_stages_on_ray_match_a_serial_run(ray_runtime, tmp_path):
         "reconstruction": {"n_frames": 6, "max_points": 1500},
         "surface": {"target_vertices": 100},
         "features": {"backend": "rgb", "embedding_frames": 3, "max_views": 3, "zbuffer_size": 48, "image_size": 32},
-        "alignment": {"n_hypotheses": 16, "refine_steps": 2, "max_views": 2, "pca_dim": 8, "rescore_top": 4, "top_k": 1},
+        "alignment": {
+            "n_hypotheses": 16,
+            "refine_steps": 2,
+            "max_views": 2,
+            "pca_dim": 8,
+            "rescore_top": 4,
+            "top_k": 1,
+        },
     }
     world = tmp_path / "world"
-    generate_world(world, SynthConfig(categories=CATEGORIES[:2], videos_per_category=2, frames=8, size=80, n_bad=0,
-                                      clutter=False, shadows=False, progress=False))
+    generate_world(
+        world,
+        SynthConfig(
+            categories=CATEGORIES[:2],
+            videos_per_category=2,
+            frames=8,
+            size=80,
+            n_bad=0,
+            clutter=False,
+            shadows=False,
+            progress=False,
+        ),
+    )
     dumps = []
     for name, ex in (("ray", RayExecutor()), ("serial", SerialExecutor())):
         ws, _, _ = init_workspace(tmp_path / name, world, "synth", config)

@@ -13,15 +13,14 @@ from every9d.data.sequence import CallableSource, GroundTruth, Sequence
 from every9d.errors import InputError
 from every9d.geometry import Camera, Similarity
 from every9d.reconstruction import (
+    ColmapConfig,
     ReconstructionConfig,
     ReconstructionFailed,
     available_backends,
     get_backend,
     reconstruct,
 )
-from every9d.reconstruction import ColmapConfig
 from every9d.reconstruction.colmap_backend import pair_list
-from every9d.reconstruction.mono_depth import fit_scale
 from every9d.reconstruction.masking import (
     multiview_mask,
     multiview_votes,
@@ -30,6 +29,7 @@ from every9d.reconstruction.masking import (
     unproject_depth,
     voxel_downsample,
 )
+from every9d.reconstruction.mono_depth import fit_scale
 
 # ---------------------------------------------------------------- analytic scene
 
@@ -78,7 +78,9 @@ def render_box_scene(cam: Camera, extent=BOX_EXTENT, ground=True):
     obj = hit_box & (t_box <= t_ground)
     zdir = d @ cam.R[2]  # z-depth = ray length * cos(angle to the optical axis)
     depth = np.where(np.isfinite(t), t * zdir, 0.0)
-    return depth.reshape(cam.height, cam.width).astype(np.float32), obj.reshape(cam.height, cam.width).astype(np.float32)
+    return depth.reshape(cam.height, cam.width).astype(np.float32), obj.reshape(cam.height, cam.width).astype(
+        np.float32
+    )
 
 
 def dilate(mask: np.ndarray, r: int) -> np.ndarray:
@@ -319,8 +321,13 @@ def rotation_errors_after_similarity(rec, seq):
 def test_colmap_too_few_registered_frames_is_a_clear_error():
     rng = np.random.default_rng(0)
     noise = [rng.integers(0, 255, (96, 128, 3), dtype=np.uint8) for _ in range(4)]  # nothing to match
-    seq = Sequence("noise/x", "", np.arange(4), CallableSource(4, lambda i: noise[i]),
-                   masks=CallableSource(4, lambda i: np.ones((96, 128), np.float32)))
+    seq = Sequence(
+        "noise/x",
+        "",
+        np.arange(4),
+        CallableSource(4, lambda i: noise[i]),
+        masks=CallableSource(4, lambda i: np.ones((96, 128), np.float32)),
+    )
     with pytest.raises(ReconstructionFailed, match="COLMAP registered"):
         reconstruct(seq, ReconstructionConfig(backend="colmap", n_frames=4, colmap=ColmapConfig(num_threads=2)))
 
@@ -356,7 +363,9 @@ def test_dataset_backend_on_synthetic_video_is_precise(synthetic_mug):
 
 @pytest.mark.slow
 def test_colmap_on_synthetic_video_recovers_cameras_and_object(synthetic_mug):
-    rec = reconstruct(synthetic_mug, ReconstructionConfig(backend="colmap", n_frames=24, colmap=ColmapConfig(num_threads=2)))
+    rec = reconstruct(
+        synthetic_mug, ReconstructionConfig(backend="colmap", n_frames=24, colmap=ColmapConfig(num_threads=2))
+    )
     assert rec.stats["registered"] >= 22
     errs, (R, t, s) = rotation_errors_after_similarity(rec, synthetic_mug)
     assert errs.max() < 2.0

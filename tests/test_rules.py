@@ -28,11 +28,23 @@ def test_direction_kinds_decided_from_definitions():
     kinds = {d.name: d.kind for d in R.directions()}
     axes = {n for n, k in kinds.items() if k == "axis"}
     assert axes == {
-        "move backward and forward", "contain or support upward and downward", "cover upward and downward",
-        "stand upward downward", "sprout upward and downward", "winding axis", "flow backward and forward",
-        "eyelet axis", "toward and away from mount backward", "toward and away from user",
-        "user upward and downward", "user lying axis head feet", "user forward and backward",
-        "along grab two hands left right", "along grab one hand", "toward and away from object", "object squeeze",
+        "move backward and forward",
+        "contain or support upward and downward",
+        "cover upward and downward",
+        "stand upward downward",
+        "sprout upward and downward",
+        "winding axis",
+        "flow backward and forward",
+        "eyelet axis",
+        "toward and away from mount backward",
+        "toward and away from user",
+        "user upward and downward",
+        "user lying axis head feet",
+        "user forward and backward",
+        "along grab two hands left right",
+        "along grab one hand",
+        "toward and away from object",
+        "object squeeze",
     }
     # Every definition that starts with "Axis" is an axis; every name with "and" (two senses) too.
     for d in R.directions():
@@ -86,7 +98,10 @@ def test_known_rules():
     assert (mug.left.kind, mug.back.kind, mug.top.kind) == ("undefined", "direction", "direction")
     board = R.rule_for("chopping board")
     assert (board.left.name, board.back.name, board.top.name) == (
-        "along grab two hands left right", None, "contain or support upward and downward")
+        "along grab two hands left right",
+        None,
+        "contain or support upward and downward",
+    )
     assert R.rule_for("ball").text() == "LEFT -, BACK -, TOP -"
     assert R.rule_for("crawfish").index == 94 and R.rule_for("bench").index == 0
 
@@ -117,7 +132,9 @@ def test_package_data_is_self_contained_and_matches_paper():
     assert sum(len(l.split(",")) for l in lines) == 1069
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("extract_rules", Path(__file__).parents[1] / "scripts/extract_rules.py")
+    spec = importlib.util.spec_from_file_location(
+        "extract_rules", Path(__file__).parents[1] / "scripts/extract_rules.py"
+    )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     assert mod.extract(text) == raw  # the checked-in file is exactly what the script generates

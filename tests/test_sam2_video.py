@@ -14,12 +14,12 @@ tr = pytest.importorskip("transformers")
 if not hasattr(tr, "Sam2VideoModel"):
     pytest.skip("transformers has no Sam2VideoModel", allow_module_level=True)
 
+from tiny_models import save_tiny_grounding_dino, save_tiny_sam  # noqa: E402
 from transformers.models.sam2_video.video_processing_sam2_video import Sam2VideoVideoProcessor  # noqa: E402
 
 from every9d.errors import InputError, MissingDependencyError  # noqa: E402
 from every9d.reconstruction import TextMaskConfig  # noqa: E402
 from every9d.reconstruction.masks import Sam2VideoInputs, TextSegmenter  # noqa: E402
-from tiny_models import save_tiny_grounding_dino, save_tiny_sam  # noqa: E402
 
 S = 64  # the tiny SAM2's square input size
 H, W = 48, 72  # clip frames: not square, not S, so resizing and coordinate scaling matter
@@ -28,21 +28,44 @@ H, W = 48, 72  # clip frames: not square, not S, so resizing and coordinate scal
 def tiny_sam2_config():
     # initializer_range 0.1: masks that vary over the frame and between frames; hidden sizes 128: the memory attention's key/value width (64) is fixed in transformers, and object
     # pointers are split into memory-width pieces, which needs a hidden size larger than 64
-    hiera = dict(model_type="sam2_hiera_det_model", hidden_size=8, num_attention_heads=1, image_size=[S, S],
-                 blocks_per_stage=[1, 1, 2, 1], embed_dim_per_stage=[8, 16, 32, 64],
-                 num_attention_heads_per_stage=[1, 1, 1, 1], window_size_per_stage=[4, 4, 2, 2],
-                 global_attention_blocks=[3], window_positional_embedding_background_size=[2, 2], mlp_ratio=1.0)
-    vision = dict(model_type="sam2_vision_model", backbone_config=hiera, backbone_channel_list=[64, 32, 16, 8],
-                  backbone_feature_sizes=[[S // 4, S // 4], [S // 8, S // 8], [S // 16, S // 16]], fpn_hidden_size=128)
+    hiera = dict(
+        model_type="sam2_hiera_det_model",
+        hidden_size=8,
+        num_attention_heads=1,
+        image_size=[S, S],
+        blocks_per_stage=[1, 1, 2, 1],
+        embed_dim_per_stage=[8, 16, 32, 64],
+        num_attention_heads_per_stage=[1, 1, 1, 1],
+        window_size_per_stage=[4, 4, 2, 2],
+        global_attention_blocks=[3],
+        window_positional_embedding_background_size=[2, 2],
+        mlp_ratio=1.0,
+    )
+    vision = dict(
+        model_type="sam2_vision_model",
+        backbone_config=hiera,
+        backbone_channel_list=[64, 32, 16, 8],
+        backbone_feature_sizes=[[S // 4, S // 4], [S // 8, S // 8], [S // 16, S // 16]],
+        fpn_hidden_size=128,
+    )
     return tr.Sam2VideoConfig(
         vision_config=vision,
         prompt_encoder_config=dict(hidden_size=128, image_size=S, patch_size=16, mask_input_channels=4),
-        mask_decoder_config=dict(hidden_size=128, mlp_dim=16, num_hidden_layers=1, num_attention_heads=1,
-                                 iou_head_hidden_dim=8),
-        image_size=S, initializer_range=0.1, num_maskmem=3, memory_attention_hidden_size=128, memory_attention_num_layers=1,
-        memory_attention_feed_forward_hidden_size=16, memory_attention_rope_feat_sizes=[S // 16, S // 16],
-        memory_encoder_hidden_size=128, memory_encoder_output_channels=64, mask_downsampler_embed_dim=128,
-        memory_fuser_embed_dim=128, memory_fuser_intermediate_dim=16,
+        mask_decoder_config=dict(
+            hidden_size=128, mlp_dim=16, num_hidden_layers=1, num_attention_heads=1, iou_head_hidden_dim=8
+        ),
+        image_size=S,
+        initializer_range=0.1,
+        num_maskmem=3,
+        memory_attention_hidden_size=128,
+        memory_attention_num_layers=1,
+        memory_attention_feed_forward_hidden_size=16,
+        memory_attention_rope_feat_sizes=[S // 16, S // 16],
+        memory_encoder_hidden_size=128,
+        memory_encoder_output_channels=64,
+        mask_downsampler_embed_dim=128,
+        memory_fuser_embed_dim=128,
+        memory_fuser_intermediate_dim=16,
     )
 
 
@@ -76,8 +99,9 @@ def config(models, **kw):
 
 @pytest.fixture(scope="module")
 def seg(models):
-    return TextSegmenter.from_pretrained(config(models, video_segmenter=str(models / "sam2"),
-                                                box_threshold=0.0, text_threshold=0.0))
+    return TextSegmenter.from_pretrained(
+        config(models, video_segmenter=str(models / "sam2"), box_threshold=0.0, text_threshold=0.0)
+    )
 
 
 def clip(n=5):
@@ -95,8 +119,11 @@ def direct_forward(model, pixels, start, box):
     """Masks (H, W) of frames start.. by calling Sam2VideoModel frame by frame (no propagation iterator)."""
     session = tr.Sam2VideoInferenceSession(video=pixels, video_height=H, video_width=W, dtype=torch.float32)
     corners = torch.tensor(np.reshape(box, (2, 2)) * [S / W, S / H], dtype=torch.float32).reshape(1, 1, 2, 2)
-    session.add_point_inputs(session.obj_id_to_idx(7), start,
-                             {"point_coords": corners, "point_labels": torch.tensor([[[2, 3]]], dtype=torch.int32)})
+    session.add_point_inputs(
+        session.obj_id_to_idx(7),
+        start,
+        {"point_coords": corners, "point_labels": torch.tensor([[[2, 3]]], dtype=torch.int32)},
+    )
     session.obj_with_new_inputs = [7]
     out = {}
     with torch.no_grad():
@@ -140,8 +167,13 @@ def test_start_in_the_middle_propagates_both_ways(seg, monkeypatch):
     frames = clip()
     box = np.array([22.0, 12.0, 42.0, 32.0])  # the square on frame 2
     ref = reference(seg.video_model, frames, 2, box)
-    monkeypatch.setattr(seg, "detect", lambda img, prompt: (  # the detector finds the object from frame 2 on
-        (box[None], np.array([0.9])) if img is frames[2] else (np.zeros((0, 4)), np.zeros(0))))
+    monkeypatch.setattr(
+        seg,
+        "detect",
+        lambda img, prompt: (  # the detector finds the object from frame 2 on
+            (box[None], np.array([0.9])) if img is frames[2] else (np.zeros((0, 4)), np.zeros(0))
+        ),
+    )
     calls = spy_calls(seg, monkeypatch)
     out = seg.segment_video(frames, "box")
     assert calls == [(2, False), (3, False), (4, False), (2, True), (1, True), (0, True)]

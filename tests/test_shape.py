@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 import trimesh
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from every9d.errors import InputError
 from every9d.features.embedding import combine_embeddings

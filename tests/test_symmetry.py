@@ -97,11 +97,22 @@ def test_group_from_rule_kinds(kinds, name):
 @pytest.mark.parametrize(
     "category, name",
     [
-        ("mug", "identity"), ("chair", "identity"), ("crock pot", "identity"),
-        ("bottle", "Cinf(top)"), ("cup", "identity"), ("vase", "Cinf(top)"),
-        ("spatula", "C2(top)"), ("grocery bag", "C2(top)"), ("tape measure", "C2(back)"),
-        ("ball", "SO3"), ("towel", "Cinf+flip(back)"), ("rolling pin", "Cinf+flip(left)"),
-        ("pipe", "Cinf+flip(top)"), ("chopping board", "D2"), ("handcuff", "D2"), ("shield", "Cinf(back)"),
+        ("mug", "identity"),
+        ("chair", "identity"),
+        ("crock pot", "identity"),
+        ("bottle", "Cinf(top)"),
+        ("cup", "identity"),
+        ("vase", "Cinf(top)"),
+        ("spatula", "C2(top)"),
+        ("grocery bag", "C2(top)"),
+        ("tape measure", "C2(back)"),
+        ("ball", "SO3"),
+        ("towel", "Cinf+flip(back)"),
+        ("rolling pin", "Cinf+flip(left)"),
+        ("pipe", "Cinf+flip(top)"),
+        ("chopping board", "D2"),
+        ("handcuff", "D2"),
+        ("shield", "Cinf(back)"),
     ],
 )
 def test_group_names_for_known_categories(category, name):
@@ -233,13 +244,18 @@ def test_error_known_values():
     # bottle: the top axis tilted 90 degrees; turned upside down (180); spin about top is free
     assert np.degrees(SymmetryGroup("Cinf", 2).error(np.eye(3), Rx90)) == pytest.approx(90)
     assert np.degrees(SymmetryGroup("Cinf", 2).error(np.eye(3), axis_rotation(0, np.pi))) == pytest.approx(180)
-    assert np.degrees(SymmetryGroup("Cinf+flip", 2).error(np.eye(3), axis_rotation(0, np.pi))) == pytest.approx(0, abs=1e-6)
+    assert np.degrees(SymmetryGroup("Cinf+flip", 2).error(np.eye(3), axis_rotation(0, np.pi))) == pytest.approx(
+        0, abs=1e-6
+    )
     assert np.degrees(SymmetryGroup("Cinf+flip", 2).error(np.eye(3), axis_rotation(0, 2.0))) == pytest.approx(
-        180 - np.degrees(2.0))
+        180 - np.degrees(2.0)
+    )
     assert np.degrees(SymmetryGroup("C2", 2).error(np.eye(3), axis_rotation(2, 2.0))) == pytest.approx(
-        180 - np.degrees(2.0))
+        180 - np.degrees(2.0)
+    )
     assert np.degrees(SymmetryGroup("identity").error(np.eye(3), axis_rotation(2, 2.0))) == pytest.approx(
-        np.degrees(2.0))
+        np.degrees(2.0)
+    )
 
 
 def test_error_is_batched():
@@ -278,8 +294,9 @@ def test_sym_iou_at_least_plain_and_one_for_equivalent(g, box_iou_pairs):
         S = g.iou_candidates(R_gt, R_pred)  # ... so the max over all candidates is the plain IoU
         k = S.shape[1]
         rep = lambda x: np.repeat(x, k, axis=0)  # noqa: E731
-        brute = box_iou_pairs((R_gt[:, None] @ S).reshape(-1, 3, 3), rep(t_gt), rep(e_gt), rep(R_pred),
-                              rep(t_pred), rep(e_pred)).reshape(n, k)
+        brute = box_iou_pairs(
+            (R_gt[:, None] @ S).reshape(-1, 3, 3), rep(t_gt), rep(e_gt), rep(R_pred), rep(t_pred), rep(e_pred)
+        ).reshape(n, k)
         assert k == len(g.elements()) and np.allclose(brute, plain[:, None])
     # a symmetric equivalent of the ground truth (an element off the sampling grid for continuous groups)
     S = g.closest(np.eye(3)[None].repeat(n, 0), random_rotations(n, 6))
@@ -307,8 +324,14 @@ def test_sym_iou_chunking_does_not_change_results(box_iou_pairs, monkeypatch):
 
     rng = np.random.default_rng(0)
     n = 5
-    args = (random_rotations(n, 1), rng.normal(size=(n, 3)) * 0.3, rng.uniform(0.5, 2, (n, 3)),
-            random_rotations(n, 2), rng.normal(size=(n, 3)) * 0.3, rng.uniform(0.5, 2, (n, 3)))
+    args = (
+        random_rotations(n, 1),
+        rng.normal(size=(n, 3)) * 0.3,
+        rng.uniform(0.5, 2, (n, 3)),
+        random_rotations(n, 2),
+        rng.normal(size=(n, 3)) * 0.3,
+        rng.uniform(0.5, 2, (n, 3)),
+    )
     g = SymmetryGroup("Cinf+flip", 0)
     whole = g.iou(*args, n_continuous=8)
     monkeypatch.setattr(sym, "_MAX_PAIRS_PER_CALL", 30)  # 20 candidates per pair -> one pair per call

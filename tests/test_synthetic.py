@@ -9,10 +9,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from every9d.errors import InputError
-from every9d.data.synthetic import BAD_KINDS, CATEGORIES, SynthConfig, generate_video, generate_world, make_object, plan_videos
+from every9d.data.synthetic import (
+    BAD_KINDS,
+    CATEGORIES,
+    SynthConfig,
+    generate_video,
+    generate_world,
+    make_object,
+    plan_videos,
+)
 from every9d.data.synthetic.layout import list_sequences, load_sequence
 from every9d.data.synthetic.scene import OrbitConfig, orbit_cameras
+from every9d.errors import InputError
 from every9d.geometry import Similarity
 
 trimesh = pytest.importorskip("trimesh")
@@ -73,7 +81,9 @@ def test_videos_are_independent_of_each_other(world, tmp_path):
 
 
 def test_parallel_workers_write_the_same_world(tmp_path):
-    cfg = SynthConfig(categories=("apple", "book"), videos_per_category=1, frames=3, size=32, n_bad=0, seed=9, progress=False)
+    cfg = SynthConfig(
+        categories=("apple", "book"), videos_per_category=1, frames=3, size=32, n_bad=0, seed=9, progress=False
+    )
     generate_world(tmp_path / "serial", cfg)
     generate_world(tmp_path / "parallel", SynthConfig(**{**cfg.__dict__, "workers": 2}))
     assert _files(tmp_path / "serial") == _files(tmp_path / "parallel")
@@ -114,7 +124,9 @@ def test_instances_vary_and_box_is_tight_and_centred(category):
     assert np.all(np.ptp(ext, axis=0) / ext.mean(axis=0) > 0.02), ext  # proportions differ on every axis
     for o in objs:
         v = np.asarray(o.mesh.vertices)
-        assert np.allclose(v.max(axis=0), o.extent / 2, rtol=0, atol=1e-12) and np.allclose(v.min(axis=0), -o.extent / 2, rtol=0, atol=1e-12)
+        assert np.allclose(v.max(axis=0), o.extent / 2, rtol=0, atol=1e-12) and np.allclose(
+            v.min(axis=0), -o.extent / 2, rtol=0, atol=1e-12
+        )
         assert len(o.face_material) == len(o.mesh.faces) and o.face_material.max() < len(o.materials)
         R = o.rest_rotation
         assert np.allclose(R @ R.T, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
@@ -196,11 +208,14 @@ def _hausdorff(a: np.ndarray, b: np.ndarray) -> float:
     return max(cKDTree(b).query(a)[0].max(), cKDTree(a).query(b)[0].max())
 
 
-@pytest.mark.parametrize("category,turns", [
-    ("suitcase", ["z"]),
-    ("spatula", ["z"]),
-    ("chopping board", ["x", "y", "z"]),
-])
+@pytest.mark.parametrize(
+    "category,turns",
+    [
+        ("suitcase", ["z"]),
+        ("spatula", ["z"]),
+        ("chopping board", ["x", "y", "z"]),
+    ],
+)
 def test_discrete_symmetries_hold_geometrically(category, turns):
     from every9d.data.synthetic.shapes import rot
 
@@ -362,7 +377,9 @@ def test_moving_object_video_has_inconsistent_world_poses(world):
 
     def world_from_obj(i):
         rec = gt[seq.image_id(i)]
-        return seq.cameras[i].world_from_cam @ Similarity(R=np.array(rec["R"]), t=np.array(rec["t"]), dst="cam", src="obj")
+        return seq.cameras[i].world_from_cam @ Similarity(
+            R=np.array(rec["R"]), t=np.array(rec["t"]), dst="cam", src="obj"
+        )
 
     a, b = world_from_obj(0), world_from_obj(len(seq) - 1)
     ang = np.degrees(np.arccos(np.clip((np.trace(a.R.T @ b.R) - 1) / 2, -1, 1)))
@@ -370,7 +387,10 @@ def test_moving_object_video_has_inconsistent_world_poses(world):
     for vid in _good_ids(world)[:2]:  # static videos: one world pose for all frames
         s = load_sequence(world, vid)
         recs = [gt[s.image_id(i)] for i in range(len(s))]
-        ws = [s.cameras[i].world_from_cam @ Similarity(R=np.array(r["R"]), t=np.array(r["t"]), dst="cam", src="obj") for i, r in enumerate(recs)]
+        ws = [
+            s.cameras[i].world_from_cam @ Similarity(R=np.array(r["R"]), t=np.array(r["t"]), dst="cam", src="obj")
+            for i, r in enumerate(recs)
+        ]
         assert all(np.allclose(w.R, ws[0].R, atol=1e-8) and np.allclose(w.t, ws[0].t, atol=1e-8) for w in ws)
 
 
@@ -424,7 +444,9 @@ def test_loader_round_trip(world):
         assert seq.category == obj["category"] and len(seq) == TINY.frames
         assert ("bad" in seq.meta) == ("bad" in obj) and seq.meta.get("bad") == obj.get("bad")
         assert Path(seq.meta["object_mesh"]).is_file()
-        assert np.allclose(seq.gt.world_from_obj.R, obj["world_from_obj"]["R"]) and np.allclose(seq.gt.extent, obj["extent"])
+        assert np.allclose(seq.gt.world_from_obj.R, obj["world_from_obj"]["R"]) and np.allclose(
+            seq.gt.extent, obj["extent"]
+        )
         i = 2
         img = seq.image(i)
         assert img.shape == (64, 64, 3) and img.dtype == np.uint8
@@ -433,7 +455,9 @@ def test_loader_round_trip(world):
         assert m.dtype == np.float32 and set(np.unique(m)) <= {0.0, 1.0}
         raw = np.asarray(Image.open(world / vid / cams["frames"][i]["depth"]))
         assert np.allclose(seq.depth(i), raw / cams["depth_scale"])
-        assert np.allclose(seq.cameras[i].K, cams["frames"][i]["K"]) and np.allclose(seq.cameras[i].t, cams["frames"][i]["t"])
+        assert np.allclose(seq.cameras[i].K, cams["frames"][i]["K"]) and np.allclose(
+            seq.cameras[i].t, cams["frames"][i]["t"]
+        )
 
 
 def _copy_video(world: Path, dst: Path, vid: str) -> Path:
@@ -455,25 +479,35 @@ def test_loader_is_lazy_and_names_missing_frame_files(world, tmp_path):
         load_sequence(root, vid)
 
 
-@pytest.mark.parametrize("case", ["unknown_category", "frame_count", "bad_json", "bad_rotation", "missing_field", "not_listed"])
+@pytest.mark.parametrize(
+    "case", ["unknown_category", "frame_count", "bad_json", "bad_rotation", "missing_field", "not_listed"]
+)
 def test_loader_errors_name_sequence_and_file(world, tmp_path, case):
     vid = _good_ids(world)[0]
     root = _copy_video(world, tmp_path / "w", vid)
-    obj_p, cam_p, world_p = root / vid / "object.json", root / vid / "cameras.json", root / "world.json"
+    obj_p, cam_p, _world_p = root / vid / "object.json", root / vid / "cameras.json", root / "world.json"
     if case == "unknown_category":
-        d = json.loads(obj_p.read_text()); d["category"] = "unicorn"; obj_p.write_text(json.dumps(d))
+        d = json.loads(obj_p.read_text())
+        d["category"] = "unicorn"
+        obj_p.write_text(json.dumps(d))
         expect = "object.json"
     elif case == "frame_count":
-        d = json.loads(cam_p.read_text()); d["frames"] = d["frames"][:-1]; cam_p.write_text(json.dumps(d))
+        d = json.loads(cam_p.read_text())
+        d["frames"] = d["frames"][:-1]
+        cam_p.write_text(json.dumps(d))
         expect = "cameras.json"
     elif case == "bad_json":
-        cam_p.write_text("{\"frames\": [")
+        cam_p.write_text('{"frames": [')
         expect = "cameras.json"
     elif case == "bad_rotation":
-        d = json.loads(obj_p.read_text()); d["world_from_obj"]["R"] = [[1, 0, 0], [0, 1, 0], [0, 0, 2]]; obj_p.write_text(json.dumps(d))
+        d = json.loads(obj_p.read_text())
+        d["world_from_obj"]["R"] = [[1, 0, 0], [0, 1, 0], [0, 0, 2]]
+        obj_p.write_text(json.dumps(d))
         expect = "object.json"
     elif case == "missing_field":
-        d = json.loads(obj_p.read_text()); del d["extent"]; obj_p.write_text(json.dumps(d))
+        d = json.loads(obj_p.read_text())
+        del d["extent"]
+        obj_p.write_text(json.dumps(d))
         expect = "object.json"
     else:
         with pytest.raises(InputError, match="world.json"):
@@ -522,7 +556,25 @@ def test_cli_synth(tmp_path, capsys):
 
     out = tmp_path / "cli"
     with pytest.raises(SystemExit) as ok:
-        main(["synth", "--out", str(out), "--categories", "apple,ball", "--videos-per-category", "1", "--frames", "2", "--size", "24", "--n-bad", "0", "--seed", "5"])
+        main(
+            [
+                "synth",
+                "--out",
+                str(out),
+                "--categories",
+                "apple,ball",
+                "--videos-per-category",
+                "1",
+                "--frames",
+                "2",
+                "--size",
+                "24",
+                "--n-bad",
+                "0",
+                "--seed",
+                "5",
+            ]
+        )
     assert ok.value.code in (0, None)
     assert list_sequences(out) == ["apple_000", "ball_000"]
     assert len(_gt(out)) == 4

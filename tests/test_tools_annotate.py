@@ -6,18 +6,15 @@ original and the reviewer's record; the token is required when set."""
 import json
 import socket
 import time
-import urllib.error
-import urllib.request
 
 import numpy as np
 import pytest
+from tools_browser import browser, save_screenshot  # noqa: F401 - fixture
+from tools_fixtures import clustered_workspace
 
 from every9d.pipeline.poses import recon_cameras
 from every9d.tools.annotate_app import SOURCE, AnnotateApp, AnnotateConfig
 from every9d.tools.views import object_cloud
-
-from tools_browser import browser, save_screenshot  # noqa: F401 - fixture
-from tools_fixtures import clustered_workspace
 
 
 def _rot(axis, deg):

@@ -11,7 +11,6 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-
 from tools_fixtures import aligned_workspace, clustered_workspace
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")

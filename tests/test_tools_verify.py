@@ -8,12 +8,11 @@ import urllib.error
 import urllib.request
 
 import pytest
+from tools_browser import browser, save_screenshot  # noqa: F401 - fixture
+from tools_fixtures import aligned_workspace
 
 from every9d.pipeline.stages import verification_queue
 from every9d.tools.verify_app import FILTER_REASONS, SKIP_REASON, VerifyConfig, VerifyServer
-
-from tools_browser import browser, save_screenshot  # noqa: F401 - fixture
-from tools_fixtures import aligned_workspace
 
 
 @pytest.fixture

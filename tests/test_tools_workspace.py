@@ -5,13 +5,12 @@ import sqlite3
 
 import numpy as np
 import pytest
+from tools_fixtures import clustered_workspace
 
 from every9d.errors import InputError
 from every9d.geometry import Similarity, random_rotations, world_frame
 from every9d.pipeline.records import PoseRecord
 from every9d.pipeline.workspace import DB_NAME, MIGRATIONS, SCHEMA_V1, SCHEMA_VERSION, Workspace
-
-from tools_fixtures import clustered_workspace
 
 
 def _v4_workspace(path):

@@ -4,10 +4,10 @@ the pixel where the loaded (adjusted) camera projects that point."""
 
 from __future__ import annotations
 
+import dataset_fixtures as fx
 import numpy as np
 import pytest
 
-import dataset_fixtures as fx
 from every9d.data.loaders import load_sequence
 from every9d.data.options import LoaderOptions, notes_of
 from every9d.data.undistort import (

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import fractions
 
+import dataset_fixtures as fx
 import numpy as np
 import pytest
 
-import dataset_fixtures as fx
 from every9d.data.capture import display_rotation, opencv_seek_positions, rotation_from_matrix
 from every9d.data.frames import VideoSource, decode_all_frames, frames_at_timestamps, index_video, probe_video
 

@@ -34,17 +34,21 @@ def part_object(h=0.02):
     """A gray body (object frame, centred) with a magenta cube sticking out at +LEFT, a yellow one at
     +BACK (hidden behind the body seen from the front) and a cyan one on TOP."""
     body = box_grid([0, 0, 0], [0.6, 0.4, 0.8], h)
-    parts = [(box_grid([0.36, 0, -0.1], [0.12] * 3, h), MAGENTA),
-             (box_grid([0, 0.26, 0.1], [0.12] * 3, h), YELLOW),
-             (box_grid([0.1, 0, 0.46], [0.12] * 3, h), CYAN)]
+    parts = [
+        (box_grid([0.36, 0, -0.1], [0.12] * 3, h), MAGENTA),
+        (box_grid([0, 0.26, 0.1], [0.12] * 3, h), YELLOW),
+        (box_grid([0.1, 0, 0.46], [0.12] * 3, h), CYAN),
+    ]
     pts = np.concatenate([body] + [p for p, _ in parts])
-    cols = np.concatenate([np.tile(GRAY, (len(body), 1))] + [np.tile(c, (len(p), 1)) for p, c in parts]).astype(np.uint8)
+    cols = np.concatenate([np.tile(GRAY, (len(body), 1))] + [np.tile(c, (len(p), 1)) for p, c in parts]).astype(
+        np.uint8
+    )
     extent = np.array([0.84, 0.64, 1.04])  # encloses the parts
     return pts, cols, extent
 
 
 def panels(img):
-    return {name: img[:, k * SIZE:(k + 1) * SIZE] for k, name in enumerate(VIEWS)}
+    return {name: img[:, k * SIZE : (k + 1) * SIZE] for k, name in enumerate(VIEWS)}
 
 
 def hue_mask(panel, rgb):
@@ -194,17 +198,29 @@ def test_bad_inputs_are_named():
 def loop(tmp_path_factory):
     """A tiny synthetic world through reconstruct, cluster, annotate, align; the default selection
     is recorded before and after the simulated verification."""
+    from test_pipeline import TINY_CONFIG
+
     from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
     from every9d.pipeline.executors import SerialExecutor
     from every9d.pipeline.simulation import simulate_annotations, simulate_verification
     from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct, verification_queue
     from every9d.tools.views import default_videos
 
-    from test_pipeline import TINY_CONFIG
-
     root = tmp_path_factory.mktemp("views")
-    generate_world(root / "world", SynthConfig(categories=CATEGORIES[:2], videos_per_category=3, frames=10, size=64, n_bad=0,
-                                               clutter=False, shadows=False, overwrite=True, progress=False))
+    generate_world(
+        root / "world",
+        SynthConfig(
+            categories=CATEGORIES[:2],
+            videos_per_category=3,
+            frames=10,
+            size=64,
+            n_bad=0,
+            clutter=False,
+            shadows=False,
+            overwrite=True,
+            progress=False,
+        ),
+    )
     ws, _, _ = init_workspace(root / "ws", root / "world", "synth", TINY_CONFIG)
     run_reconstruct(ws, SerialExecutor())
     run_cluster(ws, budget=2)
@@ -227,7 +243,9 @@ def test_video_views_show_the_recorded_pose(loop):
         pose = ws.pose(1, vid)
         np.testing.assert_allclose(info.world_from_obj.matrix, pose.world_from_obj.matrix)
         recon = ObjectReconstruction.load(ws.video_dir(vid) / ws.artifacts("reconstruct", vid)["recon"])
-        want = render_canonical_views(recon.object_points, recon.object_colors, pose.world_from_obj, pose.extent, size=96)
+        want = render_canonical_views(
+            recon.object_points, recon.object_colors, pose.world_from_obj, pose.extent, size=96
+        )
         np.testing.assert_array_equal(img, want)
         assert np.mean(np.any(img != np.array(BACKGROUND), axis=-1)) > 0.05  # the object is drawn
         assert info.decision == ws.decisions(1)[vid].decision and info.iteration == 1
@@ -265,12 +283,16 @@ def test_cli_writes_one_png_per_video_and_a_gallery(loop, tmp_path):
     accepted = sorted(v for v, d in ws.final_decisions().items() if d.decision == "accept")
     r = CliRunner().invoke(app, ["views", str(ws.path), "--out", str(tmp_path / "v"), "--size", "64", "--columns", "1"])
     assert r.exit_code == 0, r.output
-    assert sorted(p.name for p in (tmp_path / "v").iterdir()) == sorted([f"{safe_id(v)}.png" for v in accepted] + ["gallery.png"])
+    assert sorted(p.name for p in (tmp_path / "v").iterdir()) == sorted(
+        [f"{safe_id(v)}.png" for v in accepted] + ["gallery.png"]
+    )
     one = np.asarray(Image.open(tmp_path / "v" / f"{safe_id(accepted[0])}.png"))
     assert one.shape == (64, 192, 3)
     g = np.asarray(Image.open(tmp_path / "v" / "gallery.png"))
     assert g.shape[1] == 192 and g.shape[0] > len(accepted) * 64  # stacked, with caption strips
-    r = CliRunner().invoke(app, ["views", str(ws.path), queue[0], queue[1], "--out", str(tmp_path / "g.png"), "--size", "64", "--max", "1"])
+    r = CliRunner().invoke(
+        app, ["views", str(ws.path), queue[0], queue[1], "--out", str(tmp_path / "g.png"), "--size", "64", "--max", "1"]
+    )
     assert r.exit_code == 0, r.output
     assert (tmp_path / "g.png").is_file() and sorted(p.name for p in tmp_path.iterdir()) == ["g.png", "v"]
     assert np.asarray(Image.open(tmp_path / "g.png")).shape[0] < 2 * 64  # --max 1: one video

@@ -2,7 +2,8 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from every9d.errors import InputError
 from every9d.features.visibility import rasterize_depth, render_depth, visible_vertices
@@ -96,8 +97,11 @@ def test_behind_camera_and_outside_image_are_not_visible():
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6), st.lists(st.floats(2.0, 6.0), min_size=3, max_size=3),
-       st.floats(60.0, 200.0))
+@given(
+    st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6),
+    st.lists(st.floats(2.0, 6.0), min_size=3, max_size=3),
+    st.floats(60.0, 200.0),
+)
 def test_rasterized_depth_is_the_ray_plane_depth(xy, zs, f):
     """Every covered pixel's depth equals the depth where its centre ray meets the triangle's plane,
     and every pixel centre well inside the projected triangle is covered."""

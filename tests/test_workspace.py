@@ -21,8 +21,19 @@ def test_create_uses_wal_and_current_schema(tmp_path):
     assert ws.schema_version() == SCHEMA_VERSION == 6
     assert ws.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     tables = {r[0] for r in ws.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-    assert {"videos", "stage_status", "iterations", "clusters", "assignments", "reference_annotations",
-            "alignments", "poses", "decisions", "schema_version", "meta"} <= tables
+    assert {
+        "videos",
+        "stage_status",
+        "iterations",
+        "clusters",
+        "assignments",
+        "reference_annotations",
+        "alignments",
+        "poses",
+        "decisions",
+        "schema_version",
+        "meta",
+    } <= tables
     assert ws.config == {"alignment": {"n_hypotheses": 8}}
     assert ws.artifact_root == tmp_path / "ws" / "videos"
     ws.close()
@@ -73,7 +84,9 @@ def test_migration_from_v1_keeps_rows_and_fills_new_columns(tmp_path):
     assert (d.decision, d.reason, d.who) == ("accept", "fine", "unknown")
     assert [c.reference_video for c in ws.clusters(1)] == ["mug/1"]
     # the v3 table (as v4) exists and works
-    ws.write_pose(PoseRecord("mug/2", 1, "aligned", Similarity(t=[1, 2, 3], dst=world_frame("mug/2"), src="obj"), [1, 1, 1], 12))
+    ws.write_pose(
+        PoseRecord("mug/2", 1, "aligned", Similarity(t=[1, 2, 3], dst=world_frame("mug/2"), src="obj"), [1, 1, 1], 12)
+    )
     assert ws.pose(1, "mug/2").n_frames == 12
     ws.close()
     assert Workspace.open(path).schema_version() == SCHEMA_VERSION  # idempotent
@@ -87,7 +100,14 @@ def test_clustering_annotation_alignment_roundtrip(tmp_path):
             assert ws.add_video(v, v.split("/")[0], "src", 10)
         assert not ws.add_video(vids[0], "x", "src", 10)  # no duplicate
     labels = np.array([0, 1, 0, 1, 0, 1])
-    ws.write_clustering(1, vids, labels, np.linspace(0.5, 1, 6), {0: vids[2], 1: vids[5]}, {"k": 2, "budget": 2, "grouping": "kmeans", "reference_method": "medoid", "seed": 0})
+    ws.write_clustering(
+        1,
+        vids,
+        labels,
+        np.linspace(0.5, 1, 6),
+        {0: vids[2], 1: vids[5]},
+        {"k": 2, "budget": 2, "grouping": "kmeans", "reference_method": "medoid", "seed": 0},
+    )
     cl = ws.clusters(1)
     assert [(c.cluster, c.reference_video, c.size) for c in cl] == [(0, vids[2], 3), (1, vids[5], 3)]
     assert ws.reference_of(1, vids[4]) == vids[2]
@@ -130,7 +150,9 @@ def test_frames_are_checked_on_write(tmp_path):
             ws.write_alignment(AlignmentRecord("a", 1, "b", True, None, Similarity(dst="world", src="world"), {}, 0.5))
     with pytest.raises(InputError, match="rigid"):
         with ws.transaction():
-            ws.write_pose(PoseRecord("a", 1, "aligned", Similarity(scale=2, dst=world_frame("a"), src="obj"), [1, 1, 1], 3))
+            ws.write_pose(
+                PoseRecord("a", 1, "aligned", Similarity(scale=2, dst=world_frame("a"), src="obj"), [1, 1, 1], 3)
+            )
     assert ws.annotations() == {} and ws.alignments(1) == {} and ws.poses() == {}
 
 
@@ -312,8 +334,11 @@ def _bookkeeping_ws(tmp_path, n=9):
             ws.write_alignment(AlignmentRecord(v, 1, ref, ok, None if ok else "no overlap", T, {"x": 1.0}, 0.1 * i))
             ws.set_status("align", 1, v, "done", None, {})
             if ok:
-                ws.write_pose(PoseRecord(v, 1, "aligned", Similarity(R[i], np.zeros(3), dst=world_frame(v), src="obj"),
-                                         np.ones(3), 4))
+                ws.write_pose(
+                    PoseRecord(
+                        v, 1, "aligned", Similarity(R[i], np.zeros(3), dst=world_frame(v), src="obj"), np.ones(3), 4
+                    )
+                )
         ws.write_decision(1, "v3", "accept", None, "ver")
         ws.write_decision(1, "v4", "skip", "failed", "ver")
         ws.write_decision(1, "v6", "filter", "bad", "ver")
@@ -333,8 +358,9 @@ def test_column_only_and_aggregate_queries_agree_with_the_full_reads(tmp_path):
     assert ws.alignment_reasons(1)["v4"] == "no overlap"
     full = ws.decisions(1)
     assert ws.decision_counts(1) == {"accept": 3, "skip": 2, "filter": 1}
-    assert ws.decision_counts(1) == {d: sum(x.decision == d for x in full.values())
-                                     for d in ("accept", "skip", "filter")}
+    assert ws.decision_counts(1) == {
+        d: sum(x.decision == d for x in full.values()) for d in ("accept", "skip", "filter")
+    }
     # a decision of a video not assigned in the iteration counts only without assigned_only
     with ws.transaction():
         ws.add_video("stray", "mug", "s", 4)

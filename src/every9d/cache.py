@@ -19,8 +19,9 @@ import dataclasses
 import hashlib
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -39,7 +40,9 @@ def _jsonable(obj: Any) -> Any:
     if obj is None or type(obj) in _PLAIN:  # the common leaves first (a key walks every field of a config)
         return obj
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.metadata.get("cache", True)}
+        return {
+            f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.metadata.get("cache", True)
+        }
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in sorted(obj.items())}
     if isinstance(obj, (list, tuple)):
@@ -119,18 +122,26 @@ def json_default(obj: Any) -> Any:
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
-def save_arrays(path: str | Path, schema: str, version: int, arrays: dict[str, np.ndarray], meta: dict | None = None,
-                compress: bool = True) -> None:
+def save_arrays(
+    path: str | Path,
+    schema: str,
+    version: int,
+    arrays: dict[str, np.ndarray],
+    meta: dict | None = None,
+    compress: bool = True,
+) -> None:
     """Write `arrays` and the JSON metadata `{"schema", "version", **meta}` to an .npz at `path`
     (the caller makes it atomic, e.g. through `atomic_write` or `cached`)."""
     blob = json.dumps({"schema": schema, "version": int(version), **(meta or {})}, sort_keys=True, default=json_default)
     out = {k: np.asarray(v) for k, v in arrays.items()}
     out[META_KEY] = np.frombuffer(blob.encode(), dtype=np.uint8)
-    (np.savez_compressed if compress else np.savez)(path, **out)
+    save = np.savez_compressed if compress else np.savez
+    save(path, **out)  # type: ignore[arg-type]  # numpy stubs type **arrays as its allow_pickle flag
 
 
-def load_arrays(path: str | Path, schema: str, versions: tuple[int, ...], keys: tuple[str, ...] | None = None
-                ) -> tuple[dict[str, np.ndarray], dict]:
+def load_arrays(
+    path: str | Path, schema: str, versions: tuple[int, ...], keys: tuple[str, ...] | None = None
+) -> tuple[dict[str, np.ndarray], dict]:
     """(arrays, metadata) of a file written by `save_arrays` with `schema` and one of `versions`.
     `keys` reads only those arrays (an .npz member is decompressed only when read)."""
     try:
@@ -141,8 +152,10 @@ def load_arrays(path: str | Path, schema: str, versions: tuple[int, ...], keys: 
             if meta.get("schema") != schema:
                 raise ArtifactError(f"{path}: a {meta.get('schema')!r} artifact, expected {schema!r}")
             if meta.get("version") not in versions:
-                raise ArtifactError(f"{path}: {schema} version {meta.get('version')} is not one this every9d reads "
-                                    f"({', '.join(map(str, versions))}); {REBUILD_HINT}")
+                raise ArtifactError(
+                    f"{path}: {schema} version {meta.get('version')} is not one this every9d reads "
+                    f"({', '.join(map(str, versions))}); {REBUILD_HINT}"
+                )
             names = [k for k in d.files if k != META_KEY] if keys is None else list(keys)
             missing = [k for k in names if k not in d.files]
             if missing:
@@ -157,7 +170,7 @@ def load_arrays(path: str | Path, schema: str, versions: tuple[int, ...], keys: 
 def save_json(path: str | Path, schema: str, version: int, payload: dict) -> None:
     """Write `{"schema", "version", **payload}` as JSON to `path`, atomically."""
     blob = json.dumps({"schema": schema, "version": int(version), **payload}, sort_keys=True, default=json_default)
-    atomic_write(Path(path), lambda tmp: tmp.write_text(blob))
+    atomic_write(Path(path), lambda tmp: None if tmp.write_text(blob) is None else None)
 
 
 def load_json(path: str | Path, schema: str, versions: tuple[int, ...]) -> dict:

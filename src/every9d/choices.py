@@ -56,7 +56,7 @@ class Registry:
         return getattr(loaded, attr) if attr else loaded
 
     def describe(self) -> str:
-        """"a, b or c (experimental, never run end to end: d, e)" for help texts and errors."""
+        """ "a, b or c (experimental, never run end to end: d, e)" for help texts and errors."""
         stable = self.names(experimental=False)
         text = " or ".join([", ".join(stable[:-1]), stable[-1]] if len(stable) > 1 else stable)
         exp = [n for n in self._entries if self._entries[n].experimental]

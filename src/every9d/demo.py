@@ -31,9 +31,9 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -44,13 +44,25 @@ import numpy as np
 DEMO_PIPELINE_CONFIG = {
     "reconstruction": {"n_frames": 12, "max_points": 4000, "mask_fraction": 0.45},
     "surface": {"target_vertices": 250},
-    "features": {"backend": "efficientnet-lite0", "image_size": 160, "embedding_frames": 8, "max_frames": 8, "max_views": 6},
+    "features": {
+        "backend": "efficientnet-lite0",
+        "image_size": 160,
+        "embedding_frames": 8,
+        "max_frames": 8,
+        "max_views": 6,
+    },
     "alignment": {"n_hypotheses": 256, "refine_steps": 10, "max_views": 4, "pca_dim": 16},
 }
 
 
-REPORT_KEYS = ("gt_category_random", "clustering_random", "clustering_medoid", "clustering_medoid_2iter",
-               "accept_rate", "references_per_accepted_video")
+REPORT_KEYS = (
+    "gt_category_random",
+    "clustering_random",
+    "clustering_medoid",
+    "clustering_medoid_2iter",
+    "accept_rate",
+    "references_per_accepted_video",
+)
 DESIGN_KEYS = REPORT_KEYS[:4]  # the design rows, in the table's order
 
 
@@ -81,8 +93,17 @@ def _world(out: Path, cfg: DemoConfig, log) -> list[str]:
 
     if cfg.categories > len(CATEGORIES):
         raise InputError(f"demo: at most {len(CATEGORIES)} categories exist, asked for {cfg.categories}")
-    sc = SynthConfig(categories=CATEGORIES[: cfg.categories], videos_per_category=cfg.videos_per_category, frames=cfg.frames,
-                     size=cfg.size, n_bad=cfg.n_bad, seed=cfg.seed, workers=cfg.workers, overwrite=True, progress=False)
+    sc = SynthConfig(
+        categories=CATEGORIES[: cfg.categories],
+        videos_per_category=cfg.videos_per_category,
+        frames=cfg.frames,
+        size=cfg.size,
+        n_bad=cfg.n_bad,
+        seed=cfg.seed,
+        workers=cfg.workers,
+        overwrite=True,
+        progress=False,
+    )
     meta = out / "world.json"
     if meta.is_file():
         try:
@@ -96,8 +117,10 @@ def _world(out: Path, cfg: DemoConfig, log) -> list[str]:
             return list_sequences(out, "synth")
     t = time.perf_counter()
     ids = generate_world(out, sc)
-    log(f"world: {len(ids)} videos of {cfg.categories} categories ({cfg.frames} frames, {cfg.size} px, {cfg.n_bad} bad) "
-        f"generated in {time.perf_counter() - t:.0f} s")
+    log(
+        f"world: {len(ids)} videos of {cfg.categories} categories ({cfg.frames} frames, {cfg.size} px, {cfg.n_bad} bad) "
+        f"generated in {time.perf_counter() - t:.0f} s"
+    )
     return ids
 
 
@@ -151,20 +174,27 @@ def cycle_check_summary(ws, iteration: int) -> dict:
     others = [s for f, s in pairs if not f]
     skips = sum(s for _, s in pairs)
     rate = lambda xs: sum(xs) / len(xs) if xs else None  # noqa: E731
-    return {"checked": len(pairs), "flagged": len(flagged), "skip_rate_flagged": rate(flagged),
-            "skip_rate_unflagged": rate(others), "recall": sum(flagged) / skips if skips else None}
+    return {
+        "checked": len(pairs),
+        "flagged": len(flagged),
+        "skip_rate_flagged": rate(flagged),
+        "skip_rate_unflagged": rate(others),
+        "recall": sum(flagged) / skips if skips else None,
+    }
 
 
 def _pct(x) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}%"
 
 
-def run_demo(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str], None] = print, progress: bool = False) -> dict:
+def run_demo(
+    out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str], None] = print, progress: bool = False
+) -> dict:
     """Run the demo into `out` and print its tables through `log`; returns the numbers."""
     from every9d.data.loaders import load_sequence
-    from every9d.pipeline.executors import make_executor
     from every9d.export.records import ExportOptions
     from every9d.export.workspace import export_workspace
+    from every9d.pipeline.executors import make_executor
     from every9d.pipeline.iterate import run_simulated_loop
     from every9d.pipeline.stages import run_reconstruct
     from every9d.pipeline.status import _table, iteration_counts, verification_table
@@ -186,12 +216,16 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str]
             log(f"  could not load: {f}")
         t = time.perf_counter()
         rep = run_reconstruct(ws, executor, progress=progress)
-        log(f"reconstruct: {rep.done + rep.already} videos ready, {rep.failed} failed ({time.perf_counter() - t:.0f} s)")
+        log(
+            f"reconstruct: {rep.done + rep.already} videos ready, {rep.failed} failed ({time.perf_counter() - t:.0f} s)"
+        )
         for vid, err in rep.failures:
             log(f"  failed {vid}: {err}")
         t = time.perf_counter()
         n_it = run_simulated_loop(ws, list(cfg.budgets), executor, seed=cfg.seed, progress=progress, log=quiet)
-        log(f"loop: {n_it} iterations, budgets {' + '.join(map(str, cfg.budgets[:n_it]))} references ({time.perf_counter() - t:.0f} s)")
+        log(
+            f"loop: {n_it} iterations, budgets {' + '.join(map(str, cfg.budgets[:n_it]))} references ({time.perf_counter() - t:.0f} s)"
+        )
 
         bad = {v for v in ids if load_sequence(world, "synth", v).meta.get("bad")}
         good = [v for v in ids if v not in bad and v in set(ws.done_videos("reconstruct"))]
@@ -202,34 +236,52 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str]
         accepted = sorted(v for v, d in final.items() if d.decision == "accept")
         n_refs = len(ws.annotations())
         n_chosen = sum(len(ws.references(it)) for it in ws.iterations())
-        log(f"\n(b) references annotated: {n_refs} ({n_chosen - n_refs} more chosen but filtered as bad) for "
+        log(
+            f"\n(b) references annotated: {n_refs} ({n_chosen - n_refs} more chosen but filtered as bad) for "
             f"{len(accepted)} accepted videos = {n_refs / max(len(accepted), 1):.3f} references per accepted video "
             f"({len(ids)} videos, {len(bad)} deliberately bad: "
-            f"{sum(1 for v in bad if v in final and final[v].decision == 'filter')} of them filtered)")
+            f"{sum(1 for v in bad if v in final and final[v].decision == 'filter')} of them filtered)"
+        )
 
         # the dataset product (every9d export): 3 test videos per category of at least 6 accepted ones
-        ex = export_workspace(ws, out / "export", ExportOptions(min_videos=6, test_videos=3, test_frames=8,
-                                                                 shard_size=128, progress=False))
+        ex = export_workspace(
+            ws,
+            out / "export",
+            ExportOptions(min_videos=6, test_videos=3, test_frames=8, shard_size=128, progress=False),
+        )
         ex_poses = out / "export" / "poses.jsonl"
         from every9d.evaluation import evaluate, load_records
         from every9d.pipeline.simulation import gt_records
 
         acc_report = evaluate(gt_records(ws, accepted), load_records(ex_poses))
         o = acc_report.overall
-        log(f"\n(c) accepted poses vs ground truth ({ex.n_frames} frames of {ex.n_videos} videos, exported to {out / 'export'}, {ex.n_train_samples} train / {ex.n_test_samples} test samples):")
-        log(f"    Acc@30 sym {_pct(o['acc30_sym'])}  Acc@30 {_pct(o['acc30'])}  3D IoU sym {_pct(o['iou3d_sym'])}  "
-            f"median sym error {o['median_err_sym_deg']:.1f} deg (mean over {o['n_categories']} categories)")
+        log(
+            f"\n(c) accepted poses vs ground truth ({ex.n_frames} frames of {ex.n_videos} videos, exported to {out / 'export'}, {ex.n_train_samples} train / {ex.n_test_samples} test samples):"
+        )
+        log(
+            f"    Acc@30 sym {_pct(o['acc30_sym'])}  Acc@30 {_pct(o['acc30'])}  3D IoU sym {_pct(o['iou3d_sym'])}  "
+            f"median sym error {o['median_err_sym_deg']:.1f} deg (mean over {o['n_categories']} categories)"
+        )
         cyc = cycle_check_summary(ws, 1)
         if cyc["checked"]:
-            log(f"\n(e) cycle checks of iteration 1: {cyc['flagged']} of {cyc['checked']} aligned members flagged as likely "
+            log(
+                f"\n(e) cycle checks of iteration 1: {cyc['flagged']} of {cyc['checked']} aligned members flagged as likely "
                 f"skips; the verifier skipped {_pct(cyc['skip_rate_flagged'])} of the flagged and "
-                f"{_pct(cyc['skip_rate_unflagged'])} of the others (recall {_pct(cyc['recall'])} of the skips)")
+                f"{_pct(cyc['skip_rate_unflagged'])} of the others (recall {_pct(cyc['recall'])} of the skips)"
+            )
         entered = len(ws.assignments(1))
-        results.update(verification=verification_table(ws), references=n_refs, accepted=len(accepted), accepted_overall=o,
-                       seed=cfg.seed, iterations=[c.fractions() for c in iteration_counts(ws)],
-                       accept_rate=len(accepted) / max(entered, 1),
-                       references_per_accepted_video=n_refs / max(len(accepted), 1),
-                       main_purity=[clustering_purity(ws, it).to_dict() for it in ws.iterations()], cycle_checks=cyc)
+        results.update(
+            verification=verification_table(ws),
+            references=n_refs,
+            accepted=len(accepted),
+            accepted_overall=o,
+            seed=cfg.seed,
+            iterations=[c.fractions() for c in iteration_counts(ws)],
+            accept_rate=len(accepted) / max(entered, 1),
+            references_per_accepted_video=n_refs / max(len(accepted), 1),
+            main_purity=[clustering_purity(ws, it).to_dict() for it in ws.iterations()],
+            cycle_checks=cyc,
+        )
 
         # ---- design validation ------------------------------------------------------------------
         b = cfg.budgets[0]
@@ -241,7 +293,9 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str]
             ("clustering", "medoid", [half, b - half], "kmeans"),
         ]
         rows, table = [], []
-        log(f"\n(d) design validation (the paper's Table 2) on the same world: Acc@30 over the {len(good)} non-bad videos")
+        log(
+            f"\n(d) design validation (the paper's Table 2) on the same world: Acc@30 over the {len(good)} non-bad videos"
+        )
         for i, (grouping, reference, budgets, kind) in enumerate(variants, 1):
             t = time.perf_counter()
             name = f"{kind}-{reference}-{'-'.join(map(str, budgets))}"
@@ -259,16 +313,53 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str]
             n_refs_v = sum(len(vws.references(it)) for it in vws.iterations()[: len(budgets)])
             gt_iter = " + ".join(f"{len(vws.references(it))}" for it in vws.iterations()[: len(budgets)])
             pur = [clustering_purity(vws, it) for it in vws.iterations()[: len(budgets)]]
-            rows.append([str(i), "Ours" if kind == "kmeans" else "GT category", "yes" if kind == "kmeans" else "no", reference.capitalize(),
-                         str(len(budgets)) if len(budgets) > 1 else "-", f"{gt_iter} ({100 * n_refs_v / len(ids) / len(budgets):.1f}%/iter)",
-                         _pct(overall["acc30_sym"]), _pct(overall["acc30"]), f"{with_pose}/{len(good)}",
-                         " / ".join(f"{p.nmi:.2f} {p.ari:.2f} {len(p.without_reference)}" for p in pur)])
-            table.append({"key": DESIGN_KEYS[i - 1], "grouping": kind, "reference": reference, "budgets": budgets,
-                          "acc30_sym": overall["acc30_sym"], "acc30": overall["acc30"], "videos_with_pose": with_pose,
-                          "purity": [p.to_dict() for p in pur], "seconds": round(time.perf_counter() - t, 1)})
-        log(_table(["#", "Method", "Cat.-agn.", "Ref.", "Iter.", "GT / iter.", "Acc@30 sym", "Acc@30", "with pose",
-                    "NMI ARI no-ref per iter."], rows))
-        log("    NMI / ARI: cluster purity against the true categories; no-ref: categories none of whose videos is a reference")
+            rows.append(
+                [
+                    str(i),
+                    "Ours" if kind == "kmeans" else "GT category",
+                    "yes" if kind == "kmeans" else "no",
+                    reference.capitalize(),
+                    str(len(budgets)) if len(budgets) > 1 else "-",
+                    f"{gt_iter} ({100 * n_refs_v / len(ids) / len(budgets):.1f}%/iter)",
+                    _pct(overall["acc30_sym"]),
+                    _pct(overall["acc30"]),
+                    f"{with_pose}/{len(good)}",
+                    " / ".join(f"{p.nmi:.2f} {p.ari:.2f} {len(p.without_reference)}" for p in pur),
+                ]
+            )
+            table.append(
+                {
+                    "key": DESIGN_KEYS[i - 1],
+                    "grouping": kind,
+                    "reference": reference,
+                    "budgets": budgets,
+                    "acc30_sym": overall["acc30_sym"],
+                    "acc30": overall["acc30"],
+                    "videos_with_pose": with_pose,
+                    "purity": [p.to_dict() for p in pur],
+                    "seconds": round(time.perf_counter() - t, 1),
+                }
+            )
+        log(
+            _table(
+                [
+                    "#",
+                    "Method",
+                    "Cat.-agn.",
+                    "Ref.",
+                    "Iter.",
+                    "GT / iter.",
+                    "Acc@30 sym",
+                    "Acc@30",
+                    "with pose",
+                    "NMI ARI no-ref per iter.",
+                ],
+                rows,
+            )
+        )
+        log(
+            "    NMI / ARI: cluster purity against the true categories; no-ref: categories none of whose videos is a reference"
+        )
         results["design"] = table
     finally:
         executor.close()
@@ -306,7 +397,9 @@ def _pm(values, scale: float = 100.0, unit: str = "%", digits: int = 1) -> str:
     return f"{v.mean():.{digits}f} ± {sd:.{digits}f}{unit}"
 
 
-def run_demos(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str], None] = print, progress: bool = False) -> dict:
+def run_demos(
+    out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str], None] = print, progress: bool = False
+) -> dict:
     """`cfg.seeds` worlds (see the module docstring): per-world demos, mean ± spread tables,
     OUT/demo_report.json. One seed runs in OUT itself, several in OUT/seed_<s>."""
     from dataclasses import replace
@@ -332,8 +425,11 @@ def run_demos(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str
         r = run_demo(sub, replace(cfg, seed=s, seeds=1), log=lines.append, progress=progress)
         (sub / "demo.log").write_text("\n".join(lines) + "\n")
         rep = r["report"]
-        log(f"seed {s}: " + "  ".join(f"{k} {100 * rep[k]:.1f}%" for k in DESIGN_KEYS)
-            + f"  (tables: {sub / 'demo.log'}, {r['seconds']:.0f} s)")
+        log(
+            f"seed {s}: "
+            + "  ".join(f"{k} {100 * rep[k]:.1f}%" for k in DESIGN_KEYS)
+            + f"  (tables: {sub / 'demo.log'}, {r['seconds']:.0f} s)"
+        )
         runs.append(r)
     per_seed = [r["report"] for r in runs]
     mean, spread = summarize(per_seed)
@@ -348,18 +444,30 @@ def run_demos(out: str | Path, cfg: DemoConfig | None = None, log: Callable[[str
             rows.append([str(i + 1)] + [_pm([f[k] for f in fr]) for k in ("accept", "skip", "filter")])
         log("\n(a) verification statistics per iteration (simulated verifier):")
         log(_table(["Iter.", "Accept", "Skipped", "Filtered"], rows))
-        log(f"\n(b) references per accepted video: {_pm([p['references_per_accepted_video'] for p in per_seed], 1.0, '', 3)}; "
-            f"accepted: {_pm([p['accept_rate'] for p in per_seed])} of the videos")
-        log(f"\n(c) accepted poses: Acc@30 sym {_pm([r['accepted_overall']['acc30_sym'] for r in runs])}  "
+        log(
+            f"\n(b) references per accepted video: {_pm([p['references_per_accepted_video'] for p in per_seed], 1.0, '', 3)}; "
+            f"accepted: {_pm([p['accept_rate'] for p in per_seed])} of the videos"
+        )
+        log(
+            f"\n(c) accepted poses: Acc@30 sym {_pm([r['accepted_overall']['acc30_sym'] for r in runs])}  "
             f"Acc@30 {_pm([r['accepted_overall']['acc30'] for r in runs])}  3D IoU sym "
-            f"{_pm([r['accepted_overall']['iou3d_sym'] for r in runs])}")
+            f"{_pm([r['accepted_overall']['iou3d_sym'] for r in runs])}"
+        )
         rows = []
         for i, key in enumerate(DESIGN_KEYS):
             ds = [r["design"][i] for r in runs]
             pur = [d["purity"][0] for d in ds]
-            rows.append([str(i + 1), key, _pm([d["acc30_sym"] for d in ds]), _pm([d["acc30"] for d in ds]),
-                         _pm([p["nmi"] for p in pur], 1.0, "", 3), _pm([p["ari"] for p in pur], 1.0, "", 3),
-                         _pm([len(p["categories_without_reference"]) for p in pur], 1.0, "", 1)])
+            rows.append(
+                [
+                    str(i + 1),
+                    key,
+                    _pm([d["acc30_sym"] for d in ds]),
+                    _pm([d["acc30"] for d in ds]),
+                    _pm([p["nmi"] for p in pur], 1.0, "", 3),
+                    _pm([p["ari"] for p in pur], 1.0, "", 3),
+                    _pm([len(p["categories_without_reference"]) for p in pur], 1.0, "", 1),
+                ]
+            )
         log("\n(d) design validation (the paper's Table 2): Acc@30 over the non-bad videos; purity of iteration 1")
         log(_table(["#", "row", "Acc@30 sym", "Acc@30", "NMI", "ARI", "no-ref"], rows))
     log(f"report: {out / 'demo_report.json'}")

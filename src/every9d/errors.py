@@ -24,6 +24,9 @@ def require(module: str, extra: str, purpose: str):
         return importlib.import_module(module)
     except ImportError as exc:  # pragma: no cover - depends on the environment
         package = module.split(".")[0]
-        how = ("reinstall every9d (`pip install every9d`), it is a base dependency" if extra == BASE
-               else f"install it with `pip install 'every9d[{extra}]'`")
+        how = (
+            "reinstall every9d (`pip install every9d`), it is a base dependency"
+            if extra == BASE
+            else f"install it with `pip install 'every9d[{extra}]'`"
+        )
         raise MissingDependencyError(f"{purpose} needs the Python package '{package}': {how} ({exc}).") from exc

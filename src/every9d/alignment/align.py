@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from every9d.alignment.config import AlignConfig
 from every9d.alignment.confidence import CONFIDENCE_FEATURES, confidence_from_features
+from every9d.alignment.config import AlignConfig
 from every9d.alignment.correspondences import correspondences, cycle_weights
 from every9d.alignment.distances import (
     DistanceField,
@@ -34,8 +34,8 @@ from every9d.alignment.distances import (
     _torch,
     comparable_features,
     fit_basis,
-    subsample_views,
     set_distance,
+    subsample_views,
 )
 from every9d.alignment.ransac import axis_hypotheses, distinct_top, rotation_angles, sample_hypotheses
 from every9d.alignment.refine import refine
@@ -92,13 +92,38 @@ class Alignment:
 
     def scores(self) -> dict:
         """The finite score terms by name (what the workspace records next to the confidence)."""
-        keys = ("total", "geo", "app", "inlier_fraction", "cycle_fraction", "mean_cycle_weight", "margin", "n_hypotheses")
+        keys = (
+            "total",
+            "geo",
+            "app",
+            "inlier_fraction",
+            "cycle_fraction",
+            "mean_cycle_weight",
+            "margin",
+            "n_hypotheses",
+        )
         return {k: float(getattr(self, k)) for k in keys if np.isfinite(getattr(self, k))}
 
     def to_dict(self) -> dict:
-        d = {k: getattr(self, k) for k in ("ok", "reason", "src_id", "ref_id", "total", "geo", "app", "inlier_fraction",
-                                           "cycle_fraction", "mean_cycle_weight", "margin", "shape_similarity", "n_hypotheses",
-                                           "confidence")}
+        d = {
+            k: getattr(self, k)
+            for k in (
+                "ok",
+                "reason",
+                "src_id",
+                "ref_id",
+                "total",
+                "geo",
+                "app",
+                "inlier_fraction",
+                "cycle_fraction",
+                "mean_cycle_weight",
+                "margin",
+                "shape_similarity",
+                "n_hypotheses",
+                "confidence",
+            )
+        }
         d["ref_from_src"] = None if self.ref_from_src is None else self.ref_from_src.to_dict()
         d["timings"] = dict(self.timings)
         return d
@@ -167,13 +192,17 @@ def _diameter(points) -> float:
     return float(d.max())
 
 
-def prepare_surface(surface: FeaturedSurface, config: AlignConfig, basis: FeatureBasis, role: str = "surface") -> PreparedSurface:
+def prepare_surface(
+    surface: FeaturedSurface, config: AlignConfig, basis: FeatureBasis, role: str = "surface"
+) -> PreparedSurface:
     """Validate, normalise and map the features of one surface (raises AlignmentFailure)."""
     torch = _torch()
     _check_surface(surface, role, config)
     raw = comparable_features(surface)
     if raw.shape[2] != basis.in_dim:
-        raise AlignmentFailure(f"{role} {surface.video_id!r}: feature dimension {raw.shape[2]} differs from the reference's {basis.in_dim}")
+        raise AlignmentFailure(
+            f"{role} {surface.video_id!r}: feature dimension {raw.shape[2]} differs from the reference's {basis.in_dim}"
+        )
     dev = torch.device(config.device)
     V = np.asarray(surface.vertices, dtype=np.float64)
     centroid = V.mean(0)
@@ -249,12 +278,31 @@ def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
     # unobserved vertices still count for geometry, with the typical observed weight
     ws_geo = torch.where(obs_s, ws, float(ws[obs_s].mean()))
     wr_geo = torch.where(obs_r, wr, float(wr[obs_r].mean()))
-    objective = Objective(src.points, ref.points, corr.a, corr.b, ws_geo, wr_geo, ws, wr, config.alpha_for(ref.meta), src.field, ref.field,
-                          app_cap=config.app_cap)
+    objective = Objective(
+        src.points,
+        ref.points,
+        corr.a,
+        corr.b,
+        ws_geo,
+        wr_geo,
+        ws,
+        wr,
+        config.alpha_for(ref.meta),
+        src.field,
+        ref.field,
+        app_cap=config.app_cap,
+    )
 
     with torch.no_grad():
         hyp = sample_hypotheses(
-            src.points, ref.points, corr, config.sample_tau, config.n_hypotheses, config.sample_size, config.max_scale_ratio, gen
+            src.points,
+            ref.points,
+            corr,
+            config.sample_tau,
+            config.n_hypotheses,
+            config.sample_size,
+            config.max_scale_ratio,
+            gen,
         )
         if hyp is None or len(hyp[0]) == 0:
             raise AlignmentFailure("no valid RANSAC hypothesis (degenerate or inconsistent correspondences)")
@@ -300,7 +348,9 @@ def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
         cycle_fraction=cycle_fraction,
         mean_cycle_weight=mean_w,
         margin=margin,
-        shape_similarity=float(np.dot(src.shape, ref.shape)) if src.shape is not None and ref.shape is not None else math.nan,
+        shape_similarity=float(np.dot(src.shape, ref.shape))
+        if src.shape is not None and ref.shape is not None
+        else math.nan,
         n_hypotheses=int(len(hyp[0])),
     )
     alignment.confidence = float(confidence_from_features(alignment.confidence_features(), config.confidence_weights))

@@ -27,7 +27,15 @@ from __future__ import annotations
 
 import numpy as np
 
-CONFIDENCE_FEATURES = ("geo", "app", "inlier_fraction", "margin", "cycle_fraction", "mean_cycle_weight", "shape_similarity")
+CONFIDENCE_FEATURES = (
+    "geo",
+    "app",
+    "inlier_fraction",
+    "margin",
+    "cycle_fraction",
+    "mean_cycle_weight",
+    "shape_similarity",
+)
 
 
 def confidence_from_features(features: np.ndarray, weights) -> np.ndarray:
@@ -35,8 +43,10 @@ def confidence_from_features(features: np.ndarray, weights) -> np.ndarray:
     w = np.asarray(weights, dtype=np.float64)
     x = np.asarray(features, dtype=np.float64)
     if w.shape != (x.shape[-1] + 1,):
-        raise ValueError(f"confidence weights: expected {x.shape[-1] + 1} numbers (bias + one per feature, "
-                         f"{CONFIDENCE_FEATURES}), got {w.shape}")
+        raise ValueError(
+            f"confidence weights: expected {x.shape[-1] + 1} numbers (bias + one per feature, "
+            f"{CONFIDENCE_FEATURES}), got {w.shape}"
+        )
     z = w[0] + x @ w[1:]
     return 1.0 / (1.0 + np.exp(-np.clip(z, -50, 50)))
 

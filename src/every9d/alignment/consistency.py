@@ -26,8 +26,8 @@ does not depend on the order of the inputs.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 import numpy as np
 
@@ -118,7 +118,9 @@ def chamfer(P: np.ndarray, Q: np.ndarray) -> float:
     return 0.5 * (float(cKDTree(Q).query(P)[0].mean()) + float(cKDTree(P).query(Q)[0].mean()))
 
 
-def compare_placements(first: Similarity, second: Similarity, points: np.ndarray, diameter: float) -> tuple[float, float]:
+def compare_placements(
+    first: Similarity, second: Similarity, points: np.ndarray, diameter: float
+) -> tuple[float, float]:
     """(rotation angle in degrees, Chamfer distance / diameter) between two placements of `points`."""
     angle = math.degrees(float(geodesic_angle(first.R, second.R)))
     return angle, chamfer(first.apply(points), second.apply(points)) / max(diameter, 1e-12)
@@ -133,9 +135,15 @@ def _diameter(points: np.ndarray) -> float:
     return float(pdist(P).max()) if len(P) > 1 else 0.0
 
 
-def check_cluster(reference_id: str, surfaces: Mapping, ref_from: Mapping[str, Similarity],
-                  confidences: Mapping[str, float], config: ConsistencyConfig | None = None,
-                  align_config: AlignConfig | None = None, reference_surface=None) -> ClusterConsistency:
+def check_cluster(
+    reference_id: str,
+    surfaces: Mapping,
+    ref_from: Mapping[str, Similarity],
+    confidences: Mapping[str, float],
+    config: ConsistencyConfig | None = None,
+    align_config: AlignConfig | None = None,
+    reference_surface=None,
+) -> ClusterConsistency:
     """Cycle checks of a cluster's members (see the module docstring).
 
     Args:
@@ -154,7 +162,11 @@ def check_cluster(reference_id: str, surfaces: Mapping, ref_from: Mapping[str, S
     if reference_surface is not None:
         diameter = _diameter(reference_surface.vertices)
     else:
-        diameter = float(np.median([_diameter(ref_from[v].apply(np.asarray(surfaces[v].vertices, np.float64))) for v in ids])) if ids else 0.0
+        diameter = (
+            float(np.median([_diameter(ref_from[v].apply(np.asarray(surfaces[v].vertices, np.float64))) for v in ids]))
+            if ids
+            else 0.0
+        )
     checks = []
     pairs = plan_checks({v: confidences[v] for v in ids}, config.n_partners) if len(ids) > 1 else []
     by_partner: dict[str, list[str]] = {}

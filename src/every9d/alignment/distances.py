@@ -41,7 +41,9 @@ def comparable_features(surface) -> np.ndarray:
         basis = np.asarray(meta["pca_basis"], dtype=np.float32)
         mean = np.asarray(meta["pca_mean"], dtype=np.float32)
         if basis.ndim != 2 or basis.shape[0] != f.shape[2] or mean.shape != (basis.shape[1],):
-            raise ValueError(f"surface {surface.video_id}: pca_basis {basis.shape} / pca_mean {mean.shape} do not match features {f.shape}")
+            raise ValueError(
+                f"surface {surface.video_id}: pca_basis {basis.shape} / pca_mean {mean.shape} do not match features {f.shape}"
+            )
         f = f @ basis + mean
     return f
 
@@ -96,7 +98,9 @@ class FeatureBasis:
         return x.astype(np.float32)
 
 
-def fit_basis(features: np.ndarray, valid: np.ndarray, pca_dim: int, normalize: bool = True, max_rows: int = 4096) -> FeatureBasis:
+def fit_basis(
+    features: np.ndarray, valid: np.ndarray, pca_dim: int, normalize: bool = True, max_rows: int = 4096
+) -> FeatureBasis:
     """PCA basis of the valid views of one surface (the reference's, reused for every source).
 
     Exact (eigen-decomposition of the smaller Gram/covariance matrix) on at most `max_rows`
@@ -121,7 +125,9 @@ def fit_basis(features: np.ndarray, valid: np.ndarray, pca_dim: int, normalize: 
     else:
         evals, evecs = np.linalg.eigh(Xc.T @ Xc)
         comps = evecs[:, np.argsort(evals)[::-1][:pca_dim]]
-    return FeatureBasis(normalize=normalize, in_dim=D, mean=mean.astype(np.float32), components=comps.astype(np.float32))
+    return FeatureBasis(
+        normalize=normalize, in_dim=D, mean=mean.astype(np.float32), components=comps.astype(np.float32)
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -191,7 +197,9 @@ class DistanceField:
         nodes = np.stack([X, Y, Z], -1).reshape(-1, 3)
         vals = cKDTree(P).query(nodes)[0].reshape(resolution, resolution, resolution)
         # grid_sample's 5D input is (N, C, D, H, W) with grid coordinates (x->W, y->H, z->D)
-        self.values = torch.as_tensor(vals.transpose(2, 1, 0).copy(), dtype=torch.float32, device=points.device)[None, None]
+        self.values = torch.as_tensor(vals.transpose(2, 1, 0).copy(), dtype=torch.float32, device=points.device)[
+            None, None
+        ]
 
     def __call__(self, q):
         """Distances (H, N) of query points q (H, N, 3)."""
@@ -284,7 +292,13 @@ class Objective:
                 nn_b = d2.argmin(1)  # (H, Vr)
                 del d2
             fwd = (Tx - yr[nn_f]).square().sum(-1).clamp_min(1e-12).sqrt()
-            bwd = (yr[None] - torch.gather(Tx, 1, nn_b[..., None].expand(-1, -1, 3))).square().sum(-1).clamp_min(1e-12).sqrt()
+            bwd = (
+                (yr[None] - torch.gather(Tx, 1, nn_b[..., None].expand(-1, -1, 3)))
+                .square()
+                .sum(-1)
+                .clamp_min(1e-12)
+                .sqrt()
+            )
         else:
             d2 = _sqdist(Tx, yr[None].expand(Tx.shape[0], -1, -1))  # (H, Vs, Vr)
             fwd = d2.amin(2).clamp_min(1e-12).sqrt()

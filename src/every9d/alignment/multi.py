@@ -17,8 +17,8 @@ gets the m nearest others.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -90,13 +90,24 @@ class MultiAlignment:
         return max(rest, key=lambda a: a.confidence) if rest else None
 
     def to_dict(self) -> dict:
-        return {"src_id": self.src_id, "reference_id": self.reference_id, "best": self.best.to_dict(),
-                "candidates": [{"ref_id": a.ref_id, "ok": a.ok, "confidence": a.confidence, "reason": a.reason}
-                               for a in self.candidates]}
+        return {
+            "src_id": self.src_id,
+            "reference_id": self.reference_id,
+            "best": self.best.to_dict(),
+            "candidates": [
+                {"ref_id": a.ref_id, "ok": a.ok, "confidence": a.confidence, "reason": a.reason}
+                for a in self.candidates
+            ],
+        }
 
 
-def nearest_references(embedding: np.ndarray, references: Mapping[str, np.ndarray], m: int,
-                       own: str | None = None, closer_than_own: bool = False) -> list[str]:
+def nearest_references(
+    embedding: np.ndarray,
+    references: Mapping[str, np.ndarray],
+    m: int,
+    own: str | None = None,
+    closer_than_own: bool = False,
+) -> list[str]:
     """Up to m reference ids: `own` first (when given), then the most similar others by cosine
     similarity of the embeddings; ties by id, so the order never depends on dict order.
     closer_than_own: only others at least as similar to the video as its own reference (a video
@@ -137,8 +148,9 @@ def choose(candidates: Sequence[Alignment], keep_own_above: float = 1.0) -> int:
     return best
 
 
-def align_to_references(src, references, config: AlignConfig | None = None,
-                        multi: MultiConfig | None = None) -> MultiAlignment:
+def align_to_references(
+    src, references, config: AlignConfig | None = None, multi: MultiConfig | None = None
+) -> MultiAlignment:
     """Align `src` (FeaturedSurface) to every reference (a sequence of FeaturedSurfaces, or a
     mapping id -> surface, in the order to try: the video's own reference first, as
     `nearest_references` orders them) and keep the winner of `choose`."""
@@ -150,5 +162,9 @@ def align_to_references(src, references, config: AlignConfig | None = None,
     cands = tuple(align_many([src], ref, config)[0] for ref in refs)
     i = choose(cands, multi.keep_own_above)
     winner = cands[i]
-    return MultiAlignment(src_id=getattr(src, "video_id", ""), reference_id=winner.ref_id if winner.ok else "",
-                          best=winner, candidates=cands)
+    return MultiAlignment(
+        src_id=getattr(src, "video_id", ""),
+        reference_id=winner.ref_id if winner.ok else "",
+        best=winner,
+        candidates=cands,
+    )

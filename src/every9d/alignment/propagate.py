@@ -62,7 +62,9 @@ def propagate(
         raise InputError(f"propagate {src.video_id!r}: alignment is not usable ({getattr(alignment, 'reason', '')})")
     ref_from_src: Similarity = alignment.ref_from_src
     if abs(ref_world_from_obj.scale - 1.0) > 1e-6:
-        raise InputError(f"propagate {src.video_id!r}: ref_world_from_obj must be rigid (scale 1), got scale {ref_world_from_obj.scale}")
+        raise InputError(
+            f"propagate {src.video_id!r}: ref_world_from_obj must be rigid (scale 1), got scale {ref_world_from_obj.scale}"
+        )
     carried = ref_from_src.inverse() @ ref_world_from_obj  # world:<src> <- obj, with the alignment's scale
     points = np.asarray(src.object_points, dtype=np.float64).reshape(-1, 3)
     if len(points) < 4:

@@ -45,7 +45,9 @@ def umeyama_batch(src, dst, weights=None):
     return R, t, s, ok
 
 
-def sample_hypotheses(xs, yr, corr, sample_tau: float, n_hypotheses: int, sample_size: int, max_scale_ratio: float, generator):
+def sample_hypotheses(
+    xs, yr, corr, sample_tau: float, n_hypotheses: int, sample_size: int, max_scale_ratio: float, generator
+):
     """Draw similarity hypotheses from feature correspondences.
 
     Args:

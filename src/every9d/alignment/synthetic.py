@@ -47,16 +47,30 @@ def family_mesh(family: str, proportions: np.ndarray | None = None):
     elif family == "chair":
         w, d, hs, hb = 0.9 * p[0], 0.8 * p[1], 0.5 * p[2], 0.7 * p[2]
         parts.append(tm.creation.box(extents=[w, d, 0.08], transform=tm.transformations.translation_matrix([0, 0, hs])))
-        parts.append(tm.creation.box(extents=[w, 0.08, hb], transform=tm.transformations.translation_matrix([0, d / 2, hs + hb / 2])))
+        parts.append(
+            tm.creation.box(
+                extents=[w, 0.08, hb], transform=tm.transformations.translation_matrix([0, d / 2, hs + hb / 2])
+            )
+        )
         for sx in (-1, 1):
             for sy in (-1, 1):
-                parts.append(tm.creation.box(extents=[0.07, 0.07, hs],
-                                             transform=tm.transformations.translation_matrix([sx * (w / 2 - 0.05), sy * (d / 2 - 0.05), hs / 2])))
+                parts.append(
+                    tm.creation.box(
+                        extents=[0.07, 0.07, hs],
+                        transform=tm.transformations.translation_matrix(
+                            [sx * (w / 2 - 0.05), sy * (d / 2 - 0.05), hs / 2]
+                        ),
+                    )
+                )
     elif family == "lshape":
         a, b, c = 1.0 * p[0], 0.5 * p[1], 0.25 * p[2]
         parts.append(tm.creation.box(extents=[a, b, c]))
-        parts.append(tm.creation.box(extents=[0.3 * a, b, 0.9 * p[2]],
-                                     transform=tm.transformations.translation_matrix([a / 2 - 0.15 * a, 0, c / 2 + 0.45 * p[2]])))
+        parts.append(
+            tm.creation.box(
+                extents=[0.3 * a, b, 0.9 * p[2]],
+                transform=tm.transformations.translation_matrix([a / 2 - 0.15 * a, 0, c / 2 + 0.45 * p[2]]),
+            )
+        )
     elif family == "box":
         parts.append(tm.creation.box(extents=[1.0 * p[0], 0.8 * p[1], 0.6 * p[2]]))
     else:
@@ -187,7 +201,13 @@ def make_instance(
 def true_ref_from_src(src: SyntheticInstance, ref: SyntheticInstance) -> Similarity:
     """The similarity that maps the source's canonical frame onto the reference's: identity rotation
     and box centres matched in the canonical frames, scale = geometric mean of the extent ratios."""
-    ratio = float(np.exp(np.mean(np.log((ref.extent / ref.world_from_canonical.scale) / (src.extent / src.world_from_canonical.scale)))))
+    ratio = float(
+        np.exp(
+            np.mean(
+                np.log((ref.extent / ref.world_from_canonical.scale) / (src.extent / src.world_from_canonical.scale))
+            )
+        )
+    )
     canon = Similarity(scale=ratio, dst="canonical", src="canonical")
     # the two instances' canonical frames are the same frame (that is what alignment recovers)
     return ref.world_from_canonical @ canon @ src.world_from_canonical.inverse()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import List, Optional
 
 import typer
 
@@ -39,11 +38,9 @@ def _map(path):
 def imagenet3d_cmd(
     root: Path = typer.Argument(..., help="ImageNet3D root (annotations/, lists/)."),
     out: Path = OUT,
-    split: Optional[str] = typer.Option(
-        None, "--split", help="train or val: images of lists/<c>_imagenet_<split>.txt."
-    ),
-    category: Optional[List[str]] = typer.Option(None, "--category", help="Only these categories (repeat)."),
-    category_map: Optional[Path] = CATEGORY_MAP,
+    split: str | None = typer.Option(None, "--split", help="train or val: images of lists/<c>_imagenet_<split>.txt."),
+    category: list[str] | None = typer.Option(None, "--category", help="Only these categories (repeat)."),
+    category_map: Path | None = CATEGORY_MAP,
 ) -> None:
     """ImageNet3D azimuth/elevation/theta -> rotation-only ground truth (the CAD frame as LEFT/BACK/TOP)."""
     from every9d.formats.imagenet3d import read_imagenet3d
@@ -55,8 +52,8 @@ def imagenet3d_cmd(
 def pascal3d_cmd(
     root: Path = typer.Argument(..., help="PASCAL3D+ root (Annotations/<class>_<subset>/*.mat)."),
     out: Path = OUT,
-    subset: Optional[List[str]] = typer.Option(None, "--subset", help="pascal and/or imagenet (default both)."),
-    category_map: Optional[Path] = CATEGORY_MAP,
+    subset: list[str] | None = typer.Option(None, "--subset", help="pascal and/or imagenet (default both)."),
+    category_map: Path | None = CATEGORY_MAP,
 ) -> None:
     """PASCAL3D+ viewpoints (degrees) -> rotation-only ground truth."""
     from every9d.formats.imagenet3d import read_pascal3d
@@ -69,16 +66,16 @@ def handal_cmd(
     root: Path = typer.Argument(..., help="A BOP dataset folder, e.g. handal_dataset_mugs (models/, test/)."),
     out: Path = OUT,
     split: str = typer.Option("test", "--split", help="Split folder."),
-    category: Optional[str] = typer.Option(
+    category: str | None = typer.Option(
         None, "--category", help="Category of the objects (default: from the handal_dataset_<category> folder name)."
     ),
-    axes: Optional[Path] = typer.Option(
+    axes: Path | None = typer.Option(
         None,
         "--axes",
         help="JSON {category: 3x3 obj_from_model} signed "
         "permutation giving LEFT/BACK/TOP in model axes (default identity).",
     ),
-    category_map: Optional[Path] = CATEGORY_MAP,
+    category_map: Path | None = CATEGORY_MAP,
 ) -> None:
     """HANDAL / BOP scene_gt + models_info -> ground truth with boxes (metres)."""
     from every9d.formats.bop import read_bop
@@ -96,15 +93,15 @@ def handal_cmd(
 
 @convert_app.command("objectron")
 def objectron_cmd(
-    paths: List[Path] = typer.Argument(..., help="Objectron annotation .pbdata files or folders."),
+    paths: list[Path] = typer.Argument(..., help="Objectron annotation .pbdata files or folders."),
     out: Path = OUT,
     orientation: str = typer.Option(
         "auto",
         "--orientation",
         help="Camera of the portrait frames, the landscape sensor, or auto (from the 2D keypoints).",
     ),
-    root: Optional[Path] = typer.Option(None, "--root", help="Folder the video ids are relative to."),
-    category_map: Optional[Path] = CATEGORY_MAP,
+    root: Path | None = typer.Option(None, "--root", help="Folder the video ids are relative to."),
+    category_map: Path | None = CATEGORY_MAP,
 ) -> None:
     """Objectron per-frame 9-keypoint boxes -> ground truth with boxes (metres)."""
     from every9d.formats.objectron import read_objectron
@@ -116,8 +113,8 @@ def objectron_cmd(
 def orient_anything_cmd(
     pred: Path = typer.Argument(..., help="Orient Anything v1/v2 outputs (.jsonl, .json or .csv)."),
     out: Path = OUT,
-    category: Optional[str] = typer.Option(None, "--category", help="Category of rows without one."),
-    category_map: Optional[Path] = CATEGORY_MAP,
+    category: str | None = typer.Option(None, "--category", help="Category of rows without one."),
+    category_map: Path | None = CATEGORY_MAP,
 ) -> None:
     """Orient Anything azimuth/polar/rotation (degrees) -> rotation-only predictions."""
     from every9d.formats.orient_anything import read_predictions

@@ -12,7 +12,9 @@ from every9d.errors import InputError
 def register(app: typer.Typer) -> None:
     @app.command("demo")
     def demo_cmd(
-        out: Path = typer.Option(Path("demo_out"), "--out", help="Output folder (world, workspaces, export); reused when rerun."),
+        out: Path = typer.Option(
+            Path("demo_out"), "--out", help="Output folder (world, workspaces, export); reused when rerun."
+        ),
         categories: int = typer.Option(12, "--categories", help="Categories of the synthetic world."),
         videos: int = typer.Option(8, "--videos", help="Videos per category."),
         frames: int = typer.Option(16, "--frames", help="Frames per video."),
@@ -21,8 +23,12 @@ def register(app: typer.Typer) -> None:
         budgets: str = typer.Option("12,6", "--budgets", help="References annotated per iteration, comma-separated."),
         workers: int = typer.Option(2, "--workers", help="Worker processes."),
         seed: int = typer.Option(0, "--seed", help="World and clustering seed (of the first world)."),
-        seeds: int = typer.Option(1, "--seeds", help="Worlds to run (seeds SEED, SEED+1, ...; each in OUT/seed_<s> when > 1); "
-                                  "tables are printed as mean ± spread and OUT/demo_report.json is written."),
+        seeds: int = typer.Option(
+            1,
+            "--seeds",
+            help="Worlds to run (seeds SEED, SEED+1, ...; each in OUT/seed_<s> when > 1); "
+            "tables are printed as mean ± spread and OUT/demo_report.json is written.",
+        ),
         progress: bool = typer.Option(False, "--progress", help="Show per-stage progress bars."),
     ):
         """Generate a synthetic world, run 2 iterations of the loop with the simulated annotator and
@@ -38,8 +44,17 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--budgets: expected positive integers, got {budgets!r}")
         if seeds < 1:
             raise InputError(f"--seeds: expected a positive number of worlds, got {seeds}")
-        cfg = DemoConfig(categories=categories, videos_per_category=videos, frames=frames, size=size, n_bad=bad,
-                         budgets=b, workers=workers, seed=seed, seeds=seeds)
+        cfg = DemoConfig(
+            categories=categories,
+            videos_per_category=videos,
+            frames=frames,
+            size=size,
+            n_bad=bad,
+            budgets=b,
+            workers=workers,
+            seed=seed,
+            seeds=seeds,
+        )
         run_demos(out, cfg, log=lambda s: print(s, flush=True), progress=progress)
         from every9d.pipeline.workspace import Workspace
         from every9d.tools.views import gallery, showcase_videos
@@ -47,5 +62,7 @@ def register(app: typer.Typer) -> None:
         ws = Workspace.open(out / "ws" if seeds == 1 else out / f"seed_{seed}" / "ws")
         shown = showcase_videos(ws, 12)  # accepted, one per category first
         if shown:
-            print(f"front/top/right views of {len(shown)} accepted videos (seed {seed}): "
-                  f"{gallery(ws, shown, out / 'gallery.png', columns=2)}")
+            print(
+                f"front/top/right views of {len(shown)} accepted videos (seed {seed}): "
+                f"{gallery(ws, shown, out / 'gallery.png', columns=2)}"
+            )

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional
 
 import typer
 
@@ -25,15 +24,20 @@ def parse_thresholds(values: list[str] | None) -> list[float]:
 def register(app: typer.Typer) -> None:
     @app.command("eval")
     def eval_command(
-        gt: Path = typer.Option(..., "--gt", help="Ground truth .jsonl: image_id, category, R (cam_from_obj), t, extent."),
+        gt: Path = typer.Option(
+            ..., "--gt", help="Ground truth .jsonl: image_id, category, R (cam_from_obj), t, extent."
+        ),
         pred: Path = typer.Option(..., "--pred", help="Predictions .jsonl, same format; t/extent optional."),
-        out: Optional[Path] = typer.Option(None, "--out", help="Write the full report (overall + per category) as JSON."),
-        thresholds: Optional[List[str]] = typer.Option(
-            None, "--thresholds", help="Extra Acc@T thresholds in degrees (repeat or comma-separate); 30 is always in."),
+        out: Path | None = typer.Option(None, "--out", help="Write the full report (overall + per category) as JSON."),
+        thresholds: list[str] | None = typer.Option(
+            None, "--thresholds", help="Extra Acc@T thresholds in degrees (repeat or comma-separate); 30 is always in."
+        ),
         project_rotations: bool = typer.Option(
-            False, "--project-rotations", help="Re-orthonormalise near-rotation matrices instead of rejecting them."),
+            False, "--project-rotations", help="Re-orthonormalise near-rotation matrices instead of rejecting them."
+        ),
         n_continuous: int = typer.Option(
-            100, "--n-continuous", min=1, help="Angles sampled per continuous symmetry for the symmetric 3D IoU."),
+            100, "--n-continuous", min=1, help="Angles sampled per continuous symmetry for the symmetric 3D IoU."
+        ),
     ) -> None:
         """Per-category Acc@T and 3D IoU, without and with the categories' symmetries, and their means."""
         import json
@@ -50,8 +54,11 @@ def register(app: typer.Typer) -> None:
         print(report.table())
         if report.ignored_ids:
             shown = ", ".join(report.ignored_ids[:5])
-            print(f"warning: {pred}: {len(report.ignored_ids)} predictions for image ids not in {gt} were ignored "
-                  f"({shown}{', ...' if len(report.ignored_ids) > 5 else ''})", file=sys.stderr)
+            print(
+                f"warning: {pred}: {len(report.ignored_ids)} predictions for image ids not in {gt} were ignored "
+                f"({shown}{', ...' if len(report.ignored_ids) > 5 else ''})",
+                file=sys.stderr,
+            )
         if out is not None:
             try:
                 out.parent.mkdir(parents=True, exist_ok=True)

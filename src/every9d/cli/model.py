@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -12,7 +11,7 @@ from every9d.errors import InputError
 ENCODERS = ("efficientnet-lite0", "dinov2", "dinov3")
 
 
-def _train_worker(data_dir: str, second_dir: Optional[str], out: str, model_cfg, train_cfg) -> None:
+def _train_worker(data_dir: str, second_dir: str | None, out: str, model_cfg, train_cfg) -> None:
     """One training process (also the body of every spawned DDP rank): data from the export's shards."""
     from every9d.model import distributed
     from every9d.model.data import ExportData
@@ -44,14 +43,14 @@ def register(app: typer.Typer) -> None:
         ),
         device: str = typer.Option("auto", "--device", help="auto, cpu, cuda or cuda:N."),
         size: int = typer.Option(224, "--size", help="Side the crops are collated to."),
-        second_data: Optional[Path] = typer.Option(
+        second_data: Path | None = typer.Option(
             None,
             "--second-data",
             help="Mixed batches: half of every batch from this export, with the rotation "
             "loss only (the paper's ImageNet3D setting).",
         ),
         encoder: str = typer.Option("efficientnet-lite0", "--encoder", help=f"Image encoder: {', '.join(ENCODERS)}."),
-        encoder_path: Optional[str] = typer.Option(
+        encoder_path: str | None = typer.Option(
             None,
             "--encoder-path",
             help="DINO weights folder (save_pretrained) or, for efficientnet-lite0, a "
@@ -78,7 +77,7 @@ def register(app: typer.Typer) -> None:
             help="With several visible GPUs, train on all of them "
             "(DDP); under torchrun the launcher's processes are used.",
         ),
-        threads: Optional[int] = typer.Option(None, "--threads", help="CPU threads of torch."),
+        threads: int | None = typer.Option(None, "--threads", help="CPU threads of torch."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ) -> None:
         """Train the pose model (image + depth-point fusion) on an export's train split; resumable."""
@@ -129,7 +128,7 @@ def register(app: typer.Typer) -> None:
         split: str = typer.Option("test", "--split", help="Split of the export to predict."),
         out: Path = typer.Option(..., "--out", help="Predictions .jsonl (the format `every9d eval --pred` reads)."),
         batch_size: int = typer.Option(32, "--batch-size", help="Crops per forward pass."),
-        size: Optional[int] = typer.Option(None, "--size", help="Collate size (default: the run's)."),
+        size: int | None = typer.Option(None, "--size", help="Collate size (default: the run's)."),
         device: str = typer.Option("auto", "--device", help="auto, cpu, cuda or cuda:N."),
     ) -> None:
         """Predict R, t and extent for every crop of a split and write evaluator JSONL."""

@@ -4,12 +4,11 @@ the canonicalization loop on a workspace directory."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
-from every9d.errors import InputError
 from every9d.data.loaders import FORMATS
+from every9d.errors import InputError
 from every9d.features.backends import BACKENDS as FEATURE_BACKENDS
 from every9d.reconstruction.backends import BACKENDS as RECON_BACKENDS
 from every9d.tools.server import DEFAULT_ANNOTATE_PORT, DEFAULT_HOST, DEFAULT_VERIFY_PORT
@@ -19,7 +18,7 @@ HOST_HELP = "Address the tool listens on (default loopback); any other address n
 TOKEN_HELP = "Secret that every request must carry (the printed URL has it); required for a non-loopback --host."
 
 
-def _executor(executor: str, workers: Optional[int], address: Optional[str]):
+def _executor(executor: str, workers: int | None, address: str | None):
     from every9d.pipeline.executors import make_executor
 
     if executor != "ray" and address:
@@ -38,7 +37,7 @@ def _print_notes(notes):
         print(f"  {n}")
 
 
-def _record_human_stage(ws: Path, stage: str, from_file: Optional[Path], simulate: bool, who: str) -> None:
+def _record_human_stage(ws: Path, stage: str, from_file: Path | None, simulate: bool, who: str) -> None:
     """The two stages a person does (annotate references, verify alignments): from a JSONL file, or
     by the simulated annotator/verifier on synthetic ground truth."""
     from every9d.pipeline import simulation, stages
@@ -47,7 +46,12 @@ def _record_human_stage(ws: Path, stage: str, from_file: Optional[Path], simulat
         raise InputError(f"{stage}: give exactly one of --from-file F or --simulate")
     w = _open(ws)
     simulate_fn, import_fn, noun, verb = {
-        "annotate": (simulation.simulate_annotations, stages.import_annotations, "annotation", "annotated {n} references"),
+        "annotate": (
+            simulation.simulate_annotations,
+            stages.import_annotations,
+            "annotation",
+            "annotated {n} references",
+        ),
         "verify": (simulation.simulate_verification, stages.import_decisions, "verification", "recorded {n} decisions"),
     }[stage]
     if simulate:
@@ -55,7 +59,11 @@ def _record_human_stage(ws: Path, stage: str, from_file: Optional[Path], simulat
         return
     n, notes = import_fn(w, from_file, who)
     if n == 0:
-        why = f" ({notes[0]}{f'; and {len(notes) - 1} more' if len(notes) > 1 else ''})" if notes else " (the file has no lines)"
+        why = (
+            f" ({notes[0]}{f'; and {len(notes) - 1} more' if len(notes) > 1 else ''})"
+            if notes
+            else " (the file has no lines)"
+        )
         raise InputError(f"{from_file}: nothing applied{why}")
     print(verb.format(n=n) + f" from {from_file}")
     _print_notes(notes)
@@ -92,58 +100,78 @@ def register(app: typer.Typer) -> None:
         ws: Path = WS_ARG,
         data: Path = typer.Option(..., "--data", help="Dataset root directory."),
         fmt: str = typer.Option("synth", "--format", help=f"Dataset format: {FORMATS.describe()}."),
-        config: Optional[Path] = typer.Option(
-            None, "--config", help="JSON file of config overrides per section: reconstruction, surface, features, alignment, kmeans."
+        config: Path | None = typer.Option(
+            None,
+            "--config",
+            help="JSON file of config overrides per section: reconstruction, surface, features, alignment, kmeans.",
         ),
-        artifacts: Optional[Path] = typer.Option(
-            None, "--artifacts", help="Share per-video artifacts with other workspaces in this directory (default WS/videos)."
+        artifacts: Path | None = typer.Option(
+            None,
+            "--artifacts",
+            help="Share per-video artifacts with other workspaces in this directory (default WS/videos).",
         ),
-        recon_backend: Optional[str] = typer.Option(
+        recon_backend: str | None = typer.Option(
             None, "--recon-backend", help=f"Reconstruction backend: {RECON_BACKENDS.describe()}."
         ),
-        mask_source: Optional[str] = typer.Option(None, "--mask-source", help="dataset (the data's masks) or text (Grounding DINO + SAM)."),
-        feature_backend: Optional[str] = typer.Option(
+        mask_source: str | None = typer.Option(
+            None, "--mask-source", help="dataset (the data's masks) or text (Grounding DINO + SAM)."
+        ),
+        feature_backend: str | None = typer.Option(
             None, "--feature-backend", help=f"Feature backend: {FEATURE_BACKENDS.describe()}."
         ),
-        weights: Optional[str] = typer.Option(
+        weights: str | None = typer.Option(
             None, "--weights", help="Local folder or hub id of the feature backend's weights (dinov2/dinov3)."
         ),
-        device: Optional[str] = typer.Option(None, "--device", help="Torch device of the neural stages and alignment, e.g. cuda."),
-        depths: Optional[str] = typer.Option(
+        device: str | None = typer.Option(
+            None, "--device", help="Torch device of the neural stages and alignment, e.g. cuda."
+        ),
+        depths: str | None = typer.Option(
             None, "--depths", help="Depth maps: auto (where present; default), on (required) or off (data.depths)."
         ),
-        point_cloud: Optional[str] = typer.Option(
-            None, "--point-cloud", help="Point cloud: auto (densest present; default), dense, segmented, sparse or none."
+        point_cloud: str | None = typer.Option(
+            None,
+            "--point-cloud",
+            help="Point cloud: auto (densest present; default), dense, segmented, sparse or none.",
         ),
-        undistort: Optional[bool] = typer.Option(
-            None, "--undistort/--no-undistort", help="Undistort frames and masks, adjusting K (default: the format's; on for uCO3D)."
+        undistort: bool | None = typer.Option(
+            None,
+            "--undistort/--no-undistort",
+            help="Undistort frames and masks, adjusting K (default: the format's; on for uCO3D).",
         ),
-        frame_stride: Optional[int] = typer.Option(None, "--frame-stride", help="Keep every N-th annotated frame."),
-        max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Then keep at most N frames per video."),
+        frame_stride: int | None = typer.Option(None, "--frame-stride", help="Keep every N-th annotated frame."),
+        max_frames: int | None = typer.Option(None, "--max-frames", help="Then keep at most N frames per video."),
         settings: list[str] = typer.Option(
-            [], "--set", help="Any config field: SECTION.FIELD=VALUE (repeatable), e.g. --set alignment.n_hypotheses=500."
+            [],
+            "--set",
+            help="Any config field: SECTION.FIELD=VALUE (repeatable), e.g. --set alignment.n_hypotheses=500.",
         ),
         check: bool = typer.Option(
-            False, "--check", help="Only report which files are present, missing or malformed over the whole dataset; create nothing."
+            False,
+            "--check",
+            help="Only report which files are present, missing or malformed over the whole dataset; create nothing.",
         ),
     ):
         """Create a workspace for a dataset and register its videos (rerun to add new ones)."""
         from every9d.pipeline.config import PipelineConfig, load_config_file, parse_overrides
         from every9d.pipeline.stages.reconstruct import register_videos
 
-        shortcuts = [f"{k}={v}" for k, v in (
-            ("reconstruction.backend", recon_backend),
-            ("reconstruction.mask_source", mask_source),
-            ("features.backend", feature_backend),
-            ("reconstruction.device", device),
-            ("features.device", device),
-            ("alignment.device", device),
-            ("data.depths", depths),
-            ("data.point_cloud", point_cloud),
-            ("data.undistort", None if undistort is None else str(undistort).lower()),
-            ("data.frame_stride", frame_stride),
-            ("data.max_frames", max_frames),
-        ) if v is not None]
+        shortcuts = [
+            f"{k}={v}"
+            for k, v in (
+                ("reconstruction.backend", recon_backend),
+                ("reconstruction.mask_source", mask_source),
+                ("features.backend", feature_backend),
+                ("reconstruction.device", device),
+                ("features.device", device),
+                ("alignment.device", device),
+                ("data.depths", depths),
+                ("data.point_cloud", point_cloud),
+                ("data.undistort", None if undistort is None else str(undistort).lower()),
+                ("data.frame_stride", frame_stride),
+                ("data.max_frames", max_frames),
+            )
+            if v is not None
+        ]
         if weights is not None:
             key = "path" if Path(weights).exists() else "model_id"
             shortcuts.append(f"features.backend_options.{key}={weights}")
@@ -164,12 +192,18 @@ def register(app: typer.Typer) -> None:
     @app.command("reconstruct")
     def reconstruct_cmd(
         ws: Path = WS_ARG,
-        workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes (default: all cores; 1 = in this process)."),
+        workers: int | None = typer.Option(
+            None, "--workers", help="Local worker processes (default: all cores; 1 = in this process)."
+        ),
         executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
-        address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (e.g. auto, ray://host:10001)."),
+        address: str | None = typer.Option(
+            None, "--address", help="Ray cluster address (e.g. auto, ray://host:10001)."
+        ),
         retry_failed: bool = typer.Option(False, "--retry-failed", help="Also rerun videos that failed before."),
         rebuild: bool = typer.Option(
-            False, "--rebuild", help="Redo every video, done ones too (e.g. after an upgrade changed the artifact format)."
+            False,
+            "--rebuild",
+            help="Redo every video, done ones too (e.g. after an upgrade changed the artifact format).",
         ),
     ):
         """Stage 1: cameras, masked object cloud, featured surface and embedding of every video."""
@@ -185,9 +219,11 @@ def register(app: typer.Typer) -> None:
     @app.command("cluster")
     def cluster_cmd(
         ws: Path = WS_ARG,
-        k: Optional[int] = typer.Option(None, "--k", help="Number of clusters."),
-        budget: Optional[int] = typer.Option(None, "--budget", help="References to annotate this iteration (k = budget)."),
-        grouping: str = typer.Option("kmeans", "--grouping", help="kmeans (embeddings) or category (ground-truth labels)."),
+        k: int | None = typer.Option(None, "--k", help="Number of clusters."),
+        budget: int | None = typer.Option(None, "--budget", help="References to annotate this iteration (k = budget)."),
+        grouping: str = typer.Option(
+            "kmeans", "--grouping", help="kmeans (embeddings) or category (ground-truth labels)."
+        ),
         reference: str = typer.Option("medoid", "--reference", help="medoid or random."),
         seed: int = typer.Option(0, "--seed", help="Seed of k-means and of random references."),
         redo: bool = typer.Option(False, "--redo", help="Recluster an iteration nothing was annotated in yet."),
@@ -195,7 +231,11 @@ def register(app: typer.Typer) -> None:
         """Stages 2-3: cluster the current iteration's videos and choose one reference per cluster."""
         from every9d.pipeline.stages import run_cluster
 
-        print(run_cluster(_open(ws), k=k, budget=budget, grouping=grouping, reference=reference, seed=seed, redo=redo).summary())
+        print(
+            run_cluster(
+                _open(ws), k=k, budget=budget, grouping=grouping, reference=reference, seed=seed, redo=redo
+            ).summary()
+        )
 
     @app.command("references")
     def references_cmd(
@@ -219,18 +259,27 @@ def register(app: typer.Typer) -> None:
     @app.command("annotate")
     def annotate_cmd(
         ws: Path = WS_ARG,
-        from_file: Optional[Path] = typer.Option(
+        from_file: Path | None = typer.Option(
             None, "--from-file", help='JSONL: {"video_id", "R" (world_from_obj 3x3), "t" (3), "extent" (3)} per line.'
         ),
-        simulate: bool = typer.Option(False, "--simulate", help="Simulated annotator: ground-truth poses (synthetic data)."),
+        simulate: bool = typer.Option(
+            False, "--simulate", help="Simulated annotator: ground-truth poses (synthetic data)."
+        ),
         who: str = typer.Option("annotator", "--who", help="Name recorded with file annotations."),
         host: str = typer.Option(DEFAULT_HOST, "--host", help=HOST_HELP),
-        port: int = typer.Option(DEFAULT_ANNOTATE_PORT, "--port", help="Port of the annotation tool; a port in use is an error."),
-        token: Optional[str] = typer.Option(None, "--token", help=TOKEN_HELP),
-        user: Optional[str] = typer.Option(None, "--user", help="Your name, recorded with what you save (default: --who)."),
-        review: bool = typer.Option(False, "--review", help="Review mode: confirm or correct the current iteration's annotations."),
-        require_review: Optional[bool] = typer.Option(
-            None, "--require-review/--no-require-review",
+        port: int = typer.Option(
+            DEFAULT_ANNOTATE_PORT, "--port", help="Port of the annotation tool; a port in use is an error."
+        ),
+        token: str | None = typer.Option(None, "--token", help=TOKEN_HELP),
+        user: str | None = typer.Option(
+            None, "--user", help="Your name, recorded with what you save (default: --who)."
+        ),
+        review: bool = typer.Option(
+            False, "--review", help="Review mode: confirm or correct the current iteration's annotations."
+        ),
+        require_review: bool | None = typer.Option(
+            None,
+            "--require-review/--no-require-review",
             help="Record whether `every9d align` waits for a review of each annotation, then exit.",
         ),
     ):
@@ -239,8 +288,10 @@ def register(app: typer.Typer) -> None:
         if require_review is not None:
             w = _open(ws)
             w.set_review_required(require_review)
-            print(f"workspace {ws}: `every9d align` " + ("now waits for a review of each annotation"
-                                                          if require_review else "no longer waits for reviews"))
+            print(
+                f"workspace {ws}: `every9d align` "
+                + ("now waits for a review of each annotation" if require_review else "no longer waits for reviews")
+            )
             return
         if from_file is not None or simulate:
             _tool_options_unused("annotate", **{"--review": review, "--token": token, "--user": user})
@@ -255,9 +306,11 @@ def register(app: typer.Typer) -> None:
     @app.command("align")
     def align_cmd(
         ws: Path = WS_ARG,
-        workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes (default: all cores; 1 = in this process)."),
+        workers: int | None = typer.Option(
+            None, "--workers", help="Local worker processes (default: all cores; 1 = in this process)."
+        ),
         executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
-        address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address."),
+        address: str | None = typer.Option(None, "--address", help="Ray cluster address."),
         retry_failed: bool = typer.Option(False, "--retry-failed", help="Also rerun alignments that failed before."),
     ):
         """Stage 4: align every video to its cluster's annotated reference and propagate the pose."""
@@ -273,7 +326,9 @@ def register(app: typer.Typer) -> None:
     @app.command("queue")
     def queue_cmd(
         ws: Path = WS_ARG,
-        as_json: bool = typer.Option(False, "--json", help="Print a JSON list of {video_id, reference, ok, confidence, reason, flagged}."),
+        as_json: bool = typer.Option(
+            False, "--json", help="Print a JSON list of {video_id, reference, ok, confidence, reason, flagged}."
+        ),
     ):
         """List the videos awaiting verification: most confident first, then those the cycle checks flagged, failed last."""
         import dataclasses
@@ -288,23 +343,33 @@ def register(app: typer.Typer) -> None:
         for r in rows:
             conf = "   -" if r.confidence is None else f"{r.confidence:.2f}"
             state = "FAILED" if not r.ok else ("ok?   " if r.flagged else "ok    ")
-            print(f"{conf}  {state}  {r.video_id:32s}  ref {r.reference}" + ("" if r.ok else f"  ({r.reason})")
-                  + ("  likely skip: cycle checks disagree" if r.ok and r.flagged else ""))
+            print(
+                f"{conf}  {state}  {r.video_id:32s}  ref {r.reference}"
+                + ("" if r.ok else f"  ({r.reason})")
+                + ("  likely skip: cycle checks disagree" if r.ok and r.flagged else "")
+            )
         print(f"{len(rows)} videos await verification")
 
     @app.command("verify")
     def verify_cmd(
         ws: Path = WS_ARG,
-        from_file: Optional[Path] = typer.Option(
+        from_file: Path | None = typer.Option(
             None, "--from-file", help='JSONL: {"video_id", "decision": accept|skip|filter, "reason"?} per line.'
         ),
-        simulate: bool = typer.Option(False, "--simulate", help="Simulated verifier: 30 deg of ground truth (synthetic data)."),
+        simulate: bool = typer.Option(
+            False, "--simulate", help="Simulated verifier: 30 deg of ground truth (synthetic data)."
+        ),
         who: str = typer.Option("verifier", "--who", help="Name recorded with file decisions."),
         host: str = typer.Option(DEFAULT_HOST, "--host", help=HOST_HELP),
-        port: int = typer.Option(DEFAULT_VERIFY_PORT, "--port", help="Port of the verification tool; a port in use is an error."),
-        token: Optional[str] = typer.Option(None, "--token", help=TOKEN_HELP),
-        user: Optional[str] = typer.Option(None, "--user", help="Your name, recorded with your decisions (default: --who; "
-                                                                 "a tab can add ?user=NAME to its URL)."),
+        port: int = typer.Option(
+            DEFAULT_VERIFY_PORT, "--port", help="Port of the verification tool; a port in use is an error."
+        ),
+        token: str | None = typer.Option(None, "--token", help=TOKEN_HELP),
+        user: str | None = typer.Option(
+            None,
+            "--user",
+            help="Your name, recorded with your decisions (default: --who; a tab can add ?user=NAME to its URL).",
+        ),
     ):
         """Stage 5: accept, skip (next iteration) or filter (for good) every aligned video in the browser
         tool, or from a file or the simulation."""
@@ -320,12 +385,14 @@ def register(app: typer.Typer) -> None:
     @app.command("iterate")
     def iterate_cmd(
         ws: Path = WS_ARG,
-        k: Optional[int] = typer.Option(None, "--k", help="Clusters of the new iteration."),
-        budget: Optional[int] = typer.Option(None, "--budget", help="References to annotate in the new iteration."),
+        k: int | None = typer.Option(None, "--k", help="Clusters of the new iteration."),
+        budget: int | None = typer.Option(None, "--budget", help="References to annotate in the new iteration."),
         grouping: str = typer.Option("kmeans", "--grouping", help="kmeans or category."),
         reference: str = typer.Option("medoid", "--reference", help="medoid or random."),
         seed: int = typer.Option(0, "--seed", help="Seed of k-means and of random references."),
-        force: bool = typer.Option(False, "--force", help="Skip videos that have no decision yet into the new iteration."),
+        force: bool = typer.Option(
+            False, "--force", help="Skip videos that have no decision yet into the new iteration."
+        ),
     ):
         """Close the iteration: filtered videos leave, skipped ones are re-clustered with new references."""
         from every9d.pipeline.iterate import next_iteration
@@ -342,7 +409,7 @@ def register(app: typer.Typer) -> None:
     @app.command("status")
     def status_cmd(
         ws: Path = WS_ARG,
-        plot: Optional[Path] = typer.Option(None, "--plot", help="Where to write the PNG (default WS/status.png)."),
+        plot: Path | None = typer.Option(None, "--plot", help="Where to write the PNG (default WS/status.png)."),
     ):
         """Counts per stage and iteration, and a PNG plot of the decisions per iteration."""
         from every9d.pipeline.status import status_plot, status_table, verification_table
@@ -357,16 +424,28 @@ def register(app: typer.Typer) -> None:
     @app.command("export")
     def export_cmd(
         ws: Path = WS_ARG,
-        out: Path = typer.Option(..., "--out", help="Output directory (replaced atomically; an earlier export keeps its test split)."),
-        min_videos: int = typer.Option(10, "--min-videos", help="Categories with at least this many accepted videos are evaluated."),
+        out: Path = typer.Option(
+            ..., "--out", help="Output directory (replaced atomically; an earlier export keeps its test split)."
+        ),
+        min_videos: int = typer.Option(
+            10, "--min-videos", help="Categories with at least this many accepted videos are evaluated."
+        ),
         test_videos: int = typer.Option(5, "--test-videos", help="Test videos per evaluated category."),
-        test_frames: int = typer.Option(16, "--test-frames", help="Frames per test video (uniformly sampled, cropped to the mask)."),
+        test_frames: int = typer.Option(
+            16, "--test-frames", help="Frames per test video (uniformly sampled, cropped to the mask)."
+        ),
         seed: int = typer.Option(0, "--seed", help="Seed of the split."),
-        resplit: bool = typer.Option(False, "--resplit", help="Draw a new split instead of keeping DIR/split.json's test videos."),
+        resplit: bool = typer.Option(
+            False, "--resplit", help="Draw a new split instead of keeping DIR/split.json's test videos."
+        ),
         shard_size: int = typer.Option(256, "--shard-size", help="Samples per WebDataset shard."),
-        max_side: Optional[int] = typer.Option(512, "--max-side", help="Resize stored crops larger than this (pixels)."),
-        dataset_name: Optional[str] = typer.Option(None, "--dataset-name", help="Name of the sidecar (default: the format's)."),
-        dataset_version: Optional[str] = typer.Option(None, "--dataset-version", help="Dataset release the sidecar applies to."),
+        max_side: int | None = typer.Option(512, "--max-side", help="Resize stored crops larger than this (pixels)."),
+        dataset_name: str | None = typer.Option(
+            None, "--dataset-name", help="Name of the sidecar (default: the format's)."
+        ),
+        dataset_version: str | None = typer.Option(
+            None, "--dataset-version", help="Dataset release the sidecar applies to."
+        ),
     ):
         """Write the dataset of every accepted video: poses.jsonl, videos.jsonl, frames.parquet, gt/{train,test}.jsonl,
         split.json, WebDataset shards, a sidecar and stats (docs/export-format.md)."""
@@ -376,6 +455,14 @@ def register(app: typer.Typer) -> None:
         from every9d.export.workspace import dataset_info, export_workspace
 
         w = _open(ws)
-        options = ExportOptions(min_videos=min_videos, test_videos=test_videos, test_frames=test_frames, seed=seed,
-                                resplit=resplit, shard_size=shard_size, max_side=max_side, progress=sys.stderr.isatty())
+        options = ExportOptions(
+            min_videos=min_videos,
+            test_videos=test_videos,
+            test_frames=test_frames,
+            seed=seed,
+            resplit=resplit,
+            shard_size=shard_size,
+            max_side=max_side,
+            progress=sys.stderr.isatty(),
+        )
         print(export_workspace(w, out, options, dataset_info(w, dataset_name, dataset_version)).summary())

@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Optional
-
 import typer
 
 
 def register(app: typer.Typer) -> None:
     @app.command("rules")
     def rules_command(
-        category: Optional[str] = typer.Argument(None, help="LVIS category name (case, spaces, underscores ignored)."),
+        category: str | None = typer.Argument(None, help="LVIS category name (case, spaces, underscores ignored)."),
         list_all: bool = typer.Option(
-            False, "--list", help="Print every category, tab-separated: name, LEFT, BACK, TOP, symmetry group."),
+            False, "--list", help="Print every category, tab-separated: name, LEFT, BACK, TOP, symmetry group."
+        ),
     ) -> None:
         """Print the orientation rule of CATEGORY: each axis's kind and definition, and its symmetry group."""
         from every9d.errors import InputError

@@ -11,10 +11,13 @@ import typer
 def register(app: typer.Typer) -> None:
     @app.command("stats")
     def stats_command(
-        source: Path = typer.Argument(..., help="A workspace (every9d init) or an export folder (every9d export WS --out DIR)."),
+        source: Path = typer.Argument(
+            ..., help="A workspace (every9d init) or an export folder (every9d export WS --out DIR)."
+        ),
         out: Path = typer.Option(..., "--out", help="Folder for the PNGs and report.md."),
-        max_categories: int = typer.Option(12, "--max-categories", min=1,
-                                           help="Categories shown in the per-category viewpoint figure."),
+        max_categories: int = typer.Option(
+            12, "--max-categories", min=1, help="Categories shown in the per-category viewpoint figure."
+        ),
     ) -> None:
         """Mollweide histograms of camera directions in the canonical object frame (overall and per category),
         the category and super-category distribution, verification per iteration and references per video."""

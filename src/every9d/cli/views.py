@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -14,13 +13,15 @@ def register(app: typer.Typer) -> None:
     @app.command("views")
     def views_cmd(
         ws: Path = typer.Argument(..., help="Workspace directory (created by `every9d init`)."),
-        video_ids: Optional[list[str]] = typer.Argument(
+        video_ids: list[str] | None = typer.Argument(
             None, help="Videos to show (default: the verification queue, or the accepted videos when it is empty)."
         ),
         out: Path = typer.Option(
             ..., "--out", help="A folder (one PNG per video plus gallery.png) or a .png path (the gallery only)."
         ),
-        iteration: Optional[int] = typer.Option(None, "--iteration", help="Show this iteration's poses (default: each video's latest)."),
+        iteration: int | None = typer.Option(
+            None, "--iteration", help="Show this iteration's poses (default: each video's latest)."
+        ),
         limit: int = typer.Option(24, "--max", help="Show at most this many videos."),
         size: int = typer.Option(256, "--size", help="Pixels of each square view."),
         columns: int = typer.Option(2, "--columns", help="Videos per row of the gallery."),

@@ -52,8 +52,9 @@ class KMeansConfig:
     def __post_init__(self):
         check_literals(self)
         if self.seed_rounds < 1 or (self.seed_trials is not None and self.seed_trials < 1):
-            raise InputError(f"k-means: seed_rounds and seed_trials must be positive, "
-                             f"got {self.seed_rounds}, {self.seed_trials}")
+            raise InputError(
+                f"k-means: seed_rounds and seed_trials must be positive, got {self.seed_rounds}, {self.seed_trials}"
+            )
 
 
 @dataclass
@@ -122,8 +123,9 @@ def _cosine_distance(X: np.ndarray, C: np.ndarray) -> np.ndarray:
     return np.maximum(1.0 - X @ C.T, 0.0)
 
 
-def batched_kmeans_plus_plus(X: np.ndarray, k: int, rng: np.random.Generator, rounds: int = 16,
-                             trials: int | None = None) -> np.ndarray:
+def batched_kmeans_plus_plus(
+    X: np.ndarray, k: int, rng: np.random.Generator, rounds: int = 16, trials: int | None = None
+) -> np.ndarray:
     """k seeds (k, D) from unit rows X (N, D) by greedy D^2 sampling in `rounds` batches.
 
     After a uniformly drawn first seed, each round adds b = (seeds left) / (rounds left) seeds at once:
@@ -163,12 +165,12 @@ def batched_kmeans_plus_plus(X: np.ndarray, k: int, rng: np.random.Generator, ro
         potential = np.empty(len(flat))
         step = max(1, _BLOCK // n)  # candidates priced per product: bounded memory whatever k
         for j in range(0, len(flat), step):
-            potential[j:j + step] = np.minimum(d2[:, None], _cosine_distance(X, X[flat[j:j + step]])).sum(axis=0)
+            potential[j : j + step] = np.minimum(d2[:, None], _cosine_distance(X, X[flat[j : j + step]])).sum(axis=0)
         best = potential.reshape(b, per).argmin(axis=1)
         win = cand[np.arange(b), best]
-        chosen[have:have + b] = win
+        chosen[have : have + b] = win
         for j in range(0, b, step):
-            d2 = np.minimum(d2, _cosine_distance(X, X[win[j:j + step]]).min(axis=1))
+            d2 = np.minimum(d2, _cosine_distance(X, X[win[j : j + step]]).min(axis=1))
         d2[win] = 0.0
         have += b
     return X[chosen].copy()
@@ -214,8 +216,15 @@ def spherical_kmeans(X: np.ndarray, k: int, config: KMeansConfig | None = None) 
             elif config.init != "random":
                 raise InputError(f"k-means init: expected 'kmeans++', 'sequential' or 'random', got {config.init!r}")
             km = faiss.Kmeans(
-                d, int(k), niter=config.niter, nredo=config.nredo, spherical=True, seed=config.seed + r, verbose=False,
-                min_points_per_centroid=1, max_points_per_centroid=config.max_points_per_centroid,
+                d,
+                int(k),
+                niter=config.niter,
+                nredo=config.nredo,
+                spherical=True,
+                seed=config.seed + r,
+                verbose=False,
+                min_points_per_centroid=1,
+                max_points_per_centroid=config.max_points_per_centroid,
             )
             km.train(X, init_centroids=init)
             cand = np.asarray(km.centroids, dtype=np.float32)

@@ -110,14 +110,22 @@ class Purity:
     without_reference: tuple = ()
 
     def to_dict(self) -> dict:
-        return {"nmi": self.nmi, "ari": self.ari, "majority": self.majority, "n_clusters": self.n_clusters,
-                "n_categories": self.n_categories, "categories_without_reference": list(self.without_reference)}
+        return {
+            "nmi": self.nmi,
+            "ari": self.ari,
+            "majority": self.majority,
+            "n_clusters": self.n_clusters,
+            "n_categories": self.n_categories,
+            "categories_without_reference": list(self.without_reference),
+        }
 
     def summary(self) -> str:
         w = ", ".join(self.without_reference) if self.without_reference else "none"
-        return (f"NMI {self.nmi:.3f}  ARI {self.ari:.3f}  majority purity {100 * self.majority:.1f}%  "
-                f"{self.n_clusters} clusters / {self.n_categories} categories; "
-                f"categories without a reference: {len(self.without_reference)} ({w})")
+        return (
+            f"NMI {self.nmi:.3f}  ARI {self.ari:.3f}  majority purity {100 * self.majority:.1f}%  "
+            f"{self.n_clusters} clusters / {self.n_categories} categories; "
+            f"categories without a reference: {len(self.without_reference)} ({w})"
+        )
 
 
 def purity(categories, labels, reference_indices=None) -> Purity:
@@ -130,5 +138,6 @@ def purity(categories, labels, reference_indices=None) -> Purity:
         n_clusters=int(C.shape[1]),
         n_categories=int(C.shape[0]),
         without_reference=tuple(categories_without_reference(categories, reference_indices))
-        if reference_indices is not None else (),
+        if reference_indices is not None
+        else (),
     )

@@ -32,8 +32,9 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Sequence as Seq
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence as Seq
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -179,7 +180,7 @@ def _c_round(x: float) -> int:
     return int(math.trunc(x + 0.5))
 
 
-def opencv_seek_positions(index: "VideoIndex", timestamps: Seq[float]) -> np.ndarray:
+def opencv_seek_positions(index: VideoIndex, timestamps: Seq[float]) -> np.ndarray:
     """For each time `t` (seconds), the position (into `index.pts`, presentation order) of the frame
     `capture.set(cv2.CAP_PROP_POS_MSEC, t * 1000); capture.read()` returns, or -1 where that read
     fails (past the end). See the module docstring for the algorithm."""

@@ -53,20 +53,57 @@ NOT_SEQUENCE_DIRS = {"set_lists", "eval_batches"}
 # CO3Dv2's 51 category folder names -> the LVIS names of the paper's orientation rules. Toys take
 # the rule of what they depict (a toy truck has a truck's front and top). "hotdog" has no rule.
 CO3D_TO_LVIS = {
-    "apple": "apple", "backpack": "backpack", "ball": "ball", "banana": "banana",
-    "baseballbat": "baseball bat", "baseballglove": "baseball glove", "bench": "bench",
-    "bicycle": "bicycle", "book": "book", "bottle": "bottle", "bowl": "bowl", "broccoli": "broccoli",
-    "cake": "cake", "car": "car automobile", "carrot": "carrot", "cellphone": "cellular telephone",
-    "chair": "chair", "couch": "sofa", "cup": "cup", "donut": "doughnut", "frisbee": "frisbee",
-    "hairdryer": "hair dryer", "handbag": "handbag", "hotdog": "hotdog", "hydrant": "fireplug",
-    "keyboard": "computer keyboard", "kite": "kite", "laptop": "laptop computer",
-    "microwave": "microwave oven", "motorcycle": "motorcycle", "mouse": "mouse computer equipment",
-    "orange": "orange fruit", "parkingmeter": "parking meter", "pizza": "pizza", "plant": "flowerpot",
-    "remote": "remote control", "sandwich": "sandwich", "skateboard": "skateboard",
-    "stopsign": "stop sign", "suitcase": "suitcase", "teddybear": "teddy bear", "toaster": "toaster",
-    "toilet": "toilet", "toybus": "bus vehicle", "toyplane": "airplane",
-    "toytrain": "train railroad vehicle", "toytruck": "truck", "tv": "television set",
-    "umbrella": "umbrella", "vase": "vase", "wineglass": "wineglass",
+    "apple": "apple",
+    "backpack": "backpack",
+    "ball": "ball",
+    "banana": "banana",
+    "baseballbat": "baseball bat",
+    "baseballglove": "baseball glove",
+    "bench": "bench",
+    "bicycle": "bicycle",
+    "book": "book",
+    "bottle": "bottle",
+    "bowl": "bowl",
+    "broccoli": "broccoli",
+    "cake": "cake",
+    "car": "car automobile",
+    "carrot": "carrot",
+    "cellphone": "cellular telephone",
+    "chair": "chair",
+    "couch": "sofa",
+    "cup": "cup",
+    "donut": "doughnut",
+    "frisbee": "frisbee",
+    "hairdryer": "hair dryer",
+    "handbag": "handbag",
+    "hotdog": "hotdog",
+    "hydrant": "fireplug",
+    "keyboard": "computer keyboard",
+    "kite": "kite",
+    "laptop": "laptop computer",
+    "microwave": "microwave oven",
+    "motorcycle": "motorcycle",
+    "mouse": "mouse computer equipment",
+    "orange": "orange fruit",
+    "parkingmeter": "parking meter",
+    "pizza": "pizza",
+    "plant": "flowerpot",
+    "remote": "remote control",
+    "sandwich": "sandwich",
+    "skateboard": "skateboard",
+    "stopsign": "stop sign",
+    "suitcase": "suitcase",
+    "teddybear": "teddy bear",
+    "toaster": "toaster",
+    "toilet": "toilet",
+    "toybus": "bus vehicle",
+    "toyplane": "airplane",
+    "toytrain": "train railroad vehicle",
+    "toytruck": "truck",
+    "tv": "television set",
+    "umbrella": "umbrella",
+    "vase": "vase",
+    "wineglass": "wineglass",
 }
 
 
@@ -158,7 +195,7 @@ def _folders(cat_dir: Path) -> set[str]:
 
 
 def list_sequences(root: Path, options: LoaderOptions | None = None) -> list[str]:
-    """"<category>/<sequence_name>" for every sequence folder on disk under a category that has frame
+    """ "<category>/<sequence_name>" for every sequence folder on disk under a category that has frame
     annotations (a folder whose files are broken fails at `load_sequence`, not here). Sequences the
     annotations name without a folder were not downloaded: see `not_downloaded`."""
     root = Path(root)
@@ -210,7 +247,9 @@ def camera_from_viewpoint(vp: dict, size_hw: tuple[int, int], where: str):
     T = _array(vp.get("T"), (3,), "viewpoint.T", where)
     f = np.asarray(vp.get("focal_length"), dtype=np.float64).reshape(-1)
     if f.shape not in ((1,), (2,)) or not np.all(np.isfinite(f)) or np.any(f <= 0):
-        raise InputError(f"{where}: field 'viewpoint.focal_length' must be 1 or 2 positive numbers, got {vp.get('focal_length')}")
+        raise InputError(
+            f"{where}: field 'viewpoint.focal_length' must be 1 or 2 positive numbers, got {vp.get('focal_length')}"
+        )
     p = _array(vp.get("principal_point"), (2,), "viewpoint.principal_point", where)
     fmt = vp.get("intrinsics_format") or "ndc_norm_image_bounds"  # the dataclass default
     try:
@@ -232,11 +271,15 @@ def _all_or_none(entries: list, what: str, path: Path, video_id: str) -> bool:
     present = [e is not None for e in entries]
     if any(present) and not all(present):
         j = present.index(False)
-        raise InputError(f"sequence {video_id}: {path}: {what} annotation missing for {len(present) - sum(present)} of {len(present)} frames (e.g. position {j})")
+        raise InputError(
+            f"sequence {video_id}: {path}: {what} annotation missing for {len(present) - sum(present)} of {len(present)} frames (e.g. position {j})"
+        )
     return all(present) and len(present) > 0
 
 
-def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = None, config: CO3DConfig | None = None) -> Sequence:
+def load_sequence(
+    root: Path, video_id: str, options: LoaderOptions | None = None, config: CO3DConfig | None = None
+) -> Sequence:
     """Load a CO3Dv2 sequence; raises InputError naming the sequence and the file at fault.
 
     `options`: see `every9d.data.options.LoaderOptions` (depths, point_cloud); `config`: CO3Dv2-only
@@ -244,7 +287,9 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
     options = resolve_options(options)
     config = config or CO3DConfig()
     if options.point_cloud in ("segmented", "sparse"):
-        raise InputError(f"sequence {video_id}: data.point_cloud: CO3Dv2 has one point cloud per sequence ('dense', pointcloud.ply), not {options.point_cloud!r}")
+        raise InputError(
+            f"sequence {video_id}: data.point_cloud: CO3Dv2 has one point cloud per sequence ('dense', pointcloud.ply), not {options.point_cloud!r}"
+        )
     root = Path(root)
     category, name = _split_id(video_id)
     cat_dir = root / category
@@ -298,7 +343,9 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
         sizes.append((int(size[0]), int(size[1])))
     image_paths = [root / str(_field(fa, "image.path", where(fa))) for fa in frames]
     same_size = len(set(sizes)) == 1
-    images = ImageFileSource(image_paths, "rgb", expected_hw=sizes[0] if same_size else None, describe=f"sequence {video_id} images")
+    images = ImageFileSource(
+        image_paths, "rgb", expected_hw=sizes[0] if same_size else None, describe=f"sequence {video_id} images"
+    )
     _check_files(images, video_id)
     actual = image_size_hw(image_paths[0])
     if actual != sizes[0]:
@@ -313,8 +360,10 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
     masks = None
     if config.load_masks and _all_or_none([fa.get("mask") for fa in frames], "mask", fa_path, video_id):
         masks = ImageFileSource(
-            [root / str(_field(fa, "mask.path", where(fa))) for fa in frames], "mask",
-            expected_hw=sizes[0] if same_size else None, describe=f"sequence {video_id} masks",
+            [root / str(_field(fa, "mask.path", where(fa))) for fa in frames],
+            "mask",
+            expected_hw=sizes[0] if same_size else None,
+            describe=f"sequence {video_id} masks",
         )
         _check_files(masks, video_id)
 
@@ -325,10 +374,19 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
         if options.depths == "on" or all(annotated):
             if not all(annotated):
                 j = annotated.index(False)
-                raise InputError(f"sequence {video_id}: {fa_path}: depth annotation missing for {len(annotated) - sum(annotated)} "
-                                 f"of {len(annotated)} frames (e.g. position {j}); data.depths is 'on'")
-            depths = _depth_source(root, frames, video_id, where, sizes[0] if same_size else None, config.apply_depth_masks,
-                                   required=options.depths == "on")
+                raise InputError(
+                    f"sequence {video_id}: {fa_path}: depth annotation missing for {len(annotated) - sum(annotated)} "
+                    f"of {len(annotated)} frames (e.g. position {j}); data.depths is 'on'"
+                )
+            depths = _depth_source(
+                root,
+                frames,
+                video_id,
+                where,
+                sizes[0] if same_size else None,
+                config.apply_depth_masks,
+                required=options.depths == "on",
+            )
             if depths is None:
                 depth_absent = "some files missing, depths not used"
         else:
@@ -345,37 +403,62 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
             except InputError as exc:
                 raise InputError(f"sequence {video_id}: {exc}") from exc
         else:
-            add_note(meta, Note("pointcloud.ply", "absent", "surfaces from the depth maps only" if depths is not None else ""))
+            add_note(
+                meta,
+                Note("pointcloud.ply", "absent", "surfaces from the depth maps only" if depths is not None else ""),
+            )
     if depth_absent:
-        add_note(meta, Note("depths/*.png", depth_absent, "surfaces from the point cloud only" if points is not None
-                            else "no depth and no point cloud: use reconstruction.backend=colmap"))
+        add_note(
+            meta,
+            Note(
+                "depths/*.png",
+                depth_absent,
+                "surfaces from the point cloud only"
+                if points is not None
+                else "no depth and no point cloud: use reconstruction.backend=colmap",
+            ),
+        )
 
     cat_name, source = resolve_category(category, CO3D_TO_LVIS)
-    meta.update({
-        "format": "co3d",
-        "frames_without_camera": skipped,
-        "root": str(root),
-        "category_raw": category,
-        "category_source": source,
-        "frame_timestamps": np.array([float(fa.get("frame_timestamp") or 0.0) for fa in frames]),
-        "image_paths": [str(p) for p in image_paths],
-        "intrinsics_format": sorted({(fa.get("viewpoint") or {}).get("intrinsics_format") or "ndc_norm_image_bounds" for fa in frames}),
-    })
+    meta.update(
+        {
+            "format": "co3d",
+            "frames_without_camera": skipped,
+            "root": str(root),
+            "category_raw": category,
+            "category_source": source,
+            "frame_timestamps": np.array([float(fa.get("frame_timestamp") or 0.0) for fa in frames]),
+            "image_paths": [str(p) for p in image_paths],
+            "intrinsics_format": sorted(
+                {(fa.get("viewpoint") or {}).get("intrinsics_format") or "ndc_norm_image_bounds" for fa in frames}
+            ),
+        }
+    )
     if pcl_path is not None and points is not None:
         meta["point_cloud_path"] = str(pcl_path)
     if seq_ann is not None:
         meta["viewpoint_quality_score"] = seq_ann.get("viewpoint_quality_score")
-        meta["point_cloud_quality_score"] = ((seq_ann.get("point_cloud") or {}).get("quality_score"))
+        meta["point_cloud_quality_score"] = (seq_ann.get("point_cloud") or {}).get("quality_score")
     return Sequence(
-        video_id=video_id, category=cat_name, frame_numbers=numbers, images=images, cameras=cameras,
-        masks=masks, depths=depths, points=points, point_colors=colors, meta=meta,
+        video_id=video_id,
+        category=cat_name,
+        frame_numbers=numbers,
+        images=images,
+        cameras=cameras,
+        masks=masks,
+        depths=depths,
+        points=points,
+        point_colors=colors,
+        meta=meta,
     )
 
 
 def _check_files(src: ImageFileSource, video_id: str) -> None:
     missing = src.missing()
     if missing:
-        raise InputError(f"sequence {video_id}: {missing[0]}: file not found ({len(missing)} of {len(src)} {src.describe.split()[-1]} missing)")
+        raise InputError(
+            f"sequence {video_id}: {missing[0]}: file not found ({len(missing)} of {len(src)} {src.describe.split()[-1]} missing)"
+        )
 
 
 @dataclass
@@ -402,7 +485,9 @@ def _depth_source(root, frames, video_id, where, expected_hw, apply_masks, requi
             raise InputError(f"{where(fa)}: field 'depth.scale_adjustment' must be a positive number, got {s!r}")
         scales.append(float(s))
         mask_paths.append(fa["depth"].get("mask_path"))
-    depth = ImageFileSource(paths, "depth_f16png", np.array(scales), expected_hw, describe=f"sequence {video_id} depths")
+    depth = ImageFileSource(
+        paths, "depth_f16png", np.array(scales), expected_hw, describe=f"sequence {video_id} depths"
+    )
     if not required and depth.missing():
         return None
     _check_files(depth, video_id)
@@ -410,6 +495,8 @@ def _depth_source(root, frames, video_id, where, expected_hw, apply_masks, requi
         return depth
     if any(m is None for m in mask_paths):
         raise InputError(f"sequence {video_id}: depth masks requested but 'depth.mask_path' is null for some frames")
-    mask = ImageFileSource([root / m for m in mask_paths], "binary", expected_hw=expected_hw, describe=f"sequence {video_id} depth_masks")
+    mask = ImageFileSource(
+        [root / m for m in mask_paths], "binary", expected_hw=expected_hw, describe=f"sequence {video_id} depth_masks"
+    )
     _check_files(mask, video_id)
     return _MaskedDepth(depth, mask)

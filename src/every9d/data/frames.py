@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import bisect
 import re
+from collections.abc import Iterator
+from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Sequence as Seq
 
 import numpy as np
 
@@ -240,7 +241,9 @@ def index_video(path: Path) -> VideoIndex:
         if not pts:
             raise InputError(f"{path}: video has no frames")
         if ends and max(ends) > path.stat().st_size:
-            raise InputError(f"{path}: video is truncated (packets end at byte {max(ends)}, file has {path.stat().st_size})")
+            raise InputError(
+                f"{path}: video is truncated (packets end at byte {max(ends)}, file has {path.stat().st_size})"
+            )
         if stream.time_base is None:
             raise InputError(f"{path}: video stream has no time base")
         pts_arr = np.array(sorted(pts), dtype=np.int64)
@@ -365,9 +368,13 @@ class VideoSource:
         self.describe = describe or str(self.path)
         self.index = index if index is not None else index_video(self.path)
         n = len(self.index)
-        self.positions = np.arange(n, dtype=np.int64) if positions is None else np.asarray(positions, dtype=np.int64).reshape(-1)
+        self.positions = (
+            np.arange(n, dtype=np.int64) if positions is None else np.asarray(positions, dtype=np.int64).reshape(-1)
+        )
         if len(self.positions) and (self.positions.min() < 0 or self.positions.max() >= n):
-            raise InputError(f"{self.describe}: {self.path}: frame positions must lie in [0, {n}), got {self.positions.min()}..{self.positions.max()}")
+            raise InputError(
+                f"{self.describe}: {self.path}: frame positions must lie in [0, {n}), got {self.positions.min()}..{self.positions.max()}"
+            )
         self.decoded_frames = 0  # how many frames the decoder produced (for tests and benchmarks)
         self.seeks = 0
         self._reset()
@@ -454,7 +461,9 @@ class VideoSource:
             if frame.pts > target:
                 break
         self._frames = None
-        raise InputError(f"{self.describe}: {self.path}: decoding did not reach frame pts {target} (truncated or corrupt video)")
+        raise InputError(
+            f"{self.describe}: {self.path}: decoding did not reach frame pts {target} (truncated or corrupt video)"
+        )
 
     def _convert(self, frame) -> np.ndarray:
         return _frame_array(frame, self.kind, self.index.rotation)
@@ -531,7 +540,9 @@ class H5DepthSource:
             raise InputError(f"{self.describe}: {self.path}: cannot open HDF5 file ({exc})") from exc
         missing = [k for k in self.keys if k not in present]
         if missing:
-            raise InputError(f"{self.describe}: {self.path}: {len(missing)} depth maps missing, e.g. key {missing[0]!r}")
+            raise InputError(
+                f"{self.describe}: {self.path}: {len(missing)} depth maps missing, e.g. key {missing[0]!r}"
+            )
 
     def read(self, i: int) -> np.ndarray:
         if not 0 <= i < len(self.keys):
@@ -545,7 +556,9 @@ class H5DepthSource:
             raise InputError(f"{self.describe}: {self.path}: cannot read depth map {self.keys[i]!r} ({exc})") from exc
         depth = np.squeeze(depth)
         if depth.ndim != 2:
-            raise InputError(f"{self.describe}: {self.path}: depth map {self.keys[i]!r} has shape {depth.shape}, expected (H, W)")
+            raise InputError(
+                f"{self.describe}: {self.path}: depth map {self.keys[i]!r} has shape {depth.shape}, expected (H, W)"
+            )
         depth = depth * np.float32(self.scales[i])
         depth[~np.isfinite(depth)] = 0.0
         return depth
@@ -555,9 +568,22 @@ class H5DepthSource:
 # PLY point clouds (CO3Dv2 pointcloud.ply, uCO3D *point_cloud.ply)
 
 _PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
 }
 
 
@@ -616,7 +642,9 @@ def read_ply_points(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
             col = {p: table[:, j] for j, p in enumerate(prop_names)}
         else:
             order = "<" if fmt == "binary_little_endian" else ">"
-            offset = body_start + sum(e[1] * np.dtype([(p, order + d) for p, d in e[2]]).itemsize for e in elements[:vi])
+            offset = body_start + sum(
+                e[1] * np.dtype([(p, order + d) for p, d in e[2]]).itemsize for e in elements[:vi]
+            )
             dtype = np.dtype([(p, order + d) for p, d in props])
             if offset + count * dtype.itemsize > len(data):
                 raise InputError(f"{path}: PLY is truncated ({count} vertices declared)")
@@ -672,5 +700,7 @@ def ply_header_check(path: Path) -> int:
         need = body + sum(e[1] * e[2] for e in elements)
         size = path.stat().st_size
         if size < need:
-            raise InputError(f"{path}: PLY is truncated ({vertex[1]} vertices declared, file has {size} of {need} bytes)")
+            raise InputError(
+                f"{path}: PLY is truncated ({vertex[1]} vertices declared, file has {size} of {need} bytes)"
+            )
     return int(vertex[1])

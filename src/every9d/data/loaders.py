@@ -16,9 +16,9 @@ every format. What a loader went without is in each sequence's `meta["notes"]`; 
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from types import ModuleType
-from typing import Iterable, Iterator
 
 from every9d.choices import Registry
 from every9d.data.options import LoaderOptions, PassSummary, resolve_options, select_frames
@@ -50,7 +50,9 @@ def not_downloaded(root: Path | str, fmt: str) -> list[str]:
     return list(fn(Path(root))) if fn is not None else []
 
 
-def load_sequence(root: Path | str, fmt: str, video_id: str, options: LoaderOptions | dict | None = None, **extra) -> Sequence:
+def load_sequence(
+    root: Path | str, fmt: str, video_id: str, options: LoaderOptions | dict | None = None, **extra
+) -> Sequence:
     """Load one sequence (raises InputError naming the sequence and file on malformed data).
 
     `options`: LoaderOptions (None = defaults, which work on a default download). `extra` goes to
@@ -70,7 +72,9 @@ def _select(seq: Sequence, options: LoaderOptions) -> Sequence:
     if options.depths == "on" and seq.depths is None:
         raise InputError(f"sequence {seq.video_id}: data.depths is 'on' but {fmt} sequences have no depth maps")
     if options.point_cloud in ("dense", "segmented", "sparse") and seq.points is None:
-        raise InputError(f"sequence {seq.video_id}: data.point_cloud is {options.point_cloud!r} but the {fmt} sequence has no point cloud")
+        raise InputError(
+            f"sequence {seq.video_id}: data.point_cloud is {options.point_cloud!r} but the {fmt} sequence has no point cloud"
+        )
     keep = select_frames(len(seq), options)
     if len(keep) != len(seq):
         seq.meta["frames_before_selection"] = len(seq)

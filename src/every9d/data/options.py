@@ -69,7 +69,7 @@ class LoaderOptions:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict | None) -> "LoaderOptions":
+    def from_dict(cls, data: dict | None) -> LoaderOptions:
         """Options from a `data` section; unknown fields raise InputError naming them."""
         if data is None:
             return cls()
@@ -132,7 +132,7 @@ class Note:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Note":
+    def from_dict(cls, d: dict) -> Note:
         return cls(**d)
 
 

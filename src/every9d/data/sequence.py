@@ -7,8 +7,10 @@ LEFT/BACK/TOP. Frames are decoded lazily, one at a time, through a `FrameSource`
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field, replace
-from typing import Callable, Protocol, Sequence as Seq
+from typing import Protocol
 
 import numpy as np
 
@@ -126,7 +128,9 @@ class Sequence:
         for name in ("images", "masks", "depths"):
             src = getattr(self, name)
             if src is not None and len(src) != n:
-                raise InputError(f"sequence {self.video_id}: {name} has {len(src)} frames, expected {n} (one per frame number)")
+                raise InputError(
+                    f"sequence {self.video_id}: {name} has {len(src)} frames, expected {n} (one per frame number)"
+                )
         if self.cameras is not None and len(self.cameras) != n:
             raise InputError(f"sequence {self.video_id}: {len(self.cameras)} cameras for {n} frames")
         if self.points is not None:
@@ -149,7 +153,7 @@ class Sequence:
     def image_id(self, i: int) -> str:
         return f"{self.video_id}/{int(self.frame_numbers[i])}"
 
-    def subset(self, positions: Seq[int] | np.ndarray) -> "Sequence":
+    def subset(self, positions: Seq[int] | np.ndarray) -> Sequence:
         """A view on some frames (by position); nothing is decoded."""
         pos = np.asarray(positions, dtype=np.int64)
         return replace(
@@ -161,7 +165,7 @@ class Sequence:
             cameras=None if self.cameras is None else [self.cameras[int(p)] for p in pos],
         )
 
-    def sample(self, n: int | None) -> "Sequence":
+    def sample(self, n: int | None) -> Sequence:
         """`n` frames spread uniformly over the video (all if n is None)."""
         return self.subset(uniform_indices(len(self), n))
 

@@ -105,7 +105,9 @@ def unpack_tuple(value, n: int, code: str, column: str, where: str) -> np.ndarra
     if isinstance(value, (bytes, memoryview)):
         value = bytes(value)
         if len(value) != 4 * n:
-            raise InputError(f"{where}: column {column} holds {len(value)} bytes, expected {n} packed {code}32 values ({4 * n} bytes)")
+            raise InputError(
+                f"{where}: column {column} holds {len(value)} bytes, expected {n} packed {code}32 values ({4 * n} bytes)"
+            )
         return np.array(struct.unpack(f"<{n}{code}", value), dtype=np.float64)
     raise InputError(f"{where}: column {column} must be a blob of {n} packed values, got {type(value).__name__}")
 
@@ -133,7 +135,7 @@ def _downloaded(root: Path, row: sqlite3.Row) -> bool:
 
 
 def list_sequences(root: Path, options: LoaderOptions | None = None) -> list[str]:
-    """"<category>/<sequence_name>" of every sequence in metadata.sqlite whose folder is on disk
+    """ "<category>/<sequence_name>" of every sequence in metadata.sqlite whose folder is on disk
     (metadata.sqlite lists the whole dataset; a partial download lists only what was downloaded)."""
     root = Path(root)
     return [f"{r['category'] or ''}/{r['sequence_name']}" for r in _sequence_rows(root) if _downloaded(root, r)]
@@ -205,11 +207,17 @@ def cloud_notes(kind: str | None, options: LoaderOptions, have_depths: bool) -> 
     notes = []
     if options.point_cloud == "auto" and kind != "dense":
         if kind is None:
-            notes.append(Note("point clouds", "none present", "surfaces from the depth maps only" if have_depths else ""))
+            notes.append(
+                Note("point clouds", "none present", "surfaces from the depth maps only" if have_depths else "")
+            )
         else:
             notes.append(Note("point_cloud.ply", "absent", f"{POINT_CLOUDS[kind]}.ply used: {CLOUD_COST[kind]}"))
     if not have_depths and options.depths == "auto":
-        cost = "surfaces from the point cloud only" if kind is not None else "no depth and no point cloud: use reconstruction.backend=colmap"
+        cost = (
+            "surfaces from the point cloud only"
+            if kind is not None
+            else "no depth and no point cloud: use reconstruction.backend=colmap"
+        )
         notes.append(Note(DEPTH_FILE, "absent", cost))
     return notes
 
@@ -237,7 +245,9 @@ def _camera(fr: sqlite3.Row, size_hw, where: str) -> Camera:
         raise InputError(f"{where}: viewpoint: {exc}") from exc
 
 
-def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = None, config: UCO3DConfig | None = None) -> Sequence:
+def load_sequence(
+    root: Path, video_id: str, options: LoaderOptions | None = None, config: UCO3DConfig | None = None
+) -> Sequence:
     """Load a uCO3D sequence; raises InputError naming the sequence and the file at fault.
 
     `options`: see `every9d.data.options.LoaderOptions` (depths, point_cloud, undistort);
@@ -275,7 +285,9 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
     rows = [r for r in all_rows if has_camera(r)]
     skipped = len(all_rows) - len(rows)
     if not rows:
-        raise InputError(f"{prefix}: none of the {len(all_rows)} frames in frame_annots has a camera (viewpoint columns NULL)")
+        raise InputError(
+            f"{prefix}: none of the {len(all_rows)} frames in frame_annots has a camera (viewpoint columns NULL)"
+        )
     if skipped:
         add_note(meta, Note("frames without camera", "skipped", "fewer views", count=skipped))
     numbers = np.array([int(r["frame_number"]) for r in rows], dtype=np.int64)
@@ -305,7 +317,9 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
             index = index_video(path)
             if (index.height, index.width) != size_hw:
                 rot = f" after its {index.rotation} degree rotation tag" if index.rotation else ""
-                raise InputError(f"{path}: frames are {index.width}x{index.height} (WxH){rot}, {db} says {size_hw[1]}x{size_hw[0]}")
+                raise InputError(
+                    f"{path}: frames are {index.width}x{index.height} (WxH){rot}, {db} says {size_hw[1]}x{size_hw[0]}"
+                )
             positions = opencv_seek_positions(index, timestamps)
             if np.any(positions < 0):
                 j = int(np.argmax(positions < 0))
@@ -338,11 +352,16 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
     cameras = [_camera(r, size_hw, where(r)) for r in rows]
     formats = sorted({str(_column(r, "_viewpoint_intrinsics_format")) for r in rows} - {"None", "ndc_isotropic"})
     if formats:
-        add_note(meta, Note("_viewpoint_intrinsics_format", f"says {', '.join(formats)}", "read as ndc_isotropic, as uCO3D does"))
+        add_note(
+            meta,
+            Note("_viewpoint_intrinsics_format", f"says {', '.join(formats)}", "read as ndc_isotropic, as uCO3D does"),
+        )
 
     distortion = []
     for r in rows:
-        d = unpack_tuple(_column(r, "_viewpoint_colmap_distortion_coeffs"), 12, "f", "_viewpoint_colmap_distortion_coeffs", where(r))
+        d = unpack_tuple(
+            _column(r, "_viewpoint_colmap_distortion_coeffs"), 12, "f", "_viewpoint_colmap_distortion_coeffs", where(r)
+        )
         distortion.append(np.zeros(12) if d is None else d)
     distorted = any(np.any(d != 0) for d in distortion)
     undistort = options.undistort_for(True) and distorted
@@ -355,7 +374,12 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
             masks = UndistortedSource(masks, maps, which)
         cameras = [Camera.from_Rt(maps[int(k)].new_K, c.R, c.t, c.width, c.height) for c, k in zip(cameras, which)]
     elif distorted:
-        add_note(meta, Note("lens distortion", "kept (data.undistort is false)", "pinhole cameras are off towards the image borders"))
+        add_note(
+            meta,
+            Note(
+                "lens distortion", "kept (data.undistort is false)", "pinhole cameras are off towards the image borders"
+            ),
+        )
 
     if align is not None:
         orig_from_aligned = align.inverse()
@@ -365,7 +389,9 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
     if options.depths != "off":
         dpath = depth_path(root, seq)
         if dpath.is_file() or options.depths == "on":
-            adj = np.array([1.0 if r["_depth_scale_adjustment"] is None else float(r["_depth_scale_adjustment"]) for r in rows])
+            adj = np.array(
+                [1.0 if r["_depth_scale_adjustment"] is None else float(r["_depth_scale_adjustment"]) for r in rows]
+            )
             depths = H5DepthSource(dpath, [str(n + 1) for n in numbers], adj * s, describe=f"{describe} depths")
             depths.check()  # a missing file ("on") or a broken one fails here, naming the file
 
@@ -385,25 +411,35 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
         add_note(meta, note)
 
     cat_name, source = resolve_category(seq["category"])
-    meta.update({
-        "format": "uco3d",
-        "root": str(root),
-        "category_raw": seq["category"],
-        "category_source": source,
-        "super_category": seq["super_category"],
-        "frame_timestamps": timestamps,
-        "video_path": str(video_path),
-        "video_rotation": images.index.rotation if isinstance(images, VideoSource) else images.base.index.rotation,
-        "distortion_coeffs": np.array(distortion),
-        "undistorted": bool(undistort),
-        "frames_without_camera": skipped,
-        "aligned_from_orig": align,
-    })
+    meta.update(
+        {
+            "format": "uco3d",
+            "root": str(root),
+            "category_raw": seq["category"],
+            "category_source": source,
+            "super_category": seq["super_category"],
+            "frame_timestamps": timestamps,
+            "video_path": str(video_path),
+            "video_rotation": images.index.rotation if isinstance(images, VideoSource) else images.base.index.rotation,
+            "distortion_coeffs": np.array(distortion),
+            "undistorted": bool(undistort),
+            "frames_without_camera": skipped,
+            "aligned_from_orig": align,
+        }
+    )
     if pcl_path is not None:
         meta["point_cloud_path"] = str(pcl_path)
     return Sequence(
-        video_id=video_id, category=cat_name, frame_numbers=numbers, images=images, cameras=cameras,
-        masks=masks, depths=depths, points=points, point_colors=colors, meta=meta,
+        video_id=video_id,
+        category=cat_name,
+        frame_numbers=numbers,
+        images=images,
+        cameras=cameras,
+        masks=masks,
+        depths=depths,
+        points=points,
+        point_colors=colors,
+        meta=meta,
     )
 
 

@@ -19,7 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from every9d.data.frames import IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, ImageFileSource, VideoSource, image_size_hw, list_image_files
+from every9d.data.frames import (
+    IMAGE_EXTENSIONS,
+    VIDEO_EXTENSIONS,
+    ImageFileSource,
+    VideoSource,
+    image_size_hw,
+    list_image_files,
+)
 from every9d.data.loaders import resolve_category
 from every9d.data.options import LoaderOptions, Note, add_note
 from every9d.data.sequence import Sequence
@@ -72,7 +79,9 @@ def _sidecar_category(path: Path) -> tuple[str | None, Path]:
     return data.get("category"), side
 
 
-def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = None, category: str | None = None) -> Sequence:
+def load_sequence(
+    root: Path, video_id: str, options: LoaderOptions | None = None, category: str | None = None
+) -> Sequence:
     """Load a plain video or image folder as a Sequence with cameras=None (`options`: see the module
     docstring; the frame choice is applied by `every9d.data.loaders`)."""
     root = Path(root)
@@ -108,5 +117,10 @@ def load_sequence(root: Path, video_id: str, options: LoaderOptions | None = Non
         # every frame of one video has the first frame's size (checked as frames are read)
         images = ImageFileSource(files, "rgb", expected_hw=image_size_hw(files[0]), describe=f"{describe} frames")
         meta["image_paths"] = [str(p) for p in files]
-    add_note(meta, Note("cameras", "none in plain videos", "cameras from structure from motion (reconstruction.backend=colmap)"))
-    return Sequence(video_id=video_id, category=name, frame_numbers=np.arange(len(images)), images=images, cameras=None, meta=meta)
+    add_note(
+        meta,
+        Note("cameras", "none in plain videos", "cameras from structure from motion (reconstruction.backend=colmap)"),
+    )
+    return Sequence(
+        video_id=video_id, category=name, frame_numbers=np.arange(len(images)), images=images, cameras=None, meta=meta
+    )

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Mapping
 
 import numpy as np
 
@@ -136,7 +136,9 @@ def _as_records(records: Iterable, label: str, project_rotations: bool) -> list[
         if not isinstance(r, Record):
             r = parse_record(r, f"{label}[{i}]", project_rotations)
         if r.image_id in seen:
-            raise InputError(f"{r.where or f'{label}[{i}]'}: duplicate image_id {r.image_id!r} (first at {seen[r.image_id]})")
+            raise InputError(
+                f"{r.where or f'{label}[{i}]'}: duplicate image_id {r.image_id!r} (first at {seen[r.image_id]})"
+            )
         seen[r.image_id] = r.where or f"{label}[{i}]"
         out.append(r)
     return out
@@ -162,12 +164,15 @@ class Report:
             "thresholds_deg": list(self.thresholds),
             "ignored_predictions": {"count": len(self.ignored_ids), "image_ids": self.ignored_ids[:_MAX_LISTED_IDS]},
             "category_mismatches": {
-                "count": len(self.category_mismatches), "image_ids": self.category_mismatches[:_MAX_LISTED_IDS]},
+                "count": len(self.category_mismatches),
+                "image_ids": self.category_mismatches[:_MAX_LISTED_IDS],
+            },
             "n_projected_rotations": self.n_projected,
             "symmetric_iou_resolution": (
                 f"continuous groups sampled at {self.n_continuous} angles about the axis "
                 f"(SO3: 24 cube rotations + {self.n_continuous} Super-Fibonacci samples), "
-                "plus the exact closest symmetric pose and its quarter turns"),
+                "plus the exact closest symmetric pose and its quarter turns"
+            ),
         }
 
     def table(self) -> str:
@@ -282,8 +287,12 @@ def _category_metrics(cat, gts: list[Record], by_id, thresholds, n_continuous) -
             stack = lambda recs, a: np.stack([getattr(r, a) for r in recs])  # noqa: E731
             iou[boxed], iou_sym[boxed] = metrics.box_ious(
                 group,
-                stack(g_recs, "R"), stack(g_recs, "t"), stack(g_recs, "extent"),
-                stack(p_recs, "R"), stack(p_recs, "t"), stack(p_recs, "extent"),
+                stack(g_recs, "R"),
+                stack(g_recs, "t"),
+                stack(g_recs, "extent"),
+                stack(p_recs, "R"),
+                stack(p_recs, "t"),
+                stack(p_recs, "extent"),
                 n_continuous=n_continuous,
             )
     out = {"group": group.name, "n_images": n, "n_missing": len(missing)}

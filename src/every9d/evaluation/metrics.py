@@ -26,8 +26,12 @@ def rotation_errors(group: SymmetryGroup, R_gt: np.ndarray, R_pred: np.ndarray) 
 
 def box_ious(
     group: SymmetryGroup,
-    R_gt: np.ndarray, t_gt: np.ndarray, e_gt: np.ndarray,
-    R_pred: np.ndarray, t_pred: np.ndarray, e_pred: np.ndarray,
+    R_gt: np.ndarray,
+    t_gt: np.ndarray,
+    e_gt: np.ndarray,
+    R_pred: np.ndarray,
+    t_pred: np.ndarray,
+    e_pred: np.ndarray,
     n_continuous: int = DEFAULT_N_CONTINUOUS,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(plain, symmetry-aware) 3D IoU of box pairs: R (N, 3, 3), t (N, 3), full extents (N, 3) -> two (N,)."""

@@ -28,6 +28,7 @@ import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -78,14 +79,19 @@ class ExportReport:
         h = self.split_history
         if h.get("kept") or h.get("moved_from_train") or h.get("released_to_train"):
             n = {k: len(h.get(k, [])) for k in ("kept", "drawn", "moved_from_train", "released_to_train")}
-            lines.append(f"  split: kept {n['kept']} test videos of {SPLIT_FILE}, drew {n['drawn']} new, moved "
-                         f"{n['moved_from_train']} from train, released {n['released_to_train']} to train")
+            lines.append(
+                f"  split: kept {n['kept']} test videos of {SPLIT_FILE}, drew {n['drawn']} new, moved "
+                f"{n['moved_from_train']} from train, released {n['released_to_train']} to train"
+            )
         if self.n_frames_without_mask:
-            lines.append(f"  {self.n_frames_without_mask} frames have an empty mask: in frames.parquet, "
-                         "not in the shards")
+            lines.append(
+                f"  {self.n_frames_without_mask} frames have an empty mask: in frames.parquet, not in the shards"
+            )
         if self.not_evaluable_categories:
-            lines.append(f"  {len(self.not_evaluable_categories)} categories have no orientation rule: they train, "
-                         "but are not in gt/*.jsonl")
+            lines.append(
+                f"  {len(self.not_evaluable_categories)} categories have no orientation rule: they train, "
+                "but are not in gt/*.jsonl"
+            )
         for vid, msg in self.failures[:10]:
             lines.append(f"  failed {vid}: {msg}")
         if len(self.failures) > 10:
@@ -115,8 +121,10 @@ def _check_target(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not (out / MANIFEST).is_file():
-        raise InputError(f"--out {out}: exists, is not empty and is not an every9d export ({MANIFEST} missing); "
-                         "choose a new or empty folder")
+        raise InputError(
+            f"--out {out}: exists, is not empty and is not an every9d export ({MANIFEST} missing); "
+            "choose a new or empty folder"
+        )
     if out.is_dir() and (out / MANIFEST).is_file():
         read_manifest(out)
 
@@ -199,15 +207,15 @@ def _image_locations(seq: Sequence, data_root: Path) -> list[tuple[str, int | No
     """(path relative to the data root, frame index in a video file or None) per frame position."""
     src = seq.images
     if isinstance(src, ImageFileSource):
-        items = [(p, None) for p in src.paths]
+        items: list[tuple[Path, int | None]] = [(Path(p), None) for p in src.paths]
     elif isinstance(src, VideoSource):
-        items = [(src.path, int(k)) for k in src.positions]
+        items = [(Path(src.path), int(k)) for k in src.positions]
     elif "image_paths" in seq.meta and len(seq.meta["image_paths"]) == len(seq):
         items = [(Path(p), None) for p in seq.meta["image_paths"]]
     else:
         raise InputError(f"sequence {seq.video_id}: its loader does not say which file each frame comes from")
     root = os.path.abspath(data_root)
-    out = []
+    out: list[tuple[str, int | None]] = []
     for p, k in items:
         ap = os.path.abspath(p)
         rel = os.path.relpath(ap, root) if ap.startswith(root + os.sep) else ap
@@ -227,18 +235,31 @@ class _VideoOutput:
     n_without_mask: int
 
 
-def _export_video(video: ExportVideo, inp: ExportInput, plan: SplitPlan, options: ExportOptions,
-                  cat_cache: dict) -> _VideoOutput:
+def _mask(seq: Sequence, position: int) -> np.ndarray:
+    m = seq.mask(position)
+    if m is None:  # checked before: a sequence without masks is not exported
+        raise InputError(f"sequence {seq.video_id}: frame position {position} has no mask")
+    return m
+
+
+def _export_video(
+    video: ExportVideo, inp: ExportInput, plan: SplitPlan, options: ExportOptions, cat_cache: dict
+) -> _VideoOutput:
     vid = video.video_id
-    seq = video.sequence if video.sequence is not None else load_sequence(inp.data_root, inp.format, vid,
-                                                                           **dict(inp.load_options))
+    seq = (
+        video.sequence
+        if video.sequence is not None
+        else load_sequence(inp.data_root, inp.format, vid, **cast(dict[str, Any], dict(inp.load_options)))
+    )
     if seq.masks is None:
         raise InputError(f"sequence {vid}: has no masks (the crops and mask boxes need them)")
     pos_of = {int(f): i for i, f in enumerate(seq.frame_numbers)}
     missing = [int(f) for f in video.frame_numbers if int(f) not in pos_of]
     if missing:
-        raise InputError(f"sequence {vid}: the export names frame {missing[0]}, which the dataset does not have "
-                         f"({len(missing)} missing frames)")
+        raise InputError(
+            f"sequence {vid}: the export names frame {missing[0]}, which the dataset does not have "
+            f"({len(missing)} missing frames)"
+        )
     positions = [pos_of[int(f)] for f in video.frame_numbers]
     locations = _image_locations(seq, inp.data_root)
     split = plan.split_of(vid)
@@ -255,7 +276,7 @@ def _export_video(video: ExportVideo, inp: ExportInput, plan: SplitPlan, options
     bboxes: list = [None] * len(positions)
     chosen = None
     if split == "test":
-        bboxes = [crops.mask_bbox(seq.mask(p)) for p in positions]
+        bboxes = [crops.mask_bbox(_mask(seq, p)) for p in positions]
         valid = [k for k, b in enumerate(bboxes) if b is not None]
         if not valid:
             raise InputError(f"sequence {vid}: test video without any frame with a non-empty mask")
@@ -263,70 +284,139 @@ def _export_video(video: ExportVideo, inp: ExportInput, plan: SplitPlan, options
     # the size of the frames as decoded (the cameras may come from a reconstruction on resized frames)
     h, w = seq.image(positions[0]).shape[:2]
 
-    rows, samples, sample_rows, pose_lines, gt_lines = [], [], [], [], []
+    rows: list[dict] = []
+    samples: list[dict] = []
+    sample_rows: list = []
+    pose_lines: list[str] = []
+    gt_lines: list[str] = []
     for k, (f, p) in enumerate(zip(video.frame_numbers, positions)):
         f = int(f)
         R, t_recon = video.cam_from_obj(k)
         t = t_recon * scale
         K = _image_intrinsics(video.cameras[k], w, h, vid, f)
-        mask = None
+        mask: np.ndarray | None = None
         if chosen is None:
-            mask = seq.mask(p)
+            mask = _mask(seq, p)
             bboxes[k] = crops.mask_bbox(mask)
         elif k in chosen:
-            mask = seq.mask(p)
+            mask = _mask(seq, p)
         in_split = chosen is None or k in chosen
         row = {
-            "video_id": vid, "frame_number": f, "image_path": locations[p][0], "image_frame_index": locations[p][1],
-            "image_width": w, "image_height": h, "K": K, "R": R, "t": t, "extent": extent_out, "units": units,
-            "category": video.category, "super_category": super_cat, "rule": info.rule, "rule_index": info.rule_index,
-            "symmetry": info.symmetry, "mask_bbox": bboxes[k], "crop_box": None, "crop_K": None, "crop_side": None,
-            "split": split, "eval_frame": chosen is not None and k in chosen, "shard": None, "sample_key": None,
-            "has_depth": False, "iteration": video.iteration, "reference": video.reference,
-            "confidence": video.confidence, "accepted_by": video.accepted_by,
+            "video_id": vid,
+            "frame_number": f,
+            "image_path": locations[p][0],
+            "image_frame_index": locations[p][1],
+            "image_width": w,
+            "image_height": h,
+            "K": K,
+            "R": R,
+            "t": t,
+            "extent": extent_out,
+            "units": units,
+            "category": video.category,
+            "super_category": super_cat,
+            "rule": info.rule,
+            "rule_index": info.rule_index,
+            "symmetry": info.symmetry,
+            "mask_bbox": bboxes[k],
+            "crop_box": None,
+            "crop_K": None,
+            "crop_side": None,
+            "split": split,
+            "eval_frame": chosen is not None and k in chosen,
+            "shard": None,
+            "sample_key": None,
+            "has_depth": False,
+            "iteration": video.iteration,
+            "reference": video.reference,
+            "confidence": video.confidence,
+            "accepted_by": video.accepted_by,
         }
-        pose_lines.append(json.dumps({"image_id": f"{vid}/{f}", "category": video.category, "R": R.tolist(),
-                                      "t": t_recon.tolist(), "extent": video.extent.tolist()}))
+        pose_lines.append(
+            json.dumps(
+                {
+                    "image_id": f"{vid}/{f}",
+                    "category": video.category,
+                    "R": R.tolist(),
+                    "t": t_recon.tolist(),
+                    "extent": video.extent.tolist(),
+                }
+            )
+        )
         if info.rule is not None and in_split:
-            gt_lines.append(json.dumps({"image_id": f"{vid}/{f}", "category": video.category, "R": R.tolist(),
-                                        "t": t.tolist(), "extent": extent_out.tolist()}))
+            gt_lines.append(
+                json.dumps(
+                    {
+                        "image_id": f"{vid}/{f}",
+                        "category": video.category,
+                        "R": R.tolist(),
+                        "t": t.tolist(),
+                        "extent": extent_out.tolist(),
+                    }
+                )
+            )
         if in_split and bboxes[k] is not None:
             image = seq.image(p)
             depth = seq.depth(p) if with_depth else None
             for name, arr in (("image", image), ("mask", mask), ("depth", depth)):
                 if arr is not None and arr.shape[:2] != (h, w):
-                    raise InputError(f"sequence {vid} frame {f}: {name} is {arr.shape[1]}x{arr.shape[0]}, "
-                                     f"frame {int(video.frame_numbers[0])} {w}x{h}")
+                    raise InputError(
+                        f"sequence {vid} frame {f}: {name} is {arr.shape[1]}x{arr.shape[0]}, "
+                        f"frame {int(video.frame_numbers[0])} {w}x{h}"
+                    )
             box = crops.square_box(bboxes[k], options.crop_margin)
             side = crops.stored_side(box[2] - box[0], options.max_side)
             K_crop = crops.crop_intrinsics(K, box, side)
             rgb_c = crops.resize_rgb(crops.crop_padded(image, box), side)
-            mask_c = crops.resize_nearest(crops.crop_padded(mask > 0.5, box), side)
+            assert mask is not None  # read above for every frame in the split
+            mask_c = crops.resize_nearest(crops.crop_padded(np.asarray(mask) > 0.5, box), side)
             values, depth_scale = (None, None)
             if depth is not None:
                 depth_c = crops.resize_nearest(crops.crop_padded(np.asarray(depth, np.float32), box), side)
                 values, depth_scale = crops.quantize_depth(depth_c)
             key = sample_key(vid, f)
             pose = {
-                "video_id": vid, "frame": f, "category": video.category, "rule": info.rule, "symmetry": info.symmetry,
-                "K": K_crop.tolist(), "R": R.tolist(), "t": t.tolist(), "extent": extent_out.tolist(),
-                "crop_box": list(box), "image_size": [w, h], "depth_scale": depth_scale, "has_depth": depth is not None,
-                "split": split, "schema_version": SAMPLE_SCHEMA_VERSION,
+                "video_id": vid,
+                "frame": f,
+                "category": video.category,
+                "rule": info.rule,
+                "symmetry": info.symmetry,
+                "K": K_crop.tolist(),
+                "R": R.tolist(),
+                "t": t.tolist(),
+                "extent": extent_out.tolist(),
+                "crop_box": list(box),
+                "image_size": [w, h],
+                "depth_scale": depth_scale,
+                "has_depth": depth is not None,
+                "split": split,
+                "schema_version": SAMPLE_SCHEMA_VERSION,
             }
-            samples.append(encode_sample(key, rgb_c, mask_c, values, pose, options.jpeg_quality,
-                                         options.png_compression))
+            samples.append(
+                encode_sample(key, rgb_c, mask_c, values, pose, options.jpeg_quality, options.png_compression)
+            )
             sample_rows.append(len(rows))
             row.update(crop_box=list(box), crop_K=K_crop, crop_side=side, sample_key=key, has_depth=depth is not None)
         rows.append(row)
 
-    video_line = json.dumps({
-        "video_id": vid, "category": video.category, "iteration": video.iteration, "reference": video.reference,
-        "world_from_obj": video.world_from_obj.matrix.tolist(), "extent": video.extent.tolist(),
-        "n_frames": len(rows), "confidence": video.confidence, "accepted_by": video.accepted_by, "reason": video.reason,
-    })
+    video_line = json.dumps(
+        {
+            "video_id": vid,
+            "category": video.category,
+            "iteration": video.iteration,
+            "reference": video.reference,
+            "world_from_obj": video.world_from_obj.matrix.tolist(),
+            "extent": video.extent.tolist(),
+            "n_frames": len(rows),
+            "confidence": video.confidence,
+            "accepted_by": video.accepted_by,
+            "reason": video.reason,
+        }
+    )
     entry = accepted_entry(video, info.symmetry, info.rule, super_cat, inp.dataset.up)
-    return _VideoOutput(rows, samples, sample_rows, pose_lines, gt_lines, video_line, entry,
-                        sum(b is None for b in bboxes))
+    return _VideoOutput(
+        rows, samples, sample_rows, pose_lines, gt_lines, video_line, entry, sum(b is None for b in bboxes)
+    )
 
 
 def _image_intrinsics(cam, w: int, h: int, vid: str, f: int) -> np.ndarray:
@@ -335,8 +425,10 @@ def _image_intrinsics(cam, w: int, h: int, vid: str, f: int) -> np.ndarray:
         return cam.K
     sx, sy = w / cam.width, h / cam.height
     if abs(sx - sy) > 0.01 * max(sx, sy):
-        raise InputError(f"sequence {vid} frame {f}: image is {w}x{h}, its camera {cam.width}x{cam.height} "
-                         "(a different aspect ratio)")
+        raise InputError(
+            f"sequence {vid} frame {f}: image is {w}x{h}, its camera {cam.width}x{cam.height} "
+            "(a different aspect ratio)"
+        )
     return np.diag([sx, sy, 1.0]) @ cam.K
 
 
@@ -350,12 +442,15 @@ class _Outputs:
     def __init__(self, tmp: Path, inp: ExportInput, options: ExportOptions):
         (tmp / "gt").mkdir()
         (tmp / "shards").mkdir()
-        self.files = {name: open(tmp / name, "w", encoding="utf-8")
-                      for name in ("poses.jsonl", "videos.jsonl", "gt/train.jsonl", "gt/test.jsonl")}
+        self.files = {
+            name: open(tmp / name, "w", encoding="utf-8")
+            for name in ("poses.jsonl", "videos.jsonl", "gt/train.jsonl", "gt/test.jsonl")
+        }
         self.table = FrameTableWriter(tmp / "frames.parquet", options.row_group_rows)
         self.sinks = {s: ShardSink(tmp / "shards", s, options.shard_size) for s in ("train", "test")}
-        self.sidecar = SidecarWriter(tmp / "sidecar" / f"{inp.dataset.name}.json", inp.dataset, inp.format,
-                                     inp.load_options)
+        self.sidecar = SidecarWriter(
+            tmp / "sidecar" / f"{inp.dataset.name}.json", inp.dataset, inp.format, inp.load_options
+        )
         self.shards: dict[str, list[tuple[str, int]]] = {}
 
     def commit(self, out: _VideoOutput, split: str) -> None:
@@ -377,8 +472,11 @@ class _Outputs:
         self.sidecar.close()
 
     def abort(self) -> None:
-        for closer in [f.close for f in self.files.values()] + [self.table.close, self.sidecar.close] + \
-                [s.close for s in self.sinks.values()]:
+        for closer in (
+            [f.close for f in self.files.values()]
+            + [self.table.close, self.sidecar.close]
+            + [s.close for s in self.sinks.values()]
+        ):
             try:
                 closer()
             except Exception:  # the folder is deleted next; a second error must not hide the first
@@ -413,7 +511,7 @@ def export_dataset(inp: ExportInput, out_dir: str | Path, options: ExportOptions
     try:
         outputs = _Outputs(tmp, inp, options)
         seen: set[str] = set()
-        exported = {"train": [], "test": []}
+        exported: dict[str, list] = {"train": [], "test": []}
         per_cat: dict[str, dict] = {}
         bar = tqdm(total=len(catalog), desc="export", unit="video", disable=not options.progress)
         for video in inp.videos:
@@ -433,7 +531,8 @@ def export_dataset(inp: ExportInput, out_dir: str | Path, options: ExportOptions
             seen.add(vid)
             if video.category != catalog[vid]:
                 report.failures.append(
-                    (vid, f"category {video.category!r}, ExportInput.accepted says {catalog[vid]!r}"))
+                    (vid, f"category {video.category!r}, ExportInput.accepted says {catalog[vid]!r}")
+                )
                 continue
             try:
                 result = _export_video(video, inp, plan, options, cat_cache)
@@ -451,10 +550,17 @@ def export_dataset(inp: ExportInput, out_dir: str | Path, options: ExportOptions
                 report.n_train_samples += n_samples
             else:
                 report.n_test_samples += n_samples
-            c = per_cat.setdefault(video.category, {"videos": 0, "frames": 0, "train_videos": 0, "test_videos": 0,
-                                                    "super_category": result.rows[0]["super_category"],
-                                                    "super_category_source": "dataset" if video.super_category
-                                                    else categories.DERIVED_SOURCE})
+            c = per_cat.setdefault(
+                video.category,
+                {
+                    "videos": 0,
+                    "frames": 0,
+                    "train_videos": 0,
+                    "test_videos": 0,
+                    "super_category": result.rows[0]["super_category"],
+                    "super_category_source": "dataset" if video.super_category else categories.DERIVED_SOURCE,
+                },
+            )
             c["videos"] += 1
             c["frames"] += len(result.rows)
             c[f"{split}_videos"] += 1
@@ -474,11 +580,25 @@ def export_dataset(inp: ExportInput, out_dir: str | Path, options: ExportOptions
         (tmp / STATS_FILE).write_text(json.dumps(_stats(inp, per_cat, decided), indent=1) + "\n")
         report.seconds = time.perf_counter() - start
         manifest = {
-            "format": EXPORT_FORMAT, "schema_version": SCHEMA_VERSION, "every9d_version": __version__,
-            "dataset": asdict(inp.dataset), "data_root": str(inp.data_root), "data_format": inp.format,
+            "format": EXPORT_FORMAT,
+            "schema_version": SCHEMA_VERSION,
+            "every9d_version": __version__,
+            "dataset": asdict(inp.dataset),
+            "data_root": str(inp.data_root),
+            "data_format": inp.format,
             "options": asdict(options),
-            "counts": {k: getattr(report, k) for k in ("n_videos", "n_frames", "n_train_videos", "n_test_videos",
-                                                         "n_train_samples", "n_test_samples", "n_frames_without_mask")},
+            "counts": {
+                k: getattr(report, k)
+                for k in (
+                    "n_videos",
+                    "n_frames",
+                    "n_train_videos",
+                    "n_test_videos",
+                    "n_train_samples",
+                    "n_test_samples",
+                    "n_frames_without_mask",
+                )
+            },
             "evaluated_categories": report.evaluated_categories,
             "not_evaluable_categories": report.not_evaluable_categories,
             "failures": [{"video_id": v, "message": m} for v, m in report.failures],
@@ -490,8 +610,9 @@ def export_dataset(inp: ExportInput, out_dir: str | Path, options: ExportOptions
             outputs.abort()
         shutil.rmtree(tmp, ignore_errors=True)
         if isinstance(exc, OSError):  # disk full, read-only folder...: nothing half-written is left
-            raise InputError(f"--out {out}: cannot write the export ({exc.strerror or exc}); "
-                             "nothing was changed") from exc
+            raise InputError(
+                f"--out {out}: cannot write the export ({exc.strerror or exc}); nothing was changed"
+            ) from exc
         raise
     return report
 
@@ -511,8 +632,9 @@ def _stats(inp: ExportInput, per_cat: dict, decided) -> dict:
         not_accepted[d.decision] = not_accepted.get(d.decision, 0) + 1
     return {
         "schema_version": 1,
-        "verification": {str(int(it)): {str(k): int(v) for k, v in counts.items()}
-                         for it, counts in sorted(inp.verification.items())},
+        "verification": {
+            str(int(it)): {str(k): int(v) for k, v in counts.items()} for it, counts in sorted(inp.verification.items())
+        },
         "references_per_accepted_video": dict(sorted(refs.items(), key=lambda kv: int(kv[0]))),
         "categories": dict(sorted(per_cat.items())),
         "super_categories": dict(sorted(supers.items())),

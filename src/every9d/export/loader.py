@@ -25,8 +25,8 @@ about shard_size encoded samples.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numpy as np
 
@@ -43,7 +43,7 @@ def _dist_rank_world() -> tuple[int, int]:
     return 0, 1
 
 
-class ShardDataset(torch.utils.data.IterableDataset):
+class ShardDataset(torch.utils.data.IterableDataset):  # type: ignore[name-defined]  # torch is loaded lazily
     """The samples of one split of an export.
 
     Args:
@@ -58,9 +58,18 @@ class ShardDataset(torch.utils.data.IterableDataset):
         transform: applied to every decoded sample before batching (e.g. augmentation).
     """
 
-    def __init__(self, root: str | Path, split: str = "train", seed: int = 0, shuffle: bool = True,
-                 batch_size: int | None = None, image_size: int | None = None, rank: int | None = None,
-                 world_size: int | None = None, transform: Callable[[dict], dict] | None = None):
+    def __init__(
+        self,
+        root: str | Path,
+        split: str = "train",
+        seed: int = 0,
+        shuffle: bool = True,
+        batch_size: int | None = None,
+        image_size: int | None = None,
+        rank: int | None = None,
+        world_size: int | None = None,
+        transform: Callable[[dict], dict] | None = None,
+    ):
         super().__init__()
         root = Path(root)
         shard_dir = root / "shards" if (root / "shards").is_dir() else root
@@ -103,7 +112,7 @@ class ShardDataset(torch.utils.data.IterableDataset):
         """Decoded samples of the given shard runs, in plan order."""
         for run in runs:
             path, n = self.shards[run.shard]
-            order = sampling.within_shard_order(n, self.seed, self.epoch, run.shard, self.shuffle)[run.lo:run.hi]
+            order = sampling.within_shard_order(n, self.seed, self.epoch, run.shard, self.shuffle)[run.lo : run.hi]
             wanted = set(int(i) for i in order)
             last = max(wanted)
             raw: dict[int, dict] = {}
@@ -122,8 +131,17 @@ class ShardDataset(torch.utils.data.IterableDataset):
 
     def __iter__(self):
         worker, n_workers = self._worker()
-        p = sampling.plan(self.counts, self.seed, self.epoch, self.rank, self.world_size, worker, n_workers,
-                          self.batch_size, self.shuffle)
+        p = sampling.plan(
+            self.counts,
+            self.seed,
+            self.epoch,
+            self.rank,
+            self.world_size,
+            worker,
+            n_workers,
+            self.batch_size,
+            self.shuffle,
+        )
         stream = self.samples(p.runs)
         if p.batches is None:
             yield from stream
@@ -170,12 +188,16 @@ def collate(samples: list[dict], size: int) -> dict:
     t = [np.asarray(s["t"], np.float64) if ok else np.zeros(3) for s, ok in zip(samples, has_t)]
     extent = [np.asarray(s["extent"], np.float64) if s.get("extent") is not None else np.zeros(3) for s in samples]
     return {
-        "rgb": torch.stack(rgb), "depth": torch.stack(depth), "mask": torch.stack(mask),
+        "rgb": torch.stack(rgb),
+        "depth": torch.stack(depth),
+        "mask": torch.stack(mask),
         "K": torch.from_numpy(np.stack(K)).float(),
         "R": torch.from_numpy(np.stack([np.asarray(s["R"], np.float64) for s in samples])).float(),
-        "t": torch.from_numpy(np.stack(t)).float(), "extent": torch.from_numpy(np.stack(extent)).float(),
+        "t": torch.from_numpy(np.stack(t)).float(),
+        "extent": torch.from_numpy(np.stack(extent)).float(),
         "has_depth": torch.tensor([bool(s.get("has_depth")) for s in samples]),
         "has_translation": torch.tensor(has_t),
-        "category": [s["category"] for s in samples], "symmetry": [s.get("symmetry") for s in samples],
+        "category": [s["category"] for s in samples],
+        "symmetry": [s.get("symmetry") for s in samples],
         "key": [s["key"] for s in samples],
     }

@@ -13,9 +13,10 @@ video_id)`), one video at a time.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Literal, Mapping, Sequence
+from typing import Any, Literal
 
 import numpy as np
 
@@ -78,8 +79,9 @@ class ExportVideo:
         if not isinstance(self.world_from_obj, Similarity):
             raise InputError(f"{who}: world_from_obj must be an every9d.geometry.Similarity")
         if abs(self.world_from_obj.scale - 1.0) > 1e-6:
-            raise InputError(f"{who}: world_from_obj must be rigid (scale 1), "
-                             f"got scale {self.world_from_obj.scale:.6g}")
+            raise InputError(
+                f"{who}: world_from_obj must be rigid (scale 1), got scale {self.world_from_obj.scale:.6g}"
+            )
         extent = np.asarray(self.extent, dtype=np.float64).reshape(-1)
         if extent.shape != (3,) or not np.all(np.isfinite(extent)) or np.any(extent <= 0):
             raise InputError(f"{who}: extent must be 3 positive finite numbers, got {np.asarray(self.extent).tolist()}")
@@ -97,13 +99,20 @@ class ExportVideo:
             raise InputError(f"{who}: cameras must be every9d.geometry.Camera objects")
         worlds = {c.world for c in cameras}
         if worlds != {self.world_from_obj.dst}:
-            raise InputError(f"{who}: cameras are posed in {sorted(worlds)} but world_from_obj is {self.world_from_obj.name} "
-                             "(both must be in the video's reconstruction world)")
+            raise InputError(
+                f"{who}: cameras are posed in {sorted(worlds)} but world_from_obj is {self.world_from_obj.name} "
+                "(both must be in the video's reconstruction world)"
+            )
         if self.data_world_from_world is not None and not isinstance(self.data_world_from_world, Similarity):
             raise InputError(f"{who}: data_world_from_world must be a Similarity or None")
-        if self.data_world_from_world is not None and self.data_world_from_world.src not in ("", self.world_from_obj.dst):
-            raise InputError(f"{who}: data_world_from_world is {self.data_world_from_world.name}, expected a "
-                             f"transform from {self.world_from_obj.dst}")
+        if self.data_world_from_world is not None and self.data_world_from_world.src not in (
+            "",
+            self.world_from_obj.dst,
+        ):
+            raise InputError(
+                f"{who}: data_world_from_world is {self.data_world_from_world.name}, expected a "
+                f"transform from {self.world_from_obj.dst}"
+            )
         if self.confidence is not None and not np.isfinite(float(self.confidence)):
             raise InputError(f"{who}: confidence must be finite or None, got {self.confidence!r}")
         object.__setattr__(self, "extent", extent)
@@ -153,8 +162,9 @@ class DatasetInfo:
         import re
 
         if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", str(self.name)):
-            raise InputError(f"dataset name {self.name!r}: expected letters, digits, '.', '-' or '_' "
-                             "(it names sidecar/<name>.json)")
+            raise InputError(
+                f"dataset name {self.name!r}: expected letters, digits, '.', '-' or '_' (it names sidecar/<name>.json)"
+            )
         if not str(self.version):
             raise InputError(f"dataset {self.name!r}: version must not be empty (CO3Dv1 and v2 frames differ)")
         if self.up is not None:
@@ -221,8 +231,9 @@ class ExportInput:
             except (TypeError, ValueError):
                 raise InputError(f"export input: accepted[{k}]: expected (video_id, category), got {entry!r}") from None
             if not isinstance(vid, str) or not vid or not isinstance(cat, str) or not cat:
-                raise InputError(f"export input: accepted[{k}]: video id and category must be non-empty strings, "
-                                 f"got {entry!r}")
+                raise InputError(
+                    f"export input: accepted[{k}]: video id and category must be non-empty strings, got {entry!r}"
+                )
             if vid in catalog:
                 raise InputError(f"export input: accepted[{k}]: video {vid!r} listed twice")
             catalog[vid] = cat
@@ -230,14 +241,17 @@ class ExportInput:
             raise InputError("export input: no accepted videos to export")
         for it, counts in self.verification.items():
             ok = isinstance(counts, Mapping) and all(
-                isinstance(v, (int, np.integer)) and v >= 0 for v in counts.values())
+                isinstance(v, (int, np.integer)) and v >= 0 for v in counts.values()
+            )
             if not ok:
-                raise InputError(f"export input: verification[{it}]: expected decision -> count "
-                                 "(non-negative integers)")
+                raise InputError(
+                    f"export input: verification[{it}]: expected decision -> count (non-negative integers)"
+                )
         for vid, n in self.references_per_video.items():
             if not isinstance(n, (int, np.integer)) or n < 0:
-                raise InputError(f"export input: references_per_video[{vid!r}]: expected a non-negative integer, "
-                                 f"got {n!r}")
+                raise InputError(
+                    f"export input: references_per_video[{vid!r}]: expected a non-negative integer, got {n!r}"
+                )
         return catalog
 
 
@@ -281,7 +295,8 @@ class ExportOptions:
         if self.test_videos >= self.min_videos:
             raise InputError(
                 f"export options: test_videos ({self.test_videos}) must be smaller than min_videos ({self.min_videos}) "
-                "so that every evaluated category keeps training videos")
+                "so that every evaluated category keeps training videos"
+            )
         if not (0 <= float(self.crop_margin) <= 2):
             raise InputError(f"export option crop_margin: expected a fraction in [0, 2], got {self.crop_margin!r}")
         if self.max_side is not None and (not isinstance(self.max_side, int) or self.max_side < 8):

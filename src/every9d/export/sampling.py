@@ -92,8 +92,17 @@ class WorkerPlan:
     n_samples: int
 
 
-def plan(counts, seed: int, epoch: int, rank: int, world_size: int, worker: int = 0, num_workers: int = 1,
-         batch_size: int | None = None, shuffle: bool = True) -> WorkerPlan:
+def plan(
+    counts,
+    seed: int,
+    epoch: int,
+    rank: int,
+    world_size: int,
+    worker: int = 0,
+    num_workers: int = 1,
+    batch_size: int | None = None,
+    shuffle: bool = True,
+) -> WorkerPlan:
     """The plan of one (rank, worker) for one epoch (see the module docstring)."""
     counts = np.asarray(counts, dtype=np.int64)
     if not (0 <= rank < world_size) or not (0 <= worker < num_workers):
@@ -111,8 +120,10 @@ def plan(counts, seed: int, epoch: int, rank: int, world_size: int, worker: int 
     else:
         b = batches_per_rank(n_total, world_size, batch_size)
         if int(per_rank.min()) < b:
-            raise InputError(f"{n_total} samples cannot give {world_size} ranks {b} non-empty batches each "
-                             f"(batch size {batch_size}): use fewer ranks or a smaller batch size")
+            raise InputError(
+                f"{n_total} samples cannot give {world_size} ranks {b} non-empty batches each "
+                f"(batch size {batch_size}): use fewer ranks or a smaller batch size"
+            )
         sizes = batch_sizes(n_rank, b, batch_size)
         first, last = worker * b // num_workers, (worker + 1) * b // num_workers
         lo = rank_start + sum(sizes[:first])

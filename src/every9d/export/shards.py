@@ -23,8 +23,9 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
+from typing import Any
 
 import numpy as np
 
@@ -33,8 +34,23 @@ from every9d.errors import BASE, InputError, require
 SAMPLE_SCHEMA_VERSION = 1
 INDEX_FILE = "index.json"
 SHARD_PATTERN = "{split}-{index:06d}.tar"
-POSE_FIELDS = ("video_id", "frame", "category", "rule", "symmetry", "K", "R", "t", "extent", "crop_box",
-               "image_size", "depth_scale", "has_depth", "split", "schema_version")
+POSE_FIELDS = (
+    "video_id",
+    "frame",
+    "category",
+    "rule",
+    "symmetry",
+    "K",
+    "R",
+    "t",
+    "extent",
+    "crop_box",
+    "image_size",
+    "depth_scale",
+    "has_depth",
+    "split",
+    "schema_version",
+)
 
 
 def escape_video_id(video_id: str) -> str:
@@ -66,26 +82,35 @@ def _webdataset():
 # Encoding and decoding one sample
 
 
-def encode_sample(key: str, rgb: np.ndarray, mask: np.ndarray, depth_values: np.ndarray | None, pose: dict,
-                  jpeg_quality: int = 90, png_compression: int = 1) -> dict:
+def encode_sample(
+    key: str,
+    rgb: np.ndarray,
+    mask: np.ndarray,
+    depth_values: np.ndarray | None,
+    pose: dict,
+    jpeg_quality: int = 90,
+    png_compression: int = 1,
+) -> dict:
     """The files of one sample as bytes: rgb (S, S, 3) uint8, mask (S, S) bool, depth uint16 or None."""
     from PIL import Image
 
     missing = [k for k in POSE_FIELDS if k not in pose]
     if missing:
         raise InputError(f"sample {key}: pose is missing {missing}")
-    out = {"__key__": key}
+    out: dict[str, str | bytes] = {"__key__": key}
     buf = io.BytesIO()
     Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8)).save(buf, format="JPEG", quality=int(jpeg_quality))
     out["rgb.jpg"] = buf.getvalue()
     buf = io.BytesIO()
     Image.fromarray(np.where(np.asarray(mask, bool), 255, 0).astype(np.uint8)).save(
-        buf, format="PNG", compress_level=int(png_compression))
+        buf, format="PNG", compress_level=int(png_compression)
+    )
     out["mask.png"] = buf.getvalue()
     if depth_values is not None:
         buf = io.BytesIO()
         Image.fromarray(np.ascontiguousarray(depth_values, dtype=np.uint16)).save(
-            buf, format="PNG", compress_level=int(png_compression))
+            buf, format="PNG", compress_level=int(png_compression)
+        )
         out["depth.png"] = buf.getvalue()
     out["pose.json"] = json.dumps(pose).encode()
     return out
@@ -139,11 +164,12 @@ class ShardSink:
         self.split = split
         self.shard_size = int(shard_size)
         self.shards: list[tuple[str, int]] = []
-        self._writer = None
+        self._writer: Any = None  # the open webdataset.TarWriter
 
     def write(self, sample: dict) -> str:
         if self._writer is None or self.shards[-1][1] >= self.shard_size:
             self._open_next()
+        assert self._writer is not None
         self._writer.write(sample)
         name, n = self.shards[-1]
         self.shards[-1] = (name, n + 1)
@@ -169,8 +195,11 @@ class ShardSink:
 
 
 def write_index(folder: Path, shards: dict[str, list[tuple[str, int]]]) -> Path:
-    doc = {"schema_version": SAMPLE_SCHEMA_VERSION, "sample_files": ["rgb.jpg", "depth.png", "mask.png", "pose.json"],
-           "shards": {split: [{"file": f, "n": int(n)} for f, n in items] for split, items in shards.items()}}
+    doc = {
+        "schema_version": SAMPLE_SCHEMA_VERSION,
+        "sample_files": ["rgb.jpg", "depth.png", "mask.png", "pose.json"],
+        "shards": {split: [{"file": f, "n": int(n)} for f, n in items] for split, items in shards.items()},
+    }
     path = Path(folder) / INDEX_FILE
     path.write_text(json.dumps(doc, indent=1) + "\n")
     return path

@@ -20,9 +20,9 @@ The writer is streaming (one entry at a time), so it does not hold the dataset i
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 
@@ -43,30 +43,34 @@ def conventions(dataset, fmt: str) -> dict:
     up = dataset.up
     return {
         "object_frame": {
-            "x": "LEFT: the object's own left", "y": "BACK: the object's back", "z": "TOP: the object's top",
+            "x": "LEFT: the object's own left",
+            "y": "BACK: the object's back",
+            "z": "TOP: the object's top",
             "origin": "centre of the object's tight box in this frame",
             "handedness": "right-handed (LEFT x BACK = TOP, e.g. a person in a chair: their left, their back, up)",
             "definition": "the paper's cross-category orientation rules 'LEFT a, BACK b, TOP c' (field 'rule')",
         },
         "world_from_obj": "X_world = R @ X_obj + t for column vectors; R is row-major (R[i][j]), its columns are the "
-                          "LEFT/BACK/TOP axes in world coordinates; rigid (no scale)",
+        "LEFT/BACK/TOP axes in world coordinates; rigid (no scale)",
         "world_frame": f"the dataset's own world frame, as every9d.data.loaders.load_sequence(root, '{fmt}', video_id) "
-                       "returns it with the loader options below (CO3Dv2/uCO3D: the PyTorch3D world of the dataset, "
-                       "cameras converted to OpenCV; points untouched)",
+        "returns it with the loader options below (CO3Dv2/uCO3D: the PyTorch3D world of the dataset, "
+        "cameras converted to OpenCV; points untouched)",
         "camera": "OpenCV: +x right, +y down, +z forward; cam_from_world X_cam = R @ X_world + t; K in pixels, "
-                  "principal point from the top-left pixel corner",
+        "principal point from the top-left pixel corner",
         "units": f"t and extent in the dataset's world units: {dataset.units}",
         "extent": "full side lengths of the box along LEFT, BACK, TOP",
         "scale": "dataset world units per unit of the reconstruction the pose was made in (1: the dataset's cameras)",
-        "gravity": (f"the world's up (against gravity) is {list(up)}; 'up_in_obj' gives it in object coordinates"
-                    if up is not None else
-                    "the world frame is not gravity-aligned; for rules whose TOP is 'stand upward' (or 'move upward', "
-                    "'contain or support upward') TOP points against gravity when the object rests normally"),
+        "gravity": (
+            f"the world's up (against gravity) is {list(up)}; 'up_in_obj' gives it in object coordinates"
+            if up is not None
+            else "the world frame is not gravity-aligned; for rules whose TOP is 'stand upward' (or 'move upward', "
+            "'contain or support upward') TOP points against gravity when the object rests normally"
+        ),
         "symmetry": "R @ S is as correct as R for every S in the category's group (every9d.orientation.symmetry): "
-                    "identity, C2(axis), D2, Cinf(axis), Cinf+flip(axis), SO3",
+        "identity, C2(axis), D2, Cinf(axis), Cinf+flip(axis), SO3",
         "status": "accepted (pose given) or the decision that excluded the video (skip, filter, ...; no pose)",
         "check": "the dataset camera (cam_from_world) of one frame, as this export saw it; apply_sidecar refuses a "
-                 "sequence whose camera differs (another dataset release)",
+        "sequence whose camera differs (another dataset release)",
     }
 
 
@@ -92,10 +96,16 @@ class SidecarWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         head = {
-            "format": SIDECAR_FORMAT, "schema_version": SIDECAR_SCHEMA_VERSION,
-            "dataset": {"name": dataset.name, "version": dataset.version, "format": fmt, "units": dataset.units,
-                        "up": None if dataset.up is None else list(dataset.up),
-                        "load_options": {k: _jsonable(v) for k, v in dict(load_options).items()}},
+            "format": SIDECAR_FORMAT,
+            "schema_version": SIDECAR_SCHEMA_VERSION,
+            "dataset": {
+                "name": dataset.name,
+                "version": dataset.version,
+                "format": fmt,
+                "units": dataset.units,
+                "up": None if dataset.up is None else list(dataset.up),
+                "load_options": {k: _jsonable(v) for k, v in dict(load_options).items()},
+            },
             "conventions": conventions(dataset, fmt),
         }
         self._f = open(self.path, "w", encoding="utf-8")
@@ -116,10 +126,21 @@ class SidecarWriter:
 def accepted_entry(video, group: str | None, rule: str | None, super_category: str, up) -> dict:
     """The sidecar entry of an accepted `ExportVideo`."""
     entry = {
-        "category": video.category, "super_category": super_category, "status": "accepted",
-        "iteration": video.iteration, "accepted_by": video.accepted_by, "reason": video.reason,
-        "reference": video.reference, "confidence": video.confidence, "symmetry": group, "rule": rule,
-        "world_from_obj": None, "extent": None, "scale": None, "up_in_obj": None, "check": None,
+        "category": video.category,
+        "super_category": super_category,
+        "status": "accepted",
+        "iteration": video.iteration,
+        "accepted_by": video.accepted_by,
+        "reason": video.reason,
+        "reference": video.reference,
+        "confidence": video.confidence,
+        "symmetry": group,
+        "rule": rule,
+        "world_from_obj": None,
+        "extent": None,
+        "scale": None,
+        "up_in_obj": None,
+        "check": None,
     }
     D = video.data_world_from_world
     if D is None:
@@ -139,8 +160,15 @@ def accepted_entry(video, group: str | None, rule: str | None, super_category: s
 
 def decided_entry(decision) -> dict:
     """The entry of a video that was decided but not accepted (no pose)."""
-    return {"category": decision.category, "status": decision.decision, "iteration": int(decision.iteration),
-            "reason": decision.reason, "decided_by": decision.who, "world_from_obj": None, "extent": None}
+    return {
+        "category": decision.category,
+        "status": decision.decision,
+        "iteration": int(decision.iteration),
+        "reason": decision.reason,
+        "decided_by": decision.who,
+        "world_from_obj": None,
+        "extent": None,
+    }
 
 
 @dataclass(frozen=True)
@@ -170,8 +198,9 @@ def load_sidecar(path: str | Path) -> Sidecar:
     if not isinstance(doc, dict) or doc.get("format") != SIDECAR_FORMAT:
         raise InputError(f"{path}: not an every9d sidecar (expected format {SIDECAR_FORMAT!r})")
     if doc.get("schema_version") != SIDECAR_SCHEMA_VERSION:
-        raise InputError(f"{path}: schema_version {doc.get('schema_version')!r}, "
-                         f"this every9d reads {SIDECAR_SCHEMA_VERSION}")
+        raise InputError(
+            f"{path}: schema_version {doc.get('schema_version')!r}, this every9d reads {SIDECAR_SCHEMA_VERSION}"
+        )
     for key in ("dataset", "conventions", "sequences"):
         if not isinstance(doc.get(key), dict):
             raise InputError(f"{path}: field {key!r} must be an object")
@@ -194,14 +223,17 @@ def apply_sidecar(seq: Sequence, sidecar: Sidecar | str | Path, version: str | N
         raise InputError(f"{sc.path}: made for {ds.get('name')} version {ds.get('version')!r}, not {version!r}")
     e = sc.entry(seq.video_id)
     if e.get("status") != "accepted":
-        raise InputError(f"{sc.path}: sequence {seq.video_id} has no pose "
-                         f"(status {e.get('status')!r}: {e.get('reason')})")
+        raise InputError(
+            f"{sc.path}: sequence {seq.video_id} has no pose (status {e.get('status')!r}: {e.get('reason')})"
+        )
     if e.get("world_from_obj") is None:
-        raise InputError(f"{sc.path}: sequence {seq.video_id} was accepted but its pose in the dataset's world "
-                         "is unknown")
+        raise InputError(
+            f"{sc.path}: sequence {seq.video_id} was accepted but its pose in the dataset's world is unknown"
+        )
     try:
-        world_from_obj = Similarity(R=np.asarray(e["world_from_obj"]["R"]), t=np.asarray(e["world_from_obj"]["t"]),
-                                    dst="world", src="obj")
+        world_from_obj = Similarity(
+            R=np.asarray(e["world_from_obj"]["R"]), t=np.asarray(e["world_from_obj"]["t"]), dst="world", src="obj"
+        )
         extent = np.asarray(e["extent"], dtype=np.float64).reshape(3)
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{sc.path}: sequence {seq.video_id}: malformed pose ({exc})") from None
@@ -209,8 +241,20 @@ def apply_sidecar(seq: Sequence, sidecar: Sidecar | str | Path, version: str | N
     if check is not None and seq.cameras is not None:
         _check_camera(seq, check, world_from_obj, sc.path)
     meta = dict(seq.meta)
-    meta["every9d_sidecar"] = {k: e.get(k) for k in ("category", "status", "iteration", "reference", "confidence",
-                                                      "symmetry", "rule", "scale", "accepted_by")}
+    meta["every9d_sidecar"] = {
+        k: e.get(k)
+        for k in (
+            "category",
+            "status",
+            "iteration",
+            "reference",
+            "confidence",
+            "symmetry",
+            "rule",
+            "scale",
+            "accepted_by",
+        )
+    }
     return replace(seq, gt=GroundTruth(world_from_obj, extent), meta=meta)
 
 
@@ -218,8 +262,11 @@ def _check_camera(seq: Sequence, check: dict, world_from_obj: Similarity, where:
     f = int(check["frame_number"])
     hits = np.flatnonzero(seq.frame_numbers == f)
     if hits.size == 0:
-        raise InputError(f"{where}: sequence {seq.video_id} has no frame {f} (the sidecar's check frame): "
-                         "another release of the dataset?")
+        raise InputError(
+            f"{where}: sequence {seq.video_id} has no frame {f} (the sidecar's check frame): "
+            "another release of the dataset?"
+        )
+    assert seq.cameras is not None  # the loaders of the sidecar formats always give cameras
     cam = seq.cameras[int(hits[0])]
     R_ref, t_ref = np.asarray(check["R"], float), np.asarray(check["t"], float)
     angle = float(geodesic_angle(cam.R, R_ref))
@@ -229,4 +276,5 @@ def _check_camera(seq: Sequence, check: dict, world_from_obj: Similarity, where:
     if angle > CHECK_ANGLE or dist > CHECK_DISTANCE:
         raise InputError(
             f"{where}: sequence {seq.video_id} frame {f}: its camera differs from the one this sidecar was made with "
-            f"({np.degrees(angle):.3f} deg, {dist:.2%} of the object distance): another release of the dataset?")
+            f"({np.degrees(angle):.3f} deg, {dist:.2%} of the object distance): another release of the dataset?"
+        )

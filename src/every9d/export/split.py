@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
 
 from every9d.errors import InputError
 
@@ -81,7 +81,8 @@ def draw_split(
     if previous is not None and int(previous["seed"]) != int(seed):
         raise InputError(
             f"{SPLIT_FILE}: the existing split was drawn with seed {previous['seed']}, this export asks for "
-            f"seed {seed}: use seed {previous['seed']} to keep its test videos, or ask for a new split (--resplit)")
+            f"seed {seed}: use seed {previous['seed']} to keep its test videos, or ask for a new split (--resplit)"
+        )
     by_cat: dict[str, list[str]] = {}
     for vid, cat in catalog.items():
         by_cat.setdefault(cat, []).append(vid)
@@ -90,7 +91,9 @@ def draw_split(
     rank = lambda v: video_rank(seed, v)  # noqa: E731
     evaluated = sorted(c for c, vids in by_cat.items() if len(vids) >= min_videos and evaluable(c))
     test: dict[str, str] = {}
-    kept, drawn, moved = [], [], []
+    kept: list[str] = []
+    drawn: list[str] = []
+    moved: list[str] = []
     for cat in evaluated:
         vids = sorted(by_cat[cat], key=rank)
         old = [v for v in vids if v in prev_test][:test_videos]
@@ -103,8 +106,15 @@ def draw_split(
     train = {v: c for v, c in catalog.items() if v not in test}
     released = sorted(v for v in prev_test if v in train)
     return SplitPlan(
-        train=train, test=test, evaluated_categories=evaluated, seed=int(seed), min_videos=int(min_videos),
-        test_videos=int(test_videos), kept=sorted(kept), drawn=sorted(drawn), moved_from_train=sorted(moved),
+        train=train,
+        test=test,
+        evaluated_categories=evaluated,
+        seed=int(seed),
+        min_videos=int(min_videos),
+        test_videos=int(test_videos),
+        kept=sorted(kept),
+        drawn=sorted(drawn),
+        moved_from_train=sorted(moved),
         released_to_train=released,
     )
 
@@ -127,7 +137,9 @@ def split_document(plan: SplitPlan, train_ids, test_ids, test_frames: int) -> di
         "test_by_category": by_cat,
         "method": METHOD,
         "history": {
-            "kept": plan.kept, "drawn": plan.drawn, "moved_from_train": plan.moved_from_train,
+            "kept": plan.kept,
+            "drawn": plan.drawn,
+            "moved_from_train": plan.moved_from_train,
             "released_to_train": plan.released_to_train,
         },
     }

@@ -28,8 +28,11 @@ from every9d.errors import InputError
 
 DPI = 100
 SIZES = {  # inches at DPI: the PNGs are these times DPI pixels (see `figure_size`)
-    "viewpoints": (10.0, 5.6), "categories": (10.0, 8.0),
-    "super_categories": (9.0, 5.0), "verification": (9.0, 5.0), "references": (8.0, 4.5),
+    "viewpoints": (10.0, 5.6),
+    "categories": (10.0, 8.0),
+    "super_categories": (9.0, 5.0),
+    "verification": (9.0, 5.0),
+    "references": (8.0, 4.5),
 }
 PER_CATEGORY_COLUMNS = 4
 
@@ -66,7 +69,7 @@ class ViewHistogram:
 
     n_lon: int = 72
     n_lat: int = 36
-    counts: np.ndarray = field(default=None)
+    counts: np.ndarray = field(default=None)  # type: ignore[arg-type]  # None: zeros, set in __post_init__
 
     def __post_init__(self):
         if self.counts is None:
@@ -85,13 +88,13 @@ class ViewHistogram:
     def edges(self) -> tuple[np.ndarray, np.ndarray]:
         return np.linspace(-np.pi, np.pi, self.n_lon + 1), np.linspace(-np.pi / 2, np.pi / 2, self.n_lat + 1)
 
-    def coarsened(self, factor: int) -> "ViewHistogram":
+    def coarsened(self, factor: int) -> ViewHistogram:
         """Bins `factor` times wider in both angles (n_lon, n_lat must be divisible by it)."""
         f = int(factor)
         c = self.counts.reshape(self.n_lat // f, f, self.n_lon // f, f).sum(axis=(1, 3))
         return ViewHistogram(self.n_lon // f, self.n_lat // f, c)
 
-    def for_display(self, min_mean: float = 5.0) -> "ViewHistogram":
+    def for_display(self, min_mean: float = 5.0) -> ViewHistogram:
         """The finest of 5, 10, 20 degree bins with at least `min_mean` directions per bin on average
         (20 degrees when even that is sparse): few frames would otherwise show as isolated dots."""
         for f in (1, 2, 4):
@@ -155,7 +158,7 @@ def stats_from_export(export_dir: str | Path) -> StatsData:
         raise InputError(f"{d / STATS_FILE}: not found (the export is incomplete)") from None
     except (OSError, json.JSONDecodeError) as exc:
         raise InputError(f"{d / STATS_FILE}: not a readable JSON file ({exc})") from None
-    views, per_cat = ViewHistogram(), {}
+    views, per_cat = ViewHistogram(), dict[str, ViewHistogram]()
     for batch in iter_frame_batches(d / "frames.parquet", columns=["R", "t", "category"]):
         dirs = directions_in_object(batch["R"], batch["t"])
         views.add(dirs)
@@ -163,8 +166,10 @@ def stats_from_export(export_dir: str | Path) -> StatsData:
         for c in np.unique(cats):
             per_cat.setdefault(str(c), ViewHistogram()).add(dirs[cats == c])
     try:
-        categories = {c: {"videos": int(v["videos"]), "frames": int(v["frames"]), "super_category": v["super_category"]}
-                      for c, v in st["categories"].items()}
+        categories = {
+            c: {"videos": int(v["videos"]), "frames": int(v["frames"]), "super_category": v["super_category"]}
+            for c, v in st["categories"].items()
+        }
         verification = {int(k): {str(a): int(b) for a, b in v.items()} for k, v in st["verification"].items()}
         references = {int(k): int(v) for k, v in st["references_per_accepted_video"].items()}
         sources = list(st.get("super_category_sources", []))
@@ -210,8 +215,11 @@ def figure_viewpoints(data: StatsData, path: Path) -> Path:
     fig = _figure("viewpoints")
     ax = fig.add_subplot(1, 1, 1, projection="mollweide")
     mesh = _mollweide(ax, data.views, _vmax([data.views]))
-    ax.set_title(f"{data.title}: camera directions in the canonical object frame ({data.views.total} frames)\n"
-                 "longitude 0 = front, +90 = left; latitude +90 = top", fontsize=10)
+    ax.set_title(
+        f"{data.title}: camera directions in the canonical object frame ({data.views.total} frames)\n"
+        "longitude 0 = front, +90 = left; latitude +90 = top",
+        fontsize=10,
+    )
     fig.colorbar(mesh, ax=ax, orientation="horizontal", fraction=0.05, pad=0.06, label="density / uniform")
     fig.savefig(path)
     return path
@@ -230,8 +238,11 @@ def figure_viewpoints_per_category(data: StatsData, path: Path, max_categories: 
         mesh = _mollweide(ax, h, vmax, labels=False)
         ax.set_title(f"{c} ({h.total})", fontsize=9)
     shown = f"{len(cats)} most frequent of {len(data.per_category_views)} categories"
-    fig.suptitle(f"{data.title}: camera directions per category ({shown})\n"
-                 "centre = front, right half = the object's left side, top = top view", fontsize=10)
+    fig.suptitle(
+        f"{data.title}: camera directions per category ({shown})\n"
+        "centre = front, right half = the object's left side, top = top view",
+        fontsize=10,
+    )
     if mesh is not None:
         fig.colorbar(mesh, ax=fig.axes, orientation="horizontal", fraction=0.05, aspect=40, label="density / uniform")
     fig.savefig(path)
@@ -264,11 +275,19 @@ def figure_categories(data: StatsData, path: Path, max_bars: int = 40) -> Path:
     _barh(ax, labels, values, colors)
     from matplotlib.patches import Patch
 
-    ax.legend(handles=[Patch(color=color_of[s], label=s) for s in supers], fontsize=7, loc="lower right",
-              title="super-category", title_fontsize=7)
+    ax.legend(
+        handles=[Patch(color=color_of[s], label=s) for s in supers],
+        fontsize=7,
+        loc="lower right",
+        title="super-category",
+        title_fontsize=7,
+    )
     ax.set_xlabel("accepted videos")
-    ax.set_title(f"{data.title}: accepted videos per category ({len(data.categories)} categories, "
-                 f"{sum(v['videos'] for v in data.categories.values())} videos)", fontsize=10)
+    ax.set_title(
+        f"{data.title}: accepted videos per category ({len(data.categories)} categories, "
+        f"{sum(v['videos'] for v in data.categories.values())} videos)",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path)
     return path
@@ -353,11 +372,15 @@ def write_report(data: StatsData, out_dir: str | Path, max_categories: int = 12)
 
 def _markdown(data: StatsData, pngs: list[str]) -> str:
     n_videos = sum(v["videos"] for v in data.categories.values())
-    lines = [f"# {data.title}: dataset statistics", "",
-             f"{data.views.total} posed frames, {n_videos} accepted videos, {len(data.categories)} categories.", ""]
+    lines = [
+        f"# {data.title}: dataset statistics",
+        "",
+        f"{data.views.total} posed frames, {n_videos} accepted videos, {len(data.categories)} categories.",
+        "",
+    ]
     captions = {
         "viewpoints.png": "Camera directions in the canonical object frame (Mollweide; longitude 0 = front, +90 = "
-                          "left, latitude +90 = top view; colour = density relative to a uniform sphere).",
+        "left, latitude +90 = top view; colour = density relative to a uniform sphere).",
         "viewpoints_per_category.png": "The same per category (most frequent categories).",
         "categories.png": "Accepted videos per category, coloured by super-category.",
         "super_categories.png": f"Super-categories ({', '.join(data.super_category_sources)}).",
@@ -371,8 +394,13 @@ def _markdown(data: StatsData, pngs: list[str]) -> str:
         lines.append(f"| {s} | {v['categories']} | {v['videos']} | {v['frames']} |")
     if data.verification:
         decisions = sorted({d for v in data.verification.values() for d in v}, key=lambda d: (d != "accept", d))
-        lines += ["", "## Verification", "", "| iteration | " + " | ".join(decisions) + " | accepted |",
-                  "|---|" + "---:|" * (len(decisions) + 1)]
+        lines += [
+            "",
+            "## Verification",
+            "",
+            "| iteration | " + " | ".join(decisions) + " | accepted |",
+            "|---|" + "---:|" * (len(decisions) + 1),
+        ]
         for i in sorted(data.verification):
             v = data.verification[i]
             total = sum(v.values())

@@ -9,8 +9,8 @@ the export must then give back the dataset's own poses.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numpy as np
 
@@ -22,8 +22,13 @@ from every9d.geometry import Camera, Similarity
 SYNTH_DATASET = DatasetInfo(name="synth", version="1", units="metres", up=(0.0, 0.0, 1.0))
 
 
-def ground_truth_video(seq, world_from_data: Similarity | None = None, iteration: int = 0,
-                       reference: str | None = None, accepted_by: str = "ground truth") -> ExportVideo:
+def ground_truth_video(
+    seq,
+    world_from_data: Similarity | None = None,
+    iteration: int = 0,
+    reference: str | None = None,
+    accepted_by: str = "ground truth",
+) -> ExportVideo:
     """An ExportVideo with the sequence's ground-truth pose; in a reconstruction world
     `world = world_from_data(data)` when given (cameras and pose re-expressed, units scaled)."""
     if seq.gt is None or seq.cameras is None:
@@ -46,17 +51,29 @@ def ground_truth_video(seq, world_from_data: Similarity | None = None, iteration
         extent = extent / s
         data_world_from_world = D.renamed(dst="data", src="world")
     return ExportVideo(
-        video_id=seq.video_id, category=seq.category, iteration=iteration,
-        reference=reference or seq.video_id, confidence=None, accepted_by=accepted_by,
-        world_from_obj=world_from_obj, extent=extent, frame_numbers=seq.frame_numbers, cameras=cameras,
-        data_world_from_world=data_world_from_world, reason="ground truth",
+        video_id=seq.video_id,
+        category=seq.category,
+        iteration=iteration,
+        reference=reference or seq.video_id,
+        confidence=None,
+        accepted_by=accepted_by,
+        world_from_obj=world_from_obj,
+        extent=extent,
+        frame_numbers=seq.frame_numbers,
+        cameras=cameras,
+        data_world_from_world=data_world_from_world,
+        reason="ground truth",
     )
 
 
-def ground_truth_input(root: Path, fmt: str = "synth", video_ids: list[str] | None = None,
-                       dataset: DatasetInfo = SYNTH_DATASET,
-                       world_from_data: Callable[[str], Similarity] | None = None,
-                       skip_bad: bool = True) -> ExportInput:
+def ground_truth_input(
+    root: Path,
+    fmt: str = "synth",
+    video_ids: list[str] | None = None,
+    dataset: DatasetInfo = SYNTH_DATASET,
+    world_from_data: Callable[[str], Similarity] | None = None,
+    skip_bad: bool = True,
+) -> ExportInput:
     """ExportInput accepting every video of `root` (except deliberately bad ones) with its ground truth.
 
     `world_from_data(video_id)` gives a per-video reconstruction world (None: the dataset's own)."""
@@ -75,7 +92,11 @@ def ground_truth_input(root: Path, fmt: str = "synth", video_ids: list[str] | No
             yield ground_truth_video(seq, None if world_from_data is None else world_from_data(vid))
 
     return ExportInput(
-        data_root=root, format=fmt, dataset=dataset, accepted=accepted, videos=videos(),
+        data_root=root,
+        format=fmt,
+        dataset=dataset,
+        accepted=accepted,
+        videos=videos(),
         verification={0: {"accept": len(accepted), "filter": len(ids) - len(accepted)}},
         references_per_video={vid: 1 for vid, _ in accepted},
     )

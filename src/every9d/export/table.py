@@ -11,8 +11,8 @@ docs/export-format.md lists the columns (the same text as `COLUMNS`).
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -68,12 +68,19 @@ def _pa():
 def schema():
     pa = _pa()
     types = {
-        "string": pa.string(), "int32": pa.int32(), "int64": pa.int64(), "float64": pa.float64(), "bool": pa.bool_(),
-        "vec3": pa.list_(pa.float64(), 3), "vec4i": pa.list_(pa.int32(), 4),
+        "string": pa.string(),
+        "int32": pa.int32(),
+        "int64": pa.int64(),
+        "float64": pa.float64(),
+        "bool": pa.bool_(),
+        "vec3": pa.list_(pa.float64(), 3),
+        "vec4i": pa.list_(pa.int32(), 4),
         "mat3": pa.list_(pa.list_(pa.float64(), 3), 3),
     }
-    fields = [pa.field(name, types[kind], nullable=nullable, metadata={"description": doc})
-              for name, (kind, nullable, doc) in COLUMNS.items()]
+    fields = [
+        pa.field(name, types[kind], nullable=nullable, metadata={"description": doc})
+        for name, (kind, nullable, doc) in COLUMNS.items()
+    ]
     meta = {"schema_version": TABLE_SCHEMA_VERSION, "conventions": CONVENTIONS}
     return pa.schema(fields, metadata={"every9d": json.dumps(meta)})
 
@@ -93,8 +100,13 @@ def _column(pa, kind: str, values: list, nullable: bool):
             rows = pa.FixedSizeListArray.from_arrays(leaf, 3)
             return pa.FixedSizeListArray.from_arrays(rows, 3, mask=mask)
         return pa.FixedSizeListArray.from_arrays(leaf, shape[0], mask=mask)
-    types = {"string": pa.string(), "int32": pa.int32(), "int64": pa.int64(), "float64": pa.float64(),
-             "bool": pa.bool_()}
+    types = {
+        "string": pa.string(),
+        "int32": pa.int32(),
+        "int64": pa.int64(),
+        "float64": pa.float64(),
+        "bool": pa.bool_(),
+    }
     return pa.array(values, type=types[kind])
 
 
@@ -126,8 +138,9 @@ class FrameTableWriter:
         for name, (kind, nullable, _) in COLUMNS.items():
             values = [r[name] for r in self._rows]
             if not nullable and any(v is None for v in values):
-                raise InputError(f"frames.parquet: column {name!r} got a null value "
-                                 f"(video {self._rows[0]['video_id']!r})")
+                raise InputError(
+                    f"frames.parquet: column {name!r} got a null value (video {self._rows[0]['video_id']!r})"
+                )
             arrays.append(_column(pa, kind, values, nullable))
         self._writer.write_table(pa.Table.from_arrays(arrays, schema=self._schema), row_group_size=len(self._rows))
         self.n_rows += len(self._rows)

@@ -9,8 +9,9 @@ video's poses in memory at once), one video at a time.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
+from typing import TYPE_CHECKING
 
 from every9d.data.loaders import load_sequence
 from every9d.errors import Every9DError, InputError
@@ -24,11 +25,16 @@ from every9d.pipeline.poses import recon_cameras
 from every9d.pipeline.records import AcceptedVideo
 from every9d.pipeline.workspace import Workspace
 
+if TYPE_CHECKING:
+    from every9d.export.stats import StatsData
+
 # What each format's world frame is, for the sidecar (a user can name another release with --dataset-*).
 DATASETS = {
     "synth": DatasetInfo("synth", "1", units="metres", up=(0.0, 0.0, 1.0)),
     "co3d": DatasetInfo("co3d", "v2", units="per-sequence SfM scale"),
-    "uco3d": DatasetInfo("uco3d", "v1", units="per-sequence scale (uCO3D's aligned, gravity-up world)", up=(0.0, 0.0, 1.0)),
+    "uco3d": DatasetInfo(
+        "uco3d", "v1", units="per-sequence scale (uCO3D's aligned, gravity-up world)", up=(0.0, 0.0, 1.0)
+    ),
     "video": DatasetInfo("video", "1", units="per-video reconstruction scale"),
 }
 
@@ -48,8 +54,10 @@ def export_input(ws: Workspace, dataset: DatasetInfo | None = None) -> ExportInp
     accepted = ws.accepted_categories()
     missing = ws.accepted_without_pose()
     if missing is not None:
-        raise InputError(f"video '{missing[0]}' was accepted in iteration {missing[1]} but has no pose there; "
-                         "the workspace is inconsistent (rerun `every9d align`)")
+        raise InputError(
+            f"video '{missing[0]}' was accepted in iteration {missing[1]} but has no pose there; "
+            "the workspace is inconsistent (rerun `every9d align`)"
+        )
 
     def videos() -> Iterator[ExportVideo | ExportFailure]:
         for v in accepted_videos(ws):
@@ -74,29 +82,50 @@ def export_input(ws: Workspace, dataset: DatasetInfo | None = None) -> ExportInp
             if seq.cameras is not None:
                 pos = {int(f): i for i, f in enumerate(seq.frame_numbers)}
                 if all(int(f) in pos for f in numbers):
-                    data_from_world = world_alignment(cameras, [seq.cameras[pos[int(f)]] for f in numbers],
-                                                      data_frame=dataset_frame(vid))
+                    data_from_world = world_alignment(
+                        cameras, [seq.cameras[pos[int(f)]] for f in numbers], data_frame=dataset_frame(vid)
+                    )
         aligned = v.pose.kind == "aligned"
         return ExportVideo(
-            video_id=vid, category=v.category, iteration=it,
-            reference=v.reference if aligned else vid, confidence=v.confidence if aligned else None,
-            accepted_by=v.decision.who, reason=v.decision.reason,
-            world_from_obj=v.pose.world_from_obj, extent=v.pose.extent, frame_numbers=numbers, cameras=cameras,
-            data_world_from_world=data_from_world, super_category=seq.meta.get("super_category"), sequence=seq,
+            video_id=vid,
+            category=v.category,
+            iteration=it,
+            reference=v.reference if aligned else vid,
+            confidence=v.confidence if aligned else None,
+            accepted_by=v.decision.who,
+            reason=v.decision.reason,
+            world_from_obj=v.pose.world_from_obj,
+            extent=v.pose.extent,
+            frame_numbers=numbers,
+            cameras=cameras,
+            data_world_from_world=data_from_world,
+            super_category=seq.meta.get("super_category"),
+            sequence=seq,
         )
 
-    decisions = [VideoDecision(vid, cat, d.iteration, d.decision, d.reason, d.who)
-                 for vid, cat, d in ws.final_decisions_except("accept")]
+    decisions = [
+        VideoDecision(vid, cat, d.iteration, d.decision, d.reason, d.who)
+        for vid, cat, d in ws.final_decisions_except("accept")
+    ]
     verification = {it: ws.decision_counts(it) for it in ws.iterations()}
     tried = ws.alignment_counts()
     references = {vid: max(1, tried.get(vid, 0)) for vid, _ in accepted}
     del tried
-    return ExportInput(Path(ws.data_root), ws.format, dataset or dataset_info(ws), accepted, videos(), decisions,
-                       verification, references)
+    return ExportInput(
+        Path(ws.data_root),
+        ws.format,
+        dataset or dataset_info(ws),
+        accepted,
+        videos(),
+        decisions,
+        verification,
+        references,
+    )
 
 
-def export_workspace(ws: Workspace, out_dir: str | Path, options: ExportOptions = ExportOptions(),
-                     dataset: DatasetInfo | None = None) -> ExportReport:
+def export_workspace(
+    ws: Workspace, out_dir: str | Path, options: ExportOptions = ExportOptions(), dataset: DatasetInfo | None = None
+) -> ExportReport:
     """Export every accepted video of the workspace (see `every9d.export.dataset`)."""
     inp = export_input(ws, dataset)
     if not inp.accepted:
@@ -104,19 +133,22 @@ def export_workspace(ws: Workspace, out_dir: str | Path, options: ExportOptions 
     return export_dataset(inp, out_dir, options)
 
 
-def stats_from_workspace(ws: Workspace) -> "StatsData":
+def stats_from_workspace(ws: Workspace) -> StatsData:
     """The figures' data straight from a workspace (no export needed): the accepted videos' reconstructed
     frames' viewpoints, their categories, the verification per iteration and references per video."""
     from every9d.export.categories import DERIVED_SOURCE, super_category
     from every9d.export.stats import StatsData, ViewHistogram, directions_in_object
     from every9d.pipeline.poses import frame_poses
 
-    views, per_cat, categories = ViewHistogram(), {}, {}
+    views = ViewHistogram()
+    per_cat: dict[str, ViewHistogram] = {}
+    categories: dict[str, dict] = {}
     tried = ws.alignment_counts()
     references: Counter = Counter()
     for v in accepted_videos(ws):
         references[max(1, tried.get(v.video_id, 0))] += 1
         try:
+            assert v.pose is not None  # accepted_videos raises for an accepted video without a pose
             fp = frame_poses(ws, v.pose, v.recon_artifacts)
         except Every9DError:
             continue  # a video whose reconstruction is gone shows in the counts only
@@ -127,5 +159,6 @@ def stats_from_workspace(ws: Workspace) -> "StatsData":
         c["videos"] += 1
         c["frames"] += len(fp)
     verification = {it: ws.decision_counts(it) for it in ws.iterations()}
-    return StatsData(f"workspace {ws.path.name}", views, per_cat, categories, [DERIVED_SOURCE], verification,
-                     dict(references))
+    return StatsData(
+        f"workspace {ws.path.name}", views, per_cat, categories, [DERIVED_SOURCE], verification, dict(references)
+    )

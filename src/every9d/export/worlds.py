@@ -9,15 +9,20 @@ orientations agree after it, so a bad SfM run is not silently exported in the da
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from every9d.geometry import Camera, Similarity, geodesic_angle, umeyama
 
 
-def world_alignment(world_cameras: Sequence[Camera], data_cameras: Sequence[Camera], max_distance: float = 0.01,
-                    max_angle_deg: float = 1.0, data_frame: str = "data") -> Similarity | None:
+def world_alignment(
+    world_cameras: Sequence[Camera],
+    data_cameras: Sequence[Camera],
+    max_distance: float = 0.01,
+    max_angle_deg: float = 1.0,
+    data_frame: str = "data",
+) -> Similarity | None:
     """data_from_world mapping `world_cameras` onto `data_cameras` (the same frames, in order), or None when
     fewer than 3 cameras, the centres are degenerate, or after alignment a centre is off by more than
     `max_distance` times the spread of the dataset centres or an orientation by more than `max_angle_deg`.

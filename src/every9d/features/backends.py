@@ -27,11 +27,18 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 BACKENDS = Registry("feature backend", "FeatureConfig.backend")
-BACKENDS.add("efficientnet-lite0", "every9d.features.efficientnet:EfficientNetLite0",
-             "ImageNet EfficientNet-lite0, weights shipped on PyPI (offline default)")
+BACKENDS.add(
+    "efficientnet-lite0",
+    "every9d.features.efficientnet:EfficientNetLite0",
+    "ImageNet EfficientNet-lite0, weights shipped on PyPI (offline default)",
+)
 # Tested only with tiny random transformers configs: real DINO weights were never available here.
-BACKENDS.add("dinov2", "every9d.features.dino:Dinov2Extractor", "DINOv2 via transformers (local weights)", experimental=True)
-BACKENDS.add("dinov3", "every9d.features.dino:Dinov3Extractor", "DINOv3 via transformers (local weights)", experimental=True)
+BACKENDS.add(
+    "dinov2", "every9d.features.dino:Dinov2Extractor", "DINOv2 via transformers (local weights)", experimental=True
+)
+BACKENDS.add(
+    "dinov3", "every9d.features.dino:Dinov3Extractor", "DINOv3 via transformers (local weights)", experimental=True
+)
 BACKENDS.add("rgb", "every9d.features.rgb:RGBExtractor", "pixel colours, no network")
 
 
@@ -40,11 +47,11 @@ def available(experimental: bool = True) -> list[str]:
     return BACKENDS.names(experimental)
 
 
-def get_extractor(name: str, **options: Any) -> "Extractor":
+def get_extractor(name: str, **options: Any) -> Extractor:
     """The backend `name` built with `options`, once per process (`every9d.cache.shared_model`)."""
     factory = BACKENDS.get(name)
 
-    def build() -> "Extractor":
+    def build() -> Extractor:
         try:
             return factory(**options)
         except TypeError as exc:
@@ -83,7 +90,9 @@ class Extractor:
 
     def __init__(self, image_size: int = 224, device: str = "cpu", batch_size: int = 16):
         if int(image_size) < self.size_multiple:
-            raise InputError(f"feature backend {self.name}: image_size must be >= {self.size_multiple}, got {image_size}")
+            raise InputError(
+                f"feature backend {self.name}: image_size must be >= {self.size_multiple}, got {image_size}"
+            )
         self.image_size = int(image_size)
         self.batch_size = max(1, int(batch_size))
         torch = _torch()
@@ -149,4 +158,10 @@ class Extractor:
 
     def describe(self) -> dict:
         """Plain-data description stored in the surface's meta."""
-        return {"backend": self.name, "dim": self.dim, "global_dim": self.global_dim, "stride": self.stride, "image_size": self.image_size}
+        return {
+            "backend": self.name,
+            "dim": self.dim,
+            "global_dim": self.global_dim,
+            "stride": self.stride,
+            "image_size": self.image_size,
+        }

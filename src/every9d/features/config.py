@@ -10,7 +10,6 @@ from every9d.errors import InputError
 from every9d.features.shape import ShapeConfig
 
 
-
 @dataclass
 class FeatureConfig:
     """How image features are extracted, projected onto a video's surface and pooled per video.
@@ -136,8 +135,15 @@ class FeatureConfig:
 
         BACKENDS.entry(self.backend)  # an unknown backend fails here, naming the known ones
         if not isinstance(self.backend_options, dict):
-            raise InputError(f"FeatureConfig.backend_options: expected a dict, got {type(self.backend_options).__name__}")
+            raise InputError(
+                f"FeatureConfig.backend_options: expected a dict, got {type(self.backend_options).__name__}"
+            )
 
     def extractor_options(self) -> dict:
         """Keyword options for `get_extractor(self.backend, **options)`."""
-        return {"image_size": self.image_size, "device": self.device, "batch_size": self.batch_size, **self.backend_options}
+        return {
+            "image_size": self.image_size,
+            "device": self.device,
+            "batch_size": self.batch_size,
+            **self.backend_options,
+        }

@@ -51,12 +51,23 @@ class _ViTExtractor(Extractor):
     model_class = ""
     default_model_id = ""
 
-    def __init__(self, image_size: int = 224, device: str = "cpu", batch_size: int = 16, path: str | None = None,
-                 model_id: str | None = None, global_pool: str = "cls", model=None):
+    def __init__(
+        self,
+        image_size: int = 224,
+        device: str = "cpu",
+        batch_size: int = 16,
+        path: str | None = None,
+        model_id: str | None = None,
+        global_pool: str = "cls",
+        model=None,
+    ):
         if global_pool not in ("cls", "mean"):
             raise InputError(f"{self.name}: global_pool must be 'cls' or 'mean', got {global_pool!r}")
-        self.model = model if model is not None else load_vit(
-            self.model_class, self.name, path, model_id or self.default_model_id)
+        self.model = (
+            model
+            if model is not None
+            else load_vit(self.model_class, self.name, path, model_id or self.default_model_id)
+        )
         p, dim, self.n_prefix = vit_layout(self.model)
         self.size_multiple = self.stride = p
         super().__init__(image_size=image_size, device=device, batch_size=batch_size)

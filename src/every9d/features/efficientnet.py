@@ -152,8 +152,15 @@ class EfficientNetLite0(Extractor):
     size_multiple = 32
     global_dim = 1280
 
-    def __init__(self, image_size: int = 224, device: str = "cpu", batch_size: int = 16, dense_stride: int = 16,
-                 weights: str | None = None, model=None):
+    def __init__(
+        self,
+        image_size: int = 224,
+        device: str = "cpu",
+        batch_size: int = 16,
+        dense_stride: int = 16,
+        weights: str | None = None,
+        model=None,
+    ):
         super().__init__(image_size=image_size, device=device, batch_size=batch_size)
         if dense_stride not in (8, 16):
             raise InputError(f"efficientnet-lite0: dense_stride must be 8 or 16, got {dense_stride}")
@@ -175,8 +182,12 @@ class EfficientNetLite0(Extractor):
         import torch
 
         with torch.no_grad():
-            return np.concatenate([self.model(self.preprocess(images[i : i + self.batch_size])).cpu().numpy()
-                                   for i in range(0, len(images), self.batch_size)])
+            return np.concatenate(
+                [
+                    self.model(self.preprocess(images[i : i + self.batch_size])).cpu().numpy()
+                    for i in range(0, len(images), self.batch_size)
+                ]
+            )
 
     def describe(self) -> dict:
         return {**super().describe(), "dense_stride": self.stride}

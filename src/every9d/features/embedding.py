@@ -16,8 +16,15 @@ from every9d.features.surface import FeaturedSurface
 from every9d.reconstruction.surface import SurfaceConfig
 
 
-def mask_crop(image: np.ndarray, mask: np.ndarray | None, margin: float, size: int, threshold: float = 0.5,
-              background: str = "keep", dilation: float = 0.0) -> np.ndarray:
+def mask_crop(
+    image: np.ndarray,
+    mask: np.ndarray | None,
+    margin: float,
+    size: int,
+    threshold: float = 0.5,
+    background: str = "keep",
+    dilation: float = 0.0,
+) -> np.ndarray:
     """The image cropped to the square around its mask's bounding box (enlarged by `margin`) and
     resized to (size, size, 3); the whole image (padded to a square) if the mask is absent or empty.
     background "fill": outside the mask (grown by `dilation` of the side) the crop is the ImageNet
@@ -42,8 +49,16 @@ def embedding_frames(seq, config: FeatureConfig, size: int) -> np.ndarray:
     crop = config.embedding_crop and sub.masks is not None
     out = []
     for i in range(len(sub)):
-        out.append(mask_crop(sub.image(i), sub.mask(i) if crop else None, config.crop_margin, size,
-                             background=config.background, dilation=config.background_dilation))
+        out.append(
+            mask_crop(
+                sub.image(i),
+                sub.mask(i) if crop else None,
+                config.crop_margin,
+                size,
+                background=config.background,
+                dilation=config.background_dilation,
+            )
+        )
     return np.stack(out)
 
 
@@ -64,8 +79,10 @@ def video_embedding(seq, config: FeatureConfig | None = None, extractor: Extract
     config = config or FeatureConfig()
     if config.embedding != "appearance":
         # never silently the appearance part alone when the config asks for more
-        raise InputError(f"sequence {seq.video_id}: FeatureConfig.embedding={config.embedding!r} needs the reconstructed "
-                         "surface: call features.embed_video(seq, mesh, config) (video_embedding is the appearance part)")
+        raise InputError(
+            f"sequence {seq.video_id}: FeatureConfig.embedding={config.embedding!r} needs the reconstructed "
+            "surface: call features.embed_video(seq, mesh, config) (video_embedding is the appearance part)"
+        )
     if len(seq) == 0:
         raise InputError(f"sequence {seq.video_id}: no frames to embed")
     ext = extractor or get_extractor(config.backend, **config.extractor_options())
@@ -100,8 +117,13 @@ def surface_shape_descriptor(mesh, config: FeatureConfig) -> np.ndarray:
     return shape_descriptor(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), config.shape)
 
 
-def embed_video(seq, mesh, config: FeatureConfig | None = None, extractor: Extractor | None = None,
-                appearance: np.ndarray | None = None) -> np.ndarray:
+def embed_video(
+    seq,
+    mesh,
+    config: FeatureConfig | None = None,
+    extractor: Extractor | None = None,
+    appearance: np.ndarray | None = None,
+) -> np.ndarray:
     """The video embedding that `FeatureConfig.embedding` asks for (the one clustering should use).
 
     "appearance": `video_embedding(seq)`; "shape": the shape descriptor of `mesh` (the video's
@@ -116,13 +138,18 @@ def embed_video(seq, mesh, config: FeatureConfig | None = None, extractor: Extra
     config = config or FeatureConfig()
     app = None
     if config.embedding != "shape":
-        app = appearance if appearance is not None else video_embedding(seq, dataclasses.replace(config, embedding="appearance"),
-                                                                         extractor)
+        app = (
+            appearance
+            if appearance is not None
+            else video_embedding(seq, dataclasses.replace(config, embedding="appearance"), extractor)
+        )
     if config.embedding == "appearance":
         return np.asarray(app, dtype=np.float32)
     if mesh is None:
-        raise InputError(f"sequence {seq.video_id}: FeatureConfig.embedding={config.embedding!r} needs the "
-                         "reconstructed surface, none was given")
+        raise InputError(
+            f"sequence {seq.video_id}: FeatureConfig.embedding={config.embedding!r} needs the "
+            "reconstructed surface, none was given"
+        )
     shp = surface_shape_descriptor(mesh, config)
     return combine_embeddings(app, shp, config.shape_weight)
 
@@ -168,7 +195,9 @@ def embedding_key(seq, config: FeatureConfig) -> dict:
         "embedding_frames": config.embedding_frames,
         "embedding_crop": config.embedding_crop and seq.masks is not None,
         "crop_margin": config.crop_margin,
-        "background": [config.background, config.background_dilation] if config.embedding_crop and seq.masks is not None else None,
+        "background": [config.background, config.background_dilation]
+        if config.embedding_crop and seq.masks is not None
+        else None,
     }
 
 
@@ -184,8 +213,16 @@ class VideoFeatures:
     hits: dict = field(default_factory=dict)
 
 
-def featurize_video(seq, recon, config: FeatureConfig | None = None, cache_dir: str | Path | None = None, *,
-                    surface: SurfaceConfig | None = None, mesh=None, extractor: Extractor | None = None) -> VideoFeatures:
+def featurize_video(
+    seq,
+    recon,
+    config: FeatureConfig | None = None,
+    cache_dir: str | Path | None = None,
+    *,
+    surface: SurfaceConfig | None = None,
+    mesh=None,
+    extractor: Extractor | None = None,
+) -> VideoFeatures:
     """The one featurization path (the pipeline, the benchmarks and the API all call this):
     reconstruction -> coarse surface (`build_surface` of the masked cloud with `surface`, unless `mesh`
     is given) -> multi-view features on its vertices (`project_features`) and the video embedding
@@ -205,10 +242,17 @@ def featurize_video(seq, recon, config: FeatureConfig | None = None, cache_dir: 
 
     config = config or FeatureConfig()
     surface_config = surface or SurfaceConfig()
-    ext = (lambda: extractor) if extractor is not None else (lambda: get_extractor(config.backend, **config.extractor_options()))
+    ext = (
+        (lambda: extractor)
+        if extractor is not None
+        else (lambda: get_extractor(config.backend, **config.extractor_options()))
+    )
     inputs = recon_inputs_key(seq, recon)
-    inputs["mesh"] = _digest(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)) if mesh is not None \
+    inputs["mesh"] = (
+        _digest(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64))
+        if mesh is not None
         else {"surface": config_key(surface_config)}
+    )
     shared = config.embedding_source == "projection"
     pooled: list[np.ndarray] = []
 
@@ -233,8 +277,11 @@ def featurize_video(seq, recon, config: FeatureConfig | None = None, cache_dir: 
         if not shared:
             return video_embedding(seq, dataclasses.replace(config, embedding="appearance"), extractor=ext())
         if not pooled:  # surface came from the cache: one projection pass for the descriptors
-            pooled.append(pool_from_projection(
-                project_features(seq, recon, the_mesh(), config, extractor=ext(), with_global=True)[1], config))
+            pooled.append(
+                pool_from_projection(
+                    project_features(seq, recon, the_mesh(), config, extractor=ext(), with_global=True)[1], config
+                )
+            )
         return pooled[0]
 
     def compute_embedding() -> np.ndarray:
@@ -248,18 +295,41 @@ def featurize_video(seq, recon, config: FeatureConfig | None = None, cache_dir: 
     surface_key = {"config": config, "inputs": inputs}
     emb_key = surface_key if shared else embedding_key(seq, config)
     if config.embedding != "appearance" and not shared:  # the shape part depends on the surface too
-        emb_key = {**emb_key, "embedding": config.embedding, "shape_weight": config.shape_weight,
-                   "shape": config.shape, "mesh": inputs["mesh"], "inputs": inputs}
+        emb_key = {
+            **emb_key,
+            "embedding": config.embedding,
+            "shape_weight": config.shape_weight,
+            "shape": config.shape,
+            "mesh": inputs["mesh"],
+            "inputs": inputs,
+        }
     if cache_dir is None:
         surf, emb = compute_surface(), compute_embedding()
         return VideoFeatures(surf, np.asarray(emb, np.float32), hits={"surface": False, "embedding": False})
     cache_dir = Path(cache_dir)
-    surf, hit_s = cached(cache_dir, f"features_{name}", surface_key, compute_surface,
-                         save=lambda x, p: x.save(p), load=FeaturedSurface.load, ext="npz", version=FEATURES_VERSION)
-    emb, hit_e = cached(cache_dir, f"embedding_{name}", emb_key, lambda: np.asarray(compute_embedding(), np.float32),
-                        save=lambda e, p: np.save(p, e), load=_load_embedding, ext="npy", version=FEATURES_VERSION)
+    surf, hit_s = cached(
+        cache_dir,
+        f"features_{name}",
+        surface_key,
+        compute_surface,
+        save=lambda x, p: x.save(p),
+        load=FeaturedSurface.load,
+        ext="npz",
+        version=FEATURES_VERSION,
+    )
+    emb, hit_e = cached(
+        cache_dir,
+        f"embedding_{name}",
+        emb_key,
+        lambda: np.asarray(compute_embedding(), np.float32),
+        save=lambda e, p: np.save(p, e),
+        load=_load_embedding,
+        ext="npy",
+        version=FEATURES_VERSION,
+    )
     return VideoFeatures(
-        surf, emb,
+        surf,
+        emb,
         surface_file=cache_dir / f"features_{name}-{config_key(surface_key, FEATURES_VERSION)}.npz",
         embedding_file=cache_dir / f"embedding_{name}-{config_key(emb_key, FEATURES_VERSION)}.npy",
         hits={"surface": hit_s, "embedding": hit_e},

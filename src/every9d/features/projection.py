@@ -88,9 +88,13 @@ def sample_bilinear(maps: np.ndarray, uv: np.ndarray, width: float, height: floa
     import torch.nn.functional as F
 
     grid = np.stack([2.0 * uv[..., 0] / width - 1.0, 2.0 * uv[..., 1] / height - 1.0], axis=-1)
-    out = F.grid_sample(torch.from_numpy(np.ascontiguousarray(maps, dtype=np.float32)),
-                        torch.from_numpy(grid[:, :, None].astype(np.float32)),
-                        mode="bilinear", padding_mode="border", align_corners=False)
+    out = F.grid_sample(
+        torch.from_numpy(np.ascontiguousarray(maps, dtype=np.float32)),
+        torch.from_numpy(grid[:, :, None].astype(np.float32)),
+        mode="bilinear",
+        padding_mode="border",
+        align_corners=False,
+    )
     return out[..., 0].permute(0, 2, 1).numpy()
 
 
@@ -106,8 +110,12 @@ def sample_mask(mask: np.ndarray, uv: np.ndarray) -> np.ndarray:
     def at(xi, yi):
         return padded[np.clip(yi + 1, 0, H + 1), np.clip(xi + 1, 0, W + 1)]
 
-    return ((1 - fx) * (1 - fy) * at(x0, y0) + fx * (1 - fy) * at(x0 + 1, y0)
-            + (1 - fx) * fy * at(x0, y0 + 1) + fx * fy * at(x0 + 1, y0 + 1))
+    return (
+        (1 - fx) * (1 - fy) * at(x0, y0)
+        + fx * (1 - fy) * at(x0 + 1, y0)
+        + (1 - fx) * fy * at(x0, y0 + 1)
+        + fx * fy * at(x0 + 1, y0 + 1)
+    )
 
 
 # ---- view selection and reduction ------------------------------------------------------------------
@@ -160,8 +168,12 @@ def reduce_features(obs: np.ndarray, config: FeatureConfig) -> tuple[np.ndarray,
     basis = vt[:d]
     if basis.shape[0] < d:  # fewer observations than d: pad the basis with zeros
         basis = np.vstack([basis, np.zeros((d - basis.shape[0], obs.shape[1]), basis.dtype)])
-    return (obs - mean) @ basis.T, {"pca_mode": "video", "pca_dim": d,
-                                     "pca_mean": mean.astype(float).tolist(), "pca_basis": basis.astype(float).tolist()}
+    return (obs - mean) @ basis.T, {
+        "pca_mode": "video",
+        "pca_dim": d,
+        "pca_mean": mean.astype(float).tolist(),
+        "pca_basis": basis.astype(float).tolist(),
+    }
 
 
 # ---- the stage ----------------------------------------------------------------------------------
@@ -169,16 +181,21 @@ def _frame_positions(seq, recon) -> list[tuple[int, object]]:
     pos_of = {int(fn): i for i, fn in enumerate(seq.frame_numbers)}
     missing = [int(fn) for fn in recon.frame_numbers if int(fn) not in pos_of]
     if missing:
-        raise InputError(f"sequence {seq.video_id}: reconstruction has cameras for frame numbers {missing[:5]} "
-                         f"that the sequence does not have")
+        raise InputError(
+            f"sequence {seq.video_id}: reconstruction has cameras for frame numbers {missing[:5]} "
+            f"that the sequence does not have"
+        )
     if len(recon.cameras) != len(recon.frame_numbers):
-        raise InputError(f"sequence {seq.video_id}: reconstruction has {len(recon.cameras)} cameras for "
-                         f"{len(recon.frame_numbers)} frame numbers")
+        raise InputError(
+            f"sequence {seq.video_id}: reconstruction has {len(recon.cameras)} cameras for "
+            f"{len(recon.frame_numbers)} frame numbers"
+        )
     return [(pos_of[int(fn)], cam) for fn, cam in zip(recon.frame_numbers, recon.cameras)]
 
 
-def project_features(seq, recon, mesh, config: FeatureConfig | None = None,
-                     extractor: Extractor | None = None, with_global: bool = False):
+def project_features(
+    seq, recon, mesh, config: FeatureConfig | None = None, extractor: Extractor | None = None, with_global: bool = False
+):
     """Per-vertex, per-view features of the video's surface.
 
     Args:
@@ -220,14 +237,18 @@ def project_features(seq, recon, mesh, config: FeatureConfig | None = None,
             H, W = image.shape[:2]
             sx, sy = W / cam.width, H / cam.height
             if abs(sx - sy) > 0.01 * max(sx, sy):
-                raise InputError(f"sequence {seq.video_id}: frame {seq.frame_numbers[pos]} is {W}x{H} but its camera "
-                                 f"is {cam.width}x{cam.height} (different aspect ratio)")
+                raise InputError(
+                    f"sequence {seq.video_id}: frame {seq.frame_numbers[pos]} is {W}x{H} but its camera "
+                    f"is {cam.width}x{cam.height} (different aspect ratio)"
+                )
             uv = uv * np.array([sx, sy])
             mask = seq.mask(pos)
             if mask is not None:
                 if mask.shape != (H, W):
-                    raise InputError(f"sequence {seq.video_id}: mask of frame {seq.frame_numbers[pos]} is "
-                                     f"{mask.shape}, expected {(H, W)}")
+                    raise InputError(
+                        f"sequence {seq.video_id}: mask of frame {seq.frame_numbers[pos]} is "
+                        f"{mask.shape}, expected {(H, W)}"
+                    )
                 vis &= sample_mask(mask, uv) >= config.mask_threshold
             dirs[:, j] = _l2n(cam.center[None] - verts)
             if not vis.any():
@@ -267,13 +288,24 @@ def project_features(seq, recon, mesh, config: FeatureConfig | None = None,
         feats = np.zeros((V, K, config.pca_dim), np.float32)  # nothing seen: keep the promised dimension
     feats[~vmask] = 0.0
     used = [int(seq.frame_numbers[p]) for p, _ in frames]
-    meta = {"feature_backend": ext.describe(), "frames": used, "feature_config_key": config_key(config),
-            "n_views_mean": float(vmask.sum(axis=1).mean()), "observed_fraction": float(vmask.any(axis=1).mean()),
-            **meta_extra}
+    meta = {
+        "feature_backend": ext.describe(),
+        "frames": used,
+        "feature_config_key": config_key(config),
+        "n_views_mean": float(vmask.sum(axis=1).mean()),
+        "observed_fraction": float(vmask.any(axis=1).mean()),
+        **meta_extra,
+    }
     obj = recon.object_points if recon.object_points is not None else np.zeros((0, 3))
-    surface = FeaturedSurface(video_id=seq.video_id, vertices=verts.astype(np.float32), faces=faces,
-                              features=feats.astype(np.float32), valid=vmask,
-                              object_points=np.asarray(obj, dtype=np.float32), meta=meta)
+    surface = FeaturedSurface(
+        video_id=seq.video_id,
+        vertices=verts.astype(np.float32),
+        faces=faces,
+        features=feats.astype(np.float32),
+        valid=vmask,
+        object_points=np.asarray(obj, dtype=np.float32),
+        meta=meta,
+    )
     if with_global:
         return surface, (np.concatenate(globs) if globs else np.zeros((0, ext.global_dim), np.float32))
     return surface

@@ -33,7 +33,7 @@ class RGBExtractor(Extractor):
             c = F.avg_pool2d(x, self.stride) if self.stride > 1 else x
             c3 = F.avg_pool2d(c, 3, stride=1, padding=1, count_include_pad=False)
             c7 = F.avg_pool2d(c, 7, stride=1, padding=3, count_include_pad=False)
-            lum = (0.299 * c[:, :1] + 0.587 * c[:, 1:2] + 0.114 * c[:, 2:3])
+            lum = 0.299 * c[:, :1] + 0.587 * c[:, 1:2] + 0.114 * c[:, 2:3]
             sob = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]], device=x.device) / 8.0
             kern = torch.stack([sob, sob.T])[:, None]
             g1 = F.conv2d(F.pad(lum, (1, 1, 1, 1), mode="replicate"), kern)

@@ -130,7 +130,9 @@ def shape_parts(points: np.ndarray, config: ShapeConfig | None = None, rng: np.r
     }
 
 
-def shape_descriptor(vertices: np.ndarray, faces: np.ndarray | None = None, config: ShapeConfig | None = None) -> np.ndarray:
+def shape_descriptor(
+    vertices: np.ndarray, faces: np.ndarray | None = None, config: ShapeConfig | None = None
+) -> np.ndarray:
     """(config.dim,) float32 unit-norm shape descriptor of a surface mesh (or, without faces, of a
     point cloud used as it is). Invariant to rotation, translation and scale of the input, up to the
     sampling noise of `n_pairs` / `n_triplets` draws (the same draws for every video)."""

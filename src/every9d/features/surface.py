@@ -49,7 +49,9 @@ class FeaturedSurface:
         if self.features.ndim != 3 or self.features.shape[0] != V:
             raise InputError(f"surface {self.video_id}: features must be (V={V}, K, D), got {self.features.shape}")
         if self.valid.shape != self.features.shape[:2]:
-            raise InputError(f"surface {self.video_id}: valid must be {self.features.shape[:2]}, got {self.valid.shape}")
+            raise InputError(
+                f"surface {self.video_id}: valid must be {self.features.shape[:2]}, got {self.valid.shape}"
+            )
 
     @property
     def n_vertices(self) -> int:
@@ -70,16 +72,22 @@ class FeaturedSurface:
         return world_frame(self.video_id)
 
     def save(self, path: str | Path) -> None:
-        save_arrays(path, self.SCHEMA, self.VERSION, {
-            "vertices": self.vertices.astype(np.float32),
-            "faces": self.faces.astype(np.int64),
-            "features": self.features.astype(np.float16),
-            "valid": self.valid,
-            "object_points": self.object_points.astype(np.float32),
-        }, {"video_id": self.video_id, "meta": self.meta})
+        save_arrays(
+            path,
+            self.SCHEMA,
+            self.VERSION,
+            {
+                "vertices": self.vertices.astype(np.float32),
+                "faces": self.faces.astype(np.int64),
+                "features": self.features.astype(np.float16),
+                "valid": self.valid,
+                "object_points": self.object_points.astype(np.float32),
+            },
+            {"video_id": self.video_id, "meta": self.meta},
+        )
 
     @classmethod
-    def load(cls, path: str | Path) -> "FeaturedSurface":
+    def load(cls, path: str | Path) -> FeaturedSurface:
         d, meta = load_arrays(path, cls.SCHEMA, (cls.VERSION,))
         return cls(
             video_id=str(meta["video_id"]),

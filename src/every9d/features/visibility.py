@@ -28,7 +28,9 @@ def _check_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np
     if faces.ndim != 2 or faces.shape[1] != 3:
         raise InputError(f"visibility: faces must be (F, 3), got {faces.shape}")
     if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
-        raise InputError(f"visibility: face indices must lie in [0, {len(vertices)}), got [{faces.min()}, {faces.max()}]")
+        raise InputError(
+            f"visibility: face indices must lie in [0, {len(vertices)}), got [{faces.min()}, {faces.max()}]"
+        )
     return vertices, faces
 
 
@@ -37,8 +39,15 @@ def buffer_scale(camera: Camera, size: int) -> float:
     return float(size) / max(camera.width, camera.height)
 
 
-def rasterize_depth(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, width: int, height: int,
-                    near: float = 1e-6, return_faces: bool = False):
+def rasterize_depth(
+    uv: np.ndarray,
+    z: np.ndarray,
+    faces: np.ndarray,
+    width: int,
+    height: int,
+    near: float = 1e-6,
+    return_faces: bool = False,
+):
     """Z-buffer of triangles given projected vertices.
 
     Args:
@@ -52,11 +61,15 @@ def rasterize_depth(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, width: int
     zbuf = np.full(height * width, np.inf)
     fbuf = np.full(height * width, -1, dtype=np.int64)
     if len(faces) == 0:
-        return (zbuf.reshape(height, width), fbuf.reshape(height, width)) if return_faces else zbuf.reshape(height, width)
+        return (
+            (zbuf.reshape(height, width), fbuf.reshape(height, width)) if return_faces else zbuf.reshape(height, width)
+        )
     P = uv[faces]  # (F, 3, 2)
     Z = z[faces]  # (F, 3)
     with np.errstate(invalid="ignore"):
-        area = (P[:, 1, 0] - P[:, 0, 0]) * (P[:, 2, 1] - P[:, 0, 1]) - (P[:, 1, 1] - P[:, 0, 1]) * (P[:, 2, 0] - P[:, 0, 0])
+        area = (P[:, 1, 0] - P[:, 0, 0]) * (P[:, 2, 1] - P[:, 0, 1]) - (P[:, 1, 1] - P[:, 0, 1]) * (
+            P[:, 2, 0] - P[:, 0, 0]
+        )
     ok = np.all(Z > near, axis=1) & np.all(np.isfinite(P), axis=(1, 2)) & (np.abs(area) > 1e-12)
     x0 = np.clip(np.ceil(P[..., 0].min(1) - 0.5), 0, width).astype(np.int64)
     x1 = np.clip(np.floor(P[..., 0].max(1) - 0.5), -1, width - 1).astype(np.int64)
@@ -99,8 +112,7 @@ def rasterize_depth(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, width: int
     return zbuf.reshape(height, width)
 
 
-def render_depth(camera: Camera, vertices: np.ndarray, faces: np.ndarray, size: int,
-                 return_faces: bool = False):
+def render_depth(camera: Camera, vertices: np.ndarray, faces: np.ndarray, size: int, return_faces: bool = False):
     """Z-buffer of the mesh seen by `camera` at reduced resolution.
 
     Returns:
@@ -115,8 +127,9 @@ def render_depth(camera: Camera, vertices: np.ndarray, faces: np.ndarray, size: 
     return (*out, s) if return_faces else (out, s)
 
 
-def visible_vertices(camera: Camera, vertices: np.ndarray, faces: np.ndarray, size: int = 192,
-                     eps: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def visible_vertices(
+    camera: Camera, vertices: np.ndarray, faces: np.ndarray, size: int = 192, eps: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Visibility of every vertex from `camera` by a z-buffer test.
 
     The vertex is tested against the 2x2 buffer pixels whose centres surround its projection (its

@@ -40,7 +40,9 @@ def viewpoint_from_rotation(R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     sb = np.sin(beta)
     pole = np.abs(sb) < 1e-9
     safe = np.where(pole, -1.0, sb)
-    alpha = np.where(pole, np.arctan2(R[..., 1, 0], R[..., 0, 0]), np.arctan2(R[..., 0, 2] / safe, -R[..., 1, 2] / safe))
+    alpha = np.where(
+        pole, np.arctan2(R[..., 1, 0], R[..., 0, 0]), np.arctan2(R[..., 0, 2] / safe, -R[..., 1, 2] / safe)
+    )
     gamma = np.where(pole, 0.0, np.arctan2(R[..., 2, 0] / safe, R[..., 2, 1] / safe))
     # At beta = -pi, Rz(a) Rx(-pi) Rz(g) depends on a - g; with g = 0 recover a from the matrix.
     alpha = np.where(pole & (R[..., 2, 2] < 0), np.arctan2(R[..., 1, 0], R[..., 0, 0]), alpha)
@@ -63,9 +65,18 @@ CV_FROM_PASCAL_CAMERA = np.diag([1.0, -1.0, -1.0])
 
 # PASCAL3D+'s 12 classes in the rules' spelling (the 200 ImageNet3D classes mostly match by name).
 PASCAL3D_CATEGORIES = {
-    "aeroplane": "airplane", "bicycle": "bicycle", "boat": "boat", "bottle": "bottle", "bus": "bus (vehicle)",
-    "car": "car (automobile)", "chair": "chair", "diningtable": "dining table", "motorbike": "motorcycle",
-    "sofa": "sofa", "train": "train (railroad vehicle)", "tvmonitor": "television set",
+    "aeroplane": "airplane",
+    "bicycle": "bicycle",
+    "boat": "boat",
+    "bottle": "bottle",
+    "bus": "bus (vehicle)",
+    "car": "car (automobile)",
+    "chair": "chair",
+    "diningtable": "dining table",
+    "motorbike": "motorcycle",
+    "sofa": "sofa",
+    "train": "train (railroad vehicle)",
+    "tvmonitor": "television set",
 }
 
 
@@ -121,8 +132,11 @@ def read_imagenet3d(root, split: str | None = None, categories=None, category_ma
                 data = dict(np.load(path, allow_pickle=True))
             except (OSError, ValueError) as exc:
                 raise InputError(f"{path}: cannot read ImageNet3D annotation ({exc})") from None
-            objects = [(path.stem, data)] if "annotations" not in data else [
-                (f"{path.stem}_{i:02d}", o) for i, o in enumerate(data["annotations"])]
+            objects = (
+                [(path.stem, data)]
+                if "annotations" not in data
+                else [(f"{path.stem}_{i:02d}", o) for i, o in enumerate(data["annotations"])]
+            )
             for image_id, obj in objects:
                 if obj.get("object_status", "") == "status_bad" or float(obj.get("distance", 1.0)) <= 0:
                     conv.skipped["bad status or no distance"] += 1

@@ -20,7 +20,8 @@ OBJECTRON_FROM_EVERY9D = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
 
 # Signs of Objectron corners 1..8 in Objectron's own axes.
 OBJECTRON_CORNER_SIGNS = np.array(
-    [[-1, -1, -1], [-1, -1, 1], [-1, 1, -1], [-1, 1, 1], [1, -1, -1], [1, -1, 1], [1, 1, -1], [1, 1, 1]], dtype=np.float64
+    [[-1, -1, -1], [-1, -1, 1], [-1, 1, -1], [-1, 1, 1], [1, -1, -1], [1, -1, 1], [1, 1, -1], [1, 1, 1]],
+    dtype=np.float64,
 )
 
 
@@ -29,9 +30,7 @@ def _every9d_index(signs_every9d: np.ndarray) -> int:
 
 
 # OBJECTRON_TO_EVERY9D_CORNER[k] = every9d corner index of Objectron corner k+1.
-OBJECTRON_TO_EVERY9D_CORNER = np.array(
-    [_every9d_index(OBJECTRON_FROM_EVERY9D.T @ s) for s in OBJECTRON_CORNER_SIGNS]
-)
+OBJECTRON_TO_EVERY9D_CORNER = np.array([_every9d_index(OBJECTRON_FROM_EVERY9D.T @ s) for s in OBJECTRON_CORNER_SIGNS])
 
 
 def rotation_from_objectron(R_cam_from_objectron: np.ndarray) -> np.ndarray:
@@ -75,8 +74,17 @@ CV_PORTRAIT_FROM_ARKIT = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 
 ORIENTATIONS = ("auto", "portrait", "landscape")
 MIN_VISIBILITY = 0.1  # Objectron's evaluation ignores annotations at or below this visibility
 
-OBJECTRON_CATEGORIES = {"bike": "bicycle", "book": "book", "bottle": "bottle", "camera": "camera", "cereal_box": "box",
-                        "chair": "chair", "cup": "cup", "laptop": "laptop computer", "shoe": "shoe"}
+OBJECTRON_CATEGORIES = {
+    "bike": "bicycle",
+    "book": "book",
+    "bottle": "bottle",
+    "camera": "camera",
+    "cereal_box": "box",
+    "chair": "chair",
+    "cup": "cup",
+    "laptop": "laptop computer",
+    "shoe": "shoe",
+}
 
 
 def box_from_keypoints(keypoints_9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -123,8 +131,9 @@ def _schema():
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
     F = descriptor_pb2.FieldDescriptorProto
-    fdp = descriptor_pb2.FileDescriptorProto(name="every9d_objectron_subset.proto", package="every9d.objectron",
-                                             syntax="proto3")
+    fdp = descriptor_pb2.FileDescriptorProto(
+        name="every9d_objectron_subset.proto", package="every9d.objectron", syntax="proto3"
+    )
     types = {"f": F.TYPE_FLOAT, "d": F.TYPE_DOUBLE, "i": F.TYPE_INT32, "s": F.TYPE_STRING, "b": F.TYPE_BOOL}
 
     def message(name, *fields):
@@ -138,19 +147,51 @@ def _schema():
 
     message("Point3D", ("x", 1, "f", 0), ("y", 2, "f", 0), ("z", 3, "f", 0))
     message("NormalizedPoint2D", ("x", 1, "f", 0), ("y", 2, "f", 0), ("depth", 3, "f", 0))
-    message("AnnotatedKeyPoint", ("id", 1, "i", 0), ("point_3d", 2, "Point3D", 0),
-            ("point_2d", 3, "NormalizedPoint2D", 0))
-    message("ObjectAnnotation", ("object_id", 1, "i", 0), ("keypoints", 2, "AnnotatedKeyPoint", 1),
-            ("visibility", 3, "f", 0))
-    message("ARCamera", ("transform", 3, "f", 1), ("image_resolution_width", 5, "i", 0),
-            ("image_resolution_height", 6, "i", 0), ("intrinsics", 7, "f", 1), ("projection_matrix", 8, "f", 1),
-            ("view_matrix", 9, "f", 1))
-    message("FrameAnnotation", ("frame_id", 1, "i", 0), ("annotations", 2, "ObjectAnnotation", 1),
-            ("camera", 3, "ARCamera", 0), ("timestamp", 4, "d", 0))
-    message("KeyPoint", ("x", 1, "f", 0), ("y", 2, "f", 0), ("z", 3, "f", 0), ("confidence_radius", 4, "f", 0),
-            ("name", 5, "s", 0), ("hidden", 6, "b", 0))
-    message("Object", ("id", 1, "i", 0), ("category", 2, "s", 0), ("type", 3, "i", 0), ("rotation", 4, "f", 1),
-            ("translation", 5, "f", 1), ("scale", 6, "f", 1), ("keypoints", 7, "KeyPoint", 1), ("method", 8, "i", 0))
+    message(
+        "AnnotatedKeyPoint", ("id", 1, "i", 0), ("point_3d", 2, "Point3D", 0), ("point_2d", 3, "NormalizedPoint2D", 0)
+    )
+    message(
+        "ObjectAnnotation",
+        ("object_id", 1, "i", 0),
+        ("keypoints", 2, "AnnotatedKeyPoint", 1),
+        ("visibility", 3, "f", 0),
+    )
+    message(
+        "ARCamera",
+        ("transform", 3, "f", 1),
+        ("image_resolution_width", 5, "i", 0),
+        ("image_resolution_height", 6, "i", 0),
+        ("intrinsics", 7, "f", 1),
+        ("projection_matrix", 8, "f", 1),
+        ("view_matrix", 9, "f", 1),
+    )
+    message(
+        "FrameAnnotation",
+        ("frame_id", 1, "i", 0),
+        ("annotations", 2, "ObjectAnnotation", 1),
+        ("camera", 3, "ARCamera", 0),
+        ("timestamp", 4, "d", 0),
+    )
+    message(
+        "KeyPoint",
+        ("x", 1, "f", 0),
+        ("y", 2, "f", 0),
+        ("z", 3, "f", 0),
+        ("confidence_radius", 4, "f", 0),
+        ("name", 5, "s", 0),
+        ("hidden", 6, "b", 0),
+    )
+    message(
+        "Object",
+        ("id", 1, "i", 0),
+        ("category", 2, "s", 0),
+        ("type", 3, "i", 0),
+        ("rotation", 4, "f", 1),
+        ("translation", 5, "f", 1),
+        ("scale", 6, "f", 1),
+        ("keypoints", 7, "KeyPoint", 1),
+        ("method", 8, "i", 0),
+    )
     message("Sequence", ("objects", 1, "Object", 1), ("frame_annotations", 2, "FrameAnnotation", 1))
     pool = descriptor_pool.DescriptorPool()
     pool.Add(fdp)
@@ -176,8 +217,13 @@ def read_sequence(path) -> Any:
     return seq
 
 
-def read_objectron(paths, root=None, orientation: str = "auto", category_map: dict | None = None,
-                   min_visibility: float = MIN_VISIBILITY):
+def read_objectron(
+    paths,
+    root=None,
+    orientation: str = "auto",
+    category_map: dict | None = None,
+    min_visibility: float = MIN_VISIBILITY,
+):
     """Objectron .pbdata annotation files (or folders of them) -> evaluator records with boxes (metres).
 
     Video ids are the paths relative to `root` (default: each given folder) without `.pbdata`, e.g.
@@ -221,8 +267,9 @@ def read_objectron(paths, root=None, orientation: str = "auto", category_map: di
         for fid, a in frames:
             name = cats.get(a.object_id)
             if name is None:
-                raise InputError(f"{path}: frame {fid}: annotation of object {a.object_id}, "
-                                 "not among the sequence's objects")
+                raise InputError(
+                    f"{path}: frame {fid}: annotation of object {a.object_id}, not among the sequence's objects"
+                )
             category = rule_category(name, category_map or {}, OBJECTRON_CATEGORIES)
             if category is None:
                 conv.unmapped[name] += 1
@@ -239,6 +286,13 @@ def read_objectron(paths, root=None, orientation: str = "auto", category_map: di
             except InputError as exc:
                 raise InputError(f"{path}: frame {fid}: {exc}") from None
             suffix = f"#{a.object_id}" if per_frame[fid] > 1 else ""
-            conv.records.append({"image_id": f"{video_id}/{fid}{suffix}", "category": category, "R": R.tolist(),
-                                 "t": t.tolist(), "extent": e.tolist()})
+            conv.records.append(
+                {
+                    "image_id": f"{video_id}/{fid}{suffix}",
+                    "category": category,
+                    "R": R.tolist(),
+                    "t": t.tolist(),
+                    "extent": e.tolist(),
+                }
+            )
     return conv

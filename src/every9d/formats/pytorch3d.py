@@ -63,19 +63,25 @@ def camera_to_pytorch3d(camera: Camera, intrinsics_format: str = "ndc_isotropic"
     p = (np.array([camera.width / 2.0, camera.height / 2.0]) - K[:2, 2]) / s
     R = (FLIP_XY @ camera.R).T
     T = FLIP_XY @ camera.t
-    return {"R": R, "T": T, "focal_length": f, "principal_point": p, "image_size_hw": np.array([camera.height, camera.width])}
+    return {
+        "R": R,
+        "T": T,
+        "focal_length": f,
+        "principal_point": p,
+        "image_size_hw": np.array([camera.height, camera.width]),
+    }
 
 
 def points_from_pytorch3d_alignment(points: np.ndarray, R_a, T_a, scale: float) -> np.ndarray:
     """uCO3D per-sequence alignment of row-vector points: X' = s * (X @ R_a + T_a)."""
-    return float(scale) * (np.asarray(points, dtype=np.float64) @ np.asarray(R_a, dtype=np.float64) + np.asarray(T_a, dtype=np.float64))
+    return float(scale) * (
+        np.asarray(points, dtype=np.float64) @ np.asarray(R_a, dtype=np.float64) + np.asarray(T_a, dtype=np.float64)
+    )
 
 
 # PyTorch3D's `box3d_overlap` corner order: its unit box is
 # [0,0,0],[1,0,0],[1,1,0],[0,1,0],[0,0,1],[1,0,1],[1,1,1],[0,1,1] (x, y, z).
-PYTORCH3D_UNIT_BOX = np.array(
-    [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]]
-)
+PYTORCH3D_UNIT_BOX = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]])
 # every9d corner index (bit0 x, bit1 y, bit2 z) of each PyTorch3D corner.
 PYTORCH3D_TO_EVERY9D_CORNER = PYTORCH3D_UNIT_BOX @ np.array([1, 2, 4])
 EVERY9D_TO_PYTORCH3D_CORNER = np.argsort(PYTORCH3D_TO_EVERY9D_CORNER)

@@ -58,7 +58,7 @@ class Box3D:
     def frame_from_box(self) -> Similarity:
         return Similarity(self.R, self.center, 1.0, dst=self.frame, src="obj")
 
-    def transformed(self, dst_from_frame: Similarity) -> "Box3D":
+    def transformed(self, dst_from_frame: Similarity) -> Box3D:
         """The box in another frame; a similarity scales the extent."""
         T = dst_from_frame @ self.frame_from_box
         return Box3D(T.R, T.t, self.extent * T.scale, frame=dst_from_frame.dst)

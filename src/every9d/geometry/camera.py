@@ -39,7 +39,9 @@ class Camera:
         if K.shape != (3, 3) or not np.all(np.isfinite(K)):
             raise InputError(f"Camera.K: expected a finite (3, 3) matrix, got shape {K.shape}")
         if K[0, 0] <= 0 or K[1, 1] <= 0 or abs(K[2, 2] - 1) > 1e-9 or np.any(K[1:, 0] != 0) or K[2, 1] != 0:
-            raise InputError(f"Camera.K: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
+            raise InputError(
+                f"Camera.K: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}"
+            )
         if abs(self.cam_from_world.scale - 1.0) > 1e-9:
             raise InputError("Camera.cam_from_world must be rigid (scale 1)")
         if int(self.width) <= 0 or int(self.height) <= 0:
@@ -47,10 +49,12 @@ class Camera:
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
-        object.__setattr__(self, "cam_from_world", self.cam_from_world.renamed(dst="cam", src=self.cam_from_world.src or "world"))
+        object.__setattr__(
+            self, "cam_from_world", self.cam_from_world.renamed(dst="cam", src=self.cam_from_world.src or "world")
+        )
 
     @classmethod
-    def from_Rt(cls, K, R, t, width: int, height: int, world: str = "world") -> "Camera":
+    def from_Rt(cls, K, R, t, width: int, height: int, world: str = "world") -> Camera:
         return cls(K=K, cam_from_world=Similarity(R=R, t=t, dst="cam", src=world), width=width, height=height)
 
     @property
@@ -58,12 +62,12 @@ class Camera:
         """The name of the world frame this camera is posed in."""
         return self.cam_from_world.src
 
-    def in_world(self, world: str) -> "Camera":
+    def in_world(self, world: str) -> Camera:
         """The same camera with its world frame named `world` (a statement about the data, not a transform)."""
         return Camera(self.K, self.cam_from_world.renamed(src=world), self.width, self.height)
 
     @classmethod
-    def look_at(cls, eye, target, up, K, width: int, height: int) -> "Camera":
+    def look_at(cls, eye, target, up, K, width: int, height: int) -> Camera:
         """Camera at `eye` looking at `target`; `up` is the world direction that appears up in the image."""
         eye = np.asarray(eye, dtype=np.float64)
         z = np.asarray(target, dtype=np.float64) - eye
@@ -114,16 +118,28 @@ class Camera:
         """Boolean mask (N,) of pixel coordinates that fall inside the image."""
         return (uv[..., 0] >= 0) & (uv[..., 0] < self.width) & (uv[..., 1] >= 0) & (uv[..., 1] < self.height)
 
-    def scaled(self, factor: float) -> "Camera":
+    def scaled(self, factor: float) -> Camera:
         """The same camera for an image resized by `factor` (both axes)."""
         S = np.diag([factor, factor, 1.0])
         return Camera(S @ self.K, self.cam_from_world, round(self.width * factor), round(self.height * factor))
 
     def to_dict(self) -> dict:
-        return {"K": self.K.tolist(), "R": self.R.tolist(), "t": self.t.tolist(), "width": self.width, "height": self.height,
-                "world": self.world}
+        return {
+            "K": self.K.tolist(),
+            "R": self.R.tolist(),
+            "t": self.t.tolist(),
+            "width": self.width,
+            "height": self.height,
+            "world": self.world,
+        }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Camera":
-        return cls.from_Rt(np.asarray(d["K"]), np.asarray(d["R"]), np.asarray(d["t"]), int(d["width"]), int(d["height"]),
-                           world=str(d.get("world", "world")))
+    def from_dict(cls, d: dict) -> Camera:
+        return cls.from_Rt(
+            np.asarray(d["K"]),
+            np.asarray(d["R"]),
+            np.asarray(d["t"]),
+            int(d["width"]),
+            int(d["height"]),
+            world=str(d.get("world", "world")),
+        )

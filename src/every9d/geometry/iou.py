@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from every9d.errors import InputError, require
+from every9d.errors import InputError
 from every9d.geometry.rotations import ORTHONORMAL_TOL, project_to_rotation
 
 # A face of A and a face of B are treated jointly when their planes are within JOINT_TILT (radians)
@@ -145,9 +145,7 @@ def _face_lines(M, q, h_self, h_other):
     sig = _SG[None, :, None]
     alpha = tau * M[:, _U[:, None], J]
     beta = tau * M[:, _W[:, None], J]
-    gamma = h_other[:, _AX][:, None, :] + tau * (
-        q[:, _AX][:, None, :] - sig * M[:, F, J] * h_self[:, _AX][:, :, None]
-    )
+    gamma = h_other[:, _AX][:, None, :] + tau * (q[:, _AX][:, None, :] - sig * M[:, F, J] * h_self[:, _AX][:, :, None])
     return alpha, beta, gamma
 
 
@@ -237,11 +235,7 @@ def _intersection_kernel(RA, cA, hA, RB, cB, hB):
     # nearly crosses) f. Both faces' shares of that plane are taken from one clip of f (see module doc).
     thick = np.minimum(hA[:, _AX][:, :, None], hB[:, _AX][:, None, :])
     eta = ROUNDING_MARGIN * scale[:, None, None]
-    joint = (
-        (np.hypot(aA, bA) <= JOINT_TILT)
-        & (np.abs(gA) <= rA + eta)
-        & (rA + np.abs(gA) < thick)
-    )
+    joint = (np.hypot(aA, bA) <= JOINT_TILT) & (np.abs(gA) <= rA + eta) & (rA + np.abs(gA) < thick)
     has_partner = joint.any(axis=2)  # (n, 6) A faces
     partner = np.argmax(joint, axis=2)
     # Cosine between the outward normals of A face f and B face g.
@@ -393,6 +387,7 @@ def intersection_volume_qhull(R1, c1, e1, R2, c2, e2) -> float:
     """
     import scipy.optimize as optimize
     import scipy.spatial as spatial
+
     R1, c1, e1, R2, c2, e2 = (np.asarray(x, dtype=np.float64) for x in (R1, c1, e1, R2, c2, e2))
     origin = (c1 + c2) / 2
     normals, offsets = [], []

@@ -43,7 +43,7 @@ class Pose9D:
         return Similarity(self.R, self.t, 1.0, dst="cam", src="obj")
 
     @classmethod
-    def from_transforms(cls, cam_from_world: Similarity, world_from_obj: Similarity, extent) -> "Pose9D":
+    def from_transforms(cls, cam_from_world: Similarity, world_from_obj: Similarity, extent) -> Pose9D:
         """Compose `cam_from_world @ world_from_obj` (their world frames must agree, see
         `every9d.geometry.frames`); a scaled world_from_obj scales the extent instead."""
         T = cam_from_world @ world_from_obj

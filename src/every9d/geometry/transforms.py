@@ -63,11 +63,11 @@ class Similarity:
         return f"{self.dst or '?'}_from_{self.src or '?'}"
 
     @classmethod
-    def identity(cls, dst: str = "", src: str = "") -> "Similarity":
+    def identity(cls, dst: str = "", src: str = "") -> Similarity:
         return cls(dst=dst, src=src)
 
     @classmethod
-    def from_matrix(cls, M: np.ndarray, dst: str = "", src: str = "") -> "Similarity":
+    def from_matrix(cls, M: np.ndarray, dst: str = "", src: str = "") -> Similarity:
         """From a 4x4 whose top-left block is scale * R (scale = cube root of its determinant)."""
         M = np.asarray(M, dtype=np.float64)
         if M.shape != (4, 4):
@@ -95,12 +95,12 @@ class Similarity:
         """Rotate (no translation, no scale) directions (..., 3)."""
         return np.asarray(vectors, dtype=np.float64) @ self.R.T
 
-    def inverse(self) -> "Similarity":
+    def inverse(self) -> Similarity:
         Rinv = self.R.T
         s = 1.0 / self.scale
         return Similarity(R=Rinv, t=-s * (Rinv @ self.t), scale=s, dst=self.src, src=self.dst)
 
-    def __matmul__(self, other: "Similarity") -> "Similarity":
+    def __matmul__(self, other: Similarity) -> Similarity:
         if not isinstance(other, Similarity):
             return NotImplemented
         if self.src and other.dst and self.src != other.dst:
@@ -115,10 +115,12 @@ class Similarity:
             src=other.src,
         )
 
-    def renamed(self, dst: str | None = None, src: str | None = None) -> "Similarity":
-        return Similarity(self.R, self.t, self.scale, dst=self.dst if dst is None else dst, src=self.src if src is None else src)
+    def renamed(self, dst: str | None = None, src: str | None = None) -> Similarity:
+        return Similarity(
+            self.R, self.t, self.scale, dst=self.dst if dst is None else dst, src=self.src if src is None else src
+        )
 
-    def rigid(self) -> "Similarity":
+    def rigid(self) -> Similarity:
         """The same rotation and translation with scale 1."""
         return Similarity(self.R, self.t, 1.0, self.dst, self.src)
 
@@ -126,8 +128,14 @@ class Similarity:
         return {"R": self.R.tolist(), "t": self.t.tolist(), "scale": self.scale, "dst": self.dst, "src": self.src}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Similarity":
-        return cls(R=np.asarray(d["R"]), t=np.asarray(d["t"]), scale=float(d.get("scale", 1.0)), dst=d.get("dst", ""), src=d.get("src", ""))
+    def from_dict(cls, d: dict) -> Similarity:
+        return cls(
+            R=np.asarray(d["R"]),
+            t=np.asarray(d["t"]),
+            scale=float(d.get("scale", 1.0)),
+            dst=d.get("dst", ""),
+            src=d.get("src", ""),
+        )
 
 
 def umeyama(

@@ -27,7 +27,7 @@ class MeanPoseBaseline:
     overall: tuple | None = None
 
     @classmethod
-    def fit(cls, train_records) -> "MeanPoseBaseline":
+    def fit(cls, train_records) -> MeanPoseBaseline:
         recs = _records(train_records, "train")
         if not recs:
             raise InputError("mean-pose baseline: no training records")

@@ -7,9 +7,9 @@ this rank's batches and adds each sample's evaluator id `image_id = "<video_id>/
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 from every9d.errors import InputError
 
@@ -30,14 +30,23 @@ def image_id(sample: dict) -> str:
         ) from None
 
 
-def _dataset(root: str | Path, split: str, shuffle: bool, seed: int, epoch: int, rank: int, world_size: int,
-             batch_size: int | None = None):
+def _dataset(
+    root: str | Path,
+    split: str,
+    shuffle: bool,
+    seed: int,
+    epoch: int,
+    rank: int,
+    world_size: int,
+    batch_size: int | None = None,
+):
     loader = _loader()
     root = Path(root)
     if not (root / "shards").is_dir():
         raise InputError(f"{root}: no shards/ folder (expected an `every9d export` output directory)")
-    ds = loader.ShardDataset(root, split, seed=seed, shuffle=shuffle, batch_size=batch_size, rank=rank,
-                             world_size=world_size)
+    ds = loader.ShardDataset(
+        root, split, seed=seed, shuffle=shuffle, batch_size=batch_size, rank=rank, world_size=world_size
+    )
     ds.set_epoch(epoch)
     return ds
 

@@ -60,7 +60,7 @@ class ImageEncoder(nn.Module):
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
         self.frozen = bool(cfg.freeze)
         self._folded = None
-        self._cache: "OrderedDict[str, object]" = OrderedDict()
+        self._cache: OrderedDict[str, object] = OrderedDict()
         if self.frozen:
             self.net.requires_grad_(False)
             self.net.eval()

@@ -10,8 +10,8 @@ IoU as missing instead of scoring a box at an arbitrary scale.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 

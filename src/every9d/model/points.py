@@ -73,10 +73,10 @@ class Voxels:
     `neighbours` caches the (V, 27) kernel map (one per stage, as spconv's indice_key does) and
     `windows` the attention windows per curve order."""
 
-    grid: "torch.Tensor"
-    batch: "torch.Tensor"
-    feat: "torch.Tensor"
-    neighbours: "torch.Tensor | None" = None
+    grid: torch.Tensor
+    batch: torch.Tensor
+    feat: torch.Tensor
+    neighbours: torch.Tensor | None = None
     windows: dict | None = None
 
     def kernel_map(self):
@@ -84,7 +84,7 @@ class Voxels:
             self.neighbours = neighbour_index(self.batch, self.grid)
         return self.neighbours
 
-    def with_feat(self, feat) -> "Voxels":
+    def with_feat(self, feat) -> Voxels:
         return Voxels(self.grid, self.batch, feat, self.neighbours, self.windows)
 
 

@@ -20,9 +20,9 @@ under DDP). Epochs follow each other until `steps` optimiser steps are done.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable, Iterable
 
 from every9d.errors import InputError, require
 from every9d.model import distributed

@@ -223,7 +223,9 @@ class SymmetryGroup:
 
         R_gt = _as_batch(R_gt, "R_gt").reshape(-1, 3, 3)
         R_pred = _as_batch(R_pred, "R_pred").reshape(-1, 3, 3)
-        t_gt, e_gt, t_pred, e_pred = (np.asarray(x, dtype=np.float64).reshape(-1, 3) for x in (t_gt, e_gt, t_pred, e_pred))
+        t_gt, e_gt, t_pred, e_pred = (
+            np.asarray(x, dtype=np.float64).reshape(-1, 3) for x in (t_gt, e_gt, t_pred, e_pred)
+        )
         n = len(R_gt)
         out = np.zeros(n)
         if n == 0:

@@ -42,12 +42,14 @@ class VideoArtifacts:
         return {"recon": self.recon, "surface": self.surface, "embedding": self.embedding}
 
     @classmethod
-    def from_dict(cls, d: dict, video_id: str = "") -> "VideoArtifacts":
+    def from_dict(cls, d: dict, video_id: str = "") -> VideoArtifacts:
         try:
             return cls(str(d["recon"]), str(d["surface"]), str(d["embedding"]))
         except KeyError as exc:
-            raise InputError(f"video '{video_id}': reconstruct stage record lacks the {exc} artifact; "
-                             "rerun `every9d reconstruct WS --rebuild`") from exc
+            raise InputError(
+                f"video '{video_id}': reconstruct stage record lacks the {exc} artifact; "
+                "rerun `every9d reconstruct WS --rebuild`"
+            ) from exc
 
 
 @dataclass(frozen=True)
@@ -74,21 +76,36 @@ class AlignResult:
     VERSION = 1
 
     def save(self, path: str | Path) -> None:
-        save_json(path, self.SCHEMA, self.VERSION, {
-            "video_id": self.video_id, "reference": self.reference, "ok": self.ok, "reason": self.reason,
-            "confidence": self.confidence, "scores": self.scores, "n_frames": self.n_frames,
-            "ref_from_src": None if self.ref_from_src is None else self.ref_from_src.to_dict(),
-            "world_from_obj": None if self.world_from_obj is None else self.world_from_obj.to_dict(),
-            "extent": None if self.extent is None else np.asarray(self.extent, float).tolist(),
-        })
+        save_json(
+            path,
+            self.SCHEMA,
+            self.VERSION,
+            {
+                "video_id": self.video_id,
+                "reference": self.reference,
+                "ok": self.ok,
+                "reason": self.reason,
+                "confidence": self.confidence,
+                "scores": self.scores,
+                "n_frames": self.n_frames,
+                "ref_from_src": None if self.ref_from_src is None else self.ref_from_src.to_dict(),
+                "world_from_obj": None if self.world_from_obj is None else self.world_from_obj.to_dict(),
+                "extent": None if self.extent is None else np.asarray(self.extent, float).tolist(),
+            },
+        )
 
     @classmethod
-    def load(cls, path: str | Path) -> "AlignResult":
+    def load(cls, path: str | Path) -> AlignResult:
         d = load_json(path, cls.SCHEMA, (cls.VERSION,))
         try:
             return cls(
-                video_id=d["video_id"], reference=d["reference"], ok=bool(d["ok"]), reason=d["reason"],
-                confidence=float(d["confidence"]), scores=dict(d["scores"]), n_frames=int(d["n_frames"]),
+                video_id=d["video_id"],
+                reference=d["reference"],
+                ok=bool(d["ok"]),
+                reason=d["reason"],
+                confidence=float(d["confidence"]),
+                scores=dict(d["scores"]),
+                n_frames=int(d["n_frames"]),
                 ref_from_src=None if d["ref_from_src"] is None else Similarity.from_dict(d["ref_from_src"]),
                 world_from_obj=None if d["world_from_obj"] is None else Similarity.from_dict(d["world_from_obj"]),
                 extent=None if d["extent"] is None else np.asarray(d["extent"], dtype=np.float64),
@@ -109,7 +126,9 @@ class FramePoses:
     extent: np.ndarray
 
     @classmethod
-    def compose(cls, video_id: str, frame_numbers, cameras: list[Camera], world_from_obj: Similarity, extent) -> "FramePoses":
+    def compose(
+        cls, video_id: str, frame_numbers, cameras: list[Camera], world_from_obj: Similarity, extent
+    ) -> FramePoses:
         poses = [Pose9D.from_transforms(c.cam_from_world, world_from_obj, extent) for c in cameras]
         return cls(
             video_id=video_id,
@@ -125,5 +144,13 @@ class FramePoses:
     def records(self, category: str) -> list[dict]:
         """Evaluator records (`every9d.evaluation` JSONL format), one per frame."""
         extent = self.extent.tolist()
-        return [{"image_id": f"{self.video_id}/{int(f)}", "category": category, "R": R.tolist(), "t": t.tolist(), "extent": extent}
-                for f, R, t in zip(self.frame_numbers, self.R, self.t)]
+        return [
+            {
+                "image_id": f"{self.video_id}/{int(f)}",
+                "category": category,
+                "R": R.tolist(),
+                "t": t.tolist(),
+                "extent": extent,
+            }
+            for f, R, t in zip(self.frame_numbers, self.R, self.t)
+        ]

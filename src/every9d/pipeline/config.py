@@ -44,7 +44,7 @@ class PipelineConfig:
         return [f.name for f in dataclasses.fields(cls)]
 
     @classmethod
-    def from_dict(cls, overrides: dict | None, where: str = "--config") -> "PipelineConfig":
+    def from_dict(cls, overrides: dict | None, where: str = "--config") -> PipelineConfig:
         """The defaults with `overrides` ({section: {field: value}}; nested dicts build nested dataclasses)."""
         overrides = overrides or {}
         if not isinstance(overrides, dict):
@@ -53,7 +53,7 @@ class PipelineConfig:
         if unknown:
             raise InputError(f"{where}: unknown section(s) {', '.join(unknown)}; expected {', '.join(cls.sections())}")
         types = {f.name: f.default_factory for f in dataclasses.fields(cls)}  # type: ignore[misc]
-        built = {name: build_config(type(types[name]()), overrides.get(name, {}), f"{where} {name}") for name in types}
+        built = {name: build_config(type(types[name]()), overrides.get(name, {}), f"{where} {name}") for name in types}  # type: ignore[operator]
         return cls(**built)
 
 

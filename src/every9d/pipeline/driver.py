@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import os
 import signal
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from every9d.pipeline.executors import Outcome, SerialExecutor, safe_call
 from every9d.pipeline.workspace import Workspace
@@ -60,8 +61,17 @@ def progress_bar(total: int, desc: str, enabled: bool, unit: str = "video"):
 CACHED_BATCH = 500  # cached items recorded per transaction
 
 
-def drive(ws: Workspace, stage: str, fn: Callable[[Any], Any], tasks: Sequence[Any], record: Callable[[Outcome], None],
-          executor, progress: bool, report: StageReport, cached: Sequence[Any] = ()) -> None:
+def drive(
+    ws: Workspace,
+    stage: str,
+    fn: Callable[[Any], Any],
+    tasks: Sequence[Any],
+    record: Callable[[Outcome], None],
+    executor,
+    progress: bool,
+    report: StageReport,
+    cached: Sequence[Any] = (),
+) -> None:
     """Run `fn` over `tasks` (each with a `video_id`) and `record` every outcome in its own transaction.
 
     `cached` are tasks whose result an earlier run left on disk (the stage checked that its file exists),
@@ -73,7 +83,7 @@ def drive(ws: Workspace, stage: str, fn: Callable[[Any], Any], tasks: Sequence[A
     n = 0
     try:
         for start in range(0, len(cached), CACHED_BATCH):
-            chunk = [Outcome(task, *safe_call(fn, task)) for task in cached[start:start + CACHED_BATCH]]
+            chunk = [Outcome(task, *safe_call(fn, task)) for task in cached[start : start + CACHED_BATCH]]
             with ws.transaction():
                 for out in chunk:
                     record(out)
@@ -85,11 +95,11 @@ def drive(ws: Workspace, stage: str, fn: Callable[[Any], Any], tasks: Sequence[A
             for out in chunk:
                 _count(report, out)
             bar.update(len(chunk))
-        for n, out in enumerate((executor or SerialExecutor()).run(fn, tasks), n + 1):
-            crash_hook(stage, n, "before-commit")
+        for i, out in enumerate((executor or SerialExecutor()).run(fn, tasks), n + 1):
+            crash_hook(stage, i, "before-commit")
             with ws.transaction():
                 record(out)
-            crash_hook(stage, n, "after-commit")
+            crash_hook(stage, i, "after-commit")
             _count(report, out)
             bar.update()
     finally:

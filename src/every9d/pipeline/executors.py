@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import os
 import traceback
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any
 
 from every9d.errors import Every9DError, InputError, require
 
@@ -109,15 +110,17 @@ class ProcessExecutor:
         self.workers = workers
         self.threads_per_worker = threads_per_worker
         self.max_in_flight = max_in_flight or 2 * workers
-        self._pool = None
+        self._pool: Any = None  # the ProcessPoolExecutor, started on first use
 
     def _new_pool(self):
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
         return ProcessPoolExecutor(
-            max_workers=self.workers, mp_context=mp.get_context("spawn"),
-            initializer=_worker_init, initargs=(self.threads_per_worker, os.getpid()),
+            max_workers=self.workers,
+            mp_context=mp.get_context("spawn"),
+            initializer=_worker_init,
+            initargs=(self.threads_per_worker, os.getpid()),
         )
 
     def run(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[Outcome]:
@@ -126,12 +129,13 @@ class ProcessExecutor:
 
         if self._pool is None:
             self._pool = self._new_pool()
+        pool = self._pool
         it = iter(tasks)
         pending: dict = {}
         more = True
         while True:
             if more:
-                more = _submit_up_to(self.max_in_flight, pending, it, lambda task: self._pool.submit(safe_call, fn, task))
+                more = _submit_up_to(self.max_in_flight, pending, it, lambda task: pool.submit(safe_call, fn, task))
             if not pending:
                 return
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -148,8 +152,8 @@ class ProcessExecutor:
                 for fut, task in list(pending.items()):
                     yield Outcome(task, False, None, "worker process died (killed or out of memory)")
                 pending.clear()
-                self._pool.shutdown(wait=False, cancel_futures=True)
-                self._pool = self._new_pool()
+                pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = pool = self._new_pool()
 
     def close(self) -> None:
         if self._pool is not None:
@@ -204,9 +208,16 @@ class RayExecutor:
 
     name = "ray"
 
-    def __init__(self, address: str | None = None, cpus_per_task: float = 1.0, max_in_flight: int | None = None,
-                 init_kwargs: dict | None = None, max_retries: int = 3, resources: dict | None = None,
-                 task_log: str | None = None):
+    def __init__(
+        self,
+        address: str | None = None,
+        cpus_per_task: float = 1.0,
+        max_in_flight: int | None = None,
+        init_kwargs: dict | None = None,
+        max_retries: int = 3,
+        resources: dict | None = None,
+        task_log: str | None = None,
+    ):
         self.ray = require("ray", "ray", "the Ray executor")
         if not self.ray.is_initialized():
             kwargs = {"log_to_driver": False, **(init_kwargs or {})}
@@ -225,8 +236,12 @@ class RayExecutor:
         total = float(self.ray.cluster_resources().get("CPU", 1.0))
         self.workers = max(1, int(total // cpus_per_task))
         self.max_in_flight = max_in_flight or 2 * self.workers
-        self._remote = self.ray.remote(num_cpus=cpus_per_task, max_retries=self.max_retries, retry_exceptions=False,
-                                       resources=self.resources or None)(_ray_call)
+        self._remote = self.ray.remote(
+            num_cpus=cpus_per_task,
+            max_retries=self.max_retries,
+            retry_exceptions=False,
+            resources=self.resources or None,
+        )(_ray_call)
 
     def run(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[Outcome]:
         ray = self.ray
@@ -235,8 +250,9 @@ class RayExecutor:
         more = True
         while True:
             if more:
-                more = _submit_up_to(self.max_in_flight, pending, it,
-                                     lambda task: self._remote.remote(fn, task, self.task_log))
+                more = _submit_up_to(
+                    self.max_in_flight, pending, it, lambda task: self._remote.remote(fn, task, self.task_log)
+                )
             if not pending:
                 return
             done, _ = ray.wait(list(pending), num_returns=1)
@@ -261,9 +277,9 @@ def _json_object(text: str, what: str) -> dict:
     try:
         value = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise InputError(f"{what}: not valid JSON ({exc.msg}); expected an object like {{\"every9d\": 1}}") from None
+        raise InputError(f'{what}: not valid JSON ({exc.msg}); expected an object like {{"every9d": 1}}') from None
     if not isinstance(value, dict) or not all(isinstance(v, (int, float)) and v > 0 for v in value.values()):
-        raise InputError(f"{what}: expected a JSON object of positive amounts, e.g. {{\"every9d\": 1}}, got {text!r}")
+        raise InputError(f'{what}: expected a JSON object of positive amounts, e.g. {{"every9d": 1}}, got {text!r}')
     return value
 
 

@@ -3,7 +3,7 @@ product) and `every9d stats` read."""
 
 from __future__ import annotations
 
-from typing import Iterator
+from collections.abc import Iterator
 
 from every9d.errors import InputError
 from every9d.pipeline.records import AcceptedVideo
@@ -17,10 +17,14 @@ def accepted_videos(ws: Workspace) -> Iterator[AcceptedVideo]:
     missing = ws.accepted_without_pose()
     if missing is not None:
         vid, it = missing
-        raise InputError(f"video '{vid}' was accepted in iteration {it} but has no pose there; "
-                         "the workspace is inconsistent (rerun `every9d align`)")
+        raise InputError(
+            f"video '{vid}' was accepted in iteration {it} but has no pose there; "
+            "the workspace is inconsistent (rerun `every9d align`)"
+        )
     for v in ws.accepted_videos():
         if v.pose is None:  # written between the check and this page
-            raise InputError(f"video '{v.video_id}' was accepted in iteration {v.decision.iteration} but has no pose "
-                             "there; the workspace is inconsistent (rerun `every9d align`)")
+            raise InputError(
+                f"video '{v.video_id}' was accepted in iteration {v.decision.iteration} but has no pose "
+                "there; the workspace is inconsistent (rerun `every9d align`)"
+            )
         yield v

@@ -7,7 +7,7 @@ simulated annotator and verifier, resuming wherever a previous run stopped.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 from every9d.errors import InputError
 from every9d.pipeline.stages import iteration_pool, run_align, run_cluster

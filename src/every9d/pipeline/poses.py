@@ -13,7 +13,9 @@ def recon_cameras(ws: Workspace, video_id: str, recon_artifacts: dict | None = N
     """(frame_numbers, cameras) of a video's reconstruction (reads none of its point arrays)."""
     from every9d.reconstruction.types import ObjectReconstruction
 
-    art = VideoArtifacts.from_dict(recon_artifacts if recon_artifacts is not None else ws.artifacts("reconstruct", video_id), video_id)
+    art = VideoArtifacts.from_dict(
+        recon_artifacts if recon_artifacts is not None else ws.artifacts("reconstruct", video_id), video_id
+    )
     return ObjectReconstruction.load_cameras(ws.video_dir(video_id) / art.recon)
 
 
@@ -23,8 +25,10 @@ def frame_poses(ws: Workspace, pose: PoseRecord, recon_artifacts: dict | None = 
     vid = pose.video_id
     frames, cameras = recon_cameras(ws, vid, recon_artifacts)
     if len(frames) != pose.n_frames:
-        raise InputError(f"video '{vid}': its reconstruction has {len(frames)} frames but its pose was made for "
-                         f"{pose.n_frames}; rerun `every9d align`")
+        raise InputError(
+            f"video '{vid}': its reconstruction has {len(frames)} frames but its pose was made for "
+            f"{pose.n_frames}; rerun `every9d align`"
+        )
     return FramePoses.compose(vid, frames, cameras, pose.world_from_obj, pose.extent)
 
 

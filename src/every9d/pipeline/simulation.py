@@ -37,12 +37,13 @@ ACCEPT_DEG = 30.0
 def load_ground_truth_sequence(ws: Workspace, video_id: str):
     """The video's Sequence, checked to carry what the simulation needs (gt and cameras)."""
     from every9d.data.loaders import load_sequence
-
     from every9d.pipeline.config import PipelineConfig
 
     seq = load_sequence(ws.data_root, ws.format, video_id, PipelineConfig.from_dict(ws.config).data)
     if seq.gt is None or seq.cameras is None:
-        raise InputError(f"simulation needs ground truth: sequence {video_id} has no {'gt' if seq.gt is None else 'cameras'}")
+        raise InputError(
+            f"simulation needs ground truth: sequence {video_id} has no {'gt' if seq.gt is None else 'cameras'}"
+        )
     return seq
 
 
@@ -73,7 +74,9 @@ def recon_from_data(seq, frame_numbers, recon_cameras) -> Similarity:
     s = float(np.sum((xd @ A.T) * xr) / denom) if denom > 1e-12 else 1.0
     if not s > 0:
         raise InputError(f"sequence {seq.video_id}: the reconstruction's cameras do not match the dataset's")
-    return Similarity(A, cr.mean(0) - s * A @ cd.mean(0), s, dst=world_frame(seq.video_id), src=dataset_frame(seq.video_id))
+    return Similarity(
+        A, cr.mean(0) - s * A @ cd.mean(0), s, dst=world_frame(seq.video_id), src=dataset_frame(seq.video_id)
+    )
 
 
 def simulated_annotation(seq, frame_numbers, recon_cameras) -> tuple[Similarity, np.ndarray]:
@@ -121,10 +124,11 @@ def simulate_annotations(ws: Workspace, progress: bool = False) -> SimulationRep
     rep = SimulationReport()
     pending = pending_references(ws)
     bar = progress_bar(len(pending), "annotate (simulation)", progress)
+    it = ws.current_iteration()
     for r in pending:
         vid = r.video_id
         seq = load_ground_truth_sequence(ws, vid)
-        it = ws.current_iteration()
+        assert it is not None  # a pending reference belongs to the current iteration
         if seq.meta.get("bad"):
             with ws.transaction():
                 ws.write_decision(it, vid, "filter", f"bad reference: {seq.meta['bad']}", WHO)
@@ -161,6 +165,8 @@ def simulate_verification(ws: Workspace, progress: bool = False) -> SimulationRe
     rep = SimulationReport()
     it = ws.current_iteration()
     pending = pending_verification(ws, it)
+    if it is None:
+        return rep
     bar = progress_bar(len(pending), "verify (simulation)", progress)
     for vid in pending:
         decision, reason = simulated_decision(ws, it, vid)
@@ -183,6 +189,13 @@ def gt_records(ws: Workspace, video_ids, frames: dict[str, np.ndarray] | None = 
         fns = frames[vid] if frames is not None and vid in frames else recon_cameras(ws, vid)[0]
         for f, p in zip(fns, frame_positions(seq, fns)):
             pose = seq.gt.pose_in(seq.cameras[int(p)])
-            out.append({"image_id": f"{vid}/{int(f)}", "category": seq.category, "R": pose.R.tolist(),
-                        "t": pose.t.tolist(), "extent": pose.extent.tolist()})
+            out.append(
+                {
+                    "image_id": f"{vid}/{int(f)}",
+                    "category": seq.category,
+                    "R": pose.R.tolist(),
+                    "t": pose.t.tolist(),
+                    "extent": pose.extent.tolist(),
+                }
+            )
     return out

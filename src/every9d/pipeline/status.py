@@ -42,18 +42,26 @@ def iteration_counts(ws: Workspace) -> list[IterationCounts]:
         videos = ws.assignment_count(it)
         align = ws.stage_counts("align", it)
         dec = ws.decision_counts(it, assigned_only=True)
-        out.append(IterationCounts(
-            iteration=it, status=ws.iteration_info(it).status, videos=videos, clusters=ws.cluster_count(it),
-            references_annotated=ws.annotation_count(it),
-            references_pending=len(ws.pending_reference_rows(it)),
-            aligned=align.get("done", 0), align_failed=align.get("failed", 0),
-            accept=dec.get("accept", 0), skip=dec.get("skip", 0), filter=dec.get("filter", 0),
-            undecided=videos - sum(dec.values()),
-        ))
+        out.append(
+            IterationCounts(
+                iteration=it,
+                status=ws.iteration_info(it).status,
+                videos=videos,
+                clusters=ws.cluster_count(it),
+                references_annotated=ws.annotation_count(it),
+                references_pending=len(ws.pending_reference_rows(it)),
+                aligned=align.get("done", 0),
+                align_failed=align.get("failed", 0),
+                accept=dec.get("accept", 0),
+                skip=dec.get("skip", 0),
+                filter=dec.get("filter", 0),
+                undecided=videos - sum(dec.values()),
+            )
+        )
     return out
 
 
-def _table(head: list[str], rows: list[list[str]]) -> str:
+def _table(head: list[str], rows: list[list]) -> str:
     widths = [max(len(str(r[i])) for r in rows + [head]) for i in range(len(head))]
     fmt = lambda r: "  ".join(str(c).rjust(w) if i else str(c).ljust(w) for i, (c, w) in enumerate(zip(r, widths)))  # noqa: E731
     return "\n".join([fmt(head), "  ".join("-" * w for w in widths)] + [fmt(r) for r in rows])
@@ -61,15 +69,45 @@ def _table(head: list[str], rows: list[list[str]]) -> str:
 
 def status_table(ws: Workspace) -> str:
     rc = reconstruct_counts(ws)
-    lines = [f"workspace {ws.path}: {rc['videos']} videos ({ws.format} data at {ws.data_root})",
-             f"reconstruct: {rc['done']} done, {rc['failed']} failed, {rc['pending']} pending", ""]
+    lines = [
+        f"workspace {ws.path}: {rc['videos']} videos ({ws.format} data at {ws.data_root})",
+        f"reconstruct: {rc['done']} done, {rc['failed']} failed, {rc['pending']} pending",
+        "",
+    ]
     its = iteration_counts(ws)
     if not its:
         return "\n".join(lines + ["no iteration yet (run `every9d cluster --budget N`)"])
-    head = ["iteration", "state", "videos", "clusters", "refs done", "refs todo", "aligned", "align failed",
-            "accept", "skip", "filter", "undecided"]
-    rows = [[c.iteration, c.status, c.videos, c.clusters, c.references_annotated, c.references_pending, c.aligned,
-             c.align_failed, c.accept, c.skip, c.filter, c.undecided] for c in its]
+    head = [
+        "iteration",
+        "state",
+        "videos",
+        "clusters",
+        "refs done",
+        "refs todo",
+        "aligned",
+        "align failed",
+        "accept",
+        "skip",
+        "filter",
+        "undecided",
+    ]
+    rows: list[list] = [
+        [
+            c.iteration,
+            c.status,
+            c.videos,
+            c.clusters,
+            c.references_annotated,
+            c.references_pending,
+            c.aligned,
+            c.align_failed,
+            c.accept,
+            c.skip,
+            c.filter,
+            c.undecided,
+        ]
+        for c in its
+    ]
     lines.append(_table(head, rows))
     cur = ws.current_iteration()
     todo = len(pending_verification(ws, cur))
@@ -85,13 +123,27 @@ def verification_table(ws: Workspace) -> str:
     rows = []
     for c in its:
         f = c.fractions()
-        rows.append([_ordinal(c.iteration), f"{100 * f['accept']:.1f}%", f"{100 * f['skip']:.1f}%", f"{100 * f['filter']:.1f}%",
-                     str(c.videos)])
+        rows.append(
+            [
+                _ordinal(c.iteration),
+                f"{100 * f['accept']:.1f}%",
+                f"{100 * f['skip']:.1f}%",
+                f"{100 * f['filter']:.1f}%",
+                str(c.videos),
+            ]
+        )
     final = ws.final_decision_counts(1) if its else {}
     n_entered = ws.assignment_count(1) if its else 0
     n = max(n_entered, 1)
-    rows.append(["Total", f"{100 * final.get('accept', 0) / n:.1f}%", f"{100 * final.get('skip', 0) / n:.1f}%",
-                 f"{100 * final.get('filter', 0) / n:.1f}%", str(n_entered)])
+    rows.append(
+        [
+            "Total",
+            f"{100 * final.get('accept', 0) / n:.1f}%",
+            f"{100 * final.get('skip', 0) / n:.1f}%",
+            f"{100 * final.get('filter', 0) / n:.1f}%",
+            str(n_entered),
+        ]
+    )
     return _table(["Iter.", "Accept", "Skipped", "Filtered", "videos"], rows)
 
 

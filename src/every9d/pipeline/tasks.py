@@ -55,8 +55,15 @@ def reconstruct_video(task: ReconstructTask) -> ReconstructResult:
     vdir = Path(task.video_dir)
     seq = load_sequence(task.data_root, task.format, task.video_id, cfg.data)
     recon_key = {"reconstruction": cfg.reconstruction, "loader": cfg.data, "data": sequence_fingerprint(seq)}
-    recon, hit_r = cached(vdir, "recon", recon_key, lambda: reconstruct(seq, cfg.reconstruction),
-                          lambda r, p: r.save(p), ObjectReconstruction.load, version=ARTIFACT_VERSION)
+    recon, hit_r = cached(
+        vdir,
+        "recon",
+        recon_key,
+        lambda: reconstruct(seq, cfg.reconstruction),
+        lambda r, p: r.save(p),
+        ObjectReconstruction.load,
+        version=ARTIFACT_VERSION,
+    )
     feats = featurize_video(seq, recon, cfg.features, vdir, surface=cfg.surface)
     emb = feats.embedding
     if not np.all(np.isfinite(emb)) or not np.linalg.norm(emb) > 0:
@@ -64,7 +71,9 @@ def reconstruct_video(task: ReconstructTask) -> ReconstructResult:
     assert feats.surface_file is not None and feats.embedding_file is not None
     return ReconstructResult(
         video_id=task.video_id,
-        artifacts=VideoArtifacts(artifact_name("recon", recon_key, "npz"), feats.surface_file.name, feats.embedding_file.name),
+        artifacts=VideoArtifacts(
+            artifact_name("recon", recon_key, "npz"), feats.surface_file.name, feats.embedding_file.name
+        ),
         category=seq.category,
         n_frames=len(seq),
         registered=len(recon.frame_numbers),
@@ -132,20 +141,43 @@ def align_video(task: AlignTask) -> AlignResult:
     else:
         _, cameras = ObjectReconstruction.load_cameras(task.src_recon)
         prop = propagate(src, cameras, a, annotation)
-        result = AlignResult(task.video_id, reference, True, "", float(a.confidence), scores, a.ref_from_src,
-                             prop.world_from_obj, prop.extent, len(cameras))
+        result = AlignResult(
+            task.video_id,
+            reference,
+            True,
+            "",
+            float(a.confidence),
+            scores,
+            a.ref_from_src,
+            prop.world_from_obj,
+            prop.extent,
+            len(cameras),
+        )
     result.save(path)
     return result
 
 
-def align_artifact(config: AlignConfig | dict, src_surface: str, reference: str, ref_surface: str,
-                   annotation: Similarity, extent: np.ndarray, others: tuple[OtherReference, ...] = (),
-                   multi: MultiConfig | None = None) -> str:
+def align_artifact(
+    config: AlignConfig | dict,
+    src_surface: str,
+    reference: str,
+    ref_surface: str,
+    annotation: Similarity,
+    extent: np.ndarray,
+    others: tuple[OtherReference, ...] = (),
+    multi: MultiConfig | None = None,
+) -> str:
     """The cache file name of one alignment: every input that changes its result is in the key. `config`
     may be given as `every9d.cache.key_form(config)` (the same name; a stage naming many pairs computes
     that once). Single-reference alignments keep the key they had before multi-reference existed."""
-    key = {"alignment": config, "src": src_surface, "ref": reference, "ref_surface": ref_surface,
-           "annotation": annotation.to_dict(), "extent": np.asarray(extent, float).tolist()}
+    key = {
+        "alignment": config,
+        "src": src_surface,
+        "ref": reference,
+        "ref_surface": ref_surface,
+        "annotation": annotation.to_dict(),
+        "extent": np.asarray(extent, float).tolist(),
+    }
     if others:
         key["others"] = [[o.reference, Path(o.ref_surface).name, o.ref_world_from_obj.to_dict()] for o in others]
         key["multi"] = multi or MultiConfig()
@@ -181,10 +213,12 @@ class ConsistencyResult:
     def save(self, path: str | Path) -> None:
         from every9d.cache import save_json
 
-        save_json(path, self.SCHEMA, self.VERSION, {"reference": self.video_id, "members": [list(m) for m in self.members]})
+        save_json(
+            path, self.SCHEMA, self.VERSION, {"reference": self.video_id, "members": [list(m) for m in self.members]}
+        )
 
     @classmethod
-    def load(cls, path: str | Path) -> "ConsistencyResult":
+    def load(cls, path: str | Path) -> ConsistencyResult:
         from every9d.cache import load_json
 
         d = load_json(path, cls.SCHEMA, (cls.VERSION,))
@@ -200,11 +234,18 @@ def check_consistency(task: ConsistencyTask) -> ConsistencyResult:
     from every9d.features.surface import FeaturedSurface
 
     surfaces = {v: FeaturedSurface.load(p) for v, p in zip(task.members, task.surfaces)}
-    cons = check_cluster(task.video_id, surfaces, dict(zip(task.members, task.ref_from)),
-                         dict(zip(task.members, task.confidences)), task.config, task.align_config,
-                         reference_surface=FeaturedSurface.load(task.ref_surface))
-    result = ConsistencyResult(task.video_id, tuple((m.video_id, m.n_checks, m.n_inconsistent, m.flagged)
-                                                    for m in cons.members))
+    cons = check_cluster(
+        task.video_id,
+        surfaces,
+        dict(zip(task.members, task.ref_from)),
+        dict(zip(task.members, task.confidences)),
+        task.config,
+        task.align_config,
+        reference_surface=FeaturedSurface.load(task.ref_surface),
+    )
+    result = ConsistencyResult(
+        task.video_id, tuple((m.video_id, m.n_checks, m.n_inconsistent, m.flagged) for m in cons.members)
+    )
     result.save(path)
     return result
 

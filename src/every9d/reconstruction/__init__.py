@@ -1,15 +1,15 @@
 """Stage 1, per video: cameras, masked object point cloud, coarse surface (alpha shape).
 
-    reconstruct(seq, ReconstructionConfig()) -> ObjectReconstruction
-    build_surface(recon.object_points, SurfaceConfig()) -> SurfaceMesh
+reconstruct(seq, ReconstructionConfig()) -> ObjectReconstruction
+build_surface(recon.object_points, SurfaceConfig()) -> SurfaceMesh
 """
 
 from every9d.reconstruction.backends import (
+    BACKENDS,
     BackendResult,
     ReconstructionFailed,
     available_backends,
     get_backend,
-    BACKENDS,
 )
 from every9d.reconstruction.config import ColmapConfig, ReconstructionConfig, TextMaskConfig
 from every9d.reconstruction.run import reconstruct

@@ -12,8 +12,8 @@ own with `BACKENDS.add(name, "module:function", summary)`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -50,12 +50,20 @@ class BackendResult:
 BackendFn = Callable[..., BackendResult]
 
 BACKENDS = Registry("reconstruction backend", "ReconstructionConfig.backend")
-BACKENDS.add("dataset", "every9d.reconstruction.dataset_backend:dataset_backend",
-             "the dataset's own cameras and depth / point cloud")
-BACKENDS.add("colmap", "every9d.reconstruction.colmap_backend:colmap_backend",
-             "pycolmap SIFT + incremental mapping (the `sfm` extra)")
+BACKENDS.add(
+    "dataset",
+    "every9d.reconstruction.dataset_backend:dataset_backend",
+    "the dataset's own cameras and depth / point cloud",
+)
+BACKENDS.add(
+    "colmap",
+    "every9d.reconstruction.colmap_backend:colmap_backend",
+    "pycolmap SIFT + incremental mapping (the `sfm` extra)",
+)
 # Written against the packages' documented APIs, but neither package nor weights were ever available here.
-BACKENDS.add("vggsfm", "every9d.reconstruction.learned_backends:vggsfm_backend", "VGGSfM (local weights)", experimental=True)
+BACKENDS.add(
+    "vggsfm", "every9d.reconstruction.learned_backends:vggsfm_backend", "VGGSfM (local weights)", experimental=True
+)
 BACKENDS.add("vggt", "every9d.reconstruction.learned_backends:vggt_backend", "VGGT (local weights)", experimental=True)
 
 

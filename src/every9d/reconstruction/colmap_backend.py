@@ -37,7 +37,10 @@ def _shared_intrinsics(seq: Sequence) -> bool:
     if seq.cameras is None:
         return True  # one video, one camera
     K0 = seq.cameras[0].K
-    return all(np.allclose(c.K, K0) and (c.width, c.height) == (seq.cameras[0].width, seq.cameras[0].height) for c in seq.cameras)
+    return all(
+        np.allclose(c.K, K0) and (c.width, c.height) == (seq.cameras[0].width, seq.cameras[0].height)
+        for c in seq.cameras
+    )
 
 
 def run_colmap(seq: Sequence, cfg: ColmapConfig, seed: int = 0):
@@ -80,8 +83,13 @@ def _run_colmap(pycolmap, seq: Sequence, cfg: ColmapConfig, seed: int):
         extraction.sift.max_num_features = cfg.max_num_features
         mode = pycolmap.CameraMode.SINGLE if shared else pycolmap.CameraMode.PER_IMAGE
         pycolmap.extract_features(
-            db, img_dir, image_names=names, camera_mode=mode, reader_options=reader,
-            extraction_options=extraction, device=pycolmap.Device.cpu,
+            db,
+            img_dir,
+            image_names=names,
+            camera_mode=mode,
+            reader_options=reader,
+            extraction_options=extraction,
+            device=pycolmap.Device.cpu,
         )
 
         matching = pycolmap.FeatureMatchingOptions()
@@ -91,10 +99,14 @@ def _run_colmap(pycolmap, seq: Sequence, cfg: ColmapConfig, seed: int):
             pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
         else:
             pairs_file = tmp / "pairs.txt"
-            pairs_file.write_text("".join(f"{names[i]} {names[j]}\n" for i, j in pair_list(len(seq), cfg.overlap, cfg.loop_frames)))
+            pairs_file.write_text(
+                "".join(f"{names[i]} {names[j]}\n" for i, j in pair_list(len(seq), cfg.overlap, cfg.loop_frames))
+            )
             pairing = pycolmap.ImportedPairingOptions()
             pairing.match_list_path = str(pairs_file)
-            pycolmap.match_image_pairs(db, matching_options=matching, pairing_options=pairing, device=pycolmap.Device.cpu)
+            pycolmap.match_image_pairs(
+                db, matching_options=matching, pairing_options=pairing, device=pycolmap.Device.cpu
+            )
 
         opts = pycolmap.IncrementalPipelineOptions()
         opts.num_threads = cfg.num_threads
@@ -125,7 +137,9 @@ def convert(rec, names: list[str]) -> tuple[np.ndarray, list[Camera], np.ndarray
         cfw = image.cam_from_world()
         cam = rec.cameras[image.camera_id]
         K = np.asarray(cam.calibration_matrix(), dtype=np.float64)
-        camera = Camera.from_Rt(K, np.asarray(cfw.rotation.matrix()), np.asarray(cfw.translation), cam.width, cam.height)
+        camera = Camera.from_Rt(
+            K, np.asarray(cfw.rotation.matrix()), np.asarray(cfw.translation), cam.width, cam.height
+        )
         uv, xyz = [], []
         for p2 in image.points2D:
             if p2.has_point3D():
@@ -173,8 +187,15 @@ def densify(
         stats["depth_scale"] = scale
         stats["densified_from"] = "sequence depth"
         for p, cam in zip(positions, cameras):
-            q, c = unproject_depth(seq.depth(int(p)), cam, config.depth_stride, masks[int(p)], config.mask_threshold,
-                                   image=seq.image(int(p)), scale=scale)
+            q, c = unproject_depth(
+                seq.depth(int(p)),
+                cam,
+                config.depth_stride,
+                masks[int(p)],
+                config.mask_threshold,
+                image=seq.image(int(p)),
+                scale=scale,
+            )
             pts.append(q)
             cols.append(c)
     elif config.mono_depth:
@@ -187,7 +208,9 @@ def densify(
             if len(uv) < 10:
                 continue
             image = seq.image(int(p))
-            depth = align_depth(model.predict(image), uv, cam.cam_from_world.apply(xyz)[:, 2], kind=model.kind, seed=config.seed)
+            depth = align_depth(
+                model.predict(image), uv, cam.cam_from_world.apply(xyz)[:, 2], kind=model.kind, seed=config.seed
+            )
             q, c = unproject_depth(depth, cam, config.depth_stride, masks[int(p)], config.mask_threshold, image=image)
             pts.append(q)
             cols.append(c)
@@ -219,4 +242,6 @@ def colmap_backend(seq: Sequence, masks: list[np.ndarray], config: Reconstructio
         stats["densified_points"] = int(len(dense))
         cand = np.concatenate([xyz, dense])
         cand_col = np.concatenate([col, dense_col])
-    return BackendResult(positions=positions, cameras=cameras, points=xyz, candidates=cand, candidate_colors=cand_col, stats=stats)
+    return BackendResult(
+        positions=positions, cameras=cameras, points=xyz, candidates=cand, candidate_colors=cand_col, stats=stats
+    )

@@ -122,9 +122,13 @@ class ReconstructionConfig:
 
         BACKENDS.entry(self.backend)  # an unknown backend fails here, naming the known ones
         if not 0.0 < self.mask_fraction <= 1.0:
-            raise InputError(f"ReconstructionConfig.mask_fraction: expected a value in (0, 1], got {self.mask_fraction}")
+            raise InputError(
+                f"ReconstructionConfig.mask_fraction: expected a value in (0, 1], got {self.mask_fraction}"
+            )
         if not 0.0 <= self.mask_threshold < 1.0:
-            raise InputError(f"ReconstructionConfig.mask_threshold: expected a value in [0, 1), got {self.mask_threshold}")
+            raise InputError(
+                f"ReconstructionConfig.mask_threshold: expected a value in [0, 1), got {self.mask_threshold}"
+            )
         if self.n_frames is not None and self.n_frames < 2:
             raise InputError(f"ReconstructionConfig.n_frames: need at least 2 frames, got {self.n_frames}")
         if self.depth_stride < 1:
@@ -134,4 +138,6 @@ class ReconstructionConfig:
         if self.max_points < 4:
             raise InputError(f"ReconstructionConfig.max_points: expected >= 4, got {self.max_points}")
         if self.voxel_size is not None and self.voxel_size <= 0:
-            raise InputError(f"ReconstructionConfig.voxel_size: expected a positive size or None, got {self.voxel_size}")
+            raise InputError(
+                f"ReconstructionConfig.voxel_size: expected a positive size or None, got {self.voxel_size}"
+            )

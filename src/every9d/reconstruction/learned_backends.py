@@ -92,8 +92,12 @@ def vggt_backend(seq: Sequence, masks: list[np.ndarray], config: ReconstructionC
         cols.append(c)
     cand = np.concatenate(pts)
     return BackendResult(
-        positions=np.arange(len(seq)), cameras=cams, points=cand, candidates=cand,
-        candidate_colors=np.concatenate(cols), stats={"model": config.learned_model or VGGT_DEFAULT},
+        positions=np.arange(len(seq)),
+        cameras=cams,
+        points=cand,
+        candidates=cand,
+        candidate_colors=np.concatenate(cols),
+        stats={"model": config.learned_model or VGGT_DEFAULT},
     )
 
 
@@ -124,8 +128,13 @@ def vggsfm_backend(seq: Sequence, masks: list[np.ndarray], config: Reconstructio
         loader = DemoLoader(SCENE_DIR=str(scene), img_size=cfg.img_size, normalize_cam=False, load_gt=False)
         batch, paths = loader.get_data(sequence_name=None, return_path=True)
         out = runner.run(
-            batch["image"], masks=batch.get("masks"), original_images=batch["original_images"],
-            image_paths=paths, crop_params=batch["crop_params"], seq_name="every9d", output_dir=str(scene / "out"),
+            batch["image"],
+            masks=batch.get("masks"),
+            original_images=batch["original_images"],
+            image_paths=paths,
+            crop_params=batch["crop_params"],
+            seq_name="every9d",
+            output_dir=str(scene / "out"),
         )
         rec = out["reconstruction"]
         names = [Path(p).name for p in paths]
@@ -137,4 +146,6 @@ def vggsfm_backend(seq: Sequence, masks: list[np.ndarray], config: Reconstructio
         dense, dcol, dstats = densify(seq, positions, cams, masks, observations, config)
         stats.update(dstats)
         cand, cand_col = np.concatenate([xyz, dense]), np.concatenate([col, dcol])
-    return BackendResult(positions=positions, cameras=cams, points=xyz, candidates=cand, candidate_colors=cand_col, stats=stats)
+    return BackendResult(
+        positions=positions, cameras=cams, points=xyz, candidates=cand, candidate_colors=cand_col, stats=stats
+    )

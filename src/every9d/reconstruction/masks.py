@@ -35,7 +35,9 @@ def dataset_masks(seq: Sequence) -> list[np.ndarray]:
         if m.ndim == 3:
             m = m[..., 0]
         if m.ndim != 2:
-            raise InputError(f"sequence {seq.video_id}: mask of frame {seq.image_id(i)} has shape {m.shape}, expected (H, W)")
+            raise InputError(
+                f"sequence {seq.video_id}: mask of frame {seq.image_id(i)} has shape {m.shape}, expected (H, W)"
+            )
         if m.max(initial=0) > 1.0 + 1e-6:  # 8-bit masks
             m = m / 255.0
         out.append(m)
@@ -61,7 +63,9 @@ def load_pretrained(cls: Any, name_or_path: str, what: str, **kwargs):
 
     key = {"class": f"{cls.__module__}.{cls.__qualname__}", "name": str(name_or_path), "kwargs": kwargs}
     try:
-        return shared_model("transformers", key, lambda: cls.from_pretrained(name_or_path, local_files_only=True, **kwargs))
+        return shared_model(
+            "transformers", key, lambda: cls.from_pretrained(name_or_path, local_files_only=True, **kwargs)
+        )
     except (OSError, ValueError) as exc:
         raise MissingDependencyError(
             f"{what}: weights '{name_or_path}' are not available locally (give a local folder or put them in "
@@ -100,7 +104,7 @@ class TextSegmenter:
         self.config = self.config or TextMaskConfig()
 
     @classmethod
-    def from_pretrained(cls, config: TextMaskConfig, device: str = "cpu") -> "TextSegmenter":
+    def from_pretrained(cls, config: TextMaskConfig, device: str = "cpu") -> TextSegmenter:
         tr = require("transformers", "neural", "text-prompted segmentation")
         det = load_pretrained(tr.GroundingDinoForObjectDetection, config.detector, "Grounding DINO")
         det_proc = load_pretrained(tr.AutoProcessor, config.detector, "Grounding DINO processor")
@@ -215,8 +219,13 @@ class TextSegmenter:
         H, W = _video_size(images)
         dtype = next(model.parameters()).dtype
         session = tr.Sam2VideoInferenceSession(
-            video=inputs.frames(images).to(dtype), video_height=H, video_width=W, inference_device=self.device,
-            inference_state_device=self.device, video_storage_device="cpu", dtype=dtype,
+            video=inputs.frames(images).to(dtype),
+            video_height=H,
+            video_width=W,
+            inference_device=self.device,
+            inference_state_device=self.device,
+            video_storage_device="cpu",
+            dtype=dtype,
         )
         out: list[np.ndarray | None] = [None] * len(images)
 
@@ -283,7 +292,7 @@ class Sam2VideoInputs:
     do_normalize: bool = True
 
     @classmethod
-    def from_pretrained(cls, name_or_path: str) -> "Sam2VideoInputs":
+    def from_pretrained(cls, name_or_path: str) -> Sam2VideoInputs:
         """Settings of the processor saved at `name_or_path` (video_preprocessor_config.json, or the
         processor_config.json / preprocessor_config.json fallbacks transformers resolves)."""
         # The video processor class only reads its configuration here; running it needs torchvision.

@@ -110,7 +110,7 @@ class MonoDepth:
     device: str = "cpu"
 
     @classmethod
-    def from_pretrained(cls, name_or_path: str, device: str = "cpu", kind: str | None = None) -> "MonoDepth":
+    def from_pretrained(cls, name_or_path: str, device: str = "cpu", kind: str | None = None) -> MonoDepth:
         from every9d.reconstruction.masks import load_pretrained
 
         tr = require("transformers", "neural", "monocular depth")

@@ -66,7 +66,7 @@ def circumradii(tets: np.ndarray) -> np.ndarray:
     u, v, w = tets[:, 1] - a, tets[:, 2] - a, tets[:, 3] - a
     vw, wu, uv = np.cross(v, w), np.cross(w, u), np.cross(u, v)
     det = np.einsum("ij,ij->i", u, vw)
-    num = (np.sum(u * u, 1)[:, None] * vw + np.sum(v * v, 1)[:, None] * wu + np.sum(w * w, 1)[:, None] * uv)
+    num = np.sum(u * u, 1)[:, None] * vw + np.sum(v * v, 1)[:, None] * wu + np.sum(w * w, 1)[:, None] * uv
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.linalg.norm(num, axis=1) / np.abs(2.0 * det)
     scale = np.maximum(np.linalg.norm(u, axis=1), 1e-300) ** 3
@@ -100,7 +100,9 @@ def _fill_cavities(solid: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
     return ~exterior
 
 
-def alpha_shape(points: np.ndarray, alpha: float, fill_cavities: bool = True, delaunay=None) -> tuple[np.ndarray, np.ndarray]:
+def alpha_shape(
+    points: np.ndarray, alpha: float, fill_cavities: bool = True, delaunay=None
+) -> tuple[np.ndarray, np.ndarray]:
     """Boundary triangles of the alpha complex of (N, 3) points.
 
     Returns (vertices (V, 3), faces (F, 3) int64) with outward (counter-clockwise from outside)
@@ -249,4 +251,6 @@ def build_surface(object_points: np.ndarray, config: SurfaceConfig | None = None
         trimesh.repair.fix_winding(mesh)
     mesh = _outward(mesh)
     meta["watertight"] = bool(mesh.is_watertight)
-    return SurfaceMesh(vertices=np.asarray(mesh.vertices, dtype=np.float64), faces=np.asarray(mesh.faces, dtype=np.int64), meta=meta)
+    return SurfaceMesh(
+        vertices=np.asarray(mesh.vertices, dtype=np.float64), faces=np.asarray(mesh.faces, dtype=np.int64), meta=meta
+    )

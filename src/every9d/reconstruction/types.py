@@ -56,19 +56,25 @@ class ObjectReconstruction:
 
     def save(self, path: str | Path) -> None:
         cams = self.cameras
-        save_arrays(path, self.SCHEMA, self.VERSION, {
-            "frame_numbers": self.frame_numbers,
-            "K": np.stack([c.K for c in cams]) if cams else np.zeros((0, 3, 3)),
-            "R": np.stack([c.R for c in cams]) if cams else np.zeros((0, 3, 3)),
-            "t": np.stack([c.t for c in cams]) if cams else np.zeros((0, 3)),
-            "size": np.array([[c.width, c.height] for c in cams], dtype=np.int64).reshape(-1, 2),
-            "points": self.points,
-            "object_points": self.object_points,
-            "object_colors": self.object_colors if self.object_colors is not None else np.zeros((0, 3), np.uint8),
-        }, {"video_id": self.video_id, "backend": self.backend, "stats": self.stats})
+        save_arrays(
+            path,
+            self.SCHEMA,
+            self.VERSION,
+            {
+                "frame_numbers": self.frame_numbers,
+                "K": np.stack([c.K for c in cams]) if cams else np.zeros((0, 3, 3)),
+                "R": np.stack([c.R for c in cams]) if cams else np.zeros((0, 3, 3)),
+                "t": np.stack([c.t for c in cams]) if cams else np.zeros((0, 3)),
+                "size": np.array([[c.width, c.height] for c in cams], dtype=np.int64).reshape(-1, 2),
+                "points": self.points,
+                "object_points": self.object_points,
+                "object_colors": self.object_colors if self.object_colors is not None else np.zeros((0, 3), np.uint8),
+            },
+            {"video_id": self.video_id, "backend": self.backend, "stats": self.stats},
+        )
 
     @classmethod
-    def load(cls, path: str | Path) -> "ObjectReconstruction":
+    def load(cls, path: str | Path) -> ObjectReconstruction:
         d, meta = load_arrays(path, cls.SCHEMA, (cls.VERSION,))
         colors = d["object_colors"]
         return cls(
@@ -91,7 +97,10 @@ class ObjectReconstruction:
 
 def _cameras(d: dict, video_id: str) -> list[Camera]:
     world = world_frame(video_id)
-    return [Camera.from_Rt(K, R, t, int(w), int(h), world=world) for K, R, t, (w, h) in zip(d["K"], d["R"], d["t"], d["size"])]
+    return [
+        Camera.from_Rt(K, R, t, int(w), int(h), world=world)
+        for K, R, t, (w, h) in zip(d["K"], d["R"], d["t"], d["size"])
+    ]
 
 
 @dataclass

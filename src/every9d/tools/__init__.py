@@ -25,5 +25,15 @@ from every9d.tools.views import (
     view_info,
 )
 
-__all__ = ["VIEWS", "ViewInfo", "compose_gallery", "default_videos", "gallery", "render_canonical_views", "showcase_videos",
-           "video_views", "video_views_info", "view_info"]
+__all__ = [
+    "VIEWS",
+    "ViewInfo",
+    "compose_gallery",
+    "default_videos",
+    "gallery",
+    "render_canonical_views",
+    "showcase_videos",
+    "video_views",
+    "video_views_info",
+    "view_info",
+]

@@ -38,9 +38,9 @@ import io
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -287,7 +287,7 @@ def _wxyz(R: np.ndarray) -> np.ndarray:
 class _ClientUI:
     """The panels, scene and keys of one browser tab (viser client)."""
 
-    def __init__(self, app: "AnnotateApp", client):
+    def __init__(self, app: AnnotateApp, client):
         self.app, self.client = app, client
         self.holder = f"annotate-{app.instance}-{client.client_id}"
         self.lock = threading.RLock()

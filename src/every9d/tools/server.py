@@ -26,11 +26,12 @@ import hmac
 import ipaddress
 import socket
 import threading
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from http.cookies import SimpleCookie
 from pathlib import Path
-from typing import Callable, Mapping, TypeVar
+from typing import TypeVar
 from urllib.parse import parse_qs, urlsplit
 
 from every9d.errors import InputError

@@ -69,12 +69,18 @@ def _check_inputs(points, colors, world_from_obj, extent, size):
             raise InputError(f"render_canonical_views: colors must be (N, 3) like points {P.shape}, got {C.shape}")
         C = np.clip(C, 0, 255).astype(np.float64)
     if not isinstance(world_from_obj, Similarity):
-        raise InputError(f"render_canonical_views: world_from_obj must be a Similarity, got {type(world_from_obj).__name__}")
+        raise InputError(
+            f"render_canonical_views: world_from_obj must be a Similarity, got {type(world_from_obj).__name__}"
+        )
     if abs(world_from_obj.scale - 1.0) > 1e-6:
-        raise InputError(f"render_canonical_views: world_from_obj must be rigid (scale 1), got scale {world_from_obj.scale:.6g}")
+        raise InputError(
+            f"render_canonical_views: world_from_obj must be rigid (scale 1), got scale {world_from_obj.scale:.6g}"
+        )
     e = np.asarray(extent, dtype=np.float64).reshape(-1)
     if e.shape != (3,) or not np.all(np.isfinite(e)) or np.any(e <= 0):
-        raise InputError(f"render_canonical_views: extent must be 3 positive numbers, got {np.asarray(extent).tolist()}")
+        raise InputError(
+            f"render_canonical_views: extent must be 3 positive numbers, got {np.asarray(extent).tolist()}"
+        )
     if int(size) < 32:
         raise InputError(f"render_canonical_views: size must be at least 32 pixels, got {size}")
     return P, C, e, int(size)
@@ -143,8 +149,9 @@ def _disk(r: int) -> tuple[np.ndarray, np.ndarray]:
     return dy[keep], dx[keep]
 
 
-def _render_panel(obj: np.ndarray, C: np.ndarray | None, e: np.ndarray, M: np.ndarray, name: str, size: int, half: float,
-                  radius: int) -> np.ndarray:
+def _render_panel(
+    obj: np.ndarray, C: np.ndarray | None, e: np.ndarray, M: np.ndarray, name: str, size: int, half: float, radius: int
+) -> np.ndarray:
     """One (size, size, 3) uint8 view; M rows = u, v, d (see VIEWS); `half` = object units from the
     panel centre to its edge; points are disks of `radius` pixels."""
     from PIL import Image, ImageDraw
@@ -189,7 +196,9 @@ def _render_panel(obj: np.ndarray, C: np.ndarray | None, e: np.ndarray, M: np.nd
             if j != i:
                 draw.line([tuple(corners[i]), tuple(corners[j])], fill=BOX_COLOR, width=1)
     _draw_axes(draw, to_px, e, size)
-    draw.text((5, 3), name, fill=(255, 255, 255), font=_font(max(10, size // 14)), stroke_width=2, stroke_fill=(0, 0, 0))
+    draw.text(
+        (5, 3), name, fill=(255, 255, 255), font=_font(max(10, size // 14)), stroke_width=2, stroke_fill=(0, 0, 0)
+    )
     return np.asarray(im, dtype=np.uint8).copy()
 
 
@@ -278,7 +287,9 @@ def view_info(ws, video_id: str, iteration: int | None = None) -> ViewInfo:
         a = ws.alignment(it, video_id)
         confidence = None if a is None or a.confidence is None else float(a.confidence)
     reference = (pose is not None and pose.kind == "reference") or (pose is None and ann is not None)
-    return ViewInfo(video_id, video.category, it, source, T, np.asarray(extent, np.float64), decision, reason, confidence, reference)
+    return ViewInfo(
+        video_id, video.category, it, source, T, np.asarray(extent, np.float64), decision, reason, confidence, reference
+    )
 
 
 def object_cloud(ws, video_id: str) -> tuple[np.ndarray, np.ndarray | None]:
@@ -340,7 +351,9 @@ def save_png(img: np.ndarray, path: str | Path) -> Path:
     return path
 
 
-def gallery(ws, video_ids: list[str], out_png: str | Path, columns: int = 1, iteration: int | None = None, size: int = 256) -> Path:
+def gallery(
+    ws, video_ids: list[str], out_png: str | Path, columns: int = 1, iteration: int | None = None, size: int = 256
+) -> Path:
     """Write one PNG with several videos' views, each captioned with its id, category, decision
     and confidence; returns its path."""
     items = []
@@ -366,7 +379,9 @@ def showcase_videos(ws, n: int = 12) -> list[str]:
             alignments[d.iteration] = ws.alignments(d.iteration)
         a = alignments[d.iteration].get(vid)
         conf = a.confidence if a is not None else None
-        by_cat.setdefault(categories[vid], []).append((pose.kind == "reference", -(conf if conf is not None else -1.0), vid))
+        by_cat.setdefault(categories[vid], []).append(
+            (pose.kind == "reference", -(conf if conf is not None else -1.0), vid)
+        )
     queues = [sorted(v) for _, v in sorted(by_cat.items())]
     out: list[str] = []
     depth = 0

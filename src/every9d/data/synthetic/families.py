@@ -31,12 +31,11 @@ colour schemes whose *layout* is fixed per category (car lights, shoe soles, mug
 from __future__ import annotations
 
 import colorsys
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Callable
 
 import numpy as np
 
-from every9d.errors import InputError
 from every9d.data.synthetic.shapes import (
     Decal,
     Material,
@@ -50,6 +49,7 @@ from every9d.data.synthetic.shapes import (
     rounded_rect,
     tube,
 )
+from every9d.errors import InputError
 
 BIG = 10.0  # decal bound meaning "unbounded" along an axis
 
@@ -124,11 +124,37 @@ def mug(rng) -> tuple[PartsBuilder, np.ndarray, dict]:
     body_c = _rand_color(rng)
     band_c = _contrast_color(body_c, rng)
     zb = _u(rng, 0.15, 0.6) * H
-    band = Decal((-BIG, -BIG, zb), (BIG, BIG, zb + _u(rng, 0.08, 0.2) * H), band_c, str(rng.choice(["plain", "stripes", "checker"])), body_c, scale=0.006)
+    band = Decal(
+        (-BIG, -BIG, zb),
+        (BIG, BIG, zb + _u(rng, 0.08, 0.2) * H),
+        band_c,
+        str(rng.choice(["plain", "stripes", "checker"])),
+        body_c,
+        scale=0.006,
+    )
     logo_z = _u(rng, 0.35, 0.65) * H
-    logo = Decal((0.5 * Rb, -0.5 * Rb, logo_z - 0.2 * H), (BIG, 0.5 * Rb, logo_z + 0.2 * H), _contrast_color(body_c, rng), str(rng.choice(["checker", "dots", "stripes"])), body_c, scale=0.008)
-    body = b.material(Material(body_c, str(rng.choice(["plain", "speckle", "noise"])), band_c, scale=0.015, contrast=0.25, seed=_seed(rng), decals=(band, logo)))
-    inner = b.material(Material(_hsv(0.1, _u(rng, 0, 0.2), _u(rng, 0.7, 0.95)), "noise", scale=0.01, contrast=0.25, seed=_seed(rng)))
+    logo = Decal(
+        (0.5 * Rb, -0.5 * Rb, logo_z - 0.2 * H),
+        (BIG, 0.5 * Rb, logo_z + 0.2 * H),
+        _contrast_color(body_c, rng),
+        str(rng.choice(["checker", "dots", "stripes"])),
+        body_c,
+        scale=0.008,
+    )
+    body = b.material(
+        Material(
+            body_c,
+            str(rng.choice(["plain", "speckle", "noise"])),
+            band_c,
+            scale=0.015,
+            contrast=0.25,
+            seed=_seed(rng),
+            decals=(band, logo),
+        )
+    )
+    inner = b.material(
+        Material(_hsv(0.1, _u(rng, 0, 0.2), _u(rng, 0.7, 0.95)), "noise", scale=0.01, contrast=0.25, seed=_seed(rng))
+    )
     b.add(lathe([(0, 0), (Rb, 0), (Rt, H)], sections=40), body)
     b.add(lathe([(Rt, H), (Rt - wall, H), (Rb - wall, wall), (0, wall)], sections=40), inner)
     # handle in the y-z plane at +y (BACK): a superellipse from round (C) to square (D)
@@ -140,7 +166,10 @@ def mug(rng) -> tuple[PartsBuilder, np.ndarray, dict]:
     y = Rb - wall / 2 + (Rt - Rb) * 0.5 + reach * np.sign(c) * np.abs(c) ** (2 / square)
     z = zc + half * np.sign(s) * np.abs(s) ** (2 / square)
     hr = _u(rng, 0.005, 0.008)
-    b.add(tube(np.stack([np.zeros_like(y), y, z], 1), hr, sections=10, scale_xy=(1.0, _u(rng, 0.6, 1.0))), b.material(Material(body_c, "plain", contrast=0.25, seed=_seed(rng))))
+    b.add(
+        tube(np.stack([np.zeros_like(y), y, z], 1), hr, sections=10, scale_xy=(1.0, _u(rng, 0.6, 1.0))),
+        b.material(Material(body_c, "plain", contrast=0.25, seed=_seed(rng))),
+    )
     return b, np.eye(3), {"height": H, "radius": Rb, "handle_reach": reach, "handle_squareness": square}
 
 
@@ -153,7 +182,15 @@ def chair(rng):
     back_style = str(rng.choice(["panel", "slats", "frame"]))
     arms = bool(rng.uniform() < 0.4)
     fab_c = _rand_color(rng)
-    fabric = Material(fab_c, str(rng.choice(["checker", "stripes", "dots", "speckle"])), _contrast_color(fab_c, rng), scale=_u(rng, 0.02, 0.05), axis=(1.0, 0.0, 0.0), contrast=0.25, seed=_seed(rng))
+    fabric = Material(
+        fab_c,
+        str(rng.choice(["checker", "stripes", "dots", "speckle"])),
+        _contrast_color(fab_c, rng),
+        scale=_u(rng, 0.02, 0.05),
+        axis=(1.0, 0.0, 0.0),
+        contrast=0.25,
+        seed=_seed(rng),
+    )
     seat = b.material(fabric)
     frame = b.material(_wood(rng, axis=(0.0, 0.0, 1.0)) if rng.uniform() < 0.6 else _metal(rng, (0.15, 0.6)))
     b.add(box((w, d, ts), (0, 0, hs - ts / 2)), seat)
@@ -165,7 +202,10 @@ def chair(rng):
     elif legs_style == "round":
         splay = _u(rng, 0.0, 0.05)
         for x, y in corners:
-            b.add(cylinder(lw / 2, (x + np.sign(x) * splay, y + np.sign(y) * splay, 0.0), (x, y, hs - ts), sections=12), frame)
+            b.add(
+                cylinder(lw / 2, (x + np.sign(x) * splay, y + np.sign(y) * splay, 0.0), (x, y, hs - ts), sections=12),
+                frame,
+            )
     elif legs_style == "pedestal":
         b.add(cylinder(lw * 0.8, (0, 0, 0.05), (0, 0, hs - ts), sections=16), frame)
         n_feet = int(rng.integers(4, 6))
@@ -203,7 +243,19 @@ def chair(rng):
             x = sx * (w / 2 - lw / 2)
             b.add(box((lw * 1.5, d * 0.9, lw), (x, 0.0, hs + ha)), frame)
             b.add(box((lw, lw, ha), (x, -d / 2 + d * 0.1, hs + ha / 2)), frame)
-    return b, np.eye(3), {"width": w, "depth": d, "seat_height": hs, "back_height": hb, "legs": legs_style, "back": back_style, "armrests": arms}
+    return (
+        b,
+        np.eye(3),
+        {
+            "width": w,
+            "depth": d,
+            "seat_height": hs,
+            "back_height": hb,
+            "legs": legs_style,
+            "back": back_style,
+            "armrests": arms,
+        },
+    )
 
 
 def car_automobile(rng):
@@ -223,7 +275,17 @@ def car_automobile(rng):
     head = b.material(Material((0.97, 0.97, 0.92), "plain", contrast=0.05, seed=_seed(rng)))
     tail = b.material(Material((0.85, 0.05, 0.05), "plain", contrast=0.1, seed=_seed(rng)))
     trim = b.material(Material((0.12, 0.12, 0.13), "noise", scale=0.1, contrast=0.3, seed=_seed(rng)))
-    plate = b.material(Material((0.95, 0.95, 0.9), "stripes", (0.1, 0.1, 0.1), scale=0.04, axis=(1.0, 0.0, 0.0), contrast=0.05, seed=_seed(rng)))
+    plate = b.material(
+        Material(
+            (0.95, 0.95, 0.9),
+            "stripes",
+            (0.1, 0.1, 0.1),
+            scale=0.04,
+            axis=(1.0, 0.0, 0.0),
+            contrast=0.05,
+            seed=_seed(rng),
+        )
+    )
     z0 = clear + r_wheel * 0.3
     b.add(box((W, L, hbody), (0, 0, z0 + hbody / 2)), paint)
     # cabin: a trapezoid in (y, z) extruded along x; front (windscreen) toward -y
@@ -237,7 +299,12 @@ def car_automobile(rng):
     Wc = W * _u(rng, 0.84, 0.94)
     cab = [(y0, zc), (y1, zc), (y1 - rake_r, zc + hcab), (y0 + rake_f, zc + hcab)]
     b.add(prism(cab, Wc, axis="x"), glass)
-    roof = [(y0 + rake_f - 0.03, zc + hcab - 0.02), (y1 - rake_r + 0.03, zc + hcab - 0.02), (y1 - rake_r, zc + hcab + 0.04), (y0 + rake_f, zc + hcab + 0.04)]
+    roof = [
+        (y0 + rake_f - 0.03, zc + hcab - 0.02),
+        (y1 - rake_r + 0.03, zc + hcab - 0.02),
+        (y1 - rake_r, zc + hcab + 0.04),
+        (y0 + rake_f, zc + hcab + 0.04),
+    ]
     b.add(prism(roof, Wc * 1.02, axis="x"), paint)
     # pillars between windows (B pillar) in body colour
     b.add(box((Wc * 1.01, 0.08, hcab * 0.95), (0, (y0 + y1) / 2 + 0.1, zc + hcab * 0.48)), paint)
@@ -248,7 +315,15 @@ def car_automobile(rng):
         for sy in (-1, 1):
             x_out = sx * (W / 2 + 0.01)
             b.add(cylinder(r_wheel, (x_out - sx * tw, sy * wy, r_wheel), (x_out, sy * wy, r_wheel), sections=20), tyre)
-            b.add(cylinder(r_wheel * 0.55, (x_out - sx * 0.02, sy * wy, r_wheel), (x_out + sx * 0.01, sy * wy, r_wheel), sections=16), hub)
+            b.add(
+                cylinder(
+                    r_wheel * 0.55,
+                    (x_out - sx * 0.02, sy * wy, r_wheel),
+                    (x_out + sx * 0.01, sy * wy, r_wheel),
+                    sections=16,
+                ),
+                hub,
+            )
     zl = z0 + hbody * _u(rng, 0.65, 0.8)
     lw, lh = W * _u(rng, 0.14, 0.22), hbody * _u(rng, 0.12, 0.22)
     for sx in (-1, 1):
@@ -270,18 +345,64 @@ def shoe(rng):
     ha = _u(rng, *h_ankle)
     upper_c = _rand_color(rng, s=(0.0, 0.8), v=(0.3, 0.95))
     sole_v = _u(rng, 0.05, 0.3)
-    sole = b.material(Material((sole_v, sole_v, sole_v * 0.95), "stripes", (sole_v * 0.5,) * 3, scale=0.006, axis=(0.0, 1.0, 0.0), contrast=0.25, seed=_seed(rng)))
+    sole = b.material(
+        Material(
+            (sole_v, sole_v, sole_v * 0.95),
+            "stripes",
+            (sole_v * 0.5,) * 3,
+            scale=0.006,
+            axis=(0.0, 1.0, 0.0),
+            contrast=0.25,
+            seed=_seed(rng),
+        )
+    )
     # footprint: wider at the ball of the foot (front, -y), narrower heel (+y)
     t = np.linspace(0, 2 * np.pi, 28, endpoint=False)
     x = W / 2 * np.cos(t) * (1.0 - 0.18 * (np.sin(t) > 0) * np.sin(t))
     y = L / 2 * np.sin(t)
     b.add(prism(np.stack([x, y], 1), ts, axis="z", offset=ts / 2), sole)
     lace_c = (0.95, 0.95, 0.95) if rng.uniform() < 0.7 else _contrast_color(upper_c, rng)
-    laces = Decal((-0.018, -0.3 * L, ts + 0.02), (0.018, 0.08 * L, BIG), lace_c, "stripes", tuple(0.6 * c for c in upper_c), scale=0.012, axis=(0.0, 1.0, 0.0))
-    opening = Decal((-0.3 * W, 0.12 * L, ts + ha * 0.85), (0.3 * W, 0.45 * L, BIG), (0.05, 0.04, 0.04), "noise", scale=0.01)
-    side = Decal((0.36 * W, -0.1 * L, ts + 0.015), (BIG, 0.25 * L, ts + 0.04), _contrast_color(upper_c, rng), "stripes", upper_c, scale=0.02, axis=(0.0, 1.0, 1.0))
-    side2 = Decal((-BIG, -0.1 * L, ts + 0.015), (-0.36 * W, 0.25 * L, ts + 0.04), side.color, "stripes", upper_c, scale=0.02, axis=(0.0, 1.0, 1.0))
-    upper = b.material(Material(upper_c, str(rng.choice(["noise", "checker", "speckle"])), tuple(0.8 * c for c in upper_c), scale=0.008, contrast=0.25, seed=_seed(rng), decals=(laces, opening, side, side2)))
+    laces = Decal(
+        (-0.018, -0.3 * L, ts + 0.02),
+        (0.018, 0.08 * L, BIG),
+        lace_c,
+        "stripes",
+        tuple(0.6 * c for c in upper_c),
+        scale=0.012,
+        axis=(0.0, 1.0, 0.0),
+    )
+    opening = Decal(
+        (-0.3 * W, 0.12 * L, ts + ha * 0.85), (0.3 * W, 0.45 * L, BIG), (0.05, 0.04, 0.04), "noise", scale=0.01
+    )
+    side = Decal(
+        (0.36 * W, -0.1 * L, ts + 0.015),
+        (BIG, 0.25 * L, ts + 0.04),
+        _contrast_color(upper_c, rng),
+        "stripes",
+        upper_c,
+        scale=0.02,
+        axis=(0.0, 1.0, 1.0),
+    )
+    side2 = Decal(
+        (-BIG, -0.1 * L, ts + 0.015),
+        (-0.36 * W, 0.25 * L, ts + 0.04),
+        side.color,
+        "stripes",
+        upper_c,
+        scale=0.02,
+        axis=(0.0, 1.0, 1.0),
+    )
+    upper = b.material(
+        Material(
+            upper_c,
+            str(rng.choice(["noise", "checker", "speckle"])),
+            tuple(0.8 * c for c in upper_c),
+            scale=0.008,
+            contrast=0.25,
+            seed=_seed(rng),
+            decals=(laces, opening, side, side2),
+        )
+    )
 
     def dome(radii, center):
         m = ellipsoid(radii, center, subdivisions=3)
@@ -302,8 +423,15 @@ def laptop_computer(rng):
     alpha = np.radians(_u(rng, 95.0, 130.0))
     shell_c = _hsv(rng.uniform(), _u(rng, 0.0, 0.3), _u(rng, 0.15, 0.85))
     key_c = tuple(0.25 * c for c in shell_c) if shell_c[0] > 0.4 else (0.05, 0.05, 0.05)
-    keyboard = Decal((-0.42 * W, -0.1 * D, tb - 0.001), (0.42 * W, 0.42 * D, BIG), key_c, "grid", shell_c, scale=W / 16.5)
-    pad = Decal((-0.13 * W, -0.46 * D, tb - 0.001), (0.13 * W, -0.16 * D, BIG), tuple(min(1, 1.15 * c + 0.05) for c in shell_c), "plain")
+    keyboard = Decal(
+        (-0.42 * W, -0.1 * D, tb - 0.001), (0.42 * W, 0.42 * D, BIG), key_c, "grid", shell_c, scale=W / 16.5
+    )
+    pad = Decal(
+        (-0.13 * W, -0.46 * D, tb - 0.001),
+        (0.13 * W, -0.16 * D, BIG),
+        tuple(min(1, 1.15 * c + 0.05) for c in shell_c),
+        "plain",
+    )
     shell = b.material(Material(shell_c, "noise", scale=0.05, contrast=0.15, seed=_seed(rng), decals=(keyboard, pad)))
     b.add(box((W, D, tb), (0, 0, tb / 2)), shell)
     hinge = np.array([0.0, D / 2, tb])
@@ -313,7 +441,17 @@ def laptop_computer(rng):
     lid = b.material(Material(shell_c, "noise", scale=0.05, contrast=0.15, seed=_seed(rng)))
     b.add(box((W, D, tl), hinge + dirv * D / 2 - n * tl / 2, R), lid)
     wall_c = _rand_color(rng, v=(0.3, 0.8))
-    screen = b.material(Material(wall_c, str(rng.choice(["noise", "stripes", "checker"])), tuple(0.3 * c for c in wall_c), scale=0.03, axis=(1.0, 0.0, 1.0), contrast=0.3, seed=_seed(rng)))
+    screen = b.material(
+        Material(
+            wall_c,
+            str(rng.choice(["noise", "stripes", "checker"])),
+            tuple(0.3 * c for c in wall_c),
+            scale=0.03,
+            axis=(1.0, 0.0, 1.0),
+            contrast=0.3,
+            seed=_seed(rng),
+        )
+    )
     b.add(box((W * 0.9, D * 0.86, 0.001), hinge + dirv * D * 0.52 + n * 0.0004, R), screen)
     return b, np.eye(3), {"width": W, "depth": D, "open_angle_deg": float(np.degrees(alpha))}
 
@@ -323,12 +461,45 @@ def book(rng):
     w, t, h = _u(rng, 0.13, 0.21), _u(rng, 0.012, 0.06), _u(rng, 0.18, 0.28)
     tc = _u(rng, 0.0015, 0.003)
     cover_c = _rand_color(rng)
-    title = Decal((-w / 2 + 0.015, -BIG, 0.55 * h), (w / 2 - 0.01, -t / 2 + tc * 1.01, 0.8 * h), _contrast_color(cover_c, rng), str(rng.choice(["plain", "checker", "stripes"])), cover_c, scale=0.012)
-    art = Decal((-w / 2 + 0.03, -BIG, 0.15 * h), (w / 2 - 0.02, -t / 2 + tc * 1.01, 0.48 * h), _rand_color(rng), "noise", scale=0.02)
-    barcode = Decal((0.1 * w, t / 2 - tc * 1.01, -BIG), (0.4 * w, BIG, 0.12 * h), (0.95, 0.95, 0.95), "stripes", (0.05, 0.05, 0.05), scale=0.003, axis=(1.0, 0.0, 0.0))
+    title = Decal(
+        (-w / 2 + 0.015, -BIG, 0.55 * h),
+        (w / 2 - 0.01, -t / 2 + tc * 1.01, 0.8 * h),
+        _contrast_color(cover_c, rng),
+        str(rng.choice(["plain", "checker", "stripes"])),
+        cover_c,
+        scale=0.012,
+    )
+    art = Decal(
+        (-w / 2 + 0.03, -BIG, 0.15 * h),
+        (w / 2 - 0.02, -t / 2 + tc * 1.01, 0.48 * h),
+        _rand_color(rng),
+        "noise",
+        scale=0.02,
+    )
+    barcode = Decal(
+        (0.1 * w, t / 2 - tc * 1.01, -BIG),
+        (0.4 * w, BIG, 0.12 * h),
+        (0.95, 0.95, 0.95),
+        "stripes",
+        (0.05, 0.05, 0.05),
+        scale=0.003,
+        axis=(1.0, 0.0, 0.0),
+    )
     spine_band = Decal((-BIG, -BIG, 0.75 * h), (-w / 2 + tc * 1.01, BIG, 0.85 * h), title.color, "plain")
-    cover = b.material(Material(cover_c, "noise", scale=0.03, contrast=0.25, seed=_seed(rng), decals=(title, art, barcode, spine_band)))
-    pages = b.material(Material(_hsv(0.12, _u(rng, 0.05, 0.2), _u(rng, 0.85, 0.97)), "stripes", (0.75, 0.73, 0.68), scale=0.0025, axis=(0.0, 1.0, 0.0), contrast=0.15, seed=_seed(rng)))
+    cover = b.material(
+        Material(cover_c, "noise", scale=0.03, contrast=0.25, seed=_seed(rng), decals=(title, art, barcode, spine_band))
+    )
+    pages = b.material(
+        Material(
+            _hsv(0.12, _u(rng, 0.05, 0.2), _u(rng, 0.85, 0.97)),
+            "stripes",
+            (0.75, 0.73, 0.68),
+            scale=0.0025,
+            axis=(0.0, 1.0, 0.0),
+            contrast=0.15,
+            seed=_seed(rng),
+        )
+    )
     # covers in builder coordinates with the box from (-w/2, -t/2, 0) to (w/2, t/2, h)
     b.add(box((w, tc, h), (0, -t / 2 + tc / 2, h / 2)), cover)  # front cover (-y)
     b.add(box((w, tc, h), (0, t / 2 - tc / 2, h / 2)), cover)  # back cover (+y)
@@ -352,7 +523,9 @@ def banana(rng):
     r = r0 * np.maximum(np.sin(np.pi * np.clip(s, 0.03, 0.97)) ** 0.45, 0.25)
     ripe = _u(rng, 0.0, 1.0)
     peel_c = _hsv(_u(rng, 0.12, 0.17) - 0.03 * ripe, _u(rng, 0.7, 0.9), _u(rng, 0.75, 0.92))
-    peel = b.material(Material(peel_c, "speckle", (0.35, 0.22, 0.08), scale=_u(rng, 0.008, 0.02), contrast=0.2, seed=_seed(rng)))
+    peel = b.material(
+        Material(peel_c, "speckle", (0.35, 0.22, 0.08), scale=_u(rng, 0.008, 0.02), contrast=0.2, seed=_seed(rng))
+    )
     b.add(tube(P, r, sections=7, scale_xy=(1.0, _u(rng, 0.85, 1.0))), peel)
     stem_c = b.material(Material((0.45, 0.42, 0.2), "noise", scale=0.005, contrast=0.3, seed=_seed(rng)))
     tdir = np.array([0.0, np.sin(phim), np.cos(phim)])  # tangent at the top end (+z)
@@ -375,7 +548,17 @@ def knife(rng):
     tip_shape = _u(rng, 2.0, 5.0)
     edge = [(y_sp - hb + hb * uu**tip_shape, Lb * uu) for uu in u[::-1]]  # from tip down to the bolster
     poly = [(y_sp, 0.0), (y_sp, Lb * 0.985)] + edge[:-1] + [(y_sp - hb, 0.0)]
-    steel = b.material(Material((0.78, 0.79, 0.8), "stripes", (0.68, 0.69, 0.71), scale=0.004, axis=(0.0, 0.0, 1.0), contrast=0.12, seed=_seed(rng)))
+    steel = b.material(
+        Material(
+            (0.78, 0.79, 0.8),
+            "stripes",
+            (0.68, 0.69, 0.71),
+            scale=0.004,
+            axis=(0.0, 0.0, 1.0),
+            contrast=0.12,
+            seed=_seed(rng),
+        )
+    )
     b.add(prism(poly, tb, axis="x"), steel)
     if rng.uniform() < 0.5:
         hm = _wood(rng, axis=(0.0, 0.0, 1.0), scale=0.004)
@@ -397,9 +580,28 @@ def suitcase(rng):
     rw = _u(rng, 0.022, 0.04)
     z0 = rw * 1.6
     body_c = _rand_color(rng, s=(0.0, 0.9))
-    zipper = Decal((-BIG, -0.006, -BIG), (BIG, 0.006, BIG), (0.08, 0.08, 0.08), "stripes", (0.5, 0.5, 0.5), scale=0.004, axis=(0.0, 0.0, 1.0))
+    zipper = Decal(
+        (-BIG, -0.006, -BIG),
+        (BIG, 0.006, BIG),
+        (0.08, 0.08, 0.08),
+        "stripes",
+        (0.5, 0.5, 0.5),
+        scale=0.004,
+        axis=(0.0, 0.0, 1.0),
+    )
     hard = bool(rng.uniform() < 0.6)
-    body = b.material(Material(body_c, "stripes" if hard else "checker", tuple(0.75 * c for c in body_c), scale=_u(rng, 0.03, 0.07), axis=(1.0, 0.0, 0.0), contrast=0.25, seed=_seed(rng), decals=(zipper,)))
+    body = b.material(
+        Material(
+            body_c,
+            "stripes" if hard else "checker",
+            tuple(0.75 * c for c in body_c),
+            scale=_u(rng, 0.03, 0.07),
+            axis=(1.0, 0.0, 0.0),
+            contrast=0.25,
+            seed=_seed(rng),
+            decals=(zipper,),
+        )
+    )
     b.add(prism(rounded_rect(W, D, _u(rng, 0.02, 0.08)), H, axis="z", offset=z0 + H / 2), body)
     dark = b.material(Material((0.08, 0.08, 0.09), "noise", scale=0.01, contrast=0.3, seed=_seed(rng)))
     for sx in (-1, 1):
@@ -420,11 +622,32 @@ def spatula(rng):
     bw, bl = _u(rng, 0.06, 0.1), _u(rng, 0.07, 0.11)
     bt = _u(rng, 0.002, 0.004)
     rh = _u(rng, 0.008, 0.012)
-    handle = b.material(_wood(rng, axis=(0.0, 0.0, 1.0), scale=0.004) if rng.uniform() < 0.5 else Material(_rand_color(rng), "noise", scale=0.01, contrast=0.3, seed=_seed(rng)))
-    b.add(lathe([(0, -Lh - Ln), (rh * 0.9, -Lh - Ln), (rh, -Ln - Lh * 0.3), (rh * 0.7, -Ln), (0, -Ln)], sections=16), handle)
+    handle = b.material(
+        _wood(rng, axis=(0.0, 0.0, 1.0), scale=0.004)
+        if rng.uniform() < 0.5
+        else Material(_rand_color(rng), "noise", scale=0.01, contrast=0.3, seed=_seed(rng))
+    )
+    b.add(
+        lathe([(0, -Lh - Ln), (rh * 0.9, -Lh - Ln), (rh, -Ln - Lh * 0.3), (rh * 0.7, -Ln), (0, -Ln)], sections=16),
+        handle,
+    )
     blade_c = _hsv(rng.uniform(), _u(rng, 0.0, 0.8), _u(rng, 0.1, 0.8))
     slots = bool(rng.uniform() < 0.5)
-    slot_dec = (Decal((-0.35 * bw, -BIG, 0.25 * bl), (0.35 * bw, BIG, 0.85 * bl), (0.03, 0.03, 0.03), "stripes", blade_c, scale=bw / 5, axis=(1.0, 0.0, 0.0)),) if slots else ()
+    slot_dec = (
+        (
+            Decal(
+                (-0.35 * bw, -BIG, 0.25 * bl),
+                (0.35 * bw, BIG, 0.85 * bl),
+                (0.03, 0.03, 0.03),
+                "stripes",
+                blade_c,
+                scale=bw / 5,
+                axis=(1.0, 0.0, 0.0),
+            ),
+        )
+        if slots
+        else ()
+    )
     blade = b.material(Material(blade_c, "noise", scale=0.01, contrast=0.25, seed=_seed(rng), decals=slot_dec))
     b.add(box((0.012, bt * 1.5, Ln + 0.004), (0, 0, -Ln / 2)), blade)
     taper = _u(rng, 0.55, 0.9)
@@ -441,10 +664,38 @@ def chopping_board(rng):
     if rng.uniform() < 0.65:
         m = _wood(rng, axis=(1.0, 0.0, 0.0), scale=_u(rng, 0.006, 0.015))
         c2 = tuple(0.7 * c for c in m.color)
-        m = replace(m, decals=(Decal((-BIG, -BIG, -BIG), (-L / 2 + 0.03, BIG, BIG), c2, "wood", m.color2, scale=m.scale, axis=(0.0, 1.0, 0.0)),
-                             Decal((L / 2 - 0.03, -BIG, -BIG), (BIG, BIG, BIG), c2, "wood", m.color2, scale=m.scale, axis=(0.0, 1.0, 0.0))))
+        m = replace(
+            m,
+            decals=(
+                Decal(
+                    (-BIG, -BIG, -BIG),
+                    (-L / 2 + 0.03, BIG, BIG),
+                    c2,
+                    "wood",
+                    m.color2,
+                    scale=m.scale,
+                    axis=(0.0, 1.0, 0.0),
+                ),
+                Decal(
+                    (L / 2 - 0.03, -BIG, -BIG),
+                    (BIG, BIG, BIG),
+                    c2,
+                    "wood",
+                    m.color2,
+                    scale=m.scale,
+                    axis=(0.0, 1.0, 0.0),
+                ),
+            ),
+        )
     else:
-        m = Material(_hsv(rng.uniform(), _u(rng, 0.0, 0.6), _u(rng, 0.6, 0.95)), "speckle", (0.5, 0.5, 0.5), scale=0.01, contrast=0.2, seed=_seed(rng))
+        m = Material(
+            _hsv(rng.uniform(), _u(rng, 0.0, 0.6), _u(rng, 0.6, 0.95)),
+            "speckle",
+            (0.5, 0.5, 0.5),
+            scale=0.01,
+            contrast=0.2,
+            seed=_seed(rng),
+        )
     b.add(prism(rounded_rect(L, W, _u(rng, 0.005, 0.05)), t, axis="z"), b.material(m))
     return b, np.eye(3), {"length": L, "width": W, "thickness": t}
 
@@ -465,10 +716,27 @@ def bottle(rng):
     glass_c = [(0.1, 0.35, 0.12), (0.35, 0.2, 0.07), (0.6, 0.7, 0.75), (0.15, 0.3, 0.6)][int(rng.integers(0, 4))]
     label_c = _rand_color(rng, v=(0.5, 0.95))
     l0 = _u(rng, 0.15, 0.3) * hs
-    label = Decal((-BIG, -BIG, l0), (BIG, BIG, l0 + _u(rng, 0.4, 0.7) * (hs - l0)), label_c, str(rng.choice(["checker", "stripes", "dots"])), _contrast_color(label_c, rng), scale=_u(rng, 0.008, 0.02))
+    label = Decal(
+        (-BIG, -BIG, l0),
+        (BIG, BIG, l0 + _u(rng, 0.4, 0.7) * (hs - l0)),
+        label_c,
+        str(rng.choice(["checker", "stripes", "dots"])),
+        _contrast_color(label_c, rng),
+        scale=_u(rng, 0.008, 0.02),
+    )
     glass = b.material(Material(glass_c, "noise", scale=0.02, contrast=0.25, seed=_seed(rng), decals=(label,)))
     b.add(lathe(prof, sections=36), glass)
-    cap = b.material(Material(_rand_color(rng), "stripes", (0.2, 0.2, 0.2), scale=0.004, axis=(0.0, 0.0, 1.0), contrast=0.2, seed=_seed(rng)))
+    cap = b.material(
+        Material(
+            _rand_color(rng),
+            "stripes",
+            (0.2, 0.2, 0.2),
+            scale=0.004,
+            axis=(0.0, 0.0, 1.0),
+            contrast=0.2,
+            seed=_seed(rng),
+        )
+    )
     b.add(lathe([(0, H - hcap - 0.002), (rn * 1.15, H - hcap - 0.002), (rn * 1.15, H), (0, H)], sections=24), cap)
     return b, np.eye(3), {"style": style, "height": H, "radius": R}
 
@@ -483,8 +751,26 @@ def bowl(rng):
     r_out = rf + (R - rf) * ((z - hf) / (H - hf)) ** p
     outer_c = _rand_color(rng)
     rim = Decal((-BIG, -BIG, H - _u(rng, 0.005, 0.015)), (BIG, BIG, BIG), _contrast_color(outer_c, rng), "plain")
-    outer = b.material(Material(outer_c, str(rng.choice(["speckle", "noise", "dots"])), _contrast_color(outer_c, rng), scale=0.012, contrast=0.25, seed=_seed(rng), decals=(rim,)))
-    inner = b.material(Material(_hsv(rng.uniform(), _u(rng, 0.0, 0.4), _u(rng, 0.6, 0.95)), "noise", scale=0.015, contrast=0.25, seed=_seed(rng)))
+    outer = b.material(
+        Material(
+            outer_c,
+            str(rng.choice(["speckle", "noise", "dots"])),
+            _contrast_color(outer_c, rng),
+            scale=0.012,
+            contrast=0.25,
+            seed=_seed(rng),
+            decals=(rim,),
+        )
+    )
+    inner = b.material(
+        Material(
+            _hsv(rng.uniform(), _u(rng, 0.0, 0.4), _u(rng, 0.6, 0.95)),
+            "noise",
+            scale=0.015,
+            contrast=0.25,
+            seed=_seed(rng),
+        )
+    )
     b.add(lathe([(0, 0), (rf, 0), (rf, hf)] + list(zip(r_out, z)), sections=40), outer)
     zi = np.linspace(hf + wall, H, 12)[::-1]
     ri = np.maximum(rf + (R - rf) * ((zi - hf) / (H - hf)) ** p - wall, 0.001)
@@ -507,7 +793,12 @@ def table(rng):
         inset = _u(rng, 0.03, 0.08)
         for sx in (-1, 1):
             for sy in (-1, 1):
-                b.add(box((lw, lw, Ht - tt), (sx * (w / 2 - inset - lw / 2), sy * (d / 2 - inset - lw / 2), (Ht - tt) / 2)), leg)
+                b.add(
+                    box(
+                        (lw, lw, Ht - tt), (sx * (w / 2 - inset - lw / 2), sy * (d / 2 - inset - lw / 2), (Ht - tt) / 2)
+                    ),
+                    leg,
+                )
         if rng.uniform() < 0.6:  # apron
             ha = _u(rng, 0.06, 0.12)
             for sy in (-1, 1):
@@ -525,7 +816,15 @@ def table(rng):
             n = int(rng.integers(3, 5))
             for k in range(n):
                 a = 2 * np.pi * k / n
-                b.add(cylinder(lw / 2, (0.8 * r * np.cos(a), 0.8 * r * np.sin(a), 0), (0.6 * r * np.cos(a), 0.6 * r * np.sin(a), Ht - tt), sections=12), leg)
+                b.add(
+                    cylinder(
+                        lw / 2,
+                        (0.8 * r * np.cos(a), 0.8 * r * np.sin(a), 0),
+                        (0.6 * r * np.cos(a), 0.6 * r * np.sin(a), Ht - tt),
+                        sections=12,
+                    ),
+                    leg,
+                )
         size = (2 * r, 2 * r)
     return b, np.eye(3), {"style": style, "height": Ht, "top_size": size}
 
@@ -541,7 +840,17 @@ def apple(rng):
     r[0] = r[-1] = 0.0
     col = _hsv(_u(rng, -0.03, 0.28), _u(rng, 0.6, 0.9), _u(rng, 0.5, 0.85))
     blush = Decal((-BIG, -BIG, 0.2 * R), (BIG, BIG, BIG), tuple(0.8 * c for c in col), "noise", scale=0.02)
-    skin = b.material(Material(col, "speckle", (0.9, 0.85, 0.45), scale=_u(rng, 0.006, 0.01), contrast=0.2, seed=_seed(rng), decals=(blush,)))
+    skin = b.material(
+        Material(
+            col,
+            "speckle",
+            (0.9, 0.85, 0.45),
+            scale=_u(rng, 0.006, 0.01),
+            contrast=0.2,
+            seed=_seed(rng),
+            decals=(blush,),
+        )
+    )
     b.add(lathe(np.stack([r, z], 1), sections=32), skin)
     ls = _u(rng, 0.012, 0.025)
     bend = _u(rng, -0.006, 0.006)
@@ -557,7 +866,9 @@ def dumbbell(rng):
     Lg, rb = _u(rng, 0.1, 0.16), _u(rng, 0.012, 0.018)
     rw, tw = _u(rng, 0.04, 0.07), _u(rng, 0.03, 0.06)
     hexagonal = bool(rng.uniform() < 0.5)
-    bar = b.material(Material((0.75, 0.75, 0.77), "grid", (0.45, 0.45, 0.47), scale=0.004, contrast=0.15, seed=_seed(rng)))
+    bar = b.material(
+        Material((0.75, 0.75, 0.77), "grid", (0.45, 0.45, 0.47), scale=0.004, contrast=0.15, seed=_seed(rng))
+    )
     b.add(cylinder(rb, (0, 0, -Lg / 2 - tw), (0, 0, Lg / 2 + tw), sections=16), bar)
     wc = _rand_color(rng, v=(0.1, 0.7)) if rng.uniform() < 0.6 else (0.07, 0.07, 0.07)
     weight = b.material(Material(wc, "noise", scale=0.015, contrast=0.3, seed=_seed(rng)))
@@ -576,11 +887,21 @@ def rolling_pin(rng):
         return b, np.eye(3), {"roller_length": Lr + 0.1, "radius": rr, "handles": False}
     b.add(lathe([(0, -Lr / 2), (rr, -Lr / 2), (rr, Lr / 2), (0, Lr / 2)], sections=28, axis="x"), wood)
     lh, rh = _u(rng, 0.06, 0.1), _u(rng, 0.011, 0.016)
-    hc = b.material(_wood(rng, axis=(1.0, 0.0, 0.0), scale=0.004) if rng.uniform() < 0.6 else Material(_rand_color(rng), "noise", scale=0.01, contrast=0.3, seed=_seed(rng)))
+    hc = b.material(
+        _wood(rng, axis=(1.0, 0.0, 0.0), scale=0.004)
+        if rng.uniform() < 0.6
+        else Material(_rand_color(rng), "noise", scale=0.01, contrast=0.3, seed=_seed(rng))
+    )
     for s in (-1, 1):
         z0, z1 = s * Lr / 2, s * (Lr / 2 + lh)
         lo, hi = min(z0, z1), max(z0, z1)
-        prof = [(0, lo), (rh * (0.7 if s > 0 else 1.2), lo), (rh, (lo + hi) / 2), (rh * (1.2 if s > 0 else 0.7), hi), (0, hi)]
+        prof = [
+            (0, lo),
+            (rh * (0.7 if s > 0 else 1.2), lo),
+            (rh, (lo + hi) / 2),
+            (rh * (1.2 if s > 0 else 0.7), hi),
+            (0, hi),
+        ]
         b.add(lathe(prof, sections=20, axis="x"), hc)
     return b, np.eye(3), {"roller_length": Lr, "radius": rr, "handles": True, "handle_length": lh}
 
@@ -590,7 +911,15 @@ def ball(rng):
     R = _u(rng, 0.03, 0.12)
     style = str(rng.choice(["beach", "soccer", "basket", "plain"]))
     if style == "beach":
-        m = Material(_rand_color(rng, v=(0.7, 0.95)), "stripes", _rand_color(rng, v=(0.7, 0.95)), scale=R * 0.9, axis=(0.6, 0.0, 0.8), contrast=0.15, seed=_seed(rng))
+        m = Material(
+            _rand_color(rng, v=(0.7, 0.95)),
+            "stripes",
+            _rand_color(rng, v=(0.7, 0.95)),
+            scale=R * 0.9,
+            axis=(0.6, 0.0, 0.8),
+            contrast=0.15,
+            seed=_seed(rng),
+        )
     elif style == "soccer":
         m = Material((0.95, 0.95, 0.95), "dots", (0.05, 0.05, 0.05), scale=R * 0.7, contrast=0.15, seed=_seed(rng))
     elif style == "basket":

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from every9d.errors import InputError
-from every9d.geometry import Camera, Similarity
 from every9d.data.sequence import CallableSource, GroundTruth, Sequence
 from every9d.data.synthetic.families import CATEGORIES
 from every9d.data.synthetic.world import FORMAT_NAME
+from every9d.errors import InputError
+from every9d.geometry import Camera, Similarity
 
 
 def _read_json(path: Path, video_id: str | None = None):
@@ -71,7 +71,9 @@ def list_sequences(root: Path, options=None) -> list[str]:
     try:
         return [str(v["video_id"]) for v in world["videos"]]
     except (KeyError, TypeError):
-        raise InputError(f"synthetic world: {Path(root) / 'world.json'}: every entry of 'videos' needs a 'video_id'") from None
+        raise InputError(
+            f"synthetic world: {Path(root) / 'world.json'}: every entry of 'videos' needs a 'video_id'"
+        ) from None
 
 
 def _field(d: dict, key: str, video_id: str, path: Path, shape: tuple | None = None):
@@ -84,7 +86,9 @@ def _field(d: dict, key: str, video_id: str, path: Path, shape: tuple | None = N
     except (TypeError, ValueError):
         raise InputError(f"sequence {video_id}: {path}: field '{key}' must be numbers of shape {shape}") from None
     if a.shape != shape or not np.all(np.isfinite(a)):
-        raise InputError(f"sequence {video_id}: {path}: field '{key}' must be finite numbers of shape {shape}, got shape {a.shape}")
+        raise InputError(
+            f"sequence {video_id}: {path}: field '{key}' must be finite numbers of shape {shape}, got shape {a.shape}"
+        )
     return a
 
 
@@ -131,10 +135,17 @@ def load_sequence(root: Path, video_id: str, options=None) -> Sequence:
 
     category = _field(obj, "category", video_id, obj_path)
     if category not in CATEGORIES:
-        raise InputError(f"sequence {video_id}: {obj_path}: unknown category {category!r}; expected one of {list(CATEGORIES)}")
+        raise InputError(
+            f"sequence {video_id}: {obj_path}: unknown category {category!r}; expected one of {list(CATEGORIES)}"
+        )
     wfo = _field(obj, "world_from_obj", video_id, obj_path)
     try:
-        world_from_obj = Similarity(R=_field(wfo, "R", video_id, obj_path, (3, 3)), t=_field(wfo, "t", video_id, obj_path, (3,)), dst="world", src="obj")
+        world_from_obj = Similarity(
+            R=_field(wfo, "R", video_id, obj_path, (3, 3)),
+            t=_field(wfo, "t", video_id, obj_path, (3,)),
+            dst="world",
+            src="obj",
+        )
     except InputError as exc:
         if str(exc).startswith(f"sequence {video_id}"):
             raise
@@ -144,21 +155,36 @@ def load_sequence(root: Path, video_id: str, options=None) -> Sequence:
         raise InputError(f"sequence {video_id}: {obj_path}: extent must be positive, got {extent.tolist()}")
 
     frames = _field(cams_json, "frames", video_id, cam_path)
-    width, height = int(_field(cams_json, "width", video_id, cam_path)), int(_field(cams_json, "height", video_id, cam_path))
+    width, height = (
+        int(_field(cams_json, "width", video_id, cam_path)),
+        int(_field(cams_json, "height", video_id, cam_path)),
+    )
     depth_scale = float(_field(cams_json, "depth_scale", video_id, cam_path))
     if not isinstance(frames, list) or not frames:
         raise InputError(f"sequence {video_id}: {cam_path}: 'frames' must be a non-empty list")
     n_expected = entry.get("n_frames")
     if n_expected is not None and int(n_expected) != len(frames):
-        raise InputError(f"sequence {video_id}: {cam_path}: {len(frames)} frames, but {root / 'world.json'} says {n_expected}")
+        raise InputError(
+            f"sequence {video_id}: {cam_path}: {len(frames)} frames, but {root / 'world.json'} says {n_expected}"
+        )
     if "world_from_obj_per_frame" in obj and len(obj["world_from_obj_per_frame"]) != len(frames):
-        raise InputError(f"sequence {video_id}: {obj_path}: world_from_obj_per_frame has {len(obj['world_from_obj_per_frame'])} poses for {len(frames)} frames in {cam_path}")
+        raise InputError(
+            f"sequence {video_id}: {obj_path}: world_from_obj_per_frame has {len(obj['world_from_obj_per_frame'])} poses for {len(frames)} frames in {cam_path}"
+        )
 
     cameras, numbers, files = [], [], {"image": [], "mask": [], "depth": []}
     for k, fr in enumerate(frames):
         where = f"{cam_path} frame {k}"
         try:
-            cameras.append(Camera.from_Rt(_field(fr, "K", video_id, cam_path, (3, 3)), _field(fr, "R", video_id, cam_path, (3, 3)), _field(fr, "t", video_id, cam_path, (3,)), width, height))
+            cameras.append(
+                Camera.from_Rt(
+                    _field(fr, "K", video_id, cam_path, (3, 3)),
+                    _field(fr, "R", video_id, cam_path, (3, 3)),
+                    _field(fr, "t", video_id, cam_path, (3,)),
+                    width,
+                    height,
+                )
+            )
         except InputError as exc:
             if str(exc).startswith(f"sequence {video_id}"):
                 raise
@@ -173,15 +199,29 @@ def load_sequence(root: Path, video_id: str, options=None) -> Sequence:
         raise InputError(f"sequence {video_id}: {cam_path}: duplicate frame numbers")
 
     n = len(frames)
-    src = {kind: CallableSource(n, (lambda i, ps=ps, kind=kind: _reader(video_id, ps[i], kind, depth_scale)()), describe=f"{video_id} {kind}s") for kind, ps in files.items()}
-    meta = {"object_mesh": str(vdir / str(obj.get("mesh", "object.ply"))), "params": obj.get("params", {}), "root": str(root),
-            "image_paths": [str(p) for p in files["image"]]}
+    src = {
+        kind: CallableSource(
+            n,
+            (lambda i, ps=ps, kind=kind: _reader(video_id, ps[i], kind, depth_scale)()),
+            describe=f"{video_id} {kind}s",
+        )
+        for kind, ps in files.items()
+    }
+    meta = {
+        "object_mesh": str(vdir / str(obj.get("mesh", "object.ply"))),
+        "params": obj.get("params", {}),
+        "root": str(root),
+        "image_paths": [str(p) for p in files["image"]],
+    }
     if not Path(meta["object_mesh"]).is_file():
         raise InputError(f"sequence {video_id}: {meta['object_mesh']}: object mesh not found")
     if obj.get("bad"):
         meta["bad"] = str(obj["bad"])
     if "world_from_obj_per_frame" in obj:
-        meta["world_from_obj_per_frame"] = [Similarity(R=np.asarray(p["R"]), t=np.asarray(p["t"]), dst="world", src="obj") for p in obj["world_from_obj_per_frame"]]
+        meta["world_from_obj_per_frame"] = [
+            Similarity(R=np.asarray(p["R"]), t=np.asarray(p["t"]), dst="world", src="obj")
+            for p in obj["world_from_obj_per_frame"]
+        ]
     return Sequence(
         video_id=video_id,
         category=category,

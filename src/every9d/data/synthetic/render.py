@@ -12,10 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from every9d.errors import require
-from every9d.geometry import Camera
 from every9d.data.synthetic.scene import Scene
 from every9d.data.synthetic.shapes import shade_material
+from every9d.errors import require
+from every9d.geometry import Camera
 
 
 @dataclass
@@ -84,7 +84,9 @@ def _cast(wm: _WorldMesh, origins: np.ndarray, dirs: np.ndarray):
     return tri, t
 
 
-def _shade(scene: Scene, wm: _WorldMesh, frame: int, points: np.ndarray, tri: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+def _shade(
+    scene: Scene, wm: _WorldMesh, frame: int, points: np.ndarray, tri: np.ndarray, dirs: np.ndarray
+) -> np.ndarray:
     """Colours (N, 3) of hits at world `points` on triangles `tri` seen along `dirs`."""
     # group hits by (instance, material) once: contiguous slices instead of many boolean masks
     key = wm.face_instance[tri].astype(np.int64) * 65536 + wm.face_material[tri]
@@ -138,13 +140,15 @@ def render(scene: Scene, camera: Camera, frame: int = 0, supersample: int = 1) -
         return d_cam @ Rwc.T
 
     top, bottom = (np.asarray(c) for c in scene.background)
-    bg = (top[None, :] * (1 - np.linspace(0, 1, H))[:, None] + bottom[None, :] * np.linspace(0, 1, H)[:, None])
+    bg = top[None, :] * (1 - np.linspace(0, 1, H))[:, None] + bottom[None, :] * np.linspace(0, 1, H)[:, None]
     bg = np.repeat(bg[:, None, :], W, axis=1).reshape(-1, 3)
 
     offsets = [(0.5, 0.5)]
     if supersample > 1:
         g = (np.arange(supersample) + 0.5) / supersample
-        offsets += [(a, b) for a in g for b in g if not (abs(a - 0.5) < 1e-9 and abs(b - 0.5) < 1e-9)][: supersample * supersample - 1]
+        offsets += [(a, b) for a in g for b in g if not (abs(a - 0.5) < 1e-9 and abs(b - 0.5) < 1e-9)][
+            : supersample * supersample - 1
+        ]
     rgb_acc = np.zeros((W * H, 3))
     depth = inst = None
     for j, (du, dv) in enumerate(offsets):

@@ -11,9 +11,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from every9d.geometry import Camera
 from every9d.data.synthetic.families import ObjectModel, _hsv, _rand_color, _seed, _u
 from every9d.data.synthetic.shapes import Material, box, cylinder, ellipsoid, rot
+from every9d.geometry import Camera
 
 
 @dataclass
@@ -85,13 +85,25 @@ def make_ground(rng, size: float, half: float) -> Instance:
     style = str(rng.choice(["wood", "tiles", "cloth", "stone"]))
     if style == "wood":
         c = _hsv(_u(rng, 0.05, 0.11), _u(rng, 0.3, 0.7), _u(rng, 0.35, 0.75))
-        m = Material(c, "wood", tuple(0.6 * x for x in c), scale=size * _u(rng, 0.08, 0.2), axis=(1.0, 0.0, 0.0), contrast=0.25, seed=_seed(rng))
+        m = Material(
+            c,
+            "wood",
+            tuple(0.6 * x for x in c),
+            scale=size * _u(rng, 0.08, 0.2),
+            axis=(1.0, 0.0, 0.0),
+            contrast=0.25,
+            seed=_seed(rng),
+        )
     elif style == "tiles":
         c = _hsv(rng.uniform(), _u(rng, 0.0, 0.4), _u(rng, 0.5, 0.9))
-        m = Material(c, "grid", tuple(0.45 * x for x in c), scale=size * _u(rng, 0.3, 0.7), contrast=0.3, seed=_seed(rng))
+        m = Material(
+            c, "grid", tuple(0.45 * x for x in c), scale=size * _u(rng, 0.3, 0.7), contrast=0.3, seed=_seed(rng)
+        )
     elif style == "cloth":
         c = _rand_color(rng, v=(0.4, 0.9))
-        m = Material(c, "checker", tuple(0.7 * x for x in c), scale=size * _u(rng, 0.08, 0.2), contrast=0.3, seed=_seed(rng))
+        m = Material(
+            c, "checker", tuple(0.7 * x for x in c), scale=size * _u(rng, 0.08, 0.2), contrast=0.3, seed=_seed(rng)
+        )
     else:
         c = _hsv(_u(rng, 0.0, 0.15), _u(rng, 0.0, 0.3), _u(rng, 0.35, 0.75))
         m = Material(c, "noise", scale=size * _u(rng, 0.1, 0.3), contrast=0.35, seed=_seed(rng))
@@ -117,7 +129,15 @@ def make_clutter(rng, k: int, size: float, height_cap: float, keep_out: float, o
         mesh = ellipsoid((r, r, r), (0, 0, r), subdivisions=2)
     rad = float(np.linalg.norm(mesh.vertices[:, :2], axis=1).max())
     c = _rand_color(rng)
-    m = Material(c, str(rng.choice(["noise", "stripes", "checker", "speckle", "dots"])), tuple(0.5 * x for x in c), scale=s * _u(rng, 0.15, 0.4), axis=(0.0, 0.0, 1.0), contrast=0.3, seed=_seed(rng))
+    m = Material(
+        c,
+        str(rng.choice(["noise", "stripes", "checker", "speckle", "dots"])),
+        tuple(0.5 * x for x in c),
+        scale=s * _u(rng, 0.15, 0.4),
+        axis=(0.0, 0.0, 1.0),
+        contrast=0.3,
+        seed=_seed(rng),
+    )
     for _ in range(20):
         rho = keep_out + rad + size * _u(rng, 0.05, 0.6)
         th = rng.uniform(0, 2 * np.pi)
@@ -161,7 +181,9 @@ def _smooth_noise(rng, n: int, dims: int, n_waves: int = 3) -> np.ndarray:
     return out
 
 
-def orbit_cameras(rng, center, radius: float, n_frames: int, width: int, height: int, cfg: OrbitConfig = OrbitConfig()) -> tuple[list[Camera], dict]:
+def orbit_cameras(
+    rng, center, radius: float, n_frames: int, width: int, height: int, cfg: OrbitConfig = OrbitConfig()
+) -> tuple[list[Camera], dict]:
     """Cameras of a hand-held orbit around `center` (3,) for an object of bounding radius `radius`.
 
     Returns the cameras (OpenCV cam_from_world) and a summary (coverage, elevation, distance).

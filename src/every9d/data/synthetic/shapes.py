@@ -43,7 +43,9 @@ def value_noise(p: np.ndarray, seed: int) -> np.ndarray:
     i = np.floor(p)
     f = (p - i).astype(np.float32)
     w = f * f * (3.0 - 2.0 * f)
-    shift = np.array([(seed * 1103515245 + 12345), (seed * 22695477 + 1), (seed * 134775813 + 7)], dtype=np.int64) & 0xFFFF
+    shift = (
+        np.array([(seed * 1103515245 + 12345), (seed * 22695477 + 1), (seed * 134775813 + 7)], dtype=np.int64) & 0xFFFF
+    )
     i = ((i.astype(np.int64) + shift) & _TABLE_MASK).astype(np.int32)
     ix, iy, iz = i[:, 0], i[:, 1], i[:, 2]
     wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
@@ -84,7 +86,7 @@ class Decal:
     scale: float = 0.01
     axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
-    def shifted(self, offset: np.ndarray) -> "Decal":
+    def shifted(self, offset: np.ndarray) -> Decal:
         return replace(self, lo=tuple(np.add(self.lo, offset)), hi=tuple(np.add(self.hi, offset)))
 
 
@@ -114,7 +116,7 @@ class Material:
         if self.pattern not in PATTERNS:
             raise ValueError(f"Material.pattern: expected one of {PATTERNS}, got {self.pattern!r}")
 
-    def shifted(self, offset: np.ndarray) -> "Material":
+    def shifted(self, offset: np.ndarray) -> Material:
         return replace(self, decals=tuple(d.shifted(offset) for d in self.decals))
 
 
@@ -160,7 +162,9 @@ def shade_material(m: Material, p: np.ndarray, grain_default: float) -> np.ndarr
     for k, d in enumerate(m.decals):
         inside = np.all((p >= np.asarray(d.lo)) & (p <= np.asarray(d.hi)), axis=1)
         if inside.any():
-            col[inside] = _pattern(d.pattern, p[inside], np.asarray(d.color), np.asarray(d.color2), d.scale, d.axis, m.seed + 7 + k)
+            col[inside] = _pattern(
+                d.pattern, p[inside], np.asarray(d.color), np.asarray(d.color2), d.scale, d.axis, m.seed + 7 + k
+            )
     grain = m.grain if m.grain is not None else grain_default
     g = value_noise(p / grain, m.seed + 999)[:, None]
     col = col * (1.0 - m.contrast + 2.0 * m.contrast * g)
@@ -232,7 +236,10 @@ def tube(path, radii, sections: int = 12, closed_ends: bool = True, scale_xy=(1.
     N = np.array(normals)
     B = np.cross(T, N)
     ang = 2 * np.pi * np.arange(sections) / sections
-    ring = np.cos(ang)[None, :, None] * N[:, None, :] * scale_xy[0] + np.sin(ang)[None, :, None] * B[:, None, :] * scale_xy[1]
+    ring = (
+        np.cos(ang)[None, :, None] * N[:, None, :] * scale_xy[0]
+        + np.sin(ang)[None, :, None] * B[:, None, :] * scale_xy[1]
+    )
     V = P[:, None, :] + r[:, None, None] * ring  # (K, S, 3)
     verts = V.reshape(-1, 3)
     faces = []
@@ -273,7 +280,12 @@ def rounded_rect(w: float, h: float, r: float, n: int = 6) -> np.ndarray:
     """Convex outline (K, 2) of a w x h rectangle with corner radius r, centred at the origin."""
     r = min(r, w / 2 * 0.999, h / 2 * 0.999)
     pts = []
-    for cx, cy, a0 in ((w / 2 - r, h / 2 - r, 0), (-w / 2 + r, h / 2 - r, 90), (-w / 2 + r, -h / 2 + r, 180), (w / 2 - r, -h / 2 + r, 270)):
+    for cx, cy, a0 in (
+        (w / 2 - r, h / 2 - r, 0),
+        (-w / 2 + r, h / 2 - r, 90),
+        (-w / 2 + r, -h / 2 + r, 180),
+        (w / 2 - r, -h / 2 + r, 270),
+    ):
         for a in np.radians(np.linspace(a0, a0 + 90, n)):
             pts.append((cx + r * np.cos(a), cy + r * np.sin(a)))
     return np.array(pts)

@@ -16,8 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from every9d.errors import InputError
-from every9d.geometry import Camera, Similarity
 from every9d.data.synthetic.families import CATEGORIES, ObjectModel, make_object
 from every9d.data.synthetic.scene import (
     OrbitConfig,
@@ -30,6 +28,8 @@ from every9d.data.synthetic.scene import (
     resting_pose,
 )
 from every9d.data.synthetic.shapes import rot
+from every9d.errors import InputError
+from every9d.geometry import Camera, Similarity
 
 FORMAT_NAME = "every9d-synthetic"
 FORMAT_VERSION = 1
@@ -190,9 +190,17 @@ def write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray, face_material
     and, optionally, an int32 `material` per face."""
     V = np.ascontiguousarray(vertices, dtype="<f8")
     F = np.asarray(faces, dtype=np.int64)
-    header = ["ply", "format binary_little_endian 1.0", "comment every9d synthetic object, canonical frame (+x LEFT, +y BACK, +z TOP), metres",
-              f"element vertex {len(V)}", "property double x", "property double y", "property double z",
-              f"element face {len(F)}", "property list uchar int vertex_indices"]
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        "comment every9d synthetic object, canonical frame (+x LEFT, +y BACK, +z TOP), metres",
+        f"element vertex {len(V)}",
+        "property double x",
+        "property double y",
+        "property double z",
+        f"element face {len(F)}",
+        "property list uchar int vertex_indices",
+    ]
     fields = [("n", "u1"), ("idx", "<i4", (3,))]
     if face_material is not None:
         header.append("property int material")
@@ -237,7 +245,11 @@ def generate_video(out: Path, spec: VideoSpec, config: SynthConfig) -> tuple[dic
         center = 0.5 * (pose0[:3, 3] + pose2[:3, 3])
         radius = 0.5 * float(np.linalg.norm(pose2[:3, 3] - pose0[:3, 3])) + max(radius, r2_full)
         keep_out = gap + r2
-        extra["second_object"] = {"category": spec.category, "world_from_obj": _rigid(pose2).to_dict(), "extent": _round(obj2.extent)}
+        extra["second_object"] = {
+            "category": spec.category,
+            "world_from_obj": _rigid(pose2).to_dict(),
+            "extent": _round(obj2.extent),
+        }
     elif spec.bad == "moving_object":
         poses = _moving_poses(rng, obj, pose0, n)
         keep_out = keep_out * 2.0
@@ -267,31 +279,43 @@ def generate_video(out: Path, spec: VideoSpec, config: SynthConfig) -> tuple[dic
         d16 = np.round(depth * depth_scale)
         d16[(d16 > 65535) | (d16 < 0)] = 0
         (vdir / "depth" / f"{name}.png").write_bytes(_png_bytes(d16.astype(np.uint16)))
-        frames_json.append({
-            "frame_number": i,
-            "image": f"images/{name}.{ext}",
-            "mask": f"masks/{name}.png",
-            "depth": f"depth/{name}.png",
-            "K": _round(cam.K),
-            "R": _round(cam.R, 12),
-            "t": _round(cam.t, 12),
-        })
+        frames_json.append(
+            {
+                "frame_number": i,
+                "image": f"images/{name}.{ext}",
+                "mask": f"masks/{name}.png",
+                "depth": f"depth/{name}.png",
+                "K": _round(cam.K),
+                "R": _round(cam.R, 12),
+                "t": _round(cam.t, 12),
+            }
+        )
         cam_from_obj = cam.cam_from_world @ _rigid(poses[i])
-        gt.append({
-            "image_id": f"{spec.video_id}/{i}",
-            "category": spec.category,
-            "R": _round(cam_from_obj.R, 12),
-            "t": _round(cam_from_obj.t, 12),
-            "extent": _round(obj.extent, 12),
-        })
-    cameras = {"video_id": spec.video_id, "width": config.size, "height": config.size, "depth_scale": depth_scale, "frames": frames_json}
+        gt.append(
+            {
+                "image_id": f"{spec.video_id}/{i}",
+                "category": spec.category,
+                "R": _round(cam_from_obj.R, 12),
+                "t": _round(cam_from_obj.t, 12),
+                "extent": _round(obj.extent, 12),
+            }
+        )
+    cameras = {
+        "video_id": spec.video_id,
+        "width": config.size,
+        "height": config.size,
+        "depth_scale": depth_scale,
+        "frames": frames_json,
+    }
     obj_json = {
         "video_id": spec.video_id,
         "category": spec.category,
         "world_from_obj": {"R": _round(pose0[:3, :3], 12), "t": _round(pose0[:3, 3], 12)},
         "extent": _round(obj.extent, 12),
         "mesh": "object.ply",
-        "params": {k: (_round(v, 6) if isinstance(v, (float, tuple, np.ndarray)) else v) for k, v in obj.params.items()},
+        "params": {
+            k: (_round(v, 6) if isinstance(v, (float, tuple, np.ndarray)) else v) for k, v in obj.params.items()
+        },
         "orbit": {k: (_round(v, 6) if isinstance(v, float) else v) for k, v in orbit.items()},
         "clutter": sum(i.name.startswith("clutter") for i in scene.instances),
     }
@@ -319,9 +343,13 @@ def _prepare_out(out: Path, config: SynthConfig) -> None:
         raise InputError(f"synthetic world: output {out} exists and is not a folder")
     if out.exists() and any(out.iterdir()):
         if not config.overwrite:
-            raise InputError(f"synthetic world: output folder {out} is not empty (pass overwrite=True / --overwrite to replace a world)")
+            raise InputError(
+                f"synthetic world: output folder {out} is not empty (pass overwrite=True / --overwrite to replace a world)"
+            )
         if not (out / "world.json").is_file():
-            raise InputError(f"synthetic world: refusing to overwrite {out}: it holds no world.json, so it is not a synthetic world")
+            raise InputError(
+                f"synthetic world: refusing to overwrite {out}: it holds no world.json, so it is not a synthetic world"
+            )
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
 

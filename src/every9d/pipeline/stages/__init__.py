@@ -26,7 +26,20 @@ from every9d.pipeline.stages.reconstruct import init_workspace, run_reconstruct
 from every9d.pipeline.stages.verify import decide, import_decisions, pending_verification, verification_queue
 
 __all__ = [
-    "GROUPINGS", "PendingReference", "annotate_reference", "check_annotation", "decide", "import_annotations",
-    "import_decisions", "init_workspace", "iteration_pool", "load_embeddings", "pending_references",
-    "pending_verification", "run_align", "run_cluster", "run_reconstruct", "verification_queue",
+    "GROUPINGS",
+    "PendingReference",
+    "annotate_reference",
+    "check_annotation",
+    "decide",
+    "import_annotations",
+    "import_decisions",
+    "init_workspace",
+    "iteration_pool",
+    "load_embeddings",
+    "pending_references",
+    "pending_verification",
+    "run_align",
+    "run_cluster",
+    "run_reconstruct",
+    "verification_queue",
 ]

@@ -44,7 +44,10 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     annotations = ws.annotations(iteration)
     unreviewed = set(ws.unreviewed_annotations(iteration)) if ws.review_required() else set()
     recon_rows = ws.stage_rows("reconstruct")
-    waiting, tasks, orphans, cached, for_review = 0, [], [], [], 0
+    waiting, for_review = 0, 0
+    tasks: list[AlignTask] = []
+    cached: list[AlignTask] = []
+    orphans: list[tuple[str, str, str]] = []
     embeddings: dict = {}  # video id -> embedding, loaded on first use (multi-reference only)
     for vid in ws.assignments(iteration):
         ref = ref_of[vid]
@@ -69,8 +72,18 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         src_dir, ref_dir = ws.video_dir(vid), ws.video_dir(ref)
         others = other_references(ws, vid, ref, annotations, recon_rows, mc, embeddings) if mc.n_references > 1 else ()
         name = align_artifact(ac_key, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent, others, mc)
-        task = AlignTask(vid, ref, str(src_dir / name), str(src_dir / src_art.surface), str(src_dir / src_art.recon),
-                         str(ref_dir / ref_art.surface), ann.world_from_obj, ac, others, mc)
+        task = AlignTask(
+            vid,
+            ref,
+            str(src_dir / name),
+            str(src_dir / src_art.surface),
+            str(src_dir / src_art.recon),
+            str(ref_dir / ref_art.surface),
+            ann.world_from_obj,
+            ac,
+            others,
+            mc,
+        )
         # computed before (a rerun, a crash, a workspace sharing the artifacts): loaded by the driver
         (cached if os.path.isfile(task.artifact) else tasks).append(task)
     if orphans:
@@ -81,8 +94,10 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     if waiting:
         report.notes.append(f"{waiting} videos wait for their reference's annotation (`every9d references`)")
     if for_review:
-        report.notes.append(f"refused to align {for_review} videos: the workspace requires a review of their reference's "
-                            f"annotation ({len(unreviewed)} unreviewed; `every9d annotate {ws.path} --review`)")
+        report.notes.append(
+            f"refused to align {for_review} videos: the workspace requires a review of their reference's "
+            f"annotation ({len(unreviewed)} unreviewed; `every9d annotate {ws.path} --review`)"
+        )
 
     def record(out: Outcome) -> None:
         vid = out.task.video_id
@@ -90,8 +105,9 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
             ws.set_status("align", iteration, vid, "failed", out.error)
             return
         r: AlignResult = out.value
-        ws.write_alignment(AlignmentRecord(vid, iteration, r.reference, r.ok, r.reason or None, r.ref_from_src, r.scores,
-                                           r.confidence))
+        ws.write_alignment(
+            AlignmentRecord(vid, iteration, r.reference, r.ok, r.reason or None, r.ref_from_src, r.scores, r.confidence)
+        )
         if r.ok and r.world_from_obj is not None and r.extent is not None:
             ws.write_pose(PoseRecord(vid, iteration, "aligned", r.world_from_obj, r.extent, r.n_frames))
         ws.set_status("align", iteration, vid, "done", None, {"alignment": out.task.artifact.rsplit("/", 1)[-1]})
@@ -102,8 +118,9 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     return report
 
 
-def other_references(ws: Workspace, vid: str, own: str, annotations: dict, recon_rows: dict, mc, embeddings: dict
-                     ) -> tuple[OtherReference, ...]:
+def other_references(
+    ws: Workspace, vid: str, own: str, annotations: dict, recon_rows: dict, mc, embeddings: dict
+) -> tuple[OtherReference, ...]:
     """The annotated references nearest to `vid` by embedding, besides its own (`alignment.multi`)."""
     from every9d.alignment.multi import nearest_references
     from every9d.pipeline.stages.cluster import load_embeddings
@@ -120,8 +137,9 @@ def other_references(ws: Workspace, vid: str, own: str, annotations: dict, recon
     return tuple(out)
 
 
-def run_cycle_checks(ws: Workspace, iteration: int, pc: PipelineConfig, executor, progress: bool,
-                     report: StageReport) -> None:
+def run_cycle_checks(
+    ws: Workspace, iteration: int, pc: PipelineConfig, executor, progress: bool, report: StageReport
+) -> None:
     """The cycle checks of every cluster whose members are all aligned and not yet checked; each
     member's result is recorded with its alignment (the verification queue reads the flag)."""
     statuses = ws.stage_statuses("align", iteration)
@@ -133,25 +151,38 @@ def run_cycle_checks(ws: Workspace, iteration: int, pc: PipelineConfig, executor
         if vid != ref and vid not in decided:
             members.setdefault(ref, []).append(vid)
     ac_key = key_form(pc.alignment)
-    tasks, cached = [], []
+    tasks: list[ConsistencyTask] = []
+    cached: list[ConsistencyTask] = []
     for ref, vids in sorted(members.items()):
         if any(statuses.get(v, ("pending", None))[0] == "pending" for v in vids):
             continue  # not every member is aligned yet: checked by a later run
-        aligned = [a for a in (ws.alignment(iteration, v) for v in sorted(vids))
-                   if a is not None and a.ok and a.reference == ref and a.ref_from_src is not None]
+        aligned = [
+            a
+            for a in (ws.alignment(iteration, v) for v in sorted(vids))
+            if a is not None and a.ok and a.reference == ref and a.ref_from_src is not None
+        ]
         if len(aligned) < 2 or all(a.video_id in checked for a in aligned):
             continue
         arts = [VideoArtifacts.from_dict(recon_rows[a.video_id].artifacts, a.video_id) for a in aligned]
         # keyed by what the checks read of each alignment: a realignment rechecks its cluster
-        alignment_files = [(a.video_id, art.surface, a.ref_from_src.to_dict(), a.confidence)
-                           for a, art in zip(aligned, arts) if a.ref_from_src is not None]
+        alignment_files = [
+            (a.video_id, art.surface, a.ref_from_src.to_dict(), a.confidence)
+            for a, art in zip(aligned, arts)
+            if a.ref_from_src is not None
+        ]
         ref_art = VideoArtifacts.from_dict(recon_rows[ref].artifacts, ref)
         name = consistency_artifact(pc.consistency, ac_key, alignment_files)
-        task = ConsistencyTask(ref, str(ws.video_dir(ref) / name), tuple(a.video_id for a in aligned),
-                               tuple(str(ws.video_dir(a.video_id) / art.surface) for a, art in zip(aligned, arts)),
-                               tuple(a.ref_from_src for a in aligned if a.ref_from_src is not None),
-                               tuple(float(a.confidence or 0.0) for a in aligned),
-                               str(ws.video_dir(ref) / ref_art.surface), pc.consistency, pc.alignment)
+        task = ConsistencyTask(
+            ref,
+            str(ws.video_dir(ref) / name),
+            tuple(a.video_id for a in aligned),
+            tuple(str(ws.video_dir(a.video_id) / art.surface) for a, art in zip(aligned, arts)),
+            tuple(a.ref_from_src for a in aligned if a.ref_from_src is not None),
+            tuple(float(a.confidence or 0.0) for a in aligned),
+            str(ws.video_dir(ref) / ref_art.surface),
+            pc.consistency,
+            pc.alignment,
+        )
         (cached if os.path.isfile(task.artifact) else tasks).append(task)
     if not tasks and not cached:
         return
@@ -168,5 +199,7 @@ def run_cycle_checks(ws: Workspace, iteration: int, pc: PipelineConfig, executor
 
     sub = StageReport("cycle checks", iteration)
     drive(ws, "cycle checks", check_consistency, tasks, record, executor, progress, sub, cached)
-    report.notes.append(f"cycle checks of {sub.done} clusters: {flagged[0]} of {flagged[1]} members flagged as likely "
-                        "skips (their alignment disagrees with their cluster's)")
+    report.notes.append(
+        f"cycle checks of {sub.done} clusters: {flagged[0]} of {flagged[1]} members flagged as likely "
+        "skips (their alignment disagrees with their cluster's)"
+    )

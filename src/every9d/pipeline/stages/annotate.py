@@ -46,8 +46,16 @@ def check_annotation(video_id: str, world_from_obj: Similarity, extent) -> tuple
     return world_from_obj.renamed(dst=world_frame(video_id), src=OBJ).rigid(), extent
 
 
-def annotate_reference(ws: Workspace, video_id: str, world_from_obj: Similarity, extent, who: str, source: str,
-                       seconds: float | None = None, n_frames: int | None = None) -> None:
+def annotate_reference(
+    ws: Workspace,
+    video_id: str,
+    world_from_obj: Similarity,
+    extent,
+    who: str,
+    source: str,
+    seconds: float | None = None,
+    n_frames: int | None = None,
+) -> None:
     """Record a reference's annotation and accept the reference with it (its pose in every frame is the
     annotation), in one transaction. `n_frames` saves reading the reconstruction when the caller knows it."""
     iteration = ws.current_iteration()
@@ -74,7 +82,7 @@ def import_annotations(ws: Workspace, path: str | Path, who: str = "annotator") 
     applied, notes = 0, []
     for start in range(0, len(lines), IMPORT_BATCH):
         with ws.transaction():  # each annotate_reference joins it
-            for line in lines[start:start + IMPORT_BATCH]:
+            for line in lines[start : start + IMPORT_BATCH]:
                 if line.video_id not in pending:
                     annotated = ws.annotation(line.video_id) is not None
                     why = "already annotated" if annotated else "not a reference awaiting annotation"

@@ -39,12 +39,21 @@ def load_embeddings(ws: Workspace, video_ids: list[str]) -> np.ndarray:
         out.append(load_embedding(ws.video_dir(vid) / VideoArtifacts.from_dict(row.artifacts, vid).embedding))
     dims = {len(e) for e in out}
     if len(dims) > 1:
-        raise InputError(f"embeddings have different dimensions {sorted(dims)}; were they made with different feature configs?")
+        raise InputError(
+            f"embeddings have different dimensions {sorted(dims)}; were they made with different feature configs?"
+        )
     return np.stack(out)
 
 
-def run_cluster(ws: Workspace, k: int | None = None, budget: int | None = None, grouping: str = "kmeans",
-                reference: str = "medoid", seed: int = 0, redo: bool = False) -> StageReport:
+def run_cluster(
+    ws: Workspace,
+    k: int | None = None,
+    budget: int | None = None,
+    grouping: str = "kmeans",
+    reference: str = "medoid",
+    seed: int = 0,
+    redo: bool = False,
+) -> StageReport:
     """Cluster the current iteration's pool and choose references (one transaction).
 
     `k` clusters directly, or `budget` references (k = min(budget, pool size)); grouping "category"
@@ -64,13 +73,19 @@ def run_cluster(ws: Workspace, k: int | None = None, budget: int | None = None, 
     if clusters:
         if not redo:
             report.already = len(ws.assignments(iteration))
-            report.notes.append(f"iteration {iteration} is already clustered ({len(clusters)} clusters); --redo reclusters it")
+            report.notes.append(
+                f"iteration {iteration} is already clustered ({len(clusters)} clusters); --redo reclusters it"
+            )
             return report
         if ws.iteration_started(iteration):
-            raise InputError(f"iteration {iteration} already has annotations, alignments or decisions; it cannot be reclustered")
+            raise InputError(
+                f"iteration {iteration} already has annotations, alignments or decisions; it cannot be reclustered"
+            )
     pool = iteration_pool(ws, iteration)
     if not pool:
-        raise InputError(f"iteration {iteration}: no videos to cluster (run `every9d reconstruct` first, or nothing was skipped)")
+        raise InputError(
+            f"iteration {iteration}: no videos to cluster (run `every9d reconstruct` first, or nothing was skipped)"
+        )
     if grouping == "kmeans":
         if (k is None) == (budget is None):
             raise InputError("cluster: give exactly one of --k N or --budget N")
@@ -86,12 +101,23 @@ def run_cluster(ws: Workspace, k: int | None = None, budget: int | None = None, 
         sim = np.sum(E_n * (cent / np.linalg.norm(cent, axis=1, keepdims=True))[labels], axis=1)
     else:
         kc = PipelineConfig.from_dict(ws.config).kmeans
+        assert k is not None
         res = spherical_kmeans(E, k, dataclasses.replace(kc, seed=kc.seed + seed))
         labels, sim = res.labels, res.similarity
     refs = select_references(E, labels, reference, seed=seed)
     ws.write_clustering(
-        iteration, pool, labels, sim, {c: pool[i] for c, i in refs.items()},
-        {"k": int(labels.max() + 1), "budget": budget, "grouping": grouping, "reference_method": reference, "seed": seed},
+        iteration,
+        pool,
+        labels,
+        sim,
+        {c: pool[i] for c, i in refs.items()},
+        {
+            "k": int(labels.max() + 1),
+            "budget": budget,
+            "grouping": grouping,
+            "reference_method": reference,
+            "seed": seed,
+        },
     )
     report.done = len(pool)
     report.notes.append(f"{len(refs)} clusters over {len(pool)} videos; {len(refs)} references to annotate")

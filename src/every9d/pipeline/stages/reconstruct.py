@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable
 
 from every9d.errors import InputError
 from every9d.pipeline.config import PipelineConfig
@@ -24,8 +24,9 @@ class InitReport:
     notes: list[str] = field(default_factory=list)
 
 
-def init_workspace(path, data_root, fmt: str, config: dict | None = None, artifacts=None,
-                   progress: bool = False) -> tuple[Workspace, int, list[str]]:
+def init_workspace(
+    path, data_root, fmt: str, config: dict | None = None, artifacts=None, progress: bool = False
+) -> tuple[Workspace, int, list[str]]:
     """Create/reopen a workspace and register the dataset's videos (rerunnable: adds new ones only).
 
     Returns (workspace, number of newly added videos, load failures as messages); a video that cannot be
@@ -36,8 +37,9 @@ def init_workspace(path, data_root, fmt: str, config: dict | None = None, artifa
     return ws, report.added, report.failures
 
 
-def register_videos(path, data_root, fmt: str, config: dict | None = None, artifacts=None,
-                    progress: bool = False) -> tuple[Workspace, InitReport]:
+def register_videos(
+    path, data_root, fmt: str, config: dict | None = None, artifacts=None, progress: bool = False
+) -> tuple[Workspace, InitReport]:
     """`init_workspace` with its full report."""
     from every9d.data.loaders import format_module, iter_sequences
     from every9d.data.options import PassSummary
@@ -74,8 +76,14 @@ def register_videos(path, data_root, fmt: str, config: dict | None = None, artif
     return ws, report
 
 
-def run_reconstruct(ws: Workspace, executor=None, video_ids: Iterable[str] | None = None, retry_failed: bool = False,
-                    rebuild: bool = False, progress: bool = False) -> StageReport:
+def run_reconstruct(
+    ws: Workspace,
+    executor=None,
+    video_ids: Iterable[str] | None = None,
+    retry_failed: bool = False,
+    rebuild: bool = False,
+    progress: bool = False,
+) -> StageReport:
     """Stage 1 for every registered video that is not done yet (failed ones only with `retry_failed`;
     `rebuild` redoes done ones too, e.g. after an upgrade changed the artifact format)."""
     config = PipelineConfig.from_dict(ws.config)

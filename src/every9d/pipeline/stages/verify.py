@@ -21,7 +21,9 @@ def verification_queue(ws: Workspace, iteration: int | None = None) -> list[Queu
     if iteration is None:
         return []
     rows = ws.queue_rows(iteration)
-    rows.sort(key=lambda r: (not r.ok, bool(r.flagged), -(r.confidence if r.confidence is not None else -1.0), r.video_id))
+    rows.sort(
+        key=lambda r: (not r.ok, bool(r.flagged), -(r.confidence if r.confidence is not None else -1.0), r.video_id)
+    )
     return rows
 
 
@@ -42,14 +44,20 @@ class _Iteration:
     reasons: dict[str, str | None]
 
     @classmethod
-    def read(cls, ws: Workspace) -> "_Iteration":
+    def read(cls, ws: Workspace) -> _Iteration:
         """Only the columns the checks need: no transform, score or artifact is parsed."""
         it = ws.current_iteration()
         if it is None:
             return cls(None, set(), {}, {}, set(), {})
         rows = ws.stage_statuses("align", it)
-        return cls(it, set(ws.assignments(it)), {v: s for v, (s, _) in rows.items()},
-                   {v: e for v, (_, e) in rows.items()}, ws.posed_videos(it), ws.alignment_reasons(it))
+        return cls(
+            it,
+            set(ws.assignments(it)),
+            {v: s for v, (s, _) in rows.items()},
+            {v: e for v, (_, e) in rows.items()},
+            ws.posed_videos(it),
+            ws.alignment_reasons(it),
+        )
 
     def problem(self, video_id: str, decision: str) -> str | None:
         if video_id not in self.assigned:
@@ -90,7 +98,7 @@ def import_decisions(ws: Workspace, path: str | Path, who: str = "verifier") -> 
     applied, notes = 0, []
     for start in range(0, len(lines), IMPORT_BATCH):
         with ws.transaction():
-            for line in lines[start:start + IMPORT_BATCH]:
+            for line in lines[start : start + IMPORT_BATCH]:
                 problem = state.problem(line.video_id, line.decision)
                 if problem:
                     notes.append(f"{line.where}: skipped: {problem}")
