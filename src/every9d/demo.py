@@ -263,12 +263,6 @@ def run_demo(
             f"median sym error {o['median_err_sym_deg']:.1f} deg (mean over {o['n_categories']} categories)"
         )
         cyc = cycle_check_summary(ws, 1)
-        if cyc["checked"]:
-            log(
-                f"\n(e) cycle checks of iteration 1: {cyc['flagged']} of {cyc['checked']} aligned members flagged as likely "
-                f"skips; the verifier skipped {_pct(cyc['skip_rate_flagged'])} of the flagged and "
-                f"{_pct(cyc['skip_rate_unflagged'])} of the others (recall {_pct(cyc['recall'])} of the skips)"
-            )
         entered = len(ws.assignments(1))
         results.update(
             verification=verification_table(ws),
@@ -361,6 +355,12 @@ def run_demo(
             "    NMI / ARI: cluster purity against the true categories; no-ref: categories none of whose videos is a reference"
         )
         results["design"] = table
+        if cyc["checked"]:
+            log(
+                f"\n(e) cycle checks of iteration 1 (main run): {cyc['flagged']} of {cyc['checked']} aligned members "
+                f"flagged as likely skips; the verifier skipped {_pct(cyc['skip_rate_flagged'])} of the flagged and "
+                f"{_pct(cyc['skip_rate_unflagged'])} of the others (recall {_pct(cyc['recall'])} of the skips)"
+            )
     finally:
         executor.close()
     results["seconds"] = round(time.perf_counter() - t_start, 1)
@@ -470,6 +470,13 @@ def run_demos(
             )
         log("\n(d) design validation (the paper's Table 2): Acc@30 over the non-bad videos; purity of iteration 1")
         log(_table(["#", "row", "Acc@30 sym", "Acc@30", "NMI", "ARI", "no-ref"], rows))
+        cyc = [r["cycle_checks"] for r in runs if r.get("cycle_checks", {}).get("checked")]
+        if cyc:
+            log(
+                f"\n(e) cycle checks of iteration 1: flagged {_pm([c['flagged'] / c['checked'] for c in cyc])} of the "
+                f"aligned members; skipped by the verifier: {_pm([c['skip_rate_flagged'] for c in cyc])} of the flagged, "
+                f"{_pm([c['skip_rate_unflagged'] for c in cyc])} of the others; recall {_pm([c['recall'] for c in cyc])}"
+            )
     log(f"report: {out / 'demo_report.json'}")
     return report
 
