@@ -134,11 +134,13 @@ def load_world(out: Path, overrides: dict | None = None) -> World:
     from every9d.cache import config_key
     from every9d.data.loaders import load_sequence
     from every9d.pipeline.simulation import simulated_annotation
-    from every9d.pipeline.stages import _load_recon, stage_configs
+    from every9d.pipeline.config import PipelineConfig
+    from every9d.pipeline.poses import recon_cameras
     from every9d.pipeline.workspace import Workspace
 
     ws = Workspace.open(out / "ws" if (out / "ws").is_dir() else out)
-    cfgs = stage_configs(ws.config)
+    pc = PipelineConfig.from_dict(ws.config)
+    cfgs = {"alignment": pc.alignment, "kmeans": pc.kmeans, "features": pc.features}
     gt_file = Path(ws.data_root).parent / "gt" / "annotations.jsonl"
     external = {}
     if gt_file.is_file():
@@ -157,13 +159,13 @@ def load_world(out: Path, overrides: dict | None = None) -> World:
         seq = load_sequence(ws.data_root, ws.format, vid)
         if seq.gt is None and vid in external:
             from every9d.data.sequence import GroundTruth
-            from every9d.geometry import Similarity
+            from every9d.geometry import Similarity, dataset_frame
 
             e = external[vid]
             seq.gt = GroundTruth(
-                Similarity(np.asarray(e["R"]), np.asarray(e["t"]), 1.0, dst="world", src="obj"), np.asarray(e["extent"])
+                Similarity(np.asarray(e["R"]), np.asarray(e["t"]), 1.0, dst=dataset_frame(vid), src="obj"), np.asarray(e["extent"])
             )
-        W, _ = simulated_annotation(seq, _load_recon(ws, vid))
+        W, _ = simulated_annotation(seq, *recon_cameras(ws, vid, art))
         videos[vid] = Video(
             vid,
             seq.category,

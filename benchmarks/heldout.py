@@ -284,13 +284,13 @@ def run_variant(out: Path, name: str, cluster_args: list[str], workers: int, con
 
 def reconstructed_gt(ws_path: Path, gt_path: Path) -> list[str]:
     """The ground-truth lines of the frames each video's reconstruction used."""
-    from every9d.pipeline.stages import _load_recon
+    from every9d.pipeline.poses import recon_cameras
     from every9d.pipeline.workspace import Workspace
 
     ws = Workspace.open(ws_path)
     used = set()
     for v in ws.done_videos("reconstruct"):
-        used.update(f"{v}/{int(f)}" for f in _load_recon(ws, v).frame_numbers)
+        used.update(f"{v}/{int(f)}" for f in recon_cameras(ws, v)[0])
     return [l for l in gt_path.read_text().splitlines() if l and json.loads(l)["image_id"] in used]
 
 

@@ -286,6 +286,9 @@ def test_two_node_cluster_spreads_tasks_and_survives_a_dead_node(cluster, tmp_pa
     run_cluster(ws, budget=3)
     simulate_annotations(ws)
     n_align = len(ws.assignments(1)) - len(ws.clusters(1))
+    refs = set(
+        ws.references(1)
+    )  # after the alignments, each cluster's cycle checks run as a task named by its reference
     ws.close()
     log.unlink()
     proc = subprocess.Popen(
@@ -323,7 +326,7 @@ def test_two_node_cluster_spreads_tasks_and_survives_a_dead_node(cluster, tmp_pa
         retried.append(task)
     assert retried, f"no task of the dead node was retried: {events}"
     assert not [e for e in starts if node_of(e["where"]) == cluster.second_node and e["time"] > kill_time + 1.0]
-    assert len({e["task"] for e in events if e["event"] == "done"}) == n_align
+    assert len({e["task"] for e in events if e["event"] == "done"} - refs) == n_align
 
     ws = Workspace.open(ws_path)
     a, b = ws.dump(), serial.dump()

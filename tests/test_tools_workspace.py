@@ -41,15 +41,16 @@ def _v4_workspace(path):
 def test_migration_from_v4_adds_leases_reviews_and_the_review_setting(tmp_path):
     _v4_workspace(tmp_path / "v4")
     ws = Workspace.open(tmp_path / "v4")
-    assert ws.schema_version() == SCHEMA_VERSION == 5
+    assert ws.schema_version() == SCHEMA_VERSION == 6
     assert ws.review_required() is False
     ann = ws.annotation("ref")
     assert (ann.who, ann.seconds) == ("alice", 12.5)  # v4 rows are untouched
     assert ws.unreviewed_annotations(1) == ["ref"] and ws.leases() == []
+    assert ws.cycle_checked(1) == {}  # v6: the alignments table has the cycle-check columns
     ws.set_review_required(True)
     ws.close()
     ws = Workspace.open(tmp_path / "v4")  # idempotent, and the setting persists
-    assert ws.schema_version() == 5 and ws.review_required() is True
+    assert ws.schema_version() == SCHEMA_VERSION and ws.review_required() is True
 
 
 def _ws(tmp_path):
