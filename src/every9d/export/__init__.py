@@ -6,7 +6,7 @@
   poses.jsonl, videos.jsonl, frames.parquet, gt/{train,test}.jsonl, split.json, shards/, sidecar/, stats.json.
 - `split`: the paper's train/test split (deterministic, stable on re-export).
 - `crops`: square mask crops and the intrinsics of the stored crop.
-- `shards`: the WebDataset sample format (SAMPLES.md), its writer and reader.
+- `shards`: the WebDataset sample format (docs/export-format.md), its writer and reader.
 - `table`: the frames.parquet schema and its streaming writer.
 - `sidecar`: per-sequence canonical poses for CO3D/uCO3D users and the helper that applies them.
 - `sampling`: the exact per-epoch split of shards across DDP ranks and DataLoader workers.

@@ -1,4 +1,4 @@
-"""A PyTorch `IterableDataset` over the exported shards, and `collate` (the batch of SAMPLES.md).
+"""A PyTorch `IterableDataset` over the exported shards, and `collate` (the batch of docs/export-format.md).
 
     from torch.utils.data import DataLoader
     from every9d.export.loader import ShardDataset
@@ -162,7 +162,7 @@ def _resize(x, size: int, mode: str):
 
 
 def collate(samples: list[dict], size: int) -> dict:
-    """A batch of square samples resized to size x size (SAMPLES.md):
+    """A batch of square samples resized to size x size (docs/export-format.md):
     rgb (B, 3, S, S) in [0, 1], depth (B, 1, S, S) (0 = unknown), mask (B, 1, S, S) in {0, 1}, K (B, 3, 3) of
     the S x S image (the crop's K scaled by S / side: exact with the pixel-corner convention, as
     `interpolate(align_corners=False)` samples at pixel centres), R (B, 3, 3), t (B, 3), extent (B, 3),

@@ -1,4 +1,4 @@
-"""The per-frame WebDataset sample (the contract shared with `every9d.model`, /work/wt/SAMPLES.md) and
+"""The per-frame WebDataset sample (the contract shared with `every9d.model`, docs/export-format.md) and
 the shard files that hold them.
 
 Shards are `DIR/shards/{train,test}-%06d.tar`, tar files written with `webdataset.TarWriter`. One

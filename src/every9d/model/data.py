@@ -54,7 +54,7 @@ def _dataset(
 def export_samples(
     root: str | Path, split: str, shuffle: bool, seed: int, epoch: int, rank: int, world_size: int
 ) -> Iterator[dict]:
-    """The loader's per-sample dicts (SAMPLES.md) of `split`, this rank's share, in this epoch's order."""
+    """The loader's per-sample dicts (docs/export-format.md) of `split`, this rank's share, in this epoch's order."""
     return iter(_dataset(root, split, shuffle, seed, epoch, rank, world_size))
 
 

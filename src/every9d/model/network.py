@@ -36,7 +36,7 @@ def rotation_from_6d(d6):
 
 
 def check_batch(batch: dict) -> None:
-    """One clear error when a batch does not follow the SAMPLES.md contract."""
+    """One clear error when a batch does not follow the batch contract of docs/export-format.md."""
     missing = [k for k in ("rgb", "depth", "mask", "K", "has_depth", "key", "symmetry", "category") if k not in batch]
     if missing:
         raise InputError(f"pose model batch: missing {missing} (expected the export's collate() batch dict)")
@@ -71,7 +71,7 @@ class PoseNet(nn.Module):
         self.head = nn.Sequential(nn.Linear(2 * fused, cfg.head_hidden), nn.GELU(), nn.Linear(cfg.head_hidden, 12))
 
     def forward(self, batch: dict, seed: int = 0, step: int = -1) -> dict:
-        """Predictions for a batch (SAMPLES.md dict, tensors on the model's device).
+        """Predictions for a batch (a docs/export-format.md batch dict, tensors on the model's device).
 
         Returns t (B, 3), extent (B, 3), R (B, 3, 3) in camera units, the normalised-frame t_n, e_n,
         the normalisation center/scale and `geometry` (B,) (False: no usable depth, t/extent meaningless).

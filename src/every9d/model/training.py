@@ -1,4 +1,4 @@
-"""Training of the pose model over an iterable of batches (the SAMPLES.md batch dicts).
+"""Training of the pose model over an iterable of batches (the batch dicts of docs/export-format.md).
 
     train(data, out=RUN, model_cfg=ModelConfig(), train_cfg=TrainConfig(), second_data=None)
 
