@@ -76,10 +76,12 @@ def build_world(work: Path, videos_per_category: int, frames: int, size: int, se
 def surfaces(work: Path, world: Path):
     """{video_id: (category, FeaturedSurface, cameras, gt)}; each surface cached on disk."""
     from every9d.cache import cached
+    from every9d.data.sequence import GroundTruth
     from every9d.data.synthetic.layout import list_sequences, load_sequence
     from every9d.features.config import FeatureConfig
     from every9d.features.projection import project_features
     from every9d.features.surface import FeaturedSurface
+    from every9d.pipeline.simulation import simulated_annotation
     from every9d.reconstruction.config import ReconstructionConfig
     from every9d.reconstruction.run import reconstruct
     from every9d.reconstruction.surface import SurfaceConfig, build_surface
@@ -107,7 +109,9 @@ def surfaces(work: Path, world: Path):
         surf, _ = cached(
             vdir, "surface", {"r": rc, "s": sc, "f": fc}, featurize, lambda s, p: s.save(p), FeaturedSurface.load
         )
-        out[vid] = (seq.category, surf, recon.cameras, seq.gt)
+        # the ground truth in the reconstruction's world (named world:<video>), as the simulated annotator gives it
+        W, extent = simulated_annotation(seq, recon.frame_numbers, recon.cameras)
+        out[vid] = (seq.category, surf, recon.cameras, GroundTruth(W, extent))
     print(f"surfaces: {len(out)} videos ready in {time.perf_counter() - t0:.0f} s", flush=True)
     return out
 
