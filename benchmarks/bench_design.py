@@ -133,9 +133,9 @@ def load_world(out: Path, overrides: dict | None = None) -> World:
     from every9d.alignment.config import AlignConfig  # noqa: F401
     from every9d.cache import config_key
     from every9d.data.loaders import load_sequence
-    from every9d.pipeline.simulation import simulated_annotation
     from every9d.pipeline.config import PipelineConfig
     from every9d.pipeline.poses import recon_cameras
+    from every9d.pipeline.simulation import simulated_annotation
     from every9d.pipeline.workspace import Workspace
 
     ws = Workspace.open(out / "ws" if (out / "ws").is_dir() else out)
@@ -163,7 +163,8 @@ def load_world(out: Path, overrides: dict | None = None) -> World:
 
             e = external[vid]
             seq.gt = GroundTruth(
-                Similarity(np.asarray(e["R"]), np.asarray(e["t"]), 1.0, dst=dataset_frame(vid), src="obj"), np.asarray(e["extent"])
+                Similarity(np.asarray(e["R"]), np.asarray(e["t"]), 1.0, dst=dataset_frame(vid), src="obj"),
+                np.asarray(e["extent"]),
             )
         W, _ = simulated_annotation(seq, *recon_cameras(ws, vid, art))
         videos[vid] = Video(

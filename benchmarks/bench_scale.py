@@ -44,6 +44,8 @@ BASE_CONFIG = {
     "surface": {"target_vertices": 100},
     "features": {"backend": "rgb", "embedding_frames": 3, "max_views": 3, "zbuffer_size": 48, "image_size": 32},
     "alignment": {"n_hypotheses": 16, "refine_steps": 2, "max_views": 2, "pca_dim": 8, "rescore_top": 4, "top_k": 1},
+    # the cycle checks are alignments (per-video compute, like reconstruct), not bookkeeping: off here
+    "consistency": {"n_partners": 0},
 }
 COMMANDS = [
     "startup",

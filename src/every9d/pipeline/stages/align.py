@@ -144,6 +144,7 @@ def run_cycle_checks(
     member's result is recorded with its alignment (the verification queue reads the flag)."""
     statuses = ws.stage_statuses("align", iteration)
     checked = ws.cycle_checked(iteration)
+    alignments = ws.alignments(iteration)  # one query, not one per member
     decided = ws.decisions(iteration)
     recon_rows = ws.stage_rows("reconstruct")
     members: dict[str, list[str]] = {}
@@ -158,7 +159,7 @@ def run_cycle_checks(
             continue  # not every member is aligned yet: checked by a later run
         aligned = [
             a
-            for a in (ws.alignment(iteration, v) for v in sorted(vids))
+            for a in (alignments.get(v) for v in sorted(vids))
             if a is not None and a.ok and a.reference == ref and a.ref_from_src is not None
         ]
         if len(aligned) < 2 or all(a.video_id in checked for a in aligned):
