@@ -327,3 +327,27 @@ def test_token_origin_and_host_are_checked(browser, tool, tmp_path):
     assert resp.status == 401 and "needs its token" in page2.content()
     page.close()
     page2.close()
+
+
+def test_members_flagged_by_the_cycle_checks_come_after_the_others_and_say_so(browser, tool):
+    """The queue shows the unflagged confident alignments first; a flagged one follows, captioned as a
+    likely skip (the cluster's cycle checks disagree with its alignment)."""
+    ws, start = tool
+    rows = [r for r in verification_queue(ws) if r.ok]
+    ok = [r.video_id for r in sorted(rows, key=lambda r: (-r.confidence, r.video_id))]  # by confidence alone
+    assert len(ok) >= 3
+    # every ok alignment but the two least confident is flagged (as if its cycles did not close)
+    with ws.transaction():
+        ws.write_cycle_checks(1, [(v, 2, 2, True) for v in ok[:-2]] + [(v, 2, 0, False) for v in ok[-2:]])
+    queue = verification_queue(ws)
+    assert [r.video_id for r in queue if r.ok] == ok[-2:] + ok[:-2]  # unflagged first, each part by confidence
+    srv = start(user="cy")
+    page = _open(browser, srv.url)
+    assert page.evaluate("() => window.every9d.shown()") == [ok[-2]]
+    assert "likely skip" not in page.locator("#caption").inner_text()
+    page.keyboard.press("a")
+    page.keyboard.press("a")
+    _settle(page)
+    assert page.evaluate("() => window.every9d.shown()") == [ok[0]]
+    assert "likely skip" in page.locator("#caption").inner_text()
+    page.close()
