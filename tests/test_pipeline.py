@@ -65,6 +65,20 @@ def loop(world, tmp_path_factory):
     return ws, reports
 
 
+def annotated_copy(loop, world, path, config=None):
+    """A new workspace on the same world that shares the loop's artifacts (reconstruct loads them),
+    clustered into 3 and annotated by the simulation: ready to align."""
+    from every9d.pipeline.simulation import simulate_annotations
+    from every9d.pipeline.stages import init_workspace, run_cluster, run_reconstruct
+
+    done_ws, _ = loop
+    ws, _, _ = init_workspace(path, world[0], "synth", config or TINY_CONFIG, artifacts=done_ws.path / "videos")
+    run_reconstruct(ws, SerialExecutor())  # shared artifacts: loaded, not recomputed
+    run_cluster(ws, budget=3)
+    simulate_annotations(ws)
+    return ws
+
+
 # ---------------------------------------------------------------------------------------------
 # units that need no world
 
@@ -451,15 +465,9 @@ def test_verification_queue_is_ordered_by_confidence(loop, world, tmp_path):
     from typer.testing import CliRunner
 
     from every9d.cli.app import app
-    from every9d.pipeline.simulation import simulate_annotations
-    from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct, verification_queue
+    from every9d.pipeline.stages import run_align, verification_queue
 
-    done_ws, _ = loop
-    root, ids = world
-    ws, _, _ = init_workspace(tmp_path / "ws", root, "synth", TINY_CONFIG, artifacts=done_ws.path / "videos")
-    run_reconstruct(ws, SerialExecutor())  # shared artifacts: loaded, not recomputed
-    run_cluster(ws, budget=3)
-    simulate_annotations(ws)
+    ws = annotated_copy(loop, world, tmp_path / "ws")
     run_align(ws, SerialExecutor())
     queue = verification_queue(ws)
     refs = set(ws.references(1))
@@ -536,15 +544,10 @@ def test_align_records_cached_alignments_without_running_a_task(loop, world, tmp
     """A workspace sharing the artifacts of one that aligned the same pairs records every alignment from
     the cache (no task is run, not even shipped to a worker) in batched transactions, equal to the first."""
     from every9d.pipeline import driver
-    from every9d.pipeline.simulation import simulate_annotations
-    from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct
+    from every9d.pipeline.stages import run_align
 
     done_ws, _ = loop
-    root, _ = world
-    ws, _, _ = init_workspace(tmp_path / "ws", root, "synth", TINY_CONFIG, artifacts=done_ws.path / "videos")
-    run_reconstruct(ws, SerialExecutor())
-    run_cluster(ws, budget=3)
-    simulate_annotations(ws)
+    ws = annotated_copy(loop, world, tmp_path / "ws")
     old = driver.CACHED_BATCH
     driver.CACHED_BATCH = 2  # several transactions even for this small world
     try:
@@ -565,15 +568,9 @@ def test_cycle_checks_flag_a_wrong_alignment_and_order_the_queue(loop, world, tm
 
     from every9d.cli.app import app
     from every9d.pipeline.records import AlignmentRecord
-    from every9d.pipeline.simulation import simulate_annotations
-    from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct, verification_queue
+    from every9d.pipeline.stages import run_align, verification_queue
 
-    done_ws, _ = loop
-    root, _ = world
-    ws, _, _ = init_workspace(tmp_path / "ws", root, "synth", TINY_CONFIG, artifacts=done_ws.path / "videos")
-    run_reconstruct(ws, SerialExecutor())
-    run_cluster(ws, budget=3)
-    simulate_annotations(ws)
+    ws = annotated_copy(loop, world, tmp_path / "ws")
     rep = run_align(ws, SerialExecutor())
     checked = ws.cycle_checked(1)
     by_ref: dict = {}
@@ -613,20 +610,14 @@ def test_cycle_checks_flag_a_wrong_alignment_and_order_the_queue(loop, world, tm
 def test_multi_reference_alignment_records_the_winning_reference(loop, world, tmp_path):
     """With multi.n_references = 2 (always the most confident candidate) every alignment tried its own
     reference and one other annotated reference, and records the more confident one as its reference."""
-    from every9d.pipeline.simulation import simulate_annotations
-    from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct
+    from every9d.pipeline.stages import run_align
 
-    done_ws, _ = loop
-    root, _ = world
     cfg = {
         **TINY_CONFIG,
         "multi": {"n_references": 2, "keep_own_above": 1.0, "closer_than_own": False},
         "consistency": {"n_partners": 0},
     }
-    ws, _, _ = init_workspace(tmp_path / "ws", root, "synth", cfg, artifacts=done_ws.path / "videos")
-    run_reconstruct(ws, SerialExecutor())
-    run_cluster(ws, budget=3)
-    simulate_annotations(ws)
+    ws = annotated_copy(loop, world, tmp_path / "ws", cfg)
     run_align(ws, SerialExecutor())
     refs = set(ws.references(1))
     aligned = [a for a in ws.alignments(1).values() if a.ok]
