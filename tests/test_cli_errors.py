@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import pytest
+from worlds import quick_world
 
 TINY = {
     "reconstruction": {"n_frames": 6, "max_points": 1500},
@@ -35,7 +36,6 @@ def assert_one_line_error(code, err, *needles):
 @pytest.fixture(scope="module")
 def done(tmp_path_factory):
     """A workspace after one simulated iteration with accepted videos."""
-    from every9d.data.synthetic import SynthConfig, generate_world
     from every9d.pipeline import (
         init_workspace,
         run_align,
@@ -46,19 +46,7 @@ def done(tmp_path_factory):
     )
 
     root = tmp_path_factory.mktemp("cli")
-    generate_world(
-        root / "world",
-        SynthConfig(
-            categories=("bowl",),
-            videos_per_category=3,
-            frames=6,
-            size=48,
-            n_bad=0,
-            clutter=False,
-            shadows=False,
-            progress=False,
-        ),
-    )
+    quick_world(root / "world", ("bowl",), 3, 6, 48)
     ws, _, _ = init_workspace(root / "ws", root / "world", "synth", TINY)
     run_reconstruct(ws)
     run_cluster(ws, budget=1)

@@ -16,6 +16,7 @@ import sys
 
 import numpy as np
 import pytest
+from worlds import quick_world
 
 from every9d.pipeline.executors import SerialExecutor
 
@@ -29,23 +30,10 @@ TINY_CONFIG = {
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
+    from every9d.data.synthetic import CATEGORIES
 
     root = tmp_path_factory.mktemp("world")
-    generate_world(
-        root,
-        SynthConfig(
-            categories=CATEGORIES[:2],
-            videos_per_category=3,
-            frames=8,
-            size=80,
-            n_bad=0,
-            clutter=False,
-            shadows=False,
-            overwrite=True,
-            progress=False,
-        ),
-    )
+    quick_world(root, CATEGORIES[:2], 3, 8, 80)
     return root
 
 

@@ -9,6 +9,7 @@ import shutil
 
 import numpy as np
 import pytest
+from worlds import quick_world
 
 from every9d.data.sequence import CallableSource, GroundTruth, Sequence
 from every9d.errors import InputError
@@ -28,23 +29,10 @@ TINY_CONFIG = {
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
+    from every9d.data.synthetic import CATEGORIES
 
     root = tmp_path_factory.mktemp("world")
-    ids = generate_world(
-        root,
-        SynthConfig(
-            categories=CATEGORIES[:3],
-            videos_per_category=3,
-            frames=12,
-            size=96,
-            n_bad=1,
-            clutter=False,
-            shadows=False,
-            overwrite=True,
-            progress=False,
-        ),
-    )
+    ids = quick_world(root, CATEGORIES[:3], 3, 12, 96, n_bad=1)
     return root, ids
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from worlds import quick_world
 
 pytest.importorskip("ray")
 psutil = pytest.importorskip("psutil")
@@ -239,7 +240,7 @@ def node_of(where: str) -> str:
 
 
 def test_two_node_cluster_spreads_tasks_and_survives_a_dead_node(cluster, tmp_path):
-    from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
+    from every9d.data.synthetic import CATEGORIES
     from every9d.geometry import Similarity
     from every9d.pipeline.executors import SerialExecutor
     from every9d.pipeline.simulation import simulate_annotations
@@ -247,19 +248,7 @@ def test_two_node_cluster_spreads_tasks_and_survives_a_dead_node(cluster, tmp_pa
     from every9d.pipeline.workspace import Workspace
 
     world = tmp_path / "world"
-    generate_world(
-        world,
-        SynthConfig(
-            categories=CATEGORIES[:2],
-            videos_per_category=8,
-            frames=8,
-            size=80,
-            n_bad=0,
-            clutter=False,
-            shadows=False,
-            progress=False,
-        ),
-    )
+    quick_world(world, CATEGORIES[:2], 8, 8, 80)
     serial, _, _ = init_workspace(tmp_path / "serial", world, "synth", TINY_CONFIG)
     assert run_reconstruct(serial, SerialExecutor()).done == 16
     run_cluster(serial, budget=3)

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from worlds import quick_world
 
 from every9d.geometry import Similarity
 
@@ -49,7 +50,7 @@ def test_pipeline_stages_on_ray_match_a_serial_run(ray_runtime, tmp_path):
     """Per-video (reconstruct) and per-pair (align) work as Ray tasks; results recorded by the driver."""
     import json
 
-    from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
+    from every9d.data.synthetic import CATEGORIES
     from every9d.pipeline.executors import SerialExecutor
     from every9d.pipeline.simulation import simulate_annotations
     from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct
@@ -68,19 +69,7 @@ def test_pipeline_stages_on_ray_match_a_serial_run(ray_runtime, tmp_path):
         },
     }
     world = tmp_path / "world"
-    generate_world(
-        world,
-        SynthConfig(
-            categories=CATEGORIES[:2],
-            videos_per_category=2,
-            frames=8,
-            size=80,
-            n_bad=0,
-            clutter=False,
-            shadows=False,
-            progress=False,
-        ),
-    )
+    quick_world(world, CATEGORIES[:2], 2, 8, 80)
     dumps = []
     for name, ex in (("ray", RayExecutor()), ("serial", SerialExecutor())):
         ws, _, _ = init_workspace(tmp_path / name, world, "synth", config)

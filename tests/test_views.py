@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from worlds import quick_world
 
 from every9d.errors import InputError
 from every9d.geometry import Similarity, random_rotations
@@ -200,27 +201,14 @@ def loop(tmp_path_factory):
     is recorded before and after the simulated verification."""
     from test_pipeline import TINY_CONFIG
 
-    from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
+    from every9d.data.synthetic import CATEGORIES
     from every9d.pipeline.executors import SerialExecutor
     from every9d.pipeline.simulation import simulate_annotations, simulate_verification
     from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct, verification_queue
     from every9d.tools.views import default_videos
 
     root = tmp_path_factory.mktemp("views")
-    generate_world(
-        root / "world",
-        SynthConfig(
-            categories=CATEGORIES[:2],
-            videos_per_category=3,
-            frames=10,
-            size=64,
-            n_bad=0,
-            clutter=False,
-            shadows=False,
-            overwrite=True,
-            progress=False,
-        ),
-    )
+    quick_world(root / "world", CATEGORIES[:2], 3, 10, 64)
     ws, _, _ = init_workspace(root / "ws", root / "world", "synth", TINY_CONFIG)
     run_reconstruct(ws, SerialExecutor())
     run_cluster(ws, budget=2)

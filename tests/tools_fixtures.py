@@ -13,6 +13,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from worlds import quick_world
+
 TOOLS_CATEGORIES = ("mug", "bottle", "spatula")
 TINY_CONFIG = {
     "reconstruction": {"n_frames": 8, "max_points": 2000},
@@ -32,25 +34,11 @@ def _root() -> Path:
 
 def _clustered_template() -> Path:
     if "clustered" not in _TEMPLATES:
-        from every9d.data.synthetic import SynthConfig, generate_world
         from every9d.pipeline.executors import SerialExecutor
         from every9d.pipeline.stages import init_workspace, run_cluster, run_reconstruct
 
         world = _root() / "world"
-        generate_world(
-            world,
-            SynthConfig(
-                categories=TOOLS_CATEGORIES,
-                videos_per_category=4,
-                frames=12,
-                size=96,
-                n_bad=0,
-                clutter=False,
-                shadows=False,
-                overwrite=True,
-                progress=False,
-            ),
-        )
+        quick_world(world, TOOLS_CATEGORIES, 4, 12, 96)
         ws, _, failures = init_workspace(_root() / "clustered", world, "synth", TINY_CONFIG)
         assert not failures
         run_reconstruct(ws, SerialExecutor())
