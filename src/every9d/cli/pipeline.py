@@ -10,6 +10,7 @@ import typer
 from every9d.data.loaders import FORMATS
 from every9d.errors import InputError
 from every9d.features.backends import BACKENDS as FEATURE_BACKENDS
+from every9d.pipeline.config import PipelineConfig
 from every9d.reconstruction.backends import BACKENDS as RECON_BACKENDS
 from every9d.tools.server import DEFAULT_ANNOTATE_PORT, DEFAULT_HOST, DEFAULT_VERIFY_PORT
 
@@ -103,7 +104,7 @@ def register(app: typer.Typer) -> None:
         config: Path | None = typer.Option(
             None,
             "--config",
-            help="JSON file of config overrides per section: reconstruction, surface, features, alignment, kmeans.",
+            help=f"JSON file of config overrides per section: {', '.join(PipelineConfig.sections())}.",
         ),
         artifacts: Path | None = typer.Option(
             None,
