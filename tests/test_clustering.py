@@ -212,3 +212,21 @@ def test_auto_restarts_shrink_with_the_problem_size():
     assert restarts(109_000, 1000, KMeansConfig(n_init=3)) == 3
     with pytest.raises(InputError, match="n_init"):
         restarts(10, 2, KMeansConfig(n_init=0))
+
+
+def test_center_embeddings_removes_the_pools_mean_direction():
+    from every9d.clustering import center_embeddings
+
+    rng = np.random.default_rng(0)
+    common = rng.normal(size=32)
+    X = 5.0 * common + rng.normal(size=(20, 32))  # every pair has a high cosine: one shared direction
+    U = X / np.linalg.norm(X, axis=1, keepdims=True)
+    C = center_embeddings(X * rng.uniform(0.5, 3.0, size=(20, 1)))  # the rows' scale does not matter
+    np.testing.assert_allclose(C, U - U.mean(0), atol=1e-6)
+    np.testing.assert_allclose(C.mean(0), 0.0, atol=1e-6)
+    cos = lambda A: (A / np.linalg.norm(A, axis=1, keepdims=True)) @ (A / np.linalg.norm(A, axis=1, keepdims=True)).T  # noqa: E731
+    off = ~np.eye(20, dtype=bool)
+    assert cos(U)[off].min() > 0.8 and abs(cos(C)[off].mean()) < 0.1  # centred cosines spread around 0
+    # nothing to centre on: one video, or identical ones, come back as unit rows
+    np.testing.assert_allclose(center_embeddings(X[:1]), U[:1], atol=1e-6)
+    np.testing.assert_allclose(center_embeddings(np.repeat(X[:1], 3, axis=0)), np.repeat(U[:1], 3, axis=0), atol=1e-6)

@@ -1,6 +1,14 @@
 """Clustering videos by embedding (spherical k-means) and choosing medoid references."""
 
-from every9d.clustering.kmeans import KMeansConfig, KMeansResult, assign, k_for_budget, normalize_rows, spherical_kmeans
+from every9d.clustering.kmeans import (
+    KMeansConfig,
+    KMeansResult,
+    assign,
+    center_embeddings,
+    k_for_budget,
+    normalize_rows,
+    spherical_kmeans,
+)
 from every9d.clustering.references import (
     REFERENCE_METHODS,
     group_labels,
@@ -14,6 +22,7 @@ __all__ = [
     "KMeansConfig",
     "KMeansResult",
     "assign",
+    "center_embeddings",
     "k_for_budget",
     "normalize_rows",
     "spherical_kmeans",

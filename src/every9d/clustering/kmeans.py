@@ -36,6 +36,12 @@ class KMeansConfig:
     every single-seeding result (benchmarks/RESULTS.md, "Video embeddings"). None = "auto": 10 restarts
     while n * k <= 1e6 (all small and medium pools), fewer above, down to 1 at n * k >= 1e7 (109K videos
     x 1000 clusters keeps its single run).
+
+    `center` subtracts the pool's mean unit embedding before clustering and before choosing the
+    medoids (`center_embeddings`). Pooled network features of one collection share a large common
+    direction (every pair of videos has a high cosine), which then decides much of each cosine;
+    centred, the directions that tell videos apart do (as retrieval centres or whitens descriptors).
+    Measured on the demo worlds and the held-out one (benchmarks/RESULTS.md, "Centred embeddings").
     """
 
     niter: int = 25
@@ -48,6 +54,7 @@ class KMeansConfig:
     seed_trials: int | None = None
     max_points_per_centroid: int = 64
     threads: int | None = None
+    center: bool = True
 
     def __post_init__(self):
         check_literals(self)
@@ -83,6 +90,18 @@ def normalize_rows(X: np.ndarray, what: str = "embeddings") -> np.ndarray:
     if np.any(n[:, 0] == 0):
         raise InputError(f"{what}: row {int(np.argmax(n[:, 0] == 0))} is all zeros (no direction)")
     return np.ascontiguousarray(X / n)
+
+
+def center_embeddings(X: np.ndarray) -> np.ndarray:
+    """(N, D) float32: the unit rows of X minus their mean (the pool's common direction removed).
+
+    Unchanged unit rows when that leaves a row without a direction (fewer than two videos, or
+    identical embeddings): there is nothing to centre on then."""
+    U = normalize_rows(X).astype(np.float64)
+    C = U - U.mean(axis=0, keepdims=True)
+    if len(U) < 2 or np.any(np.linalg.norm(C, axis=1) < 1e-6):
+        return U.astype(np.float32)
+    return np.ascontiguousarray(C, dtype=np.float32)
 
 
 def k_for_budget(budget: int, n: int) -> int:

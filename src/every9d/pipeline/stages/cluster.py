@@ -59,7 +59,7 @@ def run_cluster(
     `k` clusters directly, or `budget` references (k = min(budget, pool size)); grouping "category"
     groups by the videos' categories instead (the ground-truth baseline) and ignores k/budget.
     """
-    from every9d.clustering import group_labels, k_for_budget, select_references, spherical_kmeans
+    from every9d.clustering import center_embeddings, group_labels, k_for_budget, select_references, spherical_kmeans
 
     if grouping not in GROUPINGS:
         raise InputError(f"--grouping: expected one of {', '.join(GROUPINGS)}, got {grouping!r}")
@@ -92,7 +92,10 @@ def run_cluster(
         k = int(k) if k is not None else k_for_budget(int(budget), len(pool))  # type: ignore[arg-type]
         if not 1 <= k <= len(pool):
             raise InputError(f"--k {k}: expected 1..{len(pool)} (the iteration has {len(pool)} videos)")
+    kc = PipelineConfig.from_dict(ws.config).kmeans
     E = load_embeddings(ws, pool)
+    if kc.center:  # the pool's common direction removed, for the clusters and their medoids alike
+        E = center_embeddings(E)
     if grouping == "category":
         categories = ws.categories()
         labels = group_labels([categories[v] for v in pool])
@@ -100,7 +103,6 @@ def run_cluster(
         cent = np.stack([E_n[labels == c].sum(0) for c in range(labels.max() + 1)])
         sim = np.sum(E_n * (cent / np.linalg.norm(cent, axis=1, keepdims=True))[labels], axis=1)
     else:
-        kc = PipelineConfig.from_dict(ws.config).kmeans
         assert k is not None
         res = spherical_kmeans(E, k, dataclasses.replace(kc, seed=kc.seed + seed))
         labels, sim = res.labels, res.similarity
