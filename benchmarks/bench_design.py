@@ -8,22 +8,26 @@ ground truth for the simulated annotator and verifier, then reruns the loop of e
 memory with the same rules as `every9d.pipeline.simulation`:
 
 - iteration i clusters its pool (all reconstructed videos, then the skipped ones) with
-  `spherical_kmeans(k = budget, seed = demo seed + i - 1)` or groups it by category, and picks
-  each cluster's medoid or a random member (`select_references`, same seed);
+  `spherical_kmeans(k = budget, seed = demo seed + i - 1)` of the centred embeddings
+  (`--center 1`, `KMeansConfig.center`) or groups it by category, and picks each cluster's
+  medoid or a random member (`select_references`, same seed);
 - a bad reference is filtered; every other reference is annotated with its ground truth;
 - every other video is aligned to its cluster's reference (m = 1) or to its m nearest annotated
   references, keeping the most confident (`alignment.multi`); a video whose own reference was
-  filtered is skipped (m = 1) or uses its m nearest others;
+  filtered is skipped (m = 1) or uses its m nearest others; from iteration 2 on, also to its
+  `--verified` nearest videos accepted earlier (their accepted poses; `MultiConfig.verified`),
+  the own reference kept at `--keep-own` confidence as `alignment.multi.choose` does;
 - the verifier filters bad videos, accepts errors <= 30 deg (symmetry-aware) and skips the rest.
 Acc@30 is the mean over categories of the share of non-bad videos whose final pose is within 30
 deg (a video without a pose counts as wrong), which is what the demo's evaluator computes when
 every frame of a video has the same error (rigid propagation).
 
-With m = 1 and the appearance embedding it reproduces the demo's rows (checked on every run:
+With the pipeline's settings (m = 1, appearance, its centring and verified count) it reproduces the demo's rows (checked on every run:
 `--check` compares with OUT/demo_results.json). Alignments are cached per (source, reference,
 AlignConfig) under OUT/bench_design/, so variants rerun only what changed.
 
     .venv/bin/python benchmarks/bench_design.py OUT --multi 1 2 3 --embedding appearance appearance+shape
+    .venv/bin/python benchmarks/bench_design.py OUT1 OUT2 --center 0 1 --verified 0 1
 """
 
 from __future__ import annotations
@@ -62,6 +66,7 @@ class World:
     align_config: object
     kmeans_config: object
     feature_config: object
+    multi_config: object
     cache_dir: Path
     pairs: dict = field(default_factory=dict)
     new_pairs: int = 0
@@ -114,13 +119,6 @@ class World:
         x = np.array([pair["stats"][f] for f in CONFIDENCE_FEATURES], dtype=np.float64)
         return float(confidence_from_features(x, self.align_config.confidence_weights))
 
-    def error_deg(self, src: str, ref: str, R_ref_from_src) -> float:
-        from every9d.pipeline.simulation import symmetry_group
-
-        v, r = self.videos[src], self.videos[ref]
-        R_pred = np.asarray(R_ref_from_src).T @ r.gt_R
-        return float(np.degrees(symmetry_group(v.category).error(v.gt_R, R_pred)))
-
     def save(self):
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         (self.cache_dir / "pairs.json").write_text(json.dumps(self.pairs))
@@ -140,7 +138,7 @@ def load_world(out: Path, overrides: dict | None = None) -> World:
 
     ws = Workspace.open(out / "ws" if (out / "ws").is_dir() else out)
     pc = PipelineConfig.from_dict(ws.config)
-    cfgs = {"alignment": pc.alignment, "kmeans": pc.kmeans, "features": pc.features}
+    cfgs = {"alignment": pc.alignment, "kmeans": pc.kmeans, "features": pc.features, "multi": pc.multi}
     gt_file = Path(ws.data_root).parent / "gt" / "annotations.jsonl"
     external = {}
     if gt_file.is_file():
@@ -177,7 +175,7 @@ def load_world(out: Path, overrides: dict | None = None) -> World:
         )
     results = json.loads((out / "demo_results.json").read_text()) if (out / "demo_results.json").exists() else {}
     seed = int(results.get("seed", 0))
-    world = World(videos, seed, ac, cfgs["kmeans"], cfgs["features"], cache)
+    world = World(videos, seed, ac, cfgs["kmeans"], cfgs["features"], cfgs["multi"], cache)
     if (cache / "pairs.json").exists():
         world.pairs = json.loads((cache / "pairs.json").read_text())
     return world
@@ -203,19 +201,27 @@ def run_row(
     shape_weight: float,
     keep_own: float = 1.0,
     closer: bool = False,
+    center: bool = True,
+    verified: int = 0,
 ) -> RowResult:
-    from every9d.clustering import group_labels, select_references, spherical_kmeans
+    from every9d.alignment.multi import nearest_references, nearest_rows
+    from every9d.clustering import center_embeddings, group_labels, select_references, spherical_kmeans
     from every9d.clustering.purity import purity
+    from every9d.pipeline.simulation import symmetry_group
 
     vids = sorted(world.videos)
     pool = list(vids)
     final: dict[str, tuple] = {}
     n_refs, purities, other = 0, [], 0
+    # the accepted videos of earlier iterations -> their world_from_obj rotation (a reference: its
+    # annotation, the ground truth; an aligned video: its propagated pose), the pipeline's verified bank
+    accepted_R: dict[str, np.ndarray] = {}
     for i, budget in enumerate(budgets, start=1):
         if not pool:
             break
         seed = world.demo_seed + i - 1
-        E = np.stack([world.embedding(v, embedding, shape_weight) for v in pool])
+        E_raw = np.stack([world.embedding(v, embedding, shape_weight) for v in pool])
+        E = center_embeddings(E_raw) if center else E_raw
         if grouping == "category":
             labels = group_labels([world.videos[v].category for v in pool])
         else:
@@ -227,11 +233,19 @@ def run_row(
         annotated = {c: r for c, r in refs.items() if not world.videos[r].bad}
         n_refs += len(annotated)
         emb = {v: E[j] for j, v in enumerate(pool)}
+        bank = sorted(accepted_R)  # video-id order, as the workspace lists accepted videos
+        near = {}
+        if verified and i > 1 and bank:
+            B = np.stack([world.embedding(a, embedding, shape_weight) for a in bank])
+            near = {v: [bank[int(x)] for x in row] for v, row in zip(pool, nearest_rows(E_raw, B, verified))}
+        new_accepted: dict[str, np.ndarray] = {}
         skipped = []
         for j, v in enumerate(pool):
             c = int(labels[j])
             if v == refs[c]:
                 final[v] = (i, "filter" if world.videos[v].bad else "accept", 0.0, v, 1.0)
+                if not world.videos[v].bad:
+                    new_accepted[v] = world.videos[v].gt_R
                 continue
             own = annotated.get(c)
             if own is None and m == 1:
@@ -239,21 +253,26 @@ def run_row(
                 if not world.videos[v].bad:
                     skipped.append(v)
                 continue
-            from every9d.alignment.multi import nearest_references
-
             cand = nearest_references(
                 emb[v], {r: emb[r] for r in annotated.values()}, m, own=own, closer_than_own=closer
             )
+            cand += [a for a in near.get(v, []) if a not in cand]
             results = [world.align(v, r) for r in cand]
-            okc = [(world.confidence(res), -n, r, res) for n, (r, res) in enumerate(zip(cand, results)) if res["ok"]]
+            # the candidate's pose: an annotation (ground truth) or a verified (accepted) pose
+            pose_R = [accepted_R.get(r, world.videos[r].gt_R) for r in cand]
+            okc = [(world.confidence(res), -n, n) for n, res in enumerate(results) if res["ok"]]
             if own is not None and results[0]["ok"] and world.confidence(results[0]) >= keep_own:
-                okc = [(world.confidence(results[0]), 0, own, results[0])]  # alignment.multi.choose
+                okc = [(world.confidence(results[0]), 0, 0)]  # alignment.multi.choose
             if not okc:
                 err, won, conf = 180.0, "", 0.0
             else:
-                conf, _, won, res = max(okc)
-                err = world.error_deg(v, won, res["R"])
+                conf, _, n = max(okc)
+                won = cand[n]
+                R_pred = np.asarray(results[n]["R"]).T @ pose_R[n]
+                err = float(np.degrees(symmetry_group(world.videos[v].category).error(world.videos[v].gt_R, R_pred)))
                 other += won != own
+                if err <= ACCEPT_DEG and not world.videos[v].bad:
+                    new_accepted[v] = R_pred
             if world.videos[v].bad:
                 final[v] = (i, "filter", err, won, conf)
             elif err <= ACCEPT_DEG:
@@ -261,6 +280,7 @@ def run_row(
             else:
                 final[v] = (i, "skip", err, won, conf)
                 skipped.append(v)
+        accepted_R.update(new_accepted)
         pool = sorted(skipped)
     per_cat: dict[str, list] = {}
     for v in vids:
@@ -351,8 +371,18 @@ def main():
         "--keep-own",
         type=float,
         nargs="+",
-        default=[1.0],
+        default=[0.5],
         help="MultiConfig.keep_own_above values (the own reference wins at or above this confidence)",
+    )
+    ap.add_argument(
+        "--center", type=int, nargs="+", default=[1], help="1: centred embeddings (KMeansConfig.center), 0: raw"
+    )
+    ap.add_argument(
+        "--verified",
+        type=int,
+        nargs="+",
+        default=[1],
+        help="accepted videos of earlier iterations tried per video (MultiConfig.verified; 0 = off)",
     )
     ap.add_argument("--budget", type=int, default=12)
     ap.add_argument(
@@ -381,29 +411,35 @@ def main():
         demo = json.loads((out / "demo_results.json").read_text()) if (out / "demo_results.json").exists() else {}
         print(f"== {out}: {len(world.videos)} videos, demo seed {world.demo_seed}", flush=True)
         variants = [
-            (emb, m, ko, cl)
+            (emb, m, ko, cl, ce, ve)
+            for ce in args.center
+            for ve in args.verified
             for emb in args.embedding
             for m in args.multi
-            for ko in (args.keep_own if m > 1 else [1.0])
+            for ko in (args.keep_own if m > 1 or ve > 0 else [1.0])
             for cl in (args.closer if m > 1 else [0])
         ]
-        for emb, m, ko, cl in variants:
+        for emb, m, ko, cl, ce, ve in variants:
             t = time.perf_counter()
             line = {}
             for name, (grouping, ref, bk) in ROWS.items():
-                r = run_row(world, grouping, ref, budgets_for(bk, args.budget), m, emb, args.shape_weight, ko, bool(cl))
+                budgets = budgets_for(bk, args.budget)
+                r = run_row(world, grouping, ref, budgets, m, emb, args.shape_weight, ko, bool(cl), bool(ce), ve)
                 line[name] = r
             world.save()
             accs = "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in line.items())
             p = line["clustering_medoid"].purity[0]
             print(
-                f"{emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
+                f"center={ce} verified={ve} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
                 f"no-ref {len(p['categories_without_reference'])}; winners from another cluster "
                 f"{line['clustering_medoid'].winners_other_cluster}  ({time.perf_counter() - t:.0f} s, "
                 f"{world.new_pairs} new pairs)",
                 flush=True,
             )
-            if emb == "appearance" and m == 1 and demo.get("design"):
+            pipeline_like = (bool(ce), ve) == (world.kmeans_config.center, world.multi_config.verified) and (
+                ve == 0 or ko == world.multi_config.keep_own_above
+            )
+            if emb == "appearance" and m == 1 and pipeline_like and demo.get("design"):
                 pipe = [100 * d["acc30_sym"] for d in demo["design"]]
                 mine = [100 * r.acc for r in line.values()]
                 print(
@@ -426,7 +462,8 @@ def main():
                 )
                 world.save()
                 print(f"   consistency (medoid row, iteration 1): {entry['consistency']}")
-            report.setdefault(str(out), {}).setdefault(emb, {})[f"m={m},keep_own={ko},closer={cl}"] = entry
+            key = f"center={ce},verified={ve},m={m},keep_own={ko},closer={cl}"
+            report.setdefault(str(out), {}).setdefault(emb, {})[key] = entry
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))
 

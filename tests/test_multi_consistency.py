@@ -6,7 +6,7 @@ import pytest
 from every9d.alignment import AlignConfig
 from every9d.alignment.align import Alignment
 from every9d.alignment.consistency import ConsistencyConfig, check_cluster, compare_placements, plan_checks
-from every9d.alignment.multi import MultiConfig, align_to_references, choose, nearest_references
+from every9d.alignment.multi import MultiConfig, align_to_references, choose, nearest_references, nearest_rows
 from every9d.alignment.synthetic import make_instance, true_ref_from_src
 from every9d.errors import InputError
 from every9d.geometry import Similarity, geodesic_angle
@@ -37,6 +37,24 @@ def test_nearest_references_own_first_then_by_cosine():
         nearest_references(e, refs, 2, own="zz")
     with pytest.raises(InputError, match="m must be"):
         nearest_references(e, refs, 0)
+
+
+def test_nearest_rows_matches_a_full_sort_across_blocks_and_breaks_ties_by_index():
+    rng = np.random.default_rng(3)
+    Q, B = rng.normal(size=(37, 16)), rng.normal(size=(50, 16)) * rng.uniform(0.1, 5.0, size=(50, 1))
+    Qn, Bn = Q / np.linalg.norm(Q, axis=1, keepdims=True), B / np.linalg.norm(B, axis=1, keepdims=True)
+    want = np.argsort(-(Qn @ Bn.T), axis=1, kind="stable")[:, :4]  # cosine, not the inner product
+    np.testing.assert_array_equal(nearest_rows(Q, B, 4, block=8), want)
+    np.testing.assert_array_equal(nearest_rows(Q, B, 4, block=1000), want)
+    assert nearest_rows(Q, B[:3], 10).shape == (37, 3)  # n capped by the bank
+    dup = np.repeat(B[:1], 5, axis=0) * np.arange(1, 6)[:, None]  # five rows of one direction
+    np.testing.assert_array_equal(nearest_rows(B[:1], dup, 3), [[0, 1, 2]])
+    with pytest.raises(InputError, match="n must be"):
+        nearest_rows(Q, B, 0)
+    with pytest.raises(InputError, match="bank"):
+        nearest_rows(Q, B[:, :5], 1)
+    with pytest.raises(InputError, match="verified"):
+        MultiConfig(verified=-1)
 
 
 def test_choose_keeps_the_own_reference_above_the_threshold():

@@ -203,7 +203,7 @@ def test_reconstruct_is_done_once(loop):
 
 
 def test_clusters_and_medoid_references(loop):
-    from every9d.clustering import medoids
+    from every9d.clustering import center_embeddings, medoids
     from every9d.pipeline.stages import load_embeddings
 
     ws, _ = loop
@@ -211,7 +211,8 @@ def test_clusters_and_medoid_references(loop):
     assert len(assign) == 9 and len(ws.clusters(1)) == 3
     vids = sorted(assign)
     labels = np.array([assign[v] for v in vids])
-    want = {c: vids[i] for c, i in medoids(load_embeddings(ws, vids), labels).items()}
+    # the medoids of the centred embeddings (KMeansConfig.center, the default)
+    want = {c: vids[i] for c, i in medoids(center_embeddings(load_embeddings(ws, vids)), labels).items()}
     assert {c.cluster: c.reference_video for c in ws.clusters(1)} == want
     assert sum(c.size for c in ws.clusters(1)) == 9
 
@@ -449,7 +450,8 @@ def test_pool_workers_exit_when_the_driver_is_killed(tmp_path):
 
 def test_verification_queue_is_ordered_by_confidence(loop, world, tmp_path):
     """Before verification, the queue holds every aligned non-reference video, most confident
-    first, failed alignments last; `every9d queue --json` prints the same."""
+    first (the cycle checks' flagged ones after the others), failed alignments last; `every9d queue
+    --json` prints the same."""
     from typer.testing import CliRunner
 
     from every9d.cli.app import app
@@ -463,8 +465,12 @@ def test_verification_queue_is_ordered_by_confidence(loop, world, tmp_path):
     assert len(queue) >= 4
     ok = [r for r in queue if r.ok]
     assert queue[: len(ok)] == ok  # failed ones last
-    conf = [r.confidence for r in ok]
-    assert conf == sorted(conf, reverse=True) and len(set(conf)) > 1
+    flagged = [bool(r.flagged) for r in ok]
+    assert flagged == sorted(flagged)  # unflagged first
+    for part in (True, False):
+        conf = [r.confidence for r in ok if bool(r.flagged) == part]
+        assert conf == sorted(conf, reverse=True)
+    assert len({r.confidence for r in ok}) > 1
     for r in ok:
         assert r.confidence == pytest.approx(ws.alignment(1, r.video_id).confidence)
         assert r.reference == ws.reference_of(1, r.video_id)
@@ -617,3 +623,42 @@ def test_multi_reference_alignment_records_the_winning_reference(loop, world, tm
         best = max((c for c in cands if c["ok"]), key=lambda c: c["confidence"])
         assert a.reference == best["ref_id"] and a.confidence == pytest.approx(best["confidence"])
         assert ws.pose(1, a.video_id) is not None
+
+
+def test_later_iterations_also_try_the_nearest_accepted_video(loop, world, tmp_path):
+    """From iteration 2 on (multi.verified = 1) each video is also aligned to the video accepted earlier
+    whose embedding is nearest to its own (brute force here), and the winner's pose, annotated or
+    verified, is what is propagated."""
+    from every9d.geometry import OBJ, world_frame
+    from every9d.pipeline.iterate import next_iteration
+    from every9d.pipeline.simulation import simulate_annotations, simulate_verification
+    from every9d.pipeline.stages import load_embeddings, run_align, run_cluster
+
+    cfg = {**TINY_CONFIG, "multi": {"keep_own_above": 1.0, "verified": 1}, "consistency": {"n_partners": 0}}
+    ws = annotated_copy(loop, world, tmp_path / "ws", cfg)
+    run_align(ws, SerialExecutor())
+    assert all("candidates" not in a.scores for a in ws.alignments(1).values())  # nothing verified yet
+    simulate_verification(ws)
+    accepted = sorted(v for v, d in ws.decisions(1).items() if d.decision == "accept")
+    assert next_iteration(ws, force=True)[0] == 2
+    run_cluster(ws, budget=2)
+    simulate_annotations(ws)
+    run_align(ws, SerialExecutor())
+    B = load_embeddings(ws, accepted).astype(np.float64)
+    B /= np.linalg.norm(B, axis=1, keepdims=True)
+    aligned = [a for a in ws.alignments(2).values() if a.ok]
+    assert aligned
+    for a in aligned:
+        q = load_embeddings(ws, [a.video_id])[0].astype(np.float64)
+        nearest = accepted[int(np.argmax(B @ (q / np.linalg.norm(q))))]
+        cands = a.scores["candidates"]
+        assert [c["ref_id"] for c in cands] == [ws.reference_of(2, a.video_id), nearest]
+        best = max((c for c in cands if c["ok"]), key=lambda c: c["confidence"])
+        assert a.reference == best["ref_id"]
+        # the winner's pose, composed: an annotation for a reference of iteration 2, a verified pose otherwise
+        src_pose = ws.annotation(a.reference) if a.reference in ws.references(2) else ws.pose(1, a.reference)
+        assert src_pose is not None and a.ref_from_src is not None
+        want = a.ref_from_src.inverse() @ src_pose.world_from_obj
+        got = ws.pose(2, a.video_id).world_from_obj
+        assert (got.dst, got.src) == (world_frame(a.video_id), OBJ)
+        np.testing.assert_allclose(got.R, want.R, atol=1e-6)

@@ -13,6 +13,13 @@ winner's annotation is propagated and the winner is recorded as the video's alig
 `AlignConfig` is shared by every candidate; m and the rule that picks the winner are `MultiConfig`.
 A video whose own reference was filtered (a bad video chosen as reference) passes own=None and
 gets the m nearest others.
+
+From the second iteration on, the videos a person accepted in earlier iterations are references too:
+their poses are verified. Each video of the iteration is also aligned to its `verified` nearest
+accepted videos (`nearest_rows`, by embedding; annotated references included), and the same rule
+picks the winner. A video skipped in iteration 1 was put with a reference it did not resemble;
+its nearest accepted video is more often of its own kind (1-NN agreement of the embeddings ~98% on
+the demo worlds, against the ~90% purity of a cluster of skipped videos).
 """
 
 from __future__ import annotations
@@ -37,6 +44,10 @@ DEFAULT_REFERENCES = 1
 
 DEFAULT_KEEP_OWN = 0.5  # likewise
 
+# Measured on the demo worlds (seeds 0-5) and the held-out one (benchmarks/RESULTS.md, "Verified
+# videos as references"): one accepted neighbour as a further candidate in later iterations.
+DEFAULT_VERIFIED = 1
+
 
 @dataclass(frozen=True)
 class MultiConfig:
@@ -47,15 +58,21 @@ class MultiConfig:
     confident (an alignment to another category's reference can fit as well as the right one and
     land on another category's canonical frame, benchmarks/RESULTS.md); 0.0 = always the own one.
     closer_than_own: other references are candidates only when the video's embedding is at least
-    as similar to them as to its own reference (`nearest_references`)."""
+    as similar to them as to its own reference (`nearest_references`).
+    verified: in iterations after the first, the videos accepted in earlier iterations (annotated
+    references included) nearest to the video by embedding that are candidates too, with their
+    verified poses; 0 = only annotated references of the iteration."""
 
     n_references: int = DEFAULT_REFERENCES
     keep_own_above: float = DEFAULT_KEEP_OWN
     closer_than_own: bool = True
+    verified: int = DEFAULT_VERIFIED
 
     def __post_init__(self):
         if int(self.n_references) < 1:
             raise InputError(f"MultiConfig.n_references: expected >= 1, got {self.n_references}")
+        if int(self.verified) < 0:
+            raise InputError(f"MultiConfig.verified: expected >= 0, got {self.verified}")
         if not 0.0 <= self.keep_own_above <= 1.0:
             raise InputError(f"MultiConfig.keep_own_above: expected a value in [0, 1], got {self.keep_own_above}")
 
@@ -133,6 +150,30 @@ def nearest_references(
         scored = [x for x in scored if x[0] <= own_score]
     out = [own] if own is not None else []
     return out + [rid for _, rid in scored[: m - len(out)]]
+
+
+def nearest_rows(Q: np.ndarray, B: np.ndarray, n: int, block: int = 1024) -> np.ndarray:
+    """(len(Q), min(n, len(B))) indices of the rows of B with the largest cosine similarity to each row
+    of Q, most similar first; ties (to 1e-9) go to the lower index. Blocks of `block` queries keep the memory at
+    block x len(B) similarities (30K queries against 100K accepted videos stay under 1 GB)."""
+    if n < 1:
+        raise InputError(f"nearest_rows: n must be >= 1, got {n}")
+    Q = np.asarray(Q, dtype=np.float64)
+    B = np.asarray(B, dtype=np.float64)
+    if Q.ndim != 2 or B.ndim != 2 or Q.shape[1] != B.shape[1] or len(B) == 0:
+        raise InputError(f"nearest_rows: expected (N, D) queries and a non-empty (M, D) bank, got {Q.shape}, {B.shape}")
+    Qn = Q / np.maximum(np.linalg.norm(Q, axis=1, keepdims=True), 1e-12)
+    Bn = B / np.maximum(np.linalg.norm(B, axis=1, keepdims=True), 1e-12)
+    n = min(int(n), len(B))
+    out = np.empty((len(Q), n), dtype=np.int64)
+    for s in range(0, len(Q), block):
+        # rounded: a product's last bits depend on the BLAS kernel, and a tie must stay a tie
+        S = np.round(Qn[s : s + block] @ Bn.T, 9)
+        kth = -np.partition(-S, n - 1, axis=1)[:, n - 1]  # each row's n-th largest similarity
+        for r in range(len(S)):
+            cand = np.flatnonzero(S[r] >= kth[r])  # every row tied at the boundary, in index order
+            out[s + r] = cand[np.argsort(-S[r, cand], kind="stable")[:n]]
+    return out
 
 
 def choose(candidates: Sequence[Alignment], keep_own_above: float = 1.0) -> int:

@@ -84,7 +84,8 @@ def reconstruct_video(task: ReconstructTask) -> ReconstructResult:
 
 @dataclass(frozen=True)
 class OtherReference:
-    """A further candidate reference of a video (multi-reference alignment): its surface and annotation."""
+    """A further candidate reference of a video (multi-reference alignment): its surface and its pose,
+    annotated (another cluster's reference) or verified (a video accepted in an earlier iteration)."""
 
     reference: str
     ref_surface: str

@@ -2,7 +2,8 @@
 reference's pose (`world:<video>_from_obj = ref_from_src.inverse() @ world:<ref>_from_obj`, box refit).
 
 With `multi.n_references` > 1 each video is also aligned to the nearest other annotated references (by
-embedding) and the winner is recorded as its alignment's reference. Once every member of a cluster is
+embedding), and from the second iteration on to its `multi.verified` nearest videos accepted in earlier
+iterations (their verified poses); the winner is recorded as its alignment's reference. Once every member of a cluster is
 aligned, the cluster's cycle checks (`consistency`) run and flag inconsistent members for the verifier."""
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     cached: list[AlignTask] = []
     orphans: list[tuple[str, str, str]] = []
     embeddings: dict = {}  # video id -> embedding, loaded on first use (multi-reference only)
+    members = [v for v in ws.assignments(iteration) if v != ref_of[v] and v not in decided]
+    verified = verified_references(ws, iteration, members, mc.verified, statuses, recon_rows, retry_failed)
     for vid in ws.assignments(iteration):
         ref = ref_of[vid]
         if vid == ref or vid in decided:
@@ -71,6 +74,8 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         ref_art = VideoArtifacts.from_dict(recon_rows[ref].artifacts, ref)
         src_dir, ref_dir = ws.video_dir(vid), ws.video_dir(ref)
         others = other_references(ws, vid, ref, annotations, recon_rows, mc, embeddings) if mc.n_references > 1 else ()
+        tried = {ref} | {o.reference for o in others}
+        others += tuple(o for o in verified.get(vid, ()) if o.reference not in tried)
         name = align_artifact(ac_key, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent, others, mc)
         task = AlignTask(
             vid,
@@ -135,6 +140,44 @@ def other_references(
         art = VideoArtifacts.from_dict(recon_rows[r].artifacts, r)
         out.append(OtherReference(r, str(ws.video_dir(r) / art.surface), annotations[r].world_from_obj))
     return tuple(out)
+
+
+def verified_references(
+    ws: Workspace,
+    iteration: int,
+    videos: list[str],
+    n: int,
+    statuses: dict,
+    recon_rows: dict,
+    retry_failed: bool = False,
+) -> dict[str, tuple[OtherReference, ...]]:
+    """video -> its `n` nearest (by embedding) videos accepted in earlier iterations, annotated references
+    included, as candidate references carrying their verified poses (`alignment.multi`). Only for the
+    videos still to align; nothing in the first iteration or with n = 0."""
+    from every9d.alignment.multi import nearest_rows
+    from every9d.pipeline.stages.cluster import load_embeddings
+
+    todo = [
+        v
+        for v in videos
+        if statuses.get(v, ("pending", None))[0] == "pending"
+        or (retry_failed and statuses.get(v, ("pending", None))[0] == "failed")
+    ]
+    if iteration < 2 or n < 1 or not todo:
+        return {}
+    bank = [(a.video_id, a.pose) for a in ws.accepted_videos() if a.decision.iteration < iteration and a.pose]
+    if not bank:
+        return {}
+    near = nearest_rows(load_embeddings(ws, todo), load_embeddings(ws, [b for b, _ in bank]), n)
+    out = {}
+    for vid, row in zip(todo, near):
+        refs = []
+        for j in row:
+            bid, pose = bank[int(j)]
+            art = VideoArtifacts.from_dict(recon_rows[bid].artifacts, bid)
+            refs.append(OtherReference(bid, str(ws.video_dir(bid) / art.surface), pose.world_from_obj))  # type: ignore[union-attr]
+        out[vid] = tuple(refs)
+    return out
 
 
 def run_cycle_checks(
