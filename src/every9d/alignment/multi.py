@@ -152,7 +152,7 @@ def nearest_references(
     return out + [rid for _, rid in scored[: m - len(out)]]
 
 
-def nearest_rows(Q: np.ndarray, B: np.ndarray, n: int, block: int = 1024) -> np.ndarray:
+def nearest_rows(Q: np.ndarray, B: np.ndarray, n: int, block: int = 256) -> np.ndarray:
     """(len(Q), min(n, len(B))) indices of the rows of B with the largest cosine similarity to each row
     of Q, most similar first; ties (to 1e-9) go to the lower index. Blocks of `block` queries keep the memory at
     block x len(B) similarities (30K queries against 100K accepted videos stay under 1 GB)."""
