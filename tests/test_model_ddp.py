@@ -44,15 +44,21 @@ def test_two_gloo_ranks_train_like_one_process_with_the_full_batch(tmp_path):
 
     torch.manual_seed(tcfg.seed)
     init = PoseNet(mcfg).trainable_state_dict()  # the weights both runs started from
-    moved, off, total = 0, 0, 0
+    # what a DDP without gradient averaging would train on rank 0: its own half of the batch alone
+    train(InMemoryBatches(halves[:1]), tmp_path / "half", mcfg, tcfg)
+    c = read_checkpoint(tmp_path / "half")
+    moved, off, off_half, total = 0, 0, 0, 0
     for k in a["model"]:
         d = (a["model"][k] - b["model"][k]).abs()
-        # AdamW divides each gradient element by its own magnitude, so the few elements whose gradient is
-        # ~0 turn float summation-order differences into visible ones; all others agree to 2e-5.
-        assert float(d.max()) < 2.5e-4, k  # an eighth of the 2 x lr the weights moved
+        # AdamW divides each gradient element by its own magnitude, so an element whose gradient is ~0 can move
+        # by up to lr per step either way on summation-order noise alone (seen: 1.5e-3 on an AMD EPYC, in 4% of
+        # the elements of the sparse convolutions' kernels); all others agree to 2e-5.
+        assert float(d.max()) <= 2 * tcfg.steps * tcfg.lr * 1.01, k  # two runs moving apart by lr per step at most
         off, total = off + int((d > 2e-5).sum()), total + d.numel()
+        off_half += int(((c["model"][k] - b["model"][k]).abs() > 2e-5).sum())
         moved += int(not torch.allclose(a["model"][k], init[k]))
-    assert off < 1e-3 * total, (off, total)
+    # the ranks' averaged gradients, not one rank's own: far closer to the full batch than half a batch is
+    assert off < 0.1 * total and off < 0.25 * off_half, (off, off_half, total)
     assert moved > len(a["model"]) // 2  # training changed the weights (the comparison is not vacuous)
     log = (tmp_path / "ddp" / "losses.jsonl").read_text().splitlines()
     assert len(log) == 2

@@ -11,6 +11,7 @@ group and by the unique temp folder) whatever happens, so that parallel runs can
 
 import json
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -101,6 +102,10 @@ class Cluster:
             "RAY_USAGE_STATS_ENABLED": "0",
             "OMP_NUM_THREADS": "1",
             "MKL_NUM_THREADS": "1",
+            # Ray >= 2.52 authenticates with one token shared by every node and the driver (newer releases
+            # require it for `ray start`); older releases ignore these
+            "RAY_AUTH_MODE": "token",
+            "RAY_AUTH_TOKEN": secrets.token_hex(32),
         }
         self.env.pop("RAY_ADDRESS", None)
         self.groups: list[int] = []
