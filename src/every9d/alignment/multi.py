@@ -154,8 +154,8 @@ def nearest_references(
 
 def nearest_rows(Q: np.ndarray, B: np.ndarray, n: int, block: int = 256) -> np.ndarray:
     """(len(Q), min(n, len(B))) indices of the rows of B with the largest cosine similarity to each row
-    of Q, most similar first; ties (to 1e-9) go to the lower index. Blocks of `block` queries keep the memory at
-    block x len(B) similarities (30K queries against 100K accepted videos stay under 1 GB)."""
+    of Q, most similar first; ties (to 1e-9) go to the lower index. Blocks of `block` queries keep the
+    memory at block x len(B) similarities (30K queries against 100K accepted videos stay under 1 GB)."""
     if n < 1:
         raise InputError(f"nearest_rows: n must be >= 1, got {n}")
     Q = np.asarray(Q, dtype=np.float64)

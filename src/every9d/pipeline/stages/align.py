@@ -3,8 +3,9 @@ reference's pose (`world:<video>_from_obj = ref_from_src.inverse() @ world:<ref>
 
 With `multi.n_references` > 1 each video is also aligned to the nearest other annotated references (by
 embedding), and from the second iteration on to its `multi.verified` nearest videos accepted in earlier
-iterations (their verified poses); the winner is recorded as its alignment's reference. Once every member of a cluster is
-aligned, the cluster's cycle checks (`consistency`) run and flag inconsistent members for the verifier."""
+iterations (their verified poses); the winner is recorded as its alignment's reference. Once every
+member of a cluster is aligned, the cluster's cycle checks (`consistency`) run and flag inconsistent
+members for the verifier."""
 
 from __future__ import annotations
 
@@ -165,7 +166,11 @@ def verified_references(
     ]
     if iteration < 2 or n < 1 or not todo:
         return {}
-    bank = [(a.video_id, a.pose) for a in ws.accepted_videos() if a.decision.iteration < iteration and a.pose]
+    bank = [
+        (a.video_id, a.pose.world_from_obj)
+        for a in ws.accepted_videos()
+        if a.decision.iteration < iteration and a.pose is not None
+    ]
     if not bank:
         return {}
     near = nearest_rows(load_embeddings(ws, todo), load_embeddings(ws, [b for b, _ in bank]), n)
@@ -173,9 +178,9 @@ def verified_references(
     for vid, row in zip(todo, near):
         refs = []
         for j in row:
-            bid, pose = bank[int(j)]
+            bid, world_from_obj = bank[int(j)]
             art = VideoArtifacts.from_dict(recon_rows[bid].artifacts, bid)
-            refs.append(OtherReference(bid, str(ws.video_dir(bid) / art.surface), pose.world_from_obj))  # type: ignore[union-attr]
+            refs.append(OtherReference(bid, str(ws.video_dir(bid) / art.surface), world_from_obj))
         out[vid] = tuple(refs)
     return out
 
