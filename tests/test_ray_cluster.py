@@ -68,11 +68,14 @@ def node_ports(ports: list[int]) -> list[str]:
     return args + ["--min-worker-port", str(lo), "--max-worker-port", str(lo + 40)]
 
 
-def worker_port_block() -> int:
-    """The start of 41 consecutive free ports (worker ports)."""
+def worker_port_block(avoid=()) -> int:
+    """The start of 41 consecutive free ports (worker ports), none of them one of `avoid` (the ports this
+    node's other components were given: a free port is free until someone binds it, so they could fall
+    inside the block)."""
+    avoid = set(avoid)
     for _ in range(50):
         base = free_ports(1)[0]
-        if base + 41 > 65535:
+        if base + 41 > 65535 or any(base <= p <= base + 40 for p in avoid):
             continue
         try:
             taken = []
@@ -136,7 +139,7 @@ class Cluster:
             "--disable-usage-stats",
             "--temp-dir",
             self.tmp,
-            *node_ports(ports[:6] + [worker_port_block()]),
+            *node_ports(ports[:6] + [worker_port_block([*ports, self.port])]),
         ]
         p = subprocess.Popen(
             cmd, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
@@ -160,7 +163,7 @@ class Cluster:
             json.dumps({"every9d": 2}),
             "--disable-usage-stats",
             "--block",
-            *node_ports(ports + [worker_port_block()]),
+            *node_ports(ports + [worker_port_block([*ports, self.port])]),
         ]
         self.log2 = open(Path(self.tmp) / "second-node.log", "w")
         self.second = subprocess.Popen(
