@@ -39,9 +39,10 @@ class KMeansConfig:
 
     `center` subtracts the pool's mean unit embedding before clustering and before choosing the
     medoids (`center_embeddings`). Pooled network features of one collection share a large common
-    direction (every pair of videos has a high cosine), which then decides much of each cosine;
-    centred, the directions that tell videos apart do (as retrieval centres or whitens descriptors).
-    Measured on the demo worlds and the held-out one (benchmarks/RESULTS.md, "Centred embeddings").
+    direction (two demo videos of any categories: cosine 0.47 on average), which decides much of
+    each cosine; centred, the directions that tell videos apart do (as retrieval centres or whitens
+    descriptors). Measured on six demo worlds and the held-out one (benchmarks/RESULTS.md,
+    "Centred embeddings and verified videos as references").
     """
 
     niter: int = 25
