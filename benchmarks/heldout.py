@@ -23,7 +23,10 @@ ground truth in a separate folder (the dataset folder has none):
     every9d export WS --out EXP; every9d eval --gt OUT/gt/gt.jsonl --pred EXP/poses.jsonl
 
 and prints Acc@30 (symmetry-aware, mean over categories) of the clustering and of grouping by
-the true category.
+the true category. A third row runs two iterations at half the budget each (`cluster --budget
+k/2`; the demo's simulated verifier, from OUT/gt, accepts poses within 30 deg and skips the rest;
+`iterate --budget k - k/2`; then every pose of iteration 2 is accepted), so the later iteration's
+CLI path (re-clustering, verified videos as references) runs on this world too.
 
     .venv/bin/python benchmarks/heldout.py make /tmp/e9d_heldout --seed 100 --size 144 --frames 20
     .venv/bin/python benchmarks/heldout.py run /tmp/e9d_heldout
@@ -240,31 +243,73 @@ def every9d(*argv, capture: bool = False) -> str:
     return r.stdout
 
 
-def run_variant(out: Path, name: str, cluster_args: list[str], workers: int, config: Path, artifacts: Path) -> dict:
-    ws = out / "runs" / name
-    if ws.exists():
-        shutil.rmtree(ws)
-    every9d("init", ws, "--data", out / "data", "--format", "co3d", "--config", config, "--artifacts", artifacts)
-    every9d("reconstruct", ws, "--workers", workers)
-    every9d("cluster", ws, *cluster_args)
+def annotate_references(out: Path, ws: Path, name: str, gt: dict) -> None:
+    """The references awaiting annotation get their ground truth (`annotate --from-file`, as a person's file)."""
     refs = json.loads(every9d("references", ws, "--json"))
-    gt = {
-        json.loads(l)["video_id"]: json.loads(l)
-        for l in (out / "gt" / "annotations.jsonl").read_text().splitlines()
-        if l
-    }
     ann = out / "runs" / f"{name}-refs.jsonl"
     ann.write_text(
         "".join(json.dumps({k: gt[r["video_id"]][k] for k in ("video_id", "R", "t", "extent")}) + "\n" for r in refs)
     )
     every9d("annotate", ws, "--from-file", ann)
-    every9d("align", ws, "--workers", workers)
-    queue = json.loads(every9d("queue", ws, "--json"))
-    dec = out / "runs" / f"{name}-decisions.jsonl"
-    dec.write_text(
-        "".join(json.dumps({"video_id": q["video_id"], "decision": "accept"}) + "\n" for q in queue if q["ok"])
-    )
-    every9d("verify", ws, "--from-file", dec)
+
+
+def verifier_decisions(ws_path: Path, queue: list[dict], gt_frames: dict, simulate: bool) -> list[dict]:
+    """Decisions for the queue's ok alignments: accept all (`simulate` False: one-iteration rows, whose
+    accuracy the evaluator measures), or what the demo's simulated verifier decides (accept within 30
+    deg, symmetry-aware median over the video's frames, else skip), from the evaluator's per-frame ground
+    truth, which stays outside the dataset."""
+    from every9d.pipeline.poses import frame_poses
+    from every9d.pipeline.simulation import ACCEPT_DEG, symmetry_group
+    from every9d.pipeline.workspace import Workspace
+
+    ws = Workspace.open(ws_path)
+    it = ws.current_iteration()
+    out = []
+    for q in queue:
+        if not q["ok"]:  # a failed alignment: skipped into the next iteration by the simulated verifier
+            if simulate:
+                out.append({"video_id": q["video_id"], "decision": "skip"})
+            continue
+        decision = "accept"
+        if simulate:
+            fp = frame_poses(ws, ws.pose(it, q["video_id"]))
+            keys = [f"{q['video_id']}/{int(f)}" for f in fp.frame_numbers]
+            R_gt = np.stack([np.asarray(gt_frames[k]["R"]) for k in keys])
+            err = np.degrees(symmetry_group(gt_frames[keys[0]]["category"]).error(R_gt, fp.R))
+            decision = "accept" if float(np.median(err)) <= ACCEPT_DEG else "skip"
+        out.append({"video_id": q["video_id"], "decision": decision})
+    return out
+
+
+def run_variant(
+    out: Path, name: str, cluster_args: list[str], workers: int, config: Path, artifacts: Path, later: list[int] = ()
+) -> dict:
+    """One design row through the CLI; `later`: the budgets of further iterations (`iterate --budget`), each
+    after the simulated verifier's decisions on the one before."""
+    ws = out / "runs" / name
+    if ws.exists():
+        shutil.rmtree(ws)
+    gt = {
+        json.loads(l)["video_id"]: json.loads(l)
+        for l in (out / "gt" / "annotations.jsonl").read_text().splitlines()
+        if l
+    }
+    gt_frames = {
+        json.loads(l)["image_id"]: json.loads(l) for l in (out / "gt" / "gt.jsonl").read_text().splitlines() if l
+    }
+    every9d("init", ws, "--data", out / "data", "--format", "co3d", "--config", config, "--artifacts", artifacts)
+    every9d("reconstruct", ws, "--workers", workers)
+    every9d("cluster", ws, *cluster_args)
+    for i, budget in enumerate([None, *later]):
+        if budget is not None:
+            every9d("iterate", ws, "--budget", budget)
+        annotate_references(out, ws, f"{name}-{i + 1}", gt)
+        every9d("align", ws, "--workers", workers)
+        queue = json.loads(every9d("queue", ws, "--json"))
+        dec = out / "runs" / f"{name}-{i + 1}-decisions.jsonl"
+        decisions = verifier_decisions(ws, queue, gt_frames, simulate=i < len(later))
+        dec.write_text("".join(json.dumps(d) + "\n" for d in decisions))
+        every9d("verify", ws, "--from-file", dec)
     every9d("export", ws, "--out", out / "runs" / f"{name}-export")
     # the poses cover the frames the reconstruction used (n_frames of the config): evaluate those,
     # as the demo does; a video without a pose counts wrong on all of them
@@ -303,9 +348,11 @@ def run(args):
     config.write_text(json.dumps(DEMO_PIPELINE_CONFIG, indent=1))
     k = len([d for d in (out / "data").iterdir() if d.is_dir()])
     artifacts = out / "runs" / "artifacts"
-    rows = {
-        "gt_category_random": ["--grouping", "category", "--reference", "random"],
-        "clustering_medoid": ["--k", str(k)],
+    half = max(1, k // 2)
+    rows = {  # name -> (cluster arguments, budgets of later iterations)
+        "gt_category_random": (["--grouping", "category", "--reference", "random"], []),
+        "clustering_medoid": (["--k", str(k)], []),
+        "clustering_medoid_2iter": (["--budget", str(half)], [k - half]),
     }
     if args.reconstruct_only:
         ws = out / "runs" / "reconstructed"
@@ -314,8 +361,8 @@ def run(args):
         print(f"reconstructed: {ws}")
         return
     report = {}
-    for name, cargs in rows.items():
-        r = run_variant(out, name, cargs, args.workers, config, artifacts)
+    for name, (cargs, later) in rows.items():
+        r = run_variant(out, name, cargs, args.workers, config, artifacts, later)
         o = r.get("overall", r)
         report[name] = o
         print(
