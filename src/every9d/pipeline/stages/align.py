@@ -51,16 +51,18 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     cached: list[AlignTask] = []
     orphans: list[tuple[str, str, str]] = []
     embeddings: dict = {}  # video id -> embedding, loaded on first use (multi-reference only)
-    members = [v for v in ws.assignments(iteration) if v != ref_of[v] and v not in decided]
-    verified = verified_references(ws, iteration, members, mc.verified, statuses, recon_rows, retry_failed)
+    to_align = []  # members without a decision whose alignment is not done (or failed, unless retried)
     for vid in ws.assignments(iteration):
-        ref = ref_of[vid]
-        if vid == ref or vid in decided:
+        if vid == ref_of[vid] or vid in decided:
             continue
         status = statuses.get(vid, ("pending", None))[0]
         if status == "done" or (status == "failed" and not retry_failed):
             report.already += status == "done"
-            continue
+        else:
+            to_align.append(vid)
+    verified = verified_references(ws, iteration, to_align, mc.verified, recon_rows)
+    for vid in to_align:
+        ref = ref_of[vid]
         ann = annotations.get(ref)
         if ann is None:
             if ref in decided and decided[ref].decision in ("filter", "skip"):
@@ -144,26 +146,14 @@ def other_references(
 
 
 def verified_references(
-    ws: Workspace,
-    iteration: int,
-    videos: list[str],
-    n: int,
-    statuses: dict,
-    recon_rows: dict,
-    retry_failed: bool = False,
+    ws: Workspace, iteration: int, todo: list[str], n: int, recon_rows: dict
 ) -> dict[str, tuple[OtherReference, ...]]:
-    """video -> its `n` nearest (by embedding) videos accepted in earlier iterations, annotated references
-    included, as candidate references carrying their verified poses (`alignment.multi`). Only for the
-    videos still to align; nothing in the first iteration or with n = 0."""
+    """video of `todo` -> its `n` nearest (by embedding) videos accepted in earlier iterations, annotated
+    references included, as candidate references carrying their verified poses (`alignment.multi`);
+    nothing in the first iteration or with n = 0."""
     from every9d.alignment.multi import nearest_rows
     from every9d.pipeline.stages.cluster import load_embeddings
 
-    todo = [
-        v
-        for v in videos
-        if statuses.get(v, ("pending", None))[0] == "pending"
-        or (retry_failed and statuses.get(v, ("pending", None))[0] == "failed")
-    ]
     if iteration < 2 or n < 1 or not todo:
         return {}
     bank = [
