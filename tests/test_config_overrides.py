@@ -38,11 +38,25 @@ def test_parse_overrides_builds_nested_sections():
             "reconstruction.backend=sfm9000",
             "unknown reconstruction backend.*experimental, never run end to end: vggsfm, vggt",
         ),
+        # a JSON scalar of the wrong type names the field (a string is truthy: it would pass for true)
+        ("kmeans.center=maybe", r"--set.kmeans.center: KMeansConfig.center expects bool, got 'maybe'"),
+        ("multi.verified=0.5", "MultiConfig.verified expects int, got 0.5"),
+        ("multi.verified=true", "MultiConfig.verified expects int, got True"),
+        ("alignment.n_hypotheses=null", "AlignConfig.n_hypotheses expects int, got None"),
+        ("kmeans.n_init=ten", "KMeansConfig.n_init expects int or null, got 'ten'"),
     ],
 )
 def test_parse_overrides_errors(bad, match):
     with pytest.raises(InputError, match=match):
         parse_overrides([bad])
+
+
+def test_scalar_fields_take_their_json_types():
+    pc = PipelineConfig.from_dict(parse_overrides(["kmeans.center=false", "multi.verified=2", "alignment.alpha=0.1"]))
+    assert pc.kmeans.center is False and pc.multi.verified == 2 and pc.alignment.alpha == 0.1
+    assert (
+        PipelineConfig.from_dict(parse_overrides(["reconstruction.mask_fraction=1"])).reconstruction.mask_fraction == 1
+    )
 
 
 def test_init_records_cli_backends(tmp_path):

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -57,6 +59,35 @@ class PipelineConfig:
         return cls(**built)
 
 
+_SCALARS = (bool, int, float, str)
+
+
+def _scalar_types(tp: Any) -> tuple[type, ...] | None:
+    """The scalar types a field annotated `tp` accepts (bool, int, float, str, optionally `| None`);
+    None for every other annotation (Literal, tuples, dicts, dataclasses: checked where they are built)."""
+    if tp in _SCALARS:
+        return (int, float) if tp is float else (tp,)
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        rest = [a for a in args if a is not type(None)]
+        if len(rest) == 1 and rest[0] in _SCALARS:
+            inner = _scalar_types(rest[0])
+            return None if inner is None else (*inner, type(None))
+    return None
+
+
+def _check_scalar(cls: type, name: str, tp: Any, value: Any, where: str) -> None:
+    """A JSON scalar of the wrong type (`"maybe"` for a bool, `0.5` for an int) is an error naming the field,
+    not a truthy string that a stage reads later."""
+    want = _scalar_types(tp)
+    if want is None:
+        return
+    ok = isinstance(value, want) and not (isinstance(value, bool) and bool not in want)
+    if not ok:
+        names = " or ".join("null" if t is type(None) else t.__name__ for t in want if not (t is int and float in want))
+        raise InputError(f"{where}.{name}: {cls.__name__}.{name} expects {names}, got {value!r}")
+
+
 def build_config(cls: type, overrides: dict, where: str) -> Any:
     """An instance of dataclass `cls` with `overrides` (nested dicts build nested dataclasses); an unknown
     field is an error naming `where`."""
@@ -66,12 +97,15 @@ def build_config(cls: type, overrides: dict, where: str) -> Any:
     unknown = sorted(set(overrides) - set(fields))
     if unknown:
         raise InputError(f"{where}: unknown {cls.__name__} field(s) {', '.join(unknown)}; known: {', '.join(fields)}")
+    hints = typing.get_type_hints(cls)
     kwargs = {}
     for name, value in overrides.items():
         f = fields[name]
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default  # type: ignore[misc]
         if dataclasses.is_dataclass(default) and isinstance(value, dict):
             value = build_config(type(default), value, f"{where}.{name}")
+        else:
+            _check_scalar(cls, name, hints.get(name), value, where)
         kwargs[name] = value
     try:
         return cls(**kwargs)
