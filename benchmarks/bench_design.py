@@ -68,6 +68,7 @@ class World:
     feature_config: object
     multi_config: object
     cache_dir: Path
+    reference_config: object = None
     pairs: dict = field(default_factory=dict)
     new_pairs: int = 0
 
@@ -124,6 +125,14 @@ class World:
         (self.cache_dir / "pairs.json").write_text(json.dumps(self.pairs))
 
 
+def legacy_medoids(ws) -> bool:
+    """Whether the workspace's medoid iterations were clustered before the reference choice existed."""
+    infos = [ws.iteration_info(i) for i in ws.iterations()]
+    return any(i.reference_method == "medoid" for i in infos) and not any(
+        i.reference_method == "medoid+alignment" for i in infos
+    )
+
+
 def load_world(out: Path, overrides: dict | None = None) -> World:
     """A demo output folder (OUT/ws, OUT/demo_results.json) or a workspace folder; ground truth
     from the sequences (synthetic worlds) or, for a held-out world (benchmarks/heldout.py), from
@@ -139,6 +148,10 @@ def load_world(out: Path, overrides: dict | None = None) -> World:
     ws = Workspace.open(out / "ws" if (out / "ws").is_dir() else out)
     pc = PipelineConfig.from_dict(ws.config)
     cfgs = {"alignment": pc.alignment, "kmeans": pc.kmeans, "features": pc.features, "multi": pc.multi}
+    # artifacts of a workspace made before references were refined by alignment: its plain medoids
+    refs_cfg = (
+        pc.references if "references" in ws.config or not legacy_medoids(ws) else replace(pc.references, candidates=1)
+    )
     gt_file = Path(ws.data_root).parent / "gt" / "annotations.jsonl"
     external = {}
     if gt_file.is_file():
@@ -175,7 +188,7 @@ def load_world(out: Path, overrides: dict | None = None) -> World:
         )
     results = json.loads((out / "demo_results.json").read_text()) if (out / "demo_results.json").exists() else {}
     seed = int(results.get("seed", 0))
-    world = World(videos, seed, ac, cfgs["kmeans"], cfgs["features"], cfgs["multi"], cache)
+    world = World(videos, seed, ac, cfgs["kmeans"], cfgs["features"], cfgs["multi"], cache, refs_cfg)
     if (cache / "pairs.json").exists():
         world.pairs = json.loads((cache / "pairs.json").read_text())
     return world
@@ -203,6 +216,7 @@ def run_row(
     closer: bool = False,
     center: bool = True,
     verified: int = 0,
+    alignable: tuple[int, int] = (1, 1),
 ) -> RowResult:
     from every9d.alignment.multi import nearest_references, nearest_rows
     from every9d.clustering import center_embeddings, group_labels, select_references, spherical_kmeans
@@ -228,6 +242,8 @@ def run_row(
             k = min(budget, len(pool))
             labels = spherical_kmeans(E, k, replace(world.kmeans_config, seed=world.kmeans_config.seed + seed)).labels
         refs = {c: pool[j] for c, j in select_references(E, labels, reference, seed=seed).items()}
+        if reference == "medoid" and alignable[0] > 1:
+            refs = alignable_references(world, E, labels, pool, *alignable)
         cats = [world.videos[v].category for v in pool]
         purities.append(purity(cats, labels, [pool.index(r) for r in refs.values()]).to_dict())
         annotated = {c: r for c, r in refs.items() if not world.videos[r].bad}
@@ -289,6 +305,26 @@ def run_row(
         per_cat.setdefault(world.videos[v].category, []).append(final.get(v, (0, "", 180.0))[2] <= ACCEPT_DEG)
     acc = {c: float(np.mean(x)) for c, x in sorted(per_cat.items())}
     return RowResult(float(np.mean(list(acc.values()))), acc, n_refs, purities, other, final)
+
+
+def alignable_references(world: World, E, labels, pool, n_candidates: int, n_sample: int) -> dict:
+    """cluster -> its reference as the pipeline's cluster stage chooses it (`PipelineConfig.references`):
+    of the n_candidates members most central by embedding (the medoid first), the one the n_sample
+    most central other members align to most confidently on average (a failed alignment counts 0)."""
+    from every9d.clustering import ReferenceConfig, pick_reference, ranked_members, reference_plan
+
+    rc = ReferenceConfig(n_candidates, n_sample)
+    out = {}
+    for c, ranked in sorted(ranked_members(E, labels).items()):
+        plan = reference_plan(ranked, rc)
+        if not plan:
+            out[c] = pool[int(ranked[0])]
+            continue
+        scores = [
+            float(np.mean([world.confidence(world.align(pool[m], pool[r])) for m in sample])) for r, sample in plan
+        ]
+        out[c] = pool[int(pick_reference([r for r, _ in plan], scores))]
+    return out
 
 
 ROWS = {
@@ -384,6 +420,13 @@ def main():
         default=[1],
         help="accepted videos of earlier iterations tried per video (MultiConfig.verified; 0 = off)",
     )
+    ap.add_argument(
+        "--alignable",
+        nargs="+",
+        default=None,
+        help="C:S - the medoid rows' reference is, of the C most central members, the one the S most central others "
+        "align to most confidently (PipelineConfig.references; 1:1 = the plain medoid; default: the workspace's)",
+    )
     ap.add_argument("--budget", type=int, default=12)
     ap.add_argument(
         "--consistency",
@@ -411,33 +454,43 @@ def main():
         demo = json.loads((out / "demo_results.json").read_text()) if (out / "demo_results.json").exists() else {}
         print(f"== {out}: {len(world.videos)} videos, demo seed {world.demo_seed}", flush=True)
         variants = [
-            (emb, m, ko, cl, ce, ve)
+            (emb, m, ko, cl, ce, ve, al)
             for ce in args.center
             for ve in args.verified
+            for al in (
+                [tuple(int(x) for x in a.split(":")) for a in args.alignable]
+                if args.alignable
+                else [(world.reference_config.candidates, world.reference_config.sample)]
+            )
             for emb in args.embedding
             for m in args.multi
             for ko in (args.keep_own if m > 1 or ve > 0 else [1.0])
             for cl in (args.closer if m > 1 else [0])
         ]
-        for emb, m, ko, cl, ce, ve in variants:
+        for emb, m, ko, cl, ce, ve, al in variants:
             t = time.perf_counter()
             line = {}
             for name, (grouping, ref, bk) in ROWS.items():
                 budgets = budgets_for(bk, args.budget)
-                r = run_row(world, grouping, ref, budgets, m, emb, args.shape_weight, ko, bool(cl), bool(ce), ve)
+                r = run_row(world, grouping, ref, budgets, m, emb, args.shape_weight, ko, bool(cl), bool(ce), ve, al)
                 line[name] = r
             world.save()
             accs = "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in line.items())
             p = line["clustering_medoid"].purity[0]
             print(
-                f"center={ce} verified={ve} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
+                f"center={ce} verified={ve} references={al[0]}:{al[1]} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
                 f"no-ref {len(p['categories_without_reference'])}; winners from another cluster "
                 f"{line['clustering_medoid'].winners_other_cluster}  ({time.perf_counter() - t:.0f} s, "
                 f"{world.new_pairs} new pairs)",
                 flush=True,
             )
-            pipeline_like = (bool(ce), ve) == (world.kmeans_config.center, world.multi_config.verified) and (
-                ve == 0 or ko == world.multi_config.keep_own_above
+            pipeline_like = (
+                (
+                    (al[0] <= 1 and world.reference_config.candidates <= 1)
+                    or al == (world.reference_config.candidates, world.reference_config.sample)
+                )
+                and (bool(ce), ve) == (world.kmeans_config.center, world.multi_config.verified)
+                and (ve == 0 or ko == world.multi_config.keep_own_above)
             )
             if emb == "appearance" and m == 1 and pipeline_like and demo.get("design"):
                 pipe = [100 * d["acc30_sym"] for d in demo["design"]]
@@ -462,7 +515,7 @@ def main():
                 )
                 world.save()
                 print(f"   consistency (medoid row, iteration 1): {entry['consistency']}")
-            key = f"center={ce},verified={ve},m={m},keep_own={ko},closer={cl}"
+            key = f"center={ce},verified={ve},m={m},keep_own={ko},closer={cl}" + f",references={al[0]}:{al[1]}"
             report.setdefault(str(out), {}).setdefault(emb, {})[key] = entry
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))

@@ -5,10 +5,14 @@ from hypothesis import strategies as st
 
 from every9d.clustering import (
     KMeansConfig,
+    ReferenceConfig,
     group_labels,
     k_for_budget,
     medoids,
+    pick_reference,
     random_references,
+    ranked_members,
+    reference_plan,
     select_references,
     spherical_kmeans,
 )
@@ -116,6 +120,45 @@ def test_medoid_is_the_central_member_not_the_first():
     a = np.radians([40.0, 0.0, 10.0, -20.0])  # mean cosine distance is smallest at 10 degrees
     X = np.stack([np.cos(a), np.sin(a)], axis=1) * [[1.0], [3.0], [0.5], [2.0]]
     assert medoids(X, np.zeros(4, int)) == {0: 2}
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 4), st.integers(3, 30))
+def test_ranked_members_order_by_mean_distance_and_start_with_the_medoid(seed, k, n):
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, 6)) + rng.normal(size=6)
+    labels = rng.integers(0, k, size=n)
+    ranked = ranked_members(X, labels)
+    assert {c: int(r[0]) for c, r in ranked.items()} == medoids(X, labels)
+    Xn = X / np.linalg.norm(X, axis=1, keepdims=True)
+    for c, r in ranked.items():
+        idx = np.flatnonzero(labels == c)
+        assert sorted(r.tolist()) == idx.tolist()
+        mean_dist = [(1 - Xn[idx] @ Xn[i]).mean() for i in r]
+        assert np.all(np.diff(mean_dist) >= -1e-12)  # most central first
+
+
+def test_reference_plan_candidates_and_samples():
+    ranked = np.array([7, 3, 9, 1, 4])
+    plan = reference_plan(ranked, ReferenceConfig(candidates=3, sample=2))
+    assert plan == [(7, [3, 9]), (3, [7, 9]), (9, [7, 3])]
+    # more candidates or sample than members: every member, each with all the others
+    plan = reference_plan(ranked[:3], ReferenceConfig(candidates=8, sample=8))
+    assert plan == [(7, [3, 9]), (3, [7, 9]), (9, [7, 3])]
+    assert reference_plan(ranked, ReferenceConfig(candidates=1)) == []  # the plain medoid
+    assert reference_plan(np.array([5]), ReferenceConfig()) == []  # a cluster of one
+    with pytest.raises(InputError, match="ReferenceConfig.candidates"):
+        ReferenceConfig(candidates=0)
+    with pytest.raises(InputError, match="ReferenceConfig.sample"):
+        ReferenceConfig(sample=0)
+
+
+def test_pick_reference_best_score_ties_keep_the_more_central():
+    assert pick_reference(["a", "b", "c"], [0.2, 0.7, 0.4]) == "b"
+    assert pick_reference(["a", "b", "c"], [0.5, 0.5, 0.1]) == "a"
+    assert pick_reference(["a", "b"], [float("nan"), 0.0]) == "b"
+    with pytest.raises(InputError, match="one score per candidate"):
+        pick_reference(["a", "b"], [0.1])
 
 
 def test_random_references_are_members_and_depend_on_seed():

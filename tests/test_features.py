@@ -26,7 +26,7 @@ trimesh = pytest.importorskip("trimesh")
 pytest.importorskip("torch")
 
 SIZE = 128
-RGB = dict(backend="rgb", image_size=SIZE, backend_options={"stride": 4})
+RGB = dict(backend="rgb", image_size=SIZE, backend_options={"stride": 4}, embedding="appearance")  # the appearance part
 
 
 def texture(p):

@@ -5,6 +5,7 @@ alignment accuracy (the demo measures that)."""
 import json
 import math
 import os
+import re
 import shutil
 
 import numpy as np
@@ -202,19 +203,80 @@ def test_reconstruct_is_done_once(loop):
     assert (again.done, again.already) == (0, 9)
 
 
-def test_clusters_and_medoid_references(loop):
-    from every9d.clustering import center_embeddings, medoids
+def _surface(ws, vid):
+    from every9d.features.surface import FeaturedSurface
+    from every9d.pipeline.artifacts import VideoArtifacts
+
+    art = VideoArtifacts.from_dict(ws.stage_rows("reconstruct")[vid].artifacts, vid)
+    return FeaturedSurface.load(ws.video_dir(vid) / art.surface)
+
+
+def test_clusters_and_references_chosen_by_alignment(loop):
+    """Each cluster's reference is, of its most central members (brute-force mean cosine of the
+    centred embeddings), the one the others align to most confidently, recomputed here with align()."""
+    from every9d.alignment import align
+    from every9d.clustering import center_embeddings
     from every9d.pipeline.stages import load_embeddings
 
-    ws, _ = loop
+    ws, reports = loop
+    pc = PipelineConfig.from_dict(ws.config)
     assign = ws.assignments(1)
     assert len(assign) == 9 and len(ws.clusters(1)) == 3
     vids = sorted(assign)
+    E = center_embeddings(load_embeddings(ws, vids)).astype(np.float64)
+    E /= np.linalg.norm(E, axis=1, keepdims=True)
+    for c in ws.clusters(1):
+        mem = [v for v in vids if assign[v] == c.cluster]
+        idx = [vids.index(v) for v in mem]
+        centrality = {v: float(np.mean(E[idx] @ E[vids.index(v)])) for v in mem}
+        ranked = sorted(mem, key=lambda v: (-centrality[v], v))
+        cands = ranked[: pc.references.candidates]
+        scores = []
+        for r in cands:
+            others = [m for m in ranked if m != r][: pc.references.sample]
+            a = [align(_surface(ws, m), _surface(ws, r), pc.alignment) for m in others]
+            scores.append(np.mean([x.confidence if x.ok else 0.0 for x in a]))
+        want = cands[int(np.argmax(scores))]
+        assert c.reference_video == want, (c.cluster, cands, scores)
+    assert sum(c.size for c in ws.clusters(1)) == 9
+    # (which member counts as the medoid of a two-member cluster is a tie: not asserted)
+    assert any(
+        re.fullmatch(r"references chosen by alignment in 3 clusters: [0-3] differ from the medoid", n)
+        for n in reports["cluster"].notes
+    )
+
+
+def test_one_candidate_is_the_medoid_and_a_failed_choice_keeps_it(loop, world, tmp_path):
+    from every9d.clustering import center_embeddings, medoids
+    from every9d.pipeline.stages import load_embeddings, run_cluster
+
+    cfg = {**TINY_CONFIG, "references": {"candidates": 1}}
+    ws = annotated_copy(loop, world, tmp_path / "one", cfg)
+    assign = ws.assignments(1)
+    vids = sorted(assign)
     labels = np.array([assign[v] for v in vids])
-    # the medoids of the centred embeddings (KMeansConfig.center, the default)
     want = {c: vids[i] for c, i in medoids(center_embeddings(load_embeddings(ws, vids)), labels).items()}
     assert {c.cluster: c.reference_video for c in ws.clusters(1)} == want
-    assert sum(c.size for c in ws.clusters(1)) == 9
+    assert ws.iteration_info(1).reference_method == "medoid"
+    assert loop[0].iteration_info(1).reference_method == "medoid+alignment"
+    # a medoid whose surface cannot be read: its cluster keeps it (and says so), the others are chosen
+    from every9d.pipeline.stages import init_workspace, run_reconstruct
+
+    done, _ = loop
+    shutil.copytree(done.path / "videos", tmp_path / "videos")
+    for f in (tmp_path / "videos").glob("*/refchoice-*.json"):
+        f.unlink()  # the loop's reference choices: cached, they would be loaded without aligning
+    ws2, _, _ = init_workspace(tmp_path / "broken", world[0], "synth", TINY_CONFIG, artifacts=tmp_path / "videos")
+    run_reconstruct(ws2, SerialExecutor())
+    victim = sorted(want.values())[0]
+    (ws2.video_dir(victim) / ws2.artifacts("reconstruct", victim)["surface"]).write_bytes(b"not an npz")
+    report = run_cluster(ws2, budget=3)
+    broken = [n for n in report.notes if "reference choice of the cluster of" in n]
+    assert len(broken) == 1 and victim in broken[0] and "its medoid kept" in broken[0], report.notes
+    assert "references chosen by alignment in 3 clusters" in " ".join(report.notes) and "(1 failed)" in " ".join(
+        report.notes
+    )
+    assert victim in {c.reference_video for c in ws2.clusters(1)}
 
 
 def test_references_get_their_exact_ground_truth_and_are_accepted(loop, world):
@@ -641,7 +703,7 @@ def test_later_iterations_also_try_the_nearest_accepted_video(loop, world, tmp_p
     simulate_verification(ws)
     accepted = sorted(v for v, d in ws.decisions(1).items() if d.decision == "accept")
     assert next_iteration(ws, force=True)[0] == 2
-    run_cluster(ws, budget=2)
+    run_cluster(ws, budget=1)  # one reference for the skipped videos: the others are aligned
     simulate_annotations(ws)
     run_align(ws, SerialExecutor())
     B = load_embeddings(ws, accepted).astype(np.float64)

@@ -110,7 +110,9 @@ def test_embed_video_combines_appearance_and_the_surface_shape():
     seq = Sequence("v", "ball", np.arange(3), CallableSource(3, lambda i: frames[i]))
     m = _mesh("cone")
     mesh = SurfaceMesh(np.asarray(m.vertices), np.asarray(m.faces))
-    cfg = FeatureConfig(backend="rgb", image_size=32, backend_options={"stride": 4}, embedding_frames=3)
+    cfg = FeatureConfig(
+        backend="rgb", image_size=32, backend_options={"stride": 4}, embedding_frames=3, embedding="appearance"
+    )
     app = video_embedding(seq, cfg)
     np.testing.assert_allclose(embed_video(seq, mesh, cfg), app)
     both = dataclasses.replace(cfg, embedding="appearance+shape", shape_weight=0.25)

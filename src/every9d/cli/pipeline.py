@@ -225,18 +225,37 @@ def register(app: typer.Typer) -> None:
         grouping: str = typer.Option(
             "kmeans", "--grouping", help="kmeans (embeddings) or category (ground-truth labels)."
         ),
-        reference: str = typer.Option("medoid", "--reference", help="medoid or random."),
+        reference: str = typer.Option(
+            "medoid", "--reference", help="medoid (refined by alignment, config section references) or random."
+        ),
         seed: int = typer.Option(0, "--seed", help="Seed of k-means and of random references."),
         redo: bool = typer.Option(False, "--redo", help="Recluster an iteration nothing was annotated in yet."),
+        workers: int | None = typer.Option(
+            None, "--workers", help="Local worker processes for the reference choice (default: all cores)."
+        ),
+        executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
+        address: str | None = typer.Option(None, "--address", help="Ray cluster address."),
     ):
         """Stages 2-3: cluster the current iteration's videos and choose one reference per cluster."""
         from every9d.pipeline.stages import run_cluster
 
-        print(
-            run_cluster(
-                _open(ws), k=k, budget=budget, grouping=grouping, reference=reference, seed=seed, redo=redo
-            ).summary()
-        )
+        w = _open(ws)
+        ex = _executor(executor, workers, address)
+        try:
+            report = run_cluster(
+                w,
+                k=k,
+                budget=budget,
+                grouping=grouping,
+                reference=reference,
+                seed=seed,
+                redo=redo,
+                executor=ex,
+                progress=True,
+            )
+        finally:
+            ex.close()
+        print(report.summary())
 
     @app.command("references")
     def references_cmd(
@@ -389,8 +408,15 @@ def register(app: typer.Typer) -> None:
         k: int | None = typer.Option(None, "--k", help="Clusters of the new iteration."),
         budget: int | None = typer.Option(None, "--budget", help="References to annotate in the new iteration."),
         grouping: str = typer.Option("kmeans", "--grouping", help="kmeans or category."),
-        reference: str = typer.Option("medoid", "--reference", help="medoid or random."),
+        reference: str = typer.Option(
+            "medoid", "--reference", help="medoid (refined by alignment, config section references) or random."
+        ),
         seed: int = typer.Option(0, "--seed", help="Seed of k-means and of random references."),
+        workers: int | None = typer.Option(
+            None, "--workers", help="Local worker processes for the reference choice (default: all cores)."
+        ),
+        executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
+        address: str | None = typer.Option(None, "--address", help="Ray cluster address."),
         force: bool = typer.Option(
             False, "--force", help="Skip videos that have no decision yet into the new iteration."
         ),
@@ -405,7 +431,14 @@ def register(app: typer.Typer) -> None:
         new, notes = next_iteration(w, force=force)
         _print_notes(notes)
         if new is not None:
-            print(run_cluster(w, k=k, budget=budget, grouping=grouping, reference=reference, seed=seed).summary())
+            ex = _executor(executor, workers, address)
+            try:
+                report = run_cluster(
+                    w, k=k, budget=budget, grouping=grouping, reference=reference, seed=seed, executor=ex, progress=True
+                )
+            finally:
+                ex.close()
+            print(report.summary())
 
     @app.command("status")
     def status_cmd(

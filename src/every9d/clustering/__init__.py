@@ -11,10 +11,14 @@ from every9d.clustering.kmeans import (
 )
 from every9d.clustering.references import (
     REFERENCE_METHODS,
+    ReferenceConfig,
     group_labels,
     mean_cosine_distance,
     medoids,
+    pick_reference,
     random_references,
+    ranked_members,
+    reference_plan,
     select_references,
 )
 
@@ -27,6 +31,10 @@ __all__ = [
     "normalize_rows",
     "spherical_kmeans",
     "REFERENCE_METHODS",
+    "ReferenceConfig",
+    "pick_reference",
+    "ranked_members",
+    "reference_plan",
     "group_labels",
     "mean_cosine_distance",
     "medoids",

@@ -4,9 +4,18 @@ The medoid of a cluster is the member with the smallest mean cosine distance to 
 members. For unit vectors the mean cosine distance of x_i to members {x_j} is 1 - x_i . mean_j x_j,
 so the medoid is the member with the largest inner product with the members' sum: O(n D) per
 cluster instead of the O(n^2 D) pairwise matrix, and exactly the same argmin.
+
+`ReferenceConfig` refines the medoid by alignment: of the `candidates` members most central by
+embedding (`ranked_members`, the medoid first), the one the `sample` most central other members
+align to most confidently becomes the reference (`reference_plan` lists those alignments; the
+pipeline's cluster stage runs them). Within a category the embedding medoid is no better a
+reference than a random member (benchmarks/RESULTS.md, "References chosen by alignment"): what
+makes a good reference is that the others align to it, which the alignment measures directly.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -23,9 +32,9 @@ def _members(labels: np.ndarray) -> dict[int, np.ndarray]:
     return {int(c): order[s:e] for c, s, e in zip(uniq, starts, list(starts[1:]) + [len(order)])}
 
 
-def medoids(X: np.ndarray, labels: np.ndarray) -> dict[int, int]:
-    """cluster -> row index of its medoid. X (N, D) embeddings (normalised here), labels (N,).
-    Ties go to the lowest row index."""
+def ranked_members(X: np.ndarray, labels: np.ndarray) -> dict[int, np.ndarray]:
+    """cluster -> its members' row indices, most central first (largest mean cosine similarity to
+    the cluster's members; ties to the lower row index). X (N, D) embeddings (normalised here)."""
     X = normalize_rows(X).astype(np.float64)
     labels = np.asarray(labels)
     if labels.shape != (len(X),):
@@ -33,8 +42,56 @@ def medoids(X: np.ndarray, labels: np.ndarray) -> dict[int, int]:
     out = {}
     for c, idx in _members(labels).items():
         score = X[idx] @ X[idx].sum(axis=0)  # n * mean cosine similarity
-        out[c] = int(idx[int(np.argmax(score))])
+        out[c] = idx[np.lexsort((idx, -score))]
     return out
+
+
+def medoids(X: np.ndarray, labels: np.ndarray) -> dict[int, int]:
+    """cluster -> row index of its medoid. X (N, D) embeddings (normalised here), labels (N,).
+    Ties go to the lowest row index."""
+    return {c: int(r[0]) for c, r in ranked_members(X, labels).items()}
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """How the cluster stage refines a cluster's medoid into its reference (method "medoid" only).
+
+    candidates: members tried as the reference, the most central by embedding first (1 = the plain
+    medoid, no alignment). sample: the most central other members aligned to each candidate; the
+    candidate with the highest mean alignment confidence wins (a failed alignment counts 0, ties
+    keep the more central). Cost: up to candidates x sample alignments per cluster, once per
+    iteration (64 by default: for 109K videos in 1000 clusters, 64K alignments, ~60% of one
+    iteration's own alignments); no person's time.
+    """
+
+    candidates: int = 8
+    sample: int = 8
+
+    def __post_init__(self):
+        if int(self.candidates) < 1:
+            raise InputError(f"ReferenceConfig.candidates: expected >= 1, got {self.candidates}")
+        if int(self.sample) < 1:
+            raise InputError(f"ReferenceConfig.sample: expected >= 1, got {self.sample}")
+
+
+def reference_plan(ranked: np.ndarray, config: ReferenceConfig) -> list[tuple[int, list[int]]]:
+    """[(candidate, the members aligned to it)] for one cluster's `ranked_members` row indices: the
+    `candidates` most central members, each with the `sample` most central others. Empty when there
+    is nothing to choose (one candidate, or a cluster of one)."""
+    ranked = [int(i) for i in ranked]
+    cands = ranked[: int(config.candidates)]
+    if len(cands) < 2:
+        return []
+    return [(c, [m for m in ranked if m != c][: int(config.sample)]) for c in cands]
+
+
+def pick_reference(candidates: list, scores: list[float]) -> object:
+    """The candidate with the highest score; ties (and non-finite scores, as -inf) keep the earlier,
+    more central one."""
+    if not candidates or len(candidates) != len(scores):
+        raise InputError(f"pick_reference: expected one score per candidate, got {len(scores)} for {len(candidates)}")
+    s = [float(x) if np.isfinite(x) else -np.inf for x in scores]
+    return candidates[int(np.argmax(s))]
 
 
 def mean_cosine_distance(X: np.ndarray, i: int, members: np.ndarray) -> float:

@@ -68,12 +68,16 @@ class FeatureConfig:
             same forward pass as the dense maps: one network pass per video instead of two, and
             the embedding then depends on the reconstruction.
         embedding: what the video embedding holds (`embed_video`, called by `featurize_video`):
-            "appearance" (default; the paper's DINO embedding, `video_embedding`); "appearance+shape"
-            concatenates it with the rotation-invariant shape descriptor of the reconstructed surface
-            (`every9d.features.shape`), weighted so that the cosine similarity of two videos is
-            (1 - shape_weight) * cos(appearance) + shape_weight * cos(shape) (+3 points on the demo
-            worlds' medoid row, -6 on the held-out world: benchmarks/RESULTS.md); "shape": the shape
-            descriptor alone.
+            "appearance+shape" (default) concatenates the appearance embedding (`video_embedding`,
+            the paper's DINO embedding) with the rotation-invariant shape descriptor of the
+            reconstructed surface (`every9d.features.shape`), weighted so that the cosine similarity
+            of two videos is (1 - shape_weight) * cos(appearance) + shape_weight * cos(shape);
+            "appearance": the appearance embedding alone; "shape": the descriptor alone. With the
+            centred embeddings and the references chosen by alignment, "appearance+shape" is as good
+            as "appearance" on nine demo worlds (medoid row +0.4, two iterations +0.1) and far
+            better on the held-out, perturbed one (+11.4 / +8.3), where blur, exposure and JPEG move
+            the appearance and not the shape (benchmarks/RESULTS.md, "References chosen by
+            alignment"; before centring it was -6 there).
         shape_weight: the shape share of the similarity for "appearance+shape" (in (0, 1)).
         shape: `ShapeConfig` of the descriptor (points, pairs, bins, seed).
     """
@@ -97,7 +101,7 @@ class FeatureConfig:
     embedding_frames: int = 32
     embedding_crop: bool = True
     embedding_source: Literal["frames", "projection"] = "frames"
-    embedding: Literal["appearance", "appearance+shape", "shape"] = "appearance"
+    embedding: Literal["appearance", "appearance+shape", "shape"] = "appearance+shape"
     shape_weight: float = 0.2
     shape: ShapeConfig = field(default_factory=ShapeConfig)
     background: Literal["keep", "fill"] = "fill"

@@ -76,7 +76,7 @@ def video_embedding(seq, config: FeatureConfig | None = None, extractor: Extract
     Frames are cropped to their mask's bounding box when the video has masks and
     config.embedding_crop is set (the default), else used whole (padded to a square).
     """
-    config = config or FeatureConfig()
+    config = config or FeatureConfig(embedding="appearance")
     if config.embedding != "appearance":
         # never silently the appearance part alone when the config asks for more
         raise InputError(

@@ -20,6 +20,7 @@ from every9d.alignment.config import AlignConfig
 from every9d.alignment.consistency import ConsistencyConfig
 from every9d.alignment.multi import MultiConfig
 from every9d.clustering.kmeans import KMeansConfig
+from every9d.clustering.references import ReferenceConfig
 from every9d.data.options import LoaderOptions
 from every9d.errors import InputError
 from every9d.features.config import FeatureConfig
@@ -30,7 +31,8 @@ from every9d.reconstruction.surface import SurfaceConfig
 @dataclass(frozen=True)
 class PipelineConfig:
     """Every stage's settings. Sections: data (what the loaders read), reconstruction, surface, features,
-    alignment, multi (references tried per video), consistency (the cluster cycle checks), kmeans."""
+    alignment, multi (references tried per video), consistency (the cluster cycle checks), kmeans,
+    references (how a cluster's medoid is refined into its reference by alignment)."""
 
     data: LoaderOptions = field(default_factory=LoaderOptions)
     reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)
@@ -40,6 +42,7 @@ class PipelineConfig:
     multi: MultiConfig = field(default_factory=MultiConfig)
     consistency: ConsistencyConfig = field(default_factory=ConsistencyConfig)
     kmeans: KMeansConfig = field(default_factory=KMeansConfig)
+    references: ReferenceConfig = field(default_factory=ReferenceConfig)
 
     @classmethod
     def sections(cls) -> list[str]:

@@ -79,7 +79,17 @@ def run_simulated_loop(
             continue
         elif ws.clusters(i) and ws.iteration_info(i).status == "closed":
             break  # an earlier run found nothing left to iterate on
-        log(run_cluster(ws, budget=budget, grouping=grouping, reference=reference, seed=seed + i - 1).summary())
+        log(
+            run_cluster(
+                ws,
+                budget=budget,
+                grouping=grouping,
+                reference=reference,
+                seed=seed + i - 1,
+                executor=executor,
+                progress=progress,
+            ).summary()
+        )
         log(simulate_annotations(ws, progress).summary("annotation"))
         log(run_align(ws, executor, progress).summary())
         log(simulate_verification(ws, progress).summary("verification"))

@@ -254,3 +254,89 @@ def check_consistency(task: ConsistencyTask) -> ConsistencyResult:
 def consistency_artifact(config: ConsistencyConfig, align_config: AlignConfig | dict, members: list[tuple]) -> str:
     """Cache file name of a cluster's cycle checks: the configs and, per member, what the checks read."""
     return artifact_name("cycles", {"consistency": config, "alignment": align_config, "members": members}, "json")
+
+
+@dataclass(frozen=True)
+class ReferenceChoiceTask:
+    """The reference choice of one cluster (`video_id` is its medoid): align every member of
+    `samples[i]` to `candidates[i]` (`clustering.reference_plan`); `surfaces` maps every video named
+    to its surface file; `artifact` caches the result."""
+
+    video_id: str
+    artifact: str
+    candidates: tuple[str, ...]
+    samples: tuple[tuple[str, ...], ...]
+    surfaces: tuple[tuple[str, str], ...]
+    align_config: AlignConfig
+
+
+@dataclass(frozen=True)
+class ReferenceChoice:
+    """Each candidate's score (mean confidence of the alignments of its sample to it; a failed one
+    counts 0) and the chosen reference (`clustering.pick_reference`)."""
+
+    video_id: str
+    candidates: tuple[str, ...]
+    scores: tuple[float, ...]
+    chosen: str
+
+    SCHEMA = "every9d.reference_choice"
+    VERSION = 1
+
+    def save(self, path: str | Path) -> None:
+        from every9d.cache import save_json
+
+        save_json(
+            path,
+            self.SCHEMA,
+            self.VERSION,
+            {
+                "medoid": self.video_id,
+                "candidates": list(self.candidates),
+                "scores": list(self.scores),
+                "chosen": self.chosen,
+            },
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> ReferenceChoice:
+        from every9d.cache import load_json
+
+        d = load_json(path, cls.SCHEMA, (cls.VERSION,))
+        return cls(str(d["medoid"]), tuple(map(str, d["candidates"])), tuple(map(float, d["scores"])), str(d["chosen"]))
+
+
+def choose_reference(task: ReferenceChoiceTask) -> ReferenceChoice:
+    """Worker: run a cluster's reference-choice alignments (each surface loaded once), cached as JSON."""
+    path = Path(task.artifact)
+    if path.exists():
+        return ReferenceChoice.load(path)
+    from every9d.alignment import align
+    from every9d.clustering import pick_reference
+    from every9d.features.surface import FeaturedSurface
+
+    files = dict(task.surfaces)
+    loaded: dict[str, FeaturedSurface] = {}
+
+    def surface(vid: str) -> FeaturedSurface:
+        if vid not in loaded:
+            loaded[vid] = FeaturedSurface.load(files[vid])
+        return loaded[vid]
+
+    scores = []
+    for cand, sample in zip(task.candidates, task.samples):
+        conf = [
+            float(a.confidence) if a.ok else 0.0
+            for a in (align(surface(m), surface(cand), task.align_config) for m in sample)
+        ]
+        scores.append(float(np.mean(conf)) if conf else 0.0)
+    result = ReferenceChoice(
+        task.video_id, task.candidates, tuple(scores), str(pick_reference(list(task.candidates), scores))
+    )
+    result.save(path)
+    return result
+
+
+def reference_choice_artifact(align_config: AlignConfig | dict, plan: list, surfaces: list) -> str:
+    """Cache file name of a cluster's reference choice: the alignment config, the plan and the surfaces."""
+    return artifact_name("refchoice", {"alignment": align_config, "plan": plan, "surfaces": surfaces}, "json")

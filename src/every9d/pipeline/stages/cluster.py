@@ -1,9 +1,12 @@
 """Stages 2-3 per iteration: cluster the iteration's videos by their embeddings (or group them by their
-true categories, the baseline) and choose one reference per cluster (medoid or random)."""
+true categories, the baseline) and choose one reference per cluster (medoid or random). A medoid is
+then refined by alignment (`PipelineConfig.references`, `clustering.reference_plan`): of its cluster's
+most central members, the one the others align to most confidently becomes the reference."""
 
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Literal
 
 import numpy as np
@@ -11,7 +14,8 @@ import numpy as np
 from every9d.errors import InputError
 from every9d.pipeline.artifacts import VideoArtifacts
 from every9d.pipeline.config import PipelineConfig
-from every9d.pipeline.driver import StageReport
+from every9d.pipeline.driver import StageReport, drive
+from every9d.pipeline.executors import Outcome
 from every9d.pipeline.workspace import Workspace
 
 Grouping = Literal["kmeans", "category"]
@@ -53,11 +57,15 @@ def run_cluster(
     reference: str = "medoid",
     seed: int = 0,
     redo: bool = False,
+    executor=None,
+    progress: bool = False,
 ) -> StageReport:
     """Cluster the current iteration's pool and choose references (one transaction).
 
     `k` clusters directly, or `budget` references (k = min(budget, pool size)); grouping "category"
-    groups by the videos' categories instead (the ground-truth baseline) and ignores k/budget.
+    groups by the videos' categories instead (the ground-truth baseline) and ignores k/budget. With
+    reference "medoid", each medoid is refined by the alignments of `PipelineConfig.references`
+    (run on `executor`, cached per cluster); a cluster whose alignments fail keeps its medoid.
     """
     from every9d.clustering import center_embeddings, group_labels, k_for_budget, select_references, spherical_kmeans
 
@@ -92,7 +100,8 @@ def run_cluster(
         k = int(k) if k is not None else k_for_budget(int(budget), len(pool))  # type: ignore[arg-type]
         if not 1 <= k <= len(pool):
             raise InputError(f"--k {k}: expected 1..{len(pool)} (the iteration has {len(pool)} videos)")
-    kc = PipelineConfig.from_dict(ws.config).kmeans
+    pc = PipelineConfig.from_dict(ws.config)
+    kc = pc.kmeans
     E = load_embeddings(ws, pool)
     if kc.center:  # the pool's common direction removed, for the clusters and their medoids alike
         E = center_embeddings(E)
@@ -106,21 +115,81 @@ def run_cluster(
         assert k is not None
         res = spherical_kmeans(E, k, dataclasses.replace(kc, seed=kc.seed + seed))
         labels, sim = res.labels, res.similarity
-    refs = select_references(E, labels, reference, seed=seed)
-    ws.write_clustering(
-        iteration,
-        pool,
-        labels,
-        sim,
-        {c: pool[i] for c, i in refs.items()},
-        {
-            "k": int(labels.max() + 1),
-            "budget": budget,
-            "grouping": grouping,
-            "reference_method": reference,
-            "seed": seed,
-        },
-    )
+    refs = {c: pool[i] for c, i in select_references(E, labels, reference, seed=seed).items()}
+    meta: dict = {
+        "k": int(labels.max() + 1),
+        "budget": budget,
+        "grouping": grouping,
+        "reference_method": reference,
+        "seed": seed,
+    }
+    if reference == "medoid" and pc.references.candidates > 1:
+        refs = refine_medoids(ws, pool, E, labels, refs, pc, executor, progress, report)
+        meta["reference_method"] = "medoid+alignment"
+    ws.write_clustering(iteration, pool, labels, sim, refs, meta)
     report.done = len(pool)
     report.notes.append(f"{len(refs)} clusters over {len(pool)} videos; {len(refs)} references to annotate")
     return report
+
+
+def refine_medoids(
+    ws: Workspace,
+    pool: list[str],
+    E: np.ndarray,
+    labels: np.ndarray,
+    medoid_of: dict[int, str],
+    pc: PipelineConfig,
+    executor,
+    progress: bool,
+    report: StageReport,
+) -> dict[int, str]:
+    """cluster -> its reference: the medoid, or the candidate of `reference_plan` whose sample aligns
+    to it most confidently (one task per cluster with something to choose)."""
+    from every9d.cache import key_form
+    from every9d.clustering import ranked_members, reference_plan
+    from every9d.pipeline.tasks import ReferenceChoice, ReferenceChoiceTask, choose_reference, reference_choice_artifact
+
+    recon_rows = ws.stage_rows("reconstruct")
+    ac_key = key_form(pc.alignment)
+    tasks: list[ReferenceChoiceTask] = []
+    cached: list[ReferenceChoiceTask] = []
+    cluster_of: dict[str, int] = {}
+    for c, ranked in sorted(ranked_members(E, labels).items()):
+        plan = [(pool[r], tuple(pool[m] for m in sample)) for r, sample in reference_plan(ranked, pc.references)]
+        if not plan:
+            continue
+        assert plan[0][0] == medoid_of[c]  # the plan starts with the medoid
+        named = sorted({v for r, sample in plan for v in (r, *sample)})
+        files = [(v, VideoArtifacts.from_dict(recon_rows[v].artifacts, v).surface) for v in named]
+        name = reference_choice_artifact(ac_key, [[r, list(s)] for r, s in plan], files)
+        task = ReferenceChoiceTask(
+            medoid_of[c],
+            str(ws.video_dir(medoid_of[c]) / name),
+            tuple(r for r, _ in plan),
+            tuple(s for _, s in plan),
+            tuple((v, str(ws.video_dir(v) / f)) for v, f in files),
+            pc.alignment,
+        )
+        cluster_of[task.video_id] = c
+        (cached if os.path.isfile(task.artifact) else tasks).append(task)
+    out = dict(medoid_of)
+    changed = [0]
+
+    def record(o: Outcome) -> None:
+        if not o.ok:
+            report.notes.append(
+                f"reference choice of the cluster of {o.task.video_id} failed (its medoid kept): {o.error}"
+            )
+            return
+        r: ReferenceChoice = o.value
+        out[cluster_of[r.video_id]] = r.chosen
+        changed[0] += r.chosen != r.video_id
+
+    sub = StageReport("reference choice", report.iteration)
+    drive(ws, "reference choice", choose_reference, tasks, record, executor, progress, sub, cached)
+    if tasks or cached:
+        report.notes.append(
+            f"references chosen by alignment in {len(tasks) + len(cached)} clusters: {changed[0]} differ from the medoid"
+            + (f" ({sub.failed} failed)" if sub.failed else "")
+        )
+    return out
