@@ -10,7 +10,9 @@ memory with the same rules as `every9d.pipeline.simulation`:
 - iteration i clusters its pool (all reconstructed videos, then the skipped ones) with
   `spherical_kmeans(k = budget, seed = demo seed + i - 1)` of the centred embeddings
   (`--center 1`, `KMeansConfig.center`) or groups it by category, and picks each cluster's
-  medoid or a random member (`select_references`, same seed);
+  medoid or a random member (`select_references`, same seed); a medoid is then refined by
+  alignment as the cluster stage does (`--alignable C:S`; default: the workspace's
+  `PipelineConfig.references`, or the plain medoid for workspaces made before that existed);
 - a bad reference is filtered; every other reference is annotated with its ground truth;
 - every other video is aligned to its cluster's reference (m = 1) or to its m nearest annotated
   references, keeping the most confident (`alignment.multi`); a video whose own reference was
@@ -22,12 +24,13 @@ Acc@30 is the mean over categories of the share of non-bad videos whose final po
 deg (a video without a pose counts as wrong), which is what the demo's evaluator computes when
 every frame of a video has the same error (rigid propagation).
 
-With the pipeline's settings (m = 1, appearance, its centring and verified count) it reproduces the demo's rows (checked on every run:
+With the pipeline's settings (m = 1, its embedding, centring, verified count and reference choice) it reproduces the demo's rows (checked on every run:
 `--check` compares with OUT/demo_results.json). Alignments are cached per (source, reference,
 AlignConfig) under OUT/bench_design/, so variants rerun only what changed.
 
     .venv/bin/python benchmarks/bench_design.py OUT --multi 1 2 3 --embedding appearance appearance+shape
     .venv/bin/python benchmarks/bench_design.py OUT1 OUT2 --center 0 1 --verified 0 1
+    .venv/bin/python benchmarks/bench_design.py OUT --alignable 1:1 8:8 --reference-quality
 """
 
 from __future__ import annotations
@@ -69,6 +72,7 @@ class World:
     multi_config: object
     cache_dir: Path
     reference_config: object = None
+    stored_embedding: str = "appearance"
     pairs: dict = field(default_factory=dict)
     new_pairs: int = 0
 
@@ -123,6 +127,27 @@ class World:
     def save(self):
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         (self.cache_dir / "pairs.json").write_text(json.dumps(self.pairs))
+
+
+def appearance_part(e: np.ndarray, fc) -> np.ndarray:
+    """The appearance embedding of a stored video embedding: the stored vector itself, or, where the
+    workspace stored "appearance+shape" (`combine_embeddings`: its last `shape.dim` entries are a
+    non-negative block of norm sqrt(shape_weight)), its first part renormalised. Checked on the
+    vector, not the config: a workspace made before the default changed holds appearance only."""
+    ds = fc.shape.dim
+    if len(e) > ds:
+        tail = e[-ds:]
+        if np.all(tail >= -1e-6) and abs(float(np.linalg.norm(tail)) - np.sqrt(fc.shape_weight)) < 1e-4:
+            a = e[:-ds].astype(np.float64)
+            return (a / np.linalg.norm(a)).astype(np.float32)
+    return e
+
+
+def stored_kind(ws, world_videos, fc) -> str:
+    """What the workspace's embeddings hold ("appearance" or "appearance+shape"), from one vector."""
+    vid = next(iter(world_videos))
+    e = np.load(ws.video_dir(vid) / ws.artifacts("reconstruct", vid)["embedding"]).astype(np.float32)
+    return "appearance+shape" if len(appearance_part(e, fc)) < len(e) else "appearance"
 
 
 def legacy_medoids(ws) -> bool:
@@ -183,12 +208,13 @@ def load_world(out: Path, overrides: dict | None = None) -> World:
             seq.category,
             bool(seq.meta.get("bad")),
             ws.video_dir(vid) / art["surface"],
-            np.load(ws.video_dir(vid) / art["embedding"]).astype(np.float32),
+            appearance_part(np.load(ws.video_dir(vid) / art["embedding"]).astype(np.float32), cfgs["features"]),
             W.R,
         )
     results = json.loads((out / "demo_results.json").read_text()) if (out / "demo_results.json").exists() else {}
     seed = int(results.get("seed", 0))
     world = World(videos, seed, ac, cfgs["kmeans"], cfgs["features"], cfgs["multi"], cache, refs_cfg)
+    world.stored_embedding = stored_kind(ws, videos, cfgs["features"])
     if (cache / "pairs.json").exists():
         world.pairs = json.loads((cache / "pairs.json").read_text())
     return world
@@ -307,6 +333,49 @@ def run_row(
     return RowResult(float(np.mean(list(acc.values()))), acc, n_refs, purities, other, final)
 
 
+def reference_quality(world: World, embedding: str, shape_weight: float, n_candidates: int, n_sample: int) -> dict:
+    """Within each category (no clustering): the share of the other non-bad videos aligned right
+    (<= 30 deg, symmetry-aware) to a reference, for the category's medoid (centred embeddings, a bad
+    medoid scores 0 as the pipeline then has no reference), the reference chosen by alignment
+    (`alignable_references` with the category as the cluster), a random non-bad member (the
+    expectation over members) and the best member. Means over categories, in [0, 1]."""
+    from every9d.clustering import center_embeddings, medoids
+    from every9d.pipeline.simulation import symmetry_group
+
+    vids = sorted(world.videos)
+    E = center_embeddings(np.stack([world.embedding(v, embedding, shape_weight) for v in vids]))
+    cats = sorted({world.videos[v].category for v in vids})
+    labels = np.array([cats.index(world.videos[v].category) for v in vids])
+    medoid = {c: vids[i] for c, i in medoids(E, labels).items()}
+    chosen = alignable_references(world, E, labels, vids, n_candidates, n_sample)
+
+    def acc(ref: str) -> float:
+        if world.videos[ref].bad:
+            return 0.0
+        c = world.videos[ref].category
+        ok = []
+        for v in vids:
+            if v == ref or world.videos[v].bad or world.videos[v].category != c:
+                continue
+            p = world.align(v, ref)
+            err = 180.0
+            if p["ok"]:
+                R = np.asarray(p["R"]).T @ world.videos[ref].gt_R
+                err = float(np.degrees(symmetry_group(c).error(world.videos[v].gt_R, R)))
+            ok.append(err <= ACCEPT_DEG)
+        return float(np.mean(ok))
+
+    out = {"medoid": [], "chosen": [], "random": [], "best": []}
+    for ci, c in enumerate(cats):
+        good = [v for v in vids if world.videos[v].category == c and not world.videos[v].bad]
+        accs = {v: acc(v) for v in good}
+        out["medoid"].append(acc(medoid[ci]))
+        out["chosen"].append(acc(chosen[ci]))
+        out["random"].append(float(np.mean(list(accs.values()))))
+        out["best"].append(max(accs.values()))
+    return {k: float(np.mean(v)) for k, v in out.items()}
+
+
 def alignable_references(world: World, E, labels, pool, n_candidates: int, n_sample: int) -> dict:
     """cluster -> its reference as the pipeline's cluster stage chooses it (`PipelineConfig.references`):
     of the n_candidates members most central by embedding (the medoid first), the one the n_sample
@@ -397,7 +466,11 @@ def main():
     ap.add_argument("out", nargs="+", help="demo output folders (one per world seed)")
     ap.add_argument("--multi", type=int, nargs="+", default=[1], help="references per video (m)")
     ap.add_argument(
-        "--embedding", nargs="+", default=["appearance"], choices=["appearance", "appearance+shape", "shape"]
+        "--embedding",
+        nargs="+",
+        default=None,
+        choices=["appearance", "appearance+shape", "shape"],
+        help="video embeddings to cluster by (default: what the workspace stored)",
     )
     ap.add_argument("--shape-weight", type=float, default=0.2)
     ap.add_argument(
@@ -442,6 +515,12 @@ def main():
         metavar="FIELD=VALUE",
         help="AlignConfig overrides (JSON values), e.g. alpha=0.1",
     )
+    ap.add_argument(
+        "--reference-quality",
+        action="store_true",
+        help="also: within each category, how good a reference the medoid, the one chosen by alignment, a random "
+        "member and the best member are (all within-category pairs are aligned)",
+    )
     ap.add_argument("--json", default="")
     args = ap.parse_args()
     import torch
@@ -453,6 +532,24 @@ def main():
         world = load_world(out, parse_sets(args.align_set))
         demo = json.loads((out / "demo_results.json").read_text()) if (out / "demo_results.json").exists() else {}
         print(f"== {out}: {len(world.videos)} videos, demo seed {world.demo_seed}", flush=True)
+        embeddings = args.embedding or [world.stored_embedding]
+        if args.reference_quality:
+            rc = world.reference_config
+            al = (
+                [tuple(int(x) for x in a.split(":")) for a in args.alignable]
+                if args.alignable
+                else [(rc.candidates, rc.sample)]
+            )
+            for emb in embeddings:
+                q = reference_quality(world, emb, args.shape_weight, *max(al))
+                world.save()
+                print(
+                    f"reference quality within categories ({emb}): medoid {100 * q['medoid']:.1f}%  chosen by "
+                    f"alignment ({max(al)[0]}:{max(al)[1]}) {100 * q['chosen']:.1f}%  random member {100 * q['random']:.1f}%  "
+                    f"best member {100 * q['best']:.1f}%",
+                    flush=True,
+                )
+                report.setdefault(str(out), {}).setdefault(emb, {})["reference_quality"] = q
         variants = [
             (emb, m, ko, cl, ce, ve, al)
             for ce in args.center
@@ -462,7 +559,7 @@ def main():
                 if args.alignable
                 else [(world.reference_config.candidates, world.reference_config.sample)]
             )
-            for emb in args.embedding
+            for emb in embeddings
             for m in args.multi
             for ko in (args.keep_own if m > 1 or ve > 0 else [1.0])
             for cl in (args.closer if m > 1 else [0])
@@ -492,7 +589,7 @@ def main():
                 and (bool(ce), ve) == (world.kmeans_config.center, world.multi_config.verified)
                 and (ve == 0 or ko == world.multi_config.keep_own_above)
             )
-            if emb == "appearance" and m == 1 and pipeline_like and demo.get("design"):
+            if emb == world.stored_embedding and m == 1 and pipeline_like and demo.get("design"):
                 pipe = [100 * d["acc30_sym"] for d in demo["design"]]
                 mine = [100 * r.acc for r in line.values()]
                 print(
@@ -509,7 +606,7 @@ def main():
                 }
                 for n, r in line.items()
             }
-            if args.consistency and m == 1 and emb == args.embedding[0]:
+            if args.consistency and m == 1 and emb == embeddings[0]:
                 entry["consistency"] = consistency_report(
                     world, line["clustering_medoid"], emb, args.shape_weight, args.consistency
                 )

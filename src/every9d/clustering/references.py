@@ -8,9 +8,12 @@ cluster instead of the O(n^2 D) pairwise matrix, and exactly the same argmin.
 `ReferenceConfig` refines the medoid by alignment: of the `candidates` members most central by
 embedding (`ranked_members`, the medoid first), the one the `sample` most central other members
 align to most confidently becomes the reference (`reference_plan` lists those alignments; the
-pipeline's cluster stage runs them). Within a category the embedding medoid is no better a
-reference than a random member (benchmarks/RESULTS.md, "References chosen by alignment"): what
-makes a good reference is that the others align to it, which the alignment measures directly.
+pipeline's cluster stage runs them). What makes a good reference is that the others align to it,
+which the alignment measures directly and the embedding only suggests: within the categories of
+nine demo worlds the medoid is a reference for 91.8% of the others, a random member for 90.9%, the
+member chosen by alignment for 92.5%; on the held-out world with perturbed captures (mask errors
+make some reconstructions poor) 84.5%, 82.3% and 91.7% (benchmarks/RESULTS.md, "References chosen
+by alignment").
 """
 
 from __future__ import annotations
