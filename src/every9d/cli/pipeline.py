@@ -15,6 +15,9 @@ from every9d.reconstruction.backends import BACKENDS as RECON_BACKENDS
 from every9d.tools.server import DEFAULT_ANNOTATE_PORT, DEFAULT_HOST, DEFAULT_VERIFY_PORT
 
 WS_ARG = typer.Argument(..., help="Workspace directory (created by `every9d init`).")
+WORKERS_OPT = typer.Option(None, "--workers", help="Local worker processes (default: all cores; 1 = in this process).")
+EXECUTOR_OPT = typer.Option("local", "--executor", help="local (process pool) or ray.")
+ADDRESS_OPT = typer.Option(None, "--address", help="Ray cluster address (e.g. auto, ray://host:10001).")
 HOST_HELP = "Address the tool listens on (default loopback); any other address needs --token."
 TOKEN_HELP = "Secret that every request must carry (the printed URL has it); required for a non-loopback --host."
 
@@ -193,13 +196,9 @@ def register(app: typer.Typer) -> None:
     @app.command("reconstruct")
     def reconstruct_cmd(
         ws: Path = WS_ARG,
-        workers: int | None = typer.Option(
-            None, "--workers", help="Local worker processes (default: all cores; 1 = in this process)."
-        ),
-        executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
-        address: str | None = typer.Option(
-            None, "--address", help="Ray cluster address (e.g. auto, ray://host:10001)."
-        ),
+        workers: int | None = WORKERS_OPT,
+        executor: str = EXECUTOR_OPT,
+        address: str | None = ADDRESS_OPT,
         retry_failed: bool = typer.Option(False, "--retry-failed", help="Also rerun videos that failed before."),
         rebuild: bool = typer.Option(
             False,
@@ -230,11 +229,9 @@ def register(app: typer.Typer) -> None:
         ),
         seed: int = typer.Option(0, "--seed", help="Seed of k-means and of random references."),
         redo: bool = typer.Option(False, "--redo", help="Recluster an iteration nothing was annotated in yet."),
-        workers: int | None = typer.Option(
-            None, "--workers", help="Local worker processes for the reference choice (default: all cores)."
-        ),
-        executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
-        address: str | None = typer.Option(None, "--address", help="Ray cluster address."),
+        workers: int | None = WORKERS_OPT,
+        executor: str = EXECUTOR_OPT,
+        address: str | None = ADDRESS_OPT,
     ):
         """Stages 2-3: cluster the current iteration's videos and choose one reference per cluster."""
         from every9d.pipeline.stages import run_cluster
@@ -326,11 +323,9 @@ def register(app: typer.Typer) -> None:
     @app.command("align")
     def align_cmd(
         ws: Path = WS_ARG,
-        workers: int | None = typer.Option(
-            None, "--workers", help="Local worker processes (default: all cores; 1 = in this process)."
-        ),
-        executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
-        address: str | None = typer.Option(None, "--address", help="Ray cluster address."),
+        workers: int | None = WORKERS_OPT,
+        executor: str = EXECUTOR_OPT,
+        address: str | None = ADDRESS_OPT,
         retry_failed: bool = typer.Option(False, "--retry-failed", help="Also rerun alignments that failed before."),
     ):
         """Stage 4: align every video to its cluster's annotated reference and propagate the pose."""
@@ -412,11 +407,9 @@ def register(app: typer.Typer) -> None:
             "medoid", "--reference", help="medoid (refined by alignment, config section references) or random."
         ),
         seed: int = typer.Option(0, "--seed", help="Seed of k-means and of random references."),
-        workers: int | None = typer.Option(
-            None, "--workers", help="Local worker processes for the reference choice (default: all cores)."
-        ),
-        executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
-        address: str | None = typer.Option(None, "--address", help="Ray cluster address."),
+        workers: int | None = WORKERS_OPT,
+        executor: str = EXECUTOR_OPT,
+        address: str | None = ADDRESS_OPT,
         force: bool = typer.Option(
             False, "--force", help="Skip videos that have no decision yet into the new iteration."
         ),
