@@ -82,6 +82,9 @@ def _serve(start, what: str, ws: Path, config) -> None:
     print(f"every9d {what} on {ws}: open {server.url}  (Ctrl-C stops it)", flush=True)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    # a shell starts background jobs with SIGINT ignored, and Python then installs no handler: make
+    # Ctrl-C (or kill -INT) stop the tool however it was started
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         while not stop.wait(0.5):
             pass
