@@ -46,6 +46,8 @@ BASE_CONFIG = {
     "alignment": {"n_hypotheses": 16, "refine_steps": 2, "max_views": 2, "pca_dim": 8, "rescore_top": 4, "top_k": 1},
     # the cycle checks are alignments (per-video compute, like reconstruct), not bookkeeping: off here
     "consistency": {"n_partners": 0},
+    # so is the reference choice (up to 64 alignments per cluster, README "At scale"): plain medoids here
+    "references": {"candidates": 1},
 }
 COMMANDS = [
     "startup",
