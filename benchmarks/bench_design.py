@@ -72,8 +72,10 @@ class World:
     multi_config: object
     cache_dir: Path
     reference_config: object = None
+    consistency_config: object = None
     stored_embedding: str = "appearance"
     pairs: dict = field(default_factory=dict)
+    votes: dict = field(default_factory=dict)  # cluster -> the members its cycle vote moved (this run only)
     new_pairs: int = 0
 
     def surface(self, vid):
@@ -114,6 +116,19 @@ class World:
             }
             self.new_pairs += 1
         return self.pairs[key]
+
+    def align_many(self, srcs, ref, config=None) -> list:
+        """`alignment.align_many` for `check_cluster`, from the pair cache (`align` of each source)."""
+        from types import SimpleNamespace
+
+        from every9d.geometry import Similarity
+
+        out = []
+        for s in srcs:
+            p = self.align(s.video_id, ref.video_id)
+            T = Similarity(np.asarray(p["R"]), np.asarray(p["t"]), p["s"]) if p["ok"] else None
+            out.append(SimpleNamespace(ok=p["ok"], ref_from_src=T, confidence=self.confidence(p)))
+        return out
 
     def confidence(self, pair: dict) -> float:
         """The pair's confidence under the current `AlignConfig.confidence_weights`."""
@@ -156,6 +171,13 @@ def legacy_medoids(ws) -> bool:
     return any(i.reference_method == "medoid" for i in infos) and not any(
         i.reference_method == "medoid+alignment" for i in infos
     )
+
+
+def legacy_cycle_checks(ws, videos) -> bool:
+    """Whether the workspace's cycle checks ran before they voted: its cycle-check files are all version 1
+    (then they changed no pose, and the demo's other rows ran without them)."""
+    versions = {json.loads(f.read_text()).get("version") for v in videos for f in ws.video_dir(v).glob("cycles-*.json")}
+    return bool(versions) and versions == {1}
 
 
 def load_world(out: Path, overrides: dict | None = None) -> World:
@@ -213,7 +235,10 @@ def load_world(out: Path, overrides: dict | None = None) -> World:
         )
     results = json.loads((out / "demo_results.json").read_text()) if (out / "demo_results.json").exists() else {}
     seed = int(results.get("seed", 0))
-    world = World(videos, seed, ac, cfgs["kmeans"], cfgs["features"], cfgs["multi"], cache, refs_cfg)
+    cons = pc.consistency
+    if legacy_cycle_checks(ws, videos):
+        cons = replace(cons, vote=False)
+    world = World(videos, seed, ac, cfgs["kmeans"], cfgs["features"], cfgs["multi"], cache, refs_cfg, cons)
     world.stored_embedding = stored_kind(ws, videos, cfgs["features"])
     if (cache / "pairs.json").exists():
         world.pairs = json.loads((cache / "pairs.json").read_text())
@@ -243,6 +268,7 @@ def run_row(
     center: bool = True,
     verified: int = 0,
     alignable: tuple[int, int] = (1, 1),
+    consistency=None,
 ) -> RowResult:
     from every9d.alignment.multi import nearest_references, nearest_rows
     from every9d.clustering import center_embeddings, group_labels, select_references, spherical_kmeans
@@ -282,6 +308,8 @@ def run_row(
             near = {v: [bank[int(x)] for x in row] for v, row in zip(pool, nearest_rows(E_raw, B, verified))}
         new_accepted: dict[str, np.ndarray] = {}
         skipped = []
+        # video -> (winning reference, confidence, ref_from_src rotation, the winner's world_from_obj rotation)
+        placed: dict[str, tuple] = {}
         for j, v in enumerate(pool):
             c = int(labels[j])
             if v == refs[c]:
@@ -306,13 +334,18 @@ def run_row(
             if own is not None and results[0]["ok"] and world.confidence(results[0]) >= keep_own:
                 okc = [(world.confidence(results[0]), 0, 0)]  # alignment.multi.choose
             if not okc:
-                err, won, conf = 180.0, "", 0.0
+                placed[v] = ("", 0.0, None, None)
             else:
                 conf, _, n = max(okc)
-                won = cand[n]
-                R_pred = np.asarray(results[n]["R"]).T @ pose_R[n]
+                placed[v] = (cand[n], conf, np.asarray(results[n]["R"]), pose_R[n])
+                other += cand[n] != own
+        if consistency is not None and consistency.n_partners > 0:
+            cycle_vote(world, i, placed, {v: annotated.get(int(labels[j])) for j, v in enumerate(pool)}, consistency)
+        for v, (won, conf, R_ref_src, R_pose) in placed.items():
+            err = 180.0
+            if R_ref_src is not None:
+                R_pred = R_ref_src.T @ R_pose
                 err = float(np.degrees(symmetry_group(world.videos[v].category).error(world.videos[v].gt_R, R_pred)))
-                other += won != own
                 if err <= ACCEPT_DEG and not world.videos[v].bad:
                     new_accepted[v] = R_pred
             if world.videos[v].bad:
@@ -402,6 +435,46 @@ ROWS = {
     "clustering_medoid": ("kmeans", "medoid", "b"),
     "clustering_medoid_2iter": ("kmeans", "medoid", "half"),
 }
+
+
+def cycle_vote(world: World, iteration: int, placed: dict, own_ref: dict, config) -> None:
+    """The align stage's cycle checks and their vote (`alignment.consistency.check_cluster`), in place on
+    `placed`: per cluster, the members aligned ok to their own (annotated) reference, as
+    `pipeline.stages.align.run_cycle_checks` groups them; a corrected member takes the voted placement."""
+    from every9d.alignment.consistency import check_cluster
+    from every9d.geometry import Similarity
+
+    by_ref: dict[str, list[str]] = {}
+    for v, (won, _, R, _) in placed.items():
+        if R is not None and won and won == own_ref.get(v):
+            by_ref.setdefault(won, []).append(v)
+    for ref, members in sorted(by_ref.items()):
+        if len(members) < 2:
+            continue
+        ref_from = {}
+        for v in members:
+            p = world.align(v, ref)
+            ref_from[v] = Similarity(
+                np.asarray(p["R"]), np.asarray(p["t"]), p["s"], dst=f"world:{ref}", src=f"world:{v}"
+            )
+        key = f"{ref}|{config}|" + "|".join(f"{v}:{placed[v][1]:.12g}" for v in sorted(members))
+        if key not in world.votes:
+            cons = check_cluster(
+                ref,
+                {v: world.surface(v) for v in members},
+                ref_from,
+                {v: placed[v][1] for v in members},
+                config,
+                world.align_config,
+                reference_surface=world.surface(ref),
+                align_fn=world.align_many,
+            )
+            world.votes[key] = {
+                m.video_id: m.ref_from_src.R.tolist() for m in cons.members if m.ref_from_src is not None
+            }
+        for v, R in world.votes[key].items():
+            won, conf, _, R_pose = placed[v]
+            placed[v] = (won, conf, np.asarray(R), R_pose)
 
 
 def budgets_for(kind: str, b: int) -> list[int]:
@@ -500,6 +573,14 @@ def main():
         help="C:S - the medoid rows' reference is, of the C most central members, the one the S most central others "
         "align to most confidently (PipelineConfig.references; 1:1 = the plain medoid; default: the workspace's)",
     )
+    ap.add_argument(
+        "--cycle-vote",
+        type=int,
+        nargs="+",
+        default=None,
+        help="N: the cycle checks with N partners per member vote on each member's placement "
+        "(ConsistencyConfig.n_partners, vote); 0: no vote (default: the workspace's; 0 for one made before the vote)",
+    )
     ap.add_argument("--budget", type=int, default=12)
     ap.add_argument(
         "--consistency",
@@ -551,7 +632,12 @@ def main():
                 )
                 report.setdefault(str(out), {}).setdefault(emb, {})["reference_quality"] = q
         variants = [
-            (emb, m, ko, cl, ce, ve, al)
+            (emb, m, ko, cl, ce, ve, al, cv)
+            for cv in (
+                args.cycle_vote
+                if args.cycle_vote is not None
+                else [world.consistency_config.n_partners if world.consistency_config.vote else 0]
+            )
             for ce in args.center
             for ve in args.verified
             for al in (
@@ -564,18 +650,21 @@ def main():
             for ko in (args.keep_own if m > 1 or ve > 0 else [1.0])
             for cl in (args.closer if m > 1 else [0])
         ]
-        for emb, m, ko, cl, ce, ve, al in variants:
+        for emb, m, ko, cl, ce, ve, al, cv in variants:
             t = time.perf_counter()
             line = {}
+            vote = replace(world.consistency_config, n_partners=cv, vote=True) if cv > 0 else None
             for name, (grouping, ref, bk) in ROWS.items():
                 budgets = budgets_for(bk, args.budget)
-                r = run_row(world, grouping, ref, budgets, m, emb, args.shape_weight, ko, bool(cl), bool(ce), ve, al)
+                r = run_row(
+                    world, grouping, ref, budgets, m, emb, args.shape_weight, ko, bool(cl), bool(ce), ve, al, vote
+                )
                 line[name] = r
             world.save()
             accs = "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in line.items())
             p = line["clustering_medoid"].purity[0]
             print(
-                f"center={ce} verified={ve} references={al[0]}:{al[1]} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
+                f"vote={cv} center={ce} verified={ve} references={al[0]}:{al[1]} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
                 f"no-ref {len(p['categories_without_reference'])}; winners from another cluster "
                 f"{line['clustering_medoid'].winners_other_cluster}  ({time.perf_counter() - t:.0f} s, "
                 f"{world.new_pairs} new pairs)",
@@ -588,6 +677,7 @@ def main():
                 )
                 and (bool(ce), ve) == (world.kmeans_config.center, world.multi_config.verified)
                 and (ve == 0 or ko == world.multi_config.keep_own_above)
+                and cv == (world.consistency_config.n_partners if world.consistency_config.vote else 0)
             )
             if emb == world.stored_embedding and m == 1 and pipeline_like and demo.get("design"):
                 pipe = [100 * d["acc30_sym"] for d in demo["design"]]
@@ -613,6 +703,7 @@ def main():
                 world.save()
                 print(f"   consistency (medoid row, iteration 1): {entry['consistency']}")
             key = f"center={ce},verified={ve},m={m},keep_own={ko},closer={cl}" + f",references={al[0]}:{al[1]}"
+            key += f",vote={cv}" if cv else ""
             report.setdefault(str(out), {}).setdefault(emb, {})[key] = entry
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))

@@ -113,12 +113,43 @@ def test_placements_differing_by_a_symmetry_of_the_surface_agree():
         assert (dist > 0.1) == far, (angle, dist)
 
 
-def test_check_cluster_flags_the_member_whose_cycles_do_not_close():
+def _chairs_with_one_turned():
     ref = make_instance("chair", 10, video_id="ref")
     members = {f"m{i}": make_instance("chair", 20 + i, video_id=f"m{i}") for i in range(4)}
-    ref_from = {k: true_ref_from_src(m, ref) for k, m in members.items()}
+    truth = {k: true_ref_from_src(m, ref) for k, m in members.items()}
+    ref_from = dict(truth)
     half_turn = Similarity(R=np.diag([-1.0, -1.0, 1.0]))  # 180 degrees about the reference's up
     ref_from["m2"] = Similarity(half_turn.R @ ref_from["m2"].R, half_turn.R @ ref_from["m2"].t, ref_from["m2"].scale)
+    return ref, members, truth, ref_from
+
+
+def test_check_cluster_flags_the_member_whose_cycles_do_not_close():
+    ref, members, _, ref_from = _chairs_with_one_turned()
+    conf = {"m0": 0.9, "m1": 0.8, "m2": 0.7, "m3": 0.6}
+    cons = check_cluster(
+        "ref",
+        {k: m.surface for k, m in members.items()},
+        ref_from,
+        conf,
+        ConsistencyConfig(n_partners=2, vote=False),
+        AlignConfig(**FAST),
+        reference_surface=ref.surface,
+    )
+    assert cons.flagged() == ["m2"] and cons.corrected() == []
+    m2 = cons.member("m2")
+    assert m2.n_checks >= 2 and m2.inconsistent_share == 1.0
+    for c in cons.checks:
+        assert c.ok
+        assert c.consistent == ("m2" not in (c.a, c.b)), c
+    with pytest.raises(InputError, match="no alignment"):
+        check_cluster("ref", {"m0": members["m0"].surface}, {}, {}, ConsistencyConfig())
+
+
+def test_the_cycles_vote_a_turned_member_back_and_leave_the_others():
+    """The turned chair aligns right to its right partners: their composed placements outweigh its own
+    alignment, it takes one (within a few degrees of the truth, not its turned placement) and is then
+    consistent; the right members keep theirs, even though their checks with m2 disagreed."""
+    ref, members, truth, ref_from = _chairs_with_one_turned()
     conf = {"m0": 0.9, "m1": 0.8, "m2": 0.7, "m3": 0.6}
     cons = check_cluster(
         "ref",
@@ -129,11 +160,47 @@ def test_check_cluster_flags_the_member_whose_cycles_do_not_close():
         AlignConfig(**FAST),
         reference_surface=ref.surface,
     )
-    assert cons.flagged() == ["m2"]
+    assert cons.corrected() == ["m2"] and cons.flagged() == []
     m2 = cons.member("m2")
-    assert m2.n_checks >= 2 and m2.inconsistent_share == 1.0
-    for c in cons.checks:
-        assert c.ok
-        assert c.consistent == ("m2" not in (c.a, c.b)), c
-    with pytest.raises(InputError, match="no alignment"):
-        check_cluster("ref", {"m0": members["m0"].surface}, {}, {}, ConsistencyConfig())
+    assert m2.via in {"m0", "m1", "m3"}
+    assert np.degrees(geodesic_angle(m2.ref_from_src.R, truth["m2"].R)) < 15.0
+    assert np.degrees(geodesic_angle(m2.ref_from_src.R, ref_from["m2"].R)) > 150.0
+    assert (m2.ref_from_src.dst, m2.ref_from_src.src) == ("world:ref", "world:m2")
+    assert m2.n_inconsistent == 0 and m2.n_checks >= 2
+    for k in ("m0", "m1", "m3"):
+        assert cons.member(k).ref_from_src is None and cons.member(k).via == ""
+
+
+def test_vote_counts_the_weight_that_agrees_and_prefers_the_own_alignment_on_a_tie():
+    from every9d.alignment.consistency import vote
+
+    agree = np.array([[1, 0, 0], [0, 1, 1], [0, 1, 1]], bool)  # two proposals agree with each other
+    assert vote([0.9, 0.5, 0.5], agree) == 1  # 1.0 against the own 0.9
+    assert vote([1.0, 0.5, 0.5], agree) == 0  # a tie: the own alignment
+    assert vote([0.2, 0.9, 0.1], np.eye(3, dtype=bool)) == 1  # nothing agrees: the heaviest
+    assert vote([0.5], np.ones((1, 1), bool)) == 0
+    # the own alignment agreeing with one of two disagreeing proposals keeps it
+    agree = np.array([[1, 1, 0], [1, 1, 0], [0, 0, 1]], bool)
+    assert vote([0.3, 0.4, 0.6], agree) == 0
+    with pytest.raises(InputError, match="agreements"):
+        vote([0.5, 0.5], np.eye(3, dtype=bool))
+
+
+def test_agreement_matrix_is_the_checks_rule_for_every_pair():
+    """`_agreement` (trees built once per copy) equals `compare_placements` + the checks' OR rule."""
+    from every9d.alignment.consistency import _agreement
+    from every9d.geometry import random_rotations
+
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(300, 3)) * [0.5, 0.2, 0.1]
+    Rs = random_rotations(7, 5)
+    # a few near-duplicates so that both branches (angle, Chamfer) decide some pairs
+    placements = [Similarity(R=R) for R in Rs] + [Similarity(R=Rs[0] @ np.diag([1.0, -1.0, -1.0]))]
+    placements += [Similarity(R=Rs[1], t=np.array([0.01, 0, 0]))]
+    cfg = ConsistencyConfig(angle_deg=30.0, chamfer=0.05)
+    A = _agreement(placements, pts, 1.0, cfg)
+    for i, p in enumerate(placements):
+        for j, q in enumerate(placements):
+            angle, dist = compare_placements(p, q, pts, 1.0)
+            assert A[i, j] == (i == j or angle <= cfg.angle_deg or dist <= cfg.chamfer), (i, j, angle, dist)
+    assert A.sum() > len(placements) and not A.all()

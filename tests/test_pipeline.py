@@ -14,7 +14,15 @@ from worlds import quick_world
 
 from every9d.data.sequence import CallableSource, GroundTruth, Sequence
 from every9d.errors import InputError
-from every9d.geometry import Camera, Pose9D, Similarity, axis_angle_to_matrix, random_rotations, world_frame
+from every9d.geometry import (
+    Camera,
+    Pose9D,
+    Similarity,
+    axis_angle_to_matrix,
+    geodesic_angle,
+    random_rotations,
+    world_frame,
+)
 from every9d.pipeline.artifacts import FramePoses
 from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.executors import ProcessExecutor, SerialExecutor, make_executor
@@ -661,6 +669,68 @@ def test_cycle_checks_flag_a_wrong_alignment_and_order_the_queue(loop, world, tm
     out = CliRunner().invoke(app, ["queue", str(ws.path)])
     line = next(ln for ln in out.stdout.splitlines() if victim in ln)
     assert "likely skip" in line
+
+
+@pytest.mark.parametrize("vote", [True, False])
+def test_cycle_vote_replaces_an_alignment_its_cycles_outweigh_and_propagates_it(loop, world, tmp_path, vote):
+    """A member turned 180 degrees with a confidence of 0.01 (written as if the aligner had returned it):
+    on the next run its cycles through the other members outweigh it, so its alignment becomes the placement
+    the winning cycle proposes (recorded with the partner and its own placement) and its pose is the
+    reference's annotation propagated with it, as the align stage propagates. With the vote off it keeps
+    the turned one and is flagged."""
+    from every9d.alignment.propagate import propagate
+    from every9d.features.surface import FeaturedSurface
+    from every9d.pipeline.records import AlignmentRecord
+    from every9d.pipeline.stages import run_align
+
+    cfg = {**TINY_CONFIG, "consistency": {"vote": vote}}
+    ws = annotated_copy(loop, world, tmp_path / "ws", cfg)
+    run_align(ws, SerialExecutor())
+    by_ref: dict = {}
+    for a in ws.alignments(1).values():
+        if a.ok and "cycle_vote" not in a.scores:
+            by_ref.setdefault(a.reference, []).append(a.video_id)
+    members = max(by_ref.values(), key=len)
+    assert len(members) >= 2
+    victim = sorted(members)[0]
+    a = ws.alignment(1, victim)
+    turn = Similarity(
+        axis_angle_to_matrix(np.array([0.0, 0.0, math.pi])),
+        np.zeros(3),
+        1.0,
+        dst=a.ref_from_src.dst,
+        src=a.ref_from_src.dst,
+    )
+    turned = turn @ a.ref_from_src
+    with ws.transaction():
+        ws.write_alignment(AlignmentRecord(victim, 1, a.reference, True, None, turned, a.scores, 0.01))
+    rep = run_align(ws, SerialExecutor())
+    now = ws.alignment(1, victim)
+    if not vote:
+        assert np.allclose(now.ref_from_src.R, turned.R) and ws.cycle_checked(1)[victim] is True
+        assert any(" 0 placed as their cycles agree" in n for n in rep.notes), rep.notes
+        return
+    assert now.scores["cycle_vote"]["via"] in members and now.scores["cycle_vote"]["via"] != victim
+    assert np.allclose(Similarity.from_dict(now.scores["cycle_vote"]["own_ref_from_src"]).R, turned.R)
+    assert (now.ref_from_src.dst, now.ref_from_src.src) == (turned.dst, turned.src)
+    assert math.degrees(geodesic_angle(now.ref_from_src.R, turned.R)) > 30.0
+    assert now.confidence == pytest.approx(0.01) and now.reference == a.reference
+    surf = FeaturedSurface.load(ws.video_dir(victim) / ws.artifacts("reconstruct", victim)["surface"])
+    expect = propagate(surf, [], now, ws.annotation(a.reference).world_from_obj)
+    pose = ws.pose(1, victim)
+    assert np.allclose(pose.world_from_obj.R, expect.world_from_obj.R) and np.allclose(pose.extent, expect.extent)
+    assert pose.n_frames > 0 and any("placed as their cycles agree" in n for n in rep.notes)
+    # the verifier is told: the queue row (and `every9d queue`) names the member it was placed through
+    from typer.testing import CliRunner
+
+    from every9d.cli.app import app
+    from every9d.pipeline.stages import verification_queue
+
+    row = next(r for r in verification_queue(ws) if r.video_id == victim)
+    assert row.via == now.scores["cycle_vote"]["via"]
+    assert all(r.via is None for r in verification_queue(ws) if "cycle_vote" not in ws.alignment(1, r.video_id).scores)
+    out = CliRunner().invoke(app, ["queue", str(ws.path)])
+    assert f"placed through {row.via}" in next(ln for ln in out.stdout.splitlines() if victim in ln)
 
 
 def test_multi_reference_alignment_records_the_winning_reference(loop, world, tmp_path):

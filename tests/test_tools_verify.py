@@ -351,3 +351,32 @@ def test_members_flagged_by_the_cycle_checks_come_after_the_others_and_say_so(br
     assert page.evaluate("() => window.every9d.shown()") == [ok[0]]
     assert "likely skip" in page.locator("#caption").inner_text()
     page.close()
+
+
+def test_a_member_placed_by_its_cycles_says_through_which_member(browser, tool):
+    """A member whose placement the cycle checks' vote chose (scores["cycle_vote"], as the align stage
+    records it) is captioned with the member it was placed through; the others are not."""
+    from every9d.pipeline.records import AlignmentRecord
+
+    ws, start = tool
+    queue = [r for r in verification_queue(ws) if r.ok]
+    first, second = queue[0].video_id, queue[1].video_id
+    assert queue[1].via is None or "cycle_vote" in ws.alignment(1, second).scores
+    a = ws.alignment(1, first)
+    vote = {"via": second, "own_ref_from_src": a.ref_from_src.to_dict()}
+    with ws.transaction():
+        ws.write_alignment(
+            AlignmentRecord(
+                first, 1, a.reference, True, None, a.ref_from_src, {**a.scores, "cycle_vote": vote}, a.confidence
+            )
+        )
+    srv = start(user="vv")
+    page = _open(browser, srv.url)
+    assert page.evaluate("() => window.every9d.shown()") == [first]
+    assert f"placed through {second}" in page.locator("#caption").inner_text()
+    page.keyboard.press("a")
+    _settle(page)
+    assert page.evaluate("() => window.every9d.shown()") == [second]
+    # its own state: the fixture's alignment ran with the vote, which may have placed it too
+    assert ("placed through" in page.locator("#caption").inner_text()) == (queue[1].via is not None)
+    page.close()

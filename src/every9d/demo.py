@@ -297,9 +297,8 @@ def run_demo(
             if reuse_main:
                 vws = ws  # the main run's first iteration is this variant: count only its poses
             else:
-                # the cycle checks order the verifier's queue and change no pose: not needed for these rows
-                quick = replace(cfg, pipeline={**cfg.pipeline, "consistency": {"n_partners": 0}})
-                vws, _ = _workspace(out / "variants" / name, world, quick, artifacts)
+                # the whole pipeline, cycle checks included: their vote changes poses
+                vws, _ = _workspace(out / "variants" / name, world, cfg, artifacts)
                 run_reconstruct(vws, executor)  # artifacts are shared: all cache hits
                 run_simulated_loop(vws, budgets, executor, grouping=kind, reference=reference, seed=cfg.seed, log=quiet)
             # The main run has more iterations than this row: its later poses must not count here.
@@ -402,8 +401,6 @@ def run_demos(
 ) -> dict:
     """`cfg.seeds` worlds (see the module docstring): per-world demos, mean ± spread tables,
     OUT/demo_report.json. One seed runs in OUT itself, several in OUT/seed_<s>."""
-    from dataclasses import replace
-
     from every9d.cache import atomic_write
     from every9d.errors import InputError
     from every9d.pipeline.status import _table

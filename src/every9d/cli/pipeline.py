@@ -345,7 +345,7 @@ def register(app: typer.Typer) -> None:
     def queue_cmd(
         ws: Path = WS_ARG,
         as_json: bool = typer.Option(
-            False, "--json", help="Print a JSON list of {video_id, reference, ok, confidence, reason, flagged}."
+            False, "--json", help="Print a JSON list of {video_id, reference, ok, confidence, reason, flagged, via}."
         ),
     ):
         """List the videos awaiting verification: most confident first, then those the cycle checks flagged, failed last."""
@@ -365,6 +365,7 @@ def register(app: typer.Typer) -> None:
                 f"{conf}  {state}  {r.video_id:32s}  ref {r.reference}"
                 + ("" if r.ok else f"  ({r.reason})")
                 + ("  likely skip: cycle checks disagree" if r.ok and r.flagged else "")
+                + (f"  placed through {r.via} (its cycles outvoted its own alignment)" if r.ok and r.via else "")
             )
         print(f"{len(rows)} videos await verification")
 

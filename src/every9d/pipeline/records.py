@@ -134,7 +134,7 @@ class Decision:
 class QueueRow:
     """A video awaiting verification: its alignment's reference (the one that won, with several candidates),
     whether it has a pose to accept, its confidence, when it failed, why, and whether the cluster's cycle
-    checks flagged it (read with one query, without parsing any transform)."""
+    checks flagged it or placed it through another member (read with one query, without parsing any transform)."""
 
     video_id: str
     reference: str | None
@@ -142,6 +142,7 @@ class QueueRow:
     confidence: float | None
     reason: str | None
     flagged: bool | None = None  # the cluster cycle checks: True = inconsistent (a likely skip), None = unchecked
+    via: str | None = None  # the member whose cycle the checks' vote took its placement from (None: its own)
 
 
 LeaseTool = Literal["annotate", "review", "verify"]

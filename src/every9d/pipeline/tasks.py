@@ -188,7 +188,8 @@ def align_artifact(
 @dataclass(frozen=True)
 class ConsistencyTask:
     """The cycle checks of one cluster (`video_id` is its reference): `members` are the aligned videos
-    with their surface files, `ref_from_src` transforms and confidences; `artifact` caches the result."""
+    with their surface files, `ref_from_src` transforms and confidences; `artifact` caches the result.
+    `ref_world_from_obj` (the reference's annotation) propagates the placements the cycles vote for."""
 
     video_id: str
     artifact: str
@@ -199,31 +200,77 @@ class ConsistencyTask:
     ref_surface: str
     config: ConsistencyConfig
     align_config: AlignConfig
+    ref_world_from_obj: Similarity | None = None
+
+
+@dataclass(frozen=True)
+class CycleCorrection:
+    """A member whose cycles outvoted its own alignment (`alignment.consistency`): the placement they
+    agree on, `ref_from_src` (world:<reference>_from_world:<video>), the partner it came through, and
+    the reference's pose propagated with it (world:<video>_from_obj, extent)."""
+
+    video_id: str
+    via: str
+    ref_from_src: Similarity
+    world_from_obj: Similarity
+    extent: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {
+            "video_id": self.video_id,
+            "via": self.via,
+            "ref_from_src": self.ref_from_src.to_dict(),
+            "world_from_obj": self.world_from_obj.to_dict(),
+            "extent": np.asarray(self.extent, float).tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> CycleCorrection:
+        return cls(
+            str(d["video_id"]),
+            str(d["via"]),
+            Similarity.from_dict(d["ref_from_src"]),
+            Similarity.from_dict(d["world_from_obj"]),
+            np.asarray(d["extent"], float),
+        )
 
 
 @dataclass(frozen=True)
 class ConsistencyResult:
-    """(video_id, checks, inconsistent, flagged) per member of the cluster of reference `video_id`."""
+    """(video_id, checks, inconsistent, flagged) per member of the cluster of reference `video_id`,
+    and the members whose placement the cycles' vote changed."""
 
     video_id: str
     members: tuple[tuple[str, int, int, bool], ...]
+    corrections: tuple[CycleCorrection, ...] = ()
 
     SCHEMA = "every9d.cycle_checks"
-    VERSION = 1
+    VERSION = 2
 
     def save(self, path: str | Path) -> None:
         from every9d.cache import save_json
 
         save_json(
-            path, self.SCHEMA, self.VERSION, {"reference": self.video_id, "members": [list(m) for m in self.members]}
+            path,
+            self.SCHEMA,
+            self.VERSION,
+            {
+                "reference": self.video_id,
+                "members": [list(m) for m in self.members],
+                "corrections": [c.to_dict() for c in self.corrections],
+            },
         )
 
     @classmethod
     def load(cls, path: str | Path) -> ConsistencyResult:
         from every9d.cache import load_json
 
-        d = load_json(path, cls.SCHEMA, (cls.VERSION,))
-        return cls(d["reference"], tuple((str(v), int(n), int(b), bool(f)) for v, n, b, f in d["members"]))
+        d = load_json(path, cls.SCHEMA, (1, cls.VERSION))  # version 1: no vote, no corrections
+        return cls(
+            d["reference"],
+            tuple((str(v), int(n), int(b), bool(f)) for v, n, b, f in d["members"]),
+            tuple(CycleCorrection.from_dict(c) for c in d.get("corrections", [])),
+        )
 
 
 def check_consistency(task: ConsistencyTask) -> ConsistencyResult:
@@ -244,8 +291,19 @@ def check_consistency(task: ConsistencyTask) -> ConsistencyResult:
         task.align_config,
         reference_surface=FeaturedSurface.load(task.ref_surface),
     )
+    corrections = []
+    if task.ref_world_from_obj is not None:
+        from every9d.alignment.propagate import propagate
+
+        for m in cons.members:
+            if m.ref_from_src is not None:
+                # the box is refit from the member's points; the per-frame poses are not stored here
+                prop = propagate(surfaces[m.video_id], [], m, task.ref_world_from_obj)
+                corrections.append(CycleCorrection(m.video_id, m.via, m.ref_from_src, prop.world_from_obj, prop.extent))
     result = ConsistencyResult(
-        task.video_id, tuple((m.video_id, m.n_checks, m.n_inconsistent, m.flagged) for m in cons.members)
+        task.video_id,
+        tuple((m.video_id, m.n_checks, m.n_inconsistent, m.flagged) for m in cons.members),
+        tuple(corrections),
     )
     result.save(path)
     return result

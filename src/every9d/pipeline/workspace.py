@@ -949,7 +949,7 @@ class Workspace:
         columns the verification queue needs (no transform is parsed)."""
         rows = self._rows(
             "SELECT s.video_id, a.reference_video, COALESCE(a.ok, 0) AND p.video_id IS NOT NULL, a.confidence, "
-            "COALESCE(a.reason, s.error), a.cycle_flagged FROM stage_status s "
+            "COALESCE(a.reason, s.error), a.cycle_flagged, json_extract(a.scores, '$.cycle_vote.via') FROM stage_status s "
             "JOIN assignments asg ON asg.iteration = s.iteration AND asg.video_id = s.video_id "
             "LEFT JOIN alignments a ON a.iteration = s.iteration AND a.video_id = s.video_id "
             "LEFT JOIN poses p ON p.iteration = s.iteration AND p.video_id = s.video_id "
@@ -958,8 +958,8 @@ class Workspace:
             (iteration,),
         )
         return [
-            QueueRow(v, ref, bool(ok), conf, reason, None if flag is None else bool(flag))
-            for v, ref, ok, conf, reason, flag in rows
+            QueueRow(v, ref, bool(ok), conf, reason, None if flag is None else bool(flag), via)
+            for v, ref, ok, conf, reason, flag, via in rows
         ]
 
     # ---- leases (the browser tools: one page per item) ---------------------------------------

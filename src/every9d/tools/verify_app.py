@@ -233,6 +233,7 @@ class VerifyApp:
                         "confidence": r.confidence,
                         "ok": r.ok,
                         "flagged": bool(r.flagged),
+                        "via": r.via,
                         "reason": r.reason,
                         "reference": r.reference,
                     }

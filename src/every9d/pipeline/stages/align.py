@@ -190,6 +190,7 @@ def run_cycle_checks(
         if vid != ref and vid not in decided:
             members.setdefault(ref, []).append(vid)
     ac_key = key_form(pc.alignment)
+    annotations = ws.annotations(iteration)
     tasks: list[ConsistencyTask] = []
     cached: list[ConsistencyTask] = []
     for ref, vids in sorted(members.items()):
@@ -210,7 +211,10 @@ def run_cycle_checks(
             if a.ref_from_src is not None
         ]
         ref_art = VideoArtifacts.from_dict(recon_rows[ref].artifacts, ref)
-        name = consistency_artifact(pc.consistency, ac_key, alignment_files)
+        annotation = annotations[ref].world_from_obj if ref in annotations else None
+        name = consistency_artifact(
+            pc.consistency, ac_key, alignment_files + [("annotation", annotation.to_dict() if annotation else None)]
+        )
         task = ConsistencyTask(
             ref,
             str(ws.video_dir(ref) / name),
@@ -221,24 +225,45 @@ def run_cycle_checks(
             str(ws.video_dir(ref) / ref_art.surface),
             pc.consistency,
             pc.alignment,
+            annotation,
         )
         (cached if os.path.isfile(task.artifact) else tasks).append(task)
     if not tasks and not cached:
         return
-    flagged = [0, 0]
+    flagged = [0, 0, 0]
 
     def record(out: Outcome) -> None:
         if not out.ok:
             report.notes.append(f"cycle checks of the cluster of {out.task.video_id} failed: {out.error}")
             return
         r: ConsistencyResult = out.value
+        for c in r.corrections:  # the placement the cycles agree on replaces the member's own
+            old = alignments[c.video_id]
+            pose = ws.pose(iteration, c.video_id)
+            vote = {"via": c.via, "own_ref_from_src": old.ref_from_src.to_dict() if old.ref_from_src else None}
+            ws.write_alignment(
+                AlignmentRecord(
+                    c.video_id,
+                    iteration,
+                    old.reference,
+                    True,
+                    None,
+                    c.ref_from_src,
+                    {**old.scores, "cycle_vote": vote},
+                    old.confidence,
+                )
+            )
+            n_frames = pose.n_frames if pose is not None else 0
+            ws.write_pose(PoseRecord(c.video_id, iteration, "aligned", c.world_from_obj, c.extent, n_frames))
         ws.write_cycle_checks(iteration, r.members)
         flagged[0] += sum(1 for m in r.members if m[3])
         flagged[1] += len(r.members)
+        flagged[2] += len(r.corrections)
 
     sub = StageReport("cycle checks", iteration)
     drive(ws, "cycle checks", check_consistency, tasks, record, executor, progress, sub, cached)
     report.notes.append(
         f"cycle checks of {sub.done} clusters: {flagged[0]} of {flagged[1]} members flagged as likely "
-        "skips (their alignment disagrees with their cluster's)"
+        f"skips (their alignment disagrees with their cluster's); {flagged[2]} placed as their cycles "
+        "agree instead of by their own alignment"
     )
