@@ -117,6 +117,13 @@ class World:
             self.new_pairs += 1
         return self.pairs[key]
 
+    def ref_from(self, src: str, ref: str):
+        """The cached alignment's ref_from_src (world:<ref>_from_world:<src>); the pair must be ok."""
+        from every9d.geometry import Similarity
+
+        p = self.align(src, ref)
+        return Similarity(np.asarray(p["R"]), np.asarray(p["t"]), p["s"], dst=f"world:{ref}", src=f"world:{src}")
+
     def align_many(self, srcs, ref, config=None) -> list:
         """`alignment.align_many` for `check_cluster`, from the pair cache (`align` of each source)."""
         from types import SimpleNamespace
@@ -442,7 +449,6 @@ def cycle_vote(world: World, iteration: int, placed: dict, own_ref: dict, config
     `placed`: per cluster, the members aligned ok to their own (annotated) reference, as
     `pipeline.stages.align.run_cycle_checks` groups them; a corrected member takes the voted placement."""
     from every9d.alignment.consistency import check_cluster
-    from every9d.geometry import Similarity
 
     by_ref: dict[str, list[str]] = {}
     for v, (won, _, R, _) in placed.items():
@@ -451,12 +457,7 @@ def cycle_vote(world: World, iteration: int, placed: dict, own_ref: dict, config
     for ref, members in sorted(by_ref.items()):
         if len(members) < 2:
             continue
-        ref_from = {}
-        for v in members:
-            p = world.align(v, ref)
-            ref_from[v] = Similarity(
-                np.asarray(p["R"]), np.asarray(p["t"]), p["s"], dst=f"world:{ref}", src=f"world:{v}"
-            )
+        ref_from = {v: world.ref_from(v, ref) for v in members}
         key = f"{ref}|{config}|" + "|".join(f"{v}:{placed[v][1]:.12g}" for v in sorted(members))
         if key not in world.votes:
             cons = check_cluster(
@@ -484,7 +485,6 @@ def budgets_for(kind: str, b: int) -> list[int]:
 def consistency_report(world: World, row: RowResult, embedding: str, shape_weight: float, n_partners: int) -> dict:
     """Cycle checks of every first-iteration cluster of a row, against which members were wrong."""
     from every9d.alignment.consistency import ConsistencyConfig, check_cluster
-    from every9d.geometry import Similarity
 
     by_ref: dict[str, list[str]] = {}
     for v, (it, dec, err, ref, conf) in row.decisions.items():
@@ -494,10 +494,7 @@ def consistency_report(world: World, row: RowResult, embedding: str, shape_weigh
     for ref, members in sorted(by_ref.items()):
         if len(members) < 2:
             continue
-        ref_from = {}
-        for v in members:
-            p = world.align(v, ref)
-            ref_from[v] = Similarity(np.asarray(p["R"]), np.asarray(p["t"]), p["s"], dst="ref", src="src")
+        ref_from = {v: world.ref_from(v, ref) for v in members}
         cons = check_cluster(
             ref,
             {v: world.surface(v) for v in members},

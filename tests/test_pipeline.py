@@ -624,6 +624,13 @@ def test_align_records_cached_alignments_without_running_a_task(loop, world, tmp
     assert run_align(ws, _NoTasks()).already == rep.done  # a rerun finds everything done
 
 
+def _turned_about_up(ref_from_src: Similarity) -> Similarity:
+    """An alignment turned 180 degrees about the reference world's vertical (as if the aligner had flipped it)."""
+    d = ref_from_src.dst
+    turn = Similarity(axis_angle_to_matrix(np.array([0.0, 0.0, math.pi])), np.zeros(3), 1.0, dst=d, src=d)
+    return turn @ ref_from_src
+
+
 def test_cycle_checks_flag_a_wrong_alignment_and_order_the_queue(loop, world, tmp_path):
     """After the align stage every cluster with two or more aligned members has its cycle checks recorded;
     an alignment turned 180 degrees (written as if the aligner had returned it) is flagged on the next run,
@@ -648,15 +655,10 @@ def test_cycle_checks_flag_a_wrong_alignment_and_order_the_queue(loop, world, tm
     members = max((vids for vids in by_ref.values() if len(vids) >= 2), key=len)
     victim = max(members, key=lambda v: ws.alignment(1, v).confidence)
     a = ws.alignment(1, victim)
-    turn = Similarity(
-        axis_angle_to_matrix(np.array([0.0, 0.0, math.pi])),
-        np.zeros(3),
-        1.0,
-        dst=a.ref_from_src.dst,
-        src=a.ref_from_src.dst,
-    )
     with ws.transaction():
-        ws.write_alignment(AlignmentRecord(victim, 1, a.reference, True, None, turn @ a.ref_from_src, a.scores, 0.99))
+        ws.write_alignment(
+            AlignmentRecord(victim, 1, a.reference, True, None, _turned_about_up(a.ref_from_src), a.scores, 0.99)
+        )
     assert victim not in ws.cycle_checked(1)  # a new alignment is unchecked
     run_align(ws, SerialExecutor())
     assert ws.cycle_checked(1)[victim] is True
@@ -694,14 +696,7 @@ def test_cycle_vote_replaces_an_alignment_its_cycles_outweigh_and_propagates_it(
     assert len(members) >= 2
     victim = sorted(members)[0]
     a = ws.alignment(1, victim)
-    turn = Similarity(
-        axis_angle_to_matrix(np.array([0.0, 0.0, math.pi])),
-        np.zeros(3),
-        1.0,
-        dst=a.ref_from_src.dst,
-        src=a.ref_from_src.dst,
-    )
-    turned = turn @ a.ref_from_src
+    turned = _turned_about_up(a.ref_from_src)
     with ws.transaction():
         ws.write_alignment(AlignmentRecord(victim, 1, a.reference, True, None, turned, a.scores, 0.01))
     rep = run_align(ws, SerialExecutor())
