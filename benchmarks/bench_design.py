@@ -276,6 +276,7 @@ def run_row(
     verified: int = 0,
     alignable: tuple[int, int] = (1, 1),
     consistency=None,
+    candidate_vote: bool = False,
 ) -> RowResult:
     from every9d.alignment.multi import nearest_references, nearest_rows
     from every9d.clustering import center_embeddings, group_labels, select_references, spherical_kmeans
@@ -338,7 +339,9 @@ def run_row(
             # the candidate's pose: an annotation (ground truth) or a verified (accepted) pose
             pose_R = [accepted_R.get(r, world.videos[r].gt_R) for r in cand]
             okc = [(world.confidence(res), -n, n) for n, res in enumerate(results) if res["ok"]]
-            if own is not None and results[0]["ok"] and world.confidence(results[0]) >= keep_own:
+            if candidate_vote and len(okc) > 1:
+                okc = vote_candidates(results, pose_R, [world.confidence(r) for r in results])
+            elif own is not None and results[0]["ok"] and world.confidence(results[0]) >= keep_own:
                 okc = [(world.confidence(results[0]), 0, 0)]  # alignment.multi.choose
             if not okc:
                 placed[v] = ("", 0.0, None, None)
@@ -442,6 +445,26 @@ ROWS = {
     "clustering_medoid": ("kmeans", "medoid", "b"),
     "clustering_medoid_2iter": ("kmeans", "medoid", "half"),
 }
+
+
+def vote_candidates(results: list, pose_R: list, conf: list, agree_deg: float = ACCEPT_DEG) -> list[tuple]:
+    """Experiment (not in the pipeline): the candidates vote like the cycle checks. Each ok
+    candidate proposes the source's world_from_obj rotation; its support is the confidence of every
+    ok candidate whose proposal is within agree_deg of it (plain rotation angle); the most supported
+    wins, the earliest (the own reference) on a tie. Returns [(confidence, -index, index)] of the winner."""
+    ok = [n for n, r in enumerate(results) if r["ok"]]
+    prop = {n: np.asarray(results[n]["R"]).T @ pose_R[n] for n in ok}
+    best = None
+    for n in ok:
+        sup = 0.0
+        for q in ok:
+            c = np.clip((np.trace(prop[n].T @ prop[q]) - 1.0) / 2.0, -1.0, 1.0)
+            if np.degrees(np.arccos(c)) <= agree_deg:
+                sup += conf[q]
+        if best is None or sup > best[0] + 1e-12:
+            best = (sup, n)
+    # the winner keeps its own confidence (the cycle checks weigh it)
+    return [(conf[best[1]], -best[1], best[1])] if best is not None else []
 
 
 def cycle_vote(world: World, iteration: int, placed: dict, own_ref: dict, config) -> None:
@@ -578,6 +601,14 @@ def main():
         help="N: the cycle checks with N partners per member vote on each member's placement "
         "(ConsistencyConfig.n_partners, vote); 0: no vote (default: the workspace's; 0 for one made before the vote)",
     )
+    ap.add_argument(
+        "--candidate-vote",
+        type=int,
+        nargs="+",
+        default=[0],
+        help="experiment, not in the pipeline: 1 = a video's candidates (own reference, accepted neighbours) vote "
+        "on its placement (vote_candidates) instead of alignment.multi.choose",
+    )
     ap.add_argument("--budget", type=int, default=12)
     ap.add_argument(
         "--consistency",
@@ -629,7 +660,8 @@ def main():
                 )
                 report.setdefault(str(out), {}).setdefault(emb, {})["reference_quality"] = q
         variants = [
-            (emb, m, ko, cl, ce, ve, al, cv)
+            (emb, m, ko, cl, ce, ve, al, cv, vc)
+            for vc in args.candidate_vote
             for cv in (
                 args.cycle_vote
                 if args.cycle_vote is not None
@@ -647,21 +679,34 @@ def main():
             for ko in (args.keep_own if m > 1 or ve > 0 else [1.0])
             for cl in (args.closer if m > 1 else [0])
         ]
-        for emb, m, ko, cl, ce, ve, al, cv in variants:
+        for emb, m, ko, cl, ce, ve, al, cv, vc in variants:
             t = time.perf_counter()
             line = {}
             vote = replace(world.consistency_config, n_partners=cv, vote=True) if cv > 0 else None
             for name, (grouping, ref, bk) in ROWS.items():
                 budgets = budgets_for(bk, args.budget)
                 r = run_row(
-                    world, grouping, ref, budgets, m, emb, args.shape_weight, ko, bool(cl), bool(ce), ve, al, vote
+                    world,
+                    grouping,
+                    ref,
+                    budgets,
+                    m,
+                    emb,
+                    args.shape_weight,
+                    ko,
+                    bool(cl),
+                    bool(ce),
+                    ve,
+                    al,
+                    vote,
+                    bool(vc),
                 )
                 line[name] = r
             world.save()
             accs = "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in line.items())
             p = line["clustering_medoid"].purity[0]
             print(
-                f"vote={cv} center={ce} verified={ve} references={al[0]}:{al[1]} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
+                f"{'candidate-vote ' if vc else ''}vote={cv} center={ce} verified={ve} references={al[0]}:{al[1]} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
                 f"no-ref {len(p['categories_without_reference'])}; winners from another cluster "
                 f"{line['clustering_medoid'].winners_other_cluster}  ({time.perf_counter() - t:.0f} s, "
                 f"{world.new_pairs} new pairs)",
@@ -675,6 +720,7 @@ def main():
                 and (bool(ce), ve) == (world.kmeans_config.center, world.multi_config.verified)
                 and (ve == 0 or ko == world.multi_config.keep_own_above)
                 and cv == (world.consistency_config.n_partners if world.consistency_config.vote else 0)
+                and not vc
             )
             if emb == world.stored_embedding and m == 1 and pipeline_like and demo.get("design"):
                 pipe = [100 * d["acc30_sym"] for d in demo["design"]]
@@ -701,6 +747,7 @@ def main():
                 print(f"   consistency (medoid row, iteration 1): {entry['consistency']}")
             key = f"center={ce},verified={ve},m={m},keep_own={ko},closer={cl}" + f",references={al[0]}:{al[1]}"
             key += f",vote={cv}" if cv else ""
+            key += ",candidate_vote" if vc else ""
             report.setdefault(str(out), {}).setdefault(emb, {})[key] = entry
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))

@@ -123,18 +123,23 @@ def _chairs_with_one_turned():
     return ref, members, truth, ref_from
 
 
-def test_check_cluster_flags_the_member_whose_cycles_do_not_close():
-    ref, members, _, ref_from = _chairs_with_one_turned()
+def _check_chairs(ref, members, ref_from, vote: bool):
+    """check_cluster on the chairs with two partners per member, the turned one in the middle of the confidences."""
     conf = {"m0": 0.9, "m1": 0.8, "m2": 0.7, "m3": 0.6}
-    cons = check_cluster(
+    return check_cluster(
         "ref",
         {k: m.surface for k, m in members.items()},
         ref_from,
         conf,
-        ConsistencyConfig(n_partners=2, vote=False),
+        ConsistencyConfig(n_partners=2, vote=vote),
         AlignConfig(**FAST),
         reference_surface=ref.surface,
     )
+
+
+def test_check_cluster_flags_the_member_whose_cycles_do_not_close():
+    ref, members, _, ref_from = _chairs_with_one_turned()
+    cons = _check_chairs(ref, members, ref_from, vote=False)
     assert cons.flagged() == ["m2"] and cons.corrected() == []
     m2 = cons.member("m2")
     assert m2.n_checks >= 2 and m2.inconsistent_share == 1.0
@@ -150,16 +155,7 @@ def test_the_cycles_vote_a_turned_member_back_and_leave_the_others():
     alignment, it takes one (within a few degrees of the truth, not its turned placement) and is then
     consistent; the right members keep theirs, even though their checks with m2 disagreed."""
     ref, members, truth, ref_from = _chairs_with_one_turned()
-    conf = {"m0": 0.9, "m1": 0.8, "m2": 0.7, "m3": 0.6}
-    cons = check_cluster(
-        "ref",
-        {k: m.surface for k, m in members.items()},
-        ref_from,
-        conf,
-        ConsistencyConfig(n_partners=2),
-        AlignConfig(**FAST),
-        reference_surface=ref.surface,
-    )
+    cons = _check_chairs(ref, members, ref_from, vote=True)
     assert cons.corrected() == ["m2"] and cons.flagged() == []
     m2 = cons.member("m2")
     assert m2.via in {"m0", "m1", "m3"}
