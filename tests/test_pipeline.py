@@ -752,6 +752,36 @@ def test_multi_reference_alignment_records_the_winning_reference(loop, world, tm
         assert ws.pose(1, a.video_id) is not None
 
 
+def test_each_iteration_draws_with_the_seed_plus_its_number(loop, world, tmp_path):
+    """`every9d cluster --seed S` then `every9d iterate` draw iteration i's k-means and random
+    references with S + i - 1, as the demo's loop and its benchmarks do: the same workspace clustered
+    through the CLI and through the demo gives the same clusters."""
+    import dataclasses
+
+    from every9d.clustering import center_embeddings, select_references, spherical_kmeans
+    from every9d.pipeline.config import PipelineConfig
+    from every9d.pipeline.iterate import next_iteration
+    from every9d.pipeline.stages import iteration_pool, load_embeddings, run_align, run_cluster
+
+    ws = annotated_copy(loop, world, tmp_path / "ws", {**TINY_CONFIG, "consistency": {"n_partners": 0}})
+    run_align(ws, SerialExecutor())
+    for v in sorted(ws.alignments(1)):  # every aligned video skipped: iteration 2 has them all again
+        ws.write_decision(1, v, "skip", None, "test")
+    assert next_iteration(ws, force=True)[0] == 2
+    run_cluster(ws, k=3, reference="random", seed=3)
+    assert ws.iteration_info(2).seed == 4
+    pool = iteration_pool(ws, 2)
+    kc = PipelineConfig.from_dict(ws.config).kmeans
+    E = center_embeddings(load_embeddings(ws, pool))
+    want = spherical_kmeans(E, 3, dataclasses.replace(kc, seed=kc.seed + 4)).labels
+    got = ws.assignments(2)
+    assert [got[v] for v in pool] == [int(x) for x in want]
+    refs = {c: pool[i] for c, i in select_references(E, want, "random", seed=4).items()}
+    assert sorted(ws.references(2)) == sorted(refs.values())
+    # the draw with the bare seed (what the CLI did before) picks other references here
+    assert {pool[i] for i in select_references(E, want, "random", seed=3).values()} != set(refs.values())
+
+
 def test_later_iterations_also_try_the_nearest_accepted_video(loop, world, tmp_path):
     """From iteration 2 on (multi.verified = 1) each video is also aligned to the video accepted earlier
     whose embedding is nearest to its own (brute force here), and the winner's pose, annotated or

@@ -230,7 +230,9 @@ def register(app: typer.Typer) -> None:
         reference: str = typer.Option(
             "medoid", "--reference", help="medoid (refined by alignment, config section references) or random."
         ),
-        seed: int = typer.Option(0, "--seed", help="Seed of k-means and of random references."),
+        seed: int = typer.Option(
+            0, "--seed", help="Seed of k-means and of random references (iteration i draws with seed + i - 1)."
+        ),
         redo: bool = typer.Option(False, "--redo", help="Recluster an iteration nothing was annotated in yet."),
         workers: int | None = WORKERS_OPT,
         executor: str = EXECUTOR_OPT,
@@ -410,7 +412,9 @@ def register(app: typer.Typer) -> None:
         reference: str = typer.Option(
             "medoid", "--reference", help="medoid (refined by alignment, config section references) or random."
         ),
-        seed: int = typer.Option(0, "--seed", help="Seed of k-means and of random references."),
+        seed: int = typer.Option(
+            0, "--seed", help="Seed of k-means and of random references (iteration i draws with seed + i - 1)."
+        ),
         workers: int | None = WORKERS_OPT,
         executor: str = EXECUTOR_OPT,
         address: str | None = ADDRESS_OPT,

@@ -85,7 +85,7 @@ def run_simulated_loop(
                 budget=budget,
                 grouping=grouping,
                 reference=reference,
-                seed=seed + i - 1,
+                seed=seed,  # run_cluster draws with seed + i - 1
                 executor=executor,
                 progress=progress,
             ).summary()

@@ -66,6 +66,8 @@ def run_cluster(
     groups by the videos' categories instead (the ground-truth baseline) and ignores k/budget. With
     reference "medoid", each medoid is refined by the alignments of `PipelineConfig.references`
     (run on `executor`, cached per cluster); a cluster whose alignments fail keeps its medoid.
+    `seed` is the loop's: iteration i draws k-means and random references with seed + i - 1, so the
+    CLI (`cluster`, then `iterate`) clusters every iteration as the demo and its benchmarks do.
     """
     from every9d.clustering import center_embeddings, group_labels, k_for_budget, select_references, spherical_kmeans
 
@@ -74,6 +76,7 @@ def run_cluster(
     if reference not in ("medoid", "random"):
         raise InputError(f"--reference: expected medoid or random, got {reference!r}")
     iteration = ws.current_iteration() or 1
+    draw = int(seed) + iteration - 1  # another draw per iteration, the same for every caller
     report = StageReport("cluster", iteration)
     if ws.current_iteration() and ws.iteration_info(iteration).status == "closed":
         raise InputError(f"iteration {iteration} is closed and nothing was left to iterate on")
@@ -113,15 +116,15 @@ def run_cluster(
         sim = np.sum(E_n * (cent / np.linalg.norm(cent, axis=1, keepdims=True))[labels], axis=1)
     else:
         assert k is not None
-        res = spherical_kmeans(E, k, dataclasses.replace(kc, seed=kc.seed + seed))
+        res = spherical_kmeans(E, k, dataclasses.replace(kc, seed=kc.seed + draw))
         labels, sim = res.labels, res.similarity
-    refs = {c: pool[i] for c, i in select_references(E, labels, reference, seed=seed).items()}
+    refs = {c: pool[i] for c, i in select_references(E, labels, reference, seed=draw).items()}
     meta: dict = {
         "k": int(labels.max() + 1),
         "budget": budget,
         "grouping": grouping,
         "reference_method": reference,
-        "seed": seed,
+        "seed": draw,  # what this iteration drew with
     }
     if reference == "medoid" and pc.references.candidates > 1:
         refs = refine_medoids(ws, pool, E, labels, refs, pc, executor, progress, report)
