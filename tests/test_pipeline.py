@@ -783,7 +783,7 @@ def test_each_iteration_draws_with_the_seed_plus_its_number(loop, world, tmp_pat
 
 
 def test_later_iterations_also_try_the_nearest_accepted_video(loop, world, tmp_path):
-    """From iteration 2 on (multi.verified = 1) each video is also aligned to the video accepted earlier
+    """From iteration 2 on (here multi.verified = 1) each video is also aligned to the video accepted earlier
     whose embedding is nearest to its own (brute force here), and the winner's pose, annotated or
     verified, is what is propagated."""
     from every9d.geometry import OBJ, world_frame

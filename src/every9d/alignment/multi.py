@@ -18,7 +18,7 @@ From the second iteration on, the videos a person accepted in earlier iterations
 their poses are verified. Each video of the iteration is also aligned to its `verified` nearest
 accepted videos (`nearest_rows`, by embedding; annotated references included), and the same rule
 picks the winner. A video skipped in iteration 1 was put with a reference it did not resemble;
-its nearest accepted video is more often of its own kind (1-NN agreement of the embeddings ~98% on
+its nearest accepted videos are more often of its own kind (1-NN agreement of the embeddings ~98% on
 the demo worlds, against the ~90% purity of a cluster of skipped videos).
 """
 
@@ -45,8 +45,10 @@ DEFAULT_REFERENCES = 1
 DEFAULT_KEEP_OWN = 0.5  # likewise
 
 # Measured on the demo worlds (seeds 0-5) and the held-out one (benchmarks/RESULTS.md, "Verified
-# videos as references"): one accepted neighbour as a further candidate in later iterations.
-DEFAULT_VERIFIED = 1
+# videos as references", then "Two accepted neighbours"): two accepted neighbours as further
+# candidates in later iterations (a board skipped with the books finds a board among them; three
+# change nothing more, and the own reference still wins at keep_own_above).
+DEFAULT_VERIFIED = 2
 
 
 @dataclass(frozen=True)
