@@ -452,19 +452,16 @@ def vote_candidates(results: list, pose_R: list, conf: list, agree_deg: float = 
     candidate proposes the source's world_from_obj rotation; its support is the confidence of every
     ok candidate whose proposal is within agree_deg of it (plain rotation angle); the most supported
     wins, the earliest (the own reference) on a tie. Returns [(confidence, -index, index)] of the winner."""
+    from every9d.alignment.consistency import vote
+    from every9d.geometry import geodesic_angle
+
     ok = [n for n, r in enumerate(results) if r["ok"]]
-    prop = {n: np.asarray(results[n]["R"]).T @ pose_R[n] for n in ok}
-    best = None
-    for n in ok:
-        sup = 0.0
-        for q in ok:
-            c = np.clip((np.trace(prop[n].T @ prop[q]) - 1.0) / 2.0, -1.0, 1.0)
-            if np.degrees(np.arccos(c)) <= agree_deg:
-                sup += conf[q]
-        if best is None or sup > best[0] + 1e-12:
-            best = (sup, n)
-    # the winner keeps its own confidence (the cycle checks weigh it)
-    return [(conf[best[1]], -best[1], best[1])] if best is not None else []
+    if not ok:
+        return []
+    prop = [np.asarray(results[n]["R"]).T @ pose_R[n] for n in ok]
+    agree = np.array([[np.degrees(geodesic_angle(p, q)) <= agree_deg for q in prop] for p in prop], bool)
+    n = ok[vote([conf[i] for i in ok], agree)]
+    return [(conf[n], -n, n)]  # the winner keeps its own confidence (the cycle checks weigh it)
 
 
 def cycle_vote(world: World, iteration: int, placed: dict, own_ref: dict, config) -> None:
