@@ -24,6 +24,12 @@ Acc@30 is the mean over categories of the share of non-bad videos whose final po
 deg (a video without a pose counts as wrong), which is what the demo's evaluator computes when
 every frame of a video has the same error (rigid propagation).
 
+Two further rules of the later iterations, measured here (benchmarks/RESULTS.md, "Two rules for the
+second iteration's candidates"): `--closer-compete 1` (`MultiConfig.closer_compete`: the own reference
+is kept at `--keep-own` only over candidates less similar to the video than it) and `--exclude-skipped D`
+(not in the pipeline: a placement within D degrees of one a person skipped before is not proposed again;
+the row also counts the videos skipped again with the placement skipped before).
+
 With the pipeline's settings (m = 1, its embedding, centring, verified count and reference choice) it reproduces the demo's rows (checked on every run:
 `--check` compares with OUT/demo_results.json). Alignments are cached per (source, reference,
 AlignConfig) under OUT/bench_design/, so variants rerun only what changed.
@@ -260,6 +266,7 @@ class RowResult:
     purity: list
     winners_other_cluster: int
     decisions: dict  # video -> (iteration, decision, error, reference, confidence)
+    repeats: int = 0  # videos skipped again with a placement within 15 deg of one skipped before
 
 
 def run_row(
@@ -277,8 +284,10 @@ def run_row(
     alignable: tuple[int, int] = (1, 1),
     consistency=None,
     candidate_vote: bool = False,
+    exclude_skipped: float = 0.0,
+    closer_compete: bool = False,
 ) -> RowResult:
-    from every9d.alignment.multi import nearest_references, nearest_rows
+    from every9d.alignment.multi import cosine_similarities, nearest_references, nearest_rows
     from every9d.clustering import center_embeddings, group_labels, select_references, spherical_kmeans
     from every9d.clustering.purity import purity
     from every9d.pipeline.simulation import symmetry_group
@@ -290,6 +299,18 @@ def run_row(
     # the accepted videos of earlier iterations -> their world_from_obj rotation (a reference: its
     # annotation, the ground truth; an aligned video: its propagated pose), the pipeline's verified bank
     accepted_R: dict[str, np.ndarray] = {}
+    # experiment: the world_from_obj rotations a person skipped, per video; with exclude_skipped > 0
+    # a later placement within that many degrees of one is not proposed again
+    rejected_R: dict[str, list[np.ndarray]] = {}
+    repeats = 0  # skipped again with a placement within 15 deg of one skipped before
+
+    def rejected(v: str, R_pred) -> bool:
+        from every9d.geometry import geodesic_angle
+
+        return exclude_skipped > 0 and any(
+            np.degrees(geodesic_angle(R_pred, Q)) <= exclude_skipped for Q in rejected_R.get(v, [])
+        )
+
     for i, budget in enumerate(budgets, start=1):
         if not pool:
             break
@@ -338,11 +359,22 @@ def run_row(
             results = [world.align(v, r) for r in cand]
             # the candidate's pose: an annotation (ground truth) or a verified (accepted) pose
             pose_R = [accepted_R.get(r, world.videos[r].gt_R) for r in cand]
-            okc = [(world.confidence(res), -n, n) for n, res in enumerate(results) if res["ok"]]
+            okc = [
+                (world.confidence(res), -n, n)
+                for n, res in enumerate(results)
+                if res["ok"] and not rejected(v, np.asarray(res["R"]).T @ pose_R[n])
+            ]
             if candidate_vote and len(okc) > 1:
                 okc = vote_candidates(results, pose_R, [world.confidence(r) for r in results])
-            elif own is not None and results[0]["ok"] and world.confidence(results[0]) >= keep_own:
-                okc = [(world.confidence(results[0]), 0, 0)]  # alignment.multi.choose
+            elif own is not None and okc and okc[0][2] == 0 and world.confidence(results[0]) >= keep_own:
+                if closer_compete:  # alignment.multi.choose with similarities
+                    sim = cosine_similarities(
+                        world.embedding(v, embedding, shape_weight),
+                        [world.embedding(r, embedding, shape_weight) for r in cand],
+                    )
+                    okc = [x for x in okc if sim[x[2]] >= sim[0]]
+                else:
+                    okc = [(world.confidence(results[0]), 0, 0)]  # alignment.multi.choose
             if not okc:
                 placed[v] = ("", 0.0, None, None)
             else:
@@ -350,7 +382,11 @@ def run_row(
                 placed[v] = (cand[n], conf, np.asarray(results[n]["R"]), pose_R[n])
                 other += cand[n] != own
         if consistency is not None and consistency.n_partners > 0:
+            before = dict(placed)
             cycle_vote(world, i, placed, {v: annotated.get(int(labels[j])) for j, v in enumerate(pool)}, consistency)
+            for v, (won, conf, R_ref_src, R_pose) in placed.items():
+                if R_ref_src is not None and R_ref_src is not before[v][2] and rejected(v, R_ref_src.T @ R_pose):
+                    placed[v] = before[v]  # the vote may not bring back a skipped placement
         for v, (won, conf, R_ref_src, R_pose) in placed.items():
             err = 180.0
             if R_ref_src is not None:
@@ -365,6 +401,12 @@ def run_row(
             else:
                 final[v] = (i, "skip", err, won, conf)
                 skipped.append(v)
+                if R_ref_src is not None:
+                    R_pred = R_ref_src.T @ R_pose
+                    from every9d.geometry import geodesic_angle
+
+                    repeats += any(np.degrees(geodesic_angle(R_pred, Q)) <= 15.0 for Q in rejected_R.get(v, []))
+                    rejected_R.setdefault(v, []).append(R_pred)
         accepted_R.update(new_accepted)
         pool = sorted(skipped)
     per_cat: dict[str, list] = {}
@@ -373,7 +415,7 @@ def run_row(
             continue
         per_cat.setdefault(world.videos[v].category, []).append(final.get(v, (0, "", 180.0))[2] <= ACCEPT_DEG)
     acc = {c: float(np.mean(x)) for c, x in sorted(per_cat.items())}
-    return RowResult(float(np.mean(list(acc.values()))), acc, n_refs, purities, other, final)
+    return RowResult(float(np.mean(list(acc.values()))), acc, n_refs, purities, other, final, repeats)
 
 
 def reference_quality(world: World, embedding: str, shape_weight: float, n_candidates: int, n_sample: int) -> dict:
@@ -606,6 +648,23 @@ def main():
         help="experiment, not in the pipeline: 1 = a video's candidates (own reference, accepted neighbours) vote "
         "on its placement (vote_candidates) instead of alignment.multi.choose",
     )
+    ap.add_argument(
+        "--exclude-skipped",
+        type=float,
+        nargs="+",
+        default=[0.0],
+        help="experiment, not in the pipeline: D > 0 = a candidate (or a cycle vote's correction) whose placement is "
+        "within D degrees of one a person skipped before is not proposed again",
+    )
+    ap.add_argument(
+        "--closer-compete",
+        type=int,
+        nargs="+",
+        default=None,
+        help="MultiConfig.closer_compete: 1 = keep_own protects the own reference only from candidates farther "
+        "from the video (embedding cosine) than it, the closer ones compete on confidence; 0 = from all "
+        "(default: the workspace's config)",
+    )
     ap.add_argument("--budget", type=int, default=12)
     ap.add_argument(
         "--consistency",
@@ -657,7 +716,11 @@ def main():
                 )
                 report.setdefault(str(out), {}).setdefault(emb, {})["reference_quality"] = q
         variants = [
-            (emb, m, ko, cl, ce, ve, al, cv, vc)
+            (emb, m, ko, cl, ce, ve, al, cv, vc, xs, cc)
+            for cc in (
+                args.closer_compete if args.closer_compete is not None else [int(world.multi_config.closer_compete)]
+            )
+            for xs in args.exclude_skipped
             for vc in args.candidate_vote
             for cv in (
                 args.cycle_vote
@@ -676,7 +739,7 @@ def main():
             for ko in (args.keep_own if m > 1 or ve > 0 else [1.0])
             for cl in (args.closer if m > 1 else [0])
         ]
-        for emb, m, ko, cl, ce, ve, al, cv, vc in variants:
+        for emb, m, ko, cl, ce, ve, al, cv, vc, xs, cc in variants:
             t = time.perf_counter()
             line = {}
             vote = replace(world.consistency_config, n_partners=cv, vote=True) if cv > 0 else None
@@ -697,15 +760,18 @@ def main():
                     al,
                     vote,
                     bool(vc),
+                    xs,
+                    bool(cc),
                 )
                 line[name] = r
             world.save()
             accs = "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in line.items())
             p = line["clustering_medoid"].purity[0]
             print(
-                f"{'candidate-vote ' if vc else ''}vote={cv} center={ce} verified={ve} references={al[0]}:{al[1]} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
+                f"{'candidate-vote ' if vc else ''}{f'exclude-skipped={xs:g} ' if xs else ''}closer-compete={cc} vote={cv} center={ce} verified={ve} references={al[0]}:{al[1]} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
                 f"no-ref {len(p['categories_without_reference'])}; winners from another cluster "
-                f"{line['clustering_medoid'].winners_other_cluster}  ({time.perf_counter() - t:.0f} s, "
+                f"{line['clustering_medoid'].winners_other_cluster}; skipped again as before "
+                f"{line['clustering_medoid_2iter'].repeats}  ({time.perf_counter() - t:.0f} s, "
                 f"{world.new_pairs} new pairs)",
                 flush=True,
             )
@@ -718,6 +784,8 @@ def main():
                 and (ve == 0 or ko == world.multi_config.keep_own_above)
                 and cv == (world.consistency_config.n_partners if world.consistency_config.vote else 0)
                 and not vc
+                and not xs
+                and bool(cc) == world.multi_config.closer_compete
             )
             if emb == world.stored_embedding and m == 1 and pipeline_like and demo.get("design"):
                 pipe = [100 * d["acc30_sym"] for d in demo["design"]]

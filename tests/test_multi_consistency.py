@@ -67,6 +67,34 @@ def test_choose_keeps_the_own_reference_above_the_threshold():
     assert choose([_a("own", 0.3), _a("x", 0.3)], 1.0) == 0  # a tie goes to the earlier
 
 
+def test_choose_keeps_the_own_reference_only_over_candidates_less_similar_than_it():
+    # a board put with a book reference: the accepted board nearest to it is more similar than the book
+    c = [_a("book", 0.79), _a("board", 0.89), _a("knife", 0.95)]
+    sims = [0.74, 0.78, 0.70]
+    assert choose(c, 0.5) == 0  # without similarities the own reference wins above the threshold
+    assert choose(c, 0.5, sims) == 1  # the closer board competes; the farther knife does not
+    assert choose(c, 0.5, [0.74, 0.70, 0.70]) == 0  # none closer: the own reference, as before
+    assert choose(c, 0.5, [0.74, 0.74, 0.70]) == 1  # as similar as the own reference: competes
+    assert choose(c, 0.9, sims) == 2  # below the threshold every ok candidate competes
+    assert choose([_a("own", 0.8), _a("x", 0.8)], 0.5, [0.1, 0.9]) == 0  # a tie goes to the own one
+    assert choose([_a("own", 0.8), _a("x", 0.9, ok=False)], 0.5, [0.1, 0.9]) == 0  # a failed one never wins
+    with pytest.raises(InputError, match="similarities"):
+        choose(c, 0.5, [0.1, 0.2])
+
+
+def test_cosine_similarities_are_scale_free_and_rounded():
+    from every9d.alignment.multi import cosine_similarities
+
+    rng = np.random.default_rng(0)
+    e, others = rng.normal(size=16), rng.normal(size=(3, 16))
+    s = cosine_similarities(3.0 * e, [o * (i + 1) for i, o in enumerate(others)])
+    ref = others @ e / np.linalg.norm(others, axis=1) / np.linalg.norm(e)
+    assert np.allclose(s, ref, atol=1e-9) and all(round(x, 9) == x for x in s)
+    assert cosine_similarities(e, [e])[0] == 1.0
+    with pytest.raises(InputError, match="16-d"):
+        cosine_similarities(e, [others[0, :5]])
+
+
 def test_multi_reference_alignment_lets_a_misclustered_video_use_its_own_family():
     """A chair clustered with an L-shape: its own (cluster) reference is the L-shape; the nearest
     other reference is a chair. The alignment to the chair is right and more confident, and wins."""

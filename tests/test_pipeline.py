@@ -819,3 +819,50 @@ def test_later_iterations_also_try_the_nearest_accepted_video(loop, world, tmp_p
         got = ws.pose(2, a.video_id).world_from_obj
         assert (got.dst, got.src) == (world_frame(a.video_id), OBJ)
         np.testing.assert_allclose(got.R, want.R, atol=1e-6)
+
+
+def test_later_iterations_keep_the_own_reference_only_over_less_similar_candidates(loop, world, tmp_path):
+    """With keep_own_above = 0 the own reference is ok enough to be kept over every farther candidate,
+    and an accepted video at least as similar to the video (cosine of the stored embeddings,
+    brute force here) competes with it on confidence (MultiConfig.closer_compete)."""
+    from every9d.pipeline.iterate import next_iteration
+    from every9d.pipeline.simulation import simulate_annotations, simulate_verification
+    from every9d.pipeline.stages import load_embeddings, run_align, run_cluster
+
+    multi = {"keep_own_above": 0.0, "verified": 2, "closer_compete": True}
+    cfg = {**TINY_CONFIG, "multi": multi, "consistency": {"n_partners": 0}}
+    ws = annotated_copy(loop, world, tmp_path / "ws", cfg)
+    run_align(ws, SerialExecutor())
+    simulate_verification(ws)
+    assert next_iteration(ws, force=True)[0] == 2
+    run_cluster(ws, budget=1)
+    simulate_annotations(ws)
+    run_align(ws, SerialExecutor())
+    aligned = [a for a in ws.alignments(2).values() if a.ok]
+    assert aligned
+    not_own = 0
+    for a in aligned:
+        cands = a.scores["candidates"]
+        E = load_embeddings(ws, [a.video_id] + [c["ref_id"] for c in cands]).astype(np.float64)
+        E /= np.linalg.norm(E, axis=1, keepdims=True)
+        sims = E[1:] @ E[0]
+        np.testing.assert_allclose([c["similarity"] for c in cands], sims, atol=1e-8)
+        own = ws.reference_of(2, a.video_id)
+        assert cands[0]["ref_id"] == own
+        rivals = [c for i, c in enumerate(cands) if c["ok"] and (i == 0 or sims[i] >= sims[0] - 1e-9)]
+        assert a.reference == max(rivals, key=lambda c: c["confidence"])["ref_id"]
+        not_own += a.reference != own
+    # the rule has something to decide here: some video is placed through a closer accepted video
+    assert not_own > 0
+    # by default (closer_compete off) the own reference is kept over every candidate at this threshold
+    cfg["multi"] = {**multi, "closer_compete": False}
+    ws = annotated_copy(loop, world, tmp_path / "ws_off", cfg)
+    run_align(ws, SerialExecutor())
+    simulate_verification(ws)
+    next_iteration(ws, force=True)
+    run_cluster(ws, budget=1)
+    simulate_annotations(ws)
+    run_align(ws, SerialExecutor())
+    off = [a for a in ws.alignments(2).values() if a.ok]
+    assert off and all(a.reference == ws.reference_of(2, a.video_id) for a in off if a.scores["candidates"][0]["ok"])
+    assert all("similarity" not in c for a in off for c in a.scores["candidates"])

@@ -44,6 +44,12 @@ DEFAULT_REFERENCES = 1
 
 DEFAULT_KEEP_OWN = 0.5  # likewise
 
+# Measured on the demo worlds and the held-out one (benchmarks/RESULTS.md, "The own reference kept
+# over farther candidates only"): it places seed 1's chopping boards through accepted boards instead
+# of a book reference (+1.8 on seeds 0-2) but gains nothing on unseen worlds 3-7, and on the held-out
+# world it places a spatula through an accepted knife that is as similar and as confident (-1.0).
+DEFAULT_CLOSER_COMPETE = False
+
 # Measured on the demo worlds (seeds 0-5) and the held-out one (benchmarks/RESULTS.md, "Verified
 # videos as references", then "Two accepted neighbours"): two accepted neighbours as further
 # candidates in later iterations (a board skipped with the books finds a board among them; three
@@ -63,12 +69,17 @@ class MultiConfig:
     as similar to them as to its own reference (`nearest_references`).
     verified: in iterations after the first, the videos accepted in earlier iterations (annotated
     references included) nearest to the video by embedding that are candidates too, with their
-    verified poses; 0 = only annotated references of the iteration."""
+    verified poses; 0 = only annotated references of the iteration.
+    closer_compete: keep_own_above keeps the own reference only over the candidates less similar to
+    the video (cosine of the video embeddings) than it; a candidate at least as similar competes with
+    it on confidence alone (k-means put the video with a reference it resembles less than that one).
+    False (the default) = over every candidate."""
 
     n_references: int = DEFAULT_REFERENCES
     keep_own_above: float = DEFAULT_KEEP_OWN
     closer_than_own: bool = True
     verified: int = DEFAULT_VERIFIED
+    closer_compete: bool = DEFAULT_CLOSER_COMPETE
 
     def __post_init__(self):
         if int(self.n_references) < 1:
@@ -88,12 +99,15 @@ class MultiAlignment:
         reference_id: the reference whose alignment won ("" when none was ok).
         best: that alignment (or, when none was ok, the first candidate's failure).
         candidates: every candidate's alignment, in the order tried (nearest reference first).
+        similarities: the video's embedding similarity to each candidate's reference, when `choose`
+            used them (else empty).
     """
 
     src_id: str
     reference_id: str
     best: Alignment
     candidates: tuple[Alignment, ...]
+    similarities: tuple[float, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -115,7 +129,8 @@ class MultiAlignment:
             "best": self.best.to_dict(),
             "candidates": [
                 {"ref_id": a.ref_id, "ok": a.ok, "confidence": a.confidence, "reason": a.reason}
-                for a in self.candidates
+                | ({"similarity": self.similarities[n]} if self.similarities else {})
+                for n, a in enumerate(self.candidates)
             ],
         }
 
@@ -178,36 +193,67 @@ def nearest_rows(Q: np.ndarray, B: np.ndarray, n: int, block: int = 256) -> np.n
     return out
 
 
-def choose(candidates: Sequence[Alignment], keep_own_above: float = 1.0) -> int:
-    """Index of the winner. candidates[0] is the video's own reference: it wins when ok with a
-    confidence >= keep_own_above; otherwise the ok candidate of highest confidence (the earliest on
-    a tie); the first candidate when none is ok."""
+def choose(
+    candidates: Sequence[Alignment], keep_own_above: float = 1.0, similarities: Sequence[float] | None = None
+) -> int:
+    """Index of the winner. candidates[0] is the video's own reference: when ok with a confidence
+    >= keep_own_above it wins over every other candidate, or, given `similarities` (the video's
+    embedding similarity to each candidate's reference, same order), over those less similar than
+    it, and the most confident of it and the others competes. Otherwise the ok candidate of highest
+    confidence wins. The earliest wins a tie; the first candidate when none is ok."""
+    if similarities is not None and len(similarities) != len(candidates):
+        raise InputError(f"choose: {len(similarities)} similarities for {len(candidates)} candidates")
+    allowed: Sequence[int] = range(len(candidates))
     if candidates and candidates[0].ok and candidates[0].confidence >= keep_own_above:
-        return 0
+        if similarities is None:
+            return 0
+        allowed = [i for i in allowed if i == 0 or similarities[i] >= similarities[0]]
     best, best_c = 0, -1.0
-    for i, a in enumerate(candidates):
+    for i in allowed:
+        a = candidates[i]
         if a.ok and a.confidence > best_c:
             best, best_c = i, float(a.confidence)
     return best
 
 
+def cosine_similarities(embedding: np.ndarray, others: Sequence[np.ndarray]) -> tuple[float, ...]:
+    """Cosine similarity of `embedding` to each of `others`, rounded to 9 digits (a product's last
+    bits depend on the BLAS kernel, and `choose` compares them)."""
+    e = np.asarray(embedding, dtype=np.float64).reshape(-1)
+    e = e / max(float(np.linalg.norm(e)), 1e-12)
+    out = []
+    for o in others:
+        r = np.asarray(o, dtype=np.float64).reshape(-1)
+        if r.shape != e.shape:
+            raise InputError(f"cosine_similarities: a {r.size}-d embedding against a {e.size}-d one")
+        out.append(round(float(e @ r) / max(float(np.linalg.norm(r)), 1e-12), 9))
+    return tuple(out)
+
+
 def align_to_references(
-    src, references, config: AlignConfig | None = None, multi: MultiConfig | None = None
+    src,
+    references,
+    config: AlignConfig | None = None,
+    multi: MultiConfig | None = None,
+    similarities: Sequence[float] | None = None,
 ) -> MultiAlignment:
     """Align `src` (FeaturedSurface) to every reference (a sequence of FeaturedSurfaces, or a
     mapping id -> surface, in the order to try: the video's own reference first, as
-    `nearest_references` orders them) and keep the winner of `choose`."""
+    `nearest_references` orders them) and keep the winner of `choose`. `similarities` (the video's
+    embedding similarity to each reference) are used when `multi.closer_compete`."""
     config = config or AlignConfig()
     multi = multi or MultiConfig()
     refs = list(references.values()) if isinstance(references, Mapping) else list(references)
     if not refs:
         raise InputError(f"align_to_references {getattr(src, 'video_id', '')!r}: no reference given")
     cands = tuple(align_many([src], ref, config)[0] for ref in refs)
-    i = choose(cands, multi.keep_own_above)
+    sims = tuple(similarities) if multi.closer_compete and similarities is not None else None
+    i = choose(cands, multi.keep_own_above, sims)
     winner = cands[i]
     return MultiAlignment(
         src_id=getattr(src, "video_id", ""),
         reference_id=winner.ref_id if winner.ok else "",
         best=winner,
         candidates=cands,
+        similarities=sims or (),
     )

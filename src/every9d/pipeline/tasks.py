@@ -96,8 +96,10 @@ class OtherReference:
 class AlignTask:
     """Align `video_id` to `reference` and propagate the reference's annotation `ref_world_from_obj`
     (world:<reference>_from_obj). With `others` (multi-reference alignment) the video is aligned to its
-    own reference and to each of them, and `multi` picks the winner, whose annotation is propagated.
-    Paths are absolute; `artifact` is the result's cache file."""
+    own reference and to each of them, and `multi` picks the winner, whose annotation is propagated;
+    `similarities` are the video's embedding similarities to `reference` and to each of `others`
+    (`MultiConfig.closer_compete`; empty when unused). Paths are absolute; `artifact` is the result's
+    cache file."""
 
     video_id: str
     reference: str
@@ -109,6 +111,7 @@ class AlignTask:
     config: AlignConfig
     others: tuple[OtherReference, ...] = ()
     multi: MultiConfig = MultiConfig()
+    similarities: tuple[float, ...] = ()
 
 
 def align_video(task: AlignTask) -> AlignResult:
@@ -131,7 +134,7 @@ def align_video(task: AlignTask) -> AlignResult:
         from every9d.alignment.multi import align_to_references
 
         refs = [ref] + [FeaturedSurface.load(o.ref_surface) for o in task.others]
-        multi = align_to_references(src, refs, task.config, task.multi)
+        multi = align_to_references(src, refs, task.config, task.multi, task.similarities or None)
         a = multi.best
         if multi.ok:
             reference = multi.reference_id
@@ -167,6 +170,7 @@ def align_artifact(
     extent: np.ndarray,
     others: tuple[OtherReference, ...] = (),
     multi: MultiConfig | None = None,
+    similarities: tuple[float, ...] = (),
 ) -> str:
     """The cache file name of one alignment: every input that changes its result is in the key. `config`
     may be given as `every9d.cache.key_form(config)` (the same name; a stage naming many pairs computes
@@ -182,6 +186,8 @@ def align_artifact(
     if others:
         key["others"] = [[o.reference, Path(o.ref_surface).name, o.ref_world_from_obj.to_dict()] for o in others]
         key["multi"] = multi or MultiConfig()
+    if similarities:
+        key["similarities"] = list(similarities)
     return artifact_name("align", key, "json")
 
 

@@ -61,6 +61,13 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         else:
             to_align.append(vid)
     verified = verified_references(ws, iteration, to_align, mc.verified, recon_rows)
+    if mc.closer_compete and (mc.n_references > 1 or verified):
+        # every embedding `candidate_similarities` needs, in one pass
+        from every9d.pipeline.stages.cluster import load_embeddings
+
+        need = set(to_align) | {ref_of[v] for v in to_align} | {o.reference for os_ in verified.values() for o in os_}
+        need -= set(embeddings)
+        embeddings.update(zip(sorted(need), load_embeddings(ws, sorted(need))))
     for vid in to_align:
         ref = ref_of[vid]
         ann = annotations.get(ref)
@@ -79,7 +86,10 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         others = other_references(ws, vid, ref, annotations, recon_rows, mc, embeddings) if mc.n_references > 1 else ()
         tried = {ref} | {o.reference for o in others}
         others += tuple(o for o in verified.get(vid, ()) if o.reference not in tried)
-        name = align_artifact(ac_key, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent, others, mc)
+        sims = candidate_similarities(vid, ref, others, embeddings) if others and mc.closer_compete else ()
+        name = align_artifact(
+            ac_key, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent, others, mc, sims
+        )
         task = AlignTask(
             vid,
             ref,
@@ -91,6 +101,7 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
             ac,
             others,
             mc,
+            sims,
         )
         # computed before (a rerun, a crash, a workspace sharing the artifacts): loaded by the driver
         (cached if os.path.isfile(task.artifact) else tasks).append(task)
@@ -143,6 +154,16 @@ def other_references(
         art = VideoArtifacts.from_dict(recon_rows[r].artifacts, r)
         out.append(OtherReference(r, str(ws.video_dir(r) / art.surface), annotations[r].world_from_obj))
     return tuple(out)
+
+
+def candidate_similarities(
+    vid: str, own: str, others: tuple[OtherReference, ...], embeddings: dict
+) -> tuple[float, ...]:
+    """The video's embedding similarity to its own reference and to each other candidate, in the
+    task's order (`MultiConfig.closer_compete`); `embeddings` holds every one of them."""
+    from every9d.alignment.multi import cosine_similarities
+
+    return cosine_similarities(embeddings[vid], [embeddings[r] for r in (own, *(o.reference for o in others))])
 
 
 def verified_references(
