@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
+
 from every9d.cache import key_form
 from every9d.errors import InputError
 from every9d.pipeline.artifacts import AlignResult, VideoArtifacts
@@ -50,7 +52,7 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     tasks: list[AlignTask] = []
     cached: list[AlignTask] = []
     orphans: list[tuple[str, str, str]] = []
-    embeddings: dict = {}  # video id -> embedding, loaded on first use (multi-reference only)
+    embeddings: dict = {}  # video id -> embedding, each loaded once, on first use (the candidates need them)
     to_align = []  # members without a decision whose alignment is not done (or failed, unless retried)
     for vid in ws.assignments(iteration):
         if vid == ref_of[vid] or vid in decided:
@@ -60,7 +62,7 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
             report.already += status == "done"
         else:
             to_align.append(vid)
-    verified = verified_references(ws, iteration, to_align, mc.verified, recon_rows)
+    verified = verified_references(ws, iteration, to_align, mc.verified, recon_rows, embeddings)
     if mc.closer_compete and (mc.n_references > 1 or verified):
         # every embedding `candidate_similarities` needs, in one pass
         from every9d.pipeline.stages.cluster import load_embeddings
@@ -167,11 +169,12 @@ def candidate_similarities(
 
 
 def verified_references(
-    ws: Workspace, iteration: int, todo: list[str], n: int, recon_rows: dict
+    ws: Workspace, iteration: int, todo: list[str], n: int, recon_rows: dict, embeddings: dict | None = None
 ) -> dict[str, tuple[OtherReference, ...]]:
     """video of `todo` -> its `n` nearest (by embedding) videos accepted in earlier iterations, annotated
     references included, as candidate references carrying their verified poses (`alignment.multi`);
-    nothing in the first iteration or with n = 0."""
+    nothing in the first iteration or with n = 0. `embeddings` (video id -> embedding) is a cache that
+    the stage's other steps share: what is loaded here is not loaded again."""
     from every9d.alignment.multi import nearest_rows
     from every9d.pipeline.stages.cluster import load_embeddings
 
@@ -184,7 +187,11 @@ def verified_references(
     ]
     if not bank:
         return {}
-    near = nearest_rows(load_embeddings(ws, todo), load_embeddings(ws, [b for b, _ in bank]), n)
+    cache = embeddings if embeddings is not None else {}
+    want = [v for v in dict.fromkeys([*todo, *(b for b, _ in bank)]) if v not in cache]
+    if want:
+        cache.update(zip(want, load_embeddings(ws, want)))
+    near = nearest_rows(np.stack([cache[v] for v in todo]), np.stack([cache[b] for b, _ in bank]), n)
     out = {}
     for vid, row in zip(todo, near):
         refs = []
