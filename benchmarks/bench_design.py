@@ -290,6 +290,7 @@ def run_row(
     from every9d.alignment.multi import cosine_similarities, nearest_references, nearest_rows
     from every9d.clustering import center_embeddings, group_labels, select_references, spherical_kmeans
     from every9d.clustering.purity import purity
+    from every9d.geometry import geodesic_angle
     from every9d.pipeline.simulation import symmetry_group
 
     vids = sorted(world.videos)
@@ -304,12 +305,11 @@ def run_row(
     rejected_R: dict[str, list[np.ndarray]] = {}
     repeats = 0  # skipped again with a placement within 15 deg of one skipped before
 
-    def rejected(v: str, R_pred) -> bool:
-        from every9d.geometry import geodesic_angle
+    def skipped_before(v: str, R_pred, deg: float) -> bool:
+        return any(np.degrees(geodesic_angle(R_pred, Q)) <= deg for Q in rejected_R.get(v, []))
 
-        return exclude_skipped > 0 and any(
-            np.degrees(geodesic_angle(R_pred, Q)) <= exclude_skipped for Q in rejected_R.get(v, [])
-        )
+    def rejected(v: str, R_pred) -> bool:
+        return exclude_skipped > 0 and skipped_before(v, R_pred, exclude_skipped)
 
     for i, budget in enumerate(budgets, start=1):
         if not pool:
@@ -403,9 +403,7 @@ def run_row(
                 skipped.append(v)
                 if R_ref_src is not None:
                     R_pred = R_ref_src.T @ R_pose
-                    from every9d.geometry import geodesic_angle
-
-                    repeats += any(np.degrees(geodesic_angle(R_pred, Q)) <= 15.0 for Q in rejected_R.get(v, []))
+                    repeats += skipped_before(v, R_pred, 15.0)
                     rejected_R.setdefault(v, []).append(R_pred)
         accepted_R.update(new_accepted)
         pool = sorted(skipped)

@@ -44,10 +44,10 @@ DEFAULT_REFERENCES = 1
 
 DEFAULT_KEEP_OWN = 0.5  # likewise
 
-# Measured on the demo worlds and the held-out one (benchmarks/RESULTS.md, "The own reference kept
-# over farther candidates only"): it places seed 1's chopping boards through accepted boards instead
-# of a book reference (+1.8 on seeds 0-2) but gains nothing on unseen worlds 3-7, and on the held-out
-# world it places a spatula through an accepted knife that is as similar and as confident (-1.0).
+# Measured on the demo worlds and the held-out one (benchmarks/RESULTS.md, "Two rules for the second
+# iteration's candidates"): it places seed 1's chopping boards through accepted boards instead of a
+# book reference (+1.8 on seeds 0-2) but loses 0.6 on the unseen worlds 3-8, and on the held-out world
+# it places a spatula through an accepted knife that is as similar and as confident (-1.0).
 DEFAULT_CLOSER_COMPETE = False
 
 # Measured on the demo worlds (seeds 0-5) and the held-out one (benchmarks/RESULTS.md, "Verified

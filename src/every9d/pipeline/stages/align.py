@@ -63,13 +63,8 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         else:
             to_align.append(vid)
     verified = verified_references(ws, iteration, to_align, mc.verified, recon_rows, embeddings)
-    if mc.closer_compete and (mc.n_references > 1 or verified):
-        # every embedding `candidate_similarities` needs, in one pass
-        from every9d.pipeline.stages.cluster import load_embeddings
-
-        need = set(to_align) | {ref_of[v] for v in to_align} | {o.reference for os_ in verified.values() for o in os_}
-        need -= set(embeddings)
-        embeddings.update(zip(sorted(need), load_embeddings(ws, sorted(need))))
+    if mc.closer_compete and verified:  # the own references too, in one pass (`candidate_similarities`)
+        cached_embeddings(ws, [ref_of[v] for v in to_align], embeddings)
     for vid in to_align:
         ref = ref_of[vid]
         ann = annotations.get(ref)
@@ -144,11 +139,8 @@ def other_references(
 ) -> tuple[OtherReference, ...]:
     """The annotated references nearest to `vid` by embedding, besides its own (`alignment.multi`)."""
     from every9d.alignment.multi import nearest_references
-    from every9d.pipeline.stages.cluster import load_embeddings
 
-    want = [v for v in [vid, *sorted(annotations)] if v not in embeddings]
-    if want:
-        embeddings.update(zip(want, load_embeddings(ws, want)))
+    cached_embeddings(ws, [vid, *sorted(annotations)], embeddings)
     refs = {r: embeddings[r] for r in annotations}
     chosen = nearest_references(embeddings[vid], refs, mc.n_references, own=own, closer_than_own=mc.closer_than_own)
     out = []
@@ -156,6 +148,15 @@ def other_references(
         art = VideoArtifacts.from_dict(recon_rows[r].artifacts, r)
         out.append(OtherReference(r, str(ws.video_dir(r) / art.surface), annotations[r].world_from_obj))
     return tuple(out)
+
+
+def cached_embeddings(ws: Workspace, video_ids: list[str], cache: dict) -> None:
+    """Load into `cache` (video id -> embedding) those of `video_ids` it lacks, in one pass."""
+    from every9d.pipeline.stages.cluster import load_embeddings
+
+    want = [v for v in dict.fromkeys(video_ids) if v not in cache]
+    if want:
+        cache.update(zip(want, load_embeddings(ws, want)))
 
 
 def candidate_similarities(
@@ -176,7 +177,6 @@ def verified_references(
     nothing in the first iteration or with n = 0. `embeddings` (video id -> embedding) is a cache that
     the stage's other steps share: what is loaded here is not loaded again."""
     from every9d.alignment.multi import nearest_rows
-    from every9d.pipeline.stages.cluster import load_embeddings
 
     if iteration < 2 or n < 1 or not todo:
         return {}
@@ -188,9 +188,7 @@ def verified_references(
     if not bank:
         return {}
     cache = embeddings if embeddings is not None else {}
-    want = [v for v in dict.fromkeys([*todo, *(b for b, _ in bank)]) if v not in cache]
-    if want:
-        cache.update(zip(want, load_embeddings(ws, want)))
+    cached_embeddings(ws, [*todo, *(b for b, _ in bank)], cache)
     near = nearest_rows(np.stack([cache[v] for v in todo]), np.stack([cache[b] for b, _ in bank]), n)
     out = {}
     for vid, row in zip(todo, near):
