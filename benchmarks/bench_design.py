@@ -28,7 +28,9 @@ Two further rules of the later iterations, measured here (benchmarks/RESULTS.md,
 second iteration's candidates"): `--closer-compete 1` (`MultiConfig.closer_compete`: the own reference
 is kept at `--keep-own` only over candidates less similar to the video than it) and `--exclude-skipped D`
 (not in the pipeline: a placement within D degrees of one a person skipped before is not proposed again;
-the row also counts the videos skipped again with the placement skipped before).
+the row also counts the videos skipped again with the placement skipped before). `--whiten off first
+all` (`KMeansConfig.whiten`, RESULTS "Whitened embeddings for k-means"): k-means and the medoids of the
+first (or every) iteration see the centred embeddings whitened on their leading directions.
 
 With the pipeline's settings (m = 1, its embedding, centring, verified count and reference choice) it reproduces the demo's rows (checked on every run:
 `--check` compares with OUT/demo_results.json). Alignments are cached per (source, reference,
@@ -286,9 +288,17 @@ def run_row(
     candidate_vote: bool = False,
     exclude_skipped: float = 0.0,
     closer_compete: bool = False,
+    whiten: str = "off",
+    whiten_medoids: bool = True,
 ) -> RowResult:
     from every9d.alignment.multi import cosine_similarities, nearest_references, nearest_rows
-    from every9d.clustering import center_embeddings, group_labels, select_references, spherical_kmeans
+    from every9d.clustering import (
+        center_embeddings,
+        clustering_space,
+        group_labels,
+        select_references,
+        spherical_kmeans,
+    )
     from every9d.clustering.purity import purity
     from every9d.geometry import geodesic_angle
     from every9d.pipeline.simulation import symmetry_group
@@ -317,14 +327,19 @@ def run_row(
         seed = world.demo_seed + i - 1
         E_raw = np.stack([world.embedding(v, embedding, shape_weight) for v in pool])
         E = center_embeddings(E_raw) if center else E_raw
+        E_c = E  # what k-means and the medoids see (the cluster stage's clustering_space)
         if grouping == "category":
             labels = group_labels([world.videos[v].category for v in pool])
         else:
             k = min(budget, len(pool))
-            labels = spherical_kmeans(E, k, replace(world.kmeans_config, seed=world.kmeans_config.seed + seed)).labels
-        refs = {c: pool[j] for c, j in select_references(E, labels, reference, seed=seed).items()}
+            kc = replace(world.kmeans_config, center=center, whiten=whiten)
+            E_c = clustering_space(E_raw, k, kc, i)
+            labels = spherical_kmeans(E_c, k, replace(kc, seed=kc.seed + seed)).labels
+            if not whiten_medoids:
+                E_c = E
+        refs = {c: pool[j] for c, j in select_references(E_c, labels, reference, seed=seed).items()}
         if reference == "medoid" and alignable[0] > 1:
-            refs = alignable_references(world, E, labels, pool, *alignable)
+            refs = alignable_references(world, E_c, labels, pool, *alignable)
         cats = [world.videos[v].category for v in pool]
         purities.append(purity(cats, labels, [pool.index(r) for r in refs.values()]).to_dict())
         annotated = {c: r for c, r in refs.items() if not world.videos[r].bad}
@@ -663,6 +678,22 @@ def main():
         "from the video (embedding cosine) than it, the closer ones compete on confidence; 0 = from all "
         "(default: the workspace's config)",
     )
+    ap.add_argument(
+        "--whiten",
+        choices=["off", "first", "all"],
+        nargs="+",
+        default=None,
+        help="KMeansConfig.whiten: k-means and the medoids of the first iteration (or of all) see the centred "
+        "embeddings whitened on ceil(whiten_dims * k) leading directions (default: the workspace's config)",
+    )
+    ap.add_argument(
+        "--whiten-medoids",
+        type=int,
+        nargs="+",
+        default=[1],
+        help="with --whiten: 1 = the medoids (and the references' candidates) are ranked in the whitened space "
+        "too, 0 = in the centred space (k-means alone sees the whitened one)",
+    )
     ap.add_argument("--budget", type=int, default=12)
     ap.add_argument(
         "--consistency",
@@ -714,7 +745,9 @@ def main():
                 )
                 report.setdefault(str(out), {}).setdefault(emb, {})["reference_quality"] = q
         variants = [
-            (emb, m, ko, cl, ce, ve, al, cv, vc, xs, cc)
+            (emb, m, ko, cl, ce, ve, al, cv, vc, xs, cc, wd, wm)
+            for wd in (args.whiten if args.whiten is not None else [world.kmeans_config.whiten])
+            for wm in (args.whiten_medoids if wd != "off" else [1])
             for cc in (
                 args.closer_compete if args.closer_compete is not None else [int(world.multi_config.closer_compete)]
             )
@@ -737,7 +770,7 @@ def main():
             for ko in (args.keep_own if m > 1 or ve > 0 else [1.0])
             for cl in (args.closer if m > 1 else [0])
         ]
-        for emb, m, ko, cl, ce, ve, al, cv, vc, xs, cc in variants:
+        for emb, m, ko, cl, ce, ve, al, cv, vc, xs, cc, wd, wm in variants:
             t = time.perf_counter()
             line = {}
             vote = replace(world.consistency_config, n_partners=cv, vote=True) if cv > 0 else None
@@ -760,13 +793,15 @@ def main():
                     bool(vc),
                     xs,
                     bool(cc),
+                    wd,
+                    bool(wm),
                 )
                 line[name] = r
             world.save()
             accs = "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in line.items())
             p = line["clustering_medoid"].purity[0]
             print(
-                f"{'candidate-vote ' if vc else ''}{f'exclude-skipped={xs:g} ' if xs else ''}closer-compete={cc} vote={cv} center={ce} verified={ve} references={al[0]}:{al[1]} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
+                f"{'candidate-vote ' if vc else ''}{f'exclude-skipped={xs:g} ' if xs else ''}whiten={wd}{'' if wm else ' (k-means only)'} closer-compete={cc} vote={cv} center={ce} verified={ve} references={al[0]}:{al[1]} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
                 f"no-ref {len(p['categories_without_reference'])}; winners from another cluster "
                 f"{line['clustering_medoid'].winners_other_cluster}; skipped again as before "
                 f"{line['clustering_medoid_2iter'].repeats}  ({time.perf_counter() - t:.0f} s, "
@@ -784,6 +819,7 @@ def main():
                 and not vc
                 and not xs
                 and bool(cc) == world.multi_config.closer_compete
+                and wd == world.kmeans_config.whiten
             )
             if emb == world.stored_embedding and m == 1 and pipeline_like and demo.get("design"):
                 pipe = [100 * d["acc30_sym"] for d in demo["design"]]
@@ -811,6 +847,8 @@ def main():
             key = f"center={ce},verified={ve},m={m},keep_own={ko},closer={cl}" + f",references={al[0]}:{al[1]}"
             key += f",vote={cv}" if cv else ""
             key += ",candidate_vote" if vc else ""
+            key += f",whiten={wd}" if wd != "off" else ""
+            key += ",medoids_centred" if not wm else ""
             report.setdefault(str(out), {}).setdefault(emb, {})[key] = entry
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))

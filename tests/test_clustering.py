@@ -273,3 +273,78 @@ def test_center_embeddings_removes_the_pools_mean_direction():
     # nothing to centre on: one video, or identical ones, come back as unit rows
     np.testing.assert_allclose(center_embeddings(X[:1]), U[:1], atol=1e-6)
     np.testing.assert_allclose(center_embeddings(np.repeat(X[:1], 3, axis=0)), np.repeat(U[:1], 3, axis=0), atol=1e-6)
+
+
+def _tight_pair_and_wide_pair(seed: int):
+    """Four categories of 10 videos: two tight ones close to each other (cosine ~0.95 between their
+    centres) and two whose videos vary widely along a direction of their own (a laptop's opening)."""
+    rng = np.random.default_rng(seed)
+    identity = np.eye(32)
+    centres = [identity[0], identity[0] * np.sqrt(1 - 0.3**2) + 0.3 * identity[1], identity[2], identity[3]]
+    rows, cats = [], []
+    for c, centre in enumerate(centres):
+        X = centre + 0.03 * rng.normal(size=(10, 32))
+        if c >= 2:
+            X += 0.8 * rng.normal(size=(10, 1)) * identity[2 + c]
+        rows.append(X)
+        cats += [c] * 10
+    return np.concatenate(rows), cats
+
+
+def test_whiten_embeddings_equalises_the_leading_directions_by_the_shrunk_variances():
+    from every9d.clustering import whiten_embeddings
+
+    rng = np.random.default_rng(1)
+    scales = np.array([5.0, 3.0, 2.0, 1.0, 0.5, 0.1])
+
+    def expected_covariance(X):  # independent reference: numpy's covariance eigenvalues, not an SVD
+        lam = np.sort(np.linalg.eigvalsh(np.cov(X.T, bias=True)))[::-1][:3]
+        return np.diag(lam / (lam + 0.5 * lam.mean()))
+
+    # N <= D goes through the SVD of the rows, N > D through the D x D covariance: both must whiten
+    for n in (5, 6, 40, 400):
+        X = rng.normal(size=(n, 6)) * scales + 7.0
+        W = whiten_embeddings(X, 3, shrink=0.5).astype(np.float64)
+        assert W.shape == (n, 3)
+        np.testing.assert_allclose(W.mean(0), 0.0, atol=1e-5)
+        np.testing.assert_allclose(np.cov(W.T, bias=True), expected_covariance(X), atol=1e-5)
+    # fewer directions than asked for: the rank; identical rows: returned as they are
+    assert whiten_embeddings(X[:3], 10).shape == (3, 2)
+    np.testing.assert_allclose(whiten_embeddings(np.ones((4, 6)), 3), np.ones((4, 6)))
+    with pytest.raises(InputError, match="dims"):
+        whiten_embeddings(X, 0)
+
+
+def test_whitening_separates_two_tight_categories_that_centred_kmeans_merges():
+    from every9d.clustering import clustering_space
+    from every9d.clustering.purity import ari
+
+    for seed in range(4):
+        X, cats = _tight_pair_and_wide_pair(seed)
+        centred = spherical_kmeans(clustering_space(X, 4, KMeansConfig()), 4, KMeansConfig()).labels
+        whitened_cfg = KMeansConfig(whiten="all", whiten_dims=1.25)
+        E = clustering_space(X, 4, whitened_cfg)
+        assert E.shape == (40, 5)  # ceil(1.25 * 4) directions
+        whitened = spherical_kmeans(E, 4, whitened_cfg).labels
+        # centred, k-means splits a wide category and merges the tight pair; whitened, it finds the four
+        assert ari(cats, centred) < 0.9
+        assert ari(cats, whitened) == pytest.approx(1.0)
+
+
+def test_kmeans_config_checks_the_whitening_settings():
+    from every9d.clustering.kmeans import whitens
+
+    with pytest.raises(InputError, match="whiten_dims"):
+        KMeansConfig(whiten_dims=0.0)
+    with pytest.raises(InputError, match="whiten"):
+        KMeansConfig(whiten="second")  # type: ignore[arg-type]
+    assert [whitens(KMeansConfig(whiten=w), i) for w in ("off", "first", "all") for i in (1, 2)] == [
+        False,
+        False,
+        True,
+        False,
+        True,
+        True,
+    ]
+    with pytest.raises(InputError, match="whiten_shrink"):
+        KMeansConfig(whiten_shrink=0.0)

@@ -254,6 +254,45 @@ def test_clusters_and_references_chosen_by_alignment(loop):
     )
 
 
+def test_whitened_clustering_is_kmeans_and_medoids_of_the_whitened_centred_embeddings(loop, world, tmp_path):
+    """With kmeans.whiten "first" the cluster stage clusters the first iteration, and picks its
+    medoids, on the centred embeddings whitened on ceil(whiten_dims * k) directions (recomputed here
+    step by step); the second iteration clusters the centred ones."""
+    import dataclasses
+
+    from every9d.clustering import center_embeddings, medoids, spherical_kmeans, whiten_embeddings
+    from every9d.pipeline.stages import load_embeddings
+
+    cfg = {**TINY_CONFIG, "references": {"candidates": 1}, "kmeans": {"whiten": "first"}}
+    ws = annotated_copy(loop, world, tmp_path / "whitened", cfg)
+    kc = PipelineConfig.from_dict(ws.config).kmeans
+    assert (kc.whiten, kc.whiten_dims) == ("first", 1.25)
+    assign = ws.assignments(1)
+    vids = sorted(assign)
+    E = whiten_embeddings(center_embeddings(load_embeddings(ws, vids)), 4, kc.whiten_shrink)  # ceil(1.25 * 3)
+    labels = spherical_kmeans(E, 3, dataclasses.replace(kc, seed=kc.seed + ws.iteration_info(1).seed)).labels
+    assert [assign[v] for v in vids] == [int(x) for x in labels]
+    want = {c: vids[i] for c, i in medoids(E, labels).items()}
+    assert {c.cluster: c.reference_video for c in ws.clusters(1)} == want
+    # the check can fail: on this world the centred embeddings' medoids are other videos
+    assert medoids(center_embeddings(load_embeddings(ws, vids)), labels) != medoids(E, labels)
+    # iteration 2 (the skipped videos) clusters the centred embeddings
+    from every9d.pipeline.iterate import next_iteration
+    from every9d.pipeline.stages import iteration_pool, run_align, run_cluster
+
+    run_align(ws, SerialExecutor())
+    for v in sorted(ws.alignments(1)):
+        ws.write_decision(1, v, "skip", None, "test")
+    assert next_iteration(ws, force=True)[0] == 2
+    run_cluster(ws, k=2)
+    pool = iteration_pool(ws, 2)
+    C = center_embeddings(load_embeddings(ws, pool))
+    want2 = spherical_kmeans(C, 2, dataclasses.replace(kc, seed=kc.seed + ws.iteration_info(2).seed)).labels
+    got = ws.assignments(2)
+    assert [got[v] for v in pool] == [int(x) for x in want2]
+    assert sorted(ws.references(2)) == sorted(pool[i] for i in medoids(C, want2).values())
+
+
 def test_one_candidate_is_the_medoid_and_a_failed_choice_keeps_it(loop, world, tmp_path):
     from every9d.clustering import center_embeddings, medoids
     from every9d.pipeline.stages import load_embeddings, run_cluster

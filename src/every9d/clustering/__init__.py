@@ -5,9 +5,11 @@ from every9d.clustering.kmeans import (
     KMeansResult,
     assign,
     center_embeddings,
+    clustering_space,
     k_for_budget,
     normalize_rows,
     spherical_kmeans,
+    whiten_embeddings,
 )
 from every9d.clustering.references import (
     REFERENCE_METHODS,
@@ -27,9 +29,11 @@ __all__ = [
     "KMeansResult",
     "assign",
     "center_embeddings",
+    "clustering_space",
     "k_for_budget",
     "normalize_rows",
     "spherical_kmeans",
+    "whiten_embeddings",
     "REFERENCE_METHODS",
     "ReferenceConfig",
     "pick_reference",

@@ -43,6 +43,19 @@ class KMeansConfig:
     each cosine; centred, the directions that tell videos apart do (as retrieval centres or whitens
     descriptors). Measured on six demo worlds and the held-out one (benchmarks/RESULTS.md,
     "Centred embeddings and verified videos as references").
+
+    `whiten` "first" / "all" then projects the centred embeddings of the first iteration's pool (or of
+    every iteration's) on their ceil(whiten_dims * k) leading principal directions and whitens them
+    with shrinkage `whiten_shrink` (`whiten_embeddings`), for the clusters and their medoids alike.
+    Centred, a few categories whose videos vary a lot (laptops open at any angle) still hold most of
+    the variance, so k-means splits them and merges two tight neighbours (knives and spatulas);
+    equalising the leading directions, where the between-category structure of k clusters lies,
+    weighs every category's direction alike. Measured on 11 demo worlds and 3 held-out ones
+    (benchmarks/RESULTS.md, "Whitened embeddings for k-means"): one iteration at k = the number of
+    categories gains 2.1 points on average and on every held-out world, but two iterations at half
+    the budget (fewer clusters than categories, then a small pool of skipped videos) lose 2-5 points
+    on every held-out world, so "off" is the default; "first" suits a single iteration whose k is at
+    least the number of categories expected.
     """
 
     niter: int = 25
@@ -56,9 +69,16 @@ class KMeansConfig:
     max_points_per_centroid: int = 64
     threads: int | None = None
     center: bool = True
+    whiten: Literal["off", "first", "all"] = "off"
+    whiten_dims: float = 1.25
+    whiten_shrink: float = 0.5
 
     def __post_init__(self):
         check_literals(self)
+        if not (np.isfinite(self.whiten_dims) and self.whiten_dims > 0):
+            raise InputError(f"KMeansConfig.whiten_dims: expected a number > 0, got {self.whiten_dims}")
+        if not (np.isfinite(self.whiten_shrink) and self.whiten_shrink > 0):
+            raise InputError(f"KMeansConfig.whiten_shrink: expected a number > 0, got {self.whiten_shrink}")
         if self.seed_rounds < 1 or (self.seed_trials is not None and self.seed_trials < 1):
             raise InputError(
                 f"k-means: seed_rounds and seed_trials must be positive, got {self.seed_rounds}, {self.seed_trials}"
@@ -103,6 +123,46 @@ def center_embeddings(X: np.ndarray) -> np.ndarray:
     if len(U) < 2 or np.any(np.linalg.norm(C, axis=1) < 1e-6):
         return U.astype(np.float32)
     return np.ascontiguousarray(C, dtype=np.float32)
+
+
+def whiten_embeddings(X: np.ndarray, dims: int, shrink: float = 0.5) -> np.ndarray:
+    """(N, d) float32: the rows of X (N, D), minus their mean, on their d = min(dims, rank) leading
+    principal directions, each scaled by 1 / sqrt(lambda_i + shrink * mean(lambda)) (lambda: the
+    variances along the d directions). shrink -> infinity is the plain projection; shrink -> 0 full
+    whitening, which amplifies the weakest kept directions most. Rows are not normalised here (the
+    k-means and the medoids do that). Deterministic up to the signs of the directions, which change
+    no inner product."""
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2 or len(X) == 0:
+        raise InputError(f"whiten_embeddings: expected a non-empty (N, D) array, got shape {X.shape}")
+    if int(dims) < 1 or not shrink > 0:
+        raise InputError(f"whiten_embeddings: expected dims >= 1 and shrink > 0, got {dims}, {shrink}")
+    C = X - X.mean(axis=0, keepdims=True)
+    if len(C) <= C.shape[1]:  # few videos: the SVD of the rows is the cheaper route to the same directions
+        _, s, Vt = np.linalg.svd(C, full_matrices=False)
+        lam, V = s**2 / len(C), Vt.T
+    else:  # many videos: the D x D covariance
+        lam, V = np.linalg.eigh(C.T @ C / len(C))
+        lam, V = lam[::-1], V[:, ::-1]
+    keep = int(min(int(dims), np.sum(lam > 1e-12 * max(float(lam[0]), 1e-300))))
+    if keep < 1:  # every row the same point: nothing to whiten
+        return np.ascontiguousarray(X, dtype=np.float32)
+    lam, V = lam[:keep], V[:, :keep]
+    return np.ascontiguousarray((C @ V) / np.sqrt(lam + shrink * lam.mean()), dtype=np.float32)
+
+
+def whitens(config: KMeansConfig, iteration: int) -> bool:
+    """Whether iteration `iteration` (1 = the first) clusters whitened embeddings."""
+    return config.whiten == "all" or (config.whiten == "first" and int(iteration) <= 1)
+
+
+def clustering_space(X: np.ndarray, k: int, config: KMeansConfig, iteration: int = 1) -> np.ndarray:
+    """The embeddings k-means and the medoids see for k clusters in iteration `iteration`: centred
+    (`config.center`), then whitened on ceil(whiten_dims * k) directions when `whitens`."""
+    E = center_embeddings(X) if config.center else np.asarray(X)
+    if whitens(config, iteration) and len(E) > 1:
+        E = whiten_embeddings(E, int(np.ceil(config.whiten_dims * int(k))), config.whiten_shrink)
+    return E
 
 
 def k_for_budget(budget: int, n: int) -> int:

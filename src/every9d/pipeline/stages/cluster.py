@@ -69,7 +69,14 @@ def run_cluster(
     `seed` is the loop's: iteration i draws k-means and random references with seed + i - 1, so the
     CLI (`cluster`, then `iterate`) clusters every iteration as the demo and its benchmarks do.
     """
-    from every9d.clustering import center_embeddings, group_labels, k_for_budget, select_references, spherical_kmeans
+    from every9d.clustering import (
+        center_embeddings,
+        clustering_space,
+        group_labels,
+        k_for_budget,
+        select_references,
+        spherical_kmeans,
+    )
 
     if grouping not in GROUPINGS:
         raise InputError(f"--grouping: expected one of {', '.join(GROUPINGS)}, got {grouping!r}")
@@ -106,7 +113,12 @@ def run_cluster(
     pc = PipelineConfig.from_dict(ws.config)
     kc = pc.kmeans
     E = load_embeddings(ws, pool)
-    if kc.center:  # the pool's common direction removed, for the clusters and their medoids alike
+    # the pool's common direction removed (for k-means also its leading directions whitened), for the
+    # clusters and their medoids alike
+    if grouping == "kmeans":
+        assert k is not None
+        E = clustering_space(E, k, kc, iteration)
+    elif kc.center:
         E = center_embeddings(E)
     if grouping == "category":
         categories = ws.categories()
