@@ -50,12 +50,13 @@ class KMeansConfig:
     Centred, a few categories whose videos vary a lot (laptops open at any angle) still hold most of
     the variance, so k-means splits them and merges two tight neighbours (knives and spatulas);
     equalising the leading directions, where the between-category structure of k clusters lies,
-    weighs every category's direction alike. Measured on 11 demo worlds and 3 held-out ones
+    weighs every category's direction alike. Measured on 12 demo worlds and 4 held-out ones
     (benchmarks/RESULTS.md, "Whitened embeddings for k-means"): one iteration at k = the number of
-    categories gains 2.1 points on average and on every held-out world, but two iterations at half
-    the budget (fewer clusters than categories, then a small pool of skipped videos) lose 2-5 points
-    on every held-out world, so "off" is the default; "first" suits a single iteration whose k is at
-    least the number of categories expected.
+    categories gains 1.6 points on the demo worlds' mean and on every held-out world, but two
+    iterations at half the budget (fewer clusters than categories, then a small pool of skipped
+    videos) lose 2-5 points on three of the held-out worlds, so "off" is the default; "first" suits a
+    single iteration whose k is at least the number of categories expected. Memory: two float64
+    copies of the (N, D) embeddings (2 GB for 109K x 1280).
     """
 
     niter: int = 25
