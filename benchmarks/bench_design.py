@@ -269,6 +269,8 @@ class RowResult:
     winners_other_cluster: int
     decisions: dict  # video -> (iteration, decision, error, reference, confidence)
     repeats: int = 0  # videos skipped again with a placement within 15 deg of one skipped before
+    anchored: int = 0  # experiment `anchor`: videos anchored to an accepted one
+    anchored_same: int = 0  # of which to one of their own category
 
 
 def run_row(
@@ -290,6 +292,7 @@ def run_row(
     closer_compete: bool = False,
     whiten: str = "off",
     whiten_medoids: bool = True,
+    anchor: bool = False,
 ) -> RowResult:
     from every9d.alignment.multi import cosine_similarities, nearest_references, nearest_rows
     from every9d.clustering import (
@@ -314,6 +317,7 @@ def run_row(
     # a later placement within that many degrees of one is not proposed again
     rejected_R: dict[str, list[np.ndarray]] = {}
     repeats = 0  # skipped again with a placement within 15 deg of one skipped before
+    n_anchored = same_anchored = 0
 
     def skipped_before(v: str, R_pred, deg: float) -> bool:
         return any(np.degrees(geodesic_angle(R_pred, Q)) <= deg for Q in rejected_R.get(v, []))
@@ -325,6 +329,7 @@ def run_row(
         if not pool:
             break
         seed = world.demo_seed + i - 1
+        anchored: dict[str, str] = {}  # experiment `anchor`: video -> the accepted video it is anchored to
         E_raw = np.stack([world.embedding(v, embedding, shape_weight) for v in pool])
         E = center_embeddings(E_raw) if center else E_raw
         E_c = E  # what k-means and the medoids see (the cluster stage's clustering_space)
@@ -337,11 +342,21 @@ def run_row(
             labels = spherical_kmeans(E_c, k, replace(kc, seed=kc.seed + seed)).labels
             if not whiten_medoids:
                 E_c = E
-        refs = {c: pool[j] for c, j in select_references(E_c, labels, reference, seed=seed).items()}
+            if anchor and i > 1 and accepted_R:
+                bank = sorted(accepted_R)
+                B = np.stack([world.embedding(a, embedding, shape_weight) for a in bank])
+                labels, to = anchored_labels(E_raw, B, labels)
+                anchored = {pool[j]: bank[int(a)] for j, a in enumerate(to) if a >= 0}
+        # the videos that choose references: all but the anchored ones (experiment `anchor`)
+        free = [j for j, v in enumerate(pool) if v not in anchored]
+        E_f, labels_f, pool_f = E_c[free], labels[free], [pool[j] for j in free]
+        refs = {c: pool_f[j] for c, j in select_references(E_f, labels_f, reference, seed=seed).items()}
         if reference == "medoid" and alignable[0] > 1:
-            refs = alignable_references(world, E_c, labels, pool, *alignable)
-        cats = [world.videos[v].category for v in pool]
-        purities.append(purity(cats, labels, [pool.index(r) for r in refs.values()]).to_dict())
+            refs = alignable_references(world, E_f, labels_f, pool_f, *alignable)
+        cats = [world.videos[v].category for v in pool_f]
+        purities.append(purity(cats, labels_f, [pool_f.index(r) for r in refs.values()]).to_dict())
+        n_anchored += len(anchored)
+        same_anchored += sum(world.videos[v].category == world.videos[a].category for v, a in anchored.items())
         annotated = {c: r for c, r in refs.items() if not world.videos[r].bad}
         n_refs += len(annotated)
         emb = {v: E[j] for j, v in enumerate(pool)}
@@ -356,19 +371,23 @@ def run_row(
         placed: dict[str, tuple] = {}
         for j, v in enumerate(pool):
             c = int(labels[j])
-            if v == refs[c]:
+            if v not in anchored and v == refs[c]:
                 final[v] = (i, "filter" if world.videos[v].bad else "accept", 0.0, v, 1.0)
                 if not world.videos[v].bad:
                     new_accepted[v] = world.videos[v].gt_R
                 continue
-            own = annotated.get(c)
+            own = anchored.get(v, annotated.get(c))
             if own is None and m == 1:
                 final[v] = (i, "filter" if world.videos[v].bad else "skip", 180.0, "", 0.0)
                 if not world.videos[v].bad:
                     skipped.append(v)
                 continue
-            cand = nearest_references(
-                emb[v], {r: emb[r] for r in annotated.values()}, m, own=own, closer_than_own=closer
+            cand = (
+                [own]
+                if v in anchored
+                else nearest_references(
+                    emb[v], {r: emb[r] for r in annotated.values()}, m, own=own, closer_than_own=closer
+                )
             )
             cand += [a for a in near.get(v, []) if a not in cand]
             results = [world.align(v, r) for r in cand]
@@ -428,7 +447,9 @@ def run_row(
             continue
         per_cat.setdefault(world.videos[v].category, []).append(final.get(v, (0, "", 180.0))[2] <= ACCEPT_DEG)
     acc = {c: float(np.mean(x)) for c, x in sorted(per_cat.items())}
-    return RowResult(float(np.mean(list(acc.values()))), acc, n_refs, purities, other, final, repeats)
+    return RowResult(
+        float(np.mean(list(acc.values()))), acc, n_refs, purities, other, final, repeats, n_anchored, same_anchored
+    )
 
 
 def reference_quality(world: World, embedding: str, shape_weight: float, n_candidates: int, n_sample: int) -> dict:
@@ -551,6 +572,35 @@ def cycle_vote(world: World, iteration: int, placed: dict, own_ref: dict, config
         for v, R in world.votes[key].items():
             won, conf, _, R_pose = placed[v]
             placed[v] = (won, conf, np.asarray(R), R_pose)
+
+
+def anchored_labels(E_pool: np.ndarray, E_bank: np.ndarray, labels: np.ndarray, steps: int = 20):
+    """Experiment (not in the pipeline): anchored re-clustering of a later iteration's pool. The k free
+    centroids of `labels` (the pool's k-means) and every accepted video (rows of E_bank) as a fixed
+    anchor, all centred with the pool's mean unit embedding; Lloyd steps move the free centroids
+    over the videos nearer to one of them than to every anchor. Returns (labels, anchor): a video
+    with anchor[j] >= 0 is nearer (cosine) to accepted video anchor[j] than to every free centroid
+    and takes it as its own reference (no annotation spent), the others keep their free cluster."""
+
+    def unit(X):
+        return X / np.maximum(np.linalg.norm(X, axis=1, keepdims=True), 1e-12)
+
+    U = unit(np.asarray(E_pool, np.float64))
+    mu = U.mean(axis=0, keepdims=True)
+    X, Y = unit(U - mu), unit(unit(np.asarray(E_bank, np.float64)) - mu)
+    S_anchor = X @ Y.T
+    k = int(labels.max()) + 1
+    lab, to_anchor = np.asarray(labels).copy(), np.zeros(len(X), bool)
+    for _ in range(steps):
+        C = np.stack([X[(lab == c) & ~to_anchor].sum(axis=0) for c in range(k)])
+        live = np.linalg.norm(C, axis=1) > 0
+        S_free = unit(C) @ X.T
+        S_free[~live] = -np.inf
+        new_lab, new_to = S_free.argmax(axis=0), S_anchor.max(axis=1) > S_free.max(axis=0)
+        if np.array_equal(new_lab, lab) and np.array_equal(new_to, to_anchor):
+            break
+        lab, to_anchor = new_lab, new_to
+    return lab, np.where(to_anchor, S_anchor.argmax(axis=1), -1)
 
 
 def budgets_for(kind: str, b: int) -> list[int]:
@@ -694,6 +744,15 @@ def main():
         help="with --whiten: 1 = the medoids (and the references' candidates) are ranked in the whitened space "
         "too, 0 = in the centred space (k-means alone sees the whitened one)",
     )
+    ap.add_argument(
+        "--anchor",
+        type=int,
+        nargs="+",
+        default=[0],
+        help="experiment, not in the pipeline: 1 = later iterations re-cluster with every accepted video as a fixed "
+        "anchor (anchored_labels); a skipped video nearer to an accepted video than to every free centroid takes it "
+        "as its own reference",
+    )
     ap.add_argument("--budget", type=int, default=12)
     ap.add_argument(
         "--consistency",
@@ -745,7 +804,8 @@ def main():
                 )
                 report.setdefault(str(out), {}).setdefault(emb, {})["reference_quality"] = q
         variants = [
-            (emb, m, ko, cl, ce, ve, al, cv, vc, xs, cc, wd, wm)
+            (emb, m, ko, cl, ce, ve, al, cv, vc, xs, cc, wd, wm, an)
+            for an in args.anchor
             for wd in (args.whiten if args.whiten is not None else [world.kmeans_config.whiten])
             for wm in (args.whiten_medoids if wd != "off" else [1])
             for cc in (
@@ -770,7 +830,7 @@ def main():
             for ko in (args.keep_own if m > 1 or ve > 0 else [1.0])
             for cl in (args.closer if m > 1 else [0])
         ]
-        for emb, m, ko, cl, ce, ve, al, cv, vc, xs, cc, wd, wm in variants:
+        for emb, m, ko, cl, ce, ve, al, cv, vc, xs, cc, wd, wm, an in variants:
             t = time.perf_counter()
             line = {}
             vote = replace(world.consistency_config, n_partners=cv, vote=True) if cv > 0 else None
@@ -795,16 +855,24 @@ def main():
                     bool(cc),
                     wd,
                     bool(wm),
+                    bool(an),
                 )
                 line[name] = r
             world.save()
             accs = "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in line.items())
             p = line["clustering_medoid"].purity[0]
             print(
-                f"{'candidate-vote ' if vc else ''}{f'exclude-skipped={xs:g} ' if xs else ''}whiten={wd}{'' if wm else ' (k-means only)'} closer-compete={cc} vote={cv} center={ce} verified={ve} references={al[0]}:{al[1]} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
+                f"{'anchor ' if an else ''}{'candidate-vote ' if vc else ''}{f'exclude-skipped={xs:g} ' if xs else ''}whiten={wd}{'' if wm else ' (k-means only)'} closer-compete={cc} vote={cv} center={ce} verified={ve} references={al[0]}:{al[1]} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
                 f"no-ref {len(p['categories_without_reference'])}; winners from another cluster "
                 f"{line['clustering_medoid'].winners_other_cluster}; skipped again as before "
-                f"{line['clustering_medoid_2iter'].repeats}  ({time.perf_counter() - t:.0f} s, "
+                f"{line['clustering_medoid_2iter'].repeats}"
+                + (
+                    f"; anchored {line['clustering_medoid_2iter'].anchored} "
+                    f"({line['clustering_medoid_2iter'].anchored_same} to their own category)"
+                    if an
+                    else ""
+                )
+                + f"  ({time.perf_counter() - t:.0f} s, "
                 f"{world.new_pairs} new pairs)",
                 flush=True,
             )
@@ -818,6 +886,7 @@ def main():
                 and cv == (world.consistency_config.n_partners if world.consistency_config.vote else 0)
                 and not vc
                 and not xs
+                and not an
                 and bool(cc) == world.multi_config.closer_compete
                 and wd == world.kmeans_config.whiten
             )
@@ -849,6 +918,7 @@ def main():
             key += ",candidate_vote" if vc else ""
             key += f",whiten={wd}" if wd != "off" else ""
             key += ",medoids_centred" if not wm else ""
+            key += ",anchor" if an else ""
             report.setdefault(str(out), {}).setdefault(emb, {})[key] = entry
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))
