@@ -39,6 +39,7 @@ AlignConfig) under OUT/bench_design/, so variants rerun only what changed.
     .venv/bin/python benchmarks/bench_design.py OUT --multi 1 2 3 --embedding appearance appearance+shape
     .venv/bin/python benchmarks/bench_design.py OUT1 OUT2 --center 0 1 --verified 0 1
     .venv/bin/python benchmarks/bench_design.py OUT --alignable 1:1 8:8 --reference-quality
+    .venv/bin/python benchmarks/bench_design.py OUT --draws 10   # each row's spread over its random draws
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ from pathlib import Path
 import numpy as np
 
 ACCEPT_DEG = 30.0
+DRAW_STRIDE = 1000  # `--draws`: draw d runs with the demo seed + DRAW_STRIDE * d
 # alignment statistics kept per pair (candidate confidence features, see alignment/confidence.py)
 STATS = ("total", "geo", "app", "inlier_fraction", "cycle_fraction", "mean_cycle_weight", "margin", "shape_similarity")
 CACHE_VERSION = "2"
@@ -753,6 +755,13 @@ def main():
         "anchor (anchored_labels); a skipped video nearer to an accepted video than to every free centroid takes it "
         "as its own reference",
     )
+    ap.add_argument(
+        "--draws",
+        type=int,
+        default=1,
+        help=f"N > 1: also rerun every row with its seeds shifted by {DRAW_STRIDE} d for d < N (other k-means and "
+        "random-reference draws; d = 0 is the demo's own) and print each row's mean and spread over the draws",
+    )
     ap.add_argument("--budget", type=int, default=12)
     ap.add_argument(
         "--consistency",
@@ -832,33 +841,40 @@ def main():
         ]
         for emb, m, ko, cl, ce, ve, al, cv, vc, xs, cc, wd, wm, an in variants:
             t = time.perf_counter()
-            line = {}
+            line: dict[str, RowResult] = {}
             vote = replace(world.consistency_config, n_partners=cv, vote=True) if cv > 0 else None
-            for name, (grouping, ref, bk) in ROWS.items():
-                budgets = budgets_for(bk, args.budget)
-                r = run_row(
-                    world,
-                    grouping,
-                    ref,
-                    budgets,
-                    m,
-                    emb,
-                    args.shape_weight,
-                    ko,
-                    bool(cl),
-                    bool(ce),
-                    ve,
-                    al,
-                    vote,
-                    bool(vc),
-                    xs,
-                    bool(cc),
-                    wd,
-                    bool(wm),
-                    bool(an),
-                )
-                line[name] = r
-            world.save()
+            seed0 = world.demo_seed
+            drawn: dict[str, list[float]] = {name: [] for name in ROWS}
+            for d in range(max(1, args.draws)):
+                # draw d shifts every seed of the rows (k-means, random references); draw 0 is the demo's own
+                world.demo_seed = seed0 + DRAW_STRIDE * d
+                for name, (grouping, ref, bk) in ROWS.items():
+                    budgets = budgets_for(bk, args.budget)
+                    r = run_row(
+                        world,
+                        grouping,
+                        ref,
+                        budgets,
+                        m,
+                        emb,
+                        args.shape_weight,
+                        ko,
+                        bool(cl),
+                        bool(ce),
+                        ve,
+                        al,
+                        vote,
+                        bool(vc),
+                        xs,
+                        bool(cc),
+                        wd,
+                        bool(wm),
+                        bool(an),
+                    )
+                    line.setdefault(name, r)
+                    drawn[name].append(r.acc)
+                world.save()
+            world.demo_seed = seed0
             accs = "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in line.items())
             p = line["clustering_medoid"].purity[0]
             print(
@@ -890,6 +906,15 @@ def main():
                 and bool(cc) == world.multi_config.closer_compete
                 and wd == world.kmeans_config.whiten
             )
+            if args.draws > 1:
+                print(
+                    f"   over {args.draws} draws (seeds + {DRAW_STRIDE} d; mean ± sample std [min, max]): "
+                    + "  ".join(
+                        f"{n} {100 * np.mean(a):.1f} ± {100 * np.std(a, ddof=1):.1f} [{100 * min(a):.1f}, {100 * max(a):.1f}]"
+                        for n, a in drawn.items()
+                    ),
+                    flush=True,
+                )
             if emb == world.stored_embedding and m == 1 and pipeline_like and demo.get("design"):
                 pipe = [100 * d["acc30_sym"] for d in demo["design"]]
                 mine = [100 * r.acc for r in line.values()]
@@ -905,6 +930,7 @@ def main():
                     "references": r.references,
                     "winners_other_cluster": r.winners_other_cluster,
                 }
+                | ({"draws": drawn[n]} if args.draws > 1 else {})
                 for n, r in line.items()
             }
             if args.consistency and m == 1 and emb == embeddings[0]:
