@@ -50,13 +50,14 @@ class KMeansConfig:
     Centred, a few categories whose videos vary a lot (laptops open at any angle) still hold most of
     the variance, so k-means splits them and merges two tight neighbours (knives and spatulas);
     equalising the leading directions, where the between-category structure of k clusters lies,
-    weighs every category's direction alike. Measured on 12 demo worlds and 4 held-out ones
-    (benchmarks/RESULTS.md, "Whitened embeddings for k-means"): one iteration at k = the number of
-    categories gains 1.6 points on the demo worlds' mean and on every held-out world, but two
-    iterations at half the budget (fewer clusters than categories, then a small pool of skipped
-    videos) lose 2-5 points on three of the held-out worlds, so "off" is the default; "first" suits a
-    single iteration whose k is at least the number of categories expected. Memory: two float64
-    copies of the (N, D) embeddings (2 GB for 109K x 1280).
+    weighs every category's direction alike. Measured over ten draws of the seeds on 14 demo worlds
+    and 4 held-out ones (benchmarks/RESULTS.md, "Whitened embeddings for k-means" and "... over ten
+    draws"): "first" gains 3.8 and 3.6 points in one iteration at k = the number of categories
+    (better on every world, and steadier between draws), but two iterations at half the budget
+    (fewer clusters than categories, then a small pool of skipped videos) lose 0.4 and 0.8, so "off"
+    is the default by the rule written before the measurement; "first" suits a single iteration whose
+    k is at least the number of categories expected. Memory: two float64 copies of the (N, D)
+    embeddings (2 GB for 109K x 1280).
     """
 
     niter: int = 25
