@@ -335,6 +335,10 @@ def run_row(
         E_raw = np.stack([world.embedding(v, embedding, shape_weight) for v in pool])
         E = center_embeddings(E_raw) if center else E_raw
         E_c = E  # what k-means and the medoids see (the cluster stage's clustering_space)
+        # the accepted videos of earlier iterations (video-id order, as the workspace lists them) and
+        # their embeddings: the verified candidates' bank, and the experiment `anchor`'s anchors
+        bank = sorted(accepted_R)
+        B = np.stack([world.embedding(a, embedding, shape_weight) for a in bank]) if bank else None
         if grouping == "category":
             labels = group_labels([world.videos[v].category for v in pool])
         else:
@@ -344,9 +348,7 @@ def run_row(
             labels = spherical_kmeans(E_c, k, replace(kc, seed=kc.seed + seed)).labels
             if not whiten_medoids:
                 E_c = E
-            if anchor and i > 1 and accepted_R:
-                bank = sorted(accepted_R)
-                B = np.stack([world.embedding(a, embedding, shape_weight) for a in bank])
+            if anchor and i > 1 and B is not None:
                 labels, to = anchored_labels(E_raw, B, labels)
                 anchored = {pool[j]: bank[int(a)] for j, a in enumerate(to) if a >= 0}
         # the videos that choose references: all but the anchored ones (experiment `anchor`)
@@ -362,10 +364,8 @@ def run_row(
         annotated = {c: r for c, r in refs.items() if not world.videos[r].bad}
         n_refs += len(annotated)
         emb = {v: E[j] for j, v in enumerate(pool)}
-        bank = sorted(accepted_R)  # video-id order, as the workspace lists accepted videos
         near = {}
-        if verified and i > 1 and bank:
-            B = np.stack([world.embedding(a, embedding, shape_weight) for a in bank])
+        if verified and i > 1 and B is not None:
             near = {v: [bank[int(x)] for x in row] for v, row in zip(pool, nearest_rows(E_raw, B, verified))}
         new_accepted: dict[str, np.ndarray] = {}
         skipped = []
