@@ -287,6 +287,10 @@ def test_two_node_cluster_spreads_tasks_and_survives_a_dead_node(cluster, tmp_pa
         ws.references(1)
     )  # after the alignments, each cluster's cycle checks run as a task named by its reference
     ws.close()
+    # the reference choice's pairs (`PairCache`) would make most alignment tasks file reads too short
+    # to be caught in flight: removed, every task aligns
+    for pair in ws_path.rglob("pair-*.json"):
+        pair.unlink()
     log.unlink()
     proc = subprocess.Popen(
         [sys.executable, "-m", "every9d.cli.app", "align", str(ws_path), *ray_args],
@@ -344,4 +348,7 @@ def test_two_node_cluster_spreads_tasks_and_survives_a_dead_node(cluster, tmp_pa
         for p in w.artifact_root.rglob("*")  # noqa: E731
         if p.is_file() and ".tmp" not in p.name
     )
-    assert files(ws) == files(serial)
+    pairs = lambda fs: {f for f in fs if f.rsplit("/", 1)[-1].startswith("pair-")}  # noqa: E731
+    assert set(files(ws)) - pairs(files(ws)) == set(files(serial)) - pairs(files(serial))
+    # the pairs the align stage computed again after their removal above are the serial run's pairs
+    assert pairs(files(ws)) and pairs(files(ws)) <= pairs(files(serial))

@@ -128,6 +128,21 @@ class Alignment:
         d["timings"] = dict(self.timings)
         return d
 
+    @classmethod
+    def from_dict(cls, d: dict) -> Alignment:
+        """The inverse of `to_dict` (exact: JSON keeps every float's digits, NaN included)."""
+        floats = ("total", "geo", "app", "inlier_fraction", "cycle_fraction", "mean_cycle_weight", "margin")
+        return cls(
+            ok=bool(d["ok"]),
+            reason=str(d["reason"]),
+            src_id=str(d["src_id"]),
+            ref_id=str(d["ref_id"]),
+            ref_from_src=None if d["ref_from_src"] is None else Similarity.from_dict(d["ref_from_src"]),
+            **{k: float(d[k]) for k in (*floats, "shape_similarity", "confidence")},
+            n_hypotheses=int(d["n_hypotheses"]),
+            timings={str(k): float(v) for k, v in dict(d["timings"]).items()},
+        )
+
 
 @dataclass
 class PreparedSurface:

@@ -236,17 +236,19 @@ def align_to_references(
     config: AlignConfig | None = None,
     multi: MultiConfig | None = None,
     similarities: Sequence[float] | None = None,
+    align_fn=align_many,
 ) -> MultiAlignment:
     """Align `src` (FeaturedSurface) to every reference (a sequence of FeaturedSurfaces, or a
     mapping id -> surface, in the order to try: the video's own reference first, as
     `nearest_references` orders them) and keep the winner of `choose`. `similarities` (the video's
-    embedding similarity to each reference) are used when `multi.closer_compete`."""
+    embedding similarity to each reference) are used when `multi.closer_compete`. `align_fn` aligns a
+    list of surfaces to one (`align_many`'s signature; the pipeline passes its cache of pairs)."""
     config = config or AlignConfig()
     multi = multi or MultiConfig()
     refs = list(references.values()) if isinstance(references, Mapping) else list(references)
     if not refs:
         raise InputError(f"align_to_references {getattr(src, 'video_id', '')!r}: no reference given")
-    cands = tuple(align_many([src], ref, config)[0] for ref in refs)
+    cands = tuple(align_fn([src], ref, config)[0] for ref in refs)
     sims = tuple(similarities) if multi.closer_compete and similarities is not None else None
     i = choose(cands, multi.keep_own_above, sims)
     winner = cands[i]

@@ -6,6 +6,9 @@
 - `AlignResult`: one alignment and the pose it propagates, cached as `align-<key>.json` in the source
   video's folder (schema "every9d.alignment", version 1) so that workspaces sharing artifacts reuse the
   same pair's alignment; transforms are stored with their frames named.
+- `PairAlignment`: one pair's `alignment.Alignment`, cached as `pair-<key>.json` in the source video's
+  folder (schema "every9d.pair-alignment", version 1), so that the steps aligning the same pair (the
+  reference choice, the alignment to several references, the cycle checks) compute it once.
 - `FramePoses`: per-frame 9D poses, `cam_from_obj = cam_from_world @ world_from_obj`. Not stored: they
   follow from the reconstruction's cameras and the workspace's pose record.
 """
@@ -17,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from every9d.alignment.align import Alignment
 from every9d.cache import config_key, load_json, save_json
 from every9d.errors import InputError
 from every9d.geometry import Camera, Pose9D, Similarity
@@ -112,6 +116,28 @@ class AlignResult:
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{path}: malformed alignment artifact ({exc}); delete it to recompute") from exc
+
+
+@dataclass(frozen=True)
+class PairAlignment:
+    """One `alignment.align(src, ref, config)` as a file: every field of the `Alignment`, the timings
+    of the run that computed it included."""
+
+    alignment: Alignment
+
+    SCHEMA = "every9d.pair-alignment"
+    VERSION = 1
+
+    def save(self, path: str | Path) -> None:
+        save_json(path, self.SCHEMA, self.VERSION, {"alignment": self.alignment.to_dict()})
+
+    @classmethod
+    def load(cls, path: str | Path) -> PairAlignment:
+        d = load_json(path, cls.SCHEMA, (cls.VERSION,))
+        try:
+            return cls(Alignment.from_dict(d["alignment"]))
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise InputError(f"{path}: malformed pair alignment ({exc}); delete it to recompute") from exc
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,8 @@ they never touch the workspace database.
 
 from __future__ import annotations
 
+import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +20,7 @@ from every9d.alignment.consistency import ConsistencyConfig
 from every9d.alignment.multi import MultiConfig
 from every9d.errors import InputError
 from every9d.geometry import Similarity
-from every9d.pipeline.artifacts import ARTIFACT_VERSION, AlignResult, VideoArtifacts, artifact_name
+from every9d.pipeline.artifacts import ARTIFACT_VERSION, AlignResult, PairAlignment, VideoArtifacts, artifact_name
 from every9d.pipeline.config import PipelineConfig
 
 
@@ -82,6 +84,67 @@ def reconstruct_video(task: ReconstructTask) -> ReconstructResult:
     )
 
 
+def pair_artifact(config: AlignConfig | dict, src_surface: str, reference: str, ref_surface: str) -> str:
+    """Cache file name (in the source's folder) of one pair's alignment: the config and the two surface
+    files (`config` may be given as `every9d.cache.key_form(config)`: the same name)."""
+    key = {"alignment": config, "src": Path(src_surface).name, "ref": reference, "ref_surface": Path(ref_surface).name}
+    return artifact_name("pair", key, "json")
+
+
+class PairCache:
+    """`alignment.align_many` with every pair's result kept as a `PairAlignment` file in the source's
+    folder. A worker's steps align some pairs more than once (a reference candidate's sample, then the
+    same videos to the chosen reference; a member to another cluster's reference, then that reference's
+    own members to one another), and workspaces sharing artifacts align the same pairs: each is computed
+    once. Alignment is deterministic per pair (its RANSAC draws are seeded per call), so a cached pair is
+    the pair recomputed. `surfaces` maps each video id to its surface file; a surface it does not name
+    is aligned uncached. `hits` and `computed` count pairs. The environment variable
+    EVERY9D_PAIR_CACHE=off turns it into plain `align_many` (`benchmarks/bench_pair_cache.py`'s baseline)."""
+
+    def __init__(self, surfaces: Mapping[str, str], config: AlignConfig):
+        from every9d.cache import key_form
+
+        on = os.environ.get("EVERY9D_PAIR_CACHE", "on")
+        if on not in ("on", "off"):
+            raise InputError(f"EVERY9D_PAIR_CACHE: expected 'on' or 'off', got {on!r}")
+        self.surfaces = dict(surfaces) if on == "on" else {}
+        self.config = config
+        self._key = key_form(config)
+        self.hits = 0
+        self.computed = 0
+
+    def path(self, src_id: str, ref_id: str) -> Path | None:
+        src, ref = self.surfaces.get(src_id), self.surfaces.get(ref_id)
+        if src is None or ref is None:
+            return None
+        return Path(src).parent / pair_artifact(self._key, src, ref_id, ref)
+
+    def __call__(self, srcs, ref, config: AlignConfig | None = None) -> list:
+        """`align_many(srcs, ref, config)`, each pair read from its file when there is one."""
+        from every9d.alignment.align import align_many
+
+        if config is not None and config != self.config:
+            return align_many(srcs, ref, config)  # another config: not this cache's pairs
+        srcs = list(srcs)
+        paths = [self.path(getattr(s, "video_id", ""), ref.video_id) for s in srcs]
+        out: list = [None] * len(srcs)
+        for i, p in enumerate(paths):
+            if p is not None and p.is_file():
+                try:
+                    out[i] = PairAlignment.load(p).alignment
+                    self.hits += 1
+                except InputError:  # unreadable: recomputed and rewritten below
+                    out[i] = None
+        todo = [i for i, a in enumerate(out) if a is None]
+        for i, a in zip(todo, align_many([srcs[i] for i in todo], ref, self.config) if todo else []):
+            out[i] = a
+            self.computed += 1
+            p = paths[i]
+            if p is not None:
+                PairAlignment(a).save(p)
+        return out
+
+
 @dataclass(frozen=True)
 class OtherReference:
     """A further candidate reference of a video (multi-reference alignment): its surface and its pose,
@@ -119,22 +182,24 @@ def align_video(task: AlignTask) -> AlignResult:
     path = Path(task.artifact)
     if path.exists():
         return AlignResult.load(path)
-    from every9d.alignment.align import align
     from every9d.alignment.propagate import propagate
     from every9d.features.surface import FeaturedSurface
     from every9d.reconstruction.types import ObjectReconstruction
 
     src = FeaturedSurface.load(task.src_surface)
     ref = FeaturedSurface.load(task.ref_surface)
+    files = {src.video_id: task.src_surface, ref.video_id: task.ref_surface}
+    files.update((o.reference, o.ref_surface) for o in task.others)
+    pairs = PairCache(files, task.config)
     reference, annotation = task.reference, task.ref_world_from_obj
     if not task.others:
-        a = align(src, ref, task.config)
+        a = pairs([src], ref)[0]
         scores = a.scores()
     else:
         from every9d.alignment.multi import align_to_references
 
         refs = [ref] + [FeaturedSurface.load(o.ref_surface) for o in task.others]
-        multi = align_to_references(src, refs, task.config, task.multi, task.similarities or None)
+        multi = align_to_references(src, refs, task.config, task.multi, task.similarities or None, pairs)
         a = multi.best
         if multi.ok:
             reference = multi.reference_id
@@ -296,6 +361,7 @@ def check_consistency(task: ConsistencyTask) -> ConsistencyResult:
         task.config,
         task.align_config,
         reference_surface=FeaturedSurface.load(task.ref_surface),
+        align_fn=PairCache(dict(zip(task.members, task.surfaces)), task.align_config),
     )
     corrections = []
     if task.ref_world_from_obj is not None:
@@ -375,7 +441,6 @@ def choose_reference(task: ReferenceChoiceTask) -> ReferenceChoice:
     path = Path(task.artifact)
     if path.exists():
         return ReferenceChoice.load(path)
-    from every9d.alignment import align
     from every9d.clustering import pick_reference
     from every9d.features.surface import FeaturedSurface
 
@@ -387,12 +452,10 @@ def choose_reference(task: ReferenceChoiceTask) -> ReferenceChoice:
             loaded[vid] = FeaturedSurface.load(files[vid])
         return loaded[vid]
 
+    pairs = PairCache(files, task.align_config)  # the align stage reads the chosen one's sample back
     scores = []
     for cand, sample in zip(task.candidates, task.samples):
-        conf = [
-            float(a.confidence) if a.ok else 0.0
-            for a in (align(surface(m), surface(cand), task.align_config) for m in sample)
-        ]
+        conf = [float(a.confidence) if a.ok else 0.0 for a in pairs([surface(m) for m in sample], surface(cand))]
         scores.append(float(np.mean(conf)) if conf else 0.0)
     result = ReferenceChoice(
         task.video_id, task.candidates, tuple(scores), str(pick_reference(list(task.candidates), scores))
