@@ -275,26 +275,69 @@ class RowResult:
     anchored_same: int = 0  # of which to one of their own category
 
 
+@dataclass(frozen=True)
+class Variant:
+    """The settings of one line of the design table: the pipeline's where a flag is not given, an
+    experiment's otherwise. `cycle_vote` is the cycle checks' partners (0 = no vote)."""
+
+    embedding: str = "appearance"
+    m: int = 1  # references tried per video (multi.n_references)
+    keep_own: float = 1.0  # multi.keep_own_above
+    closer: int = 0  # multi.closer_than_own
+    center: bool = True  # kmeans.center
+    verified: int = 0  # multi.verified
+    alignable: tuple[int, int] = (1, 1)  # references: (candidates, sample)
+    cycle_vote: int = 0
+    candidate_vote: bool = False  # experiment
+    exclude_skipped: float = 0.0  # experiment
+    closer_compete: bool = False  # multi.closer_compete
+    whiten: str = "off"  # kmeans.whiten
+    whiten_medoids: bool = True
+    anchor: bool = False  # experiment (anchored_labels)
+
+    def label(self) -> str:
+        """The line's name as printed."""
+        return (
+            f"{'anchor ' if self.anchor else ''}{'candidate-vote ' if self.candidate_vote else ''}"
+            f"{f'exclude-skipped={self.exclude_skipped:g} ' if self.exclude_skipped else ''}whiten={self.whiten}"
+            f"{'' if self.whiten_medoids else ' (k-means only)'} closer-compete={int(self.closer_compete)} "
+            f"vote={self.cycle_vote} center={int(self.center)} verified={self.verified} "
+            f"references={self.alignable[0]}:{self.alignable[1]} {self.embedding:17s} m={self.m} "
+            f"keep_own={self.keep_own:.2f} closer={self.closer}"
+        )
+
+    def key(self) -> str:
+        """The line's key in the --json report."""
+        key = f"center={int(self.center)},verified={self.verified},m={self.m},keep_own={self.keep_own},closer={self.closer}"
+        key += f",references={self.alignable[0]}:{self.alignable[1]}"
+        key += f",vote={self.cycle_vote}" if self.cycle_vote else ""
+        key += ",candidate_vote" if self.candidate_vote else ""
+        key += f",whiten={self.whiten}" if self.whiten != "off" else ""
+        key += ",medoids_centred" if not self.whiten_medoids else ""
+        key += ",anchor" if self.anchor else ""
+        return key
+
+    def pipeline_like(self, world: World) -> bool:
+        """Whether the line runs the world's pipeline config (then it must reproduce the demo's rows)."""
+        rc, kc, mc, cc = world.reference_config, world.kmeans_config, world.multi_config, world.consistency_config
+        return (
+            ((self.alignable[0] <= 1 and rc.candidates <= 1) or self.alignable == (rc.candidates, rc.sample))
+            and (self.center, self.verified) == (kc.center, mc.verified)
+            and (self.verified == 0 or self.keep_own == mc.keep_own_above)
+            and self.cycle_vote == (cc.n_partners if cc.vote else 0)
+            and not (self.candidate_vote or self.exclude_skipped or self.anchor)
+            and self.closer_compete == mc.closer_compete
+            and self.whiten == kc.whiten
+        )
+
+
 def run_row(
     world: World,
     grouping: str,
     reference: str,
     budgets: list[int],
-    m: int,
-    embedding: str,
+    variant: Variant,
     shape_weight: float,
-    keep_own: float = 1.0,
-    closer: bool = False,
-    center: bool = True,
-    verified: int = 0,
-    alignable: tuple[int, int] = (1, 1),
-    consistency=None,
-    candidate_vote: bool = False,
-    exclude_skipped: float = 0.0,
-    closer_compete: bool = False,
-    whiten: str = "off",
-    whiten_medoids: bool = True,
-    anchor: bool = False,
 ) -> RowResult:
     from every9d.alignment.multi import cosine_similarities, nearest_references, nearest_rows
     from every9d.clustering import (
@@ -308,6 +351,12 @@ def run_row(
     from every9d.geometry import geodesic_angle
     from every9d.pipeline.simulation import symmetry_group
 
+    v_ = variant  # its settings by the names the row's steps use
+    m, embedding, keep_own, closer = v_.m, v_.embedding, v_.keep_own, bool(v_.closer)
+    center, verified, alignable, closer_compete = v_.center, v_.verified, v_.alignable, v_.closer_compete
+    candidate_vote, exclude_skipped = v_.candidate_vote, v_.exclude_skipped
+    whiten, whiten_medoids, anchor = v_.whiten, v_.whiten_medoids, v_.anchor
+    consistency = replace(world.consistency_config, n_partners=v_.cycle_vote, vote=True) if v_.cycle_vote > 0 else None
     vids = sorted(world.videos)
     pool = list(vids)
     final: dict[str, tuple] = {}
@@ -813,7 +862,7 @@ def main():
                 )
                 report.setdefault(str(out), {}).setdefault(emb, {})["reference_quality"] = q
         variants = [
-            (emb, m, ko, cl, ce, ve, al, cv, vc, xs, cc, wd, wm, an)
+            Variant(emb, m, ko, cl, bool(ce), ve, al, cv, bool(vc), xs, bool(cc), wd, bool(wm), bool(an))
             for an in args.anchor
             for wd in (args.whiten if args.whiten is not None else [world.kmeans_config.whiten])
             for wm in (args.whiten_medoids if wd != "off" else [1])
@@ -839,38 +888,16 @@ def main():
             for ko in (args.keep_own if m > 1 or ve > 0 else [1.0])
             for cl in (args.closer if m > 1 else [0])
         ]
-        for emb, m, ko, cl, ce, ve, al, cv, vc, xs, cc, wd, wm, an in variants:
+        for v in variants:
             t = time.perf_counter()
             line: dict[str, RowResult] = {}
-            vote = replace(world.consistency_config, n_partners=cv, vote=True) if cv > 0 else None
             seed0 = world.demo_seed
             drawn: dict[str, list[float]] = {name: [] for name in ROWS}
             for d in range(max(1, args.draws)):
                 # draw d shifts every seed of the rows (k-means, random references); draw 0 is the demo's own
                 world.demo_seed = seed0 + DRAW_STRIDE * d
                 for name, (grouping, ref, bk) in ROWS.items():
-                    budgets = budgets_for(bk, args.budget)
-                    r = run_row(
-                        world,
-                        grouping,
-                        ref,
-                        budgets,
-                        m,
-                        emb,
-                        args.shape_weight,
-                        ko,
-                        bool(cl),
-                        bool(ce),
-                        ve,
-                        al,
-                        vote,
-                        bool(vc),
-                        xs,
-                        bool(cc),
-                        wd,
-                        bool(wm),
-                        bool(an),
-                    )
+                    r = run_row(world, grouping, ref, budgets_for(bk, args.budget), v, args.shape_weight)
                     line.setdefault(name, r)
                     drawn[name].append(r.acc)
                 world.save()
@@ -878,33 +905,19 @@ def main():
             accs = "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in line.items())
             p = line["clustering_medoid"].purity[0]
             print(
-                f"{'anchor ' if an else ''}{'candidate-vote ' if vc else ''}{f'exclude-skipped={xs:g} ' if xs else ''}whiten={wd}{'' if wm else ' (k-means only)'} closer-compete={cc} vote={cv} center={ce} verified={ve} references={al[0]}:{al[1]} {emb:17s} m={m} keep_own={ko:.2f} closer={cl}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
+                f"{v.label()}: {accs}  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f} "
                 f"no-ref {len(p['categories_without_reference'])}; winners from another cluster "
                 f"{line['clustering_medoid'].winners_other_cluster}; skipped again as before "
                 f"{line['clustering_medoid_2iter'].repeats}"
                 + (
                     f"; anchored {line['clustering_medoid_2iter'].anchored} "
                     f"({line['clustering_medoid_2iter'].anchored_same} to their own category)"
-                    if an
+                    if v.anchor
                     else ""
                 )
                 + f"  ({time.perf_counter() - t:.0f} s, "
                 f"{world.new_pairs} new pairs)",
                 flush=True,
-            )
-            pipeline_like = (
-                (
-                    (al[0] <= 1 and world.reference_config.candidates <= 1)
-                    or al == (world.reference_config.candidates, world.reference_config.sample)
-                )
-                and (bool(ce), ve) == (world.kmeans_config.center, world.multi_config.verified)
-                and (ve == 0 or ko == world.multi_config.keep_own_above)
-                and cv == (world.consistency_config.n_partners if world.consistency_config.vote else 0)
-                and not vc
-                and not xs
-                and not an
-                and bool(cc) == world.multi_config.closer_compete
-                and wd == world.kmeans_config.whiten
             )
             if args.draws > 1:
                 print(
@@ -915,7 +928,7 @@ def main():
                     ),
                     flush=True,
                 )
-            if emb == world.stored_embedding and m == 1 and pipeline_like and demo.get("design"):
+            if v.embedding == world.stored_embedding and v.m == 1 and v.pipeline_like(world) and demo.get("design"):
                 pipe = [100 * d["acc30_sym"] for d in demo["design"]]
                 mine = [100 * r.acc for r in line.values()]
                 print(
@@ -933,19 +946,13 @@ def main():
                 | ({"draws": drawn[n]} if args.draws > 1 else {})
                 for n, r in line.items()
             }
-            if args.consistency and m == 1 and emb == embeddings[0]:
+            if args.consistency and v.m == 1 and v.embedding == embeddings[0]:
                 entry["consistency"] = consistency_report(
-                    world, line["clustering_medoid"], emb, args.shape_weight, args.consistency
+                    world, line["clustering_medoid"], v.embedding, args.shape_weight, args.consistency
                 )
                 world.save()
                 print(f"   consistency (medoid row, iteration 1): {entry['consistency']}")
-            key = f"center={ce},verified={ve},m={m},keep_own={ko},closer={cl}" + f",references={al[0]}:{al[1]}"
-            key += f",vote={cv}" if cv else ""
-            key += ",candidate_vote" if vc else ""
-            key += f",whiten={wd}" if wd != "off" else ""
-            key += ",medoids_centred" if not wm else ""
-            key += ",anchor" if an else ""
-            report.setdefault(str(out), {}).setdefault(emb, {})[key] = entry
+            report.setdefault(str(out), {}).setdefault(v.embedding, {})[v.key()] = entry
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))
 

@@ -39,3 +39,14 @@ def test_nothing_is_anchored_when_the_accepted_videos_are_far():
     lab, anchor = anchored_labels(pool, bank, labels)
     assert (anchor == -1).all()
     assert np.array_equal(lab, labels)
+
+
+def test_a_variant_keeps_the_report_keys_of_the_lines_measured_before():
+    from bench_design import Variant
+
+    assert Variant().key() == "center=1,verified=0,m=1,keep_own=1.0,closer=0,references=1:1"
+    v = Variant(verified=2, alignable=(8, 8), cycle_vote=4, whiten="first", whiten_medoids=False, anchor=True)
+    assert v.key() == (
+        "center=1,verified=2,m=1,keep_own=1.0,closer=0,references=8:8,vote=4,whiten=first,medoids_centred,anchor"
+    )
+    assert v.label().startswith("anchor whiten=first (k-means only) closer-compete=0 vote=4 center=1 verified=2")
