@@ -93,10 +93,10 @@ def pair_artifact(config: AlignConfig | dict, src_surface: str, reference: str, 
 
 class PairCache:
     """`alignment.align_many` with every pair's result kept as a `PairAlignment` file in the source's
-    folder. A worker's steps align some pairs more than once (a reference candidate's sample, then the
-    same videos to the chosen reference; a member to another cluster's reference, then that reference's
-    own members to one another), and workspaces sharing artifacts align the same pairs: each is computed
-    once. Alignment is deterministic per pair (its RANSAC draws are seeded per call), so a cached pair is
+    folder. The steps share pairs: the reference choice aligns a sample of the cluster to each candidate
+    and the align stage the same members to the chosen one; the cycle checks align members to one
+    another, as the reference choice did to its candidates; workspaces sharing artifacts (the demo's
+    design rows, a rerun with other settings) align the same pairs. Each is computed once. Alignment is deterministic per pair (its RANSAC draws are seeded per call), so a cached pair is
     the pair recomputed. `surfaces` maps each video id to its surface file; a surface it does not name
     is aligned uncached. `hits` and `computed` count pairs. The environment variable
     EVERY9D_PAIR_CACHE=off turns it into plain `align_many` (`benchmarks/bench_pair_cache.py`'s baseline)."""
