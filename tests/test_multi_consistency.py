@@ -37,6 +37,11 @@ def test_nearest_references_own_first_then_by_cosine():
         nearest_references(e, refs, 2, own="zz")
     with pytest.raises(InputError, match="m must be"):
         nearest_references(e, refs, 0)
+    # a difference below the 9 digits `choose` compares is a tie, broken by id on every BLAS kernel
+    near = {"b": np.array([1.0, 0.0]), "a": np.array([1.0, 2e-5])}  # cosines 1 and 1 - 2e-10
+    assert nearest_references(np.array([1.0, 0.0]), near, 2) == ["a", "b"]
+    with pytest.raises(InputError, match="nearest_references: cosine_similarities: a 2-d embedding against a 3-d"):
+        nearest_references(e, {"x": np.array([1.0, 0.0])}, 1)
 
 
 def test_nearest_rows_matches_a_full_sort_across_blocks_and_breaks_ties_by_index():

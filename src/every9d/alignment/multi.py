@@ -143,27 +143,22 @@ def nearest_references(
     closer_than_own: bool = False,
 ) -> list[str]:
     """Up to m reference ids: `own` first (when given), then the most similar others by cosine
-    similarity of the embeddings; ties by id, so the order never depends on dict order.
+    similarity of the embeddings (`cosine_similarities`); ties by id, so the order never depends on
+    dict order.
     closer_than_own: only others at least as similar to the video as its own reference (a video
     that k-means put with a reference it does not resemble most)."""
     if m < 1:
         raise InputError(f"nearest_references: m must be >= 1, got {m}")
     if own is not None and own not in references:
         raise InputError(f"nearest_references: the video's own reference {own!r} has no embedding")
-    e = np.asarray(embedding, dtype=np.float64).reshape(-1)
-    e = e / max(float(np.linalg.norm(e)), 1e-12)
-    scored = []
-    for rid in sorted(references):
-        if rid == own:
-            continue
-        r = np.asarray(references[rid], dtype=np.float64).reshape(-1)
-        if r.shape != e.shape:
-            raise InputError(f"nearest_references: reference {rid!r} has a {r.size}-d embedding, the video {e.size}-d")
-        scored.append((-float(e @ r) / max(float(np.linalg.norm(r)), 1e-12), rid))
-    scored.sort()
+    others = [rid for rid in sorted(references) if rid != own]
+    try:  # rounded as `choose` sees them: a near-tie stays a tie on every BLAS kernel, broken by id
+        sims = cosine_similarities(embedding, [references[rid] for rid in others])
+    except InputError as exc:
+        raise InputError(f"nearest_references: {exc}") from exc
+    scored = sorted(zip((-x for x in sims), others))
     if closer_than_own and own is not None:
-        r = np.asarray(references[own], dtype=np.float64).reshape(-1)
-        own_score = -float(e @ r) / max(float(np.linalg.norm(r)), 1e-12)
+        own_score = -cosine_similarities(embedding, [references[own]])[0]
         scored = [x for x in scored if x[0] <= own_score]
     out = [own] if own is not None else []
     return out + [rid for _, rid in scored[: m - len(out)]]
