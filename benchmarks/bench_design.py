@@ -87,6 +87,8 @@ class World:
     pairs: dict = field(default_factory=dict)
     votes: dict = field(default_factory=dict)  # cluster -> the members its cycle vote moved (this run only)
     new_pairs: int = 0
+    read_pairs: int = 0  # read from the pipeline's pair files
+    _pipeline_key: object = None
 
     def surface(self, vid):
         from every9d.features.surface import FeaturedSurface
@@ -109,12 +111,19 @@ class World:
         return combine_embeddings(v.appearance, v.shape, shape_weight)
 
     def align(self, src: str, ref: str) -> dict:
-        """{"ok", "confidence", "R" (ref_from_src rotation), "features"} of align(src, ref), cached."""
+        """{"ok", "confidence", "R" (ref_from_src rotation), "features"} of align(src, ref), cached. A
+        pair the pipeline aligned under this config (its `pair-*.json`, e.g. the demo's) is read, not
+        recomputed."""
         key = f"{src}|{ref}"
         if key not in self.pairs:
             from every9d.alignment import align
 
-            a = align(self.surface(src), self.surface(ref), self.align_config)
+            a = self.pipeline_pair(src, ref)
+            if a is None:
+                a = align(self.surface(src), self.surface(ref), self.align_config)
+                self.new_pairs += 1
+            else:
+                self.read_pairs += 1
             d = a.to_dict()
             self.pairs[key] = {
                 "ok": bool(a.ok),
@@ -124,8 +133,19 @@ class World:
                 "s": float(a.ref_from_src.scale) if a.ok else None,
                 "stats": {k: d[k] for k in STATS} if a.ok else None,
             }
-            self.new_pairs += 1
         return self.pairs[key]
+
+    def pipeline_pair(self, src: str, ref: str):
+        """The pipeline's `Alignment` of (src, ref) under `align_config`, when its pair file exists."""
+        from every9d.cache import key_form
+        from every9d.pipeline.artifacts import PairAlignment
+        from every9d.pipeline.tasks import pair_artifact
+
+        if self._pipeline_key is None:
+            self._pipeline_key = key_form(self.align_config)
+        s, r = self.videos[src].surface_path, self.videos[ref].surface_path
+        path = Path(s).parent / pair_artifact(self._pipeline_key, str(s), ref, str(r))
+        return PairAlignment.load(path).alignment if path.is_file() else None
 
     def ref_from(self, src: str, ref: str):
         """The cached alignment's ref_from_src (world:<ref>_from_world:<src>); the pair must be ok."""
@@ -736,8 +756,9 @@ def main():
         "--verified",
         type=int,
         nargs="+",
-        default=[1],
-        help="accepted videos of earlier iterations tried per video (MultiConfig.verified; 0 = off)",
+        default=None,
+        help="accepted videos of earlier iterations tried per video (MultiConfig.verified; 0 = off; default: the "
+        "workspace's)",
     )
     ap.add_argument(
         "--alignable",
@@ -877,7 +898,7 @@ def main():
                 else [world.consistency_config.n_partners if world.consistency_config.vote else 0]
             )
             for ce in args.center
-            for ve in args.verified
+            for ve in (args.verified if args.verified is not None else [world.multi_config.verified])
             for al in (
                 [tuple(int(x) for x in a.split(":")) for a in args.alignable]
                 if args.alignable
@@ -916,7 +937,7 @@ def main():
                     else ""
                 )
                 + f"  ({time.perf_counter() - t:.0f} s, "
-                f"{world.new_pairs} new pairs)",
+                f"{world.new_pairs} new pairs, {world.read_pairs} read from the pipeline's)",
                 flush=True,
             )
             if args.draws > 1:
