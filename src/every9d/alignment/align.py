@@ -47,6 +47,10 @@ class AlignmentFailure(Exception):
     """Internal: a pair that cannot be aligned; becomes `Alignment(ok=False, reason=...)`."""
 
 
+# the objective's terms and the statistics of a finished alignment (`Alignment.scores`, its file form)
+SCORE_TERMS = ("total", "geo", "app", "inlier_fraction", "cycle_fraction", "mean_cycle_weight", "margin")
+
+
 @dataclass
 class Alignment:
     """Result of aligning a source surface to a reference surface.
@@ -92,38 +96,12 @@ class Alignment:
 
     def scores(self) -> dict:
         """The finite score terms by name (what the workspace records next to the confidence)."""
-        keys = (
-            "total",
-            "geo",
-            "app",
-            "inlier_fraction",
-            "cycle_fraction",
-            "mean_cycle_weight",
-            "margin",
-            "n_hypotheses",
-        )
+        keys = (*SCORE_TERMS, "n_hypotheses")
         return {k: float(getattr(self, k)) for k in keys if np.isfinite(getattr(self, k))}
 
     def to_dict(self) -> dict:
-        d = {
-            k: getattr(self, k)
-            for k in (
-                "ok",
-                "reason",
-                "src_id",
-                "ref_id",
-                "total",
-                "geo",
-                "app",
-                "inlier_fraction",
-                "cycle_fraction",
-                "mean_cycle_weight",
-                "margin",
-                "shape_similarity",
-                "n_hypotheses",
-                "confidence",
-            )
-        }
+        keys = ("ok", "reason", "src_id", "ref_id", *SCORE_TERMS, "shape_similarity", "n_hypotheses", "confidence")
+        d = {k: getattr(self, k) for k in keys}
         d["ref_from_src"] = None if self.ref_from_src is None else self.ref_from_src.to_dict()
         d["timings"] = dict(self.timings)
         return d
@@ -131,14 +109,13 @@ class Alignment:
     @classmethod
     def from_dict(cls, d: dict) -> Alignment:
         """The inverse of `to_dict` (exact: JSON keeps every float's digits, NaN included)."""
-        floats = ("total", "geo", "app", "inlier_fraction", "cycle_fraction", "mean_cycle_weight", "margin")
         return cls(
             ok=bool(d["ok"]),
             reason=str(d["reason"]),
             src_id=str(d["src_id"]),
             ref_id=str(d["ref_id"]),
             ref_from_src=None if d["ref_from_src"] is None else Similarity.from_dict(d["ref_from_src"]),
-            **{k: float(d[k]) for k in (*floats, "shape_similarity", "confidence")},
+            **{k: float(d[k]) for k in (*SCORE_TERMS, "shape_similarity", "confidence")},
             n_hypotheses=int(d["n_hypotheses"]),
             timings={str(k): float(v) for k, v in dict(d["timings"]).items()},
         )
