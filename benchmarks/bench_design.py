@@ -293,6 +293,9 @@ class RowResult:
     repeats: int = 0  # videos skipped again with a placement within 15 deg of one skipped before
     anchored: int = 0  # experiment `anchor`: videos anchored to an accepted one
     anchored_same: int = 0  # of which to one of their own category
+    # per iteration: (videos skipped, of which another candidate's placement was right: what a verifier
+    # shown the runner-up as a second opinion could accept instead of skipping)
+    second_opinion: list = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -389,6 +392,7 @@ def run_row(
     rejected_R: dict[str, list[np.ndarray]] = {}
     repeats = 0  # skipped again with a placement within 15 deg of one skipped before
     n_anchored = same_anchored = 0
+    second_opinion: list[tuple[int, int]] = []
 
     def skipped_before(v: str, R_pred, deg: float) -> bool:
         return any(np.degrees(geodesic_angle(R_pred, Q)) <= deg for Q in rejected_R.get(v, []))
@@ -440,6 +444,7 @@ def run_row(
         skipped = []
         # video -> (winning reference, confidence, ref_from_src rotation, the winner's world_from_obj rotation)
         placed: dict[str, tuple] = {}
+        alternatives: dict[str, list] = {}  # video -> every ok candidate's world_from_obj rotation
         for j, v in enumerate(pool):
             c = int(labels[j])
             if v not in anchored and v == refs[c]:
@@ -469,6 +474,8 @@ def run_row(
                 for n, res in enumerate(results)
                 if res["ok"] and not rejected(v, np.asarray(res["R"]).T @ pose_R[n])
             ]
+            # every ok candidate, before the choice narrows them
+            alternatives[v] = [np.asarray(results[n]["R"]).T @ pose_R[n] for _, _, n in okc]
             if candidate_vote and len(okc) > 1:
                 okc = vote_candidates(results, pose_R, [world.confidence(r) for r in results])
             elif own is not None and okc and okc[0][2] == 0 and world.confidence(results[0]) >= keep_own:
@@ -492,6 +499,7 @@ def run_row(
             for v, (won, conf, R_ref_src, R_pose) in placed.items():
                 if R_ref_src is not None and R_ref_src is not before[v][2] and rejected(v, R_ref_src.T @ R_pose):
                     placed[v] = before[v]  # the vote may not bring back a skipped placement
+        n_skipped = n_rescued = 0
         for v, (won, conf, R_ref_src, R_pose) in placed.items():
             err = 180.0
             if R_ref_src is not None:
@@ -506,11 +514,17 @@ def run_row(
             else:
                 final[v] = (i, "skip", err, won, conf)
                 skipped.append(v)
+                group = symmetry_group(world.videos[v].category)
+                n_skipped += 1
+                n_rescued += any(
+                    np.degrees(group.error(world.videos[v].gt_R, R)) <= ACCEPT_DEG for R in alternatives.get(v, [])
+                )
                 if R_ref_src is not None:
                     R_pred = R_ref_src.T @ R_pose
                     repeats += skipped_before(v, R_pred, 15.0)
                     rejected_R.setdefault(v, []).append(R_pred)
         accepted_R.update(new_accepted)
+        second_opinion.append((n_skipped, n_rescued))
         pool = sorted(skipped)
     per_cat: dict[str, list] = {}
     for v in vids:
@@ -519,7 +533,16 @@ def run_row(
         per_cat.setdefault(world.videos[v].category, []).append(final.get(v, (0, "", 180.0))[2] <= ACCEPT_DEG)
     acc = {c: float(np.mean(x)) for c, x in sorted(per_cat.items())}
     return RowResult(
-        float(np.mean(list(acc.values()))), acc, n_refs, purities, other, final, repeats, n_anchored, same_anchored
+        float(np.mean(list(acc.values()))),
+        acc,
+        n_refs,
+        purities,
+        other,
+        final,
+        repeats,
+        n_anchored,
+        same_anchored,
+        second_opinion,
     )
 
 
@@ -936,6 +959,10 @@ def main():
                     if v.anchor
                     else ""
                 )
+                + "; skips another candidate had right (second opinion), two iterations: "
+                + ", ".join(
+                    f"it{k} {r}/{n}" for k, (n, r) in enumerate(line["clustering_medoid_2iter"].second_opinion, 1)
+                )
                 + f"  ({time.perf_counter() - t:.0f} s, "
                 f"{world.new_pairs} new pairs, {world.read_pairs} read from the pipeline's)",
                 flush=True,
@@ -963,6 +990,7 @@ def main():
                     "purity": r.purity,
                     "references": r.references,
                     "winners_other_cluster": r.winners_other_cluster,
+                    "second_opinion": r.second_opinion,
                 }
                 | ({"draws": drawn[n]} if args.draws > 1 else {})
                 for n, r in line.items()
