@@ -139,12 +139,11 @@ class World:
         """The pipeline's `Alignment` of (src, ref) under `align_config`, when its pair file exists."""
         from every9d.cache import key_form
         from every9d.pipeline.artifacts import PairAlignment
-        from every9d.pipeline.tasks import pair_artifact
+        from every9d.pipeline.tasks import pair_path
 
         if self._pipeline_key is None:
             self._pipeline_key = key_form(self.align_config)
-        s, r = self.videos[src].surface_path, self.videos[ref].surface_path
-        path = Path(s).parent / pair_artifact(self._pipeline_key, str(s), ref, str(r))
+        path = pair_path(self._pipeline_key, self.videos[src].surface_path, ref, self.videos[ref].surface_path)
         return PairAlignment.load(path).alignment if path.is_file() else None
 
     def ref_from(self, src: str, ref: str):

@@ -91,6 +91,11 @@ def pair_artifact(config: AlignConfig | dict, src_surface: str, reference: str, 
     return artifact_name("pair", key, "json")
 
 
+def pair_path(config: AlignConfig | dict, src_surface: str | Path, reference: str, ref_surface: str | Path) -> Path:
+    """Where one pair's alignment file is: `pair_artifact` in the source's folder."""
+    return Path(src_surface).parent / pair_artifact(config, str(src_surface), reference, str(ref_surface))
+
+
 class PairCache:
     """`alignment.align_many` with every pair's result kept as a `PairAlignment` file in the source's
     folder. The steps share pairs: the reference choice aligns a sample of the cluster to each candidate
@@ -117,7 +122,7 @@ class PairCache:
         src, ref = self.surfaces.get(src_id), self.surfaces.get(ref_id)
         if src is None or ref is None:
             return None
-        return Path(src).parent / pair_artifact(self._key, src, ref_id, ref)
+        return pair_path(self._key, src, ref_id, ref)
 
     def __call__(self, srcs, ref, config: AlignConfig | None = None) -> list:
         """`align_many(srcs, ref, config)`, each pair read from its file when there is one."""
