@@ -292,8 +292,9 @@ class RowResult:
     repeats: int = 0  # videos skipped again with a placement within 15 deg of one skipped before
     anchored: int = 0  # experiment `anchor`: videos anchored to an accepted one
     anchored_same: int = 0  # of which to one of their own category
-    # per iteration: (videos skipped, of which another candidate's placement was right: what a verifier
-    # shown the runner-up as a second opinion could accept instead of skipping)
+    # per iteration: (videos skipped, of which with a computed placement other than the one shown (what a
+    # page could offer as a second opinion), of which one such placement was right: what a verifier
+    # shown it could accept instead of skipping)
     second_opinion: list = field(default_factory=list)
 
 
@@ -391,7 +392,7 @@ def run_row(
     rejected_R: dict[str, list[np.ndarray]] = {}
     repeats = 0  # skipped again with a placement within 15 deg of one skipped before
     n_anchored = same_anchored = 0
-    second_opinion: list[tuple[int, int]] = []
+    second_opinion: list[tuple[int, int, int]] = []
 
     def skipped_before(v: str, R_pred, deg: float) -> bool:
         return any(np.degrees(geodesic_angle(R_pred, Q)) <= deg for Q in rejected_R.get(v, []))
@@ -498,7 +499,7 @@ def run_row(
             for v, (won, conf, R_ref_src, R_pose) in placed.items():
                 if R_ref_src is not None and R_ref_src is not before[v][2] and rejected(v, R_ref_src.T @ R_pose):
                     placed[v] = before[v]  # the vote may not bring back a skipped placement
-        n_skipped = n_rescued = 0
+        n_skipped = n_offered = n_rescued = 0
         for v, (won, conf, R_ref_src, R_pose) in placed.items():
             err = 180.0
             if R_ref_src is not None:
@@ -515,15 +516,22 @@ def run_row(
                 skipped.append(v)
                 group = symmetry_group(world.videos[v].category)
                 n_skipped += 1
-                n_rescued += any(
-                    np.degrees(group.error(world.videos[v].gt_R, R)) <= ACCEPT_DEG for R in alternatives.get(v, [])
-                )
+                shown = R_ref_src.T @ R_pose if R_ref_src is not None else None
+                # what a page could offer: the computed placements other than the one shown (the tool
+                # knows no category, so "other" is the plain rotation distance, not symmetry-aware)
+                offers = [
+                    R
+                    for R in alternatives.get(v, [])
+                    if shown is None or np.degrees(geodesic_angle(shown, R)) > ACCEPT_DEG
+                ]
+                n_offered += bool(offers)
+                n_rescued += any(np.degrees(group.error(world.videos[v].gt_R, R)) <= ACCEPT_DEG for R in offers)
                 if R_ref_src is not None:
                     R_pred = R_ref_src.T @ R_pose
                     repeats += skipped_before(v, R_pred, 15.0)
                     rejected_R.setdefault(v, []).append(R_pred)
         accepted_R.update(new_accepted)
-        second_opinion.append((n_skipped, n_rescued))
+        second_opinion.append((n_skipped, n_offered, n_rescued))
         pool = sorted(skipped)
     per_cat: dict[str, list] = {}
     for v in vids:
@@ -958,9 +966,10 @@ def main():
                     if v.anchor
                     else ""
                 )
-                + "; skips another candidate had right (second opinion), two iterations: "
+                + "; skips with a second opinion to offer, right/offered/skipped, two iterations: "
                 + ", ".join(
-                    f"it{k} {r}/{n}" for k, (n, r) in enumerate(line["clustering_medoid_2iter"].second_opinion, 1)
+                    f"it{k} {r}/{o}/{n}"
+                    for k, (n, o, r) in enumerate(line["clustering_medoid_2iter"].second_opinion, 1)
                 )
                 + f"  ({time.perf_counter() - t:.0f} s, "
                 f"{world.new_pairs} new pairs, {world.read_pairs} read from the pipeline's)",

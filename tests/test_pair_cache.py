@@ -1,6 +1,7 @@
 """The pipeline's cache of pair alignments: a cached pair is the pair recomputed, every step reads it."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -137,3 +138,18 @@ def test_the_cache_can_be_turned_off_and_rejects_a_misspelt_switch(surfaces, tmp
     monkeypatch.setenv("EVERY9D_PAIR_CACHE", "no")
     with pytest.raises(InputError, match="EVERY9D_PAIR_CACHE: expected 'on' or 'off', got 'no'"):
         PairCache(files, cfg)
+
+
+def test_the_cli_rejects_a_misspelt_switch_once_before_any_command(tmp_path):
+    import subprocess
+    import sys
+
+    env = {**os.environ, "EVERY9D_PAIR_CACHE": "yes"}
+    r = subprocess.run(
+        [sys.executable, "-m", "every9d.cli.app", "status", str(tmp_path / "nowhere")],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == ["error: EVERY9D_PAIR_CACHE: expected 'on' or 'off', got 'yes'"]

@@ -96,6 +96,18 @@ def pair_path(config: AlignConfig | dict, src_surface: str | Path, reference: st
     return Path(src_surface).parent / pair_artifact(config, str(src_surface), reference, str(ref_surface))
 
 
+PAIR_CACHE_ENV = "EVERY9D_PAIR_CACHE"
+
+
+def pair_cache_on() -> bool:
+    """Whether `PairCache` keeps pairs: the environment variable EVERY9D_PAIR_CACHE, "on" (default) or
+    "off"; any other value is an InputError (the CLI checks it once at start, before any task fails on it)."""
+    on = os.environ.get(PAIR_CACHE_ENV, "on")
+    if on not in ("on", "off"):
+        raise InputError(f"{PAIR_CACHE_ENV}: expected 'on' or 'off', got {on!r}")
+    return on == "on"
+
+
 class PairCache:
     """`alignment.align_many` with every pair's result kept as a `PairAlignment` file in the source's
     folder. The steps share pairs: the reference choice aligns a sample of the cluster to each candidate
@@ -109,10 +121,7 @@ class PairCache:
     def __init__(self, surfaces: Mapping[str, str], config: AlignConfig):
         from every9d.cache import key_form
 
-        on = os.environ.get("EVERY9D_PAIR_CACHE", "on")
-        if on not in ("on", "off"):
-            raise InputError(f"EVERY9D_PAIR_CACHE: expected 'on' or 'off', got {on!r}")
-        self.surfaces = dict(surfaces) if on == "on" else {}
+        self.surfaces = dict(surfaces) if pair_cache_on() else {}
         self.config = config
         self._key = key_form(config)
         self.hits = 0
