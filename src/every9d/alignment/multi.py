@@ -42,7 +42,9 @@ from every9d.errors import InputError
 DEFAULT_REFERENCES = 1
 
 
-DEFAULT_KEEP_OWN = 0.5  # likewise
+# likewise; and always the most confident (1.0) loses 0.7 points in expectation over ten draws of 14 demo
+# worlds and 0.2 on 4 held-out ones (benchmarks/RESULTS.md, "Always the most confident candidate").
+DEFAULT_KEEP_OWN = 0.5
 
 # Measured on the demo worlds and the held-out one (benchmarks/RESULTS.md, "Two rules for the second
 # iteration's candidates"): it places seed 1's chopping boards through accepted boards instead of a
