@@ -40,14 +40,20 @@ TINY_CONFIG = {
 }
 
 
-def free_ports(n: int) -> list[int]:
-    socks = []
+def free_ports(n: int, avoid=()) -> list[int]:
+    """n distinct free ports, none of them one of `avoid` (ports handed out before and not bound yet: a
+    port closed here is free again, so the OS may hand it out twice, and Ray refuses to start when two
+    of its components are given the same port)."""
+    avoid = set(avoid)
+    socks, out = [], []
     try:
-        for _ in range(n):
+        while len(out) < n:
             s = socket.socket()
             s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
+            socks.append(s)  # held open until the end, so no port comes back twice in this call
+            if s.getsockname()[1] not in avoid:
+                out.append(s.getsockname()[1])
+        return out
     finally:
         for s in socks:
             s.close()
@@ -114,10 +120,12 @@ class Cluster:
         self.groups: list[int] = []
         self.second: subprocess.Popen | None = None
         self.port = free_ports(1)[0]
+        self.head_ports: list[int] = []
         self.address = f"127.0.0.1:{self.port}"
 
     def start_head(self) -> None:
-        ports = free_ports(9)
+        ports = free_ports(9, avoid=[self.port])  # the head's GCS port, chosen earlier, is not bound yet
+        self.head_ports = [self.port, *ports]  # some stay unbound (no dashboard): not for the second node
         cmd = [
             RAY,
             "start",
@@ -149,7 +157,7 @@ class Cluster:
         assert p.returncode == 0, out
 
     def start_second(self) -> None:
-        ports = free_ports(6)
+        ports = free_ports(6, avoid=self.head_ports)
         cmd = [
             RAY,
             "start",
@@ -163,7 +171,7 @@ class Cluster:
             json.dumps({"every9d": 2}),
             "--disable-usage-stats",
             "--block",
-            *node_ports(ports + [worker_port_block([*ports, self.port])]),
+            *node_ports(ports + [worker_port_block([*ports, *self.head_ports])]),
         ]
         self.log2 = open(Path(self.tmp) / "second-node.log", "w")
         self.second = subprocess.Popen(
