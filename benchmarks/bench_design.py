@@ -502,9 +502,10 @@ def run_row(
         n_skipped = n_offered = n_rescued = 0
         for v, (won, conf, R_ref_src, R_pose) in placed.items():
             err = 180.0
-            if R_ref_src is not None:
-                R_pred = R_ref_src.T @ R_pose
-                err = float(np.degrees(symmetry_group(world.videos[v].category).error(world.videos[v].gt_R, R_pred)))
+            group = symmetry_group(world.videos[v].category)
+            R_pred = R_ref_src.T @ R_pose if R_ref_src is not None else None  # the placement shown
+            if R_pred is not None:
+                err = float(np.degrees(group.error(world.videos[v].gt_R, R_pred)))
                 if err <= ACCEPT_DEG and not world.videos[v].bad:
                     new_accepted[v] = R_pred
             if world.videos[v].bad:
@@ -514,20 +515,17 @@ def run_row(
             else:
                 final[v] = (i, "skip", err, won, conf)
                 skipped.append(v)
-                group = symmetry_group(world.videos[v].category)
                 n_skipped += 1
-                shown = R_ref_src.T @ R_pose if R_ref_src is not None else None
                 # what a page could offer: the computed placements other than the one shown (the tool
                 # knows no category, so "other" is the plain rotation distance, not symmetry-aware)
                 offers = [
                     R
                     for R in alternatives.get(v, [])
-                    if shown is None or np.degrees(geodesic_angle(shown, R)) > ACCEPT_DEG
+                    if R_pred is None or np.degrees(geodesic_angle(R_pred, R)) > ACCEPT_DEG
                 ]
                 n_offered += bool(offers)
                 n_rescued += any(np.degrees(group.error(world.videos[v].gt_R, R)) <= ACCEPT_DEG for R in offers)
-                if R_ref_src is not None:
-                    R_pred = R_ref_src.T @ R_pose
+                if R_pred is not None:
                     repeats += skipped_before(v, R_pred, 15.0)
                     rejected_R.setdefault(v, []).append(R_pred)
         accepted_R.update(new_accepted)

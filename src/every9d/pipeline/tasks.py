@@ -113,8 +113,9 @@ class PairCache:
     folder. The steps share pairs: the reference choice aligns a sample of the cluster to each candidate
     and the align stage the same members to the chosen one; the cycle checks align members to one
     another, as the reference choice did to its candidates; workspaces sharing artifacts (the demo's
-    design rows, a rerun with other settings) align the same pairs. Each is computed once. Alignment is deterministic per pair (its RANSAC draws are seeded per call), so a cached pair is
-    the pair recomputed. `surfaces` maps each video id to its surface file; a surface it does not name
+    design rows, a rerun with other settings) align the same pairs. Each is computed once. Alignment is
+    deterministic per pair (its RANSAC draws are seeded per call), so a cached pair is the pair
+    recomputed. `surfaces` maps each video id to its surface file; a surface it does not name
     is aligned uncached. `hits` and `computed` count pairs. The environment variable
     EVERY9D_PAIR_CACHE=off turns it into plain `align_many` (`benchmarks/bench_pair_cache.py`'s baseline)."""
 
@@ -147,8 +148,8 @@ class PairCache:
                 try:
                     out[i] = PairAlignment.load(p).alignment
                     self.hits += 1
-                except InputError:  # unreadable: recomputed and rewritten below
-                    out[i] = None
+                except InputError:  # unreadable: stays None, recomputed and rewritten below
+                    pass
         todo = [i for i, a in enumerate(out) if a is None]
         for i, a in zip(todo, align_many([srcs[i] for i in todo], ref, self.config) if todo else []):
             out[i] = a
