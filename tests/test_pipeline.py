@@ -58,6 +58,8 @@ def loop(world, tmp_path_factory):
     reports["cluster"] = run_cluster(ws, budget=3)
     reports["annotate"] = simulate_annotations(ws)
     reports["align"] = run_align(ws, SerialExecutor())
+    # counted now: later tests' workspaces share these artifacts and add pairs of their own
+    reports["pair_files"] = len(list(ws.artifact_root.rglob("pair-*.json")))
     reports["verify"] = simulate_verification(ws)
     return ws, reports
 
@@ -324,6 +326,20 @@ def test_one_candidate_is_the_medoid_and_a_failed_choice_keeps_it(loop, world, t
         report.notes
     )
     assert victim in {c.reference_video for c in ws2.clusters(1)}
+
+
+def test_stage_reports_count_the_pairs_they_read_and_computed(loop):
+    _, reports = loop
+    cluster, align = reports["cluster"], reports["align"]
+    # a fresh workspace: the reference choice reads nothing; the align stage and its cycle checks read
+    # back the reference choice's pairs (each chosen candidate's sample) and compute the rest
+    assert cluster.pairs_read == 0 and cluster.pairs_computed > 0
+    assert align.pairs_read > 0
+    # each pair computed once, in one stage or the other, and written once
+    assert cluster.pairs_computed + align.pairs_computed == reports["pair_files"]
+    line = f"pair alignments: {align.pairs_computed} computed, {align.pairs_read} read from the files of earlier steps"
+    assert line in align.summary()
+    assert "pair alignments" not in reports["reconstruct"].summary()
 
 
 def test_references_get_their_exact_ground_truth_and_are_accepted(loop, world):

@@ -63,6 +63,8 @@ class AlignResult:
     ok: False when the pair could not be aligned (`reason` says why; transforms and extent are None).
     ref_from_src: world:<reference>_from_world:<video>; world_from_obj: rigid world:<video>_from_obj of
     the propagated pose, extent (3,) refit on the video's own cloud; n_frames: frames of its reconstruction.
+    pairs: (read, computed) pair alignments of the run that produced it (`tasks.PairCache`); it describes
+    that run, not the result, so it is neither saved nor compared ((0, 0) when loaded).
     """
 
     video_id: str
@@ -75,6 +77,7 @@ class AlignResult:
     world_from_obj: Similarity | None = None
     extent: np.ndarray | None = None
     n_frames: int = 0
+    pairs: tuple[int, int] = field(default=(0, 0), compare=False)
 
     SCHEMA = "every9d.alignment"
     VERSION = 1

@@ -23,7 +23,9 @@ from every9d.pipeline.workspace import Workspace
 
 @dataclass
 class StageReport:
-    """What one stage run did: items recorded done / failed, items it had nothing to do for."""
+    """What one stage run did: items recorded done / failed, items it had nothing to do for, and the
+    pair alignments its workers read from earlier steps' pair files or computed (`tasks.PairCache`; a
+    sub-stage's are added with `add_pairs`)."""
 
     stage: str
     iteration: int = 0
@@ -32,6 +34,12 @@ class StageReport:
     already: int = 0
     failures: list[tuple[str, str]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    pairs_read: int = 0
+    pairs_computed: int = 0
+
+    def add_pairs(self, other: StageReport) -> None:
+        self.pairs_read += other.pairs_read
+        self.pairs_computed += other.pairs_computed
 
     def summary(self) -> str:
         it = f" (iteration {self.iteration})" if self.iteration else ""
@@ -39,6 +47,10 @@ class StageReport:
         lines = [s] + [f"  failed {vid}: {err}" for vid, err in self.failures[:20]]
         if len(self.failures) > 20:
             lines.append(f"  ... and {len(self.failures) - 20} more failures (see `every9d status`)")
+        if self.pairs_read or self.pairs_computed:
+            lines.append(
+                f"  pair alignments: {self.pairs_computed} computed, {self.pairs_read} read from the files of earlier steps"
+            )
         return "\n".join(lines + [f"  {n}" for n in self.notes])
 
 
@@ -107,6 +119,9 @@ def drive(
 
 
 def _count(report: StageReport, out: Outcome) -> None:
+    read, computed = getattr(out.value, "pairs", (0, 0))
+    report.pairs_read += int(read)
+    report.pairs_computed += int(computed)
     if out.ok:
         report.done += 1
     else:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -128,6 +128,11 @@ class PairCache:
         self.hits = 0
         self.computed = 0
 
+    @property
+    def counts(self) -> tuple[int, int]:
+        """(pairs read from their files, pairs computed) so far."""
+        return self.hits, self.computed
+
     def path(self, src_id: str, ref_id: str) -> Path | None:
         src, ref = self.surfaces.get(src_id), self.surfaces.get(ref_id)
         if src is None or ref is None:
@@ -238,7 +243,7 @@ def align_video(task: AlignTask) -> AlignResult:
             len(cameras),
         )
     result.save(path)
-    return result
+    return replace(result, pairs=pairs.counts)
 
 
 def align_artifact(
@@ -329,6 +334,7 @@ class ConsistencyResult:
     video_id: str
     members: tuple[tuple[str, int, int, bool], ...]
     corrections: tuple[CycleCorrection, ...] = ()
+    pairs: tuple[int, int] = field(default=(0, 0), compare=False)  # as `AlignResult.pairs`: not saved
 
     SCHEMA = "every9d.cycle_checks"
     VERSION = 2
@@ -368,6 +374,7 @@ def check_consistency(task: ConsistencyTask) -> ConsistencyResult:
     from every9d.features.surface import FeaturedSurface
 
     surfaces = {v: FeaturedSurface.load(p) for v, p in zip(task.members, task.surfaces)}
+    pairs = PairCache(dict(zip(task.members, task.surfaces)), task.align_config)
     cons = check_cluster(
         task.video_id,
         surfaces,
@@ -376,7 +383,7 @@ def check_consistency(task: ConsistencyTask) -> ConsistencyResult:
         task.config,
         task.align_config,
         reference_surface=FeaturedSurface.load(task.ref_surface),
-        align_fn=PairCache(dict(zip(task.members, task.surfaces)), task.align_config),
+        align_fn=pairs,
     )
     corrections = []
     if task.ref_world_from_obj is not None:
@@ -393,7 +400,7 @@ def check_consistency(task: ConsistencyTask) -> ConsistencyResult:
         tuple(corrections),
     )
     result.save(path)
-    return result
+    return replace(result, pairs=pairs.counts)
 
 
 def consistency_artifact(config: ConsistencyConfig, align_config: AlignConfig | dict, members: list[tuple]) -> str:
@@ -424,6 +431,7 @@ class ReferenceChoice:
     candidates: tuple[str, ...]
     scores: tuple[float, ...]
     chosen: str
+    pairs: tuple[int, int] = field(default=(0, 0), compare=False)  # as `AlignResult.pairs`: not saved
 
     SCHEMA = "every9d.reference_choice"
     VERSION = 1
@@ -476,7 +484,7 @@ def choose_reference(task: ReferenceChoiceTask) -> ReferenceChoice:
         task.video_id, task.candidates, tuple(scores), str(pick_reference(list(task.candidates), scores))
     )
     result.save(path)
-    return result
+    return replace(result, pairs=pairs.counts)
 
 
 def reference_choice_artifact(align_config: AlignConfig | dict, plan: list, surfaces: list) -> str:

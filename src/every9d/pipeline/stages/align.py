@@ -288,6 +288,7 @@ def run_cycle_checks(
 
     sub = StageReport("cycle checks", iteration)
     drive(ws, "cycle checks", check_consistency, tasks, record, executor, progress, sub, cached)
+    report.add_pairs(sub)
     report.notes.append(
         f"cycle checks of {sub.done} clusters: {flagged[0]} of {flagged[1]} members flagged as likely "
         f"skips (their alignment disagrees with their cluster's); {flagged[2]} placed as their cycles "

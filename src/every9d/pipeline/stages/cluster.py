@@ -202,6 +202,7 @@ def refine_medoids(
 
     sub = StageReport("reference choice", report.iteration)
     drive(ws, "reference choice", choose_reference, tasks, record, executor, progress, sub, cached)
+    report.add_pairs(sub)
     if tasks or cached:
         report.notes.append(
             f"references chosen by alignment in {len(tasks) + len(cached)} clusters: {changed[0]} differ from the medoid"
