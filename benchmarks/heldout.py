@@ -258,8 +258,9 @@ def verifier_decisions(ws_path: Path, queue: list[dict], gt_frames: dict, simula
     accuracy the evaluator measures), or what the demo's simulated verifier decides (accept within 30
     deg, symmetry-aware median over the video's frames, else skip), from the evaluator's per-frame ground
     truth, which stays outside the dataset."""
+    from every9d.loop import ACCEPT_DEG
     from every9d.pipeline.poses import frame_poses
-    from every9d.pipeline.simulation import ACCEPT_DEG, symmetry_group
+    from every9d.pipeline.simulation import symmetry_group
     from every9d.pipeline.workspace import Workspace
 
     ws = Workspace.open(ws_path)

@@ -19,6 +19,7 @@ LAYERS = [
     "features",
     "alignment",
     "clustering",
+    "loop",
     "pipeline",
     "tools",
     "export",

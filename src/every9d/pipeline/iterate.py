@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from every9d.errors import InputError
+from every9d.loop import Grouping, ReferenceMethod, undecided_at_close
 from every9d.pipeline.stages import iteration_pool, run_align, run_cluster
 from every9d.pipeline.workspace import Workspace
 
@@ -25,8 +26,7 @@ def next_iteration(ws: Workspace, force: bool = False) -> tuple[int | None, list
         raise InputError("iterate: the current iteration is not clustered yet (run `every9d cluster`)")
     if ws.iteration_info(iteration).status == "closed":
         return None, [f"iteration {iteration} is closed and nothing was left to iterate on"]
-    decided = ws.decisions(iteration)
-    undecided = [v for v in ws.assignments(iteration) if v not in decided]
+    undecided = undecided_at_close(ws.assignments(iteration), ws.decisions(iteration))
     if undecided and not force:
         raise InputError(
             f"iteration {iteration}: {len(undecided)} videos have no decision yet (e.g. {undecided[0]}); "
@@ -52,16 +52,18 @@ def run_simulated_loop(
     ws: Workspace,
     budgets: list[int],
     executor=None,
-    grouping: str = "kmeans",
-    reference: str = "medoid",
+    grouping: Grouping = "kmeans",
+    reference: ReferenceMethod = "medoid",
     seed: int = 0,
     progress: bool = False,
     log: Callable[[str], None] = lambda s: None,
+    truth=None,
 ) -> int:
     """len(budgets) iterations of cluster -> annotate -> align -> verify with the simulations.
 
     `budgets[i]` references are annotated in iteration i + 1 (ignored with grouping "category").
-    Rerunning continues where the workspace stands. Returns the number of iterations run.
+    Rerunning continues where the workspace stands. Returns the number of iterations run. `truth`
+    (`simulation.load_truth_file`) is the ground truth of data that carries none.
     """
     from every9d.pipeline.simulation import simulate_annotations, simulate_verification
 
@@ -90,8 +92,8 @@ def run_simulated_loop(
                 progress=progress,
             ).summary()
         )
-        log(simulate_annotations(ws, progress).summary("annotation"))
+        log(simulate_annotations(ws, progress, truth).summary("annotation"))
         log(run_align(ws, executor, progress).summary())
-        log(simulate_verification(ws, progress).summary("verification"))
+        log(simulate_verification(ws, progress, truth).summary("verification"))
         done += 1
     return done

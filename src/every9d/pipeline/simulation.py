@@ -18,12 +18,17 @@ into the reconstruction's with the similarity that the two camera sets agree on.
 
 from __future__ import annotations
 
+import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from every9d.data.sequence import GroundTruth
 from every9d.errors import InputError
 from every9d.geometry import OBJ, Similarity, dataset_frame, project_to_rotation, world_frame
+from every9d.loop import simulated_verdict
 from every9d.pipeline.artifacts import FramePoses
 from every9d.pipeline.driver import progress_bar
 from every9d.pipeline.poses import frame_poses, recon_cameras
@@ -31,15 +36,46 @@ from every9d.pipeline.stages import annotate_reference, decide, pending_referenc
 from every9d.pipeline.workspace import Workspace
 
 WHO = "simulation"
-ACCEPT_DEG = 30.0
 
 
-def load_ground_truth_sequence(ws: Workspace, video_id: str):
-    """The video's Sequence, checked to carry what the simulation needs (gt and cameras)."""
+Truth = Mapping[str, GroundTruth]  # video id -> its ground truth in the dataset's world, kept outside the data
+
+
+def load_truth_file(path: str | Path) -> dict[str, GroundTruth]:
+    """Ground truth kept outside a dataset (as `benchmarks/heldout.py` writes it beside the data):
+    JSON lines {"video_id", "R" (3x3 world_from_obj), "t" (3,), "extent" (3,)} in the data's world.
+    A malformed line is an InputError naming the file and line."""
+
+    p = Path(path)
+    try:
+        lines = p.read_text().splitlines()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read the ground truth ({exc.strerror or exc})") from exc
+    out: dict[str, GroundTruth] = {}
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            d = json.loads(line)
+            vid = str(d["video_id"])
+            R, t, extent = (np.asarray(d[k], dtype=np.float64) for k in ("R", "t", "extent"))
+            if R.shape != (3, 3) or t.shape != (3,) or extent.shape != (3,):
+                raise ValueError("R must be 3x3, t and extent 3 numbers")
+            out[vid] = GroundTruth(Similarity(R, t, 1.0, dst=dataset_frame(vid), src=OBJ), extent)
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"{p}:{n}: expected {{video_id, R, t, extent}} ({exc})") from exc
+    return out
+
+
+def load_ground_truth_sequence(ws: Workspace, video_id: str, truth: Truth | None = None):
+    """The video's Sequence, checked to carry what the simulation needs (gt and cameras); `truth`
+    gives the ground truth of data that carries none (`load_truth_file`)."""
     from every9d.data.loaders import load_sequence
     from every9d.pipeline.config import PipelineConfig
 
     seq = load_sequence(ws.data_root, ws.format, video_id, PipelineConfig.from_dict(ws.config).data)
+    if seq.gt is None and truth is not None and video_id in truth:
+        seq.gt = truth[video_id]
     if seq.gt is None or seq.cameras is None:
         raise InputError(
             f"simulation needs ground truth: sequence {video_id} has no {'gt' if seq.gt is None else 'cameras'}"
@@ -119,7 +155,7 @@ class SimulationReport:
         return "\n".join([f"simulated {what}: {counts}"] + [f"  {n}" for n in self.notes])
 
 
-def simulate_annotations(ws: Workspace, progress: bool = False) -> SimulationReport:
+def simulate_annotations(ws: Workspace, progress: bool = False, truth: Truth | None = None) -> SimulationReport:
     """Annotate every pending reference of the current iteration from ground truth."""
     rep = SimulationReport()
     pending = pending_references(ws)
@@ -127,7 +163,7 @@ def simulate_annotations(ws: Workspace, progress: bool = False) -> SimulationRep
     it = ws.current_iteration()
     for r in pending:
         vid = r.video_id
-        seq = load_ground_truth_sequence(ws, vid)
+        seq = load_ground_truth_sequence(ws, vid, truth)
         assert it is not None  # a pending reference belongs to the current iteration
         if seq.meta.get("bad"):
             with ws.transaction():
@@ -143,24 +179,22 @@ def simulate_annotations(ws: Workspace, progress: bool = False) -> SimulationRep
     return rep
 
 
-def simulated_decision(ws: Workspace, iteration: int, video_id: str) -> tuple[str, str]:
-    """(decision, reason) the simulated verifier gives one video."""
-    seq = load_ground_truth_sequence(ws, video_id)
-    if seq.meta.get("bad"):
-        return "filter", f"bad video: {seq.meta['bad']}"
-    pose = ws.pose(iteration, video_id)
-    if pose is None:
-        a = ws.alignment(iteration, video_id)
-        row = ws.stage_row("align", video_id, iteration)
-        why = (a.reason if a else None) or (row.error if row else None) or "no alignment"
-        return "skip", f"no propagated pose ({why})"
-    err = float(np.median(rotation_errors_deg(seq, frame_poses(ws, pose))))
-    if err <= ACCEPT_DEG:
-        return "accept", f"median rotation error {err:.1f} deg <= {ACCEPT_DEG:g}"
-    return "skip", f"median rotation error {err:.1f} deg > {ACCEPT_DEG:g}"
+def simulated_decision(ws: Workspace, iteration: int, video_id: str, truth: Truth | None = None) -> tuple[str, str]:
+    """(decision, reason) the simulated verifier gives one video (`loop.simulated_verdict`)."""
+    seq = load_ground_truth_sequence(ws, video_id, truth)
+    bad = seq.meta.get("bad")
+    pose = None if bad else ws.pose(iteration, video_id)
+    if bad or pose is None:
+        why = ""
+        if not bad:
+            a = ws.alignment(iteration, video_id)
+            row = ws.stage_row("align", video_id, iteration)
+            why = (a.reason if a else None) or (row.error if row else None) or ""
+        return simulated_verdict(bad, None, why)
+    return simulated_verdict(None, float(np.median(rotation_errors_deg(seq, frame_poses(ws, pose)))))
 
 
-def simulate_verification(ws: Workspace, progress: bool = False) -> SimulationReport:
+def simulate_verification(ws: Workspace, progress: bool = False, truth: Truth | None = None) -> SimulationReport:
     """Decide every video of the current iteration that has an alignment attempt and no decision."""
     rep = SimulationReport()
     it = ws.current_iteration()
@@ -169,7 +203,7 @@ def simulate_verification(ws: Workspace, progress: bool = False) -> SimulationRe
         return rep
     bar = progress_bar(len(pending), "verify (simulation)", progress)
     for vid in pending:
-        decision, reason = simulated_decision(ws, it, vid)
+        decision, reason = simulated_decision(ws, it, vid, truth)
         problem = decide(ws, vid, decision, reason, WHO)
         if problem:
             rep.notes.append(problem)
@@ -180,12 +214,14 @@ def simulate_verification(ws: Workspace, progress: bool = False) -> SimulationRe
     return rep
 
 
-def gt_records(ws: Workspace, video_ids, frames: dict[str, np.ndarray] | None = None) -> list[dict]:
+def gt_records(
+    ws: Workspace, video_ids, frames: dict[str, np.ndarray] | None = None, truth: Truth | None = None
+) -> list[dict]:
     """Ground-truth records in the evaluator's format for the given videos' reconstructed frames
     (or the frames given per video), in the dataset's world units."""
     out = []
     for vid in video_ids:
-        seq = load_ground_truth_sequence(ws, vid)
+        seq = load_ground_truth_sequence(ws, vid, truth)
         fns = frames[vid] if frames is not None and vid in frames else recon_cameras(ws, vid)[0]
         for f, p in zip(fns, frame_positions(seq, fns)):
             pose = seq.gt.pose_in(seq.cameras[int(p)])

@@ -15,6 +15,7 @@ import numpy as np
 
 from every9d.cache import key_form
 from every9d.errors import InputError
+from every9d.loop import align_gate, candidate_order, verified_bank
 from every9d.pipeline.artifacts import AlignResult, VideoArtifacts
 from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.driver import StageReport, drive
@@ -68,21 +69,21 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     for vid in to_align:
         ref = ref_of[vid]
         ann = annotations.get(ref)
-        if ann is None:
-            if ref in decided and decided[ref].decision in ("filter", "skip"):
-                orphans.append((vid, ref, decided[ref].decision))
-            else:
-                waiting += 1
+        gate, why = align_gate(ann is not None, decided[ref].decision if ref in decided else None, ref in unreviewed)
+        if gate == "orphan":
+            orphans.append((vid, ref, why))
+        waiting += gate == "wait"
+        for_review += gate == "review"  # the workspace requires a second person's review before alignment
+        if gate != "align":
             continue
-        if ref in unreviewed:  # the workspace requires a second person's review before alignment
-            for_review += 1
-            continue
+        assert ann is not None
         src_art = VideoArtifacts.from_dict(recon_rows[vid].artifacts, vid)
         ref_art = VideoArtifacts.from_dict(recon_rows[ref].artifacts, ref)
         src_dir, ref_dir = ws.video_dir(vid), ws.video_dir(ref)
-        others = other_references(ws, vid, ref, annotations, recon_rows, mc, embeddings) if mc.n_references > 1 else ()
-        tried = {ref} | {o.reference for o in others}
-        others += tuple(o for o in verified.get(vid, ()) if o.reference not in tried)
+        nearest = other_references(ws, vid, ref, annotations, recon_rows, mc, embeddings) if mc.n_references > 1 else ()
+        by_id = {o.reference: o for o in (*verified.get(vid, ()), *nearest)}  # an annotation wins over a pose
+        order = candidate_order(ref, [o.reference for o in nearest], [o.reference for o in verified.get(vid, ())])
+        others = tuple(by_id[r] for r in order[1:])
         sims = candidate_similarities(vid, ref, others, embeddings) if others and mc.closer_compete else ()
         name = align_artifact(
             ac_key, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent, others, mc, sims
@@ -104,8 +105,8 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         (cached if os.path.isfile(task.artifact) else tasks).append(task)
     if orphans:
         with ws.transaction():
-            for vid, ref, what in orphans:
-                ws.write_decision(iteration, vid, "skip", f"reference {ref} was {what}ed", "pipeline")
+            for vid, ref, why in orphans:
+                ws.write_decision(iteration, vid, "skip", why.replace("reference", f"reference {ref}", 1), "pipeline")
         report.notes.append(f"{len(orphans)} videos skipped: their reference was filtered or skipped")
     if waiting:
         report.notes.append(f"{waiting} videos wait for their reference's annotation (`every9d references`)")
@@ -180,11 +181,9 @@ def verified_references(
 
     if iteration < 2 or n < 1 or not todo:
         return {}
-    bank = [
-        (a.video_id, a.pose.world_from_obj)
-        for a in ws.accepted_videos()
-        if a.decision.iteration < iteration and a.pose is not None
-    ]
+    accepted = {a.video_id: a for a in ws.accepted_videos()}
+    usable = verified_bank(((v, a.decision.iteration, a.pose is not None) for v, a in accepted.items()), iteration)
+    bank = [(v, accepted[v].pose.world_from_obj) for v in usable]  # type: ignore[union-attr]
     if not bank:
         return {}
     cache = embeddings if embeddings is not None else {}

@@ -5,29 +5,28 @@ most central members, the one the others align to most confidently becomes the r
 
 from __future__ import annotations
 
-import dataclasses
 import os
-from typing import Literal
 
 import numpy as np
 
 from every9d.errors import InputError
+from every9d.loop import GROUPINGS, REFERENCE_METHODS, Grouping, ReferenceMethod, loop_draw, partition_pool
+from every9d.loop import iteration_pool as pool_rule
 from every9d.pipeline.artifacts import VideoArtifacts
 from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.driver import StageReport, drive
 from every9d.pipeline.executors import Outcome
 from every9d.pipeline.workspace import Workspace
 
-Grouping = Literal["kmeans", "category"]
-GROUPINGS: tuple[Grouping, ...] = ("kmeans", "category")
-
 
 def iteration_pool(ws: Workspace, iteration: int) -> list[str]:
-    """Videos to cluster in `iteration`: all reconstructed ones in the first, the skipped ones after."""
+    """Videos to cluster in `iteration` (`loop.iteration_pool`): all reconstructed ones in the first,
+    the skipped ones after."""
     if iteration == 1:
-        return ws.done_videos("reconstruct")
+        return pool_rule(1, ws.done_videos("reconstruct"), {})
     prev = ws.decisions(iteration - 1)
-    return sorted(v for v in ws.assignments(iteration - 1) if v in prev and prev[v].decision == "skip")
+    assigned = {v: (prev[v].decision if v in prev else None) for v in ws.assignments(iteration - 1)}
+    return pool_rule(iteration, (), assigned)
 
 
 def load_embeddings(ws: Workspace, video_ids: list[str]) -> np.ndarray:
@@ -53,8 +52,8 @@ def run_cluster(
     ws: Workspace,
     k: int | None = None,
     budget: int | None = None,
-    grouping: str = "kmeans",
-    reference: str = "medoid",
+    grouping: Grouping = "kmeans",
+    reference: ReferenceMethod = "medoid",
     seed: int = 0,
     redo: bool = False,
     executor=None,
@@ -69,21 +68,14 @@ def run_cluster(
     `seed` is the loop's: iteration i draws k-means and random references with seed + i - 1, so the
     CLI (`cluster`, then `iterate`) clusters every iteration as the demo and its benchmarks do.
     """
-    from every9d.clustering import (
-        center_embeddings,
-        clustering_space,
-        group_labels,
-        k_for_budget,
-        select_references,
-        spherical_kmeans,
-    )
+    from every9d.clustering import k_for_budget
 
     if grouping not in GROUPINGS:
         raise InputError(f"--grouping: expected one of {', '.join(GROUPINGS)}, got {grouping!r}")
-    if reference not in ("medoid", "random"):
-        raise InputError(f"--reference: expected medoid or random, got {reference!r}")
+    if reference not in REFERENCE_METHODS:
+        raise InputError(f"--reference: expected one of {', '.join(REFERENCE_METHODS)}, got {reference!r}")
     iteration = ws.current_iteration() or 1
-    draw = int(seed) + iteration - 1  # another draw per iteration, the same for every caller
+    draw = loop_draw(seed, iteration)
     report = StageReport("cluster", iteration)
     if ws.current_iteration() and ws.iteration_info(iteration).status == "closed":
         raise InputError(f"iteration {iteration} is closed and nothing was left to iterate on")
@@ -111,26 +103,13 @@ def run_cluster(
         if not 1 <= k <= len(pool):
             raise InputError(f"--k {k}: expected 1..{len(pool)} (the iteration has {len(pool)} videos)")
     pc = PipelineConfig.from_dict(ws.config)
-    kc = pc.kmeans
     E = load_embeddings(ws, pool)
-    # the pool's common direction removed (for k-means also its leading directions whitened), for the
-    # clusters and their medoids alike
-    if grouping == "kmeans":
-        assert k is not None
-        E = clustering_space(E, k, kc, iteration)
-    elif kc.center:
-        E = center_embeddings(E)
-    if grouping == "category":
-        categories = ws.categories()
-        labels = group_labels([categories[v] for v in pool])
-        E_n = E / np.linalg.norm(E, axis=1, keepdims=True)
-        cent = np.stack([E_n[labels == c].sum(0) for c in range(labels.max() + 1)])
-        sim = np.sum(E_n * (cent / np.linalg.norm(cent, axis=1, keepdims=True))[labels], axis=1)
-    else:
-        assert k is not None
-        res = spherical_kmeans(E, k, dataclasses.replace(kc, seed=kc.seed + draw))
-        labels, sim = res.labels, res.similarity
-    refs = {c: pool[i] for c, i in select_references(E, labels, reference, seed=draw).items()}
+    categories = ws.categories() if grouping == "category" else {}
+    part = partition_pool(
+        E, grouping, reference, pc.kmeans, iteration, draw, k=k, categories=[categories.get(v, "") for v in pool]
+    )
+    labels = part.labels
+    refs = {c: pool[i] for c, i in part.references.items()}
     meta: dict = {
         "k": int(labels.max() + 1),
         "budget": budget,
@@ -139,9 +118,9 @@ def run_cluster(
         "seed": draw,  # what this iteration drew with
     }
     if reference == "medoid" and pc.references.candidates > 1:
-        refs = refine_medoids(ws, pool, E, labels, refs, pc, executor, progress, report)
+        refs = refine_medoids(ws, pool, part.space, labels, refs, pc, executor, progress, report)
         meta["reference_method"] = "medoid+alignment"
-    ws.write_clustering(iteration, pool, labels, sim, refs, meta)
+    ws.write_clustering(iteration, pool, labels, part.similarity, refs, meta)
     report.done = len(pool)
     report.notes.append(f"{len(refs)} clusters over {len(pool)} videos; {len(refs)} references to annotate")
     return report

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from every9d.errors import InputError
+from every9d.loop import queue_key
 from every9d.pipeline.imports import IMPORT_BATCH, read_decisions
 from every9d.pipeline.records import DECISIONS, QueueRow
 from every9d.pipeline.workspace import Workspace
@@ -14,16 +15,12 @@ from every9d.pipeline.workspace import Workspace
 
 def verification_queue(ws: Workspace, iteration: int | None = None) -> list[QueueRow]:
     """Videos of the iteration with an alignment attempt (done or failed) and no decision yet, in
-    verification order: most confident alignment first (a verifier accepts long runs of those at a
-    glance), then the ones the cluster's cycle checks flagged (likely skips, worth a careful look),
-    failed alignments last; ties by video id."""
+    verification order (`loop.queue_key`): most confident first, flagged after, failed last."""
     iteration = iteration or ws.current_iteration()
     if iteration is None:
         return []
     rows = ws.queue_rows(iteration)
-    rows.sort(
-        key=lambda r: (not r.ok, bool(r.flagged), -(r.confidence if r.confidence is not None else -1.0), r.video_id)
-    )
+    rows.sort(key=lambda r: queue_key(r.ok, bool(r.flagged), r.confidence, r.video_id))
     return rows
 
 

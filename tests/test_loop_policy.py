@@ -1,0 +1,135 @@
+"""The loop's rules (`every9d.loop.policy`) on plain data: what each rule decides, without a workspace."""
+
+import numpy as np
+import pytest
+
+from every9d.clustering import KMeansConfig
+from every9d.errors import InputError
+from every9d.loop import (
+    ACCEPT_DEG,
+    align_gate,
+    candidate_order,
+    iteration_pool,
+    loop_draw,
+    partition_pool,
+    queue_key,
+    simulated_verdict,
+    undecided_at_close,
+    verified_bank,
+)
+
+
+def test_the_first_pool_is_every_reconstructed_video_and_later_ones_only_the_skipped():
+    assert iteration_pool(1, ["b", "a", "c"], {"a": "skip"}) == ["b", "a", "c"]
+    previous = {"d": "skip", "a": "accept", "c": "skip", "b": "filter", "e": None}
+    assert iteration_pool(2, ["a", "b", "c", "d", "e"], previous) == ["c", "d"]  # an undecided one is not skipped
+    assert iteration_pool(3, [], {}) == []
+
+
+def test_each_iteration_draws_with_its_own_seed():
+    assert [loop_draw(7, i) for i in (1, 2, 3)] == [7, 8, 9]
+
+
+def blobs(n_per: int, k: int, d: int = 8, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """k tight groups of unit vectors around random directions (rows grouped by label)."""
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(size=(k, d))
+    labels = np.repeat(np.arange(k), n_per)
+    X = centres[labels] + 0.02 * rng.normal(size=(len(labels), d))
+    return X / np.linalg.norm(X, axis=1, keepdims=True), labels
+
+
+def same_partition(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two labelings group the rows alike (up to renaming the clusters)."""
+    return all(len(set(b[a == c])) == 1 for c in set(a)) and len(set(a)) == len(set(b))
+
+
+def test_kmeans_partition_recovers_separated_groups_and_picks_a_member_of_each():
+    X, truth = blobs(5, 3)
+    part = partition_pool(X, "kmeans", "medoid", KMeansConfig(), iteration=1, draw=0, k=3)
+    assert part.k == 3 and same_partition(part.labels, truth)
+    assert sorted(part.references) == [0, 1, 2]
+    for c, row in part.references.items():
+        assert part.labels[row] == c
+    assert part.space.shape == X.shape and np.all(part.similarity > 0.9)
+
+
+def test_the_medoid_is_the_member_closest_to_the_others():
+    X, _ = blobs(6, 2, seed=3)
+    part = partition_pool(X, "kmeans", "medoid", KMeansConfig(center=False), iteration=1, draw=0, k=2)
+    for c, row in part.references.items():
+        members = np.flatnonzero(part.labels == c)
+        mean_cos = [(X[m] @ X[members].T).mean() for m in members]
+        assert row == members[int(np.argmax(mean_cos))]
+
+
+def test_random_references_follow_the_draw():
+    X, _ = blobs(8, 3, seed=1)
+    drawn = {
+        tuple(sorted(partition_pool(X, "kmeans", "random", KMeansConfig(), 1, draw, k=3).references.values()))
+        for draw in range(6)
+    }
+    again = partition_pool(X, "kmeans", "random", KMeansConfig(), 1, 4, k=3).references
+    assert again == partition_pool(X, "kmeans", "random", KMeansConfig(), 1, 4, k=3).references
+    assert len(drawn) > 1  # another draw, other references
+
+
+def test_category_grouping_follows_the_categories_not_the_embeddings():
+    X, _ = blobs(4, 2, seed=2)
+    cats = ["mug", "car"] * 4  # across the embedding groups
+    part = partition_pool(X, "category", "medoid", KMeansConfig(), 1, 0, categories=cats)
+    assert same_partition(part.labels, np.array([c == "mug" for c in cats]))
+    with pytest.raises(InputError, match="category per video"):
+        partition_pool(X, "category", "medoid", KMeansConfig(), 1, 0)
+
+
+@pytest.mark.parametrize("k", [0, 9, None])
+def test_k_outside_the_pool_is_refused(k):
+    X, _ = blobs(4, 2)
+    with pytest.raises(InputError, match="expected 1..8"):
+        partition_pool(X, "kmeans", "medoid", KMeansConfig(), 1, 0, k=k)
+
+
+def test_a_member_waits_for_its_reference_or_follows_it_out():
+    assert align_gate(True) == ("align", "")
+    assert align_gate(True, None, reference_unreviewed=True) == ("review", "")
+    assert align_gate(False) == ("wait", "")
+    assert align_gate(False, "accept") == ("wait", "")
+    assert align_gate(False, "filter") == ("orphan", "reference was filtered")
+    assert align_gate(False, "skip") == ("orphan", "reference was skipped")
+
+
+def test_candidates_keep_the_own_reference_first_and_each_once():
+    assert candidate_order("r", [], []) == ["r"]
+    assert candidate_order("r", ["a", "b"], ["c", "a", "r", "d"]) == ["r", "a", "b", "c", "d"]
+
+
+def test_only_videos_accepted_earlier_with_a_pose_are_verified_references():
+    accepted = [("a", 1, True), ("b", 2, True), ("c", 1, False), ("d", 3, True)]
+    assert verified_bank(accepted, 3) == ["a", "b"]
+    assert verified_bank(accepted, 1) == []
+
+
+def test_the_queue_puts_confident_first_then_flagged_then_failed():
+    rows = [
+        (False, False, None, "f"),  # failed
+        (True, True, 0.9, "x"),  # flagged, however confident
+        (True, False, 0.4, "b"),
+        (True, False, 0.8, "c"),
+        (True, False, 0.8, "a"),  # a tie: by id
+        (True, False, None, "n"),  # ok without a confidence: last of the unflagged
+    ]
+    order = sorted(rows, key=lambda r: queue_key(*r))
+    assert [r[3] for r in order] == ["a", "c", "b", "n", "x", "f"]
+
+
+def test_the_simulated_verifier_accepts_at_the_threshold_and_filters_bad_videos():
+    assert simulated_verdict(None, ACCEPT_DEG)[0] == "accept"
+    assert simulated_verdict(None, np.nextafter(ACCEPT_DEG, 90.0))[0] == "skip"
+    assert simulated_verdict("two objects", 1.0) == ("filter", "bad video: two objects")
+    assert simulated_verdict(None, None, "not ok") == ("skip", "no propagated pose (not ok)")
+    assert simulated_verdict(None, None) == ("skip", "no propagated pose (no alignment)")
+
+
+def test_an_iteration_closes_by_skipping_what_is_undecided():
+    assert undecided_at_close(["a", "b", "c"], {"b": object()}) == ["a", "c"]
