@@ -1,52 +1,69 @@
-"""The design benchmark's experiment helpers (benchmarks/bench_design.py) that are pure math."""
+"""benchmarks/bench_design.py measures the product: its rows are the pipeline's simulated loop, so on the
+demo's own settings they reproduce the demo's design table exactly, and a varied setting reaches the
+workspaces it runs."""
 
+import json
+import shutil
 import sys
 from pathlib import Path
 
-import numpy as np
+import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-from bench_design import anchored_labels  # noqa: E402
+import bench_design  # noqa: E402
 
 
-def _toy(rng):
-    """Two tight groups of 6 pool videos along e0 and e1, and a third group of 3 along e2."""
-    D = 8
-    groups = [np.eye(D)[0], np.eye(D)[1], np.eye(D)[2]]
-    pool = np.stack([groups[g] + 0.05 * rng.standard_normal(D) for g in (0,) * 6 + (1,) * 6 + (2,) * 3])
-    return pool, groups
+@pytest.mark.slow
+def test_the_worlds_own_line_reproduces_the_demos_rows(tiny_demo, capsys):
+    out, _, results, _ = tiny_demo
+    assert bench_design.main([str(out), "--check", "--workers", "1", "--json", str(out / "bench.json")]) == 0
+    printed = capsys.readouterr().out
+    assert "(identical)" in printed
+    rows = json.loads((out / "bench.json").read_text())[str(out)]["the world's config"]["rows"]
+    for d in results["design"]:
+        assert rows[d["key"]]["acc"] == d["acc30_sym"]
+        assert rows[d["key"]]["with_pose"] == d["videos_with_pose"]
+        assert rows[d["key"]]["purity"] == d["purity"]
 
 
-def test_a_video_nearer_to_an_accepted_one_than_to_every_free_centroid_is_anchored():
-    rng = np.random.default_rng(0)
-    pool, groups = _toy(rng)
-    # k-means put the third group with the second; an accepted video sits right on the third group
-    labels = np.array([0] * 6 + [1] * 9)
-    bank = np.stack([groups[2] + 0.01 * rng.standard_normal(8), -groups[0]])
-    lab, anchor = anchored_labels(pool, bank, labels)
-    assert list(anchor[12:]) == [0, 0, 0]  # the third group: anchored to accepted video 0
-    assert (anchor[:12] == -1).all()  # the others keep a free cluster
-    # the free centroid of cluster 1 moved to the second group alone
-    assert (lab[:6] == 0).all() and (lab[6:12] == 1).all()
+@pytest.mark.slow
+def test_check_fails_when_the_demo_printed_other_figures(tiny_demo, tmp_path, capsys):
+    """--check can fail: a demo folder whose recorded rows differ from what the product computes."""
+    out, _, _, _ = tiny_demo
+    fake = tmp_path / "demo"
+    fake.mkdir()
+    results = json.loads((out / "demo_results.json").read_text())
+    results["design"][0]["acc30_sym"] = results["design"][0]["acc30_sym"] - 0.25
+    (fake / "demo_results.json").write_text(json.dumps(results))
+    shutil.copytree(out / "ws", fake / "ws")  # the workspace points at the demo's world and artifacts
+    assert bench_design.main([str(fake), "--check", "--workers", "1", "--rows", "gt_category_random"]) == 1
+    assert "DIFFERENT: ['gt_category_random']" in capsys.readouterr().out
 
 
-def test_nothing_is_anchored_when_the_accepted_videos_are_far():
-    rng = np.random.default_rng(1)
-    pool, groups = _toy(rng)
-    labels = np.array([0] * 6 + [1] * 6 + [2] * 3)
-    bank = np.stack([np.eye(8)[5], np.eye(8)[6]])
-    lab, anchor = anchored_labels(pool, bank, labels)
-    assert (anchor == -1).all()
-    assert np.array_equal(lab, labels)
+@pytest.mark.slow
+def test_a_varied_setting_reaches_the_rows_workspaces(tiny_demo, capsys):
+    from every9d.pipeline.workspace import Workspace
+
+    out, _, _, _ = tiny_demo
+    argv = [str(out), "--vary", "multi.verified=0,1", "--rows", "clustering_medoid_2iter", "--workers", "1"]
+    assert bench_design.main([*argv, "--json", str(out / "vary.json")]) == 0
+    lines = json.loads((out / "vary.json").read_text())[str(out)]
+    assert sorted(lines) == ["multi.verified=0", "multi.verified=1"]
+    for name, line in lines.items():
+        assert line["config"]["multi"]["verified"] == int(name[-1])
+    made = sorted(p.parent for p in (out / "bench_design").glob("*/d0/clustering_medoid_2iter/workspace.sqlite"))
+    verified = {Workspace.open(p).config.get("multi", {}).get("verified") for p in made}
+    assert {0, 1} <= verified
 
 
-def test_a_variant_keeps_the_report_keys_of_the_lines_measured_before():
-    from bench_design import Variant
-
-    assert Variant().key() == "center=1,verified=0,m=1,keep_own=1.0,closer=0,references=1:1"
-    v = Variant(verified=2, alignable=(8, 8), cycle_vote=4, whiten="first", whiten_medoids=False, anchor=True)
-    assert v.key() == (
-        "center=1,verified=2,m=1,keep_own=1.0,closer=0,references=8:8,vote=4,whiten=first,medoids_centred,anchor"
-    )
-    assert v.label().startswith("anchor whiten=first (k-means only) closer-compete=0 vote=4 center=1 verified=2")
+def test_a_grid_is_every_combination_of_its_axes():
+    assert bench_design.grid([]) == [{}]
+    assert bench_design.grid(["multi.verified=0,2", "kmeans.whiten=off,first"]) == [
+        {"multi.verified": 0, "kmeans.whiten": "off"},
+        {"multi.verified": 0, "kmeans.whiten": "first"},
+        {"multi.verified": 2, "kmeans.whiten": "off"},
+        {"multi.verified": 2, "kmeans.whiten": "first"},
+    ]
+    with pytest.raises(SystemExit, match="expected SECTION.FIELD"):
+        bench_design.grid(["verified=1"])

@@ -2,19 +2,10 @@
 
 import pytest
 
-from every9d.demo import DemoConfig, _workspace, accuracy_over, run_demo
+from every9d.demo import DemoConfig, _workspace, accuracy_over
 from every9d.pipeline.executors import SerialExecutor
 from every9d.pipeline.iterate import run_simulated_loop
 from every9d.pipeline.stages import run_reconstruct
-
-
-@pytest.fixture(scope="module")
-def tiny_demo(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo")
-    cfg = DemoConfig(categories=3, videos_per_category=3, frames=8, size=64, n_bad=0, budgets=(2, 1), workers=1)
-    lines = []
-    results = run_demo(out, cfg, log=lines.append)
-    return out, cfg, results, "\n".join(lines)
 
 
 def test_one_iteration_row_counts_only_the_first_iteration(tiny_demo):

@@ -142,17 +142,23 @@ def _final_poses(ws) -> dict[str, int]:
     return out
 
 
-def accuracy_over(ws, video_ids: list[str]) -> tuple[dict, int]:
-    """Evaluator report (overall dict) of the videos' final poses against ground truth, every frame
-    of their reconstruction; a video without a pose counts as wrong. Returns (overall, videos with a pose)."""
+def accuracy_report(ws, video_ids: list[str], truth=None):
+    """The evaluator's `Report` of the videos' final poses against ground truth (`truth`: kept outside
+    the data, `simulation.load_truth_file`), every frame of their reconstruction; a video without a pose
+    counts as wrong. Returns (report, videos with a pose)."""
     from every9d.evaluation import evaluate
     from every9d.pipeline.poses import pose_records
     from every9d.pipeline.simulation import gt_records
 
     chosen = _final_poses(ws)
     preds = [r for vid in video_ids if vid in chosen for r in pose_records(ws, vid, chosen[vid])]
-    report = evaluate(gt_records(ws, video_ids), preds)
-    return report.overall, sum(1 for v in video_ids if v in chosen)
+    return evaluate(gt_records(ws, video_ids, truth=truth), preds), sum(1 for v in video_ids if v in chosen)
+
+
+def accuracy_over(ws, video_ids: list[str], truth=None) -> tuple[dict, int]:
+    """`accuracy_report`'s overall figures: (overall dict, videos with a pose)."""
+    report, with_pose = accuracy_report(ws, video_ids, truth)
+    return report.overall, with_pose
 
 
 def clustering_purity(ws, iteration: int):
