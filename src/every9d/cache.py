@@ -40,9 +40,15 @@ def _jsonable(obj: Any) -> Any:
     if obj is None or type(obj) in _PLAIN:  # the common leaves first (a key walks every field of a config)
         return obj
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {
+        out = {
             f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.metadata.get("cache", True)
         }
+        resolved = getattr(obj, "resolved_defaults", None)
+        if callable(resolved):  # defaults a config resolves late, by what it meets: their values are the key's too
+            extra = resolved()
+            if extra:
+                out["resolved"] = _jsonable(extra)
+        return out
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in sorted(obj.items())}
     if isinstance(obj, (list, tuple)):

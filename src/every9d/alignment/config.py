@@ -132,6 +132,13 @@ class AlignConfig:
             raise InputError(f"AlignConfig: invalid value for {', '.join(bad)} ({self})")
         self.confidence_weights = tuple(float(w) for w in self.confidence_weights)
 
+    def resolved_defaults(self) -> dict:
+        """What the artifact keys add to this config's fields (`cache.key_form`): with `alpha` None, the
+        table `alpha_for` resolves it from, so a changed default never reuses a pair aligned with the old."""
+        if self.alpha is not None:
+            return {}
+        return {"alpha_by_backend": dict(ALPHA_BY_BACKEND), "alpha_otherwise": PAPER_ALPHA}
+
     def alpha_for(self, meta: dict | None) -> float:
         """The appearance weight for surfaces whose meta is `meta` (see `alpha`)."""
         if self.alpha is not None:
