@@ -258,7 +258,7 @@ def verifier_decisions(ws_path: Path, queue: list[dict], gt_frames: dict, simula
     accuracy the evaluator measures), or what the demo's simulated verifier decides (accept within 30
     deg, symmetry-aware median over the video's frames, else skip), from the evaluator's per-frame ground
     truth, which stays outside the dataset."""
-    from every9d.loop import ACCEPT_DEG
+    from every9d.loop import simulated_verdict
     from every9d.pipeline.poses import frame_poses
     from every9d.pipeline.simulation import symmetry_group
     from every9d.pipeline.workspace import Workspace
@@ -277,7 +277,7 @@ def verifier_decisions(ws_path: Path, queue: list[dict], gt_frames: dict, simula
             keys = [f"{q['video_id']}/{int(f)}" for f in fp.frame_numbers]
             R_gt = np.stack([np.asarray(gt_frames[k]["R"]) for k in keys])
             err = np.degrees(symmetry_group(gt_frames[keys[0]]["category"]).error(R_gt, fp.R))
-            decision = "accept" if float(np.median(err)) <= ACCEPT_DEG else "skip"
+            decision = simulated_verdict(None, float(np.median(err)))[0]
         out.append({"video_id": q["video_id"], "decision": decision})
     return out
 
