@@ -1,9 +1,11 @@
 """The demo's design table (the paper's Table 2) for variants of the loop's settings, measured by the
 product itself: no loop logic lives here.
 
-A *line* is a set of pipeline-config overrides on top of the world's own workspace config: `--vary
-SECTION.FIELD=V1,V2,...` (repeatable) makes a grid of lines, `--set SECTION.FIELD=VALUE` fixes a setting
-for every line; no `--vary` is the world's own config. Each line runs the demo's four rows:
+A *line* is a set of pipeline-config overrides on top of the world's own workspace config: `--variant
+NAME ...` (the loop's named variants, `every9d.loop.variants`: ablations of the default and the experiments
+measured and not adopted), `--vary SECTION.FIELD=V1,V2,...` (repeatable) makes a grid of lines (of each
+variant), `--set SECTION.FIELD=VALUE` fixes a setting for every line; none of them is the world's own
+config. Each line runs the demo's four rows:
 
     gt_category_random       grouping by the true category, a random reference each, one iteration
     clustering_random        k-means (k = budget), a random reference per cluster, one iteration
@@ -26,6 +28,7 @@ carry no ground truth (`benchmarks/heldout.py`) has it at <data>/../gt/annotatio
     .venv/bin/python benchmarks/bench_design.py demo_out/seed_0 --check
     .venv/bin/python benchmarks/bench_design.py OUT1 OUT2 --vary multi.verified=0,1,2 --draws 10 --json r.json
     .venv/bin/python benchmarks/bench_design.py OUT --vary kmeans.whiten=off,first --vary multi.keep_own_above=0.5,1.0
+    .venv/bin/python benchmarks/bench_design.py OUT --variant default candidate-vote closer-compete --draws 10
 """
 
 from __future__ import annotations
@@ -110,6 +113,20 @@ def parse_value(raw: str):
         return raw
 
 
+def lines_of(variants: list[str], vary: list[str]) -> list[tuple[str, dict[str, object]]]:
+    """The lines to run as (label, settings): each named variant's settings (none given: the world's own
+    config) times the grid."""
+    from every9d.loop import variant
+
+    named = [(n, dict(variant(n).settings)) for n in variants] or [("", {})]
+    out = []
+    for name, settings in named:
+        for g in grid(vary):
+            label = " ".join(x for x in (name, describe(g) if g else "") if x) or describe({})
+            out.append((label, {**settings, **g}))
+    return out
+
+
 def grid(vary: list[str]) -> list[dict[str, object]]:
     """Every combination of `SECTION.FIELD=V1,V2,...` axes, as {SECTION.FIELD: value} (one empty line
     when nothing varies)."""
@@ -180,6 +197,7 @@ def describe(line: dict[str, object]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("out", nargs="+", type=Path, help="demo output folders (or workspace folders)")
+    ap.add_argument("--variant", nargs="+", default=[], metavar="NAME", help="named variants (every9d.loop.variants)")
     ap.add_argument("--vary", action="append", default=[], metavar="SECTION.FIELD=V1,V2", help="a grid axis")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE", help="for every line")
     ap.add_argument("--draws", type=int, default=1, help=f"draws of each row's seeds (+ {DRAW_STRIDE} d)")
@@ -192,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     from every9d.pipeline.executors import make_executor
 
-    lines = grid(args.vary)
+    lines = lines_of(args.variant, args.vary)
     report: dict = {}
     failed = []
     executor = make_executor("local", args.workers)
@@ -200,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
         for out in args.out:
             world = load_world(out, args.budget, args.seed)
             print(f"== {out}: {len(world.good)} non-bad videos, seed {world.seed}, budget {world.budget}", flush=True)
-            for line in lines:
+            for label, line in lines:
                 config = line_config(world, args.set, line)
                 key = line_key(config)
                 t = time.perf_counter()
@@ -212,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
                 first = {n: rs[0] for n, rs in drawn.items()}
                 p = first["clustering_medoid"].purity[0] if "clustering_medoid" in first else None
                 print(
-                    f"{describe(line)}: "
+                    f"{label}: "
                     + "  ".join(f"{n} {100 * r.acc:5.1f}%" for n, r in first.items())
                     + (f"  | medoid it1 NMI {p['nmi']:.3f} ARI {p['ari']:.3f}" if p else "")
                     + "; placed through another cluster's reference: "
@@ -243,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
                     )
                     if not all(same.values()):
                         failed.append(str(out))
-                report.setdefault(str(out), {})[describe(line)] = {
+                report.setdefault(str(out), {})[label] = {
                     "config": config,
                     "rows": {
                         n: {

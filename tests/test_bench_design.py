@@ -67,3 +67,14 @@ def test_a_grid_is_every_combination_of_its_axes():
     ]
     with pytest.raises(SystemExit, match="expected SECTION.FIELD"):
         bench_design.grid(["verified=1"])
+
+
+def test_named_variants_are_lines_of_their_settings():
+    lines = bench_design.lines_of(["default", "candidate-vote"], ["multi.verified=0,1"])
+    assert lines == [
+        ("default multi.verified=0", {"multi.verified": 0}),
+        ("default multi.verified=1", {"multi.verified": 1}),
+        ("candidate-vote multi.verified=0", {"multi.rule": "vote", "multi.verified": 0}),
+        ("candidate-vote multi.verified=1", {"multi.rule": "vote", "multi.verified": 1}),
+    ]
+    assert bench_design.lines_of([], []) == [("the world's config", {})]

@@ -133,3 +133,29 @@ def test_the_simulated_verifier_accepts_at_the_threshold_and_filters_bad_videos(
 
 def test_an_iteration_closes_by_skipping_what_is_undecided():
     assert undecided_at_close(["a", "b", "c"], {"b": object()}) == ["a", "c"]
+
+
+def test_every_variant_is_pipeline_settings_that_differ_from_the_defaults():
+    import dataclasses
+    import re
+    from pathlib import Path
+
+    from every9d.loop import VARIANTS, variant
+    from every9d.pipeline.config import PipelineConfig, parse_overrides
+
+    default = PipelineConfig()
+    headings = set(
+        re.findall(r"^#+ (.+)$", (Path(__file__).parents[1] / "benchmarks" / "RESULTS.md").read_text(), re.M)
+    )
+    assert variant("default").settings == () and variant("default").status == "default"
+    for v in VARIANTS.values():
+        built = PipelineConfig.from_dict(parse_overrides(v.overrides()))
+        for key, value in v.settings:
+            section, name = key.split(".")
+            assert getattr(getattr(built, section), name) == value
+            assert getattr(getattr(default, section), name) != value, f"{v.name}: {key} is the default already"
+        changed = [s.name for s in dataclasses.fields(default) if getattr(built, s.name) != getattr(default, s.name)]
+        assert len(changed) == len({k.split(".")[0] for k, _ in v.settings})
+        assert v.status == "default" or v.results in headings, f"{v.name}: no RESULTS section {v.results!r}"
+    with pytest.raises(InputError, match="expected one of default, no-verified"):
+        variant("loudest")

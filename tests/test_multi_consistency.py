@@ -233,3 +233,35 @@ def test_agreement_matrix_is_the_checks_rule_for_every_pair():
             angle, dist = compare_placements(p, q, pts, 1.0)
             assert A[i, j] == (i == j or angle <= cfg.angle_deg or dist <= cfg.chamfer), (i, j, angle, dist)
     assert A.sum() > len(placements) and not A.all()
+
+
+def _placed(ref_id: str, conf: float, R_ref_src: np.ndarray) -> Alignment:
+    T = Similarity(R_ref_src, np.zeros(3), 1.0, dst=f"world:{ref_id}", src="world:v")
+    return Alignment(ok=True, ref_id=ref_id, confidence=conf, reason="", ref_from_src=T)
+
+
+def test_the_candidates_vote_for_the_placement_most_of_their_confidence_agrees_on():
+    """MultiConfig.rule 'vote' (experimental): two less confident candidates that agree outvote a more
+    confident own reference; the own one wins a tie; failed candidates have no vote."""
+    from every9d.alignment.multi import placement, vote_candidates
+    from every9d.geometry.rotations import rotation_about
+
+    I, flip = np.eye(3), rotation_about(np.array([0.0, 0.0, 1.0]), np.pi)
+    poses = [Similarity(I, np.zeros(3), 1.0, dst=f"world:{r}", src="obj") for r in "abc"]
+    own_flipped = [_placed("a", 0.9, flip), _placed("b", 0.5, I), _placed("c", 0.5, I)]
+    assert vote_candidates(own_flipped, poses) == 1  # 1.0 of support against 0.9: the earliest of the two
+    assert vote_candidates([_placed("a", 0.9, flip), _placed("b", 0.9, I)], poses[:2]) == 0  # a tie
+    assert vote_candidates([_placed("a", 0.9, flip), _a("b", 0.0, ok=False), _placed("c", 0.5, I)], poses) == 0
+    assert vote_candidates([_a("a", 0.0, ok=False), _a("b", 0.0, ok=False)], poses[:2]) == 0
+    # a candidate's placement is what propagating its pose gives: R_ref_src^T R_pose
+    turned = Similarity(flip, np.zeros(3), 1.0, dst="world:b", src="obj")
+    np.testing.assert_allclose(placement(_placed("b", 0.5, flip), turned), I, atol=1e-12)
+    with pytest.raises(InputError, match="2 poses for 3 candidates"):
+        vote_candidates(own_flipped, poses[:2])
+
+
+def test_an_unknown_rule_is_refused():
+    with pytest.raises(InputError, match="MultiConfig.rule"):
+        MultiConfig(rule="loudest")  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="vote_deg"):
+        MultiConfig(vote_deg=0.0)

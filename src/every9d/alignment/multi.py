@@ -25,13 +25,18 @@ the demo worlds, against the ~90% purity of a cluster of skipped videos).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
 from every9d.alignment.align import Alignment, align_many
 from every9d.alignment.config import AlignConfig
+from every9d.choices import check_literals
 from every9d.errors import InputError
+from every9d.geometry import Similarity, geodesic_angle
+
+Rule = Literal["keep_own", "vote"]
 
 # Chosen by measurement (benchmarks/RESULTS.md, "Multi-reference alignment"): on the demo worlds and
 # the held-out one no m > 1 setting beat one reference on average. An alignment to another
@@ -75,15 +80,25 @@ class MultiConfig:
     closer_compete: keep_own_above keeps the own reference only over the candidates less similar to
     the video (cosine of the video embeddings) than it; a candidate at least as similar competes with
     it on confidence alone (k-means put the video with a reference it resembles less than that one).
-    False (the default) = over every candidate."""
+    False (the default) = over every candidate.
+    rule: how the winner is chosen. "keep_own" (the default): `choose` (keep_own_above, closer_compete).
+    "vote" (experimental, measured and not adopted: benchmarks/RESULTS.md, "Two accepted neighbours as
+    candidates"): the
+    candidates vote like the cycle checks (`vote_candidates`): each ok candidate proposes the video's
+    placement, supported by the confidence of every candidate that proposes one within `vote_deg`."""
 
     n_references: int = DEFAULT_REFERENCES
     keep_own_above: float = DEFAULT_KEEP_OWN
     closer_than_own: bool = True
     verified: int = DEFAULT_VERIFIED
     closer_compete: bool = DEFAULT_CLOSER_COMPETE
+    rule: Rule = field(default="keep_own", metadata={"experimental": ("vote",)})
+    vote_deg: float = 30.0
 
     def __post_init__(self):
+        check_literals(self)
+        if not 0.0 < self.vote_deg <= 180.0:
+            raise InputError(f"MultiConfig.vote_deg: expected a value in (0, 180], got {self.vote_deg}")
         if int(self.n_references) < 1:
             raise InputError(f"MultiConfig.n_references: expected >= 1, got {self.n_references}")
         if int(self.verified) < 0:
@@ -213,6 +228,31 @@ def choose(
     return best
 
 
+def placement(alignment: Alignment, reference_pose: Similarity) -> np.ndarray:
+    """The rotation of world:<src>_from_obj that an ok alignment to a reference with pose
+    world:<ref>_from_obj proposes for the source (what propagating that reference's pose gives)."""
+    assert alignment.ref_from_src is not None
+    return alignment.ref_from_src.R.T @ reference_pose.R
+
+
+def vote_candidates(candidates: Sequence[Alignment], poses: Sequence[Similarity], agree_deg: float = 30.0) -> int:
+    """Index of the winner when the candidates vote (`MultiConfig.rule` "vote", experimental): each ok
+    candidate proposes the source's placement (`placement`); its support is the summed confidence of the
+    ok candidates whose proposals lie within `agree_deg` of it (plain rotation angle), and the most
+    supported wins, the earliest (the own reference first) on a tie, as the cycle checks' `vote` does.
+    The first candidate when none is ok."""
+    from every9d.alignment.consistency import vote
+
+    if len(poses) != len(candidates):
+        raise InputError(f"vote_candidates: {len(poses)} poses for {len(candidates)} candidates")
+    ok = [i for i, a in enumerate(candidates) if a.ok and a.ref_from_src is not None]
+    if not ok:
+        return 0
+    proposed = [placement(candidates[i], poses[i]) for i in ok]
+    agree = np.array([[np.degrees(geodesic_angle(p, q)) <= agree_deg for q in proposed] for p in proposed], bool)
+    return ok[vote([float(candidates[i].confidence) for i in ok], agree)]
+
+
 def cosine_similarities(embedding: np.ndarray, others: Sequence[np.ndarray]) -> tuple[float, ...]:
     """Cosine similarity of `embedding` to each of `others`, rounded to 9 digits (a product's last
     bits depend on the BLAS kernel, and `choose` compares them)."""
@@ -234,12 +274,14 @@ def align_to_references(
     multi: MultiConfig | None = None,
     similarities: Sequence[float] | None = None,
     align_fn=align_many,
+    poses: Sequence[Similarity] | None = None,
 ) -> MultiAlignment:
     """Align `src` (FeaturedSurface) to every reference (a sequence of FeaturedSurfaces, or a
     mapping id -> surface, in the order to try: the video's own reference first, as
     `nearest_references` orders them) and keep the winner of `choose`. `similarities` (the video's
-    embedding similarity to each reference) are used when `multi.closer_compete`. `align_fn` aligns a
-    list of surfaces to one (`align_many`'s signature; the pipeline passes its cache of pairs)."""
+    embedding similarity to each reference) are used when `multi.closer_compete`; `poses` (each
+    reference's world:<ref>_from_obj) when `multi.rule` is "vote". `align_fn` aligns a list of surfaces
+    to one (`align_many`'s signature; the pipeline passes its cache of pairs)."""
     config = config or AlignConfig()
     multi = multi or MultiConfig()
     refs = list(references.values()) if isinstance(references, Mapping) else list(references)
@@ -247,7 +289,12 @@ def align_to_references(
         raise InputError(f"align_to_references {getattr(src, 'video_id', '')!r}: no reference given")
     cands = tuple(align_fn([src], ref, config)[0] for ref in refs)
     sims = tuple(similarities) if multi.closer_compete and similarities is not None else None
-    i = choose(cands, multi.keep_own_above, sims)
+    if multi.rule == "vote":
+        if poses is None:
+            raise InputError("align_to_references: MultiConfig.rule 'vote' needs each reference's pose")
+        i = vote_candidates(cands, poses, multi.vote_deg)
+    else:
+        i = choose(cands, multi.keep_own_above, sims)
     winner = cands[i]
     return MultiAlignment(
         src_id=getattr(src, "video_id", ""),

@@ -1,5 +1,5 @@
 """The loop's rules as a workspace-free policy (`every9d.loop.policy`): the pipeline's stages and the
-design benchmarks call the same functions."""
+design benchmarks call the same functions; the loop's measured variants by name (`every9d.loop.variants`)."""
 
 from every9d.loop.policy import (
     ACCEPT_DEG,
@@ -19,6 +19,7 @@ from every9d.loop.policy import (
     undecided_at_close,
     verified_bank,
 )
+from every9d.loop.variants import VARIANTS, Variant, variant
 
 __all__ = [
     "ACCEPT_DEG",
@@ -37,4 +38,7 @@ __all__ = [
     "simulated_verdict",
     "undecided_at_close",
     "verified_bank",
+    "VARIANTS",
+    "Variant",
+    "variant",
 ]

@@ -219,7 +219,8 @@ def align_video(task: AlignTask) -> AlignResult:
         from every9d.alignment.multi import align_to_references
 
         refs = [ref] + [FeaturedSurface.load(o.ref_surface) for o in task.others]
-        multi = align_to_references(src, refs, task.config, task.multi, task.similarities or None, pairs)
+        poses = [task.ref_world_from_obj, *(o.ref_world_from_obj for o in task.others)]
+        multi = align_to_references(src, refs, task.config, task.multi, task.similarities or None, pairs, poses)
         a = multi.best
         if multi.ok:
             reference = multi.reference_id
