@@ -15,8 +15,9 @@ config. Each line runs the demo's four rows:
 Every row is `every9d.pipeline.iterate.run_simulated_loop` (the cluster, annotate, align and verify stages
 with the simulated annotator and verifier) in a throwaway workspace that shares the world's per-video
 artifacts and pair files, scored by the evaluator over every reconstructed frame of the non-bad videos
-(`every9d.demo.accuracy_over`), exactly as `every9d demo` scores its rows. A row's workspace stays under
-OUT/bench_design/<line>/d<draw>/<row> and is resumed by a rerun, so only new settings compute anything.
+(`every9d.demo.accuracy_over`), exactly as `every9d demo` scores its rows. A row's workspace is made anew
+under OUT/bench_design/<line>/d<draw>/<row> (the per-video artifacts and pair files are the pipeline's own
+caches, keyed by the settings that change them); `--resume` keeps the rows an interrupted run finished.
 
 `--draws N` reruns each row with its seeds shifted by DRAW_STRIDE d (other k-means and random-reference
 draws; d = 0 is the demo's own) and prints each row's mean and spread. `--check` fails (exit 1) unless
@@ -157,13 +158,17 @@ class RowResult:
     other_cluster: int  # videos placed through a reference other than their cluster's
 
 
-def run_row(world: World, config: dict, name: str, draw: int, executor, where: Path) -> RowResult:
-    """One design row in its own workspace (resumed if it exists), scored as the demo scores it."""
+def run_row(world: World, config: dict, name: str, draw: int, executor, where: Path, resume: bool = False) -> RowResult:
+    """One design row in its own workspace (made anew unless `resume`), scored as the demo scores it."""
+    import shutil
+
     from every9d.demo import accuracy_report, clustering_purity
     from every9d.pipeline.iterate import run_simulated_loop
     from every9d.pipeline.stages import init_workspace, run_reconstruct
 
     grouping, reference, budgets = row_plan(name, world.budget)
+    if where.exists() and not resume:
+        shutil.rmtree(where)  # a row recorded by other code must not be read back as this code's
     ws, _, _ = init_workspace(where, world.data_root, world.format, config, artifacts=world.artifacts)
     run_reconstruct(ws, executor)  # the shared artifacts: cache hits unless the line changes them
     seed = world.seed + DRAW_STRIDE * draw
@@ -205,6 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=None, help="the loop's seed (default: the demo's, else 0)")
     ap.add_argument("--rows", nargs="+", choices=ROWS, default=list(ROWS))
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--resume", action="store_true", help="keep the row workspaces an earlier run finished")
     ap.add_argument("--check", action="store_true", help="fail unless the world's own line reproduces the demo")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
@@ -226,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
                 for d in range(max(1, args.draws)):
                     for name in args.rows:
                         where = out / "bench_design" / key / f"d{d}" / name
-                        drawn[name].append(run_row(world, config, name, d, executor, where))
+                        drawn[name].append(run_row(world, config, name, d, executor, where, args.resume))
                 first = {n: rs[0] for n, rs in drawn.items()}
                 p = first["clustering_medoid"].purity[0] if "clustering_medoid" in first else None
                 print(

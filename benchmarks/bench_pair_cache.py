@@ -5,7 +5,7 @@ member to its own and its nearest references, and the cycle checks align members
 steps that share pairs. The cache computes each pair once. This script generates a synthetic world,
 reconstructs it once, and runs the same simulated loop (the demo's pipeline config and budgets: k
 references, then k / 2) twice from the reconstructions, each on its own copy of the artifacts:
-without the cache (EVERY9D_PAIR_CACHE=off, the baseline) and with it. It prints each run's seconds
+without the cache (`--set alignment.pair_cache=false`, the baseline) and with it. It prints each run's seconds
 of the cluster and align stages, the ratio, the pairs the cache stored, and whether both runs
 recorded the same alignments and poses (they must: a cached pair is the pair recomputed).
 
@@ -16,22 +16,22 @@ recorded the same alignments and poses (they must: a cached pair is the pair rec
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import tempfile
 import time
 from pathlib import Path
 
 
-def loop(world: Path, ws_dir: Path, artifacts: Path, budgets: list[int], workers: int, seed: int) -> dict:
-    """The simulated loop on `world` with the cache as EVERY9D_PAIR_CACHE says: seconds and records."""
+def loop(world: Path, ws_dir: Path, artifacts: Path, budgets: list[int], workers: int, seed: int, cache: bool) -> dict:
+    """The simulated loop on `world` with the pair cache on or off (`AlignConfig.pair_cache`): seconds and records."""
     from every9d.demo import DEMO_PIPELINE_CONFIG
     from every9d.pipeline.executors import ProcessExecutor, SerialExecutor
     from every9d.pipeline.iterate import run_simulated_loop
     from every9d.pipeline.stages import init_workspace, run_reconstruct
 
-    ws, _, _ = init_workspace(ws_dir, world, "synth", DEMO_PIPELINE_CONFIG, artifacts=artifacts)
-    ex = SerialExecutor() if workers <= 1 else ProcessExecutor(workers)  # spawned now: reads the variable
+    config = {**DEMO_PIPELINE_CONFIG, "alignment": {**DEMO_PIPELINE_CONFIG["alignment"], "pair_cache": cache}}
+    ws, _, _ = init_workspace(ws_dir, world, "synth", config, artifacts=artifacts)
+    ex = SerialExecutor() if workers <= 1 else ProcessExecutor(workers)
     try:
         run_reconstruct(ws, ex)  # every reconstruction is in the copied artifacts: cache hits
         t0 = time.perf_counter()
@@ -96,13 +96,9 @@ def main() -> None:
         runs = {}
         for mode in ("off", "on"):  # the baseline first: the machine is as warm for the cache's run
             shutil.copytree(tmp / "art", tmp / f"art-{mode}")
-            os.environ["EVERY9D_PAIR_CACHE"] = mode
-            try:
-                runs[mode] = loop(
-                    tmp / "world", tmp / f"ws-{mode}", tmp / f"art-{mode}", budgets, args.workers, args.seed
-                )
-            finally:
-                os.environ.pop("EVERY9D_PAIR_CACHE")
+            runs[mode] = loop(
+                tmp / "world", tmp / f"ws-{mode}", tmp / f"art-{mode}", budgets, args.workers, args.seed, mode == "on"
+            )
         off, on = runs["off"], runs["on"]
         print(f"{'':34s}{'no cache (baseline)':>22s}{'pair cache':>14s}")
         print(f"{'cluster + align, 2 iterations (s)':34s}{off['seconds']:22.1f}{on['seconds']:14.1f}")

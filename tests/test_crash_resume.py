@@ -1,7 +1,7 @@
 """SIGKILL the pipeline at several points, rerun, and compare with an uninterrupted run.
 
-The crashing runs are `every9d` subprocesses with EVERY9D_CRASH_AFTER="<stage>:<n>:<point>": the
-driver kills itself with SIGKILL right before or right after recording its n-th result (so once
+The crashing runs are `every9d` subprocesses started through tests/crash_cli.py "<stage>:<n>:<point>":
+the driver is killed with SIGKILL right before or right after recording its n-th result (so once
 with the item's artifacts written but not recorded, once recorded). After rerunning, the database
 (time stamps aside) and the artifact files must be those of a run that never crashed: nothing lost,
 nothing duplicated.
@@ -9,10 +9,10 @@ nothing duplicated.
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,13 +38,11 @@ def world(tmp_path_factory):
 
 
 def cli(args, crash=None, timeout=240):
-    env = dict(os.environ)
-    env.pop("EVERY9D_CRASH_AFTER", None)
-    if crash:
-        env["EVERY9D_CRASH_AFTER"] = crash
+    """`every9d ARGS` in a subprocess; with `crash` ("<stage>:<n>:<point>") through tests/crash_cli.py, which
+    kills it there."""
+    head = [str(Path(__file__).with_name("crash_cli.py")), crash] if crash else ["-m", "every9d.cli.app"]
     return subprocess.run(
-        [sys.executable, "-m", "every9d.cli.app", *map(str, args)],
-        env=env,
+        [sys.executable, *head, *map(str, args)],
         capture_output=True,
         text=True,
         timeout=timeout,

@@ -1,7 +1,6 @@
 """The pipeline's cache of pair alignments: a cached pair is the pair recomputed, every step reads it."""
 
 import json
-import os
 
 import numpy as np
 import pytest
@@ -127,29 +126,42 @@ def test_multi_reference_alignment_and_cycle_checks_read_the_cached_pairs(surfac
     assert (cache.computed, cache.hits) == (2 + len(want.checks) - reused, reused)
 
 
-def test_the_cache_can_be_turned_off_and_rejects_a_misspelt_switch(surfaces, tmp_path, monkeypatch):
+def test_the_cache_can_be_turned_off_in_the_config(surfaces, tmp_path):
+    from dataclasses import replace
+
+    from every9d.cache import key_form
+
     cfg = AlignConfig(**FAST)
     s = {v: surf for v, (surf, _) in surfaces.items()}
     files = {v: p for v, (_, p) in surfaces.items()}
-    monkeypatch.setenv("EVERY9D_PAIR_CACHE", "off")
-    off = PairCache(files, cfg)
+    off = PairCache(files, replace(cfg, pair_cache=False))
     a = off([s["chair_1"]], s["chair_0"])[0]
     assert a.ok and off.computed == 1 and not list(tmp_path.rglob("pair-*.json"))
-    monkeypatch.setenv("EVERY9D_PAIR_CACHE", "no")
-    with pytest.raises(InputError, match="EVERY9D_PAIR_CACHE: expected 'on' or 'off', got 'no'"):
-        PairCache(files, cfg)
+    assert key_form(replace(cfg, pair_cache=False)) == key_form(cfg)  # a switch of the cache, not of results
 
 
-def test_the_cli_rejects_a_misspelt_switch_once_before_any_command(tmp_path):
+def test_a_misspelt_switch_is_one_line_naming_the_field(tmp_path):
     import subprocess
     import sys
 
-    env = {**os.environ, "EVERY9D_PAIR_CACHE": "yes"}
     r = subprocess.run(
-        [sys.executable, "-m", "every9d.cli.app", "status", str(tmp_path / "nowhere")],
+        [
+            sys.executable,
+            "-m",
+            "every9d.cli.app",
+            "init",
+            str(tmp_path / "ws"),
+            "--data",
+            str(tmp_path),
+            "--format",
+            "synth",
+            "--set",
+            "alignment.pair_cache=maybe",
+        ],
         capture_output=True,
         text=True,
-        env=env,
     )
     assert r.returncode == 2
-    assert r.stderr.strip().splitlines() == ["error: EVERY9D_PAIR_CACHE: expected 'on' or 'off', got 'yes'"]
+    assert r.stderr.strip().splitlines() == [
+        "error: --set alignment.pair_cache: AlignConfig.pair_cache expects bool, got 'maybe'"
+    ]

@@ -74,6 +74,9 @@ class AlignConfig:
     Execution:
         device: torch device string ("cpu", "cuda", ...); does not change results, so it is left
             out of the cache key.
+        pair_cache: keep each pair's alignment as a file beside the source's artifacts and read it back
+            instead of aligning the pair again (`pipeline.tasks.PairCache`); False is
+            `benchmarks/bench_pair_cache.py`'s baseline. Does not change results, so not in any key.
         seed: seeds the RANSAC draws (results are deterministic for a given seed and device).
     """
 
@@ -102,6 +105,7 @@ class AlignConfig:
     confidence_weights: tuple = DEFAULT_CONFIDENCE_WEIGHTS
     min_vertices: int = 16
     device: str = field(default="cpu", metadata={"cache": False})
+    pair_cache: bool = field(default=True, metadata={"cache": False})
     seed: int = 0
 
     def __post_init__(self):

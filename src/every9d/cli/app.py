@@ -4,7 +4,6 @@ commands through `register(app)`; heavy imports happen inside the commands."""
 from __future__ import annotations
 
 import importlib
-import os
 import sys
 
 import typer
@@ -100,10 +99,6 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point: user errors (Every9DError) become one line on stderr and exit code 2."""
     argv = expand_multi_value_options(list(sys.argv[1:] if argv is None else argv))
     try:
-        if "EVERY9D_PAIR_CACHE" in os.environ:  # a misspelt switch fails here once, not in every task
-            from every9d.pipeline.tasks import pair_cache_on
-
-            pair_cache_on()
         app(args=argv)
     except Every9DError as exc:
         print(f"error: {exc}", file=sys.stderr)

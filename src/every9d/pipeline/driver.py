@@ -11,8 +11,6 @@ the n-th result of that stage is (about to be) recorded.
 
 from __future__ import annotations
 
-import os
-import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -54,14 +52,10 @@ class StageReport:
         return "\n".join(lines + [f"  {n}" for n in self.notes])
 
 
-def crash_hook(stage: str, n: int, point: str) -> None:
-    spec = os.environ.get("EVERY9D_CRASH_AFTER")
-    if not spec:
-        return
-    parts = spec.split(":")
-    want_point = parts[2] if len(parts) > 2 else "after-commit"
-    if parts[0] == stage and int(parts[1]) == n and want_point == point:
-        os.kill(os.getpid(), signal.SIGKILL)
+def commit_hook(stage: str, n: int, point: str) -> None:
+    """Called right before ("before-commit") and right after ("after-commit") the transaction that records
+    a stage's n-th outcome; does nothing. It is the seam where the crash tests kill the process
+    (tests/crash_cli.py replaces it), to show that nothing is lost or duplicated at either point."""
 
 
 def progress_bar(total: int, desc: str, enabled: bool, unit: str = "video"):
@@ -90,7 +84,7 @@ def drive(
     so `fn` only loads it: they run first, here, without a worker (no pickling, no task on a cluster), and
     are recorded in transactions of at most CACHED_BATCH (a crash loses only the recording, which a rerun
     redoes from the same files; one chunk's results are the most held in memory). They are numbered before
-    the tasks for the crash hook, which fires for the transaction that holds the n-th outcome."""
+    the tasks for `commit_hook`, which is called for the transaction that holds the n-th outcome."""
     bar = progress_bar(len(cached) + len(tasks), stage, progress)
     n = 0
     try:
@@ -100,18 +94,18 @@ def drive(
                 for out in chunk:
                     record(out)
                 for k in range(n + 1, n + len(chunk) + 1):
-                    crash_hook(stage, k, "before-commit")
+                    commit_hook(stage, k, "before-commit")
             for k in range(n + 1, n + len(chunk) + 1):
-                crash_hook(stage, k, "after-commit")
+                commit_hook(stage, k, "after-commit")
             n += len(chunk)
             for out in chunk:
                 _count(report, out)
             bar.update(len(chunk))
         for i, out in enumerate((executor or SerialExecutor()).run(fn, tasks), n + 1):
-            crash_hook(stage, i, "before-commit")
+            commit_hook(stage, i, "before-commit")
             with ws.transaction():
                 record(out)
-            crash_hook(stage, i, "after-commit")
+            commit_hook(stage, i, "after-commit")
             _count(report, out)
             bar.update()
     finally:

@@ -8,7 +8,6 @@ they never touch the workspace database.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -96,18 +95,6 @@ def pair_path(config: AlignConfig | dict, src_surface: str | Path, reference: st
     return Path(src_surface).parent / pair_artifact(config, str(src_surface), reference, str(ref_surface))
 
 
-PAIR_CACHE_ENV = "EVERY9D_PAIR_CACHE"
-
-
-def pair_cache_on() -> bool:
-    """Whether `PairCache` keeps pairs: the environment variable EVERY9D_PAIR_CACHE, "on" (default) or
-    "off"; any other value is an InputError (the CLI checks it once at start, before any task fails on it)."""
-    on = os.environ.get(PAIR_CACHE_ENV, "on")
-    if on not in ("on", "off"):
-        raise InputError(f"{PAIR_CACHE_ENV}: expected 'on' or 'off', got {on!r}")
-    return on == "on"
-
-
 class PairCache:
     """`alignment.align_many` with every pair's result kept as a `PairAlignment` file in the source's
     folder. The steps share pairs: the reference choice aligns a sample of the cluster to each candidate
@@ -116,13 +103,13 @@ class PairCache:
     design rows, a rerun with other settings) align the same pairs. Each is computed once. Alignment is
     deterministic per pair (its RANSAC draws are seeded per call), so a cached pair is the pair
     recomputed. `surfaces` maps each video id to its surface file; a surface it does not name
-    is aligned uncached. `hits` and `computed` count pairs. The environment variable
-    EVERY9D_PAIR_CACHE=off turns it into plain `align_many` (`benchmarks/bench_pair_cache.py`'s baseline)."""
+    is aligned uncached. `hits` and `computed` count pairs. `AlignConfig.pair_cache` False turns it into
+    plain `align_many` (`benchmarks/bench_pair_cache.py`'s baseline)."""
 
     def __init__(self, surfaces: Mapping[str, str], config: AlignConfig):
         from every9d.cache import key_form
 
-        self.surfaces = dict(surfaces) if pair_cache_on() else {}
+        self.surfaces = dict(surfaces) if config.pair_cache else {}
         self.config = config
         self._key = key_form(config)
         self.hits = 0
