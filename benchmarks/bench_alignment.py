@@ -188,9 +188,9 @@ def o3d_rotation(src_points: np.ndarray, ref_points: np.ndarray, voxel: float, s
 
 METHODS = {
     "every9d (default)": {},
-    "paper's alpha (0.2)": {"alpha": 0.2},
-    "geometry only (alpha=0)": {"alpha": 0.0},
-    "appearance only (alpha=1)": {"alpha": 1.0},
+    "paper's alpha (0.2)": {"appearance_weight": 0.2},
+    "geometry only (alpha=0)": {"appearance_weight": 0.0},
+    "appearance only (alpha=1)": {"appearance_weight": 1.0},
     "no cycle weights": {"use_cycle_weights": False},
     "no refinement": {"refine_steps": 0},
 }

@@ -202,8 +202,8 @@ def test_fit_logistic_recovers_known_coefficients():
 
 
 def test_config_rejects_bad_values():
-    with pytest.raises(InputError, match="alpha"):
-        AlignConfig(alpha=1.5)
+    with pytest.raises(InputError, match="appearance_weight"):
+        AlignConfig(appearance_weight=1.5)
     with pytest.raises(InputError, match="n_hypotheses"):
         AlignConfig(n_hypotheses=0)
 
@@ -262,7 +262,7 @@ def test_appearance_disambiguates_what_geometry_gets_wrong():
     ref = make_instance("box", 10, proportions=np.array([1.0, 1.0, 1.0]))
     src = make_instance("box", 20, proportions=np.array([0.8, 1.25, 1.0]), drop_side=(2, -1, 0.1))
     gt = true_ref_from_src(src, ref)
-    geo_only = align(src.surface, ref.surface, AlignConfig(alpha=0.0, **FAST))
+    geo_only = align(src.surface, ref.surface, AlignConfig(appearance_weight=0.0, **FAST))
     default = align(src.surface, ref.surface, AlignConfig(**FAST))
     assert rot_err_deg(geo_only, gt) > 60.0
     assert rot_err_deg(default, gt) < 5.0

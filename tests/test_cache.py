@@ -49,17 +49,21 @@ def test_key_form_computed_once_gives_the_same_key():
 
 
 def test_a_default_resolved_late_is_part_of_the_key(monkeypatch):
-    """AlignConfig.alpha None is resolved by the surfaces' feature backend: changing that table must change
+    """AlignConfig.appearance_weight None is resolved by the surfaces' feature backend: changing that table must change
     every artifact name made with it (never reuse a pair aligned with the old weight), and an explicit
-    alpha must not depend on it."""
+    weight must not depend on it."""
     from every9d.alignment import config as align_config
     from every9d.alignment.config import AlignConfig
     from every9d.pipeline.tasks import pair_artifact
 
     args = ("surface-1.npz", "r", "surface-2.npz")
-    before = pair_artifact(AlignConfig(), *args), config_key(AlignConfig()), config_key(AlignConfig(alpha=0.3))
-    monkeypatch.setitem(align_config.ALPHA_BY_BACKEND, "efficientnet-lite0", 0.15)
-    assert AlignConfig().alpha_for({"feature_backend": {"backend": "efficientnet-lite0"}}) == 0.15
+    before = (
+        pair_artifact(AlignConfig(), *args),
+        config_key(AlignConfig()),
+        config_key(AlignConfig(appearance_weight=0.3)),
+    )
+    monkeypatch.setitem(align_config.APPEARANCE_WEIGHT_BY_BACKEND, "efficientnet-lite0", 0.15)
+    assert AlignConfig().appearance_weight_for({"feature_backend": {"backend": "efficientnet-lite0"}}) == 0.15
     assert pair_artifact(AlignConfig(), *args) != before[0]
     assert config_key(AlignConfig()) != before[1]
-    assert config_key(AlignConfig(alpha=0.3)) == before[2]
+    assert config_key(AlignConfig(appearance_weight=0.3)) == before[2]

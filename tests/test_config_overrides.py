@@ -12,16 +12,16 @@ from every9d.pipeline.config import PipelineConfig, parse_overrides
 def test_parse_overrides_builds_nested_sections():
     cfg = parse_overrides(
         ["reconstruction.backend=colmap", "alignment.n_hypotheses=50", "features.backend_options.path=/models/dino"],
-        base={"alignment": {"alpha": 0.3}},
+        base={"alignment": {"appearance_weight": 0.3}},
     )
     assert cfg == {
         "reconstruction": {"backend": "colmap"},
-        "alignment": {"alpha": 0.3, "n_hypotheses": 50},
+        "alignment": {"appearance_weight": 0.3, "n_hypotheses": 50},
         "features": {"backend_options": {"path": "/models/dino"}},
     }
     configs = PipelineConfig.from_dict(cfg)
     assert configs.reconstruction.backend == "colmap"
-    assert configs.alignment.n_hypotheses == 50 and configs.alignment.alpha == 0.3
+    assert configs.alignment.n_hypotheses == 50 and configs.alignment.appearance_weight == 0.3
     assert configs.features.backend_options == {"path": "/models/dino"}
     assert configs.surface.target_vertices == 500  # an untouched section keeps its defaults
 
@@ -52,8 +52,10 @@ def test_parse_overrides_errors(bad, match):
 
 
 def test_scalar_fields_take_their_json_types():
-    pc = PipelineConfig.from_dict(parse_overrides(["kmeans.center=false", "multi.verified=2", "alignment.alpha=0.1"]))
-    assert pc.kmeans.center is False and pc.multi.verified == 2 and pc.alignment.alpha == 0.1
+    pc = PipelineConfig.from_dict(
+        parse_overrides(["kmeans.center=false", "multi.verified=2", "alignment.appearance_weight=0.1"])
+    )
+    assert pc.kmeans.center is False and pc.multi.verified == 2 and pc.alignment.appearance_weight == 0.1
     assert (
         PipelineConfig.from_dict(parse_overrides(["reconstruction.mask_fraction=1"])).reconstruction.mask_fraction == 1
     )
@@ -132,3 +134,13 @@ def test_init_data_options_and_check(tmp_path):
     assert {v.n_frames for v in Workspace.open(tmp_path / "ws").videos()} == {2}  # the loader applied them
     r = CliRunner().invoke(app, ["init", str(tmp_path / "ws2"), "--data", str(world), "--depths", "sometimes"])
     assert isinstance(r.exception, InputError) and "data.depths: expected one of auto, on, off" in str(r.exception)
+
+
+def test_a_renamed_field_names_its_new_name():
+    with pytest.raises(InputError, match=r"^--set alignment.alpha: renamed to alignment.appearance_weight$"):
+        parse_overrides(["alignment.alpha=0.1"])
+    from every9d.pipeline.config import migrate_overrides
+
+    old = {"alignment": {"alpha": 0.1}, "surface": {"alpha": 0.02}}
+    assert migrate_overrides(old) == {"alignment": {"appearance_weight": 0.1}, "surface": {"alpha": 0.02}}
+    assert old == {"alignment": {"alpha": 0.1}, "surface": {"alpha": 0.02}}  # a copy

@@ -18,7 +18,7 @@ def make_ws(tmp_path, **kw):
 
 def test_create_uses_wal_and_current_schema(tmp_path):
     ws = make_ws(tmp_path, config={"alignment": {"n_hypotheses": 8}})
-    assert ws.schema_version() == SCHEMA_VERSION == 6
+    assert ws.schema_version() == SCHEMA_VERSION == 7
     assert ws.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     tables = {r[0] for r in ws.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert {
@@ -65,7 +65,8 @@ def test_migration_from_v1_keeps_rows_and_fills_new_columns(tmp_path):
     db.executescript(
         """
         INSERT INTO schema_version VALUES (1);
-        INSERT INTO meta VALUES ('data_root', '/data'), ('format', 'synth'), ('config', '{}');
+        INSERT INTO meta VALUES ('data_root', '/data'), ('format', 'synth'),
+            ('config', '{"alignment": {"alpha": 0.3, "n_hypotheses": 64}}');
         INSERT INTO videos VALUES ('mug/1', 'mug', '/data/mug/1', 'synth', 12, 't');
         INSERT INTO videos VALUES ('mug/2', 'mug', '/data/mug/2', 'synth', 12, 't');
         INSERT INTO iterations VALUES (1, 'open', 1, 1, 'kmeans', 'medoid', 0, 't', NULL);
@@ -78,6 +79,11 @@ def test_migration_from_v1_keeps_rows_and_fills_new_columns(tmp_path):
     db.close()
     ws = Workspace.open(path)
     assert ws.schema_version() == SCHEMA_VERSION
+    # v7: a renamed config field is stored under its new name, and the config builds
+    assert ws.config == {"alignment": {"appearance_weight": 0.3, "n_hypotheses": 64}}
+    from every9d.pipeline.config import PipelineConfig
+
+    assert PipelineConfig.from_dict(ws.config).alignment.appearance_weight == 0.3
     a = ws.alignment(1, "mug/2")
     assert a.confidence == 0.75 and a.scores["geo"] == 0.1 and a.reference == "mug/1"
     d = ws.decisions(1)["mug/2"]

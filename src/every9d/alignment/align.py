@@ -279,7 +279,7 @@ def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
         wr_geo,
         ws,
         wr,
-        config.alpha_for(ref.meta),
+        config.appearance_weight_for(ref.meta),
         src.field,
         ref.field,
         app_cap=config.app_cap,

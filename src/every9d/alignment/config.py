@@ -11,14 +11,14 @@ from every9d.errors import InputError
 # CONFIDENCE_FEATURES. AUROC on pairs it was not fitted on: benchmarks/RESULTS.md.
 DEFAULT_CONFIDENCE_WEIGHTS = (-17.266, -16.809, -0.349, -4.416, 22.263, -0.445, 19.807, 2.903)
 
-# alpha when AlignConfig.alpha is None, by the surfaces' feature backend. The paper's 0.2 is for
+# The appearance weight when AlignConfig.appearance_weight is None, by the surfaces' feature backend. The paper's 0.2 is for
 # DINO features, whose feature nearest neighbours are mostly right; with the offline
 # efficientnet-lite0 features the appearance distances are ~0.3 diameters even at the right pose,
 # and at 0.2 their sum moves more between hypotheses than the geometric term (the chosen flips
 # of benchmarks/RESULTS.md, "Within-category failures"): 0.1 measured better on the demo world
 # and on the held-out one. Backends not listed get the paper's value.
-PAPER_ALPHA = 0.2
-ALPHA_BY_BACKEND = {"efficientnet-lite0": 0.1}
+PAPER_APPEARANCE_WEIGHT = 0.2  # the paper's alpha
+APPEARANCE_WEIGHT_BY_BACKEND = {"efficientnet-lite0": 0.1}
 
 
 @dataclass
@@ -52,9 +52,10 @@ class AlignConfig:
             (Chamfer terms by trilinear lookup instead of nearest-neighbour search).
         rescore_top: best coarse hypotheses re-scored with exact nearest neighbours.
     Objective:
-        alpha: weight of the appearance term, total = (1 - alpha) * geo + alpha * app; None (the
-            default) = by the reference surface's feature backend (`ALPHA_BY_BACKEND`, else the
-            paper's 0.2).
+        appearance_weight: the paper's alpha, the weight of the appearance term, total = (1 - w) * geo +
+            w * app; None (the default) = by the reference surface's feature backend
+            (`APPEARANCE_WEIGHT_BY_BACKEND`, else the paper's 0.2). Called `alpha` before schema 7 of
+            the workspace (`pipeline.config.RENAMED`; not the alpha shape's `surface.alpha`).
         app_cap: truncate every appearance distance at this many diameters (None = plain mean).
     Refinement:
         refine_steps: Adam steps on (axis-angle rotation, translation, log-scale) (UOP3D: 20 of SGD).
@@ -93,7 +94,7 @@ class AlignConfig:
     axis_hypotheses: bool = True
     field_resolution: int = 40
     rescore_top: int = 16
-    alpha: float | None = None
+    appearance_weight: float | None = None
     app_cap: float | None = None
     refine_steps: int = 40
     lr: float = 0.01
@@ -120,7 +121,7 @@ class AlignConfig:
             ("max_scale_ratio", self.max_scale_ratio > 1),
             ("field_resolution", self.field_resolution >= 4),
             ("rescore_top", self.rescore_top >= 1),
-            ("alpha", self.alpha is None or 0.0 <= self.alpha <= 1.0),
+            ("appearance_weight", self.appearance_weight is None or 0.0 <= self.appearance_weight <= 1.0),
             ("app_cap", self.app_cap is None or self.app_cap > 0),
             ("refine_steps", self.refine_steps >= 0),
             ("lr", self.lr > 0),
@@ -137,15 +138,19 @@ class AlignConfig:
         self.confidence_weights = tuple(float(w) for w in self.confidence_weights)
 
     def resolved_defaults(self) -> dict:
-        """What the artifact keys add to this config's fields (`cache.key_form`): with `alpha` None, the
-        table `alpha_for` resolves it from, so a changed default never reuses a pair aligned with the old."""
-        if self.alpha is not None:
+        """What the artifact keys add to this config's fields (`cache.key_form`): with `appearance_weight`
+        None, the table `appearance_weight_for` resolves it from, so a changed default never reuses a pair
+        aligned with the old."""
+        if self.appearance_weight is not None:
             return {}
-        return {"alpha_by_backend": dict(ALPHA_BY_BACKEND), "alpha_otherwise": PAPER_ALPHA}
+        return {
+            "appearance_weight_by_backend": dict(APPEARANCE_WEIGHT_BY_BACKEND),
+            "otherwise": PAPER_APPEARANCE_WEIGHT,
+        }
 
-    def alpha_for(self, meta: dict | None) -> float:
-        """The appearance weight for surfaces whose meta is `meta` (see `alpha`)."""
-        if self.alpha is not None:
-            return float(self.alpha)
+    def appearance_weight_for(self, meta: dict | None) -> float:
+        """The appearance weight for surfaces whose meta is `meta` (see `appearance_weight`)."""
+        if self.appearance_weight is not None:
+            return float(self.appearance_weight)
         backend = ((meta or {}).get("feature_backend") or {}).get("backend")
-        return float(ALPHA_BY_BACKEND.get(backend, PAPER_ALPHA))
+        return float(APPEARANCE_WEIGHT_BY_BACKEND.get(backend, PAPER_APPEARANCE_WEIGHT))

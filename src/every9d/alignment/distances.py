@@ -220,7 +220,7 @@ class DistanceField:
 class Objective:
     """The score of a similarity `ref_from_src` (both surfaces centred, unit diameter).
 
-    total = (1 - alpha) * geo + alpha * app, with
+    total = (1 - w) * geo + w * app (w = `appearance_weight`, the paper's alpha), with
       geo: weighted bidirectional Chamfer distance, mean over src vertices of the distance from
            T(x_i) to the nearest ref vertex and over ref vertices of the distance to the nearest
            T(x_i), weighted by the vertices' geometric weights;
@@ -233,7 +233,7 @@ class Objective:
         xs: (Vs, 3) source vertices; yr: (Vr, 3) reference vertices.
         a: (Vs,) long, feature NN in ref of each src vertex (-1 = unobserved); b: (Vr,) likewise.
         ws_geo, wr_geo: (Vs,), (Vr,) geometric weights; ws_app, wr_app: appearance weights.
-        alpha: appearance weight.
+        appearance_weight: the weight of the appearance term (the paper's alpha).
         field_src, field_ref: distance fields of xs and yr for `coarse` scoring.
     """
 
@@ -245,7 +245,7 @@ class Objective:
     wr_geo: object
     ws_app: object
     wr_app: object
-    alpha: float
+    appearance_weight: float
     field_src: DistanceField | None = None
     field_ref: DistanceField | None = None
     app_cap: float | None = None
@@ -314,7 +314,7 @@ class Objective:
             app_f, app_b = app_f.clamp(max=self.app_cap), app_b.clamp(max=self.app_cap)
         wsa, wra = self.ws_app[obs_s], self.wr_app[obs_r]
         app = (app_f @ wsa + app_b @ wra) / (wsa.sum() + wra.sum()).clamp_min(1e-12)
-        total = (1.0 - self.alpha) * geo + self.alpha * app
+        total = (1.0 - self.appearance_weight) * geo + self.appearance_weight * app
         return total, geo, app
 
     def correspondence_residuals(self, R, t, s):

@@ -27,6 +27,24 @@ from every9d.features.config import FeatureConfig
 from every9d.reconstruction.config import ReconstructionConfig
 from every9d.reconstruction.surface import SurfaceConfig
 
+# Fields renamed since workspaces began storing their overrides: (section, old name) -> new name. A
+# workspace's stored overrides are migrated when it is opened (schema 7, `migrate_overrides`); a user's
+# --set or --config naming an old field is told the new name.
+RENAMED: dict[tuple[str, str], str] = {
+    ("alignment", "alpha"): "appearance_weight",  # the alpha shape's radius is surface.alpha
+}
+
+
+def migrate_overrides(overrides: dict) -> dict:
+    """`overrides` ({section: {field: value}}) with every renamed field under its new name (a copy)."""
+    out = json.loads(json.dumps(overrides or {}))
+    for (section, old), new in RENAMED.items():
+        fields = out.get(section)
+        if isinstance(fields, dict) and old in fields:
+            value = fields.pop(old)
+            fields.setdefault(new, value)
+    return out
+
 
 @dataclass(frozen=True)
 class PipelineConfig:
@@ -57,6 +75,9 @@ class PipelineConfig:
         unknown = sorted(set(overrides) - set(cls.sections()))
         if unknown:
             raise InputError(f"{where}: unknown section(s) {', '.join(unknown)}; expected {', '.join(cls.sections())}")
+        for (section, old), new in RENAMED.items():
+            if isinstance(overrides.get(section), dict) and old in overrides[section]:
+                raise InputError(f"{where} {section}.{old}: renamed to {section}.{new}")
         types = {f.name: f.default_factory for f in dataclasses.fields(cls)}  # type: ignore[misc]
         built = {name: build_config(type(types[name]()), overrides.get(name, {}), f"{where} {name}") for name in types}  # type: ignore[operator]
         return cls(**built)

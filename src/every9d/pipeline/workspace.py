@@ -224,8 +224,26 @@ def _migrate_5_to_6(db: sqlite3.Connection) -> None:
     db.execute("ALTER TABLE alignments ADD COLUMN cycle_flagged INTEGER")
 
 
-MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4, 4: _migrate_4_to_5, 5: _migrate_5_to_6}
-SCHEMA_VERSION = 6
+def _migrate_6_to_7(db: sqlite3.Connection) -> None:
+    # v7: the stored config overrides name renamed fields by their new names (`config.RENAMED`:
+    # alignment.alpha is alignment.appearance_weight)
+    from every9d.pipeline.config import migrate_overrides
+
+    row = db.execute("SELECT value FROM meta WHERE key = 'config'").fetchone()
+    if row and row[0]:
+        migrated = json.dumps(migrate_overrides(json.loads(row[0])))
+        db.execute("UPDATE meta SET value = ? WHERE key = 'config'", (migrated,))
+
+
+MIGRATIONS = {
+    1: _migrate_1_to_2,
+    2: _migrate_2_to_3,
+    3: _migrate_3_to_4,
+    4: _migrate_4_to_5,
+    5: _migrate_5_to_6,
+    6: _migrate_6_to_7,
+}
+SCHEMA_VERSION = 7
 
 
 def now() -> str:
