@@ -21,8 +21,9 @@ from every9d.errors import InputError
 from every9d.geometry.rotations import check_rotation
 
 
-class FrameMismatchError(InputError):
-    """Composition of transforms whose inner frames differ (a_from_b @ c_from_d with b != c)."""
+class FrameMismatchError(ValueError):
+    """Composition of transforms whose inner frames differ (a_from_b @ c_from_d with b != c). A programmer's
+    error, not bad input: it is no `InputError`, so the CLI shows its traceback instead of one line."""
 
 
 @dataclass(frozen=True)
