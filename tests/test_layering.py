@@ -65,3 +65,31 @@ def test_checker_sees_an_upward_import(tmp_path):
     (tmp_path / "geometry").mkdir()
     (tmp_path / "geometry" / "x.py").write_text("from every9d.pipeline.stages import run_align\n")
     assert upward_imports(tmp_path) == ["geometry/x.py:1: geometry imports every9d.pipeline.stages"]
+
+
+def module_imports(root: Path) -> dict[str, set[str]]:
+    """Module name -> the every9d modules (and module.attribute names) it imports anywhere, lazily too."""
+    out = {}
+    for path in root.rglob("*.py"):
+        name = ".".join(path.relative_to(root.parent).with_suffix("").parts).removesuffix(".__init__")
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("every9d"):
+                found |= {node.module} | {f"{node.module}.{a.name}" for a in node.names}
+            elif isinstance(node, ast.Import):
+                found |= {a.name for a in node.names if a.name.startswith("every9d")}
+        out[name] = found
+    return out
+
+
+def test_no_two_modules_import_each_other():
+    """Within a layer too: two modules that import each other (even in a function or for type checking)
+    are one concern split in two, or a lower one reaching up."""
+    mods = module_imports(Path(every9d.__file__).parent)
+    pairs = {
+        tuple(sorted((a, b)))
+        for a, imported in mods.items()
+        for b in imported
+        if b in mods and b != a and a in mods[b] and not (a.startswith(b + ".") or b.startswith(a + "."))
+    }
+    assert pairs == set()

@@ -34,12 +34,36 @@ import math
 import struct
 from collections.abc import Sequence as Seq
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:  # pragma: no cover
-    from every9d.data.frames import VideoIndex
+
+class PacketIndex(Protocol):
+    """What the seek replay reads of a video's packet index (`data.frames.VideoIndex` has it; named
+    here so that this module needs nothing of `frames`, which imports it)."""
+
+    @property
+    def pts(self) -> np.ndarray: ...
+
+    @property
+    def keyframe_pts(self) -> np.ndarray: ...
+
+    @property
+    def keyframe_seek_ts(self) -> np.ndarray | None: ...
+
+    @property
+    def time_base(self) -> float: ...
+
+    @property
+    def fps(self) -> float: ...
+
+    @property
+    def total_frames(self) -> int: ...
+
+    @property
+    def start_pts(self) -> int: ...
+
 
 # top-level ISO-BMFF boxes a MP4/MOV file can start with (anything else: not a MOV-family file)
 _BMFF_FIRST_BOXES = {b"ftyp", b"moov", b"mdat", b"wide", b"free", b"skip", b"pnot", b"uuid"}
@@ -180,7 +204,7 @@ def _c_round(x: float) -> int:
     return int(math.trunc(x + 0.5))
 
 
-def opencv_seek_positions(index: VideoIndex, timestamps: Seq[float]) -> np.ndarray:
+def opencv_seek_positions(index: PacketIndex, timestamps: Seq[float]) -> np.ndarray:
     """For each time `t` (seconds), the position (into `index.pts`, presentation order) of the frame
     `capture.set(cv2.CAP_PROP_POS_MSEC, t * 1000); capture.read()` returns, or -1 where that read
     fails (past the end). See the module docstring for the algorithm."""
