@@ -4,9 +4,13 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_OUT ?= demo_out
-DEMO_SEEDS ?= 3
+# `make demo`: one world (seed 0), a few minutes on 2 cores. `make demo-table`: the three-world table
+# (seeds 0, 1, 2; mean and spread) in a folder of its own, about three times as long.
+DEMO_SEEDS ?= 1
+DEMO_TABLE_OUT ?= $(DEMO_OUT)/table
+DEMO_TABLE_SEEDS ?= 3
 
-.PHONY: demo test lint venv clean browser
+.PHONY: demo demo-table test lint venv clean browser
 
 # The browser tools' tests drive Debian's chromium with Playwright (its own browser download is not used).
 CHROMIUM ?= /usr/bin/chromium
@@ -23,6 +27,9 @@ venv: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/every9d demo --out $(DEMO_OUT) --seeds $(DEMO_SEEDS)
+
+demo-table: $(STAMP)
+	$(BIN)/every9d demo --out $(DEMO_TABLE_OUT) --seeds $(DEMO_TABLE_SEEDS)
 
 browser:
 	@test -x $(CHROMIUM) || { \
