@@ -13,3 +13,11 @@ def tiny_demo(tmp_path_factory):
     lines: list[str] = []
     results = run_demo(out, cfg, log=lines.append)
     return out, cfg, results, "\n".join(lines)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """One headless Chromium per test module (tests/tools_browser.py; skipped without one, failed under CI)."""
+    from tools_browser import launched_browser
+
+    yield from launched_browser()

@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from tools_browser import browser, save_screenshot  # noqa: F401 - fixture
+from tools_browser import save_screenshot
 from tools_fixtures import clustered_workspace
 
 from every9d.pipeline.poses import recon_cameras

@@ -8,7 +8,7 @@ import urllib.error
 import urllib.request
 
 import pytest
-from tools_browser import browser, save_screenshot  # noqa: F401 - fixture
+from tools_browser import save_screenshot
 from tools_fixtures import aligned_workspace
 
 from every9d.pipeline.stages import verification_queue

@@ -32,9 +32,8 @@ def _missing() -> str | None:
     return None
 
 
-@pytest.fixture(scope="module")
-def browser():
-    """One headless Chromium per test module."""
+def launched_browser():
+    """Headless Chromium, closed when the generator ends (the `browser` fixture of tests/conftest.py)."""
     why = _missing()
     if why:
         if os.environ.get("CI"):

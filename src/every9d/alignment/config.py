@@ -21,7 +21,7 @@ PAPER_APPEARANCE_WEIGHT = 0.2  # the paper's alpha
 APPEARANCE_WEIGHT_BY_BACKEND = {"efficientnet-lite0": 0.1}
 
 
-@dataclass
+@dataclass(frozen=True)
 class AlignConfig:
     """How `align(src, ref, config)` estimates `ref_from_src`.
 
@@ -135,7 +135,7 @@ class AlignConfig:
         bad = [name for name, ok in checks if not ok]
         if bad:
             raise InputError(f"AlignConfig: invalid value for {', '.join(bad)} ({self})")
-        self.confidence_weights = tuple(float(w) for w in self.confidence_weights)
+        object.__setattr__(self, "confidence_weights", tuple(float(w) for w in self.confidence_weights))
 
     def resolved_defaults(self) -> dict:
         """What the artifact keys add to this config's fields (`cache.key_form`): with `appearance_weight`

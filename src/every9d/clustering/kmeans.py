@@ -16,7 +16,7 @@ from every9d.choices import check_literals
 from every9d.errors import BASE, InputError, require
 
 
-@dataclass
+@dataclass(frozen=True)
 class KMeansConfig:
     """faiss k-means settings.
 

@@ -10,7 +10,7 @@ from every9d.errors import InputError
 from every9d.features.shape import ShapeConfig
 
 
-@dataclass
+@dataclass(frozen=True)
 class FeatureConfig:
     """How image features are extracted, projected onto a video's surface and pooled per video.
 
@@ -129,7 +129,7 @@ class FeatureConfig:
         if not 0.0 < self.shape_weight < 1.0:
             raise InputError(f"FeatureConfig.shape_weight: expected a value in (0, 1), got {self.shape_weight}")
         if isinstance(self.shape, dict):
-            self.shape = ShapeConfig(**self.shape)
+            object.__setattr__(self, "shape", ShapeConfig(**self.shape))
         if not 0.0 <= self.background_dilation < 0.5:
             raise InputError(
                 f"FeatureConfig.background_dilation: expected a value in [0, 0.5), got {self.background_dilation}"

@@ -13,7 +13,7 @@ from every9d.choices import check_literals
 from every9d.errors import InputError
 
 
-@dataclass
+@dataclass(frozen=True)
 class ColmapConfig:
     """Options of the `colmap` backend (pycolmap: SIFT, matching, incremental mapping).
 
@@ -48,7 +48,7 @@ class ColmapConfig:
     verbose: bool = field(default=False, metadata={"cache": False})
 
 
-@dataclass
+@dataclass(frozen=True)
 class TextMaskConfig:
     """Text-prompted segmentation (Grounding DINO boxes -> SAM masks, SAM2 video propagation).
 
@@ -65,7 +65,7 @@ class TextMaskConfig:
     redetect_every: int = 0
 
 
-@dataclass
+@dataclass(frozen=True)
 class ReconstructionConfig:
     """What `reconstruct(seq, config)` does.
 

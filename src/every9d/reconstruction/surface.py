@@ -22,7 +22,7 @@ from every9d.errors import BASE, InputError, require
 from every9d.reconstruction.types import SurfaceMesh
 
 
-@dataclass
+@dataclass(frozen=True)
 class SurfaceConfig:
     """How `build_surface` turns a point cloud into a coarse closed mesh.
 
