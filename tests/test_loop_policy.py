@@ -159,3 +159,24 @@ def test_every_variant_is_pipeline_settings_that_differ_from_the_defaults():
         assert v.status == "default" or v.results in headings, f"{v.name}: no RESULTS section {v.results!r}"
     with pytest.raises(InputError, match="expected one of default, no-verified"):
         variant("loudest")
+
+
+def test_ground_truth_kept_outside_the_data_is_read_and_checked(tmp_path):
+    import json
+
+    from every9d.pipeline.simulation import load_truth_file
+
+    R = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    good = {"video_id": "mug/1", "R": R, "t": [1, 2, 3], "extent": [0.1, 0.2, 0.3]}
+    path = tmp_path / "annotations.jsonl"
+    path.write_text(json.dumps(good) + "\n\n")
+    truth = load_truth_file(path)
+    gt = truth["mug/1"]
+    assert gt.world_from_obj.dst == "dataset:mug/1" and gt.world_from_obj.src == "obj"
+    assert np.allclose(gt.world_from_obj.R, R) and np.allclose(gt.world_from_obj.t, [1, 2, 3])
+    assert np.allclose(gt.extent, [0.1, 0.2, 0.3])
+    path.write_text(json.dumps(good) + "\n" + json.dumps({**good, "t": [1, 2]}) + "\n")
+    with pytest.raises(InputError, match=r"annotations.jsonl:2: expected \{video_id, R, t, extent\}"):
+        load_truth_file(path)
+    with pytest.raises(InputError, match="cannot read the ground truth"):
+        load_truth_file(tmp_path / "missing.jsonl")
