@@ -292,6 +292,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.check and not any(world_has_demo(Path(o)) for o in args.out):
         print("--check: no demo_results.json to compare with")
         return 1
+    if args.check and (args.set or all(line for _, line in lines)):
+        print("--check: no line runs the world's own config (add --variant default, or drop --set)")
+        return 1
     return 0
 
 

@@ -48,6 +48,8 @@ def test_a_varied_setting_reaches_the_rows_workspaces(tiny_demo, capsys):
     out, _, _, _ = tiny_demo
     argv = [str(out), "--vary", "multi.verified=0,1", "--rows", "clustering_medoid_2iter", "--workers", "1"]
     assert bench_design.main([*argv, "--json", str(out / "vary.json")]) == 0
+    assert bench_design.main([*argv, "--check"]) == 1  # no line to check: a failure, not a silent pass
+    assert "no line runs the world's own config" in capsys.readouterr().out
     lines = json.loads((out / "vary.json").read_text())[str(out)]
     assert sorted(lines) == ["multi.verified=0", "multi.verified=1"]
     for name, line in lines.items():
