@@ -91,12 +91,12 @@ def test_k_outside_the_pool_is_refused(k):
 
 
 def test_a_member_waits_for_its_reference_or_follows_it_out():
-    assert align_gate(True) == ("align", "")
-    assert align_gate(True, None, reference_unreviewed=True) == ("review", "")
-    assert align_gate(False) == ("wait", "")
-    assert align_gate(False, "accept") == ("wait", "")
-    assert align_gate(False, "filter") == ("orphan", "reference was filtered")
-    assert align_gate(False, "skip") == ("orphan", "reference was skipped")
+    assert align_gate("r", True) == ("align", "")
+    assert align_gate("r", True, None, reference_unreviewed=True) == ("review", "")
+    assert align_gate("r", False) == ("wait", "")
+    assert align_gate("r", False, "accept") == ("wait", "")
+    assert align_gate("r", False, "filter") == ("orphan", "reference r was filtered")
+    assert align_gate("r", False, "skip") == ("orphan", "reference r was skipped")
 
 
 def test_candidates_keep_the_own_reference_first_and_each_once():

@@ -25,13 +25,14 @@ the demo worlds, against the ~90% purity of a cluster of skipped videos).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
 from every9d.alignment.align import Alignment, align_many
 from every9d.alignment.config import AlignConfig
+from every9d.alignment.consistency import vote
 from every9d.choices import check_literals
 from every9d.errors import InputError
 from every9d.geometry import Similarity, geodesic_angle
@@ -83,16 +84,16 @@ class MultiConfig:
     False (the default) = over every candidate.
     rule: how the winner is chosen. "keep_own" (the default): `choose` (keep_own_above, closer_compete).
     "vote" (experimental, measured and not adopted: benchmarks/RESULTS.md, "Two accepted neighbours as
-    candidates"): the
-    candidates vote like the cycle checks (`vote_candidates`): each ok candidate proposes the video's
-    placement, supported by the confidence of every candidate that proposes one within `vote_deg`."""
+    candidates"): the candidates vote like the cycle checks (`vote_candidates`): each ok candidate proposes
+    the video's placement, supported by the confidence of every candidate that proposes one within
+    `vote_deg`."""
 
     n_references: int = DEFAULT_REFERENCES
     keep_own_above: float = DEFAULT_KEEP_OWN
     closer_than_own: bool = True
     verified: int = DEFAULT_VERIFIED
     closer_compete: bool = DEFAULT_CLOSER_COMPETE
-    rule: Rule = field(default="keep_own", metadata={"experimental": ("vote",)})
+    rule: Rule = "keep_own"
     vote_deg: float = 30.0
 
     def __post_init__(self):
@@ -241,8 +242,6 @@ def vote_candidates(candidates: Sequence[Alignment], poses: Sequence[Similarity]
     ok candidates whose proposals lie within `agree_deg` of it (plain rotation angle), and the most
     supported wins, the earliest (the own reference first) on a tie, as the cycle checks' `vote` does.
     The first candidate when none is ok."""
-    from every9d.alignment.consistency import vote
-
     if len(poses) != len(candidates):
         raise InputError(f"vote_candidates: {len(poses)} poses for {len(candidates)} candidates")
     ok = [i for i, a in enumerate(candidates) if a.ok and a.ref_from_src is not None]

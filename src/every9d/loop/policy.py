@@ -121,15 +121,16 @@ def partition_pool(
 
 
 def align_gate(
-    annotated: bool, reference_decision: str | None = None, reference_unreviewed: bool = False
+    reference: str, annotated: bool, reference_decision: str | None = None, reference_unreviewed: bool = False
 ) -> tuple[Gate, str]:
-    """Whether a member can be aligned to its cluster's reference now: ("align", ""), ("review", "")
+    """Whether a member can be aligned to its cluster's `reference` now: ("align", ""), ("review", "")
     (the workspace requires a second person's review of the annotation first), ("wait", "") (the
     reference is not annotated yet) or ("orphan", reason): its reference was filtered or skipped, so
     the member is skipped into the next iteration with that reason."""
     if not annotated:
         if reference_decision in ("filter", "skip"):
-            return "orphan", f"reference was {'filtered' if reference_decision == 'filter' else 'skipped'}"
+            what = "filtered" if reference_decision == "filter" else "skipped"
+            return "orphan", f"reference {reference} was {what}"
         return "wait", ""
     if reference_unreviewed:
         return "review", ""

@@ -45,7 +45,6 @@ def load_truth_file(path: str | Path) -> dict[str, GroundTruth]:
     """Ground truth kept outside a dataset (as `benchmarks/heldout.py` writes it beside the data):
     JSON lines {"video_id", "R" (3x3 world_from_obj), "t" (3,), "extent" (3,)} in the data's world.
     A malformed line is an InputError naming the file and line."""
-
     p = Path(path)
     try:
         lines = p.read_text().splitlines()
@@ -182,15 +181,13 @@ def simulate_annotations(ws: Workspace, progress: bool = False, truth: Truth | N
 def simulated_decision(ws: Workspace, iteration: int, video_id: str, truth: Truth | None = None) -> tuple[str, str]:
     """(decision, reason) the simulated verifier gives one video (`loop.simulated_verdict`)."""
     seq = load_ground_truth_sequence(ws, video_id, truth)
-    bad = seq.meta.get("bad")
-    pose = None if bad else ws.pose(iteration, video_id)
-    if bad or pose is None:
-        why = ""
-        if not bad:
-            a = ws.alignment(iteration, video_id)
-            row = ws.stage_row("align", video_id, iteration)
-            why = (a.reason if a else None) or (row.error if row else None) or ""
-        return simulated_verdict(bad, None, why)
+    if seq.meta.get("bad"):
+        return simulated_verdict(seq.meta["bad"], None)
+    pose = ws.pose(iteration, video_id)
+    if pose is None:
+        a = ws.alignment(iteration, video_id)
+        row = ws.stage_row("align", video_id, iteration)
+        return simulated_verdict(None, None, (a.reason if a else None) or (row.error if row else None) or "")
     return simulated_verdict(None, float(np.median(rotation_errors_deg(seq, frame_poses(ws, pose)))))
 
 

@@ -69,7 +69,9 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     for vid in to_align:
         ref = ref_of[vid]
         ann = annotations.get(ref)
-        gate, why = align_gate(ann is not None, decided[ref].decision if ref in decided else None, ref in unreviewed)
+        gate, why = align_gate(
+            ref, ann is not None, decided[ref].decision if ref in decided else None, ref in unreviewed
+        )
         if gate == "orphan":
             orphans.append((vid, ref, why))
         waiting += gate == "wait"
@@ -106,7 +108,7 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     if orphans:
         with ws.transaction():
             for vid, ref, why in orphans:
-                ws.write_decision(iteration, vid, "skip", why.replace("reference", f"reference {ref}", 1), "pipeline")
+                ws.write_decision(iteration, vid, "skip", why, "pipeline")
         report.notes.append(f"{len(orphans)} videos skipped: their reference was filtered or skipped")
     if waiting:
         report.notes.append(f"{waiting} videos wait for their reference's annotation (`every9d references`)")
