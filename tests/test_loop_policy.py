@@ -172,7 +172,11 @@ def test_ground_truth_kept_outside_the_data_is_read_and_checked(tmp_path):
     path.write_text(json.dumps(good) + "\n\n")
     truth = load_truth_file(path)
     gt = truth["mug/1"]
-    assert gt.world_from_obj.dst == "dataset:mug/1" and gt.world_from_obj.src == "obj"
+    # in the loaders' frame: it composes with a loaded camera as the data's own ground truth would
+    from every9d.geometry import Camera
+
+    cam = Camera.from_Rt(np.diag([100.0, 100.0, 1.0]), np.eye(3), np.zeros(3), 64, 64)
+    assert np.allclose(gt.pose_in(cam).R, R) and np.allclose(gt.pose_in(cam).t, [1, 2, 3])
     assert np.allclose(gt.world_from_obj.R, R) and np.allclose(gt.world_from_obj.t, [1, 2, 3])
     assert np.allclose(gt.extent, [0.1, 0.2, 0.3])
     path.write_text(json.dumps(good) + "\n" + json.dumps({**good, "t": [1, 2]}) + "\n")

@@ -60,7 +60,8 @@ def load_truth_file(path: str | Path) -> dict[str, GroundTruth]:
             R, t, extent = (np.asarray(d[k], dtype=np.float64) for k in ("R", "t", "extent"))
             if R.shape != (3, 3) or t.shape != (3,) or extent.shape != (3,):
                 raise ValueError("R must be 3x3, t and extent 3 numbers")
-            out[vid] = GroundTruth(Similarity(R, t, 1.0, dst=dataset_frame(vid), src=OBJ), extent)
+            # in the frame the loaders give ground truth and cameras in ("world"), as if the data carried it
+            out[vid] = GroundTruth(Similarity(R, t, 1.0, dst="world", src=OBJ), extent)
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{p}:{n}: expected {{video_id, R, t, extent}} ({exc})") from exc
     return out
