@@ -693,8 +693,8 @@ def test_cycle_checks_flag_a_wrong_alignment_and_order_the_queue(loop, world, tm
     from typer.testing import CliRunner
 
     from every9d.cli.app import app
-    from every9d.pipeline.records import AlignmentRecord
     from every9d.pipeline.stages import run_align, verification_queue
+    from every9d.pipeline.workspace.stored import AlignmentRecord
 
     ws = annotated_copy(loop, world, tmp_path / "ws")
     rep = run_align(ws, SerialExecutor())
@@ -737,8 +737,8 @@ def test_cycle_vote_replaces_an_alignment_its_cycles_outweigh_and_propagates_it(
     the turned one and is flagged."""
     from every9d.alignment.propagate import propagate
     from every9d.features.surface import FeaturedSurface
-    from every9d.pipeline.records import AlignmentRecord
     from every9d.pipeline.stages import run_align
+    from every9d.pipeline.workspace.stored import AlignmentRecord
 
     cfg = {**TINY_CONFIG, "consistency": {"vote": vote}}
     ws = annotated_copy(loop, world, tmp_path / "ws", cfg)

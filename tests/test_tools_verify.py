@@ -356,7 +356,7 @@ def test_members_flagged_by_the_cycle_checks_come_after_the_others_and_say_so(br
 def test_a_member_placed_by_its_cycles_says_through_which_member(browser, tool):
     """A member whose placement the cycle checks' vote chose (scores["cycle_vote"], as the align stage
     records it) is captioned with the member it was placed through; the others are not."""
-    from every9d.pipeline.records import AlignmentRecord
+    from every9d.pipeline.workspace.stored import AlignmentRecord
 
     ws, start = tool
     queue = [r for r in verification_queue(ws) if r.ok]

@@ -9,8 +9,9 @@ from tools_fixtures import clustered_workspace
 
 from every9d.errors import InputError
 from every9d.geometry import Similarity, random_rotations, world_frame
-from every9d.pipeline.records import PoseRecord
+from every9d.pipeline.stages import review_reference
 from every9d.pipeline.workspace import DB_NAME, MIGRATIONS, SCHEMA_V1, SCHEMA_VERSION, Workspace
+from every9d.pipeline.workspace.stored import PoseRecord
 
 
 def _v4_workspace(path):
@@ -114,24 +115,24 @@ def _annotated(tmp_path):
 def test_review_confirm_keeps_the_annotation_and_both_records(tmp_path):
     ws, T = _annotated(tmp_path)
     with pytest.raises(InputError, match="must repeat"):
-        ws.write_review("v0", "confirm", T @ Similarity(t=[0, 0, 0.01], dst="obj", src="obj"), [1, 2, 3], "bob")
-    rev = ws.write_review("v0", "confirm", T, [1, 2, 3], "bob", 4.0)
+        review_reference(ws, "v0", "confirm", T @ Similarity(t=[0, 0, 0.01], dst="obj", src="obj"), [1, 2, 3], "bob")
+    rev = review_reference(ws, "v0", "confirm", T, [1, 2, 3], "bob", 4.0)
     assert (
         rev.verdict == "confirm" and rev.who == "bob" and rev.original.who == "alice" and rev.original.seconds == 30.0
     )
     assert ws.unreviewed_annotations(1) == []
     with pytest.raises(InputError, match="already reviewed"):
-        ws.write_review("v0", "confirm", T, [1, 2, 3], "carol")
+        review_reference(ws, "v0", "confirm", T, [1, 2, 3], "carol")
     with pytest.raises(InputError, match="no annotation"):
-        ws.write_review("v1", "confirm", T.renamed(dst=world_frame("v1")), [1, 2, 3], "bob")
+        review_reference(ws, "v1", "confirm", T.renamed(dst=world_frame("v1")), [1, 2, 3], "bob")
 
 
 def test_review_correction_replaces_annotation_and_pose_keeps_the_original(tmp_path):
     ws, T = _annotated(tmp_path)
     C = Similarity(random_rotations(1, 2)[0], [0, 0, 0], dst=world_frame("v0"), src="obj")
     with pytest.raises(InputError, match="rigid"):
-        ws.write_review("v0", "correct", Similarity(C.R, C.t, 2.0, dst=C.dst, src="obj"), [1, 1, 1], "bob")
-    rev = ws.write_review("v0", "correct", C, [3, 2, 1], "bob", 9.0)
+        review_reference(ws, "v0", "correct", Similarity(C.R, C.t, 2.0, dst=C.dst, src="obj"), [1, 1, 1], "bob")
+    rev = review_reference(ws, "v0", "correct", C, [3, 2, 1], "bob", 9.0)
     np.testing.assert_allclose(rev.original.world_from_obj.R, T.R)
     np.testing.assert_allclose(rev.world_from_obj.R, C.R)
     ann = ws.annotation("v0")
@@ -154,7 +155,7 @@ def test_run_align_refuses_unreviewed_annotations_when_review_is_required(tmp_pa
     assert any("refused to align 9 videos" in n and "3 unreviewed" in n for n in rep.notes), rep.notes
     mug_ref = next(c.reference_video for c in ws.clusters(1) if c.category == "mug")
     ann = ws.annotation(mug_ref)
-    ws.write_review(mug_ref, "confirm", ann.world_from_obj, ann.extent, "reviewer")
+    review_reference(ws, mug_ref, "confirm", ann.world_from_obj, ann.extent, "reviewer")
     rep = run_align(ws, SerialExecutor())
     assert rep.done == 3 and {ws.video(v).category for v in ws.alignments(1)} == {"mug"}
     assert any("refused to align 6 videos" in n for n in rep.notes)
@@ -165,5 +166,5 @@ def test_run_align_refuses_unreviewed_annotations_when_review_is_required(tmp_pa
     bottle_ref = next(c.reference_video for c in ws.clusters(1) if c.category == "bottle")
     ann = ws.annotation(bottle_ref)
     with pytest.raises(InputError, match="already aligned"):
-        ws.write_review(bottle_ref, "correct", ann.world_from_obj, ann.extent * 2, "x")
+        review_reference(ws, bottle_ref, "correct", ann.world_from_obj, ann.extent * 2, "x")
     assert ws.review(bottle_ref, 1) is None and np.allclose(ws.annotation(bottle_ref).extent, ann.extent)

@@ -6,8 +6,8 @@ import pytest
 
 from every9d.errors import InputError
 from every9d.geometry import FrameMismatchError, Similarity, random_rotations, world_frame
-from every9d.pipeline.records import AlignmentRecord, Decision, PoseRecord
 from every9d.pipeline.workspace import DB_NAME, SCHEMA_V1, SCHEMA_VERSION, Workspace, WorkspaceError, safe_id
+from every9d.pipeline.workspace.stored import AlignmentRecord, Decision, PoseRecord
 
 
 def make_ws(tmp_path, **kw):

@@ -22,8 +22,8 @@ from every9d.geometry import Similarity, dataset_frame, world_frame
 from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.export import accepted_videos
 from every9d.pipeline.poses import recon_cameras
-from every9d.pipeline.records import AcceptedVideo
 from every9d.pipeline.workspace import Workspace
+from every9d.pipeline.workspace.stored import AcceptedVideo
 
 if TYPE_CHECKING:
     from every9d.export.stats import StatsData

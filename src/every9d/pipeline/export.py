@@ -6,8 +6,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 from every9d.errors import InputError
-from every9d.pipeline.records import AcceptedVideo
 from every9d.pipeline.workspace import Workspace
+from every9d.pipeline.workspace.stored import AcceptedVideo
 
 
 def accepted_videos(ws: Workspace) -> Iterator[AcceptedVideo]:

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from every9d.errors import InputError
 from every9d.pipeline.artifacts import FramePoses, VideoArtifacts
-from every9d.pipeline.records import PoseRecord
 from every9d.pipeline.workspace import Workspace
+from every9d.pipeline.workspace.stored import PoseRecord
 
 
 def recon_cameras(ws: Workspace, video_id: str, recon_artifacts: dict | None = None):

@@ -24,7 +24,7 @@ Save writes `world_from_obj` (world:<video>_from_obj: columns LEFT/BACK/TOP, ori
 the refitted extent to the workspace in one transaction (`annotate_reference`), with the person's name
 and the seconds spent. With `review=True` the tool goes through the annotated references that no review
 covers: Enter with the frame untouched confirms it, with a changed frame saves a correction; both the
-original and the reviewer's record are kept (`Workspace.write_review`).
+original and the reviewer's record are kept (`every9d.pipeline.stages.review_reference`).
 
 Each browser tab is its own viser client with its own reference: references are leased (workspace
 table `leases`), so two people never get the same one; a tab's lease ends when it disconnects (and
@@ -654,7 +654,7 @@ class _ClientUI:
             unchanged = s.unchanged
 
             def work(ws):
-                from every9d.pipeline.stages import annotate_reference
+                from every9d.pipeline.stages import annotate_reference, review_reference
 
                 it = ws.current_iteration()
                 lease = ws.take_lease(tool, it, vid, self.holder, cfg.user, cfg.lease_s)
@@ -662,7 +662,7 @@ class _ClientUI:
                     raise InputError(f"'{vid}' was opened in another tab ({lease.who}) meanwhile; not saved")
                 with ws.transaction():
                     if cfg.review:
-                        ws.write_review(vid, "confirm" if unchanged else "correct", T, extent, cfg.user, seconds)
+                        review_reference(ws, vid, "confirm" if unchanged else "correct", T, extent, cfg.user, seconds)
                     else:
                         annotate_reference(
                             ws, vid, T, extent, cfg.user, SOURCE, seconds=seconds, n_frames=len(s.ref.cameras_R)

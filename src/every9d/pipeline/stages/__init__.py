@@ -20,6 +20,7 @@ from every9d.pipeline.stages.annotate import (
     check_annotation,
     import_annotations,
     pending_references,
+    review_reference,
 )
 from every9d.pipeline.stages.cluster import GROUPINGS, iteration_pool, load_embeddings, run_cluster
 from every9d.pipeline.stages.reconstruct import init_workspace, run_reconstruct
@@ -38,6 +39,7 @@ __all__ = [
     "load_embeddings",
     "pending_references",
     "pending_verification",
+    "review_reference",
     "run_align",
     "run_cluster",
     "run_reconstruct",

@@ -20,7 +20,6 @@ from every9d.pipeline.artifacts import AlignResult, VideoArtifacts
 from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.driver import StageReport, drive
 from every9d.pipeline.executors import Outcome
-from every9d.pipeline.records import AlignmentRecord, PoseRecord
 from every9d.pipeline.tasks import (
     AlignTask,
     ConsistencyResult,
@@ -32,6 +31,7 @@ from every9d.pipeline.tasks import (
     consistency_artifact,
 )
 from every9d.pipeline.workspace import Workspace
+from every9d.pipeline.workspace.stored import AlignmentRecord, PoseRecord
 
 
 def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed: bool = False) -> StageReport:

@@ -12,8 +12,8 @@ from every9d.errors import InputError
 from every9d.geometry import OBJ, Similarity, world_frame
 from every9d.pipeline.imports import IMPORT_BATCH, read_annotations
 from every9d.pipeline.poses import recon_cameras
-from every9d.pipeline.records import PoseRecord
 from every9d.pipeline.workspace import Workspace
+from every9d.pipeline.workspace.stored import REVIEW_VERDICTS, Annotation, PoseRecord, Review
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,66 @@ def check_annotation(video_id: str, world_from_obj: Similarity, extent) -> tuple
     if extent.shape != (3,) or not np.all(np.isfinite(extent)) or np.any(extent <= 0):
         raise InputError(f"{where}: extent must be 3 positive numbers, got {extent.tolist()}")
     return world_from_obj.renamed(dst=world_frame(video_id), src=OBJ).rigid(), extent
+
+
+def review_refusal(
+    original: Annotation, verdict: str, world_from_obj: Similarity, extent: np.ndarray, reviewed: bool, aligned: int
+) -> str | None:
+    """Why a review of `original` cannot be recorded, or None. A confirmation repeats the annotation (a
+    changed one is a correction); an annotation is reviewed once per iteration; a correction must come
+    before any video was aligned to the annotation, whose propagated poses would disagree with it."""
+    if verdict not in REVIEW_VERDICTS:
+        return f"verdict must be one of {', '.join(REVIEW_VERDICTS)}, got {verdict!r}"
+    if verdict == "confirm":
+        O = original.world_from_obj
+        same = (
+            np.allclose(O.R, world_from_obj.R, atol=1e-9)
+            and np.allclose(O.t, world_from_obj.t, atol=1e-9)
+            and np.allclose(original.extent, extent, atol=1e-9)
+        )
+        if not same:
+            return "a confirmation must repeat the annotation; a changed one is a correction"
+    if reviewed:
+        return f"its annotation of iteration {original.iteration} is already reviewed"
+    if verdict == "correct" and aligned:
+        return f"{aligned} videos were already aligned to its annotation; a correction must come before `every9d align`"
+    return None
+
+
+def review_reference(
+    ws: Workspace,
+    video_id: str,
+    verdict: str,
+    world_from_obj: Similarity,
+    extent,
+    who: str,
+    seconds: float | None = None,
+) -> Review:
+    """Record a second person's review of a reference's current annotation in one transaction, keeping
+    the original. A "correct" verdict also replaces the annotation and the reference pose with the
+    reviewer's record. Refused (an InputError naming the video) where `review_refusal` says why."""
+    where = f"review of '{video_id}'"
+    try:
+        T, extent = check_annotation(video_id, world_from_obj, extent)
+    except InputError as exc:
+        raise InputError(str(exc).replace(f"annotation of '{video_id}'", where)) from None
+    with ws.transaction():
+        original = ws.annotation(video_id)
+        if original is None:
+            raise InputError(f"{where}: it has no annotation to review")
+        it = original.iteration
+        why = review_refusal(
+            original, verdict, T, extent, ws.review(video_id, it) is not None, ws.aligned_to_count(it, video_id)
+        )
+        if why is not None:
+            raise InputError(f"{where}: {why}")
+        if verdict == "correct":
+            ws.write_annotation(it, video_id, T, extent, who, f"review correction of {original.who}", seconds)
+            ws.replace_reference_pose(it, video_id, T, extent)
+        ws.write_review(original, verdict, T, extent, who, seconds)
+    rev = ws.review(video_id, it)
+    assert rev is not None
+    return rev
 
 
 def annotate_reference(

@@ -9,8 +9,8 @@ from pathlib import Path
 from every9d.errors import InputError
 from every9d.loop import queue_key
 from every9d.pipeline.imports import IMPORT_BATCH, read_decisions
-from every9d.pipeline.records import DECISIONS, QueueRow
 from every9d.pipeline.workspace import Workspace
+from every9d.pipeline.workspace.stored import DECISIONS, QueueRow
 
 
 def verification_queue(ws: Workspace, iteration: int | None = None) -> list[QueueRow]:
