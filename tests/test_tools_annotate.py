@@ -10,9 +10,10 @@ import time
 import numpy as np
 import pytest
 from tools_browser import save_screenshot
-from tools_fixtures import clustered_workspace
+from tools_fixtures import FakeClock, clustered_workspace
 
 from every9d.pipeline.poses import recon_cameras
+from every9d.pipeline.stages import pending_references
 from every9d.tools.annotate_app import SOURCE, AnnotateApp, AnnotateConfig
 from every9d.tools.views import object_cloud
 
@@ -43,8 +44,8 @@ def _wait(cond, what, timeout=30.0):
 def app_factory(tmp_path):
     apps = []
 
-    def make(ws, **kw):
-        app = AnnotateApp(ws.path, AnnotateConfig(port=0, **kw))
+    def make(ws, clock=time.time, **kw):
+        app = AnnotateApp(ws.path, AnnotateConfig(port=0, **kw), clock=clock)
         apps.append(app)
         return app
 
@@ -158,6 +159,28 @@ def test_two_tabs_never_get_the_same_reference_and_bad_input_writes_nothing(brow
     ui_b.open(va)
     assert ui_b.state.ref.video_id == va
     page_b.close()
+
+
+def test_a_lease_the_server_could_not_end_expires(browser, app_factory, tmp_path):
+    ws = clustered_workspace(tmp_path / "ws")
+    clock = FakeClock()
+    first = pending_references(ws)[0].video_id
+    # a tab whose disconnect the server never saw holds the first reference
+    it = ws.current_iteration()
+    assert ws.acquire_leases("annotate", it, [first], "annotate-gone-1", "gone", 1, 5.0, at=clock()) == [first]
+    app = app_factory(ws, clock=clock, lease_s=5.0)
+    page, ui = _tab(browser, app)
+    assert ui.state.ref.video_id != first
+    ui.open(first)
+    assert "open in another tab (gone)" in ui.message and ui.state.ref.video_id != first
+    clock.advance(4.9)
+    ui.open(first)
+    assert ui.state.ref.video_id != first
+    clock.advance(0.2)  # 5.1 s after it was taken: expired
+    ui.open(first)
+    assert ui.state.ref.video_id == first
+    assert [(l.video_id, l.holder) for l in ws.leases("annotate", at=clock())] == [(first, ui.holder)]
+    page.close()
 
 
 def test_two_point_axis_from_clicks(browser, app_factory, tmp_path):

@@ -9,7 +9,7 @@ import urllib.request
 
 import pytest
 from tools_browser import save_screenshot
-from tools_fixtures import aligned_workspace
+from tools_fixtures import FakeClock, aligned_workspace
 
 from every9d.pipeline.stages import verification_queue
 from every9d.tools.verify_app import FILTER_REASONS, SKIP_REASON, VerifyConfig, VerifyServer
@@ -17,12 +17,12 @@ from every9d.tools.verify_app import FILTER_REASONS, SKIP_REASON, VerifyConfig, 
 
 @pytest.fixture
 def tool(tmp_path):
-    """(workspace, start(config) -> server); servers are stopped at the end."""
+    """(workspace, start(config, clock=...) -> server); servers are stopped at the end."""
     ws = aligned_workspace(tmp_path / "ws")
     servers = []
 
-    def start(**kw):
-        srv = VerifyServer(ws.path, VerifyConfig(port=0, **kw))
+    def start(clock=time.time, **kw):
+        srv = VerifyServer(ws.path, VerifyConfig(port=0, **kw), clock=clock)
         servers.append(srv)
         return srv
 
@@ -136,15 +136,21 @@ def test_reload_in_the_middle_of_the_queue_loses_nothing(browser, tool):
 
 def test_leases_expire_when_the_page_goes_away(browser, tool):
     ws, start = tool
-    srv = start(lease_s=1.5)
+    clock = FakeClock()
+    srv = start(lease_s=1.5, clock=clock)
     a = _open(browser, srv.url, "ann")
     held = a.evaluate("() => window.every9d.items()")
+    assert held
     a.close()  # its heartbeat stops
-    fresh = _post(srv, "items", {"session": "other-page-1", "want": 9})
-    assert not set(held) & {i["video_id"] for i in fresh["items"]}
-    time.sleep(1.7)
-    again = _post(srv, "items", {"session": "other-page-1", "want": 9})
-    assert set(held) <= {i["video_id"] for i in again["items"]}
+
+    def others():
+        return {i["video_id"] for i in _post(srv, "items", {"session": "other-page-1", "want": 9})["items"]}
+
+    assert not set(held) & others()
+    clock.advance(1.4)  # 1.4 s after the page's last heartbeat: still its own
+    assert not set(held) & others()
+    clock.advance(0.2)  # 1.6 s: its leases have expired
+    assert set(held) <= others()
 
 
 def test_grid_marks_the_wrong_ones_and_accepts_the_rest(browser, tool, tmp_path):

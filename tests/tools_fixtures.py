@@ -80,3 +80,20 @@ def clustered_workspace(dst: Path):
 def aligned_workspace(dst: Path):
     """A fresh copy of the annotated (simulation) and aligned workspace at `dst` (opened)."""
     return _copy(_aligned_template(), Path(dst))
+
+
+class FakeClock:
+    """A clock for the tools' leases that moves only when a test says so (`clock.advance(s)`), so that a
+    test waits out a lease without sleeping. Starts at the real time: leases it writes stay comparable with
+    the workspace's own default (`time.time()`) until the test advances it."""
+
+    def __init__(self, start: float | None = None):
+        import time
+
+        self.now = time.time() if start is None else float(start)
+
+    def __call__(self) -> float:
+        return self.now
+
+    def advance(self, seconds: float) -> None:
+        self.now += seconds

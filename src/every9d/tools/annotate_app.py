@@ -557,18 +557,20 @@ class _ClientUI:
             tool, cfg = self._tool, self.app.config
 
             def work(ws):
-                it = ws.current_iteration()
+                it, now = ws.current_iteration(), self.app.clock()
                 cands = self._candidates(ws)
                 if skip_current and current in cands:  # rotate: the one left for later goes last
                     i = cands.index(current)
                     cands = cands[i + 1 :] + cands[: i + 1]
                 ws.release_leases(self.holder, tool)
                 got = (
-                    ws.acquire_leases(tool, it, cands, self.holder, cfg.user, 1, cfg.lease_s) if it is not None else []
+                    ws.acquire_leases(tool, it, cands, self.holder, cfg.user, 1, cfg.lease_s, at=now)
+                    if it is not None
+                    else []
                 )
                 vid = got[0] if got else None
                 ref = load_reference(ws, vid, cfg, cfg.review) if vid else None
-                return ref, self._free_choices(ws, cands), len(cands)
+                return ref, self._free_choices(ws, cands, now), len(cands)
 
             try:
                 ref, choices, waiting = self.app.ws.call(work)
@@ -581,11 +583,11 @@ class _ClientUI:
     def _tool(self) -> str:
         return "review" if self.app.config.review else "annotate"
 
-    def _free_choices(self, ws, cands: list[str]) -> list[str]:
+    def _free_choices(self, ws, cands: list[str], now: float) -> list[str]:
         it = ws.current_iteration()
         out = []
         for v in cands:
-            lease = ws.lease_of(self._tool, it, v)
+            lease = ws.lease_of(self._tool, it, v, at=now)
             if lease is None or lease.holder == self.holder:
                 out.append(v)
         return out
@@ -596,20 +598,21 @@ class _ClientUI:
             cfg, tool = self.app.config, self._tool
 
             def work(ws):
-                it = ws.current_iteration()
+                it, now = ws.current_iteration(), self.app.clock()
                 if not isinstance(video_id, str) or not ws.has_video(video_id):
                     raise InputError(f"unknown video {video_id!r}")
                 cands = self._candidates(ws)
                 if video_id not in cands:
                     what = "review" if cfg.review else "annotation"
                     raise InputError(f"'{video_id}' does not await {what} in iteration {it}")
-                lease = ws.take_lease(tool, it, video_id, self.holder, cfg.user, cfg.lease_s)
+                lease = ws.take_lease(tool, it, video_id, self.holder, cfg.user, cfg.lease_s, at=now)
                 if lease is not None and lease.holder != self.holder:
                     raise InputError(f"'{video_id}' is open in another tab ({lease.who})")
                 ref = load_reference(ws, video_id, cfg, cfg.review)
-                for v in [r.video_id for r in ws.leases(tool) if r.holder == self.holder and r.video_id != video_id]:
+                mine = [r.video_id for r in ws.leases(tool, at=now) if r.holder == self.holder]
+                for v in [v for v in mine if v != video_id]:
                     ws.release_leases(self.holder, tool, v)
-                return ref, self._free_choices(ws, cands), len(cands)
+                return ref, self._free_choices(ws, cands, now), len(cands)
 
             try:
                 ref, choices, waiting = self.app.ws.call(work)
@@ -657,7 +660,7 @@ class _ClientUI:
                 from every9d.pipeline.stages import annotate_reference, review_reference
 
                 it = ws.current_iteration()
-                lease = ws.take_lease(tool, it, vid, self.holder, cfg.user, cfg.lease_s)
+                lease = ws.take_lease(tool, it, vid, self.holder, cfg.user, cfg.lease_s, at=self.app.clock())
                 if lease is not None and lease.holder != self.holder:
                     raise InputError(f"'{vid}' was opened in another tab ({lease.who}) meanwhile; not saved")
                 with ws.transaction():
@@ -687,11 +690,13 @@ class _ClientUI:
 
 class AnnotateApp:
     """The running annotation tool: a viser server on loopback behind a `TokenProxy` on the public
-    address. `url`, `port`, `clients` (client id -> its UI, for tests), `stop()`."""
+    address. `url`, `port`, `clients` (client id -> its UI, for tests), `stop()`. `clock` is the time
+    (seconds) that every lease is taken, checked and renewed at (tests pass a fake one)."""
 
-    def __init__(self, ws_path: str | Path, config: AnnotateConfig):
+    def __init__(self, ws_path: str | Path, config: AnnotateConfig, clock: Callable[[], float] = time.time):
         viser = require("viser", "tools", "the annotation tool")
         self.config = config
+        self.clock = clock
         self.instance = uuid.uuid4().hex[:8]
         self.ws = WorkspaceThread(ws_path)
         self.saved: list[str] = []
@@ -731,7 +736,7 @@ class AnnotateApp:
         while not self._stop.wait(self.config.lease_s / 3):
             for ui in list(self.clients.values()):
                 with contextlib.suppress(Exception):
-                    self.ws.call(lambda ws, h=ui.holder: ws.renew_leases(h, self.config.lease_s))
+                    self.ws.call(lambda ws, h=ui.holder: ws.renew_leases(h, self.config.lease_s, at=self.clock()))
 
     def _stop_viser(self) -> None:
         with contextlib.redirect_stdout(io.StringIO()):
@@ -746,13 +751,16 @@ class AnnotateApp:
         self.ws.close()
 
 
-def start_annotate(ws_path: str | Path, config: AnnotateConfig | None = None) -> AnnotateApp:
-    """Start the annotation tool on a workspace (checks host/token/port first); returns at once."""
+def start_annotate(
+    ws_path: str | Path, config: AnnotateConfig | None = None, clock: Callable[[], float] = time.time
+) -> AnnotateApp:
+    """Start the annotation tool on a workspace (checks host/token/port first); returns at once.
+    `clock`: the lease time (see `AnnotateApp`)."""
     config = config or AnnotateConfig()
     check_access(config.host, config.token)
     if config.port != 0:  # 0: any free port (tests)
         check_port(config.host, config.port)
-    return AnnotateApp(ws_path, config)
+    return AnnotateApp(ws_path, config, clock)
 
 
 __all__ = ["AnnotateApp", "AnnotateConfig", "AnnotationState", "Reference", "load_reference", "start_annotate"]

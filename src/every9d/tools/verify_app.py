@@ -27,6 +27,7 @@ import threading
 import time
 import traceback
 from collections import OrderedDict
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -168,10 +169,12 @@ class Renderer:
 
 class VerifyApp:
     """The verification tool's logic, independent of HTTP: every method takes a page's session id and
-    user, runs its workspace work on the workspace thread, and raises ToolError for what it refuses."""
+    user, runs its workspace work on the workspace thread, and raises ToolError for what it refuses.
+    `clock` is the time (seconds) that every lease is taken, checked and renewed at (tests pass a fake one)."""
 
-    def __init__(self, ws_path: str | Path, config: VerifyConfig):
+    def __init__(self, ws_path: str | Path, config: VerifyConfig, clock: Callable[[], float] = time.time):
         self.config = config
+        self.clock = clock
         self.ws = WorkspaceThread(ws_path)
         self.renderer = Renderer(Path(ws_path), config.size, config.render_workers)
         self.access = Access(config.host, config.token)
@@ -215,7 +218,9 @@ class VerifyApp:
             if it is None:
                 return None, [], 0
             rows = verification_queue(ws, it)
-            ids = ws.acquire_leases("verify", it, [r.video_id for r in rows], session, s.who, want, lease_s)
+            ids = ws.acquire_leases(
+                "verify", it, [r.video_id for r in rows], session, s.who, want, lease_s, at=self.clock()
+            )
             by_id = {r.video_id: r for r in rows}
             out = []
             for vid in ids:
@@ -264,7 +269,7 @@ class VerifyApp:
         def work(ws):
             if not ws.has_video(video_id):
                 raise ToolError(404, f"unknown video {video_id!r}")
-            lease = ws.lease_of("verify", it, video_id)
+            lease = ws.lease_of("verify", it, video_id, at=self.clock())
             if lease is None or lease.holder != session:
                 raise ToolError(409, f"'{video_id}' is not leased to this page (ask for items first)")
             if ws.pose(it, video_id) is not None:
@@ -311,12 +316,12 @@ class VerifyApp:
         def work(ws):
             from every9d.pipeline.stages import decide
 
-            it = ws.current_iteration()
+            it, now = ws.current_iteration(), self.clock()
             with ws.transaction():
                 for vid, decision, reason in entries:
                     if not ws.has_video(vid):
                         raise ToolError(404, f"unknown video {vid!r}; nothing was decided")
-                    lease = ws.lease_of("verify", it, vid)
+                    lease = ws.lease_of("verify", it, vid, at=now)
                     if lease is not None and lease.holder != session:
                         raise ToolError(409, f"'{vid}' is shown to another page ({lease.who}); nothing was decided")
                     if it is not None and ws.decision(it, vid) is not None:
@@ -345,13 +350,14 @@ class VerifyApp:
         who, lease_s = s.who, self.config.lease_s
 
         def work(ws):
+            now = self.clock()
             with ws.transaction():
                 for it, vid, decision, _ in batch:
                     d = ws.decision(it, vid)
                     if d is None or d.decision != decision or d.who != who:
                         raise ToolError(409, f"'{vid}' was changed since this page decided it; nothing was undone")
                 for it, vid, _, _ in batch:
-                    lease = ws.take_lease("verify", it, vid, session, who, lease_s)
+                    lease = ws.take_lease("verify", it, vid, session, who, lease_s, at=now)
                     if lease is not None and lease.holder != session:
                         raise ToolError(409, f"'{vid}' is shown to another page; nothing was undone")
                     ws.delete_decision(it, vid)
@@ -364,7 +370,7 @@ class VerifyApp:
         return {"undone": [b[1] for b in batch], "stats": s.stats()}
 
     def heartbeat(self, session: str) -> dict:
-        n = self.ws.call(lambda ws: ws.renew_leases(session, self.config.lease_s))
+        n = self.ws.call(lambda ws: ws.renew_leases(session, self.config.lease_s, at=self.clock()))
         return {"leases": n}
 
     def close(self) -> None:
@@ -485,8 +491,8 @@ class _Server(ThreadingHTTPServer):
 class VerifyServer:
     """The running tool: `url`, `port`, `stop()`. Use `start_verify` to make one."""
 
-    def __init__(self, ws_path: str | Path, config: VerifyConfig):
-        self.app = VerifyApp(ws_path, config)
+    def __init__(self, ws_path: str | Path, config: VerifyConfig, clock: Callable[[], float] = time.time):
+        self.app = VerifyApp(ws_path, config, clock)
         try:
             self.httpd = _Server((config.host.strip("[]"), config.port), _Handler)
         except OSError as exc:
@@ -507,10 +513,13 @@ class VerifyServer:
         self.app.close()
 
 
-def start_verify(ws_path: str | Path, config: VerifyConfig | None = None) -> VerifyServer:
-    """Start the verification tool on a workspace (checks host/token/port first); returns at once."""
+def start_verify(
+    ws_path: str | Path, config: VerifyConfig | None = None, clock: Callable[[], float] = time.time
+) -> VerifyServer:
+    """Start the verification tool on a workspace (checks host/token/port first); returns at once.
+    `clock`: the lease time (see `VerifyApp`)."""
     config = config or VerifyConfig()
     check_access(config.host, config.token)
     if config.port != 0:  # 0: any free port (tests)
         check_port(config.host, config.port)
-    return VerifyServer(ws_path, config)
+    return VerifyServer(ws_path, config, clock)
