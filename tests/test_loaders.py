@@ -20,10 +20,10 @@ from every9d.data.frames import (
     decode_all_frames,
     frames_at_timestamps,
     index_video,
-    read_ply_points,
 )
 from every9d.data.loaders import FORMATS, iter_sequences, list_sequences, load_sequence
 from every9d.data.options import LoaderOptions
+from every9d.data.ply import read_ply_points
 from every9d.errors import InputError
 from every9d.geometry import Similarity
 

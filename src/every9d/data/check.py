@@ -180,7 +180,7 @@ def _probe(path: Path):
 
 
 def _ply(path: Path) -> tuple[bool | None, str]:
-    from every9d.data.frames import ply_header_check
+    from every9d.data.ply import ply_header_check
 
     if not path.is_file():
         return None, ""

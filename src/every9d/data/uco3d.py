@@ -45,9 +45,10 @@ from pathlib import Path
 import numpy as np
 
 from every9d.data.capture import opencv_seek_positions
-from every9d.data.frames import H5DepthSource, VideoSource, frames_at_timestamps, index_video, read_ply_points
+from every9d.data.frames import H5DepthSource, VideoSource, frames_at_timestamps, index_video
 from every9d.data.loaders import resolve_category
 from every9d.data.options import LoaderOptions, Note, add_note, resolve_options
+from every9d.data.ply import read_ply_points
 from every9d.data.sequence import Sequence
 from every9d.errors import InputError
 from every9d.geometry import Camera, Similarity
