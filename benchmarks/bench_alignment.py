@@ -79,12 +79,12 @@ def surfaces(work: Path, world: Path):
     from every9d.data.sequence import GroundTruth
     from every9d.data.synthetic.layout import list_sequences, load_sequence
     from every9d.features.config import FeatureConfig
+    from every9d.features.featured_surface import FeaturedSurface
     from every9d.features.projection import project_features
-    from every9d.features.surface import FeaturedSurface
     from every9d.pipeline.simulation import simulated_annotation
+    from every9d.reconstruction.alpha_shape import SurfaceConfig, build_surface
     from every9d.reconstruction.config import ReconstructionConfig
     from every9d.reconstruction.run import reconstruct
-    from every9d.reconstruction.surface import SurfaceConfig, build_surface
     from every9d.reconstruction.types import ObjectReconstruction
 
     rc, sc, fc = ReconstructionConfig(), SurfaceConfig(), FeatureConfig()
@@ -460,7 +460,7 @@ def _one_pair_memory(threads: int, pair_dir: Path, pca_dim: int) -> dict:
 import json, torch
 torch.set_num_threads({threads})
 from every9d.alignment import AlignConfig, align
-from every9d.features.surface import FeaturedSurface
+from every9d.features.featured_surface import FeaturedSurface
 d = '{pair_dir}'
 ref, src = FeaturedSurface.load(d + '/ref.npz'), FeaturedSurface.load(d + '/src.npz')
 small_r, small_s = FeaturedSurface.load(d + '/small_ref.npz'), FeaturedSurface.load(d + '/small_src.npz')

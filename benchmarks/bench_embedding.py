@@ -70,7 +70,7 @@ def appearance_variants(rows, size: int, frames: int, background: str) -> dict[s
 def shape_descriptors(rows) -> np.ndarray:
     from every9d.features.config import FeatureConfig
     from every9d.features.embedding import surface_shape_descriptor
-    from every9d.features.surface import FeaturedSurface
+    from every9d.features.featured_surface import FeaturedSurface
 
     fc = FeatureConfig()
     return np.stack([surface_shape_descriptor(FeaturedSurface.load(p), fc) for _, _, p in rows])

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 BASE_CONFIG = {
-    "reconstruction": {"n_frames": 4, "max_points": 1500},
+    "reconstruction": {"sample_frames": 4, "max_points": 1500},
     "surface": {"target_vertices": 100},
     "features": {"backend": "rgb", "embedding_frames": 3, "max_views": 3, "zbuffer_size": 48, "image_size": 32},
     "alignment": {"n_hypotheses": 16, "refine_steps": 2, "max_views": 2, "pca_dim": 8, "rescore_top": 4, "top_k": 1},
@@ -308,8 +308,8 @@ main()
 FEED = (
     PEAK
     + """
-from every9d.export.records import ExportVideo
-from every9d.export.workspace import export_input
+from every9d.export.inputs import ExportVideo
+from every9d.export.from_workspace import export_input
 from every9d.pipeline.workspace import Workspace
 inp = export_input(Workspace.open(sys.argv[1]))
 n = sum(isinstance(v, ExportVideo) and len(v.cameras) > 0 for v in inp.videos)

@@ -312,7 +312,7 @@ def run_variant(
         dec.write_text("".join(json.dumps(d) + "\n" for d in decisions))
         every9d("verify", ws, "--from-file", dec)
     every9d("export", ws, "--out", out / "runs" / f"{name}-export")
-    # the poses cover the frames the reconstruction used (n_frames of the config): evaluate those,
+    # the poses cover the frames the reconstruction used (reconstruction.sample_frames): evaluate those,
     # as the demo does; a video without a pose counts wrong on all of them
     gt_used = out / "runs" / f"{name}-gt.jsonl"
     gt_used.write_text("".join(l + "\n" for l in reconstructed_gt(ws, out / "gt" / "gt.jsonl")))

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from every9d.export.records import ExportOptions
+from every9d.export.inputs import ExportOptions
 from every9d.export.synthetic import ground_truth_input
 from every9d.geometry import Similarity, random_rotations
 

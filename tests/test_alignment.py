@@ -15,7 +15,7 @@ from every9d.alignment.ransac import axis_hypotheses, distinct_top, umeyama_batc
 from every9d.alignment.refine import refine
 from every9d.alignment.synthetic import make_instance, true_ref_from_src
 from every9d.errors import InputError
-from every9d.features.surface import FeaturedSurface
+from every9d.features.featured_surface import FeaturedSurface
 from every9d.geometry import Similarity, geodesic_angle, random_rotations, umeyama
 
 seeds = st.integers(0, 2**31 - 1)

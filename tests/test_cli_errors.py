@@ -10,7 +10,7 @@ import pytest
 from worlds import quick_world
 
 TINY = {
-    "reconstruction": {"n_frames": 6, "max_points": 1500},
+    "reconstruction": {"sample_frames": 6, "max_points": 1500},
     "surface": {"target_vertices": 80},
     "features": {"backend": "rgb", "embedding_frames": 3, "max_views": 3, "zbuffer_size": 40, "image_size": 32},
     "alignment": {"n_hypotheses": 16, "refine_steps": 1, "max_views": 2, "pca_dim": 8, "rescore_top": 4, "top_k": 1},
@@ -122,3 +122,20 @@ def test_a_full_disk_during_export_is_one_line_and_leaves_no_partial_file(done, 
         code, _, err = cli("export", done.path, "--out", disk / "export")
         assert_one_line_error(code, err, "No space left on device")
         assert not [p for p in (disk / "export").rglob("*") if p.is_file()] if (disk / "export").exists() else True
+
+
+def test_cluster_choices_are_checked_by_the_cli_with_the_flag_named(done):
+    code, _, err = cli("cluster", done.path, "--grouping", "kmean", "--k", "1")
+    assert code == 2 and "Traceback" not in err and "'--grouping'" in err and "'kmean' is not one of" in err
+    code, _, err = cli("iterate", done.path, "--reference", "best", "--k", "1")
+    assert code == 2 and "Traceback" not in err and "'--reference'" in err and "'best' is not one of" in err
+    # the library's own message names the argument, the CLI's the flags
+    assert_one_line_error(*cli("cluster", done.path)[::2], "give exactly one of --k N or --budget N")
+    from every9d.errors import InputError
+    from every9d.loop.policy import check_partition
+
+    with pytest.raises(InputError, match=r"^grouping: expected one of kmeans, category, got 'kmean'$"):
+        check_partition("kmean", "medoid", 1, 3)
+    with pytest.raises(InputError, match=r"^k 4: expected 1..3 \(the pool has 3 videos\)$"):
+        check_partition("kmeans", "medoid", 4, 3)
+    check_partition("category", "random", None, 3)  # no k needed

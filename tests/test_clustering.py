@@ -169,7 +169,7 @@ def test_random_references_are_members_and_depend_on_seed():
     assert len({tuple(sorted(p.items())) for p in picks}) > 1
     X = np.random.default_rng(0).normal(size=(100, 5))
     assert select_references(X, labels, "random", seed=2) == random_references(labels, 2)
-    with pytest.raises(InputError, match="--reference"):
+    with pytest.raises(InputError, match="reference method: expected one of medoid, random"):
         select_references(X, labels, "centroid")
 
 

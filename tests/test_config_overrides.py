@@ -121,24 +121,34 @@ def test_init_data_options_and_check(tmp_path):
             str(world),
             "--depths",
             "off",
-            "--frame-stride",
+            "--load-stride",
             "2",
-            "--max-frames",
+            "--max-frames",  # the flag's old spelling still works
             "2",
             "--no-undistort",
         ],
     )
     assert r.exit_code == 0, r.output
     cfg = PipelineConfig.from_dict(Workspace.open(tmp_path / "ws").config).data
-    assert (cfg.depths, cfg.frame_stride, cfg.max_frames, cfg.undistort) == ("off", 2, 2, False)
+    assert (cfg.depths, cfg.load_stride, cfg.load_frames, cfg.undistort) == ("off", 2, 2, False)
     assert {v.n_frames for v in Workspace.open(tmp_path / "ws").videos()} == {2}  # the loader applied them
     r = CliRunner().invoke(app, ["init", str(tmp_path / "ws2"), "--data", str(world), "--depths", "sometimes"])
     assert isinstance(r.exception, InputError) and "data.depths: expected one of auto, on, off" in str(r.exception)
 
 
-def test_a_renamed_field_names_its_new_name():
-    with pytest.raises(InputError, match=r"^--set alignment.alpha: renamed to alignment.appearance_weight$"):
-        parse_overrides(["alignment.alpha=0.1"])
+@pytest.mark.parametrize(
+    "old,new",
+    [
+        ("alignment.alpha", "alignment.appearance_weight"),
+        ("data.frame_stride", "data.load_stride"),
+        ("data.max_frames", "data.load_frames"),
+        ("reconstruction.n_frames", "reconstruction.sample_frames"),
+        ("features.max_frames", "features.projection_frames"),
+    ],
+)
+def test_a_renamed_field_names_its_new_name(old, new):
+    with pytest.raises(InputError, match=rf"^--set {old}: renamed to {new}$"):
+        parse_overrides([f"{old}=2"])
     from every9d.pipeline.config import migrate_overrides
 
     old = {"alignment": {"alpha": 0.1}, "surface": {"alpha": 0.02}}

@@ -21,7 +21,7 @@ from worlds import quick_world
 from every9d.pipeline.executors import SerialExecutor
 
 TINY_CONFIG = {
-    "reconstruction": {"n_frames": 6, "max_points": 1500},
+    "reconstruction": {"sample_frames": 6, "max_points": 1500},
     "surface": {"target_vertices": 100},
     "features": {"backend": "rgb", "embedding_frames": 3, "max_views": 3, "zbuffer_size": 48, "image_size": 32},
     "alignment": {"n_hypotheses": 16, "refine_steps": 2, "max_views": 2, "pca_dim": 8, "rescore_top": 4, "top_k": 1},

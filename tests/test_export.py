@@ -16,7 +16,7 @@ from every9d.data.loaders import load_sequence
 from every9d.errors import InputError
 from every9d.export import crops
 from every9d.export.dataset import export_dataset
-from every9d.export.records import DatasetInfo, ExportInput, ExportOptions, ExportVideo
+from every9d.export.inputs import DatasetInfo, ExportInput, ExportOptions, ExportVideo
 from every9d.export.shards import escape_video_id, parse_key, sample_key, unescape_video_id
 from every9d.export.sidecar import apply_sidecar, load_sidecar
 from every9d.export.split import draw_split, read_split, video_rank

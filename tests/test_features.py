@@ -19,7 +19,7 @@ from every9d.features.embedding import mask_crop, pool_embedding
 from every9d.features.projection import fixed_projection, spread_views
 from every9d.features.visibility import visible_vertices
 from every9d.geometry import Camera
-from every9d.reconstruction.surface import SurfaceConfig
+from every9d.reconstruction.alpha_shape import SurfaceConfig
 from every9d.reconstruction.types import ObjectReconstruction, SurfaceMesh
 
 trimesh = pytest.importorskip("trimesh")

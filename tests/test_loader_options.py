@@ -33,11 +33,11 @@ def test_options_defaults_roundtrip_and_frozen():
         "depths": "auto",
         "point_cloud": "auto",
         "undistort": None,
-        "frame_stride": 1,
-        "max_frames": None,
+        "load_stride": 1,
+        "load_frames": None,
     }
-    o2 = LoaderOptions.from_dict(json.loads(json.dumps({"depths": "off", "undistort": False, "max_frames": 30})))
-    assert o2 == LoaderOptions(depths="off", undistort=False, max_frames=30)
+    o2 = LoaderOptions.from_dict(json.loads(json.dumps({"depths": "off", "undistort": False, "load_frames": 30})))
+    assert o2 == LoaderOptions(depths="off", undistort=False, load_frames=30)
     assert LoaderOptions.from_dict(o2.to_dict()) == o2
     with pytest.raises(dataclasses.FrozenInstanceError):
         o.depths = "on"
@@ -50,11 +50,11 @@ def test_options_defaults_roundtrip_and_frozen():
         ({"depths": "yes"}, "data.depths"),
         ({"point_cloud": "full"}, "data.point_cloud"),
         ({"undistort": "auto"}, "data.undistort"),
-        ({"frame_stride": 0}, "data.frame_stride"),
-        ({"frame_stride": 1.5}, "data.frame_stride"),
-        ({"frame_stride": True}, "data.frame_stride"),
-        ({"max_frames": 0}, "data.max_frames"),
-        ({"max_frames": "all"}, "data.max_frames"),
+        ({"load_stride": 0}, "data.load_stride"),
+        ({"load_stride": 1.5}, "data.load_stride"),
+        ({"load_stride": True}, "data.load_stride"),
+        ({"load_frames": 0}, "data.load_frames"),
+        ({"load_frames": "all"}, "data.load_frames"),
     ],
 )
 def test_bad_options_name_the_field(kwargs, field):
@@ -69,8 +69,8 @@ def test_from_dict_rejects_unknown_fields():
 
 def test_select_frames_stride_then_uniform_cap():
     np.testing.assert_array_equal(select_frames(10, LoaderOptions()), np.arange(10))
-    np.testing.assert_array_equal(select_frames(10, LoaderOptions(frame_stride=3)), [0, 3, 6, 9])
-    np.testing.assert_array_equal(select_frames(10, LoaderOptions(frame_stride=2, max_frames=3)), [0, 4, 8])
+    np.testing.assert_array_equal(select_frames(10, LoaderOptions(load_stride=3)), [0, 3, 6, 9])
+    np.testing.assert_array_equal(select_frames(10, LoaderOptions(load_stride=2, load_frames=3)), [0, 4, 8])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -130,13 +130,13 @@ def test_frame_stride_and_max_frames_apply_to_every_format(tmp_path):
     root = tmp_path / "uco3d"
     fx.write_uco3d(root)
     full = load_sequence(root, "uco3d", CAR)
-    sub = load_sequence(root, "uco3d", CAR, options=LoaderOptions(frame_stride=2))
+    sub = load_sequence(root, "uco3d", CAR, options=LoaderOptions(load_stride=2))
     assert sub.frame_numbers.tolist() == [0, 2, 4] and sub.meta["frames_before_selection"] == 5
     np.testing.assert_array_equal(sub.image(1), full.image(2))
     assert sub.cameras[2] is not None and np.allclose(sub.cameras[2].R, full.cameras[4].R)
     co3d = tmp_path / "co3d"
     fx.write_co3d(co3d)
-    assert len(load_sequence(co3d, "co3d", "hydrant/101_1_1", options=LoaderOptions(max_frames=2))) == 2
+    assert len(load_sequence(co3d, "co3d", "hydrant/101_1_1", options=LoaderOptions(load_frames=2))) == 2
 
 
 def _sql(root, *statements):

@@ -29,7 +29,7 @@ def run(*args) -> int:
 @pytest.fixture(scope="module")
 def export_dir(tmp_path_factory):
     from every9d.export.dataset import export_dataset
-    from every9d.export.records import ExportOptions
+    from every9d.export.inputs import ExportOptions
     from every9d.export.synthetic import ground_truth_input
 
     tmp = tmp_path_factory.mktemp("model_cli")

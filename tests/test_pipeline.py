@@ -29,7 +29,7 @@ from every9d.pipeline.executors import ProcessExecutor, SerialExecutor, make_exe
 from every9d.pipeline.simulation import recon_from_data, rotation_errors_deg, simulated_annotation
 
 TINY_CONFIG = {
-    "reconstruction": {"n_frames": 8, "max_points": 2000},
+    "reconstruction": {"sample_frames": 8, "max_points": 2000},
     "surface": {"target_vertices": 120},
     "features": {"backend": "rgb", "embedding_frames": 4, "max_views": 4, "zbuffer_size": 48, "image_size": 32},
     "alignment": {"n_hypotheses": 24, "refine_steps": 2, "max_views": 2, "pca_dim": 8, "rescore_top": 4, "top_k": 1},
@@ -102,9 +102,9 @@ def test_process_pool_outcomes_failures_and_a_dying_worker():
 
 def test_build_config_nested_and_errors():
     configs = PipelineConfig.from_dict(
-        {"reconstruction": {"n_frames": 8, "colmap": {}}, "alignment": {"n_hypotheses": 16}}
+        {"reconstruction": {"sample_frames": 8, "colmap": {}}, "alignment": {"n_hypotheses": 16}}
     )
-    assert configs.reconstruction.n_frames == 8 and configs.alignment.n_hypotheses == 16
+    assert configs.reconstruction.sample_frames == 8 and configs.alignment.n_hypotheses == 16
     with pytest.raises(InputError, match="unknown AlignConfig field"):
         PipelineConfig.from_dict({"alignment": {"n_hypothesis": 3}})
     with pytest.raises(InputError, match="unknown section"):
@@ -214,7 +214,7 @@ def test_reconstruct_is_done_once(loop):
 
 
 def _surface(ws, vid):
-    from every9d.features.surface import FeaturedSurface
+    from every9d.features.featured_surface import FeaturedSurface
     from every9d.pipeline.artifacts import VideoArtifacts
 
     art = VideoArtifacts.from_dict(ws.stage_rows("reconstruct")[vid].artifacts, vid)
@@ -402,9 +402,9 @@ def test_export_matches_accepted_poses_and_evaluates(loop, world, tmp_path):
     """`every9d export WS` (the dataset product) from a real workspace: every frame of every accepted
     video, the evaluator's files, the split, the shards; the poses are those the pipeline recorded."""
     from every9d.evaluation import evaluate, load_records
+    from every9d.export.from_workspace import export_workspace
+    from every9d.export.inputs import ExportOptions
     from every9d.export.loader import ShardDataset
-    from every9d.export.records import ExportOptions
-    from every9d.export.workspace import export_workspace
     from every9d.pipeline.poses import video_frame_poses
     from every9d.pipeline.simulation import gt_records
 
@@ -607,9 +607,9 @@ def test_stats_of_a_workspace_agree_with_those_of_its_export(loop, tmp_path):
     from typer.testing import CliRunner
 
     from every9d.cli.app import app
-    from every9d.export.records import ExportOptions
+    from every9d.export.from_workspace import export_workspace, stats_from_workspace
+    from every9d.export.inputs import ExportOptions
     from every9d.export.stats import stats_from_export
-    from every9d.export.workspace import export_workspace, stats_from_workspace
 
     ws, _ = loop
     export_workspace(ws, tmp_path / "out", ExportOptions(min_videos=2, test_videos=1, test_frames=2, progress=False))
@@ -736,7 +736,7 @@ def test_cycle_vote_replaces_an_alignment_its_cycles_outweigh_and_propagates_it(
     reference's annotation propagated with it, as the align stage propagates. With the vote off it keeps
     the turned one and is flagged."""
     from every9d.alignment.propagate import propagate
-    from every9d.features.surface import FeaturedSurface
+    from every9d.features.featured_surface import FeaturedSurface
     from every9d.pipeline.stages import run_align
     from every9d.pipeline.workspace.stored import AlignmentRecord
 

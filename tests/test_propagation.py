@@ -63,7 +63,7 @@ def test_only_the_rotation_of_the_alignment_matters():
 def test_source_frame_is_the_reference_frame_seen_through_the_rotation(seed):
     rng = np.random.default_rng(seed)
     pts = (rng.normal(size=(300, 3)) * [3.0, 2.0, 1.0]).astype(np.float32).astype(np.float64)
-    from every9d.features.surface import FeaturedSurface
+    from every9d.features.featured_surface import FeaturedSurface
 
     surf = FeaturedSurface(
         "s",

@@ -56,7 +56,7 @@ def test_pipeline_stages_on_ray_match_a_serial_run(ray_runtime, tmp_path):
     from every9d.pipeline.stages import init_workspace, run_align, run_cluster, run_reconstruct
 
     config = {
-        "reconstruction": {"n_frames": 6, "max_points": 1500},
+        "reconstruction": {"sample_frames": 6, "max_points": 1500},
         "surface": {"target_vertices": 100},
         "features": {"backend": "rgb", "embedding_frames": 3, "max_views": 3, "zbuffer_size": 48, "image_size": 32},
         "alignment": {

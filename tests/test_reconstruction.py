@@ -219,7 +219,7 @@ def test_registry_knows_the_builtin_backends():
 
 def test_dataset_backend_object_cloud_lies_on_the_box():
     seq = box_scene_sequence(12)
-    rec = reconstruct(seq, ReconstructionConfig(n_frames=8, depth_stride=2))
+    rec = reconstruct(seq, ReconstructionConfig(sample_frames=8, depth_stride=2))
     assert rec.backend == "dataset" and len(rec.cameras) == 8
     assert rec.frame_numbers.tolist() == seq.frame_numbers[[0, 2, 3, 5, 6, 8, 9, 11]].tolist()
     d = distance_to_box_surface(rec.object_points)
@@ -233,8 +233,8 @@ def test_dataset_backend_object_cloud_lies_on_the_box():
 
 def test_multiview_masking_removes_background_leaking_through_dilated_masks():
     seq = box_scene_sequence(12, mask_dilation=4)
-    loose = reconstruct(seq, ReconstructionConfig(n_frames=12, mask_fraction=1e-6, min_views=1, outlier_std=50))
-    strict = reconstruct(seq, ReconstructionConfig(n_frames=12))
+    loose = reconstruct(seq, ReconstructionConfig(sample_frames=12, mask_fraction=1e-6, min_views=1, outlier_std=50))
+    strict = reconstruct(seq, ReconstructionConfig(sample_frames=12))
     # A 4-pixel dilation is ~3.5 cm at the box (f = 150 px, ~1.3 m away): ground points closer than
     # that to the box's base fall inside the dilated silhouette from most views, farther ones do not.
     bad_loose = (distance_to_box_surface(loose.object_points) > 0.06).mean()
@@ -245,7 +245,7 @@ def test_multiview_masking_removes_background_leaking_through_dilated_masks():
 
 def test_dataset_backend_without_depth_uses_the_sequence_cloud():
     seq = box_scene_sequence(10, with_depth=False, with_points=True)
-    rec = reconstruct(seq, ReconstructionConfig(n_frames=10))
+    rec = reconstruct(seq, ReconstructionConfig(sample_frames=10))
     assert rec.stats["points_from"] == "sequence point cloud"
     assert len(rec.points) == 7000
     # ground points far from the box are removed; box points are kept
@@ -276,7 +276,7 @@ def test_config_key_ignores_device_but_not_fraction():
 
 
 def test_reconstruction_roundtrips_through_save(tmp_path):
-    rec = reconstruct(box_scene_sequence(6), ReconstructionConfig(n_frames=6))
+    rec = reconstruct(box_scene_sequence(6), ReconstructionConfig(sample_frames=6))
     rec.save(tmp_path / "r.npz")
     from every9d.reconstruction import ObjectReconstruction
 
@@ -329,7 +329,7 @@ def test_colmap_too_few_registered_frames_is_a_clear_error():
         masks=CallableSource(4, lambda i: np.ones((96, 128), np.float32)),
     )
     with pytest.raises(ReconstructionFailed, match="COLMAP registered"):
-        reconstruct(seq, ReconstructionConfig(backend="colmap", n_frames=4, colmap=ColmapConfig(num_threads=2)))
+        reconstruct(seq, ReconstructionConfig(backend="colmap", sample_frames=4, colmap=ColmapConfig(num_threads=2)))
 
 
 # ---------------------------------------------------------------- the synthetic world
@@ -356,7 +356,7 @@ def precision_against_mesh(seq, points_world, rel_threshold):
 
 
 def test_dataset_backend_on_synthetic_video_is_precise(synthetic_mug):
-    rec = reconstruct(synthetic_mug, ReconstructionConfig(n_frames=24))
+    rec = reconstruct(synthetic_mug, ReconstructionConfig(sample_frames=24))
     assert len(rec.object_points) > 1000
     assert precision_against_mesh(synthetic_mug, rec.object_points, 0.01) >= 0.95
 
@@ -364,7 +364,7 @@ def test_dataset_backend_on_synthetic_video_is_precise(synthetic_mug):
 @pytest.mark.slow
 def test_colmap_on_synthetic_video_recovers_cameras_and_object(synthetic_mug):
     rec = reconstruct(
-        synthetic_mug, ReconstructionConfig(backend="colmap", n_frames=24, colmap=ColmapConfig(num_threads=2))
+        synthetic_mug, ReconstructionConfig(backend="colmap", sample_frames=24, colmap=ColmapConfig(num_threads=2))
     )
     assert rec.stats["registered"] >= 22
     errs, (R, t, s) = rotation_errors_after_similarity(rec, synthetic_mug)

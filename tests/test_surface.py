@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from every9d.errors import InputError
 from every9d.reconstruction import SurfaceConfig, alpha_shape, build_surface
-from every9d.reconstruction.surface import circumradii
+from every9d.reconstruction.alpha_shape import circumradii
 
 SHAPES = {
     "sphere": lambda: trimesh.creation.icosphere(4, radius=0.5),

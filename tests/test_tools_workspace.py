@@ -42,7 +42,7 @@ def _v4_workspace(path):
 def test_migration_from_v4_adds_leases_reviews_and_the_review_setting(tmp_path):
     _v4_workspace(tmp_path / "v4")
     ws = Workspace.open(tmp_path / "v4")
-    assert ws.schema_version() == SCHEMA_VERSION == 7
+    assert ws.schema_version() == SCHEMA_VERSION == 8
     assert ws.review_required() is False
     ann = ws.annotation("ref")
     assert (ann.who, ann.seconds) == ("alice", 12.5)  # v4 rows are untouched

@@ -18,7 +18,7 @@ def make_ws(tmp_path, **kw):
 
 def test_create_uses_wal_and_current_schema(tmp_path):
     ws = make_ws(tmp_path, config={"alignment": {"n_hypotheses": 8}})
-    assert ws.schema_version() == SCHEMA_VERSION == 7
+    assert ws.schema_version() == SCHEMA_VERSION == 8
     assert ws.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     tables = {r[0] for r in ws.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert {
@@ -96,6 +96,38 @@ def test_migration_from_v1_keeps_rows_and_fills_new_columns(tmp_path):
     assert ws.pose(1, "mug/2").n_frames == 12
     ws.close()
     assert Workspace.open(path).schema_version() == SCHEMA_VERSION  # idempotent
+
+
+def test_migration_to_v8_renames_the_frame_counts_and_keeps_the_artifact_keys(tmp_path):
+    from every9d.cache import config_key
+    from every9d.pipeline.config import PipelineConfig
+
+    old = {
+        "data": {"frame_stride": 2, "max_frames": 40},
+        "reconstruction": {"n_frames": 12, "max_points": 3000},
+        "features": {"max_frames": 8, "embedding_frames": 16},
+    }
+    ws = Workspace.create(tmp_path / "ws", tmp_path, "synth", config=old)
+    with ws.transaction():  # as a v7 workspace left it
+        ws.db.execute("UPDATE schema_version SET version = 7")
+    ws.close()
+    ws = Workspace.open(tmp_path / "ws")
+    assert ws.schema_version() == 8
+    assert ws.config == {
+        "data": {"load_stride": 2, "load_frames": 40},
+        "reconstruction": {"sample_frames": 12, "max_points": 3000},
+        "features": {"projection_frames": 8, "embedding_frames": 16},
+    }
+    cfg = PipelineConfig.from_dict(ws.config)
+    assert (cfg.data.load_stride, cfg.data.load_frames) == (2, 40)
+    assert (cfg.reconstruction.sample_frames, cfg.features.projection_frames) == (12, 8)
+    # the artifacts computed before the rename stay valid: their keys spell the old names
+    from every9d.cache import key_form
+
+    recon = key_form(cfg.reconstruction)
+    assert recon["n_frames"] == 12 and "sample_frames" not in recon
+    assert key_form(cfg.data)["frame_stride"] == 2 and key_form(cfg.features)["max_frames"] == 8
+    assert config_key(cfg.reconstruction) != config_key(PipelineConfig().reconstruction)
 
 
 def test_clustering_annotation_alignment_roundtrip(tmp_path):

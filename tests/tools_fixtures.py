@@ -17,7 +17,7 @@ from worlds import quick_world
 
 TOOLS_CATEGORIES = ("mug", "bottle", "spatula")
 TINY_CONFIG = {
-    "reconstruction": {"n_frames": 8, "max_points": 2000},
+    "reconstruction": {"sample_frames": 8, "max_points": 2000},
     "surface": {"target_vertices": 120},
     "features": {"backend": "rgb", "embedding_frames": 4, "max_views": 4, "zbuffer_size": 48, "image_size": 32},
     "alignment": {"n_hypotheses": 24, "refine_steps": 2, "max_views": 2, "pca_dim": 8, "rescore_top": 4, "top_k": 1},

@@ -41,7 +41,10 @@ def _jsonable(obj: Any) -> Any:
         return obj
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         out = {
-            f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.metadata.get("cache", True)
+            # a renamed field keeps its old spelling in keys (metadata key_name), so renaming never rebuilds
+            f.metadata.get("key_name", f.name): _jsonable(getattr(obj, f.name))
+            for f in dataclasses.fields(obj)
+            if f.metadata.get("cache", True)
         }
         resolved = getattr(obj, "resolved_defaults", None)
         if callable(resolved):  # defaults a config resolves late, by what it meets: their values are the key's too

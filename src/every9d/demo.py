@@ -42,13 +42,13 @@ import numpy as np
 # on the held-out world with mask errors within-category alignment goes from 66% to 81% of pairs,
 # unchanged on clean masks (benchmarks/RESULTS.md, "Held-out check").
 DEMO_PIPELINE_CONFIG = {
-    "reconstruction": {"n_frames": 12, "max_points": 4000, "mask_fraction": 0.45},
+    "reconstruction": {"sample_frames": 12, "max_points": 4000, "mask_fraction": 0.45},
     "surface": {"target_vertices": 250},
     "features": {
         "backend": "efficientnet-lite0",
         "image_size": 160,
         "embedding_frames": 8,
-        "max_frames": 8,
+        "projection_frames": 8,
         "max_views": 6,
     },
     "alignment": {"n_hypotheses": 256, "refine_steps": 10, "max_views": 4, "pca_dim": 16},
@@ -198,8 +198,8 @@ def run_demo(
 ) -> dict:
     """Run the demo into `out` and print its tables through `log`; returns the numbers."""
     from every9d.data.loaders import load_sequence
-    from every9d.export.records import ExportOptions
-    from every9d.export.workspace import export_workspace
+    from every9d.export.from_workspace import export_workspace
+    from every9d.export.inputs import ExportOptions
     from every9d.pipeline.executors import make_executor
     from every9d.pipeline.iterate import run_simulated_loop
     from every9d.pipeline.stages import run_reconstruct

@@ -39,7 +39,7 @@ from every9d.alignment.distances import (
 )
 from every9d.alignment.ransac import axis_hypotheses, distinct_top, rotation_angles, sample_hypotheses
 from every9d.alignment.refine import refine
-from every9d.features.surface import FeaturedSurface
+from every9d.features.featured_surface import FeaturedSurface
 from every9d.geometry import Similarity, project_to_rotation, world_frame
 
 
@@ -59,7 +59,7 @@ class Alignment:
         ok: False when the pair could not be aligned (then `reason` says why and the numbers are NaN).
         reason: "" when ok.
         src_id, ref_id: the surfaces' video ids.
-        ref_from_src: `Similarity` world:<ref>_from_world:<src> (`every9d.geometry.frames`) mapping
+        ref_from_src: `Similarity` world:<ref>_from_world:<src> (`every9d.geometry.frame_names`) mapping
             the source's world coordinates to the reference's; None when not ok.
         total, geo, app: final objective terms, in units of the reference diameter.
         inlier_fraction: share of feature correspondences within `inlier_threshold` after alignment.

@@ -1,7 +1,7 @@
 """Pose propagation: a reference annotation carried to a source video through `ref_from_src`.
 
 The source's canonical frame is the reference's, by composition of named transforms
-(`every9d.geometry.frames`):
+(`every9d.geometry.frame_names`):
 
     world:<src>_from_obj = (world:<ref>_from_world:<src>).inverse() @ world:<ref>_from_obj
 
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from every9d.errors import InputError
-from every9d.features.surface import FeaturedSurface
+from every9d.features.featured_surface import FeaturedSurface
 from every9d.geometry import Camera, Pose9D, Similarity, fit_box
 
 

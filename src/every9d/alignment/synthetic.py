@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from every9d.errors import InputError, require
-from every9d.features.surface import FeaturedSurface
+from every9d.features.featured_surface import FeaturedSurface
 from every9d.geometry import OBJ, Similarity, random_rotations, world_frame
 
 FAMILIES = ("mug", "chair", "lshape", "box")

@@ -29,7 +29,7 @@ def _finish(conv, out: Path) -> None:
 
 
 def _map(path):
-    from every9d.formats.records import load_category_map
+    from every9d.formats.conversion import load_category_map
 
     return load_category_map(path)
 

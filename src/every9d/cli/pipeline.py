@@ -10,6 +10,7 @@ import typer
 from every9d.data.loaders import FORMATS
 from every9d.errors import InputError
 from every9d.features.backends import BACKENDS as FEATURE_BACKENDS
+from every9d.loop import Grouping, ReferenceMethod
 from every9d.pipeline.config import PipelineConfig
 from every9d.reconstruction.backends import BACKENDS as RECON_BACKENDS
 from every9d.tools.server import DEFAULT_ANNOTATE_PORT, DEFAULT_HOST, DEFAULT_VERIFY_PORT
@@ -145,8 +146,13 @@ def register(app: typer.Typer) -> None:
             "--undistort/--no-undistort",
             help="Undistort frames and masks, adjusting K (default: the format's; on for uCO3D).",
         ),
-        frame_stride: int | None = typer.Option(None, "--frame-stride", help="Keep every N-th annotated frame."),
-        max_frames: int | None = typer.Option(None, "--max-frames", help="Then keep at most N frames per video."),
+        # the old spellings of the two flags stay accepted (the config fields were data.frame_stride/max_frames)
+        load_stride: int | None = typer.Option(
+            None, "--load-stride", "--frame-stride", help="Load every N-th annotated frame (data.load_stride)."
+        ),
+        load_frames: int | None = typer.Option(
+            None, "--load-frames", "--max-frames", help="Then load at most N frames per video (data.load_frames)."
+        ),
         settings: list[str] = typer.Option(
             [],
             "--set",
@@ -174,8 +180,8 @@ def register(app: typer.Typer) -> None:
                 ("data.depths", depths),
                 ("data.point_cloud", point_cloud),
                 ("data.undistort", None if undistort is None else str(undistort).lower()),
-                ("data.frame_stride", frame_stride),
-                ("data.max_frames", max_frames),
+                ("data.load_stride", load_stride),
+                ("data.load_frames", load_frames),
             )
             if v is not None
         ]
@@ -224,10 +230,10 @@ def register(app: typer.Typer) -> None:
         ws: Path = WS_ARG,
         k: int | None = typer.Option(None, "--k", help="Number of clusters."),
         budget: int | None = typer.Option(None, "--budget", help="References to annotate this iteration (k = budget)."),
-        grouping: str = typer.Option(
+        grouping: Grouping = typer.Option(
             "kmeans", "--grouping", help="kmeans (embeddings) or category (ground-truth labels)."
         ),
-        reference: str = typer.Option(
+        reference: ReferenceMethod = typer.Option(
             "medoid", "--reference", help="medoid (refined by alignment, config section references) or random."
         ),
         seed: int = typer.Option(
@@ -241,6 +247,8 @@ def register(app: typer.Typer) -> None:
         """Stages 2-3: cluster the current iteration's videos and choose one reference per cluster."""
         from every9d.pipeline.stages import run_cluster
 
+        if grouping == "kmeans" and (k is None) == (budget is None):
+            raise InputError("cluster: give exactly one of --k N or --budget N")
         w = _open(ws)
         ex = _executor(executor, workers, address)
         try:
@@ -408,8 +416,8 @@ def register(app: typer.Typer) -> None:
         ws: Path = WS_ARG,
         k: int | None = typer.Option(None, "--k", help="Clusters of the new iteration."),
         budget: int | None = typer.Option(None, "--budget", help="References to annotate in the new iteration."),
-        grouping: str = typer.Option("kmeans", "--grouping", help="kmeans or category."),
-        reference: str = typer.Option(
+        grouping: Grouping = typer.Option("kmeans", "--grouping", help="kmeans or category."),
+        reference: ReferenceMethod = typer.Option(
             "medoid", "--reference", help="medoid (refined by alignment, config section references) or random."
         ),
         seed: int = typer.Option(
@@ -486,8 +494,8 @@ def register(app: typer.Typer) -> None:
         split.json, WebDataset shards, a sidecar and stats (docs/export-format.md)."""
         import sys
 
-        from every9d.export.records import ExportOptions
-        from every9d.export.workspace import dataset_info, export_workspace
+        from every9d.export.from_workspace import dataset_info, export_workspace
+        from every9d.export.inputs import ExportOptions
 
         w = _open(ws)
         options = ExportOptions(

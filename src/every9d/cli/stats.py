@@ -24,7 +24,7 @@ def register(app: typer.Typer) -> None:
         from every9d.export.stats import stats_from_export, write_report
 
         if (source / "workspace.sqlite").is_file():
-            from every9d.export.workspace import stats_from_workspace
+            from every9d.export.from_workspace import stats_from_workspace
             from every9d.pipeline.workspace import Workspace
 
             data = stats_from_workspace(Workspace.open(source))

@@ -19,13 +19,15 @@ by alignment").
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
 from every9d.clustering.kmeans import normalize_rows
 from every9d.errors import InputError
 
-REFERENCE_METHODS = ("medoid", "random")
+ReferenceMethod = Literal["medoid", "random"]
+REFERENCE_METHODS: tuple[ReferenceMethod, ...] = ("medoid", "random")
 
 
 def _members(labels: np.ndarray) -> dict[int, np.ndarray]:
@@ -114,7 +116,7 @@ def select_references(X: np.ndarray, labels: np.ndarray, method: str = "medoid",
         return medoids(X, labels)
     if method == "random":
         return random_references(labels, seed)
-    raise InputError(f"--reference: expected one of {', '.join(REFERENCE_METHODS)}, got {method!r}")
+    raise InputError(f"reference method: expected one of {', '.join(REFERENCE_METHODS)}, got {method!r}")
 
 
 def group_labels(keys: list[str]) -> np.ndarray:

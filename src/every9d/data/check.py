@@ -116,7 +116,7 @@ class DatasetCheck:
         opts = (
             f"depths={o.depths}, point_cloud={o.point_cloud}, "
             f"undistort={'default' if o.undistort is None else str(o.undistort).lower()}, "
-            f"frame_stride={o.frame_stride}, max_frames={o.max_frames if o.max_frames is not None else 'all'}"
+            f"load_stride={o.load_stride}, load_frames={o.load_frames if o.load_frames is not None else 'all'}"
         )
         out = [
             f"{FORMAT_NAMES.get(self.fmt, self.fmt)} at {self.root}: {plural(self.sequences, 'sequence')} on disk ({opts})"

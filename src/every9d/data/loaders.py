@@ -8,7 +8,7 @@ index can list sequences that were never downloaded also has `not_downloaded(roo
 so one broken video never stops a dataset pass.
 
 Options (`every9d.data.options.LoaderOptions`, the workspace's config section `data`) go to every
-format module; the frame choice (`frame_stride`, `max_frames`) is applied here, the same way for
+format module; the frame choice (`load_stride`, `load_frames`) is applied here, the same way for
 every format. What a loader went without is in each sequence's `meta["notes"]`; pass a
 `PassSummary` to `iter_sequences` to have it said once per pass (`summary.lines()`).
 """

@@ -38,15 +38,16 @@ class LoaderOptions:
         undistort: undistort images and masks and adjust K (uCO3D's getOptimalNewCameraMatrix path):
             None = the format's default (True for uCO3D; CO3Dv2 images are already undistorted and
             plain videos have no distortion coefficients, so nothing changes there).
-        frame_stride: keep every `frame_stride`-th annotated frame (1 = all).
-        max_frames: then keep at most this many, spread uniformly over the video (None = all).
+        load_stride: keep every `load_stride`-th annotated frame (1 = all).
+        load_frames: then keep at most this many, spread uniformly over the video (None = all).
     """
 
     depths: Depths = "auto"
     point_cloud: PointCloud = "auto"
     undistort: bool | None = None
-    frame_stride: int = 1
-    max_frames: int | None = None
+    # artifact keys keep the old names (`every9d.cache`): the rename does not invalidate them
+    load_stride: int = field(default=1, metadata={"key_name": "frame_stride"})
+    load_frames: int | None = field(default=None, metadata={"key_name": "max_frames"})
 
     def __post_init__(self):
         for name, choices in (("depths", get_args(Depths)), ("point_cloud", get_args(PointCloud))):
@@ -57,12 +58,14 @@ class LoaderOptions:
             raise InputError(
                 f"data.undistort: expected true, false or null (the format's default), got {self.undistort!r}"
             )
-        if isinstance(self.frame_stride, bool) or not isinstance(self.frame_stride, int) or self.frame_stride < 1:
-            raise InputError(f"data.frame_stride: expected an integer >= 1, got {self.frame_stride!r}")
-        if self.max_frames is not None and (
-            isinstance(self.max_frames, bool) or not isinstance(self.max_frames, int) or self.max_frames < 1
+        if isinstance(self.load_stride, bool) or not isinstance(self.load_stride, int) or self.load_stride < 1:
+            raise InputError(f"data.load_stride: expected an integer >= 1, got {self.load_stride!r}")
+        if self.load_frames is not None and (
+            isinstance(self.load_frames, bool) or not isinstance(self.load_frames, int) or self.load_frames < 1
         ):
-            raise InputError(f"data.max_frames: expected an integer >= 1 or null (all frames), got {self.max_frames!r}")
+            raise InputError(
+                f"data.load_frames: expected an integer >= 1 or null (all frames), got {self.load_frames!r}"
+            )
 
     def to_dict(self) -> dict:
         """JSON-serialisable fields (the workspace's `data` section)."""
@@ -97,12 +100,12 @@ def resolve_options(options: LoaderOptions | dict | None) -> LoaderOptions:
 
 
 def select_frames(n: int, options: LoaderOptions) -> np.ndarray:
-    """Positions kept out of `n` annotated frames: every `frame_stride`-th, then at most `max_frames`
+    """Positions kept out of `n` annotated frames: every `load_stride`-th, then at most `load_frames`
     spread uniformly (as `Sequence.sample`)."""
     from every9d.data.sequence import uniform_indices
 
-    strided = np.arange(0, n, options.frame_stride)
-    return strided[uniform_indices(len(strided), options.max_frames)]
+    strided = np.arange(0, n, options.load_stride)
+    return strided[uniform_indices(len(strided), options.load_frames)]
 
 
 # ----------------------------------------------------------------------------------------------

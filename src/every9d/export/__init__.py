@@ -1,6 +1,6 @@
 """The dataset as a product: what `every9d export` writes and how people read it back.
 
-- `records`: the plain typed input of an export (`ExportVideo`, `ExportInput`, `ExportOptions`), fed
+- `inputs`: the plain typed input of an export (`ExportVideo`, `ExportInput`, `ExportOptions`), fed
   by whoever owns the accepted poses (the pipeline's workspace).
 - `dataset.export_dataset(inp, out_dir, options) -> ExportReport`: writes DIR (see docs/export-format.md):
   poses.jsonl, videos.jsonl, frames.parquet, gt/{train,test}.jsonl, split.json, shards/, sidecar/, stats.json.

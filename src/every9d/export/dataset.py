@@ -37,7 +37,7 @@ from every9d.data.loaders import load_sequence
 from every9d.data.sequence import Sequence, uniform_indices
 from every9d.errors import Every9DError, InputError
 from every9d.export import categories, crops
-from every9d.export.records import SCHEMA_VERSION, ExportFailure, ExportInput, ExportOptions, ExportVideo
+from every9d.export.inputs import SCHEMA_VERSION, ExportFailure, ExportInput, ExportOptions, ExportVideo
 from every9d.export.shards import SAMPLE_SCHEMA_VERSION, ShardSink, encode_sample, sample_key, write_index
 from every9d.export.sidecar import SidecarWriter, accepted_entry, decided_entry
 from every9d.export.split import SPLIT_FILE, SplitPlan, draw_split, read_split, split_document

@@ -16,7 +16,7 @@ import numpy as np
 
 from every9d.data.loaders import list_sequences, load_sequence
 from every9d.errors import InputError
-from every9d.export.records import DatasetInfo, ExportInput, ExportVideo
+from every9d.export.inputs import DatasetInfo, ExportInput, ExportVideo
 from every9d.geometry import Camera, Similarity
 
 SYNTH_DATASET = DatasetInfo(name="synth", version="1", units="metres", up=(0.0, 0.0, 1.0))

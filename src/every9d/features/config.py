@@ -34,7 +34,7 @@ class FeatureConfig:
             so a slightly too tight mask keeps the object's rim.
 
     Projection (`project_features`):
-        max_frames: at most this many of the reconstruction's frames are used (uniformly spread);
+        projection_frames: at most this many of the reconstruction's frames are used (uniformly spread);
             None = all of them.
         crop_margin: each frame is cropped to a square around the mesh's projection, enlarged by
             this fraction on every side, so that the object fills the network input (the features
@@ -88,7 +88,8 @@ class FeatureConfig:
     device: str = field(default="cpu", metadata={"cache": False})
     batch_size: int = field(default=16, metadata={"cache": False})
 
-    max_frames: int | None = None
+    # the artifact keys keep the old name (`every9d.cache`): the rename does not invalidate them
+    projection_frames: int | None = field(default=None, metadata={"key_name": "max_frames"})
     crop_margin: float = 0.1
     zbuffer_size: int = 192
     depth_eps: float = 0.02
@@ -116,8 +117,8 @@ class FeatureConfig:
             raise InputError(f"FeatureConfig.zbuffer_size: expected >= 8 pixels, got {self.zbuffer_size}")
         if self.max_views is not None and self.max_views < 1:
             raise InputError(f"FeatureConfig.max_views: expected >= 1 or None, got {self.max_views}")
-        if self.max_frames is not None and self.max_frames < 1:
-            raise InputError(f"FeatureConfig.max_frames: expected >= 1 or None, got {self.max_frames}")
+        if self.projection_frames is not None and self.projection_frames < 1:
+            raise InputError(f"FeatureConfig.projection_frames: expected >= 1 or None, got {self.projection_frames}")
         if self.pca_dim is not None and self.pca_dim < 1:
             raise InputError(f"FeatureConfig.pca_dim: expected >= 1 or None, got {self.pca_dim}")
         if self.embedding_frames < 1:

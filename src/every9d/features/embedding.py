@@ -11,9 +11,9 @@ import numpy as np
 from every9d.errors import InputError
 from every9d.features.backends import Extractor, get_extractor
 from every9d.features.config import FeatureConfig
+from every9d.features.featured_surface import FeaturedSurface
 from every9d.features.projection import crop_mask, crop_resize, fill_background, square_box
-from every9d.features.surface import FeaturedSurface
-from every9d.reconstruction.surface import SurfaceConfig
+from every9d.reconstruction.alpha_shape import SurfaceConfig
 
 
 def mask_crop(
@@ -238,7 +238,7 @@ def featurize_video(
 
     from every9d.cache import cached, config_key
     from every9d.features.projection import project_features
-    from every9d.reconstruction.surface import build_surface
+    from every9d.reconstruction.alpha_shape import build_surface
 
     config = config or FeatureConfig()
     surface_config = surface or SurfaceConfig()

@@ -20,7 +20,7 @@ from every9d.cache import config_key
 from every9d.errors import InputError
 from every9d.features.backends import Extractor, get_extractor
 from every9d.features.config import FeatureConfig
-from every9d.features.surface import FeaturedSurface
+from every9d.features.featured_surface import FeaturedSurface
 from every9d.features.visibility import visible_vertices
 
 
@@ -219,7 +219,7 @@ def project_features(
     if verts.ndim != 2 or verts.shape[1] != 3 or len(verts) == 0:
         raise InputError(f"sequence {seq.video_id}: surface mesh must have (V > 0, 3) vertices, got {verts.shape}")
     frames = _frame_positions(seq, recon)
-    frames = [frames[i] for i in uniform_indices(len(frames), config.max_frames)] if frames else []
+    frames = [frames[i] for i in uniform_indices(len(frames), config.projection_frames)] if frames else []
     eps = config.depth_eps * float(np.linalg.norm(np.ptp(verts, axis=0)))
     S = ext.input_size(config.image_size, config.image_size)[0]
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from every9d.errors import InputError
-from every9d.formats.records import Conversion, rule_category
+from every9d.formats.conversion import Conversion, rule_category
 
 MM = 1e-3
 

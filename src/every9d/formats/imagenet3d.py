@@ -107,7 +107,7 @@ def read_imagenet3d(root, split: str | None = None, categories=None, category_ma
     from pathlib import Path
 
     from every9d.errors import InputError
-    from every9d.formats.records import Conversion, rule_category
+    from every9d.formats.conversion import Conversion, rule_category
 
     root = Path(root)
     ann = root / "annotations"
@@ -174,7 +174,7 @@ def read_pascal3d(root, subsets=("pascal", "imagenet"), categories=None, categor
     import scipy.io
 
     from every9d.errors import InputError
-    from every9d.formats.records import Conversion, rule_category
+    from every9d.formats.conversion import Conversion, rule_category
 
     root = Path(root)
     ann = root / "Annotations"

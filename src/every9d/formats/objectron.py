@@ -235,7 +235,7 @@ def read_objectron(
     from pathlib import Path
 
     from every9d.errors import InputError
-    from every9d.formats.records import Conversion, rule_category
+    from every9d.formats.conversion import Conversion, rule_category
 
     if orientation not in ORIENTATIONS:
         raise InputError(f"orientation {orientation!r}: expected one of {ORIENTATIONS}")

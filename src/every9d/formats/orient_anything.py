@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from every9d.errors import InputError
-from every9d.formats.records import Conversion, rule_category
+from every9d.formats.conversion import Conversion, rule_category
 
 CV_FROM_OA_CAMERA = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
 OA_FROM_OBJ = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # columns: LEFT, BACK, TOP in OA axes

@@ -5,7 +5,7 @@ Knows nothing of datasets, features or the pipeline.
 
 from every9d.geometry.box import Box3D, fit_box
 from every9d.geometry.camera import Camera
-from every9d.geometry.frames import CAM, OBJ, dataset_frame, world_frame
+from every9d.geometry.frame_names import CAM, OBJ, dataset_frame, world_frame
 from every9d.geometry.iou import box_iou_pairs
 from every9d.geometry.pose import Pose9D
 from every9d.geometry.rotations import (

@@ -24,7 +24,7 @@ class Camera:
     Attributes:
         K: (3, 3) intrinsics in pixels, [[fx, s, cx], [0, fy, cy], [0, 0, 1]].
         cam_from_world: rigid `Similarity` (scale 1) from world to OpenCV camera coordinates; its
-            `src` names the world frame (e.g. "world:<video>", see `every9d.geometry.frames`;
+            `src` names the world frame (e.g. "world:<video>", see `every9d.geometry.frame_names`;
             "world" when the creator did not name it) and its `dst` is always "cam".
         width, height: image size in pixels.
     """

@@ -45,7 +45,7 @@ class Pose9D:
     @classmethod
     def from_transforms(cls, cam_from_world: Similarity, world_from_obj: Similarity, extent) -> Pose9D:
         """Compose `cam_from_world @ world_from_obj` (their world frames must agree, see
-        `every9d.geometry.frames`); a scaled world_from_obj scales the extent instead."""
+        `every9d.geometry.frame_names`); a scaled world_from_obj scales the extent instead."""
         T = cam_from_world @ world_from_obj
         return cls(T.R, T.t, np.asarray(extent, dtype=np.float64) * T.scale)
 

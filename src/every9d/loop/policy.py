@@ -26,12 +26,14 @@ from typing import Literal
 
 import numpy as np
 
+from every9d.clustering.references import REFERENCE_METHODS, ReferenceMethod
 from every9d.errors import InputError
 
 Grouping = Literal["kmeans", "category"]
 GROUPINGS: tuple[Grouping, ...] = ("kmeans", "category")
-ReferenceMethod = Literal["medoid", "random"]
-REFERENCE_METHODS: tuple[ReferenceMethod, ...] = ("medoid", "random")
+# what a verifier decides about one video (the workspace stores it; the loop acts on it)
+DecisionKind = Literal["accept", "skip", "filter"]
+DECISIONS: tuple[DecisionKind, ...] = ("accept", "skip", "filter")
 Gate = Literal["align", "orphan", "wait", "review"]
 
 # The simulated verifier accepts a pose whose median per-frame rotation error (symmetry-aware) is at
@@ -72,6 +74,17 @@ class Partition:
         return int(self.labels.max()) + 1 if len(self.labels) else 0
 
 
+def check_partition(grouping: str, reference: str, k: int | None, n: int) -> None:
+    """The one check of a partition's arguments (InputError naming the argument): a known grouping and
+    reference method, and for k-means 1 <= k <= n, the pool's size."""
+    if grouping not in GROUPINGS:
+        raise InputError(f"grouping: expected one of {', '.join(GROUPINGS)}, got {grouping!r}")
+    if reference not in REFERENCE_METHODS:
+        raise InputError(f"reference: expected one of {', '.join(REFERENCE_METHODS)}, got {reference!r}")
+    if grouping == "kmeans" and (k is None or not 1 <= int(k) <= n):
+        raise InputError(f"k {k}: expected 1..{n} (the pool has {n} videos)")
+
+
 def partition_pool(
     E: np.ndarray,
     grouping: Grouping,
@@ -96,13 +109,8 @@ def partition_pool(
         spherical_kmeans,
     )
 
-    if grouping not in GROUPINGS:
-        raise InputError(f"grouping: expected one of {', '.join(GROUPINGS)}, got {grouping!r}")
-    if reference not in REFERENCE_METHODS:
-        raise InputError(f"reference: expected one of {', '.join(REFERENCE_METHODS)}, got {reference!r}")
-    if grouping == "kmeans":
-        if k is None or not 1 <= int(k) <= len(E):
-            raise InputError(f"k {k}: expected 1..{len(E)} (the pool has {len(E)} videos)")
+    check_partition(grouping, reference, k, len(E))
+    if grouping == "kmeans" and k is not None:  # (check_partition required k)
         # the pool's common direction removed (and, per `kmeans.whiten`, its leading directions whitened),
         # for the clusters and their medoids alike
         space = clustering_space(E, int(k), kmeans, iteration)
@@ -162,7 +170,9 @@ def queue_key(ok: bool, flagged: bool, confidence: float | None, video_id: str) 
     return (not ok, bool(flagged), -(confidence if confidence is not None else -1.0), video_id)
 
 
-def simulated_verdict(bad: str | None, median_error_deg: float | None, why_no_pose: str = "") -> tuple[str, str]:
+def simulated_verdict(
+    bad: str | None, median_error_deg: float | None, why_no_pose: str = ""
+) -> tuple[DecisionKind, str]:
     """(decision, reason) of the simulated verifier: a deliberately bad video (`bad` says why) is
     filtered; a video without a pose is skipped; otherwise accepted when its median rotation error
     is at most ACCEPT_DEG, skipped above."""

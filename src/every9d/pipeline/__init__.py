@@ -5,7 +5,7 @@
     run_reconstruct(ws); run_cluster(ws, budget=12)
     simulate_annotations(ws); run_align(ws); simulate_verification(ws); next_iteration(ws)
 
-Modules: `config` (PipelineConfig), `records` (what the workspace returns), `workspace` (the only SQL),
+Modules: `config` (PipelineConfig), `workspace` (the only SQL; `workspace.stored`: the records it returns),
 `artifacts` (file formats of the pipeline's own artifacts), `tasks` (frozen task/result types and the
 worker functions), `driver` (running a stage), `imports` (JSONL parsers), `stages` (one module per
 stage), `poses`, `iterate`, `export` (the accepted videos, streamed), `status`, `simulation`. The dataset

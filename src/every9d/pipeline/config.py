@@ -24,14 +24,19 @@ from every9d.clustering.references import ReferenceConfig
 from every9d.data.options import LoaderOptions
 from every9d.errors import InputError
 from every9d.features.config import FeatureConfig
+from every9d.reconstruction.alpha_shape import SurfaceConfig
 from every9d.reconstruction.config import ReconstructionConfig
-from every9d.reconstruction.surface import SurfaceConfig
 
 # Fields renamed since workspaces began storing their overrides: (section, old name) -> new name. A
 # workspace's stored overrides are migrated when it is opened (schema 7, `migrate_overrides`); a user's
 # --set or --config naming an old field is told the new name.
 RENAMED: dict[tuple[str, str], str] = {
     ("alignment", "alpha"): "appearance_weight",  # the alpha shape's radius is surface.alpha
+    # five settings counted frames under three names; each now says which frames it counts
+    ("data", "frame_stride"): "load_stride",
+    ("data", "max_frames"): "load_frames",
+    ("reconstruction", "n_frames"): "sample_frames",
+    ("features", "max_frames"): "projection_frames",
 }
 
 

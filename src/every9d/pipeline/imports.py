@@ -18,7 +18,7 @@ import numpy as np
 
 from every9d.errors import InputError
 from every9d.geometry import OBJ, Similarity, check_rotation, world_frame
-from every9d.pipeline.workspace.stored import DECISIONS, DecisionKind
+from every9d.loop.policy import DECISIONS, DecisionKind
 
 IMPORT_BATCH = 500  # lines per transaction of an import: bounded, and a crash keeps what was committed
 

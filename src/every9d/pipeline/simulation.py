@@ -29,6 +29,7 @@ from every9d.data.sequence import GroundTruth
 from every9d.errors import InputError
 from every9d.geometry import OBJ, Similarity, dataset_frame, project_to_rotation, world_frame
 from every9d.loop import simulated_verdict
+from every9d.loop.policy import DecisionKind
 from every9d.pipeline.artifacts import FramePoses
 from every9d.pipeline.driver import progress_bar
 from every9d.pipeline.poses import frame_poses, recon_cameras
@@ -179,7 +180,9 @@ def simulate_annotations(ws: Workspace, progress: bool = False, truth: Truth | N
     return rep
 
 
-def simulated_decision(ws: Workspace, iteration: int, video_id: str, truth: Truth | None = None) -> tuple[str, str]:
+def simulated_decision(
+    ws: Workspace, iteration: int, video_id: str, truth: Truth | None = None
+) -> tuple[DecisionKind, str]:
     """(decision, reason) the simulated verifier gives one video (`loop.simulated_verdict`)."""
     seq = load_ground_truth_sequence(ws, video_id, truth)
     if seq.meta.get("bad"):

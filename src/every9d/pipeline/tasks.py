@@ -190,7 +190,7 @@ def align_video(task: AlignTask) -> AlignResult:
     if path.exists():
         return AlignResult.load(path)
     from every9d.alignment.propagate import propagate
-    from every9d.features.surface import FeaturedSurface
+    from every9d.features.featured_surface import FeaturedSurface
     from every9d.reconstruction.types import ObjectReconstruction
 
     src = FeaturedSurface.load(task.src_surface)
@@ -359,7 +359,7 @@ def check_consistency(task: ConsistencyTask) -> ConsistencyResult:
     if path.exists():
         return ConsistencyResult.load(path)
     from every9d.alignment.consistency import check_cluster
-    from every9d.features.surface import FeaturedSurface
+    from every9d.features.featured_surface import FeaturedSurface
 
     surfaces = {v: FeaturedSurface.load(p) for v, p in zip(task.members, task.surfaces)}
     pairs = PairCache(dict(zip(task.members, task.surfaces)), task.align_config)
@@ -453,7 +453,7 @@ def choose_reference(task: ReferenceChoiceTask) -> ReferenceChoice:
     if path.exists():
         return ReferenceChoice.load(path)
     from every9d.clustering import pick_reference
-    from every9d.features.surface import FeaturedSurface
+    from every9d.features.featured_surface import FeaturedSurface
 
     files = dict(task.surfaces)
     loaded: dict[str, FeaturedSurface] = {}

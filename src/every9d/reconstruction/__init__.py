@@ -4,6 +4,7 @@ reconstruct(seq, ReconstructionConfig()) -> ObjectReconstruction
 build_surface(recon.object_points, SurfaceConfig()) -> SurfaceMesh
 """
 
+from every9d.reconstruction.alpha_shape import SurfaceConfig, alpha_shape, build_surface
 from every9d.reconstruction.backends import (
     BACKENDS,
     BackendResult,
@@ -13,7 +14,6 @@ from every9d.reconstruction.backends import (
 )
 from every9d.reconstruction.config import ColmapConfig, ReconstructionConfig, TextMaskConfig
 from every9d.reconstruction.run import reconstruct
-from every9d.reconstruction.surface import SurfaceConfig, alpha_shape, build_surface
 from every9d.reconstruction.types import ObjectReconstruction, SurfaceMesh
 
 __all__ = [

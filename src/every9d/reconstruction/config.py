@@ -72,7 +72,7 @@ class ReconstructionConfig:
     Attributes:
         backend: a name of `every9d.reconstruction.backends.BACKENDS`: "dataset", "colmap";
             "vggsfm", "vggt" are experimental (written against their APIs, never run here).
-        n_frames: frames sampled uniformly over the video (None = all).
+        sample_frames: frames sampled uniformly over the video (None = all).
         mask_source: "dataset" (the sequence's masks) or "text" (Grounding DINO + SAM).
         mask_threshold: a pixel is object where mask > threshold.
         mask_fraction: multi-view masking keeps a point inside the mask in at least this fraction
@@ -96,7 +96,8 @@ class ReconstructionConfig:
     """
 
     backend: str = "dataset"
-    n_frames: int | None = 32
+    # the artifact keys keep the old name (`every9d.cache`): the rename does not invalidate them
+    sample_frames: int | None = field(default=32, metadata={"key_name": "n_frames"})
     mask_source: Literal["dataset", "text"] = "dataset"
     mask_threshold: float = 0.5
     mask_fraction: float = 0.6
@@ -129,8 +130,8 @@ class ReconstructionConfig:
             raise InputError(
                 f"ReconstructionConfig.mask_threshold: expected a value in [0, 1), got {self.mask_threshold}"
             )
-        if self.n_frames is not None and self.n_frames < 2:
-            raise InputError(f"ReconstructionConfig.n_frames: need at least 2 frames, got {self.n_frames}")
+        if self.sample_frames is not None and self.sample_frames < 2:
+            raise InputError(f"ReconstructionConfig.sample_frames: need at least 2 frames, got {self.sample_frames}")
         if self.depth_stride < 1:
             raise InputError(f"ReconstructionConfig.depth_stride: expected >= 1, got {self.depth_stride}")
         if self.outlier_k < 1 or self.outlier_std <= 0:

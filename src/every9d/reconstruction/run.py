@@ -1,6 +1,6 @@
 """`reconstruct(seq, config)`: cameras + multi-view-masked object cloud of one video.
 
-Steps: sample `n_frames` frames uniformly -> object masks (dataset or text-prompted) -> backend
+Steps: sample `sample_frames` frames uniformly -> object masks (dataset or text-prompted) -> backend
 (cameras, scene points, object candidates) -> multi-view masking -> voxel downsampling ->
 statistical outlier removal -> cap at `max_points`. Seconds per step go to `stats["seconds"]`.
 """
@@ -49,7 +49,7 @@ def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> Ob
     cfg = config or ReconstructionConfig()
     seconds: dict[str, float] = {}
     t = time.perf_counter()
-    sampled = seq.sample(cfg.n_frames)
+    sampled = seq.sample(cfg.sample_frames)
     masks = get_masks(sampled, cfg)
     seconds["masks"] = time.perf_counter() - t
 

@@ -20,7 +20,7 @@ class ObjectReconstruction:
         video_id: the sequence's id.
         frame_numbers: (F,) frames the cameras belong to (a subset of the video's frames).
         cameras: F OpenCV cameras, `cam_from_world`, in the reconstruction's world frame/units; their
-            world is named `world:<video_id>` (`every9d.geometry.frames`).
+            world is named `world:<video_id>` (`every9d.geometry.frame_names`).
         points: (N, 3) all reconstructed points (scene), world frame.
         object_points: (M, 3) the multi-view-masked object cloud, world frame.
         object_colors: (M, 3) uint8 colours, or None.

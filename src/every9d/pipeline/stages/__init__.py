@@ -13,6 +13,7 @@ Work items are frozen task dataclasses (`every9d.pipeline.tasks`) run on an exec
 done yet, so rerunning after a crash neither loses nor duplicates anything.
 """
 
+from every9d.loop import GROUPINGS
 from every9d.pipeline.stages.align import run_align
 from every9d.pipeline.stages.annotate import (
     PendingReference,
@@ -22,7 +23,7 @@ from every9d.pipeline.stages.annotate import (
     pending_references,
     review_reference,
 )
-from every9d.pipeline.stages.cluster import GROUPINGS, iteration_pool, load_embeddings, run_cluster
+from every9d.pipeline.stages.cluster import iteration_pool, load_embeddings, run_cluster
 from every9d.pipeline.stages.reconstruct import init_workspace, run_reconstruct
 from every9d.pipeline.stages.verify import decide, import_decisions, pending_verification, verification_queue
 

@@ -13,7 +13,7 @@ from every9d.geometry import OBJ, Similarity, world_frame
 from every9d.pipeline.imports import IMPORT_BATCH, read_annotations
 from every9d.pipeline.poses import recon_cameras
 from every9d.pipeline.workspace import Workspace
-from every9d.pipeline.workspace.stored import REVIEW_VERDICTS, Annotation, PoseRecord, Review
+from every9d.pipeline.workspace.stored import REVIEW_VERDICTS, Annotation, PoseRecord, Review, ReviewVerdict
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,12 @@ def check_annotation(video_id: str, world_from_obj: Similarity, extent) -> tuple
 
 
 def review_refusal(
-    original: Annotation, verdict: str, world_from_obj: Similarity, extent: np.ndarray, reviewed: bool, aligned: int
+    original: Annotation,
+    verdict: ReviewVerdict,
+    world_from_obj: Similarity,
+    extent: np.ndarray,
+    reviewed: bool,
+    aligned: int,
 ) -> str | None:
     """Why a review of `original` cannot be recorded, or None. A confirmation repeats the annotation (a
     changed one is a correction); an annotation is reviewed once per iteration; a correction must come
@@ -73,7 +78,7 @@ def review_refusal(
 def review_reference(
     ws: Workspace,
     video_id: str,
-    verdict: str,
+    verdict: ReviewVerdict,
     world_from_obj: Similarity,
     extent,
     who: str,

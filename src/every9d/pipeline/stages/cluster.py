@@ -10,8 +10,9 @@ import os
 import numpy as np
 
 from every9d.errors import InputError
-from every9d.loop import GROUPINGS, REFERENCE_METHODS, Grouping, ReferenceMethod, loop_draw, partition_pool
+from every9d.loop import Grouping, ReferenceMethod, loop_draw, partition_pool
 from every9d.loop import iteration_pool as pool_rule
+from every9d.loop.policy import check_partition
 from every9d.pipeline.artifacts import VideoArtifacts
 from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.driver import StageReport, drive
@@ -70,10 +71,7 @@ def run_cluster(
     """
     from every9d.clustering import k_for_budget
 
-    if grouping not in GROUPINGS:
-        raise InputError(f"--grouping: expected one of {', '.join(GROUPINGS)}, got {grouping!r}")
-    if reference not in REFERENCE_METHODS:
-        raise InputError(f"--reference: expected one of {', '.join(REFERENCE_METHODS)}, got {reference!r}")
+    check_partition(grouping, reference, 1 if grouping == "kmeans" else None, 1)  # the choices, before any work
     iteration = ws.current_iteration() or 1
     draw = loop_draw(seed, iteration)
     report = StageReport("cluster", iteration)
@@ -98,10 +96,9 @@ def run_cluster(
         )
     if grouping == "kmeans":
         if (k is None) == (budget is None):
-            raise InputError("cluster: give exactly one of --k N or --budget N")
+            raise InputError("cluster: give exactly one of k or budget")
         k = int(k) if k is not None else k_for_budget(int(budget), len(pool))  # type: ignore[arg-type]
-        if not 1 <= k <= len(pool):
-            raise InputError(f"--k {k}: expected 1..{len(pool)} (the iteration has {len(pool)} videos)")
+        check_partition(grouping, reference, k, len(pool))
     pc = PipelineConfig.from_dict(ws.config)
     E = load_embeddings(ws, pool)
     categories = ws.categories() if grouping == "category" else {}

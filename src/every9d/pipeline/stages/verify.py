@@ -8,9 +8,10 @@ from pathlib import Path
 
 from every9d.errors import InputError
 from every9d.loop import queue_key
+from every9d.loop.policy import DECISIONS, DecisionKind
 from every9d.pipeline.imports import IMPORT_BATCH, read_decisions
 from every9d.pipeline.workspace import Workspace
-from every9d.pipeline.workspace.stored import DECISIONS, QueueRow
+from every9d.pipeline.workspace.stored import QueueRow
 
 
 def verification_queue(ws: Workspace, iteration: int | None = None) -> list[QueueRow]:
@@ -56,7 +57,7 @@ class _Iteration:
             ws.alignment_reasons(it),
         )
 
-    def problem(self, video_id: str, decision: str) -> str | None:
+    def problem(self, video_id: str, decision: DecisionKind) -> str | None:
         if video_id not in self.assigned:
             return f"'{video_id}' is not part of the current iteration ({self.iteration})"
         if video_id not in self.has_pose and self.align_status.get(video_id, "pending") == "pending":
@@ -67,7 +68,7 @@ class _Iteration:
         return None
 
 
-def decide(ws: Workspace, video_id: str, decision: str, reason: str | None, who: str) -> str | None:
+def decide(ws: Workspace, video_id: str, decision: DecisionKind, reason: str | None, who: str) -> str | None:
     """Record one verification decision (committed at once); returns None, or why it was not applicable."""
     if decision not in DECISIONS:
         raise InputError(f"decision for '{video_id}': expected one of {', '.join(DECISIONS)}, got {decision!r}")

@@ -9,7 +9,14 @@ import numpy as np
 
 from every9d.geometry import OBJ, Similarity, world_frame
 from every9d.pipeline.workspace.store import Store, check_frames, extent_json, now
-from every9d.pipeline.workspace.stored import Annotation, Cluster, Review, transform_from_json, transform_json
+from every9d.pipeline.workspace.stored import (
+    Annotation,
+    Cluster,
+    Review,
+    ReviewVerdict,
+    transform_from_json,
+    transform_json,
+)
 
 
 class Annotations(Store):
@@ -105,7 +112,7 @@ class Annotations(Store):
     def write_review(
         self,
         original: Annotation,
-        verdict: str,
+        verdict: ReviewVerdict,
         world_from_obj: Similarity,
         extent,
         who: str,

@@ -6,15 +6,18 @@ import json
 from collections.abc import Iterator
 
 from every9d.errors import InputError
+from every9d.loop.policy import DECISIONS, DecisionKind
 from every9d.pipeline.workspace.alignments import pose_from_row
 from every9d.pipeline.workspace.store import Store, now
-from every9d.pipeline.workspace.stored import DECISIONS, AcceptedVideo, Decision, QueueRow
+from every9d.pipeline.workspace.stored import AcceptedVideo, Decision, QueueRow
 
 
 class Decisions(Store):
     """Verification decisions, each video's latest one, the accepted videos and the verification queue."""
 
-    def write_decision(self, iteration: int, video_id: str, decision: str, reason: str | None, who: str) -> None:
+    def write_decision(
+        self, iteration: int, video_id: str, decision: DecisionKind, reason: str | None, who: str
+    ) -> None:
         if decision not in DECISIONS:
             raise InputError(f"decision for '{video_id}': expected one of {', '.join(DECISIONS)}, got {decision!r}")
         self._write(
@@ -71,7 +74,7 @@ class Decisions(Store):
             )
         )
 
-    def final_decisions_except(self, decision: str) -> list[tuple[str, str, Decision]]:
+    def final_decisions_except(self, decision: DecisionKind) -> list[tuple[str, str, Decision]]:
         """(video_id, category, latest decision) of the videos whose latest decision is not `decision`,
         in video-id order."""
         rows = self._rows(

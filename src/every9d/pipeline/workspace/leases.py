@@ -7,7 +7,7 @@ from collections.abc import Iterable
 
 from every9d.errors import InputError
 from every9d.pipeline.workspace.store import Store
-from every9d.pipeline.workspace.stored import LEASE_TOOLS, Lease
+from every9d.pipeline.workspace.stored import LEASE_TOOLS, Lease, LeaseTool
 
 
 class Leases(Store):
@@ -22,16 +22,16 @@ class Leases(Store):
     }
 
     @staticmethod
-    def _check_tool(tool: str) -> None:
+    def _check_tool(tool: LeaseTool) -> None:
         if tool not in LEASE_TOOLS:
             raise InputError(f"lease: tool must be one of {', '.join(LEASE_TOOLS)}, got {tool!r}")
 
-    def _lease_done(self, tool: str, iteration: int, video_id: str) -> bool:
+    def _lease_done(self, tool: LeaseTool, iteration: int, video_id: str) -> bool:
         return self._one(self._LEASE_DONE[tool], (iteration, video_id)) is not None
 
     def acquire_leases(
         self,
-        tool: str,
+        tool: LeaseTool,
         iteration: int,
         candidates: Iterable[str],
         holder: str,
@@ -82,7 +82,14 @@ class Leases(Store):
         return sorted(keep, key=order.__getitem__)
 
     def take_lease(
-        self, tool: str, iteration: int, video_id: str, holder: str, who: str, ttl_s: float, at: float | None = None
+        self,
+        tool: LeaseTool,
+        iteration: int,
+        video_id: str,
+        holder: str,
+        who: str,
+        ttl_s: float,
+        at: float | None = None,
     ) -> Lease | None:
         """Lease one given item to a page if nobody else holds it (the page's own lease is renewed);
         returns the lease, or the other page's lease that prevents it (check `.holder`)."""
@@ -108,7 +115,7 @@ class Leases(Store):
                 "UPDATE leases SET expires_at = ? WHERE holder = ? AND expires_at > ?", (t + ttl_s, holder, t)
             ).rowcount
 
-    def release_leases(self, holder: str, tool: str | None = None, video_id: str | None = None) -> int:
+    def release_leases(self, holder: str, tool: LeaseTool | None = None, video_id: str | None = None) -> int:
         """End a page's leases (all, one tool's, or one item's); returns how many ended."""
         sql, params = "DELETE FROM leases WHERE holder = ?", [holder]
         if tool is not None:
@@ -118,7 +125,7 @@ class Leases(Store):
         with self.transaction():
             return self._write(sql, tuple(params)).rowcount
 
-    def lease_of(self, tool: str, iteration: int, video_id: str, at: float | None = None) -> Lease | None:
+    def lease_of(self, tool: LeaseTool, iteration: int, video_id: str, at: float | None = None) -> Lease | None:
         """The active lease of an item, or None."""
         t = time.time() if at is None else float(at)
         r = self._one(
@@ -128,7 +135,7 @@ class Leases(Store):
         )
         return None if r is None else Lease(*r)
 
-    def leases(self, tool: str | None = None, at: float | None = None) -> list[Lease]:
+    def leases(self, tool: LeaseTool | None = None, at: float | None = None) -> list[Lease]:
         """Active leases (of one tool, or all), by tool, iteration and video id."""
         t = time.time() if at is None else float(at)
         where, params = ("AND tool = ?", (t, tool)) if tool is not None else ("", (t,))

@@ -176,6 +176,12 @@ def _migrate_6_to_7(db: sqlite3.Connection) -> None:
         db.execute("UPDATE meta SET value = ? WHERE key = 'config'", (migrated,))
 
 
+def _migrate_7_to_8(db: sqlite3.Connection) -> None:
+    # v8: the frame counts got names that say which frames they count (data.load_stride/load_frames,
+    # reconstruction.sample_frames, features.projection_frames); the same rename of the stored overrides
+    _migrate_6_to_7(db)
+
+
 MIGRATIONS = {
     1: _migrate_1_to_2,
     2: _migrate_2_to_3,
@@ -183,5 +189,6 @@ MIGRATIONS = {
     4: _migrate_4_to_5,
     5: _migrate_5_to_6,
     6: _migrate_6_to_7,
+    7: _migrate_7_to_8,
 }
-SCHEMA_VERSION = 7
+SCHEMA_VERSION = 8

@@ -1,5 +1,5 @@
 """What the workspace stores, as typed records (frozen dataclasses). `Workspace` returns these and only
-these; transforms come back as `Similarity` with their frames named (`every9d.geometry.frames`)."""
+these; transforms come back as `Similarity` with their frames named (`every9d.geometry.frame_names`)."""
 
 from __future__ import annotations
 
@@ -12,19 +12,18 @@ import numpy as np
 from every9d.cache import json_default
 from every9d.errors import InputError
 from every9d.geometry import Similarity
+from every9d.loop.policy import DecisionKind
 
 Status = Literal["pending", "done", "failed"]
-DecisionKind = Literal["accept", "skip", "filter"]
 PoseKind = Literal["reference", "aligned"]
 STATUSES: tuple[Status, ...] = ("pending", "done", "failed")
-DECISIONS: tuple[DecisionKind, ...] = ("accept", "skip", "filter")
 POSE_KINDS: tuple[PoseKind, ...] = ("reference", "aligned")
 
 
 def transform_json(T: Similarity) -> str:
     """A named transform as stored: {"dst", "src", "R", "t", "scale"} (exact floats)."""
     if not T.dst or not T.src:
-        raise InputError(f"cannot store the unnamed transform {T.name}: name its frames (every9d.geometry.frames)")
+        raise InputError(f"cannot store the unnamed transform {T.name}: name its frames (every9d.geometry.frame_names)")
     return json.dumps(T.to_dict(), default=json_default)
 
 

@@ -6,7 +6,7 @@ import json
 
 from every9d.errors import InputError
 from every9d.pipeline.workspace.store import Store, now
-from every9d.pipeline.workspace.stored import STATUSES, StageRow, Video
+from every9d.pipeline.workspace.stored import STATUSES, StageRow, Status, Video
 
 
 class Videos(Store):
@@ -48,7 +48,7 @@ class Videos(Store):
         stage: str,
         iteration: int,
         video_id: str,
-        status: str,
+        status: Status,
         error: str | None = None,
         artifacts: dict | None = None,
     ) -> None:

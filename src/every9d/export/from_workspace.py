@@ -2,7 +2,7 @@
 from the workspace in pages of indexed queries (never one whole-workspace read per video, never every
 video's poses in memory at once), one video at a time.
 
-    from every9d.export.workspace import export_workspace
+    from every9d.export.from_workspace import export_workspace
     report = export_workspace(ws, "out/", ExportOptions(seed=0))
 """
 
@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 from every9d.data.loaders import load_sequence
 from every9d.errors import Every9DError, InputError
 from every9d.export.dataset import ExportReport, export_dataset
-from every9d.export.records import DatasetInfo, ExportFailure, ExportInput, ExportOptions, ExportVideo, VideoDecision
+from every9d.export.inputs import DatasetInfo, ExportFailure, ExportInput, ExportOptions, ExportVideo, VideoDecision
 from every9d.export.worlds import world_alignment
 from every9d.geometry import Similarity, dataset_frame, world_frame
 from every9d.pipeline.config import PipelineConfig
