@@ -290,7 +290,7 @@ def accuracy(args):
 
 def calibration_pairs(n_per_setting: int, seed: int = 0):
     """(src, ref, gt) triples over a range of difficulties, so that some alignments fail."""
-    from every9d.alignment.synthetic import FAMILIES, make_instance, true_ref_from_src
+    from every9d.alignment.synthetic_surfaces import FAMILIES, make_instance, true_ref_from_src
 
     rng = np.random.default_rng(seed)
     settings = [
@@ -485,7 +485,7 @@ def speed(args):
     import torch
 
     from every9d.alignment import AlignConfig, align, align_many
-    from every9d.alignment.synthetic import make_instance
+    from every9d.alignment.synthetic_surfaces import make_instance
 
     D = args.feature_dim
     ref = make_instance("chair", 1, feature_dim=D, n_views=16)

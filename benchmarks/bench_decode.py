@@ -1,4 +1,4 @@
-"""Lazy video decoding (every9d.data.frames.VideoSource) vs decoding the whole video once.
+"""Lazy video decoding (every9d.data.frame_sources.VideoSource) vs decoding the whole video once.
 
 Generates an H.264 mp4 (default 300 frames, 320x240, keyframe every 30 frames), then runs each
 mode in its own subprocess so that peak memory is per mode:
@@ -63,7 +63,7 @@ def _status_kb(field: str) -> float:
 def run_mode(mode: str, path: Path, n_random: int, n_uniform: int) -> dict:
     import av  # noqa: F401  (imports are not the decoder's memory)
 
-    from every9d.data.frames import VideoSource, decode_all_frames
+    from every9d.data.frame_sources import VideoSource, decode_all_frames
     from every9d.data.sequence import uniform_indices
 
     base_kb = _status_kb("VmRSS")

@@ -27,8 +27,8 @@ from pathlib import Path
 from every9d.data.loaders import list_sequences, load_sequence
 from every9d.export import crops
 from every9d.export.dataset import export_dataset
+from every9d.export.from_ground_truth import ground_truth_input
 from every9d.export.inputs import ExportOptions
-from every9d.export.synthetic import ground_truth_input
 
 
 def timed(fn):

@@ -214,7 +214,7 @@ def annotate_bench(browser, ws_dir: Path, tmp: Path, target_deg: float = 5.0) ->
     from every9d.pipeline.poses import recon_cameras
     from every9d.pipeline.simulation import load_ground_truth_sequence, simulated_annotation, symmetry_group
     from every9d.pipeline.workspace import Workspace
-    from every9d.tools import frames as F
+    from every9d.tools import annotation_math as F
     from every9d.tools.annotate_app import AnnotateApp, AnnotateConfig
 
     d = tmp / "annotate"

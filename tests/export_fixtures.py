@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from every9d.export.from_ground_truth import ground_truth_input
 from every9d.export.inputs import ExportOptions
-from every9d.export.synthetic import ground_truth_input
 from every9d.geometry import Similarity, random_rotations
 
 CATS = ("mug", "bottle", "chair")

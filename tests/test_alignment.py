@@ -13,7 +13,7 @@ from every9d.alignment.correspondences import correspondences, cycle_weights
 from every9d.alignment.distances import DistanceField, Objective, fit_basis, set_distance, subsample_views
 from every9d.alignment.ransac import axis_hypotheses, distinct_top, umeyama_batch
 from every9d.alignment.refine import refine
-from every9d.alignment.synthetic import make_instance, true_ref_from_src
+from every9d.alignment.synthetic_surfaces import make_instance, true_ref_from_src
 from every9d.errors import InputError
 from every9d.features.featured_surface import FeaturedSurface
 from every9d.geometry import Similarity, geodesic_angle, random_rotations, umeyama
@@ -376,7 +376,7 @@ def test_surfaces_reduced_by_a_per_video_pca_are_mapped_back_before_aligning():
 
 def test_the_mug_of_the_alignment_surfaces_is_the_synthetic_worlds_mug():
     """One name, one meaning: both synthetic mugs put the handle at +BACK (the rule's grab side)."""
-    from every9d.alignment.synthetic import family_mesh
+    from every9d.alignment.synthetic_surfaces import family_mesh
     from every9d.data.synthetic import make_object
 
     def handle_side(mesh):

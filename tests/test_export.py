@@ -522,7 +522,7 @@ def test_export_video_accepts_the_pipeline_pose(world):
 
 
 def test_world_alignment_recovers_the_reconstruction_world(world):
-    from every9d.export.synthetic import ground_truth_video
+    from every9d.export.from_ground_truth import ground_truth_video
     from every9d.export.worlds import world_alignment
 
     root, ids = world

@@ -93,3 +93,33 @@ def test_no_two_modules_import_each_other():
         if b in mods and b != a and a in mods[b] and not (a.startswith(b + ".") or b.startswith(a + "."))
     }
     assert pairs == set()
+
+
+# Names one module per layer may share by convention: each stage's config and backend registry.
+PER_LAYER_NAMES = {"config.py", "backends.py"}
+
+
+def shared_module_names(root: Path) -> dict[str, list[str]]:
+    """Module file names used by more than one module, except the per-layer conventions and the CLI's
+    and the pipeline stages' modules, which are named after what they drive (cli/views.py shows
+    tools/views.py; pipeline/stages/align.py runs alignment/align.py)."""
+    seen: dict[str, list[str]] = {}
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root)
+        if path.name == "__init__.py" or path.name in PER_LAYER_NAMES or rel.parts[0] == "cli":
+            continue
+        if rel.parts[:2] == ("pipeline", "stages"):
+            continue
+        seen.setdefault(path.name, []).append(str(rel))
+    return {name: paths for name, paths in seen.items() if len(paths) > 1}
+
+
+def test_modules_are_named_by_what_they_hold(tmp_path):
+    assert shared_module_names(Path(every9d.__file__).parent) == {}
+    (tmp_path / "data").mkdir()
+    (tmp_path / "tools").mkdir()
+    (tmp_path / "data" / "frames.py").write_text("")
+    (tmp_path / "tools" / "frames.py").write_text("")
+    (tmp_path / "tools" / "config.py").write_text("")
+    (tmp_path / "data" / "config.py").write_text("")
+    assert shared_module_names(tmp_path) == {"frames.py": ["data/frames.py", "tools/frames.py"]}

@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from every9d.data import LoadFailure, Sequence
-from every9d.data.frames import (
+from every9d.data.frame_sources import (
     VideoSource,
     decode_all_frames,
     frames_at_timestamps,

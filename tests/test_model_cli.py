@@ -29,8 +29,8 @@ def run(*args) -> int:
 @pytest.fixture(scope="module")
 def export_dir(tmp_path_factory):
     from every9d.export.dataset import export_dataset
+    from every9d.export.from_ground_truth import ground_truth_input
     from every9d.export.inputs import ExportOptions
-    from every9d.export.synthetic import ground_truth_input
 
     tmp = tmp_path_factory.mktemp("model_cli")
     root = ss.tiny_world(tmp / "world", videos=3)

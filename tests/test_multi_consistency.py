@@ -7,7 +7,7 @@ from every9d.alignment import AlignConfig
 from every9d.alignment.align import Alignment
 from every9d.alignment.consistency import ConsistencyConfig, check_cluster, compare_placements, plan_checks
 from every9d.alignment.multi import MultiConfig, align_to_references, choose, nearest_references, nearest_rows
-from every9d.alignment.synthetic import make_instance, true_ref_from_src
+from every9d.alignment.synthetic_surfaces import make_instance, true_ref_from_src
 from every9d.errors import InputError
 from every9d.geometry import Similarity, geodesic_angle
 

@@ -9,7 +9,7 @@ from every9d.alignment import AlignConfig, align, align_many
 from every9d.alignment.align import Alignment
 from every9d.alignment.consistency import check_cluster
 from every9d.alignment.multi import MultiConfig, align_to_references
-from every9d.alignment.synthetic import make_instance
+from every9d.alignment.synthetic_surfaces import make_instance
 from every9d.errors import InputError
 from every9d.pipeline.artifacts import PairAlignment
 from every9d.pipeline.tasks import PairCache, pair_artifact

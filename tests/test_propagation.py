@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from every9d.alignment import Alignment, propagate
-from every9d.alignment.synthetic import make_instance, true_ref_from_src
+from every9d.alignment.synthetic_surfaces import make_instance, true_ref_from_src
 from every9d.errors import InputError
 from every9d.geometry import Camera, FrameMismatchError, Similarity, geodesic_angle, random_rotations, world_frame
 from every9d.geometry.rotations import rotation_about

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from every9d.data.capture import display_rotation, opencv_seek_positions, rotation_from_matrix
-from every9d.data.frames import VideoSource, decode_all_frames, frames_at_timestamps, index_video, probe_video
+from every9d.data.frame_sources import VideoSource, decode_all_frames, frames_at_timestamps, index_video, probe_video
 
 cv2 = pytest.importorskip("cv2", reason="opencv-python-headless (the test extra) is the reference")
 

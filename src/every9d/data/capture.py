@@ -40,8 +40,8 @@ import numpy as np
 
 
 class PacketIndex(Protocol):
-    """What the seek replay reads of a video's packet index (`data.frames.VideoIndex` has it; named
-    here so that this module needs nothing of `frames`, which imports it)."""
+    """What the seek replay reads of a video's packet index (`data.frame_sources.VideoIndex` has it; named
+    here so that this module needs nothing of `frame_sources`, which imports it)."""
 
     @property
     def pts(self) -> np.ndarray: ...

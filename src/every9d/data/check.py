@@ -169,7 +169,7 @@ def _bar(items, desc: str, enabled: bool):
 
 def _probe(path: Path):
     """(header or None, reason): None header with reason "" = missing."""
-    from every9d.data.frames import probe_video
+    from every9d.data.frame_sources import probe_video
 
     if not path.is_file():
         return None, ""
@@ -351,7 +351,7 @@ def _h5_check(path: Path, keys: list[str]) -> tuple[bool, str]:
 
 def _check_co3d(root: Path, check: DatasetCheck, progress: bool) -> None:
     from every9d.data import co3d
-    from every9d.data.frames import image_size_hw
+    from every9d.data.frame_sources import image_size_hw
 
     o = check.options
     if o.point_cloud in ("segmented", "sparse"):
@@ -475,7 +475,7 @@ def _names(folder: Path) -> set[str]:
 
 def _check_video(root: Path, check: DatasetCheck, progress: bool) -> None:
     from every9d.data import video
-    from every9d.data.frames import image_size_hw, list_image_files
+    from every9d.data.frame_sources import image_size_hw, list_image_files
 
     o = check.options
     entries = video._entries(root)

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from every9d.data.frames import ImageFileSource, image_size_hw
+from every9d.data.frame_sources import ImageFileSource, image_size_hw
 from every9d.data.loaders import resolve_category
 from every9d.data.options import LoaderOptions, Note, add_note, resolve_options
 from every9d.data.ply import read_ply_points

@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from every9d.data.capture import opencv_seek_positions
-from every9d.data.frames import H5DepthSource, VideoSource, frames_at_timestamps, index_video
+from every9d.data.frame_sources import H5DepthSource, VideoSource, frames_at_timestamps, index_video
 from every9d.data.loaders import resolve_category
 from every9d.data.options import LoaderOptions, Note, add_note, resolve_options
 from every9d.data.ply import read_ply_points

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from every9d.data.frames import (
+from every9d.data.frame_sources import (
     IMAGE_EXTENSIONS,
     VIDEO_EXTENSIONS,
     ImageFileSource,

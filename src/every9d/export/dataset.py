@@ -32,7 +32,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from every9d.data.frames import ImageFileSource, VideoSource
+from every9d.data.frame_sources import ImageFileSource, VideoSource
 from every9d.data.loaders import load_sequence
 from every9d.data.sequence import Sequence, uniform_indices
 from every9d.errors import Every9DError, InputError

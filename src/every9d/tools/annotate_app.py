@@ -47,7 +47,7 @@ import numpy as np
 from every9d.errors import InputError, require
 from every9d.geometry import OBJ, Similarity, world_frame
 from every9d.geometry.box import box_corners
-from every9d.tools import frames as F
+from every9d.tools import annotation_math as F
 from every9d.tools.server import (
     DEFAULT_ANNOTATE_PORT,
     DEFAULT_HOST,

@@ -212,7 +212,7 @@ class VerifyApp:
 
         def work(ws):
             from every9d.pipeline.stages import verification_queue
-            from every9d.tools.frames import rule_summary
+            from every9d.tools.annotation_math import rule_summary
 
             it = ws.current_iteration()
             if it is None:

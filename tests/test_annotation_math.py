@@ -1,4 +1,4 @@
-"""The annotation tool's math (every9d.tools.frames), against independent references."""
+"""The annotation tool's math (every9d.tools.annotation_math), against independent references."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 
 from every9d.errors import InputError
 from every9d.geometry import random_rotations
-from every9d.tools import frames as F
+from every9d.tools import annotation_math as F
 
 
 def _rot(seed):
