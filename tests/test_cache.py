@@ -67,3 +67,25 @@ def test_a_default_resolved_late_is_part_of_the_key(monkeypatch):
     assert pair_artifact(AlignConfig(), *args) != before[0]
     assert config_key(AlignConfig()) != before[1]
     assert config_key(AlignConfig(appearance_weight=0.3)) == before[2]
+
+
+def test_renamed_and_added_fields_keep_the_keys_of_existing_artifacts():
+    import dataclasses
+
+    from every9d.cache import config_key, key_form
+
+    @dataclasses.dataclass(frozen=True)
+    class Before:
+        n_frames: int = 32
+        other: float = 0.5
+
+    @dataclasses.dataclass(frozen=True)
+    class After:  # n_frames renamed, a new option added
+        sample_frames: int = dataclasses.field(default=32, metadata={"key_name": "n_frames"})
+        other: float = 0.5
+        new_option: float = dataclasses.field(default=1.0, metadata={"omit_default": True})
+
+    assert config_key(After()) == config_key(Before())
+    assert config_key(After(sample_frames=8)) == config_key(Before(n_frames=8))
+    assert config_key(After(new_option=0.0)) != config_key(Before())  # once set, it is part of the key
+    assert key_form(After(new_option=0.0))["new_option"] == 0.0

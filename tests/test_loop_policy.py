@@ -184,3 +184,23 @@ def test_ground_truth_kept_outside_the_data_is_read_and_checked(tmp_path):
         load_truth_file(path)
     with pytest.raises(InputError, match="cannot read the ground truth"):
         load_truth_file(tmp_path / "missing.jsonl")
+
+
+def test_ground_truth_by_video_with_a_scaled_rotation_block_is_read_and_checked(tmp_path):
+    import json
+
+    from every9d.geometry import random_rotations
+    from every9d.pipeline.simulation import load_truth_file
+
+    R, s = random_rotations(1, 3)[0], 0.8
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = s * R, [0.1, 0.2, 0.3]
+    good = {"category": "duck", "world_from_obj": M.tolist(), "scale": s, "extent": [0.4, 0.5, 0.6], "upright": True}
+    path = tmp_path / "sequences.json"
+    path.write_text(json.dumps({"duck/1": good}))
+    gt = load_truth_file(path)["duck/1"]
+    assert np.allclose(gt.world_from_obj.R, R) and gt.world_from_obj.scale == 1.0  # the scale is in the extent
+    assert np.allclose(gt.world_from_obj.t, [0.1, 0.2, 0.3]) and np.allclose(gt.extent, [0.4, 0.5, 0.6])
+    path.write_text(json.dumps({"duck/1": {**good, "scale": 0.5}}))  # the block is then no rotation
+    with pytest.raises(InputError, match=r"sequences.json: video 'duck/1': expected .*not a rotation"):
+        load_truth_file(path)

@@ -41,10 +41,12 @@ def _jsonable(obj: Any) -> Any:
         return obj
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         out = {
-            # a renamed field keeps its old spelling in keys (metadata key_name), so renaming never rebuilds
+            # a renamed field keeps its old spelling in keys (metadata key_name), and a field added later
+            # enters them only when set (metadata omit_default): neither a rename nor a new option rebuilds
             f.metadata.get("key_name", f.name): _jsonable(getattr(obj, f.name))
             for f in dataclasses.fields(obj)
             if f.metadata.get("cache", True)
+            and not (f.metadata.get("omit_default") and getattr(obj, f.name) == f.default)
         }
         resolved = getattr(obj, "resolved_defaults", None)
         if callable(resolved):  # defaults a config resolves late, by what it meets: their values are the key's too

@@ -267,9 +267,10 @@ def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
     else:
         ws, wr = obs_s.float(), obs_r.float()
     mean_w = float(torch.cat([ws[obs_s], wr[obs_r]]).mean())
-    # unobserved vertices still count for geometry, with the typical observed weight
-    ws_geo = torch.where(obs_s, ws, float(ws[obs_s].mean()))
-    wr_geo = torch.where(obs_r, wr, float(wr[obs_r].mean()))
+    # unobserved vertices count for geometry with `unobserved_weight` times the typical observed weight
+    u = float(config.unobserved_weight)
+    ws_geo = torch.where(obs_s, ws, u * float(ws[obs_s].mean()))
+    wr_geo = torch.where(obs_r, wr, u * float(wr[obs_r].mean()))
     objective = Objective(
         src.points,
         ref.points,

@@ -43,16 +43,24 @@ Truth = Mapping[str, GroundTruth]  # video id -> its ground truth in the dataset
 
 
 def load_truth_file(path: str | Path) -> dict[str, GroundTruth]:
-    """Ground truth kept outside a dataset (as `benchmarks/heldout.py` writes it beside the data):
-    JSON lines {"video_id", "R" (3x3 world_from_obj), "t" (3,), "extent" (3,)} in the data's world.
-    A malformed line is an InputError naming the file and line."""
+    """Ground truth kept outside a dataset, in the data's world, in either of two layouts:
+    - JSON lines {"video_id", "R" (3x3 world_from_obj), "t" (3,), "extent" (3,)} (`benchmarks/heldout.py`);
+    - one JSON object {video_id: {"world_from_obj" (4x4, rotation block = R * scale), "scale", "extent",
+      ...}} (the real-mesh sets' `gt/sequences.json`; extent already scaled, further fields ignored).
+    Malformed content is an InputError naming the file (and the line or video)."""
     p = Path(path)
     try:
-        lines = p.read_text().splitlines()
+        text = p.read_text()
     except OSError as exc:
         raise InputError(f"{p}: cannot read the ground truth ({exc.strerror or exc})") from exc
+    try:
+        whole = json.loads(text)
+    except json.JSONDecodeError:
+        whole = None
+    if isinstance(whole, dict) and "video_id" not in whole:
+        return _truth_by_video(whole, p)
     out: dict[str, GroundTruth] = {}
-    for n, line in enumerate(lines, 1):
+    for n, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
         try:
@@ -61,10 +69,31 @@ def load_truth_file(path: str | Path) -> dict[str, GroundTruth]:
             R, t, extent = (np.asarray(d[k], dtype=np.float64) for k in ("R", "t", "extent"))
             if R.shape != (3, 3) or t.shape != (3,) or extent.shape != (3,):
                 raise ValueError("R must be 3x3, t and extent 3 numbers")
-            # in the frame the loaders give ground truth and cameras in ("world"), as if the data carried it
-            out[vid] = GroundTruth(Similarity(R, t, 1.0, dst="world", src=OBJ), extent)
+            out[vid] = _truth(R, t, extent)
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{p}:{n}: expected {{video_id, R, t, extent}} ({exc})") from exc
+    return out
+
+
+def _truth(R: np.ndarray, t: np.ndarray, extent: np.ndarray) -> GroundTruth:
+    # in the frame the loaders give ground truth and cameras in ("world"), as if the data carried it
+    return GroundTruth(Similarity(R, t, 1.0, dst="world", src=OBJ), extent)
+
+
+def _truth_by_video(whole: dict, p: Path) -> dict[str, GroundTruth]:
+    out: dict[str, GroundTruth] = {}
+    for vid, d in whole.items():
+        try:
+            M = np.asarray(d["world_from_obj"], dtype=np.float64)
+            scale, extent = float(d["scale"]), np.asarray(d["extent"], dtype=np.float64)
+            if M.shape != (4, 4) or extent.shape != (3,) or not scale > 0:
+                raise ValueError("world_from_obj must be 4x4, extent 3 numbers, scale > 0")
+            R = M[:3, :3] / scale
+            if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+                raise ValueError("the rotation block divided by scale is not a rotation")
+            out[str(vid)] = _truth(R, M[:3, 3], extent)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"{p}: video {vid!r}: expected {{world_from_obj (4x4), scale, extent}} ({exc})") from exc
     return out
 
 

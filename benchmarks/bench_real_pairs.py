@@ -1,0 +1,222 @@
+"""Within-category alignment on real meshes, by pose mix, with Open3D beside it (issue 29's benchmark).
+
+A real-mesh set in the CO3Dv2 layout with its ground truth outside the data (`../shared/heldout-dev`:
+`co3d/` and `gt/sequences.json`, whose `upright` says whether each object stands on its base) goes
+through the product as a user runs it: `init_workspace` with the default config (or `--config`), then
+`run_reconstruct` (cameras, masked cloud, surface, features). Then every ordered pair (src, ref) of two
+videos of one category is aligned with the product's `PairCache` (the align stage's pairs, cached in
+the workspace's artifacts; a `--set`/`--config` run gets its own workspace sharing the default run's
+artifact folder) and the reference's true pose is propagated through it; the pair is right when
+the symmetry-aware rotation error of the source's propagated pose is at most 30 degrees.
+
+Reported, per pose mix (both upright / one upright, one lying / both lying) and in all:
+- Acc@30 of every9d and of Open3D's FPFH + RANSAC + scaled ICP (`bench_alignment.o3d_rotation`, the
+  `baselines` extra) at each `--o3d-voxel`, on the same reconstructed clouds, in the same run;
+- the AUROC of the alignment confidence for "the pair is right", and the mean confidence of right and
+  wrong pairs (a confidence that measures "same pose" has a high mean on both-upright pairs whether or
+  not they are right).
+A check first composes the loader's cameras with the ground truth and compares the result with
+`gt/frames.jsonl` (the printed discrepancy must be ~0, or the ground truth is in another world).
+
+    .venv/bin/python benchmarks/bench_real_pairs.py ../shared/heldout-dev --work /tmp/e9d/real_dev \\
+        [--o3d-voxel 0.05 0.1] [--set alignment.n_hypotheses=500] [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+MIXES = ("both upright", "one lying", "both lying")
+
+
+def pose_mix(upright_a: bool, upright_b: bool) -> str:
+    return MIXES[2 - int(upright_a) - int(upright_b)]
+
+
+def auroc(score: np.ndarray, right: np.ndarray) -> float | None:
+    """P(score of a right pair > score of a wrong one), ties half; None without both kinds."""
+    score, right = np.asarray(score, float), np.asarray(right, bool)
+    pos, neg = score[right], score[~right]
+    if len(pos) == 0 or len(neg) == 0:
+        return None
+    greater = (pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()
+    return float(greater / (len(pos) * len(neg)))
+
+
+def check_truth_world(ws, truth, frames_jsonl: Path) -> float:
+    """Max rotation discrepancy (degrees) between the loader's cameras composed with `truth` and the
+    per-frame ground truth of `frames_jsonl` (cam_from_obj)."""
+    from every9d.data.loaders import load_sequence
+    from every9d.pipeline.config import PipelineConfig
+
+    per_frame = {}
+    for line in frames_jsonl.read_text().splitlines():
+        if line.strip():
+            d = json.loads(line)
+            per_frame[d["image_id"]] = np.asarray(d["R"], float)
+    worst = 0.0
+    opts = PipelineConfig.from_dict(ws.config).data
+    for vid in sorted(truth)[:6]:
+        seq = load_sequence(ws.data_root, ws.format, vid, opts)
+        R_obj = truth[vid].world_from_obj.R
+        for i, f in enumerate(seq.frame_numbers[:4]):
+            R = seq.cameras[i].R @ R_obj
+            R_gt = per_frame.get(f"{vid}/{int(f)}")
+            if R_gt is not None:
+                c = np.clip((np.trace(R.T @ R_gt) - 1) / 2, -1, 1)
+                worst = max(worst, float(np.degrees(np.arccos(c))))
+    return worst
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("root", type=Path, help="the set: ROOT/co3d (CO3Dv2 layout) and ROOT/gt/sequences.json")
+    ap.add_argument("--work", type=Path, required=True, help="workspace folder (kept: reruns reuse it)")
+    ap.add_argument("--config", type=Path, default=None, help="a pipeline config JSON for the workspace")
+    ap.add_argument("--set", dest="settings", action="append", default=[], help="SECTION.FIELD=VALUE")
+    ap.add_argument("--o3d-voxel", type=float, nargs="*", default=[0.05, 0.1], help="Open3D voxel sizes (RMS radii)")
+    ap.add_argument("--o3d-seeds", type=int, default=1, help="Open3D RANSAC seeds per pair (mean reported)")
+    ap.add_argument("--json", type=Path, default=None, help="write the figures and every pair here")
+    args = ap.parse_args()
+
+    import torch
+
+    torch.set_num_threads(2)
+    from scipy.spatial.transform import Rotation
+
+    from every9d.features.featured_surface import FeaturedSurface
+    from every9d.pipeline.artifacts import VideoArtifacts
+    from every9d.pipeline.config import PipelineConfig, load_config_file, parse_overrides
+    from every9d.pipeline.poses import recon_cameras
+    from every9d.pipeline.simulation import load_truth_file, simulated_annotation, symmetry_group
+    from every9d.pipeline.stages import init_workspace, run_reconstruct
+    from every9d.pipeline.tasks import PairCache
+
+    t0 = time.perf_counter()
+    overrides = parse_overrides(args.settings, load_config_file(args.config) if args.config else None)
+    if overrides:  # a workspace per setting, sharing the default one's artifact folder (keyed by config)
+        from every9d.cache import config_key
+
+        name, shared = f"ws-{config_key(overrides)}", args.work / "ws" / "videos"
+    else:
+        name, shared = "ws", None
+    ws, added, failures = init_workspace(args.work / name, args.root / "co3d", "co3d", overrides or None, shared)
+    rep = run_reconstruct(ws, progress=True)
+    print(f"reconstruct: {rep.done} done, {rep.failed} failed ({time.perf_counter() - t0:.0f} s)", flush=True)
+    truth = load_truth_file(args.root / "gt" / "sequences.json")
+    meta = json.loads((args.root / "gt" / "sequences.json").read_text())
+    frames_jsonl = args.root / "gt" / "frames.jsonl"
+    if frames_jsonl.is_file():
+        print(f"ground truth vs frames.jsonl: max discrepancy {check_truth_world(ws, truth, frames_jsonl):.3f} deg")
+
+    from every9d.data.loaders import load_sequence
+
+    pc = PipelineConfig.from_dict(ws.config)
+    done = set(ws.done_videos("reconstruct"))
+    vids = sorted(v for v in truth if v in done)
+    surfaces, gt_pose = {}, {}
+    for v in vids:
+        art = VideoArtifacts.from_dict(ws.artifacts("reconstruct", v), v)
+        surfaces[v] = str(ws.video_dir(v) / art.surface)
+        seq = load_sequence(ws.data_root, ws.format, v, pc.data)
+        seq.gt = truth[v]
+        frames, cams = recon_cameras(ws, v)
+        gt_pose[v] = simulated_annotation(seq, frames, cams)[0]  # world:<v>_from_obj
+    cache = PairCache(surfaces, pc.alignment)
+    by_cat: dict[str, list[str]] = {}
+    for v in vids:
+        by_cat.setdefault(meta[v]["category"], []).append(v)
+    pairs = []
+    for cat, members in sorted(by_cat.items()):
+        group = symmetry_group(cat)
+        loaded = {v: FeaturedSurface.load(surfaces[v]) for v in members}
+        for ref in members:
+            srcs = [v for v in members if v != ref]
+            for src, a in zip(srcs, cache([loaded[s] for s in srcs], loaded[ref])):
+                err, axis = 180.0, None
+                if a.ok:
+                    pred = a.ref_from_src.inverse() @ gt_pose[ref]  # world:<src>_from_obj, propagated
+                    err = float(np.degrees(group.error(gt_pose[src].R, pred.R)))
+                    resid = gt_pose[src].R.T @ pred.R  # obj_from_obj: the error in the object's own axes
+                    axis = Rotation.from_matrix(resid).as_rotvec()
+                    axis = (axis / max(np.linalg.norm(axis), 1e-9)).round(2).tolist()
+                pairs.append(
+                    {
+                        "category": cat,
+                        "src": src,
+                        "ref": ref,
+                        "mix": pose_mix(meta[src]["upright"], meta[ref]["upright"]),
+                        "err": err,
+                        "error_axis": axis,  # LEFT/BACK/TOP components of the residual's axis
+                        "confidence": float(a.confidence) if a.ok else 0.0,
+                        "o3d": {},
+                    }
+                )
+        if args.o3d_voxel:
+            from bench_alignment import o3d_rotation
+
+            pts = {v: np.asarray(loaded[v].object_points, float) for v in members}
+            for p in (q for q in pairs if q["category"] == cat):
+                for voxel in args.o3d_voxel:
+                    errs = []
+                    for seed in range(args.o3d_seeds):
+                        R = o3d_rotation(pts[p["src"]], pts[p["ref"]], voxel, seed)  # ref_from_src rotation
+                        errs.append(float(np.degrees(group.error(gt_pose[p["src"]].R, R.T @ gt_pose[p["ref"]].R))))
+                    p["o3d"][f"{voxel:g}"] = float(np.mean(np.asarray(errs) <= 30))
+        print(f"{cat}: {sum(p['category'] == cat for p in pairs)} pairs ({time.perf_counter() - t0:.0f} s)", flush=True)
+    print(f"pair alignments: {cache.hits} read, {cache.computed} computed")
+
+    def row(sel: list[dict]) -> dict:
+        right = np.array([p["err"] <= 30 for p in sel])
+        conf = np.array([p["confidence"] for p in sel])
+        out = {
+            "pairs": len(sel),
+            "every9d": float(right.mean()) if sel else None,
+            "auroc": auroc(conf, right),
+            "conf_right": float(conf[right].mean()) if right.any() else None,
+            "conf_wrong": float(conf[~right].mean()) if (~right).any() else None,
+        }
+        for voxel in args.o3d_voxel:
+            out[f"open3d {voxel:g}"] = float(np.mean([p["o3d"][f"{voxel:g}"] for p in sel])) if sel else None
+        return out
+
+    table = {m: row([p for p in pairs if p["mix"] == m]) for m in MIXES}
+    table["all"] = row(pairs)
+
+    def pct(x):
+        return "-" if x is None else f"{100 * x:.1f}"
+
+    def num(x):
+        return "-" if x is None else f"{x:.2f}"
+
+    o3d_cols = [f"open3d {v:g}" for v in args.o3d_voxel]
+    print(
+        "\n| pose mix | pairs | every9d Acc@30 | "
+        + "".join(f"{c} | " for c in o3d_cols)
+        + "AUROC | conf right / wrong |"
+    )
+    print("|---|---|---|" + "---|" * len(o3d_cols) + "---|---|")
+    for name, r in table.items():
+        o3d = "".join(f"{pct(r[c])} | " for c in o3d_cols)
+        print(
+            f"| {name} | {r['pairs']} | {pct(r['every9d'])} | {o3d}{num(r['auroc'])} | "
+            f"{num(r['conf_right'])} / {num(r['conf_wrong'])} |"
+        )
+    per_cat = {c: float(np.mean([p["err"] <= 30 for p in pairs if p["category"] == c])) for c in sorted(by_cat)}
+    print("per category (every9d): " + ", ".join(f"{c} {100 * a:.0f}" for c, a in per_cat.items()))
+    print(f"({time.perf_counter() - t0:.0f} s)")
+    if args.json:
+        args.json.write_text(json.dumps({"table": table, "per_category": per_cat, "pairs": pairs}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
