@@ -9,6 +9,10 @@ the workspace's artifacts; a `--set`/`--config` run gets its own workspace shari
 artifact folder) and the reference's true pose is propagated through it; the pair is right when
 the symmetry-aware rotation error of the source's propagated pose is at most 30 degrees.
 
+`--diagnose` scores, for each wrong pair, the truth's rotation with the same objective
+(`alignment.place_rotations`, refined from it): where it scores worse than the chosen placement the
+objective prefers the wrong pose; where better, the search missed it.
+
 Reported, per pose mix (both upright / one upright, one lying / both lying) and in all:
 - Acc@30 of every9d and of Open3D's FPFH + RANSAC + scaled ICP (`bench_alignment.o3d_rotation`, the
   `baselines` extra) at each `--o3d-voxel`, on the same reconstructed clouds, in the same run;
@@ -86,6 +90,11 @@ def main() -> None:
     ap.add_argument("--o3d-voxel", type=float, nargs="*", default=[0.05, 0.1], help="Open3D voxel sizes (RMS radii)")
     ap.add_argument("--o3d-seeds", type=int, default=1, help="Open3D RANSAC seeds per pair (mean reported)")
     ap.add_argument("--json", type=Path, default=None, help="write the figures and every pair here")
+    ap.add_argument(
+        "--diagnose",
+        action="store_true",
+        help="for each wrong pair, score the truth's rotation with the same objective (alignment.place_rotations)",
+    )
     args = ap.parse_args()
 
     import torch
@@ -93,6 +102,7 @@ def main() -> None:
     torch.set_num_threads(2)
     from scipy.spatial.transform import Rotation
 
+    from every9d.alignment.align import place_rotations
     from every9d.features.featured_surface import FeaturedSurface
     from every9d.pipeline.artifacts import VideoArtifacts
     from every9d.pipeline.config import PipelineConfig, load_config_file, parse_overrides
@@ -142,6 +152,7 @@ def main() -> None:
         for ref in members:
             srcs = [v for v in members if v != ref]
             for src, a in zip(srcs, cache([loaded[s] for s in srcs], loaded[ref])):
+                diag = None
                 err, axis = 180.0, None
                 if a.ok:
                     pred = a.ref_from_src.inverse() @ gt_pose[ref]  # world:<src>_from_obj, propagated
@@ -149,6 +160,10 @@ def main() -> None:
                     resid = gt_pose[src].R.T @ pred.R  # obj_from_obj: the error in the object's own axes
                     axis = Rotation.from_matrix(resid).as_rotvec()
                     axis = (axis / max(np.linalg.norm(axis), 1e-9)).round(2).tolist()
+                    if args.diagnose and err > 30:
+                        R_true = gt_pose[ref].R @ gt_pose[src].R.T  # ref_from_src rotation of the truth
+                        truth = place_rotations(loaded[src], loaded[ref], [R_true], pc.alignment)[0]
+                        diag = {"chosen_total": float(a.total), "truth_total": truth.total}
                 pairs.append(
                     {
                         "category": cat,
@@ -159,6 +174,7 @@ def main() -> None:
                         "error_axis": axis,  # LEFT/BACK/TOP components of the residual's axis
                         "confidence": float(a.confidence) if a.ok else 0.0,
                         "o3d": {},
+                        "diagnosis": diag,
                     }
                 )
         if args.o3d_voxel:
@@ -210,6 +226,13 @@ def main() -> None:
         print(
             f"| {name} | {r['pairs']} | {pct(r['every9d'])} | {o3d}{num(r['auroc'])} | "
             f"{num(r['conf_right'])} / {num(r['conf_wrong'])} |"
+        )
+    diagnosed = [p["diagnosis"] for p in pairs if p["diagnosis"]]
+    if diagnosed:
+        worse = sum(d["truth_total"] > d["chosen_total"] for d in diagnosed)
+        print(
+            f"wrong pairs whose truth, placed and refined, scores worse than the chosen placement: {worse} of "
+            f"{len(diagnosed)} (the objective prefers the wrong pose; the rest are the search's misses)"
         )
     per_cat = {c: float(np.mean([p["err"] <= 30 for p in pairs if p["category"] == c])) for c in sorted(by_cat)}
     print("per category (every9d): " + ", ".join(f"{c} {100 * a:.0f}" for c, a in per_cat.items()))

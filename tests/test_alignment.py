@@ -269,6 +269,27 @@ def test_appearance_disambiguates_what_geometry_gets_wrong():
     assert geo_only.geo < default.geo  # geometry alone really prefers the wrong answer
 
 
+def test_place_rotations_scores_a_given_rotation_as_align_would():
+    """The truth's rotation, placed and refined, scores no worse than the chosen alignment (it is the
+    truth) and close to it, lands on the true similarity, and a 180-degree turn about the reference's
+    LEFT axis scores worse: the objective, not the search, would have to be at fault for a flip."""
+    from every9d.alignment.align import place_rotations
+
+    ref = make_instance("mug", 101)
+    src = make_instance("mug", 201, drop_side=(2, -1, 0.12), unit_range=(0.5, 2.0))
+    gt = true_ref_from_src(src, ref)
+    cfg = AlignConfig(**FAST)
+    a = align(src.surface, ref.surface, cfg)
+    left = ref.world_from_obj.R[:, 0]
+    flip = 2 * np.outer(left, left) - np.eye(3)  # 180 degrees about LEFT, in the reference's world
+    truth, flipped = place_rotations(src.surface, ref.surface, [gt.R, flip @ gt.R], cfg)
+    assert truth.ref_from_src.name == gt.name
+    c = np.clip((np.trace(truth.ref_from_src.R.T @ gt.R) - 1) / 2, -1, 1)
+    assert np.degrees(np.arccos(c)) < 4.0 and abs(truth.ref_from_src.scale / gt.scale - 1) < 0.05
+    assert truth.total <= a.total * 1.05 + 1e-6
+    assert flipped.total > 1.5 * truth.total
+
+
 def test_align_many_reuses_the_reference_and_matches_align():
     ref = make_instance("lshape", 31)
     srcs = [make_instance("lshape", 32 + i).surface for i in range(2)]

@@ -5,8 +5,18 @@
 reference annotation to the source video (box refit on the source's own cloud, one 9D pose per frame).
 """
 
-from every9d.alignment.align import Alignment, align, align_many, prepare_reference
+from every9d.alignment.align import Alignment, Placement, align, align_many, place_rotations, prepare_reference
 from every9d.alignment.config import AlignConfig
 from every9d.alignment.propagate import Propagation, propagate
 
-__all__ = ["AlignConfig", "Alignment", "align", "align_many", "prepare_reference", "Propagation", "propagate"]
+__all__ = [
+    "AlignConfig",
+    "Alignment",
+    "Placement",
+    "align",
+    "align_many",
+    "place_rotations",
+    "prepare_reference",
+    "Propagation",
+    "propagate",
+]

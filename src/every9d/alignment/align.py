@@ -244,22 +244,25 @@ def _world_similarity(R, t, s, src: PreparedSurface, ref: PreparedSurface) -> Si
     return Similarity(R=R, t=tw, scale=scale, dst=world_frame(ref.video_id), src=world_frame(src.video_id))
 
 
-def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConfig) -> Alignment:
-    """Align a prepared source to a prepared reference (raises AlignmentFailure)."""
-    torch = _torch()
-    timings: dict[str, float] = {}
-    t0 = time.perf_counter()
-    dev = torch.device(config.device)
-    gen = torch.Generator(device=dev)
-    gen.manual_seed(int(config.seed))
+@dataclass
+class PairObjective:
+    """What scores one pair: the objective, the feature correspondences, which vertices have
+    observations (`obs_s`, `obs_r`) and the mean cycle weight of the observed ones."""
 
+    objective: Objective
+    corr: object
+    obs_s: object
+    obs_r: object
+    mean_w: float
+
+
+def pair_objective(src: PreparedSurface, ref: PreparedSurface, config: AlignConfig) -> PairObjective:
+    """The objective of a prepared pair (feature distances, correspondences, cycle weights)."""
+    torch = _torch()
     with torch.no_grad():
         dist = set_distance(src.feats, src.valid, ref.feats, ref.valid, config.chunk_rows)
         corr = correspondences(dist, src.points, ref.points)
         del dist
-    timings["features"] = time.perf_counter() - t0
-
-    t1 = time.perf_counter()
     obs_s, obs_r = corr.a >= 0, corr.b >= 0
     if config.use_cycle_weights:
         ws = cycle_weights(corr.c_src, config.tau)
@@ -285,6 +288,22 @@ def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
         ref.field,
         app_cap=config.app_cap,
     )
+    return PairObjective(objective, corr, obs_s, obs_r, mean_w)
+
+
+def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConfig) -> Alignment:
+    """Align a prepared source to a prepared reference (raises AlignmentFailure)."""
+    torch = _torch()
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    dev = torch.device(config.device)
+    gen = torch.Generator(device=dev)
+    gen.manual_seed(int(config.seed))
+
+    pair = pair_objective(src, ref, config)
+    objective, corr, obs_s, obs_r, mean_w = pair.objective, pair.corr, pair.obs_s, pair.obs_r, pair.mean_w
+    timings["features"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
 
     with torch.no_grad():
         hyp = sample_hypotheses(
@@ -350,6 +369,42 @@ def align_prepared(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
     timings["total"] = time.perf_counter() - t0
     alignment.timings = timings
     return alignment
+
+
+@dataclass(frozen=True)
+class Placement:
+    """A placement scored by a pair's objective: `ref_from_src` and its objective terms (lower is better)."""
+
+    ref_from_src: Similarity
+    total: float
+    geo: float
+    app: float
+
+
+def place_rotations(
+    src: FeaturedSurface, ref: FeaturedSurface, rotations, config: AlignConfig | None = None
+) -> list[Placement]:
+    """Score given rotations of `ref_from_src` by the objective `align` minimises: each starts with the
+    surfaces' centroids and diameters matched and is refined (`refine_steps`) around that rotation. For
+    asking how a rotation the search did not choose compares (the truth in a benchmark, a TOP-reversed
+    alternative) under the same score. Raises AlignmentFailure where `align` would fail."""
+    torch = _torch()
+    config = config or AlignConfig()
+    prepared_ref = prepare_reference(ref, config)
+    p_src = prepare_surface(src, config, prepared_ref.basis, role="source")
+    p_ref = prepared_ref.surface
+    objective = pair_objective(p_src, p_ref, config).objective
+    dev = torch.device(config.device)
+    R0 = torch.as_tensor(np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3), dtype=torch.float32, device=dev)
+    k = R0.shape[0]
+    t0, s0 = torch.zeros(k, 3, device=dev), torch.ones(k, device=dev)
+    Rr, tr, sr, _ = refine(objective, R0, t0, s0, config.refine_steps, config.lr)
+    out = []
+    with torch.no_grad():
+        for i in range(k):
+            total, geo, app = (float(v[0]) for v in objective.evaluate(Rr[i][None], tr[i][None], sr[i][None]))
+            out.append(Placement(_world_similarity(Rr[i], tr[i], sr[i], p_src, p_ref), total, geo, app))
+    return out
 
 
 def _failed(reason: str, src_id: str, ref_id: str, t0: float) -> Alignment:
