@@ -290,6 +290,21 @@ def test_place_rotations_scores_a_given_rotation_as_align_would():
     assert flipped.total > 1.5 * truth.total
 
 
+def test_geo_cap_bounds_every_geometric_distance():
+    from every9d.alignment.align import place_rotations
+
+    ref = make_instance("mug", 102)
+    src = make_instance("mug", 202)
+    flip = np.diag([1.0, -1.0, -1.0])
+    plain, capped = (
+        place_rotations(src.surface, ref.surface, [flip], AlignConfig(geo_cap=cap, refine_steps=0))[0]
+        for cap in (None, 0.01)
+    )
+    assert plain.geo > 0.02 and capped.geo <= 0.01 + 1e-7
+    with pytest.raises(InputError, match="geo_cap"):
+        AlignConfig(geo_cap=0.0)
+
+
 def test_align_many_reuses_the_reference_and_matches_align():
     ref = make_instance("lshape", 31)
     srcs = [make_instance("lshape", 32 + i).surface for i in range(2)]

@@ -287,6 +287,7 @@ def pair_objective(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
         src.field,
         ref.field,
         app_cap=config.app_cap,
+        geo_cap=config.geo_cap,
     )
     return PairObjective(objective, corr, obs_s, obs_r, mean_w)
 

@@ -57,6 +57,8 @@ class AlignConfig:
             (`APPEARANCE_WEIGHT_BY_BACKEND`, else the paper's 0.2). Called `alpha` before schema 7 of
             the workspace (`pipeline.config.RENAMED`; not the alpha shape's `surface.alpha`).
         app_cap: truncate every appearance distance at this many diameters (None = plain mean).
+        geo_cap: truncate every geometric (Chamfer) distance at this many diameters (None = plain mean):
+            a part of one surface the other video never observed then costs a constant.
         unobserved_weight: the geometric weight of a vertex no view observed (an alpha-shape cap over a
             side the camera orbit never saw), relative to the mean weight of the observed ones. 1 (the
             default) counts the whole closed surface; 0 scores only what each video observed.
@@ -99,6 +101,7 @@ class AlignConfig:
     rescore_top: int = 16
     appearance_weight: float | None = None
     app_cap: float | None = None
+    geo_cap: float | None = field(default=None, metadata={"omit_default": True})
     unobserved_weight: float = field(default=1.0, metadata={"omit_default": True})
     refine_steps: int = 40
     lr: float = 0.01
@@ -127,6 +130,7 @@ class AlignConfig:
             ("rescore_top", self.rescore_top >= 1),
             ("appearance_weight", self.appearance_weight is None or 0.0 <= self.appearance_weight <= 1.0),
             ("app_cap", self.app_cap is None or self.app_cap > 0),
+            ("geo_cap", self.geo_cap is None or self.geo_cap > 0),
             ("unobserved_weight", 0.0 <= self.unobserved_weight <= 1.0),
             ("refine_steps", self.refine_steps >= 0),
             ("lr", self.lr > 0),

@@ -227,7 +227,8 @@ class Objective:
       app: the same two directions but to the FEATURE nearest neighbour: |T(x_i) - y_a(i)| and
            |y_j - T(x_b(j))|, weighted by the cycle-consistency weights (0 for unobserved vertices);
            with `app_cap` each distance is truncated at app_cap (a robust loss: a wrong
-           correspondence costs a constant instead of pulling the pose towards it).
+           correspondence costs a constant instead of pulling the pose towards it); `geo_cap` truncates
+           the geometric distances the same way.
 
     Attributes (torch tensors on one device):
         xs: (Vs, 3) source vertices; yr: (Vr, 3) reference vertices.
@@ -249,6 +250,7 @@ class Objective:
     field_src: DistanceField | None = None
     field_ref: DistanceField | None = None
     app_cap: float | None = None
+    geo_cap: float | None = None
 
     @staticmethod
     def transform(R, t, s, x):
@@ -303,6 +305,8 @@ class Objective:
             d2 = _sqdist(Tx, yr[None].expand(Tx.shape[0], -1, -1))  # (H, Vs, Vr)
             fwd = d2.amin(2).clamp_min(1e-12).sqrt()
             bwd = d2.amin(1).clamp_min(1e-12).sqrt()
+        if self.geo_cap is not None:  # a part the other video never saw costs at most geo_cap
+            fwd, bwd = fwd.clamp(max=self.geo_cap), bwd.clamp(max=self.geo_cap)
         ws, wr = self.ws_geo, self.wr_geo
         geo = (fwd @ ws + bwd @ wr) / (ws.sum() + wr.sum()).clamp_min(1e-12)
 
