@@ -139,3 +139,6 @@ def test_cluster_choices_are_checked_by_the_cli_with_the_flag_named(done):
     with pytest.raises(InputError, match=r"^k 4: expected 1..3 \(the pool has 3 videos\)$"):
         check_partition("kmeans", "medoid", 4, 3)
     check_partition("category", "random", None, 3)  # no k needed
+    check_partition("kmeans", "medoid")  # the choices alone, before the pool is known
+    with pytest.raises(InputError, match=r"^k None: expected 1..3"):
+        check_partition("kmeans", "medoid", None, 3)

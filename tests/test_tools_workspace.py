@@ -130,7 +130,7 @@ def test_review_confirm_keeps_the_annotation_and_both_records(tmp_path):
 def test_review_correction_replaces_annotation_and_pose_keeps_the_original(tmp_path):
     ws, T = _annotated(tmp_path)
     C = Similarity(random_rotations(1, 2)[0], [0, 0, 0], dst=world_frame("v0"), src="obj")
-    with pytest.raises(InputError, match="rigid"):
+    with pytest.raises(InputError, match=r"^review of .v0.: world_from_obj must be rigid"):
         review_reference(ws, "v0", "correct", Similarity(C.R, C.t, 2.0, dst=C.dst, src="obj"), [1, 1, 1], "bob")
     rev = review_reference(ws, "v0", "correct", C, [3, 2, 1], "bob", 9.0)
     np.testing.assert_allclose(rev.original.world_from_obj.R, T.R)

@@ -74,14 +74,14 @@ class Partition:
         return int(self.labels.max()) + 1 if len(self.labels) else 0
 
 
-def check_partition(grouping: str, reference: str, k: int | None, n: int) -> None:
+def check_partition(grouping: str, reference: str, k: int | None = None, n: int | None = None) -> None:
     """The one check of a partition's arguments (InputError naming the argument): a known grouping and
-    reference method, and for k-means 1 <= k <= n, the pool's size."""
+    reference method, and, once the pool's size `n` is known, for k-means 1 <= k <= n."""
     if grouping not in GROUPINGS:
         raise InputError(f"grouping: expected one of {', '.join(GROUPINGS)}, got {grouping!r}")
     if reference not in REFERENCE_METHODS:
         raise InputError(f"reference: expected one of {', '.join(REFERENCE_METHODS)}, got {reference!r}")
-    if grouping == "kmeans" and (k is None or not 1 <= int(k) <= n):
+    if n is not None and grouping == "kmeans" and (k is None or not 1 <= int(k) <= n):
         raise InputError(f"k {k}: expected 1..{n} (the pool has {n} videos)")
 
 

@@ -33,9 +33,12 @@ def pending_references(ws: Workspace, iteration: int | None = None) -> list[Pend
     return [PendingReference(c.reference_video, c.cluster, c.category) for c in ws.pending_reference_rows(iteration)]
 
 
-def check_annotation(video_id: str, world_from_obj: Similarity, extent) -> tuple[Similarity, np.ndarray]:
-    """The annotation as stored (world:<video>_from_obj, rigid; extent 3 positive numbers) or an error."""
-    where = f"annotation of '{video_id}'"
+def check_annotation(
+    video_id: str, world_from_obj: Similarity, extent, what: str = "annotation"
+) -> tuple[Similarity, np.ndarray]:
+    """The annotation as stored (world:<video>_from_obj, rigid; extent 3 positive numbers) or an error
+    naming `what` ("annotation", "review") of the video."""
+    where = f"{what} of '{video_id}'"
     if world_from_obj.src not in ("", OBJ) or world_from_obj.dst not in ("", world_frame(video_id)):
         raise InputError(f"{where}: expected world:{video_id}_from_obj, got {world_from_obj.name}")
     if abs(world_from_obj.scale - 1) > 1e-6:
@@ -88,10 +91,7 @@ def review_reference(
     the original. A "correct" verdict also replaces the annotation and the reference pose with the
     reviewer's record. Refused (an InputError naming the video) where `review_refusal` says why."""
     where = f"review of '{video_id}'"
-    try:
-        T, extent = check_annotation(video_id, world_from_obj, extent)
-    except InputError as exc:
-        raise InputError(str(exc).replace(f"annotation of '{video_id}'", where)) from None
+    T, extent = check_annotation(video_id, world_from_obj, extent, what="review")
     with ws.transaction():
         original = ws.annotation(video_id)
         if original is None:

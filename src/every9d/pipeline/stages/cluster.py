@@ -71,7 +71,7 @@ def run_cluster(
     """
     from every9d.clustering import k_for_budget
 
-    check_partition(grouping, reference, 1 if grouping == "kmeans" else None, 1)  # the choices, before any work
+    check_partition(grouping, reference)  # the choices, before any work
     iteration = ws.current_iteration() or 1
     draw = loop_draw(seed, iteration)
     report = StageReport("cluster", iteration)
