@@ -95,6 +95,12 @@ def main() -> None:
         action="store_true",
         help="for each wrong pair, score the truth's rotation with the same objective (alignment.place_rotations)",
     )
+    ap.add_argument(
+        "--second-opinion",
+        action="store_true",
+        help="for each pair, the TOP-reversed placement the verification page offers (alignment.top_reversed): "
+        "how many wrong pairs it makes right",
+    )
     args = ap.parse_args()
 
     import torch
@@ -102,7 +108,7 @@ def main() -> None:
     torch.set_num_threads(2)
     from scipy.spatial.transform import Rotation
 
-    from every9d.alignment.align import place_rotations
+    from every9d.alignment.align import place_rotations, top_reversed
     from every9d.features.featured_surface import FeaturedSurface
     from every9d.pipeline.artifacts import VideoArtifacts
     from every9d.pipeline.config import PipelineConfig, load_config_file, parse_overrides
@@ -153,13 +159,17 @@ def main() -> None:
             srcs = [v for v in members if v != ref]
             for src, a in zip(srcs, cache([loaded[s] for s in srcs], loaded[ref])):
                 diag = None
-                err, axis = 180.0, None
+                err, axis, second = 180.0, None, None
                 if a.ok:
                     pred = a.ref_from_src.inverse() @ gt_pose[ref]  # world:<src>_from_obj, propagated
                     err = float(np.degrees(group.error(gt_pose[src].R, pred.R)))
                     resid = gt_pose[src].R.T @ pred.R  # obj_from_obj: the error in the object's own axes
                     axis = Rotation.from_matrix(resid).as_rotvec()
                     axis = (axis / max(np.linalg.norm(axis), 1e-9)).round(2).tolist()
+                    if args.second_opinion:
+                        alt = top_reversed(loaded[src], loaded[ref], a.ref_from_src, gt_pose[ref].R, pc.alignment)
+                        alt_pred = alt.ref_from_src.inverse() @ gt_pose[ref]
+                        second = float(np.degrees(group.error(gt_pose[src].R, alt_pred.R)))
                     if args.diagnose and err > 30:
                         R_true = gt_pose[ref].R @ gt_pose[src].R.T  # ref_from_src rotation of the truth
                         truth = place_rotations(loaded[src], loaded[ref], [R_true], pc.alignment)[0]
@@ -175,6 +185,7 @@ def main() -> None:
                         "confidence": float(a.confidence) if a.ok else 0.0,
                         "o3d": {},
                         "diagnosis": diag,
+                        "second_opinion_err": second,
                     }
                 )
         if args.o3d_voxel:
@@ -234,6 +245,19 @@ def main() -> None:
             f"wrong pairs whose truth, placed and refined, scores worse than the chosen placement: {worse} of "
             f"{len(diagnosed)} (the objective prefers the wrong pose; the rest are the search's misses)"
         )
+    if args.second_opinion:
+        print(
+            "\nsecond opinion (TOP reversed, refined), by pose mix: wrong pairs it makes right, and right pairs whose second opinion is right too"
+        )
+        for m in (*MIXES, "all"):
+            sel = [p for p in pairs if (m == "all" or p["mix"] == m) and p["second_opinion_err"] is not None]
+            wrong = [p for p in sel if p["err"] > 30]
+            rescued = sum(p["second_opinion_err"] <= 30 for p in wrong)
+            also = sum(p["second_opinion_err"] <= 30 for p in sel if p["err"] <= 30)
+            print(
+                f"  {m}: {rescued} of {len(wrong)} wrong pairs right with it; {also} of {len(sel) - len(wrong)} right pairs "
+                "have a right second opinion too (a symmetry)"
+            )
     per_cat = {c: float(np.mean([p["err"] <= 30 for p in pairs if p["category"] == c])) for c in sorted(by_cat)}
     print("per category (every9d): " + ", ".join(f"{c} {100 * a:.0f}" for c, a in per_cat.items()))
     print(f"({time.perf_counter() - t0:.0f} s)")

@@ -272,6 +272,16 @@ def test_featurize_video_caches_by_config_and_inputs(scene, tmp_path):
     assert built.hits == {"surface": False, "embedding": True} and built.surface.n_vertices <= 60
     again = featurize_video(seq, recon, cfg, tmp_path, surface=SurfaceConfig(target_vertices=60))
     assert again.hits == {"surface": True, "embedding": True}
+    # the seen volume is stored with the surface when asked for, and keyed (its absence keeps old keys)
+    assert built.surface.seen is None
+    seen = featurize_video(seq, recon, cfg, tmp_path, surface=SurfaceConfig(target_vertices=60, seen_resolution=12))
+    assert seen.hits == {"surface": False, "embedding": True} and seen.surface.seen.shape == (12, 12, 12)
+    assert 0.3 < seen.surface.seen.mean() < 1.0  # the inside of the object is never seen
+    lo, hi = seen.surface.seen_box
+    assert np.all(lo < seen.surface.vertices.min(0)) and np.all(hi > seen.surface.vertices.max(0))
+    assert featurize_video(
+        seq, recon, cfg, tmp_path, surface=SurfaceConfig(target_vertices=60, seen_resolution=12)
+    ).hits["surface"]
     # no cache folder: computed, nothing written
     free = featurize_video(seq, recon, cfg, mesh=mesh)
     assert free.surface_file is None and np.allclose(free.embedding, f1.embedding, atol=1e-6)

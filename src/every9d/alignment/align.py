@@ -31,6 +31,7 @@ from every9d.alignment.distances import (
     DistanceField,
     FeatureBasis,
     Objective,
+    SeenField,
     _torch,
     comparable_features,
     fit_basis,
@@ -142,6 +143,7 @@ class PreparedSurface:
     field: DistanceField
     shape: np.ndarray | None = None
     meta: dict | None = None
+    seen: SeenField | None = None
 
 
 @dataclass
@@ -216,6 +218,9 @@ def prepare_surface(
         field=DistanceField(pts, config.field_resolution),
         shape=_shape(surface),
         meta=surface.meta,
+        seen=None
+        if surface.seen is None
+        else SeenField(surface.seen, surface.seen_box, centroid, diameter, device=dev),
     )
 
 
@@ -288,6 +293,9 @@ def pair_objective(src: PreparedSurface, ref: PreparedSurface, config: AlignConf
         ref.field,
         app_cap=config.app_cap,
         geo_cap=config.geo_cap,
+        seen_src=src.seen if config.visibility else None,
+        seen_ref=ref.seen if config.visibility else None,
+        unseen_cap=config.unseen_cap,
     )
     return PairObjective(objective, corr, obs_s, obs_r, mean_w)
 
@@ -406,6 +414,30 @@ def place_rotations(
             total, geo, app = (float(v[0]) for v in objective.evaluate(Rr[i][None], tr[i][None], sr[i][None]))
             out.append(Placement(_world_similarity(Rr[i], tr[i], sr[i], p_src, p_ref), total, geo, app))
     return out
+
+
+# the two half turns that reverse an object's TOP: about its LEFT (x) and about its BACK (y) axis
+TOP_REVERSING = (np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]))
+
+
+def top_reversed(
+    src: FeaturedSurface,
+    ref: FeaturedSurface,
+    ref_from_src: Similarity,
+    ref_R_obj: np.ndarray,
+    config: AlignConfig | None = None,
+) -> Placement:
+    """The second opinion for an alignment whose propagated pose may have its TOP reversed (the
+    ends of a can, a carton or a bottle look alike): the chosen rotation followed by a half turn about
+    the reference object's LEFT or BACK axis, each refined by the pair's objective
+    (`place_rotations`), the better of the two. `ref_R_obj`: the rotation of the reference's
+    annotation, world:<ref>_from_obj. A pose P = world:<src>_from_obj propagated through `ref_from_src`
+    becomes P F for the flip F, i.e. ref_from_src's rotation A becomes (Q F Q^T) A, Q = `ref_R_obj`."""
+    Q = np.asarray(ref_R_obj, dtype=np.float64)
+    A = np.asarray(ref_from_src.R, dtype=np.float64)
+    candidates = [Q @ F @ Q.T @ A for F in TOP_REVERSING]
+    placed = place_rotations(src, ref, candidates, config)
+    return min(placed, key=lambda p: p.total)
 
 
 def _failed(reason: str, src_id: str, ref_id: str, t0: float) -> Alignment:

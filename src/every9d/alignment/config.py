@@ -62,6 +62,11 @@ class AlignConfig:
         unobserved_weight: the geometric weight of a vertex no view observed (an alpha-shape cap over a
             side the camera orbit never saw), relative to the mean weight of the observed ones. 1 (the
             default) counts the whole closed surface; 0 scores only what each video observed.
+        visibility: score with where each video's cameras saw (the surfaces' seen volumes,
+            `reconstruction.visibility`): a vertex carried to a place the other video never saw costs its
+            geometric distance truncated at `unseen_cap`. Surfaces without a seen volume are scored as
+            if everything was seen.
+        unseen_cap: that truncation, in diameters.
     Refinement:
         refine_steps: Adam steps on (axis-angle rotation, translation, log-scale) (UOP3D: 20 of SGD).
         lr: Adam learning rate (diameter units / radians per step).
@@ -103,6 +108,8 @@ class AlignConfig:
     app_cap: float | None = None
     geo_cap: float | None = field(default=None, metadata={"omit_default": True})
     unobserved_weight: float = field(default=1.0, metadata={"omit_default": True})
+    visibility: bool = field(default=False, metadata={"omit_default": True})
+    unseen_cap: float = field(default=0.05, metadata={"omit_default": True})
     refine_steps: int = 40
     lr: float = 0.01
     top_k: int = 3
@@ -132,6 +139,7 @@ class AlignConfig:
             ("app_cap", self.app_cap is None or self.app_cap > 0),
             ("geo_cap", self.geo_cap is None or self.geo_cap > 0),
             ("unobserved_weight", 0.0 <= self.unobserved_weight <= 1.0),
+            ("unseen_cap", self.unseen_cap >= 0),
             ("refine_steps", self.refine_steps >= 0),
             ("lr", self.lr > 0),
             ("top_k", self.top_k >= 1),

@@ -212,6 +212,37 @@ class DistanceField:
         return d[:, 0, :, 0, 0] + outside
 
 
+class SeenField:
+    """Where a video's cameras saw (`reconstruction.visibility.seen_volume`), queried in a prepared
+    surface's normalised coordinates: 1 where seen, 0 where never seen, trilinear in between; outside the
+    volume's box 1 (its box covers the object with a margin, and the cameras see the space around it).
+
+    `volume` (G, G, G) bool indexed [ix, iy, iz] over `box` = [lo, hi] in the video's world; `centroid`
+    and `diameter`: the prepared surface's normalisation x = (X - centroid) / diameter."""
+
+    def __init__(self, volume: np.ndarray, box: np.ndarray, centroid: np.ndarray, diameter: float, device=None):
+        torch = _torch()
+        box = np.asarray(box, np.float64)
+        lo_n = (box[0] - centroid) / diameter
+        hi_n = (box[1] - centroid) / diameter
+        self.lo = torch.as_tensor(lo_n, dtype=torch.float32, device=device)
+        self.hi = torch.as_tensor(hi_n, dtype=torch.float32, device=device)
+        vol = np.asarray(volume, np.float32).transpose(2, 1, 0).copy()  # grid_sample: (D=z, H=y, W=x)
+        self.values = torch.as_tensor(vol, device=device)[None, None]
+
+    def __call__(self, q):
+        """Seen-ness (H, N) in [0, 1] of query points q (H, N, 3), without gradient."""
+        torch = _torch()
+        with torch.no_grad():
+            g = 2.0 * (q.detach() - self.lo) / (self.hi - self.lo) - 1.0
+            outside = (g.abs() > 1.0).any(-1)
+            vals = self.values.expand(q.shape[0], -1, -1, -1, -1)
+            v = torch.nn.functional.grid_sample(
+                vals, g[:, :, None, None, :], mode="bilinear", padding_mode="border", align_corners=True
+            )[:, 0, :, 0, 0]
+            return torch.where(outside, torch.ones_like(v), v)
+
+
 # --------------------------------------------------------------------------------------------
 # Alignment objective
 
@@ -229,6 +260,10 @@ class Objective:
            with `app_cap` each distance is truncated at app_cap (a robust loss: a wrong
            correspondence costs a constant instead of pulling the pose towards it); `geo_cap` truncates
            the geometric distances the same way.
+    With `seen_src`/`seen_ref` (`SeenField`s), a vertex carried to a place the other video never saw
+    (inside or under its object, a side its cameras never faced) costs its geometric distance truncated
+    at `unseen_cap`: the other video's missing surface there is no evidence against the placement, and
+    the truncation still keeps a placement from hiding in unseen space.
 
     Attributes (torch tensors on one device):
         xs: (Vs, 3) source vertices; yr: (Vr, 3) reference vertices.
@@ -251,6 +286,9 @@ class Objective:
     field_ref: DistanceField | None = None
     app_cap: float | None = None
     geo_cap: float | None = None
+    seen_src: SeenField | None = None
+    seen_ref: SeenField | None = None
+    unseen_cap: float = 0.05
 
     @staticmethod
     def transform(R, t, s, x):
@@ -307,6 +345,12 @@ class Objective:
             bwd = d2.amin(1).clamp_min(1e-12).sqrt()
         if self.geo_cap is not None:  # a part the other video never saw costs at most geo_cap
             fwd, bwd = fwd.clamp(max=self.geo_cap), bwd.clamp(max=self.geo_cap)
+        if self.seen_ref is not None:
+            v = self.seen_ref(Tx)
+            fwd = v * fwd + (1.0 - v) * fwd.clamp(max=self.unseen_cap)
+        if self.seen_src is not None:
+            v = self.seen_src(((yr[None] - t[:, None, :]) @ R) / s[:, None, None])
+            bwd = v * bwd + (1.0 - v) * bwd.clamp(max=self.unseen_cap)
         ws, wr = self.ws_geo, self.wr_geo
         geo = (fwd @ ws + bwd @ wr) / (ws.sum() + wr.sum()).clamp_min(1e-12)
 

@@ -213,6 +213,19 @@ class VideoFeatures:
     hits: dict = field(default_factory=dict)
 
 
+def surface_seen_volume(recon, vertices, resolution: int) -> tuple[np.ndarray, np.ndarray]:
+    """(seen (G, G, G), box (2, 3)): where the reconstruction's cameras saw, over the surface's vertex box
+    grown by 15% of its diagonal on every side (room for a placement's overhang)."""
+    from every9d.reconstruction.visibility import seen_volume
+
+    V = np.asarray(vertices, np.float64)
+    lo, hi = V.min(0), V.max(0)
+    grow = 0.15 * float(np.linalg.norm(hi - lo))
+    lo, hi = lo - grow, hi + grow
+    points = recon.object_points if recon.object_points is not None else np.zeros((0, 3))
+    return seen_volume(recon.cameras, points, lo, hi, resolution), np.stack([lo, hi])
+
+
 def featurize_video(
     seq,
     recon,
@@ -253,15 +266,20 @@ def featurize_video(
         if mesh is not None
         else {"surface": config_key(surface_config)}
     )
+    if mesh is not None and surface_config.seen_resolution is not None:  # else in the surface config's key
+        inputs["seen_resolution"] = surface_config.seen_resolution
     shared = config.embedding_source == "projection"
     pooled: list[np.ndarray] = []
 
     def compute_surface() -> FeaturedSurface:
         m = the_mesh()
         if not shared:
-            return project_features(seq, recon, m, config, extractor=ext())
-        surf, glob = project_features(seq, recon, m, config, extractor=ext(), with_global=True)
-        pooled.append(pool_from_projection(glob, config))
+            surf = project_features(seq, recon, m, config, extractor=ext())
+        else:
+            surf, glob = project_features(seq, recon, m, config, extractor=ext(), with_global=True)
+            pooled.append(pool_from_projection(glob, config))
+        if surface_config.seen_resolution is not None:
+            surf.seen, surf.seen_box = surface_seen_volume(recon, surf.vertices, surface_config.seen_resolution)
         return surf
 
     meshes: list = []

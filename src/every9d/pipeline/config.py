@@ -67,6 +67,12 @@ class PipelineConfig:
     kmeans: KMeansConfig = field(default_factory=KMeansConfig)
     references: ReferenceConfig = field(default_factory=ReferenceConfig)
 
+    def __post_init__(self):
+        if self.alignment.visibility and self.surface.seen_resolution is None:
+            raise InputError(
+                "alignment.visibility=true needs the surfaces' seen volumes: set surface.seen_resolution (e.g. 32)"
+            )
+
     @classmethod
     def sections(cls) -> list[str]:
         return [f.name for f in dataclasses.fields(cls)]

@@ -12,7 +12,7 @@ does with 500 vertices. Faces are wound counter-clockwise seen from outside (nor
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -38,6 +38,9 @@ class SurfaceConfig:
         speck_fraction: components with fewer faces than this fraction of the largest are dropped.
         fallback: "convex_hull" (always closed) or "error" when no alpha gives a watertight mesh.
         seed: subsampling seed.
+        seen_resolution: nodes per axis of the seen volume stored with the featured surface (where the
+            video's cameras saw, `reconstruction.visibility.seen_volume`, over the surface's box grown by
+            15% of its diagonal); None (the default): none. `alignment.visibility` scores with it.
     """
 
     target_vertices: int = 500
@@ -51,9 +54,12 @@ class SurfaceConfig:
     speck_fraction: float = 0.05
     fallback: Literal["convex_hull", "error"] = "convex_hull"
     seed: int = 0
+    seen_resolution: int | None = field(default=None, metadata={"omit_default": True})
 
     def __post_init__(self):
         check_literals(self)
+        if self.seen_resolution is not None and self.seen_resolution < 2:
+            raise InputError(f"SurfaceConfig.seen_resolution: expected >= 2 or None, got {self.seen_resolution}")
         if self.alpha_policy == "fixed" and not (self.alpha and self.alpha > 0):
             raise InputError("SurfaceConfig.alpha: the 'fixed' policy needs a positive alpha")
         if self.target_vertices < 4:
