@@ -290,6 +290,28 @@ def test_place_rotations_scores_a_given_rotation_as_align_would():
     assert flipped.total > 1.5 * truth.total
 
 
+def test_top_reversed_turns_the_pose_about_a_horizontal_object_axis_and_back():
+    """From the true alignment, the second opinion is the pose with its TOP reversed (a half turn about
+    the object's LEFT or BACK axis, refined: within a few degrees of one); from that flipped alignment,
+    it comes back to the truth. So a verifier offered it takes a TOP-reversed result back in one key."""
+    from every9d.alignment.align import top_reversed
+
+    ref = make_instance("mug", 103)
+    src = make_instance("mug", 203)
+    gt = true_ref_from_src(src, ref)
+    Q = ref.world_from_obj.R
+    cfg = AlignConfig(**FAST)
+    alt = top_reversed(src.surface, ref.surface, gt, Q, cfg)
+    # the propagated object frames: P = A^T Q (world:<src>_from_obj), the residual obj_from_obj is P^T P'
+    P, P_alt = gt.R.T @ Q, alt.ref_from_src.R.T @ Q
+    resid = P.T @ P_alt
+    assert np.degrees(geodesic_angle(resid, np.eye(3))) > 170
+    assert resid[2, 2] < -0.98  # TOP reversed: a half turn about a horizontal object axis
+    back = top_reversed(src.surface, ref.surface, alt.ref_from_src, Q, cfg)
+    assert np.degrees(geodesic_angle(back.ref_from_src.R, gt.R)) < 5
+    assert back.total < alt.total
+
+
 def test_geo_cap_bounds_every_geometric_distance():
     from every9d.alignment.align import place_rotations
 

@@ -7,6 +7,7 @@ import time
 import urllib.error
 import urllib.request
 
+import numpy as np
 import pytest
 from tools_browser import save_screenshot
 from tools_fixtures import FakeClock, aligned_workspace
@@ -386,3 +387,55 @@ def test_a_member_placed_by_its_cycles_says_through_which_member(browser, tool):
     # its own state: the fixture's alignment ran with the vote, which may have placed it too
     assert ("placed through" in page.locator("#caption").inner_text()) == (queue[1].via is not None)
     page.close()
+
+
+def test_o_takes_the_second_opinion_and_undo_gives_the_shown_pose_back(browser, tool, tmp_path):
+    """Every aligned item has a second opinion (its TOP reversed), shown under its views; O accepts the
+    video with that pose (the two placements swap in the workspace), U swaps them back and deletes the
+    decision. A second opinion goes only with an acceptance."""
+    from every9d.geometry import geodesic_angle
+    from every9d.pipeline.stages import SECOND_OPINION_REASON
+
+    ws, start = tool
+    rows = verification_queue(ws)
+    queue = [r.video_id for r in rows]
+    # every ok item has one, except those its cluster's cycles placed (it reversed the member's own placement)
+    with_second = ws.second_opinion_videos(1)
+    assert {r.video_id for r in rows if r.ok and not r.via} == with_second & set(queue)
+    assert any(r.via for r in rows)
+    first = queue[0]
+    assert first in with_second
+    shown, second = ws.pose(1, first), ws.second_opinion(1, first)
+    assert second.kind == "top reversed"
+    # the two placements differ by a half turn that reverses TOP (the object's z axis)
+    resid = shown.world_from_obj.R.T @ second.world_from_obj.R
+    assert np.degrees(geodesic_angle(resid, np.eye(3))) > 150 and resid[2, 2] < -0.8
+    srv = start(user="ann")
+    page = _open(browser, srv.url)
+    assert page.locator("#second-opinion").is_visible() and page.locator("#views img").count() == 2
+    save_screenshot(page, tmp_path, "verify_second_opinion.png")
+    page.keyboard.press("o")
+    _settle(page)
+    d = ws.decision(1, first)
+    assert (d.decision, d.reason, d.who) == ("accept", SECOND_OPINION_REASON, "ann")
+    np.testing.assert_allclose(ws.pose(1, first).world_from_obj.matrix, second.world_from_obj.matrix, atol=1e-9)
+    np.testing.assert_allclose(
+        ws.second_opinion(1, first).world_from_obj.matrix, shown.world_from_obj.matrix, atol=1e-9
+    )
+    assert page.evaluate("() => window.every9d.shown()") == [queue[1]]
+    page.keyboard.press("u")
+    _settle(page)
+    assert ws.decision(1, first) is None
+    np.testing.assert_allclose(ws.pose(1, first).world_from_obj.matrix, shown.world_from_obj.matrix, atol=1e-9)
+    assert ws.second_opinion(1, first).kind == "top reversed"
+    assert page.evaluate("() => window.every9d.shown()") == [first]
+    page.close()
+    sid = "second-opinion-test"
+    _post(srv, "items", {"session": sid, "want": 1})
+    err = _error(
+        srv,
+        "/api/decide",
+        {"session": sid, "decisions": [{"video_id": first, "decision": "skip", "placement": "second"}]},
+    )
+    assert err[0] == 400 and "placement" in err[1]
+    assert ws.decision(1, first) is None

@@ -42,7 +42,7 @@ def _v4_workspace(path):
 def test_migration_from_v4_adds_leases_reviews_and_the_review_setting(tmp_path):
     _v4_workspace(tmp_path / "v4")
     ws = Workspace.open(tmp_path / "v4")
-    assert ws.schema_version() == SCHEMA_VERSION == 8
+    assert ws.schema_version() == SCHEMA_VERSION == 9
     assert ws.review_required() is False
     ann = ws.annotation("ref")
     assert (ann.who, ann.seconds) == ("alice", 12.5)  # v4 rows are untouched
@@ -168,3 +168,35 @@ def test_run_align_refuses_unreviewed_annotations_when_review_is_required(tmp_pa
     with pytest.raises(InputError, match="already aligned"):
         review_reference(ws, bottle_ref, "correct", ann.world_from_obj, ann.extent * 2, "x")
     assert ws.review(bottle_ref, 1) is None and np.allclose(ws.annotation(bottle_ref).extent, ann.extent)
+
+
+def test_the_simulated_verifier_takes_a_right_second_opinion_and_only_then(tmp_path):
+    """An aligned video whose shown pose is TOP-reversed (its two placements swapped by hand) is skipped
+    by the paper's verifier and accepted through its second opinion by one who looks at it; the accepted
+    pose is then the right one again, and the align artifact keeps the second opinion (file version 2)."""
+    from tools_fixtures import aligned_workspace
+
+    from every9d.pipeline.artifacts import AlignResult
+    from every9d.pipeline.simulation import second_opinion_right, simulate_verification, simulated_decision
+    from every9d.pipeline.stages.verify import swap_second_opinion
+
+    for use in (False, True):
+        ws = aligned_workspace(tmp_path / f"ws{use}")
+        right = [v for v in ws.second_opinion_videos(1) if simulated_decision(ws, 1, v)[0] == "accept"]
+        assert right
+        vid = right[0]
+        assert not second_opinion_right(ws, 1, vid)  # TOP reversed is wrong while the shown pose is right
+        good = ws.pose(1, vid).world_from_obj
+        swap_second_opinion(ws, 1, vid)
+        assert simulated_decision(ws, 1, vid)[0] == "skip" and second_opinion_right(ws, 1, vid)
+        rep = simulate_verification(ws, second_opinion=use)
+        d = ws.decision(1, vid)
+        if use:
+            assert d.decision == "accept" and rep.applied.get("accept (second opinion)", 0) >= 1
+            np.testing.assert_allclose(ws.pose(1, vid).world_from_obj.matrix, good.matrix, atol=1e-9)
+        else:
+            assert d.decision == "skip" and "accept (second opinion)" not in rep.applied
+        art = ws.video_dir(vid) / ws.stage_row("align", vid, 1).artifacts["alignment"]
+        res = AlignResult.load(art)
+        assert res.second is not None and res.second["kind"] == "top reversed"
+        ws.close()

@@ -18,7 +18,7 @@ def make_ws(tmp_path, **kw):
 
 def test_create_uses_wal_and_current_schema(tmp_path):
     ws = make_ws(tmp_path, config={"alignment": {"n_hypotheses": 8}})
-    assert ws.schema_version() == SCHEMA_VERSION == 8
+    assert ws.schema_version() == SCHEMA_VERSION == 9
     assert ws.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     tables = {r[0] for r in ws.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert {
@@ -112,7 +112,7 @@ def test_migration_to_v8_renames_the_frame_counts_and_keeps_the_artifact_keys(tm
         ws.db.execute("UPDATE schema_version SET version = 7")
     ws.close()
     ws = Workspace.open(tmp_path / "ws")
-    assert ws.schema_version() == 8
+    assert ws.schema_version() == SCHEMA_VERSION == 9
     assert ws.config == {
         "data": {"load_stride": 2, "load_frames": 40},
         "reconstruction": {"sample_frames": 12, "max_points": 3000},

@@ -67,6 +67,10 @@ class AlignConfig:
             geometric distance truncated at `unseen_cap`. Surfaces without a seen volume are scored as
             if everything was seen.
         unseen_cap: that truncation, in diameters.
+    Verification:
+        second_opinion: the align stage also places each video with its TOP reversed (`top_reversed`,
+            refined) and the verification page offers that pose beside the shown one (one key takes
+            it). Changes no alignment, so it is in no pair's key.
     Refinement:
         refine_steps: Adam steps on (axis-angle rotation, translation, log-scale) (UOP3D: 20 of SGD).
         lr: Adam learning rate (diameter units / radians per step).
@@ -110,6 +114,7 @@ class AlignConfig:
     unobserved_weight: float = field(default=1.0, metadata={"omit_default": True})
     visibility: bool = field(default=False, metadata={"omit_default": True})
     unseen_cap: float = field(default=0.05, metadata={"omit_default": True})
+    second_opinion: bool = field(default=True, metadata={"omit_default": True})
     refine_steps: int = 40
     lr: float = 0.01
     top_k: int = 3

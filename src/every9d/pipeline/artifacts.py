@@ -65,6 +65,8 @@ class AlignResult:
     the propagated pose, extent (3,) refit on the video's own cloud; n_frames: frames of its reconstruction.
     pairs: (read, computed) pair alignments of the run that produced it (`tasks.PairCache`); it describes
     that run, not the result, so it is neither saved nor compared ((0, 0) when loaded).
+    second: the second opinion the verification page offers (`alignment.top_reversed`, propagated):
+    {"kind", "world_from_obj", "extent", "total"}, or None (not asked for, not ok, or a version 1 file).
     """
 
     video_id: str
@@ -78,9 +80,10 @@ class AlignResult:
     extent: np.ndarray | None = None
     n_frames: int = 0
     pairs: tuple[int, int] = field(default=(0, 0), compare=False)
+    second: dict | None = None
 
     SCHEMA = "every9d.alignment"
-    VERSION = 1
+    VERSION = 2
 
     def save(self, path: str | Path) -> None:
         save_json(
@@ -98,12 +101,20 @@ class AlignResult:
                 "ref_from_src": None if self.ref_from_src is None else self.ref_from_src.to_dict(),
                 "world_from_obj": None if self.world_from_obj is None else self.world_from_obj.to_dict(),
                 "extent": None if self.extent is None else np.asarray(self.extent, float).tolist(),
+                "second": None
+                if self.second is None
+                else {
+                    "kind": self.second["kind"],
+                    "world_from_obj": self.second["world_from_obj"].to_dict(),
+                    "extent": np.asarray(self.second["extent"], float).tolist(),
+                    "total": float(self.second["total"]),
+                },
             },
         )
 
     @classmethod
     def load(cls, path: str | Path) -> AlignResult:
-        d = load_json(path, cls.SCHEMA, (cls.VERSION,))
+        d = load_json(path, cls.SCHEMA, (1, cls.VERSION))
         try:
             return cls(
                 video_id=d["video_id"],
@@ -116,6 +127,14 @@ class AlignResult:
                 ref_from_src=None if d["ref_from_src"] is None else Similarity.from_dict(d["ref_from_src"]),
                 world_from_obj=None if d["world_from_obj"] is None else Similarity.from_dict(d["world_from_obj"]),
                 extent=None if d["extent"] is None else np.asarray(d["extent"], dtype=np.float64),
+                second=None
+                if d.get("second") is None
+                else {
+                    "kind": str(d["second"]["kind"]),
+                    "world_from_obj": Similarity.from_dict(d["second"]["world_from_obj"]),
+                    "extent": np.asarray(d["second"]["extent"], dtype=np.float64),
+                    "total": float(d["second"]["total"]),
+                },
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{path}: malformed alignment artifact ({exc}); delete it to recompute") from exc

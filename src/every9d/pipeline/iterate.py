@@ -58,12 +58,14 @@ def run_simulated_loop(
     progress: bool = False,
     log: Callable[[str], None] = lambda s: None,
     truth=None,
+    second_opinion: bool = False,
 ) -> int:
     """len(budgets) iterations of cluster -> annotate -> align -> verify with the simulations.
 
     `budgets[i]` references are annotated in iteration i + 1 (ignored with grouping "category").
     Rerunning continues where the workspace stands. Returns the number of iterations run. `truth`
-    (`simulation.load_truth_file`) is the ground truth of data that carries none.
+    (`simulation.load_truth_file`) is the ground truth of data that carries none. `second_opinion`: the
+    simulated verifier takes a right second opinion instead of skipping (`simulate_verification`).
     """
     from every9d.pipeline.simulation import simulate_annotations, simulate_verification
 
@@ -94,6 +96,6 @@ def run_simulated_loop(
         )
         log(simulate_annotations(ws, progress, truth).summary("annotation"))
         log(run_align(ws, executor, progress).summary())
-        log(simulate_verification(ws, progress, truth).summary("verification"))
+        log(simulate_verification(ws, progress, truth, second_opinion).summary("verification"))
         done += 1
     return done

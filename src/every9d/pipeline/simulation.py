@@ -33,8 +33,15 @@ from every9d.loop.policy import DecisionKind
 from every9d.pipeline.artifacts import FramePoses
 from every9d.pipeline.driver import progress_bar
 from every9d.pipeline.poses import frame_poses, recon_cameras
-from every9d.pipeline.stages import annotate_reference, decide, pending_references, pending_verification
+from every9d.pipeline.stages import (
+    annotate_reference,
+    decide,
+    pending_references,
+    pending_verification,
+    take_second_opinion,
+)
 from every9d.pipeline.workspace import Workspace
+from every9d.pipeline.workspace.stored import PoseRecord
 
 WHO = "simulation"
 
@@ -224,16 +231,43 @@ def simulated_decision(
     return simulated_verdict(None, float(np.median(rotation_errors_deg(seq, frame_poses(ws, pose)))))
 
 
-def simulate_verification(ws: Workspace, progress: bool = False, truth: Truth | None = None) -> SimulationReport:
-    """Decide every video of the current iteration that has an alignment attempt and no decision."""
+def second_opinion_right(ws: Workspace, iteration: int, video_id: str, truth: Truth | None = None) -> bool:
+    """Whether the simulated verifier would accept the video's second opinion (its pose within the bound)."""
+    alt = ws.second_opinion(iteration, video_id)
+    pose = ws.pose(iteration, video_id)
+    if alt is None or pose is None:
+        return False
+    seq = load_ground_truth_sequence(ws, video_id, truth)
+    as_pose = PoseRecord(video_id, iteration, pose.kind, alt.world_from_obj, alt.extent, pose.n_frames)
+    verdict = simulated_verdict(None, float(np.median(rotation_errors_deg(seq, frame_poses(ws, as_pose)))))
+    return verdict[0] == "accept"
+
+
+def simulate_verification(
+    ws: Workspace, progress: bool = False, truth: Truth | None = None, second_opinion: bool = False
+) -> SimulationReport:
+    """Decide every video of the current iteration that has an alignment attempt and no decision.
+
+    With `second_opinion`, a verifier who would skip a video for its pose looks at its second opinion
+    too (the verification page's O key) and accepts that where it is within the verdict's bound
+    (counted as "accept (second opinion)"). Off, the verifier sees the shown pose only, as the paper's."""
     rep = SimulationReport()
     it = ws.current_iteration()
     pending = pending_verification(ws, it)
     if it is None:
         return rep
+    with_second = ws.second_opinion_videos(it) if second_opinion else set()
     bar = progress_bar(len(pending), "verify (simulation)", progress)
     for vid in pending:
         decision, reason = simulated_decision(ws, it, vid, truth)
+        if decision == "skip" and vid in with_second and second_opinion_right(ws, it, vid, truth):
+            problem = take_second_opinion(ws, vid, WHO)
+            if problem:
+                rep.notes.append(problem)
+            else:
+                rep.applied["accept (second opinion)"] = rep.applied.get("accept (second opinion)", 0) + 1
+            bar.update()
+            continue
         problem = decide(ws, vid, decision, reason, WHO)
         if problem:
             rep.notes.append(problem)

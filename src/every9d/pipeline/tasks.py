@@ -199,6 +199,7 @@ def align_video(task: AlignTask) -> AlignResult:
     files.update((o.reference, o.ref_surface) for o in task.others)
     pairs = PairCache(files, task.config)
     reference, annotation = task.reference, task.ref_world_from_obj
+    refs = [ref]
     if not task.others:
         a = pairs([src], ref)[0]
         scores = a.scores()
@@ -218,6 +219,10 @@ def align_video(task: AlignTask) -> AlignResult:
     else:
         _, cameras = ObjectReconstruction.load_cameras(task.src_recon)
         prop = propagate(src, cameras, a, annotation)
+        second = None
+        if task.config.second_opinion:
+            chosen = ref if reference == task.reference else refs[[r.video_id for r in refs].index(reference)]
+            second = second_opinion(src, chosen, cameras, a.ref_from_src, annotation, task.config)
         result = AlignResult(
             task.video_id,
             reference,
@@ -229,9 +234,24 @@ def align_video(task: AlignTask) -> AlignResult:
             prop.world_from_obj,
             prop.extent,
             len(cameras),
+            second=second,
         )
     result.save(path)
     return replace(result, pairs=pairs.counts)
+
+
+def second_opinion(src, ref, cameras, ref_from_src, annotation, config: AlignConfig) -> dict | None:
+    """The TOP-reversed placement of `src` (`alignment.top_reversed`) propagated like the chosen one:
+    {"kind", "world_from_obj", "extent", "total"}, or None where it cannot be placed."""
+    from every9d.alignment.align import AlignmentFailure, top_reversed
+    from every9d.alignment.propagate import propagate
+
+    try:
+        alt = top_reversed(src, ref, ref_from_src, annotation.R, config)
+        prop = propagate(src, cameras, alt, annotation)
+    except (AlignmentFailure, InputError):
+        return None
+    return {"kind": "top reversed", "world_from_obj": prop.world_from_obj, "extent": prop.extent, "total": alt.total}
 
 
 def align_artifact(

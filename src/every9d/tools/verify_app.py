@@ -2,8 +2,10 @@
 
 The page shows the verification queue (most confident alignment first) one item at a time: the
 front/top/right views of `every9d.tools.views`, the category and its rule. Keys: A accept, S skip,
-F filter (then 1 bad reconstruction, 2 several objects, 3 other), U undo the last decision, G grid
-mode (12 items a page: click or press a tile's key to mark it wrong, Enter accepts the rest).
+F filter (then 1 bad reconstruction, 2 several objects, 3 other), O accept the second opinion (shown
+under the item's views where the align stage placed it another way too: its TOP reversed), U undo the
+last decision, G grid mode (12 items a page: click or press a tile's key to mark it wrong, Enter accepts
+the rest).
 
 Speed: the page holds leases on the current item and the next few, and the server renders their
 views as soon as they are leased; the page decodes them ahead, so a key press shows the next item
@@ -118,7 +120,7 @@ class Renderer:
         self.ws_path, self.size, self.capacity = Path(ws_path), size, capacity
         self._local = threading.local()
         self._pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="every9d-render")
-        self._cache: OrderedDict[tuple[int, str, int], Future] = OrderedDict()
+        self._cache: OrderedDict[tuple[int, str, int, bool], Future] = OrderedDict()
         self._lock = threading.Lock()
         self._open: list = []
 
@@ -131,27 +133,36 @@ class Renderer:
                 self._open.append(self._local.ws)
         return self._local.ws
 
-    def _render(self, iteration: int, video_id: str, ok: bool, why: str, size: int) -> bytes:
+    def _render(self, iteration: int, video_id: str, ok: bool, why: str, size: int, second: bool = False) -> bytes:
         from PIL import Image
 
         from every9d.tools.views import video_views
 
         if not ok:
             return _placeholder_png(why, size)
-        img = video_views(self._ws(), video_id, iteration, size)
+        img = video_views(self._ws(), video_id, iteration, size, second=second)
         buf = io.BytesIO()
         Image.fromarray(img).save(buf, format="PNG", compress_level=1)
         return buf.getvalue()
 
     def prefetch(
-        self, iteration: int, video_id: str, ok: bool = True, why: str = "", size: int | None = None
+        self,
+        iteration: int,
+        video_id: str,
+        ok: bool = True,
+        why: str = "",
+        size: int | None = None,
+        second: bool = False,
     ) -> Future:
+        """The views of the shown pose, or with `second` of the second opinion (a taken second opinion
+        swaps the two, and its undo swaps them back: a cached render is never of the other pose while
+        its item is on a page)."""
         size = self.size if size is None else size
-        key = (iteration, video_id, size)
+        key = (iteration, video_id, size, second)
         with self._lock:
             fut = self._cache.get(key)
             if fut is None:
-                fut = self._pool.submit(self._render, iteration, video_id, ok, why, size)
+                fut = self._pool.submit(self._render, iteration, video_id, ok, why, size, second)
                 self._cache[key] = fut
             self._cache.move_to_end(key)
             while len(self._cache) > self.capacity:
@@ -218,6 +229,7 @@ class VerifyApp:
             if it is None:
                 return None, [], 0
             rows = verification_queue(ws, it)
+            with_second = ws.second_opinion_videos(it)
             ids = ws.acquire_leases(
                 "verify", it, [r.video_id for r in rows], session, s.who, want, lease_s, at=self.clock()
             )
@@ -241,6 +253,7 @@ class VerifyApp:
                         "via": r.via,
                         "reason": r.reason,
                         "reference": r.reference,
+                        "second_opinion": r.ok and vid in with_second,
                     }
                 )
             return it, out, len(rows)
@@ -252,11 +265,20 @@ class VerifyApp:
             item["views"] = (
                 f"/api/views?session={session}&video={quote(item['video_id'], safe='')}&iteration={it}&size={size}"
             )
+            item["second_views"] = None
+            if item["second_opinion"] and not grid:
+                self.renderer.prefetch(it, item["video_id"], True, "", size, second=True)
+                item["second_views"] = item["views"] + "&placement=second"
         return {"iteration": it, "items": out, "remaining": remaining, "stats": s.stats(), "user": s.who}
 
-    def views(self, session: str, video_id: object, iteration: object, size: object = None) -> bytes:
+    def views(
+        self, session: str, video_id: object, iteration: object, size: object = None, placement: object = None
+    ) -> bytes:
         if not isinstance(video_id, str) or not video_id:
             raise ToolError(400, "video: expected a video id")
+        if placement not in (None, "shown", "second"):
+            raise ToolError(400, f"placement: expected shown or second, got {placement!r}")
+        second = placement == "second"
         sizes = (self.config.size, self.config.grid_size)
         px = self.config.size if size is None else (int(size) if isinstance(size, str) and size.isdigit() else -1)
         if px not in sizes:
@@ -272,6 +294,8 @@ class VerifyApp:
             lease = ws.lease_of("verify", it, video_id, at=self.clock())
             if lease is None or lease.holder != session:
                 raise ToolError(409, f"'{video_id}' is not leased to this page (ask for items first)")
+            if second and ws.second_opinion(it, video_id) is None:
+                raise ToolError(404, f"'{video_id}' has no second opinion")
             if ws.pose(it, video_id) is not None:
                 return True, ""
             a, row = ws.alignment(it, video_id), ws.stage_row("align", video_id, it)
@@ -279,19 +303,20 @@ class VerifyApp:
 
         ok, why = self.ws.call(work)
         try:
-            return self.renderer.prefetch(it, video_id, ok, why, px).result()
+            return self.renderer.prefetch(it, video_id, ok, why, px, second=second).result()
         except InputError as exc:
             raise ToolError(409, f"cannot render '{video_id}': {exc}") from exc
 
     # ---- decisions -------------------------------------------------------------------------
-    def _entries(self, decisions: object) -> list[tuple[str, str, str | None]]:
+    def _entries(self, decisions: object) -> list[tuple[str, str, str | None, bool]]:
         if not isinstance(decisions, list) or not decisions or len(decisions) > 4 * self.config.grid:
             raise ToolError(400, f"decisions: expected a list of 1..{4 * self.config.grid} decisions")
         out, seen = [], set()
         for d in decisions:
             if not isinstance(d, dict):
-                raise ToolError(400, "decisions: each must be an object {video_id, decision, reason?}")
+                raise ToolError(400, "decisions: each must be an object {video_id, decision, reason?, placement?}")
             vid, decision, reason = d.get("video_id"), d.get("decision"), d.get("reason")
+            placement = d.get("placement", "shown")
             if not isinstance(vid, str) or not vid:
                 raise ToolError(400, "video_id: expected a video id")
             if vid in seen:
@@ -305,7 +330,11 @@ class VerifyApp:
                 raise ToolError(400, f"skip '{vid}': unexpected reason {reason!r}")
             if decision == "accept" and reason is not None:
                 raise ToolError(400, f"accept '{vid}': an acceptance has no reason")
-            out.append((vid, decision, reason if decision != "skip" else (reason or SKIP_REASON)))
+            if placement not in ("shown", "second") or (placement == "second" and decision != "accept"):
+                raise ToolError(400, f"placement of '{vid}': expected shown, or second with accept, got {placement!r}")
+            out.append(
+                (vid, decision, reason if decision != "skip" else (reason or SKIP_REASON), placement == "second")
+            )
         return out
 
     def decide(self, session: str, s: _Session, decisions: object) -> dict:
@@ -314,11 +343,11 @@ class VerifyApp:
         who = s.who
 
         def work(ws):
-            from every9d.pipeline.stages import decide
+            from every9d.pipeline.stages import decide, take_second_opinion
 
             it, now = ws.current_iteration(), self.clock()
             with ws.transaction():
-                for vid, decision, reason in entries:
+                for vid, decision, reason, second in entries:
                     if not ws.has_video(vid):
                         raise ToolError(404, f"unknown video {vid!r}; nothing was decided")
                     lease = ws.lease_of("verify", it, vid, at=now)
@@ -328,7 +357,7 @@ class VerifyApp:
                         raise ToolError(
                             409, f"'{vid}' is already decided ({ws.decision(it, vid).decision}); nothing was decided"
                         )
-                    problem = decide(ws, vid, decision, reason, who)
+                    problem = take_second_opinion(ws, vid, who) if second else decide(ws, vid, decision, reason, who)
                     if problem:
                         raise ToolError(409, f"{problem}; nothing was decided")
                     ws.release_leases(session, "verify", vid)
@@ -336,7 +365,7 @@ class VerifyApp:
 
         it = self.ws.call(work)
         with self._lock:
-            s.undo.append([(it, vid, d, r) for vid, d, r in entries])
+            s.undo.append([(it, vid, d, r) for vid, d, r, _ in entries])
             del s.undo[:-100]
             s.record(len(entries))
         return {"decided": [e[0] for e in entries], "stats": s.stats()}
@@ -350,6 +379,8 @@ class VerifyApp:
         who, lease_s = s.who, self.config.lease_s
 
         def work(ws):
+            from every9d.pipeline.stages import undo_decision
+
             now = self.clock()
             with ws.transaction():
                 for it, vid, decision, _ in batch:
@@ -360,7 +391,7 @@ class VerifyApp:
                     lease = ws.take_lease("verify", it, vid, session, who, lease_s, at=now)
                     if lease is not None and lease.holder != session:
                         raise ToolError(409, f"'{vid}' is shown to another page; nothing was undone")
-                    ws.delete_decision(it, vid)
+                    undo_decision(ws, it, vid)  # a taken second opinion gives the shown pose back
 
         self.ws.call(work)
         with self._lock:
@@ -446,7 +477,11 @@ class _Handler(BaseHTTPRequestHandler):
                 self._send(204, b"", "image/x-icon")
             elif self.command == "GET" and url.path == "/api/views":
                 session, _ = app.session(q.get("session"), None)
-                self._send(200, app.views(session, q.get("video"), q.get("iteration"), q.get("size")), "image/png")
+                self._send(
+                    200,
+                    app.views(session, q.get("video"), q.get("iteration"), q.get("size"), q.get("placement")),
+                    "image/png",
+                )
             elif self.command == "POST" and url.path.startswith("/api/"):
                 body = self._body()
                 session, s = app.session(body.get("session"), body.get("user"))

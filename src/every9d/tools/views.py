@@ -304,9 +304,18 @@ def object_cloud(ws, video_id: str) -> tuple[np.ndarray, np.ndarray | None]:
     return recon.object_points, recon.object_colors
 
 
-def video_views(ws, video_id: str, iteration: int | None = None, size: int = 256) -> np.ndarray:
-    """(size, 3 * size, 3) uint8 canonical views of a workspace video (see `view_info` for which pose)."""
-    return video_views_info(ws, video_id, iteration, size)[1]
+def video_views(ws, video_id: str, iteration: int | None = None, size: int = 256, second: bool = False) -> np.ndarray:
+    """(size, 3 * size, 3) uint8 canonical views of a workspace video (see `view_info` for which pose);
+    `second`: of its second opinion in `iteration` instead (the placement the verification page offers
+    beside the shown one; InputError when it has none)."""
+    if not second:
+        return video_views_info(ws, video_id, iteration, size)[1]
+    it = iteration if iteration is not None else ws.current_iteration()
+    alt = ws.second_opinion(it, video_id) if it is not None else None
+    if alt is None:
+        raise InputError(f"video '{video_id}': no second opinion in iteration {it}")
+    points, colors = object_cloud(ws, video_id)
+    return render_canonical_views(points, colors, alt.world_from_obj, alt.extent, size=size)
 
 
 def video_views_info(ws, video_id: str, iteration: int | None = None, size: int = 256) -> tuple[ViewInfo, np.ndarray]:

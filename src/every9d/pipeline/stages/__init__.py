@@ -25,10 +25,19 @@ from every9d.pipeline.stages.annotate import (
 )
 from every9d.pipeline.stages.cluster import iteration_pool, load_embeddings, run_cluster
 from every9d.pipeline.stages.reconstruct import init_workspace, run_reconstruct
-from every9d.pipeline.stages.verify import decide, import_decisions, pending_verification, verification_queue
+from every9d.pipeline.stages.verify import (
+    SECOND_OPINION_REASON,
+    decide,
+    import_decisions,
+    pending_verification,
+    take_second_opinion,
+    undo_decision,
+    verification_queue,
+)
 
 __all__ = [
     "GROUPINGS",
+    "SECOND_OPINION_REASON",
     "PendingReference",
     "annotate_reference",
     "check_annotation",
@@ -44,5 +53,7 @@ __all__ = [
     "run_align",
     "run_cluster",
     "run_reconstruct",
+    "take_second_opinion",
+    "undo_decision",
     "verification_queue",
 ]

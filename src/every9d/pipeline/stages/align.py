@@ -5,7 +5,8 @@ With `multi.n_references` > 1 each video is also aligned to the nearest other an
 embedding), and from the second iteration on to its `multi.verified` nearest videos accepted in earlier
 iterations (their verified poses); the winner is recorded as its alignment's reference. Once every
 member of a cluster is aligned, the cluster's cycle checks (`consistency`) run and flag inconsistent
-members for the verifier."""
+members for the verifier. Each aligned video also gets a second opinion (`AlignConfig.second_opinion`:
+its pose with TOP reversed), which the verification page offers beside the shown pose."""
 
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ from every9d.pipeline.tasks import (
     consistency_artifact,
 )
 from every9d.pipeline.workspace import Workspace
-from every9d.pipeline.workspace.stored import AlignmentRecord, PoseRecord
+from every9d.pipeline.workspace.stored import AlignmentRecord, PoseRecord, SecondOpinion
 
 
 def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed: bool = False) -> StageReport:
@@ -129,6 +130,13 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         )
         if r.ok and r.world_from_obj is not None and r.extent is not None:
             ws.write_pose(PoseRecord(vid, iteration, "aligned", r.world_from_obj, r.extent, r.n_frames))
+        if r.ok and r.second is not None:
+            sec = r.second
+            ws.write_second_opinion(
+                SecondOpinion(vid, iteration, sec["kind"], sec["world_from_obj"], sec["extent"], sec["total"])
+            )
+        else:
+            ws.delete_second_opinion(iteration, vid)
         ws.set_status("align", iteration, vid, "done", None, {"alignment": out.task.artifact.rsplit("/", 1)[-1]})
 
     drive(ws, "align", align_video, tasks, record, executor, progress, report, cached)
@@ -282,6 +290,8 @@ def run_cycle_checks(
             )
             n_frames = pose.n_frames if pose is not None else 0
             ws.write_pose(PoseRecord(c.video_id, iteration, "aligned", c.world_from_obj, c.extent, n_frames))
+            # the second opinion reversed the member's own placement, not the one the cycles agree on
+            ws.delete_second_opinion(iteration, c.video_id)
         ws.write_cycle_checks(iteration, r.members)
         flagged[0] += sum(1 for m in r.members if m[3])
         flagged[1] += len(r.members)

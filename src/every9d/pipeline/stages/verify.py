@@ -11,7 +11,10 @@ from every9d.loop import queue_key
 from every9d.loop.policy import DECISIONS, DecisionKind
 from every9d.pipeline.imports import IMPORT_BATCH, read_decisions
 from every9d.pipeline.workspace import Workspace
-from every9d.pipeline.workspace.stored import QueueRow
+from every9d.pipeline.workspace.stored import PoseRecord, QueueRow, SecondOpinion
+
+# the reason an acceptance of the second opinion records (undo swaps the two placements back by it)
+SECOND_OPINION_REASON = "second opinion"
 
 
 def verification_queue(ws: Workspace, iteration: int | None = None) -> list[QueueRow]:
@@ -86,6 +89,41 @@ def decide(ws: Workspace, video_id: str, decision: DecisionKind, reason: str | N
     with ws.transaction():
         ws.write_decision(it, video_id, decision, reason, who)
     return None
+
+
+def swap_second_opinion(ws: Workspace, iteration: int, video_id: str) -> None:
+    """Make the second opinion the video's pose and the pose its second opinion (self-inverse: undo
+    swaps them back). Raises InputError when the video has no pose or no second opinion."""
+    pose, second = ws.pose(iteration, video_id), ws.second_opinion(iteration, video_id)
+    if pose is None or second is None:
+        raise InputError(f"'{video_id}' has no second opinion to take")
+    with ws.transaction():
+        ws.write_pose(PoseRecord(video_id, iteration, pose.kind, second.world_from_obj, second.extent, pose.n_frames))
+        kind = "shown first" if second.kind != "shown first" else "top reversed"
+        ws.write_second_opinion(SecondOpinion(video_id, iteration, kind, pose.world_from_obj, pose.extent, None))
+
+
+def take_second_opinion(ws: Workspace, video_id: str, who: str) -> str | None:
+    """Accept the video with its second opinion's pose (`swap_second_opinion`, then an acceptance with
+    reason SECOND_OPINION_REASON, one transaction); returns None, or why it was not applicable."""
+    it = ws.current_iteration()
+    if it is None or ws.reference_of(it, video_id) is None:
+        return f"'{video_id}' is not part of the current iteration ({it})"
+    if ws.pose(it, video_id) is None or ws.second_opinion(it, video_id) is None:
+        return f"'{video_id}' has no second opinion to take"
+    with ws.transaction():
+        swap_second_opinion(ws, it, video_id)
+        ws.write_decision(it, video_id, "accept", SECOND_OPINION_REASON, who)
+    return None
+
+
+def undo_decision(ws: Workspace, iteration: int, video_id: str) -> None:
+    """Delete the video's decision; an accepted second opinion gives the shown pose back first."""
+    with ws.transaction():
+        d = ws.decision(iteration, video_id)
+        if d is not None and d.decision == "accept" and d.reason == SECOND_OPINION_REASON:
+            swap_second_opinion(ws, iteration, video_id)
+        ws.delete_decision(iteration, video_id)
 
 
 def import_decisions(ws: Workspace, path: str | Path, who: str = "verifier") -> tuple[int, list[str]]:

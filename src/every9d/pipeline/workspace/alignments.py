@@ -14,6 +14,7 @@ from every9d.pipeline.workspace.stored import (
     POSE_KINDS,
     AlignmentRecord,
     PoseRecord,
+    SecondOpinion,
     transform_from_json,
     transform_json,
 )
@@ -147,6 +148,42 @@ class Alignments(Store):
             f"SELECT {self._POSE_COLS} FROM poses WHERE iteration = ? AND video_id = ?", (iteration, video_id)
         )
         return None if row is None else pose_from_row(row)
+
+    def write_second_opinion(self, rec: SecondOpinion) -> None:
+        check_frames(rec.world_from_obj, world_frame(rec.video_id), OBJ, f"second opinion of '{rec.video_id}'")
+        if abs(rec.world_from_obj.scale - 1.0) > 1e-9:
+            raise InputError(f"second opinion of '{rec.video_id}': world_from_obj must be rigid")
+        self._write(
+            "INSERT INTO second_opinions(iteration, video_id, kind, world_from_obj, extent, total) "
+            "VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT(iteration, video_id) DO UPDATE SET kind = excluded.kind, "
+            "world_from_obj = excluded.world_from_obj, extent = excluded.extent, total = excluded.total",
+            (
+                rec.iteration,
+                rec.video_id,
+                rec.kind,
+                transform_json(rec.world_from_obj),
+                extent_json(rec.extent),
+                None if rec.total is None else float(rec.total),
+            ),
+        )
+
+    def second_opinion(self, iteration: int, video_id: str) -> SecondOpinion | None:
+        row = self._one(
+            "SELECT video_id, iteration, kind, world_from_obj, extent, total FROM second_opinions "
+            "WHERE iteration = ? AND video_id = ?",
+            (iteration, video_id),
+        )
+        if row is None:
+            return None
+        vid, it, kind, T, ext, total = row
+        return SecondOpinion(vid, it, kind, transform_from_json(T), np.asarray(json.loads(ext), np.float64), total)
+
+    def second_opinion_videos(self, iteration: int) -> set[str]:
+        """The videos of the iteration that have a second opinion (without parsing it)."""
+        return {r[0] for r in self._rows("SELECT video_id FROM second_opinions WHERE iteration = ?", (iteration,))}
+
+    def delete_second_opinion(self, iteration: int, video_id: str) -> None:
+        self._write("DELETE FROM second_opinions WHERE iteration = ? AND video_id = ?", (iteration, video_id))
 
     def posed_videos(self, iteration: int) -> set[str]:
         """The videos that have a pose in the iteration (without parsing it)."""

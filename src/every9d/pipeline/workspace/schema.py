@@ -182,6 +182,20 @@ def _migrate_7_to_8(db: sqlite3.Connection) -> None:
     _migrate_6_to_7(db)
 
 
+def _migrate_8_to_9(db: sqlite3.Connection) -> None:
+    # v9: a second placement per aligned video that the verification page offers next to the shown one
+    # (the pose with its TOP reversed); taking it swaps the two, so undo can swap them back
+    exec_script(
+        db,
+        """
+        CREATE TABLE IF NOT EXISTS second_opinions (
+            iteration INTEGER NOT NULL, video_id TEXT NOT NULL REFERENCES videos(video_id),
+            kind TEXT NOT NULL, world_from_obj TEXT NOT NULL, extent TEXT NOT NULL, total REAL,
+            PRIMARY KEY (iteration, video_id));
+        """,
+    )
+
+
 MIGRATIONS = {
     1: _migrate_1_to_2,
     2: _migrate_2_to_3,
@@ -190,5 +204,6 @@ MIGRATIONS = {
     5: _migrate_5_to_6,
     6: _migrate_6_to_7,
     7: _migrate_7_to_8,
+    8: _migrate_8_to_9,
 }
-SCHEMA_VERSION = 8
+SCHEMA_VERSION = 9

@@ -120,6 +120,20 @@ class PoseRecord:
 
 
 @dataclass(frozen=True)
+class SecondOpinion:
+    """Another placement of an aligned video that the verification page offers beside the shown pose:
+    `kind` says which ("top reversed": the pose turned half about a horizontal object axis, refined);
+    rigid world:<video>_from_obj, its extent, and the alignment objective's total (lower is better)."""
+
+    video_id: str
+    iteration: int
+    kind: str
+    world_from_obj: Similarity
+    extent: np.ndarray
+    total: float | None = None
+
+
+@dataclass(frozen=True)
 class Decision:
     video_id: str
     iteration: int
