@@ -1,4 +1,4 @@
-"""Where a video's cameras saw (`reconstruction.visibility`) and how alignment scores with it."""
+"""Where a video's cameras saw (`reconstruction.seen_volume`) and how alignment scores with it."""
 
 import numpy as np
 import pytest
@@ -34,7 +34,7 @@ def node(volume, lo, hi, p):
 
 
 def test_seen_volume_separates_free_space_surface_and_hidden_places():
-    from every9d.reconstruction.visibility import seen_volume
+    from every9d.reconstruction.seen_volume import seen_volume
 
     lo, hi = np.full(3, -1.0), np.full(3, 1.0)
     vol = seen_volume(orbit(), sphere_cloud(), lo, hi, resolution=21, tolerance=0.02)

@@ -63,7 +63,7 @@ class AlignConfig:
             side the camera orbit never saw), relative to the mean weight of the observed ones. 1 (the
             default) counts the whole closed surface; 0 scores only what each video observed.
         visibility: score with where each video's cameras saw (the surfaces' seen volumes,
-            `reconstruction.visibility`): a vertex carried to a place the other video never saw costs its
+            `reconstruction.seen_volume`): a vertex carried to a place the other video never saw costs its
             geometric distance truncated at `unseen_cap`. Surfaces without a seen volume are scored as
             if everything was seen.
         unseen_cap: that truncation, in diameters.

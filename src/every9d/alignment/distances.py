@@ -213,7 +213,7 @@ class DistanceField:
 
 
 class SeenField:
-    """Where a video's cameras saw (`reconstruction.visibility.seen_volume`), queried in a prepared
+    """Where a video's cameras saw (`reconstruction.seen_volume.seen_volume`), queried in a prepared
     surface's normalised coordinates: 1 where seen, 0 where never seen, trilinear in between; outside the
     volume's box 1 (its box covers the object with a margin, and the cameras see the space around it).
 

@@ -216,7 +216,7 @@ class VideoFeatures:
 def surface_seen_volume(recon, vertices, resolution: int) -> tuple[np.ndarray, np.ndarray]:
     """(seen (G, G, G), box (2, 3)): where the reconstruction's cameras saw, over the surface's vertex box
     grown by 15% of its diagonal on every side (room for a placement's overhang)."""
-    from every9d.reconstruction.visibility import seen_volume
+    from every9d.reconstruction.seen_volume import seen_volume
 
     V = np.asarray(vertices, np.float64)
     lo, hi = V.min(0), V.max(0)

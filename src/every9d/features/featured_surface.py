@@ -25,7 +25,7 @@ class FeaturedSurface:
         valid: (V, K) bool, True where `features[i, k]` is a real observation.
         object_points: (M, 3) float32 masked object cloud (world frame), used to refit the box.
         meta: JSON-serialisable description (backend, projection settings, per-video PCA basis...).
-        seen: (G, G, G) bool, where the video's cameras saw (`reconstruction.visibility.seen_volume`),
+        seen: (G, G, G) bool, where the video's cameras saw (`reconstruction.seen_volume.seen_volume`),
             over `seen_box` (2, 3) = [lo, hi] in the world frame; None when not computed.
 
     File format (`save`/`load`, owned here): `every9d.cache.save_arrays` with schema

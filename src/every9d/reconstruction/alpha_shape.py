@@ -39,7 +39,7 @@ class SurfaceConfig:
         fallback: "convex_hull" (always closed) or "error" when no alpha gives a watertight mesh.
         seed: subsampling seed.
         seen_resolution: nodes per axis of the seen volume stored with the featured surface (where the
-            video's cameras saw, `reconstruction.visibility.seen_volume`, over the surface's box grown by
+            video's cameras saw, `reconstruction.seen_volume.seen_volume`, over the surface's box grown by
             15% of its diagonal); None (the default): none. `alignment.visibility` scores with it.
     """
 
