@@ -295,6 +295,11 @@ class Objective:
         """s * R @ x + t for a batch of similarities: R (H, 3, 3), t (H, 3), s (H,), x (N, 3) -> (H, N, 3)."""
         return s[:, None, None] * (x[None] @ R.transpose(1, 2)) + t[:, None, :]
 
+    @staticmethod
+    def inverse_transform(R, t, s, y):
+        """R^T (y - t) / s, the inverse of `transform`: reference points y (N, 3) in source coordinates."""
+        return ((y[None] - t[:, None, :]) @ R) / s[:, None, None]
+
     def evaluate(self, R, t, s, coarse: bool = False, chunk: int | None = None):
         """(total, geo, app), each (H,), for H hypotheses R (H, 3, 3), t (H, 3), s (H,).
 
@@ -320,7 +325,7 @@ class Objective:
         if coarse:
             fwd = self.field_ref(Tx)
             # ref vertices taken into src coordinates: distance in ref units = s * src distance
-            y_in_src = ((yr[None] - t[:, None, :]) @ R) / s[:, None, None]
+            y_in_src = self.inverse_transform(R, t, s, yr)
             bwd = s[:, None] * self.field_src(y_in_src)
         elif Tx.requires_grad:
             # nearest neighbours chosen without autograd, distances of the chosen pairs with it:
@@ -349,7 +354,7 @@ class Objective:
             v = self.seen_ref(Tx)
             fwd = v * fwd + (1.0 - v) * fwd.clamp(max=self.unseen_cap)
         if self.seen_src is not None:
-            v = self.seen_src(((yr[None] - t[:, None, :]) @ R) / s[:, None, None])
+            v = self.seen_src(self.inverse_transform(R, t, s, yr))
             bwd = v * bwd + (1.0 - v) * bwd.clamp(max=self.unseen_cap)
         ws, wr = self.ws_geo, self.wr_geo
         geo = (fwd @ ws + bwd @ wr) / (ws.sum() + wr.sum()).clamp_min(1e-12)

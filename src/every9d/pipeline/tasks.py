@@ -221,7 +221,7 @@ def align_video(task: AlignTask) -> AlignResult:
         prop = propagate(src, cameras, a, annotation)
         second = None
         if task.config.second_opinion:
-            chosen = ref if reference == task.reference else refs[[r.video_id for r in refs].index(reference)]
+            chosen = next(r for r in refs if r.video_id == reference)
             second = second_opinion(src, chosen, cameras, a.ref_from_src, annotation, task.config)
         result = AlignResult(
             task.video_id,

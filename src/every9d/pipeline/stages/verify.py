@@ -99,8 +99,8 @@ def swap_second_opinion(ws: Workspace, iteration: int, video_id: str) -> None:
         raise InputError(f"'{video_id}' has no second opinion to take")
     with ws.transaction():
         ws.write_pose(PoseRecord(video_id, iteration, pose.kind, second.world_from_obj, second.extent, pose.n_frames))
-        kind = "shown first" if second.kind != "shown first" else "top reversed"
-        ws.write_second_opinion(SecondOpinion(video_id, iteration, kind, pose.world_from_obj, pose.extent, None))
+        # the relation is symmetric (each is the other with TOP reversed), so the kind stays
+        ws.write_second_opinion(SecondOpinion(video_id, iteration, second.kind, pose.world_from_obj, pose.extent, None))
 
 
 def take_second_opinion(ws: Workspace, video_id: str, who: str) -> str | None:
