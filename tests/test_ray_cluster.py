@@ -200,8 +200,17 @@ class Cluster:
         return [tuple(x) for x in json.loads(r.stdout.strip().splitlines()[-1])] if r.returncode == 0 else []
 
     def kill_second(self) -> None:
-        """The node dies at once, like a lost machine: SIGKILL to its raylet, workers and agents."""
+        """The node dies at once, like a lost machine: SIGKILL to its raylet, workers and agents.
+
+        Workers leave the node's process group (a killed group alone let a running worker finish its task and
+        start the next one), so every descendant is found first and killed with the group."""
+        procs = psutil.Process(self.second.pid).children(recursive=True)
         os.killpg(self.second.pid, signal.SIGKILL)
+        for proc in procs:
+            try:
+                proc.kill()
+            except (psutil.NoSuchProcess, psutil.AccessDenied):
+                pass
         self.second.wait(timeout=30)
 
     def stop(self) -> None:
@@ -324,15 +333,16 @@ def test_two_node_cluster_spreads_tasks_and_survives_a_dead_node(cluster, tmp_pa
     assert f"{n_align} done, 0 failed" in out, out
     events = read_log(log)
     starts = [e for e in events if e["event"] == "start"]
-    retried = []
-    for task in in_flight:  # what the dead node was running was retried on the head and finished there
+    # every task the second node started and did not finish there (the one seen in flight, and any it had
+    # begun while the kill landed) was retried on the head and finished there, once
+    on_second = {e["task"] for e in starts if node_of(e["where"]) == cluster.second_node}
+    done_second = {e["task"] for e in events if e["event"] == "done" and node_of(e["where"]) == cluster.second_node}
+    retried = sorted(on_second - done_second)
+    for task in retried:
         dones = [e for e in events if e["event"] == "done" and e["task"] == task]
         assert len(dones) == 1 and dones[0]["ok"], dones
-        if node_of(dones[0]["where"]) == cluster.second_node:
-            continue  # it had finished, its result already sent, when the node died
         assert node_of(dones[0]["where"]) == cluster.head_node
         assert [e for e in starts if e["task"] == task and node_of(e["where"]) == cluster.head_node], task
-        retried.append(task)
     assert retried, f"no task of the dead node was retried: {events}"
     assert not [e for e in starts if node_of(e["where"]) == cluster.second_node and e["time"] > kill_time + 1.0]
     assert len({e["task"] for e in events if e["event"] == "done"} - refs) == n_align
