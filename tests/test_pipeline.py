@@ -284,7 +284,7 @@ def test_whitened_clustering_is_kmeans_and_medoids_of_the_whitened_centred_embed
 
     run_align(ws, SerialExecutor())
     for v in sorted(ws.alignments(1)):
-        ws.write_decision(1, v, "skip", None, "test")
+        ws.write_decision(1, v, "skip", None, "test", mode="unknown")
     assert next_iteration(ws, force=True)[0] == 2
     run_cluster(ws, k=2)
     pool = iteration_pool(ws, 2)
@@ -477,7 +477,7 @@ def test_iterate_reclusters_only_the_skipped_with_new_references(loop, world, tm
     assert ws.references(2).isdisjoint(ws.references(1))
     assert {r.video_id for r in pending_references(ws)} == ws.references(2)
     # no alignment yet in iteration 2: a decision is reported and skipped, not fatal
-    assert "no alignment yet" in decide(ws, skipped[0], "accept", None, "me")
+    assert "no alignment yet" in decide(ws, skipped[0], "accept", None, "me", mode="single")
     f = tmp_path / "d.jsonl"
     f.write_text(json.dumps({"video_id": skipped[0], "decision": "filter"}) + "\n")
     assert import_decisions(ws, f)[0] == 0
@@ -821,7 +821,7 @@ def test_each_iteration_draws_with_the_seed_plus_its_number(loop, world, tmp_pat
     ws = annotated_copy(loop, world, tmp_path / "ws", {**TINY_CONFIG, "consistency": {"n_partners": 0}})
     run_align(ws, SerialExecutor())
     for v in sorted(ws.alignments(1)):  # every aligned video skipped: iteration 2 has them all again
-        ws.write_decision(1, v, "skip", None, "test")
+        ws.write_decision(1, v, "skip", None, "test", mode="unknown")
     assert next_iteration(ws, force=True)[0] == 2
     run_cluster(ws, k=3, reference="random", seed=3)
     assert ws.iteration_info(2).seed == 4

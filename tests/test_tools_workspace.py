@@ -42,7 +42,7 @@ def _v4_workspace(path):
 def test_migration_from_v4_adds_leases_reviews_and_the_review_setting(tmp_path):
     _v4_workspace(tmp_path / "v4")
     ws = Workspace.open(tmp_path / "v4")
-    assert ws.schema_version() == SCHEMA_VERSION == 9
+    assert ws.schema_version() == SCHEMA_VERSION == 10
     assert ws.review_required() is False
     ann = ws.annotation("ref")
     assert (ann.who, ann.seconds) == ("alice", 12.5)  # v4 rows are untouched
@@ -74,7 +74,7 @@ def test_leases_are_exclusive_renewed_and_expire(tmp_path):
     assert ws.acquire_leases("verify", 1, queue, "pageA", "ann", 2, ttl_s=10, at=105.0) == ["v0", "v1"]
     assert ws.lease_of("verify", 1, "v0", at=114.0).holder == "pageA"
     # a decision ends the lease at the next acquire; the page gets the next free item
-    ws.write_decision(1, "v0", "accept", None, "ann")
+    ws.write_decision(1, "v0", "accept", None, "ann", mode="unknown")
     assert ws.acquire_leases("verify", 1, queue, "pageA", "ann", 2, ttl_s=10, at=106.0) == ["v1", "v5"]
     # pageB's browser went away: after its leases expire, its items go to pageA
     assert ws.acquire_leases("verify", 1, queue, "pageA", "ann", 5, ttl_s=10, at=112.0) == [
@@ -162,12 +162,13 @@ def test_run_align_refuses_unreviewed_annotations_when_review_is_required(tmp_pa
     # without the requirement, nothing waits
     ws.set_review_required(False)
     assert run_align(ws, SerialExecutor()).done == 6
-    # a correction after alignment would leave the propagated poses behind: refused, nothing written
+    # a correction after alignment (nothing verified yet) redoes the alignments made from the old annotation
     bottle_ref = next(c.reference_video for c in ws.clusters(1) if c.category == "bottle")
     ann = ws.annotation(bottle_ref)
-    with pytest.raises(InputError, match="already aligned"):
-        review_reference(ws, bottle_ref, "correct", ann.world_from_obj, ann.extent * 2, "x")
-    assert ws.review(bottle_ref, 1) is None and np.allclose(ws.annotation(bottle_ref).extent, ann.extent)
+    review_reference(ws, bottle_ref, "correct", ann.world_from_obj, ann.extent * 2, "x")
+    bottles = [v for v in ws.assignments(1) if ws.video(v).category == "bottle" and v != bottle_ref]
+    assert all(ws.alignment(1, v) is None and ws.stage_row("align", v, 1).status == "pending" for v in bottles)
+    assert run_align(ws, SerialExecutor()).done == len(bottles) == 3  # (test_effort checks the poses it makes)
 
 
 def test_the_simulated_verifier_takes_a_right_second_opinion_and_only_then(tmp_path):

@@ -18,7 +18,7 @@ def make_ws(tmp_path, **kw):
 
 def test_create_uses_wal_and_current_schema(tmp_path):
     ws = make_ws(tmp_path, config={"alignment": {"n_hypotheses": 8}})
-    assert ws.schema_version() == SCHEMA_VERSION == 9
+    assert ws.schema_version() == SCHEMA_VERSION == 10
     assert ws.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     tables = {r[0] for r in ws.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert {
@@ -112,7 +112,7 @@ def test_migration_to_v8_renames_the_frame_counts_and_keeps_the_artifact_keys(tm
         ws.db.execute("UPDATE schema_version SET version = 7")
     ws.close()
     ws = Workspace.open(tmp_path / "ws")
-    assert ws.schema_version() == SCHEMA_VERSION == 9
+    assert ws.schema_version() == SCHEMA_VERSION == 10
     assert ws.config == {
         "data": {"load_stride": 2, "load_frames": 40},
         "reconstruction": {"sample_frames": 12, "max_points": 3000},
@@ -299,9 +299,9 @@ def test_decisions_latest_wins_and_validation(tmp_path):
     with ws.transaction():
         ws.add_video("a", "mug", "s", 1)
         ws.add_video("b", "mug", "s", 1)
-        ws.write_decision(1, "a", "skip", "far", "sim")
-        ws.write_decision(2, "a", "accept", None, "sim")
-        ws.write_decision(1, "b", "filter", "bad", "sim")
+        ws.write_decision(1, "a", "skip", "far", "sim", mode="unknown")
+        ws.write_decision(2, "a", "accept", None, "sim", mode="unknown")
+        ws.write_decision(1, "b", "filter", "bad", "sim", mode="unknown")
     final = {v: (d.iteration, d.decision) for v, d in ws.final_decisions().items()}
     assert final == {"a": (2, "accept"), "b": (1, "filter")}
     assert isinstance(ws.decision(1, "a"), Decision) and ws.decision(1, "a").reason == "far"
@@ -309,7 +309,7 @@ def test_decisions_latest_wins_and_validation(tmp_path):
         assert ws.delete_decision(2, "a") and not ws.delete_decision(2, "a")
     assert ws.final_decisions()["a"].decision == "skip"
     with pytest.raises(InputError, match="expected one of"):
-        ws.write_decision(1, "a", "maybe", None, "sim")
+        ws.write_decision(1, "a", "maybe", None, "sim", mode="unknown")
 
 
 def test_transaction_rolls_back(tmp_path):
@@ -362,7 +362,7 @@ def _bookkeeping_ws(tmp_path, n=9):
             T = Similarity(R[0], np.zeros(3), dst=world_frame(ref), src="obj")
             ws.write_annotation(1, ref, T, [1, 1, 1], "ann", "file")
             ws.write_pose(PoseRecord(ref, 1, "reference", T, np.ones(3), 4))
-            ws.write_decision(1, ref, "accept", "reference (annotated)", "ann")
+            ws.write_decision(1, ref, "accept", "reference (annotated)", "ann", mode="unknown")
         for i, v in enumerate(vids[3:], 3):
             ref = f"v{i % 3}"
             if ref == "v2":
@@ -377,10 +377,10 @@ def _bookkeeping_ws(tmp_path, n=9):
                         v, 1, "aligned", Similarity(R[i], np.zeros(3), dst=world_frame(v), src="obj"), np.ones(3), 4
                     )
                 )
-        ws.write_decision(1, "v3", "accept", None, "ver")
-        ws.write_decision(1, "v4", "skip", "failed", "ver")
-        ws.write_decision(1, "v6", "filter", "bad", "ver")
-        ws.write_decision(1, "v7", "skip", "far", "ver")
+        ws.write_decision(1, "v3", "accept", None, "ver", mode="unknown")
+        ws.write_decision(1, "v4", "skip", "failed", "ver", mode="unknown")
+        ws.write_decision(1, "v6", "filter", "bad", "ver", mode="unknown")
+        ws.write_decision(1, "v7", "skip", "far", "ver", mode="unknown")
     return ws, vids
 
 
@@ -402,7 +402,7 @@ def test_column_only_and_aggregate_queries_agree_with_the_full_reads(tmp_path):
     # a decision of a video not assigned in the iteration counts only without assigned_only
     with ws.transaction():
         ws.add_video("stray", "mug", "s", 4)
-        ws.write_decision(1, "stray", "filter", None, "ver")
+        ws.write_decision(1, "stray", "filter", None, "ver", mode="unknown")
     assert ws.decision_counts(1)["filter"] == 2 and ws.decision_counts(1, assigned_only=True)["filter"] == 1
     assert ws.alignment_counts() == {v: 1 for v in ws.alignments(1)}
 
@@ -415,7 +415,7 @@ def test_accepted_videos_stream_in_pages_with_pose_alignment_and_artifacts(tmp_p
     with ws.transaction():
         ws.write_annotation(2, "v7", T, [1, 2, 3], "ann", "file")
         ws.write_pose(PoseRecord("v7", 2, "reference", T, np.array([1.0, 2, 3]), 4))
-        ws.write_decision(2, "v7", "accept", "reference (annotated)", "ann")
+        ws.write_decision(2, "v7", "accept", "reference (annotated)", "ann", mode="unknown")
     final = ws.final_decisions()
     expected = sorted(v for v, d in final.items() if d.decision == "accept")
     for batch in (1, 2, 1000):  # pages of any size give the same stream
@@ -432,6 +432,8 @@ def test_accepted_videos_stream_in_pages_with_pose_alignment_and_artifacts(tmp_p
     assert [(v, d.decision) for v, _, d in ws.final_decisions_except("accept")] == [("v4", "skip"), ("v6", "filter")]
     assert ws.final_decision_counts(1) == {"accept": 4, "skip": 1, "filter": 1}
     with ws.transaction():
-        ws.write_decision(1, "v5", "accept", None, "ver")  # accepted without a pose: the export refuses it
+        ws.write_decision(
+            1, "v5", "accept", None, "ver", mode="unknown"
+        )  # accepted without a pose: the export refuses it
     assert ws.accepted_without_pose() == ("v5", 1)
     assert next(a for a in ws.accepted_videos() if a.video_id == "v5").pose is None

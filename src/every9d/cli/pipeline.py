@@ -1,4 +1,5 @@
-"""`every9d init | reconstruct | cluster | annotate | align | verify | iterate | status | references | export`:
+"""`every9d init | reconstruct | cluster | annotate | align | verify | audit | iterate | status | effort |
+references | export`:
 the canonicalization loop on a workspace directory."""
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from every9d.data.loaders import FORMATS
 from every9d.errors import InputError
 from every9d.features.backends import BACKENDS as FEATURE_BACKENDS
 from every9d.loop import Grouping, ReferenceMethod
+from every9d.loop.audit import DEFAULT_MAX_ERROR
 from every9d.pipeline.config import PipelineConfig
 from every9d.reconstruction.backends import BACKENDS as RECON_BACKENDS
 from every9d.tools.server import DEFAULT_ANNOTATE_PORT, DEFAULT_HOST, DEFAULT_VERIFY_PORT
@@ -79,14 +81,19 @@ def _serve(start, what: str, ws: Path, config) -> None:
     import signal
     import threading
 
+    from every9d.tools.server import shareable_urls
+
     server = start(ws, config)
-    print(f"every9d {what} on {ws}: open {server.url}  (Ctrl-C stops it)", flush=True)
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    # a shell starts background jobs with SIGINT ignored, and Python then installs no handler: make
-    # Ctrl-C (or kill -INT) stop the tool however it was started
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
+    try:  # from here on Ctrl-C stops the server, even one pressed the moment the URL appears
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        # a shell starts background jobs with SIGINT ignored, and Python then installs no handler: make
+        # Ctrl-C (or kill -INT) stop the tool however it was started
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        # a wildcard host (0.0.0.0) is no address to open: print the host name and this machine's addresses
+        first, *others = shareable_urls(config.host, server.port, config.token)
+        also = f" (or {', '.join(others)})" if others else ""
+        print(f"every9d {what} on {ws}: open {first}{also}  (Ctrl-C stops it)", flush=True)
         while not stop.wait(0.5):
             pass
     except KeyboardInterrupt:
@@ -399,9 +406,33 @@ def register(app: typer.Typer) -> None:
             "--user",
             help="Your name, recorded with your decisions (default: --who; a tab can add ?user=NAME to its URL).",
         ),
+        auto: bool = typer.Option(
+            False,
+            "--auto-accept",
+            help="Accept every undecided, unflagged item above the confidence that the verified audit "
+            "(`every9d audit`) certifies, then exit.",
+        ),
+        max_error: float = typer.Option(
+            DEFAULT_MAX_ERROR,
+            "--max-error",
+            help="With --auto-accept: the error rate whose 95%% upper bound the accepted items must keep.",
+        ),
+        dry_run: bool = typer.Option(False, "--dry-run", help="With --auto-accept: say what it would accept."),
     ):
         """Stage 5: accept, skip (next iteration) or filter (for good) every aligned video in the browser
-        tool, or from a file or the simulation."""
+        tool, or from a file or the simulation; --auto-accept accepts what a verified audit certifies."""
+        if auto:
+            if from_file is not None or simulate:
+                raise InputError("verify: --auto-accept runs alone (not with --from-file or --simulate)")
+            _tool_options_unused("verify --auto-accept", **{"--token": token, "--user": user})
+            from every9d.pipeline.stages import auto_accept
+
+            report = auto_accept(_open(ws), max_error, dry_run=dry_run)
+            for line in report.lines():
+                print(("(dry run) " if dry_run else "") + line.replace("{WS}", str(ws)))
+            return
+        if max_error != DEFAULT_MAX_ERROR or dry_run:
+            raise InputError("verify: --max-error and --dry-run apply to --auto-accept only")
         if from_file is not None or simulate:
             _tool_options_unused("verify", **{"--token": token, "--user": user})
             _record_human_stage(ws, "verify", from_file, simulate, who)
@@ -410,6 +441,51 @@ def register(app: typer.Typer) -> None:
 
         _open(ws).close()
         _serve(start_verify, "verify", ws, VerifyConfig(host=host, port=port, token=token, user=user or who))
+
+    @app.command("audit")
+    def audit_cmd(
+        ws: Path = WS_ARG,
+        sample: int | None = typer.Option(
+            None, "--sample", help="Draw N more audit items (uniform over the undecided, unflagged alignments)."
+        ),
+        seed: int = typer.Option(0, "--seed", help="Seed of the audit's random order (fixed by the first draw)."),
+        from_file: Path | None = typer.Option(
+            None, "--from-file", help="Record audit verdicts from a decisions JSONL (the format of verify --from-file)."
+        ),
+        simulate: bool = typer.Option(False, "--simulate", help="Simulated verifier's verdicts (synthetic data)."),
+        who: str = typer.Option("verifier", "--who", help="Name recorded with file verdicts."),
+    ):
+        """The audited fast lane: draw a random sample of the iteration's confident alignments for people to
+        verify first (the verification tool shows them first); then `every9d verify --auto-accept`."""
+        from every9d.pipeline.stages import audit_status, draw_audit, import_audit
+
+        w = _open(ws)
+        if sample is not None:
+            info = draw_audit(w, sample, seed)
+            print(
+                f"iteration {info.iteration}: {info.drawn} of {info.population} items drawn for the audit (seed {info.seed})"
+            )
+        if from_file is not None and simulate:
+            raise InputError("audit: give one of --from-file F or --simulate")
+        if from_file is not None:
+            n, notes = import_audit(w, from_file, who)
+            print(f"recorded {n} audit verdicts from {from_file}")
+            _print_notes(notes)
+        if simulate:
+            from every9d.pipeline.simulation import simulate_audit
+
+            print(simulate_audit(w).summary("audit"))
+        info, verdicts = audit_status(w)
+        if info is None:
+            print(f"no audit in iteration {w.current_iteration()}: draw one with `every9d audit {ws} --sample N`")
+            return
+        done = [v for v in verdicts if v.decision is not None]
+        errors = sum(bool(v.error) for v in done)
+        print(
+            f"audit of iteration {info.iteration}: {len(done)} of {len(verdicts)} verdicts ({errors} errors), "
+            f"population {info.population}"
+            + ("" if len(done) < len(verdicts) else f"; next: `every9d verify {ws} --auto-accept --max-error E`")
+        )
 
     @app.command("iterate")
     def iterate_cmd(
@@ -455,6 +531,7 @@ def register(app: typer.Typer) -> None:
         plot: Path | None = typer.Option(None, "--plot", help="Where to write the PNG (default WS/status.png)."),
     ):
         """Counts per stage and iteration, and a PNG plot of the decisions per iteration."""
+        from every9d.pipeline.effort import effort_summary
         from every9d.pipeline.status import status_plot, status_table, verification_table
 
         w = _open(ws)
@@ -462,7 +539,28 @@ def register(app: typer.Typer) -> None:
         if w.iterations():
             print("\nverification statistics:")
             print(verification_table(w))
+        print(f"\n{effort_summary(w).line()}  (`every9d effort {ws}`)")
         print(f"\nplot: {status_plot(w, plot)}")
+
+    @app.command("effort")
+    def effort_cmd(
+        ws: Path = WS_ARG,
+        as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON (schema every9d.effort/1)."),
+        out: Path | None = typer.Option(
+            None, "--out", help="Write a PNG of accepted videos against cumulative human minutes here."
+        ),
+    ):
+        """What the loop cost people: human hours, seconds per annotation, review and decision (by mode),
+        decisions per accepted video, by person, and the same rates projected to the paper's 109K videos."""
+        from every9d.pipeline.effort import effort_json, effort_plot, effort_summary
+
+        w = _open(ws)
+        summary = effort_summary(w)
+        print(effort_json(summary) if as_json else summary.table())
+        if out is not None:
+            path = effort_plot(w, out, summary)
+            if not as_json:
+                print(f"plot: {path}")
 
     @app.command("export")
     def export_cmd(

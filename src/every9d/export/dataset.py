@@ -331,6 +331,7 @@ def _export_video(
             "reference": video.reference,
             "confidence": video.confidence,
             "accepted_by": video.accepted_by,
+            "auto_accepted": video.auto_accepted,
         }
         pose_lines.append(
             json.dumps(
@@ -410,6 +411,7 @@ def _export_video(
             "n_frames": len(rows),
             "confidence": video.confidence,
             "accepted_by": video.accepted_by,
+            "auto_accepted": video.auto_accepted,
             "reason": video.reason,
         }
     )
@@ -640,4 +642,5 @@ def _stats(inp: ExportInput, per_cat: dict, decided) -> dict:
         "super_categories": dict(sorted(supers.items())),
         "super_category_sources": sorted({c["super_category_source"] for c in per_cat.values()}),
         "not_accepted": not_accepted,
+        "effort": None if inp.effort is None else dict(inp.effort),
     }

@@ -20,6 +20,7 @@ from every9d.export.inputs import DatasetInfo, ExportFailure, ExportInput, Expor
 from every9d.export.worlds import world_alignment
 from every9d.geometry import Similarity, dataset_frame, world_frame
 from every9d.pipeline.config import PipelineConfig
+from every9d.pipeline.effort import effort_summary
 from every9d.pipeline.export import accepted_videos
 from every9d.pipeline.poses import recon_cameras
 from every9d.pipeline.workspace import Workspace
@@ -94,6 +95,7 @@ def export_input(ws: Workspace, dataset: DatasetInfo | None = None) -> ExportInp
             confidence=v.confidence if aligned else None,
             accepted_by=v.decision.who,
             reason=v.decision.reason,
+            auto_accepted=v.decision.auto,
             world_from_obj=v.pose.world_from_obj,
             extent=v.pose.extent,
             frame_numbers=numbers,
@@ -120,6 +122,7 @@ def export_input(ws: Workspace, dataset: DatasetInfo | None = None) -> ExportInp
         decisions,
         verification,
         references,
+        effort=effort_summary(ws).to_dict(),
     )
 
 
@@ -160,5 +163,12 @@ def stats_from_workspace(ws: Workspace) -> StatsData:
         c["frames"] += len(fp)
     verification = {it: ws.decision_counts(it) for it in ws.iterations()}
     return StatsData(
-        f"workspace {ws.path.name}", views, per_cat, categories, [DERIVED_SOURCE], verification, dict(references)
+        f"workspace {ws.path.name}",
+        views,
+        per_cat,
+        categories,
+        [DERIVED_SOURCE],
+        verification,
+        dict(references),
+        effort_summary(ws).to_dict(),
     )

@@ -69,6 +69,7 @@ class ExportVideo:
     reason: str | None = None
     super_category: str | None = None
     sequence: Any = field(default=None, compare=False, repr=False)
+    auto_accepted: bool = False  # accepted by the audited fast lane, not by a person (`every9d verify --auto-accept`)
 
     def __post_init__(self):
         who = f"export video {self.video_id!r}"
@@ -201,6 +202,8 @@ class ExportInput:
         references_per_video: accepted video id -> how many references it was aligned to, over all
             iterations, before it was accepted (1 = accepted against its first reference).
         load_options: keyword options for `load_sequence` (e.g. {"category": "mug"} for plain videos).
+        effort: what the loop cost people (`every9d.pipeline.effort.EffortSummary.to_dict()`), for stats.json
+            and the report; None when unknown (an export from ground truth).
     """
 
     data_root: Path
@@ -212,6 +215,7 @@ class ExportInput:
     verification: Mapping[int, Mapping[str, int]] = field(default_factory=dict)
     references_per_video: Mapping[str, int] = field(default_factory=dict)
     load_options: Mapping[str, object] = field(default_factory=dict)
+    effort: Mapping[str, Any] | None = None
 
     def validate(self) -> dict[str, str]:
         """Check the cheap parts; returns accepted video id -> category. Raises InputError naming the field."""

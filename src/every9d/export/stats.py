@@ -125,6 +125,7 @@ class StatsData:
         super_category_sources: where the super-categories come from.
         verification: iteration -> decision -> number of videos.
         references: number of references -> number of accepted videos.
+        effort: what the loop cost people (`every9d.pipeline.effort`'s JSON), None when unknown.
     """
 
     title: str
@@ -134,6 +135,7 @@ class StatsData:
     super_category_sources: list[str]
     verification: dict[int, dict[str, int]]
     references: dict[int, int]
+    effort: dict | None = None
 
     def super_categories(self) -> dict[str, dict]:
         out: dict[str, dict] = {}
@@ -173,11 +175,14 @@ def stats_from_export(export_dir: str | Path) -> StatsData:
         verification = {int(k): {str(a): int(b) for a, b in v.items()} for k, v in st["verification"].items()}
         references = {int(k): int(v) for k, v in st["references_per_accepted_video"].items()}
         sources = list(st.get("super_category_sources", []))
+        effort = st.get("effort")
+        if effort is not None and not isinstance(effort, dict):
+            raise TypeError(f"effort must be an object, got {type(effort).__name__}")
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise InputError(f"{d / STATS_FILE}: malformed ({type(exc).__name__}: {exc})") from None
     ds = manifest.get("dataset", {})
     title = f"{ds.get('name', '?')} {ds.get('version', '')}".strip()
-    return StatsData(title, views, per_cat, categories, sources, verification, references)
+    return StatsData(title, views, per_cat, categories, sources, verification, references, effort)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -370,6 +375,41 @@ def write_report(data: StatsData, out_dir: str | Path, max_categories: int = 12)
     return pngs
 
 
+def _effort_lines(e: dict) -> list[str]:
+    """The report's human-effort section (the paper's Table 1 has a human-hours column)."""
+
+    def num(x, fmt: str) -> str:
+        return "-" if x is None else format(x, fmt)
+
+    paper = e.get("paper", {})
+    out = [
+        "| human hours | actions | untimed | simulated | accepted | auto-accepted | human s per accepted | "
+        "decisions per accepted | annotations per accepted |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        f"| {num(e.get('human_hours'), '.2f')} | {e.get('human_actions', 0)} | {e.get('untimed_actions', 0)} | "
+        f"{e.get('simulated_actions', 0)} | {e.get('accepted', 0)} | {e.get('auto_accepted', 0)} | "
+        f"{num(e.get('human_seconds_per_accepted'), '.1f')} | {num(e.get('decisions_per_accepted'), '.3f')} | "
+        f"{num(e.get('annotations_per_accepted'), '.3f')} |",
+        "",
+    ]
+    if e.get("projected_hours_109k") is not None and paper:
+        out += [
+            f"At these rates, {paper['videos']:,} videos would take {e['projected_hours_109k']:.1f} human hours "
+            f"(the paper: {paper['hours']:g} h for {paper['accepted']:,} accepted videos).",
+            "",
+        ]
+    for b in e.get("auto_bounds", []):
+        out += [
+            f"Auto-accepted in iteration {b['iteration']}: {b['accepted']} videos at alignment confidence >= "
+            f"{b['threshold']:.4f}, whose error rate is at most {100 * b['bound']:.2f}% (an exact one-sided 95% "
+            f"bound from a uniform random audit: {b['errors']} errors in {b['audited']} audited items at or above "
+            f"the threshold; asked at most {100 * b['max_error']:g}%). They are marked `auto_accepted` in "
+            "frames.parquet and videos.jsonl.",
+            "",
+        ]
+    return out
+
+
 def _markdown(data: StatsData, pngs: list[str]) -> str:
     n_videos = sum(v["videos"] for v in data.categories.values())
     lines = [
@@ -409,6 +449,8 @@ def _markdown(data: StatsData, pngs: list[str]) -> str:
     if data.references:
         lines += ["", "## References per accepted video", "", "| references | videos |", "|---:|---:|"]
         lines += [f"| {k} | {data.references[k]} |" for k in sorted(data.references)]
+    if data.effort:
+        lines += ["", "## Human effort", ""] + _effort_lines(data.effort)
     lines += ["", "## Categories", "", "| category | super-category | videos | frames |", "|---|---|---:|---:|"]
     for c, v in sorted(data.categories.items(), key=lambda kv: (-kv[1]["videos"], kv[0])):
         lines.append(f"| {c} | {v['super_category']} | {v['videos']} | {v['frames']} |")

@@ -36,6 +36,10 @@ DecisionKind = Literal["accept", "skip", "filter"]
 DECISIONS: tuple[DecisionKind, ...] = ("accept", "skip", "filter")
 Gate = Literal["align", "orphan", "wait", "review"]
 
+# the reason an acceptance of the second opinion records (undo swaps the two placements back by it;
+# an audit counts it as an error of the shown pose)
+SECOND_OPINION_REASON = "second opinion"
+
 # The simulated verifier accepts a pose whose median per-frame rotation error (symmetry-aware) is at
 # most this; the evaluator's Acc@30 uses the same threshold.
 ACCEPT_DEG = 30.0

@@ -5,7 +5,8 @@ and what was expected.
 
     annotations: {"video_id", "R" (3x3 world_from_obj, columns LEFT/BACK/TOP, in the video's
                   reconstruction world), "t" (3, the box centre), "extent" (3, positive)}
-    decisions:   {"video_id", "decision": "accept" | "skip" | "filter", "reason"?: str}
+    decisions:   {"video_id", "decision": "accept" | "skip" | "filter", "reason"?: str,
+                  "seconds"?: number >= 0 (what the decision took the person), "who"?: str (the person)}
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ class DecisionLine:
     video_id: str
     decision: DecisionKind
     reason: str | None
+    seconds: float | None = None
+    who: str | None = None
 
 
 def read_jsonl(path: str | Path) -> list[tuple[int, dict]]:
@@ -90,13 +93,23 @@ def parse_annotation(obj: dict, where: str) -> AnnotationLine:
 def parse_decision(obj: dict, where: str) -> DecisionLine:
     for key in ("video_id", "decision"):
         if key not in obj:
-            raise InputError(f"{where}: missing key {key!r} (expected video_id, decision, reason?)")
+            raise InputError(f"{where}: missing key {key!r} (expected video_id, decision, reason?, seconds?, who?)")
     if obj["decision"] not in DECISIONS:
         raise InputError(f"{where}: decision must be one of {', '.join(DECISIONS)}, got {obj['decision']!r}")
     reason = obj.get("reason")
     if reason is not None and not isinstance(reason, str):
         raise InputError(f"{where}: reason must be a string, got {reason!r}")
-    return DecisionLine(where, str(obj["video_id"]), obj["decision"], reason)
+    seconds = obj.get("seconds")
+    if seconds is not None and (
+        isinstance(seconds, bool) or not isinstance(seconds, int | float) or not 0 <= seconds < float("inf")
+    ):
+        raise InputError(f"{where}: seconds must be a number >= 0 (what the decision took), got {seconds!r}")
+    who = obj.get("who")
+    if who is not None and (not isinstance(who, str) or not who.strip() or len(who) > 64 or not who.isprintable()):
+        raise InputError(f"{where}: who must be a person's name (1 to 64 printable characters), got {who!r}")
+    return DecisionLine(
+        where, str(obj["video_id"]), obj["decision"], reason, None if seconds is None else float(seconds), who
+    )
 
 
 def read_annotations(path: str | Path) -> list[AnnotationLine]:

@@ -35,7 +35,9 @@ def next_iteration(ws: Workspace, force: bool = False) -> tuple[int | None, list
     notes = []
     with ws.transaction():
         for vid in undecided:
-            ws.write_decision(iteration, vid, "skip", f"undecided at the end of iteration {iteration}", "pipeline")
+            ws.write_decision(
+                iteration, vid, "skip", f"undecided at the end of iteration {iteration}", "pipeline", mode="pipeline"
+            )
         ws.close_iteration(iteration)
         if undecided:
             notes.append(f"{len(undecided)} undecided videos skipped into the next iteration")

@@ -38,6 +38,7 @@ from every9d.pipeline.stages import (
     decide,
     pending_references,
     pending_verification,
+    record_decision,
     take_second_opinion,
 )
 from every9d.pipeline.workspace import Workspace
@@ -204,12 +205,14 @@ def simulate_annotations(ws: Workspace, progress: bool = False, truth: Truth | N
         assert it is not None  # a pending reference belongs to the current iteration
         if seq.meta.get("bad"):
             with ws.transaction():
-                ws.write_decision(it, vid, "filter", f"bad reference: {seq.meta['bad']}", WHO)
+                record_decision(ws, it, vid, "filter", f"bad reference: {seq.meta['bad']}", WHO, "simulated")
             rep.applied["filtered (bad reference)"] = rep.applied.get("filtered (bad reference)", 0) + 1
         else:
             frames, cameras = recon_cameras(ws, vid)
             T, extent = simulated_annotation(seq, frames, cameras)
-            annotate_reference(ws, vid, T, extent, WHO, "simulation (ground truth)", n_frames=len(frames))
+            annotate_reference(
+                ws, vid, T, extent, WHO, "simulation (ground truth)", n_frames=len(frames), mode="simulated"
+            )
             rep.applied["annotated"] = rep.applied.get("annotated", 0) + 1
         bar.update()
     bar.close()
@@ -261,14 +264,35 @@ def simulate_verification(
     for vid in pending:
         decision, reason = simulated_decision(ws, it, vid, truth)
         if decision == "skip" and vid in with_second and second_opinion_right(ws, it, vid, truth):
-            problem = take_second_opinion(ws, vid, WHO)
+            problem = take_second_opinion(ws, vid, WHO, mode="simulated")
             if problem:
                 rep.notes.append(problem)
             else:
                 rep.applied["accept (second opinion)"] = rep.applied.get("accept (second opinion)", 0) + 1
             bar.update()
             continue
-        problem = decide(ws, vid, decision, reason, WHO)
+        problem = decide(ws, vid, decision, reason, WHO, mode="simulated")
+        if problem:
+            rep.notes.append(problem)
+        else:
+            rep.applied[decision] = rep.applied.get(decision, 0) + 1
+        bar.update()
+    bar.close()
+    return rep
+
+
+def simulate_audit(ws: Workspace, progress: bool = False, truth: Truth | None = None) -> SimulationReport:
+    """The simulated verifier's verdicts on the current iteration's undecided audit items (`every9d audit`),
+    in draw order; recorded as simulated (never human time), and counted by the audit as any verdict."""
+    rep = SimulationReport()
+    it = ws.current_iteration()
+    if it is None:
+        return rep
+    items = [v for v, _ in ws.audit_sample(it) if ws.decision(it, v) is None]
+    bar = progress_bar(len(items), "audit (simulation)", progress)
+    for vid in items:
+        decision, reason = simulated_decision(ws, it, vid, truth)
+        problem = decide(ws, vid, decision, reason, WHO, mode="simulated")
         if problem:
             rep.notes.append(problem)
         else:

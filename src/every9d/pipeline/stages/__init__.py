@@ -6,7 +6,8 @@
     annotate     a person (or the simulation) gives each reference's 9D pose; the reference is
                  accepted with it
     align        per video: ref_from_src to its cluster's annotated reference, pose propagated
-    verify       per video: accept / skip (re-clustered next iteration) / filter (leaves for good)
+    verify       per video: accept / skip (re-clustered next iteration) / filter (leaves for good);
+                 the audited fast lane (`audit`) accepts what a verified random sample certifies
 
 Work items are frozen task dataclasses (`every9d.pipeline.tasks`) run on an executor; the driver
 (`every9d.pipeline.driver`) records each result as it arrives. Every stage only picks items that are not
@@ -22,7 +23,9 @@ from every9d.pipeline.stages.annotate import (
     import_annotations,
     pending_references,
     review_reference,
+    unannotate_reference,
 )
+from every9d.pipeline.stages.audit import AutoAcceptReport, audit_status, auto_accept, draw_audit, import_audit
 from every9d.pipeline.stages.cluster import iteration_pool, load_embeddings, run_cluster
 from every9d.pipeline.stages.reconstruct import init_workspace, run_reconstruct
 from every9d.pipeline.stages.verify import (
@@ -30,16 +33,23 @@ from every9d.pipeline.stages.verify import (
     decide,
     import_decisions,
     pending_verification,
+    record_decision,
     take_second_opinion,
     undo_decision,
+    undoable_decisions,
     verification_queue,
 )
 
 __all__ = [
     "GROUPINGS",
     "SECOND_OPINION_REASON",
+    "AutoAcceptReport",
     "PendingReference",
     "annotate_reference",
+    "audit_status",
+    "auto_accept",
+    "draw_audit",
+    "import_audit",
     "check_annotation",
     "decide",
     "import_annotations",
@@ -49,11 +59,14 @@ __all__ = [
     "load_embeddings",
     "pending_references",
     "pending_verification",
+    "record_decision",
     "review_reference",
     "run_align",
     "run_cluster",
     "run_reconstruct",
     "take_second_opinion",
+    "unannotate_reference",
     "undo_decision",
+    "undoable_decisions",
     "verification_queue",
 ]

@@ -109,7 +109,7 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     if orphans:
         with ws.transaction():
             for vid, ref, why in orphans:
-                ws.write_decision(iteration, vid, "skip", why, "pipeline")
+                ws.write_decision(iteration, vid, "skip", why, "pipeline", mode="pipeline")
         report.notes.append(f"{len(orphans)} videos skipped: their reference was filtered or skipped")
     if waiting:
         report.notes.append(f"{waiting} videos wait for their reference's annotation (`every9d references`)")

@@ -13,7 +13,16 @@ from every9d.geometry import OBJ, Similarity, world_frame
 from every9d.pipeline.imports import IMPORT_BATCH, read_annotations
 from every9d.pipeline.poses import recon_cameras
 from every9d.pipeline.workspace import Workspace
-from every9d.pipeline.workspace.stored import REVIEW_VERDICTS, Annotation, PoseRecord, Review, ReviewVerdict
+from every9d.pipeline.workspace.stored import (
+    REVIEW_VERDICTS,
+    Annotation,
+    EffortMode,
+    PoseRecord,
+    Review,
+    ReviewVerdict,
+)
+
+ANNOTATED_REASON = "reference (annotated)"  # the reason of the acceptance that comes with an annotation
 
 
 @dataclass(frozen=True)
@@ -55,11 +64,12 @@ def review_refusal(
     world_from_obj: Similarity,
     extent: np.ndarray,
     reviewed: bool,
-    aligned: int,
+    decided_members: int,
 ) -> str | None:
     """Why a review of `original` cannot be recorded, or None. A confirmation repeats the annotation (a
     changed one is a correction); an annotation is reviewed once per iteration; a correction must come
-    before any video was aligned to the annotation, whose propagated poses would disagree with it."""
+    before any video aligned to the annotation was verified (the pose a person accepted came from the
+    old one). Alignments not verified yet are redone: `review_reference` marks them stale."""
     if verdict not in REVIEW_VERDICTS:
         return f"verdict must be one of {', '.join(REVIEW_VERDICTS)}, got {verdict!r}"
     if verdict == "confirm":
@@ -73,8 +83,11 @@ def review_refusal(
             return "a confirmation must repeat the annotation; a changed one is a correction"
     if reviewed:
         return f"its annotation of iteration {original.iteration} is already reviewed"
-    if verdict == "correct" and aligned:
-        return f"{aligned} videos were already aligned to its annotation; a correction must come before `every9d align`"
+    if verdict == "correct" and decided_members:
+        return (
+            f"{decided_members} videos aligned to its annotation were already verified, with poses made from it; "
+            "a correction must come before their verification (undo those decisions first)"
+        )
     return None
 
 
@@ -89,7 +102,8 @@ def review_reference(
 ) -> Review:
     """Record a second person's review of a reference's current annotation in one transaction, keeping
     the original. A "correct" verdict also replaces the annotation and the reference pose with the
-    reviewer's record. Refused (an InputError naming the video) where `review_refusal` says why."""
+    reviewer's record, and marks the alignments made from the old one stale (`every9d align` redoes
+    them). Refused (an InputError naming the video) where `review_refusal` says why."""
     where = f"review of '{video_id}'"
     T, extent = check_annotation(video_id, world_from_obj, extent, what="review")
     with ws.transaction():
@@ -98,14 +112,16 @@ def review_reference(
             raise InputError(f"{where}: it has no annotation to review")
         it = original.iteration
         why = review_refusal(
-            original, verdict, T, extent, ws.review(video_id, it) is not None, ws.aligned_to_count(it, video_id)
+            original, verdict, T, extent, ws.review(video_id, it) is not None, ws.decided_aligned_to(it, video_id)
         )
         if why is not None:
             raise InputError(f"{where}: {why}")
         if verdict == "correct":
             ws.write_annotation(it, video_id, T, extent, who, f"review correction of {original.who}", seconds)
             ws.replace_reference_pose(it, video_id, T, extent)
+            ws.mark_alignments_stale(it, video_id)  # made from the old annotation: `every9d align` redoes them
         ws.write_review(original, verdict, T, extent, who, seconds)
+        ws.record_effort("review", "review", who, it, video_id, verdict, seconds)
     rev = ws.review(video_id, it)
     assert rev is not None
     return rev
@@ -120,9 +136,12 @@ def annotate_reference(
     source: str,
     seconds: float | None = None,
     n_frames: int | None = None,
+    *,
+    mode: EffortMode,
 ) -> None:
-    """Record a reference's annotation and accept the reference with it (its pose in every frame is the
-    annotation), in one transaction. `n_frames` saves reading the reconstruction when the caller knows it."""
+    """Record a reference's annotation (and its line in the effort ledger) and accept the reference with
+    it (its pose in every frame is the annotation), in one transaction. `n_frames` saves reading the
+    reconstruction when the caller knows it; `mode` says how the person annotated it."""
     iteration = ws.current_iteration()
     if iteration is None or ws.reference_of(iteration, video_id) != video_id:
         raise InputError(f"video '{video_id}' is not a reference of the current iteration ({iteration})")
@@ -135,7 +154,41 @@ def annotate_reference(
     with ws.transaction():
         ws.write_annotation(iteration, video_id, T, extent, who, source, seconds)
         ws.write_pose(PoseRecord(video_id, iteration, "reference", T, extent, n_frames))
-        ws.write_decision(iteration, video_id, "accept", "reference (annotated)", who)
+        # the acceptance is part of the annotation: its time is the annotation's, not a second action
+        ws.write_decision(iteration, video_id, "accept", ANNOTATED_REASON, who, mode=mode)
+        ws.record_effort("annotation", mode, who, iteration, video_id, source, seconds)
+
+
+def unannotate_reference(ws: Workspace, video_id: str, who: str, mode: EffortMode) -> Annotation:
+    """Take back a reference's annotation (a save made by mistake) in one transaction: the annotation,
+    its reference pose and the acceptance that came with it are deleted, so that the reference awaits
+    annotation again, and the effort ledger gets an 'undo' line (the annotation's time stays spent).
+    Refused (an InputError naming the video and why) once something was built on it: a review, videos
+    aligned to it, a later iteration. Returns the annotation taken back."""
+    where = f"cannot take back the annotation of '{video_id}'"
+    with ws.transaction():
+        ann = ws.annotation(video_id)
+        if ann is None:
+            raise InputError(f"{where}: it has no annotation")
+        it, current = ann.iteration, ws.current_iteration()
+        if it != current:
+            raise InputError(f"{where}: it is of iteration {it}, and iteration {current} has begun")
+        review = ws.review(video_id, it)
+        if review is not None:
+            raise InputError(f"{where}: {review.who} already reviewed it ({review.verdict})")
+        aligned = ws.aligned_to_count(it, video_id)
+        if aligned:
+            raise InputError(f"{where}: {aligned} videos were already aligned to it (their poses come from it)")
+        d = ws.decision(it, video_id)
+        if d is not None and (d.decision, d.reason) != ("accept", ANNOTATED_REASON):
+            raise InputError(
+                f"{where}: its decision is no longer the annotation's acceptance ({d.decision}: {d.reason})"
+            )
+        ws.delete_annotation(it, video_id)
+        ws.delete_pose(it, video_id, "reference")
+        ws.delete_decision(it, video_id)
+        ws.record_effort("undo", mode, who, it, video_id, "annotation", None)
+    return ann
 
 
 def import_annotations(ws: Workspace, path: str | Path, who: str = "annotator") -> tuple[int, list[str]]:
@@ -153,7 +206,9 @@ def import_annotations(ws: Workspace, path: str | Path, who: str = "annotator") 
                     why = "already annotated" if annotated else "not a reference awaiting annotation"
                     notes.append(f"{line.where}: skipped '{line.video_id}' ({why})")
                     continue
-                annotate_reference(ws, line.video_id, line.world_from_obj, line.extent, who, f"file:{path.name}")
+                annotate_reference(
+                    ws, line.video_id, line.world_from_obj, line.extent, who, f"file:{path.name}", mode="file"
+                )
                 pending.discard(line.video_id)
                 applied += 1
     return applied, notes

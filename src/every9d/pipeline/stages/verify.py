@@ -3,28 +3,34 @@ for good) every aligned video, in the order of the verification queue."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
 from every9d.errors import InputError
 from every9d.loop import queue_key
-from every9d.loop.policy import DECISIONS, DecisionKind
+from every9d.loop.policy import DECISIONS, SECOND_OPINION_REASON, DecisionKind
 from every9d.pipeline.imports import IMPORT_BATCH, read_decisions
 from every9d.pipeline.workspace import Workspace
-from every9d.pipeline.workspace.stored import PoseRecord, QueueRow, SecondOpinion
-
-# the reason an acceptance of the second opinion records (undo swaps the two placements back by it)
-SECOND_OPINION_REASON = "second opinion"
+from every9d.pipeline.workspace.stored import EffortMode, PoseRecord, QueueRow, SecondOpinion
 
 
 def verification_queue(ws: Workspace, iteration: int | None = None) -> list[QueueRow]:
     """Videos of the iteration with an alignment attempt (done or failed) and no decision yet, in
-    verification order (`loop.queue_key`): most confident first, flagged after, failed last."""
+    verification order: the audit sample's items first (`every9d audit`, in draw order: the fast lane
+    waits for their verdicts), then `loop.queue_key`'s: most confident first, flagged after, failed last."""
     iteration = iteration or ws.current_iteration()
     if iteration is None:
         return []
     rows = ws.queue_rows(iteration)
-    rows.sort(key=lambda r: queue_key(r.ok, bool(r.flagged), r.confidence, r.video_id))
+    drawn = {v: k for k, (v, _) in enumerate(ws.audit_sample(iteration))}
+    rows = [dataclasses.replace(r, audit=True) if r.video_id in drawn else r for r in rows]
+    rows.sort(
+        key=lambda r: (
+            (0, drawn[r.video_id]) if r.audit else (1, 0),
+            queue_key(r.ok, bool(r.flagged), r.confidence, r.video_id),
+        )
+    )
     return rows
 
 
@@ -71,8 +77,37 @@ class _Iteration:
         return None
 
 
-def decide(ws: Workspace, video_id: str, decision: DecisionKind, reason: str | None, who: str) -> str | None:
-    """Record one verification decision (committed at once); returns None, or why it was not applicable."""
+def record_decision(
+    ws: Workspace,
+    iteration: int,
+    video_id: str,
+    decision: DecisionKind,
+    reason: str | None,
+    who: str,
+    mode: EffortMode,
+    seconds: float | None = None,
+    batch: str | None = None,
+) -> None:
+    """Store a person's (or the simulation's) decision and its line in the effort ledger, together."""
+    with ws.transaction():
+        ws.write_decision(iteration, video_id, decision, reason, who, mode=mode, seconds=seconds)
+        ws.record_effort("decision", mode, who, iteration, video_id, decision, seconds, batch)
+
+
+def decide(
+    ws: Workspace,
+    video_id: str,
+    decision: DecisionKind,
+    reason: str | None,
+    who: str,
+    *,
+    mode: EffortMode,
+    seconds: float | None = None,
+    batch: str | None = None,
+) -> str | None:
+    """Record one verification decision (committed at once, with its ledger line); returns None, or why
+    it was not applicable. `mode` says how the person made it, `seconds` what it took (None: unmeasured),
+    `batch` the request it came with (a grid page's decisions are undone together)."""
     if decision not in DECISIONS:
         raise InputError(f"decision for '{video_id}': expected one of {', '.join(DECISIONS)}, got {decision!r}")
     it = ws.current_iteration()
@@ -86,8 +121,7 @@ def decide(ws: Workspace, video_id: str, decision: DecisionKind, reason: str | N
         a = ws.alignment(it, video_id)
         why = (a.reason if a else None) or (row.error if row else None) or "not ok"
         return f"'{video_id}' has no propagated pose to accept (alignment failed: {why})"
-    with ws.transaction():
-        ws.write_decision(it, video_id, decision, reason, who)
+    record_decision(ws, it, video_id, decision, reason, who, mode, seconds, batch)
     return None
 
 
@@ -103,7 +137,15 @@ def swap_second_opinion(ws: Workspace, iteration: int, video_id: str) -> None:
         ws.write_second_opinion(SecondOpinion(video_id, iteration, second.kind, pose.world_from_obj, pose.extent, None))
 
 
-def take_second_opinion(ws: Workspace, video_id: str, who: str) -> str | None:
+def take_second_opinion(
+    ws: Workspace,
+    video_id: str,
+    who: str,
+    *,
+    mode: EffortMode,
+    seconds: float | None = None,
+    batch: str | None = None,
+) -> str | None:
     """Accept the video with its second opinion's pose (`swap_second_opinion`, then an acceptance with
     reason SECOND_OPINION_REASON, one transaction); returns None, or why it was not applicable."""
     it = ws.current_iteration()
@@ -113,22 +155,63 @@ def take_second_opinion(ws: Workspace, video_id: str, who: str) -> str | None:
         return f"'{video_id}' has no second opinion to take"
     with ws.transaction():
         swap_second_opinion(ws, it, video_id)
-        ws.write_decision(it, video_id, "accept", SECOND_OPINION_REASON, who)
+        record_decision(ws, it, video_id, "accept", SECOND_OPINION_REASON, who, mode, seconds, batch)
     return None
 
 
-def undo_decision(ws: Workspace, iteration: int, video_id: str) -> None:
-    """Delete the video's decision; an accepted second opinion gives the shown pose back first."""
+def undo_decision(ws: Workspace, iteration: int, video_id: str, who: str, mode: EffortMode) -> None:
+    """Delete the video's decision (the ledger keeps the decision's time and adds the undo); an accepted
+    second opinion gives the shown pose back first."""
     with ws.transaction():
         d = ws.decision(iteration, video_id)
         if d is not None and d.decision == "accept" and d.reason == SECOND_OPINION_REASON:
             swap_second_opinion(ws, iteration, video_id)
         ws.delete_decision(iteration, video_id)
+        ws.record_effort("undo", mode, who, iteration, video_id, None if d is None else d.decision, None)
 
 
-def import_decisions(ws: Workspace, path: str | Path, who: str = "verifier") -> tuple[int, list[str]]:
-    """Apply a decisions JSONL file {"video_id", "decision", "reason"?} (validated first), in
-    transactions of at most IMPORT_BATCH decisions. Returns (number applied, notes about skipped lines)."""
+TOOL_MODES: tuple[EffortMode, ...] = ("single", "grid", "audit")  # the decisions a person makes in the tool
+
+
+def undoable_decisions(ws: Workspace, iteration: int, who: str) -> list[tuple[str, str]]:
+    """(video_id, decision) of the person's latest decision (or grid page) in the verification tool that
+    still stands: read from the ledger, so it survives a restart of the tool and follows the person, not
+    the page. An earlier one is found once the later ones are undone. [] when there is none."""
+    entries = ws.last_decisions_of(who, iteration, TOOL_MODES)
+    current = ws.decisions(iteration)
+    seen: set[str] = set()
+    for k, e in enumerate(entries):
+        key = e.batch or f"#{k}"
+        if key in seen:
+            continue
+        seen.add(key)
+        group = [x for x in entries if x.batch == e.batch] if e.batch else [e]
+        standing = all(
+            x.video_id is not None
+            and (d := current.get(x.video_id)) is not None
+            and d.decision == x.outcome
+            and d.who == who
+            for x in group
+        )
+        if standing:
+            return [(x.video_id or "", x.outcome or "") for x in group]
+    return []
+
+
+def import_decisions(
+    ws: Workspace,
+    path: str | Path,
+    who: str = "verifier",
+    *,
+    mode: EffortMode = "file",
+    only: set[str] | None = None,
+    only_what: str = "",
+) -> tuple[int, list[str]]:
+    """Apply a decisions JSONL file {"video_id", "decision", "reason"?, "seconds"?, "who"?} (validated
+    first), in transactions of at most IMPORT_BATCH decisions. A line's "who" overrides `who`; its
+    "seconds" is what the decision took. A line that changes a video's decision replaces it; one that
+    repeats it is skipped (so the ledger counts a re-imported file once). `only` restricts the file to those videos (`only_what` names
+    them in the note of a line outside). Returns (number applied, notes about skipped lines)."""
     lines = read_decisions(path)
     state = _Iteration.read(ws)
     applied, notes = 0, []
@@ -136,10 +219,17 @@ def import_decisions(ws: Workspace, path: str | Path, who: str = "verifier") -> 
         with ws.transaction():
             for line in lines[start : start + IMPORT_BATCH]:
                 problem = state.problem(line.video_id, line.decision)
+                if problem is None and only is not None and line.video_id not in only:
+                    problem = f"'{line.video_id}' is not {only_what or 'one of the videos this import takes'}"
+                before = None if problem or state.iteration is None else ws.decision(state.iteration, line.video_id)
+                if before is not None and (before.decision, before.reason) == (line.decision, line.reason):
+                    problem = f"'{line.video_id}' already has this decision (a file imported twice is counted once)"
                 if problem:
                     notes.append(f"{line.where}: skipped: {problem}")
                     continue
                 assert state.iteration is not None
-                ws.write_decision(state.iteration, line.video_id, line.decision, line.reason, who)
+                record_decision(
+                    ws, state.iteration, line.video_id, line.decision, line.reason, line.who or who, mode, line.seconds
+                )
                 applied += 1
     return applied, notes

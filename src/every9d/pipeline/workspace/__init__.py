@@ -4,7 +4,8 @@ Layout of a workspace directory WS:
 
     WS/workspace.sqlite        videos, per-stage status, iterations, clusters, annotations,
                                alignments, propagated-pose summaries, verification decisions,
-                               the browser tools' leases and the reviews of annotations
+                               the browser tools' leases, the reviews of annotations, the
+                               human-effort ledger and the audits of the fast lane
     WS/videos/<safe id>/       large arrays, one folder per video, written atomically and keyed by
                                the producing stage's config (see `every9d.cache`):
                                recon-<key>.npz, surface-<key>.npz, embedding-<key>.npy,
@@ -25,7 +26,7 @@ lists. Any SQLite error (a corrupt or foreign file, a read-only folder, a full d
 
 The package holds storage only, one module per group of tables (`store`: connection and meta,
 `schema`: the schema and its migrations, `videos`, `iterations`, `annotations`, `alignments`,
-`decisions`, `leases`); the loop's rules are in `every9d.loop` and the stages.
+`decisions`, `leases`, `ledger`: the human-effort ledger and the audits); the loop's rules are in `every9d.loop` and the stages.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from every9d.pipeline.workspace.annotations import Annotations
 from every9d.pipeline.workspace.decisions import Decisions
 from every9d.pipeline.workspace.iterations import Iterations
 from every9d.pipeline.workspace.leases import Leases
+from every9d.pipeline.workspace.ledger import Ledger
 from every9d.pipeline.workspace.schema import MIGRATIONS, SCHEMA_V1, SCHEMA_VERSION, exec_script
 from every9d.pipeline.workspace.store import DB_NAME, WorkspaceError, now, safe_id
 from every9d.pipeline.workspace.videos import Videos
@@ -47,7 +49,7 @@ from every9d.pipeline.workspace.videos import Videos
 __all__ = ["DB_NAME", "MIGRATIONS", "SCHEMA_V1", "SCHEMA_VERSION", "Workspace", "WorkspaceError", "safe_id"]
 
 
-class Workspace(Videos, Iterations, Annotations, Alignments, Decisions, Leases):
+class Workspace(Videos, Iterations, Annotations, Alignments, Decisions, Leases, Ledger):
     """An open workspace; use `Workspace.create` or `Workspace.open`. Not shared between processes:
     workers compute, the driver that owns the Workspace records."""
 

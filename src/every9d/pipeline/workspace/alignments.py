@@ -103,6 +103,37 @@ class Alignments(Store):
             "SELECT COUNT(*) FROM alignments WHERE iteration = ? AND reference_video = ?", (iteration, reference)
         )
 
+    def decided_aligned_to(self, iteration: int, reference: str) -> int:
+        """How many videos aligned to `reference` in the iteration already have a decision there."""
+        return self._count(
+            "SELECT COUNT(*) FROM alignments a JOIN decisions d ON d.iteration = a.iteration AND d.video_id = a.video_id "
+            "WHERE a.iteration = ? AND a.reference_video = ?",
+            (iteration, reference),
+        )
+
+    def mark_alignments_stale(self, iteration: int, reference: str) -> list[str]:
+        """Forget the iteration's alignments to `reference` (their rows, propagated poses, second opinions),
+        and set their align stage back to pending, so that `every9d align` redoes them (a corrected
+        annotation: its artifacts are keyed by the annotation, so nothing stale is reloaded). Returns
+        the video ids, sorted."""
+        vids = [
+            r[0]
+            for r in self._rows(
+                "SELECT video_id FROM alignments WHERE iteration = ? AND reference_video = ? ORDER BY video_id",
+                (iteration, reference),
+            )
+        ]
+        for v in vids:
+            for sql in (
+                "DELETE FROM alignments WHERE iteration = ? AND video_id = ?",
+                "DELETE FROM poses WHERE iteration = ? AND video_id = ? AND kind = 'aligned'",
+                "DELETE FROM second_opinions WHERE iteration = ? AND video_id = ?",
+                "UPDATE stage_status SET status = 'pending', error = NULL, artifacts = NULL "
+                "WHERE stage = 'align' AND iteration = ? AND video_id = ?",
+            ):
+                self._write(sql, (iteration, v))
+        return vids
+
     def alignment_counts(self) -> dict[str, int]:
         """video_id -> the number of iterations it was aligned in (to as many references)."""
         return dict(self._rows("SELECT video_id, COUNT(*) FROM alignments GROUP BY video_id"))
@@ -148,6 +179,11 @@ class Alignments(Store):
             f"SELECT {self._POSE_COLS} FROM poses WHERE iteration = ? AND video_id = ?", (iteration, video_id)
         )
         return None if row is None else pose_from_row(row)
+
+    def delete_pose(self, iteration: int, video_id: str, kind: str) -> bool:
+        """Delete the video's pose of `iteration` if it is of `kind`; returns whether there was one."""
+        sql = "DELETE FROM poses WHERE iteration = ? AND video_id = ? AND kind = ?"
+        return self._write(sql, (iteration, video_id, kind)).rowcount == 1
 
     def write_second_opinion(self, rec: SecondOpinion) -> None:
         check_frames(rec.world_from_obj, world_frame(rec.video_id), OBJ, f"second opinion of '{rec.video_id}'")

@@ -78,6 +78,12 @@ class Annotations(Store):
             (video_id, iteration, transform_json(world_from_obj), extent_json(extent), source, now(), who, seconds),
         )
 
+    def delete_annotation(self, iteration: int, video_id: str) -> bool:
+        """Delete the video's annotation of `iteration` (taken back); returns whether there was one.
+        Whether it may be taken back is decided by `every9d.pipeline.stages.annotate.unannotate_reference`."""
+        sql = "DELETE FROM reference_annotations WHERE iteration = ? AND video_id = ?"
+        return self._write(sql, (iteration, video_id)).rowcount == 1
+
     def review_required(self) -> bool:
         """Whether alignment waits until a second person reviewed each reference annotation."""
         return self.meta("review_required", "0") == "1"

@@ -9,22 +9,40 @@ from every9d.errors import InputError
 from every9d.loop.policy import DECISIONS, DecisionKind
 from every9d.pipeline.workspace.alignments import pose_from_row
 from every9d.pipeline.workspace.store import Store, now
-from every9d.pipeline.workspace.stored import AcceptedVideo, Decision, QueueRow
+from every9d.pipeline.workspace.stored import DECISION_MODES, AcceptedVideo, Decision, DecisionMode, QueueRow
+
+_COLS = "video_id, iteration, decision, reason, who, decided_at, mode, seconds"  # a Decision's fields, in order
+_D_COLS = ", ".join(f"d.{c.strip()}" for c in _COLS.split(","))
 
 
 class Decisions(Store):
     """Verification decisions, each video's latest one, the accepted videos and the verification queue."""
 
     def write_decision(
-        self, iteration: int, video_id: str, decision: DecisionKind, reason: str | None, who: str
+        self,
+        iteration: int,
+        video_id: str,
+        decision: DecisionKind,
+        reason: str | None,
+        who: str,
+        *,
+        mode: DecisionMode,
+        seconds: float | None = None,
     ) -> None:
+        """Store the video's decision (replacing one of the same iteration). The human-effort ledger is
+        written by the stage that records a person's action (`every9d.pipeline.stages`), not here."""
         if decision not in DECISIONS:
             raise InputError(f"decision for '{video_id}': expected one of {', '.join(DECISIONS)}, got {decision!r}")
+        if mode not in DECISION_MODES:
+            raise InputError(
+                f"decision for '{video_id}': mode must be one of {', '.join(DECISION_MODES)}, got {mode!r}"
+            )
         self._write(
-            "INSERT INTO decisions(iteration, video_id, decision, reason, decided_at, who) VALUES (?, ?, ?, ?, ?, ?) "
-            "ON CONFLICT(iteration, video_id) DO UPDATE SET decision = excluded.decision, reason = excluded.reason, "
-            "decided_at = excluded.decided_at, who = excluded.who",
-            (iteration, video_id, decision, reason, now(), who),
+            "INSERT INTO decisions(iteration, video_id, decision, reason, decided_at, who, mode, seconds) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT(iteration, video_id) DO UPDATE SET decision = excluded.decision, "
+            "reason = excluded.reason, decided_at = excluded.decided_at, who = excluded.who, mode = excluded.mode, "
+            "seconds = excluded.seconds",
+            (iteration, video_id, decision, reason, now(), who, mode, seconds),
         )
 
     def delete_decision(self, iteration: int, video_id: str) -> bool:
@@ -36,14 +54,14 @@ class Decisions(Store):
 
     def decision(self, iteration: int, video_id: str) -> Decision | None:
         row = self._one(
-            "SELECT video_id, iteration, decision, reason, who, decided_at FROM decisions WHERE iteration = ? AND video_id = ?",
+            f"SELECT {_COLS} FROM decisions WHERE iteration = ? AND video_id = ?",
             (iteration, video_id),
         )
         return None if row is None else Decision(*row)
 
     def decisions(self, iteration: int) -> dict[str, Decision]:
         rows = self._rows(
-            "SELECT video_id, iteration, decision, reason, who, decided_at FROM decisions WHERE iteration = ?",
+            f"SELECT {_COLS} FROM decisions WHERE iteration = ?",
             (iteration,),
         )
         return {r[0]: Decision(*r) for r in rows}
@@ -53,9 +71,7 @@ class Decisions(Store):
 
     def final_decisions(self) -> dict[str, Decision]:
         """video_id -> each video's latest decision (over all iterations)."""
-        rows = self._rows(
-            f"SELECT video_id, iteration, decision, reason, who, decided_at FROM decisions d WHERE {self._LATEST}"
-        )
+        rows = self._rows(f"SELECT {_COLS} FROM decisions d WHERE {self._LATEST}")
         return {r[0]: Decision(*r) for r in rows}
 
     def decision_counts(self, iteration: int, assigned_only: bool = False) -> dict[str, int]:
@@ -74,15 +90,27 @@ class Decisions(Store):
             )
         )
 
+    def final_decision_counts_all(self) -> dict[str, int]:
+        """decision -> number of videos whose latest decision it is (over the whole workspace)."""
+        return dict(
+            self._rows(f"SELECT d.decision, COUNT(*) FROM decisions d WHERE {self._LATEST} GROUP BY d.decision")
+        )
+
+    def auto_accepted_count(self) -> int:
+        """Videos whose latest decision is an acceptance by the audited fast lane."""
+        return self._count(
+            f"SELECT COUNT(*) FROM decisions d WHERE d.mode = 'auto' AND d.decision = 'accept' AND {self._LATEST}"
+        )
+
     def final_decisions_except(self, decision: DecisionKind) -> list[tuple[str, str, Decision]]:
         """(video_id, category, latest decision) of the videos whose latest decision is not `decision`,
         in video-id order."""
         rows = self._rows(
-            "SELECT d.video_id, d.iteration, d.decision, d.reason, d.who, d.decided_at, v.category FROM decisions d "
+            f"SELECT {_D_COLS}, v.category FROM decisions d "
             f"JOIN videos v ON v.video_id = d.video_id WHERE d.decision != ? AND {self._LATEST} ORDER BY d.video_id",
             (decision,),
         )
-        return [(r[0], r[6], Decision(*r[:6])) for r in rows]
+        return [(r[0], r[-1], Decision(*r[:-1])) for r in rows]
 
     def accepted_categories(self) -> list[tuple[str, str]]:
         """(video_id, category) of every video whose latest decision is accept, in video-id order."""
@@ -104,7 +132,7 @@ class Decisions(Store):
         reconstruct artifacts: pages of `batch` videos, one indexed query each, so that memory stays
         bounded whatever the number of videos (and no cursor stays open between pages)."""
         sql = (
-            "SELECT d.video_id, d.iteration, d.decision, d.reason, d.who, d.decided_at, v.category, "
+            f"SELECT {_D_COLS}, v.category, "
             "p.kind, p.world_from_obj, p.extent, p.n_frames, a.reference_video, a.confidence, s.artifacts "
             "FROM decisions d JOIN videos v ON v.video_id = d.video_id "
             "LEFT JOIN poses p ON p.iteration = d.iteration AND p.video_id = d.video_id "
@@ -115,11 +143,10 @@ class Decisions(Store):
         after = ""
         while True:
             rows = self._rows(sql, (after, batch))
-            for vid, it, dec, reason, who, at, cat, kind, T, ext, n, ref, conf, art in rows:
+            for vid, it, dec, reason, who, at, mode, sec, cat, kind, T, ext, n, ref, conf, art in rows:
                 pose = None if kind is None else pose_from_row((vid, it, kind, T, ext, n))
-                yield AcceptedVideo(
-                    vid, cat, Decision(vid, it, dec, reason, who, at), pose, ref, conf, json.loads(art) if art else {}
-                )
+                decision = Decision(vid, it, dec, reason, who, at, mode, sec)
+                yield AcceptedVideo(vid, cat, decision, pose, ref, conf, json.loads(art) if art else {})
             if len(rows) < batch:
                 return
             after = rows[-1][0]

@@ -196,6 +196,67 @@ def _migrate_8_to_9(db: sqlite3.Connection) -> None:
     )
 
 
+def _migrate_9_to_10(db: sqlite3.Connection) -> None:
+    # v10: human effort. An append-only ledger of every human action (an undone decision's seconds were
+    # spent all the same), how and how fast each decision was made, and the audited fast lane: each
+    # iteration's audit population in a random order (its first `drawn` are the sample), and the
+    # auto-acceptances with the bound that allowed them. What older files hold is carried into the
+    # ledger as it is known (decisions without mode or seconds: mode 'unknown'). `batch` groups the actions of
+    # one request (a grid page), so that a person's undo, read from the ledger, takes a page back whole.
+    # (idempotent, like v9's: a file whose version was set back, as the migration tests do, migrates again)
+    have = {r[1] for r in db.execute("PRAGMA table_info(decisions)")}
+    for col, kind in (("mode", "TEXT"), ("seconds", "REAL")):
+        if col not in have:
+            db.execute(f"ALTER TABLE decisions ADD COLUMN {col} {kind}")
+    if "effort" in {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}:
+        return
+    exec_script(
+        db,
+        """
+        CREATE TABLE effort (
+            id INTEGER PRIMARY KEY AUTOINCREMENT,
+            action TEXT NOT NULL CHECK (action IN ('annotation', 'review', 'decision', 'undo')),
+            mode TEXT NOT NULL CHECK (mode IN ('single', 'grid', 'review', 'audit', 'file', 'simulated', 'unknown')),
+            who TEXT NOT NULL, iteration INTEGER, video_id TEXT, outcome TEXT, seconds REAL, at TEXT NOT NULL,
+            batch TEXT);
+        CREATE INDEX effort_by_who ON effort(who, iteration, action);
+        CREATE INDEX effort_by_batch ON effort(batch);
+        CREATE TABLE audits (
+            iteration INTEGER PRIMARY KEY, seed INTEGER NOT NULL, population INTEGER NOT NULL,
+            drawn INTEGER NOT NULL, drawn_at TEXT NOT NULL);
+        CREATE TABLE audit_population (
+            iteration INTEGER NOT NULL, video_id TEXT NOT NULL REFERENCES videos(video_id),
+            rank INTEGER NOT NULL, confidence REAL NOT NULL, PRIMARY KEY (iteration, video_id));
+        CREATE INDEX audit_population_by_rank ON audit_population(iteration, rank);
+        CREATE TABLE auto_accepts (
+            id INTEGER PRIMARY KEY AUTOINCREMENT, iteration INTEGER NOT NULL, threshold REAL NOT NULL,
+            bound REAL NOT NULL, max_error REAL NOT NULL, audited INTEGER NOT NULL, errors INTEGER NOT NULL,
+            accepted INTEGER NOT NULL, at TEXT NOT NULL)
+        """,
+    )
+    sim = "CASE WHEN who = 'simulation' THEN 'simulated' ELSE '{}' END"
+    db.execute(
+        "INSERT INTO effort(action, mode, who, iteration, video_id, outcome, seconds, at) "
+        f"SELECT 'annotation', {sim.format('unknown')}, who, iteration, video_id, source, seconds, annotated_at "
+        "FROM reference_annotations ORDER BY annotated_at"
+    )
+    db.execute(
+        "INSERT INTO effort(action, mode, who, iteration, video_id, outcome, seconds, at) "
+        "SELECT 'review', 'review', who, iteration, video_id, verdict, seconds, reviewed_at FROM annotation_reviews "
+        "ORDER BY reviewed_at"
+    )
+    # a decision made by a person: not the pipeline's own skips, not a reference's acceptance (its annotation)
+    db.execute(
+        "INSERT INTO effort(action, mode, who, iteration, video_id, outcome, seconds, at) "
+        f"SELECT 'decision', {sim.format('unknown')}, who, iteration, video_id, decision, NULL, decided_at "
+        "FROM decisions WHERE who != 'pipeline' AND COALESCE(reason, '') != 'reference (annotated)' ORDER BY decided_at"
+    )
+    db.execute(
+        "UPDATE decisions SET mode = CASE WHEN who = 'pipeline' THEN 'pipeline' "
+        "WHEN who = 'simulation' THEN 'simulated' ELSE 'unknown' END"
+    )
+
+
 MIGRATIONS = {
     1: _migrate_1_to_2,
     2: _migrate_2_to_3,
@@ -205,5 +266,6 @@ MIGRATIONS = {
     6: _migrate_6_to_7,
     7: _migrate_7_to_8,
     8: _migrate_8_to_9,
+    9: _migrate_9_to_10,
 }
-SCHEMA_VERSION = 9
+SCHEMA_VERSION = 10

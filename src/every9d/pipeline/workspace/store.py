@@ -182,6 +182,8 @@ class Store:
             "reviewed_at",
             "original_annotated_at",
             "expires_at",
+            "at",
+            "drawn_at",
         ),
     ) -> dict[str, list[tuple]]:
         """All tables as sorted row lists, without time stamps (for comparing two runs)."""

@@ -133,14 +133,90 @@ class SecondOpinion:
     total: float | None = None
 
 
+# How a person made a recorded action: one item at a time, a grid page, a review of an annotation, an
+# audit item, a file import; "simulated" (the simulated annotator or verifier: never human time) and
+# "unknown" (recorded before the ledger).
+EffortMode = Literal["single", "grid", "review", "audit", "file", "simulated", "unknown"]
+EFFORT_MODES: tuple[EffortMode, ...] = ("single", "grid", "review", "audit", "file", "simulated", "unknown")
+EffortAction = Literal["annotation", "review", "decision", "undo"]
+EFFORT_ACTIONS: tuple[EffortAction, ...] = ("annotation", "review", "decision", "undo")
+# How a decision was made: by a person (or the simulation) in one of the modes above, by the audited
+# fast lane ("auto"), or by the pipeline itself (a failed alignment's skip, an iteration's close)
+DecisionMode = Literal["single", "grid", "review", "audit", "file", "simulated", "unknown", "auto", "pipeline"]
+DECISION_MODES: tuple[DecisionMode, ...] = (*EFFORT_MODES, "auto", "pipeline")
+
+
 @dataclass(frozen=True)
 class Decision:
+    """A video's verification decision in one iteration; `mode` says how it was made and `seconds` what
+    it cost the person (None: not measured)."""
+
     video_id: str
     iteration: int
     decision: DecisionKind
     reason: str | None
     who: str
     decided_at: str = ""
+    mode: DecisionMode | None = None
+    seconds: float | None = None
+
+    @property
+    def auto(self) -> bool:
+        return self.mode == "auto"
+
+
+@dataclass(frozen=True)
+class EffortEntry:
+    """One human action in the ledger (append-only): who did what, how, on which item, with what
+    outcome (the decision, the review's verdict, the annotation's source) and the seconds it took."""
+
+    action: EffortAction
+    mode: EffortMode
+    who: str
+    iteration: int | None
+    video_id: str | None
+    outcome: str | None
+    seconds: float | None
+    at: str = ""
+    batch: str | None = None  # the request it came with (a grid page's decisions share one)
+
+    @property
+    def simulated(self) -> bool:
+        return self.mode == "simulated"
+
+    @property
+    def tool(self) -> str:
+        """Where it was done: the annotation tool, the verification tool, a file import, the simulation."""
+        if self.mode in ("file", "simulated", "unknown"):
+            return {"file": "file import", "simulated": "simulation", "unknown": "unknown"}[self.mode]
+        return "annotate" if self.action in ("annotation", "review") else "verify"
+
+
+@dataclass(frozen=True)
+class AuditInfo:
+    """An iteration's audit: its population (the undecided, unflagged, posed alignments when it was
+    first drawn, in a random order of `seed`) and how many of that order are drawn (the sample)."""
+
+    iteration: int
+    seed: int
+    population: int
+    drawn: int
+    drawn_at: str = ""
+
+
+@dataclass(frozen=True)
+class AutoAccept:
+    """One auto-acceptance: the threshold the audit allowed, its bound, the verdicts behind it, and the
+    number of items accepted at or above it."""
+
+    iteration: int
+    threshold: float
+    bound: float
+    max_error: float
+    audited: int
+    errors: int
+    accepted: int
+    at: str = ""
 
 
 @dataclass(frozen=True)
@@ -156,6 +232,7 @@ class QueueRow:
     reason: str | None
     flagged: bool | None = None  # the cluster cycle checks: True = inconsistent (a likely skip), None = unchecked
     via: str | None = None  # the member whose cycle the checks' vote took its placement from (None: its own)
+    audit: bool = False  # drawn into the iteration's audit sample (`every9d audit`): verified first
 
 
 LeaseTool = Literal["annotate", "review", "verify"]
