@@ -132,6 +132,13 @@ def test_reload_in_the_middle_of_the_queue_loses_nothing(browser, tool):
         page.keyboard.press("a")
         _settle(page)
     assert set(_mine(ws, "ann")) == set(queue)
+    # the queue is empty: the progress bar is full and the page says what to run next
+    assert page.evaluate("() => document.getElementById('bar').value") == 1
+    assert page.locator("#eta").inner_text() == "done"
+    # (one of them was skipped: the next iteration re-clusters it)
+    assert (
+        f"every9d iterate {ws.path} --budget N (1 skipped video is re-clustered" in page.locator("#next").inner_text()
+    )
     page.close()
 
 
@@ -154,34 +161,40 @@ def test_leases_expire_when_the_page_goes_away(browser, tool):
     assert set(held) <= others()
 
 
-def test_grid_marks_the_wrong_ones_and_accepts_the_rest(browser, tool, tmp_path):
+def test_grid_pages_show_one_reference_at_a_time_and_accept_the_unmarked(browser, tool, tmp_path):
     ws, start = tool
-    queue = [r.video_id for r in verification_queue(ws)]
+    rows = verification_queue(ws)
+    ref = rows[0].reference
+    members = [r for r in rows if r.reference == ref]  # queue order: confident first, flagged after
+    assert 1 < len(members) < len(rows)
     srv = start(user="gia", grid=6)
     page = _open(browser, srv.url)
     page.keyboard.press("g")
     _settle(page)
-    tiles = page.locator(".tile")
-    assert tiles.count() == 6
-    tiles.nth(1).click()  # skip
+    tiles = page.locator(".tile[data-video-id]")
+    assert [tiles.nth(k).get_attribute("data-video-id") for k in range(tiles.count())] == [r.video_id for r in members]
+    first = page.locator(".tile").first  # the reference's tile leads the page: what every member should match
+    assert first.get_attribute("data-reference") == ref and "REFERENCE" in first.inner_text()
+    for k, r in enumerate(members):  # each tile says its confidence, and the cycle checks' flag
+        label = tiles.nth(k).inner_text()
+        assert f"{r.confidence:.2f}" in label and (("likely skip" in label) == bool(r.ok and r.flagged))
+    page.keyboard.press("2")  # the second member: skip
     page.keyboard.press("3")
-    page.keyboard.press("3")  # skip, then filter: bad reconstruction
+    page.keyboard.press("3")  # the third: skip, then filter (bad reconstruction)
     save_screenshot(page, tmp_path, "verify_grid.png", docs=True)
     page.keyboard.press("Enter")
     _settle(page)
     got = {v: (d.decision, d.reason) for v, d in _mine(ws, "gia").items()}
-    assert got == {
-        queue[0]: ("accept", None),
-        queue[1]: ("skip", SKIP_REASON),
-        queue[2]: ("filter", FILTER_REASONS[0]),
-        queue[3]: ("accept", None),
-        queue[4]: ("accept", None),
-        queue[5]: ("accept", None),
-    }
-    assert page.locator(".tile").count() == 3  # the rest of the queue
-    page.keyboard.press("u")  # undo the whole page
+    expected = {members[0].video_id: ("accept", None), members[1].video_id: ("skip", SKIP_REASON)}
+    expected[members[2].video_id] = ("filter", FILTER_REASONS[0])
+    expected.update({r.video_id: ("accept", None) for r in members[3:]})
+    assert got == expected
+    assert all(d.mode == "grid" for d in _mine(ws, "gia").values())
+    nxt = page.locator(".tile[data-video-id]")
+    assert nxt.count() >= 1 and page.locator(".tile").first.get_attribute("data-reference") != ref
+    page.keyboard.press("u")  # undo the whole page: its items come back
     _settle(page)
-    assert _mine(ws, "gia") == {} and page.locator(".tile").count() == 6
+    assert _mine(ws, "gia") == {} and page.locator(".tile").first.get_attribute("data-reference") == ref
     page.close()
 
 
@@ -412,7 +425,16 @@ def test_o_takes_the_second_opinion_and_undo_gives_the_shown_pose_back(browser, 
     assert np.degrees(geodesic_angle(resid, np.eye(3))) > 150 and resid[2, 2] < -0.8
     srv = start(user="ann")
     page = _open(browser, srv.url)
-    assert page.locator("#second-opinion").is_visible() and page.locator("#views img").count() == 2
+    # the item's views, its box on three of its frames, its reference's views (smaller), the second opinion's
+    assert page.locator("#second-opinion").is_visible() and page.locator("#views img").count() == 4
+    assert page.locator("#frame-views").is_visible()
+    assert (
+        page.locator("#reference-views").is_visible()
+        and rows[0].reference in page.locator("#reference-views").inner_text()
+    )
+    heights = page.evaluate("() => Array.from(document.querySelectorAll('#views img'), i => i.naturalHeight)")
+    assert heights == [256, 256, 128, 256]
+    assert "red LEFT" in page.locator("#legend").inner_text() and "blue TOP" in page.locator("#legend").inner_text()
     save_screenshot(page, tmp_path, "verify_second_opinion.png")
     page.keyboard.press("o")
     _settle(page)
@@ -439,3 +461,87 @@ def test_o_takes_the_second_opinion_and_undo_gives_the_shown_pose_back(browser, 
     )
     assert err[0] == 400 and "placement" in err[1]
     assert ws.decision(1, first) is None
+
+
+def test_decisions_while_the_server_is_down_are_held_then_recorded_once_and_undo_survives_a_restart(browser, tmp_path):
+    ws = aligned_workspace(tmp_path / "ws")
+    queue = [r.video_id for r in verification_queue(ws)]
+    srv = VerifyServer(ws.path, VerifyConfig(port=0, user="ann"))
+    port = srv.port
+    page = _open(browser, srv.url)
+    page.keyboard.press("a")
+    _settle(page)
+    srv.stop()  # the server goes away (a crash, a restart)
+    page.keyboard.press("s")  # decided while nobody answers: held on the page, said so, nothing more advances
+    page.wait_for_function("() => window.every9d.offline()")
+    banner = page.locator("#offline")
+    assert banner.is_visible() and "1 decision held on this page, NOT recorded yet" in banner.inner_text()
+    shown = page.evaluate("() => window.every9d.shown()")
+    page.keyboard.press("a")
+    page.keyboard.press("u")
+    assert page.evaluate("() => window.every9d.shown()") == shown and page.evaluate("() => window.every9d.held()") == 1
+    assert set(_mine(ws, "ann")) == {queue[0]}
+    save_screenshot(page, tmp_path, "verify_offline.png")
+    srv = VerifyServer(ws.path, VerifyConfig(port=port, user="ann"))  # a new process: no page state survives
+    try:
+        page.wait_for_function("() => !window.every9d.offline()", timeout=20000)
+        _settle(page)
+        assert not banner.is_visible() and "1 held decision recorded" in page.locator("#msg").inner_text()
+        assert {v: d.decision for v, d in _mine(ws, "ann").items()} == {queue[0]: "accept", queue[1]: "skip"}
+        ledger = [(e.video_id, e.outcome) for e in ws.effort_entries() if e.action == "decision"]
+        assert ledger == [(queue[0], "accept"), (queue[1], "skip")]  # each once
+        # undo is the person's and stored: after the restart, U takes back the held-then-sent skip, then the accept
+        page.keyboard.press("u")
+        _settle(page)
+        assert set(_mine(ws, "ann")) == {queue[0]}
+        other = _open(browser, srv.url, user="bob")
+        other.keyboard.press("u")  # bob decided nothing: his undo does not touch ann's
+        _settle(other)
+        assert "nothing to undo for bob" in other.locator("#msg").inner_text() and set(_mine(ws, "ann")) == {queue[0]}
+        page.keyboard.press("u")
+        _settle(page)
+        assert _mine(ws, "ann") == {} and [e.action for e in ws.effort_entries()][-2:] == ["undo", "undo"]
+    finally:
+        srv.stop()
+        ws.close()
+
+
+def test_a_resent_decision_is_answered_and_not_recorded_twice(tool):
+    ws, start = tool
+    srv = start(user="ann")
+    [item] = _post(srv, "items", {"session": "page-aaaa-1", "want": 1})["items"]
+    body = {
+        "session": "page-aaaa-1",
+        "request": "req-0001-xyz",
+        "decisions": [{"video_id": item["video_id"], "decision": "accept"}],
+    }
+    first, again = _post(srv, "decide", body), _post(srv, "decide", body)
+    assert (first["repeated"], again["repeated"]) == (False, True)
+    assert [e.video_id for e in ws.effort_entries() if e.action == "decision"] == [item["video_id"]]
+    assert _error(srv, "/api/decide", {**body, "request": "x"})[0] == 400
+    # the seconds on screen are measured by the server and land with the decision
+    d = ws.decision(1, item["video_id"])
+    assert d.mode == "single" and d.seconds is not None and 0 <= d.seconds <= 120
+
+
+def test_audit_items_come_first_labelled_and_their_verdicts_are_recorded_as_audit(browser, tool):
+    from every9d.pipeline.stages import draw_audit
+
+    ws, start = tool
+    with ws.transaction():
+        ws.db.execute("UPDATE alignments SET cycle_flagged = 0")  # the tiny world flags most: audit them all
+    draw_audit(ws, 3, seed=1)
+    sample = [v for v, _ in ws.audit_sample(1)]
+    srv = start(user="ann")
+    page = _open(browser, srv.url)
+    assert page.evaluate("() => window.every9d.shown()") == [sample[0]]
+    assert "audit item" in page.locator("#caption [data-flag=audit]").inner_text()
+    bar = page.evaluate("() => [document.getElementById('bar').value, document.getElementById('bar').title]")
+    assert bar[0] == 0 and "0 of 9 decided" in bar[1]
+    for key in "asa":
+        page.keyboard.press(key)
+        _settle(page)
+    assert [ws.decision(1, v).decision for v in sample] == ["accept", "skip", "accept"]
+    assert {ws.decision(1, v).mode for v in sample} == {"audit"}
+    assert "audit item" not in page.locator("#caption").inner_text()  # the sample is done: the queue goes on
+    assert "min left at your pace" in page.locator("#eta").inner_text()

@@ -287,3 +287,57 @@ def test_cli_writes_one_png_per_video_and_a_gallery(loop, tmp_path):
     r = CliRunner().invoke(app, ["views", str(ws.path), "nope", "--out", str(tmp_path / "x")])
     assert isinstance(r.exception, InputError) and "nope" in str(r.exception)
     assert CliRunner().invoke(app, ["views", "--help"]).exit_code == 0
+
+
+def test_project_box_is_the_pinhole_projection_of_the_corners():
+    from every9d.tools.views import BOX_EDGES, project_box
+
+    K = np.array([[100.0, 0, 50], [0, 100, 40], [0, 0, 1]])
+    corners, axes = project_box(K, np.eye(3), np.array([0.0, 0, 5]), np.array([2.0, 2, 2]))
+    # corner signs: bit b of the index is axis b; corner 7 = (+1, +1, +1) at depth 6
+    np.testing.assert_allclose(corners[7], [50 + 100 / 6, 40 + 100 / 6])
+    np.testing.assert_allclose(corners[0], [50 - 100 / 4, 40 - 100 / 4])
+    np.testing.assert_allclose(axes[0], [50, 40])  # the centre
+    np.testing.assert_allclose(axes[3], [50, 40])  # TOP points at the camera: on the centre's ray
+    np.testing.assert_allclose(axes[1], [50 + 100 / 5, 40])  # LEFT is +x: to the image's right
+    assert len(BOX_EDGES) == 12 and all(bin(a ^ b).count("1") == 1 for a, b in BOX_EDGES)
+    behind, _ = project_box(K, np.eye(3), np.array([0.0, 0, 0.5]), np.array([2.0, 2, 2]))
+    assert np.isnan(behind[0]).all() and np.isfinite(behind[7]).all()
+
+
+def test_frame_overlays_put_the_reference_box_on_its_object(tmp_path):
+    """The reference's pose (its ground-truth annotation) drawn with each frame's own camera lands on the
+    object: the projected box covers the frame's mask (a wrong composition of frames would miss it)."""
+    from PIL import Image
+    from tools_fixtures import aligned_workspace
+
+    from every9d.data.loaders import load_sequence
+    from every9d.geometry.box import box_corners
+    from every9d.pipeline.poses import recon_cameras
+    from every9d.tools.views import frame_overlays
+
+    ws = aligned_workspace(tmp_path / "ws")
+    ref = ws.clusters(1)[0].reference_video
+    strip = frame_overlays(ws, ref, 1, size=96)
+    assert strip.shape[0] == 96 and strip.shape[1] >= 3 * 96
+    pose = ws.pose(1, ref)
+    frames, cameras = recon_cameras(ws, ref)
+    seq = load_sequence(ws.data_root, ws.format, ref)
+    pos = {int(f): i for i, f in enumerate(seq.frame_numbers)}
+    for k in (0, len(frames) - 1):
+        T = cameras[k].cam_from_world @ pose.world_from_obj
+        c = box_corners(T.R, T.t, pose.extent)
+        px = (c @ cameras[k].K.T)[:, :2] / c[:, 2:3]
+        mask = seq.mask(pos[int(frames[k])]) > 0.5
+        ys, xs = np.nonzero(mask)
+        inside = (
+            (xs >= px[:, 0].min() - 1)
+            & (xs <= px[:, 0].max() + 1)
+            & (ys >= px[:, 1].min() - 1)
+            & (ys <= px[:, 1].max() + 1)
+        )
+        assert inside.mean() > 0.95, inside.mean()
+        box_area = np.ptp(px[:, 0]) * np.ptp(px[:, 1])
+        assert box_area < 4 * mask.sum()  # and it is not a box around everything
+    Image.fromarray(strip).save(tmp_path / "frames.png")
+    ws.close()

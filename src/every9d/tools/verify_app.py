@@ -1,22 +1,33 @@
 """`every9d verify WS`: the verification tool, a small HTTP server (standard library) and one page.
 
-The page shows the verification queue (most confident alignment first) one item at a time: the
-front/top/right views of `every9d.tools.views`, the category and its rule. Keys: A accept, S skip,
-F filter (then 1 bad reconstruction, 2 several objects, 3 other), O accept the second opinion (shown
-under the item's views where the align stage placed it another way too: its TOP reversed), U undo the
-last decision, G grid mode (12 items a page: click or press a tile's key to mark it wrong, Enter accepts
-the rest).
+The page shows the verification queue (audit items first, then the most confident alignment) one item
+at a time: the front/top/right views of `every9d.tools.views` with an axis legend, the pose's box drawn
+on three of the video's own frames by their cameras, its reference's views (is this the same canonical
+frame?), the category and its rule. Keys: A accept, S skip, F filter (then 1 bad reconstruction,
+2 several objects, 3 other), O accept the second opinion (shown under the item's views where the align
+stage placed it another way too: its TOP reversed), U undo the person's last decision, G grid mode (one
+reference's members a page, the reference's tile first, each tile with its confidence and the cycle
+checks' flag: click or press a tile's key to mark it wrong, Enter accepts the rest). A progress bar
+estimates the time left at the person's own pace; an empty queue says which command comes next.
 
 Speed: the page holds leases on the current item and the next few, and the server renders their
 views as soon as they are leased; the page decodes them ahead, so a key press shows the next item
 from memory while its decision goes to the server (< 100 ms; `benchmarks/bench_tools.py`).
 
+Human effort: each decision is recorded with its mode (single, grid, audit) and the seconds since the
+page's previous decision (pauses capped at IDLE_CAP_S), and goes to the workspace's effort ledger.
+Undo is the person's, read from the ledger: it works across reloads, tabs and restarts of the tool.
+
 Several verifiers: every page (a browser tab; its id lives in the tab's sessionStorage and so
 survives a reload) leases the items it shows, so no item is shown to two pages; a page's leases are
 renewed by its heartbeat and expire `lease_s` after its browser goes away. Every decision (or grid
-page) is one transaction, committed before the server answers; undo deletes the page's last
-decision (or grid page) and leases it back. A malformed or out-of-turn request (unknown video, an
-item leased to another page, an unknown decision) is answered 4xx with one line and writes nothing.
+page) is one transaction, committed before the server answers. A malformed or out-of-turn request
+(unknown video, an item leased to another page, an unknown decision) is answered 4xx with one line and
+writes nothing.
+
+When the server does not answer, the page stops: it says so, holds the decisions not confirmed, and
+re-sends them (each request with its id: one that had reached the server is not recorded twice) once
+the server answers again.
 """
 
 from __future__ import annotations
@@ -28,6 +39,7 @@ import sys
 import threading
 import time
 import traceback
+import uuid
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -35,6 +47,7 @@ from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 from pathlib import Path
+from typing import Literal
 from urllib.parse import parse_qs, quote, urlsplit
 
 from every9d.errors import InputError
@@ -49,6 +62,7 @@ from every9d.tools.server import (
 )
 
 FILTER_REASONS = ("bad reconstruction", "several objects", "other")
+Render = Literal["shown", "second", "frames"]  # what a render shows: the views of a pose, or its box on frames
 SKIP_REASON = "pose wrong (verification tool)"
 NO_POSE_REASON = "no propagated pose (verification tool)"
 MAX_BODY = 1 << 20
@@ -82,19 +96,23 @@ class ToolError(Exception):
 
 @dataclass
 class _Session:
-    """One page's counters and undo stack (kept in the server: they survive a reload of the page)."""
+    """One page's counters (kept in the server: they survive a reload of the page; undo is the person's,
+    read from the workspace's effort ledger)."""
 
     who: str
     decided: int = 0
     seconds: float = 0.0
     last_event: float = field(default_factory=time.monotonic)
-    undo: list[list[tuple[int, str, str, str | None]]] = field(default_factory=list)
 
-    def record(self, n: int) -> None:
-        t = time.monotonic()
-        self.seconds += min(t - self.last_event, IDLE_CAP_S)
+    def elapsed(self) -> float:
+        """Seconds since the page's last decision (or undo, or its first request), capped at IDLE_CAP_S: the
+        time the person spent on what they decide now (the next item is on screen the moment one is decided)."""
+        return min(time.monotonic() - self.last_event, IDLE_CAP_S)
+
+    def record(self, n: int, seconds: float) -> None:
+        self.seconds += seconds
         self.decided += n
-        self.last_event = t
+        self.last_event = time.monotonic()
 
     def stats(self) -> dict:
         per = self.seconds / self.decided if self.decided else None
@@ -133,36 +151,44 @@ class Renderer:
                 self._open.append(self._local.ws)
         return self._local.ws
 
-    def _render(self, iteration: int, video_id: str, ok: bool, why: str, size: int, second: bool = False) -> bytes:
+    def _render(
+        self, iteration: int | None, video_id: str, ok: bool, why: str, size: int, what: Render = "shown"
+    ) -> bytes:
         from PIL import Image
 
-        from every9d.tools.views import video_views
+        from every9d.tools.views import frame_overlays, video_views
 
         if not ok:
             return _placeholder_png(why, size)
-        img = video_views(self._ws(), video_id, iteration, size, second=second)
+        if what == "frames":
+            assert iteration is not None
+            img = frame_overlays(self._ws(), video_id, iteration, size)
+        else:  # iteration None: the video's latest pose
+            img = video_views(self._ws(), video_id, iteration, size, second=what == "second")
         buf = io.BytesIO()
         Image.fromarray(img).save(buf, format="PNG", compress_level=1)
         return buf.getvalue()
 
     def prefetch(
         self,
-        iteration: int,
+        iteration: int | None,
         video_id: str,
         ok: bool = True,
         why: str = "",
         size: int | None = None,
-        second: bool = False,
+        what: Render = "shown",
     ) -> Future:
-        """The views of the shown pose, or with `second` of the second opinion (a taken second opinion
+        """The views of the shown pose, of the second opinion (`what` "second": a taken second opinion
         swaps the two, and its undo swaps them back: a cached render is never of the other pose while
-        its item is on a page)."""
+        its item is on a page), or ("frames") the shown pose's box on a few of the video's own frames.
+        `iteration` None: the video's latest pose (a reference shown beside its members, annotated in this
+        iteration or accepted in an earlier one)."""
         size = self.size if size is None else size
-        key = (iteration, video_id, size, second)
+        key = (iteration, video_id, size, what)
         with self._lock:
             fut = self._cache.get(key)
             if fut is None:
-                fut = self._pool.submit(self._render, iteration, video_id, ok, why, size, second)
+                fut = self._pool.submit(self._render, iteration, video_id, ok, why, size, what)
                 self._cache[key] = fut
             self._cache.move_to_end(key)
             while len(self._cache) > self.capacity:
@@ -178,6 +204,33 @@ class Renderer:
                 pass
 
 
+def _one_cluster(rows: list, leases: list, iteration: int, session: str) -> list:
+    """A grid page shows one reference's members at a time: those of the reference this page already
+    holds leases in (it keeps its page), else of the first queue item that no other page holds; in
+    queue order (most confident first, flagged after, failed last)."""
+    others = {x.video_id for x in leases if x.iteration == iteration and x.holder != session}
+    mine = {x.video_id for x in leases if x.iteration == iteration and x.holder == session}
+    held = [r.reference for r in rows if r.video_id in mine]
+    free = [r.reference for r in rows if r.video_id not in others]
+    if not held and not free:
+        return []
+    ref = held[0] if held else free[0]
+    return [r for r in rows if r.reference == ref]
+
+
+def _next_command(ws, iteration: int) -> str:
+    """What to run once the queue is empty: the next iteration when videos were skipped, else the export."""
+    counts = ws.decision_counts(iteration)
+    where = str(ws.path)
+    if counts.get("skip"):
+        return (
+            f"every9d iterate {where} --budget N  ({counts['skip']} skipped "
+            f"{'video is' if counts['skip'] == 1 else 'videos are'} re-clustered; "
+            f"`every9d effort {where}` says what this iteration cost)"
+        )
+    return f"every9d export {where} --out DIR  (every video is decided; `every9d effort {where}` says what it cost)"
+
+
 class VerifyApp:
     """The verification tool's logic, independent of HTTP: every method takes a page's session id and
     user, runs its workspace work on the workspace thread, and raises ToolError for what it refuses.
@@ -191,6 +244,7 @@ class VerifyApp:
         self.access = Access(config.host, config.token)
         self._sessions: dict[str, _Session] = {}
         self._lock = threading.Lock()
+        self.stopping = False  # set by `VerifyServer.stop`: requests still arriving are answered 503
         self.page = resources.files("every9d.tools").joinpath("verify_page.html").read_text(encoding="utf-8")
 
     # ---- sessions ------------------------------------------------------------------------
@@ -227,8 +281,11 @@ class VerifyApp:
 
             it = ws.current_iteration()
             if it is None:
-                return None, [], 0
+                return None, [], 0, 0, None
             rows = verification_queue(ws, it)
+            remaining_all = len(rows)
+            if grid and rows:
+                rows = _one_cluster(rows, ws.leases("verify", at=self.clock()), it, session)
             with_second = ws.second_opinion_videos(it)
             ids = ws.acquire_leases(
                 "verify", it, [r.video_id for r in rows], session, s.who, want, lease_s, at=self.clock()
@@ -254,11 +311,15 @@ class VerifyApp:
                         "reason": r.reason,
                         "reference": r.reference,
                         "second_opinion": r.ok and vid in with_second,
+                        "audit": r.audit,
                     }
                 )
-            return it, out, len(rows)
+            statuses = ws.stage_statuses("align", it)
+            total = sum(st in ("done", "failed") for st, _ in statuses.values())
+            nxt = None if remaining_all else _next_command(ws, it)
+            return it, out, remaining_all, total, nxt
 
-        it, out, remaining = self.ws.call(work)
+        it, out, remaining, total, nxt = self.ws.call(work)
         size = self.config.grid_size if grid else self.config.size  # grid tiles: smaller renders
         for item in out:
             self.renderer.prefetch(it, item["video_id"], item["ok"], item["reason"] or "", size)
@@ -267,18 +328,39 @@ class VerifyApp:
             )
             item["second_views"] = None
             if item["second_opinion"] and not grid:
-                self.renderer.prefetch(it, item["video_id"], True, "", size, second=True)
+                self.renderer.prefetch(it, item["video_id"], True, "", size, "second")
                 item["second_views"] = item["views"] + "&placement=second"
-        return {"iteration": it, "items": out, "remaining": remaining, "stats": s.stats(), "user": s.who}
+            item["frame_views"] = None
+            if item["ok"] and not grid:  # the box on the video's own frames, as its cameras see it
+                self.renderer.prefetch(it, item["video_id"], True, "", size, "frames")
+                item["frame_views"] = item["views"] + "&placement=frames"
+            item["reference_views"] = None
+            if item["reference"] and item["reference"] != item["video_id"]:
+                small = self.config.grid_size  # beside the item: the same views, smaller
+                self.renderer.prefetch(None, item["reference"], True, "", small)
+                item["reference_views"] = (
+                    f"/api/views?session={session}&video={quote(item['video_id'], safe='')}&iteration={it}"
+                    f"&size={small}&placement=reference"
+                )
+        return {
+            "iteration": it,
+            "items": out,
+            "remaining": remaining,
+            "total": total,
+            "next": nxt,
+            "stats": s.stats(),
+            "user": s.who,
+        }
 
     def views(
         self, session: str, video_id: object, iteration: object, size: object = None, placement: object = None
     ) -> bytes:
         if not isinstance(video_id, str) or not video_id:
             raise ToolError(400, "video: expected a video id")
-        if placement not in (None, "shown", "second"):
-            raise ToolError(400, f"placement: expected shown or second, got {placement!r}")
+        if placement not in (None, "shown", "second", "reference", "frames"):
+            raise ToolError(400, f"placement: expected shown, second, reference or frames, got {placement!r}")
         second = placement == "second"
+        what: Render = "second" if second else ("frames" if placement == "frames" else "shown")
         sizes = (self.config.size, self.config.grid_size)
         px = self.config.size if size is None else (int(size) if isinstance(size, str) and size.isdigit() else -1)
         if px not in sizes:
@@ -296,14 +378,23 @@ class VerifyApp:
                 raise ToolError(409, f"'{video_id}' is not leased to this page (ask for items first)")
             if second and ws.second_opinion(it, video_id) is None:
                 raise ToolError(404, f"'{video_id}' has no second opinion")
+            if placement == "reference":  # the reference the item was aligned to, in its own pose
+                a = ws.alignment(it, video_id)
+                if a is None or a.reference == video_id:
+                    raise ToolError(404, f"'{video_id}' has no reference to show")
+                return True, "", a.reference
             if ws.pose(it, video_id) is not None:
-                return True, ""
+                return True, "", video_id
             a, row = ws.alignment(it, video_id), ws.stage_row("align", video_id, it)
-            return False, (a.reason if a else None) or (row.error if row else None) or "no alignment"
+            return False, (a.reason if a else None) or (row.error if row else None) or "no alignment", video_id
 
-        ok, why = self.ws.call(work)
+        ok, why, shown = self.ws.call(work)
         try:
-            return self.renderer.prefetch(it, video_id, ok, why, px, second=second).result()
+            if shown != video_id:
+                return self.renderer.prefetch(None, shown, True, "", px).result()
+            if what == "frames" and not ok:
+                raise ToolError(404, f"'{video_id}' has no pose to draw on its frames")
+            return self.renderer.prefetch(it, video_id, ok, why, px, what).result()
         except InputError as exc:
             raise ToolError(409, f"cannot render '{video_id}': {exc}") from exc
 
@@ -337,15 +428,32 @@ class VerifyApp:
             )
         return out
 
-    def decide(self, session: str, s: _Session, decisions: object) -> dict:
-        """Record one decision or a grid page's decisions in one transaction (all or nothing)."""
+    def decide(
+        self, session: str, s: _Session, decisions: object, grid: object = False, request: object = None
+    ) -> dict:
+        """Record one decision or a grid page's decisions in one transaction (all or nothing), each with
+        its share of the time since the page's last decision (the effort ledger); an audit item's
+        decision is recorded as an audit verdict. `request` is the page's id of this request: a re-send
+        of one already recorded (its answer was lost with the connection) is answered, not written again."""
         entries = self._entries(decisions)
+        if not isinstance(grid, bool):
+            raise ToolError(400, "grid: expected true or false")
+        if request is not None and (not isinstance(request, str) or not _SESSION_RE.match(request)):
+            raise ToolError(400, "request: expected the page's id of the request (8 to 64 letters, digits, '-' or '_')")
+        batch = f"{session}/{request or uuid.uuid4().hex}"
         who = s.who
+        with self._lock:
+            seconds = s.elapsed()
+        each = seconds / len(entries)
+        page_mode = "grid" if grid else "single"
 
         def work(ws):
             from every9d.pipeline.stages import decide, take_second_opinion
 
             it, now = ws.current_iteration(), self.clock()
+            if ws.batch_recorded(batch):
+                return it, True
+            audit = ws.audit_items(it) if it is not None else set()
             with ws.transaction():
                 for vid, decision, reason, second in entries:
                     if not ws.has_video(vid):
@@ -357,48 +465,50 @@ class VerifyApp:
                         raise ToolError(
                             409, f"'{vid}' is already decided ({ws.decision(it, vid).decision}); nothing was decided"
                         )
-                    problem = take_second_opinion(ws, vid, who) if second else decide(ws, vid, decision, reason, who)
+                    mode = "audit" if vid in audit else page_mode
+                    problem = (
+                        take_second_opinion(ws, vid, who, mode=mode, seconds=each, batch=batch)
+                        if second
+                        else decide(ws, vid, decision, reason, who, mode=mode, seconds=each, batch=batch)
+                    )
                     if problem:
                         raise ToolError(409, f"{problem}; nothing was decided")
                     ws.release_leases(session, "verify", vid)
-            return it
+            return it, False
 
-        it = self.ws.call(work)
+        _, repeated = self.ws.call(work)
         with self._lock:
-            s.undo.append([(it, vid, d, r) for vid, d, r, _ in entries])
-            del s.undo[:-100]
-            s.record(len(entries))
-        return {"decided": [e[0] for e in entries], "stats": s.stats()}
+            if not repeated:
+                s.record(len(entries), seconds)
+        return {"decided": [e[0] for e in entries], "repeated": repeated, "stats": s.stats()}
 
     def undo(self, session: str, s: _Session) -> dict:
-        """Take back the page's last decision (or grid page) and lease its items back to the page."""
-        with self._lock:
-            if not s.undo:
-                raise ToolError(409, "nothing to undo on this page")
-            batch = s.undo[-1]
+        """Take back the person's last decision (or grid page) in this tool, whichever page made it and
+        whether or not the tool was restarted since (it is read from the effort ledger), and lease its
+        items back to this page."""
         who, lease_s = s.who, self.config.lease_s
 
         def work(ws):
-            from every9d.pipeline.stages import undo_decision
+            from every9d.pipeline.stages import undo_decision, undoable_decisions
 
-            now = self.clock()
+            it, now = ws.current_iteration(), self.clock()
+            batch = [] if it is None else undoable_decisions(ws, it, who)
+            if not batch:
+                raise ToolError(409, f"nothing to undo for {who} in this iteration")
+            mode = "grid" if len(batch) > 1 else "single"
             with ws.transaction():
-                for it, vid, decision, _ in batch:
-                    d = ws.decision(it, vid)
-                    if d is None or d.decision != decision or d.who != who:
-                        raise ToolError(409, f"'{vid}' was changed since this page decided it; nothing was undone")
-                for it, vid, _, _ in batch:
+                for vid, _ in batch:
                     lease = ws.take_lease("verify", it, vid, session, who, lease_s, at=now)
                     if lease is not None and lease.holder != session:
                         raise ToolError(409, f"'{vid}' is shown to another page; nothing was undone")
-                    undo_decision(ws, it, vid)  # a taken second opinion gives the shown pose back
+                    undo_decision(ws, it, vid, who, mode)  # a taken second opinion gives the shown pose back
+            return [vid for vid, _ in batch]
 
-        self.ws.call(work)
+        undone = self.ws.call(work)
         with self._lock:
-            if s.undo and s.undo[-1] is batch:
-                s.undo.pop()
-            s.decided -= len(batch)
-        return {"undone": [b[1] for b in batch], "stats": s.stats()}
+            s.decided = max(0, s.decided - len(undone))
+            s.last_event = time.monotonic()
+        return {"undone": undone, "stats": s.stats()}
 
     def heartbeat(self, session: str) -> dict:
         n = self.ws.call(lambda ws: ws.renew_leases(session, self.config.lease_s, at=self.clock()))
@@ -463,6 +573,10 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _handle(self) -> None:
         app: VerifyApp = self.server.app  # type: ignore[attr-defined]
+        if app.stopping:  # a kept-alive connection outlives `stop()`: it must not look like a live tool
+            self.close_connection = True
+            self._json(503, {"error": "the verification tool is stopping"})
+            return
         verdict = app.access.check(self.path, dict(self.headers.items()))
         if verdict.status is not None:
             self._json(verdict.status, {"error": verdict.message})
@@ -489,7 +603,9 @@ class _Handler(BaseHTTPRequestHandler):
                 if action == "items":
                     self._json(200, app.items(session, s, body.get("want"), body.get("grid", False)))
                 elif action == "decide":
-                    self._json(200, app.decide(session, s, body.get("decisions")))
+                    self._json(
+                        200, app.decide(session, s, body.get("decisions"), body.get("grid", False), body.get("request"))
+                    )
                 elif action == "undo":
                     self._json(200, app.undo(session, s))
                 elif action == "heartbeat":
@@ -542,6 +658,7 @@ class VerifyServer:
         self._thread.start()
 
     def stop(self) -> None:
+        self.app.stopping = True
         self.httpd.shutdown()
         self.httpd.server_close()
         self._thread.join(timeout=5)

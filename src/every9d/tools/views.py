@@ -19,7 +19,8 @@ An axis along the viewing direction is drawn as a circle: with a cross when it p
 the viewer (BACK in the front view, LEFT in the right view), with a dot when it points toward the
 viewer (TOP in the top view).
 
-`render_canonical_views` is pure (numpy + PIL); `video_views` and `gallery` read a workspace.
+`render_canonical_views` is pure (numpy + PIL); `video_views` and `gallery` read a workspace;
+`frame_overlays` draws the pose's box on a few of the video's own frames (their cameras and images).
 """
 
 from __future__ import annotations
@@ -323,6 +324,69 @@ def video_views_info(ws, video_id: str, iteration: int | None = None, size: int 
     info = view_info(ws, video_id, iteration)
     points, colors = object_cloud(ws, video_id)
     return info, render_canonical_views(points, colors, info.world_from_obj, info.extent, size=size)
+
+
+# the box's 12 edges: corners whose signs (CORNER_SIGNS, bit b = axis b) differ in one axis
+BOX_EDGES = [(i, i | (1 << b)) for i in range(8) for b in range(3) if not i & (1 << b)]
+
+
+def project_box(K: np.ndarray, R: np.ndarray, t: np.ndarray, extent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels of the box's 8 corners and of its centre + half-extent axis tips (4: centre, LEFT, BACK, TOP)
+    for a camera K and cam_from_obj (R, t); points behind the camera come back NaN."""
+    local = np.vstack([box_corners(np.eye(3), np.zeros(3), extent), np.zeros((1, 3)), np.diag(np.asarray(extent) / 2)])
+    cam = local @ np.asarray(R).T + np.asarray(t)
+    z = cam[:, 2:3]
+    px = (cam @ np.asarray(K).T)[:, :2] / np.where(z > 1e-9, z, np.nan)
+    return px[:8], px[8:]
+
+
+def draw_box_on_frame(
+    image: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, extent, height: int
+) -> np.ndarray:
+    """The frame (H, W, 3) uint8 resized to `height` rows, with the pose's box (white) and its axes from the
+    centre (red LEFT, green BACK, blue TOP) drawn as the frame's camera sees them."""
+    from PIL import Image, ImageDraw
+
+    img = Image.fromarray(np.ascontiguousarray(image[..., :3]).astype(np.uint8))
+    scale = height / img.height
+    img = img.resize((max(1, round(img.width * scale)), height), Image.BILINEAR)
+    corners, axes = project_box(K, R, t, np.asarray(extent, np.float64))
+    corners, axes = corners * scale, axes * scale
+    draw = ImageDraw.Draw(img)
+    width = max(1, height // 128)
+    for a, b in BOX_EDGES:
+        if np.all(np.isfinite(corners[[a, b]])):
+            draw.line([tuple(corners[a]), tuple(corners[b])], fill=(255, 255, 255), width=width)
+    for k, color in enumerate(AXIS_COLORS):
+        if np.all(np.isfinite(axes[[0, k + 1]])):
+            draw.line([tuple(axes[0]), tuple(axes[k + 1])], fill=color, width=width + 1)
+    return np.asarray(img)
+
+
+def frame_overlays(ws, video_id: str, iteration: int, size: int = 256, n: int = 3, second: bool = False) -> np.ndarray:
+    """(size, W, 3) uint8: `n` of the video's own frames (spread over its reconstruction's sample), each
+    with the propagated 9D box projected by that frame's camera (`second`: the second opinion's)."""
+    from every9d.data.loaders import load_sequence
+    from every9d.pipeline.config import PipelineConfig
+    from every9d.pipeline.poses import recon_cameras
+
+    pose = ws.second_opinion(iteration, video_id) if second else ws.pose(iteration, video_id)
+    if pose is None:
+        raise InputError(f"video '{video_id}': no {'second opinion' if second else 'pose'} in iteration {iteration}")
+    frames, cameras = recon_cameras(ws, video_id)
+    seq = load_sequence(ws.data_root, ws.format, video_id, PipelineConfig.from_dict(ws.config).data)
+    position = {int(f): i for i, f in enumerate(seq.frame_numbers)}
+    picks = np.unique(np.linspace(0, len(frames) - 1, n).round().astype(int)) if len(frames) else []
+    tiles = []
+    for k in picks:
+        if int(frames[k]) not in position:
+            continue
+        T = cameras[k].cam_from_world @ pose.world_from_obj
+        tiles.append(draw_box_on_frame(seq.image(position[int(frames[k])]), cameras[k].K, T.R, T.t, pose.extent, size))
+    if not tiles:
+        raise InputError(f"video '{video_id}': none of its reconstructed frames can be read from {ws.data_root}")
+    gap = np.full((size, 4, 3), 40, np.uint8)
+    return np.concatenate([x for tile in tiles for x in (tile, gap)][:-1], axis=1)
 
 
 def compose_gallery(items: list[tuple[str, np.ndarray]], columns: int = 1) -> np.ndarray:
