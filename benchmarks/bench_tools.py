@@ -194,18 +194,18 @@ def verify_bench(browser, ws_dir: Path, tmp: Path) -> dict:
 
 # ---- annotation --------------------------------------------------------------------------------
 
-FINE = [
-    ("u", 0, 1.0),
-    ("j", 0, -1.0),
+FINE = [  # the annotation tool's fine keys (Y/H LEFT, I/K BACK, J/L TOP; Shift: 15 degrees)
+    ("y", 0, 1.0),
+    ("h", 0, -1.0),
     ("i", 1, 1.0),
     ("k", 1, -1.0),
-    ("o", 2, 1.0),
+    ("j", 2, 1.0),
     ("l", 2, -1.0),
-    ("Shift+U", 0, 15.0),
-    ("Shift+J", 0, -15.0),
+    ("Shift+Y", 0, 15.0),
+    ("Shift+H", 0, -15.0),
     ("Shift+I", 1, 15.0),
     ("Shift+K", 1, -15.0),
-    ("Shift+O", 2, 15.0),
+    ("Shift+J", 2, 15.0),
     ("Shift+L", 2, -15.0),
 ]
 

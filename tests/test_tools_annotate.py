@@ -1,21 +1,26 @@
 """The annotation tool (viser) in a real browser (headless Chromium, swiftshader WebGL) on a small
-synthetic workspace: scripted keys reach the intended frame and Save writes it; two tabs never get the
-same reference; typed input that is not a rotation is refused and writes nothing; review mode keeps the
-original and the reviewer's record; the token is required when set."""
+synthetic workspace: scripted keys reach the intended frame and Save writes it; the active axis's button
+is lit and the read-outs show the state after every kind of action; U takes a stray save back and
+reopens the reference; two tabs never get the same reference; typed input that is not a rotation is
+refused and writes nothing; review mode keeps the original and the reviewer's record; the token is
+required when set."""
 
 import json
+import re
 import socket
 import time
 
 import numpy as np
 import pytest
 from tools_browser import save_screenshot
-from tools_fixtures import FakeClock, clustered_workspace
+from tools_fixtures import FakeClock, aligned_workspace, clustered_workspace
 
 from every9d.pipeline.poses import recon_cameras
 from every9d.pipeline.stages import pending_references
 from every9d.tools.annotate_app import SOURCE, AnnotateApp, AnnotateConfig
 from every9d.tools.views import object_cloud
+
+AXES = ("LEFT", "BACK", "TOP")
 
 
 def _rot(axis, deg):
@@ -75,6 +80,44 @@ def _press(page, ui, keys):
         _wait(lambda: ui.state is not None and ui.state.actions > before, f"key {k}")
 
 
+def _lit_axis(page):
+    """The axis whose button is lit: the one button saying it is active, in a colour the other two
+    (which share one) do not have; None while that is not so."""
+    buttons = page.get_by_role("button", name=re.compile(r"^(Make \w+ active|\w+ is the active axis) \(\d\)$"))
+    shown = [(b.inner_text(), b.evaluate("e => getComputedStyle(e).backgroundColor")) for b in buttons.all()]
+    active = [(text, bg) for text, bg in shown if "is the active axis" in text]
+    others = {bg for text, bg in shown if text.startswith("Make")}
+    if len(shown) != 3 or len(active) != 1 or len(others) != 1 or active[0][1] in others:
+        return None
+    return active[0][0].split()[0]
+
+
+def _shows_state(page, ui):
+    """Whether the page's read-outs (active axis, frame N/24, x-y-z angles, the angle fields) and the lit
+    axis button are the state's, computed here from its rotation."""
+    from scipy.spatial.transform import Rotation
+
+    s = ui.state
+    hits = [i for i, f in enumerate(s.frames) if np.allclose(f, s.R, atol=1e-9)]
+    frame = f"frame {hits[0] + 1}/24" if hits else "not one of the 24 frames"
+    angles = Rotation.from_matrix(s.R).as_euler("xyz", degrees=True)
+    head = page.get_by_text(re.compile(r"^active axis ")).first.inner_text()
+    line = page.get_by_text(re.compile(r"^x-y-z angles -?\d")).first.inner_text()
+    fields = page.locator(".mantine-Flex-root", has_text="x-y-z angles (deg)").locator("input")
+    shown = [float(x) for x in re.match(r"x-y-z angles (\S+), (\S+), (\S+) deg", line).groups()]
+    typed = [float(fields.nth(i).input_value()) for i in range(3)]
+    close = lambda a: bool(np.all(np.abs((np.subtract(a, angles) + 180) % 360 - 180) < 0.051))  # noqa: E731
+    found = re.search(r"(frame \d+/24|not one of the 24 frames)", head)
+    return (
+        head.startswith(f"active axis {AXES[s.active]} ")
+        and found is not None
+        and found.group(1) == frame
+        and close(shown)
+        and close(typed)
+        and _lit_axis(page) == AXES[s.active]
+    )
+
+
 def test_scripted_keys_reach_the_intended_frame_and_save_writes_it(browser, app_factory, tmp_path):
     ws = clustered_workspace(tmp_path / "ws")
     app = app_factory(ws, user="ann")
@@ -94,7 +137,7 @@ def test_scripted_keys_reach_the_intended_frame_and_save_writes_it(browser, app_
     assert np.allclose(np.sort(np.abs(evecs.T @ ui.state.R), axis=0)[-1], 1.0, atol=1e-9)
     R1 = ui.state.R.copy()
     # then: active BACK, +90 about it, +7 x 1 deg about TOP, +15 about LEFT, -2 x 1 deg about LEFT, undo, redo
-    _press(page, ui, ["2", "t"] + ["o"] * 7 + ["Shift+U", "j", "j", "z"])
+    _press(page, ui, ["2", "t"] + ["j"] * 7 + ["Shift+Y", "h", "h", "z"])
     R_undone = ui.state.R.copy()
     _press(page, ui, ["Shift+Z"])
     intended = R1 @ _rot(1, 90) @ _rot(2, 7) @ _rot(0, 15) @ _rot(0, -2)
@@ -115,6 +158,85 @@ def test_scripted_keys_reach_the_intended_frame_and_save_writes_it(browser, app_
     # saved as the iteration's reference pose and accepted; the tab moved on to the next reference
     assert ws.pose(1, vid).kind == "reference" and ws.decision(1, vid).decision == "accept"
     _wait(lambda: ui.state is not None and ui.state.ref.video_id != vid, "the next reference")
+    page.close()
+
+
+def test_the_active_axis_is_lit_and_the_read_outs_follow_every_kind_of_action(browser, app_factory, tmp_path):
+    ws = clustered_workspace(tmp_path / "ws")
+    app = app_factory(ws)
+    page, ui = _tab(browser, app)
+    page.get_by_text("Exact values").click()
+    _wait(lambda: _shows_state(page, ui), "the read-outs of a fresh reference")
+    assert _lit_axis(page) == "TOP"  # a fresh reference starts with TOP active
+
+    def check(what, act):
+        before = ui.state.actions
+        act()
+        _wait(lambda: ui.state.actions > before and _shows_state(page, ui), f"the read-outs after {what}")
+
+    key = lambda k: lambda: page.keyboard.press(k)  # noqa: E731
+    check("C", key("c"))
+    first = ui.state.aligned_index
+    assert first is not None and np.allclose(ui.state.R, ui.state.frames[first])
+    for k in ("c", "z"):  # undo goes back to the first frame, and the read-out with it
+        check(k, key(k))
+    np.testing.assert_array_equal(ui.state.R, ui.state.frames[first])
+    check("C after undo", key("c"))  # C steps on from the frame on screen
+    np.testing.assert_array_equal(ui.state.R, ui.state.frames[(first + 1) % 24])
+    for k in ("Shift+Z", "Shift+C", "g", "1", "t", "Shift+T", "r", "y", "Shift+L", "i", "5", "2"):
+        check(k, key(k))
+    assert _lit_axis(page) == "BACK"
+    check("the TOP button", lambda: page.get_by_role("button", name="Make TOP active (3)", exact=True).click())
+    assert ui.state.active == 2
+    fields = page.locator(".mantine-Flex-root", has_text="x-y-z angles (deg)").locator("input")
+    for i, v in enumerate(("10", "-20", "30")):
+        fields.nth(i).fill(v)
+        fields.nth(i).press("Tab")
+    _wait(lambda: np.allclose(ui.angles.value, (10, -20, 30)), "the typed angles")
+    check("Apply angles", lambda: page.get_by_role("button", name="Apply angles").click())
+    np.testing.assert_allclose(ui.state.R, _rot(2, 30) @ _rot(1, -20) @ _rot(0, 10), atol=1e-12)
+    box = page.locator(".mantine-Flex-root", has_text="R (9 numbers").locator("input").first
+    box.fill("0 -1 0  1 0 0  0 0 1")
+    box.press("Tab")
+    _wait(lambda: ui.matrix.value.startswith("0 -1"), "the typed matrix")
+    check("Apply R", lambda: page.get_by_role("button", name="Apply R").click())
+    np.testing.assert_allclose(ui.state.R, _rot(2, 90), atol=1e-12)
+    vid = ui.state.ref.video_id
+    page.keyboard.press("n")  # the next reference: its own read-outs
+    _wait(lambda: ui.state.ref.video_id != vid and _shows_state(page, ui), "the read-outs of the next reference")
+    page.close()
+
+
+def test_undo_last_save_takes_a_stray_enter_back_and_reopens_the_reference(browser, app_factory, tmp_path):
+    ws = clustered_workspace(tmp_path / "ws")
+    app = app_factory(ws, user="ann")
+    tables = lambda: {k: v for k, v in ws.dump().items() if k not in ("leases", "effort", "sqlite_sequence")}  # noqa: E731
+    before = tables()
+    page, ui = _tab(browser, app)
+    vid, R0 = ui.state.ref.video_id, ui.state.R.copy()
+    page.keyboard.press("u")
+    _wait(lambda: ui.message.startswith("Nothing to undo"), "U before any save")
+    page.keyboard.press("Enter")  # the stray Enter: the starting frame is saved, the next reference opens
+    _wait(lambda: ws.annotation(vid) is not None and ui.state.ref.video_id != vid, "the save and the next reference")
+    other = ui.state.ref.video_id
+    _press(page, ui, ["i"])  # work on the next reference: U asks before dropping it
+    page.keyboard.press("u")
+    _wait(lambda: ui.message.startswith("Press U again"), "the question")
+    assert ws.annotation(vid) is not None and ui.state.ref.video_id == other
+    page.get_by_role("button", name="Undo last save: reopen it (U)").click()  # the button confirms as well
+    _wait(lambda: ui.state.ref.video_id == vid, "the reopened reference")
+    assert ws.annotation(vid) is None and ws.pose(1, vid) is None and ws.decision(1, vid) is None
+    assert tables() == before  # as before the save; the ledger keeps the save's time and adds the undo
+    entries = [(e.action, e.who, e.video_id, e.outcome) for e in ws.effort_entries()]
+    assert entries == [("annotation", "ann", vid, SOURCE), ("undo", "ann", vid, "annotation")]
+    assert [(l.video_id, l.holder) for l in ws.leases("annotate")] == [(vid, ui.holder)]
+    np.testing.assert_allclose(ui.state.R, R0)  # reopened at the saved frame
+    page.get_by_text(re.compile("^0 actions, .* 0 saved in this tab")).wait_for()
+    _wait(lambda: _shows_state(page, ui), "the read-outs of the reopened reference")
+    _press(page, ui, ["j", "j"])  # now annotate it properly
+    page.keyboard.press("Enter")
+    ann = _wait(lambda: ws.annotation(vid), "the second save")
+    assert _angle(ann.world_from_obj.R, R0 @ _rot(2, 2)) < 1e-4  # (arccos: 1e-6 degrees of rounding)
     page.close()
 
 
@@ -205,6 +327,7 @@ def test_two_point_axis_from_clicks(browser, app_factory, tmp_path):
     pair = _wait(lambda: ui.state.last_pair, "the second picked point")
     d = pair[1] - pair[0]
     np.testing.assert_allclose(ui.state.R[:, 0], d / np.linalg.norm(d), atol=1e-9)
+    _wait(lambda: _shows_state(page, ui) and _lit_axis(page) == "LEFT", "the read-outs after the two-point axis")
     page.close()
 
 
@@ -218,12 +341,17 @@ def test_review_confirms_or_corrects_and_keeps_both_records(browser, app_factory
     page, ui = _tab(browser, app)
     first = ui.state.ref.video_id
     np.testing.assert_allclose(ui.state.R, originals[first].world_from_obj.R)  # opens the annotation under review
+    # undoing a save is not offered in review mode: no button, and U says so
+    assert page.get_by_role("button", name=re.compile("Undo last save")).count() == 0
+    page.keyboard.press("u")
+    _wait(lambda: ui.message.startswith("Not in review mode"), "the refusal of U")
+    assert ui.state.ref.video_id == first and ws.annotation(first).annotated_at == originals[first].annotated_at
     page.keyboard.press("Enter")  # untouched: a confirmation
     _wait(lambda: ws.review(first, 1), "the confirmation")
     second = _wait(
         lambda: ui.state is not None and ui.state.ref.video_id != first and ui.state.ref.video_id, "the next"
     )
-    _press(page, ui, ["o", "o", "o"])  # 3 degrees about TOP
+    _press(page, ui, ["j", "j", "j"])  # 3 degrees about TOP
     page.keyboard.press("Enter")
     rev = _wait(lambda: ws.review(second, 1), "the correction")
     c = ws.review(first, 1)
@@ -235,6 +363,39 @@ def test_review_confirms_or_corrects_and_keeps_both_records(browser, app_factory
     now = ws.annotation(second)
     np.testing.assert_allclose(now.world_from_obj.R, rev.world_from_obj.R)
     assert now.who == "rev" and ws.unreviewed_annotations(1) == sorted(set(originals) - {first, second})
+    page.close()
+
+
+def test_review_says_before_the_start_what_a_correction_would_do_and_shows_the_progress(browser, app_factory, tmp_path):
+    from every9d.pipeline.stages import decide
+
+    ws = aligned_workspace(tmp_path / "ws")
+    refs = ws.unreviewed_annotations(1)
+    aligned = {r: ws.aligned_to_count(1, r) for r in refs}
+    verified_ref = refs[0]
+    member = next(v for v, a in ws.alignments(1).items() if a.reference == verified_ref)
+    assert decide(ws, member, "accept", None, "ann", mode="single") is None
+    app = app_factory(ws, user="rev", review=True)
+    page, ui = _tab(browser, app)
+    corrected = None
+    for k in range(len(refs)):
+        vid = ui.state.ref.video_id
+        page.get_by_text(re.compile(rf"{k} of {len(refs)} in this tab's queue")).wait_for()
+        if vid == verified_ref:
+            page.get_by_text(re.compile("are verified already.*only a confirmation can be saved")).wait_for()
+        elif aligned[vid]:
+            page.get_by_text(re.compile(rf"a correction redoes the {aligned[vid]} alignments made from it")).wait_for()
+            if corrected is None:  # a correction after align: saved, and its alignments are redone
+                corrected = vid
+                _press(page, ui, ["j"])
+        page.keyboard.press("Enter")
+        _wait(lambda vid=vid: ws.review(vid, 1), f"the review of {vid}")
+        if k < len(refs) - 1:
+            _wait(lambda vid=vid: ui.state is not None and ui.state.ref.video_id != vid, "the next reference")
+    page.get_by_text(re.compile(r"Next: every9d align")).wait_for()
+    assert corrected is not None and ws.review(corrected, 1).verdict == "correct"
+    stale = [v for v in ws.assignments(1) if ws.reference_of(1, v) == corrected and v != corrected]
+    assert stale and all(ws.stage_row("align", v, 1).status == "pending" for v in stale)
     page.close()
 
 
@@ -271,7 +432,7 @@ def test_annotate_token_origin_and_websocket_refusals(browser, app_factory, tmp_
         assert get(path, "Cookie: every9d_token=another-s3cret\r\n").startswith(b"HTTP/1.1 404"), path
     # the printed URL works in a browser: the tool opens and its keys reach the server
     page, ui = _tab(browser, app)
-    _press(page, ui, ["o"])
+    _press(page, ui, ["j"])
     page.close()
     page2 = browser.new_page()
     assert page2.goto(app.url.split("?")[0]).status == 401

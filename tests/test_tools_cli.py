@@ -1,7 +1,9 @@
 """`every9d annotate` / `every9d verify` without --from-file/--simulate start the browser tools and print
-their URL; where they would listen unsafely, or on a port in use, they refuse with one line (exit 2)."""
+their URL (on a wildcard host, the machine's name and addresses); where they would listen unsafely, or on
+a port in use, they refuse with one line (exit 2)."""
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -103,3 +105,29 @@ def test_require_review_setting_and_align_refusal(tmp_path):
     assert res.returncode == 0 and "refused to align 9 videos" in res.stdout and "0 done" in res.stdout, res.stdout
     res = _every9d("annotate", ws.path, "--no-require-review")
     assert res.returncode == 0 and "no longer waits" in res.stdout
+
+
+def test_a_wildcard_host_prints_addresses_other_people_can_open(ws_path):
+    port = _free_port()
+    token = "wildcard-token-42"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "every9d.cli.app", "verify", str(ws_path), "--host", "0.0.0.0", "--port", str(port)]
+        + ["--token", token],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+    )
+    try:
+        line = proc.stdout.readline()
+        urls = re.findall(r"http://\S+?\?token=[\w-]+", line)
+        assert urls and "0.0.0.0" not in line, (line, proc.stderr.read() if proc.poll() is not None else "")
+        assert urls[0] == f"http://{socket.gethostname()}:{port}/?token={token}"
+        for url in urls[1:]:  # each printed address answers (the token cookie kept, as a browser does)
+            browser_like = urllib.request.build_opener(urllib.request.HTTPCookieProcessor())
+            with browser_like.open(url, timeout=30) as r:
+                assert r.status == 200 and b"<html" in r.read(2000).lower(), url
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err

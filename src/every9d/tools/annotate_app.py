@@ -7,22 +7,27 @@ and a strip of the video's frames. A person places the axes coarsely, then refin
 
     C / Shift+C     next / previous of the 24 axis-aligned frames of the cloud's principal axes
     G               TOP = the cameras' mean up (a fresh reference starts there)
-    1 / 2 / 3       active axis LEFT / BACK / TOP (for T, F and P)
+    1 / 2 / 3       active axis LEFT / BACK / TOP (for T, R and P); its button is lit in the axis's colour
     T / Shift+T     turn the frame 90 degrees about the active axis (+ / -)
-    F               flip: 180 degrees about the active axis
+    R               reverse: 180 degrees about the active axis
     P               set the active axis from two clicked points (first -> second)
-    U/J, I/K, O/L   +/-1 degree about LEFT, BACK, TOP; with Shift +/-15 degrees
-    Z / Shift+Z     undo / redo
+    Y/H, I/K, J/L   +/-1 degree about LEFT, BACK, TOP; with Shift +/-15 degrees
+    Z / Shift+Z     undo / redo (of the frame)
     4 / 5 / 6 / 7   front / top / right / free view (the camera orbits the object's centre)
     Enter           save (review mode: confirm, or save the correction)
+    U               undo the tab's last save: the annotation is taken back and its reference reopened
     N               leave this reference for later (next one)
 
-Exact values can be typed (x-y-z angles, or a pasted 3x3 matrix: checked to be a rotation). W/A/S/D,
-Q/E and the arrow keys stay viser's camera keys.
+No key means the opposite of what it means in the verification tool: U takes back the last save here
+as there it takes back the last decision, and its F (filter) and O (second opinion) do nothing here.
+Exact values can be typed (x-y-z angles, or a pasted 3x3 matrix: checked to be a
+rotation); the angle fields and the read-outs follow every action. W/A/S/D, Q/E and the arrow keys stay
+viser's camera keys.
 
 Save writes `world_from_obj` (world:<video>_from_obj: columns LEFT/BACK/TOP, origin the box centre) and
 the refitted extent to the workspace in one transaction (`annotate_reference`), with the person's name
-and the seconds spent. With `review=True` the tool goes through the annotated references that no review
+and the seconds spent; U takes it back (`unannotate_reference`: refused once it was reviewed or videos
+were aligned to it). With `review=True` the tool goes through the annotated references that no review
 covers: Enter with the frame untouched confirms it, with a changed frame saves a correction; both the
 original and the reviewer's record are kept (`every9d.pipeline.stages.review_reference`).
 
@@ -62,7 +67,9 @@ from every9d.tools.server import (
 
 SOURCE = "annotation tool"
 VIEW_NAMES = ("front", "top", "right", "free")
-FINE_KEYS = (("U", "J"), ("I", "K"), ("O", "L"))  # +/- about LEFT, BACK, TOP (W/A/S/D/Q/E move viser's camera)
+# +/- about LEFT, BACK, TOP: not U, O or F, which the verification tool uses (W/A/S/D/Q/E move viser's camera)
+FINE_KEYS = (("Y", "H"), ("I", "K"), ("J", "L"))
+AXIS_COLORS = ("red", "green", "blue")  # as the scene draws LEFT, BACK, TOP
 # view -> (viewing direction d, image up v) in object coordinates (`every9d.tools.views` for the first three)
 VIEW_DIRECTIONS = {
     "front": ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
@@ -102,6 +109,8 @@ class Reference:
     cameras_R: np.ndarray
     strip: np.ndarray | None
     original: object | None = None  # the Annotation under review
+    aligned: int = 0  # review: videos aligned to the annotation in this iteration
+    verified: int = 0  # review: of those, already decided (a correction would change what a person accepted)
 
 
 def _strided(n: int, k: int) -> np.ndarray:
@@ -154,14 +163,24 @@ def load_reference(ws, video_id: str, config: AnnotateConfig, review: bool) -> R
         np.stack([c.R for c in cameras]),
         strip,
         original,
+        ws.aligned_to_count(it, video_id) if review else 0,
+        ws.decided_aligned_to(it, video_id) if review else 0,
     )
 
 
 class AnnotationState:
     """One person's work on one reference: the current frame (with undo/redo), its refitted box, the
-    active axis, two-point picking, and how many actions and seconds it took. No browser involved."""
+    active axis, two-point picking, and how many actions and seconds it took. No browser involved.
+    `resume`: the frame of a save taken back, where the reference reopens (one undo from the fresh start).
+    `frame_index` is the axis-aligned frame that C steps on from: the last of the 24 the frame was."""
 
-    def __init__(self, ref: Reference, quantile: float = 0.02, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        ref: Reference,
+        quantile: float = 0.02,
+        clock: Callable[[], float] = time.monotonic,
+        resume: np.ndarray | None = None,
+    ):
         self.ref, self.quantile, self.clock = ref, quantile, clock
         self.frames = F.axis_aligned_frames(F.principal_axes(ref.points))
         self.up = F.mean_up(ref.cameras_R)
@@ -170,13 +189,15 @@ class AnnotationState:
             R0 = F.as_rotation(ref.original.world_from_obj.R, "annotation under review")
         self.history = F.History()
         self.history.push(R0)
+        if resume is not None:
+            self.history.push(F.as_rotation(resume, "frame taken back"))
         self.active = 2
         self.actions = 0
         self.picked: list[np.ndarray] = []
         self.picking = False
         self.last_pair: tuple[np.ndarray, np.ndarray] | None = None
         self.started = clock()
-        self.center, self.extent = F.refit_box(ref.points, R0, quantile)
+        self._moved()
         from every9d.tools.views import point_spacing
 
         # a click picks a point within a few point spacings of its ray (sparse clouds have gaps)
@@ -195,10 +216,23 @@ class AnnotationState:
         """Whether the frame is the one the reference was opened with (review: a confirmation)."""
         return bool(np.array_equal(self.R, self.history.states[0]))
 
+    @property
+    def aligned_index(self) -> int | None:
+        """Which of the 24 axis-aligned frames the current frame is (None: turned off them)."""
+        hits = np.flatnonzero(np.all(np.abs(self.frames - self.R) < 1e-9, axis=(1, 2)))
+        return int(hits[0]) if len(hits) else None
+
+    def _moved(self) -> None:
+        """After every change of the frame (undo and redo too): refit the box, and let C step on from
+        the axis-aligned frame on screen."""
+        self.center, self.extent = F.refit_box(self.ref.points, self.R, self.quantile)
+        k = self.aligned_index
+        if k is not None:
+            self.frame_index = k
+
     def _set(self, R: np.ndarray) -> None:
-        R = F.as_rotation(R, "new frame")
-        self.history.push(R)
-        self.center, self.extent = F.refit_box(self.ref.points, R, self.quantile)
+        self.history.push(F.as_rotation(R, "new frame"))
+        self._moved()
 
     def _count(self) -> None:
         self.actions += 1
@@ -260,14 +294,14 @@ class AnnotationState:
         self._count()
         R = self.history.undo()
         if R is not None:
-            self.center, self.extent = F.refit_box(self.ref.points, R, self.quantile)
+            self._moved()
         return R is not None
 
     def redo(self) -> bool:
         self._count()
         R = self.history.redo()
         if R is not None:
-            self.center, self.extent = F.refit_box(self.ref.points, R, self.quantile)
+            self._moved()
         return R is not None
 
     def annotation(self) -> tuple[Similarity, np.ndarray]:
@@ -295,6 +329,9 @@ class _ClientUI:
         self.view = "free"
         self.message = ""
         self.saved = 0
+        self.saved_seconds = 0.0  # the time of this tab's saves, for the estimate of the time left
+        self.saves: list[tuple[str, Similarity]] = []  # this tab's saved annotations, for U (take back)
+        self._take_back_armed: tuple[str, int] | None = None  # (reference, actions) when U asked to confirm
         self.waiting = 0
         self.cloud = self.frame = None
         self._build()
@@ -314,10 +351,14 @@ class _ClientUI:
             self._button("Next axis-aligned frame (C)", lambda s: s.cycle(1))
             self._button("Previous axis-aligned frame (Shift+C)", lambda s: s.cycle(-1))
             self._button("TOP = cameras' mean up (G)", lambda s: s.top_to_mean_up())
-            self.axis_group = gui.add_button_group("Active axis (1/2/3)", list(F.AXIS_NAMES))
-            self.axis_group.on_click(lambda e: self._act(lambda s: s.select(F.AXIS_NAMES.index(e.target.value))))
+            # one button per axis: the active one is lit in its axis's colour and says so
+            self.axis_buttons = []
+            for k in range(3):
+                b = gui.add_button(self._axis_label(k, False), color="gray")
+                b.on_click(lambda _, k=k: self._act(lambda s: s.select(k)))
+                self.axis_buttons.append(b)
             self._button("Turn +90 about active axis (T)", lambda s: s.turn_active(90))
-            self._button("Flip 180 about active axis (F)", lambda s: s.turn_active(180))
+            self._button("Reverse: 180 about active axis (R)", lambda s: s.turn_active(180))
             self._button("Active axis from two clicked points (P)", lambda s: self._start_pick(s))
         with gui.add_folder("Fine: degrees about each axis"):
             steps = (-F.COARSE_DEG, -F.FINE_DEG, F.FINE_DEG, F.COARSE_DEG)
@@ -337,12 +378,20 @@ class _ClientUI:
         save_label = "Confirm / save correction (Enter)" if cfg.review else "Save annotation (Enter)"
         self.save_button = gui.add_button(save_label, color="green")
         self.save_button.on_click(lambda _: self.save())
+        if not cfg.review:  # a review is kept beside the annotation it reviewed: nothing to take back
+            self.take_back_button = gui.add_button("Undo last save: reopen it (U)")
+            self.take_back_button.on_click(lambda _: self.take_back())
         self.next_button = gui.add_button("Leave for later: next reference (N)")
         self.next_button.on_click(lambda _: self.next_reference(skip_current=True))
         self.choice = gui.add_dropdown("Open reference", ("-",))
         self.open_button = gui.add_button("Open the chosen reference")
         self.open_button.on_click(lambda _: self.open(self.choice.value))
         self._keys()
+
+    @staticmethod
+    def _axis_label(k: int, active: bool) -> str:
+        name = F.AXIS_NAMES[k]
+        return f"{name} is the active axis ({k + 1})" if active else f"Make {name} active ({k + 1})"
 
     def _button(self, label: str, fn: Callable[[AnnotationState], object]) -> None:
         b = self.client.gui.add_button(label)
@@ -355,11 +404,12 @@ class _ClientUI:
             ("TOP = cameras' mean up", "G", None, lambda: self._act(lambda s: s.top_to_mean_up())),
             ("Turn +90 about the active axis", "T", None, lambda: self._act(lambda s: s.turn_active(90))),
             ("Turn -90 about the active axis", "T", "shift", lambda: self._act(lambda s: s.turn_active(-90))),
-            ("Flip 180 about the active axis", "F", None, lambda: self._act(lambda s: s.turn_active(180))),
+            ("Reverse: 180 about the active axis", "R", None, lambda: self._act(lambda s: s.turn_active(180))),
             ("Active axis from two clicked points", "P", None, lambda: self._act(lambda s: self._start_pick(s))),
             ("Undo", "Z", None, lambda: self._act(lambda s: s.undo())),
             ("Redo", "Z", "shift", lambda: self._act(lambda s: s.redo())),
             ("Save", "enter", None, self.save),
+            ("Undo the last save (reopen it)", "U", None, self.take_back),
             ("Next reference", "N", None, lambda: self.next_reference(skip_current=True)),
         ]
         for k in range(3):
@@ -490,8 +540,19 @@ class _ClientUI:
             self.strip.visible = False
 
     def _redraw(self) -> None:
+        """Everything on screen that shows the state (scene, read-outs, angle fields, the active axis's
+        button): every action ends here, so that none of it goes stale."""
         s = self.state
         if s is None:
+            ws_path = self.app.ws_path
+            nxt = f"`every9d align {ws_path}`" + (
+                "" if self.app.config.review else f" (or `every9d annotate {ws_path} --review`)"
+            )
+            self.md_state.content = (
+                f"{self.saved} saved in this tab"
+                + (f"\n\n_{self.message}_" if self.message else "")
+                + (f"\n\nNext: {nxt}" if self.waiting == 0 else "")
+            )
             return
         scale = float(np.max(s.extent))
         with self.client.atomic():
@@ -508,8 +569,18 @@ class _ClientUI:
             for k, name in enumerate(F.AXIS_NAMES):
                 tip = np.zeros(3)
                 tip[k] = 0.62 * scale
-                self.client.scene.add_label(f"/obj/{name}", name, position=tuple(tip))
+                label = f"{name} (active)" if k == s.active else name
+                self.client.scene.add_label(f"/obj/{name}", label, position=tuple(tip))
+        for k, button in enumerate(self.axis_buttons):
+            label, color = self._axis_label(k, k == s.active), AXIS_COLORS[k] if k == s.active else "gray"
+            if (button.label, button.color) != (label, color):
+                button.label, button.color = label, color
         angles = F.euler_deg(s.R)
+        self.angles.value = tuple(float(a) for a in angles)
+        k = s.aligned_index
+        frame = (
+            f"frame {k + 1}/24" if k is not None else f"not one of the 24 frames (C steps on from {s.frame_index + 1})"
+        )
         rule = F.rule_summary(s.ref.category)
         free = rule.free
         unneeded = [F.AXIS_NAMES[k] for k in range(3) if k not in rule.needed]
@@ -520,8 +591,7 @@ class _ClientUI:
             + (f" (no time on {', '.join(unneeded)})" if unneeded else "")
         )
         lines = [
-            f"active axis **{F.AXIS_NAMES[s.active]}** &middot; view **{self.view}** &middot; "
-            f"frame {s.frame_index + 1}/24",
+            f"active axis **{F.AXIS_NAMES[s.active]}** &middot; view **{self.view}** &middot; {frame}",
             f"x-y-z angles {angles[0]:.1f}, {angles[1]:.1f}, {angles[2]:.1f} deg &middot; "
             f"extent {s.extent[0]:.3g} x {s.extent[1]:.3g} x {s.extent[2]:.3g}",
             f"{s.actions} actions, {s.seconds:.0f} s on this reference &middot; {self.saved} saved in this tab "
@@ -534,6 +604,22 @@ class _ClientUI:
                 f"reviewing the annotation by **{o.who}**: "
                 + ("unchanged (Enter confirms)" if s.unchanged else "changed (Enter saves a correction)")
             )
+            # said before the person starts: what a correction would do, or that it cannot be saved
+            if s.ref.verified:
+                lines.append(
+                    f"**{s.ref.verified} of the videos aligned to it are verified already**: only a confirmation "
+                    "can be saved (a correction would change poses a person accepted; undo those decisions first)"
+                )
+            elif s.ref.aligned:
+                lines.append(
+                    f"a correction redoes the {s.ref.aligned} alignments made from it (run `every9d align` after)"
+                )
+        done, total = self.saved, self.saved + self.waiting
+        if total:
+            pace = self.saved_seconds / self.saved if self.saved else None
+            eta = f"about {max(1, round(self.waiting * pace / 60))} min left at your pace" if pace else "-"
+            bar = "#" * round(20 * done / total) + "-" * (20 - round(20 * done / total))
+            lines.append(f"`[{bar}]` {done} of {total} in this tab's queue &middot; {eta}")
         if self.message:
             lines.append(f"_{self.message}_")
         self.md_state.content = "\n\n".join(lines)
@@ -576,6 +662,7 @@ class _ClientUI:
                 ref, choices, waiting = self.app.ws.call(work)
             except InputError as exc:
                 self._notify("Cannot open the next reference", str(exc))
+                self._redraw()
                 return
             self._show(ref, choices, waiting)
 
@@ -622,7 +709,7 @@ class _ClientUI:
                 return
             self._show(ref, choices, waiting)
 
-    def _show(self, ref: Reference | None, choices: list[str], waiting: int) -> None:
+    def _show(self, ref: Reference | None, choices: list[str], waiting: int, resume: np.ndarray | None = None) -> None:
         self.waiting = waiting
         self.client.scene.remove_click_callback("all")
         self.choice.options = tuple(choices) if choices else ("-",)
@@ -630,14 +717,14 @@ class _ClientUI:
             self.state = None
             what = "review" if self.app.config.review else "annotation"
             self.md_rule.content = f"**Nothing awaits {what}** in this workspace (or the other tabs hold what does)."
-            self.md_state.content = f"{self.saved} saved in this tab"
+            self._redraw()
             for handle in (self.cloud, self.frame):
                 if handle is not None:
                     with contextlib.suppress(Exception):
                         handle.remove()
             self.cloud = self.frame = None
             return
-        self.state = AnnotationState(ref, self.app.config.quantile)
+        self.state = AnnotationState(ref, self.app.config.quantile, resume=resume)
         if ref.video_id in choices:
             self.choice.value = ref.video_id
         self._draw_cloud()
@@ -668,7 +755,15 @@ class _ClientUI:
                         review_reference(ws, vid, "confirm" if unchanged else "correct", T, extent, cfg.user, seconds)
                     else:
                         annotate_reference(
-                            ws, vid, T, extent, cfg.user, SOURCE, seconds=seconds, n_frames=len(s.ref.cameras_R)
+                            ws,
+                            vid,
+                            T,
+                            extent,
+                            cfg.user,
+                            SOURCE,
+                            seconds=seconds,
+                            n_frames=len(s.ref.cameras_R),
+                            mode="single",
                         )
                     ws.release_leases(self.holder, tool, vid)
 
@@ -679,9 +774,74 @@ class _ClientUI:
                 self._redraw()
                 return
             self.saved += 1
+            self.saved_seconds += seconds
             self.app.saved.append(vid)
+            if not cfg.review:
+                self.saves.append((vid, T))
         self._notify("Saved", f"{vid}: {'review' if cfg.review else 'annotation'} written ({seconds:.0f} s)", "green")
         self.next_reference()
+
+    def take_back(self) -> None:
+        """Undo this tab's last save (U): the annotation is taken back (`unannotate_reference`) and its
+        reference reopened at the saved frame. Where the reference on screen has unsaved changes, a
+        second U confirms dropping them."""
+        with self.lock:
+            if self.app.config.review:
+                self._notify("Not in review mode", "a review cannot be undone here (it is kept beside the annotation)")
+                self._redraw()
+                return
+            if not self.saves:
+                self._notify("Nothing to undo", "this tab has no saved annotation to take back")
+                self._redraw()
+                return
+            vid, T = self.saves[-1]
+            s = self.state
+            if s is not None and not s.unchanged and self._take_back_armed != (s.ref.video_id, s.actions):
+                self._take_back_armed = (s.ref.video_id, s.actions)
+                self._notify(
+                    "Press U again",
+                    f"to reopen '{vid}': the changes to '{s.ref.video_id}' are not saved and would be dropped",
+                    "orange",
+                )
+                self._redraw()
+                return
+            self._take_back_armed = None
+            cfg, tool = self.app.config, self._tool
+
+            def work(ws):
+                from every9d.pipeline.stages import unannotate_reference
+
+                it, now = ws.current_iteration(), self.app.clock()
+                with ws.transaction():
+                    ann = ws.annotation(vid)
+                    if ann is not None and not (
+                        np.allclose(ann.world_from_obj.R, T.R, atol=1e-9) and np.allclose(ann.world_from_obj.t, T.t)
+                    ):
+                        raise InputError(
+                            f"cannot take back the annotation of '{vid}': it changed since this tab saved it"
+                        )
+                    taken = unannotate_reference(ws, vid, cfg.user, "single")
+                    ws.release_leases(self.holder, tool)
+                    lease = ws.take_lease(tool, it, vid, self.holder, cfg.user, cfg.lease_s, at=now)
+                    if lease is not None and lease.holder != self.holder:
+                        raise InputError(f"'{vid}' is open in another tab ({lease.who}); not taken back")
+                    ref = load_reference(ws, vid, cfg, False)  # one that cannot be shown is not taken back
+                cands = self._candidates(ws)
+                return ref, taken, self._free_choices(ws, cands, now), len(cands)
+
+            try:
+                ref, taken, choices, waiting = self.app.ws.call(work)
+            except InputError as exc:
+                self._notify("Not undone", str(exc))
+                self._redraw()
+                return
+            self.saves.pop()
+            self.saved -= 1
+            del self.app.saved[max(i for i, v in enumerate(self.app.saved) if v == vid)]  # its last save
+            self._notify(
+                "Save undone", f"{vid}: annotation taken back; reopened at the saved frame (Z: the fresh start)", "blue"
+            )
+            self._show(ref, choices, waiting, resume=taken.world_from_obj.R)
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
@@ -699,6 +859,7 @@ class AnnotateApp:
         self.clock = clock
         self.instance = uuid.uuid4().hex[:8]
         self.ws = WorkspaceThread(ws_path)
+        self.ws_path = Path(ws_path)
         self.saved: list[str] = []
         self.clients: dict[int, _ClientUI] = {}
         inner = free_loopback_port()

@@ -2,7 +2,8 @@
 the workspace.
 
 - **Where.** Loopback (127.0.0.1) by default; any other host needs a token. A port in use is an error
-  that says so (`check_listen`), never a silent move to another port.
+  that says so (`check_listen`), never a silent move to another port. A wildcard host (0.0.0.0, ::)
+  prints the machine's host name and addresses, which other people can open (`shareable_urls`).
 - **Who.** With a token, every request must carry it: `?token=...` in the URL (the first page load; the
   answer sets an HttpOnly, SameSite=Strict cookie that the page's later requests and its websocket
   carry), the cookie, or `Authorization: Bearer ...`. Missing: 401; wrong: 403. Independent of the
@@ -65,7 +66,8 @@ def check_access(host: str, token: str | None) -> None:
     """Any host but loopback needs a token; a token must be usable in a URL and a cookie."""
     if not is_loopback(host) and not token:
         raise InputError(
-            f"--host {host} is reachable from other machines: give --token SECRET (every request must then carry it)"
+            f"--host {host} is reachable from other machines: give --token with 8 or more characters, e.g. "
+            "--token $(python -c 'import secrets; print(secrets.token_urlsafe(16))') (every request must carry it)"
         )
     if token is not None and (len(token) < 8 or not token.isprintable() or any(c in token for c in " ;,\"'&?#%")):
         raise InputError("--token: expected at least 8 printable characters without spaces, quotes or ; , & ? # %")
@@ -95,9 +97,75 @@ def port_is_free(host: str, port: int) -> bool:
     return True
 
 
-def tool_url(host: str, port: int, token: str | None, path: str = "/") -> str:
+WILDCARD_HOSTS = ("", "0.0.0.0", "::")
+
+
+def _url(host: str, port: int, token: str | None, path: str) -> str:
     shown = f"[{host.strip('[]')}]" if ":" in host.strip("[]") else host
     return f"http://{shown}:{port}{path}" + (f"?token={token}" if token else "")
+
+
+def _usable(address: str) -> bool:
+    """Whether another machine could reach this address (not loopback or unspecified; an IPv6 link-local
+    address needs a zone that browsers do not take in a URL)."""
+    try:
+        ip = ipaddress.ip_address(address.split("%", 1)[0])
+    except ValueError:
+        return False
+    return not (ip.is_loopback or ip.is_unspecified or (ip.version == 6 and ip.is_link_local))
+
+
+def local_addresses(ipv6: bool) -> list[str]:
+    """This machine's non-loopback addresses: IPv4 (and IPv6 with `ipv6`), IPv4 first, sorted. On Linux
+    every interface's (its IPv4 address by ioctl, its IPv6 ones from /proc); elsewhere, and in addition,
+    the source address of the default route (connecting a UDP socket sends nothing)."""
+    import sys
+
+    found: set[str] = set()
+    if sys.platform.startswith("linux"):
+        import fcntl
+        import struct
+
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for _, name in socket.if_nameindex():
+                try:
+                    res = fcntl.ioctl(s.fileno(), 0x8915, struct.pack("256s", name.encode()[:15]))  # SIOCGIFADDR
+                except OSError:  # an interface without an IPv4 address
+                    continue
+                found.add(socket.inet_ntoa(res[20:24]))
+        if ipv6:
+            try:
+                with open("/proc/net/if_inet6") as f:
+                    for line in f:
+                        found.add(str(ipaddress.IPv6Address(bytes.fromhex(line.split()[0]))))
+            except (OSError, ValueError, IndexError):
+                pass
+    probes = [(socket.AF_INET, "192.0.2.1")] + ([(socket.AF_INET6, "2001:db8::1")] if ipv6 else [])
+    for family, probe in probes:  # documentation addresses: never reached, only routed
+        try:
+            with socket.socket(family, socket.SOCK_DGRAM) as s:
+                s.connect((probe, 9))
+                found.add(s.getsockname()[0])
+        except OSError:  # no route
+            pass
+    ips = [ipaddress.ip_address(a) for a in found if _usable(a)]
+    return [str(ip) for ip in sorted(ips, key=lambda ip: (ip.version, ip))]
+
+
+def shareable_urls(host: str, port: int, token: str | None, path: str = "/") -> list[str]:
+    """The URLs to print for a tool listening on (host, port): for a wildcard host (0.0.0.0, ::) the
+    machine's host name and each of its non-loopback addresses (what other people can open), for any
+    other host that host. IPv6 addresses are bracketed; the token is in each URL."""
+    h = host.strip("[]")
+    if h not in WILDCARD_HOSTS:
+        return [_url(host, port, token, path)]
+    names = [socket.gethostname(), *local_addresses(ipv6=h == "::")]  # "::" also takes IPv4 (dual stack)
+    return [_url(n, port, token, path) for n in dict.fromkeys(n for n in names if n)]
+
+
+def tool_url(host: str, port: int, token: str | None, path: str = "/") -> str:
+    """The tool's URL: the first of `shareable_urls` (a wildcard host's is the host name, not 0.0.0.0)."""
+    return shareable_urls(host, port, token, path)[0]
 
 
 @dataclass(frozen=True)
