@@ -21,6 +21,9 @@ Every step is the product's code (`every9d.pipeline.stages`).
 
     .venv/bin/python benchmarks/bench_effort.py --out /tmp/e9d/effort --seeds 0 1 --videos 32 \\
         --heldout-videos 24 --draws 20
+
+`--project N` instead resamples the worlds' measured (confidence, verdict) pairs to N items and runs the
+product's threshold search on them: a model of a paper-size iteration, not a measurement.
 """
 
 from __future__ import annotations
@@ -192,6 +195,54 @@ def _heldout_world(root: Path, videos: int, executor, log):
     return ws_path, load_truth_file(truth_file)
 
 
+def project(ws_paths: list[Path], size: int, audits: list[int], draws: int, truth_of) -> None:
+    """A model, not a measurement: the measured (confidence, oracle verdict) pairs of the auto-acceptable
+    population of these worlds, resampled (bootstrap) to `size` items, audited uniformly and searched with
+    the product's rule (`loop.audit.choose_threshold`); prints the share a person still decides."""
+    from every9d.loop.audit import choose_threshold
+    from every9d.pipeline.stages.audit import audit_population
+    from every9d.pipeline.workspace import Workspace
+
+    conf, err = [], []
+    for path in ws_paths:
+        ws = Workspace.open(path)
+        verdicts = _oracle(ws, truth_of(path))
+        for vid, c in audit_population(ws, ws.current_iteration()):
+            conf.append(c)
+            err.append(verdicts[vid][0] != "accept")
+        ws.close()
+    conf_a, err_a = np.asarray(conf), np.asarray(err)
+    print(
+        f"\nprojection to {size:,} auto-acceptable items, resampled from {len(conf_a)} measured ({err_a.mean():.1%} errors):"
+    )
+    print(
+        "| E | audit | person decisions / population (mean) | auto-accepted share | true error of auto-accepted (mean) | bound covered |"
+    )
+    print("|---|---|---|---|---|---|")
+    rng = np.random.default_rng(0)
+    for E in (0.05, 0.02):
+        for n in audits:
+            person, auto_share, true_err, covered = [], [], [], 0
+            for _ in range(draws):
+                pick = rng.integers(0, len(conf_a), size)
+                c = conf_a[pick] + rng.normal(0, 1e-9, size)  # no ties between resampled copies
+                e = err_a[pick]
+                sample = rng.choice(size, n, replace=False)
+                got = choose_threshold(list(zip(c[sample].tolist(), e[sample].tolist())), c.tolist(), E)
+                rest = np.setdiff1d(np.arange(size), sample)
+                take = rest[c[rest] >= got.threshold] if got.threshold is not None else rest[:0]
+                person.append((size - len(take)) / size)
+                auto_share.append(len(take) / size)
+                rate = e[take].mean() if len(take) else 0.0
+                true_err.append(rate)
+                covered += rate <= (got.bound or 0.0)
+            print(
+                f"| {E:g} | {n} | {np.mean(person):.3f} | {np.mean(auto_share):.3f} | {100 * np.mean(true_err):.2f}% | "
+                f"{covered} of {draws} |",
+                flush=True,
+            )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True)
@@ -201,6 +252,8 @@ def main() -> None:
         "--heldout-videos", type=int, default=24, help="videos per category of the held-out world (0: none)"
     )
     ap.add_argument("--draws", type=int, default=20, help="audit seeds per world and E")
+    ap.add_argument("--project", type=int, default=0, help="also project to this many items (a resampling model)")
+    ap.add_argument("--project-audits", type=int, nargs="*", default=[300, 1000, 3000])
     args = ap.parse_args()
 
     import torch
@@ -221,6 +274,10 @@ def main() -> None:
         "error rate of accepted | draws with auto | bound covered the true rate |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
+    if args.project:
+        truths = {ws_path: truth for _, ws_path, truth in worlds}
+        project([w for _, w, _ in worlds], args.project, args.project_audits, args.draws, truths.get)
+        return
     for name, ws_path, truth in worlds:
         for r in world_rows(name, ws_path, truth, args.draws, log):
             cov = f"{r['covered']} of {r['draws']}" if "draws" in r else ""
