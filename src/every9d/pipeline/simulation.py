@@ -271,14 +271,19 @@ def simulate_verification(
                 rep.applied["accept (second opinion)"] = rep.applied.get("accept (second opinion)", 0) + 1
             bar.update()
             continue
-        problem = decide(ws, vid, decision, reason, WHO, mode="simulated")
-        if problem:
-            rep.notes.append(problem)
-        else:
-            rep.applied[decision] = rep.applied.get(decision, 0) + 1
+        _record_simulated(ws, rep, vid, decision, reason)
         bar.update()
     bar.close()
     return rep
+
+
+def _record_simulated(ws: Workspace, rep: SimulationReport, vid: str, decision: DecisionKind, reason: str) -> None:
+    """One simulated decision, counted in the report (or its refusal noted)."""
+    problem = decide(ws, vid, decision, reason, WHO, mode="simulated")
+    if problem:
+        rep.notes.append(problem)
+    else:
+        rep.applied[decision] = rep.applied.get(decision, 0) + 1
 
 
 def simulate_audit(ws: Workspace, progress: bool = False, truth: Truth | None = None) -> SimulationReport:
@@ -292,11 +297,7 @@ def simulate_audit(ws: Workspace, progress: bool = False, truth: Truth | None = 
     bar = progress_bar(len(items), "audit (simulation)", progress)
     for vid in items:
         decision, reason = simulated_decision(ws, it, vid, truth)
-        problem = decide(ws, vid, decision, reason, WHO, mode="simulated")
-        if problem:
-            rep.notes.append(problem)
-        else:
-            rep.applied[decision] = rep.applied.get(decision, 0) + 1
+        _record_simulated(ws, rep, vid, decision, reason)
         bar.update()
     bar.close()
     return rep
