@@ -79,3 +79,20 @@ def test_refused_once_videos_were_aligned_to_it(tmp_path):
     assert all(n > 0 for n in counts.values())
     for vid in refs:
         _refused(ws, vid, f"{counts[vid]} videos were already aligned to it")
+
+
+def test_the_persons_undoable_annotation_is_their_latest_that_still_stands(tmp_path):
+    from every9d.pipeline.stages import undoable_annotation
+
+    ws = clustered_workspace(tmp_path / "ws")
+    a, b, c = (r.video_id for r in pending_references(ws)[:3])
+    _annotate(ws, a)
+    _annotate(ws, b)
+    _annotate(ws, c, who="bob")
+    assert undoable_annotation(ws, 1, "ann") == b and undoable_annotation(ws, 1, "bob") == c
+    unannotate_reference(ws, b, "ann", "single")
+    assert undoable_annotation(ws, 1, "ann") == a  # then the one before
+    ann = ws.annotation(a)
+    review_reference(ws, a, "confirm", ann.world_from_obj, ann.extent, "rev")
+    assert undoable_annotation(ws, 1, "ann") is None  # reviewed: no longer takes back
+    assert undoable_annotation(ws, 1, "carol") is None

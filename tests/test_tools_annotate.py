@@ -437,3 +437,29 @@ def test_annotate_token_origin_and_websocket_refusals(browser, app_factory, tmp_
     page2 = browser.new_page()
     assert page2.goto(app.url.split("?")[0]).status == 401
     page2.close()
+
+
+def test_undo_after_a_restart_takes_back_the_persons_last_save(browser, app_factory, tmp_path):
+    ws = clustered_workspace(tmp_path / "ws")
+    app = app_factory(ws, user="ann")
+    page, ui = _tab(browser, app)
+    first = ui.state.ref.video_id
+    page.keyboard.press("Enter")
+    _wait(lambda: ws.annotation(first) is not None and ui.state.ref.video_id != first, "the first save")
+    second = ui.state.ref.video_id
+    page.keyboard.press("Enter")
+    _wait(lambda: ws.annotation(second) is not None, "the second save")
+    page.close()
+    app.stop()  # the tool goes away; a new one knows nothing of the tab's saves but what the workspace holds
+    again = app_factory(ws, user="ann")
+    page, ui = _tab(browser, again)
+    page.keyboard.press("u")
+    _wait(lambda: ui.state is not None and ui.state.ref.video_id == second, "the reopened last save")
+    assert ws.annotation(second) is None and ws.annotation(first) is not None
+    other = app_factory(ws, user="bob")  # bob saved nothing: his undo takes nothing of ann's
+    bpage, bui = _tab(browser, other)
+    bpage.keyboard.press("u")
+    _wait(lambda: bui.message.startswith("Nothing to undo"), "bob's refusal")
+    assert ws.annotation(first) is not None
+    page.close()
+    bpage.close()

@@ -782,7 +782,8 @@ class _ClientUI:
         self.next_reference()
 
     def take_back(self) -> None:
-        """Undo this tab's last save (U): the annotation is taken back (`unannotate_reference`) and its
+        """Undo this tab's last save (U), or after a reload or restart the person's last standing one (the
+        ledger, `undoable_annotation`): the annotation is taken back (`unannotate_reference`) and its
         reference reopened at the saved frame. Where the reference on screen has unsaved changes, a
         second U confirms dropping them."""
         with self.lock:
@@ -790,11 +791,23 @@ class _ClientUI:
                 self._notify("Not in review mode", "a review cannot be undone here (it is kept beside the annotation)")
                 self._redraw()
                 return
-            if not self.saves:
-                self._notify("Nothing to undo", "this tab has no saved annotation to take back")
-                self._redraw()
-                return
-            vid, T = self.saves[-1]
+            if self.saves:
+                vid, T = self.saves[-1]
+            else:  # after a reload or a restart: the person's last standing annotation, from the ledger
+
+                def stored(ws):
+                    from every9d.pipeline.stages import undoable_annotation
+
+                    it = ws.current_iteration()
+                    v = None if it is None else undoable_annotation(ws, it, self.app.config.user)
+                    return None if v is None else (v, ws.annotation(v).world_from_obj)
+
+                found = self.app.ws.call(stored)
+                if found is None:
+                    self._notify("Nothing to undo", f"{self.app.config.user} has no saved annotation to take back")
+                    self._redraw()
+                    return
+                vid, T = found
             s = self.state
             if s is not None and not s.unchanged and self._take_back_armed != (s.ref.video_id, s.actions):
                 self._take_back_armed = (s.ref.video_id, s.actions)
@@ -835,9 +848,11 @@ class _ClientUI:
                 self._notify("Not undone", str(exc))
                 self._redraw()
                 return
-            self.saves.pop()
-            self.saved -= 1
-            del self.app.saved[max(i for i, v in enumerate(self.app.saved) if v == vid)]  # its last save
+            if self.saves and self.saves[-1][0] == vid:
+                self.saves.pop()
+                self.saved -= 1
+            if vid in self.app.saved:
+                del self.app.saved[max(i for i, v in enumerate(self.app.saved) if v == vid)]  # its last save
             self._notify(
                 "Save undone", f"{vid}: annotation taken back; reopened at the saved frame (Z: the fresh start)", "blue"
             )
@@ -904,6 +919,9 @@ class AnnotateApp:
             self.viser.stop()
 
     def stop(self) -> None:
+        """Stop serving and close the workspace (a second call does nothing)."""
+        if self._stop.is_set():
+            return
         self._stop.set()
         self.proxy.close()
         for ui in list(self.clients.values()):

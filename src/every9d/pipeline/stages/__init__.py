@@ -24,6 +24,7 @@ from every9d.pipeline.stages.annotate import (
     pending_references,
     review_reference,
     unannotate_reference,
+    undoable_annotation,
 )
 from every9d.pipeline.stages.audit import AutoAcceptReport, audit_status, auto_accept, draw_audit, import_audit
 from every9d.pipeline.stages.cluster import iteration_pool, load_embeddings, run_cluster
@@ -66,6 +67,7 @@ __all__ = [
     "run_reconstruct",
     "take_second_opinion",
     "unannotate_reference",
+    "undoable_annotation",
     "undo_decision",
     "undoable_decisions",
     "verification_queue",

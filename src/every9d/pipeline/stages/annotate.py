@@ -191,6 +191,20 @@ def unannotate_reference(ws: Workspace, video_id: str, who: str, mode: EffortMod
     return ann
 
 
+def undoable_annotation(ws: Workspace, iteration: int, who: str) -> str | None:
+    """The reference of the person's latest annotation in the annotation tool that still stands (theirs,
+    of this iteration, not reviewed, still accepted with it), read from the effort ledger: what their undo
+    takes back after a reload or a restart of the tool. None when there is none."""
+    for e in ws.last_actions_of(who, iteration, "annotation", ("single",)):
+        ann = None if e.video_id is None else ws.annotation(e.video_id)
+        if ann is None or ann.who != who or ann.iteration != iteration or ws.review(e.video_id or "", iteration):
+            continue
+        d = ws.decision(iteration, ann.video_id)
+        if d is not None and (d.decision, d.reason) == ("accept", ANNOTATED_REASON):
+            return ann.video_id
+    return None
+
+
 def import_annotations(ws: Workspace, path: str | Path, who: str = "annotator") -> tuple[int, list[str]]:
     """Apply an annotations JSONL file (every line is validated before anything is written), in
     transactions of at most IMPORT_BATCH lines. Returns (number applied, notes about lines that were skipped)."""

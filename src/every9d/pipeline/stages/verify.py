@@ -177,7 +177,7 @@ def undoable_decisions(ws: Workspace, iteration: int, who: str) -> list[tuple[st
     """(video_id, decision) of the person's latest decision (or grid page) in the verification tool that
     still stands: read from the ledger, so it survives a restart of the tool and follows the person, not
     the page. An earlier one is found once the later ones are undone. [] when there is none."""
-    entries = ws.last_decisions_of(who, iteration, TOOL_MODES)
+    entries = ws.last_actions_of(who, iteration, "decision", TOOL_MODES)
     current = ws.decisions(iteration)
     seen: set[str] = set()
     for k, e in enumerate(entries):

@@ -68,13 +68,15 @@ class Ledger(Store):
         """Whether actions of the request `batch` are in the ledger already (a re-sent request)."""
         return self._one("SELECT 1 FROM effort WHERE batch = ? LIMIT 1", (batch,)) is not None
 
-    def last_decisions_of(self, who: str, iteration: int, modes: Sequence[str], limit: int = 500) -> list[EffortEntry]:
-        """The person's latest decisions of the iteration made in `modes`, newest first (for their undo)."""
+    def last_actions_of(
+        self, who: str, iteration: int, action: EffortAction, modes: Sequence[str], limit: int = 500
+    ) -> list[EffortEntry]:
+        """The person's latest actions of one kind in the iteration, made in `modes`, newest first (their undo)."""
         marks = ", ".join("?" * len(modes))
         rows = self._rows(
             "SELECT action, mode, who, iteration, video_id, outcome, seconds, at, batch FROM effort "
-            f"WHERE who = ? AND iteration = ? AND action = 'decision' AND mode IN ({marks}) ORDER BY id DESC LIMIT ?",
-            (who, iteration, *modes, limit),
+            f"WHERE who = ? AND iteration = ? AND action = ? AND mode IN ({marks}) ORDER BY id DESC LIMIT ?",
+            (who, iteration, action, *modes, limit),
         )
         return [EffortEntry(*r) for r in rows]
 
