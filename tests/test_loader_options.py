@@ -325,7 +325,11 @@ def test_check_co3d_and_videos(
     check = check_dataset(videos, "video")
     lines = check.lines()
     assert check.ok and "video files: 2 of 2 videos present" in lines
-    assert "<name>.json: 1 of 2 sequences present -> category unknown: no orientation rule applies" in lines
+    assert (
+        "<name>.json: 1 of 2 sequences present -> category from the clip's folder, else unknown (no orientation rule)"
+        in lines
+    )
+    assert not any(line.startswith("category folders") for line in lines)  # the flat layout has none
     assert "rotation tag: 1 of 2 videos -> frames turned upright as OpenCV does" in lines
     assert not check_dataset(videos, "video", LoaderOptions(depths="on")).ok
 
@@ -337,3 +341,15 @@ def test_check_unreadable_index_blocks(tmp_path):
     check = check_dataset(root, "uco3d")
     assert not check.ok and "metadata.sqlite" in check.blocking[0]
     assert check.lines()[1].startswith("BLOCKING: ")
+
+
+def test_check_videos_in_category_folders_says_which_folders_match_no_rule(tmp_path):
+    clips = tmp_path / "clips"
+    for rel in ("mug/IMG_0412.mp4", "kitchen/Mugs/IMG_0413.mp4", "Teddy_Bears/IMG_1.mp4", "stuff/IMG_2.mp4"):
+        (clips / rel).parent.mkdir(parents=True, exist_ok=True)
+        fx.write_video(clips / rel, [fx.pattern_frame(k) for k in range(4)])
+    check = check_dataset(clips, "video")
+    lines = check.lines()
+    assert check.ok and check.sequences == 4 and "video files: 4 of 4 videos present" in lines
+    assert "category folders: 3 of 4 match the orientation rules (Mugs -> mug, Teddy_Bears -> teddy bear, mug)" in lines
+    assert any(line.startswith("category folders matching no rule: stuff (1 clips) -> ") for line in lines), lines

@@ -522,3 +522,40 @@ def test_ply_reader_roundtrip(tmp_path, binary):
     (tmp_path / "t.ply").write_bytes(data[: len(data) - 20])
     with pytest.raises(InputError, match="t.ply"):
         read_ply_points(tmp_path / "t.ply")
+
+
+def test_plain_videos_in_category_folders_at_any_depth(tmp_path, long_video):
+    import shutil
+
+    root = tmp_path / "clips"
+    for rel in ("mug/IMG_0412.MOV", "mug/IMG_0414.mp4", "kitchen/mugs/IMG_0413.mp4", "stuff/IMG_2.mp4", "top.mp4"):
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(long_video, root / rel)
+    (root / "mug" / "IMG_0414.json").write_text('{"category": "cup"}')  # a sidecar wins over the folder
+    frames = root / "Teddy_Bears" / "take one"
+    frames.mkdir(parents=True)
+    for k in range(5):
+        fx.Image.fromarray(fx.draw_frame(np.array([10.5 + k, 20.5]), shade=30)).save(frames / f"f{k}.png")
+    (root / ".thumbnails").mkdir()
+    shutil.copy(long_video, root / ".thumbnails" / "x.mp4")  # hidden: no clip
+    ids = list_sequences(root, "video")
+    assert ids == [
+        "Teddy_Bears/take one",
+        "kitchen/mugs/IMG_0413",
+        "mug/IMG_0412",
+        "mug/IMG_0414",
+        "stuff/IMG_2",
+        "top",
+    ]
+    got = {v: load_sequence(root, "video", v) for v in ids}
+    cats = {v: (s.category, s.meta["category_source"]) for v, s in got.items()}
+    assert cats == {
+        "Teddy_Bears/take one": ("teddy bear", "folder"),
+        "kitchen/mugs/IMG_0413": ("mug", "folder"),  # the folder next to the clip, a plural
+        "mug/IMG_0412": ("mug", "folder"),
+        "mug/IMG_0414": ("cup", "rules"),
+        "stuff/IMG_2": ("stuff", "unknown"),
+        "top": ("", "none"),
+    }
+    assert len(got["mug/IMG_0412"]) == 60 and len(got["Teddy_Bears/take one"]) == 5
+    assert any("matches no orientation rule" in n["what"] for n in got["stuff/IMG_2"].meta["notes"])

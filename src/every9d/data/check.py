@@ -482,13 +482,17 @@ def _check_video(root: Path, check: DatasetCheck, progress: bool) -> None:
     check.sequences = len(entries)
     vids = check.count("video files", unit="videos", required=True)
     folders = check.count("image folders", unit="folders", required=True)
-    sidecars = check.count("<name>.json", unit="sequences", cost="category unknown: no orientation rule applies")
+    sidecars = check.count(
+        "<name>.json", unit="sequences", cost="category from the clip's folder, else unknown (no orientation rule)"
+    )
     rotated, fps = 0, []
+    folder_names: dict[str, int] = {}  # the category folders of clips without a sidecar -> clips
     for vid, paths in _bar(sorted(entries.items()), "check videos", progress):
         if len(paths) > 1:
             check.fail(vid, f"ambiguous, several files match: {', '.join(map(str, paths))}")
             continue
         path = paths[0]
+        folder = video.folder_category(root, path)
         if path.is_file():
             head, reason = _probe(path)
             vids.add(True if head is not None else (False if reason else None), str(path), reason)
@@ -517,6 +521,25 @@ def _check_video(root: Path, check: DatasetCheck, progress: bool) -> None:
                 check.fail(vid, f"{side}: not a JSON object with a string 'category'")
         else:
             sidecars.add(None, str(side))
+            if folder:
+                folder_names[folder] = folder_names.get(folder, 0) + 1
+    if folder_names:
+        from every9d.orientation.rules import match_category
+
+        matched = {f: match_category(f) for f in folder_names}
+        good = sorted(f for f, m in matched.items() if m is not None)
+        bad = sorted(f for f, m in matched.items() if m is None)
+        shown = ", ".join(f"{f} -> {matched[f]}" if matched[f] != f else f for f in good[:8])
+        check.facts.append(
+            f"category folders: {len(good)} of {len(folder_names)} match the orientation rules"
+            + (f" ({shown}{', ...' if len(good) > 8 else ''})" if good else "")
+        )
+        if bad:
+            check.facts.append(
+                f"category folders matching no rule: {', '.join(f'{f} ({folder_names[f]} clips)' for f in bad)} -> "
+                "their clips get no orientation rule: rename the folder to a category (`every9d rules NAME`) or add "
+                "a <name>.json sidecar"
+            )
     if not vids.present + vids.missing:
         del check.files["video files"]
     if not folders.present + folders.missing:

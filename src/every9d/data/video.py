@@ -1,10 +1,15 @@
 """Plain videos: a video file (mp4, mov, mkv, ...) or a folder of images, without cameras.
 
-`root` is either one video file / image folder, or a folder holding several (each video file and
-each sub-folder with images is one sequence). The video id is the file stem or the folder name;
-frame numbers are the decoded frame indices (positions in filename order for image folders).
+`root` is either one video file / image folder, or a folder holding them at any depth, sorted the way
+people sort clips: `clips/mug/IMG_0412.MOV`, `clips/kitchen/mugs/IMG_0413.MOV`, or flat with sidecars.
+Every video file and every folder with images is one sequence (an image folder is not searched further).
+The video id is the path below `root` without its extension (`mug/IMG_0412`; a clip at the top is its
+stem); frame numbers are the decoded frame indices (positions in filename order for image folders).
+
 The category comes from the `category` argument, else from a sidecar JSON next to the video
-(`<name>.json` with {"category": ...}), else "" (unknown).
+(`<name>.json` with {"category": ...}: a sidecar wins), else from the folder the clip is in, matched to
+the orientation rules' categories (`every9d.orientation.rules.match_category`: case, `_`/`-`/space,
+plurals), else "" (unknown). A folder name that matches no rule keeps its readable name, without a rule.
 
 Frames are chosen by index (every decoded frame, in presentation order) and turned upright by the
 container's rotation tag, as OpenCV returns them (phones record portrait video as landscape frames
@@ -27,10 +32,11 @@ from every9d.data.frame_sources import (
     image_size_hw,
     list_image_files,
 )
-from every9d.data.loaders import resolve_category
+from every9d.data.loaders import readable_category, resolve_category
 from every9d.data.options import LoaderOptions, Note, add_note
 from every9d.data.sequence import Sequence
 from every9d.errors import InputError
+from every9d.orientation.rules import match_category
 
 
 def _is_video(p: Path) -> bool:
@@ -51,14 +57,29 @@ def _entries(root: Path) -> dict[str, list[Path]]:
             raise InputError(f"{root}: not a video file (expected one of {', '.join(VIDEO_EXTENSIONS)})")
         return {root.stem: [root]}
     out: dict[str, list[Path]] = {}
-    for p in sorted(root.iterdir()):
-        if _is_video(p):
-            out.setdefault(p.stem, []).append(p)
-        elif _is_image_folder(p):
-            out.setdefault(p.name, []).append(p)
+
+    def walk(folder: Path) -> None:
+        for p in sorted(folder.iterdir()):
+            if p.name.startswith("."):  # hidden files and folders (.DS_Store, .thumbnails) are no clips
+                continue
+            if _is_video(p):
+                out.setdefault(p.relative_to(root).with_suffix("").as_posix(), []).append(p)
+            elif p.is_dir():
+                if _is_image_folder(p):
+                    out.setdefault(p.relative_to(root).as_posix(), []).append(p)
+                else:
+                    walk(p)
+
+    walk(root)
     if not out and _is_image_folder(root):
         out[root.name] = [root]
     return out
+
+
+def folder_category(root: Path, path: Path) -> str | None:
+    """The name of the folder a clip is in, when that is below `root` (the flat layout has none)."""
+    parent = Path(path).parent
+    return None if Path(root).is_file() or parent == Path(root) else parent.name
 
 
 def list_sequences(root: Path, options: LoaderOptions | None = None) -> list[str]:
@@ -92,18 +113,33 @@ def load_sequence(
         raise InputError(f"sequence {video_id}: ambiguous, several files match: {', '.join(map(str, candidates))}")
     path = candidates[0]
     meta: dict = {"format": "video", "path": str(path)}
+    folder = None
     if category is None:
         category, side = _sidecar_category(path)
         if category is not None:
             meta["sidecar"] = str(side)
+        else:
+            folder = folder_category(root, path)
     if category:
         name, source = resolve_category(category)
         meta["category_raw"] = category
         meta["category_source"] = source
+    elif folder:
+        matched = match_category(folder)
+        name = matched if matched is not None else readable_category(folder)
+        meta["category_raw"] = folder
+        meta["category_source"] = "folder" if matched is not None else "unknown"
+        if matched is None:
+            add_note(
+                meta, Note("category", f"folder {folder!r} matches no orientation rule", "no orientation rule applies")
+            )
     else:
         name = ""
         meta["category_source"] = "none"
-        add_note(meta, Note("category", "unknown (no sidecar <name>.json)", "no orientation rule applies"))
+        add_note(
+            meta,
+            Note("category", "unknown (no sidecar <name>.json, no category folder)", "no orientation rule applies"),
+        )
     describe = f"sequence {video_id}"
     if path.is_file():
         try:

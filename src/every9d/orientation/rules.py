@@ -151,6 +151,38 @@ def canonical_category(category: str) -> str:
     return _lookup(category)[0]
 
 
+def _singular_forms(word: str) -> list[str]:
+    """English singulars a plural folder name may stand for: mugs -> mug, boxes -> box, cherries -> cherry,
+    knives -> knife (each tried in turn; the first that is a category wins)."""
+    w = word.lower()
+    out = []
+    if w.endswith("ies") and len(w) > 4:
+        out.append(w[:-3] + "y")
+    if w.endswith("ves") and len(w) > 4:
+        out += [w[:-3] + "fe", w[:-3] + "f"]
+    if w.endswith("es") and len(w) > 3:
+        out.append(w[:-2])
+    if w.endswith("s") and not w.endswith("ss") and len(w) > 2:
+        out.append(w[:-1])
+    return out
+
+
+def match_category(name: str) -> str | None:
+    """The paper's category a free-form name (a folder of clips) means, or None: matched ignoring case,
+    spaces, underscores, hyphens and brackets, then as a plural of its last word ("coffee_mugs")."""
+    index = _category_index()
+    key = normalize_name(name)
+    if key in index:
+        return index[key][0]
+    words = [w for w in re.split(r"[\s_\-()]+", str(name).lower()) if w]
+    if words:
+        for single in _singular_forms(words[-1]):
+            k = normalize_name("".join([*words[:-1], single]))
+            if k in index:
+                return index[k][0]
+    return None
+
+
 def rule_for(category: str) -> Rule:
     """The rule of an LVIS category, matched ignoring case, spaces, underscores, hyphens and brackets.
 
