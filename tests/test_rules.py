@@ -138,3 +138,22 @@ def test_package_data_is_self_contained_and_matches_paper():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     assert mod.extract(text) == raw  # the checked-in file is exactly what the script generates
+
+
+def test_a_folder_name_matches_its_category_by_case_separators_and_plural():
+    from every9d.orientation.rules import canonical_category, match_category
+
+    cases = {
+        "mug": "mug",
+        "Mugs": "mug",
+        "Teddy-Bears": "teddy bear",
+        "teddy_bear": "teddy bear",
+        "Boxes": "box",
+        "cherries": "cherry",
+        "knives": "knife",
+        "chairs": "chair",
+    }
+    for folder, category in cases.items():
+        assert match_category(folder) == category == canonical_category(category), folder
+    assert match_category("stuff") is None and match_category("IMG_0412") is None
+    assert match_category("ss") is None  # too short to be a plural of anything
