@@ -4,7 +4,10 @@ Every line is validated before anything is written; a malformed line is one erro
 and what was expected.
 
     annotations: {"video_id", "R" (3x3 world_from_obj, columns LEFT/BACK/TOP, in the video's
-                  reconstruction world), "t" (3, the box centre), "extent" (3, positive)}
+                  reconstruction world), "t" (3, the box centre), "extent" (3, positive)}, or in one
+                  frame's camera: {"video_id", "image_id" ("<video_id>/<frame number>"), "R" (3x3
+                  cam_from_obj), "t"? and "extent"? (together, in the reconstruction's units; without
+                  them the box is fitted to the masked cloud in that orientation)}
     decisions:   {"video_id", "decision": "accept" | "skip" | "filter", "reason"?: str,
                   "seconds"?: number >= 0 (what the decision took the person), "who"?: str (the person)}
 """
@@ -26,10 +29,15 @@ IMPORT_BATCH = 500  # lines per transaction of an import: bounded, and a crash k
 
 @dataclass(frozen=True)
 class AnnotationLine:
+    """One annotation: in the reconstruction world (`world_from_obj`, `extent`), or in a frame's camera
+    (`frame`, `cam_from_obj`; `extent` and the centre `cam_t` optional) until the stage resolves it."""
+
     where: str  # "file:line"
     video_id: str
-    world_from_obj: Similarity  # world:<video>_from_obj
-    extent: np.ndarray
+    world_from_obj: Similarity | None  # world:<video>_from_obj (None: given in a frame's camera)
+    extent: np.ndarray | None
+    frame: int | None = None  # the frame number of `image_id`
+    cam_from_obj: Similarity | None = None  # cam_from_obj, its t the box centre when given
 
 
 @dataclass(frozen=True)
@@ -76,13 +84,34 @@ def _array(value, shape, what: str) -> np.ndarray:
 
 
 def parse_annotation(obj: dict, where: str) -> AnnotationLine:
-    for key in ("video_id", "R", "t", "extent"):
-        if key not in obj:
-            raise InputError(f"{where}: missing key {key!r} (expected video_id, R, t, extent)")
-    vid = obj["video_id"]
+    vid = obj.get("video_id")
+    if "video_id" not in obj or "R" not in obj:
+        raise InputError(
+            f"{where}: missing key {'video_id' if 'video_id' not in obj else 'R'!r} (expected video_id, R, t, extent; or video_id, image_id, R, t?, extent?)"
+        )
     if not isinstance(vid, str) or not vid:
         raise InputError(f"{where}: video_id must be a non-empty string, got {vid!r}")
     R = check_rotation(_array(obj["R"], (3, 3), f"{where}: R"), what=f"{where}: R")
+    if "image_id" in obj:  # the pose in one frame's camera (a photo annotated elsewhere, a monocular model)
+        image_id = obj["image_id"]
+        head, _, frame = str(image_id).rpartition("/")
+        if not isinstance(image_id, str) or head != vid or not frame.isdigit():
+            raise InputError(f"{where}: image_id must be '{vid}/<frame number>', got {image_id!r}")
+        if ("t" in obj) != ("extent" in obj):
+            raise InputError(
+                f"{where}: give both t and extent (the box in that camera), or neither (the box is fitted)"
+            )
+        t = _array(obj["t"], (3,), f"{where}: t") if "t" in obj else np.zeros(3)
+        extent = _array(obj["extent"], (3,), f"{where}: extent") if "extent" in obj else None
+        if extent is not None and np.any(extent <= 0):
+            raise InputError(f"{where}: extent must be positive, got {extent.tolist()}")
+        cam_from_obj = Similarity(R, t, 1.0, dst="cam", src=OBJ)
+        return AnnotationLine(where, vid, None, extent, int(frame), cam_from_obj)
+    for key in ("t", "extent"):
+        if key not in obj:
+            raise InputError(
+                f"{where}: missing key {key!r} (expected video_id, R, t, extent; or video_id, image_id, R)"
+            )
     t = _array(obj["t"], (3,), f"{where}: t")
     extent = _array(obj["extent"], (3,), f"{where}: extent")
     if np.any(extent <= 0):

@@ -10,7 +10,7 @@ import numpy as np
 
 from every9d.errors import InputError
 from every9d.geometry import OBJ, Similarity, world_frame
-from every9d.pipeline.imports import IMPORT_BATCH, read_annotations
+from every9d.pipeline.imports import IMPORT_BATCH, AnnotationLine, read_annotations
 from every9d.pipeline.poses import recon_cameras
 from every9d.pipeline.workspace import Workspace
 from every9d.pipeline.workspace.stored import (
@@ -220,9 +220,43 @@ def import_annotations(ws: Workspace, path: str | Path, who: str = "annotator") 
                     why = "already annotated" if annotated else "not a reference awaiting annotation"
                     notes.append(f"{line.where}: skipped '{line.video_id}' ({why})")
                     continue
-                annotate_reference(
-                    ws, line.video_id, line.world_from_obj, line.extent, who, f"file:{path.name}", mode="file"
-                )
+                T, extent = line.world_from_obj, line.extent
+                if T is None:  # given in a frame's camera: into the reconstruction world, whatever its gauge
+                    try:
+                        T, extent = annotation_from_camera(ws, line)
+                    except InputError as exc:
+                        notes.append(f"{line.where}: skipped '{line.video_id}' ({exc})")
+                        continue
+                annotate_reference(ws, line.video_id, T, extent, who, f"file:{path.name}", mode="file")
                 pending.discard(line.video_id)
                 applied += 1
     return applied, notes
+
+
+BOX_QUANTILE = 0.02  # the robust box of a fitted annotation, as the annotation tool and the alignment fit it
+
+
+def annotation_from_camera(ws: Workspace, line: AnnotationLine) -> tuple[Similarity, np.ndarray]:
+    """(world:<video>_from_obj, extent) of an annotation given in one frame's camera (`cam_from_obj`):
+    composed with that frame's reconstruction camera; without a centre and extent, the box aligned with
+    the orientation is fitted to the video's masked cloud. InputError when the frame has no camera."""
+    from every9d.geometry import fit_box
+    from every9d.pipeline.artifacts import VideoArtifacts
+    from every9d.reconstruction.types import ObjectReconstruction
+
+    assert line.cam_from_obj is not None and line.frame is not None
+    vid = line.video_id
+    frames, cameras = recon_cameras(ws, vid)
+    where = {int(f): k for k, f in enumerate(frames)}
+    if line.frame not in where:
+        shown = ", ".join(str(int(f)) for f in frames[:6])
+        raise InputError(f"frame {line.frame} has no camera in its reconstruction ({len(frames)} frames: {shown}, ...)")
+    cam = cameras[where[line.frame]]
+    world_from_cam = cam.cam_from_world.inverse()
+    T = world_from_cam @ line.cam_from_obj
+    if line.extent is not None:
+        return T, line.extent
+    art = VideoArtifacts.from_dict(ws.artifacts("reconstruct", vid), vid)
+    points = ObjectReconstruction.load(ws.video_dir(vid) / art.recon).object_points
+    box = fit_box(points, Similarity(R=T.R.T), quantile=BOX_QUANTILE)
+    return Similarity(T.R, box.center, 1.0, dst=world_frame(vid), src=OBJ), box.extent
