@@ -262,9 +262,12 @@ def test_clear_errors():
     with pytest.raises(ReconstructionFailed, match="depth maps or a point cloud"):
         reconstruct(seq)
     seq = box_scene_sequence(4)
-    seq.masks = None
-    with pytest.raises(InputError, match="has no masks"):
-        reconstruct(seq)
+    seq.masks = None  # no masks and no model asked for: the orbit finds the object (test_orbit_masks.py)
+    assert reconstruct(seq).stats["mask_source"] == "orbit"
+    from every9d.reconstruction.masks import dataset_masks
+
+    with pytest.raises(InputError, match="has no masks"):  # asked for by name, the data's masks must exist
+        dataset_masks(seq)
     with pytest.raises(InputError, match="mask_fraction"):
         ReconstructionConfig(mask_fraction=0)
 

@@ -66,6 +66,27 @@ class TextMaskConfig:
 
 
 @dataclass(frozen=True)
+class OrbitMaskConfig:
+    """Masks without a model (mask_source="orbit", `every9d.reconstruction.orbit_masks`), as fractions of
+    the cameras' median distance to their look-at point (scene units are arbitrary under SfM).
+
+    radius_fraction: the object lies within this fraction of that distance of the look-at point.
+    core_fraction: the object's component comes within this fraction of it (the largest such one wins).
+    plane_fraction: support-plane inlier distance (and the height above it where the object starts).
+    cluster_spacing: points closer than this many times their median spacing are one component.
+    splat: projected points are disks of this many point spacings.
+    """
+
+    radius_fraction: float = 0.6
+    core_fraction: float = 0.15
+    plane_fraction: float = 0.01
+    cluster_spacing: float = 3.0
+    splat: float = 1.5
+    ransac_iterations: int = 256
+    seed: int = 0
+
+
+@dataclass(frozen=True)
 class ReconstructionConfig:
     """What `reconstruct(seq, config)` does.
 
@@ -73,7 +94,8 @@ class ReconstructionConfig:
         backend: a name of `every9d.reconstruction.backends.BACKENDS`: "dataset", "colmap";
             "vggsfm", "vggt" are experimental (written against their APIs, never run here).
         sample_frames: frames sampled uniformly over the video (None = all).
-        mask_source: "dataset" (the sequence's masks) or "text" (Grounding DINO + SAM).
+        mask_source: "dataset" (the sequence's masks), "text" (Grounding DINO + SAM), or "orbit" (no model:
+            the object is what the cameras orbit, `every9d.reconstruction.orbit_masks`).
         mask_threshold: a pixel is object where mask > threshold.
         mask_fraction: multi-view masking keeps a point inside the mask in at least this fraction
             of the frames it projects into (UOP3D uses 0.6).
@@ -90,6 +112,7 @@ class ReconstructionConfig:
         mono_depth_model: local path or HF id (local cache only).
         colmap: options of the colmap backend.
         text_masks: options of mask_source="text".
+        orbit_masks: options of mask_source="orbit".
         learned_model: local path or id for the vggsfm / vggt backends.
         seed: random seed of subsampling.
         device: torch device of the neural models (not part of the cache key).
@@ -98,7 +121,7 @@ class ReconstructionConfig:
     backend: str = "dataset"
     # the artifact keys keep the old name (`every9d.cache`): the rename does not invalidate them
     sample_frames: int | None = field(default=32, metadata={"key_name": "n_frames"})
-    mask_source: Literal["dataset", "text"] = "dataset"
+    mask_source: Literal["dataset", "text", "orbit"] = "dataset"
     mask_threshold: float = 0.5
     mask_fraction: float = 0.6
     min_views: int = 2
@@ -113,6 +136,7 @@ class ReconstructionConfig:
     mono_depth_model: str = "depth-anything/Depth-Anything-V2-Small-hf"
     colmap: ColmapConfig = field(default_factory=ColmapConfig)
     text_masks: TextMaskConfig = field(default_factory=TextMaskConfig)
+    orbit_masks: OrbitMaskConfig = field(default=OrbitMaskConfig(), metadata={"omit_default": True})
     learned_model: str | None = None
     seed: int = 0
     device: str = field(default="cpu", metadata={"cache": False})

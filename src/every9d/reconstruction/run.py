@@ -3,6 +3,10 @@
 Steps: sample `sample_frames` frames uniformly -> object masks (dataset or text-prompted) -> backend
 (cameras, scene points, object candidates) -> multi-view masking -> voxel downsampling ->
 statistical outlier removal -> cap at `max_points`. Seconds per step go to `stats["seconds"]`.
+
+With mask_source "orbit", or "dataset" on data without masks (a folder of phone clips), the backend
+sees whole frames and the masks come from its result (`orbit_masks`: the object the cameras orbit), so
+no segmentation model is needed; `stats["mask_source"]` says which masks were used.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import time
 import numpy as np
 
 from every9d.data.sequence import Sequence
+from every9d.errors import InputError
 from every9d.geometry import umeyama
 from every9d.reconstruction.backends import ReconstructionFailed, get_backend
 from every9d.reconstruction.config import ReconstructionConfig
@@ -23,6 +28,7 @@ from every9d.reconstruction.masking import (
     voxel_downsample,
 )
 from every9d.reconstruction.masks import get_masks
+from every9d.reconstruction.orbit_masks import orbit_object, project_masks
 from every9d.reconstruction.types import ObjectReconstruction
 
 
@@ -50,7 +56,14 @@ def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> Ob
     seconds: dict[str, float] = {}
     t = time.perf_counter()
     sampled = seq.sample(cfg.sample_frames)
-    masks = get_masks(sampled, cfg)
+    source = cfg.mask_source
+    if source == "dataset" and sampled.masks is None:
+        source = "orbit"  # no masks in the data and no model asked for: find the object the cameras orbit
+    if source == "orbit":  # the backend sees the whole frames; the object is found in what it returns
+        h, w = sampled.image(0).shape[:2]
+        masks = [np.ones((h, w), np.float32)] * len(sampled)
+    else:
+        masks = get_masks(sampled, cfg)
     seconds["masks"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -58,7 +71,17 @@ def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> Ob
     seconds["backend"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    used_masks = [masks[int(p)] for p in result.positions]
+    if source == "orbit":
+        try:
+            on_object = orbit_object(result.candidates, result.cameras, cfg.orbit_masks)
+        except InputError as exc:
+            raise ReconstructionFailed(f"sequence {seq.video_id}: {exc}") from exc
+        sizes = [(c.height, c.width) for c in result.cameras]
+        used_masks = project_masks(np.asarray(result.candidates)[on_object], result.cameras, sizes, cfg.orbit_masks)
+        seconds["orbit_masks"] = time.perf_counter() - t
+        t = time.perf_counter()
+    else:
+        used_masks = [masks[int(p)] for p in result.positions]
     cand = np.asarray(result.candidates, dtype=np.float64)
     colors = result.candidate_colors
     keep = multiview_mask(cand, result.cameras, used_masks, cfg.mask_fraction, cfg.mask_threshold, cfg.min_views)
@@ -87,6 +110,7 @@ def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> Ob
     stats = dict(result.stats)
     stats.update(
         {
+            "mask_source": source,
             "sampled_frames": len(sampled),
             "registered_frames": len(result.positions),
             "candidates": len(cand),
