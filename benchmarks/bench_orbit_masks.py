@@ -8,8 +8,10 @@ loses with them.
 2. The loop: the demo's first iteration (budget 12, simulated annotator and verifier) on the same world,
    once with the data's masks and once with reconstruction.mask_source = "orbit" (a shared world, two
    workspaces): symmetry-aware Acc@30 of the good videos and the verification counts side by side.
+3. With --colmap-clip: one synthetic clip as a phone gives it (no masks, no depth) through COLMAP.
 
     .venv/bin/python benchmarks/bench_orbit_masks.py --out /tmp/e9d/orbit --heldout /tmp/e9d/effort/heldout
+    .venv/bin/python benchmarks/bench_orbit_masks.py --out /tmp/e9d/orbit --colmap-clip   # 3. the SfM path
 """
 
 from __future__ import annotations
@@ -94,12 +96,54 @@ def loop_row(root: Path, world: Path, cfg, orbit: bool) -> dict:
     }
 
 
+def colmap_clip(out: Path) -> None:
+    """One 24-frame synthetic mug clip as a phone gives it (no masks, no depth) through COLMAP and the orbit:
+    how many SfM points lie on the mug (the mesh, placed by the similarity the cameras agree on), how many
+    the orbit picks, and the object cloud's precision."""
+    import trimesh
+
+    from every9d.data.synthetic import SynthConfig, generate_world, layout
+    from every9d.geometry import umeyama
+    from every9d.reconstruction.colmap_backend import colmap_backend
+    from every9d.reconstruction.config import ColmapConfig, ReconstructionConfig
+    from every9d.reconstruction.orbit_masks import orbit_object
+
+    root = out / "clip"
+    if not (root / "world.json").exists():
+        generate_world(
+            root, SynthConfig(categories=("mug",), videos_per_category=1, frames=24, n_bad=0, progress=False)
+        )
+    seq = layout.load_sequence(root, layout.list_sequences(root)[0])
+    truth = list(seq.cameras)
+    seq.masks, seq.depths = None, None
+    cfg = ReconstructionConfig(backend="colmap", sample_frames=24, colmap=ColmapConfig(num_threads=2))
+    sampled = seq.sample(24)
+    res = colmap_backend(sampled, [np.ones(sampled.image(0).shape[:2], np.float32)] * len(sampled), cfg)
+    # the dataset's world from the reconstruction's: the similarity of the camera centres
+    pos = np.asarray(res.positions, dtype=int)
+    R, t, scale = umeyama(np.stack([c.center for c in res.cameras]), np.stack([truth[int(p)].center for p in pos]))
+    C = np.asarray(res.candidates)
+    mesh = trimesh.load(seq.meta["object_mesh"], force="mesh")
+    _, d, _ = trimesh.proximity.closest_point(mesh, seq.gt.world_from_obj.inverse().apply(scale * C @ R.T + t))
+    on_mug = d < 0.02 * np.linalg.norm(mesh.extents)
+    picked = orbit_object(C, res.cameras)
+    print(
+        f"\nCOLMAP on one synthetic clip without masks or depth: {len(C)} SfM points, {int(on_mug.sum())} on the mug; "
+        f"the orbit picks {int(picked.sum())}, {int((picked & on_mug).sum())} of them on the mug "
+        f"(precision {(picked & on_mug).sum() / max(1, picked.sum()):.0%} at 2% of the mesh diagonal)"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--heldout", type=Path, default=None, help="a heldout.py world (OUT of `heldout.py make`)")
     ap.add_argument("--sample", type=int, default=32, help="frames sampled per video (the reconstruction's default)")
+    ap.add_argument("--colmap-clip", action="store_true", help="only the COLMAP clip (no masks, no depth)")
     args = ap.parse_args()
+    if args.colmap_clip:
+        colmap_clip(args.out)
+        return
 
     import torch
 
