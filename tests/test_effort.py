@@ -190,7 +190,11 @@ def test_the_simulated_audit_is_simulated_and_counts_as_verdicts(tmp_path):
     assert sum(rep.applied.values()) == 5
     info, verdicts = audit_status(ws)
     assert all(v.decision is not None for v in verdicts)
-    assert effort_summary(ws).human_seconds == 0.0 and effort_summary(ws).simulated_actions == 3 + 5
+    s = effort_summary(ws)
+    assert s.human_seconds == 0.0 and s.simulated_actions == 3 + 5
+    assert s.simulated_by_action == {"annotation": 3, "decision": 5}
+    text = s.table()
+    assert "simulated (not human time): 3 annotations, 5 decisions" in text and "nothing to project" in text
 
 
 def _v9_workspace(path):

@@ -54,6 +54,7 @@ class EffortSummary:
     reviews: TimeStats
     decisions: dict[str, TimeStats]  # by mode (single, grid, audit, file, unknown)
     people: dict[str, dict] = field(default_factory=dict)  # who -> {"actions", "seconds"}
+    simulated_by_action: dict[str, int] = field(default_factory=dict)  # annotation / decision -> count
     auto_bounds: list[dict] = field(default_factory=list)  # each auto-acceptance: threshold, bound, accepted
 
     @property
@@ -112,7 +113,7 @@ class EffortSummary:
         out += [row(f"decision ({mode})", s) for mode, s in sorted(self.decisions.items())]
         dpa, apa = self.per_accepted(self.decisions_total), self.per_accepted(self.annotations.count)
         if dpa is not None and apa is not None:
-            out.append(f"  per accepted video: {dpa:.3f} decisions, {apa:.3f} annotations")
+            out.append(f"  by people, per accepted video: {dpa:.3f} decisions, {apa:.3f} annotations")
         for who, p in sorted(self.people.items()):
             out.append(f"  {who}: {p['actions']} actions, {_hms(p['seconds'])}")
         for b in self.auto_bounds:
@@ -120,8 +121,22 @@ class EffortSummary:
                 f"  auto-accepted {b['accepted']} in iteration {b['iteration']} at confidence >= {b['threshold']:.4f} "
                 f"(error rate <= {100 * b['bound']:.2f}%, 95% bound from {b['audited']} audited)"
             )
+        if self.simulated_by_action:
+            sim = self.simulated_by_action
+            out.append(
+                "  simulated (not human time): "
+                + ", ".join(f"{n} {a}s" for a, n in sorted(sim.items()))
+                + (
+                    f"; per accepted video {sim.get('decision', 0) / self.accepted:.3f} decisions, "
+                    f"{sim.get('annotation', 0) / self.accepted:.3f} annotations"
+                    if self.accepted
+                    else ""
+                )
+            )
         proj = self.projected_hours
-        if proj is not None:
+        if not self.human_seconds:
+            out.append("  no human time measured yet: nothing to project")
+        elif proj is not None:
             out.append(
                 f"  at these rates, {PAPER_VIDEOS:,} videos would take {proj:.1f} human hours "
                 f"(the paper: {PAPER_HOURS:g} h for {PAPER_ACCEPTED:,} accepted)"
@@ -159,6 +174,11 @@ def effort_summary(ws: Workspace) -> EffortSummary:
         reviews=TimeStats.of([e for e in human if e.action == "review"]),
         decisions={m: TimeStats.of([e for e in human if e.action == "decision" and e.mode == m]) for m in modes},
         people=people,
+        simulated_by_action={
+            a: sum(e.simulated and e.action == a for e in entries)
+            for a in ("annotation", "decision")
+            if any(e.simulated and e.action == a for e in entries)
+        },
         auto_bounds=[asdict(a) for a in autos],
     )
 
