@@ -39,7 +39,7 @@ ARGS = [
     "--no-first-run",
 ]
 CONFIG = {
-    "reconstruction": {"n_frames": 10, "max_points": 20000},
+    "reconstruction": {"sample_frames": 10, "max_points": 20000},
     "surface": {"target_vertices": 200},
     "features": {"backend": "rgb", "embedding_frames": 4, "max_views": 4, "zbuffer_size": 48, "image_size": 32},
     "alignment": {"n_hypotheses": 32, "refine_steps": 2, "max_views": 2, "pca_dim": 8, "rescore_top": 4, "top_k": 1},
@@ -165,7 +165,7 @@ def verify_bench(browser, ws_dir: Path, tmp: Path) -> dict:
                     decision, _ = truth[vid]
                     clicks = {"accept": 0, "skip": 1, "filter": 2}[decision]
                     for _ in range(clicks):
-                        page.locator(".tile").nth(k).click()
+                        page.locator(f'.tile[data-video-id="{vid}"]').click()  # (the reference tile leads)
                     actions += clicks
                 page.keyboard.press("Enter")
                 actions += 1
