@@ -429,7 +429,7 @@ def register(app: typer.Typer) -> None:
 
             report = auto_accept(_open(ws), max_error, dry_run=dry_run)
             for line in report.lines():
-                print(("(dry run) " if dry_run else "") + line.replace("{WS}", str(ws)))
+                print(("(dry run) " if dry_run else "") + line)
             return
         if max_error != DEFAULT_MAX_ERROR or dry_run:
             raise InputError("verify: --max-error and --dry-run apply to --auto-accept only")

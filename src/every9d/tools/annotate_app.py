@@ -122,15 +122,12 @@ def frame_strip(ws, video_id: str, frame_numbers, n: int, height: int) -> np.nda
     cannot be read: the tool still works without it)."""
     from PIL import Image
 
-    from every9d.data.loaders import load_sequence
+    from every9d.tools.views import reconstructed_frames
 
     try:
-        seq = load_sequence(ws.data_root, ws.format, video_id)
-        pos = {int(f): i for i, f in enumerate(seq.frame_numbers)}
-        picks = [pos[int(frame_numbers[i])] for i in _strided(len(frame_numbers), n) if int(frame_numbers[i]) in pos]
         tiles = []
-        for p in picks:
-            im = Image.fromarray(np.asarray(seq.images.read(int(p)), np.uint8))
+        for _, image in reconstructed_frames(ws, video_id, frame_numbers, n):
+            im = Image.fromarray(np.asarray(image, np.uint8))
             tiles.append(np.asarray(im.resize((max(1, round(im.width * height / im.height)), height))))
     except (InputError, OSError, ValueError, KeyError):
         return None

@@ -363,26 +363,32 @@ def draw_box_on_frame(
     return np.asarray(img)
 
 
+def reconstructed_frames(ws, video_id: str, frame_numbers, n: int) -> list[tuple[int, np.ndarray]]:
+    """(position in `frame_numbers`, image) of up to `n` of a video's reconstructed frames spread over them,
+    read from the workspace's data with its loader options (frames the data no longer has are left out)."""
+    from every9d.data.loaders import load_sequence
+    from every9d.pipeline.config import PipelineConfig
+
+    seq = load_sequence(ws.data_root, ws.format, video_id, PipelineConfig.from_dict(ws.config).data)
+    position = {int(f): i for i, f in enumerate(seq.frame_numbers)}
+    m = len(frame_numbers)
+    picks = np.arange(m) if m <= n else np.unique(np.linspace(0, m - 1, n).round().astype(int))
+    return [(int(k), seq.image(position[int(frame_numbers[k])])) for k in picks if int(frame_numbers[k]) in position]
+
+
 def frame_overlays(ws, video_id: str, iteration: int, size: int = 256, n: int = 3, second: bool = False) -> np.ndarray:
     """(size, W, 3) uint8: `n` of the video's own frames (spread over its reconstruction's sample), each
     with the propagated 9D box projected by that frame's camera (`second`: the second opinion's)."""
-    from every9d.data.loaders import load_sequence
-    from every9d.pipeline.config import PipelineConfig
     from every9d.pipeline.poses import recon_cameras
 
     pose = ws.second_opinion(iteration, video_id) if second else ws.pose(iteration, video_id)
     if pose is None:
         raise InputError(f"video '{video_id}': no {'second opinion' if second else 'pose'} in iteration {iteration}")
     frames, cameras = recon_cameras(ws, video_id)
-    seq = load_sequence(ws.data_root, ws.format, video_id, PipelineConfig.from_dict(ws.config).data)
-    position = {int(f): i for i, f in enumerate(seq.frame_numbers)}
-    picks = np.unique(np.linspace(0, len(frames) - 1, n).round().astype(int)) if len(frames) else []
     tiles = []
-    for k in picks:
-        if int(frames[k]) not in position:
-            continue
+    for k, image in reconstructed_frames(ws, video_id, frames, n):
         T = cameras[k].cam_from_world @ pose.world_from_obj
-        tiles.append(draw_box_on_frame(seq.image(position[int(frames[k])]), cameras[k].K, T.R, T.t, pose.extent, size))
+        tiles.append(draw_box_on_frame(image, cameras[k].K, T.R, T.t, pose.extent, size))
     if not tiles:
         raise InputError(f"video '{video_id}': none of its reconstructed frames can be read from {ws.data_root}")
     gap = np.full((size, 4, 3), 40, np.uint8)

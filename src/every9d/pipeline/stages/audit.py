@@ -112,6 +112,7 @@ class AutoAcceptReport:
     below: int  # of those, the ones left to people (under the threshold)
     population_above_failed: int  # population items at or above the first failed step's threshold
     population: int
+    workspace: str = "WS"  # named in the next command
 
     def lines(self) -> list[str]:
         c = self.choice
@@ -127,7 +128,7 @@ class AutoAcceptReport:
                 f"<= {100 * (c.bound or 0):.2f}% (exact {LEVEL:.0%} bound from {c.errors} errors in the {c.audited} "
                 f"audited items at or above it; asked <= {pct})"
             )
-        out.append(f"{self.below} items left to people, in confidence order (`every9d verify {{WS}}`)")
+        out.append(f"{self.below} items left to people, in confidence order (`every9d verify {self.workspace}`)")
         failed = c.failed
         if failed is not None and c.more_needed is not None:
             out.append(
@@ -187,7 +188,7 @@ def auto_accept(ws: Workspace, max_error: float = DEFAULT_MAX_ERROR, dry_run: bo
     failed = choice.failed
     above_failed = 0 if failed is None else sum(c >= failed.threshold for _, _, c in population)
     report = AutoAcceptReport(
-        it, choice, len(take), len(candidates), len(candidates) - len(take), above_failed, info.population
+        it, choice, len(take), len(candidates), len(candidates) - len(take), above_failed, info.population, str(ws.path)
     )
     if dry_run or not take or choice.threshold is None or choice.bound is None:
         return report
