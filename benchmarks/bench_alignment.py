@@ -28,8 +28,8 @@ category, then the mean over categories. Baselines, in the same run on the same 
              across instances); ICP within 1 voxel. The voxel sizes given are all run and each is
              reported (the best one tuned on these very pairs, which favours the baseline).
 
-    # confidence recalibration on the demo's own pairs (fit on some worlds, AUROC on others)
-    .venv/bin/python benchmarks/bench_alignment.py calibrate-demo --fit OUT0 --test OUT1 OUT2
+The confidence is refitted on the product's own pairs of demo worlds and real meshes by
+`bench_real_pairs.py --json` (a demo output or a real-mesh set) and `bench_confidence_fit.py`.
 """
 
 from __future__ import annotations
@@ -366,89 +366,6 @@ def auroc(p: np.ndarray, y: np.ndarray) -> float:
     return float(((d > 0) + 0.5 * (d == 0)).mean())
 
 
-def demo_pairs(out: Path, within: int, cross: int, seed: int = 0):
-    """(features dict, right, kind) for pairs of a finished demo: every non-bad video against
-    `within` other videos of its category and its `cross` nearest videos of other categories (by
-    video embedding: the mis-clustered pairs multi-reference alignment meets), plus every pair the
-    design benchmark already aligned there. Aligned once, cached with bench_design's pairs."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from bench_design import load_world
-
-    world = load_world(out)
-    rng = np.random.default_rng(seed)
-    vids = sorted(v for v in world.videos if not world.videos[v].bad)
-    E = np.stack([world.videos[v].appearance for v in vids])
-    E = E / np.linalg.norm(E, axis=1, keepdims=True)
-    cat = np.array([world.videos[v].category for v in vids])
-    wanted = set()
-    for i, v in enumerate(vids):
-        same = [vids[j] for j in np.flatnonzero(cat == cat[i]) if j != i]
-        wanted.update((v, r) for r in rng.choice(same, min(within, len(same)), replace=False))
-        sim = np.where(cat != cat[i], E @ E[i], -np.inf)
-        wanted.update((v, vids[j]) for j in np.argsort(-sim)[:cross])
-    wanted.update(tuple(k.split("|")) for k in world.pairs)
-    rows = []
-    for n, (src, ref) in enumerate(sorted(wanted)):
-        if world.videos[src].bad or world.videos[ref].bad:
-            continue
-        p = world.align(src, ref)
-        if n % 200 == 0:
-            world.save()
-        if not p["ok"]:
-            continue
-        err = world.error_deg(src, ref, p["R"])
-        a, b = world.videos[src].appearance, world.videos[ref].appearance
-        stats = dict(p["stats"], embedding_similarity=float(a @ b / np.linalg.norm(a) / np.linalg.norm(b)))
-        stats["logit_confidence"] = float(np.log(max(world.confidence(p), 1e-9) / max(1 - world.confidence(p), 1e-9)))
-        rows.append(
-            (stats, err <= 30.0, "within" if world.videos[src].category == world.videos[ref].category else "cross")
-        )
-    world.save()
-    return rows
-
-
-def calibrate_demo(args):
-    import torch
-
-    torch.set_num_threads(args.threads)
-    from every9d.alignment.confidence import CONFIDENCE_FEATURES, confidence_from_features, fit_logistic
-    from every9d.alignment.config import DEFAULT_CONFIDENCE_WEIGHTS
-
-    fit = [r for out in args.fit for r in demo_pairs(Path(out), args.within, args.cross)]
-    test = {out: demo_pairs(Path(out), args.within, args.cross) for out in args.test}
-    sets = {"current (" + ", ".join(CONFIDENCE_FEATURES) + ")": list(CONFIDENCE_FEATURES)}
-    for name in args.feature_sets:
-        sets[name] = name.split(",")
-    X = lambda rows, feats: np.array([[r[0][f] for f in feats] for r in rows], dtype=np.float64)  # noqa: E731
-    Y = lambda rows: np.array([r[1] for r in rows], bool)  # noqa: E731
-    yf = Y(fit)
-    print(
-        f"fit pairs: {len(fit)} ({int(yf.sum())} right, {int((~yf).sum())} wrong; "
-        f"{sum(r[2] == 'cross' for r in fit)} across categories)"
-    )
-    for out, rows in test.items():
-        y = Y(rows)
-        print(f"test pairs {out}: {len(rows)} ({int(y.sum())} right, {int((~y).sum())} wrong)")
-    shipped = np.asarray(DEFAULT_CONFIDENCE_WEIGHTS)
-    if len(shipped) == len(CONFIDENCE_FEATURES) + 1:
-        line = [f"AUROC fit {auroc(confidence_from_features(X(fit, CONFIDENCE_FEATURES), shipped), yf):.3f}"]
-        for out, rows in test.items():
-            line.append(
-                f"{Path(out).name} {auroc(confidence_from_features(X(rows, CONFIDENCE_FEATURES), shipped), Y(rows)):.3f}"
-            )
-        print("shipped weights: " + ", ".join(line))
-    for name, feats in sets.items():
-        w = fit_logistic(X(fit, feats), yf, l2=args.l2)
-        line = [f"in-sample {auroc(confidence_from_features(X(fit, feats), w), yf):.3f}"]
-        for out, rows in test.items():
-            p = confidence_from_features(X(rows, feats), w)
-            y = Y(rows)
-            within = np.array([r[2] == "within" for r in rows])
-            line.append(f"{Path(out).name} {auroc(p, y):.3f} (within-category {auroc(p[within], y[within]):.3f})")
-        print(f"refit on {name}: " + ", ".join(line))
-        print("    weights = (" + ", ".join(f"{v:.3f}" for v in w) + ")")
-
-
 # ---------------------------------------------------------------------------------------------
 # Speed and memory
 
@@ -556,19 +473,11 @@ def main():
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--l2", type=float, default=1e-2)
     c.add_argument("--threads", type=int, default=1)
-    d = sub.add_parser("calibrate-demo")
-    d.add_argument("--fit", nargs="+", required=True, help="demo output folders to fit on")
-    d.add_argument("--test", nargs="+", required=True, help="demo output folders to test on (other worlds)")
-    d.add_argument("--within", type=int, default=2, help="same-category references per video")
-    d.add_argument("--cross", type=int, default=3, help="nearest other-category references per video")
-    d.add_argument("--feature-sets", nargs="*", default=[], help="comma-separated alignment statistics to refit on")
-    d.add_argument("--l2", type=float, default=1e-2)
-    d.add_argument("--threads", type=int, default=1)
     s = sub.add_parser("speed")
     s.add_argument("--pairs", type=int, default=8)
     s.add_argument("--feature-dim", type=int, default=112, help="feature dimension of the synthetic surfaces")
     args = ap.parse_args()
-    {"accuracy": accuracy, "calibrate": calibrate, "calibrate-demo": calibrate_demo, "speed": speed}[args.cmd](args)
+    {"accuracy": accuracy, "calibrate": calibrate, "speed": speed}[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,13 @@ A check first composes the loader's cameras with the ground truth and compares t
 
     .venv/bin/python benchmarks/bench_real_pairs.py ../shared/heldout-dev --work /tmp/e9d/real_dev \\
         [--o3d-voxel 0.05 0.1] [--set alignment.n_hypotheses=500] [--json OUT.json]
+
+ROOT may also be a demo output (`every9d demo --out OUT`): its world, its workspace's config (under `--set`), its
+per-video artifacts shared, the ground truth the synthetic world carries, its bad videos left out; the pose
+mix is then unknown. `--refs-per-video N` aligns each video against N seeded references of its category
+instead of every ordered pair. `--json` keeps each pair's confidence features (for refitting the confidence).
+
+    .venv/bin/python benchmarks/bench_real_pairs.py demo_out --work /tmp/e9d/pairs_demo0 --o3d-voxel --refs-per-video 2
 """
 
 from __future__ import annotations
@@ -83,13 +90,24 @@ def check_truth_world(ws, truth, frames_jsonl: Path) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("root", type=Path, help="the set: ROOT/co3d (CO3Dv2 layout) and ROOT/gt/sequences.json")
+    ap.add_argument(
+        "root",
+        type=Path,
+        help="the set: ROOT/co3d (CO3Dv2 layout) and ROOT/gt/sequences.json, or a demo output (ROOT/ws: its world, "
+        "its config under --set, its ground truth; pose mix unknown)",
+    )
     ap.add_argument("--work", type=Path, required=True, help="workspace folder (kept: reruns reuse it)")
     ap.add_argument("--config", type=Path, default=None, help="a pipeline config JSON for the workspace")
     ap.add_argument("--set", dest="settings", action="append", default=[], help="SECTION.FIELD=VALUE")
     ap.add_argument("--o3d-voxel", type=float, nargs="*", default=[0.05, 0.1], help="Open3D voxel sizes (RMS radii)")
     ap.add_argument("--o3d-seeds", type=int, default=1, help="Open3D RANSAC seeds per pair (mean reported)")
     ap.add_argument("--json", type=Path, default=None, help="write the figures and every pair here")
+    ap.add_argument(
+        "--refs-per-video",
+        type=int,
+        default=0,
+        help="align each video against this many seeded references of its category (0: every ordered pair)",
+    )
     ap.add_argument(
         "--diagnose",
         action="store_true",
@@ -109,6 +127,9 @@ def main() -> None:
     from scipy.spatial.transform import Rotation
 
     from every9d.alignment.align import place_rotations, top_reversed
+    from every9d.alignment.confidence import CONFIDENCE_FEATURES
+    from every9d.cache import config_key
+    from every9d.data.loaders import load_sequence
     from every9d.features.featured_surface import FeaturedSurface
     from every9d.pipeline.artifacts import VideoArtifacts
     from every9d.pipeline.config import PipelineConfig, load_config_file, parse_overrides
@@ -116,28 +137,42 @@ def main() -> None:
     from every9d.pipeline.simulation import load_truth_file, simulated_annotation, symmetry_group
     from every9d.pipeline.stages import init_workspace, run_reconstruct
     from every9d.pipeline.tasks import PairCache
+    from every9d.pipeline.workspace import Workspace
 
     t0 = time.perf_counter()
-    overrides = parse_overrides(args.settings, load_config_file(args.config) if args.config else None)
-    if overrides:  # a workspace per setting, sharing the default one's artifact folder (keyed by config)
-        from every9d.cache import config_key
-
-        name, shared = f"ws-{config_key(overrides)}", args.work / "ws" / "videos"
+    demo = (args.root / "ws").is_dir() and not (args.root / "co3d").is_dir()
+    base = load_config_file(args.config) if args.config else None
+    if demo:  # a demo output: its world and config, its per-video artifacts shared
+        ws0 = Workspace.open(args.root / "ws")
+        data_root, fmt, shared = Path(ws0.data_root), ws0.format, ws0.artifact_root
+        overrides = parse_overrides(args.settings, base or ws0.config)
+        name = f"ws-{config_key(overrides)}"
     else:
-        name, shared = "ws", None
-    ws, added, failures = init_workspace(args.work / name, args.root / "co3d", "co3d", overrides or None, shared)
+        data_root, fmt = args.root / "co3d", "co3d"
+        overrides = parse_overrides(args.settings, base)
+        if overrides:  # a workspace per setting, sharing the default one's artifact folder (keyed by config)
+            name, shared = f"ws-{config_key(overrides)}", args.work / "ws" / "videos"
+        else:
+            name, shared = "ws", None
+    ws, added, failures = init_workspace(args.work / name, data_root, fmt, overrides or None, shared)
     rep = run_reconstruct(ws, progress=True)
     print(f"reconstruct: {rep.done} done, {rep.failed} failed ({time.perf_counter() - t0:.0f} s)", flush=True)
-    truth = load_truth_file(args.root / "gt" / "sequences.json")
-    meta = json.loads((args.root / "gt" / "sequences.json").read_text())
-    frames_jsonl = args.root / "gt" / "frames.jsonl"
-    if frames_jsonl.is_file():
-        print(f"ground truth vs frames.jsonl: max discrepancy {check_truth_world(ws, truth, frames_jsonl):.3f} deg")
-
-    from every9d.data.loaders import load_sequence
-
     pc = PipelineConfig.from_dict(ws.config)
     done = set(ws.done_videos("reconstruct"))
+    if demo:  # the world's own ground truth; its deliberately bad videos left out
+        truth, meta = {}, {}
+        for v in sorted(done):
+            seq = load_sequence(ws.data_root, ws.format, v, pc.data)
+            if seq.gt is not None and not seq.meta.get("bad"):
+                truth[v] = seq.gt
+                meta[v] = {"category": seq.category, "upright": None}
+    else:
+        truth = load_truth_file(args.root / "gt" / "sequences.json")
+        meta = json.loads((args.root / "gt" / "sequences.json").read_text())
+        frames_jsonl = args.root / "gt" / "frames.jsonl"
+        if frames_jsonl.is_file():
+            print(f"ground truth vs frames.jsonl: max discrepancy {check_truth_world(ws, truth, frames_jsonl):.3f} deg")
+
     vids = sorted(v for v in truth if v in done)
     surfaces, gt_pose = {}, {}
     for v in vids:
@@ -151,15 +186,23 @@ def main() -> None:
     by_cat: dict[str, list[str]] = {}
     for v in vids:
         by_cat.setdefault(meta[v]["category"], []).append(v)
+    sampled = set()
+    rng = np.random.default_rng(0)
+    for members in by_cat.values():
+        for v in members:
+            others = [r for r in members if r != v]
+            sampled.update((v, r) for r in rng.choice(others, min(args.refs_per_video, len(others)), replace=False))
     pairs = []
     for cat, members in sorted(by_cat.items()):
         group = symmetry_group(cat)
         loaded = {v: FeaturedSurface.load(surfaces[v]) for v in members}
         for ref in members:
             srcs = [v for v in members if v != ref]
+            if args.refs_per_video:  # a seeded sample: each source against that many references
+                srcs = [v for v in srcs if (v, ref) in sampled]
             for src, a in zip(srcs, cache([loaded[s] for s in srcs], loaded[ref])):
                 diag = None
-                err, axis, second = 180.0, None, None
+                err, axis, second, second_gap = 180.0, None, None, None
                 if a.ok:
                     pred = a.ref_from_src.inverse() @ gt_pose[ref]  # world:<src>_from_obj, propagated
                     err = float(np.degrees(group.error(gt_pose[src].R, pred.R)))
@@ -170,6 +213,7 @@ def main() -> None:
                         alt = top_reversed(loaded[src], loaded[ref], a.ref_from_src, gt_pose[ref].R, pc.alignment)
                         alt_pred = alt.ref_from_src.inverse() @ gt_pose[ref]
                         second = float(np.degrees(group.error(gt_pose[src].R, alt_pred.R)))
+                        second_gap = float(alt.total - a.total)
                     if args.diagnose and err > 30:
                         R_true = gt_pose[ref].R @ gt_pose[src].R.T  # ref_from_src rotation of the truth
                         truth = place_rotations(loaded[src], loaded[ref], [R_true], pc.alignment)[0]
@@ -179,13 +223,19 @@ def main() -> None:
                         "category": cat,
                         "src": src,
                         "ref": ref,
-                        "mix": pose_mix(meta[src]["upright"], meta[ref]["upright"]),
+                        "mix": pose_mix(meta[src]["upright"], meta[ref]["upright"])
+                        if meta[src]["upright"] is not None and meta[ref]["upright"] is not None
+                        else "unknown",
                         "err": err,
                         "error_axis": axis,  # LEFT/BACK/TOP components of the residual's axis
                         "confidence": float(a.confidence) if a.ok else 0.0,
                         "o3d": {},
                         "diagnosis": diag,
                         "second_opinion_err": second,
+                        "second_opinion_gap": second_gap,  # its objective minus the chosen one's
+                        "features": dict(zip(CONFIDENCE_FEATURES, map(float, a.confidence_features())))
+                        if a.ok
+                        else None,
                     }
                 )
         if args.o3d_voxel:
@@ -216,7 +266,9 @@ def main() -> None:
             out[f"open3d {voxel:g}"] = float(np.mean([p["o3d"][f"{voxel:g}"] for p in sel])) if sel else None
         return out
 
-    table = {m: row([p for p in pairs if p["mix"] == m]) for m in MIXES}
+    table = {
+        m: row([p for p in pairs if p["mix"] == m]) for m in (*MIXES, "unknown") if any(p["mix"] == m for p in pairs)
+    }
     table["all"] = row(pairs)
 
     def pct(x):

@@ -28,12 +28,19 @@ VARIANTS = {
     "rgb": {"backend": "rgb", "backend_options": {}},
     "effnet-s16": {"backend": "efficientnet-lite0", "backend_options": {"dense_stride": 16}},
     "effnet-s8": {"backend": "efficientnet-lite0", "backend_options": {"dense_stride": 8}},
+    # the projection's maps pooled over four quarter turns of every crop (FeatureConfig.rotation_pooling)
+    "effnet-s16-rot4": {
+        "backend": "efficientnet-lite0",
+        "backend_options": {"dense_stride": 16},
+        "rotation_pooling": 4,
+    },
 }
 
 
 def worker(root: str, videos: list[str], variant: str, threads: int, image_size: int) -> dict:
     import resource
     import tracemalloc
+    from dataclasses import replace
 
     import torch
 
@@ -61,10 +68,11 @@ def worker(root: str, videos: list[str], variant: str, threads: int, image_size:
             tracemalloc.stop()
             return out
 
-        recon = timed("reconstruct", lambda: reconstruct(seq, ReconstructionConfig(backend="dataset", n_frames=32)))
+        recon = timed("reconstruct", lambda: reconstruct(seq, ReconstructionConfig(backend="dataset", sample_frames=32)))
         mesh = timed("build_surface", lambda: build_surface(recon.object_points))
         surf = timed("project_features", lambda: project_features(seq, recon, mesh, cfg, extractor=ext))
-        timed("video_embedding", lambda: video_embedding(seq, cfg, extractor=ext))
+        # the appearance pass (the default embedding adds the surface's shape descriptor, not timed here)
+        timed("video_embedding", lambda: video_embedding(seq, replace(cfg, embedding="appearance"), extractor=ext))
         # embedding_source="projection": dense maps and embedding from one network pass
         from every9d.features.embedding import pool_from_projection
 

@@ -212,3 +212,40 @@ def test_rgb_backend_descriptors():
     np.testing.assert_allclose(d2[0, :, 4:12, 5:13], d[0, :, 4:12, 4:12], atol=1e-5)
     cell, _ = changed_cell(ext, img, (40, 44, 8, 12))
     assert cell == (10, 2)
+
+
+# ---- rotation pooling (FeatureConfig.rotation_pooling) ------------------------------------------------
+def test_rotation_pooling_is_equivariant_and_differs_from_one_pass(effnet):
+    """Pooled over the four quarter turns, the map of a turned image is the turned map of the image:
+    a point gets the same descriptor however the object lies in the frame. One pass is not."""
+    img = pattern(128, 128, seed=3)
+    turned = np.ascontiguousarray(np.rot90(img, 1))  # numpy turns (H, W) like torch.rot90 on dims (2, 3)
+    for ext in (effnet, get_extractor("rgb", image_size=128)):
+        pooled = ext.dense(np.stack([img, turned]), rotations=4)
+        assert np.allclose(np.rot90(pooled[0], 1, axes=(1, 2)), pooled[1], atol=1e-4 * np.abs(pooled).max())
+        plain = ext.dense(np.stack([img, turned]))
+        gap = np.abs(np.rot90(plain[0], 1, axes=(1, 2)) - plain[1]).max()
+        assert gap > 0.05 * np.abs(plain).max(), ext.name  # a CNN (and a Sobel filter) is not rotation invariant
+    # rotations=1 is the plain pass; rotations=2 averages a half turn only
+    assert np.array_equal(effnet.dense(img[None], rotations=1), effnet.dense(img[None]))
+    half = effnet.dense(np.stack([img, np.ascontiguousarray(img[::-1, ::-1])]), rotations=2)
+    assert np.allclose(half[0][:, ::-1, ::-1], half[1], atol=1e-4 * np.abs(half).max())
+    g1, g4 = effnet.global_features(img[None]), effnet.global_features(img[None], rotations=4)
+    assert g1.shape == g4.shape and not np.allclose(g1, g4)
+    with pytest.raises(InputError, match="rotations must be 1, 2 or 4"):
+        effnet.dense(img[None], rotations=3)
+    # keep_plain: the one-pass channels, then the pooled ones
+    both = effnet.dense(img[None], rotations=4, keep_plain=True)
+    assert both.shape[1] == 2 * effnet.dim
+    np.testing.assert_allclose(both[:, : effnet.dim], effnet.dense(img[None]), atol=1e-5)
+    np.testing.assert_allclose(both[:, effnet.dim :], effnet.dense(img[None], rotations=4), atol=1e-5)
+
+
+def test_rotation_pooling_config_is_checked():
+    from every9d.features.config import FeatureConfig
+
+    assert FeatureConfig().rotation_pooling in (1, 2, 4)
+    with pytest.raises(InputError, match="rotation_pooling"):
+        FeatureConfig(rotation_pooling=3)
+    with pytest.raises(InputError, match="rotation_keep_plain"):
+        FeatureConfig(rotation_keep_plain=True)

@@ -114,6 +114,19 @@ def test_projection_keeps_per_view_sets_with_visibility_and_mask(scene):
     assert not surf.features[~surf.valid].any()
 
 
+def test_projection_pools_over_rotations_when_asked(scene):
+    """`rotation_pooling` reaches the projection: the same views and visibility, other descriptors."""
+    seq, recon, mesh, cams = scene
+    one = project_features(seq, recon, mesh, FeatureConfig(**RGB, max_views=None))
+    four = project_features(seq, recon, mesh, FeatureConfig(**RGB, max_views=None, rotation_pooling=4))
+    assert np.array_equal(one.valid, four.valid)
+    assert np.abs(one.features - four.features).max() > 0.05
+    both = project_features(
+        seq, recon, mesh, FeatureConfig(**RGB, max_views=None, rotation_pooling=4, rotation_keep_plain=True)
+    )
+    assert both.feature_dim == 2 * one.feature_dim and np.array_equal(both.valid, one.valid)
+
+
 def same_and_different(surf, vertices, seed=0):
     """Feature distances between two views of one vertex (all pairs) and between far-apart vertices."""
     same = []

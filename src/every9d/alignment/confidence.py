@@ -18,9 +18,10 @@ confidence = sigmoid(w0 + sum_k w_k * feature_k). The weights are fitted by logi
 (`fit_logistic`) on the demo's own pairs, not on synthetic surfaces: every video of a demo world
 (seed 0) against two others of its category and against its three nearest videos of OTHER
 categories (the mis-clustered pairs a cluster that mixes categories produces), labelled right when
-the propagated rotation is within 30 degrees, symmetry-aware; `benchmarks/bench_alignment.py
-calibrate-demo` regenerates them and reports the AUROC on other worlds (seeds 1 and 2, and the
-held-out world with perturbed frames), see benchmarks/RESULTS.md.
+the propagated rotation is within 30 degrees, symmetry-aware. The script that fitted them predates the
+one-loop redesign and is gone; `benchmarks/bench_real_pairs.py --json` (a demo output or a real-mesh
+set) and `benchmarks/bench_confidence_fit.py` refit them on the product's pairs (within-category only)
+and report the AUROC on sets not fitted, see benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations

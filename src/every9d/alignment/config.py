@@ -6,9 +6,8 @@ from dataclasses import dataclass, field
 
 from every9d.errors import InputError
 
-# Logistic confidence model, fitted by `benchmarks/bench_alignment.py calibrate-demo` on the demo
-# world of seed 0 (see `every9d.alignment.confidence`): bias then one weight per entry of
-# CONFIDENCE_FEATURES. AUROC on pairs it was not fitted on: benchmarks/RESULTS.md.
+# Logistic confidence model, fitted on the demo world of seed 0 (see `every9d.alignment.confidence`):
+# bias then one weight per entry of CONFIDENCE_FEATURES. AUROC on pairs it was not fitted on: benchmarks/RESULTS.md.
 DEFAULT_CONFIDENCE_WEIGHTS = (-17.266, -16.809, -0.349, -4.416, 22.263, -0.445, 19.807, 2.903)
 
 # The appearance weight when AlignConfig.appearance_weight is None, by the surfaces' feature backend. The paper's 0.2 is for

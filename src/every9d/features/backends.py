@@ -124,34 +124,65 @@ class Extractor:
         return x
 
     # ---- public API ----------------------------------------------------------------------------
-    def _run(self, images: np.ndarray, want_dense: bool, want_global: bool):
+    def _run(
+        self, images: np.ndarray, want_dense: bool, want_global: bool, rotations: int = 1, keep_plain: bool = False
+    ):
         torch = _torch()
         images = check_images(images)
+        if rotations not in (1, 2, 4):
+            raise InputError(f"feature backend {self.name}: rotations must be 1, 2 or 4, got {rotations}")
         dense, glob = [], []
         with torch.no_grad():
             for start in range(0, len(images), self.batch_size):
                 x = self.preprocess(images[start : start + self.batch_size])
-                d, g = self._forward(x, want_dense, want_global)
+                d, g = self._forward_rotations(x, want_dense, want_global, rotations, keep_plain)
                 if want_dense:
                     dense.append(d.float().cpu().numpy())
                 if want_global:
                     glob.append(g.float().cpu().numpy())
         h, w = (s // self.stride for s in self.input_size(*images.shape[1:3]))
-        d_out = np.concatenate(dense) if dense else np.zeros((0, self.dim, h, w), np.float32)
+        dim = self.dim * (2 if keep_plain and rotations > 1 else 1)
+        d_out = np.concatenate(dense) if dense else np.zeros((0, dim, h, w), np.float32)
         g_out = np.concatenate(glob) if glob else np.zeros((0, self.global_dim), np.float32)
         return d_out.astype(np.float32, copy=False), g_out.astype(np.float32, copy=False)
 
-    def dense(self, images: np.ndarray) -> np.ndarray:
-        """(B, H, W, 3) uint8 -> (B, D, h, w) float32 feature maps."""
-        return self._run(images, True, False)[0]
+    def _forward_rotations(self, x, want_dense: bool, want_global: bool, rotations: int, keep_plain: bool = False):
+        """`_forward` averaged over the input turned by `rotations` equal steps in the image plane,
+        each dense map turned back, so a surface point gets the same descriptor however the object
+        lies in the frame (a CNN's features are not rotation invariant). `keep_plain`: the dense map
+        is the unturned pass's channels followed by the pooled ones (2 D channels); the global
+        descriptor is the pooled one either way."""
+        torch = _torch()
+        if rotations == 1:
+            return self._forward(x, want_dense, want_global)
+        d_sum = g_sum = d_plain = None
+        for k in range(0, 4, 4 // rotations):
+            d, g = self._forward(torch.rot90(x, k, dims=(2, 3)), want_dense, want_global)
+            if want_dense:
+                d = torch.rot90(d.float(), -k, dims=(2, 3))
+                d_plain = d if k == 0 else d_plain
+                d_sum = d if d_sum is None else d_sum + d
+            if want_global:
+                g_sum = g.float() if g_sum is None else g_sum + g.float()
+        dense = None if d_sum is None else d_sum / rotations
+        if dense is not None and keep_plain:
+            dense = torch.cat([d_plain, dense], dim=1)
+        return dense, None if g_sum is None else g_sum / rotations
 
-    def global_features(self, images: np.ndarray) -> np.ndarray:
+    def dense(self, images: np.ndarray, rotations: int = 1, keep_plain: bool = False) -> np.ndarray:
+        """(B, H, W, 3) uint8 -> (B, D, h, w) float32 feature maps (`rotations`, `keep_plain`:
+        `_forward_rotations`)."""
+        return self._run(images, True, False, rotations, keep_plain)[0]
+
+    def global_features(self, images: np.ndarray, rotations: int = 1) -> np.ndarray:
         """(B, H, W, 3) uint8 -> (B, Dg) float32 image descriptors."""
-        return self._run(images, False, True)[1]
+        return self._run(images, False, True, rotations)[1]
 
-    def extract(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Both `dense` and `global_features` from one forward pass."""
-        return self._run(images, True, True)
+    def extract(
+        self, images: np.ndarray, rotations: int = 1, keep_plain: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Both `dense` and `global_features` from one forward pass (per rotation)."""
+        return self._run(images, True, True, rotations, keep_plain)
 
     def _forward(self, x, want_dense: bool, want_global: bool):  # pragma: no cover - abstract
         raise NotImplementedError

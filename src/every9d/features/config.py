@@ -55,6 +55,14 @@ class FeatureConfig:
             Johnson-Lindenstrauss); "video" = PCA fitted on this video's observations; its mean and
             basis are stored in `FeaturedSurface.meta["pca_mean"]`, `meta["pca_basis"]` (lists),
             and features of two videos are only comparable after mapping back with them.
+        rotation_pooling: 1 (one pass), 2 or 4: every crop's dense map is averaged over the crop turned
+            by that many equal steps in the image plane (each map turned back), so a surface point gets
+            the same descriptor whether its object stands or lies in the frame; a CNN's features are
+            not rotation invariant, and without it an upright and a lying video of one object match
+            "up" with "up" (benchmarks/RESULTS.md, "Rotation pooling"). Costs that many network passes.
+        rotation_keep_plain: with rotation pooling, keep the one-pass map beside the pooled one (the
+            observations have twice the backend's channels): both the in-plane cue of two videos in the
+            same pose and the pooled one of two in different poses enter every feature distance.
 
     Video embedding (`video_embedding`):
         embedding_frames: frames sampled uniformly for the embedding (the paper uses 32; 64 was
@@ -98,6 +106,8 @@ class FeatureConfig:
     normalize: bool = True
     pca_dim: int | None = None
     pca_mode: Literal["fixed", "video"] = "fixed"
+    rotation_pooling: int = field(default=1, metadata={"omit_default": True})
+    rotation_keep_plain: bool = field(default=False, metadata={"omit_default": True})
 
     embedding_frames: int = 32
     embedding_crop: bool = True
@@ -121,6 +131,12 @@ class FeatureConfig:
             raise InputError(f"FeatureConfig.projection_frames: expected >= 1 or None, got {self.projection_frames}")
         if self.pca_dim is not None and self.pca_dim < 1:
             raise InputError(f"FeatureConfig.pca_dim: expected >= 1 or None, got {self.pca_dim}")
+        if self.rotation_pooling not in (1, 2, 4):
+            raise InputError(f"FeatureConfig.rotation_pooling: expected 1, 2 or 4, got {self.rotation_pooling}")
+        if self.rotation_keep_plain and self.rotation_pooling == 1:
+            raise InputError(
+                "FeatureConfig.rotation_keep_plain: needs rotation_pooling 2 or 4 (there is no pooled map)"
+            )
         if self.embedding_frames < 1:
             raise InputError(f"FeatureConfig.embedding_frames: expected >= 1, got {self.embedding_frames}")
         if not 0.0 <= self.mask_threshold <= 1.0:

@@ -224,7 +224,8 @@ def project_features(
     S = ext.input_size(config.image_size, config.image_size)[0]
 
     V, n = len(verts), len(frames)
-    obs = np.zeros((n, V, ext.dim), np.float32)
+    dim = ext.dim * (2 if config.rotation_keep_plain else 1)  # the plain channels, then the pooled ones
+    obs = np.zeros((n, V, dim), np.float32)
     valid = np.zeros((n, V), bool)
     dirs = np.zeros((V, n, 3))
     globs = []
@@ -265,10 +266,10 @@ def project_features(
             rows.append(j)
         if rows:
             if with_global:
-                maps, g = ext.extract(np.stack(crops))
+                maps, g = ext.extract(np.stack(crops), config.rotation_pooling, config.rotation_keep_plain)
                 globs.append(g)
             else:
-                maps = ext.dense(np.stack(crops))
+                maps = ext.dense(np.stack(crops), config.rotation_pooling, config.rotation_keep_plain)
             obs[rows] = sample_bilinear(maps, np.stack(uvs), S, S)
 
     sel = spread_views(dirs, valid.T, config.max_views)  # (V, n)
