@@ -25,7 +25,8 @@ A check first composes the loader's cameras with the ground truth and compares t
     .venv/bin/python benchmarks/bench_real_pairs.py ../shared/heldout-dev --work /tmp/e9d/real_dev \\
         [--o3d-voxel 0.05 0.1] [--set alignment.n_hypotheses=500] [--json OUT.json]
 
-ROOT may also be a demo output (`every9d demo --out OUT`): its world, its workspace's config (under `--set`), its
+ROOT may also be a demo output (`every9d demo --out OUT`) or a workspace (`heldout.py run`'s, its ground truth at
+<data>/../gt/annotations.jsonl): its world, its workspace's config (under `--set`), its
 per-video artifacts shared, the ground truth the synthetic world carries, its bad videos left out; the pose
 mix is then unknown. `--refs-per-video N` aligns each video against N seeded references of its category
 instead of every ordered pair. `--json` keeps each pair's confidence features (for refitting the confidence).
@@ -126,7 +127,7 @@ def main() -> None:
     torch.set_num_threads(2)
     from scipy.spatial.transform import Rotation
 
-    from every9d.alignment.align import place_rotations, top_reversed
+    from every9d.alignment.align import channel_view, place_rotations, second_placement
     from every9d.alignment.confidence import CONFIDENCE_FEATURES
     from every9d.cache import config_key
     from every9d.data.loaders import load_sequence
@@ -140,10 +141,11 @@ def main() -> None:
     from every9d.pipeline.workspace import Workspace
 
     t0 = time.perf_counter()
-    demo = (args.root / "ws").is_dir() and not (args.root / "co3d").is_dir()
+    ws_dir = args.root / "ws" if (args.root / "ws").is_dir() else args.root
+    demo = not (args.root / "co3d").is_dir() and (ws_dir / "workspace.sqlite").is_file()
     base = load_config_file(args.config) if args.config else None
-    if demo:  # a demo output: its world and config, its per-video artifacts shared
-        ws0 = Workspace.open(args.root / "ws")
+    if demo:  # a demo output or a workspace: its world and config, its per-video artifacts shared
+        ws0 = Workspace.open(ws_dir)
         data_root, fmt, shared = Path(ws0.data_root), ws0.format, ws0.artifact_root
         overrides = parse_overrides(args.settings, base or ws0.config)
         name = f"ws-{config_key(overrides)}"
@@ -159,12 +161,15 @@ def main() -> None:
     print(f"reconstruct: {rep.done} done, {rep.failed} failed ({time.perf_counter() - t0:.0f} s)", flush=True)
     pc = PipelineConfig.from_dict(ws.config)
     done = set(ws.done_videos("reconstruct"))
-    if demo:  # the world's own ground truth; its deliberately bad videos left out
+    if demo:  # the world's own ground truth (or the held-out world's, beside its data); bad videos left out
         truth, meta = {}, {}
+        beside = Path(ws.data_root).parent / "gt" / "annotations.jsonl"
+        outside = load_truth_file(beside) if beside.is_file() else {}
         for v in sorted(done):
             seq = load_sequence(ws.data_root, ws.format, v, pc.data)
-            if seq.gt is not None and not seq.meta.get("bad"):
-                truth[v] = seq.gt
+            gt = seq.gt if seq.gt is not None else outside.get(v)
+            if gt is not None and not seq.meta.get("bad"):
+                truth[v] = gt
                 meta[v] = {"category": seq.category, "upright": None}
     else:
         truth = load_truth_file(args.root / "gt" / "sequences.json")
@@ -202,21 +207,26 @@ def main() -> None:
                 srcs = [v for v in srcs if (v, ref) in sampled]
             for src, a in zip(srcs, cache([loaded[s] for s in srcs], loaded[ref])):
                 diag = None
-                err, axis, second, second_gap = 180.0, None, None, None
+                err, axis, second, second_gap, second_kind, other_err = 180.0, None, None, None, None, None
                 if a.ok:
                     pred = a.ref_from_src.inverse() @ gt_pose[ref]  # world:<src>_from_obj, propagated
                     err = float(np.degrees(group.error(gt_pose[src].R, pred.R)))
                     resid = gt_pose[src].R.T @ pred.R  # obj_from_obj: the error in the object's own axes
                     axis = Rotation.from_matrix(resid).as_rotvec()
                     axis = (axis / max(np.linalg.norm(axis), 1e-9)).round(2).tolist()
-                    if args.second_opinion:
-                        alt = top_reversed(loaded[src], loaded[ref], a.ref_from_src, gt_pose[ref].R, pc.alignment)
+                    if a.alternative is not None:  # the other channel set's placement (pooled_choice)
+                        other_pred = a.alternative.inverse() @ gt_pose[ref]
+                        other_err = float(np.degrees(group.error(gt_pose[src].R, other_pred.R)))
+                    if args.second_opinion:  # what the verification page offers (the product's rule)
+                        alt = second_placement(loaded[src], loaded[ref], a, gt_pose[ref].R, pc.alignment, group)
                         alt_pred = alt.ref_from_src.inverse() @ gt_pose[ref]
                         second = float(np.degrees(group.error(gt_pose[src].R, alt_pred.R)))
-                        second_gap = float(alt.total - a.total)
+                        second_kind = alt.kind
+                        second_gap = None if np.isnan(alt.total) else float(alt.total - a.total)
                     if args.diagnose and err > 30:
                         R_true = gt_pose[ref].R @ gt_pose[src].R.T  # ref_from_src rotation of the truth
-                        truth = place_rotations(loaded[src], loaded[ref], [R_true], pc.alignment)[0]
+                        view_s, view_r = channel_view(loaded[src], a.channels), channel_view(loaded[ref], a.channels)
+                        truth = place_rotations(view_s, view_r, [R_true], pc.alignment)[0]
                         diag = {"chosen_total": float(a.total), "truth_total": truth.total}
                 pairs.append(
                     {
@@ -233,6 +243,9 @@ def main() -> None:
                         "diagnosis": diag,
                         "second_opinion_err": second,
                         "second_opinion_gap": second_gap,  # its objective minus the chosen one's
+                        "second_opinion_kind": second_kind,
+                        "channels": a.channels if a.ok else None,
+                        "other_channels_err": other_err,
                         "features": dict(zip(CONFIDENCE_FEATURES, map(float, a.confidence_features())))
                         if a.ok
                         else None,

@@ -68,7 +68,9 @@ def worker(root: str, videos: list[str], variant: str, threads: int, image_size:
             tracemalloc.stop()
             return out
 
-        recon = timed("reconstruct", lambda: reconstruct(seq, ReconstructionConfig(backend="dataset", sample_frames=32)))
+        recon = timed(
+            "reconstruct", lambda: reconstruct(seq, ReconstructionConfig(backend="dataset", sample_frames=32))
+        )
         mesh = timed("build_surface", lambda: build_surface(recon.object_points))
         surf = timed("project_features", lambda: project_features(seq, recon, mesh, cfg, extractor=ext))
         # the appearance pass (the default embedding adds the surface's shape descriptor, not timed here)

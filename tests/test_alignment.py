@@ -445,3 +445,61 @@ def test_the_mug_of_the_alignment_surfaces_is_the_synthetic_worlds_mug():
 
     assert handle_side(family_mesh("mug")) == (1, 1.0)
     assert handle_side(make_object("mug", np.random.default_rng(0)).mesh) == (1, 1.0)
+
+
+def _with_channel_sets(surface, informative: str, seed: int):
+    """`surface` with two channel sets (meta "channels"): its own features in `informative`, noise of the
+    same shape (no correspondence to find) in the other."""
+    from dataclasses import replace
+
+    f = np.asarray(surface.features, np.float32)
+    noise = np.random.default_rng(seed).standard_normal(f.shape).astype(np.float32) * (f != 0).any(-1, keepdims=True)
+    sets = {"plain": f, "pooled": noise} if informative == "plain" else {"plain": noise, "pooled": f}
+    D = f.shape[2]
+    meta = dict(surface.meta or {}, channels={"plain": [0, D], "pooled": [D, 2 * D]})
+    return replace(surface, features=np.concatenate([sets["plain"], sets["pooled"]], axis=2), meta=meta)
+
+
+@pytest.mark.parametrize("informative", ["plain", "pooled"])
+def test_pooled_choice_keeps_the_channel_set_whose_correspondences_hold(informative):
+    """Of the two channel sets' alignments the one with more inliers is kept (here the set carrying
+    the features; the other is noise), the other's placement is its alternative, and the result
+    survives the pair file's round trip. Without the option the same surfaces align on all channels."""
+    from every9d.alignment.align import Alignment, channel_view
+
+    ref, src = make_instance("mug", 104), make_instance("mug", 204)
+    gt = true_ref_from_src(src, ref)
+    r2, s2 = _with_channel_sets(ref.surface, informative, 1), _with_channel_sets(src.surface, informative, 2)
+    assert channel_view(r2, informative).features.shape == ref.surface.features.shape
+    assert channel_view(ref.surface, "plain") is ref.surface  # no channel sets: the surface itself
+    a = align(s2, r2, AlignConfig(**FAST, pooled_choice=True))
+    assert a.ok and a.channels == informative and a.alternative is not None
+    assert rot_err_deg(a, gt) < 10
+    alone = align(channel_view(s2, informative), channel_view(r2, informative), AlignConfig(**FAST))
+    assert np.allclose(alone.ref_from_src.R, a.ref_from_src.R) and alone.inlier_fraction == a.inlier_fraction
+    back = Alignment.from_dict(a.to_dict())
+    assert back.channels == informative and np.allclose(back.alternative.R, a.alternative.R)
+    old = {k: v for k, v in a.to_dict().items() if k not in ("channels", "alternative")}
+    assert Alignment.from_dict(old).channels == "" and Alignment.from_dict(old).alternative is None
+    plain_cfg = align(s2, r2, AlignConfig(**FAST))
+    assert plain_cfg.channels == "" and plain_cfg.alternative is None
+
+
+def test_second_placement_offers_the_other_channel_set_only_where_it_differs():
+    from dataclasses import replace
+
+    from every9d.alignment.align import second_placement
+
+    ref, src = make_instance("mug", 105), make_instance("mug", 205)
+    gt = true_ref_from_src(src, ref)
+    Q = ref.world_from_obj.R
+    cfg = AlignConfig(**FAST)
+    a = align(src.surface, ref.surface, cfg)
+    turned = replace(gt, R=gt.R @ np.diag([-1.0, -1.0, 1.0]))  # 180 degrees off
+    other = second_placement(src.surface, ref.surface, replace(a, alternative=turned, channels="plain"), Q, cfg)
+    assert other.kind == "other channels" and np.allclose(other.ref_from_src.R, turned.R) and np.isnan(other.total)
+    close = replace(a, alternative=a.ref_from_src)  # the same placement: the TOP reversal instead
+    top = second_placement(src.surface, ref.surface, close, Q, cfg)
+    assert top.kind == "top reversed" and np.isfinite(top.total)
+    P, P_alt = a.ref_from_src.R.T @ Q, top.ref_from_src.R.T @ Q
+    assert (P.T @ P_alt)[2, 2] < -0.9

@@ -921,3 +921,21 @@ def test_later_iterations_keep_the_own_reference_only_over_less_similar_candidat
     off = [a for a in ws.alignments(2).values() if a.ok]
     assert off and all(a.reference == ws.reference_of(2, a.video_id) for a in off if a.scores["candidates"][0]["ok"])
     assert all("similarity" not in c for a in off for c in a.scores["candidates"])
+
+
+def test_align_result_keeps_a_second_opinion_without_a_score(tmp_path):
+    """Another channel set's placement has no objective on the chosen set's features: its total is None,
+    and the artifact keeps it None (not NaN, not 0) through a save and a load."""
+    import numpy as np
+
+    from every9d.geometry import Similarity, world_frame
+    from every9d.pipeline.artifacts import AlignResult
+
+    pose = Similarity(R=np.eye(3), t=np.zeros(3), scale=1.0, dst=world_frame("v"), src="obj")
+    ref_from_src = Similarity(R=np.eye(3), t=np.zeros(3), scale=1.0, dst=world_frame("r"), src=world_frame("v"))
+    for total in (None, 0.25):
+        second = {"kind": "other channels", "world_from_obj": pose, "extent": np.ones(3), "total": total}
+        res = AlignResult("v", "r", True, "", 0.5, {}, ref_from_src, pose, np.ones(3), 4, second=second)
+        res.save(tmp_path / "a.json")
+        back = AlignResult.load(tmp_path / "a.json")
+        assert back.second is not None and back.second["kind"] == "other channels" and back.second["total"] == total

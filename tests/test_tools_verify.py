@@ -427,6 +427,7 @@ def test_o_takes_the_second_opinion_and_undo_gives_the_shown_pose_back(browser, 
     page = _open(browser, srv.url)
     # the item's views, its box on three of its frames, its reference's views (smaller), the second opinion's
     assert page.locator("#second-opinion").is_visible() and page.locator("#views img").count() == 4
+    assert "its TOP reversed" in page.locator("#second-opinion").inner_text()
     assert page.locator("#frame-views").is_visible()
     assert (
         page.locator("#reference-views").is_visible()
@@ -545,3 +546,17 @@ def test_audit_items_come_first_labelled_and_their_verdicts_are_recorded_as_audi
     assert {ws.decision(1, v).mode for v in sample} == {"audit"}
     assert "audit item" not in page.locator("#caption").inner_text()  # the sample is done: the queue goes on
     assert "min left at your pace" in page.locator("#eta").inner_text()
+
+
+def test_the_second_opinion_says_which_placement_it_is(browser, tool):
+    """Another channel set's placement (`alignment.pooled_choice`) is captioned as that, not as a TOP
+    reversal: the verifier is told what the alternative is before pressing O."""
+    from dataclasses import replace
+
+    ws, start = tool
+    first = verification_queue(ws)[0].video_id
+    ws.write_second_opinion(replace(ws.second_opinion(1, first), kind="other channels", total=None))
+    page = _open(browser, start(user="ann").url)
+    text = page.locator("#second-opinion").inner_text()
+    assert "other appearance channels" in text and "TOP reversed" not in text
+    page.close()

@@ -72,6 +72,10 @@ class Alignment:
         n_hypotheses: valid RANSAC hypotheses (of `n_hypotheses` drawn).
         confidence: probability-like score in [0, 1] that the alignment is right.
         timings: seconds per step (prepare, features, ransac, refine, total).
+        channels: the surfaces' channel set it was aligned on (`AlignConfig.pooled_choice`: "plain" or
+            "pooled"); "" = all of them.
+        alternative: with `pooled_choice`, the other channel set's `ref_from_src` (None otherwise, or
+            where that one failed).
     """
 
     ok: bool
@@ -90,6 +94,8 @@ class Alignment:
     n_hypotheses: int = 0
     confidence: float = 0.0
     timings: dict = field(default_factory=dict)
+    channels: str = ""
+    alternative: Similarity | None = None
 
     def confidence_features(self) -> np.ndarray:
         """The features of `CONFIDENCE_FEATURES`, in that order (for calibration)."""
@@ -105,6 +111,9 @@ class Alignment:
         d = {k: getattr(self, k) for k in keys}
         d["ref_from_src"] = None if self.ref_from_src is None else self.ref_from_src.to_dict()
         d["timings"] = dict(self.timings)
+        if self.channels:  # absent in pair files written before `pooled_choice`
+            d["channels"] = self.channels
+            d["alternative"] = None if self.alternative is None else self.alternative.to_dict()
         return d
 
     @classmethod
@@ -119,6 +128,8 @@ class Alignment:
             **{k: float(d[k]) for k in (*SCORE_TERMS, "shape_similarity", "confidence")},
             n_hypotheses=int(d["n_hypotheses"]),
             timings={str(k): float(v) for k, v in dict(d["timings"]).items()},
+            channels=str(d.get("channels", "")),
+            alternative=None if d.get("alternative") is None else Similarity.from_dict(d["alternative"]),
         )
 
 
@@ -440,6 +451,49 @@ def top_reversed(
     return min(placed, key=lambda p: p.total)
 
 
+@dataclass(frozen=True)
+class SecondPlacement:
+    """What the verification page offers beside an alignment: `kind` ("other channels": the other
+    channel set's alignment, `AlignConfig.pooled_choice`; "top reversed": `top_reversed`),
+    `ref_from_src`, and its objective (NaN for the other channel set's, scored by other features)."""
+
+    kind: str
+    ref_from_src: Similarity
+    total: float
+
+
+def second_placement(
+    src: FeaturedSurface,
+    ref: FeaturedSurface,
+    alignment: Alignment,
+    ref_R_obj: np.ndarray,
+    config: AlignConfig,
+    group=None,
+    distinct_deg: float = 30.0,
+) -> SecondPlacement:
+    """The second opinion of an alignment: the other channel set's placement where the pose it propagates
+    differs from the chosen one's by more than `distinct_deg` (`Alignment.alternative`; symmetry-aware
+    under `group`, an `orientation.symmetry.SymmetryGroup` of the reference's category, so a bottle turned
+    about its axis is not offered), else the TOP reversal on the chosen channel set (raises
+    AlignmentFailure where it cannot be placed)."""
+    if alignment.ref_from_src is None:
+        raise AlignmentFailure("no placement to give a second opinion on")
+    alt = alignment.alternative
+    if alt is not None:
+        Q = np.asarray(ref_R_obj, dtype=np.float64)
+        P, P_alt = np.asarray(alignment.ref_from_src.R).T @ Q, np.asarray(alt.R).T @ Q  # world:<src>_from_obj
+        if group is not None:
+            apart = math.degrees(float(group.error(P, P_alt)))
+        else:
+            c = (np.trace(P.T @ P_alt) - 1.0) / 2.0
+            apart = math.degrees(math.acos(float(np.clip(c, -1.0, 1.0))))
+        if apart > distinct_deg:
+            return SecondPlacement("other channels", alt, math.nan)
+    view = alignment.channels
+    placed = top_reversed(channel_view(src, view), channel_view(ref, view), alignment.ref_from_src, ref_R_obj, config)
+    return SecondPlacement("top reversed", placed.ref_from_src, placed.total)
+
+
 def _failed(reason: str, src_id: str, ref_id: str, t0: float) -> Alignment:
     return Alignment(ok=False, reason=reason, src_id=src_id, ref_id=ref_id, timings={"total": time.perf_counter() - t0})
 
@@ -452,12 +506,54 @@ def align(src: FeaturedSurface, ref: FeaturedSurface, config: AlignConfig | None
     return align_many([src], ref, config)[0]
 
 
+CHANNEL_SETS = ("plain", "pooled")
+
+
+def channel_view(surface: FeaturedSurface, name: str) -> FeaturedSurface:
+    """`surface` with only its channel set `name` (meta "channels": {name: [lo, hi]}); `surface` itself
+    where it has no such set ("" = all channels)."""
+    from dataclasses import replace
+
+    span = ((surface.meta or {}).get("channels") or {}).get(name)
+    if not name or span is None:
+        return surface
+    lo, hi = int(span[0]), int(span[1])
+    return replace(surface, features=np.asarray(surface.features)[..., lo:hi])
+
+
+def _has_channel_sets(surface) -> bool:
+    return all(n in ((getattr(surface, "meta", None) or {}).get("channels") or {}) for n in CHANNEL_SETS)
+
+
+def choose_by_channels(by_set: dict[str, Alignment]) -> Alignment:
+    """`AlignConfig.pooled_choice`: of one pair's alignments on each channel set, the one with the higher
+    inlier fraction (ties: the first set), the other's placement as its alternative."""
+    ok = {n: a for n, a in by_set.items() if a.ok}
+    if not ok:
+        return next(iter(by_set.values()))
+    name = max(ok, key=lambda n: (ok[n].inlier_fraction, -CHANNEL_SETS.index(n)))
+    best = ok[name]
+    other = next((a for n, a in ok.items() if n != name), None)
+    best.channels = name
+    best.alternative = None if other is None else other.ref_from_src
+    return best
+
+
 def align_many(srcs, ref: FeaturedSurface, config: AlignConfig | None = None) -> list[Alignment]:
     """Align every source surface to one reference, reusing the reference's precomputation
     (feature basis, normalised vertices and features, diameter). A failing item (bad input or an
-    unexpected error) becomes ok=False with its reason; the batch always completes."""
+    unexpected error) becomes ok=False with its reason; the batch always completes. With
+    `config.pooled_choice` and surfaces carrying both channel sets, each set is aligned alone and
+    `choose_by_channels` keeps one."""
     config = config or AlignConfig()
     srcs = list(srcs)
+    if config.pooled_choice and _has_channel_sets(ref) and srcs and all(_has_channel_sets(s) for s in srcs):
+        runs = {n: _align_many([channel_view(s, n) for s in srcs], channel_view(ref, n), config) for n in CHANNEL_SETS}
+        return [choose_by_channels({n: runs[n][i] for n in CHANNEL_SETS}) for i in range(len(srcs))]
+    return _align_many(srcs, ref, config)
+
+
+def _align_many(srcs: list, ref: FeaturedSurface, config: AlignConfig) -> list[Alignment]:
     t0 = time.perf_counter()
     try:
         prepared_ref = prepare_reference(ref, config)

@@ -70,6 +70,11 @@ class AlignConfig:
         second_opinion: the align stage also places each video with its TOP reversed (`top_reversed`,
             refined) and the verification page offers that pose beside the shown one (one key takes
             it). Changes no alignment, so it is in no pair's key.
+        pooled_choice: where both surfaces carry plain and rotation-pooled channels
+            (`features.rotation_keep_plain`, meta "channels"), align with each set alone and keep the
+            alignment with the higher inlier fraction; the other one's placement is kept as its
+            alternative (the second opinion where it differs). Surfaces without the two sets are aligned
+            on all their channels.
     Refinement:
         refine_steps: Adam steps on (axis-angle rotation, translation, log-scale) (UOP3D: 20 of SGD).
         lr: Adam learning rate (diameter units / radians per step).
@@ -114,6 +119,7 @@ class AlignConfig:
     visibility: bool = field(default=False, metadata={"omit_default": True})
     unseen_cap: float = field(default=0.05, metadata={"omit_default": True})
     second_opinion: bool = field(default=True, metadata={"omit_default": True})
+    pooled_choice: bool = field(default=False, metadata={"omit_default": True})
     refine_steps: int = 40
     lr: float = 0.01
     top_k: int = 3

@@ -297,6 +297,8 @@ def project_features(
         "observed_fraction": float(vmask.any(axis=1).mean()),
         **meta_extra,
     }
+    if config.rotation_keep_plain and "pca_mode" not in meta_extra:  # a reduction mixes the two sets
+        meta["channels"] = {"plain": [0, ext.dim], "pooled": [ext.dim, 2 * ext.dim]}
     obj = recon.object_points if recon.object_points is not None else np.zeros((0, 3))
     surface = FeaturedSurface(
         video_id=seq.video_id,

@@ -65,8 +65,9 @@ class AlignResult:
     the propagated pose, extent (3,) refit on the video's own cloud; n_frames: frames of its reconstruction.
     pairs: (read, computed) pair alignments of the run that produced it (`tasks.PairCache`); it describes
     that run, not the result, so it is neither saved nor compared ((0, 0) when loaded).
-    second: the second opinion the verification page offers (`alignment.top_reversed`, propagated):
-    {"kind", "world_from_obj", "extent", "total"}, or None (not asked for, not ok, or a version 1 file).
+    second: the second opinion the verification page offers (`alignment.second_placement`, propagated):
+    {"kind", "world_from_obj", "extent", "total"} (total None for another channel set's placement, scored by
+    other features), or None (not asked for, not ok, or a version 1 file).
     """
 
     video_id: str
@@ -107,7 +108,7 @@ class AlignResult:
                     "kind": self.second["kind"],
                     "world_from_obj": self.second["world_from_obj"].to_dict(),
                     "extent": np.asarray(self.second["extent"], float).tolist(),
-                    "total": float(self.second["total"]),
+                    "total": None if self.second["total"] is None else float(self.second["total"]),
                 },
             },
         )
@@ -133,7 +134,7 @@ class AlignResult:
                     "kind": str(d["second"]["kind"]),
                     "world_from_obj": Similarity.from_dict(d["second"]["world_from_obj"]),
                     "extent": np.asarray(d["second"]["extent"], dtype=np.float64),
-                    "total": float(d["second"]["total"]),
+                    "total": None if d["second"]["total"] is None else float(d["second"]["total"]),
                 },
             )
         except (KeyError, TypeError, ValueError) as exc:

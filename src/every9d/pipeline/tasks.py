@@ -8,6 +8,7 @@ they never touch the workspace database.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -182,6 +183,7 @@ class AlignTask:
     others: tuple[OtherReference, ...] = ()
     multi: MultiConfig = MultiConfig()
     similarities: tuple[float, ...] = ()
+    category: str = ""  # the video's, for a symmetry-aware second opinion ("" = no symmetry)
 
 
 def align_video(task: AlignTask) -> AlignResult:
@@ -222,7 +224,7 @@ def align_video(task: AlignTask) -> AlignResult:
         second = None
         if task.config.second_opinion:
             chosen = next(r for r in refs if r.video_id == reference)
-            second = second_opinion(src, chosen, cameras, a.ref_from_src, annotation, task.config)
+            second = second_opinion(src, chosen, cameras, a, annotation, task.config, task.category)
         result = AlignResult(
             task.video_id,
             reference,
@@ -240,18 +242,25 @@ def align_video(task: AlignTask) -> AlignResult:
     return replace(result, pairs=pairs.counts)
 
 
-def second_opinion(src, ref, cameras, ref_from_src, annotation, config: AlignConfig) -> dict | None:
-    """The TOP-reversed placement of `src` (`alignment.top_reversed`) propagated like the chosen one:
-    {"kind", "world_from_obj", "extent", "total"}, or None where it cannot be placed."""
-    from every9d.alignment.align import AlignmentFailure, top_reversed
+def second_opinion(src, ref, cameras, alignment, annotation, config: AlignConfig, category: str = "") -> dict | None:
+    """The second placement of `src` (`alignment.second_placement`: another channel set's, or the TOP
+    reversal) propagated like the chosen one: {"kind", "world_from_obj", "extent", "total"}, or None where
+    it cannot be placed."""
+    from every9d.alignment.align import AlignmentFailure, second_placement
     from every9d.alignment.propagate import propagate
+    from every9d.orientation.symmetry import group_for
 
     try:
-        alt = top_reversed(src, ref, ref_from_src, annotation.R, config)
+        group = group_for(category) if category else None
+    except InputError:  # a category without a rule: compared as if it had no symmetry
+        group = None
+    try:
+        alt = second_placement(src, ref, alignment, annotation.R, config, group)
         prop = propagate(src, cameras, alt, annotation)
     except (AlignmentFailure, InputError):
         return None
-    return {"kind": "top reversed", "world_from_obj": prop.world_from_obj, "extent": prop.extent, "total": alt.total}
+    total = None if math.isnan(alt.total) else float(alt.total)
+    return {"kind": alt.kind, "world_from_obj": prop.world_from_obj, "extent": prop.extent, "total": total}
 
 
 def align_artifact(

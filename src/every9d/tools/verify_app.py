@@ -5,7 +5,8 @@ at a time: the front/top/right views of `every9d.tools.views` with an axis legen
 on three of the video's own frames by their cameras, its reference's views (is this the same canonical
 frame?), the category and its rule. Keys: A accept, S skip, F filter (then 1 bad reconstruction,
 2 several objects, 3 other), O accept the second opinion (shown under the item's views where the align
-stage placed it another way too: its TOP reversed), U undo the person's last decision, G grid mode (one
+stage placed it another way too: its TOP reversed, or by the other appearance channels), U undo the
+person's last decision, G grid mode (one
 reference's members a page, the reference's tile first, each tile with its confidence and the cycle
 checks' flag: click or press a tile's key to mark it wrong, Enter accepts the rest). A progress bar
 estimates the time left at the person's own pace; an empty queue says which command comes next.
@@ -204,6 +205,12 @@ class Renderer:
                 pass
 
 
+def _second_kind(ws, iteration: int, video_id: str) -> str | None:
+    """Which placement the second opinion is (`alignment.second_placement`: "top reversed", "other channels")."""
+    sec = ws.second_opinion(iteration, video_id)
+    return None if sec is None else sec.kind
+
+
 def _one_cluster(rows: list, leases: list, iteration: int, session: str) -> list:
     """A grid page shows one reference's members at a time: those of the reference this page already
     holds leases in (it keeps its page), else of the first queue item that no other page holds; in
@@ -311,6 +318,7 @@ class VerifyApp:
                         "reason": r.reason,
                         "reference": r.reference,
                         "second_opinion": r.ok and vid in with_second,
+                        "second_kind": _second_kind(ws, it, vid) if r.ok and vid in with_second else None,
                         "audit": r.audit,
                     }
                 )

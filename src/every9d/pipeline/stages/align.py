@@ -50,6 +50,7 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
     annotations = ws.annotations(iteration)
     unreviewed = set(ws.unreviewed_annotations(iteration)) if ws.review_required() else set()
     recon_rows = ws.stage_rows("reconstruct")
+    categories = ws.categories()  # for a symmetry-aware second opinion
     waiting, for_review = 0, 0
     tasks: list[AlignTask] = []
     cached: list[AlignTask] = []
@@ -103,6 +104,7 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
             others,
             mc,
             sims,
+            categories.get(vid, ""),
         )
         # computed before (a rerun, a crash, a workspace sharing the artifacts): loaded by the driver
         (cached if os.path.isfile(task.artifact) else tasks).append(task)
