@@ -8,7 +8,11 @@ For each seed, the demo's synthetic world (`every9d demo`'s settings) runs throu
 Printed per seed and iteration: accepts, skips, accepts through the second opinion; and the final
 symmetry-aware Acc@30 of the good videos (every frame, `demo.accuracy_over`), both runs side by side.
 
-    .venv/bin/python benchmarks/bench_second_opinion.py --out /tmp/e9d/so_loop --seeds 0 1
+    .venv/bin/python benchmarks/bench_second_opinion.py --out /tmp/e9d/so_loop --seeds 0 1 \\
+        [--set alignment.pooled_choice=up-gated ...]
+
+The second opinion is `alignment.second_placement`'s: the TOP reversal, or with `alignment.pooled_choice`
+the other channel set's placement where it differs.
 """
 
 from __future__ import annotations
@@ -22,11 +26,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--set", dest="settings", action="append", default=[], help="SECTION.FIELD=VALUE, both runs")
     args = ap.parse_args()
 
     import torch
 
     torch.set_num_threads(2)
+    from every9d.cache import config_key
     from every9d.data.loaders import load_sequence
     from every9d.demo import DemoConfig, _workspace, _world, accuracy_over
     from every9d.pipeline.executors import make_executor
@@ -39,13 +45,22 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for seed in args.seeds:
         cfg = DemoConfig(seed=seed)
+        if args.settings:  # the demo's pipeline config with the settings on top
+            from dataclasses import replace
+
+            from every9d.pipeline.config import parse_overrides
+
+            cfg = replace(cfg, pipeline=parse_overrides(args.settings, cfg.pipeline))
         root = args.out / f"seed{seed}"
         ids = _world(root / "world", cfg, lambda s: None)
         executor = make_executor("local", cfg.workers)
         bad = {v for v in ids if load_sequence(root / "world", "synth", v).meta.get("bad")}
         for use in (False, True):
             t = time.perf_counter()
-            ws, _ = _workspace(root / ("ws-second" if use else "ws-paper"), root / "world", cfg, root / "artifacts")
+            tag = f"-{config_key(args.settings)}" if args.settings else ""
+            ws, _ = _workspace(
+                root / (("ws-second" if use else "ws-paper") + tag), root / "world", cfg, root / "artifacts"
+            )
             run_reconstruct(ws, executor)
             logs: list[str] = []
             run_simulated_loop(ws, list(cfg.budgets), executor, seed=cfg.seed, log=logs.append, second_opinion=use)

@@ -472,7 +472,7 @@ def test_pooled_choice_keeps_the_channel_set_whose_correspondences_hold(informat
     r2, s2 = _with_channel_sets(ref.surface, informative, 1), _with_channel_sets(src.surface, informative, 2)
     assert channel_view(r2, informative).features.shape == ref.surface.features.shape
     assert channel_view(ref.surface, "plain") is ref.surface  # no channel sets: the surface itself
-    a = align(s2, r2, AlignConfig(**FAST, pooled_choice=True))
+    a = align(s2, r2, AlignConfig(**FAST, pooled_choice="inliers"))
     assert a.ok and a.channels == informative and a.alternative is not None
     assert rot_err_deg(a, gt) < 10
     alone = align(channel_view(s2, informative), channel_view(r2, informative), AlignConfig(**FAST))
@@ -503,3 +503,33 @@ def test_second_placement_offers_the_other_channel_set_only_where_it_differs():
     assert top.kind == "top reversed" and np.isfinite(top.total)
     P, P_alt = a.ref_from_src.R.T @ Q, top.ref_from_src.R.T @ Q
     assert (P.T @ P_alt)[2, 2] < -0.9
+
+
+def test_up_gate_keeps_the_plain_alignment_where_the_pooled_one_claims_the_same_pose():
+    """ "up-gated": the pooled alignment wins on inliers only where it turns the source's up away from the
+    reference's (the videos show the object in different poses); where it keeps up as up, the plain one,
+    whose in-plane cue is right for two videos in the same pose, is kept. Without ups it is the inlier rule."""
+    from every9d.alignment.align import Alignment, choose_by_channels
+    from every9d.geometry.rotations import rotation_about
+
+    def alignment(R, inliers):
+        T = Similarity(R=R, t=np.zeros(3), scale=1.0, dst="world:r", src="world:s")
+        return Alignment(ok=True, ref_from_src=T, inlier_fraction=inliers)
+
+    up = np.array([0.0, 0.0, 1.0])
+    spin = rotation_about(up, np.radians(90))  # keeps up as up: the same pose, turned on the table
+    tilt = rotation_about(np.array([1.0, 0.0, 0.0]), np.radians(90))  # lays the object down
+    for pooled_R, expected in ((spin, "plain"), (tilt, "pooled")):
+        by = {"plain": alignment(np.eye(3), 0.4), "pooled": alignment(pooled_R, 0.6)}
+        chosen = choose_by_channels(by, up, up, 30.0)
+        assert chosen.channels == expected
+        other = by["pooled" if expected == "plain" else "plain"]
+        assert np.allclose(chosen.alternative.R, other.ref_from_src.R)
+    ungated = choose_by_channels({"plain": alignment(np.eye(3), 0.4), "pooled": alignment(spin, 0.6)}, up, up, None)
+    assert ungated.channels == "pooled"
+    no_up = choose_by_channels({"plain": alignment(np.eye(3), 0.4), "pooled": alignment(spin, 0.6)}, None, up, 30.0)
+    assert no_up.channels == "pooled"
+    plain_wins = choose_by_channels({"plain": alignment(np.eye(3), 0.7), "pooled": alignment(tilt, 0.6)}, up, up, 30.0)
+    assert plain_wins.channels == "plain"
+    with pytest.raises(InputError, match="pooled_choice"):
+        AlignConfig(pooled_choice="yes")

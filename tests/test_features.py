@@ -125,6 +125,8 @@ def test_projection_pools_over_rotations_when_asked(scene):
         seq, recon, mesh, FeatureConfig(**RGB, max_views=None, rotation_pooling=4, rotation_keep_plain=True)
     )
     assert both.feature_dim == 2 * one.feature_dim and np.array_equal(both.valid, one.valid)
+    assert both.meta["channels"] == {"plain": [0, 13], "pooled": [13, 26]} and "channels" not in one.meta
+    assert abs(np.linalg.norm(both.meta["up"]) - 1.0) < 1e-9  # the cameras' up, for the up-gated choice
 
 
 def same_and_different(surf, vertices, seed=0):

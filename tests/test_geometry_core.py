@@ -164,3 +164,39 @@ def test_box_transformed_scales_extent():
     b2 = box.transformed(T)
     np.testing.assert_allclose(b2.extent, [2, 4, 6])
     np.testing.assert_allclose(np.sort(b2.corners(), axis=0), np.sort(T.apply(box.corners()), axis=0), atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_world_up_of_an_orbit_looking_down_is_the_up_it_was_filmed_with(seed):
+    """A tilted orbit (cameras 20-45 deg above the object, each held upright) gives back its up (exactly at
+    one elevation, within 5 deg at varying ones), in any world frame; a half orbit is biased towards the object but stays within 25 deg;
+    cameras whose up directions cancel are refused."""
+    from every9d.errors import InputError
+    from every9d.geometry import random_rotations
+    from every9d.geometry.camera import Camera, world_up
+
+    rng = np.random.default_rng(seed)
+    W = random_rotations(1, rng)[0]  # the dataset's world frame, unrelated to gravity
+    up = W @ np.array([0.0, 0.0, 1.0])
+    K = np.array([[100.0, 0, 64], [0, 100.0, 64], [0, 0, 1]])
+
+    def orbit(angles, elevation=None):
+        cams = []
+        for a in angles:
+            el = np.radians(rng.uniform(20, 45) if elevation is None else elevation)
+            eye = 2.0 * np.array([np.cos(a) * np.cos(el), np.sin(a) * np.cos(el), np.sin(el)])
+            cams.append(Camera.look_at(W @ eye, np.zeros(3), up, K, 128, 128))
+        return cams
+
+    even = world_up(orbit(np.linspace(0, 2 * np.pi, 24, endpoint=False), elevation=30.0))
+    assert np.degrees(np.arccos(np.clip(even @ up, -1, 1))) < 1e-3  # the tilts cancel exactly
+    full = world_up(orbit(np.linspace(0, 2 * np.pi, 24, endpoint=False)))
+    assert np.degrees(np.arccos(np.clip(full @ up, -1, 1))) < 5.0  # elevations vary: nearly
+    half = world_up(orbit(np.linspace(0, np.pi, 12)))
+    assert np.degrees(np.arccos(np.clip(half @ up, -1, 1))) < 25.0
+    cams = orbit([0.0])
+    flipped = Camera.look_at(cams[0].center, np.zeros(3), -up, K, 128, 128)
+    with pytest.raises(InputError, match="cancel"):
+        world_up([cams[0], flipped])
+    with pytest.raises(InputError, match="no cameras"):
+        world_up([])

@@ -525,13 +525,39 @@ def _has_channel_sets(surface) -> bool:
     return all(n in ((getattr(surface, "meta", None) or {}).get("channels") or {}) for n in CHANNEL_SETS)
 
 
-def choose_by_channels(by_set: dict[str, Alignment]) -> Alignment:
+def _up(surface) -> np.ndarray | None:
+    u = (getattr(surface, "meta", None) or {}).get("up")
+    return None if u is None else np.asarray(u, dtype=np.float64)
+
+
+def choose_by_channels(
+    by_set: dict[str, Alignment],
+    up_src: np.ndarray | None = None,
+    up_ref: np.ndarray | None = None,
+    same_pose_deg: float | None = None,
+) -> Alignment:
     """`AlignConfig.pooled_choice`: of one pair's alignments on each channel set, the one with the higher
-    inlier fraction (ties: the first set), the other's placement as its alternative."""
+    inlier fraction (ties: the first set), the other's placement as its alternative. With both videos'
+    up (`up_src`, `up_ref`, world:<src> and world:<ref>) and `same_pose_deg` ("up-gated"), the plain
+    one is kept wherever the pooled one carries the source's up within `same_pose_deg` of the reference's."""
     ok = {n: a for n, a in by_set.items() if a.ok}
     if not ok:
         return next(iter(by_set.values()))
     name = max(ok, key=lambda n: (ok[n].inlier_fraction, -CHANNEL_SETS.index(n)))
+    pooled = ok.get("pooled")
+    if (
+        name == "pooled"
+        and "plain" in ok
+        and pooled is not None
+        and pooled.ref_from_src is not None
+        and same_pose_deg is not None
+        and up_src is not None
+        and up_ref is not None
+    ):
+        carried = np.asarray(pooled.ref_from_src.R) @ up_src
+        c = float(np.clip(carried @ up_ref / max(np.linalg.norm(carried) * np.linalg.norm(up_ref), 1e-12), -1, 1))
+        if math.degrees(math.acos(c)) < same_pose_deg:
+            name = "plain"
     best = ok[name]
     other = next((a for n, a in ok.items() if n != name), None)
     best.channels = name
@@ -547,9 +573,13 @@ def align_many(srcs, ref: FeaturedSurface, config: AlignConfig | None = None) ->
     `choose_by_channels` keeps one."""
     config = config or AlignConfig()
     srcs = list(srcs)
-    if config.pooled_choice and _has_channel_sets(ref) and srcs and all(_has_channel_sets(s) for s in srcs):
+    if config.pooled_choice != "off" and _has_channel_sets(ref) and srcs and all(_has_channel_sets(s) for s in srcs):
         runs = {n: _align_many([channel_view(s, n) for s in srcs], channel_view(ref, n), config) for n in CHANNEL_SETS}
-        return [choose_by_channels({n: runs[n][i] for n in CHANNEL_SETS}) for i in range(len(srcs))]
+        gate = config.same_pose_deg if config.pooled_choice == "up-gated" else None
+        return [
+            choose_by_channels({n: runs[n][i] for n in CHANNEL_SETS}, _up(s), _up(ref), gate)
+            for i, s in enumerate(srcs)
+        ]
     return _align_many(srcs, ref, config)
 
 

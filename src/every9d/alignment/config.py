@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
+from every9d.choices import check_literals
 from every9d.errors import InputError
 
 # Logistic confidence model, fitted on the demo world of seed 0 (see `every9d.alignment.confidence`):
@@ -71,10 +73,14 @@ class AlignConfig:
             refined) and the verification page offers that pose beside the shown one (one key takes
             it). Changes no alignment, so it is in no pair's key.
         pooled_choice: where both surfaces carry plain and rotation-pooled channels
-            (`features.rotation_keep_plain`, meta "channels"), align with each set alone and keep the
-            alignment with the higher inlier fraction; the other one's placement is kept as its
-            alternative (the second opinion where it differs). Surfaces without the two sets are aligned
-            on all their channels.
+            (`features.rotation_keep_plain`, meta "channels"), align with each set alone and keep one;
+            the other one's placement is kept as its alternative (the second opinion where it differs).
+            "inliers": the one with the higher inlier fraction. "up-gated": the same, except where the
+            pooled alignment carries the source's up (meta "up", `geometry.camera.world_up`) within
+            `same_pose_deg` of the reference's: it then claims both videos show the object in the same
+            pose, where the plain channels' in-plane cue is right, and the plain one is kept. "off": all
+            channels together. Surfaces without the two sets are aligned on all their channels.
+        same_pose_deg: that angle, in degrees.
     Refinement:
         refine_steps: Adam steps on (axis-angle rotation, translation, log-scale) (UOP3D: 20 of SGD).
         lr: Adam learning rate (diameter units / radians per step).
@@ -119,7 +125,8 @@ class AlignConfig:
     visibility: bool = field(default=False, metadata={"omit_default": True})
     unseen_cap: float = field(default=0.05, metadata={"omit_default": True})
     second_opinion: bool = field(default=True, metadata={"omit_default": True})
-    pooled_choice: bool = field(default=False, metadata={"omit_default": True})
+    pooled_choice: Literal["off", "inliers", "up-gated"] = field(default="off", metadata={"omit_default": True})
+    same_pose_deg: float = field(default=30.0, metadata={"omit_default": True})
     refine_steps: int = 40
     lr: float = 0.01
     top_k: int = 3
@@ -150,6 +157,7 @@ class AlignConfig:
             ("geo_cap", self.geo_cap is None or self.geo_cap > 0),
             ("unobserved_weight", 0.0 <= self.unobserved_weight <= 1.0),
             ("unseen_cap", self.unseen_cap >= 0),
+            ("same_pose_deg", 0 < self.same_pose_deg < 180),
             ("refine_steps", self.refine_steps >= 0),
             ("lr", self.lr > 0),
             ("top_k", self.top_k >= 1),
@@ -162,6 +170,7 @@ class AlignConfig:
         bad = [name for name, ok in checks if not ok]
         if bad:
             raise InputError(f"AlignConfig: invalid value for {', '.join(bad)} ({self})")
+        check_literals(self)
         object.__setattr__(self, "confidence_weights", tuple(float(w) for w in self.confidence_weights))
 
     def resolved_defaults(self) -> dict:

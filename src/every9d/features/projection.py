@@ -22,6 +22,7 @@ from every9d.features.backends import Extractor, get_extractor
 from every9d.features.config import FeatureConfig
 from every9d.features.featured_surface import FeaturedSurface
 from every9d.features.visibility import visible_vertices
+from every9d.geometry.camera import world_up
 
 
 # ---- image helpers (shared with embedding.py) ------------------------------------------------------
@@ -299,6 +300,10 @@ def project_features(
     }
     if config.rotation_keep_plain and "pca_mode" not in meta_extra:  # a reduction mixes the two sets
         meta["channels"] = {"plain": [0, ext.dim], "pooled": [ext.dim, 2 * ext.dim]}
+        try:  # which way is up for the person filming (`AlignConfig.pooled_choice` "up-gated")
+            meta["up"] = world_up(recon.cameras).tolist()
+        except InputError:
+            pass
     obj = recon.object_points if recon.object_points is not None else np.zeros((0, 3))
     surface = FeaturedSurface(
         video_id=seq.video_id,

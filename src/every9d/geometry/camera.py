@@ -143,3 +143,18 @@ class Camera:
             int(d["height"]),
             world=str(d.get("world", "world")),
         )
+
+
+def world_up(cameras) -> np.ndarray:
+    """The world direction that is up for the person filming, (3,) unit: minus the sum of the cameras' image
+    y axes (OpenCV: +y points down the image). People hold the camera upright, so over an orbit the tilt
+    towards the object cancels and the sum points against gravity. Raises InputError without cameras or
+    where the axes cancel out (a camera turned upside down for half the video)."""
+    ys = np.array([np.asarray(c.R, dtype=np.float64)[1] for c in cameras]).reshape(-1, 3)
+    if len(ys) == 0:
+        raise InputError("world_up: no cameras")
+    u = -ys.sum(axis=0)
+    n = float(np.linalg.norm(u))
+    if n < 1e-6 * len(ys):
+        raise InputError("world_up: the cameras' up directions cancel out")
+    return u / n
