@@ -89,3 +89,13 @@ def test_renamed_and_added_fields_keep_the_keys_of_existing_artifacts():
     assert config_key(After(sample_frames=8)) == config_key(Before(n_frames=8))
     assert config_key(After(new_option=0.0)) != config_key(Before())  # once set, it is part of the key
     assert key_form(After(new_option=0.0))["new_option"] == 0.0
+
+    @dataclasses.dataclass(frozen=True)
+    class Later:  # the new option's default changed from 1.0 to 4.0: omitted at 1.0, its old value
+        sample_frames: int = dataclasses.field(default=32, metadata={"key_name": "n_frames"})
+        other: float = 0.5
+        new_option: float = dataclasses.field(default=4.0, metadata={"omit_default": True, "omit_value": 1.0})
+
+    assert config_key(Later(new_option=1.0)) == config_key(Before())  # the old artifacts' settings: same keys
+    assert config_key(Later()) != config_key(Before())  # the new default is not read back as the old one
+    assert config_key(Later()) == config_key(After(new_option=4.0))

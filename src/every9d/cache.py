@@ -42,11 +42,13 @@ def _jsonable(obj: Any) -> Any:
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         out = {
             # a renamed field keeps its old spelling in keys (metadata key_name), and a field added later
-            # enters them only when set (metadata omit_default): neither a rename nor a new option rebuilds
+            # enters them only when set (metadata omit_default): neither a rename nor a new option rebuilds.
+            # It is left out at the value the artifacts before it were made with (metadata omit_value,
+            # else the default), so a later change of its default cannot pass old artifacts off as new.
             f.metadata.get("key_name", f.name): _jsonable(getattr(obj, f.name))
             for f in dataclasses.fields(obj)
             if f.metadata.get("cache", True)
-            and not (f.metadata.get("omit_default") and getattr(obj, f.name) == f.default)
+            and not (f.metadata.get("omit_default") and getattr(obj, f.name) == f.metadata.get("omit_value", f.default))
         }
         resolved = getattr(obj, "resolved_defaults", None)
         if callable(resolved):  # defaults a config resolves late, by what it meets: their values are the key's too

@@ -79,7 +79,9 @@ class AlignConfig:
             pooled alignment carries the source's up (meta "up", `geometry.camera.world_up`) within
             `same_pose_deg` of the reference's: it then claims both videos show the object in the same
             pose, where the plain channels' in-plane cue is right, and the plain one is kept. "off": all
-            channels together. Surfaces without the two sets are aligned on all their channels.
+            channels together. Surfaces without the two sets are aligned on all their channels. Costs two
+            alignments per pair. Measured in benchmarks/RESULTS.md ("Both channel sets"): real meshes in
+            any pose 83.3 -> 90.0 %; not the default, since the held-out procedural world loses 1.8 points.
         same_pose_deg: that angle, in degrees.
     Refinement:
         refine_steps: Adam steps on (axis-angle rotation, translation, log-scale) (UOP3D: 20 of SGD).
