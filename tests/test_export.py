@@ -582,3 +582,68 @@ def test_empty_masks_and_unknown_worlds_are_exported_honestly(world, tmp_path):
     assert sample_key(ids[0], 3) not in samples and len(samples) == 15
     no_depth = samples[sample_key(ids[1], 0)]
     assert no_depth["has_depth"] is False and no_depth["depth_scale"] is None and not no_depth["depth"].any()
+
+
+def test_splat_depth_keeps_the_nearest_point_per_pixel():
+    from every9d.export.crops import splat_depth
+
+    K = np.array([[10.0, 0, 4], [0, 10.0, 4], [0, 0, 1]])
+    pts = np.array(
+        [
+            [0.0, 0.0, 2.0],  # the centre pixel (4, 4)
+            [0.01, 0.01, 1.5],  # the same pixel, nearer: wins
+            [0.2, 0.0, 1.0],  # pixel (6, 4)
+            [0.0, 0.0, -1.0],  # behind the camera
+            [5.0, 0.0, 1.0],  # outside the crop
+            [np.nan, 0.0, 1.0],
+        ]
+    )
+    d = splat_depth(pts, K, 8)
+    assert d.shape == (8, 8) and d.dtype == np.float32
+    assert d[4, 4] == pytest.approx(1.5) and d[4, 6] == pytest.approx(1.0)
+    assert np.count_nonzero(d) == 2
+    assert not splat_depth(np.zeros((0, 3)), K, 8).any()
+
+
+def test_frames_without_dataset_depth_get_the_reconstructions_sparse_depth(world, tmp_path):
+    """Where a video has no depth of its own (SfM on phone clips), each sample's depth is its
+    reconstruction's points seen by the frame's camera, marked sparse: a pixel's depth, backprojected
+    through the crop's intrinsics, lands on the object's surface."""
+    from every9d.export.loader import ShardDataset
+
+    root, ids = world
+    inp = fx.gt_input(root, ids[:2])
+    videos = list(inp.videos)
+    v = videos[1]
+    rng = np.random.default_rng(0)
+    # points on the box's surface in the object frame, carried to the reconstruction world
+    u = rng.uniform(-0.5, 0.5, (4000, 3))
+    axis = rng.integers(0, 3, 4000)
+    u[np.arange(4000), axis] = np.sign(rng.uniform(-1, 1, 4000)) * 0.5
+    obj = u * v.extent
+    world = obj @ v.world_from_obj.R.T + v.world_from_obj.t
+    inp.videos = iter([videos[0], replace(v, data_world_from_world=None, depth_points=world)])
+    report = export_dataset(inp, tmp_path / "DIR", replace(fx.OPTIONS, min_videos=10))
+    assert report.failures == []
+    rows = {(r["video_id"], r["frame_number"]): r for r in _frames(tmp_path / "DIR")}
+    assert {r["depth_kind"] for (vid, _), r in rows.items() if vid == ids[1] and r["shard"]} == {"sparse"}
+    assert {r["depth_kind"] for (vid, _), r in rows.items() if vid == ids[0] and r["shard"]} == {"dense"}
+    samples = {s["key"]: s for s in ShardDataset(tmp_path / "DIR", "train", shuffle=False)}
+    checked = 0
+    for k, f in enumerate(v.frame_numbers[:4]):
+        s = samples[sample_key(ids[1], int(f))]
+        assert s["has_depth"] and s["depth_kind"] == "sparse"
+        depth = np.asarray(s["depth"], float).reshape(s["depth"].shape[-2:])
+        vv, uu = np.nonzero(depth)
+        assert len(vv) >= 20 and (depth > 0).mean() < 0.9  # sparse: many pixels unknown
+        z = depth[vv, uu]
+        rays = np.linalg.solve(np.asarray(s["K"], float), np.stack([uu + 0.5, vv + 0.5, np.ones_like(z)]))
+        cam_pts = (rays * z).T
+        cam = v.cameras[k]
+        in_world = (cam_pts - cam.t) @ cam.R  # world = R^T (x - t)
+        in_obj = (in_world - v.world_from_obj.t) @ v.world_from_obj.R
+        # on the surface: the largest normalised coordinate is a face (0.5), within a pixel's footprint
+        face = np.abs(in_obj / v.extent).max(axis=1)
+        assert np.median(np.abs(face - 0.5)) < 0.05, face
+        checked += 1
+    assert checked == 4

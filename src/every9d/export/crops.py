@@ -94,3 +94,22 @@ def quantize_depth(depth: np.ndarray) -> tuple[np.ndarray, float]:
     values = np.zeros(d.shape, dtype=np.uint16)
     values[known] = np.clip(np.round(d[known] / scale), 1, DEPTH_MAX_VALUE).astype(np.uint16)
     return values, scale
+
+
+def splat_depth(points_cam: np.ndarray, K: np.ndarray, side: int) -> np.ndarray:
+    """A sparse depth map (side, side) float32 of camera-frame points (N, 3) seen through intrinsics K
+    (of the stored crop): each point in front of the camera lands in the pixel holding its projection,
+    and the nearest one wins; 0 = no point (unknown)."""
+    X = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+    out = np.full(side * side, np.inf)
+    z = X[:, 2]
+    front = np.isfinite(X).all(axis=1) & (z > 1e-9)
+    X, z = X[front], z[front]
+    if len(X):
+        uvw = X @ np.asarray(K, dtype=np.float64).T
+        u = np.floor(uvw[:, 0] / z).astype(np.int64)
+        v = np.floor(uvw[:, 1] / z).astype(np.int64)
+        inside = (u >= 0) & (u < side) & (v >= 0) & (v < side)
+        np.minimum.at(out, v[inside] * side + u[inside], z[inside])
+    out[~np.isfinite(out)] = 0.0
+    return out.reshape(side, side).astype(np.float32)

@@ -269,6 +269,8 @@ def _export_video(
     units = "reconstruction" if s is None else "dataset"
     scale = 1.0 if s is None else s
     with_depth = seq.depths is not None and s is not None
+    # no dataset depth: the reconstruction's cloud seen by each frame's camera, in the units of t
+    sparse_points = video.depth_points if not with_depth and video.depth_points is not None else None
     extent_out = video.extent * scale
 
     # test videos: a first pass over the masks finds the frames with a non-empty mask to sample from;
@@ -327,6 +329,7 @@ def _export_video(
             "shard": None,
             "sample_key": None,
             "has_depth": False,
+            "depth_kind": None,
             "iteration": video.iteration,
             "reference": video.reference,
             "confidence": video.confidence,
@@ -371,10 +374,17 @@ def _export_video(
             rgb_c = crops.resize_rgb(crops.crop_padded(image, box), side)
             assert mask is not None  # read above for every frame in the split
             mask_c = crops.resize_nearest(crops.crop_padded(np.asarray(mask) > 0.5, box), side)
-            values, depth_scale = (None, None)
+            values, depth_scale, depth_kind = None, None, None
             if depth is not None:
                 depth_c = crops.resize_nearest(crops.crop_padded(np.asarray(depth, np.float32), box), side)
                 values, depth_scale = crops.quantize_depth(depth_c)
+                depth_kind = "dense"
+            elif sparse_points is not None and len(sparse_points):
+                cam = video.cameras[k]
+                splat = crops.splat_depth((sparse_points @ cam.R.T + cam.t) * scale, K_crop, side)
+                if splat.any():
+                    values, depth_scale = crops.quantize_depth(splat)
+                    depth_kind = "sparse"
             key = sample_key(vid, f)
             pose = {
                 "video_id": vid,
@@ -389,7 +399,8 @@ def _export_video(
                 "crop_box": list(box),
                 "image_size": [w, h],
                 "depth_scale": depth_scale,
-                "has_depth": depth is not None,
+                "has_depth": values is not None,
+                "depth_kind": depth_kind,
                 "split": split,
                 "schema_version": SAMPLE_SCHEMA_VERSION,
             }
@@ -397,7 +408,14 @@ def _export_video(
                 encode_sample(key, rgb_c, mask_c, values, pose, options.jpeg_quality, options.png_compression)
             )
             sample_rows.append(len(rows))
-            row.update(crop_box=list(box), crop_K=K_crop, crop_side=side, sample_key=key, has_depth=depth is not None)
+            row.update(
+                crop_box=list(box),
+                crop_K=K_crop,
+                crop_side=side,
+                sample_key=key,
+                has_depth=values is not None,
+                depth_kind=depth_kind,
+            )
         rows.append(row)
 
     video_line = json.dumps(

@@ -22,7 +22,7 @@ from every9d.geometry import Similarity, dataset_frame, world_frame
 from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.effort import effort_summary
 from every9d.pipeline.export import accepted_videos
-from every9d.pipeline.poses import recon_cameras
+from every9d.pipeline.poses import recon_cameras, recon_object_points
 from every9d.pipeline.workspace import Workspace
 from every9d.pipeline.workspace.stored import AcceptedVideo
 
@@ -87,6 +87,9 @@ def export_input(ws: Workspace, dataset: DatasetInfo | None = None) -> ExportInp
                         cameras, [seq.cameras[pos[int(f)]] for f in numbers], data_frame=dataset_frame(vid)
                     )
         aligned = v.pose.kind == "aligned"
+        depth_points = None
+        if seq.depths is None:  # no dataset depth: the reconstruction's masked cloud gives a sparse one
+            depth_points = recon_object_points(ws, vid, v.recon_artifacts)
         return ExportVideo(
             video_id=vid,
             category=v.category,
@@ -103,6 +106,7 @@ def export_input(ws: Workspace, dataset: DatasetInfo | None = None) -> ExportInp
             data_world_from_world=data_from_world,
             super_category=seq.meta.get("super_category"),
             sequence=seq,
+            depth_points=depth_points,
         )
 
     decisions = [

@@ -53,6 +53,9 @@ class ExportVideo:
             None to use the grouping derived from the orientation rules (`categories.super_category`).
         sequence: the video's `every9d.data.sequence.Sequence` if the feeder has already loaded it (its
             frames are read lazily), so that the export does not load it a second time; None: loaded here.
+        depth_points: (M, 3) points in the reconstruction world (its masked object cloud) whose projection
+            gives every frame a sparse depth where the dataset has none (pose.json `depth_kind`
+            "sparse"); None: such frames have no depth.
     """
 
     video_id: str
@@ -70,6 +73,7 @@ class ExportVideo:
     super_category: str | None = None
     sequence: Any = field(default=None, compare=False, repr=False)
     auto_accepted: bool = False  # accepted by the audited fast lane, not by a person (`every9d verify --auto-accept`)
+    depth_points: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         who = f"export video {self.video_id!r}"
@@ -116,6 +120,11 @@ class ExportVideo:
             )
         if self.confidence is not None and not np.isfinite(float(self.confidence)):
             raise InputError(f"{who}: confidence must be finite or None, got {self.confidence!r}")
+        if self.depth_points is not None:
+            pts = np.asarray(self.depth_points, dtype=np.float64)
+            if pts.ndim != 2 or pts.shape[1] != 3:
+                raise InputError(f"{who}: depth_points must be (M, 3), got shape {pts.shape}")
+            object.__setattr__(self, "depth_points", pts)
         object.__setattr__(self, "extent", extent)
         object.__setattr__(self, "frame_numbers", numbers.astype(np.int64))
         object.__setattr__(self, "cameras", tuple(cameras))

@@ -9,7 +9,10 @@ sample per frame, key `<escaped video id>/<frame:06d>`; its files:
 - `mask.png`: 8-bit, 255 = object;
 - `pose.json`: video_id, frame, category, rule, symmetry, K (3x3 of the stored crop, in its pixels),
   R (3x3 cam_from_obj), t (3), extent (3), crop_box [x0, y0, x1, y1] (original pixels), image_size
-  [W, H] (original frame), depth_scale (None without depth), has_depth, split, schema_version.
+  [W, H] (original frame), depth_scale (None without depth), has_depth, split, schema_version; and
+  depth_kind: "dense" (the dataset's depth), "sparse" (the reconstruction's masked cloud projected by
+  the frame's camera, where the dataset has no depth: most pixels 0 = unknown) or None (absent in older
+  samples).
 
 Video ids are escaped so that the key holds no ".": WebDataset splits a file name into key and
 extension at the first dot of its last path component. "%" becomes "%25" and "." becomes "%2E"

@@ -54,6 +54,11 @@ COLUMNS: dict[str, tuple[str, bool, str]] = {
     "shard": ("string", True, "shards/<file> holding this frame's sample (null: not in the shards)"),
     "sample_key": ("string", True, "the sample's key in its shard"),
     "has_depth": ("bool", False, "the sample has a depth.png"),
+    "depth_kind": (
+        "string",
+        True,
+        "'dense' (the dataset's depth) or 'sparse' (the reconstruction's points; null: none)",
+    ),
     "iteration": ("int32", False, "iteration whose decision accepted the video"),
     "reference": ("string", True, "reference video the video was aligned to"),
     "confidence": ("float64", True, "alignment confidence (null: annotated reference or imported pose)"),

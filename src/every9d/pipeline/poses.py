@@ -3,6 +3,8 @@ the workspace records for it (`FramePoses`)."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from every9d.errors import InputError
 from every9d.pipeline.artifacts import FramePoses, VideoArtifacts
 from every9d.pipeline.workspace import Workspace
@@ -17,6 +19,16 @@ def recon_cameras(ws: Workspace, video_id: str, recon_artifacts: dict | None = N
         recon_artifacts if recon_artifacts is not None else ws.artifacts("reconstruct", video_id), video_id
     )
     return ObjectReconstruction.load_cameras(ws.video_dir(video_id) / art.recon)
+
+
+def recon_object_points(ws: Workspace, video_id: str, recon_artifacts: dict | None = None) -> np.ndarray:
+    """(M, 3) the masked object cloud of a video's reconstruction, in its world."""
+    from every9d.reconstruction.types import ObjectReconstruction
+
+    art = VideoArtifacts.from_dict(
+        recon_artifacts if recon_artifacts is not None else ws.artifacts("reconstruct", video_id), video_id
+    )
+    return np.asarray(ObjectReconstruction.load(ws.video_dir(video_id) / art.recon).object_points, np.float64)
 
 
 def frame_poses(ws: Workspace, pose: PoseRecord, recon_artifacts: dict | None = None) -> FramePoses:
