@@ -412,10 +412,12 @@ def test_o_takes_the_second_opinion_and_undo_gives_the_shown_pose_back(browser, 
     ws, start = tool
     rows = verification_queue(ws)
     queue = [r.video_id for r in rows]
-    # every ok item has one, except those its cluster's cycles placed (it reversed the member's own placement)
+    # every ok item has one: its TOP reversed, or, where its cluster's cycles placed it, its own alignment
     with_second = ws.second_opinion_videos(1)
-    assert {r.video_id for r in rows if r.ok and not r.via} == with_second & set(queue)
-    assert any(r.via for r in rows)
+    assert {r.video_id for r in rows if r.ok} == with_second & set(queue)
+    voted = [r.video_id for r in rows if r.via]
+    assert voted and all(ws.second_opinion(1, v).kind == "own alignment" for v in voted)
+    assert all(ws.second_opinion(1, r.video_id).kind == "top reversed" for r in rows if r.ok and not r.via)
     first = queue[0]
     assert first in with_second
     shown, second = ws.pose(1, first), ws.second_opinion(1, first)

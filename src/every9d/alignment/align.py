@@ -473,7 +473,7 @@ def second_placement(
 ) -> SecondPlacement:
     """The second opinion of an alignment: the other channel set's placement where the pose it propagates
     differs from the chosen one's by more than `distinct_deg` (`Alignment.alternative`; symmetry-aware
-    under `group`, an `orientation.symmetry.SymmetryGroup` of the reference's category, so a bottle turned
+    under `group`, an `orientation.symmetry.SymmetryGroup` of the video's category, so a bottle turned
     about its axis is not offered), else the TOP reversal on the chosen channel set (raises
     AlignmentFailure where it cannot be placed)."""
     if alignment.ref_from_src is None:

@@ -39,6 +39,9 @@ Gate = Literal["align", "orphan", "wait", "review"]
 # the reason an acceptance of the second opinion records (undo swaps the two placements back by it;
 # an audit counts it as an error of the shown pose)
 SECOND_OPINION_REASON = "second opinion"
+# the second opinion of a video its cluster's cycle vote placed: the placement of its own alignment, which
+# the vote overruled (the page offers it; one key goes back to it)
+OWN_ALIGNMENT = "own alignment"
 
 # The simulated verifier accepts a pose whose median per-frame rotation error (symmetry-aware) is at
 # most this; the evaluator's Acc@30 uses the same threshold.

@@ -17,6 +17,7 @@ import numpy as np
 from every9d.cache import key_form
 from every9d.errors import InputError
 from every9d.loop import align_gate, candidate_order, verified_bank
+from every9d.loop.policy import OWN_ALIGNMENT
 from every9d.pipeline.artifacts import AlignResult, VideoArtifacts
 from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.driver import StageReport, drive
@@ -292,8 +293,14 @@ def run_cycle_checks(
             )
             n_frames = pose.n_frames if pose is not None else 0
             ws.write_pose(PoseRecord(c.video_id, iteration, "aligned", c.world_from_obj, c.extent, n_frames))
-            # the second opinion reversed the member's own placement, not the one the cycles agree on
-            ws.delete_second_opinion(iteration, c.video_id)
+            # the member's own placement, which the cycles overruled, is the second opinion now (a TOP
+            # reversal of it would reverse the wrong placement)
+            if pose is not None:
+                ws.write_second_opinion(
+                    SecondOpinion(c.video_id, iteration, OWN_ALIGNMENT, pose.world_from_obj, pose.extent, None)
+                )
+            else:
+                ws.delete_second_opinion(iteration, c.video_id)
         ws.write_cycle_checks(iteration, r.members)
         flagged[0] += sum(1 for m in r.members if m[3])
         flagged[1] += len(r.members)

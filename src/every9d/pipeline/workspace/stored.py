@@ -122,8 +122,11 @@ class PoseRecord:
 @dataclass(frozen=True)
 class SecondOpinion:
     """Another placement of an aligned video that the verification page offers beside the shown pose:
-    `kind` says which ("top reversed": the pose turned half about a horizontal object axis, refined);
-    rigid world:<video>_from_obj, its extent, and the alignment objective's total (lower is better)."""
+    `kind` says which ("top reversed": the pose turned half about a horizontal object axis, refined;
+    "other channels": the other appearance channel set's alignment, `AlignConfig.pooled_choice`; "own
+    alignment": the video's own alignment where its cluster's cycle vote placed it otherwise); rigid
+    world:<video>_from_obj, its extent, and the alignment objective's total (lower is better; None where
+    not comparable)."""
 
     video_id: str
     iteration: int
