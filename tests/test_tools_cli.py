@@ -24,6 +24,17 @@ def _env():
     return env
 
 
+def _start(*args):
+    """`every9d ARGS` as a running process (a tool's server), its output piped."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "every9d.cli.app", *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+    )
+
+
 def _every9d(*args, timeout=120):
     return subprocess.run(
         [sys.executable, "-m", "every9d.cli.app", *map(str, args)],
@@ -69,13 +80,7 @@ def test_non_loopback_host_needs_a_token_and_a_port_in_use_is_an_error(ws_path):
 @pytest.mark.parametrize("tool", ["verify", "annotate"])
 def test_the_command_starts_the_tool_prints_its_url_and_stops_on_ctrl_c(ws_path, tool):
     port = _free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "every9d.cli.app", tool, str(ws_path), "--port", str(port), "--token", "cli-token-123"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=_env(),
-    )
+    proc = _start(tool, ws_path, "--port", port, "--token", "cli-token-123")
     try:
         line = proc.stdout.readline()
         url = f"http://127.0.0.1:{port}/?token=cli-token-123"
@@ -110,14 +115,7 @@ def test_require_review_setting_and_align_refusal(tmp_path):
 def test_a_wildcard_host_prints_addresses_other_people_can_open(ws_path):
     port = _free_port()
     token = "wildcard-token-42"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "every9d.cli.app", "verify", str(ws_path), "--host", "0.0.0.0", "--port", str(port)]
-        + ["--token", token],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=_env(),
-    )
+    proc = _start("verify", ws_path, "--host", "0.0.0.0", "--port", port, "--token", token)
     try:
         line = proc.stdout.readline()
         urls = re.findall(r"http://\S+?\?token=[\w-]+", line)

@@ -5,7 +5,8 @@ at a time: the front/top/right views of `every9d.tools.views` with an axis legen
 on three of the video's own frames by their cameras, its reference's views (is this the same canonical
 frame?), the category and its rule. Keys: A accept, S skip, F filter (then 1 bad reconstruction,
 2 several objects, 3 other), O accept the second opinion (shown under the item's views where the align
-stage placed it another way too: its TOP reversed, or by the other appearance channels), U undo the
+stage placed it another way too: its TOP reversed, its own alignment where its cluster's cycle vote placed
+it, or by the other appearance channels), U undo the
 person's last decision, G grid mode (one
 reference's members a page, the reference's tile first, each tile with its confidence and the cycle
 checks' flag: click or press a tile's key to mark it wrong, Enter accepts the rest). A progress bar
@@ -206,7 +207,7 @@ class Renderer:
 
 
 def _second_kind(ws, iteration: int, video_id: str) -> str | None:
-    """Which placement the second opinion is (`alignment.second_placement`: "top reversed", "other channels")."""
+    """Which placement the second opinion is ("top reversed", "other channels", "own alignment": `SecondOpinion`)."""
     sec = ws.second_opinion(iteration, video_id)
     return None if sec is None else sec.kind
 

@@ -67,14 +67,35 @@ class _Iteration:
         )
 
     def problem(self, video_id: str, decision: DecisionKind) -> str | None:
-        if video_id not in self.assigned:
-            return f"'{video_id}' is not part of the current iteration ({self.iteration})"
-        if video_id not in self.has_pose and self.align_status.get(video_id, "pending") == "pending":
-            return f"'{video_id}' has no alignment yet"
-        if decision == "accept" and video_id not in self.has_pose:
-            why = self.reasons.get(video_id) or self.align_error.get(video_id) or "not ok"
-            return f"'{video_id}' has no propagated pose to accept (alignment failed: {why})"
-        return None
+        return decision_problem(
+            video_id,
+            decision,
+            self.iteration,
+            video_id in self.assigned,
+            video_id in self.has_pose,
+            self.align_status.get(video_id, "pending"),
+            lambda: self.reasons.get(video_id) or self.align_error.get(video_id),
+        )
+
+
+def decision_problem(
+    video_id: str,
+    decision: DecisionKind,
+    iteration: int | None,
+    assigned: bool,
+    has_pose: bool,
+    align_status: str,
+    failure,
+) -> str | None:
+    """Why a decision on `video_id` does not apply (None: it does): not in the iteration, not aligned yet,
+    or an acceptance without a pose (`failure()`: the alignment's reason, read only then)."""
+    if not assigned:
+        return f"'{video_id}' is not part of the current iteration ({iteration})"
+    if not has_pose and align_status == "pending":
+        return f"'{video_id}' has no alignment yet"
+    if decision == "accept" and not has_pose:
+        return f"'{video_id}' has no propagated pose to accept (alignment failed: {failure() or 'not ok'})"
+    return None
 
 
 def record_decision(
@@ -111,16 +132,17 @@ def decide(
     if decision not in DECISIONS:
         raise InputError(f"decision for '{video_id}': expected one of {', '.join(DECISIONS)}, got {decision!r}")
     it = ws.current_iteration()
-    if it is None or ws.reference_of(it, video_id) is None:
-        return f"'{video_id}' is not part of the current iteration ({it})"
-    row = ws.stage_row("align", video_id, it)
-    pose = ws.pose(it, video_id)
-    if pose is None and (row is None or row.status == "pending"):
-        return f"'{video_id}' has no alignment yet"
-    if decision == "accept" and pose is None:
-        a = ws.alignment(it, video_id)
-        why = (a.reason if a else None) or (row.error if row else None) or "not ok"
-        return f"'{video_id}' has no propagated pose to accept (alignment failed: {why})"
+    assigned = it is not None and ws.reference_of(it, video_id) is not None
+    row = ws.stage_row("align", video_id, it) if assigned and it is not None else None
+    has_pose = assigned and it is not None and ws.pose(it, video_id) is not None
+
+    def failure() -> str | None:
+        a = ws.alignment(it, video_id) if it is not None else None
+        return (a.reason if a else None) or (row.error if row else None)
+
+    problem = decision_problem(video_id, decision, it, assigned, has_pose, row.status if row else "pending", failure)
+    if problem is not None or it is None:
+        return problem
     record_decision(ws, it, video_id, decision, reason, who, mode, seconds, batch)
     return None
 
@@ -133,7 +155,8 @@ def swap_second_opinion(ws: Workspace, iteration: int, video_id: str) -> None:
         raise InputError(f"'{video_id}' has no second opinion to take")
     with ws.transaction():
         ws.write_pose(PoseRecord(video_id, iteration, pose.kind, second.world_from_obj, second.extent, pose.n_frames))
-        # the relation is symmetric (each is the other with TOP reversed), so the kind stays
+        # the relation is symmetric (each is the other's alternative: TOP reversed, the other channel set's,
+        # the vote's and the video's own), so the kind stays
         ws.write_second_opinion(SecondOpinion(video_id, iteration, second.kind, pose.world_from_obj, pose.extent, None))
 
 
