@@ -111,3 +111,24 @@ def test_fixed_alpha_too_small_falls_back_to_hull_or_errors():
     assert surf.meta["fallback"] and trimesh.Trimesh(surf.vertices, surf.faces).is_watertight
     with pytest.raises(InputError, match="no alpha"):
         build_surface(pts, SurfaceConfig(alpha_policy="fixed", alpha=1e-4, fallback="error"))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_main_component_is_trimesh_splits_largest_part(seed):
+    """The speck filter builds only the largest component; trimesh's own split of every component
+    (with its hole repair) is the reference: the same mesh and the same count of big components."""
+    from every9d.reconstruction.alpha_shape import _main_component
+
+    rng = np.random.default_rng(seed)
+    # a noisy sphere shell plus scattered outliers: a small alpha leaves many one-face components
+    d = rng.normal(size=(1500, 3))
+    P = np.concatenate([d / np.linalg.norm(d, axis=1, keepdims=True), rng.uniform(-1.5, 1.5, (300, 3))])
+    P += rng.normal(0, 0.01, P.shape)
+    V, F = alpha_shape(P, 0.12)
+    main, n_big = _main_component(V, F, 0.05)
+    parts = trimesh.Trimesh(V, F, process=False).split(only_watertight=False)
+    sizes = np.array([len(p.faces) for p in parts])
+    assert len(parts) > 10  # the case the shortcut is for
+    ref = parts[int(np.argmax(sizes))]
+    assert np.array_equal(main.vertices, ref.vertices) and np.array_equal(main.faces, ref.faces)
+    assert n_big == int(np.sum(sizes >= 0.05 * sizes.max()))

@@ -107,9 +107,10 @@ def _fill_cavities(solid: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
 
 
 def alpha_shape(
-    points: np.ndarray, alpha: float, fill_cavities: bool = True, delaunay=None
+    points: np.ndarray, alpha: float, fill_cavities: bool = True, delaunay=None, radii: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Boundary triangles of the alpha complex of (N, 3) points.
+    """Boundary triangles of the alpha complex of (N, 3) points (`delaunay` and its tetrahedra's
+    `circumradii` may be given, as `build_surface` does for its attempts at growing alpha).
 
     Returns (vertices (V, 3), faces (F, 3) int64) with outward (counter-clockwise from outside)
     winding; vertices not on the boundary are dropped.
@@ -119,7 +120,7 @@ def alpha_shape(
     P = np.asarray(points, dtype=np.float64)
     tri = delaunay if delaunay is not None else Delaunay(P)
     simp = tri.simplices
-    solid = circumradii(P[simp]) < alpha
+    solid = (circumradii(P[simp]) if radii is None else radii) < alpha
     if fill_cavities and solid.any():
         solid = _fill_cavities(solid, tri.neighbors)
     faces = []
@@ -149,16 +150,21 @@ def median_spacing(points: np.ndarray, k: int = 8) -> float:
 
 
 def _main_component(vertices: np.ndarray, faces: np.ndarray, speck_fraction: float):
-    """The mesh without specks: (trimesh.Trimesh, number of remaining big components)."""
+    """The mesh without specks: (trimesh.Trimesh, number of remaining big components).
+
+    The alpha complex of a sparse cloud has thousands of one-face components. Only the largest
+    becomes a mesh (with trimesh's repair of one-triangle and one-quad holes, as `Trimesh.split`
+    does); the others are counted by their face count before that repair. `Trimesh.split` built all
+    of them, which was 70 % of the surface's time.
+    """
     trimesh = require("trimesh", BASE, "alpha-shape surface checks")
     mesh = trimesh.Trimesh(vertices, faces, process=False)
-    parts = mesh.split(only_watertight=False)
-    if len(parts) == 0:
+    if len(faces) == 0:
         return mesh, 0
-    sizes = np.array([len(p.faces) for p in parts])
-    big = [p for p, s in zip(parts, sizes) if s >= speck_fraction * sizes.max()]
-    main = parts[int(np.argmax(sizes))]
-    return main, len(big)
+    components = trimesh.graph.connected_components(mesh.face_adjacency, nodes=np.arange(len(faces)), min_len=1)
+    sizes = np.array([len(c) for c in components])
+    main = mesh.submesh([components[int(np.argmax(sizes))]], only_watertight=False, repair=True)[0]
+    return main, int(np.sum(sizes >= speck_fraction * sizes.max()))
 
 
 def is_closed_manifold(mesh) -> bool:
@@ -224,8 +230,9 @@ def build_surface(object_points: np.ndarray, config: SurfaceConfig | None = None
     alpha = cfg.alpha if cfg.alpha_policy == "fixed" else cfg.alpha_factor * spacing
     attempts = 1 if cfg.alpha_policy == "fixed" else cfg.max_attempts
     found = None
+    radii = circumradii(P[tri.simplices])
     for attempt in range(1, attempts + 1):
-        V, F = alpha_shape(P, alpha, delaunay=tri)
+        V, F = alpha_shape(P, alpha, delaunay=tri, radii=radii)
         if len(F) >= 4:
             main, n_big = _main_component(V, F, cfg.speck_fraction)
             if n_big == 1 and is_closed_manifold(main):
