@@ -249,3 +249,22 @@ def test_rotation_pooling_config_is_checked():
         FeatureConfig(rotation_pooling=3)
     with pytest.raises(InputError, match="rotation_keep_plain"):
         FeatureConfig(rotation_keep_plain=True)
+
+
+@pytest.mark.parametrize("size,k", [((16, 16), 3), ((15, 12), 3), ((16, 14), 5), ((9, 9), 5)])
+def test_padded_expansion_equals_padding_the_expanded_tensor(size, k):
+    """Padding a block's input before its 1x1 expansion (border set back to zero) is the TensorFlow
+    "same" padding of the expansion itself, for even and odd sizes."""
+    import torch
+    import torch.nn.functional as F
+
+    from every9d.features.efficientnet import _expand_padded, same_padding
+
+    g = torch.Generator().manual_seed(0)
+    h = torch.randn(2, 4, *size, generator=g)
+    w, b = torch.randn(24, 4, 1, 1, generator=g), torch.randn(24, generator=g) + 1.0  # relu6(b) != 0 at the border
+    pad = same_padding(size, k, 2)
+    ref = F.pad(F.hardtanh(F.conv2d(h, w, b), 0.0, 6.0), pad)
+    out = _expand_padded(h, (w, b), pad)
+    assert out.shape == ref.shape and sum(pad) > 0
+    torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)

@@ -89,18 +89,43 @@ def _fold(conv, bn):
     return w.detach().contiguous(), b.detach().contiguous()
 
 
-def _same_conv(x, w, b, stride: int, groups: int = 1):
-    """TensorFlow-style "same" convolution (as the library's Conv2dDynamicSamePadding)."""
+def same_padding(size: tuple[int, int], k: int, stride: int) -> list[int]:
+    """TensorFlow's "same" padding [left, right, top, bottom] of a k x k convolution (as the library's
+    Conv2dDynamicSamePadding): for stride 2 on an even size it pads one more pixel right and below."""
+    ih, iw = size
+    ph = max((-(-ih // stride) - 1) * stride + k - ih, 0)
+    pw = max((-(-iw // stride) - 1) * stride + k - iw, 0)
+    return [pw // 2, pw - pw // 2, ph // 2, ph - ph // 2]
+
+
+def _same_conv(x, w, b, stride: int, groups: int = 1, padded: bool = False):
+    """TensorFlow-style "same" convolution; `padded`: x already carries that padding (`_expand_padded`)."""
     import torch.nn.functional as F
 
     k = w.shape[-1]
     if stride == 1:
         return F.conv2d(x, w, b, 1, k // 2, 1, groups)
-    ih, iw = x.shape[-2:]
-    ph = max((-(-ih // stride) - 1) * stride + k - ih, 0)
-    pw = max((-(-iw // stride) - 1) * stride + k - iw, 0)
-    x = F.pad(x, [pw // 2, pw - pw // 2, ph // 2, ph - ph // 2])
+    if not padded:
+        x = F.pad(x, same_padding(tuple(x.shape[-2:]), k, stride))
     return F.conv2d(x, w, b, stride, 0, 1, groups)
+
+
+def _expand_padded(h, expand, pad: list[int]):
+    """relu6 of the 1x1 expansion of h, with the depthwise convolution's zero padding around it.
+
+    Padding the block's input (6x fewer channels than the expansion) and zeroing the border after the
+    1x1 convolution gives the same tensor as padding the expansion: the padded pixels' 1x1 outputs would be
+    relu6(bias), so they are set back to 0. Padding the wide tensor was ~10 % of the network's time."""
+    import torch.nn.functional as F
+
+    y = F.hardtanh_(F.conv2d(F.pad(h, pad), *expand), 0.0, 6.0)
+    left, right, top, bottom = pad
+    H, W = y.shape[-2:]
+    y[..., :top, :] = 0.0
+    y[..., H - bottom :, :] = 0.0
+    y[..., :, :left] = 0.0
+    y[..., :, W - right :] = 0.0
+    return y
 
 
 class FoldedLite0:
@@ -138,8 +163,12 @@ class FoldedLite0:
         h = relu6(_same_conv(x, *self.stem, stride=2))
         out = {}
         for i, (expand, dw, stride, proj, skip) in enumerate(self.blocks[: last_block + 1]):
-            y = relu6(F.conv2d(h, *expand)) if expand is not None else h
-            y = relu6(_same_conv(y, *dw, stride=stride, groups=dw[0].shape[0]))
+            padded = stride > 1 and expand is not None
+            if padded:
+                y = _expand_padded(h, expand, same_padding(tuple(h.shape[-2:]), dw[0].shape[-1], stride))
+            else:
+                y = relu6(F.conv2d(h, *expand)) if expand is not None else h
+            y = relu6(_same_conv(y, *dw, stride=stride, groups=dw[0].shape[0], padded=padded))
             y = F.conv2d(y, *proj)
             h = y + h if skip else y
             if i in taps:
