@@ -533,3 +533,57 @@ def test_up_gate_keeps_the_plain_alignment_where_the_pooled_one_claims_the_same_
     assert plain_wins.channels == "plain"
     with pytest.raises(InputError, match="pooled_choice"):
         AlignConfig(pooled_choice="yes")
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_objective_nearest_neighbours_are_the_brute_force_ones(seed):
+    """The k-d tree neighbours of the refinement equal the argmin of exact float64 distances."""
+    rng = np.random.default_rng(seed)
+    xs = torch.as_tensor(rng.normal(size=(90, 3)), dtype=torch.float32)
+    yr = torch.as_tensor(rng.normal(size=(70, 3)), dtype=torch.float32)
+    Tx = torch.as_tensor(rng.normal(size=(4, 90, 3)), dtype=torch.float32)
+    ones = torch.ones(90)
+    obj = Objective(
+        xs,
+        yr,
+        -torch.ones(90, dtype=torch.long),
+        -torch.ones(70, dtype=torch.long),
+        ones,
+        ones[:70],
+        ones,
+        ones[:70],
+        0.0,
+    )
+    fwd, bwd = obj._nearest(Tx, yr)
+    d = ((Tx.double()[:, :, None] - yr.double()[None, None]) ** 2).sum(-1)  # (H, Vs, Vr)
+    assert torch.equal(fwd, d.argmin(2)) and torch.equal(bwd, d.argmin(1))
+    assert fwd.shape == (4, 90) and bwd.shape == (4, 70)
+
+
+def test_a_surface_aligned_again_reuses_its_geometry_and_gets_the_same_result():
+    """`prepare_surface` keeps a surface's distance field and shape for its next partner; a changed
+    surface is recomputed, and nothing about the alignment depends on the reuse."""
+    import importlib
+
+    align_module = importlib.import_module("every9d.alignment.align")
+    ref = make_instance("mug", 101).surface
+    src = make_instance("mug", 201, drop_side=(2, -1, 0.12)).surface
+    cfg = AlignConfig(n_hypotheses=200, refine_steps=10)
+    align_module._GEOMETRY.clear()
+    first = align(src, ref, cfg)
+    assert id(src) in align_module._GEOMETRY and id(ref) in align_module._GEOMETRY
+    field = align_module._GEOMETRY[id(src)][2][3]
+    second = align(src, ref, cfg)
+    assert align_module._GEOMETRY[id(src)][2][3] is field  # reused, not rebuilt
+    align_module._GEOMETRY.clear()
+    fresh = align(src, ref, cfg)
+    for a in (second, fresh):
+        assert np.array_equal(a.ref_from_src.R, first.ref_from_src.R) and a.total == first.total
+    src.vertices = src.vertices * 1.5  # changed in place: recomputed
+    align(src, ref, cfg)
+    assert align_module._GEOMETRY[id(src)][2][3] is not field
+    del src
+    import gc
+
+    gc.collect()
+    assert len(align_module._GEOMETRY) == 1  # only the reference's entry is left

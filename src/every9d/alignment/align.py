@@ -210,10 +210,7 @@ def prepare_surface(
         )
     dev = torch.device(config.device)
     V = np.asarray(surface.vertices, dtype=np.float64)
-    centroid = V.mean(0)
-    pts = torch.as_tensor((V - centroid), dtype=torch.float32, device=dev)
-    diameter = _diameter(pts)
-    pts = pts / diameter
+    centroid, diameter, pts, dfield, shape = _geometry(surface, V, config, dev)
     f, keep = subsample_views(raw, np.asarray(surface.valid), config.max_views)
     f = basis.apply(f)
     f[~keep] = 0.0
@@ -226,13 +223,43 @@ def prepare_surface(
         valid=torch.as_tensor(keep, device=dev),
         feature_dim=raw.shape[2],
         n_observed=int(keep.any(1).sum()),
-        field=DistanceField(pts, config.field_resolution),
-        shape=_shape(surface),
+        field=dfield,
+        shape=shape,
         meta=surface.meta,
         seen=None
         if surface.seen is None
         else SeenField(surface.seen, surface.seen_box, centroid, diameter, device=dev),
     )
+
+
+# What `prepare_surface` computes from a surface's geometry alone (normalisation, distance field, shape
+# descriptor), kept for the surfaces alive in this process: the cycle checks and the reference choice align
+# one surface to several partners, and the field alone was ~8 % of an alignment. Keyed by the object and a
+# digest of its vertices (a surface changed in place is recomputed); an entry goes with its surface.
+_GEOMETRY: dict[int, tuple] = {}
+
+
+def _geometry(surface: FeaturedSurface, V: np.ndarray, config: AlignConfig, dev):
+    import hashlib
+    import weakref
+
+    torch = _torch()
+    key = (hashlib.blake2b(V.tobytes(), digest_size=16).digest(), config.field_resolution, str(dev))
+    hit = _GEOMETRY.get(id(surface))
+    if hit is not None and hit[0]() is surface and hit[1] == key:
+        return hit[2]
+    centroid = V.mean(0)
+    pts = torch.as_tensor((V - centroid), dtype=torch.float32, device=dev)
+    diameter = _diameter(pts)
+    pts = pts / diameter
+    out = (centroid, diameter, pts, DistanceField(pts, config.field_resolution), _shape(surface))
+    try:
+        ref = weakref.ref(surface)
+    except TypeError:  # an object without weak references is not cached
+        return out
+    _GEOMETRY[id(surface)] = (ref, key, out)
+    weakref.finalize(surface, _GEOMETRY.pop, id(surface), None)
+    return out
 
 
 def _shape(surface: FeaturedSurface) -> np.ndarray:

@@ -13,7 +13,7 @@ dominant cost (V_a V_b K^2 D); it is computed as blocks of one matrix product
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -289,6 +289,7 @@ class Objective:
     seen_src: SeenField | None = None
     seen_ref: SeenField | None = None
     unseen_cap: float = 0.05
+    _yr_tree: object = field(default=None, init=False, repr=False, compare=False)
 
     @staticmethod
     def transform(R, t, s, x):
@@ -332,10 +333,7 @@ class Objective:
             # the same (sub)gradient as through the min, without a dense (H, Vs, Vr) backward
             torch = _torch()
             with torch.no_grad():
-                d2 = _sqdist(Tx, yr[None].expand(Tx.shape[0], -1, -1))
-                nn_f = d2.argmin(2)  # (H, Vs)
-                nn_b = d2.argmin(1)  # (H, Vr)
-                del d2
+                nn_f, nn_b = self._nearest(Tx.detach(), yr)  # (H, Vs), (H, Vr)
             fwd = (Tx - yr[nn_f]).square().sum(-1).clamp_min(1e-12).sqrt()
             bwd = (
                 (yr[None] - torch.gather(Tx, 1, nn_b[..., None].expand(-1, -1, 3)))
@@ -369,6 +367,26 @@ class Objective:
         app = (app_f @ wsa + app_b @ wra) / (wsa.sum() + wra.sum()).clamp_min(1e-12)
         total = (1.0 - self.appearance_weight) * geo + self.appearance_weight * app
         return total, geo, app
+
+    def _nearest(self, Tx, yr):
+        """Nearest neighbours both ways, (H, Vs) indices into yr and (H, Vr) into each Tx[h].
+
+        On the CPU by k-d trees (the reference's built once per objective): a dense (H, Vs, Vr) argmin
+        was a quarter of an alignment's time, and the trees give the exact neighbours in float64 where
+        the float32 expansion |p|^2 - 2pq + |q|^2 can swap two nearly equidistant ones."""
+        torch = _torch()
+        if Tx.device.type != "cpu":
+            d2 = _sqdist(Tx, yr[None].expand(Tx.shape[0], -1, -1))
+            return d2.argmin(2), d2.argmin(1)
+        from scipy.spatial import cKDTree
+
+        if self._yr_tree is None:
+            self._yr_tree = cKDTree(yr.double().numpy())
+        x = Tx.double().numpy()
+        fwd = self._yr_tree.query(x.reshape(-1, 3))[1].reshape(x.shape[:2])
+        y = self._yr_tree.data
+        bwd = np.stack([cKDTree(x[h]).query(y)[1] for h in range(len(x))])
+        return torch.from_numpy(fwd.astype(np.int64)), torch.from_numpy(bwd.astype(np.int64))
 
     def correspondence_residuals(self, R, t, s):
         """Distances (n_obs_s + n_obs_r,) of the feature correspondences' two ends under one
