@@ -10,6 +10,16 @@ import numpy as np
 from every9d.errors import InputError
 
 ORTHONORMAL_TOL = 1e-4
+_EYE = np.eye(3)
+
+
+def _det3(M: np.ndarray) -> float:
+    """Determinant of one 3x3 matrix by cofactors (np.linalg.det's LU costs ~10 us per call, and every
+    `Similarity` checks its rotation: ~30 per exported video)."""
+    a, b, c = M
+    return float(
+        a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) + a[2] * (b[0] * c[1] - b[1] * c[0])
+    )
 
 
 def geodesic_angle(R1: np.ndarray, R2: np.ndarray) -> np.ndarray:
@@ -55,8 +65,8 @@ def check_rotation(R, what: str = "rotation", tol: float = ORTHONORMAL_TOL, proj
         if det <= 1e-6:
             raise InputError(f"{what}: determinant {det:.4g} is not positive; cannot project to a rotation")
         return project_to_rotation(R)
-    err = np.abs(R.T @ R - np.eye(3)).max()
-    det = np.linalg.det(R)
+    err = np.abs(R.T @ R - _EYE).max()
+    det = _det3(R)
     if err > tol or abs(det - 1.0) > tol:
         raise InputError(
             f"{what}: not a rotation matrix (max |R^T R - I| = {err:.2e}, det = {det:.6f}; "

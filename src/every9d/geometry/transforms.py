@@ -96,10 +96,22 @@ class Similarity:
         """Rotate (no translation, no scale) directions (..., 3)."""
         return np.asarray(vectors, dtype=np.float64) @ self.R.T
 
+    @classmethod
+    def _checked(cls, R: np.ndarray, t: np.ndarray, scale: float, dst: str, src: str) -> Similarity:
+        """A Similarity made from parts of one that passed `__post_init__` (the same or the transposed
+        rotation, a finite translation): not checked again."""
+        out = object.__new__(cls)
+        for name, value in (("R", R), ("t", t), ("scale", float(scale)), ("dst", dst), ("src", src)):
+            object.__setattr__(out, name, value)
+        return out
+
     def inverse(self) -> Similarity:
         Rinv = self.R.T
         s = 1.0 / self.scale
-        return Similarity(R=Rinv, t=-s * (Rinv @ self.t), scale=s, dst=self.src, src=self.dst)
+        t = -s * (Rinv @ self.t)
+        if not (np.isfinite(s) and np.all(np.isfinite(t))):
+            raise InputError(f"Similarity {self.name}: its inverse is not finite (scale {self.scale:g})")
+        return Similarity._checked(np.ascontiguousarray(Rinv), t, s, self.src, self.dst)
 
     def __matmul__(self, other: Similarity) -> Similarity:
         if not isinstance(other, Similarity):
@@ -117,13 +129,13 @@ class Similarity:
         )
 
     def renamed(self, dst: str | None = None, src: str | None = None) -> Similarity:
-        return Similarity(
-            self.R, self.t, self.scale, dst=self.dst if dst is None else dst, src=self.src if src is None else src
+        return Similarity._checked(
+            self.R, self.t, self.scale, self.dst if dst is None else dst, self.src if src is None else src
         )
 
     def rigid(self) -> Similarity:
         """The same rotation and translation with scale 1."""
-        return Similarity(self.R, self.t, 1.0, self.dst, self.src)
+        return Similarity._checked(self.R, self.t, 1.0, self.dst, self.src)
 
     def to_dict(self) -> dict:
         return {"R": self.R.tolist(), "t": self.t.tolist(), "scale": self.scale, "dst": self.dst, "src": self.src}
