@@ -647,3 +647,38 @@ def test_frames_without_dataset_depth_get_the_reconstructions_sparse_depth(world
         assert np.median(np.abs(face - 0.5)) < 0.05, face
         checked += 1
     assert checked == 4
+
+
+def test_a_pool_of_workers_writes_the_same_export_and_reports_the_same_failures(world, tmp_path, monkeypatch):
+    """Two worker processes (real spawned ones) give the one-process export file for file, with a
+    failing video in the middle reported in its place (tasks of two videos, so several are in flight)."""
+    import importlib
+
+    monkeypatch.setattr(importlib.import_module("every9d.export.dataset"), "POOL_CHUNK", 2)
+    root, ids = world
+    assert len(ids) >= 5
+
+    def run(workers: int) -> tuple[Path, object]:
+        inp = fx.gt_input(root)
+        videos = list(inp.videos)
+        videos[2] = replace(videos[2], frame_numbers=videos[2].frame_numbers + 1000)
+        inp.videos = iter(videos)
+        out = tmp_path / f"w{workers}"
+        return out, export_dataset(inp, out, replace(fx.OPTIONS, workers=workers))
+
+    one, r1 = run(1)
+    two, r2 = run(2)
+    assert r1.failures == r2.failures and [v for v, _ in r1.failures] == [ids[2]]
+    assert r1.n_frames == r2.n_frames > 0
+    files = sorted(p.relative_to(one) for p in one.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(two) for p in two.rglob("*") if p.is_file())
+    for rel in files:
+        if rel.name == "export.json":  # names the options, workers included
+            continue
+        assert (one / rel).read_bytes() == (two / rel).read_bytes(), rel
+
+
+def test_export_workers_option_is_checked(world, tmp_path):
+    root, _ = world
+    with pytest.raises(InputError, match="workers"):
+        export_dataset(fx.gt_input(root), tmp_path / "DIR", replace(fx.OPTIONS, workers=0))

@@ -174,3 +174,59 @@ def test_a_rank_never_gets_an_empty_batch_count_mismatch():
     """9 samples, 2 ranks, batch 4: rank sizes 5 and 4 must both give 2 batches (not 2 and 1)."""
     plans = [sampling.plan([9], 0, 0, r, 2, batch_size=4) for r in (0, 1)]
     assert [p.batches for p in plans] == [(4, 1), (3, 1)]
+
+
+def test_shard_sink_writes_tars_that_tarfile_and_webdataset_read_back(tmp_path):
+    """Members in sorted order, mtime 0, ustar headers (pax only for a name too long for ustar), the same
+    bytes for the same samples, and every sample read back whole by the shard reader."""
+    import tarfile
+
+    from every9d.export.shards import ShardSink, iter_raw_samples
+
+    long_id = "c/" + "v" * 240  # too long for ustar's 100 + 155 characters
+    samples = [
+        {"__key__": f"mug/{i:06d}", "rgb.jpg": bytes([i]) * (300 + i), "pose.json": '{"i": %d}' % i, "mask.png": b"m"}
+        for i in range(5)
+    ] + [{"__key__": f"{long_id}/000001", "rgb.jpg": b"x" * 513, "pose.json": "{}", "mask.png": b""}]
+    paths = []
+    for run in ("a", "b"):
+        (tmp_path / run).mkdir()
+        sink = ShardSink(tmp_path / run, "train", shard_size=4)
+        names = [sink.write(s) for s in samples]
+        assert names == ["train-000000.tar"] * 4 + ["train-000001.tar"] * 2
+        assert sink.close() == [("train-000000.tar", 4), ("train-000001.tar", 2)]
+        paths.append(sorted((tmp_path / run).iterdir()))
+    for pa, pb in zip(*paths):
+        assert pa.read_bytes() == pb.read_bytes()  # deterministic
+        assert pa.stat().st_size % tarfile.RECORDSIZE == 0
+    with tarfile.open(paths[0][0]) as tar:
+        members = tar.getmembers()
+        assert [m.name for m in members[:3]] == ["mug/000000.mask.png", "mug/000000.pose.json", "mug/000000.rgb.jpg"]
+        assert all(m.mtime == 0 and m.mode == 0o444 for m in members)
+        assert not any(m.pax_headers for m in members)
+        assert tar.extractfile(members[2]).read() == bytes([0]) * 300
+    with tarfile.open(paths[0][1]) as tar:
+        assert tar.getmembers()[-1].name == f"{long_id}/000001.rgb.jpg"
+    back = [r for p in paths[0] for r in iter_raw_samples(p)]
+    assert [r["__key__"] for r in back] == [s["__key__"] for s in samples]
+    for r, s in zip(back, samples):
+        assert (
+            r["rgb.jpg"] == s["rgb.jpg"]
+            and r["pose.json"] == s["pose.json"].encode()
+            and r["mask.png"] == s["mask.png"]
+        )
+
+
+@pytest.mark.parametrize(
+    "name,size", [("mug/000001.rgb.jpg", 0), ("a" * 100, 513), ("x" * 60 + "/" + "y" * 60 + ".png", 7)]
+)
+def test_tar_headers_are_the_ones_tarfile_writes(name, size):
+    """The export's own ustar header packing against the standard library's, byte for byte."""
+    import tarfile
+
+    from every9d.export.shards import _tar_header
+
+    info = tarfile.TarInfo(name)
+    info.size, info.mtime, info.mode = size, 0, 0o444
+    info.uname = info.gname = "every9d"
+    assert _tar_header(name, size) == info.tobuf(tarfile.USTAR_FORMAT, "utf-8", "surrogateescape")

@@ -587,6 +587,12 @@ def register(app: typer.Typer) -> None:
         dataset_version: str | None = typer.Option(
             None, "--dataset-version", help="Dataset release the sidecar applies to."
         ),
+        workers: int | None = typer.Option(
+            None,
+            "--workers",
+            help="Processes that read and encode the frames (default: the cores; one for a small export). "
+            "The output is the same for any number.",
+        ),
     ):
         """Write the dataset of every accepted video: poses.jsonl, videos.jsonl, frames.parquet, gt/{train,test}.jsonl,
         split.json, WebDataset shards, a sidecar and stats (docs/export-format.md)."""
@@ -605,5 +611,7 @@ def register(app: typer.Typer) -> None:
             shard_size=shard_size,
             max_side=max_side,
             progress=sys.stderr.isatty(),
+            workers=workers,
         )
+        options.validate()
         print(export_workspace(w, out, options, dataset_info(w, dataset_name, dataset_version)).summary())

@@ -20,12 +20,14 @@ complete. A video that fails (unreadable frames, mismatched cameras) is reported
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import json
 import os
 import re
 import secrets
 import shutil
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, cast
@@ -37,10 +39,24 @@ from every9d.data.loaders import load_sequence
 from every9d.data.sequence import Sequence, uniform_indices
 from every9d.errors import Every9DError, InputError
 from every9d.export import categories, crops
-from every9d.export.inputs import SCHEMA_VERSION, ExportFailure, ExportInput, ExportOptions, ExportVideo
-from every9d.export.shards import SAMPLE_SCHEMA_VERSION, ShardSink, encode_sample, sample_key, write_index
+from every9d.export.inputs import (
+    SCHEMA_VERSION,
+    DeferredVideo,
+    ExportFailure,
+    ExportInput,
+    ExportOptions,
+    ExportVideo,
+)
+from every9d.export.shards import (
+    SAMPLE_SCHEMA_VERSION,
+    ShardSink,
+    encode_sample,
+    sample_key,
+    serialize_sample,
+    write_index,
+)
 from every9d.export.sidecar import SidecarWriter, accepted_entry, decided_entry
-from every9d.export.split import SPLIT_FILE, SplitPlan, draw_split, read_split, split_document
+from every9d.export.split import SPLIT_FILE, draw_split, read_split, split_document
 from every9d.export.table import FrameTableWriter
 
 EXPORT_FORMAT = "every9d-export"
@@ -226,13 +242,14 @@ def _image_locations(seq: Sequence, data_root: Path) -> list[tuple[str, int | No
 @dataclass
 class _VideoOutput:
     rows: list[dict]
-    samples: list[dict]  # encoded, aligned with `sample_rows`
+    samples: list[bytes]  # each sample's tar members (`shards.serialize_sample`), aligned with `sample_rows`
     sample_rows: list[int]  # index into rows of each sample
     pose_lines: list[str]
     gt_lines: list[str]
     video_line: str
     sidecar_entry: dict
     n_without_mask: int
+    super_category_source: str
 
 
 def _mask(seq: Sequence, position: int) -> np.ndarray:
@@ -242,14 +259,44 @@ def _mask(seq: Sequence, position: int) -> np.ndarray:
     return m
 
 
-def _export_video(
-    video: ExportVideo, inp: ExportInput, plan: SplitPlan, options: ExportOptions, cat_cache: dict
-) -> _VideoOutput:
+@dataclass(frozen=True)
+class _Job:
+    """What one video's export needs besides its record: all of it picklable, for a worker process (the
+    split is the video's own, not the whole plan; the data are read again from `data_root`)."""
+
+    data_root: Path
+    format: str
+    load_options: tuple
+    up: Any
+    split: str
+    options: ExportOptions
+
+
+_CATEGORY_CACHE: dict = {}  # per process: `_category_info` of the categories seen
+
+
+def _export_job(task: tuple[ExportVideo | DeferredVideo, _Job]) -> _VideoOutput | ExportFailure:
+    """A worker's task: one video's rows and encoded samples, or why it could not be exported."""
+    video, job = task
+    try:
+        if isinstance(video, DeferredVideo):
+            video = video.build()
+            if not isinstance(video, ExportVideo):
+                raise InputError(
+                    f"export input: DeferredVideo.build must give an ExportVideo, got {type(video).__name__}"
+                )
+        return _export_video(video, job, _CATEGORY_CACHE)
+    except Every9DError as exc:
+        return ExportFailure(video.video_id, str(exc))
+
+
+def _export_video(video: ExportVideo, job: _Job, cat_cache: dict) -> _VideoOutput:
     vid = video.video_id
+    options = job.options
     seq = (
         video.sequence
         if video.sequence is not None
-        else load_sequence(inp.data_root, inp.format, vid, **cast(dict[str, Any], dict(inp.load_options)))
+        else load_sequence(job.data_root, job.format, vid, **cast(dict[str, Any], dict(job.load_options)))
     )
     if seq.masks is None:
         raise InputError(f"sequence {vid}: has no masks (the crops and mask boxes need them)")
@@ -261,8 +308,8 @@ def _export_video(
             f"({len(missing)} missing frames)"
         )
     positions = [pos_of[int(f)] for f in video.frame_numbers]
-    locations = _image_locations(seq, inp.data_root)
-    split = plan.split_of(vid)
+    locations = _image_locations(seq, job.data_root)
+    split = job.split
     info = _category_info(video.category, cat_cache)
     super_cat = video.super_category or categories.super_category(video.category)
     s = video.units_scale
@@ -284,10 +331,11 @@ def _export_video(
             raise InputError(f"sequence {vid}: test video without any frame with a non-empty mask")
         chosen = {valid[j] for j in uniform_indices(len(valid), options.test_frames)}
     # the size of the frames as decoded (the cameras may come from a reconstruction on resized frames)
-    h, w = seq.image(positions[0]).shape[:2]
+    first = seq.image(positions[0])  # kept for its frame's sample: no frame is decoded twice
+    h, w = first.shape[:2]
 
     rows: list[dict] = []
-    samples: list[dict] = []
+    samples: list[bytes] = []
     sample_rows: list = []
     pose_lines: list[str] = []
     gt_lines: list[str] = []
@@ -360,7 +408,7 @@ def _export_video(
                 )
             )
         if in_split and bboxes[k] is not None:
-            image = seq.image(p)
+            image = first if k == 0 else seq.image(p)
             depth = seq.depth(p) if with_depth else None
             for name, arr in (("image", image), ("mask", mask), ("depth", depth)):
                 if arr is not None and arr.shape[:2] != (h, w):
@@ -404,9 +452,8 @@ def _export_video(
                 "split": split,
                 "schema_version": SAMPLE_SCHEMA_VERSION,
             }
-            samples.append(
-                encode_sample(key, rgb_c, mask_c, values, pose, options.jpeg_quality, options.png_compression)
-            )
+            sample = encode_sample(key, rgb_c, mask_c, values, pose, options.jpeg_quality, options.png_compression)
+            samples.append(serialize_sample(sample))  # the tar members, made here (in a worker with a pool)
             sample_rows.append(len(rows))
             row.update(
                 crop_box=list(box),
@@ -433,9 +480,17 @@ def _export_video(
             "reason": video.reason,
         }
     )
-    entry = accepted_entry(video, info.symmetry, info.rule, super_cat, inp.dataset.up)
+    entry = accepted_entry(video, info.symmetry, info.rule, super_cat, job.up)
     return _VideoOutput(
-        rows, samples, sample_rows, pose_lines, gt_lines, video_line, entry, sum(b is None for b in bboxes)
+        rows,
+        samples,
+        sample_rows,
+        pose_lines,
+        gt_lines,
+        video_line,
+        entry,
+        sum(b is None for b in bboxes),
+        "dataset" if video.super_category else categories.DERIVED_SOURCE,
     )
 
 
@@ -476,7 +531,7 @@ class _Outputs:
     def commit(self, out: _VideoOutput, split: str) -> None:
         sink = self.sinks[split]
         for sample, r in zip(out.samples, out.sample_rows):
-            out.rows[r]["shard"] = sink.write(sample)
+            out.rows[r]["shard"] = sink.write_serialized(sample)
         for row in out.rows:
             self.table.add(row)
         self.files["poses.jsonl"].write("".join(line + "\n" for line in out.pose_lines))
@@ -534,32 +589,37 @@ def export_dataset(inp: ExportInput, out_dir: str | Path, options: ExportOptions
         exported: dict[str, list] = {"train": [], "test": []}
         per_cat: dict[str, dict] = {}
         bar = tqdm(total=len(catalog), desc="export", unit="video", disable=not options.progress)
-        for video in inp.videos:
+        load_options = tuple(dict(inp.load_options).items())
+
+        def jobs() -> Iterator[tuple[ExportVideo | DeferredVideo, _Job] | ExportFailure]:
+            """The feeder's records checked against the catalog, as jobs (or the reason there is none)."""
+            for video in inp.videos:
+                if isinstance(video, ExportFailure):  # the feeder could not build this video's record
+                    seen.add(video.video_id)
+                    yield video
+                    continue
+                if not isinstance(video, (ExportVideo, DeferredVideo)):
+                    raise InputError(f"export input: videos must yield ExportVideo records, got {type(video).__name__}")
+                vid = video.video_id
+                if vid not in catalog:
+                    yield ExportFailure(vid, "not in ExportInput.accepted (the split was drawn without it)")
+                    continue
+                if vid in seen:
+                    raise InputError(f"export input: video {vid!r} yielded twice by ExportInput.videos")
+                seen.add(vid)
+                if video.category != catalog[vid]:
+                    yield ExportFailure(vid, f"category {video.category!r}, ExportInput.accepted says {catalog[vid]!r}")
+                    continue
+                job = _Job(inp.data_root, inp.format, load_options, inp.dataset.up, plan.split_of(vid), options)
+                yield video, job
+
+        for item in _run_jobs(jobs(), _workers(options.workers, len(catalog))):
             bar.update(1)
-            if isinstance(video, ExportFailure):  # the feeder could not build this video's record
-                report.failures.append((video.video_id, video.reason))
-                seen.add(video.video_id)
+            if isinstance(item[1], ExportFailure):
+                report.failures.append((item[1].video_id, item[1].reason))
                 continue
-            if not isinstance(video, ExportVideo):
-                raise InputError(f"export input: videos must yield ExportVideo records, got {type(video).__name__}")
-            vid = video.video_id
-            if vid not in catalog:
-                report.failures.append((vid, "not in ExportInput.accepted (the split was drawn without it)"))
-                continue
-            if vid in seen:
-                raise InputError(f"export input: video {vid!r} yielded twice by ExportInput.videos")
-            seen.add(vid)
-            if video.category != catalog[vid]:
-                report.failures.append(
-                    (vid, f"category {video.category!r}, ExportInput.accepted says {catalog[vid]!r}")
-                )
-                continue
-            try:
-                result = _export_video(video, inp, plan, options, cat_cache)
-            except Every9DError as exc:
-                report.failures.append((vid, str(exc)))
-                continue
-            split = plan.split_of(vid)
+            video, job, result = item
+            vid, split = video.video_id, job.split
             outputs.commit(result, split)
             exported[split].append(vid)
             n_samples = len(result.samples)
@@ -578,7 +638,7 @@ def export_dataset(inp: ExportInput, out_dir: str | Path, options: ExportOptions
                     "train_videos": 0,
                     "test_videos": 0,
                     "super_category": result.rows[0]["super_category"],
-                    "super_category_source": "dataset" if video.super_category else categories.DERIVED_SOURCE,
+                    "super_category_source": result.super_category_source,
                 },
             )
             c["videos"] += 1
@@ -635,6 +695,89 @@ def export_dataset(inp: ExportInput, out_dir: str | Path, options: ExportOptions
             ) from exc
         raise
     return report
+
+
+# Below this many accepted videos `ExportOptions.workers=None` exports in one process: starting a pool (each
+# worker imports the export's libraries) costs more than it saves on a small export.
+POOL_FROM_VIDEOS = 64
+POOL_CHUNK = 8  # videos per worker task: with one per task, the pool's messages cost about as much as a small video
+
+
+def _workers(workers: int | None, n_videos: int) -> int:
+    """`ExportOptions.workers`, None resolved to the cores this process may use (one for a small export)."""
+    if workers is not None:
+        return workers
+    if n_videos < POOL_FROM_VIDEOS:
+        return 1
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _run_jobs(items: Iterator, workers: int) -> Iterator[tuple]:
+    """Each job's outcome in the feeder's order: (video, job, _VideoOutput), or (video id, ExportFailure).
+
+    One worker: in this process, the feeder's loaded sequence reused. More: a process pool encodes while
+    this process feeds and writes; the outputs wait in order (at most the pool's in-flight jobs), so the
+    export is the same file for file whatever the number of workers."""
+    if workers <= 1:
+        for item in items:
+            if isinstance(item, ExportFailure):
+                yield item.video_id, item
+                continue
+            video, job = item
+            out = _export_job((video, job))
+            yield (video.video_id, out) if isinstance(out, ExportFailure) else (video, job, out)
+        return
+    from every9d.pipeline.executors import ProcessExecutor
+
+    pool = ProcessExecutor(workers, threads_per_worker=1, max_in_flight=3 * workers)
+    order: list = []  # submitted or failed items, in the feeder's order
+    done: dict[int, Any] = {}
+
+    def tasks() -> Iterator[list[tuple[int, ExportVideo | DeferredVideo, _Job]]]:
+        chunk: list = []
+        for item in items:
+            if isinstance(item, ExportFailure):
+                order.append(item)
+                continue
+            video, job = item
+            order.append(None)
+            # the worker reads the sequence itself: a loaded one holds readers that do not pickle
+            if isinstance(video, ExportVideo):
+                video = dataclasses.replace(video, sequence=None)
+            chunk.append((len(order) - 1, video, job))
+            if len(chunk) == POOL_CHUNK:
+                yield chunk
+                chunk = []
+        if chunk:
+            yield chunk
+
+    next_out = 0
+    try:
+        for outcome in pool.run(_job_chunk, tasks()):
+            if not outcome.ok:  # a bug, not bad data (that is an ExportFailure): stop as in one process
+                raise RuntimeError(f"export of videos {outcome.task[0][1].video_id}...: {outcome.error}")
+            for (index, video, job), out in zip(outcome.task, outcome.value):
+                done[index] = (video, job, out)
+            while next_out < len(order) and (order[next_out] is not None or next_out in done):
+                item = order[next_out]
+                if item is not None:
+                    yield item.video_id, item
+                else:
+                    video, job, out = done.pop(next_out)
+                    yield (video.video_id, out) if isinstance(out, ExportFailure) else (video, job, out)
+                next_out += 1
+        for item in order[next_out:]:  # failures fed after the last job
+            assert item is not None
+            yield item.video_id, item
+    finally:
+        pool.close()
+
+
+def _job_chunk(chunk: list[tuple[int, ExportVideo | DeferredVideo, _Job]]) -> list[_VideoOutput | ExportFailure]:
+    return [_export_job((video, job)) for _, video, job in chunk]
 
 
 def _stats(inp: ExportInput, per_cat: dict, decided) -> dict:

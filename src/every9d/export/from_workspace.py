@@ -10,19 +10,31 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from every9d.data.loaders import load_sequence
+from every9d.data.options import LoaderOptions
 from every9d.errors import Every9DError, InputError
 from every9d.export.dataset import ExportReport, export_dataset
-from every9d.export.inputs import DatasetInfo, ExportFailure, ExportInput, ExportOptions, ExportVideo, VideoDecision
+from every9d.export.inputs import (
+    DatasetInfo,
+    DeferredVideo,
+    ExportFailure,
+    ExportInput,
+    ExportOptions,
+    ExportVideo,
+    VideoDecision,
+)
 from every9d.export.worlds import world_alignment
 from every9d.geometry import Similarity, dataset_frame, world_frame
 from every9d.pipeline.config import PipelineConfig
 from every9d.pipeline.effort import effort_summary
 from every9d.pipeline.export import accepted_videos
-from every9d.pipeline.poses import recon_cameras, recon_object_points
+from every9d.pipeline.poses import recon_file
 from every9d.pipeline.workspace import Workspace
 from every9d.pipeline.workspace.stored import AcceptedVideo
 
@@ -60,54 +72,21 @@ def export_input(ws: Workspace, dataset: DatasetInfo | None = None) -> ExportInp
             "the workspace is inconsistent (rerun `every9d align`)"
         )
 
-    def videos() -> Iterator[ExportVideo | ExportFailure]:
+    def videos() -> Iterator[DeferredVideo | ExportFailure]:
         for v in accepted_videos(ws):
             try:
-                yield video(v)
+                yield _WorkspaceVideo(
+                    v.video_id,
+                    v.category,
+                    v,
+                    recon_file(ws, v.video_id, v.recon_artifacts),
+                    Path(ws.data_root),
+                    ws.format,
+                    options.data,
+                    options.reconstruction.backend,
+                )
             except Every9DError as exc:  # one video's data gone or unreadable: the others are exported
                 yield ExportFailure(v.video_id, str(exc))
-
-    def video(v: AcceptedVideo) -> ExportVideo:
-        vid, it = v.video_id, v.decision.iteration
-        assert v.pose is not None
-        seq = load_sequence(ws.data_root, ws.format, vid, options.data)
-        world = world_frame(vid)
-        if options.reconstruction.backend == "dataset" and seq.cameras is not None:
-            # the reconstruction world is the dataset's: every frame of the video has a camera and a
-            # pose, not only the reconstruction's subset
-            numbers, cameras = seq.frame_numbers, [c.in_world(world) for c in seq.cameras]
-            data_from_world: Similarity | None = Similarity.identity(dataset_frame(vid), world)
-        else:
-            numbers, cameras = recon_cameras(ws, vid, v.recon_artifacts)
-            data_from_world = None
-            if seq.cameras is not None:
-                pos = {int(f): i for i, f in enumerate(seq.frame_numbers)}
-                if all(int(f) in pos for f in numbers):
-                    data_from_world = world_alignment(
-                        cameras, [seq.cameras[pos[int(f)]] for f in numbers], data_frame=dataset_frame(vid)
-                    )
-        aligned = v.pose.kind == "aligned"
-        depth_points = None
-        if seq.depths is None:  # no dataset depth: the reconstruction's masked cloud gives a sparse one
-            depth_points = recon_object_points(ws, vid, v.recon_artifacts)
-        return ExportVideo(
-            video_id=vid,
-            category=v.category,
-            iteration=it,
-            reference=v.reference if aligned else vid,
-            confidence=v.confidence if aligned else None,
-            accepted_by=v.decision.who,
-            reason=v.decision.reason,
-            auto_accepted=v.decision.auto,
-            world_from_obj=v.pose.world_from_obj,
-            extent=v.pose.extent,
-            frame_numbers=numbers,
-            cameras=cameras,
-            data_world_from_world=data_from_world,
-            super_category=seq.meta.get("super_category"),
-            sequence=seq,
-            depth_points=depth_points,
-        )
 
     decisions = [
         VideoDecision(vid, cat, d.iteration, d.decision, d.reason, d.who)
@@ -128,6 +107,65 @@ def export_input(ws: Workspace, dataset: DatasetInfo | None = None) -> ExportInp
         references,
         effort=effort_summary(ws).to_dict(),
     )
+
+
+@dataclass(frozen=True)
+class _WorkspaceVideo(DeferredVideo):
+    """An accepted video of a workspace, its record built where it is exported (a worker of the export):
+    reading its sequence and its reconstruction's cameras is most of what feeding the export costs."""
+
+    video_id: str
+    category: str
+    accepted: AcceptedVideo
+    recon: Path  # its reconstruction's file
+    data_root: Path
+    format: str
+    data: LoaderOptions
+    backend: str
+
+    def build(self) -> ExportVideo:
+        from every9d.reconstruction.types import ObjectReconstruction
+
+        v, vid = self.accepted, self.video_id
+        assert v.pose is not None
+        seq = load_sequence(self.data_root, self.format, vid, self.data)
+        world = world_frame(vid)
+        if self.backend == "dataset" and seq.cameras is not None:
+            # the reconstruction world is the dataset's: every frame of the video has a camera and a
+            # pose, not only the reconstruction's subset
+            numbers, cameras = seq.frame_numbers, [c.in_world(world) for c in seq.cameras]
+            data_from_world: Similarity | None = Similarity.identity(dataset_frame(vid), world)
+        else:
+            numbers, cameras = ObjectReconstruction.load_cameras(self.recon)
+            data_from_world = None
+            if seq.cameras is not None:
+                pos = {int(f): i for i, f in enumerate(seq.frame_numbers)}
+                if all(int(f) in pos for f in numbers):
+                    data_from_world = world_alignment(
+                        cameras, [seq.cameras[pos[int(f)]] for f in numbers], data_frame=dataset_frame(vid)
+                    )
+        aligned = v.pose.kind == "aligned"
+        depth_points = None
+        if seq.depths is None:  # no dataset depth: the reconstruction's masked cloud gives a sparse one
+            depth_points = np.asarray(ObjectReconstruction.load(self.recon).object_points, np.float64)
+        return ExportVideo(
+            video_id=vid,
+            category=v.category,
+            iteration=v.decision.iteration,
+            reference=v.reference if aligned else vid,
+            confidence=v.confidence if aligned else None,
+            accepted_by=v.decision.who,
+            reason=v.decision.reason,
+            auto_accepted=v.decision.auto,
+            world_from_obj=v.pose.world_from_obj,
+            extent=v.pose.extent,
+            frame_numbers=numbers,
+            cameras=cameras,
+            data_world_from_world=data_from_world,
+            super_category=seq.meta.get("super_category"),
+            sequence=seq,
+            depth_points=depth_points,
+        )
 
 
 def export_workspace(

@@ -142,6 +142,19 @@ class ExportVideo:
         return T.R, T.t
 
 
+class DeferredVideo:
+    """An accepted video whose `ExportVideo` is built where it is exported: in a worker process when the
+    export has several (`ExportOptions.workers`), so that reading its sequence and cameras is not the
+    feeding process's work. A subclass is picklable, has `video_id` and `category`, and `build()` returns
+    the record or raises an `Every9DError` (the video is then reported failed, as an `ExportFailure`)."""
+
+    video_id: str
+    category: str
+
+    def build(self) -> ExportVideo:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
 @dataclass(frozen=True)
 class ExportFailure:
     """What `ExportInput.videos` yields for an accepted video whose record could not be built (its data
@@ -205,7 +218,8 @@ class ExportInput:
         format: its format (a key of `every9d.data.loaders.FORMATS`).
         dataset: name, version, units and up direction of the dataset (for the sidecar).
         accepted: (video_id, category) of every accepted video; the split is drawn from it first.
-        videos: one `ExportVideo` (or `ExportFailure`) per entry of `accepted`, in any order, iterated once.
+        videos: one `ExportVideo` (or `DeferredVideo`, or `ExportFailure`) per entry of `accepted`, in any
+            order, iterated once.
         decisions: the decided but not accepted videos (skip, filter, ...), for the sidecar.
         verification: iteration -> decision -> number of videos (the verification statistics figure).
         references_per_video: accepted video id -> how many references it was aligned to, over all
@@ -219,7 +233,7 @@ class ExportInput:
     format: str
     dataset: DatasetInfo
     accepted: Sequence[tuple[str, str]]
-    videos: Iterable[ExportVideo | ExportFailure]
+    videos: Iterable[ExportVideo | DeferredVideo | ExportFailure]
     decisions: Sequence[VideoDecision] = ()
     verification: Mapping[int, Mapping[str, int]] = field(default_factory=dict)
     references_per_video: Mapping[str, int] = field(default_factory=dict)
@@ -285,6 +299,9 @@ class ExportOptions:
         png_compression: zlib level (0-9) of the depth and mask PNGs (1: fast, a little larger).
         row_group_rows: rows per Parquet row group (and rows buffered before a write).
         progress: show a tqdm bar.
+        workers: processes that read, crop and encode the videos while this one feeds them and writes the
+            files (the output is the same for any number); None: the cores this process may use, or one
+            below `dataset.POOL_FROM_VIDEOS` accepted videos.
     """
 
     min_videos: int = 10
@@ -299,8 +316,13 @@ class ExportOptions:
     png_compression: int = 1
     row_group_rows: int = 8192
     progress: bool = True
+    workers: int | None = None
 
     def validate(self) -> None:
+        if self.workers is not None and (
+            not isinstance(self.workers, (int, np.integer)) or isinstance(self.workers, bool) or self.workers < 1
+        ):
+            raise InputError(f"export option workers: expected a positive integer or None, got {self.workers!r}")
         for name in ("min_videos", "test_videos", "test_frames", "shard_size", "row_group_rows"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:

@@ -1,7 +1,7 @@
 """The per-frame WebDataset sample (the contract shared with `every9d.model`, docs/export-format.md) and
 the shard files that hold them.
 
-Shards are `DIR/shards/{train,test}-%06d.tar`, tar files written with `webdataset.TarWriter`. One
+Shards are `DIR/shards/{train,test}-%06d.tar`, plain (ustar) tar files as WebDataset reads them. One
 sample per frame, key `<escaped video id>/<frame:06d>`; its files:
 - `rgb.jpg`: the square mask crop (see `every9d.export.crops`), JPEG;
 - `depth.png`: 16-bit PNG, depth (camera z, the units of `t`) = value * depth_scale, 0 = unknown; absent
@@ -155,11 +155,61 @@ def decode_sample(raw: dict, where: str = "") -> dict:
 # Writing shards
 
 
+_TAR_BLOCK = 512
+_TAR_RECORD = 20 * _TAR_BLOCK  # tarfile.RECORDSIZE: a finished archive is padded to whole records
+_TAR_OWNER = b"every9d"
+
+
+def _tar_header(name: str, size: int) -> bytes:
+    """The ustar header of a regular file (mode 0444, mtime 0, owner every9d), as `tarfile` writes it;
+    names longer than ustar's 100-byte field go through `tarfile` (a prefix or a pax header)."""
+    raw = name.encode("utf-8")
+    if len(raw) > 100 or size >= 8**11:
+        import tarfile
+
+        info = tarfile.TarInfo(name)
+        info.size, info.mtime, info.mode = size, 0, 0o444
+        info.uname = info.gname = _TAR_OWNER.decode()
+        try:
+            return info.tobuf(tarfile.USTAR_FORMAT, "utf-8", "surrogateescape")
+        except ValueError:  # too long even with a prefix
+            return info.tobuf(tarfile.PAX_FORMAT, "utf-8", "surrogateescape")
+    h = bytearray(_TAR_BLOCK)
+    h[0 : len(raw)] = raw
+    h[100:148] = b"0000444\x000000000\x000000000\x00%011o\x0000000000000\x00" % size
+    h[148:156] = b"        "  # the checksum counts its own field as spaces
+    h[156:157] = b"0"
+    h[257:265] = b"ustar\x0000"
+    h[265 : 265 + len(_TAR_OWNER)] = _TAR_OWNER
+    h[297 : 297 + len(_TAR_OWNER)] = _TAR_OWNER
+    # devmajor/devminor stay NUL: tarfile leaves them empty for a regular file
+    h[148:155] = b"%06o\x00" % sum(h)
+    return bytes(h)
+
+
+def serialize_sample(sample: dict) -> bytes:
+    """One sample's tar members `<key>.<suffix>`, in sorted order (as `webdataset.TarWriter` writes them)."""
+    key = sample.get("__key__")
+    if not isinstance(key, str) or not key:
+        raise InputError(f"shard sample: expected a '__key__' string, got {key!r}")
+    parts = []
+    for suffix in sorted(k for k in sample if not k.startswith("_")):
+        data = sample[suffix]
+        if isinstance(data, str):
+            data = data.encode("utf-8")
+        if not isinstance(data, (bytes, bytearray, memoryview)):
+            raise InputError(f"shard sample {key}: {suffix} is {type(data).__name__}, expected bytes")
+        parts += [_tar_header(f"{key}.{suffix}", len(data)), bytes(data), b"\0" * (-len(data) % _TAR_BLOCK)]
+    return b"".join(parts)
+
+
 class ShardSink:
     """Writes the samples of one split into `folder/<split>-%06d.tar`, `shard_size` samples each.
 
-    `write` returns the file name the sample went to; `close` returns [(file name, count)]. The tar
-    entries get mtime 0, so the same samples give the same bytes.
+    `write` (a sample's files) or `write_serialized` (its `serialize_sample` bytes, made in a worker)
+    returns the file name the sample went to; `close` returns [(file name, count)]. Members have mtime 0, so
+    the same samples give the same bytes. Headers are ustar: `webdataset.TarWriter` wrote a pax header before
+    every member (its float mtime), which doubled the headers and was a fifth of the export's time.
     """
 
     def __init__(self, folder: Path, split: str, shard_size: int):
@@ -167,30 +217,35 @@ class ShardSink:
         self.split = split
         self.shard_size = int(shard_size)
         self.shards: list[tuple[str, int]] = []
-        self._writer: Any = None  # the open webdataset.TarWriter
+        self._file: Any = None
+        self._written = 0
 
     def write(self, sample: dict) -> str:
-        if self._writer is None or self.shards[-1][1] >= self.shard_size:
+        return self.write_serialized(serialize_sample(sample))
+
+    def write_serialized(self, members: bytes) -> str:
+        if self._file is None or self.shards[-1][1] >= self.shard_size:
             self._open_next()
-        assert self._writer is not None
-        self._writer.write(sample)
+        self._file.write(members)
+        self._written += len(members)
         name, n = self.shards[-1]
         self.shards[-1] = (name, n + 1)
         return name
 
     def _open_next(self) -> None:
-        wds = _webdataset()
         self._finish()
         name = SHARD_PATTERN.format(split=self.split, index=len(self.shards))
         self._file = open(self.folder / name, "wb")
-        self._writer = wds.TarWriter(self._file, encoder=False, mtime=0.0)
+        self._written = 0
         self.shards.append((name, 0))
 
     def _finish(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
+        if self._file is not None:
+            end = 2 * _TAR_BLOCK  # two zero blocks end the archive
+            end += -(self._written + end) % _TAR_RECORD
+            self._file.write(b"\0" * end)
             self._file.close()
-            self._writer = None
+            self._file = None
 
     def close(self) -> list[tuple[str, int]]:
         self._finish()

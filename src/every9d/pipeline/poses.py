@@ -3,6 +3,8 @@ the workspace records for it (`FramePoses`)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from every9d.errors import InputError
@@ -11,24 +13,26 @@ from every9d.pipeline.workspace import Workspace
 from every9d.pipeline.workspace.stored import PoseRecord
 
 
+def recon_file(ws: Workspace, video_id: str, recon_artifacts: dict | None = None) -> Path:
+    """The file of a video's reconstruction (`recon_artifacts`: its reconstruct stage's artifacts, if read)."""
+    art = VideoArtifacts.from_dict(
+        recon_artifacts if recon_artifacts is not None else ws.artifacts("reconstruct", video_id), video_id
+    )
+    return ws.video_dir(video_id) / art.recon
+
+
 def recon_cameras(ws: Workspace, video_id: str, recon_artifacts: dict | None = None):
     """(frame_numbers, cameras) of a video's reconstruction (reads none of its point arrays)."""
     from every9d.reconstruction.types import ObjectReconstruction
 
-    art = VideoArtifacts.from_dict(
-        recon_artifacts if recon_artifacts is not None else ws.artifacts("reconstruct", video_id), video_id
-    )
-    return ObjectReconstruction.load_cameras(ws.video_dir(video_id) / art.recon)
+    return ObjectReconstruction.load_cameras(recon_file(ws, video_id, recon_artifacts))
 
 
 def recon_object_points(ws: Workspace, video_id: str, recon_artifacts: dict | None = None) -> np.ndarray:
     """(M, 3) the masked object cloud of a video's reconstruction, in its world."""
     from every9d.reconstruction.types import ObjectReconstruction
 
-    art = VideoArtifacts.from_dict(
-        recon_artifacts if recon_artifacts is not None else ws.artifacts("reconstruct", video_id), video_id
-    )
-    return np.asarray(ObjectReconstruction.load(ws.video_dir(video_id) / art.recon).object_points, np.float64)
+    return np.asarray(ObjectReconstruction.load(recon_file(ws, video_id, recon_artifacts)).object_points, np.float64)
 
 
 def frame_poses(ws: Workspace, pose: PoseRecord, recon_artifacts: dict | None = None) -> FramePoses:
