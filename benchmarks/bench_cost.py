@@ -18,6 +18,11 @@ feature and embedding differences, alignments' rotation differences, and the cyc
 
     .venv/bin/python benchmarks/bench_cost.py                       # 2 categories x 6 videos, 2 repeats
     .venv/bin/python benchmarks/bench_cost.py --baseline HEAD~3 --repeats 3 --json cost.json
+
+`--export WS` times `every9d export WS` instead (a workspace of `bench_scale.py`, say), old and new code
+alternating, wall seconds and the CPU seconds of the command and its worker processes, and checks that the
+two exports hold the same files: identical tables and JSON lines, and the same samples in the same shards
+(their tar headers may differ).
 """
 
 from __future__ import annotations
@@ -143,6 +148,51 @@ def compare(old: Path, new: Path, old_v: dict, new_v: dict) -> list[str]:
     return lines
 
 
+def export_runs(ws: Path, versions: dict[str, Path], repeats: int, out_root: Path) -> None:
+    """`every9d export WS` with each version's code, alternating; then what differs between the outputs."""
+    import resource
+
+    times: dict[str, list[tuple[float, float]]] = {n: [] for n in versions}
+    for r in range(repeats):
+        for name, src in versions.items():
+            out = out_root / f"export-{name}"
+            cmd = [sys.executable, "-m", "every9d.cli.app", "export", str(ws), "--out", str(out), "--test-frames", "2"]
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t = time.perf_counter()
+            res = subprocess.run(cmd, env={**os.environ, "PYTHONPATH": str(src)}, capture_output=True, text=True)
+            wall = time.perf_counter() - t
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            if res.returncode != 0:
+                sys.exit(f"bench_cost: the {name} export failed:\n{res.stderr[-3000:]}")
+            cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+            times[name].append((wall, cpu))
+            print(f"  repeat {r + 1}/{repeats}, {name}: {wall:.1f} s wall, {cpu:.1f} CPU-s", flush=True)
+    med = {n: (float(np.median([w for w, _ in v])), float(np.median([c for _, c in v]))) for n, v in times.items()}
+    print(f"\nevery9d export {ws} (median of {repeats})")
+    print(f"{'':8s}{'wall s':>10s}{'CPU s':>10s}")
+    for n, (w, c) in med.items():
+        print(f"{n:8s}{w:10.1f}{c:10.1f}")
+    print(f"old/new  {med['old'][0] / med['new'][0]:9.2f}x{med['old'][1] / med['new'][1]:9.2f}x")
+
+    from every9d.export.shards import iter_raw_samples
+
+    a, b = out_root / "export-old", out_root / "export-new"
+    for rel in ("poses.jsonl", "videos.jsonl", "gt/train.jsonl", "gt/test.jsonl", "split.json", "frames.parquet"):
+        same = (a / rel).read_bytes() == (b / rel).read_bytes()
+        print(f"  {rel}: {'identical' if same else 'DIFFERENT'}")
+
+    def samples(path: Path) -> list[dict]:  # without the reader's own entries (__url__, the local path)
+        return [
+            {k: v for k, v in r.items() if k == "__key__" or not k.startswith("__")} for r in iter_raw_samples(path)
+        ]
+
+    shards_a = sorted(p.name for p in (a / "shards").glob("*.tar"))
+    same_samples = shards_a == sorted(p.name for p in (b / "shards").glob("*.tar")) and all(
+        samples(a / "shards" / n) == samples(b / "shards" / n) for n in shards_a
+    )
+    print(f"  shards: {len(shards_a)} files, {'the same samples' if same_samples else 'DIFFERENT samples'}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--baseline", default=DEFAULT_BASELINE, help="git revision of the old code")
@@ -153,6 +203,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process (a pool worker's)")
     ap.add_argument("--work", type=Path, default=None, help="keep the world and outputs here")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--export", type=Path, default=None, metavar="WS", help="time `every9d export WS` instead")
     ap.add_argument("--worker", nargs=2, metavar=("WORLD", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -164,7 +215,7 @@ def main() -> None:
     tmp = tempfile.TemporaryDirectory()
     work = args.work or Path(tmp.name)
     world = work / "world"
-    if not (world / "world.json").exists():
+    if not (world / "world.json").exists() and args.export is None:
         cats = CATEGORIES[: args.categories]
         generate_world(
             world,
@@ -184,6 +235,12 @@ def main() -> None:
     print(f"load average before the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"old = {args.baseline} ({rev}), new = this checkout; {args.threads} thread(s) per process")
     runs: dict[str, list[dict]] = {"old": [], "new": []}
+    if args.export is not None:
+        try:
+            export_runs(args.export, versions, args.repeats, work)
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old_tree)], check=False)
+        return
     try:
         for r in range(args.repeats):
             for name, src in versions.items():
