@@ -268,3 +268,33 @@ def test_padded_expansion_equals_padding_the_expanded_tensor(size, k):
     out = _expand_padded(h, (w, b), pad)
     assert out.shape == ref.shape and sum(pad) > 0
     torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+
+
+def test_feature_passes_flush_subnormals_and_leave_the_thread_as_it_was(effnet):
+    """Inside an extractor's pass subnormal floats are zero (the speed-up), outside they are kept (no other
+    stage's arithmetic changes), and the maps equal a pass that keeps them: a mean-filled crop, whose
+    activations come near zero, and a textured one."""
+    import torch
+
+    from every9d.features.backends import flush_denormals
+    from every9d.features.projection import FILL_RGB
+
+    tiny = torch.tensor([1e-40], dtype=torch.float32)  # subnormal in float32
+    assert (tiny * 1.0).item() != 0.0
+    can_flush = torch.set_flush_denormal(True)  # x86 with SSE3 can; elsewhere nothing changes
+    torch.set_flush_denormal(False)
+    with flush_denormals(torch):
+        assert ((tiny * 1.0).item() == 0.0) == can_flush
+    assert (tiny * 1.0).item() != 0.0
+
+    rng = np.random.default_rng(3)
+    images = np.empty((2, 224, 224, 3), np.uint8)
+    images[0] = FILL_RGB
+    images[0, 80:140, 90:150] = rng.integers(0, 256, (60, 60, 3), dtype=np.uint8)
+    images[1] = rng.integers(0, 256, (224, 224, 3), dtype=np.uint8)
+    with torch.no_grad():
+        kept_d, kept_g = effnet._forward(effnet.preprocess(images), True, True)  # no flushing around it
+    dense, glob = effnet.extract(images)
+    np.testing.assert_allclose(dense, kept_d.numpy(), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(glob, kept_g.numpy(), rtol=0, atol=1e-6)
+    assert (tiny * 1.0).item() != 0.0

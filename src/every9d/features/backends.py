@@ -15,6 +15,7 @@ of `batch_size` under `torch.no_grad` on `device`. Extractors are built once per
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -62,6 +63,21 @@ def get_extractor(name: str, **options: Any) -> Extractor:
 
 def _torch():
     return require("torch", BASE, "image feature extraction")
+
+
+@contextmanager
+def flush_denormals(torch):
+    """Subnormal floats flushed to zero in this thread's torch work (`torch.set_flush_denormal`), then the
+    default (off) again. The network's activations come near zero where a crop is filled with the mean
+    colour; on x86 each subnormal operand costs the multiply-adds dozens of cycles: 15 % of the features'
+    CPU time, for maps that are bitwise the same on the benchmark's videos (benchmarks/RESULTS.md,
+    "Per-video cost")."""
+    flushed = torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        if flushed:
+            torch.set_flush_denormal(False)
 
 
 def check_images(images: np.ndarray) -> np.ndarray:
@@ -132,7 +148,7 @@ class Extractor:
         if rotations not in (1, 2, 4):
             raise InputError(f"feature backend {self.name}: rotations must be 1, 2 or 4, got {rotations}")
         dense, glob = [], []
-        with torch.no_grad():
+        with torch.no_grad(), flush_denormals(torch):
             for start in range(0, len(images), self.batch_size):
                 x = self.preprocess(images[start : start + self.batch_size])
                 d, g = self._forward_rotations(x, want_dense, want_global, rotations, keep_plain)
