@@ -74,7 +74,9 @@ class FeatureConfig:
             "projection": `featurize_video` pools the global descriptors of the projection's
             crops (the reconstruction's uniformly sampled frames, cropped to the object) from the
             same forward pass as the dense maps: one network pass per video instead of two, and
-            the embedding then depends on the reconstruction.
+            the embedding then depends on the reconstruction. It clusters worse: -4.3 points with
+            random references, -0.9 with medoids on three demo worlds (benchmarks/RESULTS.md, "The
+            shared pass").
         embedding: what the video embedding holds (`embed_video`, called by `featurize_video`):
             "appearance+shape" (default) concatenates the appearance embedding (`video_embedding`,
             the paper's DINO embedding) with the rotation-invariant shape descriptor of the
