@@ -380,3 +380,122 @@ def test_colmap_on_synthetic_video_recovers_cameras_and_object(synthetic_mug):
     assert rec.stats["dataset_from_recon"]["scale"] == pytest.approx(s, rel=1e-6)
     obj = s * rec.object_points @ R.T + t
     assert precision_against_mesh(synthetic_mug, obj, 0.02) >= 0.95
+
+
+# ---------------------------------------------------------------- the other frames, registered afterwards
+
+
+def test_extra_frames_are_saved_and_posed_in_frame_order(tmp_path):
+    from every9d.cache import load_arrays, save_arrays
+    from every9d.reconstruction import ObjectReconstruction
+
+    seq = box_scene_sequence(8)
+    rec = reconstruct(seq, ReconstructionConfig(sample_frames=4))
+    others = [i for i in range(len(seq)) if seq.frame_numbers[i] not in set(rec.frame_numbers.tolist())]
+    rec.extra_frame_numbers = seq.frame_numbers[others]
+    rec.extra_cameras = [seq.cameras[i] for i in others]
+    rec.__post_init__()
+    rec.save(tmp_path / "r.npz")
+    numbers, cams = ObjectReconstruction.load_cameras(tmp_path / "r.npz")
+    assert numbers.tolist() == sorted(seq.frame_numbers.tolist())  # every frame, in frame order
+    for f, c in zip(numbers, cams):
+        truth = seq.cameras[int(np.nonzero(seq.frame_numbers == f)[0][0])]
+        np.testing.assert_allclose(c.R, truth.R, atol=1e-12)
+        np.testing.assert_allclose(c.t, truth.t, atol=1e-12)
+        assert c.world == rec.world
+    back = ObjectReconstruction.load(tmp_path / "r.npz")
+    assert back.extra_frame_numbers.tolist() == seq.frame_numbers[others].tolist()
+    assert [f for f, _ in zip(*back.posed())] == numbers.tolist()
+    # a version-1 file (before extra frames) loads with none
+    d, meta = load_arrays(tmp_path / "r.npz", "every9d.reconstruction", (2,))
+    old = {k: v for k, v in d.items() if not k.startswith("extra_")}
+    save_arrays(
+        tmp_path / "v1.npz", "every9d.reconstruction", 1, old, {k: meta[k] for k in ("video_id", "backend", "stats")}
+    )
+    assert ObjectReconstruction.load_cameras(tmp_path / "v1.npz")[0].tolist() == rec.frame_numbers.tolist()
+    assert len(ObjectReconstruction.load(tmp_path / "v1.npz").extra_cameras) == 0
+    with pytest.raises(ValueError, match="both reconstructed and registered"):
+        ObjectReconstruction(
+            rec.video_id,
+            rec.frame_numbers,
+            rec.cameras,
+            rec.points,
+            rec.object_points,
+            extra_frame_numbers=rec.frame_numbers[:1],
+            extra_cameras=rec.cameras[:1],
+        )
+
+
+def test_registration_options_key_only_the_backend_that_registers():
+    base, other, third = (
+        ColmapConfig(),
+        ColmapConfig(register_every=4),
+        ColmapConfig(register_every=4, register_neighbours=1),
+    )
+    assert config_key(ReconstructionConfig(colmap=base)) == config_key(ReconstructionConfig(colmap=other))
+    keys = {config_key(ReconstructionConfig(backend="colmap", colmap=c)) for c in (base, other, third)}
+    assert len(keys) == 3
+    with pytest.raises(InputError, match="register_every"):
+        ColmapConfig(register_every=-1)
+    with pytest.raises(InputError, match="register_min_inliers"):
+        ColmapConfig(register_min_inliers=3)
+
+
+def test_nearest_sampled_frames_by_frame_number():
+    from every9d.reconstruction.colmap_backend import nearest_sampled
+
+    frames = np.array([0, 10, 20, 30])
+    assert nearest_sampled(12, frames, 2).tolist() == [1, 2]
+    assert nearest_sampled(15, frames, 1).tolist() == [1]  # a tie goes to the earlier frame
+    assert nearest_sampled(99, frames, 3).tolist() == [3, 2, 1]
+
+
+@pytest.fixture(scope="module")
+def synthetic_mug_36(tmp_path_factory):
+    """A 36-frame synthetic mug video, one frame replaced by noise (nothing in it matches the model)."""
+    from dataclasses import replace
+
+    from every9d.data.synthetic import SynthConfig, generate_world, layout
+
+    root = tmp_path_factory.mktemp("synth36")
+    generate_world(root, SynthConfig(categories=("mug",), videos_per_category=1, frames=36, n_bad=0, progress=False))
+    seq = layout.load_sequence(root, layout.list_sequences(root)[0])
+    noise = np.random.default_rng(0).integers(0, 255, seq.image(0).shape, dtype=np.uint8)
+    images = seq.images
+    return replace(seq, images=CallableSource(len(seq), lambda i: noise if i == 7 else images.read(i)))
+
+
+@pytest.mark.slow
+def test_colmap_registers_the_other_frames_to_its_model(synthetic_mug_36, tmp_path):
+    from dataclasses import replace
+
+    from every9d.geometry import umeyama
+    from every9d.geometry.rotations import geodesic_angle
+    from every9d.reconstruction import ObjectReconstruction
+
+    seq = synthetic_mug_36
+    cfg = ReconstructionConfig(backend="colmap", sample_frames=12, colmap=ColmapConfig(num_threads=2, register_every=1))
+    rec = reconstruct(seq, cfg)
+    sampled = set(rec.frame_numbers.tolist())
+    assert 7 not in sampled and len(sampled) >= 11  # the noise frame is one of the others
+    other = rec.stats["other_frames"]
+    assert other["tried"] == 36 - 12
+    assert other["without_camera"] == [int(seq.frame_numbers[7])]  # reported, never guessed
+    assert other["registered"] == 36 - 12 - 1 and len(rec.extra_cameras) == other["registered"]
+    assert int(seq.frame_numbers[7]) not in rec.extra_frame_numbers.tolist()
+    # the registered cameras agree with the truth as well as the mapped ones, after the sample's similarity
+    pos = {int(f): i for i, f in enumerate(seq.frame_numbers)}
+    centres = np.stack([seq.cameras[pos[int(f)]].center for f in rec.frame_numbers])
+    R, t, s = umeyama(np.stack([c.center for c in rec.cameras]), centres)
+    radius = np.linalg.norm(centres - centres.mean(0), axis=1).mean()
+    for f, c in zip(rec.extra_frame_numbers, rec.extra_cameras):
+        truth = seq.cameras[pos[int(f)]]
+        assert np.degrees(geodesic_angle(c.R @ R.T, truth.R)) < 1.0
+        assert np.linalg.norm(s * R @ c.center + t - truth.center) < 0.01 * radius
+        np.testing.assert_allclose(c.K, rec.cameras[0].K)  # the model's intrinsics
+    rec.save(tmp_path / "r.npz")
+    numbers, _ = ObjectReconstruction.load_cameras(tmp_path / "r.npz")
+    assert numbers.tolist() == [int(f) for i, f in enumerate(seq.frame_numbers) if i != 7]
+    # every third of the other frames only
+    thin = reconstruct(seq, replace(cfg, colmap=replace(cfg.colmap, register_every=3)))
+    assert thin.stats["other_frames"]["tried"] == 8 and len(thin.extra_cameras) >= 7

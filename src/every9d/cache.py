@@ -153,10 +153,15 @@ def save_arrays(
 
 
 def load_arrays(
-    path: str | Path, schema: str, versions: tuple[int, ...], keys: tuple[str, ...] | None = None
+    path: str | Path,
+    schema: str,
+    versions: tuple[int, ...],
+    keys: tuple[str, ...] | None = None,
+    optional: tuple[str, ...] = (),
 ) -> tuple[dict[str, np.ndarray], dict]:
     """(arrays, metadata) of a file written by `save_arrays` with `schema` and one of `versions`.
-    `keys` reads only those arrays (an .npz member is decompressed only when read)."""
+    `keys` reads only those arrays (an .npz member is decompressed only when read), and `optional`
+    those of them an older version may lack (left out of the result where absent)."""
     try:
         with np.load(path, allow_pickle=False) as d:
             if META_KEY not in d.files:
@@ -170,10 +175,10 @@ def load_arrays(
                     f"({', '.join(map(str, versions))}); {REBUILD_HINT}"
                 )
             names = [k for k in d.files if k != META_KEY] if keys is None else list(keys)
-            missing = [k for k in names if k not in d.files]
+            missing = [k for k in names if k not in d.files and k not in optional]
             if missing:
                 raise ArtifactError(f"{path}: {schema} artifact lacks {', '.join(missing)}; {REBUILD_HINT}")
-            return {k: d[k] for k in names}, meta
+            return {k: d[k] for k in names if k in d.files}, meta
     except ArtifactError:
         raise
     except (OSError, ValueError, KeyError, json.JSONDecodeError, UnicodeDecodeError) as exc:

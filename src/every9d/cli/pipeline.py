@@ -129,7 +129,15 @@ def register(app: typer.Typer) -> None:
             None, "--recon-backend", help=f"Reconstruction backend: {RECON_BACKENDS.describe()}."
         ),
         mask_source: str | None = typer.Option(
-            None, "--mask-source", help="dataset (the data's masks) or text (Grounding DINO + SAM)."
+            None,
+            "--mask-source",
+            help="dataset (the data's masks), text (Grounding DINO + SAM) or orbit (no model: what the cameras orbit).",
+        ),
+        register_every: int | None = typer.Option(
+            None,
+            "--register-every",
+            help="colmap backend: register every N-th of the frames SfM did not map to its model, so that they "
+            "get a camera and a pose (1 = all; default 0 = none; reconstruction.colmap.register_every).",
         ),
         feature_backend: str | None = typer.Option(
             None, "--feature-backend", help=f"Feature backend: {FEATURE_BACKENDS.describe()}."
@@ -180,6 +188,7 @@ def register(app: typer.Typer) -> None:
             for k, v in (
                 ("reconstruction.backend", recon_backend),
                 ("reconstruction.mask_source", mask_source),
+                ("reconstruction.colmap.register_every", register_every),
                 ("features.backend", feature_backend),
                 ("reconstruction.device", device),
                 ("features.device", device),

@@ -42,6 +42,8 @@ class ReconstructResult:
     registered: int
     vertices: int
     cached: tuple[bool, bool, bool]  # (reconstruction, surface, embedding) came from the cache
+    posed: int = 0  # frames with a camera: the reconstruction's and those registered to it afterwards
+    unregistered: int = 0  # frames an SfM backend tried to register afterwards and could not
 
 
 def reconstruct_video(task: ReconstructTask) -> ReconstructResult:
@@ -81,6 +83,8 @@ def reconstruct_video(task: ReconstructTask) -> ReconstructResult:
         registered=len(recon.frame_numbers),
         vertices=feats.surface.n_vertices,
         cached=(hit_r, bool(feats.hits["surface"]), bool(feats.hits["embedding"])),
+        posed=len(recon.frame_numbers) + len(recon.extra_frame_numbers),
+        unregistered=len(recon.stats.get("other_frames", {}).get("without_camera", [])),
     )
 
 

@@ -2,9 +2,12 @@
 
 A backend turns the sampled frames of a video (and their object masks) into cameras and points:
 
-    backend(seq: Sequence, masks: list[(H, W) float32], config: ReconstructionConfig) -> BackendResult
+    backend(seq: Sequence, masks: list[(H, W) float32], config: ReconstructionConfig,
+            rest: Sequence | None = None) -> BackendResult
 
-`reconstruct` then applies multi-view masking and outlier removal to `BackendResult.candidates`.
+`rest` holds the video's other frames: a backend whose cameras cover only what it was given may register
+them to its finished model (cameras only: `BackendResult.extra_positions`/`extra_cameras`); the dataset
+backend has a camera for every frame already and ignores it. `reconstruct` then applies multi-view masking and outlier removal to `BackendResult.candidates`.
 Backends are entries of `BACKENDS` (an `every9d.choices.Registry`): the built-in ones live in
 `dataset_backend`, `colmap_backend` and `learned_backends` and are imported on first lookup; add your
 own with `BACKENDS.add(name, "module:function", summary)`.
@@ -37,6 +40,8 @@ class BackendResult:
         candidates: (M, 3) points that may belong to the object (multi-view masking decides).
         candidate_colors: (M, 3) uint8 or None.
         stats: JSON-serialisable numbers/strings/lists only (saved in the reconstruction's metadata).
+        extra_positions: (E,) positions into `rest` of the frames registered to the model afterwards.
+        extra_cameras: E cameras for them, in the same world as `cameras`.
     """
 
     positions: np.ndarray
@@ -45,6 +50,8 @@ class BackendResult:
     candidates: np.ndarray
     candidate_colors: np.ndarray | None = None
     stats: dict = field(default_factory=dict)
+    extra_positions: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    extra_cameras: list[Camera] = field(default_factory=list)
 
 
 BackendFn = Callable[..., BackendResult]

@@ -8,11 +8,19 @@ forward; X_cam = R X_world + t) and its pixel origin is the top-left corner of t
 as ours. Object candidates are the triangulated points plus, when `densify_with_depth`, depth maps
 (the sequence's, scaled to the SfM frame by a robust fit, or monocular depth aligned per frame)
 unprojected inside the masks.
+
+The video's other frames (`rest`, every `register_every`-th of them) are then registered to the finished
+model, as COLMAP's mapper registers a next image but without changing the model: their SIFT features
+are matched with the nearest sampled frames in the model, the matched keypoints that carry a 3D point
+give 2D-3D correspondences, and an absolute pose is estimated (LO-RANSAC, then refined with the model's
+intrinsics fixed). They pose the frames only; the cloud, masks and features stay the sample's.
 """
 
 from __future__ import annotations
 
 import tempfile
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -43,28 +51,44 @@ def _shared_intrinsics(seq: Sequence) -> bool:
     )
 
 
-def run_colmap(seq: Sequence, cfg: ColmapConfig, seed: int = 0):
-    """pycolmap SfM on the frames of `seq`; returns (largest pycolmap.Reconstruction, image names)."""
+@dataclass(frozen=True)
+class Registered:
+    """Frames of `rest` registered to a finished model: positions into `rest`, their cameras, and what
+    the attempt found (JSON-serialisable: tried, registered, the frame numbers left without a camera,
+    the median inlier count)."""
+
+    positions: np.ndarray
+    cameras: list[Camera]
+    stats: dict
+
+
+def run_colmap(seq: Sequence, cfg: ColmapConfig, seed: int = 0, rest: Sequence | None = None):
+    """pycolmap SfM on the frames of `seq`, then `rest` registered to it (`ColmapConfig.register_every`);
+    returns (largest pycolmap.Reconstruction, image names, Registered or None)."""
     pycolmap = require("pycolmap", "sfm", "the colmap reconstruction backend")
     level = pycolmap.logging.minloglevel
     if not cfg.verbose:
         pycolmap.logging.minloglevel = 1  # glog WARNING
     try:
-        return _run_colmap(pycolmap, seq, cfg, seed)
+        return _run_colmap(pycolmap, seq, cfg, seed, rest)
     finally:
         pycolmap.logging.minloglevel = level
 
 
-def _run_colmap(pycolmap, seq: Sequence, cfg: ColmapConfig, seed: int):
+def _write_frames(seq: Sequence, names: list[str], positions, img_dir: Path) -> None:
     from PIL import Image
 
+    for name, i in zip(names, positions):
+        Image.fromarray(np.asarray(seq.image(int(i)))[..., :3]).save(img_dir / name)
+
+
+def _run_colmap(pycolmap, seq: Sequence, cfg: ColmapConfig, seed: int, rest: Sequence | None):
     with tempfile.TemporaryDirectory(prefix="every9d_colmap_") as tmp:
         tmp = Path(tmp)
         img_dir = tmp / "images"
         img_dir.mkdir()
         names = [f"{i:06d}.png" for i in range(len(seq))]
-        for i, name in enumerate(names):
-            Image.fromarray(np.asarray(seq.image(i))[..., :3]).save(img_dir / name)
+        _write_frames(seq, names, range(len(seq)), img_dir)
         db = tmp / "database.db"
 
         reader = pycolmap.ImageReaderOptions()
@@ -118,10 +142,101 @@ def _run_colmap(pycolmap, seq: Sequence, cfg: ColmapConfig, seed: int):
         out_dir = tmp / "sparse"
         out_dir.mkdir()
         models = pycolmap.incremental_mapping(db, img_dir, out_dir, options=opts)
-    if not models:
-        raise ReconstructionFailed(f"sequence {seq.video_id}: COLMAP registered no images (too few matches)")
-    best = max(models.values(), key=lambda r: r.num_reg_images())
-    return best, names
+        if not models:
+            raise ReconstructionFailed(f"sequence {seq.video_id}: COLMAP registered no images (too few matches)")
+        best = max(models.values(), key=lambda r: r.num_reg_images())
+        registered = None
+        if rest is not None and len(rest) and cfg.register_every > 0:
+            feature_options = (reader, extraction, mode, matching)
+            registered = _register_rest(pycolmap, best, seq, names, rest, cfg, db, img_dir, tmp, feature_options)
+    return best, names, registered
+
+
+def nearest_sampled(frame: int, sampled_frames: np.ndarray, k: int) -> np.ndarray:
+    """Indices into `sampled_frames` of the `k` frame numbers nearest to `frame` (ties: the earlier)."""
+    gap = np.abs(np.asarray(sampled_frames, np.int64) - int(frame))
+    return np.argsort(gap, kind="stable")[:k]
+
+
+def _register_rest(pycolmap, rec, seq, names, rest, cfg: ColmapConfig, db_path, img_dir, tmp, feature_options):
+    """Register every `register_every`-th frame of `rest` to `rec` (see the module docstring)."""
+    reader, extraction, mode, matching = feature_options
+    started = time.perf_counter()
+    todo = np.arange(0, len(rest), cfg.register_every)
+    rest_names = [f"x{int(j):06d}.png" for j in todo]
+    _write_frames(rest, rest_names, todo, img_dir)
+    pycolmap.extract_features(
+        db_path,
+        img_dir,
+        image_names=rest_names,
+        camera_mode=mode,
+        reader_options=reader,
+        extraction_options=extraction,
+        device=pycolmap.Device.cpu,
+    )
+    in_model = {im.name: im for im in rec.images.values() if im.has_pose}
+    model_names = [n for n in names if n in in_model]
+    model_frames = np.array([int(seq.frame_numbers[int(n[:6])]) for n in model_names], np.int64)
+    partners = {
+        name: [
+            model_names[int(k)]
+            for k in nearest_sampled(int(rest.frame_numbers[j]), model_frames, cfg.register_neighbours)
+        ]
+        for name, j in zip(rest_names, todo)
+    }
+    pairs_file = tmp / "register_pairs.txt"
+    pairs_file.write_text("".join(f"{a} {b}\n" for a, bs in partners.items() for b in bs))
+    pairing = pycolmap.ImportedPairingOptions()
+    pairing.match_list_path = str(pairs_file)
+    pycolmap.match_image_pairs(db_path, matching_options=matching, pairing_options=pairing, device=pycolmap.Device.cpu)
+
+    refine = pycolmap.AbsolutePoseRefinementOptions()
+    refine.refine_focal_length = False
+    refine.refine_extra_params = False
+    positions, cameras, missing, inliers = [], [], [], []
+    db = pycolmap.Database.open(db_path)
+    try:
+        for name, j in zip(rest_names, todo):
+            image_id = db.read_image_with_name(name).image_id
+            keypoints = db.read_keypoints(image_id)
+            xyz_of: dict[int, np.ndarray] = {}  # keypoint of the new frame -> a 3D point of the model
+            for partner in partners[name]:
+                model_image = in_model[partner]
+                matches = db.read_two_view_geometry(image_id, model_image.image_id).inlier_matches
+                for a, b in np.asarray(matches, np.int64).reshape(-1, 2):
+                    p2 = model_image.points2D[int(b)]
+                    if int(a) not in xyz_of and p2.has_point3D():
+                        xyz_of[int(a)] = rec.points3D[p2.point3D_id].xyz
+            camera = rec.cameras[in_model[partners[name][0]].camera_id]
+            pose = None
+            if len(xyz_of) >= cfg.register_min_inliers:
+                uv = np.asarray(keypoints, np.float64)[list(xyz_of), :2]
+                pose = pycolmap.estimate_and_refine_absolute_pose(
+                    uv, np.stack(list(xyz_of.values())), camera, refinement_options=refine
+                )
+            n_in = 0 if pose is None else int(pose["num_inliers"])
+            if pose is None or n_in < cfg.register_min_inliers or n_in < cfg.register_min_inlier_ratio * len(xyz_of):
+                missing.append(int(rest.frame_numbers[j]))
+                continue
+            cfw = pose["cam_from_world"]
+            K = np.asarray(camera.calibration_matrix(), dtype=np.float64)
+            cameras.append(
+                Camera.from_Rt(
+                    K, np.asarray(cfw.rotation.matrix()), np.asarray(cfw.translation), camera.width, camera.height
+                )
+            )
+            positions.append(int(j))
+            inliers.append(n_in)
+    finally:
+        db.close()
+    stats = {
+        "tried": len(todo),
+        "registered": len(positions),
+        "without_camera": missing,
+        "median_inliers": float(np.median(inliers)) if inliers else 0.0,
+        "seconds": round(time.perf_counter() - started, 4),
+    }
+    return Registered(np.asarray(positions, np.int64), cameras, stats)
 
 
 def convert(rec, names: list[str]) -> tuple[np.ndarray, list[Camera], np.ndarray, np.ndarray, dict]:
@@ -219,10 +334,12 @@ def densify(
     return np.concatenate(pts), np.concatenate(cols), stats
 
 
-def colmap_backend(seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig) -> BackendResult:
-    """SfM cameras and points with pycolmap; see the module docstring."""
+def colmap_backend(
+    seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig, rest: Sequence | None = None
+) -> BackendResult:
+    """SfM cameras and points with pycolmap, `rest` registered to them; see the module docstring."""
     cfg = config.colmap
-    rec, names = run_colmap(seq, cfg, seed=config.seed)
+    rec, names, registered = run_colmap(seq, cfg, seed=config.seed, rest=rest)
     positions, cameras, xyz, col, observations = convert(rec, names)
     need = max(cfg.min_registered_frames, int(np.ceil(cfg.min_registered_fraction * len(seq))))
     if len(positions) < need:
@@ -235,6 +352,8 @@ def colmap_backend(seq: Sequence, masks: list[np.ndarray], config: Reconstructio
         "sfm_points": int(len(xyz)),
         "mean_reprojection_error": float(rec.compute_mean_reprojection_error()),
     }
+    if registered is not None:
+        stats["other_frames"] = registered.stats
     cand, cand_col = xyz, col
     if config.densify_with_depth:
         dense, dense_col, dstats = densify(seq, positions, cameras, masks, observations, config)
@@ -243,5 +362,12 @@ def colmap_backend(seq: Sequence, masks: list[np.ndarray], config: Reconstructio
         cand = np.concatenate([xyz, dense])
         cand_col = np.concatenate([col, dense_col])
     return BackendResult(
-        positions=positions, cameras=cameras, points=xyz, candidates=cand, candidate_colors=cand_col, stats=stats
+        positions=positions,
+        cameras=cameras,
+        points=xyz,
+        candidates=cand,
+        candidate_colors=cand_col,
+        stats=stats,
+        extra_positions=registered.positions if registered is not None else np.zeros(0, np.int64),
+        extra_cameras=registered.cameras if registered is not None else [],
     )

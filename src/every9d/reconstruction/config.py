@@ -31,6 +31,13 @@ class ColmapConfig:
             vocabulary file, which we cannot ship).
         min_registered_fraction: fail with a clear error if fewer frames register.
         min_registered_frames: ... or fewer than this many.
+        register_every: after mapping the sample, register every `register_every`-th of the video's other
+            frames to the model (1 = all of them, 0 = none: the default, see benchmarks/RESULTS.md "The other
+            frames of a clip"), so that the 9D pose reaches the whole clip as it does with a dataset's
+            cameras: SIFT, matches with the `register_neighbours` nearest sampled frames in the model,
+            and an absolute pose (LO-RANSAC + refinement, the model's intrinsics) from the 2D-3D matches. A frame with fewer than `register_min_inliers` inliers, or an inlier
+            ratio under `register_min_inlier_ratio` (COLMAP's own registration thresholds), gets no
+            camera and is counted in the stats, never guessed.
         num_threads: -1 = all cores (does not change results beyond RANSAC randomness).
         verbose: let COLMAP log at INFO level (else warnings and errors only).
     """
@@ -44,8 +51,38 @@ class ColmapConfig:
     loop_frames: int = 4
     min_registered_fraction: float = 0.5
     min_registered_frames: int = 3
+    # keyed by ReconstructionConfig.resolved_defaults, and there only where the backend registers frames,
+    # so that adding them rebuilt no reconstruction of another backend
+    register_every: int = field(default=0, metadata={"cache": False})
+    register_neighbours: int = field(default=3, metadata={"cache": False})
+    register_min_inliers: int = field(default=30, metadata={"cache": False})
+    register_min_inlier_ratio: float = field(default=0.25, metadata={"cache": False})
+
+    def registration(self) -> dict:
+        """The options of the other frames' registration (what a registering backend's artifacts depend on)."""
+        return {
+            "register_every": self.register_every,
+            "register_neighbours": self.register_neighbours,
+            "register_min_inliers": self.register_min_inliers,
+            "register_min_inlier_ratio": self.register_min_inlier_ratio,
+        }
+
     num_threads: int = field(default=-1, metadata={"cache": False})
     verbose: bool = field(default=False, metadata={"cache": False})
+
+    def __post_init__(self):
+        if isinstance(self.register_every, bool) or not isinstance(self.register_every, int) or self.register_every < 0:
+            raise InputError(
+                f"ColmapConfig.register_every: expected an integer >= 0 (0 = no other frame), got {self.register_every!r}"
+            )
+        if self.register_neighbours < 1:
+            raise InputError(f"ColmapConfig.register_neighbours: expected >= 1, got {self.register_neighbours}")
+        if self.register_min_inliers < 4:
+            raise InputError(f"ColmapConfig.register_min_inliers: expected >= 4, got {self.register_min_inliers}")
+        if not 0.0 <= self.register_min_inlier_ratio <= 1.0:
+            raise InputError(
+                f"ColmapConfig.register_min_inlier_ratio: expected a value in [0, 1], got {self.register_min_inlier_ratio}"
+            )
 
 
 @dataclass(frozen=True)
@@ -140,6 +177,14 @@ class ReconstructionConfig:
     learned_model: str | None = None
     seed: int = 0
     device: str = field(default="cpu", metadata={"cache": False})
+
+    def resolved_defaults(self) -> dict:
+        """What the artifact keys add to the fields (`cache.key_form`): the colmap backend's registration of
+        the other frames where it registers them (reconstructions made without it keep their keys)."""
+        extra: dict = {}
+        if self.backend == "colmap" and self.colmap.register_every > 0:
+            extra["colmap_registration"] = self.colmap.registration()
+        return extra
 
     def __post_init__(self):
         check_literals(self)

@@ -15,8 +15,11 @@ from every9d.reconstruction.config import ReconstructionConfig
 from every9d.reconstruction.masking import unproject_depth
 
 
-def dataset_backend(seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig) -> BackendResult:
-    """Cameras from `seq.cameras`; points from `seq.depths` (or `seq.points`). See module docstring."""
+def dataset_backend(
+    seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig, rest: Sequence | None = None
+) -> BackendResult:
+    """Cameras from `seq.cameras`; points from `seq.depths` (or `seq.points`). See module docstring.
+    `rest` is not used: the dataset has a camera for every frame (the export reads them there)."""
     if seq.cameras is None:
         raise ReconstructionFailed(
             f"sequence {seq.video_id}: backend 'dataset' needs cameras in the data; use backend='colmap'"

@@ -58,8 +58,10 @@ def _load_vggt(name: str, device: str):
     return model.to(device).eval()
 
 
-def vggt_backend(seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig) -> BackendResult:
-    """Feed-forward cameras and depth with VGGT (see module docstring)."""
+def vggt_backend(
+    seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig, rest: Sequence | None = None
+) -> BackendResult:
+    """Feed-forward cameras and depth with VGGT (see module docstring); `rest` is not registered."""
     _need("vggt", "vggt", "pip install git+https://github.com/facebookresearch/vggt")
     import torch
     import torch.nn.functional as F
@@ -101,8 +103,10 @@ def vggt_backend(seq: Sequence, masks: list[np.ndarray], config: ReconstructionC
     )
 
 
-def vggsfm_backend(seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig) -> BackendResult:
-    """VGGSfM's runner on the sampled frames (see module docstring)."""
+def vggsfm_backend(
+    seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig, rest: Sequence | None = None
+) -> BackendResult:
+    """VGGSfM's runner on the sampled frames (see module docstring); `rest` is not registered."""
     _need("vggsfm", "vggsfm", "install it from https://github.com/facebookresearch/vggsfm (with its weights)")
     from omegaconf import OmegaConf  # type: ignore[import-not-found]
     from PIL import Image

@@ -1,8 +1,9 @@
 """`reconstruct(seq, config)`: cameras + multi-view-masked object cloud of one video.
 
 Steps: sample `sample_frames` frames uniformly -> object masks (dataset or text-prompted) -> backend
-(cameras, scene points, object candidates) -> multi-view masking -> voxel downsampling ->
-statistical outlier removal -> cap at `max_points`. Seconds per step go to `stats["seconds"]`.
+(cameras, scene points, object candidates; an SfM backend then registers the other frames to its model,
+cameras only) -> multi-view masking -> voxel downsampling -> statistical outlier removal -> cap at
+`max_points`. Seconds per step go to `stats["seconds"]`.
 
 With mask_source "orbit", or "dataset" on data without masks (a folder of phone clips), the backend
 sees whole frames and the masks come from its result (`orbit_masks`: the object the cameras orbit), so
@@ -11,11 +12,12 @@ no segmentation model is needed; `stats["mask_source"]` says which masks were us
 
 from __future__ import annotations
 
+import inspect
 import time
 
 import numpy as np
 
-from every9d.data.sequence import Sequence
+from every9d.data.sequence import Sequence, uniform_indices
 from every9d.errors import InputError
 from every9d.geometry import umeyama
 from every9d.reconstruction.backends import ReconstructionFailed, get_backend
@@ -49,13 +51,17 @@ def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> Ob
     """Reconstruct one video (see module docstring).
 
     Returns an ObjectReconstruction whose `frame_numbers`/`cameras` are the sampled frames that got
-    a camera, `points` the scene, `object_points` (M, 3) the masked cloud in the backend's world frame.
+    a camera, `extra_frame_numbers`/`extra_cameras` the other frames the backend registered afterwards,
+    `points` the scene, `object_points` (M, 3) the masked cloud in the backend's world frame.
     Raises ReconstructionFailed (one line) when the video cannot be reconstructed.
     """
     cfg = config or ReconstructionConfig()
     seconds: dict[str, float] = {}
     t = time.perf_counter()
-    sampled = seq.sample(cfg.sample_frames)
+    sample = uniform_indices(len(seq), cfg.sample_frames)
+    sampled = seq.subset(sample)
+    others = np.setdiff1d(np.arange(len(seq)), sample)
+    rest = seq.subset(others) if len(others) else None
     source = cfg.mask_source
     if source == "dataset" and sampled.masks is None:
         source = "orbit"  # no masks in the data and no model asked for: find the object the cameras orbit
@@ -67,7 +73,10 @@ def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> Ob
     seconds["masks"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    result = get_backend(cfg.backend)(sampled, masks, cfg)
+    backend = get_backend(cfg.backend)
+    # a backend written before `rest` existed (BACKENDS.add) still runs: it is given no other frames
+    takes_rest = "rest" in inspect.signature(backend).parameters
+    result = backend(sampled, masks, cfg, rest=rest) if takes_rest else backend(sampled, masks, cfg)
     seconds["backend"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -113,6 +122,7 @@ def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> Ob
             "mask_source": source,
             "sampled_frames": len(sampled),
             "registered_frames": len(result.positions),
+            "posed_frames": len(result.positions) + len(result.extra_positions),
             "candidates": len(cand),
             "after_multiview_mask": n_masked,
             "voxel_size": float(voxel),
@@ -132,4 +142,10 @@ def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> Ob
         object_colors=obj_colors,
         backend=cfg.backend,
         stats=stats,
+        extra_frame_numbers=(
+            rest.frame_numbers[np.asarray(result.extra_positions, np.int64)]
+            if rest is not None
+            else np.zeros(0, np.int64)
+        ),
+        extra_cameras=list(result.extra_cameras),
     )

@@ -26,11 +26,19 @@ class ObjectReconstruction:
         object_colors: (M, 3) uint8 colours, or None.
         backend: name of the reconstruction backend that produced it.
         stats: JSON-serialisable numbers worth logging (registered frames, reprojection error...).
+        extra_frame_numbers: (E,) frames outside the reconstruction's sample that were registered to the
+            finished model afterwards (`ColmapConfig.register_every`); disjoint from `frame_numbers`.
+        extra_cameras: their E cameras. They pose those frames (the propagated 9D pose, the export) but
+            took no part in the cloud, the masks or the features.
+
+    `posed()` (and `load_cameras`) gives every frame with a camera: both sets, in frame order.
 
     File format (`save`/`load`, owned here): `every9d.cache.save_arrays` with schema
-    "every9d.reconstruction" version 1: arrays frame_numbers (F,) int64, K/R (F, 3, 3), t (F, 3),
+    "every9d.reconstruction" version 2: arrays frame_numbers (F,) int64, K/R (F, 3, 3), t (F, 3),
     size (F, 2) [width, height], points (N, 3), object_points (M, 3), object_colors (M, 3) uint8 (M = 0
-    when absent); metadata video_id, backend, stats.
+    when absent), and extra_frame_numbers / extra_K / extra_R / extra_t / extra_size like the first
+    five (E = 0 when none); metadata video_id, backend, stats. Version 1 (no extra_ arrays) loads with
+    no extra frames.
     """
 
     video_id: str
@@ -41,42 +49,54 @@ class ObjectReconstruction:
     object_colors: np.ndarray | None = None
     backend: str = ""
     stats: dict = field(default_factory=dict)
+    extra_frame_numbers: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    extra_cameras: list[Camera] = field(default_factory=list)
 
     SCHEMA: ClassVar[str] = "every9d.reconstruction"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
+    _CAMERA_KEYS: ClassVar[tuple[str, ...]] = ("frame_numbers", "K", "R", "t", "size")
 
     def __post_init__(self):
         world = world_frame(self.video_id)
         self.cameras = [c if c.world == world else c.in_world(world) for c in self.cameras]
+        self.extra_cameras = [c if c.world == world else c.in_world(world) for c in self.extra_cameras]
         self.frame_numbers = np.asarray(self.frame_numbers, dtype=np.int64)
+        self.extra_frame_numbers = np.asarray(self.extra_frame_numbers, dtype=np.int64).reshape(-1)
+        if len(self.extra_cameras) != len(self.extra_frame_numbers):
+            raise ValueError(
+                f"{self.video_id}: {len(self.extra_cameras)} extra cameras for {len(self.extra_frame_numbers)} frames"
+            )
+        if np.intersect1d(self.frame_numbers, self.extra_frame_numbers).size:
+            raise ValueError(f"{self.video_id}: a frame is both reconstructed and registered afterwards")
+
+    def posed(self) -> tuple[np.ndarray, list[Camera]]:
+        """(frame_numbers, cameras) of every frame with a camera: the reconstruction's and the extra ones."""
+        return _union(self.frame_numbers, self.cameras, self.extra_frame_numbers, self.extra_cameras)
 
     @property
     def world(self) -> str:
         return world_frame(self.video_id)
 
     def save(self, path: str | Path) -> None:
-        cams = self.cameras
         save_arrays(
             path,
             self.SCHEMA,
             self.VERSION,
             {
-                "frame_numbers": self.frame_numbers,
-                "K": np.stack([c.K for c in cams]) if cams else np.zeros((0, 3, 3)),
-                "R": np.stack([c.R for c in cams]) if cams else np.zeros((0, 3, 3)),
-                "t": np.stack([c.t for c in cams]) if cams else np.zeros((0, 3)),
-                "size": np.array([[c.width, c.height] for c in cams], dtype=np.int64).reshape(-1, 2),
+                **_camera_arrays(self.frame_numbers, self.cameras),
                 "points": self.points,
                 "object_points": self.object_points,
                 "object_colors": self.object_colors if self.object_colors is not None else np.zeros((0, 3), np.uint8),
+                **{f"extra_{k}": v for k, v in _camera_arrays(self.extra_frame_numbers, self.extra_cameras).items()},
             },
             {"video_id": self.video_id, "backend": self.backend, "stats": self.stats},
         )
 
     @classmethod
     def load(cls, path: str | Path) -> ObjectReconstruction:
-        d, meta = load_arrays(path, cls.SCHEMA, (cls.VERSION,))
+        d, meta = load_arrays(path, cls.SCHEMA, (1, cls.VERSION))
         colors = d["object_colors"]
+        extra = {k[len("extra_") :]: v for k, v in d.items() if k.startswith("extra_")}
         return cls(
             video_id=str(meta["video_id"]),
             frame_numbers=d["frame_numbers"],
@@ -86,13 +106,44 @@ class ObjectReconstruction:
             object_colors=colors if len(colors) else None,
             backend=str(meta.get("backend", "")),
             stats=dict(meta.get("stats", {})),
+            extra_frame_numbers=extra.get("frame_numbers", np.zeros(0, np.int64)),
+            extra_cameras=_cameras(extra, str(meta["video_id"])) if extra else [],
         )
 
     @classmethod
     def load_cameras(cls, path: str | Path) -> tuple[np.ndarray, list[Camera]]:
-        """(frame_numbers, cameras) only: reads none of the point arrays (fast for big clouds)."""
-        d, meta = load_arrays(path, cls.SCHEMA, (cls.VERSION,), keys=("frame_numbers", "K", "R", "t", "size"))
-        return d["frame_numbers"].astype(np.int64), _cameras(d, str(meta["video_id"]))
+        """`posed()` of the file: every frame with a camera, in frame order; reads none of the point
+        arrays (fast for big clouds)."""
+        extra_keys = tuple(f"extra_{k}" for k in cls._CAMERA_KEYS)
+        d, meta = load_arrays(
+            path, cls.SCHEMA, (1, cls.VERSION), keys=cls._CAMERA_KEYS + extra_keys, optional=extra_keys
+        )
+        vid = str(meta["video_id"])
+        extra = {k[len("extra_") :]: v for k, v in d.items() if k.startswith("extra_")}
+        if not extra:
+            return d["frame_numbers"].astype(np.int64), _cameras(d, vid)
+        return _union(d["frame_numbers"], _cameras(d, vid), extra["frame_numbers"], _cameras(extra, vid))
+
+
+def _camera_arrays(frame_numbers: np.ndarray, cams: list[Camera]) -> dict[str, np.ndarray]:
+    return {
+        "frame_numbers": np.asarray(frame_numbers, np.int64),
+        "K": np.stack([c.K for c in cams]) if cams else np.zeros((0, 3, 3)),
+        "R": np.stack([c.R for c in cams]) if cams else np.zeros((0, 3, 3)),
+        "t": np.stack([c.t for c in cams]) if cams else np.zeros((0, 3)),
+        "size": np.array([[c.width, c.height] for c in cams], dtype=np.int64).reshape(-1, 2),
+    }
+
+
+def _union(
+    numbers: np.ndarray, cameras: list[Camera], extra_numbers: np.ndarray, extra_cameras: list[Camera]
+) -> tuple[np.ndarray, list[Camera]]:
+    if len(extra_numbers) == 0:
+        return np.asarray(numbers, np.int64), list(cameras)
+    allnum = np.concatenate([np.asarray(numbers, np.int64), np.asarray(extra_numbers, np.int64)])
+    allcam = [*cameras, *extra_cameras]
+    order = np.argsort(allnum, kind="stable")
+    return allnum[order], [allcam[int(i)] for i in order]
 
 
 def _cameras(d: dict, video_id: str) -> list[Camera]:

@@ -102,13 +102,24 @@ def run_reconstruct(
     if n_failed_before and not (retry_failed or rebuild):
         report.notes.append(f"{n_failed_before} videos failed earlier and were left alone (--retry-failed reruns them)")
 
+    unregistered: dict[str, int] = {}
+
     def record(out: Outcome) -> None:
         vid = out.task.video_id
         if out.ok:
             result: ReconstructResult = out.value
             ws.set_status("reconstruct", 0, vid, "done", None, result.artifacts.to_dict())
+            if result.unregistered:
+                unregistered[vid] = result.unregistered
         else:
             ws.set_status("reconstruct", 0, vid, "failed", out.error)
 
     drive(ws, "reconstruct", reconstruct_video, tasks, record, executor, progress, report)
+    if unregistered:
+        worst = max(unregistered, key=lambda v: unregistered[v])
+        report.notes.append(
+            f"{sum(unregistered.values())} frames of {len(unregistered)} videos could not be registered to their "
+            f"reconstruction and have no camera (most: {worst}, {unregistered[worst]}); they are left out of the "
+            "poses and the export (the reconstruction's stats.other_frames lists them)"
+        )
     return report
