@@ -35,9 +35,10 @@ class ColmapConfig:
             frames to the model (1 = all of them, 0 = none: the default, see benchmarks/RESULTS.md "The other
             frames of a clip"), so that the 9D pose reaches the whole clip as it does with a dataset's
             cameras: SIFT, matches with the `register_neighbours` nearest sampled frames in the model,
-            and an absolute pose (LO-RANSAC + refinement, the model's intrinsics) from the 2D-3D matches. A frame with fewer than `register_min_inliers` inliers, or an inlier
-            ratio under `register_min_inlier_ratio` (COLMAP's own registration thresholds), gets no
-            camera and is counted in the stats, never guessed.
+            and an absolute pose (LO-RANSAC + refinement, the model's intrinsics) from the 2D-3D matches.
+            A frame with fewer than `register_min_inliers` inliers, or an inlier ratio under
+            `register_min_inlier_ratio` (COLMAP's own registration thresholds), gets no camera and is
+            counted in the stats, never guessed.
         num_threads: -1 = all cores (does not change results beyond RANSAC randomness).
         verbose: let COLMAP log at INFO level (else warnings and errors only).
     """
