@@ -113,6 +113,20 @@ class OrbitMaskConfig:
     plane_fraction: support-plane inlier distance (and the height above it where the object starts).
     cluster_spacing: points closer than this many times their median spacing are one component.
     splat: projected points are disks of this many point spacings.
+    silhouettes: how the masks are made. "points": the orbit's points projected (needs a dense cloud: the
+        data's or aligned depth); "parallax": the support plane's parallax in the frames and the visual
+        hull of those silhouettes as the object's points (`every9d.reconstruction.plane_parallax`: for
+        SfM clouds, which have few points on the object); "auto": "parallax" where the backend had no
+        depth to densify its cloud with, else "points".
+    parallax_neighbours: a frame is compared with the mapped frames this many positions before and after it.
+    parallax_agree: a pixel is plane where this many of those neighbours see the same colour at its plane point.
+    parallax_threshold: a pixel is off the plane where that colour difference (the `parallax_agree`-th
+        smallest, sum of |dRGB|, RGB in [0, 1]) exceeds this, after a `parallax_smooth`-pixel box filter, and `parallax_contrast` times
+        the frame's median residual (the plane's own level).
+    parallax_near: only pixels whose plane point lies within this many camera distances of the look-at point
+        can be the object (the far table, seen at grazing angles, differs between frames by resampling).
+    hull_resolution: voxels per side of the hull's two grids.
+    hull_fraction: a voxel stays where it falls inside this fraction of the silhouettes it projects into.
     """
 
     radius_fraction: float = 0.6
@@ -122,6 +136,29 @@ class OrbitMaskConfig:
     splat: float = 1.5
     ransac_iterations: int = 256
     seed: int = 0
+    silhouettes: Literal["auto", "points", "parallax"] = "auto"
+    parallax_neighbours: tuple[int, ...] = (2, 4)
+    parallax_agree: int = 2
+    parallax_threshold: float = 0.06
+    parallax_smooth: int = 5
+    parallax_contrast: float = 2.0
+    parallax_near: float = 1.0
+    hull_resolution: int = 64
+    hull_fraction: float = 0.75
+
+    def __post_init__(self):
+        check_literals(self)
+        object.__setattr__(self, "parallax_neighbours", tuple(int(d) for d in self.parallax_neighbours))
+        if self.parallax_agree < 1:
+            raise InputError(f"OrbitMaskConfig.parallax_agree: expected >= 1, got {self.parallax_agree}")
+        if not self.parallax_neighbours or min(self.parallax_neighbours) < 1:
+            raise InputError(
+                f"OrbitMaskConfig.parallax_neighbours: expected positive frame offsets, got {self.parallax_neighbours}"
+            )
+        if self.hull_resolution < 8:
+            raise InputError(f"OrbitMaskConfig.hull_resolution: expected >= 8, got {self.hull_resolution}")
+        if not 0.0 < self.hull_fraction <= 1.0:
+            raise InputError(f"OrbitMaskConfig.hull_fraction: expected a value in (0, 1], got {self.hull_fraction}")
 
 
 @dataclass(frozen=True)
@@ -181,10 +218,14 @@ class ReconstructionConfig:
 
     def resolved_defaults(self) -> dict:
         """What the artifact keys add to the fields (`cache.key_form`): the colmap backend's registration of
-        the other frames where it registers them (reconstructions made without it keep their keys)."""
+        the other frames where it registers them (reconstructions made without it keep their keys), and
+        what "auto" silhouettes resolve to where the backend may have no depth."""
         extra: dict = {}
         if self.backend == "colmap" and self.colmap.register_every > 0:
             extra["colmap_registration"] = self.colmap.registration()
+        if self.backend != "dataset" and self.orbit_masks.silhouettes == "auto":
+            # "auto" became parallax silhouettes on SfM clouds: orbit masks made before keep no stale key
+            extra["orbit_silhouettes"] = "auto: parallax without depth"
         return extra
 
     def __post_init__(self):

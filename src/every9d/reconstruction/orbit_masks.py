@@ -14,11 +14,24 @@ No weights and no GPU: what `every9d init --format video` needs when a clip has 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from every9d.errors import InputError
 from every9d.geometry import Camera
 from every9d.reconstruction.config import OrbitMaskConfig
+
+
+@dataclass(frozen=True)
+class SupportPlane:
+    """The plane normal . x = offset the object stands on (the normal towards the cameras), the cameras'
+    look-at point `target`, and `reach`: the cameras' median distance to it (the scene's scale)."""
+
+    normal: np.ndarray
+    offset: float
+    target: np.ndarray
+    reach: float
 
 
 def look_at_point(centers: np.ndarray, directions: np.ndarray) -> np.ndarray:
@@ -85,18 +98,10 @@ def orbit_object(points: np.ndarray, cameras: list[Camera], config: OrbitMaskCon
     from scipy.spatial import cKDTree
 
     P = np.asarray(points, np.float64)
-    if len(cameras) < 3:
-        raise InputError(f"orbit masks: need at least 3 cameras around the object, got {len(cameras)}")
-    centers = np.stack([c.center for c in cameras])
-    axes = np.stack([c.cam_from_world.R[2] for c in cameras])  # the optical axis (+z of the camera) in the world
-    target = look_at_point(centers, axes)
-    reach = float(np.median(np.linalg.norm(centers - target, axis=1)))
+    support = orbit_support(P, cameras, config)
+    n, o, target, reach = support.normal, support.offset, support.target, support.reach
     keep = np.linalg.norm(P - target, axis=1) < config.radius_fraction * reach
-    if keep.sum() < 10:
-        raise InputError(f"orbit masks: only {int(keep.sum())} scene points near the cameras' look-at point")
-    n, o, plane = support_plane(P[keep], config.plane_fraction * reach, config.ransac_iterations, config.seed)
-    if float(np.median(centers @ n)) < o:  # the normal towards the cameras
-        n, o = -n, -o
+    plane = np.abs(P[keep] @ n - o) < config.plane_fraction * reach
     above = P[keep] @ n - o > config.plane_fraction * reach  # off the support, on the cameras' side
     cand = np.flatnonzero(keep)[above & ~plane]
     if len(cand) < 10:
@@ -111,6 +116,26 @@ def orbit_object(points: np.ndarray, cameras: list[Camera], config: OrbitMaskCon
     out = np.zeros(len(P), dtype=bool)
     out[cand[labels == best]] = True
     return out
+
+
+def orbit_support(
+    points: np.ndarray, cameras: list[Camera], config: OrbitMaskConfig = OrbitMaskConfig()
+) -> SupportPlane:
+    """The cameras' look-at point and the support plane of the scene points near it (module doc, steps 1-2)."""
+    P = np.asarray(points, np.float64)
+    if len(cameras) < 3:
+        raise InputError(f"orbit masks: need at least 3 cameras around the object, got {len(cameras)}")
+    centers = np.stack([c.center for c in cameras])
+    axes = np.stack([c.cam_from_world.R[2] for c in cameras])  # the optical axis (+z of the camera) in the world
+    target = look_at_point(centers, axes)
+    reach = float(np.median(np.linalg.norm(centers - target, axis=1)))
+    keep = np.linalg.norm(P - target, axis=1) < config.radius_fraction * reach
+    if keep.sum() < 10:
+        raise InputError(f"orbit masks: only {int(keep.sum())} scene points near the cameras' look-at point")
+    n, o, _ = support_plane(P[keep], config.plane_fraction * reach, config.ransac_iterations, config.seed)
+    if float(np.median(centers @ n)) < o:  # the normal towards the cameras
+        n, o = -n, -o
+    return SupportPlane(n, float(o), target, reach)
 
 
 def project_masks(

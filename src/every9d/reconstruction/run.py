@@ -6,8 +6,10 @@ cameras only) -> multi-view masking -> voxel downsampling -> statistical outlier
 `max_points`. Seconds per step go to `stats["seconds"]`.
 
 With mask_source "orbit", or "dataset" on data without masks (a folder of phone clips), the backend
-sees whole frames and the masks come from its result (`orbit_masks`: the object the cameras orbit), so
-no segmentation model is needed; `stats["mask_source"]` says which masks were used.
+sees whole frames and the masks come from its result (`orbit_masks`: the object the cameras orbit; on an
+SfM cloud without depth, `plane_parallax`: silhouettes from the support plane's parallax and their visual
+hull as the object's points), so no segmentation model is needed; `stats["mask_source"]` and
+`stats["orbit_silhouettes"]` say which masks were used.
 """
 
 from __future__ import annotations
@@ -30,7 +32,8 @@ from every9d.reconstruction.masking import (
     voxel_downsample,
 )
 from every9d.reconstruction.masks import get_masks
-from every9d.reconstruction.orbit_masks import orbit_object, project_masks
+from every9d.reconstruction.orbit_masks import orbit_object, orbit_support, project_masks
+from every9d.reconstruction.plane_parallax import parallax_silhouettes, visual_hull
 from every9d.reconstruction.types import ObjectReconstruction
 
 
@@ -45,6 +48,16 @@ def _dataset_from_recon(seq: Sequence, positions: np.ndarray, cameras) -> dict |
         return None
     R, t, s = umeyama(src, dst)
     return {"R": R.tolist(), "t": t.tolist(), "scale": float(s)}
+
+
+def orbit_silhouettes(config: ReconstructionConfig, backend_stats: dict) -> str:
+    """The orbit masks' kind `OrbitMaskConfig.silhouettes` resolves to: "auto" is "parallax" on an SfM cloud
+    that had no depth to densify it (few of its points lie on the object; benchmarks/RESULTS.md "SfM clips
+    end to end"), else "points"."""
+    kind = config.orbit_masks.silhouettes
+    if kind != "auto":
+        return kind
+    return "parallax" if config.backend != "dataset" and "densified_from" not in backend_stats else "points"
 
 
 def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> ObjectReconstruction:
@@ -80,19 +93,30 @@ def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> Ob
     seconds["backend"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    cand = np.asarray(result.candidates, dtype=np.float64)
+    colors = result.candidate_colors
+    silhouettes = None
     if source == "orbit":
+        silhouettes = orbit_silhouettes(cfg, result.stats)
         try:
-            on_object = orbit_object(result.candidates, result.cameras, cfg.orbit_masks)
+            if silhouettes == "parallax":
+                images = [sampled.image(int(p)) for p in result.positions]
+                support = orbit_support(cand, result.cameras, cfg.orbit_masks)
+                used_masks = parallax_silhouettes(images, result.cameras, support, cfg.orbit_masks)
+                hull, hull_colors = visual_hull(used_masks, result.cameras, images, support, cfg.orbit_masks)
+                cand = np.concatenate([cand, hull])
+                if colors is not None:
+                    colors = np.concatenate([np.asarray(colors, np.uint8), hull_colors])
+            else:
+                on_object = orbit_object(cand, result.cameras, cfg.orbit_masks)
+                sizes = [(c.height, c.width) for c in result.cameras]
+                used_masks = project_masks(cand[on_object], result.cameras, sizes, cfg.orbit_masks)
         except InputError as exc:
             raise ReconstructionFailed(f"sequence {seq.video_id}: {exc}") from exc
-        sizes = [(c.height, c.width) for c in result.cameras]
-        used_masks = project_masks(np.asarray(result.candidates)[on_object], result.cameras, sizes, cfg.orbit_masks)
         seconds["orbit_masks"] = time.perf_counter() - t
         t = time.perf_counter()
     else:
         used_masks = [masks[int(p)] for p in result.positions]
-    cand = np.asarray(result.candidates, dtype=np.float64)
-    colors = result.candidate_colors
     keep = multiview_mask(cand, result.cameras, used_masks, cfg.mask_fraction, cfg.mask_threshold, cfg.min_views)
     obj = cand[keep]
     obj_colors = None if colors is None else np.asarray(colors)[keep]
@@ -117,6 +141,8 @@ def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> Ob
     seconds["filter"] = time.perf_counter() - t
 
     stats = dict(result.stats)
+    if silhouettes is not None:
+        stats["orbit_silhouettes"] = silhouettes
     stats.update(
         {
             "mask_source": source,

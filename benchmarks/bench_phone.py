@@ -1,0 +1,173 @@
+"""Phone-style copies of a synthetic world through the whole loop offline: SfM cameras, no masks, no depth
+(issue 31), against the same videos with the dataset's cameras, masks and depth.
+
+Rows (one simulated iteration each: a reference per category, the simulated annotator and verifier):
+1. "dataset": the default config (the data's cameras, masks and depth);
+2. "phone, points": reconstruction.backend=colmap, mask_source=orbit, data.depths=off, and the orbit's SfM
+   points projected as the masks (OrbitMaskConfig.silhouettes="points": what there was before);
+3. "phone, parallax": the same with silhouettes="parallax" (the support plane's parallax and the visual
+   hull, `every9d.reconstruction.plane_parallax`: what "auto" chooses on SfM without depth).
+The phone rows also register every other frame to the SfM model (register_every=1), so that all frames
+are posed as with the dataset's cameras. Printed: videos reconstructed and failed (and why), frames with a
+pose per video, symmetry-aware Acc@30 over every posed frame of the reconstructed videos (a reconstructed video
+without a pose counts as wrong; a failed one is only counted as failed), accept / skip / filter, seconds.
+
+With `--iou`, first the mask IoU of each silhouette kind against the true masks, per video, on the mapped
+frames of the colmap backend (the product's functions on the backend's result).
+
+    .venv/bin/python benchmarks/bench_phone.py --out /tmp/e9d/phone [--iou] [--seed 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+CATEGORIES = ("mug", "bowl", "shoe", "book", "bottle", "apple")
+
+
+def phone_config(silhouettes: str, threads: int) -> dict:
+    return {
+        "data": {"depths": "off"},
+        "reconstruction": {
+            "backend": "colmap",
+            "mask_source": "orbit",
+            "colmap": {"register_every": 1, "num_threads": threads},
+            "orbit_masks": {"silhouettes": silhouettes},
+        },
+    }
+
+
+def iou_rows(world: Path, ids: list[str], threads: int) -> None:
+    from every9d.data.loaders import load_sequence
+    from every9d.errors import InputError
+    from every9d.reconstruction import ColmapConfig, ReconstructionConfig, ReconstructionFailed
+    from every9d.reconstruction.colmap_backend import colmap_backend
+    from every9d.reconstruction.orbit_masks import orbit_object, orbit_support, project_masks
+    from every9d.reconstruction.plane_parallax import parallax_silhouettes
+
+    print("\n| video | mapped | IoU, orbit points | IoU, parallax |")
+    print("|---|---|---|---|")
+    allp, allx = [], []
+    for vid in ids:
+        seq = load_sequence(world, "synth", vid).sample(32)
+        truth = [np.asarray(seq.mask(i)) > 0.5 for i in range(len(seq))]
+        seq.masks, seq.depths = None, None
+        cfg = ReconstructionConfig(backend="colmap", colmap=ColmapConfig(num_threads=threads))
+        try:
+            res = colmap_backend(seq, [np.ones(truth[0].shape, np.float32)] * len(seq), cfg)
+        except ReconstructionFailed as exc:
+            print(f"| {vid} | SfM failed: {exc} | | |")
+            continue
+        gt = [truth[int(p)] for p in res.positions]
+        sizes = [m.shape for m in gt]
+
+        def iou(masks):
+            return float(np.mean([(a & (m > 0.5)).sum() / max(1, (a | (m > 0.5)).sum()) for a, m in zip(gt, masks)]))
+
+        try:
+            on = orbit_object(res.candidates, res.cameras)
+            p = iou(project_masks(np.asarray(res.candidates)[on], res.cameras, sizes))
+        except InputError:
+            p = 0.0
+        try:
+            support = orbit_support(res.candidates, res.cameras)
+            images = [seq.image(int(q)) for q in res.positions]
+            x = iou(parallax_silhouettes(images, res.cameras, support))
+        except InputError:
+            x = 0.0
+        allp.append(p)
+        allx.append(x)
+        print(f"| {vid} | {len(res.positions)} of {len(seq)} | {p:.3f} | {x:.3f} |", flush=True)
+    print(f"| mean ({len(allp)} videos) | | {np.mean(allp):.3f} | {np.mean(allx):.3f} |")
+
+
+def loop_row(out: Path, world: Path, name: str, config: dict, budget: int, seed: int) -> dict:
+    from every9d.demo import accuracy_over
+    from every9d.pipeline.executors import make_executor
+    from every9d.pipeline.iterate import run_simulated_loop
+    from every9d.pipeline.poses import recon_cameras
+    from every9d.pipeline.stages import init_workspace, run_reconstruct
+
+    t = time.perf_counter()
+    ws, _, _ = init_workspace(out / f"ws-{name.replace(', ', '-').replace(' ', '-')}", world, "synth", config)
+    ex = make_executor("local", 1)
+    run_reconstruct(ws, ex, progress=True)
+    rows = ws.stage_rows("reconstruct")
+    failed = {v: r.error for v, r in rows.items() if r.status == "failed"}
+    run_simulated_loop(ws, [budget], ex, seed=seed)
+    videos = [v.video_id for v in ws.videos()]
+    done = [v for v in videos if v not in failed]
+    acc = accuracy_over(ws, done)[0]["acc30_sym"] if done else 0.0  # over the reconstructed videos
+    posed = np.mean([len(recon_cameras(ws, v)[0]) for v in done]) if done else 0.0
+    counts = ws.decision_counts(1)
+    ws.close()
+    return {
+        "name": name,
+        "videos": len(videos),
+        "failed": failed,
+        "acc": acc,
+        "posed": posed,
+        "counts": counts,
+        "seconds": time.perf_counter() - t,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("/tmp/e9d/phone"))
+    ap.add_argument("--seed", type=int, default=7, help="the world's seed")
+    ap.add_argument("--videos-per-category", type=int, default=4)
+    ap.add_argument("--frames", type=int, default=48)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--iou", action="store_true", help="first the masks' IoU per video")
+    ap.add_argument("--rows", nargs="*", default=["dataset", "phone, points", "phone, parallax"])
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from every9d.data.loaders import list_sequences
+    from every9d.data.synthetic import SynthConfig, generate_world
+
+    world = args.out / "world"
+    if not (world / "world.json").exists():
+        generate_world(
+            world,
+            SynthConfig(
+                categories=CATEGORIES,
+                videos_per_category=args.videos_per_category,
+                frames=args.frames,
+                n_bad=0,
+                seed=args.seed,
+                progress=True,
+            ),
+        )
+    ids = list_sequences(world, "synth")
+    if args.iou:
+        iou_rows(world, ids, args.threads)
+    configs = {
+        "dataset": {},
+        "phone, points": phone_config("points", args.threads),
+        "phone, parallax": phone_config("parallax", args.threads),
+    }
+    print(
+        "\n| row | videos | failed | frames with a pose per video | Acc@30 sym (every posed frame of the reconstructed videos) | accept / skip / filter | seconds |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for name in args.rows:
+        r = loop_row(args.out, world, name, configs[name], len(CATEGORIES), 0)
+        n = r["counts"]
+        print(
+            f"| {name} | {r['videos']} | {len(r['failed'])} | {r['posed']:.1f} of {args.frames} | {100 * r['acc']:.1f}% | "
+            f"{n.get('accept', 0)} / {n.get('skip', 0)} / {n.get('filter', 0)} | {r['seconds']:.0f} |",
+            flush=True,
+        )
+        for v, e in list(r["failed"].items())[:5]:
+            print(f"  failed {v}: {e}")
+
+
+if __name__ == "__main__":
+    main()

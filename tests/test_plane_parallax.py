@@ -1,0 +1,112 @@
+"""Silhouettes from the support plane's parallax and their visual hull (issue 31: masks and a dense object
+cloud for SfM clips without depth), on an analytic scene: a textured box on a textured ground, ray-cast."""
+
+import numpy as np
+import pytest
+from test_reconstruction import BOX_EXTENT, GROUND_Z, distance_to_box_surface, orbit_cameras, pixel_rays
+
+from every9d.data.sequence import CallableSource, Sequence
+from every9d.reconstruction.backends import ReconstructionFailed
+from every9d.reconstruction.config import OrbitMaskConfig, ReconstructionConfig
+from every9d.reconstruction.orbit_masks import SupportPlane
+from every9d.reconstruction.plane_parallax import parallax_silhouettes, plane_residual, visual_hull
+from every9d.reconstruction.run import reconstruct
+
+
+def _texture(p: np.ndarray, phase: float) -> np.ndarray:
+    """(N, 3) RGB in [0, 1] of a smooth pattern on the world points p (N, 3)."""
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    base = np.stack(
+        [np.sin(23 * x + phase) * np.cos(19 * y), np.cos(17 * x - 29 * y + phase), np.sin(31 * (x + y + z))], 1
+    )
+    return 0.5 + 0.35 * base
+
+
+def render(cam):
+    """(image (H, W, 3) uint8, object mask (H, W) bool) of the textured box on the textured ground."""
+    o, d = pixel_rays(cam)
+    half = BOX_EXTENT / 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (-half - o) / d, (half - o) / d
+        tmin, tmax = np.nanmax(np.minimum(t1, t2), axis=1), np.nanmin(np.maximum(t1, t2), axis=1)
+        tg = (GROUND_Z - o[2]) / d[:, 2]
+    hit_box = (tmax >= tmin) & (tmax > 0)
+    t_box = np.where(hit_box, tmin, np.inf)
+    t_ground = np.where(tg > 0, tg, np.inf)
+    obj = hit_box & (t_box <= t_ground)
+    p = o + np.where(obj, t_box, t_ground)[:, None] * d
+    rgb = np.where(obj[:, None], 0.6 * _texture(p * 0.7, 1.0) + np.array([0.3, 0.0, 0.0]), _texture(p, 0.0))
+    rgb[~np.isfinite(p).all(1)] = 0.7  # sky
+    img = (np.clip(rgb, 0, 1) * 255).astype(np.uint8).reshape(cam.height, cam.width, 3)
+    return img, obj.reshape(cam.height, cam.width)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    cams = orbit_cameras(32)
+    rendered = [render(c) for c in cams]
+    reach = float(np.median([np.linalg.norm(c.center) for c in cams]))
+    plane = SupportPlane(np.array([0.0, 0.0, 1.0]), GROUND_Z, np.zeros(3), reach)
+    return cams, [r[0] for r in rendered], [r[1] for r in rendered], plane
+
+
+def test_the_residual_is_small_on_the_plane_and_large_on_what_stands_on_it(scene):
+    cams, images, masks, plane = scene
+    rgb = [im.astype(np.float32) / 255 for im in images]
+    r = plane_residual(rgb, cams, 5, plane, [-2, 2, -1, 1], agree=2)
+    box = masks[5]
+    from scipy import ndimage
+
+    ground = ~ndimage.binary_dilation(box, iterations=6) & (r > 0)  # the plane away from the box's edge
+    assert np.median(r[ground]) < 0.05
+    assert np.median(r[box]) > 0.3
+    # farther than `near` camera distances from the look-at point nothing is claimed
+    assert plane_residual(rgb, cams, 5, plane, [-2, 2], near=0.1)[ground].max() == 0.0
+
+
+def test_silhouettes_and_their_hull_are_the_box(scene):
+    cams, images, masks, plane = scene
+    sil = parallax_silhouettes(images, cams, plane, OrbitMaskConfig())
+    ious = [(s > 0.5) & m for s, m in zip(sil, masks)]
+    ious = [a.sum() / max(1, ((s > 0.5) | m).sum()) for a, s, m in zip(ious, sil, masks)]
+    assert np.mean(ious) > 0.55 and np.median(ious) > 0.6, np.round(ious, 2)
+    X, colours = visual_hull(sil, cams, images, plane, OrbitMaskConfig())
+    assert len(X) > 1000 and colours.shape == (len(X), 3) and colours.dtype == np.uint8
+    diag = float(np.linalg.norm(BOX_EXTENT))
+    assert np.quantile(distance_to_box_surface(X), 0.5) < 0.1 * diag
+    assert np.quantile(distance_to_box_surface(X), 0.9) < 0.2 * diag
+    span = X.max(0) - X.min(
+        0
+    )  # a hull: no smaller than the box, up to twice as large here (the cube it is carved from is 4x)
+    assert (span > 0.9 * BOX_EXTENT).all() and (span < 2.0 * BOX_EXTENT).all(), span
+
+
+def test_reconstruct_without_masks_or_depth_carves_the_object(scene):
+    cams, images, _, _ = scene
+    rng = np.random.default_rng(0)
+    ground = np.c_[rng.uniform(-1, 1, (3000, 2)), np.full(3000, GROUND_Z)]  # a sparse scene: the table's points
+    seq = Sequence(
+        "analytic/textured", "box", np.arange(32), CallableSource(32, lambda i: images[i]), cameras=cams, points=ground
+    )
+    cfg = ReconstructionConfig(mask_source="orbit", orbit_masks=OrbitMaskConfig(silhouettes="parallax"))
+    rec = reconstruct(seq, cfg)
+    assert rec.stats["orbit_silhouettes"] == "parallax"
+    diag = float(np.linalg.norm(BOX_EXTENT))
+    assert len(rec.object_points) > 500
+    assert np.quantile(distance_to_box_surface(rec.object_points), 0.9) < 0.2 * diag
+    # "points" on the same sparse scene finds nothing standing on the plane: the step parallax fills
+    with pytest.raises(ReconstructionFailed, match="nothing stands on the support plane"):
+        reconstruct(seq, ReconstructionConfig(mask_source="orbit", orbit_masks=OrbitMaskConfig(silhouettes="points")))
+
+
+def test_auto_silhouettes_are_parallax_only_on_an_sfm_cloud_without_depth():
+    from every9d.reconstruction.run import orbit_silhouettes
+
+    sfm, data = ReconstructionConfig(backend="colmap", mask_source="orbit"), ReconstructionConfig(mask_source="orbit")
+    assert orbit_silhouettes(sfm, {"registered": 30}) == "parallax"
+    assert orbit_silhouettes(sfm, {"densified_from": "sequence depth"}) == "points"
+    assert orbit_silhouettes(data, {}) == "points"
+    chosen = ReconstructionConfig(backend="colmap", orbit_masks=OrbitMaskConfig(silhouettes="points"))
+    assert orbit_silhouettes(chosen, {}) == "points"
+    with pytest.raises(Exception, match="silhouettes"):
+        OrbitMaskConfig(silhouettes="hull")
