@@ -353,3 +353,27 @@ def test_check_videos_in_category_folders_says_which_folders_match_no_rule(tmp_p
     assert check.ok and check.sequences == 4 and "video files: 4 of 4 videos present" in lines
     assert "category folders: 3 of 4 match the orientation rules (Mugs -> mug, Teddy_Bears -> teddy bear, mug)" in lines
     assert any(line.startswith("category folders matching no rule: stuff (1 clips) -> ") for line in lines), lines
+
+
+def test_bad_clips_get_one_line_each_and_the_others_go_on(tmp_path):
+    from every9d.pipeline.stages.reconstruct import register_videos
+    from every9d.reconstruction import ReconstructionConfig, ReconstructionFailed, reconstruct
+
+    clips = tmp_path / "clips"
+    (clips / "mug").mkdir(parents=True)
+    fx.write_video(clips / "mug" / "good.mp4", [fx.pattern_frame(k) for k in range(4)])
+    fx.write_video(clips / "mug" / "one.mp4", [fx.pattern_frame(0)])
+    (clips / "mug" / "broken.mp4").write_bytes(b"not a video")
+    ws, report = register_videos(tmp_path / "ws", clips, "video")
+    assert report.added == 3 and len(report.failures) == 1
+    line = report.failures[0]  # the sequence and the file once each, then why
+    assert line.startswith("sequence mug/broken: ") and line.count("sequence mug/broken") == 1, line
+    assert line.count(str(clips / "mug" / "broken.mp4")) <= 2 and "cannot open video" in line
+    assert ws.stage_rows("reconstruct")["mug/broken"].status == "failed"
+    one = load_sequence(clips, "video", "mug/one")
+    with pytest.raises(ReconstructionFailed, match=r"mug/one: 1 frame\(s\); structure from motion needs at least 3"):
+        reconstruct(one, ReconstructionConfig(backend="colmap"))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="no video sequences found there"):
+        register_videos(tmp_path / "ws2", tmp_path / "empty", "video")
+    assert str(LoadFailure("a/b", "/d/x.mp4", "sequence a/b: /d/x.mp4: bad")) == "sequence a/b: /d/x.mp4: bad"

@@ -69,7 +69,11 @@ class LoadFailure:
     message: str
 
     def __str__(self) -> str:
-        return f"sequence {self.video_id}: {self.path}: {self.message}"
+        # a loader's message often names the sequence and the file already: say each once
+        prefix, message = f"sequence {self.video_id}: ", self.message
+        message = message[len(prefix) :] if message.startswith(prefix) else message
+        message = message[len(self.path) + 2 :] if message.startswith(f"{self.path}: ") else message
+        return f"{prefix}{self.path}: {message}"
 
 
 @dataclass(frozen=True)

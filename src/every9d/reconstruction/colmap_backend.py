@@ -339,6 +339,11 @@ def colmap_backend(
 ) -> BackendResult:
     """SfM cameras and points with pycolmap, `rest` registered to them; see the module docstring."""
     cfg = config.colmap
+    if len(seq) < max(2, cfg.min_registered_frames):
+        raise ReconstructionFailed(
+            f"sequence {seq.video_id}: {len(seq)} frame(s); structure from motion needs at least "
+            f"{max(2, cfg.min_registered_frames)} views of the object (ColmapConfig.min_registered_frames)"
+        )
     rec, names, registered = run_colmap(seq, cfg, seed=config.seed, rest=rest)
     positions, cameras, xyz, col, observations = convert(rec, names)
     need = max(cfg.min_registered_frames, int(np.ceil(cfg.min_registered_fraction * len(seq))))

@@ -72,6 +72,11 @@ def register_videos(
             report.added += 1
         bar.update()
     bar.close()
+    if not ws.videos():
+        raise InputError(
+            f"--data {data_root}: no {fmt} sequences found there (`every9d init WS --data {data_root} --format {fmt} "
+            "--check` says what it looked for); the workspace stays empty"
+        )
     report.notes = [line for line in summary.lines()[1:] if not line.startswith("failed")]
     return ws, report
 
