@@ -82,6 +82,20 @@ def _write_frames(seq: Sequence, names: list[str], positions, img_dir: Path) -> 
         Image.fromarray(np.asarray(seq.image(int(i)))[..., :3]).save(img_dir / name)
 
 
+def _extract(pycolmap, db: Path, img_dir: Path, names: list[str], options) -> None:
+    """SIFT of the named images into the database, on the CPU (`options`: reader, extraction, camera mode)."""
+    reader, extraction, mode = options
+    pycolmap.extract_features(
+        db,
+        img_dir,
+        image_names=names,
+        camera_mode=mode,
+        reader_options=reader,
+        extraction_options=extraction,
+        device=pycolmap.Device.cpu,
+    )
+
+
 def _run_colmap(pycolmap, seq: Sequence, cfg: ColmapConfig, seed: int, rest: Sequence | None):
     with tempfile.TemporaryDirectory(prefix="every9d_colmap_") as tmp:
         tmp = Path(tmp)
@@ -106,15 +120,7 @@ def _run_colmap(pycolmap, seq: Sequence, cfg: ColmapConfig, seed: int, rest: Seq
         extraction.use_gpu = False
         extraction.sift.max_num_features = cfg.max_num_features
         mode = pycolmap.CameraMode.SINGLE if shared else pycolmap.CameraMode.PER_IMAGE
-        pycolmap.extract_features(
-            db,
-            img_dir,
-            image_names=names,
-            camera_mode=mode,
-            reader_options=reader,
-            extraction_options=extraction,
-            device=pycolmap.Device.cpu,
-        )
+        _extract(pycolmap, db, img_dir, names, (reader, extraction, mode))
 
         matching = pycolmap.FeatureMatchingOptions()
         matching.num_threads = cfg.num_threads
@@ -165,15 +171,7 @@ def _register_rest(pycolmap, rec, seq, names, rest, cfg: ColmapConfig, db_path, 
     todo = np.arange(0, len(rest), cfg.register_every)
     rest_names = [f"x{int(j):06d}.png" for j in todo]
     _write_frames(rest, rest_names, todo, img_dir)
-    pycolmap.extract_features(
-        db_path,
-        img_dir,
-        image_names=rest_names,
-        camera_mode=mode,
-        reader_options=reader,
-        extraction_options=extraction,
-        device=pycolmap.Device.cpu,
-    )
+    _extract(pycolmap, db_path, img_dir, rest_names, (reader, extraction, mode))
     in_model = {im.name: im for im in rec.images.values() if im.has_pose}
     model_names = [n for n in names if n in in_model]
     model_frames = np.array([int(seq.frame_numbers[int(n[:6])]) for n in model_names], np.int64)
