@@ -37,8 +37,8 @@ class ObjectReconstruction:
     "every9d.reconstruction" version 2: arrays frame_numbers (F,) int64, K/R (F, 3, 3), t (F, 3),
     size (F, 2) [width, height], points (N, 3), object_points (M, 3), object_colors (M, 3) uint8 (M = 0
     when absent), and extra_frame_numbers / extra_K / extra_R / extra_t / extra_size like the first
-    five (E = 0 when none); metadata video_id, backend, stats. Version 1 (no extra_ arrays) loads with
-    no extra frames.
+    five (absent when there are none); metadata video_id, backend, stats. Version 1 (never extra_
+    arrays) loads with no extra frames.
     """
 
     video_id: str
@@ -87,7 +87,12 @@ class ObjectReconstruction:
                 "points": self.points,
                 "object_points": self.object_points,
                 "object_colors": self.object_colors if self.object_colors is not None else np.zeros((0, 3), np.uint8),
-                **{f"extra_{k}": v for k, v in _camera_arrays(self.extra_frame_numbers, self.extra_cameras).items()},
+                # written only where there are some: a reader of the cameras then opens no empty member
+                **(
+                    {f"extra_{k}": v for k, v in _camera_arrays(self.extra_frame_numbers, self.extra_cameras).items()}
+                    if len(self.extra_frame_numbers)
+                    else {}
+                ),
             },
             {"video_id": self.video_id, "backend": self.backend, "stats": self.stats},
         )
