@@ -6,6 +6,7 @@ import pytest
 from test_reconstruction import BOX_EXTENT, GROUND_Z, distance_to_box_surface, orbit_cameras, pixel_rays
 
 from every9d.data.sequence import CallableSource, Sequence
+from every9d.errors import InputError
 from every9d.reconstruction.backends import ReconstructionFailed
 from every9d.reconstruction.config import OrbitMaskConfig, ReconstructionConfig
 from every9d.reconstruction.orbit_masks import SupportPlane
@@ -108,5 +109,5 @@ def test_auto_silhouettes_are_parallax_only_on_an_sfm_cloud_without_depth():
     assert orbit_silhouettes(data, {}) == "points"
     chosen = ReconstructionConfig(backend="colmap", orbit_masks=OrbitMaskConfig(silhouettes="points"))
     assert orbit_silhouettes(chosen, {}) == "points"
-    with pytest.raises(Exception, match="silhouettes"):
+    with pytest.raises(InputError, match="silhouettes"):
         OrbitMaskConfig(silhouettes="hull")
