@@ -582,3 +582,43 @@ def test_cli_synth(tmp_path, capsys):
         main(["synth", "--out", str(tmp_path / "bad"), "--categories", "unicorn"])
     assert exc.value.code == 2
     assert "unicorn" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------ given objects
+
+
+def test_sampled_texture_colours_the_nearest_sample_times_the_tint():
+    from every9d.data.synthetic.shapes import Material, SampledTexture, shade_material
+
+    pts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    tex = SampledTexture(pts, np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))
+    m = Material((0.5, 1.0, 1.0), "plain", contrast=0.0, texture=tex)
+    col = shade_material(m, np.array([[0.1, 0.2, 0.0], [0.9, -0.1, 0.0]]), grain_default=0.01)
+    np.testing.assert_allclose(col, [[0.5, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    with pytest.raises(ValueError, match="SampledTexture"):
+        SampledTexture(pts, np.zeros((3, 3)))
+
+
+def test_a_given_object_and_pose_are_rendered_and_recorded(tmp_path):
+    """generate_video with `obj` and `pose0` (a real mesh's path, benchmarks/real_meshes.py): its
+    texture is what the frames show and the ground truth is the given pose, not a procedural one."""
+    from every9d.data.synthetic.families import ObjectModel
+    from every9d.data.synthetic.scene import pose_matrix
+    from every9d.data.synthetic.shapes import Material, SampledTexture, rot
+    from every9d.data.synthetic.world import VideoSpec, write_world_index
+
+    box = trimesh.creation.box(extents=(0.4, 0.3, 0.2))
+    pts, _ = trimesh.sample.sample_surface(box, 20000, seed=0)
+    colours = np.where((pts[:, 2] > 0)[:, None], [0.9, 0.1, 0.1], [0.1, 0.1, 0.9])  # red top, blue bottom
+    mat = Material((1.0, 1.0, 1.0), "plain", contrast=0.0, texture=SampledTexture(pts, colours))
+    obj = ObjectModel("book", box, np.zeros(len(box.faces), dtype=np.int32), [mat], np.eye(3))
+    R = rot("x", 180.0)  # upside down: the blue side faces the cameras
+    pose0 = pose_matrix(R, (0.0, 0.0, 0.1))
+    cfg = SynthConfig(categories=(), frames=3, size=64, seed=5, n_bad=0, clutter=False, progress=False)
+    spec = VideoSpec(0, "book_000", "book", None)
+    entry, records = generate_video(tmp_path, spec, cfg, obj=obj, pose0=pose0)
+    write_world_index(tmp_path, cfg, [(entry, records)])
+    seq = load_sequence(tmp_path, "book_000")
+    np.testing.assert_allclose(seq.gt.world_from_obj.R, R, atol=1e-9)
+    rgb = np.concatenate([seq.image(i)[seq.mask(i) > 0.5] for i in range(len(seq))]).astype(float)
+    assert rgb[:, 2].mean() > 2.0 * rgb[:, 0].mean()  # blue seen from above, hardly any red

@@ -18,6 +18,7 @@ from every9d.data.synthetic.families import CATEGORIES
 from every9d.data.synthetic.world import FORMAT_NAME
 from every9d.errors import InputError
 from every9d.geometry import Camera, Similarity
+from every9d.orientation.rules import all_categories
 
 
 def _read_json(path: Path, video_id: str | None = None):
@@ -134,9 +135,10 @@ def load_sequence(root: Path, video_id: str, options=None) -> Sequence:
     obj = _read_json(obj_path, video_id)
 
     category = _field(obj, "category", video_id, obj_path)
-    if category not in CATEGORIES:
+    if category not in CATEGORIES and category not in all_categories():
         raise InputError(
-            f"sequence {video_id}: {obj_path}: unknown category {category!r}; expected one of {list(CATEGORIES)}"
+            f"sequence {video_id}: {obj_path}: unknown category {category!r}; expected a category of the "
+            f"orientation rules (`every9d rules --list`), such as {list(CATEGORIES)}"
         )
     wfo = _field(obj, "world_from_obj", video_id, obj_path)
     try:

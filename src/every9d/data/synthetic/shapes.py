@@ -93,6 +93,36 @@ class Decal:
 PATTERNS = ("plain", "noise", "speckle", "stripes", "checker", "wood", "grid", "dots")
 
 
+@dataclass(frozen=True, eq=False)
+class SampledTexture:
+    """Colours known at points of a surface (local frame): an image texture sampled off its UVs.
+
+    A hit takes the colour of its nearest sample, so a mesh with an image texture renders with the
+    same code path as the procedural materials, and a deformed instance carries its texture along by
+    deforming the sample points with its vertices. `points` (N, 3), `colors` (N, 3) in [0, 1].
+    """
+
+    points: np.ndarray
+    colors: np.ndarray
+    _tree: list = field(default_factory=list, repr=False)
+
+    def __post_init__(self):
+        if self.points.ndim != 2 or self.points.shape[1] != 3 or self.colors.shape != self.points.shape:
+            raise ValueError(
+                f"SampledTexture: expected points and colors of shape (N, 3), got {self.points.shape} and "
+                f"{self.colors.shape}"
+            )
+
+    def at(self, p: np.ndarray) -> np.ndarray:
+        """Colours (M, 3) of the nearest samples to local points p (M, 3)."""
+        if not self._tree:
+            from scipy.spatial import cKDTree
+
+            self._tree.append(cKDTree(self.points))
+        _, idx = self._tree[0].query(p, workers=1)
+        return self.colors[idx]
+
+
 @dataclass(frozen=True)
 class Material:
     """Base colour and pattern of a surface, plus fine grain noise (period `grain` metres) for SIFT.
@@ -100,6 +130,7 @@ class Material:
     Patterns: plain (colour + grain), noise (blotchy), speckle (spots of color2), stripes (along `axis`
     with period `scale`), checker (period `scale`), wood (rings around `axis`), grid (lines of color2,
     e.g. keys), dots (regular dots of color2). `grain=None` is resolved from the object's size.
+    With a `texture` (a real mesh's image texture), its colours times `color` replace the pattern.
     """
 
     color: Color
@@ -111,6 +142,7 @@ class Material:
     grain: float | None = None
     seed: int = 0
     decals: tuple[Decal, ...] = ()
+    texture: SampledTexture | None = None
 
     def __post_init__(self):
         if self.pattern not in PATTERNS:
@@ -158,7 +190,7 @@ def shade_material(m: Material, p: np.ndarray, grain_default: float) -> np.ndarr
     p = np.asarray(p, dtype=np.float64)
     c1 = np.asarray(m.color, dtype=np.float64)
     c2 = np.asarray(m.color2, dtype=np.float64)
-    col = _pattern(m.pattern, p, c1, c2, m.scale, m.axis, m.seed)
+    col = m.texture.at(p) * c1 if m.texture is not None else _pattern(m.pattern, p, c1, c2, m.scale, m.axis, m.seed)
     for k, d in enumerate(m.decals):
         inside = np.all((p >= np.asarray(d.lo)) & (p <= np.asarray(d.hi)), axis=1)
         if inside.any():

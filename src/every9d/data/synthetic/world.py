@@ -221,13 +221,20 @@ def _round(x, nd: int = 9):
     return np.round(np.asarray(x, dtype=np.float64), nd).tolist()
 
 
-def generate_video(out: Path, spec: VideoSpec, config: SynthConfig) -> tuple[dict, list[dict]]:
-    """Render and write one video. Returns (its world.json entry, its ground-truth JSONL records)."""
+def generate_video(
+    out: Path, spec: VideoSpec, config: SynthConfig, obj: ObjectModel | None = None, pose0: np.ndarray | None = None
+) -> tuple[dict, list[dict]]:
+    """Render and write one video. Returns (its world.json entry, its ground-truth JSONL records).
+
+    `obj` and `pose0` (world_from_obj on the ground) replace the category's procedural object and its
+    resting pose: a set of real meshes is rendered by the same code (benchmarks/real_meshes.py).
+    """
     from every9d.data.synthetic.render import render
 
     rng = video_rng(config.seed, spec.index)
-    obj = make_object(spec.category, rng)
-    pose0 = resting_pose(obj, rng.uniform(0, 2 * np.pi))
+    obj = make_object(spec.category, rng) if obj is None else obj
+    yaw = rng.uniform(0, 2 * np.pi)
+    pose0 = resting_pose(obj, yaw) if pose0 is None else pose0
     n = config.frames
     poses = np.broadcast_to(pose0, (n, 4, 4)).copy()
     center, radius = pose0[:3, 3].copy(), 0.5 * float(np.linalg.norm(obj.extent))
@@ -379,17 +386,21 @@ def generate_world(out: Path, config: SynthConfig = SynthConfig()) -> list[str]:
             results[s.index] = generate_video(out, s, config)
             bar.update(1)
     bar.close()
-    entries = [results[s.index][0] for s in specs]
+    write_world_index(out, config, [results[s.index] for s in specs])
+    return [s.video_id for s in specs]
+
+
+def write_world_index(out: Path, config: SynthConfig, videos: list[tuple[dict, list[dict]]]) -> None:
+    """world.json and gt.jsonl of the videos `generate_video` wrote to `out`, in output order."""
     with open(out / "gt.jsonl", "w") as f:
-        for s in specs:
-            for rec in results[s.index][1]:
+        for _, records in videos:
+            for rec in records:
                 f.write(json.dumps(rec) + "\n")
     world = {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
         "config": config.to_dict(),
         "conventions": "OpenCV cam_from_world; object frame +x LEFT, +y BACK, +z TOP, origin at the box centre; metres",
-        "videos": entries,
+        "videos": [entry for entry, _ in videos],
     }
     (out / "world.json").write_text(json.dumps(world, indent=1))
-    return [s.video_id for s in specs]
