@@ -113,35 +113,15 @@ def perturb_mask(mask: np.ndarray, p: dict, rng: np.random.Generator) -> np.ndar
     return m
 
 
-def make(args):
+def write_co3d(src: Path, data: Path, gt_dir: Path, rng: np.random.Generator, perturb) -> list[dict]:
+    """The synthetic world at `src` in the CO3Dv2 layout under `data`, each video's frames perturbed
+    (`perturb`: kinds of PERTURBATIONS), and its ground truth under `gt_dir` (gt.jsonl per frame,
+    annotations.jsonl per video). Returns the per-video annotations (their "source" is the synthetic id)."""
     from PIL import Image
 
-    from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
     from every9d.data.synthetic.layout import list_sequences, load_sequence
     from every9d.formats.pytorch3d import camera_to_pytorch3d
 
-    out = Path(args.out)
-    data, gt_dir, src = out / "data", out / "gt", out / "source_world"
-    for d in (data, gt_dir):
-        if d.exists():
-            shutil.rmtree(d)
-    cats = [c for c in CATEGORIES if c in args.only] if args.only else CATEGORIES[: args.categories]
-    if not (src / "world.json").exists():
-        generate_world(
-            src,
-            SynthConfig(
-                categories=cats,
-                videos_per_category=args.videos,
-                frames=args.frames,
-                size=args.size,
-                seed=args.seed,
-                n_bad=0,
-                workers=args.workers,
-                progress=False,
-                overwrite=True,
-            ),
-        )
-    rng = np.random.default_rng([args.seed, 0x4E1D])
     frame_anns: dict[str, list] = {}
     seq_anns: dict[str, list] = {}
     gt_lines, ann_lines = [], []
@@ -152,7 +132,7 @@ def make(args):
         rel = f"{folder}/{name}"
         for sub in ("images", "masks", "depths"):
             (data / rel / sub).mkdir(parents=True, exist_ok=True)
-        p = perturb_params(rng, args.perturb)
+        p = perturb_params(rng, perturb)
         for i in range(len(seq)):
             fn = int(seq.frame_numbers[i]) + 1
             img = perturb_image(seq.image(i), p, rng)
@@ -217,6 +197,7 @@ def make(args):
                     "extent": np.asarray(seq.gt.extent).tolist(),
                     "category": seq.category,
                     "perturbation": p,
+                    "source": vid,
                 }
             )
         )
@@ -228,10 +209,40 @@ def make(args):
     gt_dir.mkdir(parents=True, exist_ok=True)
     (gt_dir / "gt.jsonl").write_text("\n".join(gt_lines) + "\n")
     (gt_dir / "annotations.jsonl").write_text("\n".join(ann_lines) + "\n")
+    return [json.loads(line) for line in ann_lines]
+
+
+def make(args):
+    from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
+
+    out = Path(args.out)
+    data, gt_dir, src = out / "data", out / "gt", out / "source_world"
+    for d in (data, gt_dir):
+        if d.exists():
+            shutil.rmtree(d)
+    cats = [c for c in CATEGORIES if c in args.only] if args.only else CATEGORIES[: args.categories]
+    if not (src / "world.json").exists():
+        generate_world(
+            src,
+            SynthConfig(
+                categories=cats,
+                videos_per_category=args.videos,
+                frames=args.frames,
+                size=args.size,
+                seed=args.seed,
+                n_bad=0,
+                workers=args.workers,
+                progress=False,
+                overwrite=True,
+            ),
+        )
+    rng = np.random.default_rng([args.seed, 0x4E1D])
+    anns = write_co3d(src, data, gt_dir, rng, args.perturb)
     if not args.keep_source:
         shutil.rmtree(src)
     print(
-        f"held-out world: {len(ann_lines)} videos of {len(frame_anns)} categories in {data} (ground truth in {gt_dir})"
+        f"held-out world: {len(anns)} videos of {len({a['category'] for a in anns})} categories in {data} "
+        f"(ground truth in {gt_dir})"
     )
 
 
