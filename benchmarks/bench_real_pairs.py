@@ -127,11 +127,12 @@ def main() -> None:
     torch.set_num_threads(2)
     from scipy.spatial.transform import Rotation
 
-    from every9d.alignment.align import channel_view, place_rotations, second_placement
-    from every9d.alignment.confidence import CONFIDENCE_FEATURES
+    from every9d.alignment.align import AlignmentFailure, channel_view, place_rotations, reversal_of, second_placement
+    from every9d.alignment.confidence import CONFIDENCE_FEATURES, pose_confidence
     from every9d.cache import config_key
     from every9d.data.loaders import load_sequence
     from every9d.features.featured_surface import FeaturedSurface
+    from every9d.geometry.camera import world_up
     from every9d.pipeline.artifacts import VideoArtifacts
     from every9d.pipeline.config import PipelineConfig, load_config_file, parse_overrides
     from every9d.pipeline.poses import recon_cameras
@@ -179,7 +180,7 @@ def main() -> None:
             print(f"ground truth vs frames.jsonl: max discrepancy {check_truth_world(ws, truth, frames_jsonl):.3f} deg")
 
     vids = sorted(v for v in truth if v in done)
-    surfaces, gt_pose = {}, {}
+    surfaces, gt_pose, ups = {}, {}, {}
     for v in vids:
         art = VideoArtifacts.from_dict(ws.artifacts("reconstruct", v), v)
         surfaces[v] = str(ws.video_dir(v) / art.surface)
@@ -187,6 +188,7 @@ def main() -> None:
         seq.gt = truth[v]
         frames, cams = recon_cameras(ws, v)
         gt_pose[v] = simulated_annotation(seq, frames, cams)[0]  # world:<v>_from_obj
+        ups[v] = world_up(cams)  # which way is up for the person filming
     cache = PairCache(surfaces, pc.alignment)
     by_cat: dict[str, list[str]] = {}
     for v in vids:
@@ -208,6 +210,7 @@ def main() -> None:
             for src, a in zip(srcs, cache([loaded[s] for s in srcs], loaded[ref])):
                 diag = None
                 err, axis, second, second_gap, second_kind, other_err = 180.0, None, None, None, None, None
+                pose_conf = None
                 if a.ok:
                     pred = a.ref_from_src.inverse() @ gt_pose[ref]  # world:<src>_from_obj, propagated
                     err = float(np.degrees(group.error(gt_pose[src].R, pred.R)))
@@ -218,7 +221,18 @@ def main() -> None:
                         other_pred = a.alternative.inverse() @ gt_pose[ref]
                         other_err = float(np.degrees(group.error(gt_pose[src].R, other_pred.R)))
                     if args.second_opinion:  # what the verification page offers (the product's rule)
-                        alt = second_placement(loaded[src], loaded[ref], a, gt_pose[ref].R, pc.alignment, group)
+                        pose_conf = None
+                        try:  # the TOP reversal, and the confidence of the pose it gives (the align stage's)
+                            reversal = reversal_of(loaded[src], loaded[ref], a, gt_pose[ref].R, pc.alignment)
+                            c = pose_confidence(
+                                a.confidence_features(), reversal.total - a.total, pc.alignment.pose_confidence_weights
+                            )
+                            pose_conf = None if np.isnan(c) else c
+                        except AlignmentFailure:
+                            reversal = None
+                        alt = second_placement(
+                            loaded[src], loaded[ref], a, gt_pose[ref].R, pc.alignment, group, reversal=reversal
+                        )
                         alt_pred = alt.ref_from_src.inverse() @ gt_pose[ref]
                         second = float(np.degrees(group.error(gt_pose[src].R, alt_pred.R)))
                         second_kind = alt.kind
@@ -239,6 +253,8 @@ def main() -> None:
                         "err": err,
                         "error_axis": axis,  # LEFT/BACK/TOP components of the residual's axis
                         "confidence": float(a.confidence) if a.ok else 0.0,
+                        # the confidence of the propagated pose (with --second-opinion; NaN: no reversal)
+                        "pose_confidence": pose_conf,
                         "o3d": {},
                         "diagnosis": diag,
                         "second_opinion_err": second,
@@ -247,6 +263,12 @@ def main() -> None:
                         "channels": a.channels if a.ok else None,
                         "other_channels_err": other_err,
                         "features": dict(zip(CONFIDENCE_FEATURES, map(float, a.confidence_features())))
+                        if a.ok
+                        else None,
+                        # the angle between the two filmers' up once the alignment carries one onto the other
+                        "up_angle": float(
+                            np.degrees(np.arccos(np.clip(ups[ref] @ (a.ref_from_src.R @ ups[src]), -1, 1)))
+                        )
                         if a.ok
                         else None,
                     }
@@ -275,6 +297,9 @@ def main() -> None:
             "conf_right": float(conf[right].mean()) if right.any() else None,
             "conf_wrong": float(conf[~right].mean()) if (~right).any() else None,
         }
+        if args.second_opinion:  # the pose confidence, where a reversal was placed (else the pair's, as the stage)
+            pose = np.array([p["confidence"] if p["pose_confidence"] is None else p["pose_confidence"] for p in sel])
+            out["pose_auroc"] = auroc(pose, right)
         for voxel in args.o3d_voxel:
             out[f"open3d {voxel:g}"] = float(np.mean([p["o3d"][f"{voxel:g}"] for p in sel])) if sel else None
         return out
@@ -291,17 +316,19 @@ def main() -> None:
         return "-" if x is None else f"{x:.2f}"
 
     o3d_cols = [f"open3d {v:g}" for v in args.o3d_voxel]
+    pose_col = args.second_opinion
     print(
         "\n| pose mix | pairs | every9d Acc@30 | "
         + "".join(f"{c} | " for c in o3d_cols)
         + "AUROC | conf right / wrong |"
+        + (" AUROC, pose confidence |" if pose_col else "")
     )
-    print("|---|---|---|" + "---|" * len(o3d_cols) + "---|---|")
+    print("|---|---|---|" + "---|" * len(o3d_cols) + "---|---|" + ("---|" if pose_col else ""))
     for name, r in table.items():
         o3d = "".join(f"{pct(r[c])} | " for c in o3d_cols)
         print(
             f"| {name} | {r['pairs']} | {pct(r['every9d'])} | {o3d}{num(r['auroc'])} | "
-            f"{num(r['conf_right'])} / {num(r['conf_wrong'])} |"
+            f"{num(r['conf_right'])} / {num(r['conf_wrong'])} |" + (f" {num(r['pose_auroc'])} |" if pose_col else "")
         )
     diagnosed = [p["diagnosis"] for p in pairs if p["diagnosis"]]
     if diagnosed:
