@@ -587,3 +587,23 @@ def test_a_surface_aligned_again_reuses_its_geometry_and_gets_the_same_result():
 
     gc.collect()
     assert len(align_module._GEOMETRY) == 1  # only the reference's entry is left
+
+
+def test_pose_confidence_is_the_pose_model_over_the_pair_statistics_and_the_reversal_gap():
+    """`pose_confidence_of` (the align stage's): the TOP reversal of the chosen alignment, and the pose model
+    on the pair's seven statistics plus its gap; a mug, whose handle tells its ends apart, has a clear gap,
+    and the same statistics with a zero gap (a reversal as good as the choice) are less confident."""
+    from every9d.alignment.confidence import confidence_from_features, pose_confidence
+    from every9d.pipeline.tasks import pose_confidence_of
+
+    ref = make_instance("mug", 103)
+    src = make_instance("mug", 203)
+    cfg = AlignConfig(**FAST)
+    a = align(src.surface, ref.surface, cfg)
+    reversal, conf = pose_confidence_of(src.surface, ref.surface, a, ref.world_from_obj, cfg)
+    gap = reversal.total - a.total
+    assert gap > 0.01  # the reversal fits clearly worse
+    x = np.append(a.confidence_features(), gap)
+    assert conf == pytest.approx(float(confidence_from_features(x, cfg.pose_confidence_weights)))
+    assert pose_confidence(a.confidence_features(), 0.0, cfg.pose_confidence_weights) < conf
+    assert np.isnan(pose_confidence(a.confidence_features(), float("nan"), cfg.pose_confidence_weights))

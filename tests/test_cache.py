@@ -1,8 +1,10 @@
 from dataclasses import dataclass, field
 
 import numpy as np
+import pytest
 
 from every9d.cache import cached, config_key
+from every9d.errors import InputError
 
 
 @dataclass
@@ -44,8 +46,28 @@ def test_key_form_computed_once_gives_the_same_key():
     assert config_key({"x": Cfg(3)}) != config_key({"x": key_form(Cfg(4))})
     ac, T = AlignConfig(), Similarity(dst="world:r", src="obj")
     args = ("surface-1.npz", "r", "surface-2.npz", T, np.ones(3))
-    assert align_artifact(ac, *args) == align_artifact(key_form(ac), *args)
+    w = ac.pose_confidence_weights
+    assert align_artifact(ac, *args) == align_artifact(key_form(ac), *args, pose_confidence_weights=w)
     assert align_artifact(ac, *args) != align_artifact(AlignConfig(n_hypotheses=ac.n_hypotheses + 1), *args)
+    with pytest.raises(TypeError, match="pose_confidence_weights"):
+        align_artifact(key_form(ac), *args)  # a key form cannot name the pose confidence on its own
+
+
+def test_the_pose_confidence_names_alignments_but_not_pairs():
+    """Other pose-confidence weights re-propagate every alignment (its stored confidence changes) but
+    realign no pair (a pair's result does not depend on them)."""
+    from every9d.alignment.config import AlignConfig
+    from every9d.geometry import Similarity
+    from every9d.pipeline.tasks import align_artifact, pair_artifact
+
+    ac = AlignConfig()
+    other = AlignConfig(pose_confidence_weights=tuple(2.0 * w for w in ac.pose_confidence_weights))
+    pair_args = ("surface-1.npz", "r", "surface-2.npz")
+    args = (*pair_args, Similarity(dst="world:r", src="obj"), np.ones(3))
+    assert pair_artifact(ac, *pair_args) == pair_artifact(other, *pair_args)
+    assert align_artifact(ac, *args) != align_artifact(other, *args)
+    with pytest.raises(InputError, match="pose_confidence_weights"):
+        AlignConfig(pose_confidence_weights=(1.0, 2.0))
 
 
 def test_a_default_resolved_late_is_part_of_the_key(monkeypatch):

@@ -785,7 +785,8 @@ def test_cycle_vote_replaces_an_alignment_its_cycles_outweigh_and_propagates_it(
 
 def test_multi_reference_alignment_records_the_winning_reference(loop, world, tmp_path):
     """With multi.n_references = 2 (always the most confident candidate) every alignment tried its own
-    reference and one other annotated reference, and records the more confident one as its reference."""
+    reference and one other annotated reference, and records the more confident one (pair confidence) as its
+    reference."""
     from every9d.pipeline.stages import run_align
 
     cfg = {
@@ -803,7 +804,8 @@ def test_multi_reference_alignment_records_the_winning_reference(loop, world, tm
         assert len(cands) == 2 and cands[0]["ref_id"] == ws.reference_of(1, a.video_id)
         assert {c["ref_id"] for c in cands} <= refs
         best = max((c for c in cands if c["ok"]), key=lambda c: c["confidence"])
-        assert a.reference == best["ref_id"] and a.confidence == pytest.approx(best["confidence"])
+        assert a.reference == best["ref_id"] and a.scores["pair_confidence"] == pytest.approx(best["confidence"])
+        assert a.confidence != pytest.approx(best["confidence"])  # the pose's: the pair's and its TOP reversal
         assert ws.pose(1, a.video_id) is not None
 
 

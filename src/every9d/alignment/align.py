@@ -497,12 +497,13 @@ def second_placement(
     config: AlignConfig,
     group=None,
     distinct_deg: float = 30.0,
+    reversal: Placement | None = None,
 ) -> SecondPlacement:
     """The second opinion of an alignment: the other channel set's placement where the pose it propagates
     differs from the chosen one's by more than `distinct_deg` (`Alignment.alternative`; symmetry-aware
     under `group`, an `orientation.symmetry.SymmetryGroup` of the video's category, so a bottle turned
-    about its axis is not offered), else the TOP reversal on the chosen channel set (raises
-    AlignmentFailure where it cannot be placed)."""
+    about its axis is not offered), else the TOP reversal on the chosen channel set (`reversal` where the
+    caller has it already, `reversal_of`; raises AlignmentFailure where it cannot be placed)."""
     if alignment.ref_from_src is None:
         raise AlignmentFailure("no placement to give a second opinion on")
     alt = alignment.alternative
@@ -516,9 +517,18 @@ def second_placement(
             apart = math.degrees(math.acos(float(np.clip(c, -1.0, 1.0))))
         if apart > distinct_deg:
             return SecondPlacement("other channels", alt, math.nan)
-    view = alignment.channels
-    placed = top_reversed(channel_view(src, view), channel_view(ref, view), alignment.ref_from_src, ref_R_obj, config)
+    placed = reversal if reversal is not None else reversal_of(src, ref, alignment, ref_R_obj, config)
     return SecondPlacement("top reversed", placed.ref_from_src, placed.total)
+
+
+def reversal_of(
+    src: FeaturedSurface, ref: FeaturedSurface, alignment: Alignment, ref_R_obj: np.ndarray, config: AlignConfig
+) -> Placement:
+    """`top_reversed` of an alignment on the channel set it was made with (raises AlignmentFailure)."""
+    if alignment.ref_from_src is None:
+        raise AlignmentFailure("no placement to reverse")
+    view = alignment.channels
+    return top_reversed(channel_view(src, view), channel_view(ref, view), alignment.ref_from_src, ref_R_obj, config)
 
 
 def _failed(reason: str, src_id: str, ref_id: str, t0: float) -> Alignment:

@@ -14,6 +14,14 @@ Features (CONFIDENCE_FEATURES, all unit-free):
   shape_similarity:  cosine of the two surfaces' rotation-invariant shape descriptors (an alignment
                      between objects of different shapes is rarely right even when it fits).
 
+The confidence of a propagated pose (POSE_CONFIDENCE_FEATURES, `pose_confidence`) adds one feature:
+  reversal_gap:      objective of the best TOP-reversed placement (`align.top_reversed`, refined) minus
+                     the chosen one's. The reversal is about the reference's annotated axes, so it exists
+                     once a pose is propagated, not for a bare pair. Where the reversal scores about as
+                     well, the ends of the object do not tell the placements apart and the pose is a coin
+                     toss (cans, cartons), whatever the fit; the seven pair statistics cannot see it, since
+                     both placements match the same features equally well.
+
 confidence = sigmoid(w0 + sum_k w_k * feature_k). The weights are fitted by logistic regression
 (`fit_logistic`) on the demo's own pairs, not on synthetic surfaces: every video of a demo world
 (seed 0) against two others of its category and against its three nearest videos of OTHER
@@ -37,6 +45,19 @@ CONFIDENCE_FEATURES = (
     "mean_cycle_weight",
     "shape_similarity",
 )
+
+
+POSE_CONFIDENCE_FEATURES = (*CONFIDENCE_FEATURES, "reversal_gap")
+
+
+def pose_confidence(pair_features: np.ndarray, reversal_gap: float, weights) -> float:
+    """The confidence that a propagated pose is right: the pose model (`AlignConfig.pose_confidence_weights`)
+    over the pair's CONFIDENCE_FEATURES and `reversal_gap`. NaN where the gap is not finite (no reversal could
+    be placed): the caller keeps the pair's confidence then."""
+    if not np.isfinite(reversal_gap):
+        return float("nan")
+    x = np.append(np.asarray(pair_features, dtype=np.float64), float(reversal_gap))
+    return float(confidence_from_features(x, weights))
 
 
 def confidence_from_features(features: np.ndarray, weights) -> np.ndarray:

@@ -12,6 +12,12 @@ from every9d.errors import InputError
 # bias then one weight per entry of CONFIDENCE_FEATURES. AUROC on pairs it was not fitted on: benchmarks/RESULTS.md.
 DEFAULT_CONFIDENCE_WEIGHTS = (-17.266, -16.809, -0.349, -4.416, 22.263, -0.445, 19.807, 2.903)
 
+# The confidence of a propagated pose (`confidence.POSE_CONFIDENCE_FEATURES`: the pair's seven and how much
+# worse its TOP reversal scores), fitted on mixed poses: 150 pairs of five categories of real meshes
+# (benchmarks/real_meshes.py, seed 300) and 184 of the demo world of seed 0, each set weighing the same.
+# Chosen and judged by a rule written first: AUROC on heldout-dev 0.713 -> 0.791, benchmarks/RESULTS.md.
+DEFAULT_POSE_CONFIDENCE_WEIGHTS = (-6.3218, -84.5461, 3.2812, -5.7802, 20.1312, 4.2674, 9.6973, 1.642, 52.0826)
+
 # The appearance weight when AlignConfig.appearance_weight is None, by the surfaces' feature backend. The paper's 0.2 is for
 # DINO features, whose feature nearest neighbours are mostly right; with the offline
 # efficientnet-lite0 features the appearance distances are ~0.3 diameters even at the right pose,
@@ -95,7 +101,12 @@ class AlignConfig:
         cycle_threshold: a vertex is cycle-consistent when its cycle distance is below this.
         margin_cap: the margin feature is clipped to [0, margin_cap] (also its value when no
             hypothesis differs by `distinct_deg` from the best).
-        confidence_weights: logistic model (bias, weights) over the confidence features.
+        confidence_weights: logistic model (bias, weights) over the confidence features: the pair's
+            confidence (`Alignment.confidence`; it picks among candidate references).
+        pose_confidence_weights: logistic model (bias, weights) over POSE_CONFIDENCE_FEATURES: the
+            confidence of a propagated pose (`AlignResult.confidence`: the queue, the audit, the cycle
+            checks). It adds the TOP reversal's gap, which needs the reference's annotation. Not in the
+            pairs' keys (a pair does not depend on it); the align artifacts name it.
     Validation:
         min_vertices: fewer vertices (or observed vertices) than this on either side -> ok=False.
     Execution:
@@ -137,6 +148,7 @@ class AlignConfig:
     cycle_threshold: float = 0.05
     margin_cap: float = 0.1
     confidence_weights: tuple = DEFAULT_CONFIDENCE_WEIGHTS
+    pose_confidence_weights: tuple = field(default=DEFAULT_POSE_CONFIDENCE_WEIGHTS, metadata={"cache": False})
     min_vertices: int = 16
     device: str = field(default="cpu", metadata={"cache": False})
     pair_cache: bool = field(default=True, metadata={"cache": False})
@@ -174,6 +186,18 @@ class AlignConfig:
             raise InputError(f"AlignConfig: invalid value for {', '.join(bad)} ({self})")
         check_literals(self)
         object.__setattr__(self, "confidence_weights", tuple(float(w) for w in self.confidence_weights))
+        object.__setattr__(self, "pose_confidence_weights", tuple(float(w) for w in self.pose_confidence_weights))
+        from every9d.alignment.confidence import CONFIDENCE_FEATURES, POSE_CONFIDENCE_FEATURES
+
+        for name, feats in (
+            ("confidence_weights", CONFIDENCE_FEATURES),
+            ("pose_confidence_weights", POSE_CONFIDENCE_FEATURES),
+        ):
+            if len(getattr(self, name)) != len(feats) + 1:
+                raise InputError(
+                    f"AlignConfig.{name}: expected {len(feats) + 1} numbers (bias + one per feature of {feats}), "
+                    f"got {len(getattr(self, name))}"
+                )
 
     def resolved_defaults(self) -> dict:
         """What the artifact keys add to this config's fields (`cache.key_form`): with `appearance_weight`

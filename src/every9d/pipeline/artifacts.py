@@ -61,6 +61,9 @@ class AlignResult:
     """What aligning a video to its reference produced.
 
     ok: False when the pair could not be aligned (`reason` says why; transforms and extent are None).
+    confidence: that the propagated pose is right (`alignment.confidence.pose_confidence`: the pair's
+    statistics and its TOP reversal's gap, both in `scores` as "pair_confidence" and "reversal_gap"; the
+    pair's confidence where no reversal could be placed, or in a result made before the pose model).
     ref_from_src: world:<reference>_from_world:<video>; world_from_obj: rigid world:<video>_from_obj of
     the propagated pose, extent (3,) refit on the video's own cloud; n_frames: frames of its reconstruction.
     pairs: (read, computed) pair alignments of the run that produced it (`tasks.PairCache`); it describes

@@ -225,16 +225,20 @@ def align_video(task: AlignTask) -> AlignResult:
     else:
         _, cameras = ObjectReconstruction.load_cameras(task.src_recon)
         prop = propagate(src, cameras, a, annotation)
+        chosen = next(r for r in refs if r.video_id == reference)
+        reversal, confidence = pose_confidence_of(src, chosen, a, annotation, task.config)
         second = None
         if task.config.second_opinion:
-            chosen = next(r for r in refs if r.video_id == reference)
-            second = second_opinion(src, chosen, cameras, a, annotation, task.config, task.category)
+            second = second_opinion(src, chosen, cameras, a, annotation, task.config, task.category, reversal)
+        scores = {**scores, "pair_confidence": float(a.confidence)}
+        if reversal is not None:
+            scores["reversal_gap"] = float(reversal.total - a.total)
         result = AlignResult(
             task.video_id,
             reference,
             True,
             "",
-            float(a.confidence),
+            confidence,
             scores,
             a.ref_from_src,
             prop.world_from_obj,
@@ -246,10 +250,28 @@ def align_video(task: AlignTask) -> AlignResult:
     return replace(result, pairs=pairs.counts)
 
 
-def second_opinion(src, ref, cameras, alignment, annotation, config: AlignConfig, category: str = "") -> dict | None:
+def pose_confidence_of(src, ref, alignment, annotation, config: AlignConfig):
+    """(the TOP reversal of the alignment, `align.reversal_of`, or None where it cannot be placed; the
+    confidence of the propagated pose, `confidence.pose_confidence`, or the pair's where there is no reversal)."""
+    from every9d.alignment.align import AlignmentFailure, reversal_of
+    from every9d.alignment.confidence import pose_confidence
+
+    try:
+        reversal = reversal_of(src, ref, alignment, annotation.R, config)
+    except AlignmentFailure:
+        return None, float(alignment.confidence)
+    c = pose_confidence(
+        alignment.confidence_features(), reversal.total - alignment.total, config.pose_confidence_weights
+    )
+    return reversal, (float(alignment.confidence) if math.isnan(c) else c)
+
+
+def second_opinion(
+    src, ref, cameras, alignment, annotation, config: AlignConfig, category: str = "", reversal=None
+) -> dict | None:
     """The second placement of `src` (`alignment.second_placement`: another channel set's, or the TOP
-    reversal) propagated like the chosen one: {"kind", "world_from_obj", "extent", "total"}, or None where
-    it cannot be placed."""
+    reversal, `reversal` where it was placed already) propagated like the chosen one: {"kind",
+    "world_from_obj", "extent", "total"}, or None where it cannot be placed."""
     from every9d.alignment.align import AlignmentFailure, second_placement
     from every9d.alignment.propagate import propagate
     from every9d.orientation.symmetry import group_for
@@ -259,7 +281,7 @@ def second_opinion(src, ref, cameras, alignment, annotation, config: AlignConfig
     except InputError:  # a category without a rule: compared as if it had no symmetry
         group = None
     try:
-        alt = second_placement(src, ref, alignment, annotation.R, config, group)
+        alt = second_placement(src, ref, alignment, annotation.R, config, group, reversal=reversal)
         prop = propagate(src, cameras, alt, annotation)
     except (AlignmentFailure, InputError):
         return None
@@ -277,10 +299,16 @@ def align_artifact(
     others: tuple[OtherReference, ...] = (),
     multi: MultiConfig | None = None,
     similarities: tuple[float, ...] = (),
+    pose_confidence_weights: tuple[float, ...] | None = None,
 ) -> str:
     """The cache file name of one alignment: every input that changes its result is in the key. `config`
     may be given as `every9d.cache.key_form(config)` (the same name; a stage naming many pairs computes
-    that once). Single-reference alignments keep the key they had before multi-reference existed."""
+    that once), and then `pose_confidence_weights` (in no pair's key) must be given beside it.
+    Single-reference alignments keep the key they had before multi-reference existed."""
+    if pose_confidence_weights is None:
+        if not isinstance(config, AlignConfig):
+            raise TypeError("align_artifact: a key form needs pose_confidence_weights beside it")
+        pose_confidence_weights = config.pose_confidence_weights
     key = {
         "alignment": config,
         "src": src_surface,
@@ -288,6 +316,7 @@ def align_artifact(
         "ref_surface": ref_surface,
         "annotation": annotation.to_dict(),
         "extent": np.asarray(extent, float).tolist(),
+        "pose_confidence": [float(w) for w in pose_confidence_weights],
     }
     if others:
         key["others"] = [[o.reference, Path(o.ref_surface).name, o.ref_world_from_obj.to_dict()] for o in others]

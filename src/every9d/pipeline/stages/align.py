@@ -91,7 +91,16 @@ def run_align(ws: Workspace, executor=None, progress: bool = False, retry_failed
         others = tuple(by_id[r] for r in order[1:])
         sims = candidate_similarities(vid, ref, others, embeddings) if others and mc.closer_compete else ()
         name = align_artifact(
-            ac_key, src_art.surface, ref, ref_art.surface, ann.world_from_obj, ann.extent, others, mc, sims
+            ac_key,
+            src_art.surface,
+            ref,
+            ref_art.surface,
+            ann.world_from_obj,
+            ann.extent,
+            others,
+            mc,
+            sims,
+            ac.pose_confidence_weights,
         )
         task = AlignTask(
             vid,
