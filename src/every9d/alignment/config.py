@@ -77,7 +77,8 @@ class AlignConfig:
     Verification:
         second_opinion: the align stage also places each video with its TOP reversed (`top_reversed`,
             refined) and the verification page offers that pose beside the shown one (one key takes
-            it). Changes no alignment, so it is in no pair's key.
+            it). Changes no alignment, so it is in no pair's key. The reversal is placed whether or not it
+            is offered, since the pose confidence reads its gap (`pose_confidence_weights`).
         pooled_choice: where both surfaces carry plain and rotation-pooled channels
             (`features.rotation_keep_plain`, meta "channels"), align with each set alone and keep one;
             the other one's placement is kept as its alternative (the second opinion where it differs).

@@ -400,7 +400,7 @@ def _effort_lines(e: dict) -> list[str]:
         ]
     for b in e.get("auto_bounds", []):
         out += [
-            f"Auto-accepted in iteration {b['iteration']}: {b['accepted']} videos at alignment confidence >= "
+            f"Auto-accepted in iteration {b['iteration']}: {b['accepted']} videos at pose confidence >= "
             f"{b['threshold']:.4f}, whose error rate is at most {100 * b['bound']:.2f}% (an exact one-sided 95% "
             f"bound from a uniform random audit: {b['errors']} errors in {b['audited']} audited items at or above "
             f"the threshold; asked at most {100 * b['max_error']:g}%). They are marked `auto_accepted` in "

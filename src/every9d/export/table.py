@@ -61,7 +61,11 @@ COLUMNS: dict[str, tuple[str, bool, str]] = {
     ),
     "iteration": ("int32", False, "iteration whose decision accepted the video"),
     "reference": ("string", True, "reference video the video was aligned to"),
-    "confidence": ("float64", True, "alignment confidence (null: annotated reference or imported pose)"),
+    "confidence": (
+        "float64",
+        True,
+        "confidence of the propagated pose (`alignment.confidence.pose_confidence`; null: annotated reference or imported pose)",
+    ),
     "accepted_by": ("string", False, "who accepted the video"),
     "auto_accepted": ("bool", False, "accepted by the audited fast lane, not by a person (report.md: its bound)"),
 }
