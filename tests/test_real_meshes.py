@@ -101,3 +101,19 @@ def test_make_writes_a_co3d_set_with_truth_outside_it(tmp_path):
             rec = frames[f"{vid}/{int(seq.frame_numbers[i])}"]
             np.testing.assert_allclose(cam.R @ R, np.asarray(rec["R"]), atol=1e-6)  # cam_from_obj
     assert not (out / "source_world").exists()
+
+
+def test_the_shipped_catalogue_names_rules_packages_and_rotations():
+    """Every mesh of benchmarks/real_meshes.json: a category with an orientation rule, a package `fetch` downloads,
+    axes that are a rotation; the kept-out categories are catalogued ones, and the wheels the unseen sets' meshes
+    come from are not used."""
+    from every9d.orientation.rules import rule_for
+
+    cat = real_meshes.load_catalogue()
+    cats = {m["category"] for m in cat["meshes"]}
+    assert set(cat["kept_out"]) < cats
+    for m in cat["meshes"]:
+        rule_for(m["category"])  # raises for a category without a rule
+        assert m["package"] in cat["packages"] and m["path"].endswith(".obj") and m["texture"]
+        assert np.isclose(np.linalg.det(real_meshes.axes_rotation(m["axes"])), 1.0)
+    assert not {"pybullet", "pybullet_data", "robosuite"} & set(cat["packages"])
