@@ -127,8 +127,8 @@ def main() -> None:
     torch.set_num_threads(2)
     from scipy.spatial.transform import Rotation
 
-    from every9d.alignment.align import AlignmentFailure, channel_view, place_rotations, reversal_of, second_placement
-    from every9d.alignment.confidence import CONFIDENCE_FEATURES, pose_confidence
+    from every9d.alignment.align import channel_view, place_rotations, second_placement
+    from every9d.alignment.confidence import CONFIDENCE_FEATURES
     from every9d.cache import config_key
     from every9d.data.loaders import load_sequence
     from every9d.features.featured_surface import FeaturedSurface
@@ -138,7 +138,7 @@ def main() -> None:
     from every9d.pipeline.poses import recon_cameras
     from every9d.pipeline.simulation import load_truth_file, simulated_annotation, symmetry_group
     from every9d.pipeline.stages import init_workspace, run_reconstruct
-    from every9d.pipeline.tasks import PairCache
+    from every9d.pipeline.tasks import PairCache, pose_confidence_of
     from every9d.pipeline.workspace import Workspace
 
     t0 = time.perf_counter()
@@ -221,15 +221,10 @@ def main() -> None:
                         other_pred = a.alternative.inverse() @ gt_pose[ref]
                         other_err = float(np.degrees(group.error(gt_pose[src].R, other_pred.R)))
                     if args.second_opinion:  # what the verification page offers (the product's rule)
-                        pose_conf = None
-                        try:  # the TOP reversal, and the confidence of the pose it gives (the align stage's)
-                            reversal = reversal_of(loaded[src], loaded[ref], a, gt_pose[ref].R, pc.alignment)
-                            c = pose_confidence(
-                                a.confidence_features(), reversal.total - a.total, pc.alignment.pose_confidence_weights
-                            )
-                            pose_conf = None if np.isnan(c) else c
-                        except AlignmentFailure:
-                            reversal = None
+                        # the TOP reversal and the confidence of the pose (the align stage's own function)
+                        reversal, pose_conf = pose_confidence_of(
+                            loaded[src], loaded[ref], a, gt_pose[ref], pc.alignment
+                        )
                         alt = second_placement(
                             loaded[src], loaded[ref], a, gt_pose[ref].R, pc.alignment, group, reversal=reversal
                         )
@@ -253,7 +248,7 @@ def main() -> None:
                         "err": err,
                         "error_axis": axis,  # LEFT/BACK/TOP components of the residual's axis
                         "confidence": float(a.confidence) if a.ok else 0.0,
-                        # the confidence of the propagated pose (with --second-opinion; NaN: no reversal)
+                        # the confidence of the propagated pose (with --second-opinion), as the align stage gives it
                         "pose_confidence": pose_conf,
                         "o3d": {},
                         "diagnosis": diag,
@@ -297,7 +292,7 @@ def main() -> None:
             "conf_right": float(conf[right].mean()) if right.any() else None,
             "conf_wrong": float(conf[~right].mean()) if (~right).any() else None,
         }
-        if args.second_opinion:  # the pose confidence, where a reversal was placed (else the pair's, as the stage)
+        if args.second_opinion:  # the pose confidence (a failed alignment's: its 0)
             pose = np.array([p["confidence"] if p["pose_confidence"] is None else p["pose_confidence"] for p in sel])
             out["pose_auroc"] = auroc(pose, right)
         for voxel in args.o3d_voxel:

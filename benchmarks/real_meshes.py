@@ -106,7 +106,7 @@ def base_mesh(path: Path, texture: Path | None, axes: list[str], samples: int, s
         if uv is None:
             raise SystemExit(f"{path}: no texture coordinates, so {texture} cannot be applied")
         loaded.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.open(texture).convert("RGB"))
-    pts, face_idx, colors = _texture_samples(loaded, samples, seed)
+    pts, colors = _texture_samples(loaded, samples, seed)
     R = axes_rotation(axes)
     v = np.asarray(loaded.vertices, dtype=np.float64) @ R.T
     pts = pts @ R.T
@@ -121,12 +121,12 @@ def _texture_samples(mesh, n: int, seed: int):
     import trimesh
 
     try:
-        pts, face_idx, colors = trimesh.sample.sample_surface(mesh, n, sample_color=True, seed=seed)
+        pts, _, colors = trimesh.sample.sample_surface(mesh, n, sample_color=True, seed=seed)
         colors = np.asarray(colors, dtype=np.float64)[:, :3] / 255.0
     except (AttributeError, ValueError, TypeError):
-        pts, face_idx = trimesh.sample.sample_surface(mesh, n, seed=seed)
+        pts, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
         colors = np.full((n, 3), 0.6)
-    return np.asarray(pts, dtype=np.float64), face_idx, colors
+    return np.asarray(pts, dtype=np.float64), colors
 
 
 def deform(p: np.ndarray, params: dict) -> np.ndarray:

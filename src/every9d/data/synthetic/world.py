@@ -233,7 +233,7 @@ def generate_video(
 
     rng = video_rng(config.seed, spec.index)
     obj = make_object(spec.category, rng) if obj is None else obj
-    yaw = rng.uniform(0, 2 * np.pi)
+    yaw = rng.uniform(0, 2 * np.pi)  # drawn either way: the video's later draws stay where they were
     pose0 = resting_pose(obj, yaw) if pose0 is None else pose0
     n = config.frames
     poses = np.broadcast_to(pose0, (n, 4, 4)).copy()
