@@ -6,7 +6,9 @@ Rows (one simulated iteration each: a reference per category, the simulated anno
 2. "phone, points": reconstruction.backend=colmap, mask_source=orbit, data.depths=off, and the orbit's SfM
    points projected as the masks (OrbitMaskConfig.silhouettes="points": what there was before);
 3. "phone, parallax": the same with silhouettes="parallax" (the support plane's parallax and the visual
-   hull, `every9d.reconstruction.plane_parallax`: what "auto" chooses on SfM without depth).
+   hull, `every9d.reconstruction.plane_parallax`: what "auto" chooses on SfM without depth);
+4. "phone cameras, data masks" (not run unless named in --rows): SfM cameras and no depth, but the data's
+   masks, which splits the phone rows' loss between the masks and the rest of the SfM path.
 The phone rows also register every other frame to the SfM model (register_every=1), so that all frames
 are posed as with the dataset's cameras. Printed: videos reconstructed and failed (and why), frames with a
 pose per video, symmetry-aware Acc@30 over every posed frame of the reconstructed videos (a reconstructed video
@@ -21,7 +23,6 @@ frames of the colmap backend (the product's functions on the backend's result).
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import numpy as np
@@ -29,16 +30,20 @@ import numpy as np
 CATEGORIES = ("mug", "bowl", "shoe", "book", "bottle", "apple")
 
 
-def phone_config(silhouettes: str, threads: int) -> dict:
+def phone_config(silhouettes: str, threads: int, mask_source: str = "orbit") -> dict:
     return {
         "data": {"depths": "off"},
         "reconstruction": {
             "backend": "colmap",
-            "mask_source": "orbit",
+            "mask_source": mask_source,
             "colmap": {"register_every": 1, "num_threads": threads},
             "orbit_masks": {"silhouettes": silhouettes},
         },
     }
+
+
+def _with(config: dict, **reconstruction) -> dict:
+    return {**config, "reconstruction": {**config["reconstruction"], **reconstruction}}
 
 
 def iou_rows(world: Path, ids: list[str], threads: int) -> None:
@@ -85,37 +90,6 @@ def iou_rows(world: Path, ids: list[str], threads: int) -> None:
     print(f"| mean ({len(allp)} videos) | | {np.mean(allp):.3f} | {np.mean(allx):.3f} |")
 
 
-def loop_row(out: Path, world: Path, name: str, config: dict, budget: int, seed: int) -> dict:
-    from every9d.demo import accuracy_over
-    from every9d.pipeline.executors import make_executor
-    from every9d.pipeline.iterate import run_simulated_loop
-    from every9d.pipeline.poses import recon_cameras
-    from every9d.pipeline.stages import init_workspace, run_reconstruct
-
-    t = time.perf_counter()
-    ws, _, _ = init_workspace(out / f"ws-{name.replace(', ', '-').replace(' ', '-')}", world, "synth", config)
-    ex = make_executor("local", 1)
-    run_reconstruct(ws, ex, progress=True)
-    rows = ws.stage_rows("reconstruct")
-    failed = {v: r.error for v, r in rows.items() if r.status == "failed"}
-    run_simulated_loop(ws, [budget], ex, seed=seed)
-    videos = [v.video_id for v in ws.videos()]
-    done = [v for v in videos if v not in failed]
-    acc = accuracy_over(ws, done)[0]["acc30_sym"] if done else 0.0  # over the reconstructed videos
-    posed = np.mean([len(recon_cameras(ws, v)[0]) for v in done]) if done else 0.0
-    counts = ws.decision_counts(1)
-    ws.close()
-    return {
-        "name": name,
-        "videos": len(videos),
-        "failed": failed,
-        "acc": acc,
-        "posed": posed,
-        "counts": counts,
-        "seconds": time.perf_counter() - t,
-    }
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("/tmp/e9d/phone"))
@@ -152,21 +126,23 @@ def main() -> None:
         "dataset": {},
         "phone, points": phone_config("points", args.threads),
         "phone, parallax": phone_config("parallax", args.threads),
+        # SfM cameras with the data's masks: how much of the phone rows' loss is the masks' and how much the SfM's
+        "phone cameras, data masks": phone_config("auto", args.threads, mask_source="dataset"),
+        "phone cameras, data masks, hull": _with(
+            phone_config("auto", args.threads, mask_source="dataset"), mask_hull="auto"
+        ),
     }
-    print(
-        "\n| row | videos | failed | frames with a pose per video | Acc@30 sym (every posed frame of the reconstructed videos) | accept / skip / filter | seconds |"
-    )
-    print("|---|---|---|---|---|---|---|")
+    from every9d.demo.phone import format_rows, loop_row
+
+    rows = []
     for name in args.rows:
-        r = loop_row(args.out, world, name, configs[name], len(CATEGORIES), 0)
-        n = r["counts"]
-        print(
-            f"| {name} | {r['videos']} | {len(r['failed'])} | {r['posed']:.1f} of {args.frames} | {100 * r['acc']:.1f}% | "
-            f"{n.get('accept', 0)} / {n.get('skip', 0)} / {n.get('filter', 0)} | {r['seconds']:.0f} |",
-            flush=True,
-        )
-        for v, e in list(r["failed"].items())[:5]:
-            print(f"  failed {v}: {e}")
+        ws = args.out / f"ws-{name.replace(', ', '-').replace(' ', '-')}"
+        rows.append(loop_row(name, ws, world, "synth", configs[name], len(CATEGORIES), args.frames, workers=1))
+        print(f"{name}: done ({rows[-1].seconds:.0f} s)", flush=True)
+    print("\n" + format_rows(rows))
+    for r in rows:
+        for v, e in list(r.failed.items())[:5]:
+            print(f"  {r.name}: failed {v}: {e}")
 
 
 if __name__ == "__main__":

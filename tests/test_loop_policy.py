@@ -186,6 +186,44 @@ def test_ground_truth_kept_outside_the_data_is_read_and_checked(tmp_path):
         load_truth_file(tmp_path / "missing.jsonl")
 
 
+def test_per_frame_ground_truth_of_data_without_cameras_is_read_and_checked(tmp_path):
+    """The evaluator's records as truth: the object's frame is the truth's world, each frame's cam_from_obj its
+    camera, so the pose composed back is the record's."""
+    import json
+
+    from every9d.geometry import random_rotations
+    from every9d.pipeline.simulation import load_truth_file
+
+    Rs = random_rotations(3, 7)
+    recs = [
+        {
+            "image_id": f"mug/IMG_1/{f}",
+            "category": "mug",
+            "R": Rs[i].tolist(),
+            "t": [0.1 * i, 0, 1],
+            "extent": [1, 2, 3],
+        }
+        for i, f in enumerate((0, 5, 10))
+    ]
+    path = tmp_path / "frames.jsonl"
+    path.write_text("".join(json.dumps(r) + "\n" for r in recs))
+    gt = load_truth_file(path)["mug/IMG_1"]  # the video id keeps its folders; the frame number is the last part
+    assert sorted(gt.cameras_by_frame) == [0, 5, 10]
+    assert np.allclose(gt.world_from_obj.R, np.eye(3)) and np.allclose(gt.extent, [1, 2, 3])
+    cam = gt.cameras_by_frame[5]
+    pose = cam @ gt.world_from_obj
+    assert np.allclose(pose.R, Rs[1]) and np.allclose(pose.t, [0.1, 0, 1])
+    path.write_text(json.dumps(recs[0]) + "\n" + json.dumps({**recs[1], "extent": [1, 2, 4]}) + "\n")
+    with pytest.raises(InputError, match=r"frames.jsonl:2: video 'mug/IMG_1': extent differs"):
+        load_truth_file(path)
+    path.write_text(json.dumps({**recs[0], "image_id": "mug/IMG_1/first"}) + "\n")
+    with pytest.raises(InputError, match=r"frames.jsonl:1: image_id must be <video_id>/<frame number>"):
+        load_truth_file(path)
+    path.write_text(json.dumps({k: v for k, v in recs[0].items() if k not in ("t", "extent")}) + "\n")
+    with pytest.raises(InputError, match=r"frames.jsonl:1: the simulation needs t and extent"):
+        load_truth_file(path)
+
+
 def test_ground_truth_by_video_with_a_scaled_rotation_block_is_read_and_checked(tmp_path):
     import json
 

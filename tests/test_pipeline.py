@@ -153,6 +153,38 @@ def test_simulated_annotation_in_a_rescaled_reconstruction_world():
         np.testing.assert_allclose(pose_r.t, s * pose_gt.t, atol=1e-9)
 
 
+def test_per_frame_truth_without_cameras_gives_the_same_annotation_and_errors_as_the_data_cameras():
+    """A phone clip has no cameras; its truth is each frame's cam_from_obj. The simulation must give the
+    annotation (rotation, translation, scaled extent) and the verifier's errors the data's cameras give."""
+    from every9d.pipeline.simulation import gt_rotations, truth_cameras
+
+    cams = _cameras()
+    gt = GroundTruth(
+        Similarity(random_rotations(1, 3)[0], [0.1, -0.2, 0.05], 1.0, dst="world", src="obj"), np.array([0.3, 0.2, 0.5])
+    )
+    with_cams = _sequence(cams, gt)
+    by_frame = {
+        int(f): Similarity(gt.pose_in(c).R, gt.pose_in(c).t, 1.0, dst="cam", src="world")
+        for f, c in zip(with_cams.frame_numbers, cams)
+    }
+    identity = Similarity(np.eye(3), np.zeros(3), 1.0, dst="world", src="obj")
+    phone = _sequence(cams, GroundTruth(identity, gt.extent, cameras_by_frame=by_frame))
+    phone.cameras = None
+    A, s, t = random_rotations(1, 4)[0], 0.37, np.array([1.0, -3.0, 0.5])  # an SfM gauge
+    recon_cams = [Camera.from_Rt(c.K, c.R @ A.T, s * c.t - c.R @ A.T @ t, 96, 96, world=world_frame("v")) for c in cams]
+    frames = with_cams.frame_numbers[::2]
+    W0, e0 = simulated_annotation(with_cams, frames, recon_cams[::2])
+    W1, e1 = simulated_annotation(phone, frames, recon_cams[::2])
+    assert W1.name == W0.name
+    np.testing.assert_allclose(W1.R, W0.R, atol=1e-9)
+    np.testing.assert_allclose(W1.t, W0.t, atol=1e-9)
+    np.testing.assert_allclose(e1, e0, rtol=1e-9)
+    np.testing.assert_allclose(e1, s * gt.extent, rtol=1e-9)  # the gauge's scale, recovered from the centres
+    np.testing.assert_allclose(gt_rotations(phone, frames), gt_rotations(with_cams, frames), atol=1e-12)
+    with pytest.raises(InputError, match="the ground truth has no frame 99"):
+        truth_cameras(phone, [10, 99])
+
+
 def test_rotation_errors_are_symmetry_aware():
     cams = _cameras()
     R = random_rotations(1, 5)[0]

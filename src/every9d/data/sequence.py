@@ -7,7 +7,7 @@ LEFT/BACK/TOP. Frames are decoded lazily, one at a time, through a `FrameSource`
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field, replace
 from typing import Protocol
@@ -78,10 +78,15 @@ class LoadFailure:
 
 @dataclass(frozen=True)
 class GroundTruth:
-    """Known canonical pose of the video's object: `world_from_obj` (rigid) and box extent (3,)."""
+    """Known canonical pose of the video's object: `world_from_obj` (rigid) and box extent (3,).
+
+    `cameras_by_frame`: for data without cameras (phone clips whose truth is kept outside them, as the
+    evaluator's per-frame records), the true `cam_from_world` of each frame number in the truth's own world
+    (the object's frame when the truth is per-frame cam_from_obj); None where the data has cameras."""
 
     world_from_obj: Similarity
     extent: np.ndarray
+    cameras_by_frame: Mapping[int, Similarity] | None = None
 
     def pose_in(self, camera: Camera) -> Pose9D:
         return Pose9D.from_transforms(camera.cam_from_world, self.world_from_obj, self.extent)

@@ -27,7 +27,7 @@ import numpy as np
 
 from every9d.data.sequence import GroundTruth
 from every9d.errors import InputError
-from every9d.geometry import OBJ, Similarity, dataset_frame, project_to_rotation, world_frame
+from every9d.geometry import OBJ, Pose9D, Similarity, dataset_frame, project_to_rotation, world_frame
 from every9d.loop import simulated_verdict
 from every9d.loop.policy import DecisionKind
 from every9d.pipeline.artifacts import FramePoses
@@ -51,10 +51,15 @@ Truth = Mapping[str, GroundTruth]  # video id -> its ground truth in the dataset
 
 
 def load_truth_file(path: str | Path) -> dict[str, GroundTruth]:
-    """Ground truth kept outside a dataset, in the data's world, in either of two layouts:
-    - JSON lines {"video_id", "R" (3x3 world_from_obj), "t" (3,), "extent" (3,)} (`benchmarks/heldout.py`);
+    """Ground truth kept outside a dataset, in one of three layouts:
+    - JSON lines {"video_id", "R" (3x3 world_from_obj), "t" (3,), "extent" (3,)} in the data's world
+      (`benchmarks/heldout.py`);
     - one JSON object {video_id: {"world_from_obj" (4x4, rotation block = R * scale), "scale", "extent",
-      ...}} (the real-mesh sets' `gt/sequences.json`; extent already scaled, further fields ignored).
+      ...}} in the data's world (the real-mesh sets' `gt/sequences.json`; extent already scaled, further
+      fields ignored);
+    - the evaluator's per-frame records, JSON lines {"image_id": "<video_id>/<frame>", "category", "R"
+      (cam_from_obj), "t", "extent"} (`every9d eval --gt`): truth for data without cameras, such as phone
+      clips, whatever gauge their reconstruction has (`GroundTruth.cameras_by_frame`).
     Malformed content is an InputError naming the file (and the line or video)."""
     p = Path(path)
     try:
@@ -65,8 +70,15 @@ def load_truth_file(path: str | Path) -> dict[str, GroundTruth]:
         whole = json.loads(text)
     except json.JSONDecodeError:
         whole = None
-    if isinstance(whole, dict) and "video_id" not in whole:
+    if isinstance(whole, dict) and "video_id" not in whole and "image_id" not in whole:
         return _truth_by_video(whole, p)
+    first = next((line for line in text.splitlines() if line.strip()), "")
+    try:
+        per_frame = "image_id" in json.loads(first)
+    except (json.JSONDecodeError, TypeError):
+        per_frame = False
+    if per_frame:
+        return _truth_by_frame(p)
     out: dict[str, GroundTruth] = {}
     for n, line in enumerate(text.splitlines(), 1):
         if not line.strip():
@@ -105,6 +117,29 @@ def _truth_by_video(whole: dict, p: Path) -> dict[str, GroundTruth]:
     return out
 
 
+def _truth_by_frame(p: Path) -> dict[str, GroundTruth]:
+    """Evaluator records grouped by video: the object's frame is the truth's world, so each frame's
+    cam_from_obj is that frame's true camera and world_from_obj is the identity."""
+    from every9d.evaluation.evaluator import load_records
+
+    cams: dict[str, dict[int, Similarity]] = {}
+    extents: dict[str, np.ndarray] = {}
+    for r in load_records(p):
+        vid, _, frame = r.image_id.rpartition("/")
+        if not vid or not frame.lstrip("-").isdigit():
+            raise InputError(f"{r.where}: image_id must be <video_id>/<frame number>, got {r.image_id!r}")
+        if r.t is None or r.extent is None:
+            raise InputError(f"{r.where}: the simulation needs t and extent, not a rotation alone")
+        if vid in extents and not np.allclose(extents[vid], r.extent, rtol=1e-6):
+            raise InputError(
+                f"{r.where}: video {vid!r}: extent differs from its earlier frames' (one object per video)"
+            )
+        extents.setdefault(vid, r.extent)
+        cams.setdefault(vid, {})[int(frame)] = Similarity(r.R, r.t, 1.0, dst="cam", src="world")
+    identity = Similarity(np.eye(3), np.zeros(3), 1.0, dst="world", src=OBJ)
+    return {v: GroundTruth(identity, extents[v], cameras_by_frame=cams[v]) for v in cams}
+
+
 def load_ground_truth_sequence(ws: Workspace, video_id: str, truth: Truth | None = None):
     """The video's Sequence, checked to carry what the simulation needs (gt and cameras); `truth`
     gives the ground truth of data that carries none (`load_truth_file`)."""
@@ -114,11 +149,23 @@ def load_ground_truth_sequence(ws: Workspace, video_id: str, truth: Truth | None
     seq = load_sequence(ws.data_root, ws.format, video_id, PipelineConfig.from_dict(ws.config).data)
     if seq.gt is None and truth is not None and video_id in truth:
         seq.gt = truth[video_id]
-    if seq.gt is None or seq.cameras is None:
+    if seq.gt is None or (seq.cameras is None and seq.gt.cameras_by_frame is None):
         raise InputError(
             f"simulation needs ground truth: sequence {video_id} has no {'gt' if seq.gt is None else 'cameras'}"
         )
     return seq
+
+
+def truth_cameras(seq, frame_numbers) -> list[Similarity]:
+    """The true cam_from_world of the given frames, in the ground truth's world: the data's cameras, or for
+    data without cameras the ones its truth came with (error naming the first frame missing)."""
+    if seq.cameras is not None:
+        return [seq.cameras[int(p)].cam_from_world for p in frame_positions(seq, frame_numbers)]
+    by_frame = seq.gt.cameras_by_frame
+    missing = [int(f) for f in frame_numbers if int(f) not in by_frame]
+    if missing:
+        raise InputError(f"sequence {seq.video_id}: the ground truth has no frame {missing[0]}")
+    return [by_frame[int(f)] for f in frame_numbers]
 
 
 def frame_positions(seq, frame_numbers) -> np.ndarray:
@@ -137,11 +184,11 @@ def recon_from_data(seq, frame_numbers, recon_cameras) -> Similarity:
     s and t then fit the camera centres by least squares (s = 1 if the centres do not spread).
     Identity when the reconstruction kept the dataset's cameras.
     """
-    pos = frame_positions(seq, frame_numbers)
-    Rd = np.stack([seq.cameras[int(p)].R for p in pos])
+    data = truth_cameras(seq, frame_numbers)
+    Rd = np.stack([c.R for c in data])
     Rr = np.stack([c.R for c in recon_cameras])
     A = project_to_rotation(np.einsum("nji,njk->ik", Rr, Rd))
-    cd = np.stack([seq.cameras[int(p)].center for p in pos])
+    cd = np.stack([-c.R.T @ c.t for c in data])  # the centres, as Camera.center computes them
     cr = np.stack([c.center for c in recon_cameras])
     xd, xr = cd - cd.mean(0), cr - cr.mean(0)
     denom = float(np.sum(xd * xd))
@@ -174,7 +221,7 @@ def symmetry_group(category: str):
 def gt_rotations(seq, frame_numbers) -> np.ndarray:
     """(F, 3, 3) ground-truth cam_from_obj rotations of the given frames."""
     R_obj = seq.gt.world_from_obj.R
-    return np.stack([seq.cameras[int(p)].R @ R_obj for p in frame_positions(seq, frame_numbers)])
+    return np.stack([c.R @ R_obj for c in truth_cameras(seq, frame_numbers)])
 
 
 def rotation_errors_deg(seq, poses: FramePoses) -> np.ndarray:
@@ -312,8 +359,8 @@ def gt_records(
     for vid in video_ids:
         seq = load_ground_truth_sequence(ws, vid, truth)
         fns = frames[vid] if frames is not None and vid in frames else recon_cameras(ws, vid)[0]
-        for f, p in zip(fns, frame_positions(seq, fns)):
-            pose = seq.gt.pose_in(seq.cameras[int(p)])
+        for f, cam_from_world in zip(fns, truth_cameras(seq, fns)):
+            pose = Pose9D.from_transforms(cam_from_world, seq.gt.world_from_obj, seq.gt.extent)
             out.append(
                 {
                     "image_id": f"{vid}/{int(f)}",

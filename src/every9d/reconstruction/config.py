@@ -39,7 +39,8 @@ class ColmapConfig:
             A frame with fewer than `register_min_inliers` inliers, or an inlier ratio under
             `register_min_inlier_ratio` (COLMAP's own registration thresholds), gets no camera and is
             counted in the stats, never guessed.
-        num_threads: -1 = all cores (does not change results beyond RANSAC randomness).
+        num_threads: -1 = all cores; 1 gives the same cameras and cloud on every run (with more threads
+            the cloud differs between runs in its last bits and order, which can change the loop's results).
         verbose: let COLMAP log at INFO level (else warnings and errors only).
     """
 
@@ -188,6 +189,9 @@ class ReconstructionConfig:
         colmap: options of the colmap backend.
         text_masks: options of mask_source="text".
         orbit_masks: options of mask_source="orbit".
+        mask_hull: "auto": on an SfM cloud that no depth densified, the visual hull of the masks (the
+            data's or a model's) adds dense object points, as the orbit's parallax silhouettes do
+            (`plane_parallax.visual_hull`); "off": the SfM points inside the masks only.
         learned_model: local path or id for the vggsfm / vggt backends.
         seed: random seed of subsampling.
         device: torch device of the neural models (not part of the cache key).
@@ -212,6 +216,7 @@ class ReconstructionConfig:
     colmap: ColmapConfig = field(default_factory=ColmapConfig)
     text_masks: TextMaskConfig = field(default_factory=TextMaskConfig)
     orbit_masks: OrbitMaskConfig = field(default=OrbitMaskConfig(), metadata={"omit_default": True})
+    mask_hull: Literal["auto", "off"] = field(default="off", metadata={"omit_default": True})
     learned_model: str | None = None
     seed: int = 0
     device: str = field(default="cpu", metadata={"cache": False})

@@ -60,6 +60,23 @@ def orbit_silhouettes(config: ReconstructionConfig, backend_stats: dict) -> str:
     return "parallax" if config.backend != "dataset" and "densified_from" not in backend_stats else "points"
 
 
+def _with_mask_hull(sampled, result, masks, cand, colors, cfg: ReconstructionConfig, video_id: str):
+    """The scene candidates and the surface points of the masks' visual hull (`ReconstructionConfig.mask_hull`).
+    A hull that cannot be carved (no support plane, masks that share no volume) leaves the SfM points alone:
+    those masks still give the cloud they gave before, so the video does not fail for it."""
+    try:
+        images = [sampled.image(int(p)) for p in result.positions]
+        support = orbit_support(cand, result.cameras, cfg.orbit_masks)
+        hull, hull_colors = visual_hull(masks, result.cameras, images, support, cfg.orbit_masks)
+    except InputError as exc:
+        result.stats["mask_hull"] = f"none: {exc}"
+        return cand, colors
+    result.stats["mask_hull"] = int(len(hull))
+    if colors is not None:
+        colors = np.concatenate([np.asarray(colors, np.uint8), hull_colors])
+    return np.concatenate([cand, hull]), colors
+
+
 def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> ObjectReconstruction:
     """Reconstruct one video (see module docstring).
 
@@ -117,6 +134,10 @@ def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> Ob
         t = time.perf_counter()
     else:
         used_masks = [masks[int(p)] for p in result.positions]
+        if cfg.mask_hull == "auto" and cfg.backend != "dataset" and "densified_from" not in result.stats:
+            cand, colors = _with_mask_hull(sampled, result, used_masks, cand, colors, cfg, seq.video_id)
+            seconds["mask_hull"] = time.perf_counter() - t
+            t = time.perf_counter()
     keep = multiview_mask(cand, result.cameras, used_masks, cfg.mask_fraction, cfg.mask_threshold, cfg.min_views)
     obj = cand[keep]
     obj_colors = None if colors is None else np.asarray(colors)[keep]
