@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 CATEGORIES = ("mug", "bowl", "shoe", "book", "bottle", "apple")
+# COLMAP's mapper thresholds loosened for small frames (benchmarks/RESULTS.md, "SfM on small frames")
+LOOSE = {"init_min_num_inliers": 50, "abs_pose_min_num_inliers": 15, "min_num_matches": 10, "init_min_tri_angle": 8.0}
 
 
 def phone_config(silhouettes: str, threads: int, mask_source: str = "orbit") -> dict:
@@ -128,6 +130,13 @@ def main() -> None:
         "phone, parallax": phone_config("parallax", args.threads),
         # SfM cameras with the data's masks: how much of the phone rows' loss is the masks' and how much the SfM's
         "phone cameras, data masks": phone_config("auto", args.threads, mask_source="dataset"),
+        "phone, parallax, loose mapper": _with(
+            phone_config("parallax", args.threads), colmap={"num_threads": args.threads, "register_every": 1, **LOOSE}
+        ),
+        "phone, parallax, SIFT 384 + loose mapper": _with(
+            phone_config("parallax", args.threads),
+            colmap={"num_threads": args.threads, "register_every": 1, "sift_min_size": 384, **LOOSE},
+        ),
         "phone cameras, data masks, hull": _with(
             phone_config("auto", args.threads, mask_source="dataset"), mask_hull="auto"
         ),

@@ -3,6 +3,8 @@ on analytic scenes (a box on a ground plane, rendered exactly by ray casting).""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -380,6 +382,85 @@ def test_colmap_on_synthetic_video_recovers_cameras_and_object(synthetic_mug):
     assert rec.stats["dataset_from_recon"]["scale"] == pytest.approx(s, rel=1e-6)
     obj = s * rec.object_points @ R.T + t
     assert precision_against_mesh(synthetic_mug, obj, 0.02) >= 0.95
+
+
+def test_frames_enlarged_for_sift_give_cameras_in_their_own_pixels():
+    from every9d.reconstruction.colmap_backend import from_enlarged, sift_factor
+
+    assert [sift_factor(192, 192, m) for m in (0, 100, 192, 193, 384, 385)] == [1, 1, 1, 2, 2, 3]
+    assert sift_factor(144, 96, 384) == 3 and sift_factor(1080, 1920, 384) == 1  # the longer side decides
+    K = np.array([[200.0, 0.5, 96.0], [0.0, 210.0, 90.0], [0.0, 0.0, 1.0]])
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(20, 3)) + [0, 0, 5]
+    for f in (2, 3):
+        # what the enlarged frame sees at f * x, the frame itself sees at x
+        K_up = K * np.array([[f], [f], [1.0]])
+        up = X @ K_up.T
+        own = X @ from_enlarged(K_up, f).T
+        np.testing.assert_allclose(own[:, :2] / own[:, 2:], up[:, :2] / up[:, 2:] / f, atol=1e-12)
+        np.testing.assert_allclose(from_enlarged(K_up, f), K, atol=1e-12)
+    with pytest.raises(InputError, match="sift_min_size"):
+        ColmapConfig(sift_min_size=-1)
+    with pytest.raises(InputError, match="init_min_num_inliers"):
+        ColmapConfig(init_min_num_inliers=2)
+    # models made before these options keep their keys; a changed value is a new key
+    assert config_key(ReconstructionConfig(backend="colmap")) == config_key(
+        ReconstructionConfig(backend="colmap", colmap=ColmapConfig(sift_min_size=0, init_min_tri_angle=16.0))
+    )
+    assert config_key(ReconstructionConfig(backend="colmap", colmap=ColmapConfig(sift_min_size=384))) != config_key(
+        ReconstructionConfig(backend="colmap")
+    )
+
+
+@pytest.mark.slow
+def test_colmap_on_frames_enlarged_for_sift_recovers_the_cameras_in_the_frames_pixels(synthetic_mug):
+    cfg = ColmapConfig(num_threads=1, sift_min_size=384, register_every=2)
+    rec = reconstruct(synthetic_mug, ReconstructionConfig(backend="colmap", sample_frames=12, colmap=cfg))
+    assert rec.stats["sift_factor"] == 2 and rec.stats["registered"] >= 11
+    errs, (R, t, s) = rotation_errors_after_similarity(rec, synthetic_mug)
+    assert errs.max() < 2.0
+    truth = synthetic_mug.cameras[0]
+    for cam in [*rec.cameras, *rec.extra_cameras]:  # the sample's cameras and the registered frames'
+        assert (cam.width, cam.height) == (truth.width, truth.height)
+        assert cam.K[0, 0] == pytest.approx(truth.K[0, 0], rel=0.03)
+        assert cam.K[:2, 2] == pytest.approx(truth.K[:2, 2], abs=3.0)
+    assert len(rec.extra_cameras) >= 4
+    # the sensor depth's scale fit reads the keypoints in the frames' own pixels
+    assert rec.stats["depth_scale"] == pytest.approx(1.0 / s, rel=0.02)
+    obj = s * rec.object_points @ R.T + t
+    assert precision_against_mesh(synthetic_mug, obj, 0.02) >= 0.95
+
+
+@pytest.mark.slow
+def test_sfm_without_depth_takes_the_hull_of_the_data_masks_as_the_object(synthetic_mug):
+    """SfM leaves few points on the object; without depth, the visual hull of the masks gives a dense object
+    cloud (`mask_hull`), on the object, where the SfM points inside the masks alone are sparse."""
+    from dataclasses import replace
+
+    seq = replace(synthetic_mug, depths=None)
+    runs = {}
+    for hull in ("off", "auto"):
+        cfg = ReconstructionConfig(backend="colmap", sample_frames=24, mask_hull=hull, colmap=ColmapConfig(num_threads=1))
+        runs[hull] = reconstruct(seq, cfg)
+    off, auto = runs["off"], runs["auto"]
+    assert "mask_hull" not in off.stats and auto.stats["mask_hull"] > 500
+    assert len(auto.object_points) > 3 * len(off.object_points)
+    _, (R, t, s) = rotation_errors_after_similarity(auto, synthetic_mug)
+    obj = s * auto.object_points @ R.T + t
+    assert precision_against_mesh(synthetic_mug, obj, 0.05) >= 0.8  # a hull: the cup's inside is filled
+    # its extent is the mug's, not the table's: within 40 % of the mesh's box per axis, in the object's frame
+    # (a hull carved by cameras that look down is loose along TOP: 0.137 against 0.105 here)
+    import trimesh
+
+    local = synthetic_mug.gt.world_from_obj.inverse().apply(obj)
+    mesh = trimesh.load(synthetic_mug.meta["object_mesh"], force="mesh")
+    got = np.percentile(local, 99, axis=0) - np.percentile(local, 1, axis=0)
+    np.testing.assert_allclose(got, mesh.extents, rtol=0.4)
+    keys = {config_key(ReconstructionConfig(backend="colmap", mask_hull=h)) for h in ("off", "auto")}
+    assert len(keys) == 2  # the hull changes SfM clouds' keys ...
+    from every9d.cache import key_form
+
+    assert "mask_hull" not in json.dumps(key_form(ReconstructionConfig()))  # ... not the dataset backend's
 
 
 # ---------------------------------------------------------------- the other frames, registered afterwards

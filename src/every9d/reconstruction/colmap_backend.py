@@ -64,7 +64,8 @@ class Registered:
 
 def run_colmap(seq: Sequence, cfg: ColmapConfig, seed: int = 0, rest: Sequence | None = None):
     """pycolmap SfM on the frames of `seq`, then `rest` registered to it (`ColmapConfig.register_every`);
-    returns (largest pycolmap.Reconstruction, image names, Registered or None)."""
+    returns (largest pycolmap.Reconstruction, image names, Registered or None, the frames' SIFT enlargement
+    `sift_factor`: the model's cameras and keypoints are in the enlarged frames' pixels)."""
     pycolmap = require("pycolmap", "sfm", "the colmap reconstruction backend")
     level = pycolmap.logging.minloglevel
     if not cfg.verbose:
@@ -75,11 +76,30 @@ def run_colmap(seq: Sequence, cfg: ColmapConfig, seed: int = 0, rest: Sequence |
         pycolmap.logging.minloglevel = level
 
 
-def _write_frames(seq: Sequence, names: list[str], positions, img_dir: Path) -> None:
+def sift_factor(height: int, width: int, min_size: int) -> int:
+    """The integer factor frames are enlarged by for SIFT: the smallest that brings the longer side to at
+    least `min_size` (1: as they are)."""
+    side = max(int(height), int(width))
+    return max(1, -(-int(min_size) // side)) if min_size > side else 1
+
+
+def from_enlarged(K: np.ndarray, factor: int) -> np.ndarray:
+    """Intrinsics of the frames as they are from those of the frames enlarged by `factor`. Enlarging maps a
+    point at continuous pixel coordinates x (origin at the top-left corner, as COLMAP's and ours) to factor * x,
+    so fx, fy, cx, cy and the skew all divide by it."""
+    out = np.asarray(K, dtype=np.float64).copy()
+    out[:2] /= factor
+    return out
+
+
+def _write_frames(seq: Sequence, names: list[str], positions, img_dir: Path, factor: int = 1) -> None:
     from PIL import Image
 
     for name, i in zip(names, positions):
-        Image.fromarray(np.asarray(seq.image(int(i)))[..., :3]).save(img_dir / name)
+        im = Image.fromarray(np.asarray(seq.image(int(i)))[..., :3])
+        if factor > 1:
+            im = im.resize((im.width * factor, im.height * factor), Image.Resampling.BICUBIC)
+        im.save(img_dir / name)
 
 
 def _extract(pycolmap, db: Path, img_dir: Path, names: list[str], options) -> None:
@@ -102,14 +122,16 @@ def _run_colmap(pycolmap, seq: Sequence, cfg: ColmapConfig, seed: int, rest: Seq
         img_dir = tmp / "images"
         img_dir.mkdir()
         names = [f"{i:06d}.png" for i in range(len(seq))]
-        _write_frames(seq, names, range(len(seq)), img_dir)
+        h0, w0 = np.asarray(seq.image(0)).shape[:2]
+        factor = sift_factor(h0, w0, cfg.sift_min_size)
+        _write_frames(seq, names, range(len(seq)), img_dir, factor)
         db = tmp / "database.db"
 
         reader = pycolmap.ImageReaderOptions()
         shared = _shared_intrinsics(seq)
         known = cfg.use_known_intrinsics and seq.cameras is not None
         if known:
-            K = seq.cameras[0].K
+            K = seq.cameras[0].K * np.array([[factor], [factor], [1.0]])  # in the enlarged frames' pixels
             reader.camera_model = "PINHOLE"
             reader.camera_params = f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"
         else:
@@ -141,6 +163,10 @@ def _run_colmap(pycolmap, seq: Sequence, cfg: ColmapConfig, seed: int, rest: Seq
         opts = pycolmap.IncrementalPipelineOptions()
         opts.num_threads = cfg.num_threads
         opts.random_seed = seed
+        opts.min_num_matches = cfg.min_num_matches
+        opts.mapper.init_min_num_inliers = cfg.init_min_num_inliers
+        opts.mapper.abs_pose_min_num_inliers = cfg.abs_pose_min_num_inliers
+        opts.mapper.init_min_tri_angle = cfg.init_min_tri_angle
         if known:
             opts.ba_refine_focal_length = False
             opts.ba_refine_principal_point = False
@@ -154,8 +180,10 @@ def _run_colmap(pycolmap, seq: Sequence, cfg: ColmapConfig, seed: int, rest: Seq
         registered = None
         if rest is not None and len(rest) and cfg.register_every > 0:
             feature_options = (reader, extraction, mode, matching)
-            registered = _register_rest(pycolmap, best, seq, names, rest, cfg, db, img_dir, tmp, feature_options)
-    return best, names, registered
+            registered = _register_rest(
+                pycolmap, best, seq, names, rest, cfg, db, img_dir, tmp, feature_options, factor
+            )
+    return best, names, registered, factor
 
 
 def nearest_sampled(frame: int, sampled_frames: np.ndarray, k: int) -> np.ndarray:
@@ -164,13 +192,15 @@ def nearest_sampled(frame: int, sampled_frames: np.ndarray, k: int) -> np.ndarra
     return np.argsort(gap, kind="stable")[:k]
 
 
-def _register_rest(pycolmap, rec, seq, names, rest, cfg: ColmapConfig, db_path, img_dir, tmp, feature_options):
+def _register_rest(
+    pycolmap, rec, seq, names, rest, cfg: ColmapConfig, db_path, img_dir, tmp, feature_options, factor: int = 1
+):
     """Register every `register_every`-th frame of `rest` to `rec` (see the module docstring)."""
     reader, extraction, mode, matching = feature_options
     started = time.perf_counter()
     todo = np.arange(0, len(rest), cfg.register_every)
     rest_names = [f"x{int(j):06d}.png" for j in todo]
-    _write_frames(rest, rest_names, todo, img_dir)
+    _write_frames(rest, rest_names, todo, img_dir, factor)
     _extract(pycolmap, db_path, img_dir, rest_names, (reader, extraction, mode))
     in_model = {im.name: im for im in rec.images.values() if im.has_pose}
     model_names = [n for n in names if n in in_model]
@@ -217,10 +247,14 @@ def _register_rest(pycolmap, rec, seq, names, rest, cfg: ColmapConfig, db_path, 
                 missing.append(int(rest.frame_numbers[j]))
                 continue
             cfw = pose["cam_from_world"]
-            K = np.asarray(camera.calibration_matrix(), dtype=np.float64)
+            K = from_enlarged(np.asarray(camera.calibration_matrix(), dtype=np.float64), factor)
             cameras.append(
                 Camera.from_Rt(
-                    K, np.asarray(cfw.rotation.matrix()), np.asarray(cfw.translation), camera.width, camera.height
+                    K,
+                    np.asarray(cfw.rotation.matrix()),
+                    np.asarray(cfw.translation),
+                    camera.width // factor,
+                    camera.height // factor,
                 )
             )
             positions.append(int(j))
@@ -237,10 +271,12 @@ def _register_rest(pycolmap, rec, seq, names, rest, cfg: ColmapConfig, db_path, 
     return Registered(np.asarray(positions, np.int64), cameras, stats)
 
 
-def convert(rec, names: list[str]) -> tuple[np.ndarray, list[Camera], np.ndarray, np.ndarray, dict]:
+def convert(rec, names: list[str], factor: int = 1) -> tuple[np.ndarray, list[Camera], np.ndarray, np.ndarray, dict]:
     """COLMAP model -> (positions (F',), cameras, points (N, 3), colours (N, 3) uint8, observations).
 
-    observations maps a position to (uv (k, 2), point xyz (k, 3)) of its triangulated keypoints.
+    observations maps a position to (uv (k, 2), point xyz (k, 3)) of its triangulated keypoints. `factor`:
+    the frames were enlarged by it for SIFT (`sift_factor`); cameras and keypoints come back in the frames'
+    own pixels.
     """
     pos_of = {n: i for i, n in enumerate(names)}
     items = []
@@ -249,16 +285,19 @@ def convert(rec, names: list[str]) -> tuple[np.ndarray, list[Camera], np.ndarray
             continue
         cfw = image.cam_from_world()
         cam = rec.cameras[image.camera_id]
-        K = np.asarray(cam.calibration_matrix(), dtype=np.float64)
+        K = from_enlarged(np.asarray(cam.calibration_matrix(), dtype=np.float64), factor)
         camera = Camera.from_Rt(
-            K, np.asarray(cfw.rotation.matrix()), np.asarray(cfw.translation), cam.width, cam.height
+            K, np.asarray(cfw.rotation.matrix()), np.asarray(cfw.translation), cam.width // factor, cam.height // factor
         )
         uv, xyz = [], []
         for p2 in image.points2D:
             if p2.has_point3D():
                 uv.append(p2.xy)
                 xyz.append(rec.points3D[p2.point3D_id].xyz)
-        obs = (np.asarray(uv, dtype=np.float64).reshape(-1, 2), np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
+        obs = (
+            np.asarray(uv, dtype=np.float64).reshape(-1, 2) / factor,
+            np.asarray(xyz, dtype=np.float64).reshape(-1, 3),
+        )
         items.append((pos_of[image.name], camera, obs))
     items.sort(key=lambda x: x[0])
     positions = np.array([p for p, _, _ in items], dtype=np.int64)
@@ -342,8 +381,8 @@ def colmap_backend(
             f"sequence {seq.video_id}: {len(seq)} frame(s); structure from motion needs at least "
             f"{max(2, cfg.min_registered_frames)} views of the object (ColmapConfig.min_registered_frames)"
         )
-    rec, names, registered = run_colmap(seq, cfg, seed=config.seed, rest=rest)
-    positions, cameras, xyz, col, observations = convert(rec, names)
+    rec, names, registered, factor = run_colmap(seq, cfg, seed=config.seed, rest=rest)
+    positions, cameras, xyz, col, observations = convert(rec, names, factor)
     need = max(cfg.min_registered_frames, int(np.ceil(cfg.min_registered_fraction * len(seq))))
     if len(positions) < need:
         raise ReconstructionFailed(
@@ -355,6 +394,8 @@ def colmap_backend(
         "sfm_points": int(len(xyz)),
         "mean_reprojection_error": float(rec.compute_mean_reprojection_error()),
     }
+    if factor > 1:
+        stats["sift_factor"] = factor
     if registered is not None:
         stats["other_frames"] = registered.stats
     cand, cand_col = xyz, col

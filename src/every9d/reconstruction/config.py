@@ -42,6 +42,11 @@ class ColmapConfig:
         num_threads: -1 = all cores; 1 gives the same cameras and cloud on every run (with more threads
             the cloud differs between runs in its last bits and order, which can change the loop's results).
         verbose: let COLMAP log at INFO level (else warnings and errors only).
+        sift_min_size: frames whose longer side is shorter are enlarged (bicubic, by the smallest integer
+            factor that reaches it) for SIFT, which finds few features in small frames; the cameras come back
+            in the frames' own pixels. 0: as they are.
+        min_num_matches, init_min_num_inliers, abs_pose_min_num_inliers, init_min_tri_angle: COLMAP's
+            incremental mapper thresholds (its defaults: 15, 100, 30, 16 degrees).
     """
 
     camera_model: str = "SIMPLE_PINHOLE"
@@ -71,6 +76,12 @@ class ColmapConfig:
 
     num_threads: int = field(default=-1, metadata={"cache": False})
     verbose: bool = field(default=False, metadata={"cache": False})
+    # added later: left out of the keys at the value every model before them was made with (COLMAP's own)
+    sift_min_size: int = field(default=0, metadata={"omit_default": True, "omit_value": 0})
+    min_num_matches: int = field(default=15, metadata={"omit_default": True, "omit_value": 15})
+    init_min_num_inliers: int = field(default=100, metadata={"omit_default": True, "omit_value": 100})
+    abs_pose_min_num_inliers: int = field(default=30, metadata={"omit_default": True, "omit_value": 30})
+    init_min_tri_angle: float = field(default=16.0, metadata={"omit_default": True, "omit_value": 16.0})
 
     def __post_init__(self):
         if isinstance(self.register_every, bool) or not isinstance(self.register_every, int) or self.register_every < 0:
@@ -79,6 +90,19 @@ class ColmapConfig:
             )
         if self.register_neighbours < 1:
             raise InputError(f"ColmapConfig.register_neighbours: expected >= 1, got {self.register_neighbours}")
+        if self.sift_min_size < 0:
+            raise InputError(
+                f"ColmapConfig.sift_min_size: expected pixels >= 0 (0 = as they are), got {self.sift_min_size}"
+            )
+        for name in ("min_num_matches", "init_min_num_inliers", "abs_pose_min_num_inliers"):
+            if getattr(self, name) < 4:
+                raise InputError(
+                    f"ColmapConfig.{name}: expected at least 4 (a pose needs them), got {getattr(self, name)}"
+                )
+        if not 0.0 < self.init_min_tri_angle < 90.0:
+            raise InputError(
+                f"ColmapConfig.init_min_tri_angle: expected degrees in (0, 90), got {self.init_min_tri_angle}"
+            )
         if self.register_min_inliers < 4:
             raise InputError(f"ColmapConfig.register_min_inliers: expected >= 4, got {self.register_min_inliers}")
         if not 0.0 <= self.register_min_inlier_ratio <= 1.0:
@@ -191,7 +215,8 @@ class ReconstructionConfig:
         orbit_masks: options of mask_source="orbit".
         mask_hull: "auto": on an SfM cloud that no depth densified, the visual hull of the masks (the
             data's or a model's) adds dense object points, as the orbit's parallax silhouettes do
-            (`plane_parallax.visual_hull`); "off": the SfM points inside the masks only.
+            (`plane_parallax.visual_hull`; benchmarks/RESULTS.md "SfM cameras with the data's masks"); "off":
+            the SfM points inside the masks only (what there was before).
         learned_model: local path or id for the vggsfm / vggt backends.
         seed: random seed of subsampling.
         device: torch device of the neural models (not part of the cache key).
@@ -216,7 +241,7 @@ class ReconstructionConfig:
     colmap: ColmapConfig = field(default_factory=ColmapConfig)
     text_masks: TextMaskConfig = field(default_factory=TextMaskConfig)
     orbit_masks: OrbitMaskConfig = field(default=OrbitMaskConfig(), metadata={"omit_default": True})
-    mask_hull: Literal["auto", "off"] = field(default="off", metadata={"omit_default": True})
+    mask_hull: Literal["auto", "off"] = field(default="auto", metadata={"omit_default": True})
     learned_model: str | None = None
     seed: int = 0
     device: str = field(default="cpu", metadata={"cache": False})
@@ -231,6 +256,9 @@ class ReconstructionConfig:
         if self.backend != "dataset" and self.orbit_masks.silhouettes == "auto":
             # "auto" became parallax silhouettes on SfM clouds: orbit masks made before keep no stale key
             extra["orbit_silhouettes"] = "auto: parallax without depth"
+        if self.backend != "dataset" and self.mask_hull == "auto" and self.mask_source != "orbit":
+            # the hull of given masks on SfM without depth: SfM clouds made before it keep no stale key
+            extra["mask_hull"] = "auto: the masks' hull without depth"
         return extra
 
     def __post_init__(self):
