@@ -64,3 +64,25 @@ def test_demo_phone_runs_clips_in_folders_through_the_loop_beside_the_dataset(tm
     # the simulated verifier's accepts are right: the phone row is not scored against another gauge's truth
     assert phone["acc30_sym"] >= phone["accept"] / 4 - 0.1
     assert report["gap_points"] == pytest.approx(100 * (dataset["acc30_sym"] - phone["acc30_sym"]))
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--seeds", "2"], "--phone runs one world: leave out --seeds"),
+        (["--size", "191"], "--size: clips are H.264 (4:2:0) and need an even size, got 191"),
+        (["--categories", "99"], "--categories: at most"),
+        (["--frames", "0"], "--frames: expected a positive number, got 0"),
+    ],
+)
+def test_demo_phone_refuses_what_it_cannot_run_in_one_line(tmp_path, args, needle):
+    r = subprocess.run(
+        [sys.executable, "-m", "every9d.cli.app", "demo", "--phone", "--out", str(tmp_path / "o"), *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and needle in lines[0]
+    assert not (tmp_path / "o").exists()  # nothing written

@@ -111,3 +111,46 @@ def test_auto_silhouettes_are_parallax_only_on_an_sfm_cloud_without_depth():
     assert orbit_silhouettes(chosen, {}) == "points"
     with pytest.raises(InputError, match="silhouettes"):
         OrbitMaskConfig(silhouettes="hull")
+
+
+def given_cameras_backend(seq, masks, cfg, rest=None):
+    """An SfM-like backend for the test: the sequence's cameras and points, as if structure from motion had
+    found them (no depth densified them)."""
+    from every9d.reconstruction.backends import BackendResult
+
+    pts = np.asarray(seq.points, np.float64)
+    return BackendResult(np.arange(len(seq)), list(seq.cameras), pts, pts, None, {"registered": len(seq)})
+
+
+def test_auto_silhouettes_that_carve_nothing_fall_back_to_the_orbits_points(scene):
+    """Frames without texture give no parallax, so the silhouettes carve nothing; with "auto" the orbit's points
+    (here a dense box on the ground) still make the masks, and the video is reconstructed instead of failed."""
+    from every9d.reconstruction.backends import BACKENDS
+
+    cams, images, _, _ = scene
+    rng = np.random.default_rng(0)
+    ground = np.c_[rng.uniform(-1, 1, (3000, 2)), np.full(3000, GROUND_Z)]
+    u = rng.uniform(-0.5, 0.5, (3000, 3))
+    u[np.arange(3000), rng.integers(0, 3, 3000)] = np.sign(rng.normal(size=3000)) * 0.5  # a point on a face
+    box = u * BOX_EXTENT  # the box stands on the ground, centred at the origin
+    flat = np.full_like(images[0], 128)
+    seq = Sequence(
+        "analytic/flat",
+        "box",
+        np.arange(32),
+        CallableSource(32, lambda i: flat),
+        cameras=cams,
+        points=np.vstack([ground, box]),
+    )
+    BACKENDS.add("test-given-cameras", "test_plane_parallax:given_cameras_backend", "the sequence's cameras")
+    try:
+        with pytest.raises(ReconstructionFailed, match="silhouettes share no volume|nothing"):
+            cfg = OrbitMaskConfig(silhouettes="parallax")
+            reconstruct(seq, ReconstructionConfig(backend="test-given-cameras", mask_source="orbit", orbit_masks=cfg))
+        rec = reconstruct(seq, ReconstructionConfig(backend="test-given-cameras", mask_source="orbit"))
+    finally:
+        BACKENDS._entries.pop("test-given-cameras")
+    assert rec.stats["orbit_silhouettes"] == "points" and rec.stats["orbit_fallback"].startswith("points: ")
+    diag = float(np.linalg.norm(BOX_EXTENT))
+    assert len(rec.object_points) > 100
+    assert np.quantile(distance_to_box_surface(rec.object_points), 0.9) < 0.1 * diag  # the box, not the ground

@@ -403,9 +403,14 @@ def test_frames_enlarged_for_sift_give_cameras_in_their_own_pixels():
         ColmapConfig(sift_min_size=-1)
     with pytest.raises(InputError, match="init_min_num_inliers"):
         ColmapConfig(init_min_num_inliers=2)
-    # models made before these options keep their keys; a changed value is a new key
-    assert config_key(ReconstructionConfig(backend="colmap")) == config_key(
-        ReconstructionConfig(backend="colmap", colmap=ColmapConfig(sift_min_size=0, init_min_tri_angle=16.0))
+    # models made before these options (COLMAP's thresholds, frames as they are) keep their keys; the defaults
+    # since, and any other value, are new keys
+    old = dict(min_num_matches=15, init_min_num_inliers=100, abs_pose_min_num_inliers=30, init_min_tri_angle=16.0)
+    from every9d.cache import key_form
+
+    assert not {"sift_min_size", *old} & set(key_form(ColmapConfig(sift_min_size=0, **old)))
+    assert config_key(ReconstructionConfig(backend="colmap")) != config_key(
+        ReconstructionConfig(backend="colmap", colmap=ColmapConfig(**old))
     )
     assert config_key(ReconstructionConfig(backend="colmap", colmap=ColmapConfig(sift_min_size=384))) != config_key(
         ReconstructionConfig(backend="colmap")

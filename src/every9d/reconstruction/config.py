@@ -46,7 +46,9 @@ class ColmapConfig:
             factor that reaches it) for SIFT, which finds few features in small frames; the cameras come back
             in the frames' own pixels. 0: as they are.
         min_num_matches, init_min_num_inliers, abs_pose_min_num_inliers, init_min_tri_angle: COLMAP's
-            incremental mapper thresholds (its defaults: 15, 100, 30, 16 degrees).
+            incremental mapper thresholds: 10, 50, 15, 8 degrees, half of COLMAP's own (15, 100, 30, 16), which
+            left 4-7 of 24 small phone-style clips with too few frames (benchmarks/RESULTS.md, "SfM on small
+            frames").
     """
 
     camera_model: str = "SIMPLE_PINHOLE"
@@ -78,10 +80,11 @@ class ColmapConfig:
     verbose: bool = field(default=False, metadata={"cache": False})
     # added later: left out of the keys at the value every model before them was made with (COLMAP's own)
     sift_min_size: int = field(default=0, metadata={"omit_default": True, "omit_value": 0})
-    min_num_matches: int = field(default=15, metadata={"omit_default": True, "omit_value": 15})
-    init_min_num_inliers: int = field(default=100, metadata={"omit_default": True, "omit_value": 100})
-    abs_pose_min_num_inliers: int = field(default=30, metadata={"omit_default": True, "omit_value": 30})
-    init_min_tri_angle: float = field(default=16.0, metadata={"omit_default": True, "omit_value": 16.0})
+    # looser than COLMAP's for the few features of small clips (RESULTS, "SfM on small frames")
+    min_num_matches: int = field(default=10, metadata={"omit_default": True, "omit_value": 15})
+    init_min_num_inliers: int = field(default=50, metadata={"omit_default": True, "omit_value": 100})
+    abs_pose_min_num_inliers: int = field(default=15, metadata={"omit_default": True, "omit_value": 30})
+    init_min_tri_angle: float = field(default=8.0, metadata={"omit_default": True, "omit_value": 16.0})
 
     def __post_init__(self):
         if isinstance(self.register_every, bool) or not isinstance(self.register_every, int) or self.register_every < 0:

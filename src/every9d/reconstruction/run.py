@@ -60,6 +60,18 @@ def orbit_silhouettes(config: ReconstructionConfig, backend_stats: dict) -> str:
     return "parallax" if config.backend != "dataset" and "densified_from" not in backend_stats else "points"
 
 
+def _parallax_masks(sampled, result, cand, colors, cfg: ReconstructionConfig):
+    """(masks, candidates, colours): the parallax silhouettes, and the scene candidates with their visual hull's
+    surface points (`plane_parallax`)."""
+    images = [sampled.image(int(p)) for p in result.positions]
+    support = orbit_support(cand, result.cameras, cfg.orbit_masks)
+    masks = parallax_silhouettes(images, result.cameras, support, cfg.orbit_masks)
+    hull, hull_colors = visual_hull(masks, result.cameras, images, support, cfg.orbit_masks)
+    if colors is not None:
+        colors = np.concatenate([np.asarray(colors, np.uint8), hull_colors])
+    return masks, np.concatenate([cand, hull]), colors
+
+
 def _with_mask_hull(sampled, result, masks, cand, colors, cfg: ReconstructionConfig, video_id: str):
     """The scene candidates and the surface points of the masks' visual hull (`ReconstructionConfig.mask_hull`).
     A hull that cannot be carved (no support plane, masks that share no volume) leaves the SfM points alone:
@@ -117,14 +129,16 @@ def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> Ob
         silhouettes = orbit_silhouettes(cfg, result.stats)
         try:
             if silhouettes == "parallax":
-                images = [sampled.image(int(p)) for p in result.positions]
-                support = orbit_support(cand, result.cameras, cfg.orbit_masks)
-                used_masks = parallax_silhouettes(images, result.cameras, support, cfg.orbit_masks)
-                hull, hull_colors = visual_hull(used_masks, result.cameras, images, support, cfg.orbit_masks)
-                cand = np.concatenate([cand, hull])
-                if colors is not None:
-                    colors = np.concatenate([np.asarray(colors, np.uint8), hull_colors])
-            else:
+                try:
+                    used_masks, cand, colors = _parallax_masks(sampled, result, cand, colors, cfg)
+                except InputError as exc:
+                    if cfg.orbit_masks.silhouettes != "auto":
+                        raise
+                    # "auto": silhouettes that carve nothing leave the orbit's points, a poorer cloud that a
+                    # person can still verify or filter, rather than a video that never reaches them
+                    result.stats["orbit_fallback"] = f"points: {exc}"
+                    silhouettes = "points"
+            if silhouettes == "points":
                 on_object = orbit_object(cand, result.cameras, cfg.orbit_masks)
                 sizes = [(c.height, c.width) for c in result.cameras]
                 used_masks = project_masks(cand[on_object], result.cameras, sizes, cfg.orbit_masks)
