@@ -445,7 +445,9 @@ def test_sfm_without_depth_takes_the_hull_of_the_data_masks_as_the_object(synthe
     seq = replace(synthetic_mug, depths=None)
     runs = {}
     for hull in ("off", "auto"):
-        cfg = ReconstructionConfig(backend="colmap", sample_frames=24, mask_hull=hull, colmap=ColmapConfig(num_threads=1))
+        cfg = ReconstructionConfig(
+            backend="colmap", sample_frames=24, mask_hull=hull, colmap=ColmapConfig(num_threads=1)
+        )
         runs[hull] = reconstruct(seq, cfg)
     off, auto = runs["off"], runs["auto"]
     assert "mask_hull" not in off.stats and auto.stats["mask_hull"] > 500
