@@ -18,6 +18,7 @@ With `--iou`, first the mask IoU of each silhouette kind against the true masks,
 frames of the colmap backend (the product's functions on the backend's result).
 
     .venv/bin/python benchmarks/bench_phone.py --out /tmp/e9d/phone [--iou] [--seed 7]
+    .venv/bin/python benchmarks/bench_phone.py --out /tmp/e9d/phone_ho --heldout /tmp/e9d_heldout --rows dataset "phone, parallax"
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def _with(config: dict, **reconstruction) -> dict:
     return {**config, "reconstruction": {**config["reconstruction"], **reconstruction}}
 
 
-def iou_rows(world: Path, ids: list[str], threads: int) -> None:
+def iou_rows(world: Path, ids: list[str], threads: int, fmt: str = "synth") -> None:
     from every9d.data.loaders import load_sequence
     from every9d.errors import InputError
     from every9d.reconstruction import ColmapConfig, ReconstructionConfig, ReconstructionFailed
@@ -60,7 +61,7 @@ def iou_rows(world: Path, ids: list[str], threads: int) -> None:
     print("|---|---|---|---|")
     allp, allx = [], []
     for vid in ids:
-        seq = load_sequence(world, "synth", vid).sample(32)
+        seq = load_sequence(world, fmt, vid).sample(32)
         truth = [np.asarray(seq.mask(i)) > 0.5 for i in range(len(seq))]
         seq.masks, seq.depths = None, None
         cfg = ReconstructionConfig(backend="colmap", colmap=ColmapConfig(num_threads=threads))
@@ -101,6 +102,12 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--iou", action="store_true", help="first the masks' IoU per video")
     ap.add_argument("--rows", nargs="*", default=["dataset", "phone, points", "phone, parallax"])
+    ap.add_argument(
+        "--heldout",
+        type=Path,
+        help="a world of benchmarks/heldout.py make (CO3Dv2 layout, perturbed frames, truth in DIR/gt) instead of "
+        "a synthetic one: its phone-style copy ignores the data's cameras, masks and depth",
+    )
     args = ap.parse_args()
     import torch
 
@@ -108,8 +115,14 @@ def main() -> None:
     from every9d.data.loaders import list_sequences
     from every9d.data.synthetic import SynthConfig, generate_world
 
-    world = args.out / "world"
-    if not (world / "world.json").exists():
+    world, fmt, truth, budget = args.out / "world", "synth", None, len(CATEGORIES)
+    if args.heldout is not None:
+        from every9d.pipeline.simulation import load_truth_file
+
+        world, fmt = args.heldout / "data", "co3d"
+        truth = load_truth_file(args.heldout / "gt" / "annotations.jsonl")
+        budget = len([d for d in world.iterdir() if d.is_dir()])
+    elif not (world / "world.json").exists():
         generate_world(
             world,
             SynthConfig(
@@ -121,9 +134,9 @@ def main() -> None:
                 progress=True,
             ),
         )
-    ids = list_sequences(world, "synth")
+    ids = list_sequences(world, fmt)
     if args.iou:
-        iou_rows(world, ids, args.threads)
+        iou_rows(world, ids, args.threads, fmt)
     configs = {
         "dataset": {},
         "phone, points": phone_config("points", args.threads),
@@ -146,7 +159,7 @@ def main() -> None:
     rows = []
     for name in args.rows:
         ws = args.out / f"ws-{name.replace(', ', '-').replace(' ', '-')}"
-        rows.append(loop_row(name, ws, world, "synth", configs[name], len(CATEGORIES), args.frames, workers=1))
+        rows.append(loop_row(name, ws, world, fmt, configs[name], budget, args.frames, workers=1, truth=truth))
         print(f"{name}: done ({rows[-1].seconds:.0f} s)", flush=True)
     print("\n" + format_rows(rows))
     for r in rows:

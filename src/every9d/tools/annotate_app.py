@@ -267,8 +267,9 @@ class AnnotationState:
         if len(self.picked) < 2:
             return False
         a, b = self.picked[:2]
-        self.picking, self.picked, self.last_pair = False, [], (a, b)
+        # the pose first, then the pair: whoever sees the pair (the page's read-outs, a test) sees its pose
         self._set(F.align_axis(self.R, self.active, F.two_point_direction(a, b)))
+        self.picking, self.picked, self.last_pair = False, [], (a, b)
         return True
 
     def typed_angles(self, angles) -> None:
