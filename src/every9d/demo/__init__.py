@@ -87,6 +87,18 @@ class DemoConfig:
     pipeline: dict = field(default_factory=lambda: json.loads(json.dumps(DEMO_PIPELINE_CONFIG)))
 
 
+def same_world(out: Path, sc) -> bool:
+    """Whether `out` holds a synthetic world generated with the config `sc` (`SynthConfig`): a demo reruns on it."""
+    meta = out / "world.json"
+    if not meta.is_file():
+        return False
+    try:
+        existing = json.loads(meta.read_text())
+    except json.JSONDecodeError:
+        return False
+    return existing.get("config") == json.loads(json.dumps(sc.to_dict()))
+
+
 def _world(out: Path, cfg: DemoConfig, log) -> list[str]:
     from every9d.data.synthetic import CATEGORIES, SynthConfig, generate_world
     from every9d.errors import InputError
@@ -104,17 +116,11 @@ def _world(out: Path, cfg: DemoConfig, log) -> list[str]:
         overwrite=True,
         progress=False,
     )
-    meta = out / "world.json"
-    if meta.is_file():
-        try:
-            existing = json.loads(meta.read_text())
-        except json.JSONDecodeError:
-            existing = {}
-        if existing.get("config") == json.loads(json.dumps(sc.to_dict())):
-            from every9d.data.loaders import list_sequences
+    if same_world(out, sc):
+        from every9d.data.loaders import list_sequences
 
-            log(f"world: reusing {out}")
-            return list_sequences(out, "synth")
+        log(f"world: reusing {out}")
+        return list_sequences(out, "synth")
     t = time.perf_counter()
     ids = generate_world(out, sc)
     log(

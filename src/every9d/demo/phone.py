@@ -21,6 +21,7 @@ as failed. The demo resumes: a rerun on the same folder reuses the world, the cl
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -176,6 +177,7 @@ def run_phone_demo(
     """Run the phone demo into `out`, print its table through `log`; returns the report (also written to
     OUT/phone_report.json)."""
     from every9d.data.synthetic import SynthConfig, generate_world
+    from every9d.demo import same_world
     from every9d.pipeline.simulation import load_truth_file
 
     cfg = cfg or PhoneDemoConfig()
@@ -194,9 +196,7 @@ def run_phone_demo(
         overwrite=True,
         progress=progress,
     )
-    meta = world / "world.json"
-    same = meta.is_file() and json.loads(meta.read_text()).get("config") == json.loads(json.dumps(sc.to_dict()))
-    if same:
+    if same_world(world, sc):
         log(f"world: reusing {world}")
     else:
         t = time.perf_counter()
@@ -204,8 +204,6 @@ def run_phone_demo(
         log(f"world: {len(ids)} videos of {len(cfg.categories)} categories generated ({time.perf_counter() - t:.0f} s)")
         for stale in (out / "clips", out / "ws-phone", out / "ws-dataset"):
             if stale.exists():
-                import shutil
-
                 shutil.rmtree(stale)
     gt_path = out / "gt" / "frames.jsonl"
     clip_ids = write_clips(world, out / "clips", gt_path, cfg.fps, log)
