@@ -60,33 +60,37 @@ def orbit_silhouettes(config: ReconstructionConfig, backend_stats: dict) -> str:
     return "parallax" if config.backend != "dataset" and "densified_from" not in backend_stats else "points"
 
 
-def _parallax_masks(sampled, result, cand, colors, cfg: ReconstructionConfig):
-    """(masks, candidates, colours): the parallax silhouettes, and the scene candidates with their visual hull's
-    surface points (`plane_parallax`)."""
-    images = [sampled.image(int(p)) for p in result.positions]
-    support = orbit_support(cand, result.cameras, cfg.orbit_masks)
-    masks = parallax_silhouettes(images, result.cameras, support, cfg.orbit_masks)
+def _hull_added(masks, images, support, result, cand, colors, cfg: ReconstructionConfig):
+    """(candidates, colours, hull points): the scene candidates with the surface points of the masks' visual hull
+    (`plane_parallax.visual_hull`; InputError when the masks share no volume)."""
     hull, hull_colors = visual_hull(masks, result.cameras, images, support, cfg.orbit_masks)
     if colors is not None:
         colors = np.concatenate([np.asarray(colors, np.uint8), hull_colors])
-    return masks, np.concatenate([cand, hull]), colors
+    return np.concatenate([cand, hull]), colors, len(hull)
 
 
-def _with_mask_hull(sampled, result, masks, cand, colors, cfg: ReconstructionConfig, video_id: str):
-    """The scene candidates and the surface points of the masks' visual hull (`ReconstructionConfig.mask_hull`).
-    A hull that cannot be carved (no support plane, masks that share no volume) leaves the SfM points alone:
-    those masks still give the cloud they gave before, so the video does not fail for it."""
+def _parallax_masks(sampled, result, cand, colors, cfg: ReconstructionConfig):
+    """(masks, candidates, colours): the parallax silhouettes, and the candidates with their hull (`plane_parallax`)."""
+    images = [sampled.image(int(p)) for p in result.positions]
+    support = orbit_support(cand, result.cameras, cfg.orbit_masks)
+    masks = parallax_silhouettes(images, result.cameras, support, cfg.orbit_masks)
+    cand, colors, _ = _hull_added(masks, images, support, result, cand, colors, cfg)
+    return masks, cand, colors
+
+
+def _with_mask_hull(sampled, result, masks, cand, colors, cfg: ReconstructionConfig):
+    """The candidates with the hull of given masks (`ReconstructionConfig.mask_hull`). A hull that cannot be
+    carved (no support plane, masks that share no volume) leaves the SfM points alone: those masks still give
+    the cloud they gave before, so the video does not fail for it."""
     try:
         images = [sampled.image(int(p)) for p in result.positions]
         support = orbit_support(cand, result.cameras, cfg.orbit_masks)
-        hull, hull_colors = visual_hull(masks, result.cameras, images, support, cfg.orbit_masks)
+        cand, colors, n = _hull_added(masks, images, support, result, cand, colors, cfg)
     except InputError as exc:
         result.stats["mask_hull"] = f"none: {exc}"
         return cand, colors
-    result.stats["mask_hull"] = int(len(hull))
-    if colors is not None:
-        colors = np.concatenate([np.asarray(colors, np.uint8), hull_colors])
-    return np.concatenate([cand, hull]), colors
+    result.stats["mask_hull"] = int(n)
+    return cand, colors
 
 
 def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> ObjectReconstruction:
@@ -149,7 +153,7 @@ def reconstruct(seq: Sequence, config: ReconstructionConfig | None = None) -> Ob
     else:
         used_masks = [masks[int(p)] for p in result.positions]
         if cfg.mask_hull == "auto" and cfg.backend != "dataset" and "densified_from" not in result.stats:
-            cand, colors = _with_mask_hull(sampled, result, used_masks, cand, colors, cfg, seq.video_id)
+            cand, colors = _with_mask_hull(sampled, result, used_masks, cand, colors, cfg)
             seconds["mask_hull"] = time.perf_counter() - t
             t = time.perf_counter()
     keep = multiview_mask(cand, result.cameras, used_masks, cfg.mask_fraction, cfg.mask_threshold, cfg.min_views)
