@@ -150,6 +150,11 @@ def main() -> None:
             phone_config("parallax", args.threads),
             colmap={"num_threads": args.threads, "register_every": 1, "sift_min_size": 384, **LOOSE},
         ),
+        "phone, defaults": phone_config("auto", args.threads),
+        "phone, defaults, 30% registered": _with(
+            phone_config("auto", args.threads),
+            colmap={"num_threads": args.threads, "register_every": 1, "min_registered_fraction": 0.3},
+        ),
         "phone cameras, data masks, hull": _with(
             phone_config("auto", args.threads, mask_source="dataset"), mask_hull="auto"
         ),
