@@ -34,6 +34,9 @@ def test_a_written_clip_reads_back_as_a_plain_video_of_its_folders_category(tmp_
         write_clip(tmp_path / "odd.mp4", [np.zeros((63, 96, 3), np.uint8)])
     with pytest.raises(InputError, match="no frames"):
         write_clip(tmp_path / "none.mp4", [])
+    with pytest.raises(InputError, match="every frame must be 64x96x3"):
+        write_clip(tmp_path / "mixed" / "IMG_2.mp4", [frames[0], frames[1][:32]])
+    assert not list((tmp_path / "mixed").iterdir())  # nothing half written is left for the loader to take
 
 
 def test_demo_phone_runs_clips_in_folders_through_the_loop_beside_the_dataset(tmp_path):

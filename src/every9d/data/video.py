@@ -165,6 +165,7 @@ def load_sequence(
 def write_clip(path: Path | str, frames, fps: int = 30, crf: int = 18) -> Path:
     """Encode RGB frames ((H, W, 3) uint8, even H and W) as an H.264 mp4, as a phone would store a clip:
     no cameras, masks or depth, lossy frames (x264 at `crf`). For demos and tests of the plain-video path."""
+    from every9d.cache import atomic_write
     from every9d.errors import require
 
     av = require("av", "io", "Writing clips")
@@ -175,17 +176,20 @@ def write_clip(path: Path | str, frames, fps: int = 30, crf: int = 18) -> Path:
     h, w = frames[0].shape[:2]
     if h % 2 or w % 2 or frames[0].ndim != 3 or frames[0].shape[2] != 3:
         raise InputError(f"{path}: expected (H, W, 3) frames with even H and W (H.264 4:2:0), got {frames[0].shape}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with av.open(str(path), mode="w") as container:
-        stream = container.add_stream("libx264", rate=fps, options={"crf": str(crf)})
-        stream.pix_fmt = "yuv420p"
-        stream.width, stream.height = w, h
-        for img in frames:
-            if img.shape != (h, w, 3):
-                raise InputError(f"{path}: every frame must be {h}x{w}x3, got {img.shape}")
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img, dtype=np.uint8), format="rgb24")
-            for packet in stream.encode(frame):
+
+    def encode(tmp: Path) -> None:
+        with av.open(str(tmp), mode="w", format="mp4") as container:
+            stream = container.add_stream("libx264", rate=fps, options={"crf": str(crf)})
+            stream.pix_fmt = "yuv420p"
+            stream.width, stream.height = w, h
+            for img in frames:
+                if img.shape != (h, w, 3):
+                    raise InputError(f"{path}: every frame must be {h}x{w}x3, got {img.shape}")
+                frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img, dtype=np.uint8), format="rgb24")
+                for packet in stream.encode(frame):
+                    container.mux(packet)
+            for packet in stream.encode():
                 container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
+
+    atomic_write(path, encode)  # a clip half written is never left where the loader would take it for one
     return path

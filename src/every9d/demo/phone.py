@@ -24,7 +24,7 @@ import json
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 PHONE_CATEGORIES = ("mug", "bowl", "shoe", "book", "bottle", "apple")
@@ -49,7 +49,6 @@ class PhoneDemoConfig:
     seed: int = 0
     workers: int = 2
     budget: int | None = None
-    extra_config: dict = field(default_factory=dict)  # merged into both rows' pipeline config
 
 
 @dataclass(frozen=True)
@@ -67,13 +66,6 @@ class PhoneRow:
     skip: int
     filter: int
     seconds: float
-
-
-def _merge(base: dict, extra: dict) -> dict:
-    out = dict(base)
-    for k, v in extra.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
 
 
 def clip_folder(category: str) -> str:
@@ -95,7 +87,7 @@ def write_clips(world: Path, clips: Path, gt_path: Path, fps: int, log: Callable
         clip_id = f"{clip_folder(seq.category)}/{vid}"
         path = clips / f"{clip_id}.mp4"
         if not path.is_file():
-            write_clip(path.with_suffix(".part.mp4"), (seq.image(i) for i in range(len(seq))), fps=fps).rename(path)
+            write_clip(path, (seq.image(i) for i in range(len(seq))), fps=fps)
             written += 1
         ids.append(clip_id)
         for i, f in enumerate(seq.frame_numbers):
@@ -131,8 +123,8 @@ def loop_row(
 
     t = time.perf_counter()
     ws, _, _ = init_workspace(ws_path, data, fmt, config)
+    executor = make_executor("local", workers)
     try:
-        executor = make_executor("local", workers)
         run_reconstruct(ws, executor, progress=progress)
         failed = {v: r.error or "" for v, r in ws.stage_rows("reconstruct").items() if r.status == "failed"}
         run_simulated_loop(ws, [budget], executor, seed=seed, progress=progress, truth=truth)
@@ -142,6 +134,7 @@ def loop_row(
         posed = sum(len(recon_cameras(ws, v)[0]) for v in done) / len(done) if done else 0.0
         counts = ws.decision_counts(1)
     finally:
+        executor.close()
         ws.close()
     return PhoneRow(
         name=name,
@@ -215,10 +208,9 @@ def run_phone_demo(
     budget = cfg.budget or len(cfg.categories)
     common = dict(budget=budget, frames=cfg.frames, seed=cfg.seed, workers=cfg.workers, progress=progress)
     log("phone clips: structure from motion, masks of what the cameras orbit, every frame registered ...")
-    phone_config = _merge(PHONE_PIPELINE_CONFIG, cfg.extra_config)
-    rows = [loop_row(PHONE_ROW, out / "ws-phone", out / "clips", "video", phone_config, truth=truth, **common)]
+    rows = [loop_row(PHONE_ROW, out / "ws-phone", out / "clips", "video", PHONE_PIPELINE_CONFIG, truth=truth, **common)]
     log("dataset: the same videos with the renderer's cameras, masks and depth ...")
-    rows.append(loop_row(DATASET_ROW, out / "ws-dataset", world, "synth", dict(cfg.extra_config), **common))
+    rows.append(loop_row(DATASET_ROW, out / "ws-dataset", world, "synth", {}, **common))
     log("\nthe same videos, one iteration, a reference per category (simulated annotator and verifier):")
     log(format_rows(rows))
     for r in rows:
