@@ -119,8 +119,12 @@ def main() -> None:
     if args.heldout is not None:
         from every9d.pipeline.simulation import load_truth_file
 
-        world, fmt = args.heldout / "data", "co3d"
-        truth = load_truth_file(args.heldout / "gt" / "annotations.jsonl")
+        world = args.heldout / ("data" if (args.heldout / "data").is_dir() else "co3d")
+        fmt = "co3d"
+        gt = args.heldout / "gt"  # heldout.py's annotations, or a real-mesh set's sequences.json (heldout-dev)
+        truth = load_truth_file(
+            gt / "annotations.jsonl" if (gt / "annotations.jsonl").is_file() else gt / "sequences.json"
+        )
         budget = len([d for d in world.iterdir() if d.is_dir()])
     elif not (world / "world.json").exists():
         generate_world(
