@@ -15,7 +15,8 @@ pose per video, symmetry-aware Acc@30 over every posed frame of the reconstructe
 without a pose counts as wrong; a failed one is only counted as failed), accept / skip / filter, seconds.
 
 With `--iou`, first the mask IoU of each silhouette kind against the true masks, per video, on the mapped
-frames of the colmap backend (the product's functions on the backend's result).
+frames of the colmap backend (the product's functions on the backend's result): the orbit's points, the
+parallax alone and the parallax colour-refined (the default); `--figure PNG` draws one frame per category.
 
     .venv/bin/python benchmarks/bench_phone.py --out /tmp/e9d/phone [--iou] [--seed 7]
     .venv/bin/python benchmarks/bench_phone.py --out /tmp/e9d/phone_ho --heldout /tmp/e9d_heldout --rows dataset "phone, parallax"
@@ -49,17 +50,28 @@ def _with(config: dict, **reconstruction) -> dict:
     return {**config, "reconstruction": {**config["reconstruction"], **reconstruction}}
 
 
-def iou_rows(world: Path, ids: list[str], threads: int, fmt: str = "synth") -> None:
+def _overlay(image: np.ndarray, mask: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """The frame with a mask against the truth: green where both, red where only the mask, blue where only the truth."""
+    out = np.asarray(image)[..., :3].astype(np.float32)
+    m = mask > 0.5
+    for sel, tint in ((m & truth, (0, 110, 0)), (m & ~truth, (140, 0, 0)), (~m & truth, (0, 0, 140))):
+        out[sel] = 0.5 * out[sel] + tint
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def iou_rows(world: Path, ids: list[str], threads: int, fmt: str = "synth", figure: Path | None = None) -> None:
     from every9d.data.loaders import load_sequence
     from every9d.errors import InputError
     from every9d.reconstruction import ColmapConfig, ReconstructionConfig, ReconstructionFailed
     from every9d.reconstruction.colmap_backend import colmap_backend
+    from every9d.reconstruction.config import OrbitMaskConfig
     from every9d.reconstruction.orbit_masks import orbit_object, orbit_support, project_masks
-    from every9d.reconstruction.plane_parallax import parallax_silhouettes
+    from every9d.reconstruction.plane_parallax import colour_refined, parallax_silhouettes
 
-    print("\n| video | mapped | IoU, orbit points | IoU, parallax |")
-    print("|---|---|---|---|")
-    allp, allx = [], []
+    print("\n| video | mapped | IoU, orbit points | IoU, parallax | IoU, parallax colour-refined |")
+    print("|---|---|---|---|---|")
+    allp, allx, allr = [], [], []
+    tiles: dict[str, np.ndarray] = {}  # one video per category: its middle mapped frame
     for vid in ids:
         seq = load_sequence(world, fmt, vid).sample(32)
         truth = [np.asarray(seq.mask(i)) > 0.5 for i in range(len(seq))]
@@ -84,13 +96,40 @@ def iou_rows(world: Path, ids: list[str], threads: int, fmt: str = "synth") -> N
         try:
             support = orbit_support(res.candidates, res.cameras)
             images = [seq.image(int(q)) for q in res.positions]
-            x = iou(parallax_silhouettes(images, res.cameras, support))
+            raw = parallax_silhouettes(images, res.cameras, support, OrbitMaskConfig(refine_rounds=0))
+            x = iou(raw)
+            refined = raw
+            for _ in range(OrbitMaskConfig().refine_rounds):  # the default: the same rounds on the same silhouettes
+                refined = colour_refined(images, refined)
+            r = iou(refined)
+            k = len(images) // 2
+            if seq.category not in tiles:
+                tiles[seq.category] = np.concatenate(
+                    [
+                        np.asarray(images[k])[..., :3],
+                        _overlay(images[k], raw[k], gt[k]),
+                        _overlay(images[k], refined[k], gt[k]),
+                    ],
+                    axis=1,
+                )
         except InputError:
-            x = 0.0
+            x = r = 0.0
         allp.append(p)
         allx.append(x)
-        print(f"| {vid} | {len(res.positions)} of {len(seq)} | {p:.3f} | {x:.3f} |", flush=True)
-    print(f"| mean ({len(allp)} videos) | | {np.mean(allp):.3f} | {np.mean(allx):.3f} |")
+        allr.append(r)
+        print(f"| {vid} | {len(res.positions)} of {len(seq)} | {p:.3f} | {x:.3f} | {r:.3f} |", flush=True)
+    print(f"| mean ({len(allp)} videos) | | {np.mean(allp):.3f} | {np.mean(allx):.3f} | {np.mean(allr):.3f} |")
+    if figure is not None and tiles:
+        from PIL import Image
+
+        width = max(t.shape[1] for t in tiles.values())
+        rows = [np.pad(t, ((0, 0), (0, width - t.shape[1]), (0, 0))) for t in tiles.values()]
+        figure.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(np.concatenate(rows, axis=0)).save(figure)
+        print(
+            f"figure: {figure} (per row: a frame, the parallax silhouette, the colour-refined one; green both, "
+            "red only the mask, blue only the truth)"
+        )
 
 
 def main() -> None:
@@ -101,6 +140,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=48)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--iou", action="store_true", help="first the masks' IoU per video")
+    ap.add_argument("--figure", type=Path, help="with --iou: a PNG of one frame per category, the silhouettes on it")
     ap.add_argument("--rows", nargs="*", default=["dataset", "phone, points", "phone, parallax"])
     ap.add_argument(
         "--heldout",
@@ -140,7 +180,7 @@ def main() -> None:
         )
     ids = list_sequences(world, fmt)
     if args.iou:
-        iou_rows(world, ids, args.threads, fmt)
+        iou_rows(world, ids, args.threads, fmt, args.figure)
     configs = {
         "dataset": {},
         "phone, points": phone_config("points", args.threads),
@@ -159,6 +199,8 @@ def main() -> None:
             phone_config("auto", args.threads),
             colmap={"num_threads": args.threads, "register_every": 1, "min_registered_fraction": 0.3},
         ),
+        # the parallax silhouettes without their colour refinement (OrbitMaskConfig.refine_rounds 0; before 2026-12-25 #5)
+        "phone, defaults, parallax only": _with(phone_config("auto", args.threads), orbit_masks={"refine_rounds": 0}),
         "phone cameras, data masks, hull": _with(
             phone_config("auto", args.threads, mask_source="dataset"), mask_hull="auto"
         ),

@@ -10,7 +10,7 @@ from every9d.errors import InputError
 from every9d.reconstruction.backends import ReconstructionFailed
 from every9d.reconstruction.config import OrbitMaskConfig, ReconstructionConfig
 from every9d.reconstruction.orbit_masks import SupportPlane
-from every9d.reconstruction.plane_parallax import parallax_silhouettes, plane_residual, visual_hull
+from every9d.reconstruction.plane_parallax import colour_refined, parallax_silhouettes, plane_residual, visual_hull
 from every9d.reconstruction.run import reconstruct
 
 
@@ -65,12 +65,18 @@ def test_the_residual_is_small_on_the_plane_and_large_on_what_stands_on_it(scene
     assert plane_residual(rgb, cams, 5, plane, [-2, 2], near=0.1)[ground].max() == 0.0
 
 
+def _ious(sil, masks) -> np.ndarray:
+    return np.array([((s > 0.5) & m).sum() / max(1, ((s > 0.5) | m).sum()) for s, m in zip(sil, masks)])
+
+
 def test_silhouettes_and_their_hull_are_the_box(scene):
     cams, images, masks, plane = scene
+    raw = _ious(parallax_silhouettes(images, cams, plane, OrbitMaskConfig(refine_rounds=0)), masks)
+    assert np.mean(raw) > 0.55 and np.median(raw) > 0.6, np.round(raw, 2)
     sil = parallax_silhouettes(images, cams, plane, OrbitMaskConfig())
-    ious = [(s > 0.5) & m for s, m in zip(sil, masks)]
-    ious = [a.sum() / max(1, ((s > 0.5) | m).sum()) for a, s, m in zip(ious, sil, masks)]
-    assert np.mean(ious) > 0.55 and np.median(ious) > 0.6, np.round(ious, 2)
+    ious = _ious(sil, masks)
+    # the colour refinement (0.64 -> 0.95 mean IoU here): the box's faces that the parallax alone misses
+    assert np.mean(ious) > 0.9 and ious.min() > 0.8 and np.mean(ious) > np.mean(raw) + 0.2, np.round(ious, 2)
     X, colours = visual_hull(sil, cams, images, plane, OrbitMaskConfig())
     assert len(X) > 1000 and colours.shape == (len(X), 3) and colours.dtype == np.uint8
     diag = float(np.linalg.norm(BOX_EXTENT))
@@ -80,6 +86,52 @@ def test_silhouettes_and_their_hull_are_the_box(scene):
         0
     )  # a hull: no smaller than the box, up to twice as large here (the cube it is carved from is 4x)
     assert (span > 0.9 * BOX_EXTENT).all() and (span < 2.0 * BOX_EXTENT).all(), span
+
+
+def test_colour_refinement_recovers_what_the_silhouettes_miss_and_drops_what_they_add():
+    """Frames of a reddish disc on a grey-green textured ground. Each frame's starting mask misses a third of the
+    disc (a different third in each frame) and claims a patch of ground beside it; pooled over the frames, the
+    disc's colours and the ground's tell the two apart."""
+    rng = np.random.default_rng(3)
+    H = W = 96
+    v, u = np.mgrid[0:H, 0:W]
+    images, truth, start = [], [], []
+    for k in range(8):
+        cx, cy = 48 + 6 * np.cos(k), 48 + 6 * np.sin(k)
+        disc = (u - cx) ** 2 + (v - cy) ** 2 < 18**2
+        ground = np.stack([0.45 + 0.1 * np.sin(u / 3.0 + k), 0.5 + 0.1 * np.cos(v / 4.0), 0.42 + 0 * u], -1)
+        obj = np.stack([0.8 + 0 * u, 0.25 + 0.1 * np.sin((u + v) / 5.0), 0.2 + 0 * u], -1)
+        img = np.where(disc[..., None], obj, ground) + rng.normal(0, 0.02, (H, W, 3))
+        images.append((np.clip(img, 0, 1) * 255).astype(np.uint8))
+        angle = np.arctan2(v - cy, u - cx)
+        missed = np.abs(np.angle(np.exp(1j * (angle - k)))) < np.pi / 3
+        patch = (u - cx - 24) ** 2 + (v - cy) ** 2 < 8**2  # ground next to the disc, touching it
+        truth.append(disc)
+        start.append(((disc & ~missed) | patch).astype(np.float32))
+    start[5] = np.zeros((H, W), np.float32)  # a frame where nothing was found
+    before = _ious(start, truth)
+    once = _ious(colour_refined(images, start), truth)
+    refined = colour_refined(images, colour_refined(images, start))  # the default's two rounds
+    after = _ious(refined, truth)
+    assert np.delete(before, 5).max() < 0.6
+    # a round grows a mask by at most `refine_grow` x sqrt(area): the missed third comes back over two
+    assert np.mean(np.delete(once, 5)) > 0.8 and np.delete(after, 5).min() > 0.93, (
+        np.round(once, 2),
+        np.round(after, 2),
+    )
+    assert not refined[5].any()  # an empty mask stays empty: nothing to seed it
+    assert all(m.dtype == np.float32 and set(np.unique(m)) <= {0.0, 1.0} for m in refined)
+    # the default rounds are this function applied to the parallax's own silhouettes
+    assert OrbitMaskConfig().refine_rounds == 2
+
+
+def test_silhouettes_are_the_parallax_refined_by_colour(scene):
+    cams, images, _, plane = scene
+    raw = parallax_silhouettes(images[:12], cams[:12], plane, OrbitMaskConfig(refine_rounds=0))
+    twice = colour_refined(images[:12], colour_refined(images[:12], raw))
+    assert all(np.array_equal(a, b) for a, b in zip(twice, parallax_silhouettes(images[:12], cams[:12], plane)))
+    with pytest.raises(InputError, match="refine_bins"):
+        OrbitMaskConfig(refine_bins=1)
 
 
 def test_reconstruct_without_masks_or_depth_carves_the_object(scene):

@@ -153,6 +153,11 @@ class OrbitMaskConfig:
         the frame's median residual (the plane's own level).
     parallax_near: only pixels whose plane point lies within this many camera distances of the look-at point
         can be the object (the far table, seen at grazing angles, differs between frames by resampling).
+    refine_rounds: rounds of the parallax silhouettes' colour refinement (`plane_parallax.colour_refined`;
+        0: the parallax alone).
+    refine_bins: colour histogram bins per RGB channel of that refinement.
+    refine_grow: a refined silhouette stays within this many times the square root of its area of the one
+        it refines.
     hull_resolution: voxels per side of the hull's two grids.
     hull_fraction: a voxel stays where it falls inside this fraction of the silhouettes it projects into.
     """
@@ -171,6 +176,9 @@ class OrbitMaskConfig:
     parallax_smooth: int = 5
     parallax_contrast: float = 2.0
     parallax_near: float = 1.0
+    refine_rounds: int = 2
+    refine_bins: int = 32
+    refine_grow: float = 0.3
     hull_resolution: int = 64
     hull_fraction: float = 0.75
 
@@ -183,6 +191,12 @@ class OrbitMaskConfig:
             raise InputError(
                 f"OrbitMaskConfig.parallax_neighbours: expected positive frame offsets, got {self.parallax_neighbours}"
             )
+        if self.refine_rounds < 0:
+            raise InputError(f"OrbitMaskConfig.refine_rounds: expected >= 0, got {self.refine_rounds}")
+        if not 2 <= self.refine_bins <= 256:
+            raise InputError(f"OrbitMaskConfig.refine_bins: expected 2 to 256, got {self.refine_bins}")
+        if self.refine_grow < 0:
+            raise InputError(f"OrbitMaskConfig.refine_grow: expected >= 0, got {self.refine_grow}")
         if self.hull_resolution < 8:
             raise InputError(f"OrbitMaskConfig.hull_resolution: expected >= 8, got {self.hull_resolution}")
         if not 0.0 < self.hull_fraction <= 1.0:
@@ -257,8 +271,8 @@ class ReconstructionConfig:
         if self.backend == "colmap" and self.colmap.register_every > 0:
             extra["colmap_registration"] = self.colmap.registration()
         if self.backend != "dataset" and self.orbit_masks.silhouettes == "auto":
-            # "auto" became parallax silhouettes on SfM clouds: orbit masks made before keep no stale key
-            extra["orbit_silhouettes"] = "auto: parallax without depth"
+            # "auto" became parallax silhouettes on SfM clouds, then colour-refined ones: masks made before keep no stale key
+            extra["orbit_silhouettes"] = "auto: parallax without depth, colour-refined"
         if self.backend != "dataset" and self.mask_hull == "auto" and self.mask_source != "orbit":
             # the hull of given masks on SfM without depth: SfM clouds made before it keep no stale key
             extra["mask_hull"] = "auto: the masks' hull without depth"

@@ -13,6 +13,12 @@ plane, and that is enough to tell what stands on the plane:
    point lies within `parallax_near` camera distances of the look-at point count: the table far away, seen
    at grazing angles, differs between frames by resampling alone;
 2. the off-plane component at the look-at point's image, filled, is the object's silhouette;
+   then, `refine_rounds` times, its colours against the rest of the frames' (`colour_refined`): the object
+   keeps its colours from frame to frame, so a colour histogram of the silhouettes' cores over the whole
+   video, against one of what lies well outside them, says of each pixel near a silhouette whether it is
+   the object. That recovers what the parallax cannot see (a uniform face whose neighbours show the same
+   colour, the top of a tall object whose plane point lies far away) and drops the table that shading or
+   a coarse plane made look off it;
 3. the visual hull: voxels of a cube about the look-at point, on the cameras' side of the plane and in view
    of at least half the frames, kept where they fall inside the silhouette in at least `hull_fraction` of
    the frames they project into, then the connected part nearest the look-at point; a second, finer grid
@@ -136,6 +142,72 @@ def parallax_silhouettes(
             nearest = int(np.argmin(np.hypot(xs + 0.5 - uv[0, 0], ys + 0.5 - uv[0, 1])))
             mask = ndimage.binary_fill_holes(labels == labels[ys[nearest], xs[nearest]])
         out.append(mask.astype(np.float32))
+    for _ in range(config.refine_rounds):
+        out = colour_refined(images, out, config)
+    return out
+
+
+# colour_refined's pixel sizes at a 192-pixel frame side (the demo's frames), scaled with the frame
+_CORE_PX, _CLEAR_PX, _SMOOTH_PX, _REF_SIDE = 2, 6, 3, 192.0
+
+
+def _px(n: int, shape) -> int:
+    return max(1, int(round(n * min(shape[:2]) / _REF_SIDE)))
+
+
+def _colour_bins(image: np.ndarray, bins: int) -> np.ndarray:
+    """(H, W) int: the joint RGB histogram bin of each pixel, `bins` per channel."""
+    q = np.asarray(image)[..., :3].astype(np.int64) * bins // 256
+    return (q[..., 0] * bins + q[..., 1]) * bins + q[..., 2]
+
+
+def colour_refined(
+    images: list[np.ndarray], masks: list[np.ndarray], config: OrbitMaskConfig = OrbitMaskConfig()
+) -> list[np.ndarray]:
+    """(H, W) float32 masks in {0, 1}: one round of module step 2's colour refinement of `masks` (one per
+    frame of `images`, uint8 RGB). The object's colours are those of the masks' cores (eroded), the
+    background's those of what lies well outside them (dilated), each a histogram pooled over every frame,
+    so one frame's miss is outvoted by the others. A pixel is the object where its colour's share of the
+    object histogram exceeds its share of the background's (after a small box filter), within
+    `refine_grow` times the square root of the mask's area of the mask; the parts that overlap the mask's
+    core are kept, filled. An empty mask stays empty."""
+    from scipy import ndimage
+
+    bins = config.refine_bins
+    n = bins**3
+    fg, bg = np.zeros(n), np.zeros(n)
+    idx, cores = [], []
+    for im, m in zip(images, masks):
+        ix = _colour_bins(im, bins)
+        m = np.asarray(m) > 0.5
+        core = ndimage.binary_erosion(m, iterations=_px(_CORE_PX, m.shape)) if m.any() else m
+        idx.append(ix)
+        cores.append(core)
+        if m.any():
+            fg += np.bincount(ix[core], minlength=n)
+            bg += np.bincount(ix[~ndimage.binary_dilation(m, iterations=_px(_CLEAR_PX, m.shape))], minlength=n)
+    if fg.sum() == 0 or bg.sum() == 0:
+        return [(np.asarray(m) > 0.5).astype(np.float32) for m in masks]
+    # a half-bin blur: neighbouring shades of one colour are one colour, without merging the object's into the table's
+    fg = ndimage.gaussian_filter(fg.reshape(bins, bins, bins), 0.5).ravel() / fg.sum()
+    bg = ndimage.gaussian_filter(bg.reshape(bins, bins, bins), 0.5).ravel() / bg.sum()
+    share = fg / np.maximum(fg + bg, 1e-12)
+    out = []
+    for ix, core, m in zip(idx, cores, masks):
+        m = np.asarray(m) > 0.5
+        if not m.any():
+            out.append(m.astype(np.float32))
+            continue
+        p = ndimage.uniform_filter(share[ix], _px(_SMOOTH_PX, m.shape))
+        near = ndimage.binary_dilation(m, iterations=max(1, int(config.refine_grow * np.sqrt(m.sum()))))
+        obj = ndimage.binary_opening((p > 0.5) & near)
+        labels, k = ndimage.label(obj)
+        if k:
+            hits = np.bincount(labels[core], minlength=k + 1)
+            hits[0] = 0
+            # the parts the mask's core vouches for; a sliver it barely touches is the table's look-alike
+            obj = (hits > 0.1 * max(1, hits.max()))[labels]
+        out.append(ndimage.binary_fill_holes(obj).astype(np.float32))
     return out
 
 
