@@ -199,6 +199,11 @@ def main() -> None:
             phone_config("auto", args.threads),
             colmap={"num_threads": args.threads, "register_every": 1, "min_registered_fraction": 0.3},
         ),
+        # no second SfM run on enlarged frames for a clip that maps too few (ColmapConfig.retry_sift_min_size 0)
+        "phone, defaults, no retry": _with(
+            phone_config("auto", args.threads),
+            colmap={"num_threads": args.threads, "register_every": 1, "retry_sift_min_size": 0},
+        ),
         # the parallax silhouettes without their colour refinement (OrbitMaskConfig.refine_rounds 0; before 2026-12-25 #5)
         "phone, defaults, parallax only": _with(phone_config("auto", args.threads), orbit_masks={"refine_rounds": 0}),
         "phone cameras, data masks, hull": _with(

@@ -437,6 +437,48 @@ def test_colmap_on_frames_enlarged_for_sift_recovers_the_cameras_in_the_frames_p
 
 
 @pytest.mark.slow
+def test_a_clip_sfm_cannot_map_is_mapped_again_on_frames_enlarged_for_sift(synthetic_mug):
+    """At 64 px SIFT finds too few features and the model maps 2 of 24 frames; the second run on frames enlarged
+    to 384 px (`retry_sift_min_size`) maps the clip, and its cameras are in the frames' own pixels."""
+    from PIL import Image
+
+    def small(im, mode=Image.Resampling.BILINEAR):
+        return np.asarray(Image.fromarray(im).resize((64, 64), mode))
+
+    frames = [small(np.asarray(synthetic_mug.image(i))[..., :3]) for i in range(24)]
+    masks = [small((np.asarray(synthetic_mug.mask(i)) > 0.5).astype(np.uint8) * 255) / 255.0 for i in range(24)]
+    seq = Sequence(
+        "small/mug",
+        "mug",
+        np.arange(24),
+        CallableSource(24, lambda i: frames[i]),
+        masks=CallableSource(24, lambda i: masks[i].astype(np.float32)),
+    )
+
+    def run(retry):
+        cfg = ColmapConfig(num_threads=1, retry_sift_min_size=retry)
+        return reconstruct(seq, ReconstructionConfig(backend="colmap", sample_frames=24, colmap=cfg))
+
+    with pytest.raises(ReconstructionFailed, match="COLMAP registered [0-9] of 24"):
+        run(0)
+    rec = run(384)
+    assert rec.stats["sift_retry"]["registered_before"] < 12 and rec.stats["registered"] >= 20
+    assert rec.stats["sift_retry"]["registered"] == rec.stats["registered"] and rec.stats["sift_factor"] == 6
+    assert all((c.width, c.height) == (64, 64) for c in rec.cameras)
+    truth = synthetic_mug.cameras[0]
+    assert rec.cameras[0].K[0, 0] == pytest.approx(truth.K[0, 0] * 64 / truth.width, rel=0.05)
+    # a clip that maps at once is not run again
+    assert (
+        "sift_retry"
+        not in reconstruct(
+            synthetic_mug, ReconstructionConfig(backend="colmap", sample_frames=12, colmap=ColmapConfig(num_threads=1))
+        ).stats
+    )
+    with pytest.raises(InputError, match="retry_sift_min_size"):
+        ColmapConfig(retry_sift_min_size=-1)
+
+
+@pytest.mark.slow
 def test_sfm_without_depth_takes_the_hull_of_the_data_masks_as_the_object(synthetic_mug):
     """SfM leaves few points on the object; without depth, the visual hull of the masks gives a dense object
     cloud (`mask_hull`), on the object, where the SfM points inside the masks alone are sparse."""

@@ -9,6 +9,9 @@ as ours. Object candidates are the triangulated points plus, when `densify_with_
 (the sequence's, scaled to the SfM frame by a robust fit, or monocular depth aligned per frame)
 unprojected inside the masks.
 
+A clip whose model maps too few of its frames (`min_registered_fraction`) is mapped once more on frames
+enlarged for SIFT (`retry_sift_min_size`), and the model that maps more frames is kept.
+
 The video's other frames (`rest`, every `register_every`-th of them) are then registered to the finished
 model, as COLMAP's mapper registers a next image but without changing the model: their SIFT features
 are matched with the nearest sampled frames in the model, the matched keypoints that carry a 3D point
@@ -20,7 +23,7 @@ from __future__ import annotations
 
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -371,6 +374,34 @@ def densify(
     return np.concatenate(pts), np.concatenate(cols), stats
 
 
+def _mapped(seq: Sequence, cfg: ColmapConfig, seed: int, rest: Sequence | None, need: int):
+    """(run_colmap's result, what the retry did or None). A model that maps fewer than `need` frames (or none)
+    is tried once more with the frames enlarged for SIFT (`ColmapConfig.retry_sift_min_size`), where that
+    enlarges them more than `sift_min_size` does; the model that maps more frames is kept."""
+    first, error, mapped = None, None, 0
+    try:
+        first = run_colmap(seq, cfg, seed=seed, rest=rest)
+        mapped = int(first[0].num_reg_images())
+    except ReconstructionFailed as exc:  # nothing registered at all
+        error = exc
+    h, w = np.asarray(seq.image(0)).shape[:2]
+    larger = sift_factor(h, w, cfg.retry_sift_min_size) > sift_factor(h, w, cfg.sift_min_size)
+    retry, second = None, None
+    if mapped < need and cfg.retry_sift_min_size > 0 and larger:
+        again = 0
+        try:
+            second = run_colmap(seq, replace(cfg, sift_min_size=cfg.retry_sift_min_size), seed=seed, rest=rest)
+            again = int(second[0].num_reg_images())
+        except ReconstructionFailed:
+            second = None
+        retry = {"sift_min_size": cfg.retry_sift_min_size, "registered_before": mapped, "registered": again}
+        if second is not None and again > mapped:
+            return second, retry
+    if first is None:
+        raise error
+    return first, retry
+
+
 def colmap_backend(
     seq: Sequence, masks: list[np.ndarray], config: ReconstructionConfig, rest: Sequence | None = None
 ) -> BackendResult:
@@ -381,9 +412,9 @@ def colmap_backend(
             f"sequence {seq.video_id}: {len(seq)} frame(s); structure from motion needs at least "
             f"{max(2, cfg.min_registered_frames)} views of the object (ColmapConfig.min_registered_frames)"
         )
-    rec, names, registered, factor = run_colmap(seq, cfg, seed=config.seed, rest=rest)
-    positions, cameras, xyz, col, observations = convert(rec, names, factor)
     need = max(cfg.min_registered_frames, int(np.ceil(cfg.min_registered_fraction * len(seq))))
+    (rec, names, registered, factor), retry = _mapped(seq, cfg, config.seed, rest, need)
+    positions, cameras, xyz, col, observations = convert(rec, names, factor)
     if len(positions) < need:
         raise ReconstructionFailed(
             f"sequence {seq.video_id}: COLMAP registered {len(positions)} of {len(seq)} frames, "
@@ -396,6 +427,8 @@ def colmap_backend(
     }
     if factor > 1:
         stats["sift_factor"] = factor
+    if retry is not None:
+        stats["sift_retry"] = retry
     if registered is not None:
         stats["other_frames"] = registered.stats
     cand, cand_col = xyz, col

@@ -45,6 +45,9 @@ class ColmapConfig:
         sift_min_size: frames whose longer side is shorter are enlarged (bicubic, by the smallest integer
             factor that reaches it) for SIFT, which finds few features in small frames; the cameras come back
             in the frames' own pixels. 0: as they are.
+        retry_sift_min_size: where the model maps too few frames (`min_registered_fraction`), SfM runs once more
+            with the frames enlarged for SIFT to this size (as `sift_min_size`) and the model that maps more frames
+            is kept; only failing clips pay for it. 0: no second run.
         min_num_matches, init_min_num_inliers, abs_pose_min_num_inliers, init_min_tri_angle: COLMAP's
             incremental mapper thresholds: 10, 50, 15, 8 degrees, half of COLMAP's own (15, 100, 30, 16), which
             left 4-7 of 24 small phone-style clips with too few frames (benchmarks/RESULTS.md, "SfM on small
@@ -80,6 +83,8 @@ class ColmapConfig:
     verbose: bool = field(default=False, metadata={"cache": False})
     # added later: left out of the keys at the value every model before them was made with (COLMAP's own)
     sift_min_size: int = field(default=0, metadata={"omit_default": True, "omit_value": 0})
+    # a second SfM run only where the first failed: models made before it keep their keys
+    retry_sift_min_size: int = field(default=384, metadata={"omit_default": True, "omit_value": 0})
     # looser than COLMAP's for the few features of small clips (RESULTS, "SfM on small frames")
     min_num_matches: int = field(default=10, metadata={"omit_default": True, "omit_value": 15})
     init_min_num_inliers: int = field(default=50, metadata={"omit_default": True, "omit_value": 100})
@@ -93,6 +98,10 @@ class ColmapConfig:
             )
         if self.register_neighbours < 1:
             raise InputError(f"ColmapConfig.register_neighbours: expected >= 1, got {self.register_neighbours}")
+        if self.retry_sift_min_size < 0:
+            raise InputError(
+                f"ColmapConfig.retry_sift_min_size: expected pixels >= 0 (0 = no second run), got {self.retry_sift_min_size}"
+            )
         if self.sift_min_size < 0:
             raise InputError(
                 f"ColmapConfig.sift_min_size: expected pixels >= 0 (0 = as they are), got {self.sift_min_size}"
