@@ -30,6 +30,11 @@ def test_a_written_clip_reads_back_as_a_plain_video_of_its_folders_category(tmp_
         back = seq.image(i)
         assert back.shape == f.shape
         assert np.abs(back.astype(int) - f).mean() < 6  # lossy, but the same frame, in order
+    # one x264 thread (its settings are in the stream's SEI): the same frames make the same file on every run
+    data = (tmp_path / "clips" / "Coffee_Mugs" / "IMG_1.mp4").read_bytes()
+    assert b" threads=1 " in data
+    write_clip(tmp_path / "again.mp4", frames)
+    assert (tmp_path / "again.mp4").read_bytes() == data
     with pytest.raises(InputError, match="even H and W"):
         write_clip(tmp_path / "odd.mp4", [np.zeros((63, 96, 3), np.uint8)])
     with pytest.raises(InputError, match="no frames"):

@@ -164,7 +164,8 @@ def load_sequence(
 
 def write_clip(path: Path | str, frames, fps: int = 30, crf: int = 18) -> Path:
     """Encode RGB frames ((H, W, 3) uint8, even H and W) as an H.264 mp4, as a phone would store a clip:
-    no cameras, masks or depth, lossy frames (x264 at `crf`). For demos and tests of the plain-video path."""
+    no cameras, masks or depth, lossy frames (x264 at `crf`, one thread: the same clip on every run). For demos
+    and tests of the plain-video path."""
     from every9d.cache import atomic_write
     from every9d.errors import require
 
@@ -179,7 +180,9 @@ def write_clip(path: Path | str, frames, fps: int = 30, crf: int = 18) -> Path:
 
     def encode(tmp: Path) -> None:
         with av.open(str(tmp), mode="w", format="mp4") as container:
-            stream = container.add_stream("libx264", rate=fps, options={"crf": str(crf)})
+            # one x264 thread: the same frames give the same clip on every run and machine (with x264's own
+            # thread count two demo runs on one machine wrote different clips, and COLMAP then saw other frames)
+            stream = container.add_stream("libx264", rate=fps, options={"crf": str(crf), "threads": "1"})
             stream.pix_fmt = "yuv420p"
             stream.width, stream.height = w, h
             for img in frames:
