@@ -204,6 +204,20 @@ def main() -> None:
             phone_config("auto", args.threads),
             colmap={"num_threads": args.threads, "register_every": 1, "retry_sift_min_size": 0},
         ),
+        # the registration threshold before 2026-12-25 #5 (0.3 since)
+        "phone, defaults, 50% registered": _with(
+            phone_config("auto", args.threads),
+            colmap={"num_threads": args.threads, "register_every": 1, "min_registered_fraction": 0.5},
+        ),
+        "phone, defaults, no retry, 30% registered": _with(
+            phone_config("auto", args.threads),
+            colmap={
+                "num_threads": args.threads,
+                "register_every": 1,
+                "retry_sift_min_size": 0,
+                "min_registered_fraction": 0.3,
+            },
+        ),
         # the parallax silhouettes without their colour refinement (OrbitMaskConfig.refine_rounds 0; before 2026-12-25 #5)
         "phone, defaults, parallax only": _with(phone_config("auto", args.threads), orbit_masks={"refine_rounds": 0}),
         "phone cameras, data masks, hull": _with(

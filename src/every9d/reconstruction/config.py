@@ -29,7 +29,10 @@ class ColmapConfig:
         loop_frames: the last `loop_frames` frames are matched with the first `loop_frames` (closes
             the orbit of an object-centric video; COLMAP's vocabulary-tree loop detection needs a
             vocabulary file, which we cannot ship).
-        min_registered_fraction: fail with a clear error if fewer frames register.
+        min_registered_fraction: fail with a clear error if fewer frames register (0.3: a model of a third of
+            a short clip, the other frames then registered to it, reaches the verifier, who can skip or filter it;
+            at 0.5, 8 of 36 real-mesh clips and 47 of 96 held-out clips failed, benchmarks/RESULTS.md "Silhouettes
+            refined by colour").
         min_registered_frames: ... or fewer than this many.
         register_every: after mapping the sample, register every `register_every`-th of the video's other
             frames to the model (1 = all of them, 0 = none: the default, see benchmarks/RESULTS.md "The other
@@ -61,7 +64,7 @@ class ColmapConfig:
     exhaustive_max_frames: int = 40
     overlap: int = 5
     loop_frames: int = 4
-    min_registered_fraction: float = 0.5
+    min_registered_fraction: float = 0.3
     min_registered_frames: int = 3
     # keyed by ReconstructionConfig.resolved_defaults, and there only where the backend registers frames,
     # so that adding them rebuilt no reconstruction of another backend
