@@ -30,10 +30,10 @@ def test_a_written_clip_reads_back_as_a_plain_video_of_its_folders_category(tmp_
         back = seq.image(i)
         assert back.shape == f.shape
         assert np.abs(back.astype(int) - f).mean() < 6  # lossy, but the same frame, in order
-    # one x264 thread (its settings are in the stream's SEI) on frames converted to YUV here: the same frames
-    # make the same file on every run (with PyAV's conversion and x264's threads, 3 writes gave 3 files)
+    # one x264 thread and no macroblock tree (x264's settings are in the stream's SEI): the same frames make the
+    # same file on every run (with the tree, 10 writes of a demo clip in one process gave 10 files)
     data = (tmp_path / "clips" / "Coffee_Mugs" / "IMG_1.mp4").read_bytes()
-    assert b" threads=1 " in data
+    assert b" threads=1 " in data and b" mbtree=0 " in data
     for k in range(3):
         write_clip(tmp_path / f"again{k}.mp4", frames)
         assert (tmp_path / f"again{k}.mp4").read_bytes() == data
@@ -44,21 +44,6 @@ def test_a_written_clip_reads_back_as_a_plain_video_of_its_folders_category(tmp_
     with pytest.raises(InputError, match="every frame must be 64x96x3"):
         write_clip(tmp_path / "mixed" / "IMG_2.mp4", [frames[0], frames[1][:32]])
     assert not list((tmp_path / "mixed").iterdir())  # nothing half written is left for the loader to take
-
-
-def test_the_clips_yuv_is_bt601_as_opencv_converts_it():
-    import cv2
-
-    from every9d.data.video import rgb_to_yuv420
-
-    rng = np.random.default_rng(1)
-    image = cv2.GaussianBlur(rng.integers(0, 256, (48, 80, 3)).astype(np.uint8), (9, 9), 3)
-    ours = rgb_to_yuv420(image).astype(int)
-    ref = cv2.cvtColor(image, cv2.COLOR_RGB2YUV_I420).astype(int)
-    assert ours.shape == ref.shape == (72, 80)
-    assert np.abs(ours[:48] - ref[:48]).max() <= 1  # luma
-    assert np.abs(ours[48:] - ref[48:]).max() <= 4  # chroma: 2x2 averages here, OpenCV's own subsampling there
-    assert rgb_to_yuv420(np.full((2, 2, 3), 255, np.uint8)).ravel().tolist() == [235, 235, 235, 235, 128, 128]
 
 
 def test_demo_phone_runs_clips_in_folders_through_the_loop_beside_the_dataset(tmp_path):

@@ -162,29 +162,12 @@ def load_sequence(
     )
 
 
-def rgb_to_yuv420(image: np.ndarray) -> np.ndarray:
-    """((H * 3 / 2, W) uint8) the planar 4:2:0 YUV of an (H, W, 3) uint8 RGB frame (even H and W): BT.601 at limited
-    range, what a decoder assumes for a stream that names no colour space; chroma averaged over 2x2 pixels."""
-    x = np.asarray(image, np.float64)
-    r, g, b = x[..., 0], x[..., 1], x[..., 2]
-    y = 16.0 + (65.481 * r + 128.553 * g + 24.966 * b) / 255.0
-    u = 128.0 + (-37.797 * r - 74.203 * g + 112.0 * b) / 255.0
-    v = 128.0 + (112.0 * r - 93.786 * g - 18.214 * b) / 255.0
-    h, w = y.shape
-
-    def half(c: np.ndarray) -> np.ndarray:
-        return c.reshape(h // 2, 2, w // 2, 2).mean(axis=(1, 3))
-
-    planes = np.concatenate([y.ravel(), half(u).ravel(), half(v).ravel()])
-    return np.clip(np.round(planes), 0, 255).astype(np.uint8).reshape(h * 3 // 2, w)
-
-
 def write_clip(path: Path | str, frames, fps: int = 30, crf: int = 18) -> Path:
     """Encode RGB frames ((H, W, 3) uint8, even H and W) as an H.264 mp4, as a phone would store a clip:
     no cameras, masks or depth, lossy frames (x264 at `crf`). For demos and tests of the plain-video path.
-    The same frames give the same file on every run: the frames are converted to YUV here (`rgb_to_yuv420`),
-    each has its timestamp, and x264 runs one thread. (With PyAV's own RGB conversion and x264's threads,
-    writes of the same frames differed from one to the next, and COLMAP then saw other frames.)"""
+    The same frames give the same file on every run and machine: x264 runs one thread and without its
+    macroblock-tree rate control (with it, writes of the same frames in one process differed from one to the
+    next, and COLMAP then saw other frames; benchmarks/RESULTS.md "The demo's clips were not the same")."""
     from every9d.cache import atomic_write
     from every9d.errors import require
 
@@ -199,13 +182,14 @@ def write_clip(path: Path | str, frames, fps: int = 30, crf: int = 18) -> Path:
 
     def encode(tmp: Path) -> None:
         with av.open(str(tmp), mode="w", format="mp4") as container:
-            stream = container.add_stream("libx264", rate=fps, options={"crf": str(crf), "threads": "1"})
+            options = {"crf": str(crf), "threads": "1", "x264-params": "mbtree=0"}
+            stream = container.add_stream("libx264", rate=fps, options=options)
             stream.pix_fmt = "yuv420p"
             stream.width, stream.height = w, h
             for i, img in enumerate(frames):
                 if img.shape != (h, w, 3):
                     raise InputError(f"{path}: every frame must be {h}x{w}x3, got {img.shape}")
-                frame = av.VideoFrame.from_ndarray(rgb_to_yuv420(np.asarray(img, np.uint8)), format="yuv420p")
+                frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img, dtype=np.uint8), format="rgb24")
                 frame.pts = i
                 for packet in stream.encode(frame):
                     container.mux(packet)
