@@ -86,7 +86,7 @@ class ColmapConfig:
     verbose: bool = field(default=False, metadata={"cache": False})
     # added later: left out of the keys at the value every model before them was made with (COLMAP's own)
     sift_min_size: int = field(default=0, metadata={"omit_default": True, "omit_value": 0})
-    # a second SfM run only where the first failed: models made before it keep their keys
+    # a second SfM run where the first maps too few frames; 0 (none) is how every model before it was made
     retry_sift_min_size: int = field(default=384, metadata={"omit_default": True, "omit_value": 0})
     # looser than COLMAP's for the few features of small clips (RESULTS, "SfM on small frames")
     min_num_matches: int = field(default=10, metadata={"omit_default": True, "omit_value": 15})
