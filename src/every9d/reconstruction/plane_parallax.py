@@ -157,7 +157,7 @@ def _px(n: int, shape) -> int:
 
 def _colour_bins(image: np.ndarray, bins: int) -> np.ndarray:
     """(H, W) int: the joint RGB histogram bin of each pixel, `bins` per channel."""
-    q = np.asarray(image)[..., :3].astype(np.int64) * bins // 256
+    q = np.asarray(image)[..., :3].astype(np.int32) * bins // 256
     return (q[..., 0] * bins + q[..., 1]) * bins + q[..., 2]
 
 
@@ -176,12 +176,11 @@ def colour_refined(
     bins = config.refine_bins
     n = bins**3
     fg, bg = np.zeros(n), np.zeros(n)
-    idx, cores = [], []
+    cores = []  # kept (1 byte a pixel); the bins are computed again below rather than held for every frame
     for im, m in zip(images, masks):
         ix = _colour_bins(im, bins)
         m = np.asarray(m) > 0.5
         core = ndimage.binary_erosion(m, iterations=_px(_CORE_PX, m.shape)) if m.any() else m
-        idx.append(ix)
         cores.append(core)
         if m.any():
             fg += np.bincount(ix[core], minlength=n)
@@ -193,12 +192,12 @@ def colour_refined(
     bg = ndimage.gaussian_filter(bg.reshape(bins, bins, bins), 0.5).ravel() / bg.sum()
     share = fg / np.maximum(fg + bg, 1e-12)
     out = []
-    for ix, core, m in zip(idx, cores, masks):
+    for im, core, m in zip(images, cores, masks):
         m = np.asarray(m) > 0.5
         if not m.any():
             out.append(m.astype(np.float32))
             continue
-        p = ndimage.uniform_filter(share[ix], _px(_SMOOTH_PX, m.shape))
+        p = ndimage.uniform_filter(share[_colour_bins(im, bins)], _px(_SMOOTH_PX, m.shape))
         near = ndimage.binary_dilation(m, iterations=max(1, int(config.refine_grow * np.sqrt(m.sum()))))
         obj = ndimage.binary_opening((p > 0.5) & near)
         labels, k = ndimage.label(obj)
